@@ -1,0 +1,216 @@
+//! Configuration of a run. Every field has a documented default; `validate` names the field
+//! that is wrong, so a bad config fails before any process starts.
+
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// A configuration value that cannot be used, with the dotted path of the field.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config field `{field}`: {reason}")]
+    Invalid { field: String, reason: String },
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("config {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+}
+
+impl ConfigError {
+    pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        ConfigError::Invalid {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// How joint commands are turned into torques.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Actuation {
+    /// The command is a joint torque in N·m (the paper's setting).
+    #[default]
+    Torque,
+    /// The command is a target angle in rad, tracked by the servo's PD loop at the physics rate.
+    Position,
+}
+
+/// The AX-12A servo model shared by all 18 joints.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoConfig {
+    /// Stall torque in N·m: the most the servo gives at rest (AX-12A at 12 V: 1.5).
+    pub stall_torque: f32,
+    /// No-load speed in rad/s: the speed at which the motor gives no torque (59 rpm = 6.2).
+    pub no_load_speed: f32,
+    /// Viscous damping of the gearbox in N·m·s/rad, applied whenever the joint is powered.
+    pub damping: f32,
+    /// Proportional gain of the position-mode servo loop, N·m/rad.
+    pub kp: f32,
+    /// Derivative gain of the position-mode servo loop, N·m·s/rad.
+    pub kd: f32,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        ServoConfig {
+            stall_torque: 1.5,
+            no_load_speed: 6.2,
+            damping: 0.02,
+            kp: 6.0,
+            kd: 0.05,
+        }
+    }
+}
+
+/// The physics server's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// URDF of the robot; empty means the PhantomX model built into `sim-server`.
+    pub model: Option<PathBuf>,
+    /// Physics time step in seconds.
+    pub dt: f64,
+    /// Control rate in Hz: commands are held for `1 / (control_hz · dt)` physics steps.
+    pub control_hz: f64,
+    /// Solver iterations per physics step (rapier's `num_solver_iterations`).
+    pub solver_iterations: usize,
+    /// Interpretation of joint commands: `torque` or `position`.
+    pub actuation: Actuation,
+    /// Friction coefficient of feet and body on the ground.
+    pub friction: f32,
+    /// Gravity in m/s² (downward).
+    pub gravity: f32,
+    /// Pin the torso in space (for single-leg experiments and tests).
+    pub fixed_torso: bool,
+    /// The servo model.
+    pub servo: ServoConfig,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            model: None,
+            dt: 1e-3,
+            control_hz: 50.0,
+            solver_iterations: 2,
+            actuation: Actuation::Torque,
+            friction: 1.0,
+            gravity: 9.81,
+            fixed_torso: false,
+            servo: ServoConfig::default(),
+        }
+    }
+}
+
+impl SimConfig {
+    /// Physics steps per control period.
+    pub fn substeps(&self) -> usize {
+        (1.0 / (self.control_hz * self.dt)).round().max(1.0) as usize
+    }
+
+    /// Checks every field; the error names the first bad one (`prefix` is prepended, e.g. `"sim."`).
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{prefix}{name}");
+        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 0.01) {
+            return Err(ConfigError::invalid(f("dt"), format!("must be in (0, 0.01] s, got {}", self.dt)));
+        }
+        if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
+            return Err(ConfigError::invalid(f("control_hz"), format!("must be positive, got {}", self.control_hz)));
+        }
+        let ratio = 1.0 / (self.control_hz * self.dt);
+        if ratio < 1.0 - 1e-9 || (ratio - ratio.round()).abs() > 1e-6 {
+            return Err(ConfigError::invalid(
+                f("control_hz"),
+                format!(
+                    "the control period 1/{} s must be a whole number of physics steps of {} s",
+                    self.control_hz, self.dt
+                ),
+            ));
+        }
+        if !(1..=64).contains(&self.solver_iterations) {
+            return Err(ConfigError::invalid(f("solver_iterations"), "must be in 1..=64"));
+        }
+        if !(self.friction.is_finite() && self.friction >= 0.0) {
+            return Err(ConfigError::invalid(f("friction"), "must be a non-negative number"));
+        }
+        if !(self.gravity.is_finite() && self.gravity >= 0.0) {
+            return Err(ConfigError::invalid(f("gravity"), "must be a non-negative number"));
+        }
+        let s = &self.servo;
+        for (name, v) in [
+            ("servo.stall_torque", s.stall_torque),
+            ("servo.no_load_speed", s.no_load_speed),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ConfigError::invalid(f(name), format!("must be positive, got {v}")));
+            }
+        }
+        for (name, v) in [("servo.damping", s.damping), ("servo.kp", s.kp), ("servo.kd", s.kd)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ConfigError::invalid(f(name), format!("must be non-negative, got {v}")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Parses a TOML document into `T`, turning serde's message (which names the unknown or
+/// mistyped key) into a [`ConfigError`] that names the file.
+pub fn parse_toml<T: for<'de> Deserialize<'de>>(text: &str, path: &std::path::Path) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e| ConfigError::Parse {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// Reads and parses a TOML file into `T`.
+pub fn load_toml<T: for<'de> Deserialize<'de>>(path: &std::path::Path) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse_toml(&text, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn defaults_are_valid() {
+        let c = SimConfig::default();
+        c.validate("sim.").unwrap();
+        assert_eq!(c.substeps(), 20);
+    }
+
+    #[test]
+    fn bad_values_name_their_field() {
+        let c = SimConfig {
+            control_hz: 300.0,
+            ..SimConfig::default()
+        };
+        let e = c.validate("sim.").unwrap_err().to_string();
+        assert!(e.contains("sim.control_hz"), "{e}");
+        let mut c = SimConfig::default();
+        c.servo.kp = -1.0;
+        let e = c.validate("").unwrap_err().to_string();
+        assert!(e.contains("servo.kp"), "{e}");
+    }
+
+    #[test]
+    fn unknown_keys_are_refused() {
+        let e = parse_toml::<SimConfig>("dt = 0.001\nsolver_iters = 3\n", Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("solver_iters"), "{e}");
+        let c: SimConfig = parse_toml("actuation = \"position\"\n[servo]\nkp = 3.0\n", Path::new("x.toml")).unwrap();
+        assert_eq!(c.actuation, Actuation::Position);
+        assert_eq!(c.servo.kp, 3.0);
+        assert_eq!(c.servo.kd, ServoConfig::default().kd);
+    }
+}
