@@ -38,6 +38,44 @@ pub enum Actuation {
     Position,
 }
 
+/// The pose an episode starts from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialPose {
+    /// Torso on the ground, legs spread with the feet on the ground: the paper's stand-up start.
+    #[default]
+    Lying,
+    /// Torso at standing height on the six feet.
+    Standing,
+}
+
+impl InitialPose {
+    pub const ALL: [InitialPose; 2] = [InitialPose::Lying, InitialPose::Standing];
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            InitialPose::Lying => "lying",
+            InitialPose::Standing => "standing",
+        }
+    }
+}
+
+impl std::fmt::Display for InitialPose {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for InitialPose {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        InitialPose::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("unknown pose {s:?}: expected lying or standing"))
+    }
+}
+
 /// The AX-12A servo model shared by all 18 joints.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -4,5 +4,5 @@
 pub mod config;
 pub mod topology;
 
-pub use config::{ConfigError, SimConfig};
+pub use config::{Actuation, ConfigError, InitialPose, ServoConfig, SimConfig};
 pub use topology::{JOINTS_PER_LEG, JointKind, LEG_COUNT, Leg, NUM_JOINTS};

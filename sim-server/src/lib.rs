@@ -1,1 +1,12 @@
+//! The physics of the PhantomX hexapod in rapier3d, as a library: the robot model from its
+//! URDF, the AX-12A actuator model, the simulation step with its sensors, and named poses.
+//! The `sim-server` binary serves it; tests and benchmarks use it directly.
 
+pub mod actuator;
+pub mod bench;
+pub mod model;
+pub mod pose;
+pub mod sim;
+
+pub use model::{ModelError, RobotModel};
+pub use sim::{JointMode, SensorState, Simulation};

@@ -1,1 +1,134 @@
-fn main(){}
+//! `sim-server`: the hexapod physics. `check-model` validates a URDF, `bench` measures the step.
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use shared::{JointKind, SimConfig};
+use sim_server::{RobotModel, Simulation, bench};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(name = "sim-server", version, about = "rapier3d physics of the PhantomX hexapod")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Load a robot URDF, check it, and print its links, masses and joints.
+    /// Exits non-zero with the file and element named if the model is unusable.
+    CheckModel {
+        /// URDF file to check (default: the built-in PhantomX model).
+        #[arg(long)]
+        model: Option<PathBuf>,
+    },
+    /// Measure the physics step: standing under PD torques and under random torques.
+    Bench {
+        /// URDF file (default: the built-in PhantomX model).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Physics time step, s.
+        #[arg(long, default_value_t = 1e-3)]
+        dt: f64,
+        /// Solver iterations per step (default: the simulator's default).
+        #[arg(long)]
+        solver_iterations: Option<usize>,
+        /// Physics steps per repetition.
+        #[arg(long, default_value_t = 5000)]
+        steps: usize,
+        /// Repetitions per scenario; the median is reported.
+        #[arg(long, default_value_t = 7)]
+        repetitions: usize,
+        /// Seed of the random torques.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::CheckModel { model } => check_model(model),
+        Command::Bench {
+            model,
+            dt,
+            solver_iterations,
+            steps,
+            repetitions,
+            seed,
+            json,
+        } => {
+            let mut config = SimConfig {
+                dt,
+                control_hz: 1.0 / (dt * (1.0 / (50.0 * dt)).round()),
+                ..SimConfig::default()
+            };
+            if let Some(n) = solver_iterations {
+                config.solver_iterations = n;
+            }
+            config.validate("").context("invalid benchmark settings")?;
+            anyhow::ensure!(steps > 0 && repetitions > 0, "--steps and --repetitions must be positive");
+            let model = RobotModel::load(model.as_deref())?;
+            let report = bench::run(&config, &model, steps, repetitions, seed);
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{}", report.table());
+            }
+            Ok(())
+        }
+    }
+}
+
+fn check_model(path: Option<PathBuf>) -> Result<()> {
+    let model = RobotModel::load(path.as_deref())?;
+    println!("model `{}` from {}", model.name, model.source);
+    println!("{:<16} {:>9} {:>11} {:>11} {:>11}  shapes", "link", "mass (kg)", "Ixx", "Iyy", "Izz");
+    let mut mismatched = Vec::new();
+    for link in &model.links {
+        let i = link.inertia;
+        println!(
+            "{:<16} {:>9.4} {:>11.3e} {:>11.3e} {:>11.3e}  {}",
+            link.name,
+            link.mass,
+            i[0][0],
+            i[1][1],
+            i[2][2],
+            link.collisions.len()
+        );
+        if let Some(shape) = RobotModel::shape_inertia(link) {
+            let urdf = [i[0][0], i[1][1], i[2][2]];
+            if shape.to_array().iter().zip(urdf).any(|(s, u)| (s - u).abs() > 0.02 * u) {
+                mismatched.push(link.name.clone());
+            }
+        }
+    }
+    println!("total mass {:.4} kg", model.total_mass());
+    println!();
+    println!("{:<10} {:<16} {:<16} {:>9} {:>9} {:>8} {:>8}", "joint", "parent", "child", "lower°", "upper°", "effort", "vel");
+    for j in &model.joints {
+        println!(
+            "{:<10} {:<16} {:<16} {:>9.1} {:>9.1} {:>8.2} {:>8.2}",
+            j.name,
+            model.links[j.parent].name,
+            model.links[j.child].name,
+            j.lower.to_degrees(),
+            j.upper.to_degrees(),
+            j.effort,
+            j.velocity
+        );
+    }
+    let standing = Simulation::standing_height(&model);
+    println!();
+    println!("standing torso height {standing:.4} m; joint kinds per leg: {:?}", JointKind::ALL.map(JointKind::name));
+    if !mismatched.is_empty() {
+        tracing::warn!(links = ?mismatched, "URDF inertia differs by more than 2% from the one its collision shape and mass imply");
+    }
+    Ok(())
+}

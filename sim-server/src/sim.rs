@@ -1,0 +1,419 @@
+//! The simulation: the robot model built into a rapier3d world on a ground plane, stepped with
+//! the AX-12A actuator model, and read out as a [`SensorState`].
+//!
+//! # Impulse joints, not multibody
+//! The 18 revolute joints are rapier *impulse* joints (constraints between free bodies), not a
+//! reduced-coordinate multibody. Measured on this 19-body robot at dt 1 ms on one core, a
+//! multibody step costs 8–9× an impulse-joint step (300 vs 34–40 µs at 4 solver iterations,
+//! 167 vs 21 µs at 2), and the impulse joints' residual drift is well below what the tests
+//! accept (a joint holding a static load moves < 1e-3 rad in 2 s). `sim-server bench` measures
+//! the step; the README's performance section keeps the figures and what each setting costs.
+//!
+//! # Torque actuation
+//! rapier has no joint-torque setter. An exact joint torque τ is applied as an equal and
+//! opposite pair of body torques about the joint axis in world frame: `+τ·a` on the child
+//! and `−τ·a` on the parent, after clearing last step's torques. (Velocity motors with a force
+//! cap deliver only part of the torque on impulse-joint chains.)
+//!
+//! # DoF lock and disabled joints
+//! A locked joint gets equal lower and upper limits at the angle it has when locked, so the
+//! solver holds it rigid as a constraint; a disabled joint gets no torque at all (limp).
+//!
+//! # Determinism
+//! `reset` builds a fresh world, so an episode depends only on its initial state and the
+//! commands: the same sequence gives bit-identical states (no parallelism, no wall clock).
+
+use crate::actuator::Servo;
+use crate::model::{RobotModel, Shape};
+use crate::pose;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rapier3d::glamx::EulerRot;
+use rapier3d::math::{Matrix, Pose, Rotation, Vector};
+use rapier3d::prelude::*;
+use shared::{Actuation, InitialPose, LEG_COUNT, NUM_JOINTS, SimConfig};
+
+/// How a joint is driven.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum JointMode {
+    /// Driven by its command through the servo model.
+    #[default]
+    Active,
+    /// Held rigid at the angle it had when locked (the paper's "DoF lock").
+    Locked,
+    /// Limp: no torque at all.
+    Disabled,
+}
+
+/// Everything the simulator measures after a step. Arrays of 18 are in joint order
+/// (`shared::topology`); vectors are in the world frame (Z up) unless said otherwise.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SensorState {
+    /// Physics steps since the last reset.
+    pub step: u64,
+    /// Simulated seconds since the last reset.
+    pub time: f64,
+    pub joint_angle: [f32; NUM_JOINTS],
+    pub joint_velocity: [f32; NUM_JOINTS],
+    /// Torque applied to each joint during the last step (motor plus gearbox damping), N·m.
+    pub joint_torque: [f32; NUM_JOINTS],
+    /// Whether each foot (the tibia's collision shape) touches the ground.
+    pub foot_contact: [bool; LEG_COUNT],
+    /// Normal force of the ground on each foot, N.
+    pub foot_force: [f32; LEG_COUNT],
+    pub torso_position: [f32; 3],
+    /// Torso orientation as a quaternion `[x, y, z, w]`.
+    pub torso_quaternion: [f32; 4],
+    /// Roll, pitch, yaw (rad) of the torso (Z-Y-X Euler angles).
+    pub torso_rpy: [f32; 3],
+    pub torso_linear_velocity: [f32; 3],
+    pub torso_angular_velocity: [f32; 3],
+}
+
+/// Distance from the ground of the lowest point when a pose is placed at reset, m.
+const DROP_CLEARANCE: f32 = 1e-3;
+
+/// Collision groups: the robot's shapes touch the ground only, never each other.
+const ROBOT: Group = Group::GROUP_1;
+const GROUND: Group = Group::GROUP_2;
+
+/// A simulated hexapod. Build with [`Simulation::new`], start an episode with
+/// [`Simulation::reset`], then [`Simulation::set_commands`] and [`Simulation::step`].
+pub struct Simulation {
+    config: SimConfig,
+    model: RobotModel,
+    servo: Servo,
+    world: PhysicsWorld,
+    bodies: Vec<RigidBodyHandle>,
+    joints: Vec<ImpulseJointHandle>,
+    feet: [ColliderHandle; LEG_COUNT],
+    ground: ColliderHandle,
+    /// Rotation of each joint frame in its parent link frame, and the axis in that frame.
+    joint_frames: Vec<(Rotation, Vector)>,
+    commands: [f32; NUM_JOINTS],
+    modes: [JointMode; NUM_JOINTS],
+    sensors: SensorState,
+    rejected_commands: u64,
+}
+
+impl Simulation {
+    /// Builds the simulation and resets it to `standing`.
+    pub fn new(config: SimConfig, model: RobotModel) -> Simulation {
+        let servo = Servo::from(&config.servo);
+        let joint_frames = model.joints.iter().map(|j| (j.origin.rotation, j.axis)).collect();
+        let mut sim = Simulation {
+            config,
+            model,
+            servo,
+            world: PhysicsWorld::default(),
+            bodies: Vec::new(),
+            joints: Vec::new(),
+            feet: [ColliderHandle::invalid(); LEG_COUNT],
+            ground: ColliderHandle::invalid(),
+            joint_frames,
+            commands: [0.0; NUM_JOINTS],
+            modes: [JointMode::Active; NUM_JOINTS],
+            sensors: SensorState::default(),
+            rejected_commands: 0,
+        };
+        sim.reset_to_angles(&pose::joint_angles(InitialPose::Standing));
+        sim
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    /// The latest sensor readings.
+    pub fn sensors(&self) -> &SensorState {
+        &self.sensors
+    }
+
+    /// How many non-finite commands were rejected (replaced by zero torque) since creation.
+    pub fn rejected_commands(&self) -> u64 {
+        self.rejected_commands
+    }
+
+    /// Starts an episode from `pose`, each joint angle moved by a uniform random offset in
+    /// `[-perturbation, perturbation]` rad drawn from `seed` (and kept within the joint's limits).
+    /// Commands are zeroed; joint modes are kept and re-applied at the new angles.
+    pub fn reset(&mut self, pose: InitialPose, perturbation: f32, seed: u64) {
+        let mut angles = pose::joint_angles(pose);
+        if perturbation > 0.0 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            for (q, j) in angles.iter_mut().zip(&self.model.joints) {
+                *q = (*q + rng.random_range(-perturbation..=perturbation)).clamp(j.lower, j.upper);
+            }
+        }
+        self.reset_to_angles(&angles);
+    }
+
+    /// Starts an episode with the given joint angles, at rest, the lowest point of the robot
+    /// just above the ground.
+    pub fn reset_to_angles(&mut self, angles: &[f32; NUM_JOINTS]) {
+        let link_poses = self.model.link_poses(angles);
+        let lowest = self
+            .model
+            .links
+            .iter()
+            .zip(&link_poses)
+            .flat_map(|(link, pose)| link.collisions.iter().map(move |c| lowest_point(&(*pose * c.origin), &c.shape)))
+            .fold(f32::INFINITY, f32::min);
+        let lift = Pose::from_translation(Vector::new(0.0, 0.0, DROP_CLEARANCE - lowest));
+
+        let mut world = PhysicsWorld {
+            gravity: Vector::new(0.0, 0.0, -self.config.gravity),
+            ..PhysicsWorld::default()
+        };
+        let params = &mut world.integration_parameters;
+        params.dt = self.config.dt as f32;
+        params.num_solver_iterations = self.config.solver_iterations;
+
+        let ground = world.colliders.insert(
+            ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
+                .friction(self.config.friction)
+                .collision_groups(InteractionGroups::new(GROUND, ROBOT, InteractionTestMode::And)),
+        );
+
+        let mut bodies = Vec::with_capacity(self.model.links.len());
+        for (i, (link, pose)) in self.model.links.iter().zip(&link_poses).enumerate() {
+            let builder = if i == 0 && self.config.fixed_torso {
+                RigidBodyBuilder::fixed()
+            } else {
+                RigidBodyBuilder::dynamic()
+            };
+            let mass = MassProperties::with_inertia_matrix(
+                link.com,
+                link.mass,
+                Matrix::from_cols_array_2d(&link.inertia),
+            );
+            let body = world.bodies.insert(
+                builder
+                    .pose(lift * *pose)
+                    .additional_mass_properties(mass)
+                    .can_sleep(false),
+            );
+            for c in &link.collisions {
+                let shape = match c.shape {
+                    Shape::Box { half_extents: h } => SharedShape::cuboid(h.x, h.y, h.z),
+                    Shape::Sphere { radius } => SharedShape::ball(radius),
+                    Shape::Capsule { radius, half_length } => SharedShape::capsule_z(half_length, radius),
+                    Shape::Cylinder { radius, half_length } => {
+                        // rapier's cylinders are along Y; URDF's along Z.
+                        let collider = ColliderBuilder::new(SharedShape::cylinder(half_length, radius))
+                            .position(c.origin * Pose::from_rotation(Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2)));
+                        insert_robot_collider(&mut world, collider, body, self.config.friction);
+                        continue;
+                    }
+                };
+                insert_robot_collider(&mut world, ColliderBuilder::new(shape).position(c.origin), body, self.config.friction);
+            }
+            bodies.push(body);
+        }
+
+        let mut joints = Vec::with_capacity(NUM_JOINTS);
+        for j in &self.model.joints {
+            let align = Rotation::from_rotation_arc(Vector::X, j.axis);
+            let joint = RevoluteJointBuilder::new(Vector::X)
+                .contacts_enabled(false)
+                .limits([j.lower, j.upper])
+                .build();
+            let mut generic: GenericJoint = joint.into();
+            generic
+                .set_local_frame1(j.origin * Pose::from_rotation(align))
+                .set_local_frame2(Pose::from_rotation(align));
+            joints.push(world.impulse_joints.insert(bodies[j.parent], bodies[j.child], generic, true));
+        }
+
+        // The foot is the (first) collision shape of each leg's last link.
+        let feet = std::array::from_fn(|leg| {
+            let tibia = self.model.joints[leg * 3 + 2].child;
+            world.bodies[bodies[tibia]].colliders()[0]
+        });
+
+        self.world = world;
+        self.bodies = bodies;
+        self.joints = joints;
+        self.feet = feet;
+        self.ground = ground;
+        self.commands = [0.0; NUM_JOINTS];
+        self.sensors = SensorState::default();
+        // Collision detection without time passing, so that contacts are known at step 0.
+        self.world.integration_parameters.dt = 0.0;
+        self.world.step();
+        self.world.integration_parameters.dt = self.config.dt as f32;
+        self.read_sensors(0.0);
+        let modes = self.modes;
+        for (i, mode) in modes.into_iter().enumerate() {
+            self.apply_mode(i, mode);
+        }
+    }
+
+    /// Sets the command of every joint: torques (N·m) in `torque` actuation, target angles
+    /// (rad) in `position` actuation. Non-finite values are rejected: counted, logged, and
+    /// replaced by zero torque (in position mode, by holding the current angle).
+    pub fn set_commands(&mut self, commands: &[f32; NUM_JOINTS]) {
+        for (i, &c) in commands.iter().enumerate() {
+            self.commands[i] = if c.is_finite() {
+                c
+            } else {
+                self.rejected_commands += 1;
+                if self.rejected_commands.is_power_of_two() {
+                    tracing::warn!(joint = %self.model.joints[i].name, value = c, total = self.rejected_commands, "non-finite joint command rejected");
+                }
+                match self.config.actuation {
+                    Actuation::Torque => 0.0,
+                    Actuation::Position => self.sensors.joint_angle[i],
+                }
+            };
+        }
+    }
+
+    /// The current command of every joint.
+    pub fn commands(&self) -> &[f32; NUM_JOINTS] {
+        &self.commands
+    }
+
+    /// Sets how joint `joint` is driven. Locking holds the joint at its current angle.
+    pub fn set_joint_mode(&mut self, joint: usize, mode: JointMode) {
+        self.modes[joint] = mode;
+        self.apply_mode(joint, mode);
+    }
+
+    pub fn joint_mode(&self, joint: usize) -> JointMode {
+        self.modes[joint]
+    }
+
+    fn apply_mode(&mut self, joint: usize, mode: JointMode) {
+        let spec = &self.model.joints[joint];
+        let limits = match mode {
+            JointMode::Locked => {
+                let q = self.sensors.joint_angle[joint];
+                [q, q]
+            }
+            JointMode::Active | JointMode::Disabled => [spec.lower, spec.upper],
+        };
+        if let Some(j) = self.world.impulse_joints.get_mut(self.joints[joint], true) {
+            j.data.set_limits(JointAxis::AngX, limits);
+        }
+    }
+
+    /// One physics step of `dt`: actuator torques from the commands, then rapier.
+    pub fn step(&mut self) {
+        let dt = self.config.dt;
+        for &b in &self.bodies {
+            self.world.bodies[b].reset_torques(false);
+        }
+        for i in 0..NUM_JOINTS {
+            let q = self.sensors.joint_angle[i];
+            let omega = self.sensors.joint_velocity[i];
+            let tau = match self.modes[i] {
+                JointMode::Locked | JointMode::Disabled => 0.0,
+                JointMode::Active => {
+                    let command = match self.config.actuation {
+                        Actuation::Torque => self.commands[i],
+                        Actuation::Position => self.servo.position_command(self.commands[i], q, omega),
+                    };
+                    self.servo.joint_torque(command, omega)
+                }
+            };
+            self.sensors.joint_torque[i] = tau;
+            if tau != 0.0 {
+                let j = &self.model.joints[i];
+                let (parent, child) = (self.bodies[j.parent], self.bodies[j.child]);
+                let (frame, axis) = self.joint_frames[i];
+                let axis_world = *self.world.bodies[parent].rotation() * (frame * axis);
+                self.world.bodies[child].add_torque(axis_world * tau, false);
+                self.world.bodies[parent].add_torque(-axis_world * tau, false);
+            }
+        }
+        self.world.step();
+        self.sensors.step += 1;
+        self.read_sensors(self.sensors.time + dt);
+    }
+
+    /// One control period: `substeps` physics steps with the commands held.
+    pub fn control_step(&mut self) {
+        for _ in 0..self.config.substeps() {
+            self.step();
+        }
+    }
+
+    fn read_sensors(&mut self, time: f64) {
+        let s = &mut self.sensors;
+        s.time = time;
+        for (i, j) in self.model.joints.iter().enumerate() {
+            let parent = &self.world.bodies[self.bodies[j.parent]];
+            let child = &self.world.bodies[self.bodies[j.child]];
+            let (frame, axis) = self.joint_frames[i];
+            let joint_rot = *parent.rotation() * frame;
+            let rel = joint_rot.inverse() * *child.rotation();
+            let rel = if rel.w < 0.0 { -rel } else { rel };
+            s.joint_angle[i] = 2.0 * Vector::new(rel.x, rel.y, rel.z).dot(axis).atan2(rel.w);
+            s.joint_velocity[i] = (child.angvel() - parent.angvel()).dot(joint_rot * axis);
+        }
+        let inv_dt = if self.config.dt > 0.0 { 1.0 / self.config.dt as f32 } else { 0.0 };
+        for (leg, &foot) in self.feet.iter().enumerate() {
+            let pair = self.world.narrow_phase.contact_pair(self.ground, foot);
+            s.foot_contact[leg] = pair.is_some_and(|p| p.has_any_active_contact());
+            s.foot_force[leg] = pair.map_or(0.0, |p| p.total_impulse_magnitude() * inv_dt);
+        }
+        let torso = &self.world.bodies[self.bodies[0]];
+        let r = *torso.rotation();
+        let (yaw, pitch, roll) = r.to_euler(EulerRot::ZYX);
+        s.torso_position = torso.translation().to_array();
+        s.torso_quaternion = r.to_array();
+        s.torso_rpy = [roll, pitch, yaw];
+        s.torso_linear_velocity = torso.linvel().to_array();
+        s.torso_angular_velocity = torso.angvel().to_array();
+    }
+
+    /// Torso height of the `standing` pose at rest on flat ground, m: the goal of stand-up.
+    pub fn standing_height(model: &RobotModel) -> f32 {
+        let poses = model.link_poses(&pose::joint_angles(InitialPose::Standing));
+        let lowest = model
+            .links
+            .iter()
+            .zip(&poses)
+            .flat_map(|(link, pose)| link.collisions.iter().map(move |c| lowest_point(&(*pose * c.origin), &c.shape)))
+            .fold(f32::INFINITY, f32::min);
+        -lowest
+    }
+
+    /// Total kinetic energy of the robot, J (a cheap check that a state is at rest).
+    pub fn kinetic_energy(&self) -> f32 {
+        self.bodies.iter().map(|&b| self.world.bodies[b].kinetic_energy()).sum()
+    }
+}
+
+fn insert_robot_collider(world: &mut PhysicsWorld, builder: ColliderBuilder, body: RigidBodyHandle, friction: f32) {
+    // Mass and inertia come from the URDF's <inertial>, so the shapes carry none.
+    let collider = builder
+        .density(0.0)
+        .friction(friction)
+        .collision_groups(InteractionGroups::new(ROBOT, GROUND, InteractionTestMode::And));
+    world.colliders.insert_with_parent(collider, body, &mut world.bodies);
+}
+
+/// Lowest Z of `shape` placed at `pose`.
+fn lowest_point(pose: &Pose, shape: &Shape) -> f32 {
+    let centre = pose.translation.z;
+    let r = pose.rotation;
+    match *shape {
+        Shape::Box { half_extents: h } => {
+            let extent: f32 = [Vector::X * h.x, Vector::Y * h.y, Vector::Z * h.z]
+                .iter()
+                .map(|v| (r * *v).z.abs())
+                .sum();
+            centre - extent
+        }
+        Shape::Sphere { radius } => centre - radius,
+        Shape::Capsule { radius, half_length } | Shape::Cylinder { radius, half_length } => {
+            centre - (r * Vector::Z * half_length).z.abs() - radius
+        }
+    }
+}
