@@ -84,6 +84,11 @@ pub struct ServoConfig {
     pub stall_torque: f32,
     /// No-load speed in rad/s: the speed at which the motor gives no torque (59 rpm = 6.2).
     pub no_load_speed: f32,
+    /// Reflected inertia of the motor's rotor through the gearbox (rotor inertia × gear ratio²),
+    /// kg·m², added to each joint about its axis. It sets the servo's mechanical time constant
+    /// (`(armature + link inertia) · no_load_speed / stall_torque`, 4–8 ms by default) and keeps the motor's
+    /// torque-speed dynamics resolvable at a 1 ms physics step.
+    pub armature: f32,
     /// Viscous damping of the gearbox in N·m·s/rad, applied whenever the joint is powered.
     pub damping: f32,
     /// Proportional gain of the position-mode servo loop, N·m/rad.
@@ -97,9 +102,10 @@ impl Default for ServoConfig {
         ServoConfig {
             stall_torque: 1.5,
             no_load_speed: 6.2,
+            armature: 1e-3,
             damping: 0.02,
             kp: 6.0,
-            kd: 0.05,
+            kd: 0.15,
         }
     }
 }
@@ -114,15 +120,20 @@ pub struct SimConfig {
     pub dt: f64,
     /// Control rate in Hz: commands are held for `1 / (control_hz · dt)` physics steps.
     pub control_hz: f64,
-    /// Solver iterations per physics step (rapier's `num_solver_iterations`).
+    /// Solver substeps per physics step (rapier's `num_solver_iterations`).
     pub solver_iterations: usize,
+    /// Gauss-Seidel passes over the constraints in each substep (rapier's
+    /// `num_internal_pgs_iterations`). The light leg links under the heavy torso need more than
+    /// one for joint limits to hold under load; see the README's physics performance table.
+    pub pgs_iterations: usize,
     /// Interpretation of joint commands: `torque` or `position`.
     pub actuation: Actuation,
     /// Friction coefficient of feet and body on the ground.
     pub friction: f32,
     /// Gravity in m/s² (downward).
     pub gravity: f32,
-    /// Pin the torso in space (for single-leg experiments and tests).
+    /// Pin the torso in space, high enough that no leg reaches the ground (a test stand for
+    /// single-leg experiments and tests).
     pub fixed_torso: bool,
     /// The servo model.
     pub servo: ServoConfig,
@@ -135,6 +146,7 @@ impl Default for SimConfig {
             dt: 1e-3,
             control_hz: 50.0,
             solver_iterations: 2,
+            pgs_iterations: 3,
             actuation: Actuation::Torque,
             friction: 1.0,
             gravity: 9.81,
@@ -172,6 +184,9 @@ impl SimConfig {
         if !(1..=64).contains(&self.solver_iterations) {
             return Err(ConfigError::invalid(f("solver_iterations"), "must be in 1..=64"));
         }
+        if !(1..=64).contains(&self.pgs_iterations) {
+            return Err(ConfigError::invalid(f("pgs_iterations"), "must be in 1..=64"));
+        }
         if !(self.friction.is_finite() && self.friction >= 0.0) {
             return Err(ConfigError::invalid(f("friction"), "must be a non-negative number"));
         }
@@ -187,7 +202,7 @@ impl SimConfig {
                 return Err(ConfigError::invalid(f(name), format!("must be positive, got {v}")));
             }
         }
-        for (name, v) in [("servo.damping", s.damping), ("servo.kp", s.kp), ("servo.kd", s.kd)] {
+        for (name, v) in [("servo.armature", s.armature), ("servo.damping", s.damping), ("servo.kp", s.kp), ("servo.kd", s.kd)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(ConfigError::invalid(f(name), format!("must be non-negative, got {v}")));
             }

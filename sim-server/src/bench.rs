@@ -41,6 +41,7 @@ pub struct ScenarioResult {
 pub struct Report {
     pub dt: f64,
     pub solver_iterations: usize,
+    pub pgs_iterations: usize,
     pub steps_per_repetition: usize,
     pub repetitions: usize,
     pub results: Vec<ScenarioResult>,
@@ -55,6 +56,7 @@ pub fn run(config: &SimConfig, model: &RobotModel, steps: usize, repetitions: us
     Report {
         dt: config.dt,
         solver_iterations: config.solver_iterations,
+        pgs_iterations: config.pgs_iterations,
         steps_per_repetition: steps,
         repetitions,
         results,
@@ -107,9 +109,10 @@ impl Report {
     /// The report as a text table.
     pub fn table(&self) -> String {
         let mut out = format!(
-            "physics step, dt {} ms, {} solver iterations, {} steps × {} repetitions\n",
+            "physics step, dt {} ms, {} solver substeps × {} PGS passes, {} steps × {} repetitions\n",
             self.dt * 1e3,
             self.solver_iterations,
+            self.pgs_iterations,
             self.steps_per_repetition,
             self.repetitions
         );

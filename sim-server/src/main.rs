@@ -30,9 +30,12 @@ enum Command {
         /// Physics time step, s.
         #[arg(long, default_value_t = 1e-3)]
         dt: f64,
-        /// Solver iterations per step (default: the simulator's default).
+        /// Solver substeps per physics step (default: the simulator's default).
         #[arg(long)]
         solver_iterations: Option<usize>,
+        /// Gauss-Seidel passes per substep (default: the simulator's default).
+        #[arg(long)]
+        pgs_iterations: Option<usize>,
         /// Physics steps per repetition.
         #[arg(long, default_value_t = 5000)]
         steps: usize,
@@ -59,6 +62,7 @@ fn main() -> Result<()> {
             model,
             dt,
             solver_iterations,
+            pgs_iterations,
             steps,
             repetitions,
             seed,
@@ -71,6 +75,9 @@ fn main() -> Result<()> {
             };
             if let Some(n) = solver_iterations {
                 config.solver_iterations = n;
+            }
+            if let Some(n) = pgs_iterations {
+                config.pgs_iterations = n;
             }
             config.validate("").context("invalid benchmark settings")?;
             anyhow::ensure!(steps > 0 && repetitions > 0, "--steps and --repetitions must be positive");

@@ -15,9 +15,16 @@
 //! and `−τ·a` on the parent, after clearing last step's torques. (Velocity motors with a force
 //! cap deliver only part of the torque on impulse-joint chains.)
 //!
+//! # Servo dynamics
+//! Each joint's torque comes from the AX-12A model in `actuator` (torque-speed limit, gearbox
+//! damping, position loop), and each joint carries the rotor's reflected inertia (`armature`),
+//! as a real servo does: without it the tibia's own inertia (~2e-4 kg·m²) would give the motor
+//! a time constant below the physics step, and the torque-speed limit would overshoot.
+//!
 //! # DoF lock and disabled joints
-//! A locked joint gets equal lower and upper limits at the angle it has when locked, so the
-//! solver holds it rigid as a constraint; a disabled joint gets no torque at all (limp).
+//! A locked joint becomes a fixed joint at the angle it has when locked (its child frame is
+//! re-based to that angle and all six axes are locked), so the solver holds it rigid; a
+//! disabled joint gets no torque at all (limp).
 //!
 //! # Determinism
 //! `reset` builds a fresh world, so an episode depends only on its initial state and the
@@ -72,6 +79,9 @@ pub struct SensorState {
 
 /// Distance from the ground of the lowest point when a pose is placed at reset, m.
 const DROP_CLEARANCE: f32 = 1e-3;
+
+/// Clearance of the lowest point when the torso is pinned (`fixed_torso`), m.
+const TEST_STAND_CLEARANCE: f32 = 0.3;
 
 /// Collision groups: the robot's shapes touch the ground only, never each other.
 const ROBOT: Group = Group::GROUP_1;
@@ -163,7 +173,9 @@ impl Simulation {
             .zip(&link_poses)
             .flat_map(|(link, pose)| link.collisions.iter().map(move |c| lowest_point(&(*pose * c.origin), &c.shape)))
             .fold(f32::INFINITY, f32::min);
-        let lift = Pose::from_translation(Vector::new(0.0, 0.0, DROP_CLEARANCE - lowest));
+        // A pinned torso is a test stand: held high enough that no leg reaches the ground.
+        let clearance = if self.config.fixed_torso { TEST_STAND_CLEARANCE } else { DROP_CLEARANCE };
+        let lift = Pose::from_translation(Vector::new(0.0, 0.0, clearance - lowest));
 
         let mut world = PhysicsWorld {
             gravity: Vector::new(0.0, 0.0, -self.config.gravity),
@@ -172,12 +184,21 @@ impl Simulation {
         let params = &mut world.integration_parameters;
         params.dt = self.config.dt as f32;
         params.num_solver_iterations = self.config.solver_iterations;
+        params.num_internal_pgs_iterations = self.config.pgs_iterations;
 
         let ground = world.colliders.insert(
             ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
                 .friction(self.config.friction)
                 .collision_groups(InteractionGroups::new(GROUND, ROBOT, InteractionTestMode::And)),
         );
+
+        // The servo's rotor inertia, reflected through the gearbox, turns with the joint: it adds
+        // `armature · a aᵀ` to the child link's inertia (a: the joint axis in the child frame).
+        let mut inertia: Vec<Matrix> = self.model.links.iter().map(|l| Matrix::from_cols_array_2d(&l.inertia)).collect();
+        for j in &self.model.joints {
+            let a = j.axis;
+            inertia[j.child] += Matrix::from_cols(a * a.x, a * a.y, a * a.z) * self.config.servo.armature;
+        }
 
         let mut bodies = Vec::with_capacity(self.model.links.len());
         for (i, (link, pose)) in self.model.links.iter().zip(&link_poses).enumerate() {
@@ -186,11 +207,7 @@ impl Simulation {
             } else {
                 RigidBodyBuilder::dynamic()
             };
-            let mass = MassProperties::with_inertia_matrix(
-                link.com,
-                link.mass,
-                Matrix::from_cols_array_2d(&link.inertia),
-            );
+            let mass = MassProperties::with_inertia_matrix(link.com, link.mass, inertia[i]);
             let body = world.bodies.insert(
                 builder
                     .pose(lift * *pose)
@@ -289,16 +306,22 @@ impl Simulation {
     }
 
     fn apply_mode(&mut self, joint: usize, mode: JointMode) {
-        let spec = &self.model.joints[joint];
-        let limits = match mode {
-            JointMode::Locked => {
-                let q = self.sensors.joint_angle[joint];
-                [q, q]
-            }
-            JointMode::Active | JointMode::Disabled => [spec.lower, spec.upper],
+        let align = Rotation::from_rotation_arc(Vector::X, self.model.joints[joint].axis);
+        let q = self.sensors.joint_angle[joint];
+        let Some(j) = self.world.impulse_joints.get_mut(self.joints[joint], true) else {
+            return;
         };
-        if let Some(j) = self.world.impulse_joints.get_mut(self.joints[joint], true) {
-            j.data.set_limits(JointAxis::AngX, limits);
+        match mode {
+            // Re-base the child frame so that the current angle is the joint's zero, then lock
+            // all six axes: the solver holds it as a fixed joint.
+            JointMode::Locked => {
+                j.data.locked_axes = JointAxesMask::LOCKED_FIXED_AXES;
+                j.data.set_local_frame2(Pose::from_rotation(align * Rotation::from_rotation_x(-q)));
+            }
+            JointMode::Active | JointMode::Disabled => {
+                j.data.locked_axes = JointAxesMask::LOCKED_REVOLUTE_AXES;
+                j.data.set_local_frame2(Pose::from_rotation(align));
+            }
         }
     }
 
@@ -382,6 +405,19 @@ impl Simulation {
             .flat_map(|(link, pose)| link.collisions.iter().map(move |c| lowest_point(&(*pose * c.origin), &c.shape)))
             .fold(f32::INFINITY, f32::min);
         -lowest
+    }
+
+    /// World pose of link `link` (index into the model's links).
+    pub fn link_pose(&self, link: usize) -> Pose {
+        *self.world.bodies[self.bodies[link]].position()
+    }
+
+    /// World position and unit axis of joint `joint`.
+    pub fn joint_axis(&self, joint: usize) -> (Vector, Vector) {
+        let j = &self.model.joints[joint];
+        let parent = self.link_pose(j.parent);
+        let (frame, axis) = self.joint_frames[joint];
+        ((parent * j.origin).translation, parent.rotation * (frame * axis))
     }
 
     /// Total kinetic energy of the robot, J (a cheap check that a state is at rest).
