@@ -166,10 +166,16 @@ impl SimConfig {
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
         let f = |name: &str| format!("{prefix}{name}");
         if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 0.01) {
-            return Err(ConfigError::invalid(f("dt"), format!("must be in (0, 0.01] s, got {}", self.dt)));
+            return Err(ConfigError::invalid(
+                f("dt"),
+                format!("must be in (0, 0.01] s, got {}", self.dt),
+            ));
         }
         if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
-            return Err(ConfigError::invalid(f("control_hz"), format!("must be positive, got {}", self.control_hz)));
+            return Err(ConfigError::invalid(
+                f("control_hz"),
+                format!("must be positive, got {}", self.control_hz),
+            ));
         }
         let ratio = 1.0 / (self.control_hz * self.dt);
         if ratio < 1.0 - 1e-9 || (ratio - ratio.round()).abs() > 1e-6 {
@@ -182,16 +188,28 @@ impl SimConfig {
             ));
         }
         if !(1..=64).contains(&self.solver_iterations) {
-            return Err(ConfigError::invalid(f("solver_iterations"), "must be in 1..=64"));
+            return Err(ConfigError::invalid(
+                f("solver_iterations"),
+                "must be in 1..=64",
+            ));
         }
         if !(1..=64).contains(&self.pgs_iterations) {
-            return Err(ConfigError::invalid(f("pgs_iterations"), "must be in 1..=64"));
+            return Err(ConfigError::invalid(
+                f("pgs_iterations"),
+                "must be in 1..=64",
+            ));
         }
         if !(self.friction.is_finite() && self.friction >= 0.0) {
-            return Err(ConfigError::invalid(f("friction"), "must be a non-negative number"));
+            return Err(ConfigError::invalid(
+                f("friction"),
+                "must be a non-negative number",
+            ));
         }
         if !(self.gravity.is_finite() && self.gravity >= 0.0) {
-            return Err(ConfigError::invalid(f("gravity"), "must be a non-negative number"));
+            return Err(ConfigError::invalid(
+                f("gravity"),
+                "must be a non-negative number",
+            ));
         }
         let s = &self.servo;
         for (name, v) in [
@@ -199,12 +217,23 @@ impl SimConfig {
             ("servo.no_load_speed", s.no_load_speed),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(ConfigError::invalid(f(name), format!("must be positive, got {v}")));
+                return Err(ConfigError::invalid(
+                    f(name),
+                    format!("must be positive, got {v}"),
+                ));
             }
         }
-        for (name, v) in [("servo.armature", s.armature), ("servo.damping", s.damping), ("servo.kp", s.kp), ("servo.kd", s.kd)] {
+        for (name, v) in [
+            ("servo.armature", s.armature),
+            ("servo.damping", s.damping),
+            ("servo.kp", s.kp),
+            ("servo.kd", s.kd),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(ConfigError::invalid(f(name), format!("must be non-negative, got {v}")));
+                return Err(ConfigError::invalid(
+                    f(name),
+                    format!("must be non-negative, got {v}"),
+                ));
             }
         }
         Ok(())
@@ -213,7 +242,10 @@ impl SimConfig {
 
 /// Parses a TOML document into `T`, turning serde's message (which names the unknown or
 /// mistyped key) into a [`ConfigError`] that names the file.
-pub fn parse_toml<T: for<'de> Deserialize<'de>>(text: &str, path: &std::path::Path) -> Result<T, ConfigError> {
+pub fn parse_toml<T: for<'de> Deserialize<'de>>(
+    text: &str,
+    path: &std::path::Path,
+) -> Result<T, ConfigError> {
     toml::from_str(text).map_err(|e| ConfigError::Parse {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -261,7 +293,11 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("solver_iters"), "{e}");
-        let c: SimConfig = parse_toml("actuation = \"position\"\n[servo]\nkp = 3.0\n", Path::new("x.toml")).unwrap();
+        let c: SimConfig = parse_toml(
+            "actuation = \"position\"\n[servo]\nkp = 3.0\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
         assert_eq!(c.actuation, Actuation::Position);
         assert_eq!(c.servo.kp, 3.0);
         assert_eq!(c.servo.kd, ServoConfig::default().kd);

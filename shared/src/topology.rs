@@ -122,7 +122,8 @@ pub enum JointKind {
 
 impl JointKind {
     /// All joint kinds, from the body outward.
-    pub const ALL: [JointKind; JOINTS_PER_LEG] = [JointKind::Coxa, JointKind::Femur, JointKind::Tibia];
+    pub const ALL: [JointKind; JOINTS_PER_LEG] =
+        [JointKind::Coxa, JointKind::Femur, JointKind::Tibia];
 
     /// Name as used in URDF joint names (`"femur"`).
     pub const fn name(self) -> &'static str {

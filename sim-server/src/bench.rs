@@ -48,7 +48,13 @@ pub struct Report {
 }
 
 /// Runs every scenario `repetitions` times for `steps` physics steps each.
-pub fn run(config: &SimConfig, model: &RobotModel, steps: usize, repetitions: usize, seed: u64) -> Report {
+pub fn run(
+    config: &SimConfig,
+    model: &RobotModel,
+    steps: usize,
+    repetitions: usize,
+    seed: u64,
+) -> Report {
     let results = Scenario::ALL
         .into_iter()
         .map(|scenario| run_scenario(config, model, scenario, steps, repetitions, seed))
@@ -63,7 +69,14 @@ pub fn run(config: &SimConfig, model: &RobotModel, steps: usize, repetitions: us
     }
 }
 
-fn run_scenario(config: &SimConfig, model: &RobotModel, scenario: Scenario, steps: usize, repetitions: usize, seed: u64) -> ScenarioResult {
+fn run_scenario(
+    config: &SimConfig,
+    model: &RobotModel,
+    scenario: Scenario,
+    steps: usize,
+    repetitions: usize,
+    seed: u64,
+) -> ScenarioResult {
     let mut config = config.clone();
     config.actuation = match scenario {
         Scenario::StandingPd => Actuation::Position,
@@ -116,7 +129,9 @@ impl Report {
             self.steps_per_repetition,
             self.repetitions
         );
-        out.push_str("scenario        µs/step (median)   min      max      steps/s   final torso z (m)\n");
+        out.push_str(
+            "scenario        µs/step (median)   min      max      steps/s   final torso z (m)\n",
+        );
         for r in &self.results {
             let name = match r.scenario {
                 Scenario::StandingPd => "standing-pd",
@@ -124,7 +139,11 @@ impl Report {
             };
             out.push_str(&format!(
                 "{name:<15} {:>10.2}       {:>7.2}  {:>7.2}  {:>8.0}   {:.3}\n",
-                r.us_per_step_median, r.us_per_step_min, r.us_per_step_max, r.steps_per_second, r.final_torso_height
+                r.us_per_step_median,
+                r.us_per_step_min,
+                r.us_per_step_max,
+                r.steps_per_second,
+                r.final_torso_height
             ));
         }
         out

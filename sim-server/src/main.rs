@@ -7,7 +7,11 @@ use sim_server::{RobotModel, Simulation, bench};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "sim-server", version, about = "rapier3d physics of the PhantomX hexapod")]
+#[command(
+    name = "sim-server",
+    version,
+    about = "rapier3d physics of the PhantomX hexapod"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -53,7 +57,9 @@ enum Command {
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
@@ -80,7 +86,10 @@ fn main() -> Result<()> {
                 config.pgs_iterations = n;
             }
             config.validate("").context("invalid benchmark settings")?;
-            anyhow::ensure!(steps > 0 && repetitions > 0, "--steps and --repetitions must be positive");
+            anyhow::ensure!(
+                steps > 0 && repetitions > 0,
+                "--steps and --repetitions must be positive"
+            );
             let model = RobotModel::load(model.as_deref())?;
             let report = bench::run(&config, &model, steps, repetitions, seed);
             if json {
@@ -96,7 +105,10 @@ fn main() -> Result<()> {
 fn check_model(path: Option<PathBuf>) -> Result<()> {
     let model = RobotModel::load(path.as_deref())?;
     println!("model `{}` from {}", model.name, model.source);
-    println!("{:<16} {:>9} {:>11} {:>11} {:>11}  shapes", "link", "mass (kg)", "Ixx", "Iyy", "Izz");
+    println!(
+        "{:<16} {:>9} {:>11} {:>11} {:>11}  shapes",
+        "link", "mass (kg)", "Ixx", "Iyy", "Izz"
+    );
     let mut mismatched = Vec::new();
     for link in &model.links {
         let i = link.inertia;
@@ -111,14 +123,22 @@ fn check_model(path: Option<PathBuf>) -> Result<()> {
         );
         if let Some(shape) = RobotModel::shape_inertia(link) {
             let urdf = [i[0][0], i[1][1], i[2][2]];
-            if shape.to_array().iter().zip(urdf).any(|(s, u)| (s - u).abs() > 0.02 * u) {
+            if shape
+                .to_array()
+                .iter()
+                .zip(urdf)
+                .any(|(s, u)| (s - u).abs() > 0.02 * u)
+            {
                 mismatched.push(link.name.clone());
             }
         }
     }
     println!("total mass {:.4} kg", model.total_mass());
     println!();
-    println!("{:<10} {:<16} {:<16} {:>9} {:>9} {:>8} {:>8}", "joint", "parent", "child", "lower°", "upper°", "effort", "vel");
+    println!(
+        "{:<10} {:<16} {:<16} {:>9} {:>9} {:>8} {:>8}",
+        "joint", "parent", "child", "lower°", "upper°", "effort", "vel"
+    );
     for j in &model.joints {
         println!(
             "{:<10} {:<16} {:<16} {:>9.1} {:>9.1} {:>8.2} {:>8.2}",
@@ -133,7 +153,10 @@ fn check_model(path: Option<PathBuf>) -> Result<()> {
     }
     let standing = Simulation::standing_height(&model);
     println!();
-    println!("standing torso height {standing:.4} m; joint kinds per leg: {:?}", JointKind::ALL.map(JointKind::name));
+    println!(
+        "standing torso height {standing:.4} m; joint kinds per leg: {:?}",
+        JointKind::ALL.map(JointKind::name)
+    );
     if !mismatched.is_empty() {
         tracing::warn!(links = ?mismatched, "URDF inertia differs by more than 2% from the one its collision shape and mass imply");
     }

@@ -2,8 +2,8 @@
 //! physics builds from. Everything the physics needs is validated here, so a bad model fails
 //! with the file and the element named, before any body is created.
 
-use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::glamx::EulerRot;
+use rapier3d::math::{Pose, Rotation, Vector};
 use shared::topology::{JointKind, Leg, NUM_JOINTS, joint_name};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -21,7 +21,9 @@ pub enum ModelError {
     },
     #[error("robot model {path} is not valid URDF: {message}")]
     Parse { path: PathBuf, message: String },
-    #[error("robot model {path}: joint `{joint}` is missing (the hexapod needs L1..R3 × coxa/femur/tibia)")]
+    #[error(
+        "robot model {path}: joint `{joint}` is missing (the hexapod needs L1..R3 × coxa/femur/tibia)"
+    )]
     MissingJoint { path: PathBuf, joint: String },
     #[error("robot model {path}: link `{link}` is missing")]
     MissingLink { path: PathBuf, link: String },
@@ -36,12 +38,22 @@ pub enum ModelError {
 /// A collision primitive in its link's frame.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Shape {
-    Box { half_extents: Vector },
-    Sphere { radius: f32 },
+    Box {
+        half_extents: Vector,
+    },
+    Sphere {
+        radius: f32,
+    },
     /// Along the local Z axis; `half_length` is half the cylindrical part.
-    Capsule { radius: f32, half_length: f32 },
+    Capsule {
+        radius: f32,
+        half_length: f32,
+    },
     /// Along the local Z axis.
-    Cylinder { radius: f32, half_length: f32 },
+    Cylinder {
+        radius: f32,
+        half_length: f32,
+    },
 }
 
 impl Shape {
@@ -51,8 +63,14 @@ impl Shape {
         match *self {
             Shape::Box { half_extents: h } => 8.0 * h.x * h.y * h.z,
             Shape::Sphere { radius: r } => 4.0 / 3.0 * PI * r * r * r,
-            Shape::Capsule { radius: r, half_length: l } => PI * r * r * 2.0 * l + 4.0 / 3.0 * PI * r * r * r,
-            Shape::Cylinder { radius: r, half_length: l } => PI * r * r * 2.0 * l,
+            Shape::Capsule {
+                radius: r,
+                half_length: l,
+            } => PI * r * r * 2.0 * l + 4.0 / 3.0 * PI * r * r * r,
+            Shape::Cylinder {
+                radius: r,
+                half_length: l,
+            } => PI * r * r * 2.0 * l,
         }
     }
 }
@@ -141,12 +159,17 @@ impl RobotModel {
             reason,
         };
 
-        let by_name: HashMap<&str, &urdf_rs::Joint> = robot.joints.iter().map(|j| (j.name.as_str(), j)).collect();
+        let by_name: HashMap<&str, &urdf_rs::Joint> =
+            robot.joints.iter().map(|j| (j.name.as_str(), j)).collect();
         let urdf_link = |name: &str| {
-            robot.links.iter().find(|l| l.name == name).ok_or_else(|| ModelError::MissingLink {
-                path: path.to_path_buf(),
-                link: name.to_string(),
-            })
+            robot
+                .links
+                .iter()
+                .find(|l| l.name == name)
+                .ok_or_else(|| ModelError::MissingLink {
+                    path: path.to_path_buf(),
+                    link: name.to_string(),
+                })
         };
 
         // The torso is the parent of the L1 coxa joint; every leg must hang from it.
@@ -168,18 +191,26 @@ impl RobotModel {
             let mut parent_name = root_name.clone();
             for kind in JointKind::ALL {
                 let name = joint_name(leg, kind);
-                let j = by_name.get(name.as_str()).ok_or_else(|| ModelError::MissingJoint {
-                    path: path.to_path_buf(),
-                    joint: name.clone(),
-                })?;
+                let j = by_name
+                    .get(name.as_str())
+                    .ok_or_else(|| ModelError::MissingJoint {
+                        path: path.to_path_buf(),
+                        joint: name.clone(),
+                    })?;
                 let element = format!("joint `{name}`");
                 if j.joint_type != urdf_rs::JointType::Revolute {
-                    return Err(invalid(element, format!("must be revolute, is {:?}", j.joint_type)));
+                    return Err(invalid(
+                        element,
+                        format!("must be revolute, is {:?}", j.joint_type),
+                    ));
                 }
                 if j.parent.link != parent_name {
                     return Err(invalid(
                         element,
-                        format!("parent is `{}`, expected `{parent_name}` (the previous link of the leg)", j.parent.link),
+                        format!(
+                            "parent is `{}`, expected `{parent_name}` (the previous link of the leg)",
+                            j.parent.link
+                        ),
                     ));
                 }
                 let child = convert_link(urdf_link(&j.child.link)?, &invalid)?;
@@ -207,7 +238,9 @@ impl RobotModel {
     pub fn link_poses(&self, angles: &[f32; NUM_JOINTS]) -> Vec<Pose> {
         let mut poses = vec![Pose::IDENTITY; self.links.len()];
         for (j, &q) in self.joints.iter().zip(angles) {
-            poses[j.child] = poses[j.parent] * j.origin * Pose::from_rotation(Rotation::from_axis_angle(j.axis, q));
+            poses[j.child] = poses[j.parent]
+                * j.origin
+                * Pose::from_rotation(Rotation::from_axis_angle(j.axis, q));
         }
         poses
     }
@@ -216,23 +249,37 @@ impl RobotModel {
     /// imply, for links with one collision shape at the centre of mass; `None` otherwise.
     /// `check-model` compares it with the URDF's figures.
     pub fn shape_inertia(link: &Link) -> Option<Vector> {
-        let [c] = link.collisions.as_slice() else { return None };
-        if (c.origin.translation - link.com).length() > 1e-6 || c.origin.rotation.angle_between(Rotation::IDENTITY) > 1e-6 {
+        let [c] = link.collisions.as_slice() else {
+            return None;
+        };
+        if (c.origin.translation - link.com).length() > 1e-6
+            || c.origin.rotation.angle_between(Rotation::IDENTITY) > 1e-6
+        {
             return None;
         }
         let m = link.mass;
         Some(match c.shape {
             Shape::Box { half_extents: h } => {
                 let (x, y, z) = (2.0 * h.x, 2.0 * h.y, 2.0 * h.z);
-                Vector::new(m * (y * y + z * z), m * (x * x + z * z), m * (x * x + y * y)) / 12.0
+                Vector::new(
+                    m * (y * y + z * z),
+                    m * (x * x + z * z),
+                    m * (x * x + y * y),
+                ) / 12.0
             }
             Shape::Sphere { radius: r } => Vector::splat(0.4 * m * r * r),
-            Shape::Cylinder { radius: r, half_length: l } => {
+            Shape::Cylinder {
+                radius: r,
+                half_length: l,
+            } => {
                 let len = 2.0 * l;
                 let ixx = m * (3.0 * r * r + len * len) / 12.0;
                 Vector::new(ixx, ixx, m * r * r / 2.0)
             }
-            Shape::Capsule { radius: r, half_length: l } => {
+            Shape::Capsule {
+                radius: r,
+                half_length: l,
+            } => {
                 use std::f32::consts::PI;
                 let len = 2.0 * l;
                 let v_cyl = PI * r * r * len;
@@ -240,7 +287,8 @@ impl RobotModel {
                 let m_cyl = m * v_cyl / (v_cyl + v_caps);
                 let m_caps = m - m_cyl;
                 let d = l + 3.0 * r / 8.0;
-                let ixx = m_cyl * (3.0 * r * r + len * len) / 12.0 + m_caps * (83.0 / 320.0 * r * r + d * d);
+                let ixx = m_cyl * (3.0 * r * r + len * len) / 12.0
+                    + m_caps * (83.0 / 320.0 * r * r + d * d);
                 Vector::new(ixx, ixx, m_cyl * r * r / 2.0 + m_caps * 0.4 * r * r)
             }
         })
@@ -250,30 +298,54 @@ impl RobotModel {
 fn pose(p: &urdf_rs::Pose) -> Pose {
     let [x, y, z] = p.xyz.0.map(|v| v as f32);
     let [roll, pitch, yaw] = p.rpy.0.map(|v| v as f32);
-    Pose::from_parts(Vector::new(x, y, z), Rotation::from_euler(EulerRot::ZYX, yaw, pitch, roll))
+    Pose::from_parts(
+        Vector::new(x, y, z),
+        Rotation::from_euler(EulerRot::ZYX, yaw, pitch, roll),
+    )
 }
 
 fn finite_positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
 }
 
-fn convert_link(l: &urdf_rs::Link, invalid: &impl Fn(String, String) -> ModelError) -> Result<Link, ModelError> {
+fn convert_link(
+    l: &urdf_rs::Link,
+    invalid: &impl Fn(String, String) -> ModelError,
+) -> Result<Link, ModelError> {
     let element = format!("link `{}`", l.name);
     let m = l.inertial.mass.value;
     if !finite_positive(m) {
-        return Err(invalid(element, format!("inertial mass must be positive, got {m}")));
+        return Err(invalid(
+            element,
+            format!("inertial mass must be positive, got {m}"),
+        ));
     }
     let i = &l.inertial.inertia;
-    let inertia = [[i.ixx, i.ixy, i.ixz], [i.ixy, i.iyy, i.iyz], [i.ixz, i.iyz, i.izz]];
-    if !(finite_positive(i.ixx) && finite_positive(i.iyy) && finite_positive(i.izz)) || inertia.iter().flatten().any(|v| !v.is_finite()) {
-        return Err(invalid(element, "inertia must be finite with positive ixx, iyy, izz".into()));
+    let inertia = [
+        [i.ixx, i.ixy, i.ixz],
+        [i.ixy, i.iyy, i.iyz],
+        [i.ixz, i.iyz, i.izz],
+    ];
+    if !(finite_positive(i.ixx) && finite_positive(i.iyy) && finite_positive(i.izz))
+        || inertia.iter().flatten().any(|v| !v.is_finite())
+    {
+        return Err(invalid(
+            element,
+            "inertia must be finite with positive ixx, iyy, izz".into(),
+        ));
     }
     if i.ixx + i.iyy < i.izz || i.ixx + i.izz < i.iyy || i.iyy + i.izz < i.ixx {
-        return Err(invalid(element, "inertia violates the triangle inequality (not a physical body)".into()));
+        return Err(invalid(
+            element,
+            "inertia violates the triangle inequality (not a physical body)".into(),
+        ));
     }
     let origin = pose(&l.inertial.origin);
     if origin.rotation.angle_between(Rotation::IDENTITY) > 1e-6 {
-        return Err(invalid(element, "a rotated inertial frame is not supported: give the tensor in the link frame".into()));
+        return Err(invalid(
+            element,
+            "a rotated inertial frame is not supported: give the tensor in the link frame".into(),
+        ));
     }
     let mut collisions = Vec::with_capacity(l.collision.len());
     for c in &l.collision {
@@ -281,7 +353,10 @@ fn convert_link(l: &urdf_rs::Link, invalid: &impl Fn(String, String) -> ModelErr
             if finite_positive(v) {
                 Ok(v as f32)
             } else {
-                Err(invalid(element.clone(), format!("collision {what} must be positive, got {v}")))
+                Err(invalid(
+                    element.clone(),
+                    format!("collision {what} must be positive, got {v}"),
+                ))
             }
         };
         let shape = match &c.geometry {
@@ -304,7 +379,12 @@ fn convert_link(l: &urdf_rs::Link, invalid: &impl Fn(String, String) -> ModelErr
                 half_length: positive(*length, "cylinder length")? / 2.0,
             },
             urdf_rs::Geometry::Mesh { filename, .. } => {
-                return Err(invalid(element, format!("mesh collision `{filename}` is not supported: use boxes, spheres, capsules or cylinders")));
+                return Err(invalid(
+                    element,
+                    format!(
+                        "mesh collision `{filename}` is not supported: use boxes, spheres, capsules or cylinders"
+                    ),
+                ));
             }
         };
         collisions.push(Collision {
@@ -336,10 +416,22 @@ fn convert_joint(
     }
     let l = &j.limit;
     if !(l.lower.is_finite() && l.upper.is_finite() && l.lower < l.upper) {
-        return Err(invalid(element, format!("limit lower={} upper={} must be finite with lower < upper", l.lower, l.upper)));
+        return Err(invalid(
+            element,
+            format!(
+                "limit lower={} upper={} must be finite with lower < upper",
+                l.lower, l.upper
+            ),
+        ));
     }
     if !finite_positive(l.effort) || !finite_positive(l.velocity) {
-        return Err(invalid(element, format!("limit effort={} velocity={} must be positive", l.effort, l.velocity)));
+        return Err(invalid(
+            element,
+            format!(
+                "limit effort={} velocity={} must be positive",
+                l.effort, l.velocity
+            ),
+        ));
     }
     Ok(Joint {
         name: j.name.clone(),
@@ -368,7 +460,11 @@ mod tests {
         for link in &m.links {
             let from_shape = RobotModel::shape_inertia(link).expect("one centred shape per link");
             let urdf = Vector::new(link.inertia[0][0], link.inertia[1][1], link.inertia[2][2]);
-            assert!((from_shape - urdf).abs().max_element() <= 1e-3 * urdf.max_element(), "{}: {from_shape} vs {urdf}", link.name);
+            assert!(
+                (from_shape - urdf).abs().max_element() <= 1e-3 * urdf.max_element(),
+                "{}: {from_shape} vs {urdf}",
+                link.name
+            );
         }
     }
 
@@ -378,11 +474,20 @@ mod tests {
         let poses = m.link_poses(&[0.0; NUM_JOINTS]);
         // L2 tibia link at zero: hip (0, 0.1034) + coxa 0.053 + femur 0.066 along +Y.
         let tibia = poses[m.joints[Leg::L2.joint(JointKind::Tibia)].child];
-        assert!((tibia.translation - Vector::new(0.0, 0.1034 + 0.053 + 0.066, 0.0)).length() < 1e-5, "{}", tibia.translation);
+        assert!(
+            (tibia.translation - Vector::new(0.0, 0.1034 + 0.053 + 0.066, 0.0)).length() < 1e-5,
+            "{}",
+            tibia.translation
+        );
         // A positive femur angle lifts the knee.
         let mut q = [0.0; NUM_JOINTS];
         q[Leg::R3.joint(JointKind::Femur)] = 0.5;
         let poses = m.link_poses(&q);
-        assert!(poses[m.joints[Leg::R3.joint(JointKind::Tibia)].child].translation.z > 0.03);
+        assert!(
+            poses[m.joints[Leg::R3.joint(JointKind::Tibia)].child]
+                .translation
+                .z
+                > 0.03
+        );
     }
 }

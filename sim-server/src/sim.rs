@@ -110,7 +110,11 @@ impl Simulation {
     /// Builds the simulation and resets it to `standing`.
     pub fn new(config: SimConfig, model: RobotModel) -> Simulation {
         let servo = Servo::from(&config.servo);
-        let joint_frames = model.joints.iter().map(|j| (j.origin.rotation, j.axis)).collect();
+        let joint_frames = model
+            .joints
+            .iter()
+            .map(|j| (j.origin.rotation, j.axis))
+            .collect();
         let mut sim = Simulation {
             config,
             model,
@@ -171,10 +175,18 @@ impl Simulation {
             .links
             .iter()
             .zip(&link_poses)
-            .flat_map(|(link, pose)| link.collisions.iter().map(move |c| lowest_point(&(*pose * c.origin), &c.shape)))
+            .flat_map(|(link, pose)| {
+                link.collisions
+                    .iter()
+                    .map(move |c| lowest_point(&(*pose * c.origin), &c.shape))
+            })
             .fold(f32::INFINITY, f32::min);
         // A pinned torso is a test stand: held high enough that no leg reaches the ground.
-        let clearance = if self.config.fixed_torso { TEST_STAND_CLEARANCE } else { DROP_CLEARANCE };
+        let clearance = if self.config.fixed_torso {
+            TEST_STAND_CLEARANCE
+        } else {
+            DROP_CLEARANCE
+        };
         let lift = Pose::from_translation(Vector::new(0.0, 0.0, clearance - lowest));
 
         let mut world = PhysicsWorld {
@@ -189,15 +201,25 @@ impl Simulation {
         let ground = world.colliders.insert(
             ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
                 .friction(self.config.friction)
-                .collision_groups(InteractionGroups::new(GROUND, ROBOT, InteractionTestMode::And)),
+                .collision_groups(InteractionGroups::new(
+                    GROUND,
+                    ROBOT,
+                    InteractionTestMode::And,
+                )),
         );
 
         // The servo's rotor inertia, reflected through the gearbox, turns with the joint: it adds
         // `armature · a aᵀ` to the child link's inertia (a: the joint axis in the child frame).
-        let mut inertia: Vec<Matrix> = self.model.links.iter().map(|l| Matrix::from_cols_array_2d(&l.inertia)).collect();
+        let mut inertia: Vec<Matrix> = self
+            .model
+            .links
+            .iter()
+            .map(|l| Matrix::from_cols_array_2d(&l.inertia))
+            .collect();
         for j in &self.model.joints {
             let a = j.axis;
-            inertia[j.child] += Matrix::from_cols(a * a.x, a * a.y, a * a.z) * self.config.servo.armature;
+            inertia[j.child] +=
+                Matrix::from_cols(a * a.x, a * a.y, a * a.z) * self.config.servo.armature;
         }
 
         let mut bodies = Vec::with_capacity(self.model.links.len());
@@ -218,16 +240,33 @@ impl Simulation {
                 let shape = match c.shape {
                     Shape::Box { half_extents: h } => SharedShape::cuboid(h.x, h.y, h.z),
                     Shape::Sphere { radius } => SharedShape::ball(radius),
-                    Shape::Capsule { radius, half_length } => SharedShape::capsule_z(half_length, radius),
-                    Shape::Cylinder { radius, half_length } => {
+                    Shape::Capsule {
+                        radius,
+                        half_length,
+                    } => SharedShape::capsule_z(half_length, radius),
+                    Shape::Cylinder {
+                        radius,
+                        half_length,
+                    } => {
                         // rapier's cylinders are along Y; URDF's along Z.
-                        let collider = ColliderBuilder::new(SharedShape::cylinder(half_length, radius))
-                            .position(c.origin * Pose::from_rotation(Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2)));
+                        let collider =
+                            ColliderBuilder::new(SharedShape::cylinder(half_length, radius))
+                                .position(
+                                    c.origin
+                                        * Pose::from_rotation(Rotation::from_rotation_x(
+                                            std::f32::consts::FRAC_PI_2,
+                                        )),
+                                );
                         insert_robot_collider(&mut world, collider, body, self.config.friction);
                         continue;
                     }
                 };
-                insert_robot_collider(&mut world, ColliderBuilder::new(shape).position(c.origin), body, self.config.friction);
+                insert_robot_collider(
+                    &mut world,
+                    ColliderBuilder::new(shape).position(c.origin),
+                    body,
+                    self.config.friction,
+                );
             }
             bodies.push(body);
         }
@@ -243,7 +282,12 @@ impl Simulation {
             generic
                 .set_local_frame1(j.origin * Pose::from_rotation(align))
                 .set_local_frame2(Pose::from_rotation(align));
-            joints.push(world.impulse_joints.insert(bodies[j.parent], bodies[j.child], generic, true));
+            joints.push(world.impulse_joints.insert(
+                bodies[j.parent],
+                bodies[j.child],
+                generic,
+                true,
+            ));
         }
 
         // The foot is the (first) collision shape of each leg's last link.
@@ -316,7 +360,8 @@ impl Simulation {
             // all six axes: the solver holds it as a fixed joint.
             JointMode::Locked => {
                 j.data.locked_axes = JointAxesMask::LOCKED_FIXED_AXES;
-                j.data.set_local_frame2(Pose::from_rotation(align * Rotation::from_rotation_x(-q)));
+                j.data
+                    .set_local_frame2(Pose::from_rotation(align * Rotation::from_rotation_x(-q)));
             }
             JointMode::Active | JointMode::Disabled => {
                 j.data.locked_axes = JointAxesMask::LOCKED_REVOLUTE_AXES;
@@ -339,7 +384,9 @@ impl Simulation {
                 JointMode::Active => {
                     let command = match self.config.actuation {
                         Actuation::Torque => self.commands[i],
-                        Actuation::Position => self.servo.position_command(self.commands[i], q, omega),
+                        Actuation::Position => {
+                            self.servo.position_command(self.commands[i], q, omega)
+                        }
                     };
                     self.servo.joint_torque(command, omega)
                 }
@@ -379,7 +426,11 @@ impl Simulation {
             s.joint_angle[i] = 2.0 * Vector::new(rel.x, rel.y, rel.z).dot(axis).atan2(rel.w);
             s.joint_velocity[i] = (child.angvel() - parent.angvel()).dot(joint_rot * axis);
         }
-        let inv_dt = if self.config.dt > 0.0 { 1.0 / self.config.dt as f32 } else { 0.0 };
+        let inv_dt = if self.config.dt > 0.0 {
+            1.0 / self.config.dt as f32
+        } else {
+            0.0
+        };
         for (leg, &foot) in self.feet.iter().enumerate() {
             let pair = self.world.narrow_phase.contact_pair(self.ground, foot);
             s.foot_contact[leg] = pair.is_some_and(|p| p.has_any_active_contact());
@@ -402,7 +453,11 @@ impl Simulation {
             .links
             .iter()
             .zip(&poses)
-            .flat_map(|(link, pose)| link.collisions.iter().map(move |c| lowest_point(&(*pose * c.origin), &c.shape)))
+            .flat_map(|(link, pose)| {
+                link.collisions
+                    .iter()
+                    .map(move |c| lowest_point(&(*pose * c.origin), &c.shape))
+            })
             .fold(f32::INFINITY, f32::min);
         -lowest
     }
@@ -417,22 +472,40 @@ impl Simulation {
         let j = &self.model.joints[joint];
         let parent = self.link_pose(j.parent);
         let (frame, axis) = self.joint_frames[joint];
-        ((parent * j.origin).translation, parent.rotation * (frame * axis))
+        (
+            (parent * j.origin).translation,
+            parent.rotation * (frame * axis),
+        )
     }
 
     /// Total kinetic energy of the robot, J (a cheap check that a state is at rest).
     pub fn kinetic_energy(&self) -> f32 {
-        self.bodies.iter().map(|&b| self.world.bodies[b].kinetic_energy()).sum()
+        self.bodies
+            .iter()
+            .map(|&b| self.world.bodies[b].kinetic_energy())
+            .sum()
     }
 }
 
-fn insert_robot_collider(world: &mut PhysicsWorld, builder: ColliderBuilder, body: RigidBodyHandle, friction: f32) {
+fn insert_robot_collider(
+    world: &mut PhysicsWorld,
+    builder: ColliderBuilder,
+    body: RigidBodyHandle,
+    friction: f32,
+) {
     // Mass and inertia come from the URDF's <inertial>, so the shapes carry none.
-    let collider = builder
-        .density(0.0)
-        .friction(friction)
-        .collision_groups(InteractionGroups::new(ROBOT, GROUND, InteractionTestMode::And));
-    world.colliders.insert_with_parent(collider, body, &mut world.bodies);
+    let collider =
+        builder
+            .density(0.0)
+            .friction(friction)
+            .collision_groups(InteractionGroups::new(
+                ROBOT,
+                GROUND,
+                InteractionTestMode::And,
+            ));
+    world
+        .colliders
+        .insert_with_parent(collider, body, &mut world.bodies);
 }
 
 /// Lowest Z of `shape` placed at `pose`.
@@ -448,8 +521,13 @@ fn lowest_point(pose: &Pose, shape: &Shape) -> f32 {
             centre - extent
         }
         Shape::Sphere { radius } => centre - radius,
-        Shape::Capsule { radius, half_length } | Shape::Cylinder { radius, half_length } => {
-            centre - (r * Vector::Z * half_length).z.abs() - radius
+        Shape::Capsule {
+            radius,
+            half_length,
         }
+        | Shape::Cylinder {
+            radius,
+            half_length,
+        } => centre - (r * Vector::Z * half_length).z.abs() - radius,
     }
 }

@@ -95,7 +95,10 @@ fn gravity_compensation_torque_holds_a_static_load() {
     // The femur with the tibia locked straight out: the whole outer leg hangs on one joint.
     let (mut s, femur) = pendulum(SimConfig::default(), Leg::L2, JointKind::Femur, 0.0);
     let load = gravity_torque(&s, femur);
-    assert!(load.abs() > 0.02, "the test needs a real load, got {load} N·m");
+    assert!(
+        load.abs() > 0.02,
+        "the test needs a real load, got {load} N·m"
+    );
 
     let mut commands = [0.0; NUM_JOINTS];
     commands[femur] = -load;
@@ -106,7 +109,10 @@ fn gravity_compensation_torque_holds_a_static_load() {
         s.step();
         worst = worst.max((s.sensors().joint_angle[femur] - start).abs());
     }
-    assert!(worst < 1e-3, "joint moved {worst} rad under its gravity-compensation torque");
+    assert!(
+        worst < 1e-3,
+        "joint moved {worst} rad under its gravity-compensation torque"
+    );
 
     // Without the torque the same joint swings down: the load is real.
     s.set_commands(&[0.0; NUM_JOINTS]);
@@ -157,12 +163,22 @@ fn pd_at_physics_rate_keeps_the_robot_standing() {
     run_for(&mut s, 5.0);
     let goal = Simulation::standing_height(s.model());
     let h = torso_height(&s);
-    assert!((h - goal).abs() < 0.1 * goal, "torso at {h} m, standing height {goal} m");
+    assert!(
+        (h - goal).abs() < 0.1 * goal,
+        "torso at {h} m, standing height {goal} m"
+    );
     assert!(tilt_degrees(&s) < 5.0, "tilt {}°", tilt_degrees(&s));
-    assert!(s.sensors().foot_contact.iter().all(|&c| c), "feet {:?}", s.sensors().foot_contact);
+    assert!(
+        s.sensors().foot_contact.iter().all(|&c| c),
+        "feet {:?}",
+        s.sensors().foot_contact
+    );
     let weight = s.model().total_mass() * s.config().gravity;
     let support: f32 = s.sensors().foot_force.iter().sum();
-    assert!((support - weight).abs() < 0.05 * weight, "feet carry {support} N of {weight} N");
+    assert!(
+        (support - weight).abs() < 0.05 * weight,
+        "feet carry {support} N of {weight} N"
+    );
 }
 
 #[test]
@@ -172,7 +188,10 @@ fn zero_torque_lets_the_robot_sink_to_the_ground() {
     let start = torso_height(&s);
     run_for(&mut s, 3.0);
     let h = torso_height(&s);
-    assert!(h < 0.4 * start, "torso still at {h} m (started at {start} m)");
+    assert!(
+        h < 0.4 * start,
+        "torso still at {h} m (started at {start} m)"
+    );
     assert!(h > 0.0, "torso went through the ground: {h} m");
 }
 
@@ -183,7 +202,8 @@ fn random_stall_torques_for_ten_seconds_stay_finite() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let stall = s.config().servo.stall_torque;
     for _ in 0..500 {
-        let commands: [f32; NUM_JOINTS] = std::array::from_fn(|_| if rng.random_bool(0.5) { stall } else { -stall });
+        let commands: [f32; NUM_JOINTS] =
+            std::array::from_fn(|_| if rng.random_bool(0.5) { stall } else { -stall });
         s.set_commands(&commands);
         s.control_step();
         let x = s.sensors();
@@ -200,9 +220,17 @@ fn random_stall_torques_for_ten_seconds_stay_finite() {
         for v in values {
             assert!(v.is_finite(), "non-finite sensor value at t = {}", x.time);
         }
-        assert!(x.torso_position.iter().all(|v| v.abs() < 10.0), "robot flew away: {:?}", x.torso_position);
+        assert!(
+            x.torso_position.iter().all(|v| v.abs() < 10.0),
+            "robot flew away: {:?}",
+            x.torso_position
+        );
         for (q, j) in x.joint_angle.iter().zip(&s.model().joints) {
-            assert!(*q > j.lower - 0.1 && *q < j.upper + 0.1, "{} at {q} beyond its limits", j.name);
+            assert!(
+                *q > j.lower - 0.1 && *q < j.upper + 0.1,
+                "{} at {q} beyond its limits",
+                j.name
+            );
         }
     }
     assert!((s.sensors().time - 10.0).abs() < 1e-6);
@@ -224,7 +252,10 @@ fn no_torque_at_no_load_speed() {
     run_for(&mut s, 0.1);
     let omega = s.sensors().joint_velocity[coxa];
     let tau = s.sensors().joint_torque[coxa];
-    assert!((omega - no_load).abs() < 0.02 * no_load, "ω = {omega}, no-load speed {no_load}");
+    assert!(
+        (omega - no_load).abs() < 0.02 * no_load,
+        "ω = {omega}, no-load speed {no_load}"
+    );
     assert!(tau.abs() < 0.02 * stall, "still {tau} N·m at no-load speed");
 }
 
@@ -255,7 +286,10 @@ fn dof_lock_holds_under_load_and_releases() {
     let start = s.sensors().joint_angle;
     run_for(&mut s, 2.0);
     for (j, (a, b)) in start.iter().zip(&s.sensors().joint_angle).enumerate() {
-        assert!((a - b).abs() < 1e-3, "locked joint {j} moved from {a} to {b}");
+        assert!(
+            (a - b).abs() < 1e-3,
+            "locked joint {j} moved from {a} to {b}"
+        );
     }
 }
 
@@ -272,7 +306,11 @@ fn disabled_joint_gives_no_torque() {
         assert_eq!(s.sensors().joint_torque[tibia], 0.0);
     }
     // Limp, it swings down under gravity despite the +1.5 N·m command.
-    assert!(s.sensors().joint_angle[tibia] < start - 0.3, "{}", s.sensors().joint_angle[tibia]);
+    assert!(
+        s.sensors().joint_angle[tibia] < start - 0.3,
+        "{}",
+        s.sensors().joint_angle[tibia]
+    );
 }
 
 #[test]
@@ -317,7 +355,11 @@ fn same_commands_give_bit_identical_states() {
     let mut b = sim(SimConfig::default());
     let first = episode(&mut a, 42);
     assert_eq!(first, episode(&mut b, 42), "two simulations diverged");
-    assert_eq!(first, episode(&mut a, 42), "a reset simulation diverged from a fresh one");
+    assert_eq!(
+        first,
+        episode(&mut a, 42),
+        "a reset simulation diverged from a fresh one"
+    );
     assert_ne!(first, episode(&mut a, 43), "the seed must matter");
 }
 
@@ -348,34 +390,61 @@ mod shared_state {
 fn bad_models_are_refused_with_file_and_element() {
     let missing = RobotModel::from_urdf_file(Path::new("/nonexistent/robot.urdf")).unwrap_err();
     assert!(matches!(missing, ModelError::Read { .. }));
-    assert!(missing.to_string().contains("/nonexistent/robot.urdf"), "{missing}");
+    assert!(
+        missing.to_string().contains("/nonexistent/robot.urdf"),
+        "{missing}"
+    );
 
-    let malformed = RobotModel::from_urdf_str("<robot name=\"x\"><link name=\"a\">", Path::new("bad.urdf")).unwrap_err();
+    let malformed =
+        RobotModel::from_urdf_str("<robot name=\"x\"><link name=\"a\">", Path::new("bad.urdf"))
+            .unwrap_err();
     assert!(matches!(malformed, ModelError::Parse { .. }), "{malformed}");
     assert!(malformed.to_string().contains("bad.urdf"));
 
     let text = sim_server::model::PHANTOMX_URDF.replace("name=\"R3_tibia\"", "name=\"R3_knee\"");
     let e = RobotModel::from_urdf_str(&text, Path::new("knee.urdf")).unwrap_err();
-    assert!(matches!(&e, ModelError::MissingJoint { joint, .. } if joint == "R3_tibia"), "{e}");
+    assert!(
+        matches!(&e, ModelError::MissingJoint { joint, .. } if joint == "R3_tibia"),
+        "{e}"
+    );
 
-    let text = sim_server::model::PHANTOMX_URDF.replacen("<mass value=\"0.0666\"/>", "<mass value=\"-1\"/>", 1);
-    let e = RobotModel::from_urdf_str(&text, Path::new("mass.urdf")).unwrap_err().to_string();
-    assert!(e.contains("mass.urdf") && e.contains("L1_coxa_link") && e.contains("mass"), "{e}");
+    let text = sim_server::model::PHANTOMX_URDF.replacen(
+        "<mass value=\"0.0666\"/>",
+        "<mass value=\"-1\"/>",
+        1,
+    );
+    let e = RobotModel::from_urdf_str(&text, Path::new("mass.urdf"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("mass.urdf") && e.contains("L1_coxa_link") && e.contains("mass"),
+        "{e}"
+    );
 }
 
 #[test]
 fn check_model_command_reports_and_fails_on_bad_files() {
     let exe = env!("CARGO_BIN_EXE_sim-server");
-    let ok = std::process::Command::new(exe).arg("check-model").output().unwrap();
+    let ok = std::process::Command::new(exe)
+        .arg("check-model")
+        .output()
+        .unwrap();
     assert!(ok.status.success());
     let text = String::from_utf8_lossy(&ok.stdout);
-    assert!(text.contains("total mass") && text.contains("R3_tibia"), "{text}");
+    assert!(
+        text.contains("total mass") && text.contains("R3_tibia"),
+        "{text}"
+    );
 
     let dir = std::env::temp_dir().join(format!("check-model-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let bad = dir.join("broken.urdf");
     std::fs::write(&bad, "<robot><link name=").unwrap();
-    let out = std::process::Command::new(exe).args(["check-model", "--model"]).arg(&bad).output().unwrap();
+    let out = std::process::Command::new(exe)
+        .args(["check-model", "--model"])
+        .arg(&bad)
+        .output()
+        .unwrap();
     std::fs::remove_dir_all(&dir).ok();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
