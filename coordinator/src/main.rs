@@ -7,10 +7,16 @@ use anyhow::{Result, bail};
 use clap::Parser;
 
 #[derive(Parser)]
-#[command(name = "coordinator", version, about = "Episodes, rewards and leg grouping of a hexapod run")]
+#[command(
+    name = "coordinator",
+    version,
+    about = "Episodes, rewards and leg grouping of a hexapod run"
+)]
 struct Cli {}
 
 fn main() -> Result<()> {
     let _ = Cli::parse();
-    bail!("coordinator: the message bus is not part of this version, so the coordinator cannot run yet")
+    bail!(
+        "coordinator: the message bus is not part of this version, so the coordinator cannot run yet"
+    )
 }

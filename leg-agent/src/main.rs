@@ -8,7 +8,11 @@ use clap::Parser;
 use shared::Leg;
 
 #[derive(Parser)]
-#[command(name = "leg-agent", version, about = "Controller process of one hexapod leg")]
+#[command(
+    name = "leg-agent",
+    version,
+    about = "Controller process of one hexapod leg"
+)]
 struct Cli {
     /// The leg this process controls: L1 L2 L3 (left, front to rear) or R1 R2 R3.
     #[arg(long)]
