@@ -1,7 +1,9 @@
 //! What every hexapod process agrees on: the legs and their neighbours, the configuration
-//! of a run, and (in later modules) the message types and the learning code.
+//! of a run, the message types and the services of the bus.
 
+pub mod bus;
 pub mod config;
+pub mod messages;
 pub mod topology;
 
 pub use config::{Actuation, ConfigError, InitialPose, ServoConfig, SimConfig};

@@ -1,0 +1,85 @@
+//! The payloads on the bus: fixed-size `#[repr(C)]` structs (arrays, no pointers) that
+//! iceoryx2 moves between processes without copying. Every message carries the control step
+//! it belongs to and the monotonic time it was sent, so latency is measured from the messages.
+
+use crate::topology::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS};
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Values a leg sends its neighbours each step (its own choice of what to say).
+pub const NEIGHBOUR_MESSAGE_LEN: usize = 4;
+
+/// Who sent a message, when, for which control step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::Stamp")]
+#[repr(C)]
+pub struct Stamp {
+    /// Control step the message belongs to.
+    pub step: u64,
+    /// Sender's `CLOCK_MONOTONIC` when the message was sent, ns.
+    pub sent_ns: u64,
+}
+
+/// The simulator's state after a control step: what legs and coordinator observe.
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::BodyState")]
+#[repr(C)]
+pub struct BodyState {
+    pub stamp: Stamp,
+    /// Episode number since the simulator started.
+    pub episode: u64,
+    /// Simulated seconds since the episode's reset.
+    pub sim_time: f64,
+    pub joint_angle: [f32; NUM_JOINTS],
+    pub joint_velocity: [f32; NUM_JOINTS],
+    pub joint_torque: [f32; NUM_JOINTS],
+    /// 1 where the foot touches the ground.
+    pub foot_contact: [u8; LEG_COUNT],
+    pub foot_force: [f32; LEG_COUNT],
+    pub torso_position: [f32; 3],
+    /// `[x, y, z, w]`.
+    pub torso_quaternion: [f32; 4],
+    /// Roll, pitch, yaw, rad.
+    pub torso_rpy: [f32; 3],
+    pub torso_linear_velocity: [f32; 3],
+    pub torso_angular_velocity: [f32; 3],
+}
+
+/// One leg's joint commands for a control step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::LegCommand")]
+#[repr(C)]
+pub struct LegCommand {
+    pub stamp: Stamp,
+    /// Index of the sending leg in `Leg::ALL`.
+    pub leg: u8,
+    /// Coxa, femur, tibia: torques (N·m) or target angles (rad) by the actuation mode.
+    pub command: [f32; JOINTS_PER_LEG],
+}
+
+/// What a leg tells its neighbours after acting in a step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::NeighbourMessage")]
+#[repr(C)]
+pub struct NeighbourMessage {
+    pub stamp: Stamp,
+    pub leg: u8,
+    pub values: [f32; NEIGHBOUR_MESSAGE_LEN],
+}
+
+/// The coordinator's word for a step: rewards of the transition that ended at it, and what
+/// each leg is to do.
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::StepInfo")]
+#[repr(C)]
+pub struct StepInfo {
+    pub stamp: Stamp,
+    pub episode: u64,
+    /// Reward of each leg for the transition into this step.
+    pub reward: [f32; LEG_COUNT],
+    /// 1 when the episode ends with this step.
+    pub done: u8,
+    /// Controller group of each leg (legs of a group share a controller).
+    pub group: [u8; LEG_COUNT],
+    /// Phase offset of each leg's group, in cycles.
+    pub phase: [f32; LEG_COUNT],
+}
