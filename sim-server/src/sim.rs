@@ -170,17 +170,7 @@ impl Simulation {
     /// just above the ground.
     pub fn reset_to_angles(&mut self, angles: &[f32; NUM_JOINTS]) {
         let link_poses = self.model.link_poses(angles);
-        let lowest = self
-            .model
-            .links
-            .iter()
-            .zip(&link_poses)
-            .flat_map(|(link, pose)| {
-                link.collisions
-                    .iter()
-                    .map(move |c| lowest_point(&(*pose * c.origin), &c.shape))
-            })
-            .fold(f32::INFINITY, f32::min);
+        let lowest = lowest_point_of(&self.model, &link_poses);
         // A pinned torso is a test stand: held high enough that no leg reaches the ground.
         let clearance = if self.config.fixed_torso {
             TEST_STAND_CLEARANCE
@@ -448,18 +438,10 @@ impl Simulation {
 
     /// Torso height of the `standing` pose at rest on flat ground, m: the goal of stand-up.
     pub fn standing_height(model: &RobotModel) -> f32 {
-        let poses = model.link_poses(&pose::joint_angles(InitialPose::Standing));
-        let lowest = model
-            .links
-            .iter()
-            .zip(&poses)
-            .flat_map(|(link, pose)| {
-                link.collisions
-                    .iter()
-                    .map(move |c| lowest_point(&(*pose * c.origin), &c.shape))
-            })
-            .fold(f32::INFINITY, f32::min);
-        -lowest
+        -lowest_point_of(
+            model,
+            &model.link_poses(&pose::joint_angles(InitialPose::Standing)),
+        )
     }
 
     /// World pose of link `link` (index into the model's links).
@@ -506,6 +488,20 @@ fn insert_robot_collider(
     world
         .colliders
         .insert_with_parent(collider, body, &mut world.bodies);
+}
+
+/// Lowest Z of all collision shapes of `model` with its links at `link_poses` (torso frame).
+fn lowest_point_of(model: &RobotModel, link_poses: &[Pose]) -> f32 {
+    model
+        .links
+        .iter()
+        .zip(link_poses)
+        .flat_map(|(link, pose)| {
+            link.collisions
+                .iter()
+                .map(move |c| lowest_point(&(*pose * c.origin), &c.shape))
+        })
+        .fold(f32::INFINITY, f32::min)
 }
 
 /// Lowest Z of `shape` placed at `pose`.

@@ -339,7 +339,7 @@ fn lying_pose_rests_on_the_torso() {
 
 #[test]
 fn same_commands_give_bit_identical_states() {
-    fn episode(s: &mut Simulation, seed: u64) -> Vec<shared_state::State> {
+    fn episode(s: &mut Simulation, seed: u64) -> Vec<bits::State> {
         s.reset(InitialPose::Lying, 0.1, seed);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut states = Vec::new();
@@ -347,7 +347,7 @@ fn same_commands_give_bit_identical_states() {
             let commands: [f32; NUM_JOINTS] = std::array::from_fn(|_| rng.random_range(-1.5..=1.5));
             s.set_commands(&commands);
             s.control_step();
-            states.push(shared_state::State::from(s.sensors()));
+            states.push(bits::State::from(s.sensors()));
         }
         states
     }
@@ -364,7 +364,7 @@ fn same_commands_give_bit_identical_states() {
 }
 
 /// Bit patterns of a sensor state, so that equality is exact (and NaN equals itself).
-mod shared_state {
+mod bits {
     #[derive(Debug, PartialEq, Eq)]
     pub struct State(Vec<u32>);
     impl From<&sim_server::SensorState> for State {
