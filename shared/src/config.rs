@@ -76,6 +76,18 @@ impl std::str::FromStr for InitialPose {
     }
 }
 
+/// Which links of the robot collide with the ground.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Contact {
+    /// The torso and the feet (each leg's last link): all that touches the ground when lying,
+    /// standing or walking, at 2–5 µs less per physics step.
+    #[default]
+    TorsoAndFeet,
+    /// Every link that has a collision shape in the URDF.
+    AllLinks,
+}
+
 /// The AX-12A servo model shared by all 18 joints.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -85,9 +97,12 @@ pub struct ServoConfig {
     /// No-load speed in rad/s: the speed at which the motor gives no torque (59 rpm = 6.2).
     pub no_load_speed: f32,
     /// Reflected inertia of the motor's rotor through the gearbox (rotor inertia × gear ratio²),
-    /// kg·m², added to each joint about its axis. It sets the servo's mechanical time constant
-    /// (`(armature + link inertia) · no_load_speed / stall_torque`, 4–8 ms by default) and keeps the motor's
-    /// torque-speed dynamics resolvable at a 1 ms physics step.
+    /// kg·m², added to each joint's child link about the joint axis. It sets the servo's
+    /// mechanical time constant `(armature + link inertia) · no_load_speed / stall_torque`,
+    /// which must exceed the physics step for the torque-speed limit to be resolved (the
+    /// tibia alone gives 0.7 ms). The default, 2e-4, makes it 1.5 ms for the tibia; larger
+    /// values are closer to a real rotor but, attached to a rigid link, they also add to the
+    /// parent's rotation and slow the solver's convergence (see the README).
     pub armature: f32,
     /// Viscous damping of the gearbox in N·m·s/rad, applied whenever the joint is powered.
     pub damping: f32,
@@ -102,7 +117,7 @@ impl Default for ServoConfig {
         ServoConfig {
             stall_torque: 1.5,
             no_load_speed: 6.2,
-            armature: 1e-3,
+            armature: 2e-4,
             damping: 0.02,
             kp: 6.0,
             kd: 0.15,
@@ -126,6 +141,11 @@ pub struct SimConfig {
     /// `num_internal_pgs_iterations`). The light leg links under the heavy torso need more than
     /// one for joint limits to hold under load; see the README's physics performance table.
     pub pgs_iterations: usize,
+    /// Unbiased relaxation passes after each substep (rapier's
+    /// `num_internal_stabilization_iterations`); 0 skips them.
+    pub stabilization_iterations: usize,
+    /// Which links collide with the ground: `torso-and-feet` or `all-links`.
+    pub contact: Contact,
     /// Interpretation of joint commands: `torque` or `position`.
     pub actuation: Actuation,
     /// Friction coefficient of feet and body on the ground.
@@ -147,6 +167,8 @@ impl Default for SimConfig {
             control_hz: 50.0,
             solver_iterations: 2,
             pgs_iterations: 3,
+            stabilization_iterations: 0,
+            contact: Contact::TorsoAndFeet,
             actuation: Actuation::Torque,
             friction: 1.0,
             gravity: 9.81,

@@ -6,5 +6,5 @@ pub mod config;
 pub mod messages;
 pub mod topology;
 
-pub use config::{Actuation, ConfigError, InitialPose, ServoConfig, SimConfig};
+pub use config::{Actuation, ConfigError, Contact, InitialPose, ServoConfig, SimConfig};
 pub use topology::{JOINTS_PER_LEG, JointKind, LEG_COUNT, Leg, NUM_JOINTS};

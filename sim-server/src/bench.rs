@@ -42,6 +42,8 @@ pub struct Report {
     pub dt: f64,
     pub solver_iterations: usize,
     pub pgs_iterations: usize,
+    pub stabilization_iterations: usize,
+    pub contact: shared::Contact,
     pub steps_per_repetition: usize,
     pub repetitions: usize,
     pub results: Vec<ScenarioResult>,
@@ -63,6 +65,8 @@ pub fn run(
         dt: config.dt,
         solver_iterations: config.solver_iterations,
         pgs_iterations: config.pgs_iterations,
+        stabilization_iterations: config.stabilization_iterations,
+        contact: config.contact,
         steps_per_repetition: steps,
         repetitions,
         results,
@@ -122,10 +126,12 @@ impl Report {
     /// The report as a text table.
     pub fn table(&self) -> String {
         let mut out = format!(
-            "physics step, dt {} ms, {} solver substeps × {} PGS passes, {} steps × {} repetitions\n",
+            "physics step, dt {} ms, {} solver substeps × {} PGS passes, {} stabilization passes, contacts {:?}, {} steps × {} repetitions\n",
             self.dt * 1e3,
             self.solver_iterations,
             self.pgs_iterations,
+            self.stabilization_iterations,
+            self.contact,
             self.steps_per_repetition,
             self.repetitions
         );

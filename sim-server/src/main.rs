@@ -40,6 +40,12 @@ enum Command {
         /// Gauss-Seidel passes per substep (default: the simulator's default).
         #[arg(long)]
         pgs_iterations: Option<usize>,
+        /// Unbiased relaxation passes per substep (default: the simulator's default).
+        #[arg(long)]
+        stabilization_iterations: Option<usize>,
+        /// Let every link with a collision shape touch the ground, not only torso and feet.
+        #[arg(long)]
+        all_link_contacts: bool,
         /// Physics steps per repetition.
         #[arg(long, default_value_t = 5000)]
         steps: usize,
@@ -69,6 +75,8 @@ fn main() -> Result<()> {
             dt,
             solver_iterations,
             pgs_iterations,
+            stabilization_iterations,
+            all_link_contacts,
             steps,
             repetitions,
             seed,
@@ -84,6 +92,12 @@ fn main() -> Result<()> {
             }
             if let Some(n) = pgs_iterations {
                 config.pgs_iterations = n;
+            }
+            if let Some(n) = stabilization_iterations {
+                config.stabilization_iterations = n;
+            }
+            if all_link_contacts {
+                config.contact = shared::Contact::AllLinks;
             }
             config.validate("").context("invalid benchmark settings")?;
             anyhow::ensure!(

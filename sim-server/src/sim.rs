@@ -38,6 +38,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::glamx::EulerRot;
 use rapier3d::math::{Matrix, Pose, Rotation, Vector};
 use rapier3d::prelude::*;
+use shared::config::Contact;
 use shared::{Actuation, InitialPose, LEG_COUNT, NUM_JOINTS, SimConfig};
 
 /// How a joint is driven.
@@ -83,6 +84,10 @@ const DROP_CLEARANCE: f32 = 1e-3;
 /// Clearance of the lowest point when the torso is pinned (`fixed_torso`), m.
 const TEST_STAND_CLEARANCE: f32 = 0.3;
 
+/// Distance from a joint limit (rad) within which its constraint rows are solved, on top of
+/// twice the distance the joint turns in one step.
+const LIMIT_MARGIN: f32 = 0.05;
+
 /// Collision groups: the robot's shapes touch the ground only, never each other.
 const ROBOT: Group = Group::GROUP_1;
 const GROUND: Group = Group::GROUP_2;
@@ -102,6 +107,8 @@ pub struct Simulation {
     joint_frames: Vec<(Rotation, Vector)>,
     commands: [f32; NUM_JOINTS],
     modes: [JointMode; NUM_JOINTS],
+    /// Whether each joint's limit constraint is in the solver (only near the limit).
+    limit_active: [bool; NUM_JOINTS],
     sensors: SensorState,
     rejected_commands: u64,
 }
@@ -127,6 +134,7 @@ impl Simulation {
             joint_frames,
             commands: [0.0; NUM_JOINTS],
             modes: [JointMode::Active; NUM_JOINTS],
+            limit_active: [true; NUM_JOINTS],
             sensors: SensorState::default(),
             rejected_commands: 0,
         };
@@ -187,6 +195,10 @@ impl Simulation {
         params.dt = self.config.dt as f32;
         params.num_solver_iterations = self.config.solver_iterations;
         params.num_internal_pgs_iterations = self.config.pgs_iterations;
+        params.num_internal_stabilization_iterations = self.config.stabilization_iterations;
+        // Nothing on this robot moves fast enough to tunnel through the ground in 1 ms
+        // (a foot would need > 10 m/s): no continuous collision detection.
+        params.max_ccd_substeps = 0;
 
         let ground = world.colliders.insert(
             ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
@@ -212,6 +224,9 @@ impl Simulation {
                 Matrix::from_cols(a * a.x, a * a.y, a * a.z) * self.config.servo.armature;
         }
 
+        // The foot is the (first) collision shape of each leg's last link.
+        let foot_links: [usize; LEG_COUNT] =
+            std::array::from_fn(|leg| self.model.joints[leg * 3 + 2].child);
         let mut bodies = Vec::with_capacity(self.model.links.len());
         for (i, (link, pose)) in self.model.links.iter().zip(&link_poses).enumerate() {
             let builder = if i == 0 && self.config.fixed_torso {
@@ -226,7 +241,13 @@ impl Simulation {
                     .additional_mass_properties(mass)
                     .can_sleep(false),
             );
-            for c in &link.collisions {
+            // Only the torso and the last link of each leg (the foot) touch the ground, unless
+            // configured otherwise: the inner leg links cannot reach it in any pose the tasks use.
+            let touches = match self.config.contact {
+                Contact::AllLinks => true,
+                Contact::TorsoAndFeet => i == 0 || foot_links.contains(&i),
+            };
+            for c in link.collisions.iter().filter(|_| touches) {
                 let shape = match c.shape {
                     Shape::Box { half_extents: h } => SharedShape::cuboid(h.x, h.y, h.z),
                     Shape::Sphere { radius } => SharedShape::ball(radius),
@@ -280,11 +301,7 @@ impl Simulation {
             ));
         }
 
-        // The foot is the (first) collision shape of each leg's last link.
-        let feet = std::array::from_fn(|leg| {
-            let tibia = self.model.joints[leg * 3 + 2].child;
-            world.bodies[bodies[tibia]].colliders()[0]
-        });
+        let feet = foot_links.map(|link| world.bodies[bodies[link]].colliders()[0]);
 
         self.world = world;
         self.bodies = bodies;
@@ -292,6 +309,7 @@ impl Simulation {
         self.feet = feet;
         self.ground = ground;
         self.commands = [0.0; NUM_JOINTS];
+        self.limit_active = [true; NUM_JOINTS];
         self.sensors = SensorState::default();
         // Collision detection without time passing, so that contacts are known at step 0.
         self.world.integration_parameters.dt = 0.0;
@@ -391,9 +409,28 @@ impl Simulation {
                 self.world.bodies[parent].add_torque(-axis_world * tau, false);
             }
         }
+        self.update_limit_rows();
         self.world.step();
         self.sensors.step += 1;
         self.read_sensors(self.sensors.time + dt);
+    }
+
+    /// Keeps a joint's limit constraint in the solver only while the joint is within reach of
+    /// its limit this step: the rows of a limit far away cost solver time and do nothing.
+    fn update_limit_rows(&mut self) {
+        let dt = self.config.dt as f32;
+        for i in 0..NUM_JOINTS {
+            let j = &self.model.joints[i];
+            let q = self.sensors.joint_angle[i];
+            let reach = LIMIT_MARGIN + 2.0 * self.sensors.joint_velocity[i].abs() * dt;
+            let near = q < j.lower + reach || q > j.upper - reach;
+            if near != self.limit_active[i] {
+                self.limit_active[i] = near;
+                if let Some(joint) = self.world.impulse_joints.get_mut(self.joints[i], false) {
+                    joint.data.limit_axes.set(JointAxesMask::ANG_X, near);
+                }
+            }
+        }
     }
 
     /// One control period: `substeps` physics steps with the commands held.
