@@ -3,11 +3,15 @@
 //!
 //! # Impulse joints, not multibody
 //! The 18 revolute joints are rapier *impulse* joints (constraints between free bodies), not a
-//! reduced-coordinate multibody. Measured on this 19-body robot at dt 1 ms on one core, a
-//! multibody step costs 8–9× an impulse-joint step (300 vs 34–40 µs at 4 solver iterations,
-//! 167 vs 21 µs at 2), and the impulse joints' residual drift is well below what the tests
-//! accept (a joint holding a static load moves < 1e-3 rad in 2 s). `sim-server bench` measures
-//! the step; the README's performance section keeps the figures and what each setting costs.
+//! reduced-coordinate multibody. Measured on this robot at dt 1 ms on one core, a multibody
+//! step costs 172 µs against 23 µs for impulse joints with the default solver settings below,
+//! and with those settings the impulse joints pass every accuracy test in `tests/physics.rs`
+//! (a joint holds a static load within 1e-3 rad for 2 s, a link accelerates at τ/I within
+//! 1 %, limits hold under stall torque). The README's performance table has the figures of
+//! each setting and what it costs in accuracy.
+//!
+//! Solver settings: 2 substeps × `pgs_iterations` Gauss-Seidel passes, no relaxation pass, no
+//! CCD, and each joint's limit rows in the solver only while the joint is near its limit.
 //!
 //! # Torque actuation
 //! rapier has no joint-torque setter. An exact joint torque τ is applied as an equal and
