@@ -1,25 +1,36 @@
 //! Every service of the system, on one screen: its name under `hexapod/<instance>/`, payload,
 //! and limits. Processes open their ports through [`Bus`], never by spelling a name.
 //!
-//! | service | payload | publishers | subscribers | notes |
-//! |---|---|---|---|---|
-//! | `body-state` | [`BodyState`] | 1 (sim-server) | 8 (6 legs, coordinator, recorder) | paired with event `body-state/ready` |
-//! | `leg-command` | [`LegCommand`] | 6 (legs) | 2 (sim-server, recorder) | paired with event `leg-command/ready` |
-//! | `neighbour` | [`NeighbourMessage`] | 6 | 8 | read with the next step's state |
-//! | `step-info` | [`StepInfo`] | 1 (coordinator) | 8 | paired with event `step-info/ready` |
+//! | service | payload | publishers | subscribers | history | event (who waits on it) |
+//! |---|---|---|---|---|---|
+//! | `body-state` | [`BodyState`] | 1 sim-server | 6 legs, coordinator, spare | 0 | coordinator |
+//! | `step-info` | [`StepInfo`] | 1 coordinator | 6 legs, sim-server, spare | 0 | legs |
+//! | `leg-command` | [`LegCommand`] | 6 legs | sim-server, spare | 0 | sim-server |
+//! | `neighbour` | [`NeighbourMessage`] | 6 legs | 6 legs, spare | 0 | none: read with the next step |
+//! | `control` | [`Control`] | 1 coordinator | all | 0 | all |
+//! | `ready` | [`Ready`] | all 8 processes | coordinator, spare | 0 | none: polled at start-up |
+//! | `ctl` | [`CtlRequest`] → [`CtlReply`] | request-response: coordinator serves, `coordinator ctl` asks | | | none: polled each step |
 //!
-//! Pub-sub wakes nobody: each topic that a process waits on has an event service beside it,
-//! and the process blocks in one WaitSet on the listeners. History is 0 (a sample sent before a
-//! subscriber connects is lost), so start-up goes through a readiness barrier.
+//! Pub-sub wakes nobody: a topic that a process waits on has an event service beside it
+//! (`<topic>/ready`), and every process blocks in one WaitSet on its listeners. History 0 means
+//! a sample sent before a subscriber connects is lost, so start-up goes through a readiness
+//! barrier: every process opens all its ports, then publishes [`Ready`] every 20 ms until the
+//! coordinator, having heard from all, sends [`Control`] `START`. Whatever the start order, no
+//! message of an episode is sent before every port that should receive it exists.
 
-use crate::messages::{BodyState, LegCommand, NeighbourMessage, StepInfo};
+use crate::messages::{BodyState, Control, CtlReply, CtlRequest, LegCommand, NeighbourMessage, PROCESSES, Ready, StepInfo};
+use crate::run_config::WaitStrategy;
 use crate::topology::LEG_COUNT;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use iceoryx2::service::port_factory::request_response::PortFactory as RequestResponseFactory;
+use iceoryx2::waitset::WaitSetRunResult;
+use std::time::{Duration, Instant};
 
 /// Failure to open a service or a port, with the service named.
 #[derive(Debug, thiserror::Error)]
@@ -29,50 +40,53 @@ pub struct BusError {
     pub message: String,
 }
 
-fn err(service: &str, e: impl std::fmt::Debug) -> BusError {
+pub(crate) fn err(service: &str, e: impl std::fmt::Debug) -> BusError {
     BusError {
         service: service.to_string(),
         message: format!("{e:?}"),
     }
 }
 
-/// Subscribers per topic: 6 legs, the coordinator and a recorder.
+/// Subscribers (and listeners) per topic: 6 legs, the coordinator or simulator, one spare.
 pub const MAX_SUBSCRIBERS: usize = LEG_COUNT + 2;
 /// Samples a subscriber keeps before the oldest is dropped.
 pub const SUBSCRIBER_BUFFER: usize = 4;
 
-/// One instance of the system: its node and the names of its services.
+/// Payloads that can travel on the bus.
+pub trait Payload: std::fmt::Debug + ZeroCopySend + Copy + 'static {}
+impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Payload for T {}
+
+/// The ipc node of one process of one instance.
 pub struct Bus {
     instance: String,
     node: Node<ipc::Service>,
 }
 
-/// A topic and the event service that announces new samples on it.
-pub struct Topic<T: std::fmt::Debug + ZeroCopySend + 'static> {
+/// A pub-sub topic and, where someone waits on it, the event service that announces samples.
+pub struct Topic<T: Payload> {
     pub pubsub: PubSubFactory<ipc::Service, T, ()>,
-    pub event: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    pub event: Option<EventFactory<ipc::Service>>,
     name: String,
 }
 
+/// Checks an instance name: letters, digits, `-` and `_`.
+pub fn validate_instance(instance: &str) -> Result<(), BusError> {
+    if instance.is_empty() || instance.len() > 64 || !instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+        return Err(err(instance, "instance names are 1 to 64 letters, digits, '-' and '_'"));
+    }
+    Ok(())
+}
+
 impl Bus {
-    /// Creates this process's node for `instance` (letters, digits, `-` and `_`).
+    /// Creates this process's node for `instance`.
     pub fn new(instance: &str, process: &str) -> Result<Bus, BusError> {
-        if instance.is_empty()
-            || !instance
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
-            return Err(err(
-                instance,
-                "instance names use letters, digits, '-' and '_'",
-            ));
-        }
+        validate_instance(instance)?;
         // iceoryx2's own log goes to stderr; keep it to errors unless IOX2_LOG_LEVEL says otherwise.
         set_log_level_from_env_or(LogLevel::Error);
         let name = NodeName::new(&format!("{instance}-{process}")).map_err(|e| err(process, e))?;
         let node = NodeBuilder::new()
             .name(&name)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(|e| err(process, e))?;
         Ok(Bus {
@@ -85,16 +99,22 @@ impl Bus {
         &self.node
     }
 
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+
+    /// Removes what processes that died without cleaning up left in shared memory.
+    pub fn cleanup_dead_nodes(&self) {
+        let state = self.node.try_cleanup_dead_nodes();
+        tracing::debug!(?state, "stale iceoryx2 resources cleaned");
+    }
+
     /// Full service name of `topic` in this instance.
     pub fn service_name(&self, topic: &str) -> String {
         format!("hexapod/{}/{topic}", self.instance)
     }
 
-    fn topic<T: std::fmt::Debug + ZeroCopySend + 'static>(
-        &self,
-        topic: &str,
-        publishers: usize,
-    ) -> Result<Topic<T>, BusError> {
+    fn topic<T: Payload>(&self, topic: &str, publishers: usize, buffer: usize, waited_on: bool) -> Result<Topic<T>, BusError> {
         let name = self.service_name(topic);
         let service_name = ServiceName::new(&name).map_err(|e| err(&name, e))?;
         let pubsub = self
@@ -104,75 +124,185 @@ impl Bus {
             .max_publishers(publishers)
             .max_subscribers(MAX_SUBSCRIBERS)
             .history_size(0)
-            .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+            .subscriber_max_buffer_size(buffer)
             .open_or_create()
             .map_err(|e| err(&name, e))?;
-        let event_name = format!("{name}/ready");
-        let event_service = ServiceName::new(&event_name).map_err(|e| err(&event_name, e))?;
-        let event = self
-            .node
-            .service_builder(&event_service)
-            .event()
-            .max_notifiers(publishers)
-            .max_listeners(MAX_SUBSCRIBERS)
-            .open_or_create()
-            .map_err(|e| err(&event_name, e))?;
-        Ok(Topic {
-            pubsub,
-            event,
-            name,
-        })
+        let event = if waited_on {
+            let event_name = format!("{name}/ready");
+            let event_service = ServiceName::new(&event_name).map_err(|e| err(&event_name, e))?;
+            Some(
+                self.node
+                    .service_builder(&event_service)
+                    .event()
+                    .max_notifiers(publishers)
+                    .max_listeners(MAX_SUBSCRIBERS)
+                    .open_or_create()
+                    .map_err(|e| err(&event_name, e))?,
+            )
+        } else {
+            None
+        };
+        Ok(Topic { pubsub, event, name })
     }
 
     /// The simulator's state after each control step.
     pub fn body_state(&self) -> Result<Topic<BodyState>, BusError> {
-        self.topic("body-state", 1)
+        self.topic("body-state", 1, SUBSCRIBER_BUFFER, true)
+    }
+
+    /// The coordinator's rewards and assignments for each step.
+    pub fn step_info(&self) -> Result<Topic<StepInfo>, BusError> {
+        self.topic("step-info", 1, SUBSCRIBER_BUFFER, true)
     }
 
     /// The six legs' commands.
     pub fn leg_command(&self) -> Result<Topic<LegCommand>, BusError> {
-        self.topic("leg-command", LEG_COUNT)
+        self.topic("leg-command", LEG_COUNT, 2 * LEG_COUNT, true)
     }
 
     /// Messages between neighbouring legs.
     pub fn neighbour(&self) -> Result<Topic<NeighbourMessage>, BusError> {
-        self.topic("neighbour", LEG_COUNT)
+        self.topic("neighbour", LEG_COUNT, 2 * LEG_COUNT, false)
     }
 
-    /// The coordinator's rewards and assignments.
-    pub fn step_info(&self) -> Result<Topic<StepInfo>, BusError> {
-        self.topic("step-info", 1)
+    /// Start and stop, from the coordinator to all.
+    pub fn control(&self) -> Result<Topic<Control>, BusError> {
+        self.topic("control", 1, SUBSCRIBER_BUFFER, true)
+    }
+
+    /// The start-up readiness barrier.
+    pub fn ready(&self) -> Result<Topic<Ready>, BusError> {
+        self.topic("ready", PROCESSES, 4 * PROCESSES, false)
+    }
+
+    /// The control client's service. `create` for the coordinator, open only for a client, so
+    /// that asking an instance that is not running says so.
+    pub fn ctl(&self, create: bool) -> Result<RequestResponseFactory<ipc::Service, CtlRequest, (), CtlReply, ()>, BusError> {
+        let name = self.service_name("ctl");
+        let service_name = ServiceName::new(&name).map_err(|e| err(&name, e))?;
+        let builder = self.node.service_builder(&service_name).request_response::<CtlRequest, CtlReply>();
+        if create {
+            builder.max_clients(4).open_or_create().map_err(|e| err(&name, e))
+        } else {
+            builder.open().map_err(|e| err(&name, e))
+        }
     }
 }
 
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Topic<T> {
+impl<T: Payload> Topic<T> {
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
     pub fn publisher(&self) -> Result<Publisher<ipc::Service, T, ()>, BusError> {
-        self.pubsub
-            .publisher_builder()
-            .create()
-            .map_err(|e| err(&self.name, e))
+        self.pubsub.publisher_builder().create().map_err(|e| err(&self.name, e))
     }
 
     pub fn subscriber(&self) -> Result<Subscriber<ipc::Service, T, ()>, BusError> {
-        self.pubsub
-            .subscriber_builder()
-            .create()
-            .map_err(|e| err(&self.name, e))
+        self.pubsub.subscriber_builder().create().map_err(|e| err(&self.name, e))
+    }
+
+    fn event(&self) -> Result<&EventFactory<ipc::Service>, BusError> {
+        self.event.as_ref().ok_or_else(|| err(&self.name, "this topic has no event service"))
     }
 
     pub fn notifier(&self) -> Result<Notifier<ipc::Service>, BusError> {
-        self.event
-            .notifier_builder()
-            .create()
-            .map_err(|e| err(&self.name, e))
+        self.event()?.notifier_builder().create().map_err(|e| err(&self.name, e))
     }
 
     pub fn listener(&self) -> Result<Listener<ipc::Service>, BusError> {
-        self.event
-            .listener_builder()
-            .create()
-            .map_err(|e| err(&self.name, e))
+        self.event()?.listener_builder().create().map_err(|e| err(&self.name, e))
     }
+}
+
+/// A publisher and the notifier that wakes the topic's listeners: one `send` does both.
+pub struct Sender<T: Payload> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Option<Notifier<ipc::Service>>,
+    name: String,
+}
+
+impl<T: Payload> Sender<T> {
+    pub fn new(topic: &Topic<T>) -> Result<Sender<T>, BusError> {
+        Ok(Sender {
+            publisher: topic.publisher()?,
+            notifier: if topic.event.is_some() { Some(topic.notifier()?) } else { None },
+            name: topic.name.clone(),
+        })
+    }
+
+    /// Publishes `value` (copied into shared memory) and wakes the listeners.
+    pub fn send(&self, value: T) -> Result<(), BusError> {
+        self.publisher.send_copy(value).map_err(|e| err(&self.name, e))?;
+        if let Some(n) = &self.notifier {
+            n.notify().map_err(|e| err(&self.name, e))?;
+        }
+        Ok(())
+    }
+}
+
+/// What ended a wait.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wake {
+    /// The condition holds (or a listener fired: check again).
+    Ready,
+    /// Nothing happened within the timeout.
+    Timeout,
+    /// SIGINT or SIGTERM arrived.
+    Terminate,
+}
+
+/// Waits until `ready()` is true, by the configured strategy: poll it for up to `spin` (busy or
+/// yielding), then block in `waitset` for at most `timeout`. Listener notifications are drained
+/// by `on_event` so that the next block does not return at once.
+pub fn wait_until(
+    waitset: &WaitSet<ipc::Service>,
+    strategy: WaitStrategy,
+    spin: Duration,
+    timeout: Duration,
+    mut ready: impl FnMut() -> bool,
+    mut on_event: impl FnMut(WaitSetAttachmentId<ipc::Service>),
+) -> Result<Wake, BusError> {
+    if ready() {
+        return Ok(Wake::Ready);
+    }
+    if strategy != WaitStrategy::Block && !spin.is_zero() {
+        let start = Instant::now();
+        while start.elapsed() < spin {
+            if ready() {
+                return Ok(Wake::Ready);
+            }
+            if strategy == WaitStrategy::Yield {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+    }
+    let result = waitset
+        .wait_and_process_once_with_timeout(
+            |id| {
+                on_event(id);
+                CallbackProgression::Continue
+            },
+            timeout,
+        )
+        .map_err(|e| err("waitset", e))?;
+    Ok(match result {
+        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Terminate,
+        WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {
+            if ready() {
+                Wake::Ready
+            } else {
+                Wake::Timeout
+            }
+        }
+    })
+}
+
+/// Drains a listener's pending notifications (they only say "look at the subscriber").
+pub fn drain(listener: &Listener<ipc::Service>) {
+    let _ = listener.try_wait(|_| {});
 }
 
 #[cfg(test)]
@@ -185,46 +315,71 @@ mod tests {
     }
 
     #[test]
-    fn body_state_published_arrives_with_its_step_and_wakes_the_listener() {
+    fn body_state_published_arrives_with_its_step_and_wakes_the_waitset() {
         let name = instance("arrives");
         let sim = Bus::new(&name, "sim").unwrap();
         let leg = Bus::new(&name, "leg").unwrap();
-        let sim_topic = sim.body_state().unwrap();
-        let leg_topic = leg.body_state().unwrap();
-        let publisher = sim_topic.publisher().unwrap();
-        let notifier = sim_topic.notifier().unwrap();
-        let subscriber = leg_topic.subscriber().unwrap();
-        let listener = leg_topic.listener().unwrap();
+        let sender = Sender::new(&sim.body_state().unwrap()).unwrap();
+        let topic = leg.body_state().unwrap();
+        let subscriber = topic.subscriber().unwrap();
+        let listener = topic.listener().unwrap();
+        let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
+        let _guard = waitset.attach_notification(&listener).unwrap();
 
         let state = BodyState {
-            stamp: Stamp {
-                step: 42,
-                sent_ns: 7,
-            },
+            stamp: Stamp { step: 42, sent_ns: 7 },
             episode: 3,
             torso_position: [0.0, 0.0, 0.11],
             ..BodyState::default()
         };
-        publisher.send_copy(state).unwrap();
-        notifier.notify().unwrap();
+        sender.send(state).unwrap();
 
-        let mut woken = 0;
-        listener
-            .timed_wait(|_| woken += 1, std::time::Duration::from_secs(2))
-            .unwrap();
-        assert!(woken > 0, "the listener was not woken");
-        let sample = subscriber.receive().unwrap().expect("the sample arrives");
-        assert_eq!(*sample, state);
+        let mut received = None;
+        let wake = wait_until(
+            &waitset,
+            WaitStrategy::Block,
+            Duration::ZERO,
+            Duration::from_secs(2),
+            || {
+                if received.is_none() {
+                    received = subscriber.receive().unwrap().map(|s| *s);
+                }
+                received.is_some()
+            },
+            |_| drain(&listener),
+        )
+        .unwrap();
+        assert_eq!(wake, Wake::Ready);
+        assert_eq!(received, Some(state));
         assert!(subscriber.receive().unwrap().is_none());
+    }
+
+    #[test]
+    fn ready_from_every_leg_reaches_the_coordinator() {
+        let name = instance("ready");
+        let coordinator = Bus::new(&name, "coordinator").unwrap();
+        let subscriber = coordinator.ready().unwrap().subscriber().unwrap();
+        let legs: Vec<Bus> = (0..LEG_COUNT).map(|i| Bus::new(&name, &format!("leg{i}")).unwrap()).collect();
+        // The senders must outlive the receive: a publisher's samples go with it.
+        let senders: Vec<Sender<Ready>> = legs.iter().map(|leg| Sender::new(&leg.ready().unwrap()).unwrap()).collect();
+        for (i, sender) in senders.iter().enumerate() {
+            sender.send(Ready { process: 1 + i as u8, pid: 1 }).unwrap();
+        }
+        let mut seen = Vec::new();
+        while let Some(s) = subscriber.receive().unwrap() {
+            seen.push(s.process);
+        }
+        seen.sort();
+        assert_eq!(seen, vec![1, 2, 3, 4, 5, 6]);
     }
 
     #[test]
     fn instances_do_not_see_each_other() {
         let a = Bus::new(&instance("a"), "sim").unwrap();
         let b = Bus::new(&instance("b"), "leg").unwrap();
-        let publisher = a.step_info().unwrap().publisher().unwrap();
+        let sender = Sender::new(&a.step_info().unwrap()).unwrap();
         let subscriber = b.step_info().unwrap().subscriber().unwrap();
-        publisher.send_copy(StepInfo::default()).unwrap();
+        sender.send(StepInfo::default()).unwrap();
         assert!(subscriber.receive().unwrap().is_none());
         assert_ne!(a.service_name("step-info"), b.service_name("step-info"));
     }

@@ -42,7 +42,14 @@ pub struct BodyState {
     pub torso_rpy: [f32; 3],
     pub torso_linear_velocity: [f32; 3],
     pub torso_angular_velocity: [f32; 3],
+    /// Per leg: send → simulator receive time of the command applied in the last step, µs.
+    pub command_latency_us: [f32; LEG_COUNT],
+    /// Per leg: how many control steps old the applied command was (0 in lockstep).
+    pub command_age_steps: [u32; LEG_COUNT],
 }
+
+/// `LegCommand::flags`: the leg has seen the end of the episode and sends no command for it.
+pub const EPISODE_END: u8 = 1;
 
 /// One leg's joint commands for a control step.
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
@@ -50,8 +57,11 @@ pub struct BodyState {
 #[repr(C)]
 pub struct LegCommand {
     pub stamp: Stamp,
+    pub episode: u64,
     /// Index of the sending leg in `Leg::ALL`.
     pub leg: u8,
+    /// [`EPISODE_END`] or 0.
+    pub flags: u8,
     /// Coxa, femur, tibia: torques (N·m) or target angles (rad) by the actuation mode.
     pub command: [f32; JOINTS_PER_LEG],
 }
@@ -62,6 +72,7 @@ pub struct LegCommand {
 #[repr(C)]
 pub struct NeighbourMessage {
     pub stamp: Stamp,
+    pub episode: u64,
     pub leg: u8,
     pub values: [f32; NEIGHBOUR_MESSAGE_LEN],
 }
@@ -82,4 +93,69 @@ pub struct StepInfo {
     pub group: [u8; LEG_COUNT],
     /// Phase offset of each leg's group, in cycles.
     pub phase: [f32; LEG_COUNT],
+}
+
+/// The processes of one instance, as they announce themselves at start-up.
+pub const PROCESS_SIM: u8 = 0;
+/// Legs announce themselves as `PROCESS_LEG0 + leg index`.
+pub const PROCESS_LEG0: u8 = 1;
+pub const PROCESS_COORDINATOR: u8 = 7;
+/// Processes that must be ready before the coordinator starts the first episode.
+pub const PROCESSES: usize = 8;
+
+/// "My ports are open": the start-up readiness barrier.
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::Ready")]
+#[repr(C)]
+pub struct Ready {
+    pub process: u8,
+    pub pid: u32,
+}
+
+/// `Control::command`: start the first episode.
+pub const CONTROL_START: u8 = 1;
+/// `Control::command`: the run is over, stop.
+pub const CONTROL_STOP: u8 = 2;
+
+/// The coordinator's commands to all processes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::Control")]
+#[repr(C)]
+pub struct Control {
+    pub stamp: Stamp,
+    pub command: u8,
+}
+
+/// `CtlRequest::kind`: report the state.
+pub const CTL_STATUS: u8 = 0;
+/// `CtlRequest::kind`: finish gracefully after the current step.
+pub const CTL_STOP: u8 = 1;
+
+/// A request of the control client (`coordinator ctl`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::CtlRequest")]
+#[repr(C)]
+pub struct CtlRequest {
+    pub kind: u8,
+}
+
+/// The coordinator's answer to the control client.
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::CtlReply")]
+#[repr(C)]
+pub struct CtlReply {
+    pub episode: u64,
+    pub episodes: u64,
+    pub step: u64,
+    /// Sum of per-step rewards so far in this episode, per leg.
+    pub episode_return: [f32; LEG_COUNT],
+    /// Reward of the last step, per leg.
+    pub last_reward: [f32; LEG_COUNT],
+    /// Per leg: p50 and p99 of command send → simulator receive, µs.
+    pub latency_p50_us: [f32; LEG_COUNT],
+    pub latency_p99_us: [f32; LEG_COUNT],
+    /// Control steps per second of wall-clock time since the start.
+    pub steps_per_second: f32,
+    /// 1 once a stop was requested.
+    pub stopping: u8,
 }

@@ -1,0 +1,286 @@
+//! The configuration of a whole run, read from one TOML file (`configs/*.toml`) by the launcher
+//! and handed, resolved, to every process. Unknown keys and bad values are refused with the
+//! field named, before any process starts.
+
+use crate::config::{ConfigError, InitialPose, SimConfig};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The task the coordinator rewards.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TaskKind {
+    /// Bring the torso from the ground to the goal height and hold it there (the paper's task).
+    #[default]
+    StandUp,
+    /// Cover distance along +X, with a small reward for keeping the torso up.
+    Walk,
+}
+
+/// Task settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskConfig {
+    pub kind: TaskKind,
+    /// Goal torso height, m (the `standing` pose stands at 0.112 m).
+    pub goal_height: f32,
+    /// Walk: forward speed, m/s, that earns a reward of 1 per step.
+    pub reference_speed: f32,
+    /// Walk: weight of the torso-height term.
+    pub height_weight: f32,
+    /// End the episode early when the torso tilts more than this, degrees (0: never).
+    pub max_tilt_deg: f32,
+}
+
+impl Default for TaskConfig {
+    fn default() -> Self {
+        TaskConfig {
+            kind: TaskKind::StandUp,
+            goal_height: 0.11,
+            reference_speed: 0.1,
+            height_weight: 0.1,
+            max_tilt_deg: 0.0,
+        }
+    }
+}
+
+/// Which controller the legs run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// Servo targets ramped from the current pose to the standing pose, then held.
+    #[default]
+    ScriptedStand,
+    /// An open-loop tripod gait: the two tripods swing in antiphase.
+    ScriptedTripod,
+}
+
+/// Controller settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    pub kind: ControllerKind,
+    /// Stand: time to move from the initial to the standing pose, s.
+    pub rise_time: f32,
+    /// Tripod: duration of one gait cycle, s.
+    pub gait_period: f32,
+    /// Tripod: coxa swing amplitude, rad.
+    pub stride: f32,
+    /// Tripod: femur lift during swing, rad.
+    pub lift: f32,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            kind: ControllerKind::ScriptedStand,
+            rise_time: 1.0,
+            gait_period: 1.0,
+            stride: 0.3,
+            lift: 0.4,
+        }
+    }
+}
+
+/// How the simulator advances.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum SteppingMode {
+    /// Each control step waits for all six legs' commands (deterministic).
+    #[default]
+    Lockstep,
+    /// The simulator advances on a wall-clock timer with each leg's latest command.
+    RealTime,
+}
+
+/// How a process waits for its next message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaitStrategy {
+    /// Block in the WaitSet until notified (no CPU while waiting).
+    #[default]
+    Block,
+    /// Poll for up to `spin_us` µs, then block.
+    SpinThenBlock,
+    /// Poll and yield the CPU for up to `spin_us` µs, then block.
+    Yield,
+}
+
+/// Stepping and transport settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SteppingConfig {
+    pub mode: SteppingMode,
+    pub wait: WaitStrategy,
+    /// Spin budget of `spin-then-block` and `yield`, µs.
+    pub spin_us: u64,
+    /// Lockstep: how long the simulator waits for a leg's command before naming it, ms.
+    pub timeout_ms: u64,
+    /// Real-time: a leg's latest command older than this many steps is counted as late.
+    pub late_after_steps: u64,
+}
+
+impl Default for SteppingConfig {
+    fn default() -> Self {
+        SteppingConfig {
+            mode: SteppingMode::Lockstep,
+            wait: WaitStrategy::Block,
+            spin_us: 50,
+            timeout_ms: 2000,
+            late_after_steps: 1,
+        }
+    }
+}
+
+/// How episodes start.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpisodeConfig {
+    pub initial_pose: InitialPose,
+    /// Uniform random offset of every joint angle at reset, rad.
+    pub perturbation: f32,
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig {
+            initial_pose: InitialPose::Lying,
+            perturbation: 0.0,
+        }
+    }
+}
+
+/// Everything a run needs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Run name: the run directory is `runs/<name>-<time>/`.
+    pub name: String,
+    /// Seed of every random source of the run.
+    pub seed: u64,
+    /// Episodes to run.
+    pub episodes: u64,
+    /// Control steps per episode.
+    pub episode_steps: u64,
+    /// Print a progress line every this many episodes (0: only at the end).
+    pub progress_every: u64,
+    pub task: TaskConfig,
+    pub controller: ControllerConfig,
+    pub stepping: SteppingConfig,
+    pub episode: EpisodeConfig,
+    pub sim: SimConfig,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            name: "run".into(),
+            seed: 1,
+            episodes: 3,
+            episode_steps: 150,
+            progress_every: 1,
+            task: TaskConfig::default(),
+            controller: ControllerConfig::default(),
+            stepping: SteppingConfig::default(),
+            episode: EpisodeConfig::default(),
+            sim: SimConfig::default(),
+        }
+    }
+}
+
+fn positive(field: &str, v: f32) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(field, format!("must be a positive number, got {v}")))
+    }
+}
+
+impl RunConfig {
+    /// Reads, parses and validates a run configuration file.
+    pub fn load(path: &Path) -> Result<RunConfig, ConfigError> {
+        let config: RunConfig = crate::config::load_toml(path)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+            return Err(ConfigError::invalid("name", "use letters, digits, '-' and '_'"));
+        }
+        if self.episodes == 0 {
+            return Err(ConfigError::invalid("episodes", "must be at least 1"));
+        }
+        if self.episode_steps == 0 {
+            return Err(ConfigError::invalid("episode_steps", "must be at least 1"));
+        }
+        positive("task.goal_height", self.task.goal_height)?;
+        positive("task.reference_speed", self.task.reference_speed)?;
+        if !(self.task.height_weight.is_finite() && self.task.height_weight >= 0.0) {
+            return Err(ConfigError::invalid("task.height_weight", "must be non-negative"));
+        }
+        if !(self.task.max_tilt_deg.is_finite() && (0.0..=180.0).contains(&self.task.max_tilt_deg)) {
+            return Err(ConfigError::invalid("task.max_tilt_deg", "must be in 0..=180"));
+        }
+        positive("controller.rise_time", self.controller.rise_time)?;
+        positive("controller.gait_period", self.controller.gait_period)?;
+        if !self.controller.stride.is_finite() || !self.controller.lift.is_finite() {
+            return Err(ConfigError::invalid("controller.stride", "stride and lift must be finite"));
+        }
+        if self.stepping.timeout_ms == 0 {
+            return Err(ConfigError::invalid("stepping.timeout_ms", "must be at least 1"));
+        }
+        if self.stepping.spin_us > 1_000_000 {
+            return Err(ConfigError::invalid("stepping.spin_us", "must be at most 1000000 (1 s)"));
+        }
+        if !(self.episode.perturbation.is_finite() && (0.0..=1.0).contains(&self.episode.perturbation)) {
+            return Err(ConfigError::invalid("episode.perturbation", "must be in 0..=1 rad"));
+        }
+        self.sim.validate("sim.")
+    }
+
+    /// The resolved configuration as TOML (written into every run directory).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a run config always serializes")
+    }
+
+    /// Seconds of simulated time per control step.
+    pub fn control_dt(&self) -> f64 {
+        self.sim.dt * self.sim.substeps() as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::parse_toml;
+
+    #[test]
+    fn defaults_validate_and_round_trip() {
+        let c = RunConfig::default();
+        c.validate().unwrap();
+        let back: RunConfig = parse_toml(&c.to_toml(), Path::new("x")).unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let cases = [
+            ("episodes = 0", "episodes"),
+            ("[task]\nkind = \"fly\"", "fly"),
+            ("[controller]\nkind = \"ddpq\"", "ddpq"),
+            ("[sim]\ndt = 0.5", "sim.dt"),
+            ("[stepping]\nwait = \"spin\"", "spin"),
+            ("[stepping]\ntimeout = 3", "timeout"),
+            ("name = \"a b\"", "name"),
+        ];
+        for (text, field) in cases {
+            let e = parse_toml::<RunConfig>(text, Path::new("bad.toml"))
+                .and_then(|c| c.validate().map(|_| c))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field), "{text:?} gave {e}");
+        }
+    }
+}
