@@ -1,22 +1,77 @@
-//! `coordinator`: runs episodes, assigns rewards and groups legs.
-//!
-//! It talks to the simulator and the legs over the iceoryx2 bus, which this version does not
-//! have yet: it refuses to start, saying so.
+//! `coordinator`: runs the experiment (`run`, started by `scripts/launch`) and is the control
+//! client of a running instance (`ctl`).
 
-use anyhow::{Result, bail};
-use clap::Parser;
+mod ctl;
+mod policy;
+mod run;
+mod run_log;
+mod task;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(
-    name = "coordinator",
-    version,
-    about = "Episodes, rewards and leg grouping of a hexapod run"
-)]
-struct Cli {}
+#[command(name = "coordinator", version, about = "Episodes, rewards and leg grouping of a hexapod run")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the experiment of a configuration on an instance's bus (started by `scripts/launch`).
+    Run {
+        /// Instance name: the bus services live under `hexapod/<instance>/`.
+        #[arg(long)]
+        instance: String,
+        /// Run configuration (TOML), as resolved by the launcher.
+        #[arg(long)]
+        config: PathBuf,
+        /// Run directory to write the logs into.
+        #[arg(long)]
+        run_dir: PathBuf,
+    },
+    /// Ask a running instance for its state, or to stop gracefully.
+    Ctl {
+        /// Instance name given to `scripts/launch --instance`.
+        #[arg(long)]
+        instance: String,
+        #[command(subcommand)]
+        action: CtlAction,
+    },
+}
+
+#[derive(Subcommand)]
+enum CtlAction {
+    /// Print episode, step, rewards and per-leg latency.
+    Status {
+        /// Print the raw reply as JSON-like debug output instead of a table.
+        #[arg(long)]
+        raw: bool,
+    },
+    /// Finish the current episode now, write the logs and stop all processes.
+    Stop,
+}
 
 fn main() -> Result<()> {
-    let _ = Cli::parse();
-    bail!(
-        "coordinator: the message bus is not part of this version, so the coordinator cannot run yet"
-    )
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Run { instance, config, run_dir } => {
+            let config = shared::RunConfig::load(&config)?;
+            run::run(&instance, &config, &run_dir)
+        }
+        Command::Ctl { instance, action } => {
+            let stop = matches!(action, CtlAction::Stop);
+            let reply = ctl::request(&instance, stop)?;
+            match action {
+                CtlAction::Status { raw: true } => println!("{reply:?}"),
+                _ => ctl::print(&reply),
+            }
+            Ok(())
+        }
+    }
 }

@@ -1,4 +1,7 @@
-//! `sim-server`: the hexapod physics. `check-model` validates a URDF, `bench` measures the step.
+//! `sim-server`: the hexapod physics. `serve` runs it on the bus, `check-model` validates a
+//! URDF, `bench` measures the step.
+
+mod serve;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -19,6 +22,18 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Serve the physics on the iceoryx2 bus of an instance (started by `scripts/launch`).
+    Serve {
+        /// Instance name: the bus services live under `hexapod/<instance>/`.
+        #[arg(long)]
+        instance: String,
+        /// Run configuration (TOML), as resolved by the launcher.
+        #[arg(long)]
+        config: PathBuf,
+        /// Run directory to write `latency-sim.json` into.
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+    },
     /// Load a robot URDF, check it, and print its links, masses and joints.
     /// Exits non-zero with the file and element named if the model is unusable.
     CheckModel {
@@ -69,6 +84,10 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
+        Command::Serve { instance, config, run_dir } => {
+            let config = shared::RunConfig::load(&config)?;
+            serve::serve(&instance, &config, run_dir.as_deref())
+        }
         Command::CheckModel { model } => check_model(model),
         Command::Bench {
             model,

@@ -1,0 +1,49 @@
+//! `coordinator ctl --instance NAME status|stop`: asks a running coordinator for its state, or
+//! to finish gracefully after the current step.
+
+use anyhow::{Context, Result, bail};
+use shared::bus::Bus;
+use shared::messages::{CTL_STATUS, CTL_STOP, CtlReply, CtlRequest};
+use shared::{LEG_COUNT, Leg};
+use std::time::{Duration, Instant};
+
+pub fn request(instance: &str, stop: bool) -> Result<CtlReply> {
+    let bus = Bus::new(instance, &format!("ctl-{}", std::process::id()))?;
+    let service = bus
+        .ctl(false)
+        .with_context(|| format!("no running instance `{instance}` (its coordinator serves hexapod/{instance}/ctl)"))?;
+    let client = service.client_builder().create()?;
+    let pending = client.send_copy(CtlRequest {
+        kind: if stop { CTL_STOP } else { CTL_STATUS },
+    })?;
+    let start = Instant::now();
+    loop {
+        if let Some(reply) = pending.receive()? {
+            return Ok(*reply);
+        }
+        if start.elapsed() > Duration::from_secs(2) {
+            bail!("instance `{instance}` did not answer within 2 s");
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+pub fn print(reply: &CtlReply) {
+    println!(
+        "episode {}/{}  step {}  {:.0} steps/s{}",
+        reply.episode + 1,
+        reply.episodes,
+        reply.step,
+        reply.steps_per_second,
+        if reply.stopping != 0 { "  (stopping)" } else { "" }
+    );
+    println!("leg   return   last reward   command latency p50/p99 (µs)");
+    for leg in Leg::ALL {
+        let i = leg.index();
+        debug_assert!(i < LEG_COUNT);
+        println!(
+            "{leg}  {:>8.3}  {:>11.3}   {:>7.1} / {:.1}",
+            reply.episode_return[i], reply.last_reward[i], reply.latency_p50_us[i], reply.latency_p99_us[i]
+        );
+    }
+}

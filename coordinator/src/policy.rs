@@ -1,0 +1,30 @@
+//! How the coordinator groups the legs and phases the groups. With the scripted
+//! controllers: one group when standing up, the two tripods half a cycle apart when walking.
+
+use shared::run_config::ControllerKind;
+use shared::{LEG_COUNT, Leg};
+
+/// Group and phase offset (cycles) of every leg.
+pub fn assignment(controller: ControllerKind) -> ([u8; LEG_COUNT], [f32; LEG_COUNT]) {
+    match controller {
+        ControllerKind::ScriptedStand => ([0; LEG_COUNT], [0.0; LEG_COUNT]),
+        ControllerKind::ScriptedTripod => {
+            let group = Leg::ALL.map(|l| l.tripod() as u8);
+            (group, group.map(|g| 0.5 * f32::from(g)))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tripods_are_half_a_cycle_apart() {
+        let (group, phase) = assignment(ControllerKind::ScriptedTripod);
+        assert_eq!(group[Leg::L1.index()], group[Leg::R2.index()]);
+        assert_ne!(group[Leg::L1.index()], group[Leg::R1.index()]);
+        assert_eq!((phase[Leg::R1.index()] - phase[Leg::L1.index()]).abs(), 0.5);
+        assert_eq!(assignment(ControllerKind::ScriptedStand).0, [0; LEG_COUNT]);
+    }
+}

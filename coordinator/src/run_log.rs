@@ -1,0 +1,87 @@
+//! The coordinator's part of the run directory: `episodes.csv` (one row per episode, appended
+//! and flushed as each ends), `steps.csv` (every step of the last finished episode) and
+//! `summary.json`.
+
+use anyhow::{Context, Result};
+use shared::messages::BodyState;
+use shared::{LEG_COUNT, Leg, NUM_JOINTS};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// One control step of an episode.
+#[derive(Clone, Copy, Debug)]
+pub struct StepRecord {
+    pub step: u64,
+    pub reward: [f32; LEG_COUNT],
+    pub torso_height: f32,
+    pub torque: [f32; NUM_JOINTS],
+}
+
+impl StepRecord {
+    pub fn new(step: u64, reward: [f32; LEG_COUNT], state: &BodyState) -> StepRecord {
+        StepRecord {
+            step,
+            reward,
+            torso_height: state.torso_position[2],
+            torque: state.joint_torque,
+        }
+    }
+}
+
+pub struct RunLog {
+    dir: PathBuf,
+    episodes: BufWriter<File>,
+    /// The current episode's steps (capacity preallocated for a whole episode).
+    steps: Vec<StepRecord>,
+}
+
+impl RunLog {
+    pub fn create(dir: &Path, episode_steps: usize) -> Result<RunLog> {
+        let path = dir.join("episodes.csv");
+        let mut episodes = BufWriter::new(File::create(&path).with_context(|| format!("creating {}", path.display()))?);
+        let legs: Vec<String> = Leg::ALL.iter().map(|l| format!("return_{l}")).collect();
+        writeln!(episodes, "episode,steps,{},mean_return,final_torso_height", legs.join(","))?;
+        episodes.flush()?;
+        Ok(RunLog {
+            dir: dir.to_path_buf(),
+            episodes,
+            steps: Vec::with_capacity(episode_steps + 1),
+        })
+    }
+
+    pub fn record_step(&mut self, record: StepRecord) {
+        self.steps.push(record);
+    }
+
+    /// Writes the finished episode's row and its steps, and starts a new episode.
+    pub fn end_episode(&mut self, episode: u64, returns: &[f32; LEG_COUNT], final_height: f32) -> Result<()> {
+        let mean = returns.iter().sum::<f32>() / LEG_COUNT as f32;
+        let cells: Vec<String> = returns.iter().map(|r| r.to_string()).collect();
+        writeln!(self.episodes, "{episode},{},{},{mean},{final_height}", self.steps.len(), cells.join(","))?;
+        self.episodes.flush()?;
+        self.write_steps()?;
+        self.steps.clear();
+        Ok(())
+    }
+
+    fn write_steps(&self) -> Result<()> {
+        let path = self.dir.join("steps.csv");
+        let mut out = BufWriter::new(File::create(&path).with_context(|| format!("creating {}", path.display()))?);
+        let rewards: Vec<String> = Leg::ALL.iter().map(|l| format!("reward_{l}")).collect();
+        let torques: Vec<String> = shared::topology::joint_names().map(|n| format!("torque_{n}")).collect();
+        writeln!(out, "step,{},torso_height,{}", rewards.join(","), torques.join(","))?;
+        for r in &self.steps {
+            let rewards: Vec<String> = r.reward.iter().map(|v| v.to_string()).collect();
+            let torques: Vec<String> = r.torque.iter().map(|v| v.to_string()).collect();
+            writeln!(out, "{},{},{},{}", r.step, rewards.join(","), r.torso_height, torques.join(","))?;
+        }
+        out.flush()?;
+        Ok(())
+    }
+
+    pub fn write_summary(&self, summary: &serde_json::Value) -> Result<()> {
+        let path = self.dir.join("summary.json");
+        std::fs::write(&path, serde_json::to_string_pretty(summary)?).with_context(|| format!("writing {}", path.display()))
+    }
+}

@@ -1,0 +1,126 @@
+//! What one leg may see at a step: its own joints, the torso values it is allowed, its
+//! neighbours' messages of the previous step, and the coordinator's word for it.
+
+use shared::messages::{BodyState, NEIGHBOUR_MESSAGE_LEN, NeighbourMessage, StepInfo};
+use shared::{JOINTS_PER_LEG, Leg};
+
+/// Up to three neighbours (front, rear, opposite).
+pub const MAX_NEIGHBOURS: usize = 3;
+
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Observation {
+    /// Simulated seconds since the episode began.
+    pub time: f32,
+    pub joint_angle: [f32; JOINTS_PER_LEG],
+    pub joint_velocity: [f32; JOINTS_PER_LEG],
+    pub torso_height: f32,
+    pub roll: f32,
+    pub pitch: f32,
+    pub foot_contact: bool,
+    /// Messages of the neighbours from the previous step, in `Leg::neighbours` order; zero
+    /// when a neighbour has not spoken yet in this episode.
+    pub neighbours: [[f32; NEIGHBOUR_MESSAGE_LEN]; MAX_NEIGHBOURS],
+    /// The coordinator's reward for this leg's last transition.
+    pub reward: f32,
+    /// Controller group and gait phase offset (cycles) of this leg.
+    pub group: u8,
+    pub phase: f32,
+}
+
+/// Neighbour messages of the current episode, latest per neighbour.
+#[derive(Clone, Debug)]
+pub struct NeighbourInbox {
+    neighbours: [Option<Leg>; MAX_NEIGHBOURS],
+    latest: [Option<NeighbourMessage>; MAX_NEIGHBOURS],
+}
+
+impl NeighbourInbox {
+    pub fn new(leg: Leg) -> NeighbourInbox {
+        let mut neighbours = [None; MAX_NEIGHBOURS];
+        for (slot, n) in neighbours.iter_mut().zip(leg.neighbours()) {
+            *slot = Some(n);
+        }
+        NeighbourInbox {
+            neighbours,
+            latest: [None; MAX_NEIGHBOURS],
+        }
+    }
+
+    /// Keeps `m` if it is from a neighbour; messages from other legs are ignored.
+    pub fn offer(&mut self, m: &NeighbourMessage) {
+        for (slot, n) in self.latest.iter_mut().zip(self.neighbours) {
+            if n.map(|l| l.index() as u8) == Some(m.leg) {
+                *slot = Some(*m);
+            }
+        }
+    }
+
+    pub fn clear(&mut self) {
+        self.latest = [None; MAX_NEIGHBOURS];
+    }
+
+    /// The neighbours' values of `episode` sent at step `step - 1` or earlier.
+    fn values(&self, episode: u64, step: u64) -> [[f32; NEIGHBOUR_MESSAGE_LEN]; MAX_NEIGHBOURS] {
+        self.latest.map(|m| match m {
+            Some(m) if m.episode == episode && m.stamp.step < step => m.values,
+            _ => [0.0; NEIGHBOUR_MESSAGE_LEN],
+        })
+    }
+}
+
+/// Builds the observation of `leg` from the state and step info of one step.
+pub fn observe(leg: Leg, state: &BodyState, info: &StepInfo, inbox: &NeighbourInbox) -> Observation {
+    let j = leg.index() * JOINTS_PER_LEG;
+    let mut angle = [0.0; JOINTS_PER_LEG];
+    let mut velocity = [0.0; JOINTS_PER_LEG];
+    angle.copy_from_slice(&state.joint_angle[j..j + JOINTS_PER_LEG]);
+    velocity.copy_from_slice(&state.joint_velocity[j..j + JOINTS_PER_LEG]);
+    Observation {
+        time: state.sim_time as f32,
+        joint_angle: angle,
+        joint_velocity: velocity,
+        torso_height: state.torso_position[2],
+        roll: state.torso_rpy[0],
+        pitch: state.torso_rpy[1],
+        foot_contact: state.foot_contact[leg.index()] != 0,
+        neighbours: inbox.values(state.episode, state.stamp.step),
+        reward: info.reward[leg.index()],
+        group: info.group[leg.index()],
+        phase: info.phase[leg.index()],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::messages::Stamp;
+
+    #[test]
+    fn observation_takes_own_joints_and_neighbours_of_the_previous_step() {
+        let mut state = BodyState::default();
+        for i in 0..18 {
+            state.joint_angle[i] = i as f32;
+        }
+        state.torso_position[2] = 0.1;
+        state.episode = 2;
+        state.stamp.step = 5;
+        let mut inbox = NeighbourInbox::new(Leg::R1);
+        let msg = |leg: Leg, step: u64, v: f32| NeighbourMessage {
+            stamp: Stamp { step, sent_ns: 0 },
+            episode: 2,
+            leg: leg.index() as u8,
+            values: [v; NEIGHBOUR_MESSAGE_LEN],
+        };
+        inbox.offer(&msg(Leg::R2, 4, 1.0)); // rear neighbour, previous step
+        inbox.offer(&msg(Leg::L1, 5, 2.0)); // opposite, but of this step: not yet
+        inbox.offer(&msg(Leg::L3, 4, 3.0)); // not a neighbour
+        let mut info = StepInfo::default();
+        info.reward[Leg::R1.index()] = 0.25;
+        let o = observe(Leg::R1, &state, &info, &inbox);
+        assert_eq!(o.joint_angle, [9.0, 10.0, 11.0]);
+        assert_eq!(o.torso_height, 0.1);
+        assert_eq!(o.neighbours[0], [1.0; 4], "R1's first neighbour is R2");
+        assert_eq!(o.neighbours[1], [0.0; 4], "L1's message of this step is not visible yet");
+        assert_eq!(o.reward, 0.25);
+    }
+}

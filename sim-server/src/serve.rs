@@ -1,0 +1,319 @@
+//! `sim-server serve`: the physics on the bus. Publishes `BodyState` after every control step,
+//! applies the six legs' `LegCommand`s, resets when the legs acknowledge the end of an episode,
+//! and stops on the coordinator's `STOP` or on SIGINT/SIGTERM.
+//!
+//! Lockstep: step k+1 is simulated only once all six commands of step k are in; a leg missing
+//! past `stepping.timeout_ms` is named in the error. Real-time: a wall-clock timer drives the
+//! steps and each leg's latest command is applied, its age recorded.
+
+use anyhow::{Context, Result, bail};
+use iceoryx2::prelude::*;
+use shared::bus::{Bus, Sender, Wake, drain, wait_until};
+use shared::clock::monotonic_ns;
+use shared::latency::{LatencyStats, LatencySummary};
+use shared::messages::{BodyState, CONTROL_START, CONTROL_STOP, EPISODE_END, LegCommand, PROCESS_SIM, Ready, Stamp, StepInfo};
+use shared::run_config::SteppingMode;
+use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
+use sim_server::{RobotModel, SensorState, Simulation};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Latency measured by the simulator, written to `latency-sim.json`.
+struct Latencies {
+    /// Leg send → simulator receive, per leg.
+    command: [LatencyStats; LEG_COUNT],
+    /// State published → last command of the step received.
+    round: LatencyStats,
+    /// Real-time: commands applied that were older than `late_after_steps`, per leg.
+    late: [u64; LEG_COUNT],
+}
+
+fn fill_state(s: &SensorState, episode: u64, step: u64, out: &mut BodyState) {
+    out.stamp = Stamp { step, sent_ns: 0 };
+    out.episode = episode;
+    out.sim_time = s.time;
+    out.joint_angle = s.joint_angle;
+    out.joint_velocity = s.joint_velocity;
+    out.joint_torque = s.joint_torque;
+    out.foot_contact = s.foot_contact.map(u8::from);
+    out.foot_force = s.foot_force;
+    out.torso_position = s.torso_position;
+    out.torso_quaternion = s.torso_quaternion;
+    out.torso_rpy = s.torso_rpy;
+    out.torso_linear_velocity = s.torso_linear_velocity;
+    out.torso_angular_velocity = s.torso_angular_velocity;
+}
+
+pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Result<()> {
+    let model = RobotModel::load(config.sim.model.as_deref())?;
+    let mut sim = Simulation::new(config.sim.clone(), model);
+
+    let bus = Bus::new(instance, "sim")?;
+    let state_tx = Sender::new(&bus.body_state()?)?;
+    let command_topic = bus.leg_command()?;
+    let commands_rx = command_topic.subscriber()?;
+    let commands_listener = command_topic.listener()?;
+    let step_info_rx = bus.step_info()?.subscriber()?;
+    let control_topic = bus.control()?;
+    let control_rx = control_topic.subscriber()?;
+    let control_listener = control_topic.listener()?;
+    let ready_tx = Sender::new(&bus.ready()?)?;
+
+    let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
+    let _commands_guard = waitset.attach_notification(&commands_listener)?;
+    let _control_guard = waitset.attach_notification(&control_listener)?;
+    let drain_all = |_id: WaitSetAttachmentId<ipc::Service>| {
+        drain(&commands_listener);
+        drain(&control_listener);
+    };
+
+    // Readiness barrier: announce until the coordinator starts the run.
+    let ready = Ready {
+        process: PROCESS_SIM,
+        pid: std::process::id(),
+    };
+    let mut control = 0u8;
+    let mut poll_control = || -> Result<u8> {
+        while let Some(c) = control_rx.receive()? {
+            control = control.max(c.command);
+        }
+        Ok(control)
+    };
+    loop {
+        ready_tx.send(ready)?;
+        let wake = wait_until(
+            &waitset,
+            shared::run_config::WaitStrategy::Block,
+            Duration::ZERO,
+            Duration::from_millis(20),
+            || poll_control().map(|c| c >= CONTROL_START).unwrap_or(true),
+            drain_all,
+        )?;
+        if wake == Wake::Terminate {
+            return Ok(());
+        }
+        if poll_control()? >= CONTROL_START {
+            break;
+        }
+    }
+    if poll_control()? == CONTROL_STOP {
+        return Ok(());
+    }
+
+    let mut latencies = Latencies {
+        command: std::array::from_fn(|_| LatencyStats::new()),
+        round: LatencyStats::new(),
+        late: [0; LEG_COUNT],
+    };
+    let result = match config.stepping.mode {
+        SteppingMode::Lockstep => run_lockstep(config, &mut sim, &state_tx, &commands_rx, &waitset, drain_all, &mut poll_control, &mut latencies),
+        SteppingMode::RealTime => run_real_time(
+            config,
+            &mut sim,
+            &state_tx,
+            &commands_rx,
+            &waitset,
+            (&commands_listener, &control_listener),
+            &step_info_rx,
+            &mut poll_control,
+            &mut latencies,
+        ),
+    };
+    if let Some(dir) = run_dir {
+        write_latencies(dir, &latencies, sim.rejected_commands())?;
+    }
+    result
+}
+
+fn reset_for(sim: &mut Simulation, config: &RunConfig, episode: u64) {
+    sim.reset(config.episode.initial_pose, config.episode.perturbation, config.seed.wrapping_add(episode));
+}
+
+fn publish(sim: &Simulation, state: &mut BodyState, episode: u64, step: u64, tx: &Sender<BodyState>) -> Result<u64> {
+    fill_state(sim.sensors(), episode, step, state);
+    let now = monotonic_ns();
+    state.stamp.sent_ns = now;
+    tx.send(*state)?;
+    Ok(now)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_lockstep(
+    config: &RunConfig,
+    sim: &mut Simulation,
+    state_tx: &Sender<BodyState>,
+    commands_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, LegCommand, ()>,
+    waitset: &WaitSet<ipc::Service>,
+    mut drain_all: impl FnMut(WaitSetAttachmentId<ipc::Service>),
+    poll_control: &mut impl FnMut() -> Result<u8>,
+    latencies: &mut Latencies,
+) -> Result<()> {
+    let timeout = Duration::from_millis(config.stepping.timeout_ms);
+    let spin = Duration::from_micros(config.stepping.spin_us);
+    let mut state = BodyState::default();
+    let mut commands = [0.0f32; shared::NUM_JOINTS];
+    let mut episode = 0u64;
+    let mut step = 0u64;
+    reset_for(sim, config, episode);
+    let mut published_ns = publish(sim, &mut state, episode, step, state_tx)?;
+    loop {
+        let mut have = [false; LEG_COUNT];
+        let mut episode_end = false;
+        let deadline = Instant::now() + timeout;
+        let mut receive_error = None;
+        loop {
+            let mut collect = || {
+                loop {
+                    match commands_rx.receive() {
+                        Ok(Some(c)) => {
+                            if c.episode != episode || c.stamp.step != step || c.leg as usize >= LEG_COUNT {
+                                continue; // a straggler of an earlier step
+                            }
+                            let leg = c.leg as usize;
+                            let now = monotonic_ns();
+                            latencies.command[leg].record(now.saturating_sub(c.stamp.sent_ns));
+                            state.command_latency_us[leg] = now.saturating_sub(c.stamp.sent_ns) as f32 / 1000.0;
+                            if c.flags & EPISODE_END != 0 {
+                                episode_end = true;
+                            }
+                            commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG].copy_from_slice(&c.command);
+                            have[leg] = true;
+                        }
+                        Ok(None) => break,
+                        Err(e) => {
+                            receive_error = Some(e);
+                            return true;
+                        }
+                    }
+                }
+                have.iter().all(|&h| h)
+            };
+            let wake = wait_until(waitset, config.stepping.wait, spin, Duration::from_millis(100), &mut collect, &mut drain_all)?;
+            if let Some(e) = receive_error.take() {
+                bail!("receiving leg commands: {e:?}");
+            }
+            if wake == Wake::Terminate || poll_control()? == CONTROL_STOP {
+                return Ok(());
+            }
+            if wake == Wake::Ready {
+                break;
+            }
+            if Instant::now() > deadline {
+                let missing: Vec<&str> = Leg::ALL.iter().zip(have).filter(|(_, h)| !h).map(|(l, _)| l.name()).collect();
+                bail!(
+                    "lockstep: no command for episode {episode} step {step} from leg {} within {} ms",
+                    missing.join(", "),
+                    config.stepping.timeout_ms
+                );
+            }
+        }
+        latencies.round.record(monotonic_ns().saturating_sub(published_ns));
+        if episode_end {
+            episode += 1;
+            step = 0;
+            reset_for(sim, config, episode);
+        } else {
+            sim.set_commands(&commands);
+            sim.control_step();
+            step += 1;
+        }
+        published_ns = publish(sim, &mut state, episode, step, state_tx)?;
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_real_time(
+    config: &RunConfig,
+    sim: &mut Simulation,
+    state_tx: &Sender<BodyState>,
+    commands_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, LegCommand, ()>,
+    waitset: &WaitSet<ipc::Service>,
+    (commands_listener, control_listener): (&iceoryx2::port::listener::Listener<ipc::Service>, &iceoryx2::port::listener::Listener<ipc::Service>),
+    step_info_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, StepInfo, ()>,
+    poll_control: &mut impl FnMut() -> Result<u8>,
+    latencies: &mut Latencies,
+) -> Result<()> {
+    let period = Duration::from_secs_f64(config.control_dt());
+    let timer = waitset.attach_interval(period)?;
+    let mut state = BodyState::default();
+    let mut commands = [0.0f32; shared::NUM_JOINTS];
+    let mut command_step = [0u64; LEG_COUNT];
+    let mut episode = 0u64;
+    let mut step = 0u64;
+    reset_for(sim, config, episode);
+    publish(sim, &mut state, episode, step, state_tx)?;
+    loop {
+        let mut tick = false;
+        let result = waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    if id.has_event_from(&timer) {
+                        tick = true;
+                    }
+                    drain(commands_listener);
+                    drain(control_listener);
+                    CallbackProgression::Continue
+                },
+                period * 4,
+            )
+            .context("waiting for the step timer")?;
+        if matches!(
+            result,
+            iceoryx2::waitset::WaitSetRunResult::TerminationRequest | iceoryx2::waitset::WaitSetRunResult::Interrupt
+        ) || poll_control()? == CONTROL_STOP
+        {
+            return Ok(());
+        }
+        while let Some(c) = commands_rx.receive()? {
+            if c.episode != episode || c.leg as usize >= LEG_COUNT || c.flags & EPISODE_END != 0 {
+                continue;
+            }
+            let leg = c.leg as usize;
+            let now = monotonic_ns();
+            latencies.command[leg].record(now.saturating_sub(c.stamp.sent_ns));
+            state.command_latency_us[leg] = now.saturating_sub(c.stamp.sent_ns) as f32 / 1000.0;
+            commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG].copy_from_slice(&c.command);
+            command_step[leg] = c.stamp.step;
+        }
+        if !tick {
+            continue;
+        }
+        let mut done = false;
+        while let Some(info) = step_info_rx.receive()? {
+            done |= info.episode == episode && info.done != 0;
+        }
+        if done {
+            episode += 1;
+            step = 0;
+            commands = [0.0; shared::NUM_JOINTS];
+            command_step = [0; LEG_COUNT];
+            reset_for(sim, config, episode);
+        } else {
+            for leg in 0..LEG_COUNT {
+                let age = step.saturating_sub(command_step[leg]);
+                state.command_age_steps[leg] = age as u32;
+                if age > config.stepping.late_after_steps {
+                    latencies.late[leg] += 1;
+                }
+            }
+            sim.set_commands(&commands);
+            sim.control_step();
+            step += 1;
+        }
+        publish(sim, &mut state, episode, step, state_tx)?;
+    }
+}
+
+fn write_latencies(dir: &Path, l: &Latencies, rejected: u64) -> Result<()> {
+    let command: BTreeMap<&str, LatencySummary> = Leg::ALL.iter().map(|leg| (leg.name(), l.command[leg.index()].summary())).collect();
+    let late: BTreeMap<&str, u64> = Leg::ALL.iter().map(|leg| (leg.name(), l.late[leg.index()])).collect();
+    let report = serde_json::json!({
+        "leg_send_to_sim_receive": command,
+        "round_state_published_to_last_command": l.round.summary(),
+        "late_commands": late,
+        "rejected_commands": rejected,
+    });
+    let path = dir.join("latency-sim.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?).with_context(|| format!("writing {}", path.display()))
+}
