@@ -1,0 +1,314 @@
+//! `launch [CONFIG]` (run through `scripts/launch`): validates a run configuration, creates the
+//! run directory, starts sim-server, six leg-agents and the coordinator on one instance's bus,
+//! watches them, and stops all of them cleanly when the run ends, when one of them dies, or on
+//! Ctrl-C. Exit status: 0 when the run finished, 1 when a process failed, 2 for a bad config.
+
+use anyhow::{Context, Result, anyhow};
+use clap::Parser;
+use shared::bus::{Bus, validate_instance};
+use shared::{Leg, RunConfig};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(name = "launch", version, about = "Start, watch and stop all processes of one hexapod run")]
+struct Cli {
+    /// Run configuration (TOML); see configs/ for examples.
+    #[arg(default_value = "configs/stand-up.toml")]
+    config: PathBuf,
+    /// Instance name (letters, digits, '-', '_'): the bus services live under
+    /// `hexapod/<instance>/`, so instances with different names run side by side.
+    /// Default: the config's name and this process's id.
+    #[arg(long)]
+    instance: Option<String>,
+    /// Validate the configuration, print it resolved, and exit without starting anything.
+    #[arg(long)]
+    check: bool,
+    /// Directory that receives the run directory `<name>-<time>/`.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Directory of the sim-server, leg-agent and coordinator binaries (default: this binary's).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+}
+
+/// How long the others get to stop after one process died or the user interrupted.
+const STOP_GRACE: Duration = Duration::from_millis(800);
+/// How long the others get to finish after the coordinator ended the run.
+const FINISH_GRACE: Duration = Duration::from_secs(3);
+
+struct Process {
+    name: String,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let config = match RunConfig::load(&cli.config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("launch: {e}");
+            std::process::exit(2);
+        }
+    };
+    if cli.check {
+        println!("{}: valid\n\n{}", cli.config.display(), config.to_toml());
+        return;
+    }
+    match launch(&cli, &config) {
+        Ok(true) => {}
+        Ok(false) => std::process::exit(1),
+        Err(e) => {
+            eprintln!("launch: {e:#}");
+            std::process::exit(1);
+        }
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exited with status {code}"),
+        (None, Some(signal)) => format!("was killed by signal {signal} ({})", signal_name(signal)),
+        _ => "ended".into(),
+    }
+}
+
+fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        _ => "signal",
+    }
+}
+
+fn git_revision() -> String {
+    let run = |args: &[&str]| {
+        Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    match run(&["rev-parse", "HEAD"]) {
+        Some(rev) => {
+            let dirty = run(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+            if dirty { format!("{rev}-dirty") } else { rev }
+        }
+        None => "unknown (not a git checkout)".into(),
+    }
+}
+
+fn create_run_dir(runs: &Path, name: &str) -> Result<PathBuf> {
+    let time = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string();
+    let stamp: String = time.chars().filter(|c| c.is_ascii_digit()).collect();
+    let base = format!("{name}-{}-{}", &stamp[..8], &stamp[8..14]);
+    std::fs::create_dir_all(runs).with_context(|| format!("creating {}", runs.display()))?;
+    // Two runs of the same name in the same second get `-1`, `-2`, … appended.
+    for n in 0.. {
+        let dir = runs.join(if n == 0 { base.clone() } else { format!("{base}-{n}") });
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e).with_context(|| format!("creating {}", dir.display())),
+        }
+    }
+    unreachable!("an unbounded range always yields a free name")
+}
+
+fn spawn(bin_dir: &Path, name: &str, program: &str, args: &[String]) -> Result<Process> {
+    let path = bin_dir.join(program);
+    let mut command = Command::new(&path);
+    command.args(args);
+    // SAFETY: prctl is async-signal-safe; it makes the child get SIGTERM if the launcher dies,
+    // so no process outlives a launcher that was killed.
+    unsafe {
+        command.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
+    let child = command.spawn().with_context(|| format!("starting {name} ({})", path.display()))?;
+    Ok(Process {
+        name: name.to_string(),
+        child,
+        status: None,
+    })
+}
+
+fn signal_all(processes: &[Process], signal: i32) {
+    for p in processes.iter().filter(|p| p.status.is_none()) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(p.child.id() as i32, signal) };
+    }
+}
+
+/// Waits up to `grace` for every process to end, then kills the rest.
+fn reap(processes: &mut [Process], grace: Duration) {
+    let start = Instant::now();
+    loop {
+        for p in processes.iter_mut().filter(|p| p.status.is_none()) {
+            if let Ok(Some(s)) = p.child.try_wait() {
+                p.status = Some(s);
+            }
+        }
+        if processes.iter().all(|p| p.status.is_some()) {
+            return;
+        }
+        if start.elapsed() > grace {
+            signal_all(processes, libc::SIGKILL);
+            for p in processes.iter_mut().filter(|p| p.status.is_none()) {
+                p.status = p.child.wait().ok();
+            }
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn launch(cli: &Cli, config: &RunConfig) -> Result<bool> {
+    let instance = cli.instance.clone().unwrap_or_else(|| format!("{}-{}", config.name, std::process::id()));
+    validate_instance(&instance)?;
+    let bin_dir = match &cli.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()?
+            .parent()
+            .ok_or_else(|| anyhow!("cannot locate the binaries next to the launcher"))?
+            .to_path_buf(),
+    };
+    // Whatever a killed run left in shared memory goes before this one starts.
+    Bus::new(&instance, "launch")?.cleanup_dead_nodes();
+
+    let run_dir = create_run_dir(&cli.runs_dir, &config.name)?;
+    let config_path = run_dir.join("config.toml");
+    std::fs::write(&config_path, config.to_toml())?;
+    std::fs::write(run_dir.join("revision.txt"), git_revision() + "\n")?;
+
+    let terminate = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&terminate))?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&terminate))?;
+
+    let common = |extra: &[&str]| -> Vec<String> {
+        let mut args: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        args.extend(["--instance".into(), instance.clone(), "--config".into(), config_path.display().to_string()]);
+        args.extend(["--run-dir".into(), run_dir.display().to_string()]);
+        args
+    };
+    println!("instance {instance}: run directory {}", run_dir.display());
+    let mut processes = Vec::new();
+    let started = (|| -> Result<()> {
+        processes.push(spawn(&bin_dir, "sim-server", "sim-server", &common(&["serve"]))?);
+        for leg in Leg::ALL {
+            processes.push(spawn(&bin_dir, &format!("leg-agent {leg}"), "leg-agent", &common(&["--leg", leg.name()]))?);
+        }
+        processes.push(spawn(&bin_dir, "coordinator", "coordinator", &common(&["run"]))?);
+        Ok(())
+    })();
+    if let Err(e) = started {
+        signal_all(&processes, libc::SIGTERM);
+        reap(&mut processes, STOP_GRACE);
+        return Err(e);
+    }
+    let pids: serde_json::Map<String, serde_json::Value> =
+        processes.iter().map(|p| (p.name.clone(), serde_json::Value::from(p.child.id()))).collect();
+    std::fs::write(run_dir.join("processes.json"), serde_json::to_string_pretty(&pids)?)?;
+
+    let coordinator = processes.len() - 1;
+    let mut finishing_since: Option<Instant> = None;
+    let ok = loop {
+        if terminate.load(Ordering::Relaxed) {
+            eprintln!("launch: interrupted, stopping all processes");
+            signal_all(&processes, libc::SIGTERM);
+            reap(&mut processes, Duration::from_secs(2));
+            break false;
+        }
+        let mut failed = None;
+        for (i, p) in processes.iter_mut().enumerate() {
+            if p.status.is_some() {
+                continue;
+            }
+            if let Some(status) = p.child.try_wait()? {
+                p.status = Some(status);
+                if status.success() {
+                    finishing_since.get_or_insert(Instant::now());
+                } else {
+                    failed = Some(i);
+                }
+            }
+        }
+        if let Some(i) = failed {
+            let p = &processes[i];
+            eprintln!(
+                "launch: {} (pid {}) {}; stopping the others",
+                p.name,
+                p.child.id(),
+                describe(p.status.expect("ended"))
+            );
+            signal_all(&processes, libc::SIGTERM);
+            reap(&mut processes, STOP_GRACE);
+            break false;
+        }
+        if processes.iter().all(|p| p.status.is_some()) {
+            break processes[coordinator].status.is_some_and(|s| s.success());
+        }
+        if let Some(since) = finishing_since
+            && since.elapsed() > FINISH_GRACE
+        {
+            let waiting: Vec<&str> = processes.iter().filter(|p| p.status.is_none()).map(|p| p.name.as_str()).collect();
+            eprintln!("launch: the run ended but {} did not stop; killing", waiting.join(", "));
+            reap(&mut processes, Duration::ZERO);
+            break false;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+
+    merge_latency(&run_dir)?;
+    if ok {
+        print_summary(&run_dir)?;
+    }
+    println!("run directory: {}", run_dir.display());
+    Ok(ok)
+}
+
+/// Collects the per-process latency reports into `latency.json`.
+fn merge_latency(run_dir: &Path) -> Result<()> {
+    let mut merged = serde_json::Map::new();
+    let names = std::iter::once("sim".to_string()).chain(Leg::ALL.iter().map(|l| l.name().to_string()));
+    for name in names {
+        let path = run_dir.join(format!("latency-{name}.json"));
+        if let Ok(text) = std::fs::read_to_string(&path) {
+            merged.insert(name, serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?);
+            std::fs::remove_file(&path)?;
+        }
+    }
+    std::fs::write(run_dir.join("latency.json"), serde_json::to_string_pretty(&merged)?)?;
+    Ok(())
+}
+
+fn print_summary(run_dir: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(run_dir.join("summary.json")).context("the coordinator wrote no summary.json")?;
+    let s: serde_json::Value = serde_json::from_str(&text)?;
+    println!(
+        "{}: {} episodes, {} steps in {:.1} s ({:.0} steps/s), mean return {:.2}, last final torso height {:.3} m",
+        s["outcome"].as_str().unwrap_or("?"),
+        s["episodes"],
+        s["steps"],
+        s["wall_seconds"].as_f64().unwrap_or(0.0),
+        s["steps_per_second"].as_f64().unwrap_or(0.0),
+        s["mean_return"].as_f64().unwrap_or(0.0),
+        s["last_final_torso_height"].as_f64().unwrap_or(0.0),
+    );
+    Ok(())
+}
