@@ -1,7 +1,8 @@
 //! `launch [CONFIG]` (run through `scripts/launch`): validates a run configuration, creates the
 //! run directory, starts sim-server, six leg-agents and the coordinator on one instance's bus,
 //! watches them, and stops all of them cleanly when the run ends, when one of them dies, or on
-//! Ctrl-C. Exit status: 0 when the run finished, 1 when a process failed, 2 for a bad config.
+//! Ctrl-C. Exit status: 0 when the run finished, 1 when a process failed, 2 for a bad config,
+//! 130 when interrupted (the logs are written all the same).
 
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
@@ -41,6 +42,14 @@ const STOP_GRACE: Duration = Duration::from_millis(800);
 /// How long the others get to finish after the coordinator ended the run.
 const FINISH_GRACE: Duration = Duration::from_secs(3);
 
+/// How a run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Outcome {
+    Finished,
+    Failed,
+    Interrupted,
+}
+
 struct Process {
     name: String,
     child: Child,
@@ -65,8 +74,9 @@ fn main() {
         return;
     }
     match launch(&cli, &config) {
-        Ok(true) => {}
-        Ok(false) => std::process::exit(1),
+        Ok(Outcome::Finished) => {}
+        Ok(Outcome::Failed) => std::process::exit(1),
+        Ok(Outcome::Interrupted) => std::process::exit(130),
         Err(e) => {
             eprintln!("launch: {e:#}");
             std::process::exit(1);
@@ -178,7 +188,7 @@ fn reap(processes: &mut [Process], grace: Duration) {
     }
 }
 
-fn launch(cli: &Cli, config: &RunConfig) -> Result<bool> {
+fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
     let instance = cli.instance.clone().unwrap_or_else(|| format!("{}-{}", config.name, std::process::id()));
     validate_instance(&instance)?;
     let bin_dir = match &cli.bin_dir {
@@ -227,12 +237,12 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<bool> {
 
     let coordinator = processes.len() - 1;
     let mut finishing_since: Option<Instant> = None;
-    let ok = loop {
+    let outcome = loop {
         if terminate.load(Ordering::Relaxed) {
             eprintln!("launch: interrupted, stopping all processes");
             signal_all(&processes, libc::SIGTERM);
             reap(&mut processes, Duration::from_secs(2));
-            break false;
+            break Outcome::Interrupted;
         }
         let mut failed = None;
         for (i, p) in processes.iter_mut().enumerate() {
@@ -258,10 +268,14 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<bool> {
             );
             signal_all(&processes, libc::SIGTERM);
             reap(&mut processes, STOP_GRACE);
-            break false;
+            break Outcome::Failed;
         }
         if processes.iter().all(|p| p.status.is_some()) {
-            break processes[coordinator].status.is_some_and(|s| s.success());
+            break if processes[coordinator].status.is_some_and(|s| s.success()) {
+                Outcome::Finished
+            } else {
+                Outcome::Failed
+            };
         }
         if let Some(since) = finishing_since
             && since.elapsed() > FINISH_GRACE
@@ -269,17 +283,17 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<bool> {
             let waiting: Vec<&str> = processes.iter().filter(|p| p.status.is_none()).map(|p| p.name.as_str()).collect();
             eprintln!("launch: the run ended but {} did not stop; killing", waiting.join(", "));
             reap(&mut processes, Duration::ZERO);
-            break false;
+            break Outcome::Failed;
         }
         std::thread::sleep(Duration::from_millis(10));
     };
 
     merge_latency(&run_dir)?;
-    if ok {
+    if run_dir.join("summary.json").exists() {
         print_summary(&run_dir)?;
     }
     println!("run directory: {}", run_dir.display());
-    Ok(ok)
+    Ok(outcome)
 }
 
 /// Collects the per-process latency reports into `latency.json`.
@@ -298,7 +312,7 @@ fn merge_latency(run_dir: &Path) -> Result<()> {
 }
 
 fn print_summary(run_dir: &Path) -> Result<()> {
-    let text = std::fs::read_to_string(run_dir.join("summary.json")).context("the coordinator wrote no summary.json")?;
+    let text = std::fs::read_to_string(run_dir.join("summary.json"))?;
     let s: serde_json::Value = serde_json::from_str(&text)?;
     println!(
         "{}: {} episodes, {} steps in {:.1} s ({:.0} steps/s), mean return {:.2}, last final torso height {:.3} m",
