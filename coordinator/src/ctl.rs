@@ -9,9 +9,9 @@ use std::time::{Duration, Instant};
 
 pub fn request(instance: &str, stop: bool) -> Result<CtlReply> {
     let bus = Bus::new(instance, &format!("ctl-{}", std::process::id()))?;
-    let service = bus
-        .ctl(false)
-        .with_context(|| format!("no running instance `{instance}` (its coordinator serves hexapod/{instance}/ctl)"))?;
+    let service = bus.ctl(false).with_context(|| {
+        format!("no running instance `{instance}` (its coordinator serves hexapod/{instance}/ctl)")
+    })?;
     let client = service.client_builder().create()?;
     let pending = client.send_copy(CtlRequest {
         kind: if stop { CTL_STOP } else { CTL_STATUS },
@@ -35,7 +35,11 @@ pub fn print(reply: &CtlReply) {
         reply.episodes,
         reply.step,
         reply.steps_per_second,
-        if reply.stopping != 0 { "  (stopping)" } else { "" }
+        if reply.stopping != 0 {
+            "  (stopping)"
+        } else {
+            ""
+        }
     );
     println!("leg   return   last reward   command latency p50/p99 (µs)");
     for leg in Leg::ALL {
@@ -43,7 +47,10 @@ pub fn print(reply: &CtlReply) {
         debug_assert!(i < LEG_COUNT);
         println!(
             "{leg}  {:>8.3}  {:>11.3}   {:>7.1} / {:.1}",
-            reply.episode_return[i], reply.last_reward[i], reply.latency_p50_us[i], reply.latency_p99_us[i]
+            reply.episode_return[i],
+            reply.last_reward[i],
+            reply.latency_p50_us[i],
+            reply.latency_p99_us[i]
         );
     }
 }

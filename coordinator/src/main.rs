@@ -12,7 +12,11 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "coordinator", version, about = "Episodes, rewards and leg grouping of a hexapod run")]
+#[command(
+    name = "coordinator",
+    version,
+    about = "Episodes, rewards and leg grouping of a hexapod run"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -56,11 +60,17 @@ enum CtlAction {
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::Run { instance, config, run_dir } => {
+        Command::Run {
+            instance,
+            config,
+            run_dir,
+        } => {
             let config = shared::RunConfig::load(&config)?;
             run::run(&instance, &config, &run_dir)
         }

@@ -11,7 +11,8 @@ use shared::bus::{Bus, Sender, Wake, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
 use shared::messages::{
-    BodyState, CONTROL_START, CONTROL_STOP, CTL_STOP, Control, CtlReply, PROCESS_LEG0, PROCESS_SIM, Stamp, StepInfo,
+    BodyState, CONTROL_START, CONTROL_STOP, CTL_STOP, Control, CtlReply, PROCESS_LEG0, PROCESS_SIM,
+    Stamp, StepInfo,
 };
 use shared::{LEG_COUNT, Leg, RunConfig};
 use std::path::Path;
@@ -29,7 +30,8 @@ struct Status {
     stop_requested: bool,
 }
 
-type CtlServer = iceoryx2::port::server::Server<ipc::Service, shared::messages::CtlRequest, (), CtlReply, ()>;
+type CtlServer =
+    iceoryx2::port::server::Server<ipc::Service, shared::messages::CtlRequest, (), CtlReply, ()>;
 
 fn serve_ctl(server: &CtlServer, status: &mut Status, started: Instant, steps: u64) -> Result<()> {
     while let Some(request) = server.receive()? {
@@ -89,7 +91,9 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         while let Some(r) = ready_rx.receive()? {
             match r.process {
                 PROCESS_SIM => ready[0] = true,
-                p if (PROCESS_LEG0..PROCESS_LEG0 + LEG_COUNT as u8).contains(&p) => ready[1 + (p - PROCESS_LEG0) as usize] = true,
+                p if (PROCESS_LEG0..PROCESS_LEG0 + LEG_COUNT as u8).contains(&p) => {
+                    ready[1 + (p - PROCESS_LEG0) as usize] = true
+                }
                 _ => {}
             }
         }
@@ -108,7 +112,11 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
                 .filter(|(_, r)| !r)
                 .map(|(n, _)| n)
                 .collect();
-            bail!("not ready after {} s: {}", READY_TIMEOUT.as_secs(), missing.join(", "));
+            bail!(
+                "not ready after {} s: {}",
+                READY_TIMEOUT.as_secs(),
+                missing.join(", ")
+            );
         }
         let wake = waitset.wait_and_process_once_with_timeout(
             |_| CallbackProgression::Continue,
@@ -116,13 +124,19 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         )?;
         if matches!(
             wake,
-            iceoryx2::waitset::WaitSetRunResult::TerminationRequest | iceoryx2::waitset::WaitSetRunResult::Interrupt
+            iceoryx2::waitset::WaitSetRunResult::TerminationRequest
+                | iceoryx2::waitset::WaitSetRunResult::Interrupt
         ) {
             stop(&control_tx)?;
             return Ok(());
         }
     }
-    println!("all 8 processes ready after {:.0} ms; running {} episodes of {} steps", started.elapsed().as_secs_f64() * 1e3, config.episodes, config.episode_steps);
+    println!(
+        "all 8 processes ready after {:.0} ms; running {} episodes of {} steps",
+        started.elapsed().as_secs_f64() * 1e3,
+        config.episodes,
+        config.episode_steps
+    );
     control_tx.send(Control {
         stamp: Stamp {
             step: 0,
@@ -176,7 +190,10 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
             Wake::Timeout => {
                 if idle_since.elapsed() > IDLE_LIMIT {
                     stop(&control_tx)?;
-                    bail!("no body state from sim-server for {} s", IDLE_LIMIT.as_secs());
+                    bail!(
+                        "no body state from sim-server for {} s",
+                        IDLE_LIMIT.as_secs()
+                    );
                 }
                 continue;
             }
@@ -208,7 +225,9 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
             log.record_step(StepRecord::new(step, reward, &state));
             total_steps += 1;
         }
-        let done = step >= config.episode_steps || task::terminated(&config.task, &state) || status.stop_requested;
+        let done = step >= config.episode_steps
+            || task::terminated(&config.task, &state)
+            || status.stop_requested;
         info_tx.send(StepInfo {
             stamp: Stamp {
                 step,
@@ -232,7 +251,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
             let mean = returns.iter().sum::<f32>() / LEG_COUNT as f32;
             return_sum += f64::from(mean);
             let every = config.progress_every.max(1);
-            if episodes_done % every == 0 || episodes_done == config.episodes {
+            if episodes_done.is_multiple_of(every) || episodes_done == config.episodes {
                 println!(
                     "episode {episodes_done}/{}  return {mean:.2}  final torso height {:.3} m  {:.0} steps/s",
                     config.episodes,
@@ -241,7 +260,11 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
                 );
             }
             if episodes_done >= config.episodes || status.stop_requested {
-                break if status.stop_requested { "stopped" } else { "finished" };
+                break if status.stop_requested {
+                    "stopped"
+                } else {
+                    "finished"
+                };
             }
         }
     };

@@ -39,9 +39,15 @@ pub struct RunLog {
 impl RunLog {
     pub fn create(dir: &Path, episode_steps: usize) -> Result<RunLog> {
         let path = dir.join("episodes.csv");
-        let mut episodes = BufWriter::new(File::create(&path).with_context(|| format!("creating {}", path.display()))?);
+        let mut episodes = BufWriter::new(
+            File::create(&path).with_context(|| format!("creating {}", path.display()))?,
+        );
         let legs: Vec<String> = Leg::ALL.iter().map(|l| format!("return_{l}")).collect();
-        writeln!(episodes, "episode,steps,{},mean_return,final_torso_height", legs.join(","))?;
+        writeln!(
+            episodes,
+            "episode,steps,{},mean_return,final_torso_height",
+            legs.join(",")
+        )?;
         episodes.flush()?;
         Ok(RunLog {
             dir: dir.to_path_buf(),
@@ -55,10 +61,20 @@ impl RunLog {
     }
 
     /// Writes the finished episode's row and its steps, and starts a new episode.
-    pub fn end_episode(&mut self, episode: u64, returns: &[f32; LEG_COUNT], final_height: f32) -> Result<()> {
+    pub fn end_episode(
+        &mut self,
+        episode: u64,
+        returns: &[f32; LEG_COUNT],
+        final_height: f32,
+    ) -> Result<()> {
         let mean = returns.iter().sum::<f32>() / LEG_COUNT as f32;
         let cells: Vec<String> = returns.iter().map(|r| r.to_string()).collect();
-        writeln!(self.episodes, "{episode},{},{},{mean},{final_height}", self.steps.len(), cells.join(","))?;
+        writeln!(
+            self.episodes,
+            "{episode},{},{},{mean},{final_height}",
+            self.steps.len(),
+            cells.join(",")
+        )?;
         self.episodes.flush()?;
         self.write_steps()?;
         self.steps.clear();
@@ -67,14 +83,30 @@ impl RunLog {
 
     fn write_steps(&self) -> Result<()> {
         let path = self.dir.join("steps.csv");
-        let mut out = BufWriter::new(File::create(&path).with_context(|| format!("creating {}", path.display()))?);
+        let mut out = BufWriter::new(
+            File::create(&path).with_context(|| format!("creating {}", path.display()))?,
+        );
         let rewards: Vec<String> = Leg::ALL.iter().map(|l| format!("reward_{l}")).collect();
-        let torques: Vec<String> = shared::topology::joint_names().map(|n| format!("torque_{n}")).collect();
-        writeln!(out, "step,{},torso_height,{}", rewards.join(","), torques.join(","))?;
+        let torques: Vec<String> = shared::topology::joint_names()
+            .map(|n| format!("torque_{n}"))
+            .collect();
+        writeln!(
+            out,
+            "step,{},torso_height,{}",
+            rewards.join(","),
+            torques.join(",")
+        )?;
         for r in &self.steps {
             let rewards: Vec<String> = r.reward.iter().map(|v| v.to_string()).collect();
             let torques: Vec<String> = r.torque.iter().map(|v| v.to_string()).collect();
-            writeln!(out, "{},{},{},{}", r.step, rewards.join(","), r.torso_height, torques.join(","))?;
+            writeln!(
+                out,
+                "{},{},{},{}",
+                r.step,
+                rewards.join(","),
+                r.torso_height,
+                torques.join(",")
+            )?;
         }
         out.flush()?;
         Ok(())
@@ -82,6 +114,7 @@ impl RunLog {
 
     pub fn write_summary(&self, summary: &serde_json::Value) -> Result<()> {
         let path = self.dir.join("summary.json");
-        std::fs::write(&path, serde_json::to_string_pretty(summary)?).with_context(|| format!("writing {}", path.display()))
+        std::fs::write(&path, serde_json::to_string_pretty(summary)?)
+            .with_context(|| format!("writing {}", path.display()))
     }
 }

@@ -13,22 +13,36 @@ pub fn stand_up_reward(height: f32, goal: f32) -> f32 {
 /// Walk reward: forward progress in units of `reference_speed · dt`, plus `height_weight`
 /// times the torso's height as a fraction of the goal (at most 1).
 pub fn walk_reward(progress: f32, height: f32, config: &TaskConfig, control_dt: f32) -> f32 {
-    progress / (config.reference_speed * control_dt) + config.height_weight * (height / config.goal_height).clamp(0.0, 1.0)
+    progress / (config.reference_speed * control_dt)
+        + config.height_weight * (height / config.goal_height).clamp(0.0, 1.0)
 }
 
 /// Angle between the torso's up axis and the vertical, degrees.
 pub fn tilt_degrees(state: &BodyState) -> f32 {
     let [x, y, _, _] = state.torso_quaternion;
     // z component of the rotated up axis: 1 - 2(x² + y²).
-    (1.0 - 2.0 * (x * x + y * y)).clamp(-1.0, 1.0).acos().to_degrees()
+    (1.0 - 2.0 * (x * x + y * y))
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
 }
 
 /// The task's reward for the transition from `previous` to `state`.
-pub fn reward(config: &TaskConfig, previous: &BodyState, state: &BodyState, control_dt: f32) -> f32 {
+pub fn reward(
+    config: &TaskConfig,
+    previous: &BodyState,
+    state: &BodyState,
+    control_dt: f32,
+) -> f32 {
     let height = state.torso_position[2];
     match config.kind {
         TaskKind::StandUp => stand_up_reward(height, config.goal_height),
-        TaskKind::Walk => walk_reward(state.torso_position[0] - previous.torso_position[0], height, config, control_dt),
+        TaskKind::Walk => walk_reward(
+            state.torso_position[0] - previous.torso_position[0],
+            height,
+            config,
+            control_dt,
+        ),
     }
 }
 
@@ -63,8 +77,10 @@ mod tests {
 
     #[test]
     fn tilt_and_termination() {
-        let mut s = BodyState::default();
-        s.torso_quaternion = [0.0, 0.0, 0.0, 1.0];
+        let mut s = BodyState {
+            torso_quaternion: [0.0, 0.0, 0.0, 1.0],
+            ..BodyState::default()
+        };
         assert!(tilt_degrees(&s) < 1e-3);
         // 90° about X.
         let h = std::f32::consts::FRAC_1_SQRT_2;

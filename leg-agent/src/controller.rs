@@ -11,7 +11,12 @@ pub trait Controller {
     /// A new episode begins.
     fn reset(&mut self);
     /// The commands for this step, and what to tell the neighbours.
-    fn act(&mut self, obs: &Observation, command: &mut [f32; JOINTS_PER_LEG], message: &mut [f32; NEIGHBOUR_MESSAGE_LEN]);
+    fn act(
+        &mut self,
+        obs: &Observation,
+        command: &mut [f32; JOINTS_PER_LEG],
+        message: &mut [f32; NEIGHBOUR_MESSAGE_LEN],
+    );
 }
 
 /// Gains of the leg-side PD loop used when the simulator takes torques (at the control rate:
@@ -68,14 +73,29 @@ impl Controller for ScriptedStand {
         self.start = None;
     }
 
-    fn act(&mut self, obs: &Observation, command: &mut [f32; 3], message: &mut [f32; NEIGHBOUR_MESSAGE_LEN]) {
+    fn act(
+        &mut self,
+        obs: &Observation,
+        command: &mut [f32; 3],
+        message: &mut [f32; NEIGHBOUR_MESSAGE_LEN],
+    ) {
         let start = *self.start.get_or_insert(obs.joint_angle);
         let target = self.targets(start, obs.time);
         for i in 0..3 {
-            command[i] = command_for(self.actuation, target[i], obs.joint_angle[i], obs.joint_velocity[i]);
+            command[i] = command_for(
+                self.actuation,
+                target[i],
+                obs.joint_angle[i],
+                obs.joint_velocity[i],
+            );
         }
         // Tell the neighbours how far the rise is and whether the foot is down.
-        *message = [(obs.time / self.rise_time).min(1.0), f32::from(u8::from(obs.foot_contact)), 0.0, 0.0];
+        *message = [
+            (obs.time / self.rise_time).min(1.0),
+            f32::from(u8::from(obs.foot_contact)),
+            0.0,
+            0.0,
+        ];
     }
 }
 
@@ -106,7 +126,12 @@ impl ScriptedTripod {
     pub fn targets(&self, s: f32) -> [f32; 3] {
         let angle = 2.0 * std::f32::consts::PI * s;
         let coxa = STANDING[0] + self.side * self.stride * angle.cos();
-        let femur = STANDING[1] + if s < 0.5 { self.lift * angle.sin() } else { 0.0 };
+        let femur = STANDING[1]
+            + if s < 0.5 {
+                self.lift * angle.sin()
+            } else {
+                0.0
+            };
         [coxa, femur, STANDING[2]]
     }
 }
@@ -114,11 +139,21 @@ impl ScriptedTripod {
 impl Controller for ScriptedTripod {
     fn reset(&mut self) {}
 
-    fn act(&mut self, obs: &Observation, command: &mut [f32; 3], message: &mut [f32; NEIGHBOUR_MESSAGE_LEN]) {
+    fn act(
+        &mut self,
+        obs: &Observation,
+        command: &mut [f32; 3],
+        message: &mut [f32; NEIGHBOUR_MESSAGE_LEN],
+    ) {
         let s = (obs.time / self.period + obs.phase).rem_euclid(1.0);
         let target = self.targets(s);
         for i in 0..3 {
-            command[i] = command_for(self.actuation, target[i], obs.joint_angle[i], obs.joint_velocity[i]);
+            command[i] = command_for(
+                self.actuation,
+                target[i],
+                obs.joint_angle[i],
+                obs.joint_velocity[i],
+            );
         }
         *message = [s, f32::from(u8::from(s < 0.5)), 0.0, 0.0];
     }

@@ -15,7 +15,8 @@ use shared::bus::{Bus, Sender, Wake, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
 use shared::messages::{
-    BodyState, CONTROL_START, CONTROL_STOP, EPISODE_END, LegCommand, NeighbourMessage, PROCESS_LEG0, Ready, Stamp, StepInfo,
+    BodyState, CONTROL_START, CONTROL_STOP, EPISODE_END, LegCommand, NeighbourMessage,
+    PROCESS_LEG0, Ready, Stamp, StepInfo,
 };
 use shared::run_config::WaitStrategy;
 use shared::{Leg, RunConfig};
@@ -23,7 +24,11 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
-#[command(name = "leg-agent", version, about = "Controller process of one hexapod leg")]
+#[command(
+    name = "leg-agent",
+    version,
+    about = "Controller process of one hexapod leg"
+)]
 struct Cli {
     /// The leg this process controls: L1 L2 L3 (left, front to rear) or R1 R2 R3.
     #[arg(long)]
@@ -53,7 +58,9 @@ struct Latencies {
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
@@ -72,7 +79,8 @@ fn main() -> Result<()> {
             "leg_compute": latencies.compute.summary(),
         });
         let path = dir.join(format!("latency-{}.json", cli.leg));
-        std::fs::write(&path, serde_json::to_string_pretty(&report)?).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     result.with_context(|| format!("leg-agent {}", cli.leg))
 }
@@ -146,17 +154,23 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         let mut receive = || -> Result<bool> {
             while let Some(s) = info_rx.receive()? {
                 let now = monotonic_ns();
-                latencies.info_to_leg.record(now.saturating_sub(s.stamp.sent_ns));
+                latencies
+                    .info_to_leg
+                    .record(now.saturating_sub(s.stamp.sent_ns));
                 info = Some(*s);
             }
             while let Some(s) = state_rx.receive()? {
-                latencies.state_to_leg.record(monotonic_ns().saturating_sub(s.stamp.sent_ns));
+                latencies
+                    .state_to_leg
+                    .record(monotonic_ns().saturating_sub(s.stamp.sent_ns));
                 state = *s;
             }
             Ok(match info {
                 Some(i) => {
                     // In real time the state may already be newer than the step info: act on the freshest.
-                    Some((i.episode, i.stamp.step)) != last_handled && state.episode == i.episode && state.stamp.step >= i.stamp.step
+                    Some((i.episode, i.stamp.step)) != last_handled
+                        && state.episode == i.episode
+                        && state.stamp.step >= i.stamp.step
                 }
                 None => false,
             })
@@ -167,10 +181,12 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
             config.stepping.wait,
             spin,
             Duration::from_millis(100),
-            || receive().unwrap_or_else(|e| {
-                failed = Some(e);
-                true
-            }),
+            || {
+                receive().unwrap_or_else(|e| {
+                    failed = Some(e);
+                    true
+                })
+            },
             drain_all,
         )?;
         if let Some(e) = failed {
@@ -181,7 +197,10 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         }
         if wake == Wake::Timeout {
             if idle_since.elapsed() > IDLE_LIMIT {
-                bail!("no step from the coordinator for {} s", IDLE_LIMIT.as_secs());
+                bail!(
+                    "no step from the coordinator for {} s",
+                    IDLE_LIMIT.as_secs()
+                );
             }
             continue;
         }

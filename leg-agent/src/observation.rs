@@ -69,7 +69,12 @@ impl NeighbourInbox {
 }
 
 /// Builds the observation of `leg` from the state and step info of one step.
-pub fn observe(leg: Leg, state: &BodyState, info: &StepInfo, inbox: &NeighbourInbox) -> Observation {
+pub fn observe(
+    leg: Leg,
+    state: &BodyState,
+    info: &StepInfo,
+    inbox: &NeighbourInbox,
+) -> Observation {
     let j = leg.index() * JOINTS_PER_LEG;
     let mut angle = [0.0; JOINTS_PER_LEG];
     let mut velocity = [0.0; JOINTS_PER_LEG];
@@ -120,7 +125,10 @@ mod tests {
         assert_eq!(o.joint_angle, [9.0, 10.0, 11.0]);
         assert_eq!(o.torso_height, 0.1);
         assert_eq!(o.neighbours[0], [1.0; 4], "R1's first neighbour is R2");
-        assert_eq!(o.neighbours[1], [0.0; 4], "L1's message of this step is not visible yet");
+        assert_eq!(
+            o.neighbours[1], [0.0; 4],
+            "L1's message of this step is not visible yet"
+        );
         assert_eq!(o.reward, 0.25);
     }
 }

@@ -18,7 +18,10 @@
 //! coordinator, having heard from all, sends [`Control`] `START`. Whatever the start order, no
 //! message of an episode is sent before every port that should receive it exists.
 
-use crate::messages::{BodyState, Control, CtlReply, CtlRequest, LegCommand, NeighbourMessage, PROCESSES, Ready, StepInfo};
+use crate::messages::{
+    BodyState, Control, CtlReply, CtlRequest, LegCommand, NeighbourMessage, PROCESSES, Ready,
+    StepInfo,
+};
 use crate::run_config::WaitStrategy;
 use crate::topology::LEG_COUNT;
 use iceoryx2::port::listener::Listener;
@@ -71,8 +74,16 @@ pub struct Topic<T: Payload> {
 
 /// Checks an instance name: letters, digits, `-` and `_`.
 pub fn validate_instance(instance: &str) -> Result<(), BusError> {
-    if instance.is_empty() || instance.len() > 64 || !instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
-        return Err(err(instance, "instance names are 1 to 64 letters, digits, '-' and '_'"));
+    if instance.is_empty()
+        || instance.len() > 64
+        || !instance
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(err(
+            instance,
+            "instance names are 1 to 64 letters, digits, '-' and '_'",
+        ));
     }
     Ok(())
 }
@@ -114,7 +125,13 @@ impl Bus {
         format!("hexapod/{}/{topic}", self.instance)
     }
 
-    fn topic<T: Payload>(&self, topic: &str, publishers: usize, buffer: usize, waited_on: bool) -> Result<Topic<T>, BusError> {
+    fn topic<T: Payload>(
+        &self,
+        topic: &str,
+        publishers: usize,
+        buffer: usize,
+        waited_on: bool,
+    ) -> Result<Topic<T>, BusError> {
         let name = self.service_name(topic);
         let service_name = ServiceName::new(&name).map_err(|e| err(&name, e))?;
         let pubsub = self
@@ -142,7 +159,11 @@ impl Bus {
         } else {
             None
         };
-        Ok(Topic { pubsub, event, name })
+        Ok(Topic {
+            pubsub,
+            event,
+            name,
+        })
     }
 
     /// The simulator's state after each control step.
@@ -177,12 +198,21 @@ impl Bus {
 
     /// The control client's service. `create` for the coordinator, open only for a client, so
     /// that asking an instance that is not running says so.
-    pub fn ctl(&self, create: bool) -> Result<RequestResponseFactory<ipc::Service, CtlRequest, (), CtlReply, ()>, BusError> {
+    pub fn ctl(
+        &self,
+        create: bool,
+    ) -> Result<RequestResponseFactory<ipc::Service, CtlRequest, (), CtlReply, ()>, BusError> {
         let name = self.service_name("ctl");
         let service_name = ServiceName::new(&name).map_err(|e| err(&name, e))?;
-        let builder = self.node.service_builder(&service_name).request_response::<CtlRequest, CtlReply>();
+        let builder = self
+            .node
+            .service_builder(&service_name)
+            .request_response::<CtlRequest, CtlReply>();
         if create {
-            builder.max_clients(4).open_or_create().map_err(|e| err(&name, e))
+            builder
+                .max_clients(4)
+                .open_or_create()
+                .map_err(|e| err(&name, e))
         } else {
             builder.open().map_err(|e| err(&name, e))
         }
@@ -195,23 +225,37 @@ impl<T: Payload> Topic<T> {
     }
 
     pub fn publisher(&self) -> Result<Publisher<ipc::Service, T, ()>, BusError> {
-        self.pubsub.publisher_builder().create().map_err(|e| err(&self.name, e))
+        self.pubsub
+            .publisher_builder()
+            .create()
+            .map_err(|e| err(&self.name, e))
     }
 
     pub fn subscriber(&self) -> Result<Subscriber<ipc::Service, T, ()>, BusError> {
-        self.pubsub.subscriber_builder().create().map_err(|e| err(&self.name, e))
+        self.pubsub
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err(&self.name, e))
     }
 
     fn event(&self) -> Result<&EventFactory<ipc::Service>, BusError> {
-        self.event.as_ref().ok_or_else(|| err(&self.name, "this topic has no event service"))
+        self.event
+            .as_ref()
+            .ok_or_else(|| err(&self.name, "this topic has no event service"))
     }
 
     pub fn notifier(&self) -> Result<Notifier<ipc::Service>, BusError> {
-        self.event()?.notifier_builder().create().map_err(|e| err(&self.name, e))
+        self.event()?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err(&self.name, e))
     }
 
     pub fn listener(&self) -> Result<Listener<ipc::Service>, BusError> {
-        self.event()?.listener_builder().create().map_err(|e| err(&self.name, e))
+        self.event()?
+            .listener_builder()
+            .create()
+            .map_err(|e| err(&self.name, e))
     }
 }
 
@@ -226,14 +270,20 @@ impl<T: Payload> Sender<T> {
     pub fn new(topic: &Topic<T>) -> Result<Sender<T>, BusError> {
         Ok(Sender {
             publisher: topic.publisher()?,
-            notifier: if topic.event.is_some() { Some(topic.notifier()?) } else { None },
+            notifier: if topic.event.is_some() {
+                Some(topic.notifier()?)
+            } else {
+                None
+            },
             name: topic.name.clone(),
         })
     }
 
     /// Publishes `value` (copied into shared memory) and wakes the listeners.
     pub fn send(&self, value: T) -> Result<(), BusError> {
-        self.publisher.send_copy(value).map_err(|e| err(&self.name, e))?;
+        self.publisher
+            .send_copy(value)
+            .map_err(|e| err(&self.name, e))?;
         if let Some(n) = &self.notifier {
             n.notify().map_err(|e| err(&self.name, e))?;
         }
@@ -327,7 +377,10 @@ mod tests {
         let _guard = waitset.attach_notification(&listener).unwrap();
 
         let state = BodyState {
-            stamp: Stamp { step: 42, sent_ns: 7 },
+            stamp: Stamp {
+                step: 42,
+                sent_ns: 7,
+            },
             episode: 3,
             torso_position: [0.0, 0.0, 0.11],
             ..BodyState::default()
@@ -359,11 +412,21 @@ mod tests {
         let name = instance("ready");
         let coordinator = Bus::new(&name, "coordinator").unwrap();
         let subscriber = coordinator.ready().unwrap().subscriber().unwrap();
-        let legs: Vec<Bus> = (0..LEG_COUNT).map(|i| Bus::new(&name, &format!("leg{i}")).unwrap()).collect();
+        let legs: Vec<Bus> = (0..LEG_COUNT)
+            .map(|i| Bus::new(&name, &format!("leg{i}")).unwrap())
+            .collect();
         // The senders must outlive the receive: a publisher's samples go with it.
-        let senders: Vec<Sender<Ready>> = legs.iter().map(|leg| Sender::new(&leg.ready().unwrap()).unwrap()).collect();
+        let senders: Vec<Sender<Ready>> = legs
+            .iter()
+            .map(|leg| Sender::new(&leg.ready().unwrap()).unwrap())
+            .collect();
         for (i, sender) in senders.iter().enumerate() {
-            sender.send(Ready { process: 1 + i as u8, pid: 1 }).unwrap();
+            sender
+                .send(Ready {
+                    process: 1 + i as u8,
+                    pid: 1,
+                })
+                .unwrap();
         }
         let mut seen = Vec::new();
         while let Some(s) = subscriber.receive().unwrap() {

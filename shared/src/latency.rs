@@ -27,7 +27,8 @@ impl Default for LatencyStats {
 impl LatencyStats {
     pub fn new() -> LatencyStats {
         LatencyStats {
-            histogram: Histogram::new_with_bounds(100, 10_000_000_000, 3).expect("valid histogram bounds"),
+            histogram: Histogram::new_with_bounds(100, 10_000_000_000, 3)
+                .expect("valid histogram bounds"),
         }
     }
 

@@ -192,7 +192,10 @@ fn positive(field: &str, v: f32) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::invalid(field, format!("must be a positive number, got {v}")))
+        Err(ConfigError::invalid(
+            field,
+            format!("must be a positive number, got {v}"),
+        ))
     }
 }
 
@@ -206,8 +209,16 @@ impl RunConfig {
 
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
-            return Err(ConfigError::invalid("name", "use letters, digits, '-' and '_'"));
+        if self.name.is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(ConfigError::invalid(
+                "name",
+                "use letters, digits, '-' and '_'",
+            ));
         }
         if self.episodes == 0 {
             return Err(ConfigError::invalid("episodes", "must be at least 1"));
@@ -218,24 +229,45 @@ impl RunConfig {
         positive("task.goal_height", self.task.goal_height)?;
         positive("task.reference_speed", self.task.reference_speed)?;
         if !(self.task.height_weight.is_finite() && self.task.height_weight >= 0.0) {
-            return Err(ConfigError::invalid("task.height_weight", "must be non-negative"));
+            return Err(ConfigError::invalid(
+                "task.height_weight",
+                "must be non-negative",
+            ));
         }
-        if !(self.task.max_tilt_deg.is_finite() && (0.0..=180.0).contains(&self.task.max_tilt_deg)) {
-            return Err(ConfigError::invalid("task.max_tilt_deg", "must be in 0..=180"));
+        if !(self.task.max_tilt_deg.is_finite() && (0.0..=180.0).contains(&self.task.max_tilt_deg))
+        {
+            return Err(ConfigError::invalid(
+                "task.max_tilt_deg",
+                "must be in 0..=180",
+            ));
         }
         positive("controller.rise_time", self.controller.rise_time)?;
         positive("controller.gait_period", self.controller.gait_period)?;
         if !self.controller.stride.is_finite() || !self.controller.lift.is_finite() {
-            return Err(ConfigError::invalid("controller.stride", "stride and lift must be finite"));
+            return Err(ConfigError::invalid(
+                "controller.stride",
+                "stride and lift must be finite",
+            ));
         }
         if self.stepping.timeout_ms == 0 {
-            return Err(ConfigError::invalid("stepping.timeout_ms", "must be at least 1"));
+            return Err(ConfigError::invalid(
+                "stepping.timeout_ms",
+                "must be at least 1",
+            ));
         }
         if self.stepping.spin_us > 1_000_000 {
-            return Err(ConfigError::invalid("stepping.spin_us", "must be at most 1000000 (1 s)"));
+            return Err(ConfigError::invalid(
+                "stepping.spin_us",
+                "must be at most 1000000 (1 s)",
+            ));
         }
-        if !(self.episode.perturbation.is_finite() && (0.0..=1.0).contains(&self.episode.perturbation)) {
-            return Err(ConfigError::invalid("episode.perturbation", "must be in 0..=1 rad"));
+        if !(self.episode.perturbation.is_finite()
+            && (0.0..=1.0).contains(&self.episode.perturbation))
+        {
+            return Err(ConfigError::invalid(
+                "episode.perturbation",
+                "must be in 0..=1 rad",
+            ));
         }
         self.sim.validate("sim.")
     }

@@ -84,7 +84,11 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::Serve { instance, config, run_dir } => {
+        Command::Serve {
+            instance,
+            config,
+            run_dir,
+        } => {
             let config = shared::RunConfig::load(&config)?;
             serve::serve(&instance, &config, run_dir.as_deref())
         }

@@ -11,7 +11,10 @@ use iceoryx2::prelude::*;
 use shared::bus::{Bus, Sender, Wake, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::{LatencyStats, LatencySummary};
-use shared::messages::{BodyState, CONTROL_START, CONTROL_STOP, EPISODE_END, LegCommand, PROCESS_SIM, Ready, Stamp, StepInfo};
+use shared::messages::{
+    BodyState, CONTROL_START, CONTROL_STOP, EPISODE_END, LegCommand, PROCESS_SIM, Ready, Stamp,
+    StepInfo,
+};
 use shared::run_config::SteppingMode;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
 use sim_server::{RobotModel, SensorState, Simulation};
@@ -107,7 +110,16 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
         late: [0; LEG_COUNT],
     };
     let result = match config.stepping.mode {
-        SteppingMode::Lockstep => run_lockstep(config, &mut sim, &state_tx, &commands_rx, &waitset, drain_all, &mut poll_control, &mut latencies),
+        SteppingMode::Lockstep => run_lockstep(
+            config,
+            &mut sim,
+            &state_tx,
+            &commands_rx,
+            &waitset,
+            drain_all,
+            &mut poll_control,
+            &mut latencies,
+        ),
         SteppingMode::RealTime => run_real_time(
             config,
             &mut sim,
@@ -127,10 +139,20 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
 }
 
 fn reset_for(sim: &mut Simulation, config: &RunConfig, episode: u64) {
-    sim.reset(config.episode.initial_pose, config.episode.perturbation, config.seed.wrapping_add(episode));
+    sim.reset(
+        config.episode.initial_pose,
+        config.episode.perturbation,
+        config.seed.wrapping_add(episode),
+    );
 }
 
-fn publish(sim: &Simulation, state: &mut BodyState, episode: u64, step: u64, tx: &Sender<BodyState>) -> Result<u64> {
+fn publish(
+    sim: &Simulation,
+    state: &mut BodyState,
+    episode: u64,
+    step: u64,
+    tx: &Sender<BodyState>,
+) -> Result<u64> {
     fill_state(sim.sensors(), episode, step, state);
     let now = monotonic_ns();
     state.stamp.sent_ns = now;
@@ -167,17 +189,22 @@ fn run_lockstep(
                 loop {
                     match commands_rx.receive() {
                         Ok(Some(c)) => {
-                            if c.episode != episode || c.stamp.step != step || c.leg as usize >= LEG_COUNT {
+                            if c.episode != episode
+                                || c.stamp.step != step
+                                || c.leg as usize >= LEG_COUNT
+                            {
                                 continue; // a straggler of an earlier step
                             }
                             let leg = c.leg as usize;
                             let now = monotonic_ns();
                             latencies.command[leg].record(now.saturating_sub(c.stamp.sent_ns));
-                            state.command_latency_us[leg] = now.saturating_sub(c.stamp.sent_ns) as f32 / 1000.0;
+                            state.command_latency_us[leg] =
+                                now.saturating_sub(c.stamp.sent_ns) as f32 / 1000.0;
                             if c.flags & EPISODE_END != 0 {
                                 episode_end = true;
                             }
-                            commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG].copy_from_slice(&c.command);
+                            commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG]
+                                .copy_from_slice(&c.command);
                             have[leg] = true;
                         }
                         Ok(None) => break,
@@ -189,7 +216,14 @@ fn run_lockstep(
                 }
                 have.iter().all(|&h| h)
             };
-            let wake = wait_until(waitset, config.stepping.wait, spin, Duration::from_millis(100), &mut collect, &mut drain_all)?;
+            let wake = wait_until(
+                waitset,
+                config.stepping.wait,
+                spin,
+                Duration::from_millis(100),
+                &mut collect,
+                &mut drain_all,
+            )?;
             if let Some(e) = receive_error.take() {
                 bail!("receiving leg commands: {e:?}");
             }
@@ -200,7 +234,12 @@ fn run_lockstep(
                 break;
             }
             if Instant::now() > deadline {
-                let missing: Vec<&str> = Leg::ALL.iter().zip(have).filter(|(_, h)| !h).map(|(l, _)| l.name()).collect();
+                let missing: Vec<&str> = Leg::ALL
+                    .iter()
+                    .zip(have)
+                    .filter(|(_, h)| !h)
+                    .map(|(l, _)| l.name())
+                    .collect();
                 bail!(
                     "lockstep: no command for episode {episode} step {step} from leg {} within {} ms",
                     missing.join(", "),
@@ -208,7 +247,9 @@ fn run_lockstep(
                 );
             }
         }
-        latencies.round.record(monotonic_ns().saturating_sub(published_ns));
+        latencies
+            .round
+            .record(monotonic_ns().saturating_sub(published_ns));
         if episode_end {
             episode += 1;
             step = 0;
@@ -229,7 +270,10 @@ fn run_real_time(
     state_tx: &Sender<BodyState>,
     commands_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, LegCommand, ()>,
     waitset: &WaitSet<ipc::Service>,
-    (commands_listener, control_listener): (&iceoryx2::port::listener::Listener<ipc::Service>, &iceoryx2::port::listener::Listener<ipc::Service>),
+    (commands_listener, control_listener): (
+        &iceoryx2::port::listener::Listener<ipc::Service>,
+        &iceoryx2::port::listener::Listener<ipc::Service>,
+    ),
     step_info_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, StepInfo, ()>,
     poll_control: &mut impl FnMut() -> Result<u8>,
     latencies: &mut Latencies,
@@ -260,7 +304,8 @@ fn run_real_time(
             .context("waiting for the step timer")?;
         if matches!(
             result,
-            iceoryx2::waitset::WaitSetRunResult::TerminationRequest | iceoryx2::waitset::WaitSetRunResult::Interrupt
+            iceoryx2::waitset::WaitSetRunResult::TerminationRequest
+                | iceoryx2::waitset::WaitSetRunResult::Interrupt
         ) || poll_control()? == CONTROL_STOP
         {
             return Ok(());
@@ -290,11 +335,14 @@ fn run_real_time(
             command_step = [0; LEG_COUNT];
             reset_for(sim, config, episode);
         } else {
-            for leg in 0..LEG_COUNT {
-                let age = step.saturating_sub(command_step[leg]);
-                state.command_age_steps[leg] = age as u32;
-                if age > config.stepping.late_after_steps {
-                    latencies.late[leg] += 1;
+            for ((sent_at, age), late) in command_step
+                .iter()
+                .zip(&mut state.command_age_steps)
+                .zip(&mut latencies.late)
+            {
+                *age = step.saturating_sub(*sent_at) as u32;
+                if u64::from(*age) > config.stepping.late_after_steps {
+                    *late += 1;
                 }
             }
             sim.set_commands(&commands);
@@ -306,8 +354,14 @@ fn run_real_time(
 }
 
 fn write_latencies(dir: &Path, l: &Latencies, rejected: u64) -> Result<()> {
-    let command: BTreeMap<&str, LatencySummary> = Leg::ALL.iter().map(|leg| (leg.name(), l.command[leg.index()].summary())).collect();
-    let late: BTreeMap<&str, u64> = Leg::ALL.iter().map(|leg| (leg.name(), l.late[leg.index()])).collect();
+    let command: BTreeMap<&str, LatencySummary> = Leg::ALL
+        .iter()
+        .map(|leg| (leg.name(), l.command[leg.index()].summary()))
+        .collect();
+    let late: BTreeMap<&str, u64> = Leg::ALL
+        .iter()
+        .map(|leg| (leg.name(), l.late[leg.index()]))
+        .collect();
     let report = serde_json::json!({
         "leg_send_to_sim_receive": command,
         "round_state_published_to_last_command": l.round.summary(),
@@ -315,5 +369,6 @@ fn write_latencies(dir: &Path, l: &Latencies, rejected: u64) -> Result<()> {
         "rejected_commands": rejected,
     });
     let path = dir.join("latency-sim.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)?).with_context(|| format!("writing {}", path.display()))
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("writing {}", path.display()))
 }

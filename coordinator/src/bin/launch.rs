@@ -16,7 +16,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
-#[command(name = "launch", version, about = "Start, watch and stop all processes of one hexapod run")]
+#[command(
+    name = "launch",
+    version,
+    about = "Start, watch and stop all processes of one hexapod run"
+)]
 struct Cli {
     /// Run configuration (TOML); see configs/ for examples.
     #[arg(default_value = "configs/stand-up.toml")]
@@ -58,7 +62,9 @@ struct Process {
 
 fn main() {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
@@ -114,7 +120,8 @@ fn git_revision() -> String {
     };
     match run(&["rev-parse", "HEAD"]) {
         Some(rev) => {
-            let dirty = run(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|s| !s.is_empty());
             if dirty { format!("{rev}-dirty") } else { rev }
         }
         None => "unknown (not a git checkout)".into(),
@@ -128,7 +135,11 @@ fn create_run_dir(runs: &Path, name: &str) -> Result<PathBuf> {
     std::fs::create_dir_all(runs).with_context(|| format!("creating {}", runs.display()))?;
     // Two runs of the same name in the same second get `-1`, `-2`, … appended.
     for n in 0.. {
-        let dir = runs.join(if n == 0 { base.clone() } else { format!("{base}-{n}") });
+        let dir = runs.join(if n == 0 {
+            base.clone()
+        } else {
+            format!("{base}-{n}")
+        });
         match std::fs::create_dir(&dir) {
             Ok(()) => return Ok(dir),
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
@@ -150,7 +161,9 @@ fn spawn(bin_dir: &Path, name: &str, program: &str, args: &[String]) -> Result<P
             Ok(())
         });
     }
-    let child = command.spawn().with_context(|| format!("starting {name} ({})", path.display()))?;
+    let child = command
+        .spawn()
+        .with_context(|| format!("starting {name} ({})", path.display()))?;
     Ok(Process {
         name: name.to_string(),
         child,
@@ -189,7 +202,10 @@ fn reap(processes: &mut [Process], grace: Duration) {
 }
 
 fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
-    let instance = cli.instance.clone().unwrap_or_else(|| format!("{}-{}", config.name, std::process::id()));
+    let instance = cli
+        .instance
+        .clone()
+        .unwrap_or_else(|| format!("{}-{}", config.name, std::process::id()));
     validate_instance(&instance)?;
     let bin_dir = match &cli.bin_dir {
         Some(d) => d.clone(),
@@ -212,18 +228,38 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
 
     let common = |extra: &[&str]| -> Vec<String> {
         let mut args: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
-        args.extend(["--instance".into(), instance.clone(), "--config".into(), config_path.display().to_string()]);
+        args.extend([
+            "--instance".into(),
+            instance.clone(),
+            "--config".into(),
+            config_path.display().to_string(),
+        ]);
         args.extend(["--run-dir".into(), run_dir.display().to_string()]);
         args
     };
     println!("instance {instance}: run directory {}", run_dir.display());
     let mut processes = Vec::new();
     let started = (|| -> Result<()> {
-        processes.push(spawn(&bin_dir, "sim-server", "sim-server", &common(&["serve"]))?);
+        processes.push(spawn(
+            &bin_dir,
+            "sim-server",
+            "sim-server",
+            &common(&["serve"]),
+        )?);
         for leg in Leg::ALL {
-            processes.push(spawn(&bin_dir, &format!("leg-agent {leg}"), "leg-agent", &common(&["--leg", leg.name()]))?);
+            processes.push(spawn(
+                &bin_dir,
+                &format!("leg-agent {leg}"),
+                "leg-agent",
+                &common(&["--leg", leg.name()]),
+            )?);
         }
-        processes.push(spawn(&bin_dir, "coordinator", "coordinator", &common(&["run"]))?);
+        processes.push(spawn(
+            &bin_dir,
+            "coordinator",
+            "coordinator",
+            &common(&["run"]),
+        )?);
         Ok(())
     })();
     if let Err(e) = started {
@@ -231,9 +267,14 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
         reap(&mut processes, STOP_GRACE);
         return Err(e);
     }
-    let pids: serde_json::Map<String, serde_json::Value> =
-        processes.iter().map(|p| (p.name.clone(), serde_json::Value::from(p.child.id()))).collect();
-    std::fs::write(run_dir.join("processes.json"), serde_json::to_string_pretty(&pids)?)?;
+    let pids: serde_json::Map<String, serde_json::Value> = processes
+        .iter()
+        .map(|p| (p.name.clone(), serde_json::Value::from(p.child.id())))
+        .collect();
+    std::fs::write(
+        run_dir.join("processes.json"),
+        serde_json::to_string_pretty(&pids)?,
+    )?;
 
     let coordinator = processes.len() - 1;
     let mut finishing_since: Option<Instant> = None;
@@ -280,8 +321,15 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
         if let Some(since) = finishing_since
             && since.elapsed() > FINISH_GRACE
         {
-            let waiting: Vec<&str> = processes.iter().filter(|p| p.status.is_none()).map(|p| p.name.as_str()).collect();
-            eprintln!("launch: the run ended but {} did not stop; killing", waiting.join(", "));
+            let waiting: Vec<&str> = processes
+                .iter()
+                .filter(|p| p.status.is_none())
+                .map(|p| p.name.as_str())
+                .collect();
+            eprintln!(
+                "launch: the run ended but {} did not stop; killing",
+                waiting.join(", ")
+            );
             reap(&mut processes, Duration::ZERO);
             break Outcome::Failed;
         }
@@ -299,15 +347,23 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
 /// Collects the per-process latency reports into `latency.json`.
 fn merge_latency(run_dir: &Path) -> Result<()> {
     let mut merged = serde_json::Map::new();
-    let names = std::iter::once("sim".to_string()).chain(Leg::ALL.iter().map(|l| l.name().to_string()));
+    let names =
+        std::iter::once("sim".to_string()).chain(Leg::ALL.iter().map(|l| l.name().to_string()));
     for name in names {
         let path = run_dir.join(format!("latency-{name}.json"));
         if let Ok(text) = std::fs::read_to_string(&path) {
-            merged.insert(name, serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?);
+            merged.insert(
+                name,
+                serde_json::from_str(&text)
+                    .with_context(|| format!("reading {}", path.display()))?,
+            );
             std::fs::remove_file(&path)?;
         }
     }
-    std::fs::write(run_dir.join("latency.json"), serde_json::to_string_pretty(&merged)?)?;
+    std::fs::write(
+        run_dir.join("latency.json"),
+        serde_json::to_string_pretty(&merged)?,
+    )?;
     Ok(())
 }
 

@@ -1,0 +1,563 @@
+//! End-to-end tests of the multi-process runtime: each launches the real launcher, which starts
+//! sim-server, six leg-agents and the coordinator on a bus instance named for the test. A
+//! guard stops every process of the test when it ends, also when it fails.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Once;
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+fn bin_dir() -> PathBuf {
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace().join("target"));
+    let target = if target.is_absolute() {
+        target
+    } else {
+        workspace().join(target)
+    };
+    target.join("release")
+}
+
+/// The processes are release binaries; build them once per test run.
+fn build_binaries() {
+    static BUILD: Once = Once::new();
+    BUILD.call_once(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .args(["build", "--release", "--quiet", "--bins"])
+            .current_dir(workspace())
+            .status()
+            .expect("run cargo build");
+        assert!(status.success(), "building the binaries failed");
+    });
+}
+
+fn instance(test: &str) -> String {
+    format!("e2e-{test}-{}", std::process::id())
+}
+
+/// The stand-up config with `changes` (whole TOML lines, replacing keys of the same name in
+/// the same table, or added to it).
+fn config(dir: &Path, file: &str, base: &str, changes: &[(&str, &str)]) -> PathBuf {
+    let text =
+        std::fs::read_to_string(workspace().join("configs").join(base)).expect("read base config");
+    let mut table = String::new();
+    let mut out: Vec<String> = Vec::new();
+    let mut pending: Vec<(&str, &str)> = changes.to_vec();
+    let flush = |table: &str, out: &mut Vec<String>, pending: &mut Vec<(&str, &str)>| {
+        pending.retain(|(t, line)| {
+            if *t == table {
+                out.push(line.to_string());
+                false
+            } else {
+                true
+            }
+        });
+    };
+    for line in text.lines() {
+        let trimmed = line.trim();
+        if trimmed.starts_with('[') {
+            flush(&table, &mut out, &mut pending);
+            table = trimmed.trim_matches(|c| c == '[' || c == ']').to_string();
+        }
+        let key = trimmed.split('=').next().unwrap_or("").trim();
+        if !key.is_empty()
+            && pending
+                .iter()
+                .any(|(t, l)| *t == table && l.split('=').next().unwrap().trim() == key)
+        {
+            continue;
+        }
+        out.push(line.to_string());
+    }
+    flush(&table, &mut out, &mut pending);
+    for (t, line) in pending {
+        out.push(format!("[{t}]"));
+        out.push(line.to_string());
+    }
+    let path = dir.join(file);
+    std::fs::write(&path, out.join("\n") + "\n").unwrap();
+    path
+}
+
+/// A running launcher; dropping it stops every process of its instance.
+struct Launch {
+    child: Child,
+    instance: String,
+    stdout: Receiver<String>,
+    stderr: Receiver<String>,
+}
+
+fn lines(stream: impl std::io::Read + Send + 'static) -> Receiver<String> {
+    let (tx, rx) = channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stream).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+impl Launch {
+    fn start(config: &Path, instance: &str, runs: &Path) -> Launch {
+        build_binaries();
+        let mut child = Command::new(bin_dir().join("launch"))
+            .arg(config)
+            .args(["--instance", instance, "--runs-dir"])
+            .arg(runs)
+            .current_dir(workspace())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start the launcher");
+        let stdout = lines(child.stdout.take().unwrap());
+        let stderr = lines(child.stderr.take().unwrap());
+        Launch {
+            child,
+            instance: instance.to_string(),
+            stdout,
+            stderr,
+        }
+    }
+
+    /// Waits for the launcher to exit; panics (and the guard cleans up) after `limit`.
+    fn wait(&mut self, limit: Duration) -> (ExitStatus, String, String) {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                std::thread::sleep(Duration::from_millis(50)); // let the readers drain
+                let out: Vec<String> = self.stdout.try_iter().collect();
+                let err: Vec<String> = self.stderr.try_iter().collect();
+                return (status, out.join("\n"), err.join("\n"));
+            }
+            assert!(
+                start.elapsed() < limit,
+                "launcher of {} still running after {limit:?}",
+                self.instance
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Waits until the launcher prints a line containing `text` on stdout.
+    fn wait_for_line(&self, text: &str, limit: Duration) -> String {
+        let start = Instant::now();
+        while start.elapsed() < limit {
+            if let Ok(line) = self.stdout.recv_timeout(Duration::from_millis(100))
+                && line.contains(text)
+            {
+                return line;
+            }
+        }
+        panic!(
+            "no line with {text:?} from {} within {limit:?}",
+            self.instance
+        );
+    }
+}
+
+/// Pids of live processes whose command line names `instance`.
+fn processes_of(instance: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) {
+            let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+            if args.contains(&instance.as_bytes()) {
+                pids.push(pid);
+            }
+        }
+    }
+    pids
+}
+
+impl Drop for Launch {
+    fn drop(&mut self) {
+        // SAFETY: signalling our own child and processes found by their instance argument.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(3)
+            && self.child.try_wait().ok().flatten().is_none()
+        {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        for pid in processes_of(&self.instance) {
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        }
+    }
+}
+
+fn only_run_dir(runs: &Path) -> PathBuf {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(runs)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert_eq!(
+        dirs.len(),
+        1,
+        "expected one run directory in {}: {dirs:?}",
+        runs.display()
+    );
+    dirs.into_iter().next().unwrap()
+}
+
+fn csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    (header, rows)
+}
+
+#[test]
+fn scripted_stand_up_reaches_the_goal_height_and_logs_the_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "stand.toml",
+        "stand-up.toml",
+        &[("", "episodes = 2")],
+    );
+    let runs = tmp.path().join("runs");
+    let mut run = Launch::start(&cfg, &instance("stand"), &runs);
+    let (status, out, err) = run.wait(Duration::from_secs(60));
+    assert!(status.success(), "launch failed: {out}\n{err}");
+    assert!(out.contains("all 8 processes ready"), "{out}");
+    assert!(out.contains("episode 2/2"), "{out}");
+
+    let dir = only_run_dir(&runs);
+    for file in [
+        "config.toml",
+        "revision.txt",
+        "episodes.csv",
+        "steps.csv",
+        "latency.json",
+        "summary.json",
+        "processes.json",
+    ] {
+        assert!(
+            dir.join(file).is_file(),
+            "{file} missing in {}",
+            dir.display()
+        );
+    }
+    let written =
+        shared::RunConfig::load(&dir.join("config.toml")).expect("the run's config is valid");
+    assert_eq!(written.episodes, 2);
+
+    let (header, episodes) = csv(&dir.join("episodes.csv"));
+    assert_eq!(episodes.len(), 2);
+    assert_eq!(header[2], "return_L1");
+    // 150 steps with rewards in [-1, 0.5].
+    for row in &episodes {
+        assert_eq!(row[1], 150.0);
+        assert!((-150.0..=75.0).contains(&row[2]), "{row:?}");
+    }
+
+    let (header, steps) = csv(&dir.join("steps.csv"));
+    let h = header.iter().position(|c| c == "torso_height").unwrap();
+    assert_eq!(steps.len(), 150);
+    assert!(
+        steps[0][h] < 0.05,
+        "the episode starts lying, torso at {}",
+        steps[0][h]
+    );
+    let goal = 0.11;
+    for row in &steps[steps.len() - 50..] {
+        assert!(
+            (row[h] - goal).abs() < 0.15 * goal,
+            "torso at {} m at step {}",
+            row[h],
+            row[0]
+        );
+        assert!(row[1] > 0.3, "reward {} at the goal height", row[1]);
+    }
+
+    let latency: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("latency.json")).unwrap()).unwrap();
+    for leg in ["L1", "L2", "L3", "R1", "R2", "R3"] {
+        assert!(
+            latency["sim"]["leg_send_to_sim_receive"][leg]["count"]
+                .as_u64()
+                .unwrap()
+                >= 300,
+            "{latency}"
+        );
+        assert!(
+            latency[leg]["leg_compute"]["p50_us"].as_f64().unwrap() > 0.0,
+            "{latency}"
+        );
+    }
+    assert!(
+        latency["sim"]["round_state_published_to_last_command"]["p99_us"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
+    assert!(
+        processes_of(&run.instance).is_empty(),
+        "processes left running"
+    );
+}
+
+#[test]
+fn lockstep_runs_with_the_same_seed_write_identical_logs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let changes = [
+        ("", "seed = 7"),
+        ("", "episodes = 2"),
+        ("episode", "perturbation = 0.1"),
+    ];
+    let cfg = config(tmp.path(), "det.toml", "stand-up.toml", &changes);
+    let mut logs = Vec::new();
+    for (i, cfg) in [
+        cfg.clone(),
+        cfg,
+        config(
+            tmp.path(),
+            "other.toml",
+            "stand-up.toml",
+            &[
+                ("", "seed = 8"),
+                ("", "episodes = 2"),
+                ("episode", "perturbation = 0.1"),
+            ],
+        ),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let runs = tmp.path().join(format!("runs{i}"));
+        let mut run = Launch::start(cfg, &instance(&format!("det{i}")), &runs);
+        let (status, out, err) = run.wait(Duration::from_secs(60));
+        assert!(status.success(), "{out}\n{err}");
+        let dir = only_run_dir(&runs);
+        logs.push((
+            std::fs::read(dir.join("steps.csv")).unwrap(),
+            std::fs::read(dir.join("episodes.csv")).unwrap(),
+        ));
+    }
+    assert!(logs[0] == logs[1], "two runs with seed 7 differ");
+    assert!(logs[0] != logs[2], "seeds 7 and 8 gave the same run");
+}
+
+#[test]
+fn a_killed_leg_stops_the_run_and_the_next_launch_is_clean() {
+    let tmp = tempfile::tempdir().unwrap();
+    let long = config(
+        tmp.path(),
+        "long.toml",
+        "stand-up.toml",
+        &[("", "episodes = 10000")],
+    );
+    let name = instance("kill");
+    let runs = tmp.path().join("runs");
+    let mut run = Launch::start(&long, &name, &runs);
+    run.wait_for_line("episode 2/", Duration::from_secs(30));
+    let pids: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(only_run_dir(&runs).join("processes.json")).unwrap(),
+    )
+    .unwrap();
+    let leg = pids["leg-agent L2"].as_u64().unwrap() as i32;
+    let killed = Instant::now();
+    unsafe { libc::kill(leg, libc::SIGKILL) };
+    let (status, _, err) = run.wait(Duration::from_secs(10));
+    let took = killed.elapsed();
+    assert!(!status.success());
+    assert!(
+        took < Duration::from_secs(2),
+        "the launcher took {took:?} to stop"
+    );
+    assert!(
+        err.contains("leg-agent L2") && err.contains("SIGKILL"),
+        "{err}"
+    );
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(
+        processes_of(&name).is_empty(),
+        "processes of the killed run left: {:?}",
+        processes_of(&name)
+    );
+
+    // Same instance name again: the dead leg's stale resources must not get in the way.
+    let short = config(
+        tmp.path(),
+        "short.toml",
+        "stand-up.toml",
+        &[("", "episodes = 1")],
+    );
+    let runs = tmp.path().join("runs-again");
+    let mut again = Launch::start(&short, &name, &runs);
+    let (status, out, err) = again.wait(Duration::from_secs(60));
+    assert!(status.success(), "relaunch failed: {out}\n{err}");
+}
+
+#[test]
+fn bad_configs_are_refused_before_any_process_starts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases = [
+        (vec![("sim", "dt = 0.5")], "sim.dt"),
+        (vec![("", "episodes = 0")], "episodes"),
+        (vec![("controller", "kind = \"ddpq\"")], "ddpq"),
+        (vec![("task", "kind = \"fly\"")], "fly"),
+        (vec![("stepping", "timeout = 5")], "timeout"),
+    ];
+    for (i, (changes, field)) in cases.into_iter().enumerate() {
+        let cfg = config(
+            tmp.path(),
+            &format!("bad{i}.toml"),
+            "stand-up.toml",
+            &changes,
+        );
+        let name = instance(&format!("bad{i}"));
+        let runs = tmp.path().join("runs");
+        let mut run = Launch::start(&cfg, &name, &runs);
+        let (status, _, err) = run.wait(Duration::from_secs(20));
+        assert_eq!(status.code(), Some(2), "{err}");
+        assert!(
+            err.contains(field),
+            "error for {field} does not name it: {err}"
+        );
+        assert!(processes_of(&name).is_empty());
+        assert!(
+            !runs.exists(),
+            "a run directory was created for a bad config"
+        );
+    }
+    let mut missing = Launch::start(
+        &tmp.path().join("nope.toml"),
+        &instance("missing"),
+        &tmp.path().join("runs"),
+    );
+    let (status, _, err) = missing.wait(Duration::from_secs(20));
+    assert_eq!(status.code(), Some(2));
+    assert!(err.contains("nope.toml"), "{err}");
+}
+
+#[test]
+fn two_instances_run_side_by_side() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "pair.toml",
+        "stand-up.toml",
+        &[("", "episodes = 2")],
+    );
+    let walk = config(
+        tmp.path(),
+        "walk.toml",
+        "walk.toml",
+        &[("", "episodes = 1")],
+    );
+    let mut a = Launch::start(&cfg, &instance("pair-a"), &tmp.path().join("a"));
+    let mut b = Launch::start(&walk, &instance("pair-b"), &tmp.path().join("b"));
+    let (sa, out_a, err_a) = a.wait(Duration::from_secs(60));
+    let (sb, out_b, err_b) = b.wait(Duration::from_secs(60));
+    assert!(sa.success(), "{out_a}\n{err_a}");
+    assert!(sb.success(), "{out_b}\n{err_b}");
+    let (_, ea) = csv(&only_run_dir(&tmp.path().join("a")).join("episodes.csv"));
+    let (_, eb) = csv(&only_run_dir(&tmp.path().join("b")).join("episodes.csv"));
+    assert_eq!((ea.len(), eb.len()), (2, 1));
+}
+
+#[test]
+fn control_client_reports_status_and_stops_the_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let long = config(
+        tmp.path(),
+        "long.toml",
+        "stand-up.toml",
+        &[("", "episodes = 10000")],
+    );
+    let name = instance("ctl");
+    let runs = tmp.path().join("runs");
+    let mut run = Launch::start(&long, &name, &runs);
+    run.wait_for_line("episode 1/", Duration::from_secs(30));
+    let ctl = |action: &str| {
+        Command::new(bin_dir().join("coordinator"))
+            .args(["ctl", "--instance", &name, action])
+            .output()
+            .unwrap()
+    };
+    let status = ctl("status");
+    let text = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        status.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    assert!(text.contains("/10000") && text.contains("R3"), "{text}");
+    let stop = ctl("stop");
+    assert!(stop.status.success());
+    let (status, out, err) = run.wait(Duration::from_secs(10));
+    assert!(status.success(), "{out}\n{err}");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(only_run_dir(&runs).join("summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(summary["outcome"], "stopped");
+
+    // No such instance: a clear error, not a hang.
+    let none = Command::new(bin_dir().join("coordinator"))
+        .args(["ctl", "--instance", &instance("nobody"), "status"])
+        .output()
+        .unwrap();
+    assert!(!none.status.success());
+    assert!(String::from_utf8_lossy(&none.stderr).contains("no running instance"));
+}
+
+#[test]
+fn real_time_stepping_runs_on_the_wall_clock() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "rt.toml",
+        "stand-up.toml",
+        &[
+            ("", "episodes = 1"),
+            ("", "episode_steps = 50"),
+            ("stepping", "mode = \"real-time\""),
+        ],
+    );
+    let runs = tmp.path().join("runs");
+    let started = Instant::now();
+    let mut run = Launch::start(&cfg, &instance("rt"), &runs);
+    let (status, out, err) = run.wait(Duration::from_secs(30));
+    assert!(status.success(), "{out}\n{err}");
+    // 50 steps of 20 ms: at least one second of wall clock.
+    assert!(
+        started.elapsed() >= Duration::from_secs(1),
+        "{:?}",
+        started.elapsed()
+    );
+    let dir = only_run_dir(&runs);
+    let (_, steps) = csv(&dir.join("steps.csv"));
+    assert!(steps.len() >= 45, "{} steps logged", steps.len());
+    let latency: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("latency.json")).unwrap()).unwrap();
+    assert!(latency["sim"]["late_commands"]["L1"].is_u64(), "{latency}");
+}
