@@ -170,8 +170,10 @@ mod tests {
         assert_eq!(c.targets(start, 0.0), start);
         let mid = c.targets(start, 0.5);
         assert!((mid[2] - 0.4).abs() < 1e-6, "{mid:?}");
-        assert_eq!(c.targets(start, 1.0), STANDING);
-        assert_eq!(c.targets(start, 5.0), STANDING);
+        for t in [1.0, 5.0] {
+            let end = c.targets(start, t);
+            assert!(end.iter().zip(STANDING).all(|(a, b)| (a - b).abs() < 1e-6), "{end:?} at t = {t}");
+        }
     }
 
     #[test]
