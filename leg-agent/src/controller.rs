@@ -172,7 +172,10 @@ mod tests {
         assert!((mid[2] - 0.4).abs() < 1e-6, "{mid:?}");
         for t in [1.0, 5.0] {
             let end = c.targets(start, t);
-            assert!(end.iter().zip(STANDING).all(|(a, b)| (a - b).abs() < 1e-6), "{end:?} at t = {t}");
+            assert!(
+                end.iter().zip(STANDING).all(|(a, b)| (a - b).abs() < 1e-6),
+                "{end:?} at t = {t}"
+            );
         }
     }
 

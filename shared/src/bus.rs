@@ -302,9 +302,15 @@ pub enum Wake {
     Terminate,
 }
 
-/// Waits until `ready()` is true, by the configured strategy: poll it for up to `spin` (busy or
-/// yielding), then block in `waitset` for at most `timeout`. Listener notifications are drained
-/// by `on_event` so that the next block does not return at once.
+/// Waits until `ready()` is true, by the configured strategy, for at most `timeout`:
+/// - `Block`: block in `waitset` at once;
+/// - `SpinThenBlock`: poll `ready()` for up to `spin`, yielding the CPU between polls, then block;
+/// - `Yield`: poll and yield for the whole wait, looking at `waitset` (for SIGINT/SIGTERM) every
+///   millisecond; the fastest, and it keeps a core busy while waiting.
+///
+/// Polling yields rather than busy-spins: with eight processes on two cores a busy spinner
+/// holds the core the process it waits for needs. Listener notifications are drained by
+/// `on_event` so that the next block does not return at once.
 pub fn wait_until(
     waitset: &WaitSet<ipc::Service>,
     strategy: WaitStrategy,
@@ -316,38 +322,57 @@ pub fn wait_until(
     if ready() {
         return Ok(Wake::Ready);
     }
-    if strategy != WaitStrategy::Block && !spin.is_zero() {
-        let start = Instant::now();
-        while start.elapsed() < spin {
+    let start = Instant::now();
+    let deadline = start + timeout;
+    let poll_for = |budget: Duration, ready: &mut dyn FnMut() -> bool| {
+        let until = Instant::now() + budget;
+        while Instant::now() < until {
             if ready() {
-                return Ok(Wake::Ready);
+                return true;
             }
-            if strategy == WaitStrategy::Yield {
-                std::thread::yield_now();
-            } else {
-                std::hint::spin_loop();
-            }
+            std::thread::yield_now();
+        }
+        false
+    };
+    if strategy == WaitStrategy::SpinThenBlock && poll_for(spin.min(timeout), &mut ready) {
+        return Ok(Wake::Ready);
+    }
+    // A wake-up can be stale (a notification for a sample already read): wait again until the
+    // condition holds or the timeout has really passed.
+    loop {
+        let remaining = deadline.saturating_duration_since(Instant::now());
+        if strategy == WaitStrategy::Yield
+            && poll_for(remaining.min(Duration::from_millis(1)), &mut ready)
+        {
+            return Ok(Wake::Ready);
+        }
+        let block_for = if strategy == WaitStrategy::Yield {
+            Duration::ZERO
+        } else {
+            remaining
+        };
+        let result = waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    on_event(id);
+                    CallbackProgression::Continue
+                },
+                block_for,
+            )
+            .map_err(|e| err("waitset", e))?;
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            return Ok(Wake::Terminate);
+        }
+        if ready() {
+            return Ok(Wake::Ready);
+        }
+        if Instant::now() >= deadline {
+            return Ok(Wake::Timeout);
         }
     }
-    let result = waitset
-        .wait_and_process_once_with_timeout(
-            |id| {
-                on_event(id);
-                CallbackProgression::Continue
-            },
-            timeout,
-        )
-        .map_err(|e| err("waitset", e))?;
-    Ok(match result {
-        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Terminate,
-        WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {
-            if ready() {
-                Wake::Ready
-            } else {
-                Wake::Timeout
-            }
-        }
-    })
 }
 
 /// Drains a listener's pending notifications (they only say "look at the subscriber").

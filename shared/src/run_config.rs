@@ -100,9 +100,9 @@ pub enum WaitStrategy {
     /// Block in the WaitSet until notified (no CPU while waiting).
     #[default]
     Block,
-    /// Poll for up to `spin_us` µs, then block.
+    /// Poll for up to `spin_us` µs, yielding the CPU between polls, then block.
     SpinThenBlock,
-    /// Poll and yield the CPU for up to `spin_us` µs, then block.
+    /// Poll and yield for the whole wait (fastest; keeps a core busy while waiting).
     Yield,
 }
 

@@ -1,6 +1,7 @@
 //! `sim-server`: the hexapod physics. `serve` runs it on the bus, `check-model` validates a
 //! URDF, `bench` measures the step.
 
+mod bench_round;
 mod serve;
 
 use anyhow::{Context, Result};
@@ -40,6 +41,36 @@ enum Command {
         /// URDF file to check (default: the built-in PhantomX model).
         #[arg(long)]
         model: Option<PathBuf>,
+    },
+    /// Measure the 1 → 6 → 1 message round of a control step between real processes, over
+    /// iceoryx2 with each wait strategy and over Unix domain sockets as the baseline.
+    BenchRound {
+        /// Measured rounds per setting.
+        #[arg(long, default_value_t = 20000)]
+        rounds: u64,
+        /// Rounds run before measuring.
+        #[arg(long, default_value_t = 500)]
+        warmup: u64,
+        /// Spin budget of `spin-then-block` and `yield`, µs.
+        #[arg(long, default_value_t = 50)]
+        spin_us: u64,
+        /// Print one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// One of the six answering processes of `bench-round` (started by it).
+    #[command(hide = true)]
+    BenchRoundPeer {
+        #[arg(long)]
+        leg: shared::Leg,
+        #[arg(long)]
+        instance: Option<String>,
+        #[arg(long, default_value = "block")]
+        wait: String,
+        #[arg(long, default_value_t = 0)]
+        spin_us: u64,
+        #[arg(long)]
+        socket: Option<PathBuf>,
     },
     /// Measure the physics step: standing under PD torques and under random torques.
     Bench {
@@ -93,6 +124,51 @@ fn main() -> Result<()> {
             serve::serve(&instance, &config, run_dir.as_deref())
         }
         Command::CheckModel { model } => check_model(model),
+        Command::BenchRound {
+            rounds,
+            warmup,
+            spin_us,
+            json,
+        } => {
+            anyhow::ensure!(rounds > 0, "--rounds must be positive");
+            use shared::run_config::WaitStrategy;
+            let mut results = Vec::new();
+            for wait in [
+                WaitStrategy::Block,
+                WaitStrategy::SpinThenBlock,
+                WaitStrategy::Yield,
+            ] {
+                results.push(bench_round::iceoryx2_rounds(wait, spin_us, rounds, warmup)?);
+            }
+            results.push(bench_round::socket_rounds(rounds, warmup)?);
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({ "rounds": rounds, "results": results })
+                );
+            } else {
+                print!("{}", bench_round::table(&results, rounds));
+            }
+            Ok(())
+        }
+        Command::BenchRoundPeer {
+            leg,
+            instance,
+            wait,
+            spin_us,
+            socket,
+        } => match (socket, instance) {
+            (Some(path), _) => bench_round::socket_peer(&path),
+            (None, Some(instance)) => {
+                let wait = match wait.as_str() {
+                    "spin-then-block" => shared::run_config::WaitStrategy::SpinThenBlock,
+                    "yield" => shared::run_config::WaitStrategy::Yield,
+                    _ => shared::run_config::WaitStrategy::Block,
+                };
+                bench_round::iceoryx2_peer(&instance, leg, wait, spin_us)
+            }
+            (None, None) => anyhow::bail!("bench-round-peer needs --socket or --instance"),
+        },
         Command::Bench {
             model,
             dt,
