@@ -11,14 +11,12 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use iceoryx2::prelude::*;
 use observation::{NeighbourInbox, observe};
-use shared::bus::{Bus, Sender, Wake, drain, wait_until};
+use shared::bus::{Bus, ControlInbox, Sender, Wake, await_start, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
 use shared::messages::{
-    BodyState, CONTROL_START, CONTROL_STOP, EPISODE_END, LegCommand, NeighbourMessage,
-    PROCESS_LEG0, Ready, Stamp, StepInfo,
+    BodyState, EPISODE_END, LegCommand, NeighbourMessage, PROCESS_LEG0, Ready, Stamp, StepInfo,
 };
-use shared::run_config::WaitStrategy;
 use shared::{Leg, RunConfig};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -57,12 +55,7 @@ struct Latencies {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    shared::logging::init();
     let cli = Cli::parse();
     let config = RunConfig::load(&cli.config)?;
     let mut latencies = Latencies {
@@ -98,7 +91,7 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
     let neighbour_tx = Sender::new(&neighbour_topic)?;
     let command_tx = Sender::new(&bus.leg_command()?)?;
     let control_topic = bus.control()?;
-    let control_rx = control_topic.subscriber()?;
+    let mut control = ControlInbox::new(&control_topic)?;
     let control_listener = control_topic.listener()?;
     let ready_tx = Sender::new(&bus.ready()?)?;
 
@@ -109,35 +102,12 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         drain(&info_listener);
         drain(&control_listener);
     };
-    let mut control = 0u8;
-    let mut poll_control = || -> Result<u8> {
-        while let Some(c) = control_rx.receive()? {
-            control = control.max(c.command);
-        }
-        Ok(control)
-    };
-
-    // Readiness barrier.
     let ready = Ready {
         process: PROCESS_LEG0 + leg.index() as u8,
         pid: std::process::id(),
     };
-    loop {
-        ready_tx.send(ready)?;
-        let wake = wait_until(
-            &waitset,
-            WaitStrategy::Block,
-            Duration::ZERO,
-            Duration::from_millis(20),
-            || poll_control().map(|c| c >= CONTROL_START).unwrap_or(true),
-            drain_all,
-        )?;
-        if wake == Wake::Terminate || poll_control()? == CONTROL_STOP {
-            return Ok(());
-        }
-        if poll_control()? >= CONTROL_START {
-            break;
-        }
+    if !await_start(&waitset, &ready_tx, ready, &mut control, drain_all)? {
+        return Ok(());
     }
 
     let spin = Duration::from_micros(config.stepping.spin_us);
@@ -192,7 +162,7 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         if let Some(e) = failed {
             return Err(e);
         }
-        if wake == Wake::Terminate || poll_control()? == CONTROL_STOP {
+        if wake == Wake::Terminate || control.stopped()? {
             return Ok(());
         }
         if wake == Wake::Timeout {

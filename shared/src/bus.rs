@@ -19,8 +19,8 @@
 //! message of an episode is sent before every port that should receive it exists.
 
 use crate::messages::{
-    BodyState, Control, CtlReply, CtlRequest, LegCommand, NeighbourMessage, PROCESSES, Ready,
-    StepInfo,
+    BodyState, CONTROL_START, CONTROL_STOP, Control, CtlReply, CtlRequest, LegCommand,
+    NeighbourMessage, PROCESSES, Ready, StepInfo,
 };
 use crate::run_config::WaitStrategy;
 use crate::topology::LEG_COUNT;
@@ -371,6 +371,77 @@ pub fn wait_until(
         }
         if Instant::now() >= deadline {
             return Ok(Wake::Timeout);
+        }
+    }
+}
+
+/// The latest command of the coordinator's `control` topic.
+pub struct ControlInbox {
+    subscriber: Subscriber<ipc::Service, Control, ()>,
+    latest: u8,
+    name: String,
+}
+
+impl ControlInbox {
+    pub fn new(topic: &Topic<Control>) -> Result<ControlInbox, BusError> {
+        Ok(ControlInbox {
+            subscriber: topic.subscriber()?,
+            latest: 0,
+            name: topic.name.clone(),
+        })
+    }
+
+    /// The furthest command received so far: 0, `CONTROL_START` or `CONTROL_STOP`.
+    pub fn poll(&mut self) -> Result<u8, BusError> {
+        while let Some(c) = self.subscriber.receive().map_err(|e| err(&self.name, e))? {
+            self.latest = self.latest.max(c.command);
+        }
+        Ok(self.latest)
+    }
+
+    /// Whether the coordinator has stopped the run.
+    pub fn stopped(&mut self) -> Result<bool, BusError> {
+        Ok(self.poll()? == CONTROL_STOP)
+    }
+}
+
+/// The waiting side of the readiness barrier: announces `ready` every 20 ms until the
+/// coordinator starts the run. Returns `false` when the run was stopped, or the process asked to
+/// terminate, before it started.
+pub fn await_start(
+    waitset: &WaitSet<ipc::Service>,
+    ready_tx: &Sender<Ready>,
+    ready: Ready,
+    control: &mut ControlInbox,
+    mut on_event: impl FnMut(WaitSetAttachmentId<ipc::Service>),
+) -> Result<bool, BusError> {
+    loop {
+        ready_tx.send(ready)?;
+        let mut failed = None;
+        let wake = wait_until(
+            waitset,
+            WaitStrategy::Block,
+            Duration::ZERO,
+            Duration::from_millis(20),
+            || match control.poll() {
+                Ok(c) => c >= CONTROL_START,
+                Err(e) => {
+                    failed = Some(e);
+                    true
+                }
+            },
+            &mut on_event,
+        )?;
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        if wake == Wake::Terminate {
+            return Ok(false);
+        }
+        match control.poll()? {
+            CONTROL_STOP => return Ok(false),
+            CONTROL_START => return Ok(true),
+            _ => {}
         }
     }
 }

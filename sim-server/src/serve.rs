@@ -8,13 +8,10 @@
 
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
-use shared::bus::{Bus, Sender, Wake, drain, wait_until};
+use shared::bus::{Bus, ControlInbox, Sender, Wake, await_start, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::{LatencyStats, LatencySummary};
-use shared::messages::{
-    BodyState, CONTROL_START, CONTROL_STOP, EPISODE_END, LegCommand, PROCESS_SIM, Ready, Stamp,
-    StepInfo,
-};
+use shared::messages::{BodyState, EPISODE_END, LegCommand, PROCESS_SIM, Ready, Stamp, StepInfo};
 use shared::run_config::SteppingMode;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
 use sim_server::{RobotModel, SensorState, Simulation};
@@ -59,7 +56,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
     let commands_listener = command_topic.listener()?;
     let step_info_rx = bus.step_info()?.subscriber()?;
     let control_topic = bus.control()?;
-    let control_rx = control_topic.subscriber()?;
+    let mut control = ControlInbox::new(&control_topic)?;
     let control_listener = control_topic.listener()?;
     let ready_tx = Sender::new(&bus.ready()?)?;
 
@@ -71,36 +68,11 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
         drain(&control_listener);
     };
 
-    // Readiness barrier: announce until the coordinator starts the run.
     let ready = Ready {
         process: PROCESS_SIM,
         pid: std::process::id(),
     };
-    let mut control = 0u8;
-    let mut poll_control = || -> Result<u8> {
-        while let Some(c) = control_rx.receive()? {
-            control = control.max(c.command);
-        }
-        Ok(control)
-    };
-    loop {
-        ready_tx.send(ready)?;
-        let wake = wait_until(
-            &waitset,
-            shared::run_config::WaitStrategy::Block,
-            Duration::ZERO,
-            Duration::from_millis(20),
-            || poll_control().map(|c| c >= CONTROL_START).unwrap_or(true),
-            drain_all,
-        )?;
-        if wake == Wake::Terminate {
-            return Ok(());
-        }
-        if poll_control()? >= CONTROL_START {
-            break;
-        }
-    }
-    if poll_control()? == CONTROL_STOP {
+    if !await_start(&waitset, &ready_tx, ready, &mut control, drain_all)? {
         return Ok(());
     }
 
@@ -117,7 +89,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
             &commands_rx,
             &waitset,
             drain_all,
-            &mut poll_control,
+            &mut control,
             &mut latencies,
         ),
         SteppingMode::RealTime => run_real_time(
@@ -128,7 +100,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
             &waitset,
             (&commands_listener, &control_listener),
             &step_info_rx,
-            &mut poll_control,
+            &mut control,
             &mut latencies,
         ),
     };
@@ -168,7 +140,7 @@ fn run_lockstep(
     commands_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, LegCommand, ()>,
     waitset: &WaitSet<ipc::Service>,
     mut drain_all: impl FnMut(WaitSetAttachmentId<ipc::Service>),
-    poll_control: &mut impl FnMut() -> Result<u8>,
+    control: &mut ControlInbox,
     latencies: &mut Latencies,
 ) -> Result<()> {
     let timeout = Duration::from_millis(config.stepping.timeout_ms);
@@ -227,7 +199,7 @@ fn run_lockstep(
             if let Some(e) = receive_error.take() {
                 bail!("receiving leg commands: {e:?}");
             }
-            if wake == Wake::Terminate || poll_control()? == CONTROL_STOP {
+            if wake == Wake::Terminate || control.stopped()? {
                 return Ok(());
             }
             if wake == Wake::Ready {
@@ -275,7 +247,7 @@ fn run_real_time(
         &iceoryx2::port::listener::Listener<ipc::Service>,
     ),
     step_info_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, StepInfo, ()>,
-    poll_control: &mut impl FnMut() -> Result<u8>,
+    control: &mut ControlInbox,
     latencies: &mut Latencies,
 ) -> Result<()> {
     let period = Duration::from_secs_f64(config.control_dt());
@@ -306,7 +278,7 @@ fn run_real_time(
             result,
             iceoryx2::waitset::WaitSetRunResult::TerminationRequest
                 | iceoryx2::waitset::WaitSetRunResult::Interrupt
-        ) || poll_control()? == CONTROL_STOP
+        ) || control.stopped()?
         {
             return Ok(());
         }

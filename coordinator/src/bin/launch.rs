@@ -61,12 +61,7 @@ struct Process {
 }
 
 fn main() {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    shared::logging::init();
     let cli = Cli::parse();
     let config = match RunConfig::load(&cli.config) {
         Ok(c) => c,

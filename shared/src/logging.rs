@@ -1,0 +1,10 @@
+//! Log set-up shared by every binary: `tracing` to stderr, filtered by `RUST_LOG` (default `info`).
+
+pub fn init() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+}
