@@ -27,6 +27,8 @@ struct Latencies {
     round: LatencyStats,
     /// Real-time: commands applied that were older than `late_after_steps`, per leg.
     late: [u64; LEG_COUNT],
+    /// Real-time: age of each leg's command when a step applies it (send → apply).
+    age_at_apply: [LatencyStats; LEG_COUNT],
 }
 
 fn fill_state(s: &SensorState, episode: u64, step: u64, out: &mut BodyState) {
@@ -80,6 +82,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
         command: std::array::from_fn(|_| LatencyStats::new()),
         round: LatencyStats::new(),
         late: [0; LEG_COUNT],
+        age_at_apply: std::array::from_fn(|_| LatencyStats::new()),
     };
     let result = match config.stepping.mode {
         SteppingMode::Lockstep => run_lockstep(
@@ -255,6 +258,7 @@ fn run_real_time(
     let mut state = BodyState::default();
     let mut commands = [0.0f32; shared::NUM_JOINTS];
     let mut command_step = [0u64; LEG_COUNT];
+    let mut command_sent_ns = [0u64; LEG_COUNT];
     let mut episode = 0u64;
     let mut step = 0u64;
     reset_for(sim, config, episode);
@@ -292,6 +296,7 @@ fn run_real_time(
             state.command_latency_us[leg] = now.saturating_sub(c.stamp.sent_ns) as f32 / 1000.0;
             commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG].copy_from_slice(&c.command);
             command_step[leg] = c.stamp.step;
+            command_sent_ns[leg] = c.stamp.sent_ns;
         }
         if !tick {
             continue;
@@ -305,8 +310,15 @@ fn run_real_time(
             step = 0;
             commands = [0.0; shared::NUM_JOINTS];
             command_step = [0; LEG_COUNT];
+            command_sent_ns = [0; LEG_COUNT];
             reset_for(sim, config, episode);
         } else {
+            let now = monotonic_ns();
+            for (sent, stats) in command_sent_ns.iter().zip(&mut latencies.age_at_apply) {
+                if *sent > 0 {
+                    stats.record(now.saturating_sub(*sent));
+                }
+            }
             for ((sent_at, age), late) in command_step
                 .iter()
                 .zip(&mut state.command_age_steps)
@@ -334,10 +346,15 @@ fn write_latencies(dir: &Path, l: &Latencies, rejected: u64) -> Result<()> {
         .iter()
         .map(|leg| (leg.name(), l.late[leg.index()]))
         .collect();
+    let age: BTreeMap<&str, LatencySummary> = Leg::ALL
+        .iter()
+        .map(|leg| (leg.name(), l.age_at_apply[leg.index()].summary()))
+        .collect();
     let report = serde_json::json!({
         "leg_send_to_sim_receive": command,
         "round_state_published_to_last_command": l.round.summary(),
         "late_commands": late,
+        "real_time_command_age_at_apply": age,
         "rejected_commands": rejected,
     });
     let path = dir.join("latency-sim.json");
