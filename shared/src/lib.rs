@@ -4,6 +4,7 @@
 pub mod bus;
 pub mod clock;
 pub mod config;
+pub mod ddpg;
 pub mod latency;
 pub mod logging;
 pub mod messages;

@@ -1,0 +1,107 @@
+//! Every DDPG hyperparameter, with its default, in one struct (saved with each run).
+
+use crate::config::ConfigError;
+use serde::{Deserialize, Serialize};
+
+/// Exploration noise added to the actor's action while training.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum NoiseConfig {
+    /// Independent Gaussian noise, standard deviation `sigma` (in units of the action range).
+    Gaussian { sigma: f32 },
+    /// Ornstein-Uhlenbeck noise: `dx = theta (0 - x) dt + sigma sqrt(dt) N(0, 1)`, `dt` = 1.
+    OrnsteinUhlenbeck { theta: f32, sigma: f32 },
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DdpgConfig {
+    /// Width of the two hidden layers of actor and critic.
+    pub hidden: usize,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    /// Adam's epsilon (burn's default is 1e-5; PyTorch's and the DDPG paper's 1e-8).
+    pub adam_epsilon: f32,
+    /// Discount factor.
+    pub gamma: f32,
+    /// Soft-update rate of the target networks: `target ← tau · online + (1 − tau) · target`.
+    pub tau: f32,
+    /// Transitions per gradient update.
+    pub batch_size: usize,
+    /// Capacity of the replay buffer (allocated once, in full).
+    pub buffer_capacity: usize,
+    /// Transitions with uniformly random actions before the actor acts and updates begin.
+    pub warmup_steps: usize,
+    /// Gradient updates per environment step once warm.
+    pub updates_per_step: usize,
+    pub noise: NoiseConfig,
+}
+
+impl Default for DdpgConfig {
+    fn default() -> Self {
+        DdpgConfig {
+            hidden: 64,
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            adam_epsilon: 1e-8,
+            gamma: 0.99,
+            tau: 0.005,
+            batch_size: 64,
+            buffer_capacity: 100_000,
+            warmup_steps: 1000,
+            updates_per_step: 1,
+            noise: NoiseConfig::Gaussian { sigma: 0.1 },
+        }
+    }
+}
+
+impl DdpgConfig {
+    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+        let f = |n: &str| format!("{prefix}{n}");
+        if self.hidden == 0 || self.hidden > 4096 {
+            return Err(ConfigError::invalid(f("hidden"), "must be in 1..=4096"));
+        }
+        for (name, v) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ConfigError::invalid(f(name), "must be positive"));
+            }
+        }
+        if !(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma)) {
+            return Err(ConfigError::invalid(f("gamma"), "must be in [0, 1]"));
+        }
+        if !(self.tau.is_finite() && self.tau > 0.0 && self.tau <= 1.0) {
+            return Err(ConfigError::invalid(f("tau"), "must be in (0, 1]"));
+        }
+        if !(self.adam_epsilon.is_finite() && self.adam_epsilon > 0.0) {
+            return Err(ConfigError::invalid(f("adam_epsilon"), "must be positive"));
+        }
+        if self.batch_size == 0 || self.batch_size > self.buffer_capacity {
+            return Err(ConfigError::invalid(
+                f("batch_size"),
+                "must be in 1..=buffer_capacity",
+            ));
+        }
+        if self.buffer_capacity > 10_000_000 {
+            return Err(ConfigError::invalid(
+                f("buffer_capacity"),
+                "must be at most 10 000 000",
+            ));
+        }
+        let sigma_ok = |s: f32| s.is_finite() && s >= 0.0;
+        match self.noise {
+            NoiseConfig::Gaussian { sigma } if !sigma_ok(sigma) => Err(ConfigError::invalid(
+                f("noise.sigma"),
+                "must be non-negative",
+            )),
+            NoiseConfig::OrnsteinUhlenbeck { theta, sigma }
+                if !(sigma_ok(sigma) && theta.is_finite() && theta > 0.0 && theta <= 1.0) =>
+            {
+                Err(ConfigError::invalid(
+                    f("noise"),
+                    "theta must be in (0, 1] and sigma non-negative",
+                ))
+            }
+            _ => Ok(()),
+        }
+    }
+}

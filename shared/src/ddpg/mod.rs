@@ -1,0 +1,420 @@
+//! DDPG (Lillicrap et al. 2016) with burn 0.22 on the flex CPU backend, single-threaded.
+//!
+//! Reading order: [`config`] (every hyperparameter), [`replay`], [`noise`], [`networks`], then
+//! [`Ddpg::update`] below, which is the whole algorithm. The control loop never touches burn:
+//! it runs [`Policy`], a plain-array copy of the actor refreshed after each update.
+
+pub mod config;
+pub mod networks;
+pub mod noise;
+pub mod replay;
+
+pub use config::{DdpgConfig, NoiseConfig};
+pub use networks::{Actor, Critic, Policy};
+
+use burn::module::{ModuleMapper, ModuleVisitor, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use noise::Noise;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use replay::{Batch, ReplayBuffer};
+use std::path::Path;
+
+/// A checkpoint that cannot be written or read, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("checkpoint {path}: {message}")]
+    Io { path: String, message: String },
+    #[error("checkpoint {path} does not fit this agent: {message}")]
+    Mismatch { path: String, message: String },
+}
+
+fn io(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
+    CheckpointError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Losses of one update.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateStats {
+    pub critic_loss: f32,
+    pub actor_loss: f32,
+}
+
+pub struct Ddpg {
+    config: DdpgConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    /// The autodiff device of the online networks, and the plain one of targets and inputs.
+    device: Device,
+    plain: Device,
+    actor: Actor,
+    critic: Critic,
+    actor_target: Actor,
+    critic_target: Critic,
+    actor_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    policy: Policy,
+    pub replay: ReplayBuffer,
+    noise: Noise,
+    rng: ChaCha8Rng,
+    batch: Batch,
+    steps: u64,
+    updates: u64,
+}
+
+/// Collects the float parameters of a module as data (shape and values), in visiting order.
+struct Collect(Vec<TensorData>);
+impl ModuleVisitor for Collect {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.val().into_data());
+    }
+}
+
+/// `target ← tau · online + (1 − tau) · target`, parameter by parameter in visiting order.
+/// The targets live on the plain (non-autodiff) device, so no graph ever grows on them.
+struct SoftUpdate {
+    online: std::vec::IntoIter<TensorData>,
+    tau: f32,
+}
+impl ModuleMapper for SoftUpdate {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let online = self
+            .online
+            .next()
+            .expect("target and online networks have the same parameters");
+        let tau = self.tau;
+        param.map(|t| {
+            let online = Tensor::<D>::from_data(online, &t.device());
+            t.mul_scalar(1.0 - tau).add(online.mul_scalar(tau))
+        })
+    }
+}
+
+fn soft_update<M: Module>(target: M, online: &M, tau: f32) -> M {
+    let mut collect = Collect(Vec::new());
+    online.visit(&mut collect);
+    target.map(&mut SoftUpdate {
+        online: collect.0.into_iter(),
+        tau,
+    })
+}
+
+fn flatten(data: Vec<TensorData>) -> Vec<f32> {
+    data.into_iter()
+        .flat_map(|d| d.try_to_vec::<f32>().expect("f32 parameters"))
+        .collect()
+}
+
+impl Ddpg {
+    /// A new agent for `obs_dim` observations and `act_dim` actions in [-1, 1].
+    pub fn new(config: DdpgConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Ddpg {
+        let device = Device::flex().autodiff();
+        device.seed(seed);
+        let actor = Actor::new(obs_dim, act_dim, config.hidden, &device);
+        let critic = Critic::new(obs_dim, act_dim, config.hidden, &device);
+        let adam = AdamConfig::new().with_epsilon(config.adam_epsilon);
+        Ddpg {
+            actor_target: actor.valid(),
+            critic_target: critic.valid(),
+            plain: Device::flex(),
+            policy: Policy::from_actor(&actor.valid()),
+            actor_opt: adam.init(),
+            critic_opt: adam.init(),
+            replay: ReplayBuffer::new(obs_dim, act_dim, config.buffer_capacity),
+            noise: Noise::new(config.noise, act_dim, seed ^ 0x006e_6f69_7365),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0072_6570_6c61_7900),
+            batch: Batch::default(),
+            steps: 0,
+            updates: 0,
+            actor,
+            critic,
+            device,
+            obs_dim,
+            act_dim,
+            config,
+        }
+    }
+
+    pub fn config(&self) -> &DdpgConfig {
+        &self.config
+    }
+
+    pub fn dims(&self) -> (usize, usize) {
+        (self.obs_dim, self.act_dim)
+    }
+
+    /// Environment steps observed and gradient updates made.
+    pub fn counters(&self) -> (u64, u64) {
+        (self.steps, self.updates)
+    }
+
+    /// The control loop's copy of the actor.
+    pub fn policy(&mut self) -> &mut Policy {
+        &mut self.policy
+    }
+
+    /// A new episode: restart the exploration noise.
+    pub fn start_episode(&mut self) {
+        self.noise.reset();
+    }
+
+    /// The action for `obs`: uniformly random during warm-up, else μ(obs) plus noise (when
+    /// `explore`), clamped to [-1, 1]. Allocates nothing.
+    pub fn act(&mut self, obs: &[f32], action: &mut [f32], explore: bool) {
+        if explore && (self.steps as usize) < self.config.warmup_steps {
+            for a in action.iter_mut() {
+                *a = self.rng.random_range(-1.0..=1.0);
+            }
+            return;
+        }
+        self.policy.forward(obs, action);
+        if explore {
+            self.noise.apply(action);
+        }
+        for a in action.iter_mut() {
+            *a = a.clamp(-1.0, 1.0);
+        }
+    }
+
+    /// Stores a transition and, once warm, runs `updates_per_step` updates.
+    /// `terminal` means the episode ended in a terminal state; a time-out is not terminal.
+    pub fn observe(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_obs: &[f32],
+        terminal: bool,
+    ) -> Option<UpdateStats> {
+        self.replay.push(obs, action, reward, next_obs, terminal);
+        self.steps += 1;
+        if (self.steps as usize) < self.config.warmup_steps.max(self.config.batch_size) {
+            return None;
+        }
+        let mut stats = None;
+        for _ in 0..self.config.updates_per_step {
+            stats = Some(self.update());
+        }
+        stats
+    }
+
+    fn tensor(&self, values: &[f32], cols: usize) -> Tensor<2> {
+        Tensor::from_data(
+            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
+            &self.device,
+        )
+    }
+
+    fn plain_tensor(&self, values: &[f32], cols: usize) -> Tensor<2> {
+        Tensor::from_data(
+            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
+            &self.plain,
+        )
+    }
+
+    /// One DDPG update from a uniformly sampled batch.
+    pub fn update(&mut self) -> UpdateStats {
+        self.replay
+            .sample(&mut self.rng, self.config.batch_size, &mut self.batch);
+        let b = &self.batch;
+        let obs = self.tensor(&b.obs, self.obs_dim);
+        let action = self.tensor(&b.action, self.act_dim);
+        let reward = self.tensor(&b.reward, 1);
+        let next_obs = self.plain_tensor(&b.next_obs, self.obs_dim);
+        let not_terminal = self.tensor(&b.terminal, 1).neg().add_scalar(1.0);
+
+        // Critic: regress Q(s, a) on r + γ (1 − terminal) Q'(s', μ'(s')). The target networks
+        // run on the plain device (no graph); a time-out is not terminal and bootstraps.
+        let next_q = self
+            .critic_target
+            .forward(next_obs.clone(), self.actor_target.forward(next_obs));
+        let next_q = Tensor::<2>::from_data(next_q.into_data(), &self.device);
+        let target = reward
+            .add(not_terminal.mul(next_q).mul_scalar(self.config.gamma))
+            .detach();
+        let q = self.critic.forward(obs.clone(), action);
+        let critic_loss = q.sub(target).powf_scalar(2.0).mean();
+        let critic_loss_value = critic_loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
+        self.critic = self
+            .critic_opt
+            .step(self.config.critic_lr, self.critic.clone(), grads);
+
+        // Actor: ascend Q(s, μ(s)). Only the actor's gradients are kept, so the critic is
+        // not moved by this loss.
+        let actor_loss = self
+            .critic
+            .forward(obs.clone(), self.actor.forward(obs))
+            .mean()
+            .neg();
+        let actor_loss_value = actor_loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+        self.actor = self
+            .actor_opt
+            .step(self.config.actor_lr, self.actor.clone(), grads);
+
+        // Targets trail the online networks.
+        self.actor_target = soft_update(self.actor_target.clone(), &self.actor, self.config.tau);
+        self.critic_target = soft_update(self.critic_target.clone(), &self.critic, self.config.tau);
+
+        self.policy = Policy::from_actor(&self.actor.valid());
+        self.updates += 1;
+        UpdateStats {
+            critic_loss: critic_loss_value,
+            actor_loss: actor_loss_value,
+        }
+    }
+
+    /// The critic's loss on a batch and its gradient with respect to every critic parameter,
+    /// flattened in visiting order (for the gradient check).
+    pub fn critic_loss_and_gradient(&self, batch: &Batch) -> (f32, Vec<f32>) {
+        let obs = self.tensor(&batch.obs, self.obs_dim);
+        let action = self.tensor(&batch.action, self.act_dim);
+        let target = self.tensor(&batch.reward, 1);
+        let loss = self
+            .critic
+            .forward(obs, action)
+            .sub(target)
+            .powf_scalar(2.0)
+            .mean();
+        let value = loss.clone().into_scalar::<f32>();
+        let grads = loss.backward();
+        let mut flat = Vec::new();
+        struct Grad<'a>(&'a burn::tensor::Gradients, &'a mut Vec<f32>);
+        impl ModuleVisitor for Grad<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let g = param
+                    .val()
+                    .grad(self.0)
+                    .expect("every critic parameter has a gradient");
+                self.1
+                    .extend(g.into_data().try_to_vec::<f32>().expect("f32 gradient"));
+            }
+        }
+        self.critic.visit(&mut Grad(&grads, &mut flat));
+        (value, flat)
+    }
+
+    /// The critic's parameters, flattened in visiting order.
+    pub fn critic_parameters(&self) -> Vec<f32> {
+        let mut c = Collect(Vec::new());
+        self.critic.visit(&mut c);
+        flatten(c.0)
+    }
+
+    /// Replaces the critic's parameters (flattened in visiting order).
+    pub fn set_critic_parameters(&mut self, values: &[f32]) {
+        struct Set<'a>(&'a [f32], usize);
+        impl ModuleMapper for Set<'_> {
+            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                let (values, start) = (self.0, self.1);
+                let t = param.val();
+                let n = t.shape().num_elements();
+                self.1 += n;
+                let data = TensorData::new(values[start..start + n].to_vec(), t.shape());
+                let device = t.device();
+                param.map(|_| Tensor::from_data(data, &device).require_grad())
+            }
+        }
+        self.critic = self.critic.clone().map(&mut Set(values, 0));
+    }
+
+    /// Replaces the actor's weights with a policy's (a group member following its leader).
+    pub fn set_actor_from(&mut self, parameters: &[f32]) -> Result<(), String> {
+        self.policy.set_parameters(parameters)
+    }
+
+    /// Writes `actor.safetensors`, `critic.safetensors` (and their targets) and the two
+    /// optimizers' states into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
+        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+        let save = |name: &str, module: &dyn Fn(&mut SafetensorsStore) -> Result<(), String>| {
+            let path = dir.join(name);
+            let mut store = SafetensorsStore::from_file(&path);
+            module(&mut store).map_err(|e| io(&path, e))
+        };
+        save("actor.safetensors", &|s| {
+            self.actor.valid().save_into(s).map_err(|e| e.to_string())
+        })?;
+        save("critic.safetensors", &|s| {
+            self.critic.valid().save_into(s).map_err(|e| e.to_string())
+        })?;
+        save("actor_target.safetensors", &|s| {
+            self.actor_target
+                .valid()
+                .save_into(s)
+                .map_err(|e| e.to_string())
+        })?;
+        save("critic_target.safetensors", &|s| {
+            self.critic_target
+                .valid()
+                .save_into(s)
+                .map_err(|e| e.to_string())
+        })?;
+        for (name, opt) in [
+            ("actor_optimizer.bin", &self.actor_opt),
+            ("critic_optimizer.bin", &self.critic_opt),
+        ] {
+            let path = dir.join(name);
+            opt.save(&path).map_err(|e| io(&path, format!("{e:?}")))?;
+        }
+        Ok(())
+    }
+
+    /// Loads what [`Ddpg::save`] wrote. Shapes that do not fit this agent are refused.
+    pub fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
+        fn load_into<M: Module + ModuleSnapshot>(
+            module: &mut M,
+            path: &Path,
+        ) -> Result<(), CheckpointError> {
+            if !path.is_file() {
+                return Err(io(path, "missing"));
+            }
+            let mut store = SafetensorsStore::from_file(path);
+            let result = module
+                .load_from(&mut store)
+                .map_err(|e| CheckpointError::Mismatch {
+                    path: path.display().to_string(),
+                    message: e.to_string(),
+                })?;
+            if !result.errors.is_empty() || !result.missing.is_empty() {
+                return Err(CheckpointError::Mismatch {
+                    path: path.display().to_string(),
+                    message: format!("{result:?}"),
+                });
+            }
+            Ok(())
+        }
+        load_into(&mut self.actor, &dir.join("actor.safetensors"))?;
+        load_into(&mut self.critic, &dir.join("critic.safetensors"))?;
+        load_into(
+            &mut self.actor_target,
+            &dir.join("actor_target.safetensors"),
+        )?;
+        load_into(
+            &mut self.critic_target,
+            &dir.join("critic_target.safetensors"),
+        )?;
+        let adam = AdamConfig::new().with_epsilon(self.config.adam_epsilon);
+        let actor_opt = dir.join("actor_optimizer.bin");
+        self.actor_opt = adam
+            .init()
+            .load(&actor_opt)
+            .map_err(|e| io(&actor_opt, format!("{e:?}")))?;
+        let critic_opt = dir.join("critic_optimizer.bin");
+        self.critic_opt = adam
+            .init()
+            .load(&critic_opt)
+            .map_err(|e| io(&critic_opt, format!("{e:?}")))?;
+        self.policy = Policy::from_actor(&self.actor.valid());
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests;
