@@ -1,0 +1,72 @@
+//! `cargo bench -p shared --bench ddpg`: µs per DDPG update (batch 64 and 256, hidden 64) and
+//! per actor forward of the control loop's policy, one thread. Prints a table and writes
+//! `target/ddpg-bench.json`.
+
+use shared::ddpg::{Ddpg, DdpgConfig};
+use std::time::Instant;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let (obs_dim, act_dim) = (16, 3);
+    let mut results = Vec::new();
+    for batch in [64usize, 256] {
+        let config = DdpgConfig {
+            hidden: 64,
+            batch_size: batch,
+            buffer_capacity: 10_000,
+            warmup_steps: 0,
+            ..DdpgConfig::default()
+        };
+        let mut agent = Ddpg::new(config, obs_dim, act_dim, 1);
+        let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 / obs_dim as f32).collect();
+        for k in 0..2000 {
+            let a = [(k % 7) as f32 / 7.0, 0.1, -0.2];
+            agent.replay.push(&obs, &a, 0.1, &obs, false);
+        }
+        for _ in 0..20 {
+            agent.update();
+        }
+        let reps: Vec<f64> = (0..7)
+            .map(|_| {
+                let n = 100;
+                let start = Instant::now();
+                for _ in 0..n {
+                    agent.update();
+                }
+                start.elapsed().as_secs_f64() * 1e6 / n as f64
+            })
+            .collect();
+        results.push((format!("update, batch {batch}"), median(reps)));
+    }
+    let mut agent = Ddpg::new(DdpgConfig::default(), obs_dim, act_dim, 1);
+    let obs = vec![0.1f32; obs_dim];
+    let mut action = [0.0f32; 3];
+    let reps: Vec<f64> = (0..7)
+        .map(|_| {
+            let n = 100_000;
+            let start = Instant::now();
+            for _ in 0..n {
+                agent.act(std::hint::black_box(&obs), &mut action, false);
+            }
+            start.elapsed().as_secs_f64() * 1e6 / n as f64
+        })
+        .collect();
+    results.push(("actor forward (control loop)".into(), median(reps)));
+
+    println!("DDPG, obs {obs_dim}, act {act_dim}, hidden 64 × 2, one thread (median of 7)");
+    for (name, us) in &results {
+        println!("{name:<30} {us:>9.2} µs");
+    }
+    let json: serde_json::Value = results
+        .iter()
+        .map(|(n, us)| (n.clone(), serde_json::json!(us)))
+        .collect::<serde_json::Map<_, _>>()
+        .into();
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/ddpg-bench.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+    println!("written {}", path.display());
+}
