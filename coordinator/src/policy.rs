@@ -1,12 +1,14 @@
-//! How the coordinator groups the legs and phases the groups. With the scripted
-//! controllers: one group when standing up, the two tripods half a cycle apart when walking.
+//! How the coordinator groups the legs and phases the groups. Scripted controllers: one group
+//! when standing up, the two tripods half a cycle apart when walking. DDPG: the groups of the
+//! configured policy (legs of a group share a controller), no phase.
 
-use shared::run_config::ControllerKind;
+use shared::run_config::{ControllerConfig, ControllerKind};
 use shared::{LEG_COUNT, Leg};
 
 /// Group and phase offset (cycles) of every leg.
-pub fn assignment(controller: ControllerKind) -> ([u8; LEG_COUNT], [f32; LEG_COUNT]) {
-    match controller {
+pub fn assignment(controller: &ControllerConfig) -> ([u8; LEG_COUNT], [f32; LEG_COUNT]) {
+    match controller.kind {
+        ControllerKind::Ddpg => (controller.policy.groups(), [0.0; LEG_COUNT]),
         ControllerKind::ScriptedStand => ([0; LEG_COUNT], [0.0; LEG_COUNT]),
         ControllerKind::ScriptedTripod => {
             let group = Leg::ALL.map(|l| l.tripod() as u8);
@@ -21,10 +23,20 @@ mod tests {
 
     #[test]
     fn tripods_are_half_a_cycle_apart() {
-        let (group, phase) = assignment(ControllerKind::ScriptedTripod);
+        let tripod = ControllerConfig {
+            kind: ControllerKind::ScriptedTripod,
+            ..ControllerConfig::default()
+        };
+        let (group, phase) = assignment(&tripod);
         assert_eq!(group[Leg::L1.index()], group[Leg::R2.index()]);
         assert_ne!(group[Leg::L1.index()], group[Leg::R1.index()]);
         assert_eq!((phase[Leg::R1.index()] - phase[Leg::L1.index()]).abs(), 0.5);
-        assert_eq!(assignment(ControllerKind::ScriptedStand).0, [0; LEG_COUNT]);
+        assert_eq!(assignment(&ControllerConfig::default()).0, [0; LEG_COUNT]);
+        let ddpg = ControllerConfig {
+            kind: ControllerKind::Ddpg,
+            policy: shared::run_config::PolicyKind::Tripod,
+            ..ControllerConfig::default()
+        };
+        assert_eq!(assignment(&ddpg).0, Leg::ALL.map(|l| l.tripod() as u8));
     }
 }

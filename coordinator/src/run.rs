@@ -146,7 +146,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     })?;
 
     let run_start = Instant::now();
-    let (group, phase) = policy::assignment(config.controller.kind);
+    let (group, phase) = policy::assignment(&config.controller);
     let control_dt = config.control_dt() as f32;
     let mut current: Option<BodyState> = None;
     let mut previous = BodyState::default();
@@ -225,9 +225,8 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
             log.record_step(StepRecord::new(step, reward, &state));
             total_steps += 1;
         }
-        let done = step >= config.episode_steps
-            || task::terminated(&config.task, &state)
-            || status.stop_requested;
+        let terminal = task::terminated(&config.task, &state);
+        let done = step >= config.episode_steps || terminal || status.stop_requested;
         info_tx.send(StepInfo {
             stamp: Stamp {
                 step,
@@ -236,6 +235,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
             episode,
             reward,
             done: u8::from(done),
+            terminal: u8::from(terminal),
             group,
             phase,
         })?;

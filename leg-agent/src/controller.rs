@@ -28,10 +28,20 @@ const TORQUE_KD: f32 = 0.1;
 pub const STANDING: [f32; 3] = [0.0, 0.3, -0.2];
 
 /// Builds the configured controller for `leg`.
-pub fn build(config: &ControllerConfig, actuation: Actuation, leg: Leg) -> Box<dyn Controller> {
+/// The configured scripted controller for `leg` (`None` for a learning controller).
+pub fn build(
+    config: &ControllerConfig,
+    actuation: Actuation,
+    leg: Leg,
+) -> Option<Box<dyn Controller>> {
     match config.kind {
-        ControllerKind::ScriptedStand => Box::new(ScriptedStand::new(config.rise_time, actuation)),
-        ControllerKind::ScriptedTripod => Box::new(ScriptedTripod::new(config, actuation, leg)),
+        ControllerKind::ScriptedStand => {
+            Some(Box::new(ScriptedStand::new(config.rise_time, actuation)))
+        }
+        ControllerKind::ScriptedTripod => {
+            Some(Box::new(ScriptedTripod::new(config, actuation, leg)))
+        }
+        ControllerKind::Ddpg => None,
     }
 }
 

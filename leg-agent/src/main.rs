@@ -5,6 +5,7 @@
 //! simulator can publish step k+1).
 
 mod controller;
+mod learning;
 mod observation;
 
 use anyhow::{Context, Result, bail};
@@ -80,8 +81,12 @@ fn main() -> Result<()> {
 
 fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
     let leg = cli.leg;
-    let mut controller = controller::build(&config.controller, config.sim.actuation, leg);
     let bus = Bus::new(&cli.instance, &format!("leg-{leg}"))?;
+    let mut scripted = controller::build(&config.controller, config.sim.actuation, leg);
+    let mut learning = match scripted {
+        Some(_) => None,
+        None => Some(learning::Learning::new(&bus, leg, config)?),
+    };
     let state_rx = bus.body_state()?.subscriber()?;
     let info_topic = bus.step_info()?;
     let info_rx = info_topic.subscriber()?;
@@ -163,7 +168,7 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
             return Err(e);
         }
         if wake == Wake::Terminate || control.stopped()? {
-            return Ok(());
+            break;
         }
         if wake == Wake::Timeout {
             if idle_since.elapsed() > IDLE_LIMIT {
@@ -180,7 +185,9 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         last_handled = Some((step_info.episode, step_info.stamp.step));
         if step_info.episode != episode {
             episode = step_info.episode;
-            controller.reset();
+            if let Some(c) = &mut scripted {
+                c.reset();
+            }
             inbox.clear();
         }
         while let Some(m) = neighbour_rx.receive()? {
@@ -191,6 +198,9 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
             sent_ns,
         };
         if step_info.done != 0 {
+            if let Some(l) = &mut learning {
+                l.end_episode(&observe(leg, &state, &step_info, &inbox), &step_info)?;
+            }
             command_tx.send(LegCommand {
                 stamp: stamp(monotonic_ns()),
                 episode,
@@ -198,10 +208,17 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
                 flags: EPISODE_END,
                 command: [0.0; 3],
             })?;
+            if let Some(l) = &mut learning {
+                l.learn()?;
+            }
             continue;
         }
         let obs = observe(leg, &state, &step_info, &inbox);
-        controller.act(&obs, &mut command, &mut message);
+        match (&mut scripted, &mut learning) {
+            (Some(c), _) => c.act(&obs, &mut command, &mut message),
+            (None, Some(l)) => l.act(&obs, &step_info, &mut command, &mut message)?,
+            (None, None) => unreachable!("a leg has a scripted or a learning controller"),
+        }
         neighbour_tx.send(NeighbourMessage {
             stamp: stamp(monotonic_ns()),
             episode,
@@ -217,5 +234,27 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
             command,
         })?;
         latencies.compute.record(sent.saturating_sub(start));
+        // Learning comes after the command, overlapping the physics step.
+        if let Some(l) = &mut learning {
+            l.learn()?;
+        }
     }
+    // The weights this leg acts with, so that a run shows that the legs of a group agree.
+    if let (Some(l), Some(dir)) = (&mut learning, &cli.run_dir) {
+        let parameters = l.parameters();
+        let hash = parameters.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, v| {
+            (h ^ u64::from(v.to_bits())).wrapping_mul(0x0100_0000_01b3)
+        });
+        let report = serde_json::json!({
+            "leg": leg.name(),
+            "leader": l.is_leader(),
+            "parameters": parameters.len(),
+            "fnv1a": format!("{hash:016x}"),
+        });
+        std::fs::write(
+            dir.join(format!("policy-{leg}.json")),
+            serde_json::to_string_pretty(&report)?,
+        )?;
+    }
+    Ok(())
 }

@@ -9,6 +9,8 @@
 //! | `neighbour` | [`NeighbourMessage`] | 6 legs | 6 legs, spare | 0 | none: read with the next step |
 //! | `control` | [`Control`] | 1 coordinator | all | 0 | all |
 //! | `ready` | [`Ready`] | all 8 processes | coordinator, spare | 0 | none: polled at start-up |
+//! | `transition` | [`Transition`] | 6 legs | 6 legs (each leader keeps its group's), spare | 0 | none: drained each step |
+//! | `weights` | [`PolicyWeights`] | 6 legs (group leaders) | 6 legs, spare | 0 | members, at sync steps |
 //! | `ctl` | [`CtlRequest`] → [`CtlReply`] | request-response: coordinator serves, `coordinator ctl` asks | | | none: polled each step |
 //!
 //! Pub-sub wakes nobody: a topic that a process waits on has an event service beside it
@@ -20,7 +22,7 @@
 
 use crate::messages::{
     BodyState, CONTROL_START, CONTROL_STOP, Control, CtlReply, CtlRequest, LegCommand,
-    NeighbourMessage, PROCESSES, Ready, StepInfo,
+    NeighbourMessage, PROCESSES, PolicyWeights, Ready, StepInfo, Transition,
 };
 use crate::run_config::WaitStrategy;
 use crate::topology::LEG_COUNT;
@@ -194,6 +196,16 @@ impl Bus {
     /// The start-up readiness barrier.
     pub fn ready(&self) -> Result<Topic<Ready>, BusError> {
         self.topic("ready", PROCESSES, 4 * PROCESSES, false)
+    }
+
+    /// Experience from every learning leg to its group's leader.
+    pub fn transition(&self) -> Result<Topic<Transition>, BusError> {
+        self.topic("transition", LEG_COUNT, 8 * LEG_COUNT, false)
+    }
+
+    /// Actor weights from group leaders to their members.
+    pub fn weights(&self) -> Result<Topic<PolicyWeights>, BusError> {
+        self.topic("weights", LEG_COUNT, 2 * LEG_COUNT, true)
     }
 
     /// The control client's service. `create` for the coordinator, open only for a client, so

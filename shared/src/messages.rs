@@ -89,6 +89,8 @@ pub struct StepInfo {
     pub reward: [f32; LEG_COUNT],
     /// 1 when the episode ends with this step.
     pub done: u8,
+    /// 1 when it ends in a terminal state (the torso tipped over), not by running out of time.
+    pub terminal: u8,
     /// Controller group of each leg (legs of a group share a controller).
     pub group: [u8; LEG_COUNT],
     /// Phase offset of each leg's group, in cycles.
@@ -158,4 +160,62 @@ pub struct CtlReply {
     pub steps_per_second: f32,
     /// 1 once a stop was requested.
     pub stopping: u8,
+}
+
+/// Largest observation a learning leg sends in a transition.
+pub const MAX_OBS: usize = 32;
+/// Largest action of a leg.
+pub const MAX_ACT: usize = 3;
+/// Largest actor a group leader sends to its members (obs 32, hidden 64, act 3 fits).
+pub const MAX_PARAMS: usize = 8192;
+
+/// One leg's experience of a step, sent to its group's leader, who learns from the pooled
+/// transitions of the group.
+#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[type_name("hexapod::Transition")]
+#[repr(C)]
+pub struct Transition {
+    /// The step the transition ends at (its reward came with that step).
+    pub stamp: Stamp,
+    pub episode: u64,
+    pub leg: u8,
+    pub group: u8,
+    pub terminal: u8,
+    pub obs_dim: u8,
+    pub act_dim: u8,
+    pub reward: f32,
+    pub obs: [f32; MAX_OBS],
+    pub action: [f32; MAX_ACT],
+    pub next_obs: [f32; MAX_OBS],
+}
+
+impl Default for Transition {
+    fn default() -> Self {
+        Transition {
+            stamp: Stamp::default(),
+            episode: 0,
+            leg: 0,
+            group: 0,
+            terminal: 0,
+            obs_dim: 0,
+            act_dim: 0,
+            reward: 0.0,
+            obs: [0.0; MAX_OBS],
+            action: [0.0; MAX_ACT],
+            next_obs: [0.0; MAX_OBS],
+        }
+    }
+}
+
+/// A group leader's actor weights, valid from control step `valid_from` of the run on.
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+#[type_name("hexapod::PolicyWeights")]
+#[repr(C)]
+pub struct PolicyWeights {
+    pub stamp: Stamp,
+    /// Run-wide control step count from which members act with these weights.
+    pub valid_from: u64,
+    pub group: u8,
+    pub len: u32,
+    pub values: [f32; MAX_PARAMS],
 }

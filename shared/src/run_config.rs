@@ -53,6 +53,34 @@ pub enum ControllerKind {
     ScriptedStand,
     /// An open-loop tripod gait: the two tripods swing in antiphase.
     ScriptedTripod,
+    /// DDPG, with the legs grouped by `controller.policy`.
+    Ddpg,
+}
+
+/// Which legs share a learned controller (DDPG only).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyKind {
+    /// One controller for all six legs: femur and tibia, coxa held; sees its own femur and
+    /// tibia angle and velocity, torso height, roll and pitch (the paper's Fig. 2, left).
+    #[default]
+    SingleLeg,
+    /// One controller per tripod, all three joints; sees its own three joints and the torso.
+    Tripod,
+    /// One controller per leg; sees its own joints, the torso and its neighbours' messages.
+    Independent,
+}
+
+impl PolicyKind {
+    /// Group of every leg: legs of a group act with the same weights.
+    pub fn groups(self) -> [u8; crate::LEG_COUNT] {
+        use crate::Leg;
+        match self {
+            PolicyKind::SingleLeg => [0; crate::LEG_COUNT],
+            PolicyKind::Tripod => Leg::ALL.map(|l| l.tripod() as u8),
+            PolicyKind::Independent => Leg::ALL.map(|l| l.index() as u8),
+        }
+    }
 }
 
 /// Controller settings.
@@ -68,6 +96,12 @@ pub struct ControllerConfig {
     pub stride: f32,
     /// Tripod: femur lift during swing, rad.
     pub lift: f32,
+    /// DDPG: how the legs share controllers.
+    pub policy: PolicyKind,
+    /// DDPG: members take their leader's new weights every this many control steps.
+    pub sync_every: u64,
+    /// DDPG: every hyperparameter.
+    pub ddpg: crate::ddpg::DdpgConfig,
 }
 
 impl Default for ControllerConfig {
@@ -78,6 +112,9 @@ impl Default for ControllerConfig {
             gait_period: 1.0,
             stride: 0.3,
             lift: 0.4,
+            policy: PolicyKind::SingleLeg,
+            sync_every: 10,
+            ddpg: crate::ddpg::DdpgConfig::default(),
         }
     }
 }
@@ -249,6 +286,13 @@ impl RunConfig {
                 "stride and lift must be finite",
             ));
         }
+        if self.controller.sync_every == 0 {
+            return Err(ConfigError::invalid(
+                "controller.sync_every",
+                "must be at least 1",
+            ));
+        }
+        self.controller.ddpg.validate("controller.ddpg.")?;
         if self.stepping.timeout_ms == 0 {
             return Err(ConfigError::invalid(
                 "stepping.timeout_ms",

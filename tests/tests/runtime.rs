@@ -239,7 +239,7 @@ fn scripted_stand_up_reaches_the_goal_height_and_logs_the_run() {
     let cfg = config(
         tmp.path(),
         "stand.toml",
-        "stand-up.toml",
+        "stand-up-scripted.toml",
         &[("", "episodes = 2")],
     );
     let runs = tmp.path().join("runs");
@@ -332,7 +332,7 @@ fn lockstep_runs_with_the_same_seed_write_identical_logs() {
         ("", "episodes = 2"),
         ("episode", "perturbation = 0.1"),
     ];
-    let cfg = config(tmp.path(), "det.toml", "stand-up.toml", &changes);
+    let cfg = config(tmp.path(), "det.toml", "stand-up-scripted.toml", &changes);
     let mut logs = Vec::new();
     for (i, cfg) in [
         cfg.clone(),
@@ -340,7 +340,7 @@ fn lockstep_runs_with_the_same_seed_write_identical_logs() {
         config(
             tmp.path(),
             "other.toml",
-            "stand-up.toml",
+            "stand-up-scripted.toml",
             &[
                 ("", "seed = 8"),
                 ("", "episodes = 2"),
@@ -371,7 +371,7 @@ fn a_killed_leg_stops_the_run_and_the_next_launch_is_clean() {
     let long = config(
         tmp.path(),
         "long.toml",
-        "stand-up.toml",
+        "stand-up-scripted.toml",
         &[("", "episodes = 10000")],
     );
     let name = instance("kill");
@@ -407,7 +407,7 @@ fn a_killed_leg_stops_the_run_and_the_next_launch_is_clean() {
     let short = config(
         tmp.path(),
         "short.toml",
-        "stand-up.toml",
+        "stand-up-scripted.toml",
         &[("", "episodes = 1")],
     );
     let runs = tmp.path().join("runs-again");
@@ -430,7 +430,7 @@ fn bad_configs_are_refused_before_any_process_starts() {
         let cfg = config(
             tmp.path(),
             &format!("bad{i}.toml"),
-            "stand-up.toml",
+            "stand-up-scripted.toml",
             &changes,
         );
         let name = instance(&format!("bad{i}"));
@@ -464,7 +464,7 @@ fn two_instances_run_side_by_side() {
     let cfg = config(
         tmp.path(),
         "pair.toml",
-        "stand-up.toml",
+        "stand-up-scripted.toml",
         &[("", "episodes = 2")],
     );
     let walk = config(
@@ -490,7 +490,7 @@ fn control_client_reports_status_and_stops_the_run() {
     let long = config(
         tmp.path(),
         "long.toml",
-        "stand-up.toml",
+        "stand-up-scripted.toml",
         &[("", "episodes = 10000")],
     );
     let name = instance("ctl");
@@ -536,7 +536,7 @@ fn real_time_stepping_runs_on_the_wall_clock() {
     let cfg = config(
         tmp.path(),
         "rt.toml",
-        "stand-up.toml",
+        "stand-up-scripted.toml",
         &[
             ("", "episodes = 1"),
             ("", "episode_steps = 50"),

@@ -45,6 +45,54 @@ pub struct UpdateStats {
     pub actor_loss: f32,
 }
 
+/// The acting side of a DDPG controller, which every leg of a group runs: the actor's plain
+/// copy, the exploration noise, and the warm-up of uniformly random actions.
+pub struct Explorer {
+    policy: Policy,
+    noise: Noise,
+    rng: ChaCha8Rng,
+    warmup_left: usize,
+}
+
+impl Explorer {
+    pub fn new(config: &DdpgConfig, policy: Policy, seed: u64) -> Explorer {
+        Explorer {
+            noise: Noise::new(config.noise, policy.act_dim(), seed ^ 0x006e_6f69_7365),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0061_6374),
+            warmup_left: config.warmup_steps,
+            policy,
+        }
+    }
+
+    pub fn policy(&mut self) -> &mut Policy {
+        &mut self.policy
+    }
+
+    /// A new episode: restart the exploration noise.
+    pub fn start_episode(&mut self) {
+        self.noise.reset();
+    }
+
+    /// The action for `obs`: uniformly random during warm-up, else μ(obs) plus noise (when
+    /// `explore`), clamped to [-1, 1]. Allocates nothing.
+    pub fn act(&mut self, obs: &[f32], action: &mut [f32], explore: bool) {
+        if explore && self.warmup_left > 0 {
+            self.warmup_left -= 1;
+            for a in action.iter_mut() {
+                *a = self.rng.random_range(-1.0..=1.0);
+            }
+            return;
+        }
+        self.policy.forward(obs, action);
+        if explore {
+            self.noise.apply(action);
+        }
+        for a in action.iter_mut() {
+            *a = a.clamp(-1.0, 1.0);
+        }
+    }
+}
+
 pub struct Ddpg {
     config: DdpgConfig,
     obs_dim: usize,
@@ -58,9 +106,8 @@ pub struct Ddpg {
     critic_target: Critic,
     actor_opt: ModuleOptimizer,
     critic_opt: ModuleOptimizer,
-    policy: Policy,
+    explorer: Explorer,
     pub replay: ReplayBuffer,
-    noise: Noise,
     rng: ChaCha8Rng,
     batch: Batch,
     steps: u64,
@@ -122,11 +169,10 @@ impl Ddpg {
             actor_target: actor.valid(),
             critic_target: critic.valid(),
             plain: Device::flex(),
-            policy: Policy::from_actor(&actor.valid()),
+            explorer: Explorer::new(&config, Policy::from_actor(&actor.valid()), seed),
             actor_opt: adam.init(),
             critic_opt: adam.init(),
             replay: ReplayBuffer::new(obs_dim, act_dim, config.buffer_capacity),
-            noise: Noise::new(config.noise, act_dim, seed ^ 0x006e_6f69_7365),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0072_6570_6c61_7900),
             batch: Batch::default(),
             steps: 0,
@@ -155,30 +201,17 @@ impl Ddpg {
 
     /// The control loop's copy of the actor.
     pub fn policy(&mut self) -> &mut Policy {
-        &mut self.policy
+        self.explorer.policy()
     }
 
     /// A new episode: restart the exploration noise.
     pub fn start_episode(&mut self) {
-        self.noise.reset();
+        self.explorer.start_episode();
     }
 
-    /// The action for `obs`: uniformly random during warm-up, else μ(obs) plus noise (when
-    /// `explore`), clamped to [-1, 1]. Allocates nothing.
+    /// The action for `obs` (see [`Explorer::act`]).
     pub fn act(&mut self, obs: &[f32], action: &mut [f32], explore: bool) {
-        if explore && (self.steps as usize) < self.config.warmup_steps {
-            for a in action.iter_mut() {
-                *a = self.rng.random_range(-1.0..=1.0);
-            }
-            return;
-        }
-        self.policy.forward(obs, action);
-        if explore {
-            self.noise.apply(action);
-        }
-        for a in action.iter_mut() {
-            *a = a.clamp(-1.0, 1.0);
-        }
+        self.explorer.act(obs, action, explore);
     }
 
     /// Stores a transition and, once warm, runs `updates_per_step` updates.
@@ -262,7 +295,7 @@ impl Ddpg {
         self.actor_target = soft_update(self.actor_target.clone(), &self.actor, self.config.tau);
         self.critic_target = soft_update(self.critic_target.clone(), &self.critic, self.config.tau);
 
-        self.policy = Policy::from_actor(&self.actor.valid());
+        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
         self.updates += 1;
         UpdateStats {
             critic_loss: critic_loss_value,
@@ -324,9 +357,22 @@ impl Ddpg {
         self.critic = self.critic.clone().map(&mut Set(values, 0));
     }
 
-    /// Replaces the actor's weights with a policy's (a group member following its leader).
-    pub fn set_actor_from(&mut self, parameters: &[f32]) -> Result<(), String> {
-        self.policy.set_parameters(parameters)
+    /// Stores a transition without updating (a leader pooling its group's experience).
+    pub fn store(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_obs: &[f32],
+        terminal: bool,
+    ) {
+        self.replay.push(obs, action, reward, next_obs, terminal);
+        self.steps += 1;
+    }
+
+    /// Whether the replay buffer holds enough for updates (warm-up done, a batch available).
+    pub fn warm(&self) -> bool {
+        self.replay.len() >= self.config.warmup_steps.max(self.config.batch_size)
     }
 
     /// Writes `actor.safetensors`, `critic.safetensors` (and their targets) and the two
@@ -411,7 +457,7 @@ impl Ddpg {
             .init()
             .load(&critic_opt)
             .map_err(|e| io(&critic_opt, format!("{e:?}")))?;
-        self.policy = Policy::from_actor(&self.actor.valid());
+        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
         Ok(())
     }
 }

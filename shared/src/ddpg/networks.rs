@@ -102,6 +102,25 @@ pub struct Policy {
 }
 
 impl Policy {
+    /// A policy of the given shape with all weights zero (until a leader's weights arrive).
+    pub fn zeros(obs_dim: usize, hidden: usize, act_dim: usize) -> Policy {
+        let layer = |input: usize, output: usize| Dense {
+            input,
+            output,
+            weight: vec![0.0; input * output],
+            bias: vec![0.0; output],
+        };
+        Policy {
+            layers: [
+                layer(obs_dim, hidden),
+                layer(hidden, hidden),
+                layer(hidden, act_dim),
+            ],
+            h1: vec![0.0; hidden],
+            h2: vec![0.0; hidden],
+        }
+    }
+
     pub fn from_actor(actor: &Actor) -> Policy {
         let layers = [dense(&actor.l1), dense(&actor.l2), dense(&actor.out)];
         Policy {
