@@ -567,3 +567,97 @@ fn real_time_stepping_runs_on_the_wall_clock() {
         assert!(age["p50_us"].as_f64().unwrap() < 60_000.0, "{latency}");
     }
 }
+
+fn mean_of_last(path: &Path, column: &str, n: usize) -> f64 {
+    let (header, rows) = csv(path);
+    let c = header.iter().position(|h| h == column).unwrap();
+    let tail = &rows[rows.len() - n..];
+    tail.iter().map(|r| r[c]).sum::<f64>() / n as f64
+}
+
+fn policy_hashes(dir: &Path) -> Vec<String> {
+    ["L1", "L2", "L3", "R1", "R2", "R3"]
+        .iter()
+        .map(|leg| {
+            let v: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(dir.join(format!("policy-{leg}.json"))).unwrap(),
+            )
+            .unwrap();
+            v["fnv1a"].as_str().unwrap().to_string()
+        })
+        .collect()
+}
+
+#[test]
+fn a_short_seeded_ddpg_training_beats_a_random_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let trained = config(
+        tmp.path(),
+        "trained.toml",
+        "stand-up.toml",
+        &[("", "episodes = 12")],
+    );
+    // The same run with warm-up over the whole run: uniformly random actions throughout.
+    let random = config(
+        tmp.path(),
+        "random.toml",
+        "stand-up.toml",
+        &[
+            ("", "episodes = 12"),
+            ("controller.ddpg", "warmup_steps = 1000000"),
+        ],
+    );
+    let mut returns = Vec::new();
+    for (i, cfg) in [trained, random].iter().enumerate() {
+        let runs = tmp.path().join(format!("runs{i}"));
+        let mut run = Launch::start(cfg, &instance(&format!("learn{i}")), &runs);
+        let (status, out, err) = run.wait(Duration::from_secs(120));
+        assert!(status.success(), "{out}\n{err}");
+        returns.push(mean_of_last(
+            &only_run_dir(&runs).join("episodes.csv"),
+            "mean_return",
+            3,
+        ));
+    }
+    // Measured: about +50 per episode trained (rewards in [-1, 0.5] over 150 steps), about
+    // -50 random.
+    assert!(
+        returns[0] > returns[1] + 50.0,
+        "trained {} vs random {}",
+        returns[0],
+        returns[1]
+    );
+    assert!(returns[0] > 25.0, "trained return {}", returns[0]);
+}
+
+#[test]
+fn legs_of_a_group_hold_identical_weights() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (i, policy) in ["single-leg", "tripod"].iter().enumerate() {
+        let cfg = config(
+            tmp.path(),
+            &format!("{policy}.toml"),
+            "stand-up.toml",
+            &[
+                ("", "episodes = 2"),
+                ("controller", &format!("policy = \"{policy}\"")),
+                ("controller.ddpg", "warmup_steps = 100"),
+            ],
+        );
+        let runs = tmp.path().join(format!("runs{i}"));
+        let mut run = Launch::start(&cfg, &instance(&format!("group{i}")), &runs);
+        let (status, out, err) = run.wait(Duration::from_secs(60));
+        assert!(status.success(), "{out}\n{err}");
+        let h = policy_hashes(&only_run_dir(&runs));
+        if *policy == "single-leg" {
+            assert!(h.iter().all(|x| *x == h[0]), "single-leg: {h:?}");
+        } else {
+            // Tripods {L1, R2, L3} and {R1, L2, R3}: L1 L2 L3 R1 R2 R3 → a b a b a b.
+            assert!(
+                h[0] == h[2] && h[0] == h[4] && h[1] == h[3] && h[1] == h[5],
+                "tripod: {h:?}"
+            );
+            assert_ne!(h[0], h[1], "the two tripods learned the same weights");
+        }
+    }
+}
