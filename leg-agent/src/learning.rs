@@ -142,10 +142,20 @@ pub struct Learning {
     acted: u64,
     /// The (episode, step) being handled.
     now: (u64, u64),
+    /// Where the leader saves its group's checkpoints, and how often (episodes; 0: at the end).
+    checkpoint_dir: Option<std::path::PathBuf>,
+    checkpoint_every: u64,
+    /// Evaluating a saved policy: no noise, no learning, no checkpoints.
+    evaluating: bool,
 }
 
 impl Learning {
-    pub fn new(bus: &Bus, leg: Leg, config: &RunConfig) -> Result<Learning> {
+    pub fn new(
+        bus: &Bus,
+        leg: Leg,
+        config: &RunConfig,
+        run_dir: Option<&std::path::Path>,
+    ) -> Result<Learning> {
         let policy = config.controller.policy;
         let (obs_dim, act_dim) = dims(policy);
         let ddpg = &config.controller.ddpg;
@@ -199,7 +209,17 @@ impl Learning {
             previous: None,
             acted: 0,
             now: (0, 0),
+            checkpoint_dir: run_dir.map(|d| d.join("checkpoints").join(format!("group-{group}"))),
+            checkpoint_every: config.controller.checkpoint_every,
+            evaluating: config.controller.evaluate.is_some(),
         };
+        if let (Some(source), Some(learner)) = (&config.controller.evaluate, &mut learning.learner)
+        {
+            let dir = source.join("checkpoints").join(format!("group-{group}"));
+            learner
+                .load(&dir)
+                .with_context(|| format!("loading the policy of group {group} to evaluate"))?;
+        }
         if let Some(learner) = &mut learning.learner {
             let n = learner.policy().num_parameters();
             if n > MAX_PARAMS {
@@ -375,6 +395,22 @@ impl Learning {
         self.send_transition(info, &x, info.terminal != 0)?;
         self.previous = None;
         self.explorer.start_episode();
+        let every = self.checkpoint_every;
+        if every > 0 && (info.episode + 1).is_multiple_of(every) {
+            self.save_checkpoint()?;
+        }
+        Ok(())
+    }
+
+    /// Leader: writes the group's actor and critic (safetensors) and optimizer states.
+    pub fn save_checkpoint(&mut self) -> Result<()> {
+        if self.evaluating {
+            return Ok(());
+        }
+        if let (Some(learner), Some(dir)) = (&self.learner, &self.checkpoint_dir) {
+            learner.save(dir)?;
+            tracing::debug!(dir = %dir.display(), "checkpoint written");
+        }
         Ok(())
     }
 
@@ -383,6 +419,12 @@ impl Learning {
         let Some(learner) = &mut self.learner else {
             return Ok(());
         };
+        if self.evaluating {
+            // Nothing is learned; drop what the members send.
+            while self.transition_rx.receive()?.is_some() {}
+            self.pending.clear();
+            return Ok(());
+        }
         while let Some(t) = self.transition_rx.receive()? {
             if t.group == self.group && t.leg != self.leg.index() as u8 {
                 self.pending.push(*t);

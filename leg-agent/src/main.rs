@@ -85,7 +85,12 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
     let mut scripted = controller::build(&config.controller, config.sim.actuation, leg);
     let mut learning = match scripted {
         Some(_) => None,
-        None => Some(learning::Learning::new(&bus, leg, config)?),
+        None => Some(learning::Learning::new(
+            &bus,
+            leg,
+            config,
+            cli.run_dir.as_deref(),
+        )?),
     };
     let state_rx = bus.body_state()?.subscriber()?;
     let info_topic = bus.step_info()?;
@@ -238,6 +243,9 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         if let Some(l) = &mut learning {
             l.learn()?;
         }
+    }
+    if let Some(l) = &mut learning {
+        l.save_checkpoint()?;
     }
     // The weights this leg acts with, so that a run shows that the legs of a group agree.
     if let (Some(l), Some(dir)) = (&mut learning, &cli.run_dir) {

@@ -100,6 +100,13 @@ pub struct ControllerConfig {
     pub policy: PolicyKind,
     /// DDPG: members take their leader's new weights every this many control steps.
     pub sync_every: u64,
+    /// DDPG: save each group's networks every this many episodes (0: only at the end of the
+    /// run), into `checkpoints/group-<g>/` of the run directory.
+    pub checkpoint_every: u64,
+    /// DDPG: evaluate the policy saved in this run directory instead of learning: the group
+    /// leaders load `checkpoints/group-<g>/`, and the legs act without noise (set by
+    /// `launch --eval RUN_DIR`).
+    pub evaluate: Option<std::path::PathBuf>,
     /// DDPG: every hyperparameter.
     pub ddpg: crate::ddpg::DdpgConfig,
 }
@@ -114,6 +121,8 @@ impl Default for ControllerConfig {
             lift: 0.4,
             policy: PolicyKind::SingleLeg,
             sync_every: 10,
+            checkpoint_every: 0,
+            evaluate: None,
             ddpg: crate::ddpg::DdpgConfig::default(),
         }
     }

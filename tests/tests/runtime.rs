@@ -661,3 +661,69 @@ fn legs_of_a_group_hold_identical_weights() {
         }
     }
 }
+
+#[test]
+fn a_trained_policy_is_checkpointed_evaluated_and_a_corrupt_checkpoint_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "ckpt.toml",
+        "stand-up.toml",
+        &[
+            ("", "episodes = 3"),
+            ("controller.ddpg", "warmup_steps = 100"),
+        ],
+    );
+    let runs = tmp.path().join("runs");
+    let mut run = Launch::start(&cfg, &instance("ckpt"), &runs);
+    let (status, out, err) = run.wait(Duration::from_secs(60));
+    assert!(status.success(), "{out}\n{err}");
+    let trained = only_run_dir(&runs);
+    let group = trained.join("checkpoints/group-0");
+    for f in [
+        "actor.safetensors",
+        "critic.safetensors",
+        "actor_optimizer.bin",
+        "critic_optimizer.bin",
+    ] {
+        assert!(group.join(f).is_file(), "{f} missing");
+    }
+
+    let eval = |name: &str, runs: &Path| {
+        build_binaries();
+        Command::new(bin_dir().join("launch"))
+            .args(["--eval"])
+            .arg(&trained)
+            .args(["--instance", &instance(name), "--runs-dir"])
+            .arg(runs)
+            .current_dir(workspace())
+            .output()
+            .unwrap()
+    };
+    let eval_runs = tmp.path().join("eval");
+    let out = eval("eval", &eval_runs);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let dir = only_run_dir(&eval_runs);
+    assert!(
+        dir.file_name()
+            .unwrap()
+            .to_string_lossy()
+            .starts_with("stand-up-eval-")
+    );
+    let (header, steps) = csv(&dir.join("steps.csv"));
+    assert_eq!(steps.len(), 150);
+    assert!(
+        header.iter().any(|h| h == "torque_L1_tibia") && header.iter().any(|h| h == "torso_height")
+    );
+
+    std::fs::write(group.join("actor.safetensors"), b"not a checkpoint").unwrap();
+    let out = eval("corrupt", &tmp.path().join("eval2"));
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("actor.safetensors"), "{err}");
+    assert!(processes_of(&instance("corrupt")).is_empty());
+}

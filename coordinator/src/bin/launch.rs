@@ -39,6 +39,14 @@ struct Cli {
     /// Directory of the sim-server, leg-agent and coordinator binaries (default: this binary's).
     #[arg(long)]
     bin_dir: Option<PathBuf>,
+    /// Evaluate the policy a finished DDPG run saved (RUN_DIR/checkpoints), without noise or
+    /// learning, with that run's configuration; the evaluation gets a run directory of its own
+    /// (`<name>-eval-<time>`) whose steps.csv holds the torques and torso height per step.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "config")]
+    eval: Option<PathBuf>,
+    /// Episodes of an evaluation.
+    #[arg(long, default_value_t = 1, requires = "eval")]
+    eval_episodes: u64,
 }
 
 /// How long the others get to stop after one process died or the user interrupted.
@@ -63,7 +71,11 @@ struct Process {
 fn main() {
     shared::logging::init();
     let cli = Cli::parse();
-    let config = match RunConfig::load(&cli.config) {
+    let config = match &cli.eval {
+        Some(run) => evaluation_config(run, cli.eval_episodes),
+        None => RunConfig::load(&cli.config).map_err(|e| e.to_string()),
+    };
+    let config = match config {
         Ok(c) => c,
         Err(e) => {
             eprintln!("launch: {e}");
@@ -83,6 +95,30 @@ fn main() {
             std::process::exit(1);
         }
     }
+}
+
+/// The configuration of an evaluation of `run`: its own, evaluating its checkpoints.
+fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
+    let mut config = RunConfig::load(&run.join("config.toml"))
+        .map_err(|e| format!("{} is not a run directory: {e}", run.display()))?;
+    if config.controller.kind != shared::run_config::ControllerKind::Ddpg {
+        return Err(format!(
+            "{} is not a DDPG run: nothing to evaluate",
+            run.display()
+        ));
+    }
+    if !run.join("checkpoints").is_dir() {
+        return Err(format!("{} has no checkpoints/ to evaluate", run.display()));
+    }
+    config.name = format!("{}-eval", config.name);
+    config.episodes = episodes;
+    config.progress_every = 1;
+    config.controller.evaluate = Some(
+        run.canonicalize()
+            .map_err(|e| format!("{}: {e}", run.display()))?,
+    );
+    config.validate().map_err(|e| e.to_string())?;
+    Ok(config)
 }
 
 fn describe(status: ExitStatus) -> String {
