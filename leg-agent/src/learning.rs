@@ -366,8 +366,10 @@ impl Learning {
         self.send_transition(info, &x, false)?;
         self.sync()?;
         let mut action = [0.0f32; MAX_ACT];
+        // Explore (warm-up, then noise) while learning; act greedily when evaluating.
+        let explore = !self.evaluating;
         self.explorer
-            .act(&x[..self.obs_dim], &mut action[..self.act_dim], true);
+            .act(&x[..self.obs_dim], &mut action[..self.act_dim], explore);
         commands(
             self.policy,
             self.actuation,

@@ -608,13 +608,15 @@ fn a_short_seeded_ddpg_training_beats_a_random_policy() {
         ],
     );
     let mut returns = Vec::new();
+    let mut dirs = Vec::new();
     for (i, cfg) in [trained, random].iter().enumerate() {
         let runs = tmp.path().join(format!("runs{i}"));
         let mut run = Launch::start(cfg, &instance(&format!("learn{i}")), &runs);
         let (status, out, err) = run.wait(Duration::from_secs(120));
         assert!(status.success(), "{out}\n{err}");
+        dirs.push(only_run_dir(&runs));
         returns.push(mean_of_last(
-            &only_run_dir(&runs).join("episodes.csv"),
+            &dirs[i].join("episodes.csv"),
             "mean_return",
             3,
         ));
@@ -628,6 +630,39 @@ fn a_short_seeded_ddpg_training_beats_a_random_policy() {
         returns[1]
     );
     assert!(returns[0] > 25.0, "trained return {}", returns[0]);
+
+    // The saved policy, run greedily, stands as well as it did while training.
+    build_binaries();
+    let eval_runs = tmp.path().join("eval");
+    let out = Command::new(bin_dir().join("launch"))
+        .arg("--eval")
+        .arg(&dirs[0])
+        .args([
+            "--eval-episodes",
+            "2",
+            "--instance",
+            &instance("learn-eval"),
+            "--runs-dir",
+        ])
+        .arg(&eval_runs)
+        .current_dir(workspace())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let eval = mean_of_last(
+        &only_run_dir(&eval_runs).join("episodes.csv"),
+        "mean_return",
+        2,
+    );
+    assert!(
+        eval > returns[1] + 50.0,
+        "greedy evaluation {eval} vs random {}",
+        returns[1]
+    );
 }
 
 #[test]
