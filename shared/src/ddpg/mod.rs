@@ -157,6 +157,41 @@ fn flatten(data: Vec<TensorData>) -> Vec<f32> {
         .collect()
 }
 
+/// The gradient of every float parameter of `module`, flattened in visiting order.
+fn gradient_of<M: Module>(module: &M, grads: &burn::tensor::Gradients) -> Vec<f32> {
+    struct Grad<'a>(&'a burn::tensor::Gradients, Vec<f32>);
+    impl ModuleVisitor for Grad<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let g = param
+                .val()
+                .grad(self.0)
+                .expect("every parameter has a gradient");
+            self.1
+                .extend(g.into_data().try_to_vec::<f32>().expect("f32 gradient"));
+        }
+    }
+    let mut g = Grad(grads, Vec::new());
+    module.visit(&mut g);
+    g.1
+}
+
+/// `module` with its float parameters replaced by `values` (flattened in visiting order).
+fn set_parameters<M: Module>(module: M, values: &[f32]) -> M {
+    struct Set<'a>(&'a [f32], usize);
+    impl ModuleMapper for Set<'_> {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let (values, start) = (self.0, self.1);
+            let t = param.val();
+            let n = t.shape().num_elements();
+            self.1 += n;
+            let data = TensorData::new(values[start..start + n].to_vec(), t.shape());
+            let device = t.device();
+            param.map(|_| Tensor::from_data(data, &device).require_grad())
+        }
+    }
+    module.map(&mut Set(values, 0))
+}
+
 impl Ddpg {
     /// A new agent for `obs_dim` observations and `act_dim` actions in [-1, 1].
     pub fn new(config: DdpgConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Ddpg {
@@ -303,8 +338,8 @@ impl Ddpg {
         }
     }
 
-    /// The critic's loss on a batch and its gradient with respect to every critic parameter,
-    /// flattened in visiting order (for the gradient check).
+    /// The critic's loss on a batch (regressed on the batch's rewards) and its gradient with
+    /// respect to every critic parameter, flattened in visiting order (for the gradient check).
     pub fn critic_loss_and_gradient(&self, batch: &Batch) -> (f32, Vec<f32>) {
         let obs = self.tensor(&batch.obs, self.obs_dim);
         let action = self.tensor(&batch.action, self.act_dim);
@@ -316,21 +351,20 @@ impl Ddpg {
             .powf_scalar(2.0)
             .mean();
         let value = loss.clone().into_scalar::<f32>();
-        let grads = loss.backward();
-        let mut flat = Vec::new();
-        struct Grad<'a>(&'a burn::tensor::Gradients, &'a mut Vec<f32>);
-        impl ModuleVisitor for Grad<'_> {
-            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-                let g = param
-                    .val()
-                    .grad(self.0)
-                    .expect("every critic parameter has a gradient");
-                self.1
-                    .extend(g.into_data().try_to_vec::<f32>().expect("f32 gradient"));
-            }
-        }
-        self.critic.visit(&mut Grad(&grads, &mut flat));
-        (value, flat)
+        (value, gradient_of(&self.critic, &loss.backward()))
+    }
+
+    /// The actor's loss −Q(s, μ(s)) on a batch and its gradient with respect to every actor
+    /// parameter, flattened in visiting order (for the gradient check).
+    pub fn actor_loss_and_gradient(&self, batch: &Batch) -> (f32, Vec<f32>) {
+        let obs = self.tensor(&batch.obs, self.obs_dim);
+        let loss = self
+            .critic
+            .forward(obs.clone(), self.actor.forward(obs))
+            .mean()
+            .neg();
+        let value = loss.clone().into_scalar::<f32>();
+        (value, gradient_of(&self.actor, &loss.backward()))
     }
 
     /// The critic's parameters, flattened in visiting order.
@@ -340,21 +374,22 @@ impl Ddpg {
         flatten(c.0)
     }
 
+    /// The actor's parameters, flattened in visiting order.
+    pub fn actor_parameters(&self) -> Vec<f32> {
+        let mut c = Collect(Vec::new());
+        self.actor.visit(&mut c);
+        flatten(c.0)
+    }
+
+    /// Replaces the actor's parameters (flattened in visiting order).
+    pub fn set_actor_parameters(&mut self, values: &[f32]) {
+        self.actor = set_parameters(self.actor.clone(), values);
+        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
+    }
+
     /// Replaces the critic's parameters (flattened in visiting order).
     pub fn set_critic_parameters(&mut self, values: &[f32]) {
-        struct Set<'a>(&'a [f32], usize);
-        impl ModuleMapper for Set<'_> {
-            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-                let (values, start) = (self.0, self.1);
-                let t = param.val();
-                let n = t.shape().num_elements();
-                self.1 += n;
-                let data = TensorData::new(values[start..start + n].to_vec(), t.shape());
-                let device = t.device();
-                param.map(|_| Tensor::from_data(data, &device).require_grad())
-            }
-        }
-        self.critic = self.critic.clone().map(&mut Set(values, 0));
+        self.critic = set_parameters(self.critic.clone(), values);
     }
 
     /// Stores a transition without updating (a leader pooling its group's experience).

@@ -10,6 +10,50 @@ fn tiny() -> DdpgConfig {
     }
 }
 
+/// Central finite differences of `loss` at every third parameter against `analytic`.
+fn check_gradient(params: &[f32], analytic: &[f32], mut loss: impl FnMut(&[f32]) -> f32) {
+    assert_eq!(params.len(), analytic.len());
+    let h = 1e-2f32;
+    let mut checked = 0;
+    for i in (0..params.len()).step_by(3) {
+        let mut p = params.to_vec();
+        p[i] += h;
+        let up = loss(&p);
+        p[i] -= 2.0 * h;
+        let down = loss(&p);
+        let numeric = (up - down) / (2.0 * h);
+        assert!(
+            (numeric - analytic[i]).abs() < 2e-3 + 2e-2 * analytic[i].abs(),
+            "parameter {i}: autodiff {} vs finite difference {numeric}",
+            analytic[i]
+        );
+        checked += 1;
+    }
+    assert!(checked > 10);
+}
+
+#[test]
+fn actor_gradient_matches_finite_differences() {
+    let agent = Ddpg::new(tiny(), 3, 2, 6);
+    let mut rng = ChaCha8Rng::seed_from_u64(10);
+    let mut batch = Batch {
+        size: 8,
+        ..Batch::default()
+    };
+    for _ in 0..8 {
+        batch
+            .obs
+            .extend((0..3).map(|_| rng.random_range(-1.0f32..1.0)));
+    }
+    let (_, grad) = agent.actor_loss_and_gradient(&batch);
+    let params = agent.actor_parameters();
+    let mut probe = Ddpg::new(tiny(), 3, 2, 6);
+    check_gradient(&params, &grad, |p| {
+        probe.set_actor_parameters(p);
+        probe.actor_loss_and_gradient(&batch).0
+    });
+}
+
 #[test]
 fn critic_gradient_matches_finite_differences() {
     let agent = Ddpg::new(tiny(), 3, 2, 5);
@@ -29,27 +73,11 @@ fn critic_gradient_matches_finite_differences() {
     }
     let (_, grad) = agent.critic_loss_and_gradient(&batch);
     let params = agent.critic_parameters();
-    assert_eq!(grad.len(), params.len());
     let mut probe = Ddpg::new(tiny(), 3, 2, 5);
-    let h = 1e-2f32;
-    let mut checked = 0;
-    for i in (0..params.len()).step_by(3) {
-        let mut p = params.clone();
-        p[i] += h;
-        probe.set_critic_parameters(&p);
-        let (up, _) = probe.critic_loss_and_gradient(&batch);
-        p[i] -= 2.0 * h;
-        probe.set_critic_parameters(&p);
-        let (down, _) = probe.critic_loss_and_gradient(&batch);
-        let numeric = (up - down) / (2.0 * h);
-        assert!(
-            (numeric - grad[i]).abs() < 2e-3 + 2e-2 * grad[i].abs(),
-            "parameter {i}: autodiff {} vs finite difference {numeric}",
-            grad[i]
-        );
-        checked += 1;
-    }
-    assert!(checked > 10);
+    check_gradient(&params, &grad, |p| {
+        probe.set_critic_parameters(p);
+        probe.critic_loss_and_gradient(&batch).0
+    });
 }
 
 #[test]
