@@ -27,11 +27,14 @@ pub struct Observation {
     pub phase: f32,
 }
 
-/// Neighbour messages of the current episode, latest per neighbour.
+/// Neighbour messages, the two newest per neighbour: a neighbour's message of the current step
+/// can arrive before this leg acts, and must not hide the one of the previous step, which the
+/// observation uses (whatever the timing, so that lockstep runs stay deterministic).
 #[derive(Clone, Debug)]
 pub struct NeighbourInbox {
     neighbours: [Option<Leg>; MAX_NEIGHBOURS],
     latest: [Option<NeighbourMessage>; MAX_NEIGHBOURS],
+    previous: [Option<NeighbourMessage>; MAX_NEIGHBOURS],
 }
 
 impl NeighbourInbox {
@@ -43,27 +46,33 @@ impl NeighbourInbox {
         NeighbourInbox {
             neighbours,
             latest: [None; MAX_NEIGHBOURS],
+            previous: [None; MAX_NEIGHBOURS],
         }
     }
 
     /// Keeps `m` if it is from a neighbour; messages from other legs are ignored.
     pub fn offer(&mut self, m: &NeighbourMessage) {
-        for (slot, n) in self.latest.iter_mut().zip(self.neighbours) {
-            if n.map(|l| l.index() as u8) == Some(m.leg) {
-                *slot = Some(*m);
+        for i in 0..MAX_NEIGHBOURS {
+            if self.neighbours[i].map(|l| l.index() as u8) == Some(m.leg) {
+                self.previous[i] = self.latest[i];
+                self.latest[i] = Some(*m);
             }
         }
     }
 
     pub fn clear(&mut self) {
         self.latest = [None; MAX_NEIGHBOURS];
+        self.previous = [None; MAX_NEIGHBOURS];
     }
 
-    /// The neighbours' values of `episode` sent at step `step - 1` or earlier.
+    /// Each neighbour's values of `episode` sent at step `step - 1`; zero if there is none.
     fn values(&self, episode: u64, step: u64) -> [[f32; NEIGHBOUR_MESSAGE_LEN]; MAX_NEIGHBOURS] {
-        self.latest.map(|m| match m {
-            Some(m) if m.episode == episode && m.stamp.step < step => m.values,
-            _ => [0.0; NEIGHBOUR_MESSAGE_LEN],
+        std::array::from_fn(|i| {
+            [self.latest[i], self.previous[i]]
+                .into_iter()
+                .flatten()
+                .find(|m| m.episode == episode && m.stamp.step + 1 == step)
+                .map_or([0.0; NEIGHBOUR_MESSAGE_LEN], |m| m.values)
         })
     }
 }
@@ -117,14 +126,18 @@ mod tests {
             values: [v; NEIGHBOUR_MESSAGE_LEN],
         };
         inbox.offer(&msg(Leg::R2, 4, 1.0)); // rear neighbour, previous step
-        inbox.offer(&msg(Leg::L1, 5, 2.0)); // opposite, but of this step: not yet
+        inbox.offer(&msg(Leg::R2, 5, 9.0)); // …and its message of this step, arrived early
+        inbox.offer(&msg(Leg::L1, 5, 2.0)); // opposite, but only of this step: not yet
         inbox.offer(&msg(Leg::L3, 4, 3.0)); // not a neighbour
         let mut info = StepInfo::default();
         info.reward[Leg::R1.index()] = 0.25;
         let o = observe(Leg::R1, &state, &info, &inbox);
         assert_eq!(o.joint_angle, [9.0, 10.0, 11.0]);
         assert_eq!(o.torso_height, 0.1);
-        assert_eq!(o.neighbours[0], [1.0; 4], "R1's first neighbour is R2");
+        assert_eq!(
+            o.neighbours[0], [1.0; 4],
+            "R1's first neighbour is R2, at the previous step"
+        );
         assert_eq!(
             o.neighbours[1], [0.0; 4],
             "L1's message of this step is not visible yet"

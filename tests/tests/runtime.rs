@@ -762,3 +762,37 @@ fn a_trained_policy_is_checkpointed_evaluated_and_a_corrupt_checkpoint_refused()
     assert!(err.contains("actor.safetensors"), "{err}");
     assert!(processes_of(&instance("corrupt")).is_empty());
 }
+
+#[test]
+fn lockstep_learning_is_deterministic_whatever_the_wait_strategy() {
+    // Independent legs read their neighbours' messages: the messages of the current step may
+    // or may not have arrived when a leg acts, and must not change what it does.
+    let tmp = tempfile::tempdir().unwrap();
+    let mut logs = Vec::new();
+    for (i, wait) in ["block", "yield"].iter().enumerate() {
+        let cfg = config(
+            tmp.path(),
+            &format!("{wait}.toml"),
+            "stand-up.toml",
+            &[
+                ("", "episodes = 3"),
+                ("controller", "policy = \"independent\""),
+                ("controller.ddpg", "warmup_steps = 100"),
+                ("stepping", &format!("wait = \"{wait}\"")),
+            ],
+        );
+        let runs = tmp.path().join(format!("runs{i}"));
+        let mut run = Launch::start(&cfg, &instance(&format!("detlearn{i}")), &runs);
+        let (status, out, err) = run.wait(Duration::from_secs(120));
+        assert!(status.success(), "{out}\n{err}");
+        let dir = only_run_dir(&runs);
+        logs.push((
+            std::fs::read(dir.join("episodes.csv")).unwrap(),
+            std::fs::read(dir.join("steps.csv")).unwrap(),
+        ));
+    }
+    assert!(
+        logs[0] == logs[1],
+        "the same seed learned differently with block and yield waits"
+    );
+}
