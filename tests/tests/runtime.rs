@@ -218,6 +218,15 @@ fn only_run_dir(runs: &Path) -> PathBuf {
     dirs.into_iter().next().unwrap()
 }
 
+/// Launches `config` as `name`, waits for a successful end within `limit`, and returns the run
+/// directory (the only one in `runs`).
+fn run_to_end(config: &Path, name: &str, runs: &Path, limit: Duration) -> PathBuf {
+    let mut run = Launch::start(config, name, runs);
+    let (status, out, err) = run.wait(limit);
+    assert!(status.success(), "{name} failed: {out}\n{err}");
+    only_run_dir(runs)
+}
+
 fn csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut lines = text.lines();
@@ -352,10 +361,12 @@ fn lockstep_runs_with_the_same_seed_write_identical_logs() {
     .enumerate()
     {
         let runs = tmp.path().join(format!("runs{i}"));
-        let mut run = Launch::start(cfg, &instance(&format!("det{i}")), &runs);
-        let (status, out, err) = run.wait(Duration::from_secs(60));
-        assert!(status.success(), "{out}\n{err}");
-        let dir = only_run_dir(&runs);
+        let dir = run_to_end(
+            cfg,
+            &instance(&format!("det{i}")),
+            &runs,
+            Duration::from_secs(60),
+        );
         logs.push((
             std::fs::read(dir.join("steps.csv")).unwrap(),
             std::fs::read(dir.join("episodes.csv")).unwrap(),
@@ -611,10 +622,12 @@ fn a_short_seeded_ddpg_training_beats_a_random_policy() {
     let mut dirs = Vec::new();
     for (i, cfg) in [trained, random].iter().enumerate() {
         let runs = tmp.path().join(format!("runs{i}"));
-        let mut run = Launch::start(cfg, &instance(&format!("learn{i}")), &runs);
-        let (status, out, err) = run.wait(Duration::from_secs(120));
-        assert!(status.success(), "{out}\n{err}");
-        dirs.push(only_run_dir(&runs));
+        dirs.push(run_to_end(
+            cfg,
+            &instance(&format!("learn{i}")),
+            &runs,
+            Duration::from_secs(120),
+        ));
         returns.push(mean_of_last(
             &dirs[i].join("episodes.csv"),
             "mean_return",
@@ -710,10 +723,7 @@ fn a_trained_policy_is_checkpointed_evaluated_and_a_corrupt_checkpoint_refused()
         ],
     );
     let runs = tmp.path().join("runs");
-    let mut run = Launch::start(&cfg, &instance("ckpt"), &runs);
-    let (status, out, err) = run.wait(Duration::from_secs(60));
-    assert!(status.success(), "{out}\n{err}");
-    let trained = only_run_dir(&runs);
+    let trained = run_to_end(&cfg, &instance("ckpt"), &runs, Duration::from_secs(60));
     let group = trained.join("checkpoints/group-0");
     for f in [
         "actor.safetensors",
@@ -782,10 +792,12 @@ fn lockstep_learning_is_deterministic_whatever_the_wait_strategy() {
             ],
         );
         let runs = tmp.path().join(format!("runs{i}"));
-        let mut run = Launch::start(&cfg, &instance(&format!("detlearn{i}")), &runs);
-        let (status, out, err) = run.wait(Duration::from_secs(120));
-        assert!(status.success(), "{out}\n{err}");
-        let dir = only_run_dir(&runs);
+        let dir = run_to_end(
+            &cfg,
+            &instance(&format!("detlearn{i}")),
+            &runs,
+            Duration::from_secs(120),
+        );
         logs.push((
             std::fs::read(dir.join("episodes.csv")).unwrap(),
             std::fs::read(dir.join("steps.csv")).unwrap(),

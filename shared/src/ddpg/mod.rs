@@ -413,30 +413,21 @@ impl Ddpg {
     /// Writes `actor.safetensors`, `critic.safetensors` (and their targets) and the two
     /// optimizers' states into `dir`.
     pub fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
+        fn save_into<M: Module + ModuleSnapshot>(
+            module: &M,
+            path: &Path,
+        ) -> Result<(), CheckpointError> {
+            let mut store = SafetensorsStore::from_file(path);
+            module
+                .valid()
+                .save_into(&mut store)
+                .map_err(|e| io(path, e))
+        }
         std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
-        let save = |name: &str, module: &dyn Fn(&mut SafetensorsStore) -> Result<(), String>| {
-            let path = dir.join(name);
-            let mut store = SafetensorsStore::from_file(&path);
-            module(&mut store).map_err(|e| io(&path, e))
-        };
-        save("actor.safetensors", &|s| {
-            self.actor.valid().save_into(s).map_err(|e| e.to_string())
-        })?;
-        save("critic.safetensors", &|s| {
-            self.critic.valid().save_into(s).map_err(|e| e.to_string())
-        })?;
-        save("actor_target.safetensors", &|s| {
-            self.actor_target
-                .valid()
-                .save_into(s)
-                .map_err(|e| e.to_string())
-        })?;
-        save("critic_target.safetensors", &|s| {
-            self.critic_target
-                .valid()
-                .save_into(s)
-                .map_err(|e| e.to_string())
-        })?;
+        save_into(&self.actor, &dir.join("actor.safetensors"))?;
+        save_into(&self.critic, &dir.join("critic.safetensors"))?;
+        save_into(&self.actor_target, &dir.join("actor_target.safetensors"))?;
+        save_into(&self.critic_target, &dir.join("critic_target.safetensors"))?;
         for (name, opt) in [
             ("actor_optimizer.bin", &self.actor_opt),
             ("critic_optimizer.bin", &self.critic_opt),
