@@ -65,7 +65,11 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let _state_guard = waitset.attach_notification(&state_listener)?;
     let drain_state = |_id: WaitSetAttachmentId<ipc::Service>| drain(&state_listener);
 
-    let mut log = RunLog::create(run_dir, config.episode_steps as usize)?;
+    let mut log = RunLog::create(
+        run_dir,
+        config.episode_steps as usize,
+        config.first_episode > 0,
+    )?;
     let mut status = Status {
         reply: CtlReply {
             episodes: config.episodes,
@@ -153,7 +157,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let mut handled: Option<(u64, u64)> = None;
     let mut episode = u64::MAX;
     let mut returns = [0.0f32; LEG_COUNT];
-    let mut episodes_done = 0u64;
+    let mut episodes_done = config.first_episode;
     let mut total_steps = 0u64;
     let mut return_sum = 0.0f64;
     let mut last_final_height = 0.0f32;
@@ -276,7 +280,8 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         "steps": total_steps,
         "wall_seconds": wall,
         "steps_per_second": total_steps as f64 / wall.max(1e-9),
-        "mean_return": if episodes_done > 0 { return_sum / episodes_done as f64 } else { 0.0 },
+        "first_episode": config.first_episode,
+        "mean_return": if episodes_done > config.first_episode { return_sum / (episodes_done - config.first_episode) as f64 } else { 0.0 },
         "last_final_torso_height": last_final_height,
     }))?;
     Ok(())

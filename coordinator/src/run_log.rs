@@ -37,17 +37,25 @@ pub struct RunLog {
 }
 
 impl RunLog {
-    pub fn create(dir: &Path, episode_steps: usize) -> Result<RunLog> {
+    /// Creates the logs in `dir`, or with `append` goes on with its `episodes.csv` (a resumed run).
+    pub fn create(dir: &Path, episode_steps: usize, append: bool) -> Result<RunLog> {
         let path = dir.join("episodes.csv");
-        let mut episodes = BufWriter::new(
-            File::create(&path).with_context(|| format!("creating {}", path.display()))?,
-        );
-        let legs: Vec<String> = Leg::ALL.iter().map(|l| format!("return_{l}")).collect();
-        writeln!(
-            episodes,
-            "episode,steps,{},mean_return,final_torso_height",
-            legs.join(",")
-        )?;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(append)
+            .write(true)
+            .truncate(!append)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        let mut episodes = BufWriter::new(file);
+        if !append {
+            let legs: Vec<String> = Leg::ALL.iter().map(|l| format!("return_{l}")).collect();
+            writeln!(
+                episodes,
+                "episode,steps,{},mean_return,final_torso_height",
+                legs.join(",")
+            )?;
+        }
         episodes.flush()?;
         Ok(RunLog {
             dir: dir.to_path_buf(),

@@ -213,6 +213,15 @@ impl Learning {
             checkpoint_every: config.controller.checkpoint_every,
             evaluating: config.controller.evaluate.is_some(),
         };
+        if let Some(source) = &config.controller.resume {
+            learning.explorer.skip_warmup();
+            if let Some(learner) = &mut learning.learner {
+                let dir = source.join("checkpoints").join(format!("group-{group}"));
+                learner
+                    .resume(&dir)
+                    .with_context(|| format!("resuming group {group} from {}", dir.display()))?;
+            }
+        }
         if let (Some(source), Some(learner)) = (&config.controller.evaluate, &mut learning.learner)
         {
             let dir = source.join("checkpoints").join(format!("group-{group}"));

@@ -107,6 +107,9 @@ pub struct ControllerConfig {
     /// leaders load `checkpoints/group-<g>/`, and the legs act without noise (set by
     /// `launch --eval RUN_DIR`).
     pub evaluate: Option<std::path::PathBuf>,
+    /// DDPG: go on training from the checkpoints (networks, optimizers, replay buffer) of this
+    /// run directory (set by `launch --resume`).
+    pub resume: Option<std::path::PathBuf>,
     /// DDPG: every hyperparameter.
     pub ddpg: crate::ddpg::DdpgConfig,
 }
@@ -123,6 +126,7 @@ impl Default for ControllerConfig {
             sync_every: 10,
             checkpoint_every: 0,
             evaluate: None,
+            resume: None,
             ddpg: crate::ddpg::DdpgConfig::default(),
         }
     }
@@ -210,6 +214,9 @@ pub struct RunConfig {
     pub episode_steps: u64,
     /// Print a progress line every this many episodes (0: only at the end).
     pub progress_every: u64,
+    /// Number of the first episode: a resumed run continues the count (set by
+    /// `launch --resume`); `episodes` is the total, counting those already run.
+    pub first_episode: u64,
     pub task: TaskConfig,
     pub controller: ControllerConfig,
     pub stepping: SteppingConfig,
@@ -225,6 +232,7 @@ impl Default for RunConfig {
             episodes: 3,
             episode_steps: 150,
             progress_every: 1,
+            first_episode: 0,
             task: TaskConfig::default(),
             controller: ControllerConfig::default(),
             stepping: SteppingConfig::default(),
@@ -268,6 +276,15 @@ impl RunConfig {
         }
         if self.episodes == 0 {
             return Err(ConfigError::invalid("episodes", "must be at least 1"));
+        }
+        if self.first_episode >= self.episodes {
+            return Err(ConfigError::invalid(
+                "first_episode",
+                format!(
+                    "{} of {} episodes are done already: nothing to run",
+                    self.first_episode, self.episodes
+                ),
+            ));
         }
         if self.episode_steps == 0 {
             return Err(ConfigError::invalid("episode_steps", "must be at least 1"));

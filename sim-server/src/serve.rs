@@ -150,7 +150,7 @@ fn run_lockstep(
     let spin = Duration::from_micros(config.stepping.spin_us);
     let mut state = BodyState::default();
     let mut commands = [0.0f32; shared::NUM_JOINTS];
-    let mut episode = 0u64;
+    let mut episode = config.first_episode;
     let mut step = 0u64;
     reset_for(sim, config, episode);
     let mut published_ns = publish(sim, &mut state, episode, step, state_tx)?;
@@ -259,7 +259,7 @@ fn run_real_time(
     let mut commands = [0.0f32; shared::NUM_JOINTS];
     let mut command_step = [0u64; LEG_COUNT];
     let mut command_sent_ns = [0u64; LEG_COUNT];
-    let mut episode = 0u64;
+    let mut episode = config.first_episode;
     let mut step = 0u64;
     reset_for(sim, config, episode);
     publish(sim, &mut state, episode, step, state_tx)?;

@@ -808,3 +808,66 @@ fn lockstep_learning_is_deterministic_whatever_the_wait_strategy() {
         "the same seed learned differently with block and yield waits"
     );
 }
+
+#[test]
+fn resume_continues_the_episode_count_and_the_replay_buffer() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "resume.toml",
+        "stand-up.toml",
+        &[
+            ("", "episodes = 3"),
+            ("controller", "checkpoint_every = 1"),
+            ("controller.ddpg", "warmup_steps = 300"),
+        ],
+    );
+    let runs = tmp.path().join("runs");
+    let dir = run_to_end(&cfg, &instance("resume"), &runs, Duration::from_secs(60));
+    let counters = |dir: &Path| -> serde_json::Value {
+        serde_json::from_str(
+            &std::fs::read_to_string(dir.join("checkpoints/group-0/counters.json")).unwrap(),
+        )
+        .unwrap()
+    };
+    let before = counters(&dir);
+
+    build_binaries();
+    let out = Command::new(bin_dir().join("launch"))
+        .arg("--resume")
+        .arg(&dir)
+        .args(["--episodes", "5", "--instance", &instance("resumed")])
+        .current_dir(workspace())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (_, episodes) = csv(&dir.join("episodes.csv"));
+    let numbers: Vec<f64> = episodes.iter().map(|r| r[0]).collect();
+    assert_eq!(numbers, vec![0.0, 1.0, 2.0, 3.0, 4.0]);
+    let after = counters(&dir);
+    // Six legs' transitions of two more episodes went into the same learner.
+    let added = after["steps"].as_u64().unwrap() - before["steps"].as_u64().unwrap();
+    assert!(added >= 6 * 2 * 149, "{before} → {after}");
+    assert!(after["updates"].as_u64().unwrap() > before["updates"].as_u64().unwrap());
+    assert_eq!(
+        std::fs::read_to_string(dir.join("revision.txt"))
+            .unwrap()
+            .lines()
+            .count(),
+        2
+    );
+
+    // Nothing left to run: refused.
+    let out = Command::new(bin_dir().join("launch"))
+        .arg("--resume")
+        .arg(&dir)
+        .current_dir(workspace())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("first_episode"));
+}

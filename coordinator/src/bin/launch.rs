@@ -47,6 +47,13 @@ struct Cli {
     /// Episodes of an evaluation.
     #[arg(long, default_value_t = 1, requires = "eval")]
     eval_episodes: u64,
+    /// Go on with a DDPG run from its last checkpoint: networks, optimizers, replay buffer and
+    /// episode count, in the same run directory (episodes.csv is appended to).
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["config", "eval"])]
+    resume: Option<PathBuf>,
+    /// With --resume: the total number of episodes to reach (default: the run's own).
+    #[arg(long, requires = "resume")]
+    episodes: Option<u64>,
 }
 
 /// How long the others get to stop after one process died or the user interrupted.
@@ -71,9 +78,10 @@ struct Process {
 fn main() {
     shared::logging::init();
     let cli = Cli::parse();
-    let config = match &cli.eval {
-        Some(run) => evaluation_config(run, cli.eval_episodes),
-        None => RunConfig::load(&cli.config).map_err(|e| e.to_string()),
+    let config = match (&cli.eval, &cli.resume) {
+        (Some(run), _) => evaluation_config(run, cli.eval_episodes),
+        (None, Some(run)) => resume_config(run, cli.episodes),
+        (None, None) => RunConfig::load(&cli.config).map_err(|e| e.to_string()),
     };
     let config = match config {
         Ok(c) => c,
@@ -117,6 +125,37 @@ fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
         run.canonicalize()
             .map_err(|e| format!("{}: {e}", run.display()))?,
     );
+    config.validate().map_err(|e| e.to_string())?;
+    Ok(config)
+}
+
+/// The configuration that continues `run` from its checkpoints up to `episodes` in all.
+fn resume_config(run: &Path, episodes: Option<u64>) -> Result<RunConfig, String> {
+    let mut config = RunConfig::load(&run.join("config.toml"))
+        .map_err(|e| format!("{} is not a run directory: {e}", run.display()))?;
+    if config.controller.kind != shared::run_config::ControllerKind::Ddpg {
+        return Err(format!(
+            "{} is not a DDPG run: nothing to resume",
+            run.display()
+        ));
+    }
+    if !run.join("checkpoints").is_dir() {
+        return Err(format!(
+            "{} has no checkpoints/ to resume from",
+            run.display()
+        ));
+    }
+    let log = std::fs::read_to_string(run.join("episodes.csv"))
+        .map_err(|e| format!("{}: {e}", run.join("episodes.csv").display()))?;
+    config.first_episode = log.lines().skip(1).filter(|l| !l.trim().is_empty()).count() as u64;
+    if let Some(n) = episodes {
+        config.episodes = n;
+    }
+    config.controller.resume = Some(
+        run.canonicalize()
+            .map_err(|e| format!("{}: {e}", run.display()))?,
+    );
+    config.controller.evaluate = None;
     config.validate().map_err(|e| e.to_string())?;
     Ok(config)
 }
@@ -248,10 +287,18 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
     // Whatever a killed run left in shared memory goes before this one starts.
     Bus::new(&instance, "launch")?.cleanup_dead_nodes();
 
-    let run_dir = create_run_dir(&cli.runs_dir, &config.name)?;
+    let run_dir = match &cli.resume {
+        Some(run) => run.clone(),
+        None => create_run_dir(&cli.runs_dir, &config.name)?,
+    };
     let config_path = run_dir.join("config.toml");
     std::fs::write(&config_path, config.to_toml())?;
-    std::fs::write(run_dir.join("revision.txt"), git_revision() + "\n")?;
+    // One line per launch of this run directory (a resumed run has several).
+    let mut revision = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(run_dir.join("revision.txt"))?;
+    std::io::Write::write_all(&mut revision, (git_revision() + "\n").as_bytes())?;
 
     let terminate = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&terminate))?;

@@ -38,6 +38,13 @@ fn io(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
     }
 }
 
+/// Environment steps and updates of a learner, saved with its checkpoint.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Counters {
+    steps: u64,
+    updates: u64,
+}
+
 /// Losses of one update.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct UpdateStats {
@@ -66,6 +73,11 @@ impl Explorer {
 
     pub fn policy(&mut self) -> &mut Policy {
         &mut self.policy
+    }
+
+    /// No (more) warm-up: act with the policy from now on (a resumed run).
+    pub fn skip_warmup(&mut self) {
+        self.warmup_left = 0;
     }
 
     /// A new episode: restart the exploration noise.
@@ -417,7 +429,8 @@ impl Ddpg {
             module: &M,
             path: &Path,
         ) -> Result<(), CheckpointError> {
-            let mut store = SafetensorsStore::from_file(path);
+            // A checkpoint replaces the previous one of the run.
+            let mut store = SafetensorsStore::from_file(path).overwrite(true);
             module
                 .valid()
                 .save_into(&mut store)
@@ -428,6 +441,15 @@ impl Ddpg {
         save_into(&self.critic, &dir.join("critic.safetensors"))?;
         save_into(&self.actor_target, &dir.join("actor_target.safetensors"))?;
         save_into(&self.critic_target, &dir.join("critic_target.safetensors"))?;
+        let replay = dir.join("replay.bin");
+        self.replay.save(&replay).map_err(|e| io(&replay, e))?;
+        let counters = dir.join("counters.json");
+        let json = serde_json::to_string(&Counters {
+            steps: self.steps,
+            updates: self.updates,
+        })
+        .expect("counters serialize");
+        std::fs::write(&counters, json).map_err(|e| io(&counters, e))?;
         for (name, opt) in [
             ("actor_optimizer.bin", &self.actor_opt),
             ("critic_optimizer.bin", &self.critic_opt),
@@ -484,6 +506,27 @@ impl Ddpg {
             .load(&critic_opt)
             .map_err(|e| io(&critic_opt, format!("{e:?}")))?;
         *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
+        Ok(())
+    }
+}
+
+impl Ddpg {
+    /// [`Ddpg::load`] plus the replay buffer and the step and update counters: training goes on
+    /// where the checkpoint left it.
+    pub fn resume(&mut self, dir: &Path) -> Result<(), CheckpointError> {
+        self.load(dir)?;
+        let replay = dir.join("replay.bin");
+        self.replay
+            .load(&replay)
+            .map_err(|message| CheckpointError::Mismatch {
+                path: replay.display().to_string(),
+                message,
+            })?;
+        let counters = dir.join("counters.json");
+        let text = std::fs::read_to_string(&counters).map_err(|e| io(&counters, e))?;
+        let c: Counters = serde_json::from_str(&text).map_err(|e| io(&counters, e))?;
+        self.steps = c.steps;
+        self.updates = c.updates;
         Ok(())
     }
 }

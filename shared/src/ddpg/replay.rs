@@ -131,6 +131,79 @@ impl ReplayBuffer {
     }
 }
 
+const MAGIC: &[u8; 8] = b"HXREPLAY";
+
+impl ReplayBuffer {
+    /// Writes the buffer (dimensions, fill and every slot) to `path`, little-endian.
+    pub fn save(&self, path: &std::path::Path) -> std::io::Result<()> {
+        use std::io::Write;
+        let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
+        out.write_all(MAGIC)?;
+        for v in [
+            self.obs_dim,
+            self.act_dim,
+            self.capacity,
+            self.len,
+            self.head,
+        ] {
+            out.write_all(&(v as u64).to_le_bytes())?;
+        }
+        for data in [
+            &self.obs,
+            &self.action,
+            &self.reward,
+            &self.next_obs,
+            &self.terminal,
+        ] {
+            for v in data.iter() {
+                out.write_all(&v.to_le_bytes())?;
+            }
+        }
+        out.flush()
+    }
+
+    /// Reads what [`ReplayBuffer::save`] wrote into this buffer, which must have the same
+    /// dimensions and capacity.
+    pub fn load(&mut self, path: &std::path::Path) -> Result<(), String> {
+        let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+        let bad = || "not a replay buffer file".to_string();
+        if bytes.len() < 48 || &bytes[..8] != MAGIC {
+            return Err(bad());
+        }
+        let word = |i: usize| {
+            u64::from_le_bytes(bytes[8 + 8 * i..16 + 8 * i].try_into().expect("8 bytes")) as usize
+        };
+        let (obs_dim, act_dim, capacity, len, head) = (word(0), word(1), word(2), word(3), word(4));
+        if (obs_dim, act_dim, capacity) != (self.obs_dim, self.act_dim, self.capacity) {
+            return Err(format!(
+                "buffer of {capacity} × (obs {obs_dim}, act {act_dim}), expected {} × (obs {}, act {})",
+                self.capacity, self.obs_dim, self.act_dim
+            ));
+        }
+        let floats = capacity * (2 * obs_dim + act_dim + 2);
+        if bytes.len() != 48 + 4 * floats || len > capacity || head >= capacity.max(1) {
+            return Err(bad());
+        }
+        let mut values = bytes[48..]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")));
+        for data in [
+            &mut self.obs,
+            &mut self.action,
+            &mut self.reward,
+            &mut self.next_obs,
+            &mut self.terminal,
+        ] {
+            for v in data.iter_mut() {
+                *v = values.next().expect("length checked");
+            }
+        }
+        self.len = len;
+        self.head = head;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -155,5 +228,26 @@ mod tests {
             assert_eq!(batch.obs[2 * k], *r);
             assert_eq!(batch.terminal[k], if *r == 4.0 { 1.0 } else { 0.0 });
         }
+
+        let path = std::env::temp_dir().join(format!("replay-{}.bin", std::process::id()));
+        b.save(&path).unwrap();
+        let mut c = ReplayBuffer::new(2, 1, 3);
+        c.load(&path).unwrap();
+        assert_eq!(c.iter().map(|t| t.2).collect::<Vec<_>>(), rewards);
+        c.push(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false);
+        b.push(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false);
+        assert_eq!(
+            c.iter().map(|t| t.2).collect::<Vec<_>>(),
+            b.iter().map(|t| t.2).collect::<Vec<_>>()
+        );
+        assert!(
+            ReplayBuffer::new(3, 1, 3)
+                .load(&path)
+                .unwrap_err()
+                .contains("expected")
+        );
+        std::fs::write(&path, b"junk").unwrap();
+        assert!(c.load(&path).is_err());
+        std::fs::remove_file(&path).ok();
     }
 }

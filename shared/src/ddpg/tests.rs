@@ -183,6 +183,8 @@ fn checkpoint_round_trip_gives_the_same_actions_and_refuses_a_mismatch() {
         agent.observe(&[v, -v, 0.5], &[v, 0.0], v, &[v, v, v], false);
     }
     agent.save(&dir).unwrap();
+    // Saving again over a checkpoint replaces it.
+    agent.save(&dir).unwrap();
     let mut restored = Ddpg::new(tiny(), 3, 2, 99);
     restored.load(&dir).unwrap();
     let obs = [0.2, 0.4, -0.1];
@@ -192,6 +194,12 @@ fn checkpoint_round_trip_gives_the_same_actions_and_refuses_a_mismatch() {
     assert_eq!(a, b);
     // The next update agrees too: optimizer state came back.
     assert_eq!(agent.critic_parameters(), restored.critic_parameters());
+
+    // Resuming brings back the replay buffer and the counters as well.
+    let mut resumed = Ddpg::new(tiny(), 3, 2, 99);
+    resumed.resume(&dir).unwrap();
+    assert_eq!(resumed.replay.len(), agent.replay.len());
+    assert_eq!(resumed.counters(), agent.counters());
 
     let mut wrong = Ddpg::new(tiny(), 4, 2, 1);
     let e = wrong.load(&dir).unwrap_err().to_string();
