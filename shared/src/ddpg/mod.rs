@@ -271,9 +271,8 @@ impl Ddpg {
         next_obs: &[f32],
         terminal: bool,
     ) -> Option<UpdateStats> {
-        self.replay.push(obs, action, reward, next_obs, terminal);
-        self.steps += 1;
-        if (self.steps as usize) < self.config.warmup_steps.max(self.config.batch_size) {
+        self.store(obs, action, reward, next_obs, terminal);
+        if !self.warm() {
             return None;
         }
         let mut stats = None;
@@ -417,9 +416,10 @@ impl Ddpg {
         self.steps += 1;
     }
 
-    /// Whether the replay buffer holds enough for updates (warm-up done, a batch available).
+    /// Whether updates may begin: the warm-up transitions are in and a batch is available.
+    /// (Counted in transitions stored, so a warm-up longer than the buffer still ends.)
     pub fn warm(&self) -> bool {
-        self.replay.len() >= self.config.warmup_steps.max(self.config.batch_size)
+        self.steps as usize >= self.config.warmup_steps.max(self.config.batch_size)
     }
 
     /// Writes `actor.safetensors`, `critic.safetensors` (and their targets) and the two
