@@ -32,19 +32,24 @@ fn check_gradient(params: &[f32], analytic: &[f32], mut loss: impl FnMut(&[f32])
     assert!(checked > 10);
 }
 
+/// Eight transitions with observations (3), actions (2) and rewards uniform in [-1, 1).
+fn random_batch(seed: u64) -> Batch {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut uniform =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
+    Batch {
+        size: 8,
+        obs: uniform(8 * 3),
+        action: uniform(8 * 2),
+        reward: uniform(8),
+        ..Batch::default()
+    }
+}
+
 #[test]
 fn actor_gradient_matches_finite_differences() {
     let agent = Ddpg::new(tiny(), 3, 2, 6);
-    let mut rng = ChaCha8Rng::seed_from_u64(10);
-    let mut batch = Batch {
-        size: 8,
-        ..Batch::default()
-    };
-    for _ in 0..8 {
-        batch
-            .obs
-            .extend((0..3).map(|_| rng.random_range(-1.0f32..1.0)));
-    }
+    let batch = random_batch(10);
     let (_, grad) = agent.actor_loss_and_gradient(&batch);
     let params = agent.actor_parameters();
     let mut probe = Ddpg::new(tiny(), 3, 2, 6);
@@ -57,20 +62,7 @@ fn actor_gradient_matches_finite_differences() {
 #[test]
 fn critic_gradient_matches_finite_differences() {
     let agent = Ddpg::new(tiny(), 3, 2, 5);
-    let mut rng = ChaCha8Rng::seed_from_u64(9);
-    let mut batch = Batch {
-        size: 8,
-        ..Batch::default()
-    };
-    for _ in 0..8 {
-        batch
-            .obs
-            .extend((0..3).map(|_| rng.random_range(-1.0f32..1.0)));
-        batch
-            .action
-            .extend((0..2).map(|_| rng.random_range(-1.0f32..1.0)));
-        batch.reward.push(rng.random_range(-1.0f32..1.0));
-    }
+    let batch = random_batch(9);
     let (_, grad) = agent.critic_loss_and_gradient(&batch);
     let params = agent.critic_parameters();
     let mut probe = Ddpg::new(tiny(), 3, 2, 5);
