@@ -25,7 +25,7 @@ const TORQUE_KP: f32 = 2.0;
 const TORQUE_KD: f32 = 0.1;
 
 /// The standing angles of one leg (coxa, femur, tibia), as the simulator's `standing` pose.
-pub const STANDING: [f32; 3] = [0.0, 0.3, -0.2];
+pub use shared::policy_io::STANDING;
 
 /// Builds the configured controller for `leg`.
 /// The configured scripted controller for `leg` (`None` for a learning controller).

@@ -25,92 +25,9 @@ use shared::messages::{
     MAX_ACT, MAX_OBS, MAX_PARAMS, NEIGHBOUR_MESSAGE_LEN, PolicyWeights, Stamp, StepInfo, Transition,
 };
 use shared::run_config::{PolicyKind, SteppingMode, WaitStrategy};
+use shared::policy_io::{commands, dims, features};
 use shared::{Actuation, JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
 use std::time::Duration;
-
-/// Servo targets of the standing pose, around which position actions move the joints.
-const STANDING: [f32; 3] = crate::controller::STANDING;
-/// Position actuation: an action of ±1 moves the target this far from the standing pose, rad.
-const POSITION_RANGE: f32 = 1.2;
-/// Velocities are observed in units of the servo's no-load speed.
-const SPEED_SCALE: f32 = 6.2;
-/// Torque on a held coxa (single-leg policy, torque actuation): a soft PD at the control rate.
-const HOLD_KP: f32 = 1.0;
-const HOLD_KD: f32 = 0.05;
-
-/// Size of a policy's observation and action.
-pub fn dims(policy: PolicyKind) -> (usize, usize) {
-    match policy {
-        PolicyKind::SingleLeg => (7, 2),
-        PolicyKind::Tripod => (9, 3),
-        PolicyKind::Independent => (9 + 3 * NEIGHBOUR_MESSAGE_LEN, 3),
-    }
-}
-
-/// The features a policy sees, into `out` (its first `dims(policy).0` values).
-pub fn features(
-    policy: PolicyKind,
-    obs: &Observation,
-    goal_height: f32,
-    out: &mut [f32; MAX_OBS],
-) -> usize {
-    let torso = [obs.torso_height / goal_height, obs.roll, obs.pitch];
-    let mut n = 0;
-    let mut put = |v: f32| {
-        out[n] = v;
-        n += 1;
-    };
-    match policy {
-        PolicyKind::SingleLeg => {
-            put(obs.joint_angle[1]);
-            put(obs.joint_angle[2]);
-            put(obs.joint_velocity[1] / SPEED_SCALE);
-            put(obs.joint_velocity[2] / SPEED_SCALE);
-        }
-        PolicyKind::Tripod | PolicyKind::Independent => {
-            obs.joint_angle.iter().for_each(|&q| put(q));
-            obs.joint_velocity
-                .iter()
-                .for_each(|&v| put(v / SPEED_SCALE));
-        }
-    }
-    torso.iter().for_each(|&v| put(v));
-    if policy == PolicyKind::Independent {
-        obs.neighbours.iter().flatten().for_each(|&v| put(v));
-    }
-    n
-}
-
-/// The joint commands for an action in [-1, 1].
-pub fn commands(
-    policy: PolicyKind,
-    actuation: Actuation,
-    stall: f32,
-    obs: &Observation,
-    action: &[f32],
-    out: &mut [f32; JOINTS_PER_LEG],
-) {
-    // Single-leg acts on femur and tibia; its coxa is held at the standing angle.
-    let (first, acted) = match policy {
-        PolicyKind::SingleLeg => (1, 2),
-        _ => (0, 3),
-    };
-    for j in 0..JOINTS_PER_LEG {
-        let a = if j >= first && j < first + acted {
-            Some(action[j - first])
-        } else {
-            None
-        };
-        out[j] = match (actuation, a) {
-            (Actuation::Torque, Some(a)) => a * stall,
-            (Actuation::Position, Some(a)) => STANDING[j] + a * POSITION_RANGE,
-            (Actuation::Torque, None) => {
-                HOLD_KP * (STANDING[j] - obs.joint_angle[j]) - HOLD_KD * obs.joint_velocity[j]
-            }
-            (Actuation::Position, None) => STANDING[j],
-        };
-    }
-}
 
 pub struct Learning {
     leg: Leg,
@@ -480,57 +397,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn leaders_and_features() {
+    fn leaders_are_the_first_legs_of_their_groups() {
         assert_eq!(leader_of(0, &PolicyKind::SingleLeg.groups()), Leg::L1);
         assert_eq!(leader_of(1, &PolicyKind::Tripod.groups()), Leg::L2);
         assert_eq!(leader_of(4, &PolicyKind::Independent.groups()), Leg::R2);
-        let obs = Observation {
-            joint_angle: [0.1, 0.2, 0.3],
-            joint_velocity: [6.2, 0.0, -6.2],
-            torso_height: 0.055,
-            ..Observation::default()
-        };
-        let mut x = [0.0; MAX_OBS];
-        assert_eq!(features(PolicyKind::SingleLeg, &obs, 0.11, &mut x), 7);
-        assert_eq!(&x[..7], &[0.2, 0.3, 0.0, -1.0, 0.5, 0.0, 0.0]);
-        assert_eq!(
-            features(PolicyKind::Independent, &obs, 0.11, &mut x),
-            dims(PolicyKind::Independent).0
-        );
-    }
-
-    #[test]
-    fn actions_map_to_torques_or_targets_and_single_leg_holds_its_coxa() {
-        let obs = Observation::default();
-        let mut c = [0.0; 3];
-        commands(
-            PolicyKind::SingleLeg,
-            Actuation::Torque,
-            1.5,
-            &obs,
-            &[1.0, -0.5],
-            &mut c,
-        );
-        assert_eq!(c[1..], [1.5, -0.75]);
-        assert!(
-            c[0].abs() < 1e-6,
-            "coxa at its standing angle needs no holding torque"
-        );
-        commands(
-            PolicyKind::Tripod,
-            Actuation::Position,
-            1.5,
-            &obs,
-            &[0.0, 1.0, -1.0],
-            &mut c,
-        );
-        assert_eq!(
-            c,
-            [
-                STANDING[0],
-                STANDING[1] + POSITION_RANGE,
-                STANDING[2] - POSITION_RANGE
-            ]
-        );
     }
 }

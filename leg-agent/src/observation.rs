@@ -2,30 +2,8 @@
 //! neighbours' messages of the previous step, and the coordinator's word for it.
 
 use shared::messages::{BodyState, NEIGHBOUR_MESSAGE_LEN, NeighbourMessage, StepInfo};
+pub use shared::policy_io::{MAX_NEIGHBOURS, Observation};
 use shared::{JOINTS_PER_LEG, Leg};
-
-/// Up to three neighbours (front, rear, opposite).
-pub const MAX_NEIGHBOURS: usize = 3;
-
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Observation {
-    /// Simulated seconds since the episode began.
-    pub time: f32,
-    pub joint_angle: [f32; JOINTS_PER_LEG],
-    pub joint_velocity: [f32; JOINTS_PER_LEG],
-    pub torso_height: f32,
-    pub roll: f32,
-    pub pitch: f32,
-    pub foot_contact: bool,
-    /// Messages of the neighbours from the previous step, in `Leg::neighbours` order; zero
-    /// when a neighbour has not spoken yet in this episode.
-    pub neighbours: [[f32; NEIGHBOUR_MESSAGE_LEN]; MAX_NEIGHBOURS],
-    /// The coordinator's reward for this leg's last transition.
-    pub reward: f32,
-    /// Controller group and gait phase offset (cycles) of this leg.
-    pub group: u8,
-    pub phase: f32,
-}
 
 /// Neighbour messages, the two newest per neighbour: a neighbour's message of the current step
 /// can arrive before this leg acts, and must not hide the one of the previous step, which the

@@ -8,6 +8,7 @@ pub mod ddpg;
 pub mod latency;
 pub mod logging;
 pub mod messages;
+pub mod policy_io;
 pub mod run_config;
 pub mod topology;
 

@@ -95,6 +95,13 @@ pub struct StepInfo {
     pub group: [u8; LEG_COUNT],
     /// Phase offset of each leg's group, in cycles.
     pub phase: [f32; LEG_COUNT],
+    /// The policy in force in this episode (`PolicyKind::code`).
+    pub policy: u8,
+    /// On the last step of an episode: the policy of the next episode (a switch when it
+    /// differs from `policy`).
+    pub next_policy: u8,
+    /// Centralized policy: the coordinator's joint commands of each leg, which the legs relay.
+    pub command: [[f32; JOINTS_PER_LEG]; LEG_COUNT],
 }
 
 /// The processes of one instance, as they announce themselves at start-up.
@@ -132,6 +139,10 @@ pub struct Control {
 pub const CTL_STATUS: u8 = 0;
 /// `CtlRequest::kind`: finish gracefully after the current step.
 pub const CTL_STOP: u8 = 1;
+/// `CtlRequest::kind`: switch to `CtlRequest::policy` at the next episode boundary.
+pub const CTL_SWITCH: u8 = 2;
+/// `CtlReply::pending_policy` when no switch is pending.
+pub const NO_POLICY: u8 = u8::MAX;
 
 /// A request of the control client (`coordinator ctl`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
@@ -139,6 +150,8 @@ pub const CTL_STOP: u8 = 1;
 #[repr(C)]
 pub struct CtlRequest {
     pub kind: u8,
+    /// `CTL_SWITCH`: the policy to switch to (`PolicyKind::code`).
+    pub policy: u8,
 }
 
 /// The coordinator's answer to the control client.
@@ -160,6 +173,12 @@ pub struct CtlReply {
     pub steps_per_second: f32,
     /// 1 once a stop was requested.
     pub stopping: u8,
+    /// The policy in force (`PolicyKind::code`).
+    pub policy: u8,
+    /// A switch waiting for the episode boundary, or `NO_POLICY`.
+    pub pending_policy: u8,
+    /// `CTL_SWITCH` refused (not a DDPG run, unknown policy): 1.
+    pub refused: u8,
 }
 
 /// Largest observation a learning leg sends in a transition.

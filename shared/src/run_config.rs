@@ -69,17 +69,68 @@ pub enum PolicyKind {
     Tripod,
     /// One controller per leg; sees its own joints, the torso and its neighbours' messages.
     Independent,
+    /// One controller for all 18 joints with the full observation, run by the coordinator; the
+    /// legs relay its commands (the baseline the decentralized policies are measured against).
+    Centralized,
 }
 
 impl PolicyKind {
+    pub const ALL: [PolicyKind; 4] = [
+        PolicyKind::SingleLeg,
+        PolicyKind::Tripod,
+        PolicyKind::Independent,
+        PolicyKind::Centralized,
+    ];
+
     /// Group of every leg: legs of a group act with the same weights.
     pub fn groups(self) -> [u8; crate::LEG_COUNT] {
         use crate::Leg;
         match self {
-            PolicyKind::SingleLeg => [0; crate::LEG_COUNT],
+            PolicyKind::SingleLeg | PolicyKind::Centralized => [0; crate::LEG_COUNT],
             PolicyKind::Tripod => Leg::ALL.map(|l| l.tripod() as u8),
             PolicyKind::Independent => Leg::ALL.map(|l| l.index() as u8),
         }
+    }
+
+    /// The name used in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyKind::SingleLeg => "single-leg",
+            PolicyKind::Tripod => "tripod",
+            PolicyKind::Independent => "independent",
+            PolicyKind::Centralized => "centralized",
+        }
+    }
+
+    /// The policy's code on the bus (`StepInfo::policy`).
+    pub fn code(self) -> u8 {
+        PolicyKind::ALL
+            .iter()
+            .position(|&p| p == self)
+            .expect("every policy is in ALL") as u8
+    }
+
+    pub fn from_code(code: u8) -> Option<PolicyKind> {
+        PolicyKind::ALL.get(usize::from(code)).copied()
+    }
+}
+
+impl std::fmt::Display for PolicyKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for PolicyKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<PolicyKind, String> {
+        PolicyKind::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = PolicyKind::ALL.iter().map(|p| p.name()).collect();
+                format!("unknown policy `{s}` (one of {})", names.join(", "))
+            })
     }
 }
 

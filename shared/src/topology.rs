@@ -125,6 +125,11 @@ impl JointKind {
     pub const ALL: [JointKind; JOINTS_PER_LEG] =
         [JointKind::Coxa, JointKind::Femur, JointKind::Tibia];
 
+    /// Position within a leg's three joints.
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+
     /// Name as used in URDF joint names (`"femur"`).
     pub const fn name(self) -> &'static str {
         match self {

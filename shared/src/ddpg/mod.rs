@@ -124,6 +124,8 @@ pub struct Ddpg {
     batch: Batch,
     steps: u64,
     updates: u64,
+    /// Started from another agent's networks: no random warm-up.
+    skip_warmup: bool,
 }
 
 /// Collects the float parameters of a module as data (shape and values), in visiting order.
@@ -187,6 +189,56 @@ fn gradient_of<M: Module>(module: &M, grads: &burn::tensor::Gradients) -> Vec<f3
     g.1
 }
 
+/// A two-hidden-layer MLP's flattened parameters (`l1.w, l1.b, l2.w, l2.b, out.w, out.b`,
+/// weights `[input][output]` as burn stores them) moved to new inputs and outputs:
+/// `inputs[i] = Some(j)` takes old input j's weights for new input i, `None` zero weights;
+/// `outputs` likewise (a new output gets zero weights and bias). Hidden layers are kept.
+pub fn embed_mlp(
+    old: &[f32],
+    old_in: usize,
+    hidden: usize,
+    old_out: usize,
+    inputs: &[Option<usize>],
+    outputs: &[Option<usize>],
+) -> Vec<f32> {
+    let l1 = old_in * hidden + hidden;
+    let l2 = hidden * hidden + hidden;
+    assert_eq!(old.len(), l1 + l2 + hidden * old_out + old_out);
+    let mut new = Vec::with_capacity(inputs.len() * hidden + l2 + (hidden + 1) * outputs.len());
+    for i in inputs {
+        match i {
+            Some(j) => new.extend_from_slice(&old[j * hidden..(j + 1) * hidden]),
+            None => new.extend(std::iter::repeat_n(0.0, hidden)),
+        }
+    }
+    new.extend_from_slice(&old[old_in * hidden..l1 + l2]);
+    let out = &old[l1 + l2..];
+    for h in 0..hidden {
+        let row = &out[h * old_out..(h + 1) * old_out];
+        new.extend(outputs.iter().map(|o| o.map_or(0.0, |k| row[k])));
+    }
+    let bias = &out[hidden * old_out..];
+    new.extend(outputs.iter().map(|o| o.map_or(0.0, |k| bias[k])));
+    new
+}
+
+/// `module` (on the plain device) with its parameters replaced by `values`.
+fn set_plain_parameters<M: Module>(module: M, values: &[f32]) -> M {
+    struct Set<'a>(&'a [f32], usize);
+    impl ModuleMapper for Set<'_> {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let (values, start) = (self.0, self.1);
+            let t = param.val();
+            let n = t.shape().num_elements();
+            self.1 += n;
+            let data = TensorData::new(values[start..start + n].to_vec(), t.shape());
+            let device = t.device();
+            param.map(|_| Tensor::from_data(data, &device))
+        }
+    }
+    module.map(&mut Set(values, 0))
+}
+
 /// `module` with its float parameters replaced by `values` (flattened in visiting order).
 fn set_parameters<M: Module>(module: M, values: &[f32]) -> M {
     struct Set<'a>(&'a [f32], usize);
@@ -224,6 +276,7 @@ impl Ddpg {
             batch: Batch::default(),
             steps: 0,
             updates: 0,
+            skip_warmup: false,
             actor,
             critic,
             device,
@@ -419,12 +472,67 @@ impl Ddpg {
     /// Whether updates may begin: the warm-up transitions are in and a batch is available.
     /// (Counted in transitions stored, so a warm-up longer than the buffer still ends.)
     pub fn warm(&self) -> bool {
-        self.steps as usize >= self.config.warmup_steps.max(self.config.batch_size)
+        let warmup = if self.skip_warmup {
+            0
+        } else {
+            self.config.warmup_steps
+        };
+        self.steps as usize >= warmup.max(self.config.batch_size)
+    }
+
+    /// Starts this agent from `old`'s networks (same hidden size) under new inputs and actions:
+    /// `inputs[i] = Some(j)` gives new input i the weights of old input j, `None` gives it zero
+    /// weights; the same for `actions` (a new action gets zero weights and bias, so it starts
+    /// at 0, the held pose). An agent started this way acts exactly as `old` on the actions they
+    /// share, and needs no random warm-up: it updates once a batch of new experience is in.
+    pub fn embed_from(&mut self, old: &Ddpg, inputs: &[Option<usize>], actions: &[Option<usize>]) {
+        let hidden = self.config.hidden;
+        assert_eq!(old.config.hidden, hidden, "embedding needs equal hidden sizes");
+        assert_eq!(inputs.len(), self.obs_dim);
+        assert_eq!(actions.len(), self.act_dim);
+        let critic_inputs: Vec<Option<usize>> = inputs
+            .iter()
+            .copied()
+            .chain(actions.iter().map(|a| a.map(|a| a + old.obs_dim)))
+            .collect();
+        let actor = |p: &[f32]| embed_mlp(p, old.obs_dim, hidden, old.act_dim, inputs, actions);
+        let critic = |p: &[f32]| {
+            embed_mlp(
+                p,
+                old.obs_dim + old.act_dim,
+                hidden,
+                1,
+                &critic_inputs,
+                &[Some(0)],
+            )
+        };
+        self.set_actor_parameters(&actor(&old.actor_parameters()));
+        self.set_critic_parameters(&critic(&old.critic_parameters()));
+        let flat = |m: &dyn Fn(&mut Collect)| {
+            let mut c = Collect(Vec::new());
+            m(&mut c);
+            flatten(c.0)
+        };
+        let actor_target = actor(&flat(&|c| old.actor_target.visit(c)));
+        let critic_target = critic(&flat(&|c| old.critic_target.visit(c)));
+        self.actor_target = set_plain_parameters(self.actor_target.clone(), &actor_target);
+        self.critic_target = set_plain_parameters(self.critic_target.clone(), &critic_target);
+        self.skip_warmup = true;
+        self.explorer.skip_warmup();
     }
 
     /// Writes `actor.safetensors`, `critic.safetensors` (and their targets) and the two
     /// optimizers' states into `dir`.
     pub fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
+        self.write(dir, true)
+    }
+
+    /// The four networks of [`Ddpg::save`] only (what a policy switch hands on).
+    pub fn save_networks(&self, dir: &Path) -> Result<(), CheckpointError> {
+        self.write(dir, false)
+    }
+
+    fn write(&self, dir: &Path, with_state: bool) -> Result<(), CheckpointError> {
         fn save_into<M: Module + ModuleSnapshot>(
             module: &M,
             path: &Path,
@@ -441,6 +549,9 @@ impl Ddpg {
         save_into(&self.critic, &dir.join("critic.safetensors"))?;
         save_into(&self.actor_target, &dir.join("actor_target.safetensors"))?;
         save_into(&self.critic_target, &dir.join("critic_target.safetensors"))?;
+        if !with_state {
+            return Ok(());
+        }
         let replay = dir.join("replay.bin");
         self.replay.save(&replay).map_err(|e| io(&replay, e))?;
         let counters = dir.join("counters.json");
@@ -462,6 +573,15 @@ impl Ddpg {
 
     /// Loads what [`Ddpg::save`] wrote. Shapes that do not fit this agent are refused.
     pub fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
+        self.read(dir, true)
+    }
+
+    /// Loads what [`Ddpg::save_networks`] wrote.
+    pub fn load_networks(&mut self, dir: &Path) -> Result<(), CheckpointError> {
+        self.read(dir, false)
+    }
+
+    fn read(&mut self, dir: &Path, with_state: bool) -> Result<(), CheckpointError> {
         fn load_into<M: Module + ModuleSnapshot>(
             module: &mut M,
             path: &Path,
@@ -494,6 +614,10 @@ impl Ddpg {
             &mut self.critic_target,
             &dir.join("critic_target.safetensors"),
         )?;
+        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
+        if !with_state {
+            return Ok(());
+        }
         let adam = AdamConfig::new().with_epsilon(self.config.adam_epsilon);
         let actor_opt = dir.join("actor_optimizer.bin");
         self.actor_opt = adam

@@ -214,3 +214,46 @@ fn tempfile_dir(name: &str) -> std::path::PathBuf {
     std::fs::create_dir_all(&d).unwrap();
     d
 }
+
+#[test]
+fn an_embedded_agent_acts_as_the_old_one_on_the_actions_they_share() {
+    let config = DdpgConfig {
+        hidden: 16,
+        ..tiny()
+    };
+    let mut old = Ddpg::new(config.clone(), 3, 2, 5);
+    // Train a little so that biases are not zero.
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..40 {
+        let o: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        old.observe(&o, &[0.3, -0.2], rng.random_range(-1.0..1.0), &o, false);
+    }
+    // New inputs: [new, old 0, old 1, new, old 2]; new actions: [new, old 1, old 0].
+    let mut new = Ddpg::new(config, 5, 3, 6);
+    new.embed_from(
+        &old,
+        &[None, Some(0), Some(1), None, Some(2)],
+        &[None, Some(1), Some(0)],
+    );
+    let mut a_old = [0.0; 2];
+    let mut a_new = [0.0; 3];
+    for x in [[0.1f32, -0.4, 0.7], [0.9, 0.2, -0.3]] {
+        old.act(&x, &mut a_old, false);
+        new.act(&[5.0, x[0], x[1], -5.0, x[2]], &mut a_new, false);
+        assert_eq!(a_new[0], 0.0, "a new action starts at zero");
+        assert!((a_new[1] - a_old[1]).abs() < 1e-6 && (a_new[2] - a_old[0]).abs() < 1e-6);
+    }
+    assert_eq!(
+        new.actor_parameters().len(),
+        Ddpg::new(tiny_hidden(16), 5, 3, 1).actor_parameters().len()
+    );
+    assert!(!new.warm(), "no update before a batch of new experience");
+    for _ in 0..8 {
+        new.store(&[0.0; 5], &[0.0; 3], 0.0, &[0.0; 5], false);
+    }
+    assert!(new.warm(), "no random warm-up after an embedding");
+}
+
+fn tiny_hidden(hidden: usize) -> DdpgConfig {
+    DdpgConfig { hidden, ..tiny() }
+}
