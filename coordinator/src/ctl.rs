@@ -3,19 +3,31 @@
 
 use anyhow::{Context, Result, bail};
 use shared::bus::Bus;
-use shared::messages::{CTL_STATUS, CTL_STOP, CtlReply, CtlRequest};
+use shared::messages::{CTL_STATUS, CTL_STOP, CTL_SWITCH, CtlReply, CtlRequest, NO_POLICY};
+use shared::run_config::PolicyKind;
 use shared::{LEG_COUNT, Leg};
 use std::time::{Duration, Instant};
 
-pub fn request(instance: &str, stop: bool) -> Result<CtlReply> {
+/// What the control client asks.
+#[derive(Clone, Copy, Debug)]
+pub enum Request {
+    Status,
+    Stop,
+    Switch(PolicyKind),
+}
+
+pub fn request(instance: &str, request: Request) -> Result<CtlReply> {
     let bus = Bus::new(instance, &format!("ctl-{}", std::process::id()))?;
     let service = bus.ctl(false).with_context(|| {
         format!("no running instance `{instance}` (its coordinator serves hexapod/{instance}/ctl)")
     })?;
     let client = service.client_builder().create()?;
-    let pending = client.send_copy(CtlRequest {
-        kind: if stop { CTL_STOP } else { CTL_STATUS },
-    })?;
+    let (kind, policy) = match request {
+        Request::Status => (CTL_STATUS, 0),
+        Request::Stop => (CTL_STOP, 0),
+        Request::Switch(p) => (CTL_SWITCH, p.code()),
+    };
+    let pending = client.send_copy(CtlRequest { kind, policy })?;
     let start = Instant::now();
     loop {
         if let Some(reply) = pending.receive()? {
@@ -41,6 +53,13 @@ pub fn print(reply: &CtlReply) {
             ""
         }
     );
+    if let Some(p) = PolicyKind::from_code(reply.policy) {
+        let pending = match PolicyKind::from_code(reply.pending_policy) {
+            Some(next) if reply.pending_policy != NO_POLICY => format!("  (switching to {next})"),
+            _ => String::new(),
+        };
+        println!("policy {p}{pending}");
+    }
     println!("leg   return   last reward   command latency p50/p99 (µs)");
     for leg in Leg::ALL {
         let i = leg.index();

@@ -1,6 +1,7 @@
 //! `coordinator`: runs the experiment (`run`, started by `scripts/launch`) and is the control
 //! client of a running instance (`ctl`).
 
+mod central;
 mod ctl;
 mod policy;
 mod run;
@@ -56,6 +57,13 @@ enum CtlAction {
     },
     /// Finish the current episode now, write the logs and stop all processes.
     Stop,
+    /// Switch the DDPG policy at the next episode boundary (all legs at once). A new group's
+    /// controller starts from the one its leader's leg had, embedded by feature and action
+    /// name; switches to or from `centralized` start afresh.
+    Switch {
+        /// single-leg, tripod, independent or centralized.
+        policy: shared::run_config::PolicyKind,
+    },
 }
 
 fn main() -> Result<()> {
@@ -70,8 +78,19 @@ fn main() -> Result<()> {
             run::run(&instance, &config, &run_dir)
         }
         Command::Ctl { instance, action } => {
-            let stop = matches!(action, CtlAction::Stop);
-            let reply = ctl::request(&instance, stop)?;
+            let request = match action {
+                CtlAction::Status { .. } => ctl::Request::Status,
+                CtlAction::Stop => ctl::Request::Stop,
+                CtlAction::Switch { policy } => ctl::Request::Switch(policy),
+            };
+            let reply = ctl::request(&instance, request)?;
+            if let ctl::Request::Switch(policy) = request {
+                anyhow::ensure!(
+                    reply.refused == 0,
+                    "instance `{instance}` refused the switch to {policy} (not a DDPG run)"
+                );
+                println!("switching to {policy} at the next episode boundary");
+            }
             match action {
                 CtlAction::Status { raw: true } => println!("{reply:?}"),
                 _ => ctl::print(&reply),

@@ -2,6 +2,7 @@
 //! and for each body state computes the task reward, assigns it to the legs with their group
 //! and phase, ends episodes, logs, answers the control client, and stops everyone at the end.
 
+use crate::central::Central;
 use crate::policy;
 use crate::run_log::{RunLog, StepRecord};
 use crate::task;
@@ -11,10 +12,11 @@ use shared::bus::{Bus, Sender, Wake, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
 use shared::messages::{
-    BodyState, CONTROL_START, CONTROL_STOP, CTL_STOP, Control, CtlReply, PROCESS_LEG0, PROCESS_SIM,
-    Stamp, StepInfo,
+    BodyState, CONTROL_START, CONTROL_STOP, CTL_STOP, CTL_SWITCH, Control, CtlReply, NO_POLICY,
+    PROCESS_LEG0, PROCESS_SIM, Stamp, StepInfo,
 };
-use shared::{LEG_COUNT, Leg, RunConfig};
+use shared::run_config::{ControllerKind, PolicyKind};
+use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -28,6 +30,10 @@ struct Status {
     reply: CtlReply,
     latency: [LatencyStats; LEG_COUNT],
     stop_requested: bool,
+    /// A DDPG run can switch policy; a scripted one cannot.
+    switchable: bool,
+    /// The policy to take up at the next episode boundary.
+    pending: Option<PolicyKind>,
 }
 
 type CtlServer =
@@ -35,11 +41,22 @@ type CtlServer =
 
 fn serve_ctl(server: &CtlServer, status: &mut Status, started: Instant, steps: u64) -> Result<()> {
     while let Some(request) = server.receive()? {
-        if request.kind == CTL_STOP {
-            status.stop_requested = true;
-            tracing::info!("stop requested by the control client");
-        }
         let mut reply = status.reply;
+        match request.kind {
+            CTL_STOP => {
+                status.stop_requested = true;
+                tracing::info!("stop requested by the control client");
+            }
+            CTL_SWITCH => match PolicyKind::from_code(request.policy) {
+                Some(p) if status.switchable => {
+                    status.pending = Some(p);
+                    tracing::info!(policy = %p, "policy switch requested for the next episode");
+                }
+                _ => reply.refused = 1,
+            },
+            _ => {}
+        }
+        reply.pending_policy = status.pending.map_or(NO_POLICY, PolicyKind::code);
         for leg in 0..LEG_COUNT {
             let s = status.latency[leg].summary();
             reply.latency_p50_us[leg] = s.p50_us as f32;
@@ -77,6 +94,8 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         },
         latency: std::array::from_fn(|_| LatencyStats::new()),
         stop_requested: false,
+        switchable: config.controller.kind == ControllerKind::Ddpg,
+        pending: None,
     };
     let stop = |control_tx: &Sender<Control>| {
         control_tx.send(Control {
@@ -150,7 +169,15 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     })?;
 
     let run_start = Instant::now();
-    let (group, phase) = policy::assignment(&config.controller);
+    let (mut group, phase) = policy::assignment(&config.controller);
+    let mut policy = config.controller.policy;
+    let learned = config.controller.kind == ControllerKind::Ddpg;
+    let mut central = (learned && policy == PolicyKind::Centralized)
+        .then(|| Central::new(config, run_dir, config.first_episode))
+        .transpose()?;
+    let mut commands = [[0.0f32; JOINTS_PER_LEG]; LEG_COUNT];
+    let mut switches = Vec::new();
+    status.reply.policy = policy.code();
     let control_dt = config.control_dt() as f32;
     let mut current: Option<BodyState> = None;
     let mut previous = BodyState::default();
@@ -231,6 +258,13 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         }
         let terminal = task::terminated(&config.task, &state);
         let done = step >= config.episode_steps || terminal || status.stop_requested;
+        let next_policy = match status.pending {
+            Some(p) if done && !status.stop_requested => p,
+            _ => policy,
+        };
+        if let Some(c) = &mut central {
+            c.step(&state, reward[0], done, terminal, &mut commands);
+        }
         info_tx.send(StepInfo {
             stamp: Stamp {
                 step,
@@ -242,7 +276,13 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
             terminal: u8::from(terminal),
             group,
             phase,
+            policy: policy.code(),
+            next_policy: next_policy.code(),
+            command: commands,
         })?;
+        if let Some(c) = &mut central {
+            c.learn();
+        }
         status.reply.episode = episode;
         status.reply.step = step;
         status.reply.last_reward = reward;
@@ -251,6 +291,32 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         if done {
             last_final_height = state.torso_position[2];
             log.end_episode(episode, &returns, last_final_height)?;
+            if let Some(c) = &mut central {
+                c.end_episode(episode)?;
+            }
+            status.pending = None;
+            if next_policy != policy {
+                // The switch: every leg sees the new policy in the next episode's first step.
+                println!(
+                    "policy {policy} -> {next_policy} from episode {} (0-based, as in episodes.csv)",
+                    episode + 1
+                );
+                log.record_switch(episode + 1, policy, next_policy)?;
+                switches.push(serde_json::json!({
+                    "episode": episode + 1, "from": policy.name(), "to": next_policy.name(),
+                }));
+                if next_policy == PolicyKind::Centralized {
+                    let mut fresh = config.clone();
+                    fresh.controller.resume = None;
+                    fresh.controller.evaluate = None;
+                    central = Some(Central::new(&fresh, run_dir, episode + 1)?);
+                } else {
+                    central = None;
+                }
+                policy = next_policy;
+                group = policy.groups();
+                status.reply.policy = policy.code();
+            }
             episodes_done += 1;
             let mean = returns.iter().sum::<f32>() / LEG_COUNT as f32;
             return_sum += f64::from(mean);
@@ -273,6 +339,9 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         }
     };
     stop(&control_tx)?;
+    if let Some(c) = &central {
+        c.save()?;
+    }
     let wall = run_start.elapsed().as_secs_f64();
     log.write_summary(&serde_json::json!({
         "outcome": outcome,
@@ -283,6 +352,8 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         "first_episode": config.first_episode,
         "mean_return": if episodes_done > config.first_episode { return_sum / (episodes_done - config.first_episode) as f64 } else { 0.0 },
         "last_final_torso_height": last_final_height,
+        "policy": learned.then(|| policy.name()),
+        "switches": switches,
     }))?;
     Ok(())
 }

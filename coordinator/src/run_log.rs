@@ -32,6 +32,8 @@ impl StepRecord {
 pub struct RunLog {
     dir: PathBuf,
     episodes: BufWriter<File>,
+    /// Every step's reward (mean over the legs), a row per episode: Fig. 3's heatmap.
+    rewards: BufWriter<File>,
     /// The current episode's steps (capacity preallocated for a whole episode).
     steps: Vec<StepRecord>,
 }
@@ -48,7 +50,22 @@ impl RunLog {
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
         let mut episodes = BufWriter::new(file);
+        let open = |name: &str| -> Result<BufWriter<File>> {
+            let path = dir.join(name);
+            let file = std::fs::OpenOptions::new()
+                .create(true)
+                .append(append)
+                .write(true)
+                .truncate(!append)
+                .open(&path)
+                .with_context(|| format!("opening {}", path.display()))?;
+            Ok(BufWriter::new(file))
+        };
+        let mut rewards = open("rewards.csv")?;
         if !append {
+            let steps: Vec<String> = (1..=episode_steps).map(|k| format!("r{k}")).collect();
+            writeln!(rewards, "episode,{}", steps.join(","))?;
+            rewards.flush()?;
             let legs: Vec<String> = Leg::ALL.iter().map(|l| format!("return_{l}")).collect();
             writeln!(
                 episodes,
@@ -60,6 +77,7 @@ impl RunLog {
         Ok(RunLog {
             dir: dir.to_path_buf(),
             episodes,
+            rewards,
             steps: Vec::with_capacity(episode_steps + 1),
         })
     }
@@ -84,6 +102,16 @@ impl RunLog {
             cells.join(",")
         )?;
         self.episodes.flush()?;
+        write!(self.rewards, "{episode}")?;
+        for r in &self.steps {
+            write!(
+                self.rewards,
+                ",{}",
+                r.reward.iter().sum::<f32>() / LEG_COUNT as f32
+            )?;
+        }
+        writeln!(self.rewards)?;
+        self.rewards.flush()?;
         self.write_steps()?;
         self.steps.clear();
         Ok(())
@@ -117,6 +145,27 @@ impl RunLog {
             )?;
         }
         out.flush()?;
+        Ok(())
+    }
+
+    /// A policy switch taking effect at `episode`: a row of `switches.csv`.
+    pub fn record_switch(
+        &mut self,
+        episode: u64,
+        from: shared::run_config::PolicyKind,
+        to: shared::run_config::PolicyKind,
+    ) -> Result<()> {
+        let path = self.dir.join("switches.csv");
+        let new = !path.exists();
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        if new {
+            writeln!(file, "episode,from,to")?;
+        }
+        writeln!(file, "{episode},{from},{to}")?;
         Ok(())
     }
 

@@ -24,14 +24,16 @@ use shared::ddpg::{Ddpg, Explorer, Policy};
 use shared::messages::{
     MAX_ACT, MAX_OBS, MAX_PARAMS, NEIGHBOUR_MESSAGE_LEN, PolicyWeights, Stamp, StepInfo, Transition,
 };
+use shared::policy_io::{action_names, commands, dims, feature_names, features, name_map};
 use shared::run_config::{PolicyKind, SteppingMode, WaitStrategy};
-use shared::policy_io::{commands, dims, features};
 use shared::{Actuation, JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
-use std::time::Duration;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 pub struct Learning {
     leg: Leg,
     policy: PolicyKind,
+    config: RunConfig,
     actuation: Actuation,
     stall: f32,
     goal_height: f32,
@@ -55,15 +57,26 @@ pub struct Learning {
     weights: Box<PolicyWeights>,
     /// The previous step's features and action, while an episode runs.
     previous: Option<([f32; MAX_OBS], [f32; MAX_ACT])>,
-    /// Control steps acted in this run (the weight-sync schedule).
+    /// Control steps acted in this run (the weight-sync schedule; it goes on across switches,
+    /// so that weights of an earlier grouping are never taken for the current one).
     acted: u64,
+    /// The step count at which the current policy took over.
+    policy_since_step: u64,
+    /// The first episode of the current policy: older transitions are dropped.
+    policy_since_episode: u64,
     /// The (episode, step) being handled.
     now: (u64, u64),
     /// Where the leader saves its group's checkpoints, and how often (episodes; 0: at the end).
-    checkpoint_dir: Option<std::path::PathBuf>,
+    run_dir: Option<PathBuf>,
     checkpoint_every: u64,
     /// Evaluating a saved policy: no noise, no learning, no checkpoints.
     evaluating: bool,
+}
+
+/// Where the leaders of the policy in force until `episode` leave their networks for the
+/// next policy: `<run>/switches/episode-<episode>/group-<g>/` (with a `complete` marker).
+pub fn switch_dir(run_dir: &Path, episode: u64) -> PathBuf {
+    run_dir.join("switches").join(format!("episode-{episode}"))
 }
 
 impl Learning {
@@ -71,33 +84,19 @@ impl Learning {
         bus: &Bus,
         leg: Leg,
         config: &RunConfig,
-        run_dir: Option<&std::path::Path>,
+        run_dir: Option<&Path>,
     ) -> Result<Learning> {
         let policy = config.controller.policy;
-        let (obs_dim, act_dim) = dims(policy);
         let ddpg = &config.controller.ddpg;
-        let group = policy.groups()[leg.index()];
-        let leader = leader_of(group, &policy.groups());
-        // Every leg's exploration has its own seed; the learner has the group's.
-        let leg_seed = config
-            .seed
-            .wrapping_mul(1_000_003)
-            .wrapping_add(leg.index() as u64);
-        let learner = (leader == leg).then(|| {
-            Ddpg::new(
-                ddpg.clone(),
-                obs_dim,
-                act_dim,
-                config.seed.wrapping_add(1000 * u64::from(group)),
-            )
-        });
         let weights_topic = bus.weights()?;
         let weights_listener = weights_topic.listener()?;
         let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
         let transition_topic = bus.transition()?;
+        let (obs_dim, act_dim) = dims(policy);
         let mut learning = Learning {
             leg,
             policy,
+            config: config.clone(),
             actuation: config.sim.actuation,
             stall: config.sim.servo.stall_torque,
             goal_height: config.task.goal_height,
@@ -106,9 +105,9 @@ impl Learning {
             updates_per_step: ddpg.updates_per_step,
             obs_dim,
             act_dim,
-            explorer: Explorer::new(ddpg, Policy::zeros(obs_dim, ddpg.hidden, act_dim), leg_seed),
-            learner,
-            group,
+            explorer: Explorer::new(ddpg, Policy::zeros(obs_dim, ddpg.hidden, act_dim), 0),
+            learner: None,
+            group: 0,
             transition_tx: Sender::new(&transition_topic)?,
             transition_rx: transition_topic.subscriber()?,
             weights_tx: Sender::new(&weights_topic)?,
@@ -119,19 +118,23 @@ impl Learning {
             weights: Box::new(PolicyWeights {
                 stamp: Stamp::default(),
                 valid_from: 0,
-                group,
+                group: 0,
                 len: 0,
                 values: [0.0; MAX_PARAMS],
             }),
             previous: None,
             acted: 0,
+            policy_since_step: 0,
+            policy_since_episode: config.first_episode,
             now: (0, 0),
-            checkpoint_dir: run_dir.map(|d| d.join("checkpoints").join(format!("group-{group}"))),
+            run_dir: run_dir.map(Path::to_path_buf),
             checkpoint_every: config.controller.checkpoint_every,
             evaluating: config.controller.evaluate.is_some(),
         };
+        learning.configure(policy, config.first_episode, None)?;
         if let Some(source) = &config.controller.resume {
             learning.explorer.skip_warmup();
+            let group = learning.group;
             if let Some(learner) = &mut learning.learner {
                 let dir = source.join("checkpoints").join(format!("group-{group}"));
                 learner
@@ -139,20 +142,99 @@ impl Learning {
                     .with_context(|| format!("resuming group {group} from {}", dir.display()))?;
             }
         }
-        if let (Some(source), Some(learner)) = (&config.controller.evaluate, &mut learning.learner)
-        {
-            let dir = source.join("checkpoints").join(format!("group-{group}"));
-            learner
-                .load(&dir)
-                .with_context(|| format!("loading the policy of group {group} to evaluate"))?;
+        if let Some(source) = config.controller.evaluate.clone() {
+            let group = learning.group;
+            if let Some(learner) = &mut learning.learner {
+                let dir = source.join("checkpoints").join(format!("group-{group}"));
+                learner
+                    .load(&dir)
+                    .with_context(|| format!("loading the policy of group {group} to evaluate"))?;
+            }
         }
-        if let Some(learner) = &mut learning.learner {
+        Ok(learning)
+    }
+
+    /// The policy the leg acts under.
+    pub fn policy(&self) -> PolicyKind {
+        self.policy
+    }
+
+    /// Takes up `policy` from `episode` on. With `carry` (the switch directory and the policy
+    /// before it), a new group's leader starts from the networks that the old group of its own
+    /// leg handed on, embedded by feature and action name (see `Ddpg::embed_from`); switches
+    /// to or from `centralized` start afresh.
+    pub fn configure(
+        &mut self,
+        policy: PolicyKind,
+        episode: u64,
+        carry: Option<(&Path, PolicyKind)>,
+    ) -> Result<()> {
+        let config = &self.config;
+        let ddpg = &config.controller.ddpg;
+        let (obs_dim, act_dim) = dims(policy);
+        let groups = policy.groups();
+        let group = groups[self.leg.index()];
+        let leader = leader_of(group, &groups);
+        // Every leg's exploration has its own seed; the learner has the group's (and a switch's
+        // fresh networks their own, from the episode it starts at).
+        let salt = episode
+            .wrapping_sub(config.first_episode)
+            .wrapping_mul(7919);
+        let leg_seed = config
+            .seed
+            .wrapping_mul(1_000_003)
+            .wrapping_add(self.leg.index() as u64)
+            .wrapping_add(salt);
+        self.explorer = Explorer::new(ddpg, Policy::zeros(obs_dim, ddpg.hidden, act_dim), leg_seed);
+        self.learner = None;
+        if policy != PolicyKind::Centralized && leader == self.leg {
+            let seed = config
+                .seed
+                .wrapping_add(1000 * u64::from(group))
+                .wrapping_add(salt);
+            let mut learner = Ddpg::new(ddpg.clone(), obs_dim, act_dim, seed);
             let n = learner.policy().num_parameters();
             if n > MAX_PARAMS {
                 bail!("the actor has {n} parameters; the bus carries at most {MAX_PARAMS}");
             }
+            if let Some((dir, old_policy)) = carry
+                && old_policy != PolicyKind::Centralized
+            {
+                let old_group = old_policy.groups()[self.leg.index()];
+                let from = dir.join(format!("group-{old_group}"));
+                await_file(&from.join("complete"), Duration::from_secs(10))?;
+                let (o, a) = dims(old_policy);
+                let mut old = Ddpg::new(ddpg.clone(), o, a, 0);
+                old.load_networks(&from)
+                    .with_context(|| format!("taking over the networks in {}", from.display()))?;
+                let inputs = name_map(&feature_names(old_policy), &feature_names(policy));
+                let actions = name_map(&action_names(old_policy), &action_names(policy));
+                learner.embed_from(&old, &inputs, &actions);
+            }
+            self.learner = Some(learner);
         }
-        Ok(learning)
+        if carry.is_some_and(|(_, old)| old != PolicyKind::Centralized)
+            && policy != PolicyKind::Centralized
+        {
+            self.explorer.skip_warmup();
+        }
+        self.policy = policy;
+        self.obs_dim = obs_dim;
+        self.act_dim = act_dim;
+        self.group = group;
+        self.pending.clear();
+        self.previous = None;
+        self.weights.len = 0;
+        self.weights.valid_from = self.acted;
+        self.policy_since_step = self.acted;
+        self.policy_since_episode = episode;
+        Ok(())
+    }
+
+    fn checkpoint_dir(&self) -> Option<PathBuf> {
+        self.run_dir
+            .as_ref()
+            .map(|d| d.join("checkpoints").join(format!("group-{}", self.group)))
     }
 
     pub fn is_leader(&self) -> bool {
@@ -199,7 +281,7 @@ impl Learning {
 
     /// A leader publishes, and a member takes, the weights valid from this step.
     fn sync(&mut self) -> Result<()> {
-        let due = self.acted.is_multiple_of(self.sync_every);
+        let due = (self.acted - self.policy_since_step).is_multiple_of(self.sync_every);
         if let Some(learner) = &mut self.learner {
             if !due {
                 return Ok(());
@@ -323,6 +405,15 @@ impl Learning {
         self.send_transition(info, &x, info.terminal != 0)?;
         self.previous = None;
         self.explorer.start_episode();
+        if info.next_policy != info.policy
+            && !self.evaluating
+            && let (Some(learner), Some(run_dir)) = (&self.learner, &self.run_dir)
+        {
+            // A switch follows: hand this group's networks on to the next policy's leaders.
+            let dir = switch_dir(run_dir, info.episode + 1).join(format!("group-{}", self.group));
+            learner.save_networks(&dir)?;
+            std::fs::write(dir.join("complete"), self.policy.name())?;
+        }
         let every = self.checkpoint_every;
         if every > 0 && (info.episode + 1).is_multiple_of(every) {
             self.save_checkpoint()?;
@@ -335,8 +426,9 @@ impl Learning {
         if self.evaluating {
             return Ok(());
         }
-        if let (Some(learner), Some(dir)) = (&self.learner, &self.checkpoint_dir) {
-            learner.save(dir)?;
+        if let (Some(learner), Some(dir)) = (&self.learner, self.checkpoint_dir()) {
+            learner.save(&dir)?;
+            std::fs::write(dir.join("policy.txt"), self.policy.name())?;
             tracing::debug!(dir = %dir.display(), "checkpoint written");
         }
         Ok(())
@@ -354,7 +446,11 @@ impl Learning {
             return Ok(());
         }
         while let Some(t) = self.transition_rx.receive()? {
-            if t.group == self.group && t.leg != self.leg.index() as u8 {
+            if t.group == self.group
+                && t.leg != self.leg.index() as u8
+                && t.episode >= self.policy_since_episode
+                && usize::from(t.obs_dim) == self.obs_dim
+            {
                 self.pending.push(*t);
             }
         }
@@ -382,6 +478,23 @@ impl Learning {
         }
         Ok(())
     }
+}
+
+/// Waits (bounded) for a file another process writes: in lockstep it is there already; in
+/// real time the leader of the old group may still be writing it.
+fn await_file(path: &Path, limit: Duration) -> Result<()> {
+    let start = Instant::now();
+    while !path.exists() {
+        if start.elapsed() > limit {
+            bail!(
+                "{} did not appear within {} s",
+                path.display(),
+                limit.as_secs()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
 }
 
 /// The first leg (in L1…R3 order) of `group`.

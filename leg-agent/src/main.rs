@@ -18,6 +18,7 @@ use shared::latency::LatencyStats;
 use shared::messages::{
     BodyState, EPISODE_END, LegCommand, NeighbourMessage, PROCESS_LEG0, Ready, Stamp, StepInfo,
 };
+use shared::run_config::PolicyKind;
 use shared::{Leg, RunConfig};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -189,6 +190,19 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         let start = monotonic_ns();
         last_handled = Some((step_info.episode, step_info.stamp.step));
         if step_info.episode != episode {
+            // A policy switch takes effect here, at the first step of an episode, for all legs.
+            if let Some(l) = &mut learning
+                && let Some(policy) = PolicyKind::from_code(step_info.policy)
+                && policy != l.policy()
+            {
+                let old = l.policy();
+                let dir = cli
+                    .run_dir
+                    .as_deref()
+                    .map(|d| learning::switch_dir(d, step_info.episode));
+                l.configure(policy, step_info.episode, dir.as_deref().map(|d| (d, old)))?;
+                tracing::info!(%leg, from = %old, to = %policy, episode = step_info.episode, "policy switched");
+            }
             episode = step_info.episode;
             if let Some(c) = &mut scripted {
                 c.reset();
@@ -221,6 +235,16 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         let obs = observe(leg, &state, &step_info, &inbox);
         match (&mut scripted, &mut learning) {
             (Some(c), _) => c.act(&obs, &mut command, &mut message),
+            (None, Some(l)) if l.policy() == PolicyKind::Centralized => {
+                // The coordinator's controller decides; this leg relays its commands.
+                command = step_info.command[leg.index()];
+                message = [
+                    command[0],
+                    command[1],
+                    command[2],
+                    f32::from(u8::from(obs.foot_contact)),
+                ];
+            }
             (None, Some(l)) => l.act(&obs, &step_info, &mut command, &mut message)?,
             (None, None) => unreachable!("a leg has a scripted or a learning controller"),
         }

@@ -68,12 +68,16 @@ pub fn feature_names(policy: PolicyKind) -> Vec<String> {
     let torso = ["height", "roll", "pitch"].map(String::from);
     let joints = |legs: &[Option<Leg>], kinds: &[JointKind]| -> Vec<String> {
         let prefix = |l: &Option<Leg>| l.map(|l| format!("{l}.")).unwrap_or_default();
-        let q = legs
-            .iter()
-            .flat_map(|l| kinds.iter().map(move |k| format!("{}{}.q", prefix(l), k.name())));
-        let v = legs
-            .iter()
-            .flat_map(|l| kinds.iter().map(move |k| format!("{}{}.v", prefix(l), k.name())));
+        let q = legs.iter().flat_map(|l| {
+            kinds
+                .iter()
+                .map(move |k| format!("{}{}.q", prefix(l), k.name()))
+        });
+        let v = legs.iter().flat_map(|l| {
+            kinds
+                .iter()
+                .map(move |k| format!("{}{}.v", prefix(l), k.name()))
+        });
         q.chain(v).collect()
     };
     let mut names = match policy {
@@ -110,7 +114,10 @@ pub fn action_names(policy: PolicyKind) -> Vec<String> {
             .into_iter()
             .flat_map(|l| JointKind::ALL.map(|k| format!("{l}.{}", k.name())))
             .collect(),
-        p => acted_joints(p).iter().map(|k| k.name().to_string()).collect(),
+        p => acted_joints(p)
+            .iter()
+            .map(|k| k.name().to_string())
+            .collect(),
     }
 }
 
@@ -129,9 +136,7 @@ pub fn features(policy: PolicyKind, obs: &Observation, goal_height: f32, out: &m
         n += 1;
     };
     let kinds = acted_joints(policy);
-    kinds
-        .iter()
-        .for_each(|k| put(obs.joint_angle[k.index()]));
+    kinds.iter().for_each(|k| put(obs.joint_angle[k.index()]));
     kinds
         .iter()
         .for_each(|k| put(obs.joint_velocity[k.index()] / SPEED_SCALE));
@@ -266,7 +271,17 @@ mod tests {
         );
         assert_eq!(
             map,
-            [None, Some(0), Some(1), None, Some(2), Some(3), Some(4), Some(5), Some(6)]
+            [
+                None,
+                Some(0),
+                Some(1),
+                None,
+                Some(2),
+                Some(3),
+                Some(4),
+                Some(5),
+                Some(6)
+            ]
         );
         let actions = name_map(
             &action_names(PolicyKind::SingleLeg),
@@ -318,7 +333,10 @@ mod tests {
             &action,
             &mut all,
         );
-        assert_eq!(all[4], [STANDING[0], STANDING[1], STANDING[2] + POSITION_RANGE]);
+        assert_eq!(
+            all[4],
+            [STANDING[0], STANDING[1], STANDING[2] + POSITION_RANGE]
+        );
         assert_eq!(all[0], STANDING);
     }
 }

@@ -871,3 +871,132 @@ fn resume_continues_the_episode_count_and_the_replay_buffer() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("first_episode"));
 }
+
+#[test]
+fn a_policy_switch_takes_effect_at_an_episode_boundary_for_all_legs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "switch.toml",
+        "stand-up.toml",
+        &[
+            ("", "episodes = 400"),
+            ("", "episode_steps = 50"),
+            ("", "progress_every = 1"),
+            ("controller.ddpg", "warmup_steps = 100"),
+        ],
+    );
+    let name = instance("switch");
+    let runs = tmp.path().join("runs");
+    let mut run = Launch::start(&cfg, &name, &runs);
+    run.wait_for_line("episode 2/", Duration::from_secs(60));
+    let ctl = |args: &[&str]| {
+        Command::new(bin_dir().join("coordinator"))
+            .args(["ctl", "--instance", &name])
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let switch = ctl(&["switch", "tripod"]);
+    assert!(
+        switch.status.success(),
+        "{}",
+        String::from_utf8_lossy(&switch.stderr)
+    );
+    let line = run.wait_for_line("policy single-leg -> tripod", Duration::from_secs(30));
+    run.wait_for_line("episode 8/", Duration::from_secs(60));
+    assert!(ctl(&["stop"]).status.success());
+    let (status, out, err) = run.wait(Duration::from_secs(30));
+    assert!(status.success(), "{line}\n{out}\n{err}");
+
+    let dir = only_run_dir(&runs);
+    let text = std::fs::read_to_string(dir.join("switches.csv")).unwrap();
+    let rows: Vec<&str> = text.lines().skip(1).collect();
+    assert_eq!(rows.len(), 1, "{text}");
+    let cells: Vec<&str> = rows[0].split(',').collect();
+    assert_eq!(cells[1..], ["single-leg", "tripod"]);
+    let at: usize = cells[0].parse().unwrap();
+    assert!(at >= 1, "the switch cannot precede the request");
+    // At an episode boundary: the episode before the switch ran its full length.
+    let (header, episodes) = csv(&dir.join("episodes.csv"));
+    let steps = header.iter().position(|h| h == "steps").unwrap();
+    assert_eq!(episodes[at - 1][steps], 50.0);
+    // The old controller was handed on, and all legs follow the tripod grouping.
+    assert!(
+        dir.join(format!("switches/episode-{at}/group-0/complete"))
+            .is_file()
+    );
+    let h = policy_hashes(&dir);
+    assert!(
+        h[0] == h[2] && h[0] == h[4] && h[1] == h[3] && h[1] == h[5] && h[0] != h[1],
+        "legs after the switch: {h:?}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["policy"], "tripod");
+    assert_eq!(summary["switches"][0]["episode"], at as u64);
+    // A scripted run refuses a switch.
+    let scripted = config(
+        tmp.path(),
+        "scripted.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 10000")],
+    );
+    let name2 = instance("switch-scripted");
+    let mut run = Launch::start(&scripted, &name2, &tmp.path().join("scripted"));
+    run.wait_for_line("episode 1/", Duration::from_secs(30));
+    let refused = Command::new(bin_dir().join("coordinator"))
+        .args(["ctl", "--instance", &name2, "switch", "tripod"])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("refused"));
+}
+
+#[test]
+fn the_centralized_controller_runs_in_the_coordinator_and_the_legs_relay_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "central.toml",
+        "stand-up.toml",
+        &[
+            ("", "episodes = 4"),
+            ("controller", "policy = \"centralized\""),
+            ("controller.ddpg", "warmup_steps = 100"),
+        ],
+    );
+    let runs = tmp.path().join("runs");
+    let trained = run_to_end(&cfg, &instance("central"), &runs, Duration::from_secs(90));
+    let group = trained.join("checkpoints/group-0");
+    assert_eq!(
+        std::fs::read_to_string(group.join("policy.txt")).unwrap(),
+        "centralized"
+    );
+    // The coordinator's actor takes the full state (39) and commands 18 joints.
+    let actor = std::fs::read(group.join("actor.safetensors")).unwrap();
+    let header_len = u64::from_le_bytes(actor[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&actor[8..8 + header_len]).unwrap();
+    let shapes: Vec<String> = header
+        .as_object()
+        .unwrap()
+        .values()
+        .filter_map(|t| t.get("shape"))
+        .map(|s| s.to_string())
+        .collect();
+    assert!(shapes.contains(&"[39,64]".to_string()), "{shapes:?}");
+    assert!(shapes.contains(&"[64,18]".to_string()), "{shapes:?}");
+    // The legs relayed the commands: the joints moved under torque in the last episode.
+    let (header, steps) = csv(&trained.join("steps.csv"));
+    let tibia = header.iter().position(|h| h == "torque_R3_tibia").unwrap();
+    assert!(steps.iter().any(|r| r[tibia].abs() > 0.05));
+    // No leg learned: only the coordinator holds a controller.
+    assert!(!trained.join("checkpoints/group-1").exists());
+    for leg in ["L1", "R3"] {
+        let p: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(trained.join(format!("policy-{leg}.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(p["leader"], false);
+    }
+}

@@ -105,6 +105,19 @@ fn main() {
     }
 }
 
+/// The policy the checkpoints of `run` hold: a run that switched policy ends under another
+/// policy than its `config.toml` names.
+fn take_checkpoint_policy(run: &Path, config: &mut RunConfig) -> Result<(), String> {
+    let path = run.join("checkpoints/group-0/policy.txt");
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        config.controller.policy = text
+            .trim()
+            .parse()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
 /// The configuration of an evaluation of `run`: its own, evaluating its checkpoints.
 fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
     let mut config = RunConfig::load(&run.join("config.toml"))
@@ -118,6 +131,7 @@ fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
     if !run.join("checkpoints").is_dir() {
         return Err(format!("{} has no checkpoints/ to evaluate", run.display()));
     }
+    take_checkpoint_policy(run, &mut config)?;
     config.name = format!("{}-eval", config.name);
     config.episodes = episodes;
     config.progress_every = 1;
@@ -145,6 +159,7 @@ fn resume_config(run: &Path, episodes: Option<u64>) -> Result<RunConfig, String>
             run.display()
         ));
     }
+    take_checkpoint_policy(run, &mut config)?;
     let log = std::fs::read_to_string(run.join("episodes.csv"))
         .map_err(|e| format!("{}: {e}", run.join("episodes.csv").display()))?;
     config.first_episode = log.lines().skip(1).filter(|l| !l.trim().is_empty()).count() as u64;

@@ -487,7 +487,10 @@ impl Ddpg {
     /// share, and needs no random warm-up: it updates once a batch of new experience is in.
     pub fn embed_from(&mut self, old: &Ddpg, inputs: &[Option<usize>], actions: &[Option<usize>]) {
         let hidden = self.config.hidden;
-        assert_eq!(old.config.hidden, hidden, "embedding needs equal hidden sizes");
+        assert_eq!(
+            old.config.hidden, hidden,
+            "embedding needs equal hidden sizes"
+        );
         assert_eq!(inputs.len(), self.obs_dim);
         assert_eq!(actions.len(), self.act_dim);
         let critic_inputs: Vec<Option<usize>> = inputs
