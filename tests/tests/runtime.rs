@@ -943,7 +943,7 @@ fn a_policy_switch_takes_effect_at_an_episode_boundary_for_all_legs() {
         &[("", "episodes = 10000")],
     );
     let name2 = instance("switch-scripted");
-    let mut run = Launch::start(&scripted, &name2, &tmp.path().join("scripted"));
+    let run = Launch::start(&scripted, &name2, &tmp.path().join("scripted"));
     run.wait_for_line("episode 1/", Duration::from_secs(30));
     let refused = Command::new(bin_dir().join("coordinator"))
         .args(["ctl", "--instance", &name2, "switch", "tripod"])
