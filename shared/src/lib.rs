@@ -9,6 +9,7 @@ pub mod latency;
 pub mod logging;
 pub mod messages;
 pub mod policy_io;
+pub mod provenance;
 pub mod run_config;
 pub mod topology;
 

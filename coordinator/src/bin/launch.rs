@@ -194,44 +194,9 @@ fn signal_name(signal: i32) -> &'static str {
     }
 }
 
-fn git_revision() -> String {
-    let run = |args: &[&str]| {
-        Command::new("git")
-            .args(args)
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-    };
-    match run(&["rev-parse", "HEAD"]) {
-        Some(rev) => {
-            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
-                .is_some_and(|s| !s.is_empty());
-            if dirty { format!("{rev}-dirty") } else { rev }
-        }
-        None => "unknown (not a git checkout)".into(),
-    }
-}
-
 fn create_run_dir(runs: &Path, name: &str) -> Result<PathBuf> {
-    let time = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string();
-    let stamp: String = time.chars().filter(|c| c.is_ascii_digit()).collect();
-    let base = format!("{name}-{}-{}", &stamp[..8], &stamp[8..14]);
-    std::fs::create_dir_all(runs).with_context(|| format!("creating {}", runs.display()))?;
-    // Two runs of the same name in the same second get `-1`, `-2`, … appended.
-    for n in 0.. {
-        let dir = runs.join(if n == 0 {
-            base.clone()
-        } else {
-            format!("{base}-{n}")
-        });
-        match std::fs::create_dir(&dir) {
-            Ok(()) => return Ok(dir),
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-            Err(e) => return Err(e).with_context(|| format!("creating {}", dir.display())),
-        }
-    }
-    unreachable!("an unbounded range always yields a free name")
+    shared::provenance::create_timestamped_dir(runs, name)
+        .with_context(|| format!("creating a run directory in {}", runs.display()))
 }
 
 fn spawn(bin_dir: &Path, name: &str, program: &str, args: &[String]) -> Result<Process> {
@@ -313,7 +278,10 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
         .create(true)
         .append(true)
         .open(run_dir.join("revision.txt"))?;
-    std::io::Write::write_all(&mut revision, (git_revision() + "\n").as_bytes())?;
+    std::io::Write::write_all(
+        &mut revision,
+        (shared::provenance::git_revision() + "\n").as_bytes(),
+    )?;
 
     let terminate = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&terminate))?;

@@ -1,0 +1,266 @@
+//! Reading a run directory's logs and the measures the report gives: the paper's mean and SD
+//! of the per-step reward, when the goal height is first held, the evaluation's height error,
+//! and whether a joint is locked by a saturated torque (the paper's "DoF lock").
+
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum LogError {
+    #[error("{path}: {message}")]
+    Read { path: String, message: String },
+}
+
+fn read_error(path: &Path, e: impl std::fmt::Display) -> LogError {
+    LogError::Read {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// A numeric CSV file: its header and rows (rows may be shorter than the header).
+pub struct Table {
+    pub header: Vec<String>,
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl Table {
+    pub fn read(path: &Path) -> Result<Table, LogError> {
+        let mut reader = csv::ReaderBuilder::new()
+            .flexible(true)
+            .from_path(path)
+            .map_err(|e| read_error(path, e))?;
+        let header = reader
+            .headers()
+            .map_err(|e| read_error(path, e))?
+            .iter()
+            .map(str::to_string)
+            .collect();
+        let mut rows = Vec::new();
+        for (i, record) in reader.records().enumerate() {
+            let record = record.map_err(|e| read_error(path, e))?;
+            let row = record
+                .iter()
+                .map(|v| {
+                    v.parse::<f64>()
+                        .map_err(|e| read_error(path, format!("row {}: `{v}`: {e}", i + 1)))
+                })
+                .collect::<Result<Vec<f64>, _>>()?;
+            rows.push(row);
+        }
+        Ok(Table { header, rows })
+    }
+
+    pub fn column(&self, name: &str) -> Option<usize> {
+        self.header.iter().position(|h| h == name)
+    }
+
+    /// The values of column `name`.
+    pub fn values(&self, name: &str) -> Option<Vec<f64>> {
+        let c = self.column(name)?;
+        Some(self.rows.iter().filter_map(|r| r.get(c).copied()).collect())
+    }
+}
+
+/// What a run directory's coordinator logged.
+pub struct RunLogs {
+    pub dir: PathBuf,
+    pub config: shared::RunConfig,
+    /// Per episode: the reward of each step (mean over the legs), from `rewards.csv`.
+    pub rewards: Vec<Vec<f64>>,
+    /// Mean return per episode, from `episodes.csv`.
+    pub returns: Vec<f64>,
+    /// Final torso height per episode, m.
+    pub final_height: Vec<f64>,
+}
+
+impl RunLogs {
+    pub fn read(dir: &Path) -> Result<RunLogs, LogError> {
+        let config_path = dir.join("config.toml");
+        let config =
+            shared::RunConfig::load(&config_path).map_err(|e| read_error(&config_path, e))?;
+        let rewards_path = dir.join("rewards.csv");
+        let rewards = Table::read(&rewards_path)?
+            .rows
+            .into_iter()
+            .map(|r| r.into_iter().skip(1).collect())
+            .collect();
+        let episodes_path = dir.join("episodes.csv");
+        let episodes = Table::read(&episodes_path)?;
+        let column = |name: &str| {
+            episodes
+                .values(name)
+                .ok_or_else(|| read_error(&episodes_path, format!("no column `{name}`")))
+        };
+        Ok(RunLogs {
+            dir: dir.to_path_buf(),
+            returns: column("mean_return")?,
+            final_height: column("final_torso_height")?,
+            rewards,
+            config,
+        })
+    }
+}
+
+/// Mean and (population) standard deviation of every step reward of a training: the paper's
+/// Table I measure.
+pub fn reward_mean_sd(rewards: &[Vec<f64>]) -> (f64, f64) {
+    let (n, sum, sum_sq) = rewards
+        .iter()
+        .flatten()
+        .fold((0usize, 0.0, 0.0), |(n, s, q), &r| {
+            (n + 1, s + r, q + r * r)
+        });
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = sum / n as f64;
+    (mean, (sum_sq / n as f64 - mean * mean).max(0.0).sqrt())
+}
+
+/// The stand-up reward at a height error of 10 % of the goal height.
+pub const HELD_REWARD: f64 = 0.35;
+/// The goal counts as held when the last fifth of an episode stays within 10 % of it.
+pub const HELD_TAIL: f64 = 0.2;
+
+/// The first episode (1-based) whose last fifth of steps all have a reward of at least
+/// `HELD_REWARD`: the torso is within 10 % of the goal height and stays there.
+pub fn first_held(rewards: &[Vec<f64>]) -> Option<usize> {
+    rewards
+        .iter()
+        .position(|steps| {
+            let tail = ((steps.len() as f64 * HELD_TAIL).ceil() as usize).max(1);
+            steps.len() >= tail
+                && steps[steps.len() - tail..]
+                    .iter()
+                    .all(|&r| r >= HELD_REWARD)
+        })
+        .map(|i| i + 1)
+}
+
+/// One evaluation episode, per step (`steps.csv` of an evaluation run).
+pub struct Episode {
+    pub time: Vec<f64>,
+    pub torso_height: Vec<f64>,
+    /// Joint name (`L1_femur`) and its torque per step, N·m.
+    pub torques: Vec<(String, Vec<f64>)>,
+}
+
+impl Episode {
+    pub fn read(dir: &Path, control_dt: f64) -> Result<Episode, LogError> {
+        let path = dir.join("steps.csv");
+        let t = Table::read(&path)?;
+        let col = |name: &str| {
+            t.values(name)
+                .ok_or_else(|| read_error(&path, format!("no column `{name}`")))
+        };
+        let torques = t
+            .header
+            .iter()
+            .filter_map(|h| h.strip_prefix("torque_"))
+            .map(|j| Ok((j.to_string(), col(&format!("torque_{j}"))?)))
+            .collect::<Result<Vec<_>, LogError>>()?;
+        Ok(Episode {
+            time: col("step")?.iter().map(|s| s * control_dt).collect(),
+            torso_height: col("torso_height")?,
+            torques,
+        })
+    }
+
+    pub fn torque(&self, joint: &str) -> Option<&[f64]> {
+        self.torques
+            .iter()
+            .find(|(j, _)| j == joint)
+            .map(|(_, v)| v.as_slice())
+    }
+}
+
+/// A joint counts as locked when its torque is within 5 % of the stall torque ...
+pub const LOCK_TORQUE_FRACTION: f64 = 0.95;
+/// ... for at least this share of the episode's second half.
+pub const LOCK_SHARE: f64 = 0.8;
+
+/// The joints whose torque stays saturated through the second half of the episode, with the
+/// share of those steps: the paper's learned "DoF lock".
+pub fn locked_joints(episode: &Episode, stall_torque: f64) -> Vec<(String, f64)> {
+    episode
+        .torques
+        .iter()
+        .filter_map(|(joint, torque)| {
+            let half = &torque[torque.len() / 2..];
+            if half.is_empty() {
+                return None;
+            }
+            let saturated = half
+                .iter()
+                .filter(|t| t.abs() >= LOCK_TORQUE_FRACTION * stall_torque)
+                .count() as f64
+                / half.len() as f64;
+            (saturated >= LOCK_SHARE).then(|| (joint.clone(), saturated))
+        })
+        .collect()
+}
+
+/// Locked joints in a few words: `femur ×6`, `L1_tibia`, or `none`.
+pub fn describe_locks(locks: &[(String, f64)]) -> String {
+    if locks.is_empty() {
+        return "none".into();
+    }
+    let mut kinds: Vec<(String, usize)> = Vec::new();
+    for (joint, _) in locks {
+        let kind = joint.split('_').nth(1).unwrap_or(joint).to_string();
+        match kinds.iter_mut().find(|(k, _)| *k == kind) {
+            Some((_, n)) => *n += 1,
+            None => kinds.push((kind, 1)),
+        }
+    }
+    kinds
+        .iter()
+        .map(|(k, n)| format!("{k} ×{n}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_and_sd_are_over_every_step() {
+        let (m, sd) = reward_mean_sd(&[vec![0.5, -0.5], vec![0.5, -0.5, 0.5, -0.5]]);
+        assert!((m - 0.0).abs() < 1e-12 && (sd - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn held_needs_the_last_fifth_at_the_goal() {
+        let low = vec![-1.0; 10];
+        let mut late = vec![-1.0; 10];
+        late[8..].fill(0.4);
+        let mut dip = late.clone();
+        dip[9] = 0.3;
+        assert_eq!(first_held(&[low.clone(), dip, late]), Some(3));
+        assert_eq!(first_held(&[low]), None);
+    }
+
+    #[test]
+    fn a_saturated_joint_is_a_lock() {
+        let e = Episode {
+            time: vec![0.0; 10],
+            torso_height: vec![0.1; 10],
+            torques: vec![
+                (
+                    "L1_femur".into(),
+                    vec![0.0, 0.0, 0.0, 0.0, 0.0, 1.5, -1.5, 1.48, 1.5, 1.5],
+                ),
+                (
+                    "L1_tibia".into(),
+                    vec![1.5, 1.5, 1.5, 1.5, 1.5, 1.5, 0.2, 0.0, 1.5, 1.5],
+                ),
+            ],
+        };
+        let locks = locked_joints(&e, 1.5);
+        assert_eq!(locks.len(), 1);
+        assert_eq!(locks[0].0, "L1_femur");
+        assert_eq!(describe_locks(&locks), "femur ×1");
+    }
+}

@@ -1,0 +1,414 @@
+//! `experiment FILE [--quick]`: runs every training of an experiment file, as many at once as
+//! `--jobs` allows (each a full set of processes under its own instance name), evaluates each
+//! trained controller greedily, then writes the table (ours beside the paper's) and the figures
+//! into the experiment directory.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use experiment::report::{self, Manifest, ManifestTraining};
+use experiment::spec::{Experiment, Training};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Sender, channel};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(
+    name = "experiment",
+    version,
+    about = "Run a set of trainings (e.g. the paper's Table I) and report them with figures"
+)]
+struct Cli {
+    /// Experiment file (TOML), e.g. experiments/table1.toml.
+    file: PathBuf,
+    /// Use the file's [quick] preset (fewer, shorter episodes) to try the experiment in minutes.
+    #[arg(long)]
+    quick: bool,
+    /// Trainings run at once (default: the number of cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Directory that receives the experiment directory `<name>-<time>/`.
+    #[arg(long, default_value = "runs/experiments")]
+    out: PathBuf,
+    /// Directory of the launch, sim-server, leg-agent and coordinator binaries
+    /// (default: this binary's).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+    /// Seconds between progress lines.
+    #[arg(long, default_value_t = 10)]
+    progress_every: u64,
+}
+
+/// What a worker reports.
+enum Event {
+    Started(usize),
+    Episode(usize, u64),
+    Evaluating(usize),
+    Finished(usize, Result<(), String>),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let experiment = match Experiment::load(&cli.file, cli.quick) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("experiment: {e}");
+            std::process::exit(2);
+        }
+    };
+    match run(&cli, experiment) {
+        Ok(true) => {}
+        Ok(false) => std::process::exit(130),
+        Err(e) => {
+            eprintln!("experiment: {e:#}");
+            std::process::exit(1);
+        }
+    }
+}
+
+fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
+    let bin_dir = match &cli.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()?
+            .parent()
+            .context("the binary's directory")?
+            .to_path_buf(),
+    };
+    let launch = bin_dir.join("launch");
+    if !launch.is_file() {
+        bail!("no launch binary in {}", bin_dir.display());
+    }
+    let name = if cli.quick {
+        format!("{}-quick", experiment.name)
+    } else {
+        experiment.name.clone()
+    };
+    let dir = shared::provenance::create_timestamped_dir(&cli.out, &name)
+        .with_context(|| format!("creating the experiment directory in {}", cli.out.display()))?;
+    std::fs::write(
+        dir.join("revision.txt"),
+        shared::provenance::git_revision() + "\n",
+    )?;
+    std::fs::copy(&cli.file, dir.join("experiment.toml"))?;
+    let manifest = Manifest {
+        name: experiment.name.clone(),
+        quick: cli.quick,
+        trainings: experiment
+            .trainings
+            .iter()
+            .map(|t| ManifestTraining {
+                name: t.name.clone(),
+                policy: t.policy,
+                seed: t.seed,
+                paper: t.paper.map(|p| (p.mean, p.sd)),
+            })
+            .collect(),
+    };
+    std::fs::write(
+        dir.join("manifest.json"),
+        serde_json::to_string_pretty(&manifest)?,
+    )?;
+    for t in &experiment.trainings {
+        let tdir = dir.join(&t.name);
+        std::fs::create_dir_all(&tdir)?;
+        std::fs::write(tdir.join("config.toml"), toml::to_string(&t.config)?)?;
+    }
+
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = cli
+        .jobs
+        .unwrap_or(cores)
+        .clamp(1, experiment.trainings.len());
+    let total = experiment.trainings.len();
+    let episodes: Vec<u64> = experiment
+        .trainings
+        .iter()
+        .map(|t| t.config.episodes)
+        .collect();
+    println!(
+        "experiment {name}: {total} trainings, {jobs} at once; directory {}",
+        dir.display()
+    );
+
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
+    }
+    let queue = Arc::new(Mutex::new(
+        (0..total).collect::<std::collections::VecDeque<_>>(),
+    ));
+    let (tx, rx) = channel();
+    let trainings = Arc::new(experiment.trainings.clone());
+    let workers: Vec<_> = (0..jobs)
+        .map(|_| {
+            let (queue, tx, trainings, interrupted) = (
+                Arc::clone(&queue),
+                tx.clone(),
+                Arc::clone(&trainings),
+                Arc::clone(&interrupted),
+            );
+            let (launch, dir, eval_episodes) =
+                (launch.clone(), dir.clone(), experiment.eval_episodes);
+            std::thread::spawn(move || {
+                loop {
+                    if interrupted.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let Some(i) = queue.lock().expect("queue").pop_front() else {
+                        break;
+                    };
+                    let result = train_and_evaluate(
+                        i,
+                        &trainings[i],
+                        &launch,
+                        &dir,
+                        eval_episodes,
+                        &tx,
+                        &interrupted,
+                    );
+                    let _ = tx.send(Event::Finished(i, result.map_err(|e| format!("{e:#}"))));
+                }
+            })
+        })
+        .collect();
+    drop(tx);
+
+    let start = Instant::now();
+    let mut done = vec![0u64; total];
+    let mut state = vec!["waiting"; total];
+    let mut failures = Vec::new();
+    let mut finished = 0;
+    let mut last_print = Instant::now();
+    loop {
+        match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(Event::Started(i)) => state[i] = "training",
+            Ok(Event::Episode(i, k)) => done[i] = k,
+            Ok(Event::Evaluating(i)) => state[i] = "evaluating",
+            Ok(Event::Finished(i, result)) => {
+                finished += 1;
+                state[i] = "done";
+                done[i] = episodes[i];
+                match result {
+                    Ok(()) => println!(
+                        "[{finished}/{total}] {} finished after {}",
+                        experiment.trainings[i].name,
+                        clock(start.elapsed())
+                    ),
+                    Err(e) => {
+                        state[i] = "failed";
+                        println!(
+                            "[{finished}/{total}] {} FAILED: {e}",
+                            experiment.trainings[i].name
+                        );
+                        failures.push(experiment.trainings[i].name.clone());
+                    }
+                }
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        if last_print.elapsed() >= Duration::from_secs(cli.progress_every.max(1)) {
+            last_print = Instant::now();
+            let all: u64 = episodes.iter().sum();
+            let so_far: u64 = done.iter().sum();
+            let elapsed = start.elapsed().as_secs_f64();
+            let eta = if so_far > 0 {
+                clock(Duration::from_secs_f64(
+                    elapsed * (all - so_far) as f64 / so_far as f64,
+                ))
+            } else {
+                "?".into()
+            };
+            let running: Vec<String> = (0..total)
+                .filter(|&i| state[i] == "training" || state[i] == "evaluating")
+                .map(|i| {
+                    format!(
+                        "{} {}/{}{}",
+                        experiment.trainings[i].name,
+                        done[i],
+                        episodes[i],
+                        if state[i] == "evaluating" {
+                            " (evaluating)"
+                        } else {
+                            ""
+                        }
+                    )
+                })
+                .collect();
+            println!(
+                "trainings done {finished}/{total}  episodes {so_far}/{all}  elapsed {}  ETA {eta}  running: {}",
+                clock(start.elapsed()),
+                running.join(", ")
+            );
+        }
+    }
+    for w in workers {
+        let _ = w.join();
+    }
+    let wall = start.elapsed();
+    let interrupted = interrupted.load(Ordering::Relaxed);
+    let table = report::report_experiment(&dir).context("writing the report")?;
+    std::fs::write(
+        dir.join("wall-clock.txt"),
+        format!(
+            "{:.0} s ({}) with {jobs} trainings at once\n",
+            wall.as_secs_f64(),
+            clock(wall)
+        ),
+    )?;
+    println!("\n{table}");
+    println!(
+        "{} of {total} trainings in {}; table, figures and logs in {}",
+        finished - failures.len(),
+        clock(wall),
+        dir.display()
+    );
+    if interrupted {
+        println!("interrupted: the table covers the trainings that finished");
+        return Ok(false);
+    }
+    if !failures.is_empty() {
+        bail!(
+            "{} training(s) failed: {}",
+            failures.len(),
+            failures.join(", ")
+        );
+    }
+    Ok(true)
+}
+
+fn clock(d: Duration) -> String {
+    let s = d.as_secs();
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// Runs `launch` to its end, reporting its episode lines; stops it on interruption.
+fn launch_and_follow(
+    mut command: Command,
+    log: &Path,
+    mut on_line: impl FnMut(&str),
+    interrupted: &AtomicBool,
+) -> Result<()> {
+    let mut child: Child = command
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .context("starting launch")?;
+    let stdout = child.stdout.take().context("launch stdout")?;
+    let stderr = child.stderr.take().context("launch stderr")?;
+    let err_log = log.with_extension("stderr.log");
+    let err_thread = std::thread::spawn(move || {
+        let mut out = std::fs::File::create(err_log).ok();
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if let Some(f) = &mut out {
+                use std::io::Write;
+                let _ = writeln!(f, "{line}");
+            }
+        }
+    });
+    let (line_tx, line_rx) = channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if line_tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut out = std::fs::File::create(log).with_context(|| log.display().to_string())?;
+    let mut signalled = false;
+    loop {
+        while let Ok(line) = line_rx.try_recv() {
+            use std::io::Write;
+            writeln!(out, "{line}")?;
+            on_line(&line);
+        }
+        if let Some(status) = child.try_wait()? {
+            while let Ok(line) = line_rx.recv_timeout(Duration::from_millis(50)) {
+                use std::io::Write;
+                writeln!(out, "{line}")?;
+                on_line(&line);
+            }
+            let _ = err_thread.join();
+            if !status.success() {
+                bail!(
+                    "launch {status}; see {}",
+                    log.with_extension("stderr.log").display()
+                );
+            }
+            return Ok(());
+        }
+        if interrupted.load(Ordering::Relaxed) && !signalled {
+            // The launcher stops its processes and flushes the logs on SIGINT.
+            unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+            signalled = true;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn train_and_evaluate(
+    i: usize,
+    training: &Training,
+    launch: &Path,
+    dir: &Path,
+    eval_episodes: u64,
+    tx: &Sender<Event>,
+    interrupted: &AtomicBool,
+) -> Result<()> {
+    let tdir = dir.join(&training.name);
+    let exp = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let instance = |what: &str| {
+        let raw = format!(
+            "x{}-{}-{what}-{}",
+            std::process::id(),
+            training.name,
+            exp.len()
+        );
+        raw.chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                    c
+                } else {
+                    '-'
+                }
+            })
+            .collect::<String>()
+    };
+    let _ = tx.send(Event::Started(i));
+    let mut train = Command::new(launch);
+    train
+        .arg(tdir.join("config.toml"))
+        .args(["--instance", &instance("train"), "--runs-dir"])
+        .arg(&tdir);
+    launch_and_follow(
+        train,
+        &tdir.join("train.log"),
+        |line| {
+            if let Some(rest) = line.strip_prefix("episode ")
+                && let Some((k, _)) = rest.split_once('/')
+                && let Ok(k) = k.parse()
+            {
+                let _ = tx.send(Event::Episode(i, k));
+            }
+        },
+        interrupted,
+    )?;
+    if interrupted.load(Ordering::Relaxed) {
+        bail!("interrupted");
+    }
+    let run = report::find_run(&tdir).context("the training left no run directory")?;
+    let _ = tx.send(Event::Evaluating(i));
+    let mut eval = Command::new(launch);
+    eval.arg("--eval")
+        .arg(&run)
+        .args(["--eval-episodes", &eval_episodes.to_string()])
+        .args(["--instance", &instance("eval"), "--runs-dir"])
+        .arg(tdir.join("eval"));
+    launch_and_follow(eval, &tdir.join("eval.log"), |_| {}, interrupted)
+}

@@ -1,0 +1,8 @@
+//! Experiments: sets of trainings described in one file (`experiments/*.toml`), the paper's
+//! Table I measures computed from the run logs, and the figures (Fig. 3 heatmaps, Fig. 4
+//! torques and height, learning curves).
+
+pub mod analysis;
+pub mod plots;
+pub mod report;
+pub mod spec;

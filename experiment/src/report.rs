@@ -1,0 +1,269 @@
+//! A training's or a whole experiment's results: the measures from the logs, the figures, and
+//! the Markdown table with the paper's row beside ours.
+
+use crate::analysis::{
+    Episode, LogError, RunLogs, describe_locks, first_held, locked_joints, reward_mean_sd,
+};
+use crate::plots::{self, Cells, PlotError};
+use crate::spec::PaperRow;
+use serde::{Deserialize, Serialize};
+use shared::run_config::{PolicyKind, TaskKind};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ReportError {
+    #[error(transparent)]
+    Log(#[from] LogError),
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+}
+
+fn io(path: &Path, e: impl std::fmt::Display) -> ReportError {
+    ReportError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// What an experiment directory holds about its trainings (`manifest.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub name: String,
+    pub quick: bool,
+    pub trainings: Vec<ManifestTraining>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ManifestTraining {
+    pub name: String,
+    pub policy: PolicyKind,
+    pub seed: u64,
+    pub paper: Option<(f64, f64)>,
+}
+
+impl ManifestTraining {
+    pub fn paper(&self) -> Option<PaperRow> {
+        self.paper.map(|(mean, sd)| PaperRow { mean, sd })
+    }
+}
+
+/// One training's measures.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RunSummary {
+    pub run_dir: PathBuf,
+    pub episodes: usize,
+    pub steps: usize,
+    /// Mean and SD of the per-step reward over the training (Table I).
+    pub mean_reward: f64,
+    pub sd_reward: f64,
+    /// First episode (1-based) that ends holding the goal height.
+    pub first_held: Option<usize>,
+    /// Final torso height error of the greedy evaluation (or of the last training episode
+    /// when there is no evaluation), m.
+    pub final_height_error: Option<f64>,
+    /// Joints held by a saturated torque in that episode.
+    pub locks: String,
+    pub evaluated: bool,
+    pub figures: Vec<PathBuf>,
+}
+
+/// The run directory under `dir` (the one subdirectory with an `episodes.csv`), if any.
+pub fn find_run(dir: &Path) -> Option<PathBuf> {
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("episodes.csv").is_file())
+        .collect();
+    runs.sort();
+    runs.pop()
+}
+
+/// Measures a run and draws its figures into it: Fig. 3 from its rewards, Fig. 4 from
+/// `eval` (an evaluation run of it) or else from its own last episode.
+pub fn report_run(run_dir: &Path, eval: Option<&Path>) -> Result<RunSummary, ReportError> {
+    let logs = RunLogs::read(run_dir)?;
+    let config = &logs.config;
+    let (mean, sd) = reward_mean_sd(&logs.rewards);
+    let cells = Cells::new(&logs.rewards);
+    let range = match config.task.kind {
+        TaskKind::StandUp => (-1.0, 0.5),
+        TaskKind::Walk => {
+            let (lo, hi) = cells
+                .values
+                .iter()
+                .filter(|v| v.is_finite())
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+                    (lo.min(v), hi.max(v))
+                });
+            if hi > lo {
+                (lo, hi)
+            } else {
+                (lo - 1.0, lo + 1.0)
+            }
+        }
+    };
+    let name = &config.name;
+    let policy = config.controller.policy;
+    let fig3 = run_dir.join("fig3-reward-heatmap.png");
+    let fig3_svg = run_dir.join("fig3-reward-heatmap.svg");
+    plots::heatmap(
+        &cells,
+        range,
+        &format!(
+            "{name}: reward per episode and timestep ({policy}, seed {})",
+            config.seed
+        ),
+        &fig3,
+        Some(&fig3_svg),
+    )?;
+    let episode_dir = eval.unwrap_or(run_dir);
+    let episode_logs = RunLogs::read(episode_dir)?;
+    let episode = Episode::read(episode_dir, config.control_dt())?;
+    let stall = f64::from(config.sim.servo.stall_torque);
+    let locks = describe_locks(&locked_joints(&episode, stall));
+    let goal = f64::from(config.task.goal_height);
+    let fig4 = run_dir.join("fig4-evaluation.png");
+    let what = if eval.is_some() {
+        "greedy evaluation"
+    } else {
+        "last training episode"
+    };
+    plots::torques_and_height(
+        &episode,
+        "L1",
+        stall,
+        goal,
+        &locks,
+        &format!("{name}: {what}, leg L1"),
+        &fig4,
+    )?;
+    Ok(RunSummary {
+        run_dir: run_dir.to_path_buf(),
+        episodes: logs.rewards.len(),
+        steps: logs.rewards.iter().map(Vec::len).sum(),
+        mean_reward: mean,
+        sd_reward: sd,
+        first_held: first_held(&logs.rewards),
+        final_height_error: episode_logs.final_height.last().map(|h| (h - goal).abs()),
+        locks,
+        evaluated: eval.is_some(),
+        figures: vec![fig3, fig3_svg, fig4],
+    })
+}
+
+fn cell(v: Option<f64>, digits: usize) -> String {
+    v.map_or("–".into(), |v| format!("{v:.digits$}"))
+}
+
+/// The Markdown table: ours beside the paper's, and what the paper lacks.
+pub fn table(rows: &[(ManifestTraining, Option<RunSummary>)]) -> String {
+    let mut out = String::from(
+        "| training | policy | seed | mean reward | SD | paper mean | paper SD | first held (episode) | final height error (mm) | DoF lock |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (t, s) in rows {
+        let paper = t.paper();
+        let (mean, sd, held, err, locks) = match s {
+            Some(s) => (
+                cell(Some(s.mean_reward), 3),
+                cell(Some(s.sd_reward), 3),
+                s.first_held.map_or("never".into(), |e| e.to_string()),
+                cell(s.final_height_error.map(|e| e * 1e3), 1),
+                s.locks.clone(),
+            ),
+            None => (
+                "not run".into(),
+                "–".into(),
+                "–".into(),
+                "–".into(),
+                "–".into(),
+            ),
+        };
+        out.push_str(&format!(
+            "| {} | {} | {} | {mean} | {sd} | {} | {} | {held} | {err} | {locks} |\n",
+            t.name,
+            t.policy,
+            t.seed,
+            cell(paper.map(|p| p.mean), 3),
+            cell(paper.map(|p| p.sd), 4),
+        ));
+    }
+    out
+}
+
+/// Everything of an experiment directory: each training's measures and figures, the learning
+/// curves per policy and of all policies, `table.md` and `results.json`. Returns the table.
+pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
+    let manifest_path = dir.join("manifest.json");
+    let text = std::fs::read_to_string(&manifest_path).map_err(|e| io(&manifest_path, e))?;
+    let manifest: Manifest = serde_json::from_str(&text).map_err(|e| io(&manifest_path, e))?;
+    let mut rows = Vec::new();
+    let mut curves: Vec<(PolicyKind, Vec<Vec<f64>>)> = Vec::new();
+    for t in &manifest.trainings {
+        let training_dir = dir.join(&t.name);
+        let summary = match find_run(&training_dir) {
+            Some(run) if run.join("summary.json").is_file() => {
+                let eval = find_run(&training_dir.join("eval"));
+                let s = report_run(&run, eval.as_deref())?;
+                let returns = RunLogs::read(&run)?.returns;
+                match curves.iter_mut().find(|(p, _)| *p == t.policy) {
+                    Some((_, seeds)) => seeds.push(returns),
+                    None => curves.push((t.policy, vec![returns])),
+                }
+                Some(s)
+            }
+            _ => None,
+        };
+        rows.push((t.clone(), summary));
+    }
+    let episodes = curves
+        .iter()
+        .flat_map(|(_, s)| s.iter().map(Vec::len))
+        .max()
+        .unwrap_or(1);
+    let window = (episodes / 50).max(1);
+    for (policy, seeds) in &curves {
+        plots::learning_curves(
+            &[(policy.to_string(), seeds.clone())],
+            window,
+            &format!(
+                "{}: {policy}, mean return per episode ± 1 SD across seeds",
+                manifest.name
+            ),
+            &dir.join(format!("curves-{policy}.png")),
+        )?;
+    }
+    if !curves.is_empty() {
+        let labelled: Vec<(String, Vec<Vec<f64>>)> = curves
+            .iter()
+            .map(|(p, s)| (p.to_string(), s.clone()))
+            .collect();
+        plots::learning_curves(
+            &labelled,
+            window,
+            &format!(
+                "{}: all policies, mean return per episode ± 1 SD",
+                manifest.name
+            ),
+            &dir.join("curves-policies.png"),
+        )?;
+    }
+    let table = table(&rows);
+    let path = dir.join("table.md");
+    std::fs::write(&path, &table).map_err(|e| io(&path, e))?;
+    let results: Vec<serde_json::Value> = rows
+        .iter()
+        .map(|(t, s)| serde_json::json!({ "training": t, "result": s }))
+        .collect();
+    let path = dir.join("results.json");
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&results).map_err(|e| io(&path, e))?,
+    )
+    .map_err(|e| io(&path, e))?;
+    Ok(table)
+}

@@ -1,0 +1,255 @@
+//! An experiment file: a set of trainings on one base configuration, each with its policy and
+//! seed (and the paper's figures for it, where the paper has them).
+
+use serde::Deserialize;
+use shared::RunConfig;
+use shared::run_config::PolicyKind;
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum SpecError {
+    #[error("{path}: {message}")]
+    Read { path: String, message: String },
+    #[error("{path}: {entry}: {message}")]
+    Invalid {
+        path: String,
+        entry: String,
+        message: String,
+    },
+}
+
+/// The paper's row for a training: mean and SD of the per-step reward over the training.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaperRow {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrainingFile {
+    name: String,
+    policy: String,
+    seed: u64,
+    paper: Option<PaperRow>,
+}
+
+/// Episode counts of the `--quick` preset.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Quick {
+    pub episodes: u64,
+    pub episode_steps: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExperimentFile {
+    name: String,
+    /// The run configuration every training starts from, relative to the experiment file.
+    base: PathBuf,
+    episodes: u64,
+    episode_steps: u64,
+    /// Greedy evaluation episodes after each training (Fig. 4, final height error).
+    #[serde(default = "one")]
+    eval_episodes: u64,
+    quick: Option<Quick>,
+    training: Vec<TrainingFile>,
+}
+
+fn one() -> u64 {
+    1
+}
+
+/// One training of an experiment, resolved.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Training {
+    pub name: String,
+    pub policy: PolicyKind,
+    pub seed: u64,
+    pub paper: Option<PaperRow>,
+    /// The configuration it runs: the base with this training's policy, seed and episodes.
+    pub config: RunConfig,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Experiment {
+    pub name: String,
+    pub eval_episodes: u64,
+    pub trainings: Vec<Training>,
+}
+
+impl Experiment {
+    /// Reads and checks an experiment file; with `quick`, its `[quick]` episode counts.
+    pub fn load(path: &Path, quick: bool) -> Result<Experiment, SpecError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| SpecError::Read {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        let file: ExperimentFile = toml::from_str(&text).map_err(|e| SpecError::Read {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        let invalid = |entry: &str, message: String| SpecError::Invalid {
+            path: p.clone(),
+            entry: entry.to_string(),
+            message,
+        };
+        if file.name.is_empty()
+            || !file
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(invalid(
+                "name",
+                format!("`{}`: use letters, digits, - and _", file.name),
+            ));
+        }
+        let (episodes, episode_steps) = match (quick, file.quick) {
+            (false, _) => (file.episodes, file.episode_steps),
+            (true, Some(q)) => (q.episodes, q.episode_steps),
+            (true, None) => return Err(invalid("quick", "no [quick] preset in this file".into())),
+        };
+        let entry = if quick { "quick" } else { "episodes" };
+        if episodes == 0 || episode_steps == 0 {
+            return Err(invalid(
+                entry,
+                "episodes and episode_steps must be at least 1".into(),
+            ));
+        }
+        if file.eval_episodes == 0 {
+            return Err(invalid("eval_episodes", "must be at least 1".into()));
+        }
+        if file.training.is_empty() {
+            return Err(invalid("training", "no [[training]] entries".into()));
+        }
+        let base_path = path.parent().unwrap_or(Path::new(".")).join(&file.base);
+        let base = RunConfig::load(&base_path)
+            .map_err(|e| invalid("base", format!("{}: {e}", base_path.display())))?;
+        if base.controller.kind != shared::run_config::ControllerKind::Ddpg {
+            return Err(invalid(
+                "base",
+                format!("{} is not a DDPG configuration", base_path.display()),
+            ));
+        }
+        let mut names = HashSet::new();
+        let mut trainings = Vec::new();
+        for (i, t) in file.training.iter().enumerate() {
+            let entry = format!("training[{i}] `{}`", t.name);
+            if t.name.is_empty()
+                || !t
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            {
+                return Err(invalid(
+                    &entry,
+                    "a name of letters, digits, - and _ is needed".into(),
+                ));
+            }
+            if !names.insert(t.name.clone()) {
+                return Err(invalid(&entry, "duplicate name".into()));
+            }
+            let policy: PolicyKind = t.policy.parse().map_err(|e| invalid(&entry, e))?;
+            let mut config = base.clone();
+            config.name = t.name.clone();
+            config.seed = t.seed;
+            config.episodes = episodes;
+            config.episode_steps = episode_steps;
+            config.progress_every = 1;
+            config.controller.policy = policy;
+            config
+                .validate()
+                .map_err(|e| invalid(&entry, e.to_string()))?;
+            trainings.push(Training {
+                name: t.name.clone(),
+                policy,
+                seed: t.seed,
+                paper: t.paper,
+                config,
+            });
+        }
+        Ok(Experiment {
+            name: file.name,
+            eval_episodes: file.eval_episodes,
+            trainings,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, trainings: &str) -> PathBuf {
+        let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/stand-up.toml");
+        let text = format!(
+            "name = \"t\"\nbase = \"{}\"\nepisodes = 3\nepisode_steps = 20\n\
+             [quick]\nepisodes = 1\nepisode_steps = 5\n{trainings}",
+            base.display()
+        );
+        let path = dir.join("e.toml");
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    #[test]
+    fn a_good_file_resolves_each_training() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(
+            dir.path(),
+            "[[training]]\nname = \"a\"\npolicy = \"tripod\"\nseed = 4\n\
+             paper = { mean = 0.1, sd = 0.2 }\n",
+        );
+        let e = Experiment::load(&path, false).unwrap();
+        let t = &e.trainings[0];
+        assert_eq!(
+            (t.policy, t.config.seed, t.config.episodes),
+            (PolicyKind::Tripod, 4, 3)
+        );
+        assert_eq!(t.paper.unwrap().sd, 0.2);
+        let q = Experiment::load(&path, true).unwrap();
+        assert_eq!(q.trainings[0].config.episode_steps, 5);
+    }
+
+    #[test]
+    fn bad_files_name_the_entry() {
+        let dir = tempfile::tempdir().unwrap();
+        let cases = [
+            (
+                "[[training]]\nname = \"a\"\npolicy = \"octopod\"\nseed = 1\n",
+                "`a`: unknown policy `octopod`",
+            ),
+            (
+                "[[training]]\nname = \"a\"\npolicy = \"tripod\"\nseed = 1\n\
+                 [[training]]\nname = \"a\"\npolicy = \"tripod\"\nseed = 2\n",
+                "training[1] `a`: duplicate name",
+            ),
+            ("", "training: no [[training]]"),
+        ];
+        for (trainings, expected) in cases {
+            let err = Experiment::load(&write(dir.path(), trainings), false)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(expected), "{err}");
+        }
+        let zero = write(
+            dir.path(),
+            "[[training]]\nname = \"a\"\npolicy = \"tripod\"\nseed = 1\n",
+        );
+        let text = std::fs::read_to_string(&zero)
+            .unwrap()
+            .replace("episodes = 3", "episodes = 0");
+        std::fs::write(&zero, text).unwrap();
+        let err = Experiment::load(&zero, false).unwrap_err().to_string();
+        assert!(
+            err.contains("episodes: episodes and episode_steps must be"),
+            "{err}"
+        );
+    }
+}
