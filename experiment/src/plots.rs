@@ -352,7 +352,9 @@ fn draw_curves<DB: DrawingBackend>(
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
-    let bands: Vec<(String, usize, Vec<(f64, f64)>)> = curves
+    // Label, number of seeds, (mean, SD) per episode.
+    type Band = (String, usize, Vec<(f64, f64)>);
+    let bands: Vec<Band> = curves
         .iter()
         .map(|(label, seeds)| (label.clone(), seeds.len(), band(seeds, window)))
         .collect();

@@ -57,6 +57,7 @@ struct ExperimentFile {
     #[serde(default = "one")]
     eval_episodes: u64,
     quick: Option<Quick>,
+    #[serde(default)]
     training: Vec<TrainingFile>,
 }
 

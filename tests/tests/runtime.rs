@@ -1000,3 +1000,139 @@ fn the_centralized_controller_runs_in_the_coordinator_and_the_legs_relay_it() {
         assert_eq!(p["leader"], false);
     }
 }
+
+/// Kills the experiment runner and every process of its instances (`x<pid>-…`) when dropped.
+struct Runner(Child);
+
+impl Drop for Runner {
+    fn drop(&mut self) {
+        let prefix = format!("x{}-", self.0.id());
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+        for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+            let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
+                continue;
+            };
+            if let Ok(cmdline) = std::fs::read(entry.path().join("cmdline"))
+                && cmdline
+                    .split(|b| *b == 0)
+                    .any(|a| a.starts_with(prefix.as_bytes()))
+            {
+                unsafe { libc::kill(pid, libc::SIGKILL) };
+            }
+        }
+    }
+}
+
+#[test]
+fn the_experiment_runner_reports_the_paper_measures_from_the_logs_with_figures() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = workspace().join("configs/stand-up.toml");
+    let file = tmp.path().join("tiny.toml");
+    let trainings = "[[training]]\nname = \"one\"\npolicy = \"single-leg\"\nseed = 1\n\
+                     paper = { mean = 0.323, sd = 0.271 }\n\
+                     [[training]]\nname = \"two\"\npolicy = \"tripod\"\nseed = 2\n";
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"tiny\"\nbase = \"{}\"\nepisodes = 3\nepisode_steps = 20\n{trainings}",
+            base.display()
+        ),
+    )
+    .unwrap();
+    build_binaries();
+    let out = tmp.path().join("out");
+    let mut runner = Runner(
+        Command::new(bin_dir().join("experiment"))
+            .arg(&file)
+            .args(["--jobs", "2", "--out"])
+            .arg(&out)
+            .current_dir(workspace())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = runner.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "experiment still running"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(runner.0.stdout.as_mut().unwrap(), &mut stdout).unwrap();
+    assert!(status.success(), "{stdout}");
+    assert!(stdout.contains("| one | single-leg | 1 |"), "{stdout}");
+    let dir = only_run_dir(&out);
+    let table = std::fs::read_to_string(dir.join("table.md")).unwrap();
+    for name in ["one", "two"] {
+        let training = dir.join(name);
+        let run = std::fs::read_dir(&training)
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .find(|p| p.join("episodes.csv").is_file())
+            .unwrap();
+        // The table's mean and SD are those of every logged step reward.
+        let text = std::fs::read_to_string(run.join("rewards.csv")).unwrap();
+        let values: Vec<f64> = text
+            .lines()
+            .skip(1)
+            .flat_map(|l| l.split(',').skip(1).map(|v| v.parse::<f64>().unwrap()))
+            .collect();
+        assert_eq!(values.len(), 3 * 20);
+        let mean = values.iter().sum::<f64>() / values.len() as f64;
+        let sd =
+            (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt();
+        let row = table
+            .lines()
+            .find(|l| l.starts_with(&format!("| {name} |")))
+            .unwrap();
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        assert_eq!(cells[4], format!("{mean:.3}"), "{row}");
+        assert_eq!(cells[5], format!("{sd:.3}"), "{row}");
+        for fig in [
+            "fig3-reward-heatmap.png",
+            "fig3-reward-heatmap.svg",
+            "fig4-evaluation.png",
+        ] {
+            assert!(run.join(fig).is_file(), "{name}: {fig} missing");
+        }
+        // Fig. 4 comes from a greedy evaluation run of the trained controller.
+        assert!(training.join("eval").read_dir().unwrap().count() == 1);
+    }
+    assert!(table.contains("| 0.323 | 0.2710 |"), "{table}");
+    for fig in [
+        "curves-single-leg.png",
+        "curves-tripod.png",
+        "curves-policies.png",
+    ] {
+        assert!(dir.join(fig).is_file(), "{fig} missing");
+    }
+
+    // A bad file is refused before anything runs, naming the entry.
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"tiny\"\nbase = \"{}\"\nepisodes = 3\nepisode_steps = 20\n\
+             [[training]]\nname = \"bad\"\npolicy = \"octopod\"\nseed = 1\n",
+            base.display()
+        ),
+    )
+    .unwrap();
+    let refused = Command::new(bin_dir().join("experiment"))
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert_eq!(refused.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains("training[0] `bad`: unknown policy `octopod`"),
+        "{err}"
+    );
+}
