@@ -80,7 +80,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let ctl_server: CtlServer = bus.ctl(true)?.server_builder().create()?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let _state_guard = waitset.attach_notification(&state_listener)?;
-    let drain_state = |_id: WaitSetAttachmentId<ipc::Service>| drain(&state_listener);
+    let drain_state = || drain(&state_listener);
 
     let mut log = RunLog::create(
         run_dir,
@@ -177,7 +177,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         .transpose()?;
     let mut commands = [[0.0f32; JOINTS_PER_LEG]; LEG_COUNT];
     let mut switches = Vec::new();
-    status.reply.policy = policy.code();
+    status.reply.policy = if learned { policy.code() } else { NO_POLICY };
     let control_dt = config.control_dt() as f32;
     let mut current: Option<BodyState> = None;
     let mut previous = BodyState::default();

@@ -160,7 +160,11 @@ fn cell(v: Option<f64>, digits: usize) -> String {
 }
 
 /// The Markdown table: ours beside the paper's, and what the paper lacks.
-pub fn table(rows: &[(ManifestTraining, Option<RunSummary>)]) -> String {
+/// A training's row: its measures, or why it has none (`not run`, `interrupted after 412
+/// episodes`).
+pub type Row = (ManifestTraining, Result<RunSummary, String>);
+
+pub fn table(rows: &[Row]) -> String {
     let mut out = String::from(
         "| training | policy | seed | mean reward | SD | paper mean | paper SD | first held (episode) | final height error (mm) | DoF lock |\n\
          |---|---|---|---|---|---|---|---|---|---|\n",
@@ -168,20 +172,14 @@ pub fn table(rows: &[(ManifestTraining, Option<RunSummary>)]) -> String {
     for (t, s) in rows {
         let paper = t.paper();
         let (mean, sd, held, err, locks) = match s {
-            Some(s) => (
+            Ok(s) => (
                 cell(Some(s.mean_reward), 3),
                 cell(Some(s.sd_reward), 3),
                 s.first_held.map_or("never".into(), |e| e.to_string()),
                 cell(s.final_height_error.map(|e| e * 1e3), 1),
                 s.locks.clone(),
             ),
-            None => (
-                "not run".into(),
-                "–".into(),
-                "–".into(),
-                "–".into(),
-                "–".into(),
-            ),
+            Err(why) => (why.clone(), "–".into(), "–".into(), "–".into(), "–".into()),
         };
         out.push_str(&format!(
             "| {} | {} | {} | {mean} | {sd} | {} | {} | {held} | {err} | {locks} |\n",
@@ -195,6 +193,13 @@ pub fn table(rows: &[(ManifestTraining, Option<RunSummary>)]) -> String {
     out
 }
 
+/// A run's outcome (`finished`, `interrupted`, …) and episode count, from its `summary.json`.
+fn outcome(run: &Path) -> Option<(String, u64)> {
+    let text = std::fs::read_to_string(run.join("summary.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    Some((v["outcome"].as_str()?.to_string(), v["episodes"].as_u64()?))
+}
+
 /// Everything of an experiment directory: each training's measures and figures, the learning
 /// curves per policy and of all policies, `table.md` and `results.json`. Returns the table.
 pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
@@ -205,8 +210,11 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
     let mut curves: Vec<(PolicyKind, Vec<Vec<f64>>)> = Vec::new();
     for t in &manifest.trainings {
         let training_dir = dir.join(&t.name);
-        let summary = match find_run(&training_dir) {
-            Some(run) if run.join("summary.json").is_file() => {
+        let summary = match find_run(&training_dir).map(|run| (outcome(&run), run)) {
+            None => Err("not run".to_string()),
+            Some((None, _)) => Err("did not finish".to_string()),
+            Some((Some((o, n)), _)) if o != "finished" => Err(format!("{o} after {n} episodes")),
+            Some((Some(_), run)) => {
                 let eval = find_run(&training_dir.join("eval"));
                 let s = report_run(&run, eval.as_deref())?;
                 let returns = RunLogs::read(&run)?.returns;
@@ -214,9 +222,8 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
                     Some((_, seeds)) => seeds.push(returns),
                     None => curves.push((t.policy, vec![returns])),
                 }
-                Some(s)
+                Ok(s)
             }
-            _ => None,
         };
         rows.push((t.clone(), summary));
     }
@@ -257,7 +264,10 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
     std::fs::write(&path, &table).map_err(|e| io(&path, e))?;
     let results: Vec<serde_json::Value> = rows
         .iter()
-        .map(|(t, s)| serde_json::json!({ "training": t, "result": s }))
+        .map(|(t, s)| match s {
+            Ok(s) => serde_json::json!({ "training": t, "result": s }),
+            Err(why) => serde_json::json!({ "training": t, "missing": why }),
+        })
         .collect();
     let path = dir.join("results.json");
     std::fs::write(

@@ -337,7 +337,7 @@ impl Learning {
                         true
                     })
                 },
-                |_| drain(&self.weights_listener),
+                || drain(&self.weights_listener),
             )?;
             drop(guard);
             if let Some(e) = failed {

@@ -109,7 +109,7 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let _info_guard = waitset.attach_notification(&info_listener)?;
     let _control_guard = waitset.attach_notification(&control_listener)?;
-    let drain_all = |_id: WaitSetAttachmentId<ipc::Service>| {
+    let drain_all = || {
         drain(&info_listener);
         drain(&control_listener);
     };

@@ -1,5 +1,5 @@
-//! `cargo bench -p shared --bench ddpg`: µs per DDPG update (batch 64 and 256, hidden 64) and
-//! per actor forward of the control loop's policy, one thread. Prints a table and writes
+//! `cargo bench -p shared --bench ddpg`: µs per DDPG update (batch 64 and 256, hidden 64; and
+//! the centralized controller's shape) and per actor forward of the control loop's policy, one thread. Prints a table and writes
 //! `target/ddpg-bench.json`.
 
 use shared::ddpg::{Ddpg, DdpgConfig};
@@ -13,7 +13,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn main() {
     let (obs_dim, act_dim) = (16, 3);
     let mut results = Vec::new();
-    for batch in [64usize, 256] {
+    // The per-leg shapes, and the centralized controller's (39 observations, 18 actions).
+    for (obs_dim, act_dim, batch) in [(16, 3, 64usize), (16, 3, 256), (39, 18, 64)] {
         let config = DdpgConfig {
             hidden: 64,
             batch_size: batch,
@@ -24,7 +25,7 @@ fn main() {
         let mut agent = Ddpg::new(config, obs_dim, act_dim, 1);
         let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 / obs_dim as f32).collect();
         for k in 0..2000 {
-            let a = [(k % 7) as f32 / 7.0, 0.1, -0.2];
+            let a: Vec<f32> = (0..act_dim).map(|j| ((k + j) % 7) as f32 / 7.0).collect();
             agent.replay.push(&obs, &a, 0.1, &obs, false);
         }
         for _ in 0..20 {
@@ -40,7 +41,10 @@ fn main() {
                 start.elapsed().as_secs_f64() * 1e6 / n as f64
             })
             .collect();
-        results.push((format!("update, batch {batch}"), median(reps)));
+        results.push((
+            format!("update, obs {obs_dim}, act {act_dim}, batch {batch}"),
+            median(reps),
+        ));
     }
     let mut agent = Ddpg::new(DdpgConfig::default(), obs_dim, act_dim, 1);
     let obs = vec![0.1f32; obs_dim];
@@ -57,9 +61,11 @@ fn main() {
         .collect();
     results.push(("actor forward (control loop)".into(), median(reps)));
 
-    println!("DDPG, obs {obs_dim}, act {act_dim}, hidden 64 × 2, one thread (median of 7)");
+    println!(
+        "DDPG, hidden 64 × 2, one thread (median of 7); forward: obs {obs_dim}, act {act_dim}"
+    );
     for (name, us) in &results {
-        println!("{name:<30} {us:>9.2} µs");
+        println!("{name:<40} {us:>9.2} µs");
     }
     let json: serde_json::Value = results
         .iter()

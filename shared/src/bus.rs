@@ -321,15 +321,15 @@ pub enum Wake {
 ///   millisecond; the fastest, and it keeps a core busy while waiting.
 ///
 /// Polling yields rather than busy-spins: with eight processes on two cores a busy spinner
-/// holds the core the process it waits for needs. Listener notifications are drained by
-/// `on_event` so that the next block does not return at once.
+/// holds the core the process it waits for needs. `drain` empties every listener attached to
+/// `waitset`; it runs when the waitset fires and before each block.
 pub fn wait_until(
     waitset: &WaitSet<ipc::Service>,
     strategy: WaitStrategy,
     spin: Duration,
     timeout: Duration,
     mut ready: impl FnMut() -> bool,
-    mut on_event: impl FnMut(WaitSetAttachmentId<ipc::Service>),
+    mut drain: impl FnMut(),
 ) -> Result<Wake, BusError> {
     if ready() {
         return Ok(Wake::Ready);
@@ -352,6 +352,15 @@ pub fn wait_until(
     // A wake-up can be stale (a notification for a sample already read): wait again until the
     // condition holds or the timeout has really passed.
     loop {
+        // Drain the listeners before blocking. An iceoryx2 0.10 listener whose drain races a
+        // notification can be left marked "notified" with an empty socket; from then on its
+        // notifiers send nothing and it never wakes again (seen as every step taking the 100 ms
+        // poll timeout). Draining here resets it, and any notification this consumes belongs
+        // to a sample already published, which `ready` sees next.
+        drain();
+        if ready() {
+            return Ok(Wake::Ready);
+        }
         let remaining = deadline.saturating_duration_since(Instant::now());
         if strategy == WaitStrategy::Yield
             && poll_for(remaining.min(Duration::from_millis(1)), &mut ready)
@@ -365,8 +374,8 @@ pub fn wait_until(
         };
         let result = waitset
             .wait_and_process_once_with_timeout(
-                |id| {
-                    on_event(id);
+                |_| {
+                    drain();
                     CallbackProgression::Continue
                 },
                 block_for,
@@ -425,7 +434,7 @@ pub fn await_start(
     ready_tx: &Sender<Ready>,
     ready: Ready,
     control: &mut ControlInbox,
-    mut on_event: impl FnMut(WaitSetAttachmentId<ipc::Service>),
+    mut drain: impl FnMut(),
 ) -> Result<bool, BusError> {
     loop {
         ready_tx.send(ready)?;
@@ -442,7 +451,7 @@ pub fn await_start(
                     true
                 }
             },
-            &mut on_event,
+            &mut drain,
         )?;
         if let Some(e) = failed {
             return Err(e);
@@ -507,7 +516,7 @@ mod tests {
                 }
                 received.is_some()
             },
-            |_| drain(&listener),
+            || drain(&listener),
         )
         .unwrap();
         assert_eq!(wake, Wake::Ready);

@@ -173,7 +173,7 @@ pub struct CtlReply {
     pub steps_per_second: f32,
     /// 1 once a stop was requested.
     pub stopping: u8,
-    /// The policy in force (`PolicyKind::code`).
+    /// The policy in force (`PolicyKind::code`; `NO_POLICY` in a scripted run).
     pub policy: u8,
     /// A switch waiting for the episode boundary, or `NO_POLICY`.
     pub pending_policy: u8,

@@ -128,7 +128,7 @@ pub fn iceoryx2_rounds(
                 spin,
                 Duration::from_millis(20),
                 &mut collect,
-                |_| drain(&listener),
+                || drain(&listener),
             )?;
             match wake {
                 Wake::Ready => {
@@ -184,7 +184,7 @@ pub fn iceoryx2_peer(instance: &str, leg: Leg, wait: WaitStrategy, spin_us: u64)
             spin,
             Duration::from_millis(100),
             &mut poll,
-            |_| drain(&listener),
+            || drain(&listener),
         )? {
             Wake::Terminate => return Ok(()),
             Wake::Timeout if idle.elapsed() > PEER_IDLE => return Ok(()),

@@ -65,7 +65,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let _commands_guard = waitset.attach_notification(&commands_listener)?;
     let _control_guard = waitset.attach_notification(&control_listener)?;
-    let drain_all = |_id: WaitSetAttachmentId<ipc::Service>| {
+    let drain_all = || {
         drain(&commands_listener);
         drain(&control_listener);
     };
@@ -142,7 +142,7 @@ fn run_lockstep(
     state_tx: &Sender<BodyState>,
     commands_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, LegCommand, ()>,
     waitset: &WaitSet<ipc::Service>,
-    mut drain_all: impl FnMut(WaitSetAttachmentId<ipc::Service>),
+    mut drain_all: impl FnMut(),
     control: &mut ControlInbox,
     latencies: &mut Latencies,
 ) -> Result<()> {

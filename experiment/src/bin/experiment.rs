@@ -27,7 +27,8 @@ struct Cli {
     /// Use the file's [quick] preset (fewer, shorter episodes) to try the experiment in minutes.
     #[arg(long)]
     quick: bool,
-    /// Trainings run at once (default: the number of cores).
+    /// Trainings run at once (default: one per two cores, since a training keeps two cores
+    /// busy: the physics and the learner run in parallel).
     #[arg(long)]
     jobs: Option<usize>,
     /// Directory that receives the experiment directory `<name>-<time>/`.
@@ -120,7 +121,7 @@ fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = cli
         .jobs
-        .unwrap_or(cores)
+        .unwrap_or(cores / 2)
         .clamp(1, experiment.trainings.len());
     let total = experiment.trainings.len();
     let episodes: Vec<u64> = experiment
