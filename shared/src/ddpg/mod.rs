@@ -256,9 +256,32 @@ fn set_parameters<M: Module>(module: M, values: &[f32]) -> M {
     module.map(&mut Set(values, 0))
 }
 
+/// Makes this thread's float arithmetic flush subnormal results and inputs to zero (x86-64
+/// FTZ and DAZ). Adam's second moment of a weight whose gradient stays zero (a dead ReLU unit)
+/// decays by β₂ = 0.999 per update and spends some 16 000 updates in the subnormal range, where
+/// every operation on it takes a slow microcode path: long trainings slowed down by a third
+/// before this. Deterministic, and a no-op on other architectures.
+pub fn flush_subnormals_to_zero() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        const FTZ: u32 = 1 << 15;
+        const DAZ: u32 = 1 << 6;
+        let mut csr = 0u32;
+        // SAFETY: stmxcsr/ldmxcsr read and write this thread's SSE control register; setting
+        // FTZ and DAZ changes only how subnormal floats are treated.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack, preserves_flags));
+            csr |= FTZ | DAZ;
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, preserves_flags));
+        }
+    }
+}
+
 impl Ddpg {
-    /// A new agent for `obs_dim` observations and `act_dim` actions in [-1, 1].
+    /// A new agent for `obs_dim` observations and `act_dim` actions in [-1, 1]. Sets the
+    /// calling thread to flush subnormals to zero (see [`flush_subnormals_to_zero`]).
     pub fn new(config: DdpgConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Ddpg {
+        flush_subnormals_to_zero();
         let device = Device::flex().autodiff();
         device.seed(seed);
         let actor = Actor::new(obs_dim, act_dim, config.hidden, &device);

@@ -257,3 +257,13 @@ fn an_embedded_agent_acts_as_the_old_one_on_the_actions_they_share() {
 fn tiny_hidden(hidden: usize) -> DdpgConfig {
     DdpgConfig { hidden, ..tiny() }
 }
+
+#[test]
+fn subnormals_are_flushed_to_zero_once_an_agent_exists() {
+    let _agent = Ddpg::new(tiny(), 3, 2, 1);
+    let tiny_normal = std::hint::black_box(f32::MIN_POSITIVE);
+    let halved = std::hint::black_box(tiny_normal) / std::hint::black_box(2.0f32);
+    if cfg!(target_arch = "x86_64") {
+        assert_eq!(halved, 0.0, "a subnormal result is flushed");
+    }
+}
