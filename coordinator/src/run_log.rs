@@ -41,15 +41,6 @@ pub struct RunLog {
 impl RunLog {
     /// Creates the logs in `dir`, or with `append` goes on with its `episodes.csv` (a resumed run).
     pub fn create(dir: &Path, episode_steps: usize, append: bool) -> Result<RunLog> {
-        let path = dir.join("episodes.csv");
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(append)
-            .write(true)
-            .truncate(!append)
-            .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
-        let mut episodes = BufWriter::new(file);
         let open = |name: &str| -> Result<BufWriter<File>> {
             let path = dir.join(name);
             let file = std::fs::OpenOptions::new()
@@ -61,6 +52,7 @@ impl RunLog {
                 .with_context(|| format!("opening {}", path.display()))?;
             Ok(BufWriter::new(file))
         };
+        let mut episodes = open("episodes.csv")?;
         let mut rewards = open("rewards.csv")?;
         if !append {
             let steps: Vec<String> = (1..=episode_steps).map(|k| format!("r{k}")).collect();

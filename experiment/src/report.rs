@@ -34,6 +34,13 @@ pub struct Manifest {
     pub name: String,
     pub quick: bool,
     pub trainings: Vec<ManifestTraining>,
+    /// Greedy evaluation episodes after each training.
+    #[serde(default = "one")]
+    pub eval_episodes: u64,
+}
+
+fn one() -> u64 {
+    1
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -191,6 +198,16 @@ pub fn table(rows: &[Row]) -> String {
         ));
     }
     out
+}
+
+/// Whether the training in `dir` (an experiment's `<training>/`) has a finished run and a
+/// finished evaluation.
+pub fn training_finished(dir: &Path) -> bool {
+    let done = |run: Option<PathBuf>| {
+        run.and_then(|r| outcome(&r))
+            .is_some_and(|(o, _)| o == "finished")
+    };
+    done(find_run(dir)) && done(find_run(&dir.join("eval")))
 }
 
 /// A run's outcome (`finished`, `interrupted`, …) and episode count, from its `summary.json`.

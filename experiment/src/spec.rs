@@ -65,6 +65,14 @@ fn one() -> u64 {
     1
 }
 
+/// Names become directory and instance names: letters, digits, `-` and `_`.
+fn valid_name(name: &str) -> bool {
+    !name.is_empty()
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
 /// One training of an experiment, resolved.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Training {
@@ -100,12 +108,7 @@ impl Experiment {
             entry: entry.to_string(),
             message,
         };
-        if file.name.is_empty()
-            || !file
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
+        if !valid_name(&file.name) {
             return Err(invalid(
                 "name",
                 format!("`{}`: use letters, digits, - and _", file.name),
@@ -142,12 +145,7 @@ impl Experiment {
         let mut trainings = Vec::new();
         for (i, t) in file.training.iter().enumerate() {
             let entry = format!("training[{i}] `{}`", t.name);
-            if t.name.is_empty()
-                || !t
-                    .name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-            {
+            if !valid_name(&t.name) {
                 return Err(invalid(
                     &entry,
                     "a name of letters, digits, - and _ is needed".into(),

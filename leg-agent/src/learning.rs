@@ -309,12 +309,16 @@ impl Learning {
         let wanted = self.acted;
         let group = self.group;
         let mut found = false;
+        let mut newest_seen = None;
         let mut take = |rx: &Subscriber<ipc::Service, PolicyWeights, ()>,
                         weights: &mut PolicyWeights|
          -> Result<bool> {
             while let Some(w) = rx.receive()? {
-                if w.group == group && w.valid_from <= wanted && w.valid_from >= weights.valid_from
-                {
+                if w.group != group {
+                    continue;
+                }
+                newest_seen = newest_seen.max(Some(w.valid_from));
+                if w.valid_from <= wanted && w.valid_from >= weights.valid_from {
                     *weights = *w;
                     found |= w.valid_from == wanted;
                 }
@@ -344,7 +348,12 @@ impl Learning {
                 return Err(e);
             }
             if wake != Wake::Ready {
-                bail!("no weights from the leader of group {group} for step {wanted}");
+                let seen = newest_seen.map_or("none".into(), |v: u64| v.to_string());
+                bail!(
+                    "no weights from the leader of group {group} for step {wanted} within 10 s \
+                     (newest seen in this wait: {seen}; held: {})",
+                    self.weights.valid_from
+                );
             }
         } else {
             take(&self.weights_rx, &mut self.weights)?;

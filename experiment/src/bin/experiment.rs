@@ -22,7 +22,9 @@ use std::time::{Duration, Instant};
     about = "Run a set of trainings (e.g. the paper's Table I) and report them with figures"
 )]
 struct Cli {
-    /// Experiment file (TOML), e.g. experiments/table1.toml.
+    /// Experiment file (TOML), e.g. experiments/table1.toml; or an experiment directory to
+    /// continue: its trainings that did not finish (interrupted, failed) run again from the
+    /// start, the finished ones are kept, and the report is redone.
     file: PathBuf,
     /// Use the file's [quick] preset (fewer, shorter episodes) to try the experiment in minutes.
     #[arg(long)]
@@ -53,14 +55,18 @@ enum Event {
 
 fn main() {
     let cli = Cli::parse();
-    let experiment = match Experiment::load(&cli.file, cli.quick) {
-        Ok(e) => e,
-        Err(e) => {
-            eprintln!("experiment: {e}");
-            std::process::exit(2);
+    let plan = if cli.file.join("manifest.json").is_file() {
+        continue_plan(&cli.file)
+    } else {
+        match Experiment::load(&cli.file, cli.quick) {
+            Ok(e) => new_plan(&cli, e),
+            Err(e) => {
+                eprintln!("experiment: {e}");
+                std::process::exit(2);
+            }
         }
     };
-    match run(&cli, experiment) {
+    match plan.and_then(|plan| run(&cli, plan)) {
         Ok(true) => {}
         Ok(false) => std::process::exit(130),
         Err(e) => {
@@ -70,18 +76,17 @@ fn main() {
     }
 }
 
-fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
-    let bin_dir = match &cli.bin_dir {
-        Some(d) => d.clone(),
-        None => std::env::current_exe()?
-            .parent()
-            .context("the binary's directory")?
-            .to_path_buf(),
-    };
-    let launch = bin_dir.join("launch");
-    if !launch.is_file() {
-        bail!("no launch binary in {}", bin_dir.display());
-    }
+/// What to run: the experiment directory, its trainings, and which of them still need a run.
+struct Plan {
+    dir: PathBuf,
+    name: String,
+    eval_episodes: u64,
+    trainings: Vec<Training>,
+    todo: Vec<usize>,
+}
+
+/// A new experiment directory for `experiment`, with every training to run.
+fn new_plan(cli: &Cli, experiment: Experiment) -> Result<Plan> {
     let name = if cli.quick {
         format!("{}-quick", experiment.name)
     } else {
@@ -107,6 +112,7 @@ fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
                 paper: t.paper.map(|p| (p.mean, p.sd)),
             })
             .collect(),
+        eval_episodes: experiment.eval_episodes,
     };
     std::fs::write(
         dir.join("manifest.json"),
@@ -117,20 +123,90 @@ fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
         std::fs::create_dir_all(&tdir)?;
         std::fs::write(tdir.join("config.toml"), toml::to_string(&t.config)?)?;
     }
+    Ok(Plan {
+        dir,
+        name,
+        eval_episodes: experiment.eval_episodes,
+        todo: (0..experiment.trainings.len()).collect(),
+        trainings: experiment.trainings,
+    })
+}
+
+/// An existing experiment directory: the trainings without a finished run (and evaluation)
+/// run again; what an unfinished one left is moved to `<training>.unfinished-<n>/`.
+fn continue_plan(dir: &Path) -> Result<Plan> {
+    let path = dir.join("manifest.json");
+    let manifest: Manifest = serde_json::from_str(
+        &std::fs::read_to_string(&path).with_context(|| path.display().to_string())?,
+    )
+    .with_context(|| path.display().to_string())?;
+    let mut trainings = Vec::new();
+    let mut todo = Vec::new();
+    for (i, t) in manifest.trainings.iter().enumerate() {
+        let tdir = dir.join(&t.name);
+        let config_path = tdir.join("config.toml");
+        let config = shared::RunConfig::load(&config_path)
+            .with_context(|| format!("training `{}`", t.name))?;
+        if !report::training_finished(&tdir) {
+            if std::fs::read_dir(&tdir)?
+                .flatten()
+                .any(|e| e.path().is_dir())
+            {
+                let aside = (1..)
+                    .map(|n| dir.join(format!("{}.unfinished-{n}", t.name)))
+                    .find(|p| !p.exists())
+                    .expect("an unbounded range has a free name");
+                std::fs::rename(&tdir, &aside)?;
+                std::fs::create_dir_all(&tdir)?;
+                std::fs::copy(aside.join("config.toml"), &config_path)?;
+            }
+            todo.push(i);
+        }
+        trainings.push(Training {
+            name: t.name.clone(),
+            policy: t.policy,
+            seed: t.seed,
+            paper: t.paper(),
+            config,
+        });
+    }
+    let quick = if manifest.quick { "-quick" } else { "" };
+    Ok(Plan {
+        dir: dir.to_path_buf(),
+        name: format!("{}{quick}", manifest.name),
+        eval_episodes: manifest.eval_episodes,
+        trainings,
+        todo,
+    })
+}
+
+fn run(cli: &Cli, plan: Plan) -> Result<bool> {
+    let bin_dir = match &cli.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()?
+            .parent()
+            .context("the binary's directory")?
+            .to_path_buf(),
+    };
+    let launch = bin_dir.join("launch");
+    if !launch.is_file() {
+        bail!("no launch binary in {}", bin_dir.display());
+    }
+    let Plan {
+        dir,
+        name,
+        eval_episodes,
+        trainings: all_trainings,
+        todo,
+    } = plan;
 
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let jobs = cli
-        .jobs
-        .unwrap_or(cores / 2)
-        .clamp(1, experiment.trainings.len());
-    let total = experiment.trainings.len();
-    let episodes: Vec<u64> = experiment
-        .trainings
-        .iter()
-        .map(|t| t.config.episodes)
-        .collect();
+    let jobs = cli.jobs.unwrap_or(cores / 2).clamp(1, todo.len().max(1));
+    let total = all_trainings.len();
+    let episodes: Vec<u64> = all_trainings.iter().map(|t| t.config.episodes).collect();
     println!(
-        "experiment {name}: {total} trainings, {jobs} at once; directory {}",
+        "experiment {name}: {total} trainings, {} to run, {jobs} at once; directory {}",
+        todo.len(),
         dir.display()
     );
 
@@ -139,10 +215,12 @@ fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
         signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
     }
     let queue = Arc::new(Mutex::new(
-        (0..total).collect::<std::collections::VecDeque<_>>(),
+        todo.iter()
+            .copied()
+            .collect::<std::collections::VecDeque<_>>(),
     ));
     let (tx, rx) = channel();
-    let trainings = Arc::new(experiment.trainings.clone());
+    let trainings = Arc::new(all_trainings.clone());
     let workers: Vec<_> = (0..jobs)
         .map(|_| {
             let (queue, tx, trainings, interrupted) = (
@@ -151,8 +229,7 @@ fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
                 Arc::clone(&trainings),
                 Arc::clone(&interrupted),
             );
-            let (launch, dir, eval_episodes) =
-                (launch.clone(), dir.clone(), experiment.eval_episodes);
+            let (launch, dir, eval_episodes) = (launch.clone(), dir.clone(), eval_episodes);
             std::thread::spawn(move || {
                 loop {
                     if interrupted.load(Ordering::Relaxed) {
@@ -178,10 +255,14 @@ fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
     drop(tx);
 
     let start = Instant::now();
-    let mut done = vec![0u64; total];
-    let mut state = vec!["waiting"; total];
+    let mut done = episodes.clone();
+    let mut state = vec!["done"; total];
+    for &i in &todo {
+        done[i] = 0;
+        state[i] = "waiting";
+    }
+    let mut finished = total - todo.len();
     let mut failures = Vec::new();
-    let mut finished = 0;
     let mut last_print = Instant::now();
     loop {
         match rx.recv_timeout(Duration::from_millis(200)) {
@@ -195,16 +276,13 @@ fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
                 match result {
                     Ok(()) => println!(
                         "[{finished}/{total}] {} finished after {}",
-                        experiment.trainings[i].name,
+                        all_trainings[i].name,
                         clock(start.elapsed())
                     ),
                     Err(e) => {
                         state[i] = "failed";
-                        println!(
-                            "[{finished}/{total}] {} FAILED: {e}",
-                            experiment.trainings[i].name
-                        );
-                        failures.push(experiment.trainings[i].name.clone());
+                        println!("[{finished}/{total}] {} FAILED: {e}", all_trainings[i].name);
+                        failures.push(all_trainings[i].name.clone());
                     }
                 }
             }
@@ -228,7 +306,7 @@ fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
                 .map(|i| {
                     format!(
                         "{} {}/{}{}",
-                        experiment.trainings[i].name,
+                        all_trainings[i].name,
                         done[i],
                         episodes[i],
                         if state[i] == "evaluating" {
@@ -252,13 +330,19 @@ fn run(cli: &Cli, experiment: Experiment) -> Result<bool> {
     let wall = start.elapsed();
     let interrupted = interrupted.load(Ordering::Relaxed);
     let table = report::report_experiment(&dir).context("writing the report")?;
-    std::fs::write(
-        dir.join("wall-clock.txt"),
+    let mut clock_file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("wall-clock.txt"))?;
+    std::io::Write::write_all(
+        &mut clock_file,
         format!(
-            "{:.0} s ({}) with {jobs} trainings at once\n",
+            "{:.0} s ({}) for {} trainings, {jobs} at once\n",
             wall.as_secs_f64(),
-            clock(wall)
-        ),
+            clock(wall),
+            todo.len()
+        )
+        .as_bytes(),
     )?;
     println!("\n{table}");
     println!(

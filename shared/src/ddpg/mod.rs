@@ -222,38 +222,33 @@ pub fn embed_mlp(
     new
 }
 
-/// `module` (on the plain device) with its parameters replaced by `values`.
-fn set_plain_parameters<M: Module>(module: M, values: &[f32]) -> M {
-    struct Set<'a>(&'a [f32], usize);
+/// `module` with its float parameters replaced by `values` (flattened in visiting order);
+/// `grad`: the parameters take part in autodiff (online networks, not targets).
+fn replace_parameters<M: Module>(module: M, values: &[f32], grad: bool) -> M {
+    struct Set<'a>(&'a [f32], usize, bool);
     impl ModuleMapper for Set<'_> {
         fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            let (values, start) = (self.0, self.1);
+            let (values, start, grad) = (self.0, self.1, self.2);
             let t = param.val();
             let n = t.shape().num_elements();
             self.1 += n;
             let data = TensorData::new(values[start..start + n].to_vec(), t.shape());
             let device = t.device();
-            param.map(|_| Tensor::from_data(data, &device))
+            param.map(|_| {
+                let t = Tensor::from_data(data, &device);
+                if grad { t.require_grad() } else { t }
+            })
         }
     }
-    module.map(&mut Set(values, 0))
+    module.map(&mut Set(values, 0, grad))
 }
 
-/// `module` with its float parameters replaced by `values` (flattened in visiting order).
 fn set_parameters<M: Module>(module: M, values: &[f32]) -> M {
-    struct Set<'a>(&'a [f32], usize);
-    impl ModuleMapper for Set<'_> {
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            let (values, start) = (self.0, self.1);
-            let t = param.val();
-            let n = t.shape().num_elements();
-            self.1 += n;
-            let data = TensorData::new(values[start..start + n].to_vec(), t.shape());
-            let device = t.device();
-            param.map(|_| Tensor::from_data(data, &device).require_grad())
-        }
-    }
-    module.map(&mut Set(values, 0))
+    replace_parameters(module, values, true)
+}
+
+fn set_plain_parameters<M: Module>(module: M, values: &[f32]) -> M {
+    replace_parameters(module, values, false)
 }
 
 /// Makes this thread's float arithmetic flush subnormal results and inputs to zero (x86-64
