@@ -29,6 +29,10 @@ struct Cli {
     /// Use the file's [quick] preset (fewer, shorter episodes) to try the experiment in minutes.
     #[arg(long)]
     quick: bool,
+    /// Run every training for this many episodes instead of the file's (the experiment
+    /// directory's name gets `-e<N>`), e.g. a shorter version of a long protocol.
+    #[arg(long, conflicts_with = "quick")]
+    episodes: Option<u64>,
     /// Trainings run at once (default: one per two cores, since a training keeps two cores
     /// busy: the physics and the learner run in parallel).
     #[arg(long)]
@@ -59,7 +63,17 @@ fn main() {
         continue_plan(&cli.file)
     } else {
         match Experiment::load(&cli.file, cli.quick) {
-            Ok(e) => new_plan(&cli, e),
+            Ok(_) if cli.episodes == Some(0) => {
+                eprintln!("experiment: --episodes must be at least 1");
+                std::process::exit(2);
+            }
+            Ok(mut e) => {
+                if let Some(n) = cli.episodes {
+                    e.name = format!("{}-e{n}", e.name);
+                    e.trainings.iter_mut().for_each(|t| t.config.episodes = n);
+                }
+                new_plan(&cli, e)
+            }
             Err(e) => {
                 eprintln!("experiment: {e}");
                 std::process::exit(2);
@@ -262,6 +276,7 @@ fn run(cli: &Cli, plan: Plan) -> Result<bool> {
         state[i] = "waiting";
     }
     let mut finished = total - todo.len();
+    let already_done: u64 = done.iter().sum();
     let mut failures = Vec::new();
     let mut last_print = Instant::now();
     loop {
@@ -294,9 +309,11 @@ fn run(cli: &Cli, plan: Plan) -> Result<bool> {
             let all: u64 = episodes.iter().sum();
             let so_far: u64 = done.iter().sum();
             let elapsed = start.elapsed().as_secs_f64();
-            let eta = if so_far > 0 {
+            // The rate of this session: trainings finished before a continue do not count.
+            let this_session = so_far - already_done;
+            let eta = if this_session > 0 {
                 clock(Duration::from_secs_f64(
-                    elapsed * (all - so_far) as f64 / so_far as f64,
+                    elapsed * (all - so_far) as f64 / this_session as f64,
                 ))
             } else {
                 "?".into()
