@@ -303,6 +303,9 @@ impl<T: Payload> Sender<T> {
     }
 }
 
+/// The longest a wait blocks before it drains and looks again (see `wait_until`).
+pub const MAX_BLOCK: Duration = Duration::from_millis(5);
+
 /// What ended a wait.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Wake {
@@ -352,11 +355,13 @@ pub fn wait_until(
     // A wake-up can be stale (a notification for a sample already read): wait again until the
     // condition holds or the timeout has really passed.
     loop {
-        // Drain the listeners before blocking. An iceoryx2 0.10 listener whose drain races a
-        // notification can be left marked "notified" with an empty socket; from then on its
-        // notifiers send nothing and it never wakes again (seen as every step taking the 100 ms
-        // poll timeout). Draining here resets it, and any notification this consumes belongs
-        // to a sample already published, which `ready` sees next.
+        // Drain the listeners before blocking, and never block longer than `MAX_BLOCK`. An
+        // iceoryx2 0.10 listener whose drain races a notification can be left marked
+        // "notified" with an empty socket; from then on its notifiers send nothing and it does
+        // not wake again. Draining resets it; but the race can happen in this very drain, with
+        // the notification of another sender's sample (a sample `ready` does not want), and
+        // then the one we wait for wakes nobody. Blocking at most `MAX_BLOCK` at a time turns
+        // such a lost wake-up into one short poll.
         drain();
         if ready() {
             return Ok(Wake::Ready);
@@ -370,7 +375,7 @@ pub fn wait_until(
         let block_for = if strategy == WaitStrategy::Yield {
             Duration::ZERO
         } else {
-            remaining
+            remaining.min(MAX_BLOCK)
         };
         let result = waitset
             .wait_and_process_once_with_timeout(
