@@ -203,6 +203,15 @@ impl Drop for Launch {
     }
 }
 
+/// `coordinator ctl --instance INSTANCE ARGS…`, run to its end.
+fn ctl(instance: &str, args: &[&str]) -> std::process::Output {
+    Command::new(bin_dir().join("coordinator"))
+        .args(["ctl", "--instance", instance])
+        .args(args)
+        .output()
+        .unwrap()
+}
+
 fn only_run_dir(runs: &Path) -> PathBuf {
     let dirs: Vec<PathBuf> = std::fs::read_dir(runs)
         .unwrap()
@@ -508,13 +517,7 @@ fn control_client_reports_status_and_stops_the_run() {
     let runs = tmp.path().join("runs");
     let mut run = Launch::start(&long, &name, &runs);
     run.wait_for_line("episode 1/", Duration::from_secs(30));
-    let ctl = |action: &str| {
-        Command::new(bin_dir().join("coordinator"))
-            .args(["ctl", "--instance", &name, action])
-            .output()
-            .unwrap()
-    };
-    let status = ctl("status");
+    let status = ctl(&name, &["status"]);
     let text = String::from_utf8_lossy(&status.stdout);
     assert!(
         status.status.success(),
@@ -522,7 +525,7 @@ fn control_client_reports_status_and_stops_the_run() {
         String::from_utf8_lossy(&status.stderr)
     );
     assert!(text.contains("/10000") && text.contains("R3"), "{text}");
-    let stop = ctl("stop");
+    let stop = ctl(&name, &["stop"]);
     assert!(stop.status.success());
     let (status, out, err) = run.wait(Duration::from_secs(10));
     assert!(status.success(), "{out}\n{err}");
@@ -533,10 +536,7 @@ fn control_client_reports_status_and_stops_the_run() {
     assert_eq!(summary["outcome"], "stopped");
 
     // No such instance: a clear error, not a hang.
-    let none = Command::new(bin_dir().join("coordinator"))
-        .args(["ctl", "--instance", &instance("nobody"), "status"])
-        .output()
-        .unwrap();
+    let none = ctl(&instance("nobody"), &["status"]);
     assert!(!none.status.success());
     assert!(String::from_utf8_lossy(&none.stderr).contains("no running instance"));
 }
@@ -890,14 +890,7 @@ fn a_policy_switch_takes_effect_at_an_episode_boundary_for_all_legs() {
     let runs = tmp.path().join("runs");
     let mut run = Launch::start(&cfg, &name, &runs);
     run.wait_for_line("episode 2/", Duration::from_secs(60));
-    let ctl = |args: &[&str]| {
-        Command::new(bin_dir().join("coordinator"))
-            .args(["ctl", "--instance", &name])
-            .args(args)
-            .output()
-            .unwrap()
-    };
-    let switch = ctl(&["switch", "tripod"]);
+    let switch = ctl(&name, &["switch", "tripod"]);
     assert!(
         switch.status.success(),
         "{}",
@@ -905,7 +898,7 @@ fn a_policy_switch_takes_effect_at_an_episode_boundary_for_all_legs() {
     );
     let line = run.wait_for_line("policy single-leg -> tripod", Duration::from_secs(30));
     run.wait_for_line("episode 8/", Duration::from_secs(60));
-    assert!(ctl(&["stop"]).status.success());
+    assert!(ctl(&name, &["stop"]).status.success());
     let (status, out, err) = run.wait(Duration::from_secs(30));
     assert!(status.success(), "{line}\n{out}\n{err}");
 
@@ -945,10 +938,7 @@ fn a_policy_switch_takes_effect_at_an_episode_boundary_for_all_legs() {
     let name2 = instance("switch-scripted");
     let run = Launch::start(&scripted, &name2, &tmp.path().join("scripted"));
     run.wait_for_line("episode 1/", Duration::from_secs(30));
-    let refused = Command::new(bin_dir().join("coordinator"))
-        .args(["ctl", "--instance", &name2, "switch", "tripod"])
-        .output()
-        .unwrap();
+    let refused = ctl(&name2, &["switch", "tripod"]);
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("refused"));
 }

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use experiment::report::{self, Manifest, ManifestTraining};
 use experiment::spec::{Experiment, Training};
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -351,15 +351,12 @@ fn run(cli: &Cli, plan: Plan) -> Result<bool> {
         .create(true)
         .append(true)
         .open(dir.join("wall-clock.txt"))?;
-    std::io::Write::write_all(
-        &mut clock_file,
-        format!(
-            "{:.0} s ({}) for {} trainings, {jobs} at once\n",
-            wall.as_secs_f64(),
-            clock(wall),
-            todo.len()
-        )
-        .as_bytes(),
+    writeln!(
+        clock_file,
+        "{:.0} s ({}) for {} trainings, {jobs} at once",
+        wall.as_secs_f64(),
+        clock(wall),
+        todo.len()
     )?;
     println!("\n{table}");
     println!(
@@ -394,23 +391,14 @@ fn launch_and_follow(
     mut on_line: impl FnMut(&str),
     interrupted: &AtomicBool,
 ) -> Result<()> {
+    let err_log = log.with_extension("stderr.log");
+    let stderr = std::fs::File::create(&err_log).with_context(|| err_log.display().to_string())?;
     let mut child: Child = command
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        .stderr(stderr)
         .spawn()
         .context("starting launch")?;
     let stdout = child.stdout.take().context("launch stdout")?;
-    let stderr = child.stderr.take().context("launch stderr")?;
-    let err_log = log.with_extension("stderr.log");
-    let err_thread = std::thread::spawn(move || {
-        let mut out = std::fs::File::create(err_log).ok();
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if let Some(f) = &mut out {
-                use std::io::Write;
-                let _ = writeln!(f, "{line}");
-            }
-        }
-    });
     let (line_tx, line_rx) = channel();
     std::thread::spawn(move || {
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
@@ -420,25 +408,22 @@ fn launch_and_follow(
         }
     });
     let mut out = std::fs::File::create(log).with_context(|| log.display().to_string())?;
+    let mut handle = |line: String| -> Result<()> {
+        writeln!(out, "{line}")?;
+        on_line(&line);
+        Ok(())
+    };
     let mut signalled = false;
     loop {
         while let Ok(line) = line_rx.try_recv() {
-            use std::io::Write;
-            writeln!(out, "{line}")?;
-            on_line(&line);
+            handle(line)?;
         }
         if let Some(status) = child.try_wait()? {
             while let Ok(line) = line_rx.recv_timeout(Duration::from_millis(50)) {
-                use std::io::Write;
-                writeln!(out, "{line}")?;
-                on_line(&line);
+                handle(line)?;
             }
-            let _ = err_thread.join();
             if !status.success() {
-                bail!(
-                    "launch {status}; see {}",
-                    log.with_extension("stderr.log").display()
-                );
+                bail!("launch {status}; see {}", err_log.display());
             }
             return Ok(());
         }
