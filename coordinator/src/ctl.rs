@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use shared::bus::Bus;
-use shared::messages::{CTL_STATUS, CTL_STOP, CTL_SWITCH, CtlReply, CtlRequest, NO_POLICY};
+use shared::messages::{CtlKind, CtlReply, CtlRequest};
 use shared::run_config::PolicyKind;
 use shared::{LEG_COUNT, Leg};
 use std::time::{Duration, Instant};
@@ -23,11 +23,14 @@ pub fn request(instance: &str, request: Request) -> Result<CtlReply> {
     })?;
     let client = service.client_builder().create()?;
     let (kind, policy) = match request {
-        Request::Status => (CTL_STATUS, 0),
-        Request::Stop => (CTL_STOP, 0),
-        Request::Switch(p) => (CTL_SWITCH, p.code()),
+        Request::Status => (CtlKind::Status, 0),
+        Request::Stop => (CtlKind::Stop, 0),
+        Request::Switch(p) => (CtlKind::Switch, p.code()),
     };
-    let pending = client.send_copy(CtlRequest { kind, policy })?;
+    let pending = client.send_copy(CtlRequest {
+        kind: kind.code(),
+        policy,
+    })?;
     let start = Instant::now();
     loop {
         if let Some(reply) = pending.receive()? {
@@ -40,7 +43,7 @@ pub fn request(instance: &str, request: Request) -> Result<CtlReply> {
     }
 }
 
-pub fn print(reply: &CtlReply) {
+pub fn print(reply: &CtlReply) -> Result<()> {
     println!(
         "episode {}/{}  step {}  {:.0} steps/s{}",
         reply.episode + 1,
@@ -53,10 +56,10 @@ pub fn print(reply: &CtlReply) {
             ""
         }
     );
-    if let Some(p) = PolicyKind::from_code(reply.policy) {
-        let pending = match PolicyKind::from_code(reply.pending_policy) {
-            Some(next) if reply.pending_policy != NO_POLICY => format!("  (switching to {next})"),
-            _ => String::new(),
+    if let Some(p) = PolicyKind::decode(reply.policy, "CtlReply::policy")? {
+        let pending = match PolicyKind::decode(reply.pending_policy, "CtlReply::pending_policy")? {
+            Some(next) => format!("  (switching to {next})"),
+            None => String::new(),
         };
         println!("policy {p}{pending}");
     }
@@ -72,4 +75,5 @@ pub fn print(reply: &CtlReply) {
             reply.latency_p99_us[i]
         );
     }
+    Ok(())
 }

@@ -3,9 +3,9 @@
 
 mod central;
 mod ctl;
-mod policy;
 mod run;
 mod run_log;
+mod step;
 mod task;
 
 use anyhow::Result;
@@ -93,7 +93,7 @@ fn main() -> Result<()> {
             }
             match action {
                 CtlAction::Status { raw: true } => println!("{reply:?}"),
-                _ => ctl::print(&reply),
+                _ => ctl::print(&reply)?,
             }
             Ok(())
         }

@@ -1,22 +1,24 @@
-//! `coordinator run`: the experiment loop. Waits until every process is ready, starts the run,
-//! and for each body state computes the task reward, assigns it to the legs with their group
-//! and phase, ends episodes, logs, answers the control client, and stops everyone at the end.
+//! `coordinator run`: the process around the coordinator's step ([`Coordinator`]). Waits until
+//! every process is ready, starts the run, and for each body state publishes the step's info
+//! (in parallel with the legs, which act on the same state), then logs, answers the control
+//! client, and stops everyone at the end.
 
-use crate::central::Central;
-use crate::policy;
-use crate::run_log::{RunLog, StepRecord};
-use crate::task;
+use crate::run_log::RunLog;
+use crate::step::{Coordinator, EpisodeEnded};
 use anyhow::{Result, bail};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
 use shared::bus::{Bus, Sender, Wake, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
 use shared::messages::{
-    BodyState, CONTROL_START, CONTROL_STOP, CTL_STOP, CTL_SWITCH, Control, CtlReply, NO_POLICY,
-    PROCESS_LEG0, PROCESS_SIM, Stamp, StepInfo,
+    BodyState, Control, ControlCommand, CtlKind, CtlReply, CtlRequest, Process, Stamp, StepInfo,
 };
-use shared::run_config::{ControllerKind, PolicyKind};
-use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
+use shared::run_config::PolicyKind;
+use shared::run_dir::{self, Outcome, Progress, Summary, Switch};
+use shared::{LEG_COUNT, Leg, RunConfig};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -25,63 +27,189 @@ const READY_TIMEOUT: Duration = Duration::from_secs(30);
 /// With no body state for this long during the run, the simulator is gone.
 const IDLE_LIMIT: Duration = Duration::from_secs(5);
 
+type CtlServer = iceoryx2::port::server::Server<ipc::Service, CtlRequest, (), CtlReply, ()>;
+
+/// Every port of the coordinator.
+struct Ports {
+    state_rx: Subscriber<ipc::Service, BodyState, ()>,
+    state_listener: Listener<ipc::Service>,
+    info_tx: Sender<StepInfo>,
+    control_tx: Sender<Control>,
+    ready_rx: Subscriber<ipc::Service, shared::messages::Ready, ()>,
+    ctl: CtlServer,
+}
+
+/// What the coordinator's loop handles.
+// One event is moved per step; boxing the state would allocate on the hot path.
+#[allow(clippy::large_enum_variant)]
+enum Event {
+    State(BodyState),
+    /// Nothing within a wait round (the control client is served all the same).
+    Idle,
+    /// SIGINT or SIGTERM.
+    Terminate,
+}
+
 /// What the control client can see.
 struct Status {
     reply: CtlReply,
     latency: [LatencyStats; LEG_COUNT],
-    stop_requested: bool,
-    /// A DDPG run can switch policy; a scripted one cannot.
-    switchable: bool,
-    /// The policy to take up at the next episode boundary.
-    pending: Option<PolicyKind>,
+    started: Instant,
 }
 
-type CtlServer =
-    iceoryx2::port::server::Server<ipc::Service, shared::messages::CtlRequest, (), CtlReply, ()>;
-
-fn serve_ctl(server: &CtlServer, status: &mut Status, started: Instant, steps: u64) -> Result<()> {
-    while let Some(request) = server.receive()? {
-        let mut reply = status.reply;
-        match request.kind {
-            CTL_STOP => {
-                status.stop_requested = true;
-                tracing::info!("stop requested by the control client");
-            }
-            CTL_SWITCH => match PolicyKind::from_code(request.policy) {
-                Some(p) if status.switchable => {
-                    status.pending = Some(p);
-                    tracing::info!(policy = %p, "policy switch requested for the next episode");
-                }
-                _ => reply.refused = 1,
-            },
-            _ => {}
-        }
-        reply.pending_policy = status.pending.map_or(NO_POLICY, PolicyKind::code);
-        for leg in 0..LEG_COUNT {
-            let s = status.latency[leg].summary();
-            reply.latency_p50_us[leg] = s.p50_us as f32;
-            reply.latency_p99_us[leg] = s.p99_us as f32;
-        }
-        reply.steps_per_second = steps as f32 / started.elapsed().as_secs_f32().max(1e-3);
-        reply.stopping = u8::from(status.stop_requested);
-        request.send_copy(reply)?;
+impl Ports {
+    fn open(bus: &Bus) -> Result<Ports> {
+        let state = bus.body_state()?;
+        Ok(Ports {
+            state_rx: state.subscriber()?,
+            state_listener: state.listener()?,
+            info_tx: Sender::new(&bus.step_info()?)?,
+            control_tx: Sender::new(&bus.control()?)?,
+            ready_rx: bus.ready()?.subscriber()?,
+            ctl: bus.ctl(true)?.server_builder().create()?,
+        })
     }
-    Ok(())
+
+    fn control(&self, command: ControlCommand) -> Result<()> {
+        let stamp = Stamp {
+            step: 0,
+            sent_ns: monotonic_ns(),
+        };
+        let command = command.code();
+        Ok(self.control_tx.send(Control { stamp, command })?)
+    }
+
+    /// Answers the control client's requests.
+    fn serve_ctl(&self, status: &mut Status, coordinator: &mut Coordinator) -> Result<()> {
+        while let Some(request) = self.ctl.receive()? {
+            let mut reply = status.reply;
+            match CtlKind::try_from(request.kind) {
+                Ok(CtlKind::Stop) => {
+                    coordinator.request_stop();
+                    tracing::info!("stop requested by the control client");
+                }
+                Ok(CtlKind::Switch) => match PolicyKind::try_from(request.policy) {
+                    Ok(p) if coordinator.request_switch(p) => {
+                        tracing::info!(policy = %p, "policy switch requested for the next episode");
+                    }
+                    _ => reply.refused = 1,
+                },
+                Ok(CtlKind::Status) => {}
+                Err(e) => {
+                    tracing::warn!("control client: {e}");
+                    reply.refused = 1;
+                }
+            }
+            reply.policy = PolicyKind::encode(coordinator.policy());
+            reply.pending_policy = PolicyKind::encode(coordinator.pending());
+            for leg in 0..LEG_COUNT {
+                let s = status.latency[leg].summary();
+                reply.latency_p50_us[leg] = s.p50_us as f32;
+                reply.latency_p99_us[leg] = s.p99_us as f32;
+            }
+            let seconds = status.started.elapsed().as_secs_f32().max(1e-3);
+            reply.steps_per_second = coordinator.steps as f32 / seconds;
+            reply.stopping = u8::from(coordinator.stop_requested());
+            request.send_copy(reply)?;
+        }
+        Ok(())
+    }
+
+    /// The readiness barrier: the simulator and the six legs. False when stopped before it.
+    fn await_ready(
+        &self,
+        waitset: &WaitSet<ipc::Service>,
+        status: &mut Status,
+        coordinator: &mut Coordinator,
+    ) -> Result<bool> {
+        let started = Instant::now();
+        let mut ready = [false; 1 + LEG_COUNT];
+        while !ready.iter().all(|&r| r) {
+            while let Some(r) = self.ready_rx.receive()? {
+                match Process::try_from(r.process)? {
+                    Process::Sim => ready[0] = true,
+                    Process::Leg(leg) => ready[1 + leg.index()] = true,
+                    Process::Coordinator => {}
+                }
+            }
+            self.serve_ctl(status, coordinator)?;
+            if coordinator.stop_requested() {
+                return Ok(false);
+            }
+            if started.elapsed() > READY_TIMEOUT {
+                let missing: Vec<String> = std::iter::once(Process::Sim)
+                    .chain(Leg::ALL.map(Process::Leg))
+                    .zip(ready)
+                    .filter(|(_, r)| !r)
+                    .map(|(p, _)| p.name())
+                    .collect();
+                let limit = READY_TIMEOUT.as_secs();
+                bail!("not ready after {limit} s: {}", missing.join(", "));
+            }
+            let wake = waitset.wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(20),
+            )?;
+            if matches!(
+                wake,
+                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+            ) {
+                return Ok(false);
+            }
+        }
+        println!(
+            "all 8 processes ready after {:.0} ms",
+            started.elapsed().as_secs_f64() * 1e3
+        );
+        Ok(true)
+    }
+
+    /// The next body state not handled yet, or why there is none.
+    fn next_event(
+        &self,
+        waitset: &WaitSet<ipc::Service>,
+        config: &RunConfig,
+        handled: Option<(u64, u64)>,
+    ) -> Result<Event> {
+        let mut current = None;
+        let mut failed = None;
+        let wake = wait_until(
+            waitset,
+            config.stepping.wait,
+            Duration::from_micros(config.stepping.spin_us),
+            Duration::from_millis(100),
+            || {
+                loop {
+                    match self.state_rx.receive() {
+                        Ok(Some(s)) => current = Some(*s),
+                        Ok(None) => break,
+                        Err(e) => {
+                            failed = Some(e);
+                            return true;
+                        }
+                    }
+                }
+                current.is_some_and(|s: BodyState| Some((s.episode, s.stamp.step)) != handled)
+            },
+            || drain(&self.state_listener),
+        )?;
+        if let Some(e) = failed {
+            bail!("receiving body state: {e:?}");
+        }
+        Ok(match (wake, current) {
+            (Wake::Terminate, _) => Event::Terminate,
+            (Wake::Ready, Some(state)) => Event::State(state),
+            _ => Event::Idle,
+        })
+    }
 }
 
 pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let bus = Bus::new(instance, "coordinator")?;
-    let state_topic = bus.body_state()?;
-    let state_rx = state_topic.subscriber()?;
-    let state_listener = state_topic.listener()?;
-    let info_tx = Sender::new(&bus.step_info()?)?;
-    let control_tx = Sender::new(&bus.control()?)?;
-    let ready_rx = bus.ready()?.subscriber()?;
-    let ctl_server: CtlServer = bus.ctl(true)?.server_builder().create()?;
+    let ports = Ports::open(&bus)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
-    let _state_guard = waitset.attach_notification(&state_listener)?;
-    let drain_state = || drain(&state_listener);
-
+    let _state_guard = waitset.attach_notification(&ports.state_listener)?;
+    let mut coordinator = Coordinator::new(config, Some(run_dir))?;
     let mut log = RunLog::create(
         run_dir,
         config.episode_steps as usize,
@@ -93,267 +221,183 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
             ..CtlReply::default()
         },
         latency: std::array::from_fn(|_| LatencyStats::new()),
-        stop_requested: false,
-        switchable: config.controller.kind == ControllerKind::Ddpg,
-        pending: None,
+        started: Instant::now(),
     };
-    let stop = |control_tx: &Sender<Control>| {
-        control_tx.send(Control {
-            stamp: Stamp {
-                step: 0,
-                sent_ns: monotonic_ns(),
-            },
-            command: CONTROL_STOP,
-        })
-    };
-
-    // Readiness barrier: the simulator and the six legs.
-    let started = Instant::now();
-    let mut ready = [false; LEG_COUNT + 1];
-    loop {
-        while let Some(r) = ready_rx.receive()? {
-            match r.process {
-                PROCESS_SIM => ready[0] = true,
-                p if (PROCESS_LEG0..PROCESS_LEG0 + LEG_COUNT as u8).contains(&p) => {
-                    ready[1 + (p - PROCESS_LEG0) as usize] = true
-                }
-                _ => {}
-            }
-        }
-        if ready.iter().all(|&r| r) {
-            break;
-        }
-        serve_ctl(&ctl_server, &mut status, started, 0)?;
-        if status.stop_requested {
-            stop(&control_tx)?;
-            return Ok(());
-        }
-        if started.elapsed() > READY_TIMEOUT {
-            let missing: Vec<&str> = std::iter::once("sim-server")
-                .chain(Leg::ALL.iter().map(|l| l.name()))
-                .zip(ready)
-                .filter(|(_, r)| !r)
-                .map(|(n, _)| n)
-                .collect();
-            bail!(
-                "not ready after {} s: {}",
-                READY_TIMEOUT.as_secs(),
-                missing.join(", ")
-            );
-        }
-        let wake = waitset.wait_and_process_once_with_timeout(
-            |_| CallbackProgression::Continue,
-            Duration::from_millis(20),
-        )?;
-        if matches!(
-            wake,
-            iceoryx2::waitset::WaitSetRunResult::TerminationRequest
-                | iceoryx2::waitset::WaitSetRunResult::Interrupt
-        ) {
-            stop(&control_tx)?;
-            return Ok(());
-        }
+    if !ports.await_ready(&waitset, &mut status, &mut coordinator)? {
+        return ports.control(ControlCommand::Stop);
     }
     println!(
-        "all 8 processes ready after {:.0} ms; running {} episodes of {} steps",
-        started.elapsed().as_secs_f64() * 1e3,
-        config.episodes,
-        config.episode_steps
+        "running {} episodes of {} steps",
+        config.episodes, config.episode_steps
     );
-    control_tx.send(Control {
-        stamp: Stamp {
-            step: 0,
-            sent_ns: monotonic_ns(),
-        },
-        command: CONTROL_START,
-    })?;
-
-    let run_start = Instant::now();
-    let (mut group, phase) = policy::assignment(&config.controller);
-    let mut policy = config.controller.policy;
-    let learned = config.controller.kind == ControllerKind::Ddpg;
-    let mut central = (learned && policy == PolicyKind::Centralized)
-        .then(|| Central::new(config, run_dir, config.first_episode))
-        .transpose()?;
-    let mut commands = [[0.0f32; JOINTS_PER_LEG]; LEG_COUNT];
-    let mut switches = Vec::new();
-    status.reply.policy = if learned { policy.code() } else { NO_POLICY };
-    let control_dt = config.control_dt() as f32;
-    let mut current: Option<BodyState> = None;
-    let mut previous = BodyState::default();
-    let mut handled: Option<(u64, u64)> = None;
-    let mut episode = u64::MAX;
-    let mut returns = [0.0f32; LEG_COUNT];
-    let mut episodes_done = config.first_episode;
-    let mut total_steps = 0u64;
-    let mut return_sum = 0.0f64;
-    let mut last_final_height = 0.0f32;
-    let mut idle_since = Instant::now();
-    let spin = Duration::from_micros(config.stepping.spin_us);
-    let outcome = loop {
-        let mut failed = None;
-        let wake = wait_until(
-            &waitset,
-            config.stepping.wait,
-            spin,
-            Duration::from_millis(100),
-            || {
-                loop {
-                    match state_rx.receive() {
-                        Ok(Some(s)) => current = Some(*s),
-                        Ok(None) => break,
-                        Err(e) => {
-                            failed = Some(e);
-                            return true;
-                        }
-                    }
-                }
-                current.is_some_and(|s| Some((s.episode, s.stamp.step)) != handled)
-            },
-            drain_state,
-        )?;
-        if let Some(e) = failed {
-            bail!("receiving body state: {e:?}");
-        }
-        serve_ctl(&ctl_server, &mut status, run_start, total_steps)?;
-        match wake {
-            Wake::Terminate => break "interrupted",
-            Wake::Timeout => {
-                if idle_since.elapsed() > IDLE_LIMIT {
-                    stop(&control_tx)?;
-                    bail!(
-                        "no body state from sim-server for {} s",
-                        IDLE_LIMIT.as_secs()
-                    );
-                }
-                continue;
-            }
-            Wake::Ready => {}
-        }
-        idle_since = Instant::now();
-        let Some(state) = current else { continue };
-        handled = Some((state.episode, state.stamp.step));
-        for leg in 0..LEG_COUNT {
-            if state.command_latency_us[leg] > 0.0 {
-                status.latency[leg].record((state.command_latency_us[leg] * 1000.0) as u64);
-            }
-        }
-        if state.episode != episode {
-            episode = state.episode;
-            returns = [0.0; LEG_COUNT];
-            previous = state;
-        }
-        let step = state.stamp.step;
-        let reward = if step == 0 {
-            [0.0; LEG_COUNT]
-        } else {
-            [task::reward(&config.task, &previous, &state, control_dt); LEG_COUNT]
-        };
-        if step > 0 {
-            for (r, x) in returns.iter_mut().zip(reward) {
-                *r += x;
-            }
-            log.record_step(StepRecord::new(step, reward, &state));
-            total_steps += 1;
-        }
-        let terminal = task::terminated(&config.task, &state);
-        let done = step >= config.episode_steps || terminal || status.stop_requested;
-        let next_policy = match status.pending {
-            Some(p) if done && !status.stop_requested => p,
-            _ => policy,
-        };
-        if let Some(c) = &mut central {
-            c.step(&state, reward[0], done, terminal, &mut commands);
-        }
-        info_tx.send(StepInfo {
-            stamp: Stamp {
-                step,
-                sent_ns: monotonic_ns(),
-            },
-            episode,
-            reward,
-            done: u8::from(done),
-            terminal: u8::from(terminal),
-            group,
-            phase,
-            policy: policy.code(),
-            next_policy: next_policy.code(),
-            command: commands,
-        })?;
-        if let Some(c) = &mut central {
-            c.learn();
-        }
-        status.reply.episode = episode;
-        status.reply.step = step;
-        status.reply.last_reward = reward;
-        status.reply.episode_return = returns;
-        previous = state;
-        if done {
-            last_final_height = state.torso_position[2];
-            log.end_episode(episode, &returns, last_final_height)?;
-            if let Some(c) = &mut central {
-                c.end_episode(episode)?;
-            }
-            status.pending = None;
-            if next_policy != policy {
-                // The switch: every leg sees the new policy in the next episode's first step.
-                println!(
-                    "policy {policy} -> {next_policy} from episode {} (0-based, as in episodes.csv)",
-                    episode + 1
-                );
-                log.record_switch(episode + 1, policy, next_policy)?;
-                switches.push(serde_json::json!({
-                    "episode": episode + 1, "from": policy.name(), "to": next_policy.name(),
-                }));
-                if next_policy == PolicyKind::Centralized {
-                    let mut fresh = config.clone();
-                    fresh.controller.resume = None;
-                    fresh.controller.evaluate = None;
-                    central = Some(Central::new(&fresh, run_dir, episode + 1)?);
-                } else {
-                    central = None;
-                }
-                policy = next_policy;
-                group = policy.groups();
-                status.reply.policy = policy.code();
-            }
-            episodes_done += 1;
-            let mean = returns.iter().sum::<f32>() / LEG_COUNT as f32;
-            return_sum += f64::from(mean);
-            let every = config.progress_every.max(1);
-            if episodes_done.is_multiple_of(every) || episodes_done == config.episodes {
-                println!(
-                    "episode {episodes_done}/{}  return {mean:.2}  final torso height {:.3} m  {:.0} steps/s",
-                    config.episodes,
-                    last_final_height,
-                    total_steps as f64 / run_start.elapsed().as_secs_f64().max(1e-3)
-                );
-            }
-            if episodes_done >= config.episodes || status.stop_requested {
-                break if status.stop_requested {
-                    "stopped"
-                } else {
-                    "finished"
-                };
-            }
-        }
+    ports.control(ControlCommand::Start)?;
+    status.started = Instant::now();
+    let mut episodes = Episodes {
+        started: status.started,
+        return_sum: 0.0,
+        last_final_height: 0.0,
+        switches: Vec::new(),
     };
-    stop(&control_tx)?;
-    if let Some(c) = &central {
-        c.save()?;
+    let shell = Shell {
+        ports: &ports,
+        waitset: &waitset,
+        config,
+        run_dir,
+    };
+    let result = shell.run_steps(&mut coordinator, &mut status, &mut log, &mut episodes);
+    ports.control(ControlCommand::Stop)?;
+    let outcome = result?;
+    coordinator.finish()?;
+    episodes.write_summary(outcome, &coordinator, config, run_dir)
+}
+
+/// What the loop over the steps works with.
+struct Shell<'a> {
+    ports: &'a Ports,
+    waitset: &'a WaitSet<ipc::Service>,
+    config: &'a RunConfig,
+    run_dir: &'a Path,
+}
+
+impl Shell<'_> {
+    /// The loop over body states: publishes each step's info, then learns and logs.
+    fn run_steps(
+        &self,
+        coordinator: &mut Coordinator,
+        status: &mut Status,
+        log: &mut RunLog,
+        episodes: &mut Episodes,
+    ) -> Result<Outcome> {
+        let mut handled = None;
+        let mut idle_since = Instant::now();
+        loop {
+            let event = self.ports.next_event(self.waitset, self.config, handled)?;
+            self.ports.serve_ctl(status, coordinator)?;
+            let state = match event {
+                Event::Terminate => return Ok(Outcome::Interrupted),
+                Event::Idle if idle_since.elapsed() > IDLE_LIMIT => {
+                    let limit = IDLE_LIMIT.as_secs();
+                    bail!("no body state from sim-server for {limit} s");
+                }
+                Event::Idle => continue,
+                Event::State(state) => state,
+            };
+            idle_since = Instant::now();
+            handled = Some((state.episode, state.stamp.step));
+            status.record_latency(&state);
+            let mut stepped = coordinator.step(&state)?;
+            stepped.info.stamp.sent_ns = monotonic_ns();
+            self.ports.info_tx.send(stepped.info)?;
+            coordinator.learn();
+            status.show(&stepped.info, coordinator);
+            if let Some(record) = stepped.record {
+                log.record_step(record);
+            }
+            let Some(ended) = &stepped.ended else {
+                continue;
+            };
+            episodes.end(ended, coordinator, self.config, log, self.run_dir)?;
+            if ended.run_over {
+                return Ok(if coordinator.stop_requested() {
+                    Outcome::Stopped
+                } else {
+                    Outcome::Finished
+                });
+            }
+        }
     }
-    let wall = run_start.elapsed().as_secs_f64();
-    log.write_summary(&serde_json::json!({
-        "outcome": outcome,
-        "episodes": episodes_done,
-        "steps": total_steps,
-        "wall_seconds": wall,
-        "steps_per_second": total_steps as f64 / wall.max(1e-9),
-        "first_episode": config.first_episode,
-        "mean_return": if episodes_done > config.first_episode { return_sum / (episodes_done - config.first_episode) as f64 } else { 0.0 },
-        "last_final_torso_height": last_final_height,
-        "policy": learned.then(|| policy.name()),
-        "switches": switches,
-    }))?;
-    Ok(())
+}
+
+impl Status {
+    fn record_latency(&mut self, state: &BodyState) {
+        for (stats, &us) in self.latency.iter_mut().zip(&state.command_latency_us) {
+            if us > 0.0 {
+                stats.record((us * 1000.0) as u64);
+            }
+        }
+    }
+
+    fn show(&mut self, info: &StepInfo, coordinator: &Coordinator) {
+        let reply = &mut self.reply;
+        (reply.episode, reply.step) = (info.episode, info.stamp.step);
+        reply.last_reward = info.reward;
+        reply.episode_return = coordinator.returns();
+    }
+}
+
+/// The run's totals, and what is written at each episode's end.
+struct Episodes {
+    started: Instant,
+    return_sum: f64,
+    last_final_height: f32,
+    switches: Vec<Switch>,
+}
+
+impl Episodes {
+    fn end(
+        &mut self,
+        ended: &EpisodeEnded,
+        coordinator: &Coordinator,
+        config: &RunConfig,
+        log: &mut RunLog,
+        run_dir: &Path,
+    ) -> Result<()> {
+        self.last_final_height = ended.final_height;
+        log.end_episode(ended.episode, &ended.returns, ended.final_height)?;
+        if let Some((from, to)) = ended.switch {
+            // The switch: every leg sees the new policy in the next episode's first step.
+            let episode = ended.episode + 1;
+            println!("policy {from} -> {to} from episode {episode} (0-based, as in episodes.csv)");
+            log.record_switch(episode, from, to)?;
+            let (from, to) = (from.name().to_string(), to.name().to_string());
+            self.switches.push(Switch { episode, from, to });
+        }
+        let mean = ended.returns.iter().sum::<f32>() / LEG_COUNT as f32;
+        self.return_sum += f64::from(mean);
+        let done = coordinator.episodes_done;
+        let speed = coordinator.steps as f64 / self.started.elapsed().as_secs_f64().max(1e-3);
+        let progress = Progress {
+            episodes_done: done,
+            episodes: config.episodes,
+            steps: coordinator.steps,
+            steps_per_second: speed,
+            last_return: mean,
+        };
+        run_dir::write_json(run_dir, run_dir::PROGRESS, &progress)?;
+        if done.is_multiple_of(config.progress_every.max(1)) || done == config.episodes {
+            println!(
+                "episode {done}/{}  return {mean:.2}  final torso height {:.3} m  {speed:.0} steps/s",
+                config.episodes, ended.final_height
+            );
+        }
+        Ok(())
+    }
+
+    fn write_summary(
+        self,
+        outcome: Outcome,
+        coordinator: &Coordinator,
+        config: &RunConfig,
+        run_dir: &Path,
+    ) -> Result<()> {
+        let wall = self.started.elapsed().as_secs_f64();
+        let launched = coordinator.episodes_done - config.first_episode;
+        let summary = Summary {
+            outcome,
+            episodes: coordinator.episodes_done,
+            steps: coordinator.steps,
+            wall_seconds: wall,
+            steps_per_second: coordinator.steps as f64 / wall.max(1e-9),
+            first_episode: config.first_episode,
+            mean_return: if launched > 0 {
+                self.return_sum / launched as f64
+            } else {
+                0.0
+            },
+            last_final_torso_height: self.last_final_height,
+            policy: coordinator.policy().map(|p| p.name().to_string()),
+            switches: self.switches,
+        };
+        Ok(run_dir::write_json(run_dir, run_dir::SUMMARY, &summary)?)
+    }
 }

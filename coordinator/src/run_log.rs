@@ -1,9 +1,10 @@
 //! The coordinator's part of the run directory: `episodes.csv` (one row per episode, appended
-//! and flushed as each ends), `steps.csv` (every step of the last finished episode) and
-//! `summary.json`.
+//! and flushed as each ends), `steps.csv` (every step of the last finished episode), `rewards.csv` and
+//! `switches.csv`; file names from `shared::run_dir`.
 
 use anyhow::{Context, Result};
 use shared::messages::BodyState;
+use shared::run_dir;
 use shared::{LEG_COUNT, Leg, NUM_JOINTS};
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -52,8 +53,8 @@ impl RunLog {
                 .with_context(|| format!("opening {}", path.display()))?;
             Ok(BufWriter::new(file))
         };
-        let mut episodes = open("episodes.csv")?;
-        let mut rewards = open("rewards.csv")?;
+        let mut episodes = open(run_dir::EPISODES)?;
+        let mut rewards = open(run_dir::REWARDS)?;
         if !append {
             let steps: Vec<String> = (1..=episode_steps).map(|k| format!("r{k}")).collect();
             writeln!(rewards, "episode,{}", steps.join(","))?;
@@ -110,7 +111,7 @@ impl RunLog {
     }
 
     fn write_steps(&self) -> Result<()> {
-        let path = self.dir.join("steps.csv");
+        let path = self.dir.join(run_dir::STEPS);
         let mut out = BufWriter::new(
             File::create(&path).with_context(|| format!("creating {}", path.display()))?,
         );
@@ -147,7 +148,7 @@ impl RunLog {
         from: shared::run_config::PolicyKind,
         to: shared::run_config::PolicyKind,
     ) -> Result<()> {
-        let path = self.dir.join("switches.csv");
+        let path = self.dir.join(run_dir::SWITCHES);
         let new = !path.exists();
         let mut file = std::fs::OpenOptions::new()
             .create(true)
@@ -159,11 +160,5 @@ impl RunLog {
         }
         writeln!(file, "{episode},{from},{to}")?;
         Ok(())
-    }
-
-    pub fn write_summary(&self, summary: &serde_json::Value) -> Result<()> {
-        let path = self.dir.join("summary.json");
-        std::fs::write(&path, serde_json::to_string_pretty(summary)?)
-            .with_context(|| format!("writing {}", path.display()))
     }
 }

@@ -1,7 +1,7 @@
 //! What one leg may see at a step: its own joints, the torso values it is allowed, its
-//! neighbours' messages of the previous step, and the coordinator's word for it.
+//! neighbours' messages of the previous step, and its group and phase.
 
-use shared::messages::{BodyState, NEIGHBOUR_MESSAGE_LEN, NeighbourMessage, StepInfo};
+use shared::messages::{BodyState, NEIGHBOUR_MESSAGE_LEN, NeighbourMessage};
 pub use shared::policy_io::{MAX_NEIGHBOURS, Observation};
 use shared::{JOINTS_PER_LEG, Leg};
 
@@ -38,11 +38,6 @@ impl NeighbourInbox {
         }
     }
 
-    pub fn clear(&mut self) {
-        self.latest = [None; MAX_NEIGHBOURS];
-        self.previous = [None; MAX_NEIGHBOURS];
-    }
-
     /// Each neighbour's values of `episode` sent at step `step - 1`; zero if there is none.
     fn values(&self, episode: u64, step: u64) -> [[f32; NEIGHBOUR_MESSAGE_LEN]; MAX_NEIGHBOURS] {
         std::array::from_fn(|i| {
@@ -55,11 +50,11 @@ impl NeighbourInbox {
     }
 }
 
-/// Builds the observation of `leg` from the state and step info of one step.
+/// Builds the observation of `leg` from the state of one step and its (group, phase).
 pub fn observe(
     leg: Leg,
     state: &BodyState,
-    info: &StepInfo,
+    (group, phase): (u8, f32),
     inbox: &NeighbourInbox,
 ) -> Observation {
     let j = leg.index() * JOINTS_PER_LEG;
@@ -76,9 +71,8 @@ pub fn observe(
         pitch: state.torso_rpy[1],
         foot_contact: state.foot_contact[leg.index()] != 0,
         neighbours: inbox.values(state.episode, state.stamp.step),
-        reward: info.reward[leg.index()],
-        group: info.group[leg.index()],
-        phase: info.phase[leg.index()],
+        group,
+        phase,
     }
 }
 
@@ -107,9 +101,7 @@ mod tests {
         inbox.offer(&msg(Leg::R2, 5, 9.0)); // …and its message of this step, arrived early
         inbox.offer(&msg(Leg::L1, 5, 2.0)); // opposite, but only of this step: not yet
         inbox.offer(&msg(Leg::L3, 4, 3.0)); // not a neighbour
-        let mut info = StepInfo::default();
-        info.reward[Leg::R1.index()] = 0.25;
-        let o = observe(Leg::R1, &state, &info, &inbox);
+        let o = observe(Leg::R1, &state, (1, 0.5), &inbox);
         assert_eq!(o.joint_angle, [9.0, 10.0, 11.0]);
         assert_eq!(o.torso_height, 0.1);
         assert_eq!(
@@ -120,6 +112,6 @@ mod tests {
             o.neighbours[1], [0.0; 4],
             "L1's message of this step is not visible yet"
         );
-        assert_eq!(o.reward, 0.25);
+        assert_eq!((o.group, o.phase), (1, 0.5));
     }
 }

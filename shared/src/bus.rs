@@ -3,8 +3,8 @@
 //!
 //! | service | payload | publishers | subscribers | history | event (who waits on it) |
 //! |---|---|---|---|---|---|
-//! | `body-state` | [`BodyState`] | 1 sim-server | 6 legs, coordinator, spare | 0 | coordinator |
-//! | `step-info` | [`StepInfo`] | 1 coordinator | 6 legs, sim-server, spare | 0 | legs |
+//! | `body-state` | [`BodyState`] | 1 sim-server | 6 legs, coordinator, spare | 0 | legs, coordinator |
+//! | `step-info` | [`StepInfo`] | 1 coordinator | 6 legs, sim-server, spare | 0 | legs, sim-server |
 //! | `leg-command` | [`LegCommand`] | 6 legs | sim-server, spare | 0 | sim-server |
 //! | `neighbour` | [`NeighbourMessage`] | 6 legs | 6 legs, spare | 0 | none: read with the next step |
 //! | `control` | [`Control`] | 1 coordinator | all | 0 | all |
@@ -21,8 +21,8 @@
 //! message of an episode is sent before every port that should receive it exists.
 
 use crate::messages::{
-    BodyState, CONTROL_START, CONTROL_STOP, Control, CtlReply, CtlRequest, LegCommand,
-    NeighbourMessage, PROCESSES, PolicyWeights, Ready, StepInfo, Transition,
+    BodyState, Control, ControlCommand, CtlReply, CtlRequest, LegCommand, NeighbourMessage,
+    PROCESSES, PolicyWeights, Ready, StepInfo, Transition,
 };
 use crate::run_config::WaitStrategy;
 use crate::topology::LEG_COUNT;
@@ -404,7 +404,7 @@ pub fn wait_until(
 /// The latest command of the coordinator's `control` topic.
 pub struct ControlInbox {
     subscriber: Subscriber<ipc::Service, Control, ()>,
-    latest: u8,
+    latest: Option<ControlCommand>,
     name: String,
 }
 
@@ -412,22 +412,23 @@ impl ControlInbox {
     pub fn new(topic: &Topic<Control>) -> Result<ControlInbox, BusError> {
         Ok(ControlInbox {
             subscriber: topic.subscriber()?,
-            latest: 0,
+            latest: None,
             name: topic.name.clone(),
         })
     }
 
-    /// The furthest command received so far: 0, `CONTROL_START` or `CONTROL_STOP`.
-    pub fn poll(&mut self) -> Result<u8, BusError> {
+    /// The furthest command received so far (`Stop` comes after `Start`).
+    pub fn poll(&mut self) -> Result<Option<ControlCommand>, BusError> {
         while let Some(c) = self.subscriber.receive().map_err(|e| err(&self.name, e))? {
-            self.latest = self.latest.max(c.command);
+            let command = ControlCommand::try_from(c.command).map_err(|e| err(&self.name, e))?;
+            self.latest = self.latest.max(Some(command));
         }
         Ok(self.latest)
     }
 
     /// Whether the coordinator has stopped the run.
     pub fn stopped(&mut self) -> Result<bool, BusError> {
-        Ok(self.poll()? == CONTROL_STOP)
+        Ok(self.poll()? == Some(ControlCommand::Stop))
     }
 }
 
@@ -450,7 +451,7 @@ pub fn await_start(
             Duration::ZERO,
             Duration::from_millis(20),
             || match control.poll() {
-                Ok(c) => c >= CONTROL_START,
+                Ok(c) => c.is_some(),
                 Err(e) => {
                     failed = Some(e);
                     true
@@ -465,9 +466,9 @@ pub fn await_start(
             return Ok(false);
         }
         match control.poll()? {
-            CONTROL_STOP => return Ok(false),
-            CONTROL_START => return Ok(true),
-            _ => {}
+            Some(ControlCommand::Stop) => return Ok(false),
+            Some(ControlCommand::Start) => return Ok(true),
+            None => {}
         }
     }
 }

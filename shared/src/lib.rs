@@ -1,16 +1,20 @@
 //! What every hexapod process agrees on: the legs and their neighbours, the configuration
-//! of a run, the message types, the services of the bus, clocks and latency statistics.
+//! of a run, the message types and wire codes, the services of the bus, the run directory's
+//! layout, clocks and latency statistics. No learning library: the physics server and the
+//! experiment runner build this crate without burn (learning is the `learning` crate).
 
 pub mod bus;
 pub mod clock;
 pub mod config;
-pub mod ddpg;
+pub mod ddpg_config;
 pub mod latency;
 pub mod logging;
 pub mod messages;
+pub mod policy;
 pub mod policy_io;
 pub mod provenance;
 pub mod run_config;
+pub mod run_dir;
 pub mod topology;
 
 pub use config::{Actuation, ConfigError, Contact, InitialPose, ServoConfig, SimConfig};

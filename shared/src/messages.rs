@@ -1,9 +1,49 @@
 //! The payloads on the bus: fixed-size `#[repr(C)]` structs (arrays, no pointers) that
 //! iceoryx2 moves between processes without copying. Every message carries the control step
 //! it belongs to and the monotonic time it was sent, so latency is measured from the messages.
+//!
+//! Codes on the wire are `u8` fields (an out-of-range enum in shared memory would be undefined
+//! behaviour); each has an enum here with `code()` and `TryFrom<u8>`, and an unknown code is an
+//! [`UnknownCode`] error naming the message and field.
 
-use crate::topology::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS};
+use crate::topology::{JOINTS_PER_LEG, LEG_COUNT, Leg, NUM_JOINTS};
 use iceoryx2::prelude::ZeroCopySend;
+
+/// A code on the wire that names nothing.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: unknown code {code}")]
+pub struct UnknownCode {
+    /// The message and field, e.g. `StepInfo::end`.
+    pub field: &'static str,
+    pub code: u8,
+}
+
+/// An enum carried as a `u8` code in `field`, its variants numbered from `first`.
+macro_rules! wire_code {
+    ($(#[$m:meta])* $name:ident in $field:literal from $first:literal { $($(#[$vm:meta])* $variant:ident),+ $(,)? }) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+        #[repr(u8)]
+        pub enum $name { $($(#[$vm])* $variant),+ }
+
+        impl $name {
+            pub const ALL: &'static [$name] = &[$($name::$variant),+];
+
+            pub fn code(self) -> u8 {
+                $first + self as u8
+            }
+        }
+
+        impl TryFrom<u8> for $name {
+            type Error = UnknownCode;
+            fn try_from(code: u8) -> Result<$name, UnknownCode> {
+                code.checked_sub($first)
+                    .and_then(|i| $name::ALL.get(usize::from(i)).copied())
+                    .ok_or(UnknownCode { field: $field, code })
+            }
+        }
+    };
+}
 
 /// Values a leg sends its neighbours each step (its own choice of what to say).
 pub const NEIGHBOUR_MESSAGE_LEN: usize = 4;
@@ -25,6 +65,9 @@ pub struct Stamp {
 #[repr(C)]
 pub struct BodyState {
     pub stamp: Stamp,
+    /// States the simulator has published since it started, this one excluded: the run's
+    /// clock across episodes (the learners order transitions by it).
+    pub seq: u64,
     /// Episode number since the simulator started.
     pub episode: u64,
     /// Simulated seconds since the episode's reset.
@@ -48,9 +91,6 @@ pub struct BodyState {
     pub command_age_steps: [u32; LEG_COUNT],
 }
 
-/// `LegCommand::flags`: the leg has seen the end of the episode and sends no command for it.
-pub const EPISODE_END: u8 = 1;
-
 /// One leg's joint commands for a control step.
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
 #[type_name("hexapod::LegCommand")]
@@ -60,8 +100,6 @@ pub struct LegCommand {
     pub episode: u64,
     /// Index of the sending leg in `Leg::ALL`.
     pub leg: u8,
-    /// [`EPISODE_END`] or 0.
-    pub flags: u8,
     /// Coxa, femur, tibia: torques (N·m) or target angles (rad) by the actuation mode.
     pub command: [f32; JOINTS_PER_LEG],
 }
@@ -77,8 +115,32 @@ pub struct NeighbourMessage {
     pub values: [f32; NEIGHBOUR_MESSAGE_LEN],
 }
 
-/// The coordinator's word for a step: rewards of the transition that ended at it, and what
-/// each leg is to do.
+wire_code! {
+    /// `StepInfo::end`: whether the episode goes on after a step, and if not, why.
+    StepEnd in "StepInfo::end" from 0 {
+        Running,
+        /// The episode's last step: a time-out, which a learner bootstraps from.
+        TimeUp,
+        /// The torso tipped over: a terminal state.
+        Terminal,
+        /// The run was asked to stop.
+        Stopped,
+    }
+}
+
+impl StepEnd {
+    pub fn ends_episode(self) -> bool {
+        self != StepEnd::Running
+    }
+
+    pub fn is_terminal(self) -> bool {
+        self == StepEnd::Terminal
+    }
+}
+
+/// The coordinator's word on step k, computed from `BodyState{k}` while the legs act on it:
+/// the reward of the transition into k, whether the episode ends at k, and what each leg is
+/// to do at step k+1.
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
 #[type_name("hexapod::StepInfo")]
 #[repr(C)]
@@ -87,13 +149,11 @@ pub struct StepInfo {
     pub episode: u64,
     /// Reward of each leg for the transition into this step.
     pub reward: [f32; LEG_COUNT],
-    /// 1 when the episode ends with this step.
-    pub done: u8,
-    /// 1 when it ends in a terminal state (the torso tipped over), not by running out of time.
-    pub terminal: u8,
-    /// Controller group of each leg (legs of a group share a controller).
+    /// [`StepEnd`] code: the simulator resets instead of stepping when it ends the episode.
+    pub end: u8,
+    /// Controller group of each leg at the next step (legs of a group share a controller).
     pub group: [u8; LEG_COUNT],
-    /// Phase offset of each leg's group, in cycles.
+    /// Phase offset of each leg's group at the next step, in cycles.
     pub phase: [f32; LEG_COUNT],
     /// The policy in force in this episode (`PolicyKind::code`).
     pub policy: u8,
@@ -104,13 +164,51 @@ pub struct StepInfo {
     pub command: [[f32; JOINTS_PER_LEG]; LEG_COUNT],
 }
 
-/// The processes of one instance, as they announce themselves at start-up.
-pub const PROCESS_SIM: u8 = 0;
-/// Legs announce themselves as `PROCESS_LEG0 + leg index`.
-pub const PROCESS_LEG0: u8 = 1;
-pub const PROCESS_COORDINATOR: u8 = 7;
-/// Processes that must be ready before the coordinator starts the first episode.
+/// The processes of one instance, as they announce themselves at start-up (`Ready::process`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Process {
+    Sim,
+    Leg(Leg),
+    Coordinator,
+}
+
+/// Processes of an instance.
 pub const PROCESSES: usize = 8;
+
+impl Process {
+    /// 0 the simulator, 1–6 the legs in `Leg::ALL` order, 7 the coordinator.
+    pub fn code(self) -> u8 {
+        match self {
+            Process::Sim => 0,
+            Process::Leg(leg) => 1 + leg.index() as u8,
+            Process::Coordinator => 1 + LEG_COUNT as u8,
+        }
+    }
+
+    pub fn name(self) -> String {
+        match self {
+            Process::Sim => "sim-server".into(),
+            Process::Leg(leg) => format!("leg-agent {leg}"),
+            Process::Coordinator => "coordinator".into(),
+        }
+    }
+}
+
+impl TryFrom<u8> for Process {
+    type Error = UnknownCode;
+    fn try_from(code: u8) -> Result<Process, UnknownCode> {
+        match code {
+            0 => Ok(Process::Sim),
+            7 => Ok(Process::Coordinator),
+            c => Leg::from_index(usize::from(c).wrapping_sub(1))
+                .map(Process::Leg)
+                .ok_or(UnknownCode {
+                    field: "Ready::process",
+                    code,
+                }),
+        }
+    }
+}
 
 /// "My ports are open": the start-up readiness barrier.
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
@@ -121,10 +219,15 @@ pub struct Ready {
     pub pid: u32,
 }
 
-/// `Control::command`: start the first episode.
-pub const CONTROL_START: u8 = 1;
-/// `Control::command`: the run is over, stop.
-pub const CONTROL_STOP: u8 = 2;
+wire_code! {
+    /// `Control::command`: what the coordinator tells every process.
+    ControlCommand in "Control::command" from 1 {
+        /// Start the first episode.
+        Start,
+        /// The run is over: stop.
+        Stop,
+    }
+}
 
 /// The coordinator's commands to all processes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
@@ -132,23 +235,28 @@ pub const CONTROL_STOP: u8 = 2;
 #[repr(C)]
 pub struct Control {
     pub stamp: Stamp,
+    /// [`ControlCommand`] code.
     pub command: u8,
 }
 
-/// `CtlRequest::kind`: report the state.
-pub const CTL_STATUS: u8 = 0;
-/// `CtlRequest::kind`: finish gracefully after the current step.
-pub const CTL_STOP: u8 = 1;
-/// `CtlRequest::kind`: switch to `CtlRequest::policy` at the next episode boundary.
-pub const CTL_SWITCH: u8 = 2;
-/// `CtlReply::pending_policy` when no switch is pending.
-pub const NO_POLICY: u8 = u8::MAX;
+wire_code! {
+    /// `CtlRequest::kind`: what the control client asks.
+    CtlKind in "CtlRequest::kind" from 0 {
+        /// Report the state.
+        Status,
+        /// End the current episode at the next step and stop.
+        Stop,
+        /// Switch to `CtlRequest::policy` at the next episode boundary.
+        Switch,
+    }
+}
 
 /// A request of the control client (`coordinator ctl`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
 #[type_name("hexapod::CtlRequest")]
 #[repr(C)]
 pub struct CtlRequest {
+    /// [`CtlKind`] code.
     pub kind: u8,
     /// `CTL_SWITCH`: the policy to switch to (`PolicyKind::code`).
     pub policy: u8,
@@ -173,9 +281,9 @@ pub struct CtlReply {
     pub steps_per_second: f32,
     /// 1 once a stop was requested.
     pub stopping: u8,
-    /// The policy in force (`PolicyKind::code`; `NO_POLICY` in a scripted run).
+    /// The policy in force (`PolicyKind::encode`: none in a scripted run).
     pub policy: u8,
-    /// A switch waiting for the episode boundary, or `NO_POLICY`.
+    /// A switch waiting for the episode boundary (`PolicyKind::encode`).
     pub pending_policy: u8,
     /// `CTL_SWITCH` refused (not a DDPG run, unknown policy): 1.
     pub refused: u8,
@@ -196,6 +304,8 @@ pub const MAX_PARAMS: usize = 8192;
 pub struct Transition {
     /// The step the transition ends at (its reward came with that step).
     pub stamp: Stamp,
+    /// `BodyState::seq` of that step.
+    pub seq: u64,
     pub episode: u64,
     pub leg: u8,
     pub group: u8,
@@ -212,6 +322,7 @@ impl Default for Transition {
     fn default() -> Self {
         Transition {
             stamp: Stamp::default(),
+            seq: 0,
             episode: 0,
             leg: 0,
             group: 0,
@@ -237,4 +348,31 @@ pub struct PolicyWeights {
     pub group: u8,
     pub len: u32,
     pub values: [f32; MAX_PARAMS],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn codes_round_trip_and_unknown_ones_name_the_field() {
+        for &end in StepEnd::ALL {
+            assert_eq!(StepEnd::try_from(end.code()), Ok(end));
+        }
+        for &c in ControlCommand::ALL {
+            assert_eq!(ControlCommand::try_from(c.code()), Ok(c));
+        }
+        assert_eq!(ControlCommand::Start.code(), 1);
+        assert_eq!(
+            ControlCommand::try_from(0).unwrap_err().field,
+            "Control::command"
+        );
+        let e = StepEnd::try_from(9).unwrap_err().to_string();
+        assert_eq!(e, "StepInfo::end: unknown code 9");
+        for p in [Process::Sim, Process::Leg(Leg::R3), Process::Coordinator] {
+            assert_eq!(Process::try_from(p.code()), Ok(p));
+        }
+        assert_eq!(Process::try_from(8).unwrap_err().field, "Ready::process");
+        assert_eq!(CtlKind::try_from(2), Ok(CtlKind::Switch));
+    }
 }

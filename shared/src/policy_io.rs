@@ -23,7 +23,7 @@ const HOLD_KD: f32 = 0.05;
 pub const CENTRAL_OBS: usize = 2 * NUM_JOINTS + 3;
 
 /// What one leg may see at a step: its own joints, the torso values it is allowed, its
-/// neighbours' messages of the previous step, and the coordinator's word for it.
+/// neighbours' messages of the previous step, and its group and phase.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Observation {
     /// Simulated seconds since the episode began.
@@ -37,9 +37,8 @@ pub struct Observation {
     /// Messages of the neighbours from the previous step, in `Leg::neighbours` order; zero
     /// when a neighbour has not spoken yet in this episode.
     pub neighbours: [[f32; NEIGHBOUR_MESSAGE_LEN]; MAX_NEIGHBOURS],
-    /// The coordinator's reward for this leg's last transition.
-    pub reward: f32,
-    /// Controller group and gait phase offset (cycles) of this leg.
+    /// Controller group and gait phase offset (cycles) of this leg, as the coordinator last
+    /// announced them.
     pub group: u8,
     pub phase: f32,
 }

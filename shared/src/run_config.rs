@@ -3,6 +3,7 @@
 //! field named, before any process starts.
 
 use crate::config::{ConfigError, InitialPose, SimConfig};
+use crate::messages::UnknownCode;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -110,8 +111,33 @@ impl PolicyKind {
             .expect("every policy is in ALL") as u8
     }
 
-    pub fn from_code(code: u8) -> Option<PolicyKind> {
-        PolicyKind::ALL.get(usize::from(code)).copied()
+    /// An optional policy's code (`CtlReply::policy`): none is `u8::MAX`.
+    pub fn encode(policy: Option<PolicyKind>) -> u8 {
+        policy.map_or(u8::MAX, PolicyKind::code)
+    }
+
+    /// The inverse of [`PolicyKind::encode`].
+    pub fn decode(code: u8, field: &'static str) -> Result<Option<PolicyKind>, UnknownCode> {
+        match code {
+            u8::MAX => Ok(None),
+            c => PolicyKind::try_from(c).map(Some).map_err(|e| UnknownCode {
+                field,
+                code: e.code,
+            }),
+        }
+    }
+}
+
+impl TryFrom<u8> for PolicyKind {
+    type Error = UnknownCode;
+    fn try_from(code: u8) -> Result<PolicyKind, UnknownCode> {
+        PolicyKind::ALL
+            .get(usize::from(code))
+            .copied()
+            .ok_or(UnknownCode {
+                field: "StepInfo::policy",
+                code,
+            })
     }
 }
 
@@ -162,7 +188,7 @@ pub struct ControllerConfig {
     /// run directory (set by `launch --resume`).
     pub resume: Option<std::path::PathBuf>,
     /// DDPG: every hyperparameter.
-    pub ddpg: crate::ddpg::DdpgConfig,
+    pub ddpg: crate::ddpg_config::DdpgConfig,
 }
 
 impl Default for ControllerConfig {
@@ -178,7 +204,7 @@ impl Default for ControllerConfig {
             checkpoint_every: 0,
             evaluate: None,
             resume: None,
-            ddpg: crate::ddpg::DdpgConfig::default(),
+            ddpg: crate::ddpg_config::DdpgConfig::default(),
         }
     }
 }

@@ -1,17 +1,18 @@
 //! `sim-server serve`: the physics on the bus. Publishes `BodyState` after every control step,
-//! applies the six legs' `LegCommand`s, resets when the legs acknowledge the end of an episode,
-//! and stops on the coordinator's `STOP` or on SIGINT/SIGTERM.
+//! applies the six legs' `LegCommand`s, resets when the coordinator's `StepInfo` ends the
+//! episode, and stops on the coordinator's `STOP` or on SIGINT/SIGTERM.
 //!
-//! Lockstep: step k+1 is simulated only once all six commands of step k are in; a leg missing
-//! past `stepping.timeout_ms` is named in the error. Real-time: a wall-clock timer drives the
-//! steps and each leg's latest command is applied, its age recorded.
+//! Lockstep: from step k the simulator steps (or resets) only once it holds the six commands of
+//! step k and `StepInfo{k}`; whatever is missing past `stepping.timeout_ms` is named in the
+//! error. Real-time: a wall-clock timer drives the steps and each leg's latest command is
+//! applied, its age recorded.
 
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use shared::bus::{Bus, ControlInbox, Sender, Wake, await_start, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::{LatencyStats, LatencySummary};
-use shared::messages::{BodyState, EPISODE_END, LegCommand, PROCESS_SIM, Ready, Stamp, StepInfo};
+use shared::messages::{BodyState, LegCommand, Process, Ready, Stamp, StepEnd, StepInfo};
 use shared::run_config::SteppingMode;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
 use sim_server::{RobotModel, SensorState, Simulation};
@@ -56,7 +57,9 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
     let command_topic = bus.leg_command()?;
     let commands_rx = command_topic.subscriber()?;
     let commands_listener = command_topic.listener()?;
-    let step_info_rx = bus.step_info()?.subscriber()?;
+    let info_topic = bus.step_info()?;
+    let step_info_rx = info_topic.subscriber()?;
+    let info_listener = info_topic.listener()?;
     let control_topic = bus.control()?;
     let mut control = ControlInbox::new(&control_topic)?;
     let control_listener = control_topic.listener()?;
@@ -64,14 +67,16 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
 
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let _commands_guard = waitset.attach_notification(&commands_listener)?;
+    let _info_guard = waitset.attach_notification(&info_listener)?;
     let _control_guard = waitset.attach_notification(&control_listener)?;
     let drain_all = || {
         drain(&commands_listener);
+        drain(&info_listener);
         drain(&control_listener);
     };
 
     let ready = Ready {
-        process: PROCESS_SIM,
+        process: Process::Sim.code(),
         pid: std::process::id(),
     };
     if !await_start(&waitset, &ready_tx, ready, &mut control, drain_all)? {
@@ -89,7 +94,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
             config,
             &mut sim,
             &state_tx,
-            &commands_rx,
+            (&commands_rx, &step_info_rx),
             &waitset,
             drain_all,
             &mut control,
@@ -101,7 +106,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
             &state_tx,
             &commands_rx,
             &waitset,
-            (&commands_listener, &control_listener),
+            [&commands_listener, &info_listener, &control_listener],
             &step_info_rx,
             &mut control,
             &mut latencies,
@@ -132,15 +137,83 @@ fn publish(
     let now = monotonic_ns();
     state.stamp.sent_ns = now;
     tx.send(*state)?;
+    state.seq += 1;
     Ok(now)
 }
+
+/// What the simulator needs before it leaves step k of an episode: the six legs' commands and
+/// the coordinator's word on the step.
+struct Gather {
+    episode: u64,
+    step: u64,
+    have: [bool; LEG_COUNT],
+    commands: [f32; shared::NUM_JOINTS],
+    end: Option<StepEnd>,
+}
+
+impl Gather {
+    fn new(episode: u64, step: u64, commands: [f32; shared::NUM_JOINTS]) -> Gather {
+        Gather {
+            episode,
+            step,
+            have: [false; LEG_COUNT],
+            commands,
+            end: None,
+        }
+    }
+
+    /// Takes what has arrived; true once everything is in.
+    fn collect(
+        &mut self,
+        commands_rx: &Subscriber<LegCommand>,
+        info_rx: &Subscriber<StepInfo>,
+        latencies: &mut Latencies,
+        state: &mut BodyState,
+    ) -> Result<bool> {
+        while let Some(c) = commands_rx.receive()? {
+            if (c.episode, c.stamp.step) != (self.episode, self.step) || c.leg as usize >= LEG_COUNT
+            {
+                continue; // a straggler of an earlier step
+            }
+            let leg = c.leg as usize;
+            let latency = monotonic_ns().saturating_sub(c.stamp.sent_ns);
+            latencies.command[leg].record(latency);
+            state.command_latency_us[leg] = latency as f32 / 1000.0;
+            self.commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG]
+                .copy_from_slice(&c.command);
+            self.have[leg] = true;
+        }
+        while let Some(info) = info_rx.receive()? {
+            if (info.episode, info.stamp.step) == (self.episode, self.step) {
+                self.end = Some(StepEnd::try_from(info.end)?);
+            }
+        }
+        Ok(self.end.is_some() && self.have.iter().all(|&h| h))
+    }
+
+    /// Who has not sent what the step needs.
+    fn missing(&self) -> String {
+        let mut missing: Vec<String> = Leg::ALL
+            .iter()
+            .zip(self.have)
+            .filter(|(_, h)| !h)
+            .map(|(l, _)| format!("leg-agent {l} (command)"))
+            .collect();
+        if self.end.is_none() {
+            missing.push("coordinator (step info)".into());
+        }
+        missing.join(", ")
+    }
+}
+
+type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 
 #[allow(clippy::too_many_arguments)]
 fn run_lockstep(
     config: &RunConfig,
     sim: &mut Simulation,
     state_tx: &Sender<BodyState>,
-    commands_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, LegCommand, ()>,
+    (commands_rx, info_rx): (&Subscriber<LegCommand>, &Subscriber<StepInfo>),
     waitset: &WaitSet<ipc::Service>,
     mut drain_all: impl FnMut(),
     control: &mut ControlInbox,
@@ -149,58 +222,30 @@ fn run_lockstep(
     let timeout = Duration::from_millis(config.stepping.timeout_ms);
     let spin = Duration::from_micros(config.stepping.spin_us);
     let mut state = BodyState::default();
-    let mut commands = [0.0f32; shared::NUM_JOINTS];
-    let mut episode = config.first_episode;
-    let mut step = 0u64;
-    reset_for(sim, config, episode);
-    let mut published_ns = publish(sim, &mut state, episode, step, state_tx)?;
+    let mut gather = Gather::new(config.first_episode, 0, [0.0; shared::NUM_JOINTS]);
+    reset_for(sim, config, gather.episode);
+    let mut published_ns = publish(sim, &mut state, gather.episode, 0, state_tx)?;
     loop {
-        let mut have = [false; LEG_COUNT];
-        let mut episode_end = false;
         let deadline = Instant::now() + timeout;
-        let mut receive_error = None;
         loop {
-            let mut collect = || {
-                loop {
-                    match commands_rx.receive() {
-                        Ok(Some(c)) => {
-                            if c.episode != episode
-                                || c.stamp.step != step
-                                || c.leg as usize >= LEG_COUNT
-                            {
-                                continue; // a straggler of an earlier step
-                            }
-                            let leg = c.leg as usize;
-                            let now = monotonic_ns();
-                            latencies.command[leg].record(now.saturating_sub(c.stamp.sent_ns));
-                            state.command_latency_us[leg] =
-                                now.saturating_sub(c.stamp.sent_ns) as f32 / 1000.0;
-                            if c.flags & EPISODE_END != 0 {
-                                episode_end = true;
-                            }
-                            commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG]
-                                .copy_from_slice(&c.command);
-                            have[leg] = true;
-                        }
-                        Ok(None) => break,
-                        Err(e) => {
-                            receive_error = Some(e);
-                            return true;
-                        }
-                    }
-                }
-                have.iter().all(|&h| h)
-            };
+            let mut failed = None;
             let wake = wait_until(
                 waitset,
                 config.stepping.wait,
                 spin,
                 Duration::from_millis(100),
-                &mut collect,
+                || {
+                    gather
+                        .collect(commands_rx, info_rx, latencies, &mut state)
+                        .unwrap_or_else(|e| {
+                            failed = Some(e);
+                            true
+                        })
+                },
                 &mut drain_all,
             )?;
-            if let Some(e) = receive_error.take() {
-                bail!("receiving leg commands: {e:?}");
+            if let Some(e) = failed {
+                return Err(e.context("receiving the step's commands and info"));
             }
             if wake == Wake::Terminate || control.stopped()? {
                 return Ok(());
@@ -209,15 +254,11 @@ fn run_lockstep(
                 break;
             }
             if Instant::now() > deadline {
-                let missing: Vec<&str> = Leg::ALL
-                    .iter()
-                    .zip(have)
-                    .filter(|(_, h)| !h)
-                    .map(|(l, _)| l.name())
-                    .collect();
                 bail!(
-                    "lockstep: no command for episode {episode} step {step} from leg {} within {} ms",
-                    missing.join(", "),
+                    "lockstep: nothing for episode {} step {} from {} within {} ms",
+                    gather.episode,
+                    gather.step,
+                    gather.missing(),
                     config.stepping.timeout_ms
                 );
             }
@@ -225,15 +266,17 @@ fn run_lockstep(
         latencies
             .round
             .record(monotonic_ns().saturating_sub(published_ns));
-        if episode_end {
+        let (mut episode, mut step) = (gather.episode, gather.step);
+        if gather.end.is_some_and(StepEnd::ends_episode) {
             episode += 1;
             step = 0;
             reset_for(sim, config, episode);
         } else {
-            sim.set_commands(&commands);
+            sim.set_commands(&gather.commands);
             sim.control_step();
             step += 1;
         }
+        gather = Gather::new(episode, step, gather.commands);
         published_ns = publish(sim, &mut state, episode, step, state_tx)?;
     }
 }
@@ -243,13 +286,10 @@ fn run_real_time(
     config: &RunConfig,
     sim: &mut Simulation,
     state_tx: &Sender<BodyState>,
-    commands_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, LegCommand, ()>,
+    commands_rx: &Subscriber<LegCommand>,
     waitset: &WaitSet<ipc::Service>,
-    (commands_listener, control_listener): (
-        &iceoryx2::port::listener::Listener<ipc::Service>,
-        &iceoryx2::port::listener::Listener<ipc::Service>,
-    ),
-    step_info_rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, StepInfo, ()>,
+    listeners: [&iceoryx2::port::listener::Listener<ipc::Service>; 3],
+    step_info_rx: &Subscriber<StepInfo>,
     control: &mut ControlInbox,
     latencies: &mut Latencies,
 ) -> Result<()> {
@@ -271,8 +311,7 @@ fn run_real_time(
                     if id.has_event_from(&timer) {
                         tick = true;
                     }
-                    drain(commands_listener);
-                    drain(control_listener);
+                    listeners.iter().for_each(|l| drain(l));
                     CallbackProgression::Continue
                 },
                 period * 4,
@@ -287,7 +326,7 @@ fn run_real_time(
             return Ok(());
         }
         while let Some(c) = commands_rx.receive()? {
-            if c.episode != episode || c.leg as usize >= LEG_COUNT || c.flags & EPISODE_END != 0 {
+            if c.episode != episode || c.leg as usize >= LEG_COUNT {
                 continue;
             }
             let leg = c.leg as usize;
@@ -303,7 +342,7 @@ fn run_real_time(
         }
         let mut done = false;
         while let Some(info) = step_info_rx.receive()? {
-            done |= info.episode == episode && info.done != 0;
+            done |= info.episode == episode && StepEnd::try_from(info.end)?.ends_episode();
         }
         if done {
             episode += 1;
@@ -357,7 +396,7 @@ fn write_latencies(dir: &Path, l: &Latencies, rejected: u64) -> Result<()> {
         "real_time_command_age_at_apply": age,
         "rejected_commands": rejected,
     });
-    let path = dir.join("latency-sim.json");
+    let path = shared::run_dir::process_latency(dir, "sim");
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("writing {}", path.display()))
 }

@@ -7,6 +7,7 @@
 use anyhow::{Context, Result, anyhow};
 use clap::Parser;
 use shared::bus::{Bus, validate_instance};
+use shared::run_dir;
 use shared::{Leg, RunConfig};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -108,19 +109,18 @@ fn main() {
 /// The policy the checkpoints of `run` hold: a run that switched policy ends under another
 /// policy than its `config.toml` names.
 fn take_checkpoint_policy(run: &Path, config: &mut RunConfig) -> Result<(), String> {
-    let path = run.join("checkpoints/group-0/policy.txt");
-    if let Ok(text) = std::fs::read_to_string(&path) {
-        config.controller.policy = text
-            .trim()
+    if let Some(name) = run_dir::checkpoint_policy(run) {
+        let name = name.map_err(|e| e.to_string())?;
+        config.controller.policy = name
             .parse()
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+            .map_err(|e| format!("{}: {e}", run_dir::checkpoint_dir(run, 0).display()))?;
     }
     Ok(())
 }
 
 /// The configuration of an evaluation of `run`: its own, evaluating its checkpoints.
 fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
-    let mut config = RunConfig::load(&run.join("config.toml"))
+    let mut config = RunConfig::load(&run.join(run_dir::CONFIG))
         .map_err(|e| format!("{} is not a run directory: {e}", run.display()))?;
     if config.controller.kind != shared::run_config::ControllerKind::Ddpg {
         return Err(format!(
@@ -145,7 +145,7 @@ fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
 
 /// The configuration that continues `run` from its checkpoints up to `episodes` in all.
 fn resume_config(run: &Path, episodes: Option<u64>) -> Result<RunConfig, String> {
-    let mut config = RunConfig::load(&run.join("config.toml"))
+    let mut config = RunConfig::load(&run.join(run_dir::CONFIG))
         .map_err(|e| format!("{} is not a run directory: {e}", run.display()))?;
     if config.controller.kind != shared::run_config::ControllerKind::Ddpg {
         return Err(format!(
@@ -160,8 +160,9 @@ fn resume_config(run: &Path, episodes: Option<u64>) -> Result<RunConfig, String>
         ));
     }
     take_checkpoint_policy(run, &mut config)?;
-    let log = std::fs::read_to_string(run.join("episodes.csv"))
-        .map_err(|e| format!("{}: {e}", run.join("episodes.csv").display()))?;
+    let episodes_csv = run.join(run_dir::EPISODES);
+    let log = std::fs::read_to_string(&episodes_csv)
+        .map_err(|e| format!("{}: {e}", episodes_csv.display()))?;
     config.first_episode = log.lines().skip(1).filter(|l| !l.trim().is_empty()).count() as u64;
     if let Some(n) = episodes {
         config.episodes = n;
@@ -271,13 +272,13 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
         Some(run) => run.clone(),
         None => create_run_dir(&cli.runs_dir, &config.name)?,
     };
-    let config_path = run_dir.join("config.toml");
+    let config_path = run_dir.join(run_dir::CONFIG);
     std::fs::write(&config_path, config.to_toml())?;
     // One line per launch of this run directory (a resumed run has several).
     let mut revision = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(run_dir.join("revision.txt"))?;
+        .open(run_dir.join(run_dir::REVISION))?;
     std::io::Write::write_all(
         &mut revision,
         (shared::provenance::git_revision() + "\n").as_bytes(),
@@ -333,7 +334,7 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
         .map(|p| (p.name.clone(), serde_json::Value::from(p.child.id())))
         .collect();
     std::fs::write(
-        run_dir.join("processes.json"),
+        run_dir.join(run_dir::PROCESSES),
         serde_json::to_string_pretty(&pids)?,
     )?;
 
@@ -398,7 +399,7 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
     };
 
     merge_latency(&run_dir)?;
-    if run_dir.join("summary.json").exists() {
+    if run_dir.join(run_dir::SUMMARY).exists() {
         print_summary(&run_dir)?;
     }
     println!("run directory: {}", run_dir.display());
@@ -406,12 +407,12 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
 }
 
 /// Collects the per-process latency reports into `latency.json`.
-fn merge_latency(run_dir: &Path) -> Result<()> {
+fn merge_latency(run: &Path) -> Result<()> {
     let mut merged = serde_json::Map::new();
     let names =
         std::iter::once("sim".to_string()).chain(Leg::ALL.iter().map(|l| l.name().to_string()));
     for name in names {
-        let path = run_dir.join(format!("latency-{name}.json"));
+        let path = run_dir::process_latency(run, &name);
         if let Ok(text) = std::fs::read_to_string(&path) {
             merged.insert(
                 name,
@@ -421,25 +422,21 @@ fn merge_latency(run_dir: &Path) -> Result<()> {
             std::fs::remove_file(&path)?;
         }
     }
-    std::fs::write(
-        run_dir.join("latency.json"),
-        serde_json::to_string_pretty(&merged)?,
-    )?;
+    run_dir::write_json(run, run_dir::LATENCY, &merged)?;
     Ok(())
 }
 
-fn print_summary(run_dir: &Path) -> Result<()> {
-    let text = std::fs::read_to_string(run_dir.join("summary.json"))?;
-    let s: serde_json::Value = serde_json::from_str(&text)?;
+fn print_summary(run: &Path) -> Result<()> {
+    let s = run_dir::read_summary(run)?;
     println!(
         "{}: {} episodes, {} steps in {:.1} s ({:.0} steps/s), mean return {:.2}, last final torso height {:.3} m",
-        s["outcome"].as_str().unwrap_or("?"),
-        s["episodes"],
-        s["steps"],
-        s["wall_seconds"].as_f64().unwrap_or(0.0),
-        s["steps_per_second"].as_f64().unwrap_or(0.0),
-        s["mean_return"].as_f64().unwrap_or(0.0),
-        s["last_final_torso_height"].as_f64().unwrap_or(0.0),
+        s.outcome,
+        s.episodes,
+        s.steps,
+        s.wall_seconds,
+        s.steps_per_second,
+        s.mean_return,
+        s.last_final_torso_height,
     );
     Ok(())
 }

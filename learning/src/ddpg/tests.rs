@@ -52,7 +52,10 @@ fn actor_gradient_matches_finite_differences() {
     let batch = random_batch(10);
     let (_, grad) = agent.actor_loss_and_gradient(&batch);
     let params = agent.actor_parameters();
+    // The loss goes through the critic: the probe gets the agent's, whatever burn's global
+    // seed did meanwhile (tests run in parallel threads).
     let mut probe = Ddpg::new(tiny(), 3, 2, 6);
+    probe.set_critic_parameters(&agent.critic_parameters());
     check_gradient(&params, &grad, |p| {
         probe.set_actor_parameters(p);
         probe.actor_loss_and_gradient(&batch).0

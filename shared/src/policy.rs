@@ -1,9 +1,10 @@
-//! How the coordinator groups the legs and phases the groups. Scripted controllers: one group
+//! How the legs are grouped and the groups phased at the start of a run (the coordinator
+//! announces it from then on, in each `StepInfo`, for the next step). Scripted controllers: one group
 //! when standing up, the two tripods half a cycle apart when walking. DDPG: the groups of the
 //! configured policy (legs of a group share a controller), no phase.
 
-use shared::run_config::{ControllerConfig, ControllerKind};
-use shared::{LEG_COUNT, Leg};
+use crate::run_config::{ControllerConfig, ControllerKind};
+use crate::{LEG_COUNT, Leg};
 
 /// Group and phase offset (cycles) of every leg.
 pub fn assignment(controller: &ControllerConfig) -> ([u8; LEG_COUNT], [f32; LEG_COUNT]) {
@@ -34,7 +35,7 @@ mod tests {
         assert_eq!(assignment(&ControllerConfig::default()).0, [0; LEG_COUNT]);
         let ddpg = ControllerConfig {
             kind: ControllerKind::Ddpg,
-            policy: shared::run_config::PolicyKind::Tripod,
+            policy: crate::run_config::PolicyKind::Tripod,
             ..ControllerConfig::default()
         };
         assert_eq!(assignment(&ddpg).0, Leg::ALL.map(|l| l.tripod() as u8));

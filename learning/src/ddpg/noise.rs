@@ -1,9 +1,9 @@
 //! Exploration noise, seeded from the run.
 
-use super::config::NoiseConfig;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+use shared::ddpg_config::NoiseConfig;
 
 pub struct Noise {
     config: NoiseConfig,

@@ -1,8 +1,8 @@
-//! `cargo bench -p shared --bench ddpg`: µs per DDPG update (batch 64 and 256, hidden 64; and
+//! `cargo bench -p learning --bench ddpg`: µs per DDPG update (batch 64 and 256, hidden 64; and
 //! the centralized controller's shape) and per actor forward of the control loop's policy, one thread. Prints a table and writes
 //! `target/ddpg-bench.json`.
 
-use shared::ddpg::{Ddpg, DdpgConfig};
+use learning::ddpg::{Ddpg, DdpgConfig};
 use std::time::Instant;
 
 fn median(mut v: Vec<f64>) -> f64 {

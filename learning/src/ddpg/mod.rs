@@ -1,16 +1,15 @@
 //! DDPG (Lillicrap et al. 2016) with burn 0.22 on the flex CPU backend, single-threaded.
 //!
-//! Reading order: [`config`] (every hyperparameter), [`replay`], [`noise`], [`networks`], then
+//! Reading order: [`DdpgConfig`] (every hyperparameter, in `shared::ddpg_config`), [`replay`], [`noise`], [`networks`], then
 //! [`Ddpg::update`] below, which is the whole algorithm. The control loop never touches burn:
 //! it runs [`Policy`], a plain-array copy of the actor refreshed after each update.
 
-pub mod config;
 pub mod networks;
 pub mod noise;
 pub mod replay;
 
-pub use config::{DdpgConfig, NoiseConfig};
 pub use networks::{Actor, Critic, Policy};
+pub use shared::ddpg_config::{DdpgConfig, NoiseConfig};
 
 use burn::module::{ModuleMapper, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};

@@ -1,0 +1,331 @@
+//! The coordinator's step, free of I/O: for each `BodyState{k}` the reward of the transition
+//! into k, whether the episode ends at k (time, tilt, a stop request), the group, phase and
+//! policy of step k+1, and, under the centralized policy, the commands of step k. The process
+//! (`run.rs`) receives the states, publishes what this returns and writes the logs.
+
+use crate::central::Central;
+use crate::run_log::StepRecord;
+use crate::task;
+use anyhow::Result;
+use shared::messages::{BodyState, Stamp, StepEnd, StepInfo};
+use shared::policy::assignment;
+use shared::run_config::{ControllerKind, PolicyKind};
+use shared::{JOINTS_PER_LEG, LEG_COUNT, RunConfig};
+use std::path::{Path, PathBuf};
+
+/// An episode that ended at this step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeEnded {
+    pub episode: u64,
+    pub returns: [f32; LEG_COUNT],
+    pub final_height: f32,
+    /// The policy switch that takes effect with the next episode.
+    pub switch: Option<(PolicyKind, PolicyKind)>,
+    /// No episode follows: every episode has run, or a stop was requested.
+    pub run_over: bool,
+}
+
+/// What one state gives.
+#[derive(Clone, Copy, Debug)]
+pub struct Stepped {
+    pub info: StepInfo,
+    /// The step's record for the logs (none at step 0, which ends no transition).
+    pub record: Option<StepRecord>,
+    pub ended: Option<EpisodeEnded>,
+}
+
+pub struct Coordinator {
+    config: RunConfig,
+    run_dir: Option<PathBuf>,
+    control_dt: f32,
+    group: [u8; LEG_COUNT],
+    phase: [f32; LEG_COUNT],
+    /// The policy in force (DDPG runs), and a switch waiting for the episode boundary.
+    policy: Option<PolicyKind>,
+    pending: Option<PolicyKind>,
+    stop_requested: bool,
+    central: Option<Central>,
+    episode: Option<u64>,
+    previous: BodyState,
+    returns: [f32; LEG_COUNT],
+    /// Episodes done, counting those of a resumed run.
+    pub episodes_done: u64,
+    /// Control steps of this launch.
+    pub steps: u64,
+}
+
+impl Coordinator {
+    pub fn new(config: &RunConfig, run_dir: Option<&Path>) -> Result<Coordinator> {
+        let (group, phase) = assignment(&config.controller);
+        let learned = config.controller.kind == ControllerKind::Ddpg;
+        let policy = learned.then_some(config.controller.policy);
+        let central = match policy {
+            Some(PolicyKind::Centralized) => {
+                Some(Central::new(config, run_dir, config.first_episode)?)
+            }
+            _ => None,
+        };
+        Ok(Coordinator {
+            config: config.clone(),
+            run_dir: run_dir.map(Path::to_path_buf),
+            control_dt: config.control_dt() as f32,
+            group,
+            phase,
+            policy,
+            pending: None,
+            stop_requested: false,
+            central,
+            episode: None,
+            previous: BodyState::default(),
+            returns: [0.0; LEG_COUNT],
+            episodes_done: config.first_episode,
+            steps: 0,
+        })
+    }
+
+    pub fn policy(&self) -> Option<PolicyKind> {
+        self.policy
+    }
+
+    pub fn pending(&self) -> Option<PolicyKind> {
+        self.pending
+    }
+
+    /// Asks for a switch at the next episode boundary; refused (false) in a scripted run.
+    pub fn request_switch(&mut self, policy: PolicyKind) -> bool {
+        if self.policy.is_none() {
+            return false;
+        }
+        self.pending = Some(policy);
+        true
+    }
+
+    /// Ends the current episode at the next step and the run with it.
+    pub fn request_stop(&mut self) {
+        self.stop_requested = true;
+    }
+
+    pub fn stop_requested(&self) -> bool {
+        self.stop_requested
+    }
+
+    pub fn returns(&self) -> [f32; LEG_COUNT] {
+        self.returns
+    }
+
+    /// The step of one state.
+    pub fn step(&mut self, state: &BodyState) -> Result<Stepped> {
+        if self.episode != Some(state.episode) {
+            self.episode = Some(state.episode);
+            self.returns = [0.0; LEG_COUNT];
+            self.previous = *state;
+        }
+        let step = state.stamp.step;
+        let mut reward = [0.0; LEG_COUNT];
+        let mut record = None;
+        if step > 0 {
+            let task = &self.config.task;
+            reward = [task::reward(task, &self.previous, state, self.control_dt); LEG_COUNT];
+            for (r, x) in self.returns.iter_mut().zip(reward) {
+                *r += x;
+            }
+            record = Some(StepRecord::new(step, reward, state));
+            self.steps += 1;
+        }
+        let end = self.end_of(state);
+        let next_policy = match self.pending {
+            Some(p) if end.ends_episode() && !self.stop_requested => p,
+            _ => self.policy.unwrap_or_default(),
+        };
+        let mut command = [[0.0f32; JOINTS_PER_LEG]; LEG_COUNT];
+        if let Some(c) = &mut self.central {
+            c.step(state, reward[0], end, &mut command);
+        }
+        let policy = self.policy.unwrap_or_default();
+        let info = StepInfo {
+            stamp: Stamp { step, sent_ns: 0 },
+            episode: state.episode,
+            reward,
+            end: end.code(),
+            group: self.group,
+            phase: self.phase,
+            policy: policy.code(),
+            next_policy: next_policy.code(),
+            command,
+        };
+        self.previous = *state;
+        let ended = if end.ends_episode() {
+            Some(self.end_episode(state, policy, next_policy)?)
+        } else {
+            None
+        };
+        Ok(Stepped {
+            info,
+            record,
+            ended,
+        })
+    }
+
+    fn end_of(&self, state: &BodyState) -> StepEnd {
+        if task::terminated(&self.config.task, state) {
+            StepEnd::Terminal
+        } else if state.stamp.step >= self.config.episode_steps {
+            StepEnd::TimeUp
+        } else if self.stop_requested {
+            StepEnd::Stopped
+        } else {
+            StepEnd::Running
+        }
+    }
+
+    fn end_episode(
+        &mut self,
+        state: &BodyState,
+        policy: PolicyKind,
+        next: PolicyKind,
+    ) -> Result<EpisodeEnded> {
+        let episode = state.episode;
+        if let Some(c) = &mut self.central {
+            c.end_episode(episode)?;
+        }
+        self.pending = None;
+        let switch = (self.policy.is_some() && next != policy).then_some((policy, next));
+        if switch.is_some() {
+            self.central = match next {
+                PolicyKind::Centralized => {
+                    let mut fresh = self.config.clone();
+                    fresh.controller.resume = None;
+                    fresh.controller.evaluate = None;
+                    Some(Central::new(&fresh, self.run_dir.as_deref(), episode + 1)?)
+                }
+                _ => None,
+            };
+            self.policy = Some(next);
+            self.group = next.groups();
+        }
+        self.episodes_done += 1;
+        Ok(EpisodeEnded {
+            episode,
+            returns: self.returns,
+            final_height: state.torso_position[2],
+            switch,
+            run_over: self.episodes_done >= self.config.episodes || self.stop_requested,
+        })
+    }
+
+    /// After the step's info is out: the centralized controller learns.
+    pub fn learn(&mut self) {
+        if let Some(c) = &mut self.central {
+            c.learn();
+        }
+    }
+
+    /// The run is over: the centralized controller's checkpoint.
+    pub fn finish(&mut self) -> Result<()> {
+        match &mut self.central {
+            Some(c) => c.save(),
+            None => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::run_config::TaskKind;
+
+    fn state(episode: u64, step: u64, height: f32) -> BodyState {
+        BodyState {
+            stamp: Stamp { step, sent_ns: 0 },
+            episode,
+            torso_position: [0.0, 0.0, height],
+            torso_quaternion: [0.0, 0.0, 0.0, 1.0],
+            ..BodyState::default()
+        }
+    }
+
+    fn config(episodes: u64, steps: u64) -> RunConfig {
+        RunConfig {
+            episodes,
+            episode_steps: steps,
+            ..RunConfig::default()
+        }
+    }
+
+    #[test]
+    fn rewards_the_transition_into_each_step_and_ends_the_episode_on_time() {
+        let mut c = Coordinator::new(&config(2, 3), None).unwrap();
+        let first = c.step(&state(0, 0, 0.02)).unwrap();
+        assert_eq!(first.info.reward, [0.0; LEG_COUNT]);
+        assert!(first.record.is_none() && first.ended.is_none());
+        let at_goal = c.step(&state(0, 1, 0.11)).unwrap();
+        assert_eq!(at_goal.info.reward, [0.5; LEG_COUNT]);
+        assert_eq!(
+            StepEnd::try_from(at_goal.info.end).unwrap(),
+            StepEnd::Running
+        );
+        c.step(&state(0, 2, 0.11)).unwrap();
+        let last = c.step(&state(0, 3, 0.0)).unwrap();
+        assert_eq!(StepEnd::try_from(last.info.end).unwrap(), StepEnd::TimeUp);
+        let ended = last.ended.expect("the episode ends at its last step");
+        assert_eq!(ended.returns, [0.0; LEG_COUNT]); // 0.5 + 0.5 - 1
+        assert!(!ended.run_over);
+        assert_eq!(c.steps, 3);
+        // The next episode starts afresh; its end is the end of the run.
+        c.step(&state(1, 0, 0.0)).unwrap();
+        c.step(&state(1, 1, 0.0)).unwrap();
+        c.step(&state(1, 2, 0.0)).unwrap();
+        let end = c.step(&state(1, 3, 0.11)).unwrap().ended.unwrap();
+        assert_eq!(end.returns, [-1.5; LEG_COUNT]);
+        assert!(end.run_over);
+    }
+
+    #[test]
+    fn a_tipped_torso_is_terminal_and_a_stop_ends_the_episode_at_once() {
+        let mut cfg = config(5, 100);
+        cfg.task.max_tilt_deg = 45.0;
+        cfg.task.kind = TaskKind::StandUp;
+        let mut c = Coordinator::new(&cfg, None).unwrap();
+        c.step(&state(0, 0, 0.05)).unwrap();
+        let mut tipped = state(0, 1, 0.05);
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        tipped.torso_quaternion = [h, 0.0, 0.0, h];
+        let s = c.step(&tipped).unwrap();
+        assert_eq!(StepEnd::try_from(s.info.end).unwrap(), StepEnd::Terminal);
+        assert!(!s.ended.unwrap().run_over);
+        c.step(&state(1, 0, 0.05)).unwrap();
+        c.request_stop();
+        let s = c.step(&state(1, 1, 0.05)).unwrap();
+        assert_eq!(StepEnd::try_from(s.info.end).unwrap(), StepEnd::Stopped);
+        assert!(s.ended.unwrap().run_over);
+    }
+
+    #[test]
+    fn a_switch_is_announced_on_the_last_step_and_taken_up_by_the_next_episode() {
+        let mut cfg = config(3, 2);
+        cfg.controller.kind = ControllerKind::Ddpg;
+        let mut c = Coordinator::new(&cfg, None).unwrap();
+        c.step(&state(0, 0, 0.05)).unwrap();
+        assert!(c.request_switch(PolicyKind::Tripod));
+        let mid = c.step(&state(0, 1, 0.05)).unwrap();
+        assert_eq!(
+            mid.info.next_policy,
+            PolicyKind::SingleLeg.code(),
+            "not before the end"
+        );
+        let last = c.step(&state(0, 2, 0.05)).unwrap();
+        assert_eq!(last.info.policy, PolicyKind::SingleLeg.code());
+        assert_eq!(last.info.next_policy, PolicyKind::Tripod.code());
+        assert_eq!(
+            last.ended.unwrap().switch,
+            Some((PolicyKind::SingleLeg, PolicyKind::Tripod))
+        );
+        let next = c.step(&state(1, 0, 0.05)).unwrap();
+        assert_eq!(next.info.policy, PolicyKind::Tripod.code());
+        assert_eq!(next.info.group, PolicyKind::Tripod.groups());
+        assert_eq!(c.pending(), None);
+        // A scripted run refuses a switch.
+        let mut scripted = Coordinator::new(&config(1, 2), None).unwrap();
+        assert!(!scripted.request_switch(PolicyKind::Tripod));
+    }
+}

@@ -1,0 +1,303 @@
+//! One learner for every controller that learns: a leg group's leader and the coordinator's
+//! centralized controller alike. It owns the group's DDPG agent and everything around it that
+//! is the same for both: the seed, resuming or evaluating a saved run, the updates of a step,
+//! checkpoints with their `policy.txt`, the networks handed on at a policy switch, and the
+//! training diagnostics in `learning-<group>.csv`.
+
+use crate::ddpg::{CheckpointError, Ddpg, Policy};
+use shared::run_config::PolicyKind;
+use shared::run_dir::{self, LearningRow};
+use shared::{RunConfig, policy_io};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What can go wrong around a learner, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("{action} {path}: {source}")]
+    Io {
+        action: &'static str,
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{0} did not appear within 10 s")]
+    HandOffMissing(String),
+}
+
+fn io<'p>(
+    action: &'static str,
+    path: &'p Path,
+) -> impl FnOnce(std::io::Error) -> LearnerError + 'p {
+    move |source| LearnerError::Io {
+        action,
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// Updates averaged into one row of `learning-<group>.csv`.
+const LOG_EVERY: u64 = 200;
+
+/// The DDPG learner of one group of a policy.
+pub struct Learner {
+    ddpg: Ddpg,
+    policy: PolicyKind,
+    group: u8,
+    updates_per_step: usize,
+    checkpoint_every: u64,
+    /// `<run>/checkpoints/group-<g>/`, when the run has a directory.
+    checkpoint_dir: Option<PathBuf>,
+    /// Evaluating a saved policy: no learning, no checkpoints.
+    evaluating: bool,
+    log: Option<LearningLog>,
+    /// Control steps this learner has been asked to learn in (the diagnostics' steps/s).
+    control_steps: u64,
+}
+
+impl Learner {
+    /// The learner of `group` under `policy`, taking over from `episode` on: fresh (seeded
+    /// from the run's seed, the group and the episode), or loaded from the run that
+    /// `controller.resume` or `controller.evaluate` names.
+    pub fn new(
+        config: &RunConfig,
+        policy: PolicyKind,
+        group: u8,
+        run_dir: Option<&Path>,
+        episode: u64,
+    ) -> Result<Learner, LearnerError> {
+        let (obs_dim, act_dim) = policy_io::dims(policy);
+        // A switch's fresh networks get their own seed, from the episode they start at.
+        let salt = episode
+            .wrapping_sub(config.first_episode)
+            .wrapping_mul(7919);
+        let seed = config
+            .seed
+            .wrapping_add(1000 * u64::from(group))
+            .wrapping_add(salt);
+        let ddpg_config = config.controller.ddpg.clone();
+        let mut ddpg = Ddpg::new(ddpg_config, obs_dim, act_dim, seed);
+        let group_dir = |run: &Path| run_dir::checkpoint_dir(run, group);
+        if let Some(source) = &config.controller.resume {
+            ddpg.resume(&group_dir(source))?;
+        }
+        if let Some(source) = &config.controller.evaluate {
+            ddpg.load(&group_dir(source))?;
+        }
+        let evaluating = config.controller.evaluate.is_some();
+        let log = match run_dir {
+            Some(dir) if !evaluating => Some(LearningLog::open(dir, group)?),
+            _ => None,
+        };
+        Ok(Learner {
+            ddpg,
+            policy,
+            group,
+            updates_per_step: config.controller.ddpg.updates_per_step,
+            checkpoint_every: config.controller.checkpoint_every,
+            checkpoint_dir: run_dir.map(group_dir),
+            evaluating,
+            log,
+            control_steps: 0,
+        })
+    }
+
+    pub fn policy(&self) -> PolicyKind {
+        self.policy
+    }
+
+    pub fn evaluating(&self) -> bool {
+        self.evaluating
+    }
+
+    /// The control loop's copy of the actor.
+    pub fn actor(&mut self) -> &mut Policy {
+        self.ddpg.policy()
+    }
+
+    pub fn ddpg(&mut self) -> &mut Ddpg {
+        &mut self.ddpg
+    }
+
+    /// Stores one transition of the group (nothing while evaluating).
+    pub fn store(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_obs: &[f32],
+        terminal: bool,
+    ) {
+        if !self.evaluating {
+            self.ddpg.store(obs, action, reward, next_obs, terminal);
+        }
+    }
+
+    /// The updates of one control step, once warm; a diagnostics row every `LOG_EVERY`.
+    pub fn learn(&mut self) {
+        self.control_steps += 1;
+        if self.evaluating || !self.ddpg.warm() {
+            return;
+        }
+        for _ in 0..self.updates_per_step {
+            let stats = self.ddpg.update();
+            let (_, updates) = self.ddpg.counters();
+            if let Some(log) = &mut self.log {
+                let steps = self.control_steps;
+                log.add(
+                    self.policy,
+                    updates,
+                    steps,
+                    stats.critic_loss,
+                    stats.actor_loss,
+                );
+            }
+        }
+    }
+
+    /// After episode `episode` (0-based): a checkpoint when one is due.
+    pub fn end_episode(&mut self, episode: u64) -> Result<(), LearnerError> {
+        if let Some(log) = &mut self.log {
+            log.flush()?;
+        }
+        let every = self.checkpoint_every;
+        if every > 0 && (episode + 1).is_multiple_of(every) {
+            self.save()?;
+        }
+        Ok(())
+    }
+
+    /// Writes the checkpoint (networks, optimizers, replay buffer, counters, `policy.txt`).
+    pub fn save(&mut self) -> Result<(), LearnerError> {
+        if let Some(log) = &mut self.log {
+            log.flush()?;
+        }
+        let Some(dir) = &self.checkpoint_dir else {
+            return Ok(());
+        };
+        if self.evaluating {
+            return Ok(());
+        }
+        self.ddpg.save(dir)?;
+        let path = dir.join(run_dir::POLICY_FILE);
+        std::fs::write(&path, self.policy.name()).map_err(io("writing", &path))?;
+        tracing::debug!(dir = %dir.display(), "checkpoint written");
+        Ok(())
+    }
+
+    /// A switch follows: leaves the four networks in `<switch_dir>/group-<g>/` for the next
+    /// policy's leaders, with a `complete` marker written last.
+    pub fn hand_on(&self, switch_dir: &Path) -> Result<(), LearnerError> {
+        let dir = switch_dir.join(format!("group-{}", self.group));
+        self.ddpg.save_networks(&dir)?;
+        let marker = dir.join("complete");
+        std::fs::write(&marker, self.policy.name()).map_err(io("writing", &marker))
+    }
+
+    /// Starts from the networks that `old_policy`'s group `old_group` handed on in
+    /// `switch_dir`, embedded by feature and action name (see [`Ddpg::embed_from`]). Waits
+    /// (bounded) for them: in real time the old leader may still be writing.
+    pub fn take_over(
+        &mut self,
+        switch_dir: &Path,
+        old_policy: PolicyKind,
+        old_group: u8,
+    ) -> Result<(), LearnerError> {
+        let from = switch_dir.join(format!("group-{old_group}"));
+        await_file(&from.join("complete"))?;
+        let (o, a) = policy_io::dims(old_policy);
+        let mut old = Ddpg::new(self.ddpg.config().clone(), o, a, 0);
+        old.load_networks(&from)?;
+        let inputs = policy_io::name_map(
+            &policy_io::feature_names(old_policy),
+            &policy_io::feature_names(self.policy),
+        );
+        let actions = policy_io::name_map(
+            &policy_io::action_names(old_policy),
+            &policy_io::action_names(self.policy),
+        );
+        self.ddpg.embed_from(&old, &inputs, &actions);
+        Ok(())
+    }
+}
+
+fn await_file(path: &Path) -> Result<(), LearnerError> {
+    let start = Instant::now();
+    while !path.exists() {
+        if start.elapsed().as_secs() >= 10 {
+            return Err(LearnerError::HandOffMissing(path.display().to_string()));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    Ok(())
+}
+
+/// `learning-<group>.csv`: one row per `LOG_EVERY` updates, the means of that window.
+struct LearningLog {
+    file: std::io::BufWriter<std::fs::File>,
+    path: PathBuf,
+    window: LearningRow,
+    count: u64,
+    since: Instant,
+    /// Control steps at the start of the window.
+    steps_at_start: u64,
+}
+
+impl LearningLog {
+    fn open(run: &Path, group: u8) -> Result<LearningLog, LearnerError> {
+        let path = run_dir::learning_csv(run, group);
+        let new = !path.exists();
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io("opening", &path))?;
+        let mut file = std::io::BufWriter::new(file);
+        if new {
+            writeln!(file, "{}", LearningRow::HEADER).map_err(io("writing", &path))?;
+        }
+        Ok(LearningLog {
+            file,
+            path,
+            window: LearningRow::default(),
+            count: 0,
+            since: Instant::now(),
+            steps_at_start: 0,
+        })
+    }
+
+    fn add(&mut self, policy: PolicyKind, update: u64, steps: u64, critic: f32, actor: f32) {
+        if self.count == 0 {
+            self.since = Instant::now();
+            self.steps_at_start = steps;
+        }
+        self.count += 1;
+        let w = &mut self.window;
+        w.critic_loss += f64::from(critic);
+        w.actor_loss += f64::from(actor);
+        if self.count < LOG_EVERY {
+            return;
+        }
+        let n = self.count as f64;
+        let seconds = self.since.elapsed().as_secs_f64().max(1e-9);
+        let row = LearningRow {
+            update,
+            policy: policy.name().to_string(),
+            critic_loss: w.critic_loss / n,
+            actor_loss: w.actor_loss / n,
+            // The actor's loss is −Q(s, μ(s)) averaged over the batch.
+            mean_q: -w.actor_loss / n,
+            steps_per_second: (steps - self.steps_at_start) as f64 / seconds,
+        };
+        // A failed diagnostics write is reported at the next flush, not here in the hot loop.
+        let _ = writeln!(self.file, "{}", row.to_csv());
+        self.window = LearningRow::default();
+        self.count = 0;
+    }
+
+    fn flush(&mut self) -> Result<(), LearnerError> {
+        self.file.flush().map_err(io("writing", &self.path))
+    }
+}

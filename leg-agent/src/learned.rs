@@ -1,0 +1,395 @@
+//! A leg's DDPG controller, and how the legs of a group share one (no I/O: the process's
+//! event loop carries transitions and weights between the legs).
+//!
+//! Sharing: the legs of a group act with the same actor weights and learn from their pooled
+//! experience. The group's *leader* (its first leg in L1…R3 order) owns the [`Learner`]; every
+//! other leg sends it each transition. After publishing its own command the leader stores the
+//! group's transitions and runs its updates, so learning overlaps the physics step. Every
+//! `sync_every` control steps the leader publishes its actor, and each member acts with exactly
+//! that version from that step on: all legs of a group hold identical weights.
+//!
+//! A transition (features and action of step k−1, reward, features of step k) is complete when
+//! the coordinator's `StepInfo{k}` brings the reward. Determinism in lockstep: a member handles
+//! `StepInfo{k}` before `BodyState{k+1}`, and sends its command of step k+1 after it, so before
+//! the simulator can publish `BodyState{k+2}`. When the leader learns at the state with
+//! sequence number `s` every transition ending at a state numbered `s − 2` or earlier is in,
+//! and it stores exactly those, sorted by (sequence, leg): the replay buffer's contents and the
+//! updates do not depend on timing.
+
+use crate::observation::Observation;
+use anyhow::{Context, Result, bail};
+use learning::ddpg::{Explorer, Policy};
+use learning::{Learner, LearnerError};
+use shared::messages::{MAX_ACT, MAX_OBS, MAX_PARAMS, PolicyWeights, Stamp, StepInfo, Transition};
+use shared::policy_io::{commands, dims, features};
+use shared::run_config::PolicyKind;
+use shared::run_dir;
+use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
+use std::path::{Path, PathBuf};
+
+/// What a learning leg acted with at a step, until the step's reward arrives.
+#[derive(Clone, Copy, Debug)]
+struct Acted {
+    episode: u64,
+    step: u64,
+    seq: u64,
+    features: [f32; MAX_OBS],
+    action: [f32; MAX_ACT],
+}
+
+/// One leg's share of a DDPG policy.
+pub struct Learned {
+    leg: Leg,
+    config: RunConfig,
+    policy: PolicyKind,
+    group: u8,
+    obs_dim: usize,
+    act_dim: usize,
+    explorer: Explorer,
+    /// The group's learner, when this leg leads its group.
+    learner: Option<Learner>,
+    /// Transitions of the group not stored yet (the leader's; capacity reserved).
+    pending: Vec<Transition>,
+    /// The weights published (leader) or held (member).
+    weights: Box<PolicyWeights>,
+    /// The version the explorer acts with.
+    applied: Option<u64>,
+    previous: Option<Acted>,
+    current: Option<Acted>,
+    /// Control steps acted at which this policy took over (the weight-sync schedule).
+    since_step: u64,
+    /// Transitions of earlier episodes than this (an earlier policy's) are dropped.
+    since_episode: u64,
+    run_dir: Option<PathBuf>,
+    evaluating: bool,
+}
+
+fn learner_error(e: LearnerError) -> anyhow::Error {
+    anyhow::Error::new(e)
+}
+
+impl Learned {
+    /// The leg's controller under `policy` from `episode` and step count `acted` on. With
+    /// `carry` (the switch directory and the policy before it), a new group's leader starts
+    /// from the networks the old group of its own leg handed on.
+    pub fn new(
+        leg: Leg,
+        config: &RunConfig,
+        policy: PolicyKind,
+        episode: u64,
+        acted: u64,
+        run_dir: Option<&Path>,
+        carry: Option<(&Path, PolicyKind)>,
+    ) -> Result<Learned> {
+        let ddpg = &config.controller.ddpg;
+        let (obs_dim, act_dim) = dims(policy);
+        let groups = policy.groups();
+        let group = groups[leg.index()];
+        let salt = episode
+            .wrapping_sub(config.first_episode)
+            .wrapping_mul(7919);
+        let leg_seed = config
+            .seed
+            .wrapping_mul(1_000_003)
+            .wrapping_add(leg.index() as u64)
+            .wrapping_add(salt);
+        let mut explorer =
+            Explorer::new(ddpg, Policy::zeros(obs_dim, ddpg.hidden, act_dim), leg_seed);
+        let carried = carry.filter(|(_, old)| *old != PolicyKind::Centralized);
+        let learner = if leader_of(group, &groups) == leg {
+            let mut learner = Learner::new(config, policy, group, run_dir, episode)
+                .with_context(|| format!("the learner of group {group}"))?;
+            let n = learner.actor().num_parameters();
+            if n > MAX_PARAMS {
+                bail!("the actor has {n} parameters; the bus carries at most {MAX_PARAMS}");
+            }
+            if let Some((dir, old)) = carried {
+                learner
+                    .take_over(dir, old, old.groups()[leg.index()])
+                    .map_err(learner_error)?;
+            }
+            Some(learner)
+        } else {
+            None
+        };
+        if carried.is_some() || config.controller.resume.is_some() {
+            explorer.skip_warmup();
+        }
+        Ok(Learned {
+            leg,
+            config: config.clone(),
+            policy,
+            group,
+            obs_dim,
+            act_dim,
+            explorer,
+            learner,
+            pending: Vec::with_capacity(64 * LEG_COUNT),
+            weights: Box::new(PolicyWeights {
+                stamp: Stamp::default(),
+                valid_from: acted,
+                group,
+                len: 0,
+                values: [0.0; MAX_PARAMS],
+            }),
+            applied: None,
+            previous: None,
+            current: None,
+            since_step: acted,
+            since_episode: episode,
+            run_dir: run_dir.map(Path::to_path_buf),
+            evaluating: config.controller.evaluate.is_some(),
+        })
+    }
+
+    pub fn policy(&self) -> PolicyKind {
+        self.policy
+    }
+
+    pub fn is_leader(&self) -> bool {
+        self.learner.is_some()
+    }
+
+    /// The weights this leg acts with (for the group sync check).
+    pub fn parameters(&mut self) -> Vec<f32> {
+        self.explorer.policy().parameters().collect()
+    }
+
+    /// The weights a leader published last.
+    pub fn weights(&self) -> &PolicyWeights {
+        &self.weights
+    }
+
+    fn sync_due(&self, acted: u64) -> bool {
+        (acted - self.since_step).is_multiple_of(self.config.controller.sync_every)
+    }
+
+    /// A member in lockstep at a sync step: the weight version it must hold before acting.
+    pub fn awaits_weights(&self, acted: u64, lockstep: bool) -> Option<(u8, u64)> {
+        let held = self.weights.len > 0 && self.weights.valid_from == acted;
+        (!self.is_leader() && lockstep && self.sync_due(acted) && !held)
+            .then_some((self.group, acted))
+    }
+
+    /// A member keeps the newest weights of its group valid by step `acted`.
+    pub fn offer_weights(&mut self, w: &PolicyWeights, acted: u64) {
+        if !self.is_leader()
+            && w.group == self.group
+            && w.valid_from <= acted
+            && w.valid_from >= self.weights.valid_from
+        {
+            *self.weights = *w;
+        }
+    }
+
+    /// A leader takes a member's transition into its pool.
+    pub fn offer_transition(&mut self, t: &Transition) {
+        if self.is_leader()
+            && !self.evaluating
+            && t.group == self.group
+            && t.leg != self.leg.index() as u8
+            && t.episode >= self.since_episode
+            && usize::from(t.obs_dim) == self.obs_dim
+        {
+            self.pending.push(*t);
+        }
+    }
+
+    /// At a sync step the leader publishes its actor (returns true: send [`Learned::weights`])
+    /// and acts with it; a member acts with the newest version it holds.
+    fn sync(&mut self, acted: u64) -> Result<bool> {
+        let mut publish = false;
+        let due = self.sync_due(acted);
+        if let Some(learner) = &mut self.learner {
+            if !due {
+                return Ok(false);
+            }
+            let w = &mut *self.weights;
+            w.len = 0;
+            for (slot, v) in w.values.iter_mut().zip(learner.actor().parameters()) {
+                *slot = v;
+                w.len += 1;
+            }
+            w.valid_from = acted;
+            w.group = self.group;
+            w.stamp = Stamp {
+                step: acted,
+                sent_ns: shared::clock::monotonic_ns(),
+            };
+            publish = true;
+            self.applied = None;
+        }
+        let w = &self.weights;
+        if w.len > 0 && self.applied != Some(w.valid_from) {
+            self.explorer
+                .policy()
+                .set_parameters(&w.values[..w.len as usize])
+                .map_err(anyhow::Error::msg)
+                .context("weights from the leader")?;
+            self.applied = Some(w.valid_from);
+        }
+        Ok(publish)
+    }
+
+    /// Acts on the observation of state (`episode`, `step`, `seq`). Returns whether the leader
+    /// published new weights.
+    pub fn act(
+        &mut self,
+        obs: &Observation,
+        (episode, step, seq): (u64, u64, u64),
+        acted: u64,
+        command: &mut [f32; JOINTS_PER_LEG],
+    ) -> Result<([f32; MAX_ACT], bool)> {
+        let published = self.sync(acted)?;
+        let mut x = [0.0f32; MAX_OBS];
+        features(self.policy, obs, self.config.task.goal_height, &mut x);
+        let mut action = [0.0f32; MAX_ACT];
+        // Explore (warm-up, then noise) while learning; act greedily when evaluating.
+        self.explorer.act(
+            &x[..self.obs_dim],
+            &mut action[..self.act_dim],
+            !self.evaluating,
+        );
+        let (actuation, stall) = (
+            self.config.sim.actuation,
+            self.config.sim.servo.stall_torque,
+        );
+        commands(
+            self.policy,
+            actuation,
+            stall,
+            obs,
+            &action[..self.act_dim],
+            command,
+        );
+        // In real time a step's reward may never come: the step before it then has no
+        // transition, and this one follows the last step acted on.
+        if let Some(unrewarded) = self.current.take() {
+            self.previous = Some(unrewarded);
+        }
+        self.current = Some(Acted {
+            episode,
+            step,
+            seq,
+            features: x,
+            action,
+        });
+        Ok((action, published))
+    }
+
+    /// The coordinator's word on a step: completes the transition that ended there (returned
+    /// for a member to send to its leader; a leader keeps it) and ends the episode when it says
+    /// so.
+    pub fn on_step_info(
+        &mut self,
+        info: &StepInfo,
+        end: shared::messages::StepEnd,
+    ) -> Result<Option<Transition>> {
+        let mut sent = None;
+        let current = self
+            .current
+            .take()
+            .filter(|c| c.episode == info.episode && c.step == info.stamp.step);
+        if let (Some(cur), Some(prev)) = (current, self.previous) {
+            let t = Transition {
+                stamp: Stamp {
+                    step: cur.step,
+                    sent_ns: shared::clock::monotonic_ns(),
+                },
+                seq: cur.seq,
+                episode: cur.episode,
+                leg: self.leg.index() as u8,
+                group: self.group,
+                terminal: u8::from(end.is_terminal()),
+                obs_dim: self.obs_dim as u8,
+                act_dim: self.act_dim as u8,
+                reward: info.reward[self.leg.index()],
+                obs: prev.features,
+                action: prev.action,
+                next_obs: cur.features,
+            };
+            if self.is_leader() {
+                if !self.evaluating {
+                    self.pending.push(t);
+                }
+            } else {
+                sent = Some(t);
+            }
+        }
+        self.previous = current;
+        if end.ends_episode() {
+            self.end_episode(info)?;
+        }
+        Ok(sent)
+    }
+
+    fn end_episode(&mut self, info: &StepInfo) -> Result<()> {
+        self.previous = None;
+        self.current = None;
+        self.explorer.start_episode();
+        let Some(learner) = &mut self.learner else {
+            return Ok(());
+        };
+        if info.next_policy != info.policy
+            && !self.evaluating
+            && let Some(run) = &self.run_dir
+        {
+            // A switch follows: hand this group's networks on to the next policy's leaders.
+            learner
+                .hand_on(&run_dir::switch_dir(run, info.episode + 1))
+                .map_err(learner_error)?;
+        }
+        learner.end_episode(info.episode).map_err(learner_error)
+    }
+
+    /// Leader, after its command at the state numbered `seq`: stores the group's transitions
+    /// that are surely all in (see the module doc), then updates.
+    pub fn learn(&mut self, seq: u64, lockstep: bool) {
+        let Some(learner) = &mut self.learner else {
+            return;
+        };
+        self.pending.sort_unstable_by_key(|t| (t.seq, t.leg));
+        let ready = self
+            .pending
+            .partition_point(|t| !lockstep || t.seq + 2 <= seq);
+        for t in self.pending.drain(..ready) {
+            let (o, a) = (t.obs_dim as usize, t.act_dim as usize);
+            learner.store(
+                &t.obs[..o],
+                &t.action[..a],
+                t.reward,
+                &t.next_obs[..o],
+                t.terminal != 0,
+            );
+        }
+        learner.learn();
+    }
+
+    /// Leader: the checkpoint at the end of the run.
+    pub fn save(&mut self) -> Result<()> {
+        match &mut self.learner {
+            Some(learner) => learner.save().map_err(learner_error),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The first leg (in L1…R3 order) of `group`.
+pub fn leader_of(group: u8, groups: &[u8; LEG_COUNT]) -> Leg {
+    Leg::ALL
+        .into_iter()
+        .find(|l| groups[l.index()] == group)
+        .expect("a group has at least one leg")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn leaders_are_the_first_legs_of_their_groups() {
+        assert_eq!(leader_of(0, &PolicyKind::SingleLeg.groups()), Leg::L1);
+        assert_eq!(leader_of(1, &PolicyKind::Tripod.groups()), Leg::L2);
+        assert_eq!(leader_of(4, &PolicyKind::Independent.groups()), Leg::R2);
+    }
+}

@@ -1,0 +1,316 @@
+//! A leg's control step, free of I/O, so that it can be driven from recorded messages in a
+//! test. The process (`main.rs`) is an event loop around it that receives, waits and sends.
+//!
+//! Per step k a leg sees two inputs, in this order: the body state `BodyState{k}`, on which it
+//! acts at once, and the coordinator's `StepInfo{k}` (reward of the transition into k, whether
+//! the episode ends at k, and the group, phase and policy for step k+1), which completes its
+//! transition. Under the centralized policy the coordinator decides and the leg relays its
+//! commands from `StepInfo{k}`.
+
+use crate::controller::{self, Controller};
+use crate::learned::Learned;
+use crate::observation::{NeighbourInbox, observe};
+use anyhow::{Context, Result};
+use shared::messages::{
+    BodyState, LegCommand, NEIGHBOUR_MESSAGE_LEN, NeighbourMessage, PolicyWeights, Stamp, StepEnd,
+    StepInfo, Transition,
+};
+use shared::policy::assignment;
+use shared::run_config::{ControllerKind, PolicyKind, SteppingMode};
+use shared::{JOINTS_PER_LEG, Leg, RunConfig};
+use std::path::{Path, PathBuf};
+
+/// One input of a leg's step.
+pub enum LegInput<'a> {
+    /// The state of step k and the neighbours' messages received so far.
+    State {
+        state: &'a BodyState,
+        inbox: &'a NeighbourInbox,
+    },
+    /// The coordinator's word on step k.
+    Info(&'a StepInfo),
+}
+
+/// What a step gives the bus (the shell stamps the send times).
+#[derive(Debug, Default)]
+pub struct LegOutput {
+    pub command: Option<LegCommand>,
+    pub message: Option<NeighbourMessage>,
+    /// A member's transition, for its group's leader.
+    pub transition: Option<Transition>,
+    /// A leader published new weights: send [`LegTask::weights`].
+    pub weights: bool,
+}
+
+impl LegOutput {
+    pub fn clear(&mut self) {
+        *self = LegOutput::default();
+    }
+}
+
+/// How a step went.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stepped {
+    Done,
+    /// A member must hold its group's weights of this version before it can act: offer them
+    /// ([`LegTask::offer_weights`]) and step the same state again.
+    AwaitWeights {
+        group: u8,
+        version: u64,
+    },
+}
+
+/// Who decides a leg's commands.
+pub enum Brain {
+    Scripted(Box<dyn Controller>),
+    Learned(Box<Learned>),
+    /// Centralized policy: the coordinator's commands are relayed.
+    Relay,
+}
+
+pub struct LegTask {
+    leg: Leg,
+    config: RunConfig,
+    brain: Brain,
+    lockstep: bool,
+    run_dir: Option<PathBuf>,
+    /// The episode being acted in.
+    episode: Option<u64>,
+    /// This leg's group and phase for the next step, as the coordinator last said.
+    group: u8,
+    phase: f32,
+    /// The policy of the next episode, as the coordinator last said (DDPG runs).
+    next_policy: Option<PolicyKind>,
+    /// States acted on in this run (the weight-sync schedule; it goes on across switches).
+    acted: u64,
+    /// Relay: the step acted on and whether its foot was down.
+    relayed: Option<(u64, u64, bool)>,
+}
+
+fn brain_for(
+    leg: Leg,
+    config: &RunConfig,
+    policy: PolicyKind,
+    episode: u64,
+    acted: u64,
+    run_dir: Option<&Path>,
+    carry: Option<(&Path, PolicyKind)>,
+) -> Result<Brain> {
+    if policy == PolicyKind::Centralized {
+        return Ok(Brain::Relay);
+    }
+    let learned = Learned::new(leg, config, policy, episode, acted, run_dir, carry)?;
+    Ok(Brain::Learned(Box::new(learned)))
+}
+
+impl LegTask {
+    pub fn new(leg: Leg, config: &RunConfig, run_dir: Option<&Path>) -> Result<LegTask> {
+        let brain = match controller::build(&config.controller, config.sim.actuation, leg) {
+            Some(scripted) => Brain::Scripted(scripted),
+            None => {
+                let policy = config.controller.policy;
+                brain_for(leg, config, policy, config.first_episode, 0, run_dir, None)?
+            }
+        };
+        let (group, phase) = assignment(&config.controller);
+        let learned = config.controller.kind == ControllerKind::Ddpg;
+        Ok(LegTask {
+            leg,
+            config: config.clone(),
+            brain,
+            lockstep: config.stepping.mode == SteppingMode::Lockstep,
+            run_dir: run_dir.map(Path::to_path_buf),
+            episode: None,
+            group: group[leg.index()],
+            phase: phase[leg.index()],
+            next_policy: learned.then_some(config.controller.policy),
+            acted: 0,
+            relayed: None,
+        })
+    }
+
+    /// The policy the leg acts under (DDPG runs).
+    pub fn policy(&self) -> Option<PolicyKind> {
+        match &self.brain {
+            Brain::Scripted(_) => None,
+            Brain::Learned(l) => Some(l.policy()),
+            Brain::Relay => Some(PolicyKind::Centralized),
+        }
+    }
+
+    /// One input, its output into `out` (cleared first).
+    pub fn step(&mut self, input: &LegInput, out: &mut LegOutput) -> Result<Stepped> {
+        out.clear();
+        match *input {
+            LegInput::State { state, inbox } => self.on_state(state, inbox, out),
+            LegInput::Info(info) => self.on_info(info, out).map(|()| Stepped::Done),
+        }
+    }
+
+    fn begin_episode(&mut self, episode: u64) -> Result<()> {
+        let next = self.next_policy;
+        if let (Some(policy), Some(old)) = (next, self.policy())
+            && policy != old
+        {
+            // A switch takes effect here, at the first step of an episode, for all legs.
+            let dir = self
+                .run_dir
+                .as_deref()
+                .map(|d| shared::run_dir::switch_dir(d, episode));
+            let carry = dir.as_deref().map(|d| (d, old));
+            let run_dir = self.run_dir.as_deref();
+            self.brain = brain_for(
+                self.leg,
+                &self.config,
+                policy,
+                episode,
+                self.acted,
+                run_dir,
+                carry,
+            )?;
+            tracing::info!(leg = %self.leg, from = %old, to = %policy, episode, "policy switched");
+        }
+        if let Brain::Scripted(c) = &mut self.brain {
+            c.reset();
+        }
+        self.episode = Some(episode);
+        Ok(())
+    }
+
+    fn on_state(
+        &mut self,
+        state: &BodyState,
+        inbox: &NeighbourInbox,
+        out: &mut LegOutput,
+    ) -> Result<Stepped> {
+        if self.episode != Some(state.episode) {
+            self.begin_episode(state.episode)?;
+        }
+        if let Brain::Learned(l) = &self.brain
+            && let Some((group, version)) = l.awaits_weights(self.acted, self.lockstep)
+        {
+            return Ok(Stepped::AwaitWeights { group, version });
+        }
+        let obs = observe(self.leg, state, (self.group, self.phase), inbox);
+        let (episode, step) = (state.episode, state.stamp.step);
+        let mut command = [0.0f32; JOINTS_PER_LEG];
+        let mut message = [0.0f32; NEIGHBOUR_MESSAGE_LEN];
+        match &mut self.brain {
+            Brain::Scripted(c) => c.act(&obs, &mut command, &mut message),
+            Brain::Learned(l) => {
+                let (action, published) =
+                    l.act(&obs, (episode, step, state.seq), self.acted, &mut command)?;
+                message = [action[0], action[1], action[2], contact(obs.foot_contact)];
+                out.weights = published;
+            }
+            Brain::Relay => {
+                self.relayed = Some((episode, step, obs.foot_contact));
+                self.acted += 1;
+                return Ok(Stepped::Done);
+            }
+        }
+        self.acted += 1;
+        self.emit(episode, step, command, message, out);
+        Ok(Stepped::Done)
+    }
+
+    fn emit(
+        &self,
+        episode: u64,
+        step: u64,
+        command: [f32; JOINTS_PER_LEG],
+        values: [f32; NEIGHBOUR_MESSAGE_LEN],
+        out: &mut LegOutput,
+    ) {
+        let stamp = Stamp { step, sent_ns: 0 };
+        let leg = self.leg.index() as u8;
+        out.message = Some(NeighbourMessage {
+            stamp,
+            episode,
+            leg,
+            values,
+        });
+        out.command = Some(LegCommand {
+            stamp,
+            episode,
+            leg,
+            command,
+        });
+    }
+
+    fn on_info(&mut self, info: &StepInfo, out: &mut LegOutput) -> Result<()> {
+        let end = StepEnd::try_from(info.end).context("step info")?;
+        if self.next_policy.is_some() {
+            self.next_policy =
+                Some(PolicyKind::try_from(info.next_policy).context("step info: next policy")?);
+        }
+        self.group = info.group[self.leg.index()];
+        self.phase = info.phase[self.leg.index()];
+        match &mut self.brain {
+            Brain::Scripted(_) => {}
+            Brain::Learned(l) => out.transition = l.on_step_info(info, end)?,
+            Brain::Relay => {
+                let acted = self.relayed.take();
+                if let Some((episode, step, foot)) = acted
+                    && (episode, step) == (info.episode, info.stamp.step)
+                {
+                    // The coordinator's controller decides; this leg relays its commands
+                    // (zero at the episode's last step, which the simulator does not apply).
+                    let c = info.command[self.leg.index()];
+                    self.emit(episode, step, c, [c[0], c[1], c[2], contact(foot)], out);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A member in lockstep keeps what its leader published (in real time it takes the newest).
+    pub fn offer_weights(&mut self, w: &PolicyWeights) {
+        if let Brain::Learned(l) = &mut self.brain {
+            l.offer_weights(w, self.acted);
+        }
+    }
+
+    /// A leader takes a member's transition into its group's pool.
+    pub fn offer_transition(&mut self, t: &Transition) {
+        if let Brain::Learned(l) = &mut self.brain {
+            l.offer_transition(t);
+        }
+    }
+
+    /// After the command of the state numbered `seq` is out: a leader learns.
+    pub fn learn(&mut self, seq: u64) {
+        if let Brain::Learned(l) = &mut self.brain {
+            l.learn(seq, self.lockstep);
+        }
+    }
+
+    /// The weights a leader published last (see [`LegOutput::weights`]).
+    pub fn weights(&self) -> Option<&PolicyWeights> {
+        match &self.brain {
+            Brain::Learned(l) => Some(l.weights()),
+            _ => None,
+        }
+    }
+
+    /// The run is over: a leader writes its checkpoint.
+    pub fn finish(&mut self) -> Result<()> {
+        match &mut self.brain {
+            Brain::Learned(l) => l.save(),
+            _ => Ok(()),
+        }
+    }
+
+    /// Whether this leg leads its group, and the weights it acts with (DDPG runs).
+    pub fn acting_weights(&mut self) -> Option<(bool, Vec<f32>)> {
+        match &mut self.brain {
+            Brain::Learned(l) => Some((l.is_leader(), l.parameters())),
+            Brain::Relay => Some((false, Vec::new())),
+            Brain::Scripted(_) => None,
+        }
+    }
+}
+
+fn contact(down: bool) -> f32 {
+    f32::from(u8::from(down))
+}

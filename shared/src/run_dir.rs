@@ -1,0 +1,256 @@
+//! The run directory (`runs/<name>-<time>/`): every file's name and the schema of the ones
+//! that other programs read back (the launcher, the experiment runner, the tests). Writers
+//! and readers go through this module, so the layout is defined once.
+//!
+//! | file | written by | schema |
+//! |---|---|---|
+//! | `config.toml`, `revision.txt` | launch | [`RunConfig`](crate::RunConfig), the git revision |
+//! | `processes.json` | launch | process name → pid |
+//! | `episodes.csv`, `steps.csv`, `rewards.csv`, `switches.csv` | coordinator | CSV with a header |
+//! | `progress.json` | coordinator, after every episode | [`Progress`] |
+//! | `summary.json` | coordinator, at the end | [`Summary`] |
+//! | `latency.json` | launch, merged from each process's `latency-<process>.json` | per process |
+//! | `checkpoints/group-<g>/` | each learner | networks, optimizers, replay, `policy.txt` |
+//! | `learning-<g>.csv` | each learner | [`LearningRow`] |
+//! | `policy-<leg>.json` | each leg | [`PolicyHash`] |
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+pub const CONFIG: &str = "config.toml";
+pub const REVISION: &str = "revision.txt";
+pub const PROCESSES: &str = "processes.json";
+pub const EPISODES: &str = "episodes.csv";
+pub const STEPS: &str = "steps.csv";
+pub const REWARDS: &str = "rewards.csv";
+pub const SWITCHES: &str = "switches.csv";
+pub const PROGRESS: &str = "progress.json";
+pub const SUMMARY: &str = "summary.json";
+pub const LATENCY: &str = "latency.json";
+/// The policy a checkpoint holds, in its folder.
+pub const POLICY_FILE: &str = "policy.txt";
+
+/// How a run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Outcome {
+    /// Every episode ran.
+    Finished,
+    /// The control client asked it to stop.
+    Stopped,
+    /// SIGINT or SIGTERM.
+    Interrupted,
+}
+
+impl Outcome {
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Finished => "finished",
+            Outcome::Stopped => "stopped",
+            Outcome::Interrupted => "interrupted",
+        }
+    }
+}
+
+impl std::fmt::Display for Outcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A policy switch: from episode `episode` (0-based) on, `to` instead of `from`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Switch {
+    pub episode: u64,
+    pub from: String,
+    pub to: String,
+}
+
+/// `summary.json`: what the coordinator says of a run when it ends.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub outcome: Outcome,
+    /// Episodes done, counting those of the runs it resumed.
+    pub episodes: u64,
+    /// Control steps of this launch.
+    pub steps: u64,
+    pub wall_seconds: f64,
+    pub steps_per_second: f64,
+    /// The first episode of this launch (0 unless resumed).
+    pub first_episode: u64,
+    /// Mean over this launch's episodes of the mean return of the legs.
+    pub mean_return: f64,
+    pub last_final_torso_height: f32,
+    /// The policy in force at the end (a DDPG run), or `None` (scripted).
+    pub policy: Option<String>,
+    pub switches: Vec<Switch>,
+}
+
+/// `progress.json`: rewritten after every episode, for programs that follow a run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Episodes done, counting those of the runs it resumed.
+    pub episodes_done: u64,
+    pub episodes: u64,
+    pub steps: u64,
+    pub steps_per_second: f64,
+    /// Mean return of the legs in the last episode.
+    pub last_return: f32,
+}
+
+/// `policy-<leg>.json`: a hash of the weights a leg acted with at the end (equal in a group).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyHash {
+    pub leg: String,
+    pub leader: bool,
+    pub parameters: usize,
+    pub fnv1a: String,
+}
+
+/// A row of `learning-<g>.csv`: means over a window of updates.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LearningRow {
+    /// Updates done at the end of the window.
+    pub update: u64,
+    pub policy: String,
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    /// Mean of Q(s, μ(s)) over the window's batches.
+    pub mean_q: f64,
+    /// Control steps per second of wall clock over the window.
+    pub steps_per_second: f64,
+}
+
+impl LearningRow {
+    pub const HEADER: &str = "update,policy,critic_loss,actor_loss,mean_q,steps_per_second";
+
+    pub fn to_csv(&self) -> String {
+        format!(
+            "{},{},{:.6},{:.6},{:.6},{:.1}",
+            self.update,
+            self.policy,
+            self.critic_loss,
+            self.actor_loss,
+            self.mean_q,
+            self.steps_per_second
+        )
+    }
+}
+
+/// A file of the run directory that cannot be read or written, naming it.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {message}")]
+pub struct RunDirError {
+    pub path: String,
+    pub message: String,
+}
+
+fn error(path: &Path, e: impl std::fmt::Display) -> RunDirError {
+    RunDirError {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// `<run>/checkpoints/group-<g>/`.
+pub fn checkpoint_dir(run: &Path, group: u8) -> PathBuf {
+    run.join("checkpoints").join(format!("group-{group}"))
+}
+
+/// Where the leaders of the policy in force until `episode` leave their networks for the
+/// next policy: `<run>/switches/episode-<episode>/`.
+pub fn switch_dir(run: &Path, episode: u64) -> PathBuf {
+    run.join("switches").join(format!("episode-{episode}"))
+}
+
+/// `<run>/learning-<g>.csv`.
+pub fn learning_csv(run: &Path, group: u8) -> PathBuf {
+    run.join(format!("learning-{group}.csv"))
+}
+
+/// `<run>/latency-<process>.json`, each process's own report before the launcher merges them.
+pub fn process_latency(run: &Path, process: &str) -> PathBuf {
+    run.join(format!("latency-{process}.json"))
+}
+
+/// `<run>/policy-<leg>.json`.
+pub fn policy_hash(run: &Path, leg: &str) -> PathBuf {
+    run.join(format!("policy-{leg}.json"))
+}
+
+/// Writes `value` as pretty JSON to `<run>/<name>`, through a temporary file and a rename, so
+/// a reader never sees half a file.
+pub fn write_json<T: Serialize>(run: &Path, name: &str, value: &T) -> Result<(), RunDirError> {
+    let path = run.join(name);
+    let text = serde_json::to_string_pretty(value).map_err(|e| error(&path, e))?;
+    let tmp = run.join(format!(".{name}.tmp"));
+    std::fs::write(&tmp, text).map_err(|e| error(&tmp, e))?;
+    std::fs::rename(&tmp, &path).map_err(|e| error(&path, e))
+}
+
+/// Reads `<run>/<name>` as JSON of type `T`.
+pub fn read_json<T: for<'de> Deserialize<'de>>(run: &Path, name: &str) -> Result<T, RunDirError> {
+    let path = run.join(name);
+    let text = std::fs::read_to_string(&path).map_err(|e| error(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| error(&path, e))
+}
+
+/// The run's `summary.json`.
+pub fn read_summary(run: &Path) -> Result<Summary, RunDirError> {
+    read_json(run, SUMMARY)
+}
+
+/// The run's `progress.json`, if the first episode has ended.
+pub fn read_progress(run: &Path) -> Option<Progress> {
+    read_json(run, PROGRESS).ok()
+}
+
+/// The policy of the checkpoints in `<run>/checkpoints/group-0/`, if there are any.
+pub fn checkpoint_policy(run: &Path) -> Option<Result<String, RunDirError>> {
+    let path = checkpoint_dir(run, 0).join(POLICY_FILE);
+    path.exists().then(|| {
+        std::fs::read_to_string(&path)
+            .map(|s| s.trim().to_string())
+            .map_err(|e| error(&path, e))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summary_round_trips_and_names_the_outcome_in_kebab_case() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Summary {
+            outcome: Outcome::Interrupted,
+            episodes: 3,
+            steps: 450,
+            wall_seconds: 1.5,
+            steps_per_second: 300.0,
+            first_episode: 0,
+            mean_return: 12.5,
+            last_final_torso_height: 0.11,
+            policy: Some("tripod".into()),
+            switches: vec![Switch {
+                episode: 2,
+                from: "single-leg".into(),
+                to: "tripod".into(),
+            }],
+        };
+        write_json(dir.path(), SUMMARY, &s).unwrap();
+        let text = std::fs::read_to_string(dir.path().join(SUMMARY)).unwrap();
+        assert!(text.contains("\"outcome\": \"interrupted\""), "{text}");
+        assert_eq!(read_summary(dir.path()).unwrap(), s);
+        assert!(!dir.path().join(".summary.json.tmp").exists());
+    }
+
+    #[test]
+    fn a_bad_summary_is_an_error_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join(SUMMARY), "{\"outcome\": \"exploded\"}").unwrap();
+        let e = read_summary(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("summary.json"), "{e}");
+        assert!(read_progress(dir.path()).is_none());
+    }
+}
