@@ -4,5 +4,7 @@
 
 pub mod ddpg;
 pub mod learner;
+pub mod worker;
 
 pub use learner::{Learner, LearnerError};
+pub use worker::{LearnerThread, WorkerError};

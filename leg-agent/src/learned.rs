@@ -19,10 +19,10 @@
 use crate::observation::Observation;
 use anyhow::{Context, Result, bail};
 use learning::ddpg::{Explorer, Policy};
-use learning::{Learner, LearnerError};
+use learning::{Learner, LearnerError, LearnerThread};
 use shared::messages::{MAX_ACT, MAX_OBS, MAX_PARAMS, PolicyWeights, Stamp, StepInfo, Transition};
 use shared::policy_io::{commands, dims, features};
-use shared::run_config::PolicyKind;
+use shared::run_config::{LearnerMode, PolicyKind};
 use shared::run_dir;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
 use std::path::{Path, PathBuf};
@@ -47,7 +47,7 @@ pub struct Learned {
     act_dim: usize,
     explorer: Explorer,
     /// The group's learner, when this leg leads its group.
-    learner: Option<Learner>,
+    learner: Option<Leader>,
     /// Transitions of the group not stored yet (the leader's; capacity reserved).
     pending: Vec<Transition>,
     /// The weights published (leader) or held (member).
@@ -66,6 +66,80 @@ pub struct Learned {
 
 fn learner_error(e: LearnerError) -> anyhow::Error {
     anyhow::Error::new(e)
+}
+
+/// A leader's learner, inline or on its own thread (`controller.learner`): the same jobs in
+/// the same order either way.
+enum Leader {
+    Inline(Box<Learner>),
+    Thread(LearnerThread),
+}
+
+impl Leader {
+    fn store(&mut self, t: &Transition) -> Result<()> {
+        match self {
+            Leader::Inline(l) => {
+                let (o, a) = (usize::from(t.obs_dim), usize::from(t.act_dim));
+                let terminal = t.terminal != 0;
+                l.store(
+                    &t.obs[..o],
+                    &t.action[..a],
+                    t.reward,
+                    &t.next_obs[..o],
+                    terminal,
+                );
+            }
+            Leader::Thread(w) => w.store(t)?,
+        }
+        Ok(())
+    }
+
+    fn learn(&mut self) -> Result<()> {
+        match self {
+            Leader::Inline(l) => l.learn(),
+            Leader::Thread(w) => w.learn()?,
+        }
+        Ok(())
+    }
+
+    /// The actor's parameters after every update so far, into `out`; how many.
+    fn actor(&mut self, out: &mut [f32]) -> Result<usize> {
+        Ok(match self {
+            Leader::Inline(l) => {
+                let mut n = 0;
+                for (slot, v) in out.iter_mut().zip(l.actor().parameters()) {
+                    *slot = v;
+                    n += 1;
+                }
+                n
+            }
+            Leader::Thread(w) => w.snapshot(out)?,
+        })
+    }
+
+    fn end_episode(&mut self, episode: u64, hand_on: Option<PathBuf>) -> Result<()> {
+        match self {
+            Leader::Inline(l) => {
+                if let Some(dir) = hand_on {
+                    l.hand_on(&dir).map_err(learner_error)?;
+                }
+                l.end_episode(episode).map_err(learner_error)
+            }
+            Leader::Thread(w) => {
+                if let Some(dir) = hand_on {
+                    w.hand_on(dir)?;
+                }
+                Ok(w.end_episode(episode)?)
+            }
+        }
+    }
+
+    fn save(&mut self) -> Result<()> {
+        match self {
+            Leader::Inline(l) => l.save().map_err(learner_error),
+            Leader::Thread(w) => Ok(w.save()?),
+        }
+    }
 }
 
 impl Learned {
@@ -108,7 +182,10 @@ impl Learned {
                     .take_over(dir, old, old.groups()[leg.index()])
                     .map_err(learner_error)?;
             }
-            Some(learner)
+            Some(match config.controller.learner {
+                LearnerMode::Inline => Leader::Inline(Box::new(learner)),
+                LearnerMode::Thread => Leader::Thread(LearnerThread::spawn(learner)),
+            })
         } else {
             None
         };
@@ -205,11 +282,7 @@ impl Learned {
                 return Ok(false);
             }
             let w = &mut *self.weights;
-            w.len = 0;
-            for (slot, v) in w.values.iter_mut().zip(learner.actor().parameters()) {
-                *slot = v;
-                w.len += 1;
-            }
+            w.len = learner.actor(&mut w.values)? as u32;
             w.valid_from = acted;
             w.group = self.group;
             w.stamp = Stamp {
@@ -330,45 +403,39 @@ impl Learned {
         let Some(learner) = &mut self.learner else {
             return Ok(());
         };
-        if info.next_policy != info.policy
-            && !self.evaluating
-            && let Some(run) = &self.run_dir
-        {
-            // A switch follows: hand this group's networks on to the next policy's leaders.
-            learner
-                .hand_on(&run_dir::switch_dir(run, info.episode + 1))
-                .map_err(learner_error)?;
-        }
-        learner.end_episode(info.episode).map_err(learner_error)
+        // Before a switch the networks are handed on to the next policy's leaders.
+        let hand_on = match &self.run_dir {
+            Some(run) if info.next_policy != info.policy && !self.evaluating => {
+                Some(run_dir::switch_dir(run, info.episode + 1))
+            }
+            _ => None,
+        };
+        learner.end_episode(info.episode, hand_on)
     }
 
     /// Leader, after its command at the state numbered `seq`: stores the group's transitions
     /// that are surely all in (see the module doc), then updates.
-    pub fn learn(&mut self, seq: u64, lockstep: bool) {
+    pub fn learn(&mut self, seq: u64, lockstep: bool) -> Result<()> {
         let Some(learner) = &mut self.learner else {
-            return;
+            return Ok(());
         };
+        if self.evaluating {
+            return Ok(());
+        }
         self.pending.sort_unstable_by_key(|t| (t.seq, t.leg));
         let ready = self
             .pending
             .partition_point(|t| !lockstep || t.seq + 2 <= seq);
         for t in self.pending.drain(..ready) {
-            let (o, a) = (t.obs_dim as usize, t.act_dim as usize);
-            learner.store(
-                &t.obs[..o],
-                &t.action[..a],
-                t.reward,
-                &t.next_obs[..o],
-                t.terminal != 0,
-            );
+            learner.store(&t)?;
         }
-        learner.learn();
+        learner.learn()
     }
 
     /// Leader: the checkpoint at the end of the run.
     pub fn save(&mut self) -> Result<()> {
         match &mut self.learner {
-            Some(learner) => learner.save().map_err(learner_error),
+            Some(learner) => learner.save(),
             None => Ok(()),
         }
     }

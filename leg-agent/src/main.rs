@@ -19,7 +19,7 @@ use ports::{Event, Ports};
 use shared::bus::Bus;
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
-use shared::run_config::SteppingMode;
+use shared::run_config::{PolicyKind, SteppingMode};
 use shared::run_dir::{self, PolicyHash};
 use shared::{Leg, RunConfig};
 use std::path::{Path, PathBuf};
@@ -91,7 +91,12 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
     let lockstep = config.stepping.mode == SteppingMode::Lockstep;
     let mut inbox = NeighbourInbox::new(leg);
     let mut out = LegOutput::default();
+    let mut info_guard = None;
     loop {
+        let relaying = task.policy() == Some(PolicyKind::Centralized);
+        if relaying != info_guard.is_some() {
+            info_guard = relaying.then(|| ports.attach_info(&waitset)).transpose()?;
+        }
         match inputs.next_event(&ports, &waitset, latencies)? {
             Event::Info(info) => {
                 task.step(&LegInput::Info(&info), &mut out)?;
@@ -118,7 +123,7 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
                 }
                 // Learning comes after the command, overlapping the physics step.
                 ports.take_transitions(&mut task)?;
-                task.learn(state.seq);
+                task.learn(state.seq)?;
             }
             Event::Stop => break,
         }

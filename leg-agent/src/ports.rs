@@ -60,6 +60,8 @@ pub enum Event {
 /// Received and not yet handled, and how to wait for more.
 pub struct Inputs {
     control: ControlInbox,
+    /// The run is over: what is queued is handled, then [`Event::Stop`].
+    stopping: bool,
     infos: VecDeque<StepInfo>,
     state: Option<BodyState>,
     wait: WaitStrategy,
@@ -96,6 +98,7 @@ impl Ports {
         };
         let inputs = Inputs {
             control: ControlInbox::new(&control)?,
+            stopping: false,
             infos: VecDeque::with_capacity(4 * shared::bus::SUBSCRIBER_BUFFER),
             state: None,
             wait: config.stepping.wait,
@@ -106,17 +109,24 @@ impl Ports {
     }
 
     /// Attaches the listeners the event loop wakes on to `main`, the weights to `weights`.
+    /// A leg does not wake for step infos: `StepInfo{k}` is in before `BodyState{k+1}` (the
+    /// simulator waits for it), and is handled then; only a relaying leg, which acts on it,
+    /// wakes for it ([`Ports::attach_info`]).
     pub fn attach<'w, 'a>(
         &'a self,
         main: &'w WaitSet<ipc::Service>,
         weights: &'w WaitSet<ipc::Service>,
-    ) -> Result<[Guard<'w, 'a>; 4]> {
+    ) -> Result<[Guard<'w, 'a>; 3]> {
         Ok([
             main.attach_notification(&self.state_listener)?,
-            main.attach_notification(&self.info_listener)?,
             main.attach_notification(&self.control_listener)?,
             weights.attach_notification(&self.weights_listener)?,
         ])
+    }
+
+    /// Wakes `main` for step infos too (a relaying leg).
+    pub fn attach_info<'w, 'a>(&'a self, main: &'w WaitSet<ipc::Service>) -> Result<Guard<'w, 'a>> {
+        Ok(main.attach_notification(&self.info_listener)?)
     }
 
     fn drain_main(&self) {
@@ -284,6 +294,9 @@ impl Inputs {
             if let Some(state) = self.state.take() {
                 return Ok(Event::State(state));
             }
+            if self.stopping {
+                return Ok(Event::Stop);
+            }
             let mut failed = None;
             let wake = wait_until(
                 waitset,
@@ -302,7 +315,10 @@ impl Inputs {
                 return Err(e);
             }
             if wake == Wake::Terminate || self.control.stopped()? {
-                return Ok(Event::Stop);
+                // The last episode's final step info may still be queued: handle it first.
+                self.stopping = true;
+                self.poll(ports, latencies)?;
+                continue;
             }
             match wake {
                 Wake::Timeout if self.idle_since.elapsed() > IDLE_LIMIT => {

@@ -279,9 +279,10 @@ impl LegTask {
     }
 
     /// After the command of the state numbered `seq` is out: a leader learns.
-    pub fn learn(&mut self, seq: u64) {
-        if let Brain::Learned(l) = &mut self.brain {
-            l.learn(seq, self.lockstep);
+    pub fn learn(&mut self, seq: u64) -> Result<()> {
+        match &mut self.brain {
+            Brain::Learned(l) => l.learn(seq, self.lockstep),
+            _ => Ok(()),
         }
     }
 

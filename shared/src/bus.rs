@@ -155,6 +155,9 @@ impl Bus {
                     .event()
                     .max_notifiers(publishers)
                     .max_listeners(MAX_SUBSCRIBERS)
+                    // Only event id 0 is sent. A listener's drain swaps one counter per
+                    // possible id: with the default 256 ids that was ~5 % of the CPU of a run.
+                    .event_id_max_value(0)
                     .open_or_create()
                     .map_err(|e| err(&event_name, e))?,
             )

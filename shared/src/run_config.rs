@@ -160,6 +160,19 @@ impl std::str::FromStr for PolicyKind {
     }
 }
 
+/// Where a leg group's leader runs its updates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum LearnerMode {
+    /// On a thread of its own at the lowest priority: acting never waits for updates (except
+    /// at weight-sync steps, where members need exactly the weights of the steps before).
+    /// The updates are the same as inline, in the same order: lockstep stays deterministic.
+    #[default]
+    Thread,
+    /// In the leg's own thread, after each command.
+    Inline,
+}
+
 /// Controller settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -187,6 +200,8 @@ pub struct ControllerConfig {
     /// DDPG: go on training from the checkpoints (networks, optimizers, replay buffer) of this
     /// run directory (set by `launch --resume`).
     pub resume: Option<std::path::PathBuf>,
+    /// DDPG: where a leg group's leader runs its updates (`thread` or `inline`).
+    pub learner: LearnerMode,
     /// DDPG: every hyperparameter.
     pub ddpg: crate::ddpg_config::DdpgConfig,
 }
@@ -204,6 +219,7 @@ impl Default for ControllerConfig {
             checkpoint_every: 0,
             evaluate: None,
             resume: None,
+            learner: LearnerMode::default(),
             ddpg: crate::ddpg_config::DdpgConfig::default(),
         }
     }
