@@ -18,6 +18,8 @@ use std::thread::JoinHandle;
 /// Jobs in flight before the acting thread waits for the worker (about 30 steps of six legs).
 const QUEUE: usize = 256;
 
+// Jobs live in the channel's preallocated ring: a boxed transition would allocate per job.
+#[allow(clippy::large_enum_variant)]
 enum Job {
     Store(Transition),
     Learn,
