@@ -315,3 +315,204 @@ impl LegTask {
 fn contact(down: bool) -> f32 {
     f32::from(u8::from(down))
 }
+
+#[cfg(test)]
+mod tests {
+    //! Legs driven by hand-made messages, as the bus would deliver them, with no IPC: the
+    //! leader's weights and the members' transitions are passed between tasks by the test.
+    use super::*;
+    use shared::messages::MAX_PARAMS;
+    use shared::run_config::LearnerMode;
+
+    fn ddpg_config(policy: PolicyKind) -> RunConfig {
+        let mut c = RunConfig::default();
+        c.controller.kind = ControllerKind::Ddpg;
+        c.controller.policy = policy;
+        c.controller.learner = LearnerMode::Inline;
+        c.controller.sync_every = 2;
+        c.controller.ddpg.warmup_steps = 0;
+        c.controller.ddpg.batch_size = 4;
+        c
+    }
+
+    fn state(episode: u64, step: u64, seq: u64) -> BodyState {
+        let mut s = BodyState {
+            stamp: Stamp { step, sent_ns: 0 },
+            seq,
+            episode,
+            torso_position: [0.0, 0.0, 0.05 + 0.001 * step as f32],
+            ..BodyState::default()
+        };
+        for (i, a) in s.joint_angle.iter_mut().enumerate() {
+            *a = 0.01 * (i as f32 + step as f32);
+        }
+        s
+    }
+
+    fn info(episode: u64, step: u64, reward: f32, end: StepEnd, next: PolicyKind) -> StepInfo {
+        StepInfo {
+            stamp: Stamp { step, sent_ns: 0 },
+            episode,
+            reward: [reward; shared::LEG_COUNT],
+            end: end.code(),
+            policy: PolicyKind::SingleLeg.code(),
+            next_policy: next.code(),
+            ..StepInfo::default()
+        }
+    }
+
+    /// Steps `task` on `state`, handing it `weights` if it waits for them.
+    fn act(task: &mut LegTask, state: &BodyState, weights: Option<&PolicyWeights>) -> LegOutput {
+        let inbox = NeighbourInbox::new(task.leg);
+        let input = LegInput::State {
+            state,
+            inbox: &inbox,
+        };
+        let mut out = LegOutput::default();
+        if let Stepped::AwaitWeights { version, .. } = task.step(&input, &mut out).unwrap() {
+            let w = weights.expect("the member waits for its leader's weights");
+            assert_eq!(w.valid_from, version);
+            task.offer_weights(w);
+            assert_eq!(task.step(&input, &mut out).unwrap(), Stepped::Done);
+        }
+        out
+    }
+
+    fn tell(task: &mut LegTask, info: &StepInfo) -> LegOutput {
+        let mut out = LegOutput::default();
+        task.step(&LegInput::Info(info), &mut out).unwrap();
+        out
+    }
+
+    #[test]
+    fn a_scripted_leg_commands_its_three_joints_and_tells_its_neighbours() {
+        let mut task = LegTask::new(Leg::R2, &RunConfig::default(), None).unwrap();
+        let out = act(&mut task, &state(0, 0, 0), None);
+        let c = out.command.expect("a command");
+        assert_eq!(
+            (c.leg, c.episode, c.stamp.step),
+            (Leg::R2.index() as u8, 0, 0)
+        );
+        assert_eq!(out.message.expect("a message").leg, Leg::R2.index() as u8);
+        assert!(out.transition.is_none() && !out.weights);
+    }
+
+    #[test]
+    fn a_member_acts_with_exactly_its_leaders_weights_and_sends_rewarded_transitions() {
+        let config = ddpg_config(PolicyKind::SingleLeg);
+        let mut leader = LegTask::new(Leg::L1, &config, None).unwrap();
+        let mut member = LegTask::new(Leg::L2, &config, None).unwrap();
+        let mut published = Box::new(PolicyWeights {
+            stamp: Stamp::default(),
+            valid_from: 0,
+            group: 0,
+            len: 0,
+            values: [0.0; MAX_PARAMS],
+        });
+        for step in 0..4 {
+            let s = state(0, step, step);
+            let lead = act(&mut leader, &s, None);
+            // Weights go out at steps 0 and 2 (sync_every = 2), valid from that step.
+            assert_eq!(lead.weights, step % 2 == 0, "step {step}");
+            if lead.weights {
+                *published = *leader.weights().unwrap();
+                assert_eq!(published.valid_from, step);
+            }
+            let out = act(&mut member, &s, Some(&published));
+            assert!(out.command.is_some());
+            let (_, lw) = leader.acting_weights().unwrap();
+            let (is_leader, mw) = member.acting_weights().unwrap();
+            assert!(!is_leader);
+            assert_eq!(
+                lw, mw,
+                "step {step}: the group acts with one set of weights"
+            );
+
+            let out = tell(
+                &mut member,
+                &info(0, step, 0.25, StepEnd::Running, PolicyKind::SingleLeg),
+            );
+            match out.transition {
+                None => assert_eq!(step, 0, "step 0 ends no transition"),
+                Some(t) => {
+                    assert_eq!((t.stamp.step, t.seq, t.reward), (step, step, 0.25));
+                    assert_eq!(t.leg, Leg::L2.index() as u8);
+                    assert_eq!(t.terminal, 0);
+                    leader.offer_transition(&t);
+                }
+            }
+            tell(
+                &mut leader,
+                &info(0, step, 0.25, StepEnd::Running, PolicyKind::SingleLeg),
+            );
+            leader.learn(step).unwrap();
+        }
+    }
+
+    #[test]
+    fn an_episode_end_is_terminal_when_the_torso_tipped_and_no_transition_crosses_it() {
+        let config = ddpg_config(PolicyKind::Independent);
+        let mut leg = LegTask::new(Leg::R1, &config, None).unwrap();
+        act(&mut leg, &state(0, 0, 0), None);
+        tell(
+            &mut leg,
+            &info(0, 0, 0.0, StepEnd::Running, PolicyKind::Independent),
+        );
+        act(&mut leg, &state(0, 1, 1), None);
+        // R1 leads its own group: it keeps its transitions instead of sending them.
+        let out = tell(
+            &mut leg,
+            &info(0, 1, -1.0, StepEnd::Terminal, PolicyKind::Independent),
+        );
+        assert!(out.transition.is_none());
+        // The first step of the next episode ends no transition either.
+        act(&mut leg, &state(1, 0, 2), None);
+        let out = tell(
+            &mut leg,
+            &info(1, 0, 0.0, StepEnd::Running, PolicyKind::Independent),
+        );
+        assert!(out.transition.is_none());
+        assert_eq!(leg.policy(), Some(PolicyKind::Independent));
+    }
+
+    #[test]
+    fn a_switch_announced_at_the_last_step_takes_effect_at_the_next_episode() {
+        let run = tempfile::tempdir().unwrap();
+        let mut config = ddpg_config(PolicyKind::SingleLeg);
+        // No exploration noise: the actions are the actor's own.
+        config.controller.ddpg.noise = shared::ddpg_config::NoiseConfig::Gaussian { sigma: 0.0 };
+        let mut leg = LegTask::new(Leg::L1, &config, Some(run.path())).unwrap();
+        act(&mut leg, &state(0, 0, 0), None);
+        tell(
+            &mut leg,
+            &info(0, 0, 0.0, StepEnd::Running, PolicyKind::SingleLeg),
+        );
+        let before = act(&mut leg, &state(0, 1, 1), None)
+            .command
+            .unwrap()
+            .command;
+        assert_eq!(leg.policy(), Some(PolicyKind::SingleLeg));
+        tell(
+            &mut leg,
+            &info(0, 1, 0.5, StepEnd::TimeUp, PolicyKind::Tripod),
+        );
+        // The old leader handed its networks on for the next policy's leaders.
+        let handed = run.path().join("switches/episode-1/group-0");
+        assert!(handed.join("complete").is_file());
+        assert_eq!(
+            leg.policy(),
+            Some(PolicyKind::SingleLeg),
+            "not before the boundary"
+        );
+        // The next episode's first state, with the same joints and torso as the last one.
+        let mut first = state(0, 1, 2);
+        (first.episode, first.stamp.step) = (1, 0);
+        let after = act(&mut leg, &first, None).command.unwrap().command;
+        assert_eq!(leg.policy(), Some(PolicyKind::Tripod));
+        // The tripod controller starts from the single-leg one: femur and tibia act as before,
+        // and the coxa, a new action, starts at zero (the standing pose's target).
+        assert_eq!(after[1..], before[1..]);
+        assert_eq!(after[0], shared::policy_io::STANDING[0]);
+        assert!(run.path().join("learning-0.csv").is_file());
+    }
+}
