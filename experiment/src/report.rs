@@ -8,6 +8,7 @@ use crate::plots::{self, Cells, PlotError};
 use crate::spec::PaperRow;
 use serde::{Deserialize, Serialize};
 use shared::run_config::{PolicyKind, TaskKind};
+use shared::run_dir::{self, Outcome};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -204,17 +205,10 @@ pub fn table(rows: &[Row]) -> String {
 /// finished evaluation.
 pub fn training_finished(dir: &Path) -> bool {
     let done = |run: Option<PathBuf>| {
-        run.and_then(|r| outcome(&r))
-            .is_some_and(|(o, _)| o == "finished")
+        run.and_then(|r| run_dir::read_summary(&r).ok())
+            .is_some_and(|s| s.outcome == Outcome::Finished)
     };
     done(find_run(dir)) && done(find_run(&dir.join("eval")))
-}
-
-/// A run's outcome (`finished`, `interrupted`, …) and episode count, from its `summary.json`.
-fn outcome(run: &Path) -> Option<(String, u64)> {
-    let text = std::fs::read_to_string(run.join("summary.json")).ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    Some((v["outcome"].as_str()?.to_string(), v["episodes"].as_u64()?))
 }
 
 /// Everything of an experiment directory: each training's measures and figures, the learning
@@ -227,10 +221,13 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
     let mut curves: Vec<(PolicyKind, Vec<Vec<f64>>)> = Vec::new();
     for t in &manifest.trainings {
         let training_dir = dir.join(&t.name);
-        let summary = match find_run(&training_dir).map(|run| (outcome(&run), run)) {
+        let found = find_run(&training_dir).map(|run| (run_dir::read_summary(&run).ok(), run));
+        let summary = match found {
             None => Err("not run".to_string()),
             Some((None, _)) => Err("did not finish".to_string()),
-            Some((Some((o, n)), _)) if o != "finished" => Err(format!("{o} after {n} episodes")),
+            Some((Some(s), _)) if s.outcome != Outcome::Finished => {
+                Err(format!("{} after {} episodes", s.outcome, s.episodes))
+            }
             Some((Some(_), run)) => {
                 let eval = find_run(&training_dir.join("eval"));
                 let s = report_run(&run, eval.as_deref())?;

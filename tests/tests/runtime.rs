@@ -2,6 +2,7 @@
 //! sim-server, six leg-agents and the coordinator on a bus instance named for the test. A
 //! guard stops every process of the test when it ends, also when it fails.
 
+use shared::run_dir;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -286,6 +287,12 @@ fn scripted_stand_up_reaches_the_goal_height_and_logs_the_run() {
     let written =
         shared::RunConfig::load(&dir.join("config.toml")).expect("the run's config is valid");
     assert_eq!(written.episodes, 2);
+    let progress = run_dir::read_progress(&dir).expect("progress.json after the last episode");
+    assert_eq!((progress.episodes_done, progress.episodes), (2, 2));
+    assert_eq!(progress.steps, 300);
+    let summary = run_dir::read_summary(&dir).unwrap();
+    assert_eq!(summary.outcome, run_dir::Outcome::Finished);
+    assert_eq!((summary.episodes, summary.steps), (2, 300));
 
     let (header, episodes) = csv(&dir.join("episodes.csv"));
     assert_eq!(episodes.len(), 2);
@@ -529,11 +536,8 @@ fn control_client_reports_status_and_stops_the_run() {
     assert!(stop.status.success());
     let (status, out, err) = run.wait(Duration::from_secs(10));
     assert!(status.success(), "{out}\n{err}");
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(only_run_dir(&runs).join("summary.json")).unwrap(),
-    )
-    .unwrap();
-    assert_eq!(summary["outcome"], "stopped");
+    let summary = run_dir::read_summary(&only_run_dir(&runs)).unwrap();
+    assert_eq!(summary.outcome, run_dir::Outcome::Stopped);
 
     // No such instance: a clear error, not a hang.
     let none = ctl(&instance("nobody"), &["status"]);
@@ -643,6 +647,31 @@ fn a_short_seeded_ddpg_training_beats_a_random_policy() {
         returns[1]
     );
     assert!(returns[0] > 25.0, "trained return {}", returns[0]);
+    // The learner's diagnostics: a row per 200 updates, the critic's loss finite and the
+    // updates counted up.
+    let text = std::fs::read_to_string(dirs[0].join("learning-0.csv")).unwrap();
+    let mut lines = text.lines();
+    assert!(
+        lines
+            .next()
+            .unwrap()
+            .starts_with("update,policy,critic_loss,actor_loss,mean_q")
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.len() >= 5, "{} rows", rows.len());
+    let updates: Vec<u64> = rows.iter().map(|r| r[0].parse().unwrap()).collect();
+    assert!(
+        updates.windows(2).all(|w| w[1] == w[0] + 200),
+        "{updates:?}"
+    );
+    for r in &rows {
+        assert_eq!(r[1], "single-leg");
+        let critic_loss: f64 = r[2].parse().unwrap();
+        assert!(critic_loss.is_finite() && critic_loss >= 0.0, "{r:?}");
+    }
+    // The random run never warmed up: no updates, no rows.
+    let random_log = std::fs::read_to_string(dirs[1].join("learning-0.csv")).unwrap();
+    assert_eq!(random_log.lines().count(), 1, "{random_log}");
 
     // The saved policy, run greedily, stands as well as it did while training.
     build_binaries();
@@ -924,10 +953,9 @@ fn a_policy_switch_takes_effect_at_an_episode_boundary_for_all_legs() {
         h[0] == h[2] && h[0] == h[4] && h[1] == h[3] && h[1] == h[5] && h[0] != h[1],
         "legs after the switch: {h:?}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["policy"], "tripod");
-    assert_eq!(summary["switches"][0]["episode"], at as u64);
+    let summary = run_dir::read_summary(&dir).unwrap();
+    assert_eq!(summary.policy.as_deref(), Some("tripod"));
+    assert_eq!(summary.switches[0].episode, at as u64);
     // A scripted run refuses a switch.
     let scripted = config(
         tmp.path(),

@@ -7,9 +7,10 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use experiment::report::{self, Manifest, ManifestTraining};
 use experiment::spec::{Experiment, Training};
-use std::io::{BufRead, BufReader, Write};
+use shared::run_dir;
+use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Sender, channel};
 use std::sync::{Arc, Mutex};
@@ -384,44 +385,27 @@ fn clock(d: Duration) -> String {
     format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
 }
 
-/// Runs `launch` to its end, reporting its episode lines; stops it on interruption.
+/// Runs `launch` to its end with its output in `log` (and `<log>.stderr.log`), calling `tick`
+/// every 50 ms; stops it on interruption.
 fn launch_and_follow(
     mut command: Command,
     log: &Path,
-    mut on_line: impl FnMut(&str),
+    mut tick: impl FnMut(),
     interrupted: &AtomicBool,
 ) -> Result<()> {
     let err_log = log.with_extension("stderr.log");
     let stderr = std::fs::File::create(&err_log).with_context(|| err_log.display().to_string())?;
+    let stdout = std::fs::File::create(log).with_context(|| log.display().to_string())?;
     let mut child: Child = command
-        .stdout(Stdio::piped())
+        .stdout(stdout)
         .stderr(stderr)
         .spawn()
         .context("starting launch")?;
-    let stdout = child.stdout.take().context("launch stdout")?;
-    let (line_tx, line_rx) = channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if line_tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    let mut out = std::fs::File::create(log).with_context(|| log.display().to_string())?;
-    let mut handle = |line: String| -> Result<()> {
-        writeln!(out, "{line}")?;
-        on_line(&line);
-        Ok(())
-    };
     let mut signalled = false;
     loop {
-        while let Ok(line) = line_rx.try_recv() {
-            handle(line)?;
-        }
+        tick();
         if let Some(status) = child.try_wait()? {
-            while let Ok(line) = line_rx.recv_timeout(Duration::from_millis(50)) {
-                handle(line)?;
-            }
+            tick();
             if !status.success() {
                 bail!("launch {status}; see {}", err_log.display());
             }
@@ -473,19 +457,18 @@ fn train_and_evaluate(
         .arg(tdir.join("config.toml"))
         .args(["--instance", &instance("train"), "--runs-dir"])
         .arg(&tdir);
-    launch_and_follow(
-        train,
-        &tdir.join("train.log"),
-        |line| {
-            if let Some(rest) = line.strip_prefix("episode ")
-                && let Some((k, _)) = rest.split_once('/')
-                && let Ok(k) = k.parse()
-            {
-                let _ = tx.send(Event::Episode(i, k));
-            }
-        },
-        interrupted,
-    )?;
+    // Progress comes from the run's `progress.json`, rewritten after every episode.
+    let mut seen = 0;
+    let follow = || {
+        let done = report::find_run(&tdir)
+            .and_then(|run| run_dir::read_progress(&run))
+            .map_or(0, |p| p.episodes_done);
+        if done != seen {
+            seen = done;
+            let _ = tx.send(Event::Episode(i, done));
+        }
+    };
+    launch_and_follow(train, &tdir.join("train.log"), follow, interrupted)?;
     if interrupted.load(Ordering::Relaxed) {
         bail!("interrupted");
     }
@@ -497,5 +480,5 @@ fn train_and_evaluate(
         .args(["--eval-episodes", &eval_episodes.to_string()])
         .args(["--instance", &instance("eval"), "--runs-dir"])
         .arg(tdir.join("eval"));
-    launch_and_follow(eval, &tdir.join("eval.log"), |_| {}, interrupted)
+    launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)
 }
