@@ -426,6 +426,87 @@ fn draw_curves<DB: DrawingBackend>(
     Ok(())
 }
 
+/// One learner's diagnostics: (update, value) points per quantity, from `learning-<g>.csv`.
+pub struct LearningSeries {
+    pub label: String,
+    pub critic_loss: Vec<(f64, f64)>,
+    pub mean_q: Vec<(f64, f64)>,
+}
+
+/// The learners' critic loss and mean Q over the updates, one line per learner, in two panels.
+pub fn learning_diagnostics(
+    series: &[LearningSeries],
+    title: &str,
+    png: &Path,
+) -> Result<(), PlotError> {
+    register_font();
+    let root = BitMapBackend::new(png, (1000, 700)).into_drawing_area();
+    let draw = || -> Result<(), String> {
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let (top, bottom) = root.split_vertically(350);
+        let loss: Vec<_> = series.iter().map(|s| (&s.label, &s.critic_loss)).collect();
+        let q: Vec<_> = series.iter().map(|s| (&s.label, &s.mean_q)).collect();
+        line_panel(&top, title, "critic loss", &loss)?;
+        line_panel(&bottom, "", "mean Q(s, μ(s))", &q)?;
+        root.present().map_err(|e| e.to_string())
+    };
+    draw().map_err(error(png))
+}
+
+fn line_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    title: &str,
+    y_desc: &str,
+    lines: &[(&String, &Vec<(f64, f64)>)],
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let points = || lines.iter().flat_map(|(_, p)| p.iter());
+    let x_max = points().map(|p| p.0).fold(1.0, f64::max);
+    let (lo, hi) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+        (lo.min(p.1), hi.max(p.1))
+    });
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (-1.0, 1.0)
+    };
+    let pad = 0.05 * (hi - lo);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, (FONT, 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..x_max, lo - pad..hi + pad)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("update")
+        .y_desc(y_desc)
+        .label_style((FONT, 14))
+        .draw()
+        .map_err(e)?;
+    for (i, (label, points)) in lines.iter().enumerate() {
+        let colour = Palette99::pick(i).to_rgba();
+        chart
+            .draw_series(LineSeries::new(
+                points.iter().copied(),
+                colour.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(label.as_str())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -149,6 +149,8 @@ pub fn report_run(run_dir: &Path, eval: Option<&Path>) -> Result<RunSummary, Rep
         &format!("{name}: {what}, leg L1"),
         &fig4,
     )?;
+    let mut figures = vec![fig3, fig3_svg, fig4];
+    figures.extend(learning_figure(run_dir)?);
     Ok(RunSummary {
         run_dir: run_dir.to_path_buf(),
         episodes: logs.rewards.len(),
@@ -159,8 +161,41 @@ pub fn report_run(run_dir: &Path, eval: Option<&Path>) -> Result<RunSummary, Rep
         final_height_error: episode_logs.final_height.last().map(|h| (h - goal).abs()),
         locks,
         evaluated: eval.is_some(),
-        figures: vec![fig3, fig3_svg, fig4],
+        figures,
     })
+}
+
+/// `learning.png` from the run's `learning-<g>.csv` files, if it has any.
+fn learning_figure(run: &Path) -> Result<Option<PathBuf>, ReportError> {
+    let mut series = Vec::new();
+    for group in 0..shared::LEG_COUNT as u8 {
+        let path = run_dir::learning_csv(run, group);
+        if !path.is_file() {
+            continue;
+        }
+        let mut reader = csv::Reader::from_path(&path).map_err(|e| io(&path, e))?;
+        let mut s = plots::LearningSeries {
+            label: format!("group {group}"),
+            critic_loss: Vec::new(),
+            mean_q: Vec::new(),
+        };
+        for row in reader.deserialize::<run_dir::LearningRow>() {
+            let row = row.map_err(|e| io(&path, e))?;
+            s.critic_loss.push((row.update as f64, row.critic_loss));
+            s.mean_q.push((row.update as f64, row.mean_q));
+        }
+        series.push(s);
+    }
+    if series.iter().all(|s| s.critic_loss.is_empty()) {
+        return Ok(None);
+    }
+    let png = run.join("learning.png");
+    plots::learning_diagnostics(
+        &series,
+        "learning diagnostics (means over 200 updates)",
+        &png,
+    )?;
+    Ok(Some(png))
 }
 
 fn cell(v: Option<f64>, digits: usize) -> String {
