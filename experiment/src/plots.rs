@@ -3,7 +3,9 @@
 //! femur and tibia torques with the torso height; learning curves with a band across seeds.
 
 use crate::analysis::{Episode, LOCK_TORQUE_FRACTION};
+use plotters::chart::DualCoordChartContext;
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::element::BitMapElement;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
@@ -276,16 +278,37 @@ fn draw_torques<DB: DrawingBackend>(
             .label(format!("{joint} torque"))
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
     }
-    let green = RGBColor(44, 160, 44);
+    draw_height(&mut chart, episode, goal_height, end)?;
     chart
-        .draw_secondary_series(LineSeries::new(
-            episode
-                .time
-                .iter()
-                .copied()
-                .zip(episode.torso_height.iter().copied()),
-            BLACK.stroke_width(2),
-        ))
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+type Xy = Cartesian2d<RangedCoordf64, RangedCoordf64>;
+
+/// Torso height and the goal on the secondary axis of Fig. 4.
+fn draw_height<DB: DrawingBackend>(
+    chart: &mut DualCoordChartContext<'_, DB, Xy, Xy>,
+    episode: &Episode,
+    goal_height: f64,
+    end: f64,
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let green = RGBColor(44, 160, 44);
+    let height = episode
+        .time
+        .iter()
+        .copied()
+        .zip(episode.torso_height.iter().copied());
+    chart
+        .draw_secondary_series(LineSeries::new(height, BLACK.stroke_width(2)))
         .map_err(e)?
         .label("torso height")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2)));
@@ -297,16 +320,22 @@ fn draw_torques<DB: DrawingBackend>(
         .map_err(e)?
         .label("goal height")
         .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], green.stroke_width(1)));
+    Ok(())
+}
+
+/// The legend box of a one-axis chart.
+fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Xy>,
+    position: SeriesLabelPosition,
+) -> Result<(), String> {
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
+        .position(position)
         .label_font((FONT, 14))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()
-        .map_err(e)?;
-    root.present().map_err(e)?;
-    Ok(())
+        .map_err(|e| e.to_string())
 }
 
 /// Mean and SD across seeds of per-episode returns, smoothed by a moving average of `window`
@@ -414,14 +443,7 @@ fn draw_curves<DB: DrawingBackend>(
             .label(format!("{label} ({seeds} seeds)"))
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(e)?;
+    draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     root.present().map_err(e)?;
     Ok(())
 }
@@ -496,14 +518,7 @@ fn line_panel<DB: DrawingBackend>(
             .label(label.as_str())
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(e)?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }
 

@@ -91,6 +91,31 @@ pub struct Experiment {
     pub trainings: Vec<Training>,
 }
 
+impl TrainingFile {
+    /// The training's run configuration: the base with this entry's name, seed and policy.
+    fn resolve(&self, base: &RunConfig, (episodes, steps): (u64, u64)) -> Result<Training, String> {
+        if !valid_name(&self.name) {
+            return Err("a name of letters, digits, - and _ is needed".into());
+        }
+        let policy: PolicyKind = self.policy.parse()?;
+        let mut config = base.clone();
+        config.name = self.name.clone();
+        config.seed = self.seed;
+        config.episodes = episodes;
+        config.episode_steps = steps;
+        config.progress_every = 1;
+        config.controller.policy = policy;
+        config.validate().map_err(|e| e.to_string())?;
+        Ok(Training {
+            name: self.name.clone(),
+            policy,
+            seed: self.seed,
+            paper: self.paper,
+            config,
+        })
+    }
+}
+
 impl Experiment {
     /// Reads and checks an experiment file; with `quick`, its `[quick]` episode counts.
     pub fn load(path: &Path, quick: bool) -> Result<Experiment, SpecError> {
@@ -145,33 +170,13 @@ impl Experiment {
         let mut trainings = Vec::new();
         for (i, t) in file.training.iter().enumerate() {
             let entry = format!("training[{i}] `{}`", t.name);
-            if !valid_name(&t.name) {
-                return Err(invalid(
-                    &entry,
-                    "a name of letters, digits, - and _ is needed".into(),
-                ));
-            }
             if !names.insert(t.name.clone()) {
                 return Err(invalid(&entry, "duplicate name".into()));
             }
-            let policy: PolicyKind = t.policy.parse().map_err(|e| invalid(&entry, e))?;
-            let mut config = base.clone();
-            config.name = t.name.clone();
-            config.seed = t.seed;
-            config.episodes = episodes;
-            config.episode_steps = episode_steps;
-            config.progress_every = 1;
-            config.controller.policy = policy;
-            config
-                .validate()
-                .map_err(|e| invalid(&entry, e.to_string()))?;
-            trainings.push(Training {
-                name: t.name.clone(),
-                policy,
-                seed: t.seed,
-                paper: t.paper,
-                config,
-            });
+            let training = t
+                .resolve(&base, (episodes, episode_steps))
+                .map_err(|message| invalid(&entry, message))?;
+            trainings.push(training);
         }
         Ok(Experiment {
             name: file.name,

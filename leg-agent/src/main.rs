@@ -91,11 +91,16 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
     let lockstep = config.stepping.mode == SteppingMode::Lockstep;
     let mut inbox = NeighbourInbox::new(leg);
     let mut out = LegOutput::default();
-    let mut info_guard = None;
+    // Held for its attachment: what wakes the leg (it changes when a switch starts or ends a
+    // relay).
+    let mut _step_guard = None;
+    let mut relayed = None;
     loop {
         let relaying = task.policy() == Some(PolicyKind::Centralized);
-        if relaying != info_guard.is_some() {
-            info_guard = relaying.then(|| ports.attach_info(&waitset)).transpose()?;
+        if relayed != Some(relaying) {
+            drop(_step_guard.take());
+            _step_guard = Some(ports.attach_step(&waitset, relaying)?);
+            relayed = Some(relaying);
         }
         match inputs.next_event(&ports, &waitset, latencies)? {
             Event::Info(info) => {

@@ -108,25 +108,33 @@ impl Ports {
         Ok((ports, inputs))
     }
 
-    /// Attaches the listeners the event loop wakes on to `main`, the weights to `weights`.
-    /// A leg does not wake for step infos: `StepInfo{k}` is in before `BodyState{k+1}` (the
-    /// simulator waits for it), and is handled then; only a relaying leg, which acts on it,
-    /// wakes for it ([`Ports::attach_info`]).
+    /// Attaches the control listener to `main` and the weights' to `weights`.
     pub fn attach<'w, 'a>(
         &'a self,
         main: &'w WaitSet<ipc::Service>,
         weights: &'w WaitSet<ipc::Service>,
-    ) -> Result<[Guard<'w, 'a>; 3]> {
+    ) -> Result<[Guard<'w, 'a>; 2]> {
         Ok([
-            main.attach_notification(&self.state_listener)?,
             main.attach_notification(&self.control_listener)?,
             weights.attach_notification(&self.weights_listener)?,
         ])
     }
 
-    /// Wakes `main` for step infos too (a relaying leg).
-    pub fn attach_info<'w, 'a>(&'a self, main: &'w WaitSet<ipc::Service>) -> Result<Guard<'w, 'a>> {
-        Ok(main.attach_notification(&self.info_listener)?)
+    /// What wakes the leg each step: the body state it acts on, or, when it relays the
+    /// centralized controller's commands, the step info that brings them. One wake-up a step
+    /// either way: `StepInfo{k}` is in before `BodyState{k+1}` (the simulator waits for it), and
+    /// `BodyState{k}` before `StepInfo{k}` (the coordinator computes it from that state).
+    pub fn attach_step<'w, 'a>(
+        &'a self,
+        main: &'w WaitSet<ipc::Service>,
+        relaying: bool,
+    ) -> Result<Guard<'w, 'a>> {
+        let listener = if relaying {
+            &self.info_listener
+        } else {
+            &self.state_listener
+        };
+        Ok(main.attach_notification(listener)?)
     }
 
     fn drain_main(&self) {

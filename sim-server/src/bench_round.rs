@@ -76,6 +76,20 @@ fn reap(peers: &mut [Child]) {
     }
 }
 
+/// Takes the commands that arrived; whether all six of `round` are in.
+fn all_commands_in(
+    rx: &iceoryx2::port::subscriber::Subscriber<ipc::Service, shared::messages::LegCommand, ()>,
+    round: u64,
+    have: &mut [bool; LEG_COUNT],
+) -> bool {
+    while let Ok(Some(c)) = rx.receive() {
+        if c.stamp.step == round && (c.leg as usize) < LEG_COUNT {
+            have[c.leg as usize] = true;
+        }
+    }
+    have.iter().all(|&h| h)
+}
+
 /// Runs `rounds` (after `warmup`) rounds over iceoryx2 with `wait` on all sides.
 pub fn iceoryx2_rounds(
     wait: WaitStrategy,
@@ -114,22 +128,9 @@ pub fn iceoryx2_rounds(
             let sent = Instant::now();
             state_tx.send(state)?;
             let mut have = [false; LEG_COUNT];
-            let mut collect = || {
-                while let Ok(Some(c)) = commands_rx.receive() {
-                    if c.stamp.step == round && (c.leg as usize) < LEG_COUNT {
-                        have[c.leg as usize] = true;
-                    }
-                }
-                have.iter().all(|&h| h)
-            };
-            let wake = wait_until(
-                &waitset,
-                wait,
-                spin,
-                Duration::from_millis(20),
-                &mut collect,
-                || drain(&listener),
-            )?;
+            let collect = || all_commands_in(&commands_rx, round, &mut have);
+            let limit = Duration::from_millis(20);
+            let wake = wait_until(&waitset, wait, spin, limit, collect, || drain(&listener))?;
             match wake {
                 Wake::Ready => {
                     if round >= warmup {

@@ -73,38 +73,41 @@ enum Command {
         socket: Option<PathBuf>,
     },
     /// Measure the physics step: standing under PD torques and under random torques.
-    Bench {
-        /// URDF file (default: the built-in PhantomX model).
-        #[arg(long)]
-        model: Option<PathBuf>,
-        /// Physics time step, s.
-        #[arg(long, default_value_t = 1e-3)]
-        dt: f64,
-        /// Solver substeps per physics step (default: the simulator's default).
-        #[arg(long)]
-        solver_iterations: Option<usize>,
-        /// Gauss-Seidel passes per substep (default: the simulator's default).
-        #[arg(long)]
-        pgs_iterations: Option<usize>,
-        /// Unbiased relaxation passes per substep (default: the simulator's default).
-        #[arg(long)]
-        stabilization_iterations: Option<usize>,
-        /// Let every link with a collision shape touch the ground, not only torso and feet.
-        #[arg(long)]
-        all_link_contacts: bool,
-        /// Physics steps per repetition.
-        #[arg(long, default_value_t = 5000)]
-        steps: usize,
-        /// Repetitions per scenario; the median is reported.
-        #[arg(long, default_value_t = 7)]
-        repetitions: usize,
-        /// Seed of the random torques.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Print one JSON object instead of a table.
-        #[arg(long)]
-        json: bool,
-    },
+    Bench(BenchArgs),
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// URDF file (default: the built-in PhantomX model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Physics time step, s.
+    #[arg(long, default_value_t = 1e-3)]
+    dt: f64,
+    /// Solver substeps per physics step (default: the simulator's default).
+    #[arg(long)]
+    solver_iterations: Option<usize>,
+    /// Gauss-Seidel passes per substep (default: the simulator's default).
+    #[arg(long)]
+    pgs_iterations: Option<usize>,
+    /// Unbiased relaxation passes per substep (default: the simulator's default).
+    #[arg(long)]
+    stabilization_iterations: Option<usize>,
+    /// Let every link with a collision shape touch the ground, not only torso and feet.
+    #[arg(long)]
+    all_link_contacts: bool,
+    /// Physics steps per repetition.
+    #[arg(long, default_value_t = 5000)]
+    steps: usize,
+    /// Repetitions per scenario; the median is reported.
+    #[arg(long, default_value_t = 7)]
+    repetitions: usize,
+    /// Seed of the random torques.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 fn main() -> Result<()> {
@@ -124,28 +127,7 @@ fn main() -> Result<()> {
             warmup,
             spin_us,
             json,
-        } => {
-            anyhow::ensure!(rounds > 0, "--rounds must be positive");
-            use shared::run_config::WaitStrategy;
-            let mut results = Vec::new();
-            for wait in [
-                WaitStrategy::Block,
-                WaitStrategy::SpinThenBlock,
-                WaitStrategy::Yield,
-            ] {
-                results.push(bench_round::iceoryx2_rounds(wait, spin_us, rounds, warmup)?);
-            }
-            results.push(bench_round::socket_rounds(rounds, warmup)?);
-            if json {
-                println!(
-                    "{}",
-                    serde_json::json!({ "rounds": rounds, "results": results })
-                );
-            } else {
-                print!("{}", bench_round::table(&results, rounds));
-            }
-            Ok(())
-        }
+        } => bench_round(rounds, warmup, spin_us, json),
         Command::BenchRoundPeer {
             leg,
             instance,
@@ -164,50 +146,64 @@ fn main() -> Result<()> {
             }
             (None, None) => anyhow::bail!("bench-round-peer needs --socket or --instance"),
         },
-        Command::Bench {
-            model,
-            dt,
-            solver_iterations,
-            pgs_iterations,
-            stabilization_iterations,
-            all_link_contacts,
-            steps,
-            repetitions,
-            seed,
-            json,
-        } => {
-            let mut config = SimConfig {
-                dt,
-                control_hz: 1.0 / (dt * (1.0 / (50.0 * dt)).round()),
-                ..SimConfig::default()
-            };
-            if let Some(n) = solver_iterations {
-                config.solver_iterations = n;
-            }
-            if let Some(n) = pgs_iterations {
-                config.pgs_iterations = n;
-            }
-            if let Some(n) = stabilization_iterations {
-                config.stabilization_iterations = n;
-            }
-            if all_link_contacts {
-                config.contact = shared::Contact::AllLinks;
-            }
-            config.validate("").context("invalid benchmark settings")?;
-            anyhow::ensure!(
-                steps > 0 && repetitions > 0,
-                "--steps and --repetitions must be positive"
-            );
-            let model = RobotModel::load(model.as_deref())?;
-            let report = bench::run(&config, &model, steps, repetitions, seed);
-            if json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                print!("{}", report.table());
-            }
-            Ok(())
-        }
+        Command::Bench(args) => bench(args),
     }
+}
+
+fn bench_round(rounds: u64, warmup: u64, spin_us: u64, json: bool) -> Result<()> {
+    anyhow::ensure!(rounds > 0, "--rounds must be positive");
+    use shared::run_config::WaitStrategy;
+    let mut results = Vec::new();
+    for wait in [
+        WaitStrategy::Block,
+        WaitStrategy::SpinThenBlock,
+        WaitStrategy::Yield,
+    ] {
+        results.push(bench_round::iceoryx2_rounds(wait, spin_us, rounds, warmup)?);
+    }
+    results.push(bench_round::socket_rounds(rounds, warmup)?);
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({ "rounds": rounds, "results": results })
+        );
+    } else {
+        print!("{}", bench_round::table(&results, rounds));
+    }
+    Ok(())
+}
+
+fn bench(a: BenchArgs) -> Result<()> {
+    let mut config = SimConfig {
+        dt: a.dt,
+        control_hz: 1.0 / (a.dt * (1.0 / (50.0 * a.dt)).round()),
+        ..SimConfig::default()
+    };
+    if let Some(n) = a.solver_iterations {
+        config.solver_iterations = n;
+    }
+    if let Some(n) = a.pgs_iterations {
+        config.pgs_iterations = n;
+    }
+    if let Some(n) = a.stabilization_iterations {
+        config.stabilization_iterations = n;
+    }
+    if a.all_link_contacts {
+        config.contact = shared::Contact::AllLinks;
+    }
+    config.validate("").context("invalid benchmark settings")?;
+    anyhow::ensure!(
+        a.steps > 0 && a.repetitions > 0,
+        "--steps and --repetitions must be positive"
+    );
+    let model = RobotModel::load(a.model.as_deref())?;
+    let report = bench::run(&config, &model, a.steps, a.repetitions, a.seed);
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", report.table());
+    }
+    Ok(())
 }
 
 fn check_model(path: Option<PathBuf>) -> Result<()> {

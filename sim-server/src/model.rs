@@ -308,6 +308,57 @@ fn finite_positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
 }
 
+/// One collision shape of link `element`: primitives only.
+fn convert_collision(
+    c: &urdf_rs::Collision,
+    element: &str,
+    invalid: &impl Fn(String, String) -> ModelError,
+) -> Result<Collision, ModelError> {
+    let positive = |v: f64, what: &str| {
+        if finite_positive(v) {
+            Ok(v as f32)
+        } else {
+            Err(invalid(
+                element.to_string(),
+                format!("collision {what} must be positive, got {v}"),
+            ))
+        }
+    };
+    let shape = match &c.geometry {
+        urdf_rs::Geometry::Box { size } => Shape::Box {
+            half_extents: Vector::new(
+                positive(size[0], "box size")? / 2.0,
+                positive(size[1], "box size")? / 2.0,
+                positive(size[2], "box size")? / 2.0,
+            ),
+        },
+        urdf_rs::Geometry::Sphere { radius } => Shape::Sphere {
+            radius: positive(*radius, "sphere radius")?,
+        },
+        urdf_rs::Geometry::Capsule { radius, length } => Shape::Capsule {
+            radius: positive(*radius, "capsule radius")?,
+            half_length: positive(*length, "capsule length")? / 2.0,
+        },
+        urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder {
+            radius: positive(*radius, "cylinder radius")?,
+            half_length: positive(*length, "cylinder length")? / 2.0,
+        },
+        urdf_rs::Geometry::Mesh { filename, .. } => {
+            return Err(invalid(
+                element.to_string(),
+                format!(
+                    "mesh collision `{filename}` is not supported: use boxes, spheres, capsules or cylinders"
+                ),
+            ));
+        }
+    };
+    Ok(Collision {
+        name: c.name.clone(),
+        origin: pose(&c.origin),
+        shape,
+    })
+}
+
 fn convert_link(
     l: &urdf_rs::Link,
     invalid: &impl Fn(String, String) -> ModelError,
@@ -347,52 +398,11 @@ fn convert_link(
             "a rotated inertial frame is not supported: give the tensor in the link frame".into(),
         ));
     }
-    let mut collisions = Vec::with_capacity(l.collision.len());
-    for c in &l.collision {
-        let positive = |v: f64, what: &str| {
-            if finite_positive(v) {
-                Ok(v as f32)
-            } else {
-                Err(invalid(
-                    element.clone(),
-                    format!("collision {what} must be positive, got {v}"),
-                ))
-            }
-        };
-        let shape = match &c.geometry {
-            urdf_rs::Geometry::Box { size } => Shape::Box {
-                half_extents: Vector::new(
-                    positive(size[0], "box size")? / 2.0,
-                    positive(size[1], "box size")? / 2.0,
-                    positive(size[2], "box size")? / 2.0,
-                ),
-            },
-            urdf_rs::Geometry::Sphere { radius } => Shape::Sphere {
-                radius: positive(*radius, "sphere radius")?,
-            },
-            urdf_rs::Geometry::Capsule { radius, length } => Shape::Capsule {
-                radius: positive(*radius, "capsule radius")?,
-                half_length: positive(*length, "capsule length")? / 2.0,
-            },
-            urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder {
-                radius: positive(*radius, "cylinder radius")?,
-                half_length: positive(*length, "cylinder length")? / 2.0,
-            },
-            urdf_rs::Geometry::Mesh { filename, .. } => {
-                return Err(invalid(
-                    element,
-                    format!(
-                        "mesh collision `{filename}` is not supported: use boxes, spheres, capsules or cylinders"
-                    ),
-                ));
-            }
-        };
-        collisions.push(Collision {
-            name: c.name.clone(),
-            origin: pose(&c.origin),
-            shape,
-        });
-    }
+    let collisions = l
+        .collision
+        .iter()
+        .map(|c| convert_collision(c, &element, invalid))
+        .collect::<Result<Vec<_>, _>>()?;
     Ok(Link {
         name: l.name.clone(),
         mass: m as f32,

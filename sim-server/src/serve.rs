@@ -281,6 +281,47 @@ fn run_lockstep(
     }
 }
 
+/// Real time: each leg's latest command, when it was sent and for which step.
+#[derive(Default)]
+struct Latest {
+    commands: [f32; shared::NUM_JOINTS],
+    step: [u64; LEG_COUNT],
+    sent_ns: [u64; LEG_COUNT],
+}
+
+impl Latest {
+    fn take(&mut self, c: &LegCommand, latencies: &mut Latencies, state: &mut BodyState) {
+        let leg = c.leg as usize;
+        let latency = monotonic_ns().saturating_sub(c.stamp.sent_ns);
+        latencies.command[leg].record(latency);
+        state.command_latency_us[leg] = latency as f32 / 1000.0;
+        self.commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG].copy_from_slice(&c.command);
+        self.step[leg] = c.stamp.step;
+        self.sent_ns[leg] = c.stamp.sent_ns;
+    }
+
+    /// Records how old each command is when step `step` applies it.
+    fn record_age(&self, step: u64, late_after: u64, l: &mut Latencies, state: &mut BodyState) {
+        let now = monotonic_ns();
+        for (sent, stats) in self.sent_ns.iter().zip(&mut l.age_at_apply) {
+            if *sent > 0 {
+                stats.record(now.saturating_sub(*sent));
+            }
+        }
+        for ((sent_at, age), late) in self
+            .step
+            .iter()
+            .zip(&mut state.command_age_steps)
+            .zip(&mut l.late)
+        {
+            *age = step.saturating_sub(*sent_at) as u32;
+            if u64::from(*age) > late_after {
+                *late += 1;
+            }
+        }
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn run_real_time(
     config: &RunConfig,
@@ -296,11 +337,8 @@ fn run_real_time(
     let period = Duration::from_secs_f64(config.control_dt());
     let timer = waitset.attach_interval(period)?;
     let mut state = BodyState::default();
-    let mut commands = [0.0f32; shared::NUM_JOINTS];
-    let mut command_step = [0u64; LEG_COUNT];
-    let mut command_sent_ns = [0u64; LEG_COUNT];
-    let mut episode = config.first_episode;
-    let mut step = 0u64;
+    let mut latest = Latest::default();
+    let (mut episode, mut step) = (config.first_episode, 0u64);
     reset_for(sim, config, episode);
     publish(sim, &mut state, episode, step, state_tx)?;
     loop {
@@ -308,9 +346,7 @@ fn run_real_time(
         let result = waitset
             .wait_and_process_once_with_timeout(
                 |id| {
-                    if id.has_event_from(&timer) {
-                        tick = true;
-                    }
+                    tick |= id.has_event_from(&timer);
                     listeners.iter().for_each(|l| drain(l));
                     CallbackProgression::Continue
                 },
@@ -326,16 +362,9 @@ fn run_real_time(
             return Ok(());
         }
         while let Some(c) = commands_rx.receive()? {
-            if c.episode != episode || c.leg as usize >= LEG_COUNT {
-                continue;
+            if c.episode == episode && (c.leg as usize) < LEG_COUNT {
+                latest.take(&c, latencies, &mut state);
             }
-            let leg = c.leg as usize;
-            let now = monotonic_ns();
-            latencies.command[leg].record(now.saturating_sub(c.stamp.sent_ns));
-            state.command_latency_us[leg] = now.saturating_sub(c.stamp.sent_ns) as f32 / 1000.0;
-            commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG].copy_from_slice(&c.command);
-            command_step[leg] = c.stamp.step;
-            command_sent_ns[leg] = c.stamp.sent_ns;
         }
         if !tick {
             continue;
@@ -345,30 +374,17 @@ fn run_real_time(
             done |= info.episode == episode && StepEnd::try_from(info.end)?.ends_episode();
         }
         if done {
-            episode += 1;
-            step = 0;
-            commands = [0.0; shared::NUM_JOINTS];
-            command_step = [0; LEG_COUNT];
-            command_sent_ns = [0; LEG_COUNT];
+            (episode, step) = (episode + 1, 0);
+            latest = Latest::default();
             reset_for(sim, config, episode);
         } else {
-            let now = monotonic_ns();
-            for (sent, stats) in command_sent_ns.iter().zip(&mut latencies.age_at_apply) {
-                if *sent > 0 {
-                    stats.record(now.saturating_sub(*sent));
-                }
-            }
-            for ((sent_at, age), late) in command_step
-                .iter()
-                .zip(&mut state.command_age_steps)
-                .zip(&mut latencies.late)
-            {
-                *age = step.saturating_sub(*sent_at) as u32;
-                if u64::from(*age) > config.stepping.late_after_steps {
-                    *late += 1;
-                }
-            }
-            sim.set_commands(&commands);
+            latest.record_age(
+                step,
+                config.stepping.late_after_steps,
+                latencies,
+                &mut state,
+            );
+            sim.set_commands(&latest.commands);
             sim.control_step();
             step += 1;
         }

@@ -35,7 +35,7 @@
 //! commands: the same sequence gives bit-identical states (no parallelism, no wall clock).
 
 use crate::actuator::Servo;
-use crate::model::{RobotModel, Shape};
+use crate::model::{Collision, RobotModel, Shape};
 use crate::pose;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -190,43 +190,8 @@ impl Simulation {
             DROP_CLEARANCE
         };
         let lift = Pose::from_translation(Vector::new(0.0, 0.0, clearance - lowest));
-
-        let mut world = PhysicsWorld {
-            gravity: Vector::new(0.0, 0.0, -self.config.gravity),
-            ..PhysicsWorld::default()
-        };
-        let params = &mut world.integration_parameters;
-        params.dt = self.config.dt as f32;
-        params.num_solver_iterations = self.config.solver_iterations;
-        params.num_internal_pgs_iterations = self.config.pgs_iterations;
-        params.num_internal_stabilization_iterations = self.config.stabilization_iterations;
-        // Nothing on this robot moves fast enough to tunnel through the ground in 1 ms
-        // (a foot would need > 10 m/s): no continuous collision detection.
-        params.max_ccd_substeps = 0;
-
-        let ground = world.colliders.insert(
-            ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
-                .friction(self.config.friction)
-                .collision_groups(InteractionGroups::new(
-                    GROUND,
-                    ROBOT,
-                    InteractionTestMode::And,
-                )),
-        );
-
-        // The servo's rotor inertia, reflected through the gearbox, turns with the joint: it adds
-        // `armature · a aᵀ` to the child link's inertia (a: the joint axis in the child frame).
-        let mut inertia: Vec<Matrix> = self
-            .model
-            .links
-            .iter()
-            .map(|l| Matrix::from_cols_array_2d(&l.inertia))
-            .collect();
-        for j in &self.model.joints {
-            let a = j.axis;
-            inertia[j.child] +=
-                Matrix::from_cols(a * a.x, a * a.y, a * a.z) * self.config.servo.armature;
-        }
+        let (mut world, ground) = new_world(&self.config);
+        let inertia = link_inertias(&self.model, self.config.servo.armature);
 
         // The foot is the (first) collision shape of each leg's last link.
         let foot_links: [usize; LEG_COUNT] =
@@ -252,58 +217,11 @@ impl Simulation {
                 Contact::TorsoAndFeet => i == 0 || foot_links.contains(&i),
             };
             for c in link.collisions.iter().filter(|_| touches) {
-                let shape = match c.shape {
-                    Shape::Box { half_extents: h } => SharedShape::cuboid(h.x, h.y, h.z),
-                    Shape::Sphere { radius } => SharedShape::ball(radius),
-                    Shape::Capsule {
-                        radius,
-                        half_length,
-                    } => SharedShape::capsule_z(half_length, radius),
-                    Shape::Cylinder {
-                        radius,
-                        half_length,
-                    } => {
-                        // rapier's cylinders are along Y; URDF's along Z.
-                        let collider =
-                            ColliderBuilder::new(SharedShape::cylinder(half_length, radius))
-                                .position(
-                                    c.origin
-                                        * Pose::from_rotation(Rotation::from_rotation_x(
-                                            std::f32::consts::FRAC_PI_2,
-                                        )),
-                                );
-                        insert_robot_collider(&mut world, collider, body, self.config.friction);
-                        continue;
-                    }
-                };
-                insert_robot_collider(
-                    &mut world,
-                    ColliderBuilder::new(shape).position(c.origin),
-                    body,
-                    self.config.friction,
-                );
+                insert_robot_collider(&mut world, collider_of(c), body, self.config.friction);
             }
             bodies.push(body);
         }
-
-        let mut joints = Vec::with_capacity(NUM_JOINTS);
-        for j in &self.model.joints {
-            let align = Rotation::from_rotation_arc(Vector::X, j.axis);
-            let joint = RevoluteJointBuilder::new(Vector::X)
-                .contacts_enabled(false)
-                .limits([j.lower, j.upper])
-                .build();
-            let mut generic: GenericJoint = joint.into();
-            generic
-                .set_local_frame1(j.origin * Pose::from_rotation(align))
-                .set_local_frame2(Pose::from_rotation(align));
-            joints.push(world.impulse_joints.insert(
-                bodies[j.parent],
-                bodies[j.child],
-                generic,
-                true,
-            ));
-        }
+        let joints = insert_joints(&mut world, &self.model, &bodies);
 
         let feet = foot_links.map(|link| world.bodies[bodies[link]].colliders()[0]);
 
@@ -508,6 +426,99 @@ impl Simulation {
             .map(|&b| self.world.bodies[b].kinetic_energy())
             .sum()
     }
+}
+
+/// An empty world with the solver settings of `config` and the ground.
+fn new_world(config: &SimConfig) -> (PhysicsWorld, ColliderHandle) {
+    let mut world = PhysicsWorld {
+        gravity: Vector::new(0.0, 0.0, -config.gravity),
+        ..PhysicsWorld::default()
+    };
+    let params = &mut world.integration_parameters;
+    params.dt = config.dt as f32;
+    params.num_solver_iterations = config.solver_iterations;
+    params.num_internal_pgs_iterations = config.pgs_iterations;
+    params.num_internal_stabilization_iterations = config.stabilization_iterations;
+    // Nothing on this robot moves fast enough to tunnel through the ground in 1 ms
+    // (a foot would need > 10 m/s): no continuous collision detection.
+    params.max_ccd_substeps = 0;
+    let ground = world.colliders.insert(
+        ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
+            .friction(config.friction)
+            .collision_groups(InteractionGroups::new(
+                GROUND,
+                ROBOT,
+                InteractionTestMode::And,
+            )),
+    );
+    (world, ground)
+}
+
+/// Each link's inertia with the servos' rotors. The rotor inertia, reflected through the
+/// gearbox, turns with the joint: it adds `armature · a aᵀ` to the child link's inertia (a: the
+/// joint axis in the child frame).
+fn link_inertias(model: &RobotModel, armature: f32) -> Vec<Matrix> {
+    let mut inertia: Vec<Matrix> = model
+        .links
+        .iter()
+        .map(|l| Matrix::from_cols_array_2d(&l.inertia))
+        .collect();
+    for j in &model.joints {
+        let a = j.axis;
+        inertia[j.child] += Matrix::from_cols(a * a.x, a * a.y, a * a.z) * armature;
+    }
+    inertia
+}
+
+/// The collider of a URDF collision shape, at its origin in the link frame.
+fn collider_of(c: &Collision) -> ColliderBuilder {
+    match c.shape {
+        Shape::Box { half_extents: h } => {
+            ColliderBuilder::new(SharedShape::cuboid(h.x, h.y, h.z)).position(c.origin)
+        }
+        Shape::Sphere { radius } => {
+            ColliderBuilder::new(SharedShape::ball(radius)).position(c.origin)
+        }
+        Shape::Capsule {
+            radius,
+            half_length,
+        } => ColliderBuilder::new(SharedShape::capsule_z(half_length, radius)).position(c.origin),
+        Shape::Cylinder {
+            radius,
+            half_length,
+        } => {
+            // rapier's cylinders are along Y; URDF's along Z.
+            let to_z = Pose::from_rotation(Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2));
+            ColliderBuilder::new(SharedShape::cylinder(half_length, radius))
+                .position(c.origin * to_z)
+        }
+    }
+}
+
+/// The model's revolute joints between `bodies`, with their limits.
+fn insert_joints(
+    world: &mut PhysicsWorld,
+    model: &RobotModel,
+    bodies: &[RigidBodyHandle],
+) -> Vec<ImpulseJointHandle> {
+    let mut joints = Vec::with_capacity(NUM_JOINTS);
+    for j in &model.joints {
+        let align = Rotation::from_rotation_arc(Vector::X, j.axis);
+        let joint = RevoluteJointBuilder::new(Vector::X)
+            .contacts_enabled(false)
+            .limits([j.lower, j.upper])
+            .build();
+        let mut generic: GenericJoint = joint.into();
+        generic
+            .set_local_frame1(j.origin * Pose::from_rotation(align))
+            .set_local_frame2(Pose::from_rotation(align));
+        joints.push(
+            world
+                .impulse_joints
+                .insert(bodies[j.parent], bodies[j.child], generic, true),
+        );
+    }
+    joints
 }
 
 fn insert_robot_collider(

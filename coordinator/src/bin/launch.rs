@@ -267,13 +267,36 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
     };
     // Whatever a killed run left in shared memory goes before this one starts.
     Bus::new(&instance, "launch")?.cleanup_dead_nodes();
+    let run_dir = prepare_run_dir(cli, config)?;
 
+    let terminate = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&terminate))?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&terminate))?;
+
+    println!("instance {instance}: run directory {}", run_dir.display());
+    let mut processes = spawn_all(&bin_dir, &instance, &run_dir)?;
+    let pids: serde_json::Map<String, serde_json::Value> = processes
+        .iter()
+        .map(|p| (p.name.clone(), serde_json::Value::from(p.child.id())))
+        .collect();
+    run_dir::write_json(&run_dir, run_dir::PROCESSES, &pids)?;
+    let outcome = watch(&mut processes, &terminate)?;
+    merge_latency(&run_dir)?;
+    if run_dir.join(run_dir::SUMMARY).exists() {
+        print_summary(&run_dir)?;
+    }
+    println!("run directory: {}", run_dir.display());
+    Ok(outcome)
+}
+
+/// The run directory (a new one, or the resumed run's) with the resolved config and one more
+/// line of `revision.txt`.
+fn prepare_run_dir(cli: &Cli, config: &RunConfig) -> Result<PathBuf> {
     let run_dir = match &cli.resume {
         Some(run) => run.clone(),
         None => create_run_dir(&cli.runs_dir, &config.name)?,
     };
-    let config_path = run_dir.join(run_dir::CONFIG);
-    std::fs::write(&config_path, config.to_toml())?;
+    std::fs::write(run_dir.join(run_dir::CONFIG), config.to_toml())?;
     // One line per launch of this run directory (a resumed run has several).
     let mut revision = std::fs::OpenOptions::new()
         .create(true)
@@ -283,45 +306,35 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
         &mut revision,
         (shared::provenance::git_revision() + "\n").as_bytes(),
     )?;
+    Ok(run_dir)
+}
 
-    let terminate = Arc::new(AtomicBool::new(false));
-    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&terminate))?;
-    signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&terminate))?;
-
+/// Starts the eight processes of `instance` (stopping those started if one cannot be).
+fn spawn_all(bin_dir: &Path, instance: &str, run_dir: &Path) -> Result<Vec<Process>> {
+    let config_path = run_dir.join(run_dir::CONFIG);
     let common = |extra: &[&str]| -> Vec<String> {
         let mut args: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
         args.extend([
             "--instance".into(),
-            instance.clone(),
+            instance.to_string(),
             "--config".into(),
             config_path.display().to_string(),
+            "--run-dir".into(),
+            run_dir.display().to_string(),
         ]);
-        args.extend(["--run-dir".into(), run_dir.display().to_string()]);
         args
     };
-    println!("instance {instance}: run directory {}", run_dir.display());
     let mut processes = Vec::new();
     let started = (|| -> Result<()> {
-        processes.push(spawn(
-            &bin_dir,
-            "sim-server",
-            "sim-server",
-            &common(&["serve"]),
-        )?);
+        let sim = common(&["serve"]);
+        processes.push(spawn(bin_dir, "sim-server", "sim-server", &sim)?);
         for leg in Leg::ALL {
-            processes.push(spawn(
-                &bin_dir,
-                &format!("leg-agent {leg}"),
-                "leg-agent",
-                &common(&["--leg", leg.name()]),
-            )?);
+            let name = format!("leg-agent {leg}");
+            let args = common(&["--leg", leg.name()]);
+            processes.push(spawn(bin_dir, &name, "leg-agent", &args)?);
         }
-        processes.push(spawn(
-            &bin_dir,
-            "coordinator",
-            "coordinator",
-            &common(&["run"]),
-        )?);
+        let args = common(&["run"]);
+        processes.push(spawn(bin_dir, "coordinator", "coordinator", &args)?);
         Ok(())
     })();
     if let Err(e) = started {
@@ -329,23 +342,20 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
         reap(&mut processes, STOP_GRACE);
         return Err(e);
     }
-    let pids: serde_json::Map<String, serde_json::Value> = processes
-        .iter()
-        .map(|p| (p.name.clone(), serde_json::Value::from(p.child.id())))
-        .collect();
-    std::fs::write(
-        run_dir.join(run_dir::PROCESSES),
-        serde_json::to_string_pretty(&pids)?,
-    )?;
+    Ok(processes)
+}
 
+/// Watches the processes until the run ends: the coordinator finished and the others
+/// followed, one of them failed (the others are stopped), or the user interrupted.
+fn watch(processes: &mut [Process], terminate: &AtomicBool) -> Result<Outcome> {
     let coordinator = processes.len() - 1;
     let mut finishing_since: Option<Instant> = None;
-    let outcome = loop {
+    loop {
         if terminate.load(Ordering::Relaxed) {
             eprintln!("launch: interrupted, stopping all processes");
-            signal_all(&processes, libc::SIGTERM);
-            reap(&mut processes, Duration::from_secs(2));
-            break Outcome::Interrupted;
+            signal_all(processes, libc::SIGTERM);
+            reap(processes, Duration::from_secs(2));
+            return Ok(Outcome::Interrupted);
         }
         let mut failed = None;
         for (i, p) in processes.iter_mut().enumerate() {
@@ -363,22 +373,23 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
         }
         if let Some(i) = failed {
             let p = &processes[i];
+            let how = describe(p.status.expect("ended"));
             eprintln!(
-                "launch: {} (pid {}) {}; stopping the others",
+                "launch: {} (pid {}) {how}; stopping the others",
                 p.name,
-                p.child.id(),
-                describe(p.status.expect("ended"))
+                p.child.id()
             );
-            signal_all(&processes, libc::SIGTERM);
-            reap(&mut processes, STOP_GRACE);
-            break Outcome::Failed;
+            signal_all(processes, libc::SIGTERM);
+            reap(processes, STOP_GRACE);
+            return Ok(Outcome::Failed);
         }
         if processes.iter().all(|p| p.status.is_some()) {
-            break if processes[coordinator].status.is_some_and(|s| s.success()) {
+            let finished = processes[coordinator].status.is_some_and(|s| s.success());
+            return Ok(if finished {
                 Outcome::Finished
             } else {
                 Outcome::Failed
-            };
+            });
         }
         if let Some(since) = finishing_since
             && since.elapsed() > FINISH_GRACE
@@ -388,22 +399,13 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
                 .filter(|p| p.status.is_none())
                 .map(|p| p.name.as_str())
                 .collect();
-            eprintln!(
-                "launch: the run ended but {} did not stop; killing",
-                waiting.join(", ")
-            );
-            reap(&mut processes, Duration::ZERO);
-            break Outcome::Failed;
+            let waiting = waiting.join(", ");
+            eprintln!("launch: the run ended but {waiting} did not stop; killing");
+            reap(processes, Duration::ZERO);
+            return Ok(Outcome::Failed);
         }
         std::thread::sleep(Duration::from_millis(10));
-    };
-
-    merge_latency(&run_dir)?;
-    if run_dir.join(run_dir::SUMMARY).exists() {
-        print_summary(&run_dir)?;
     }
-    println!("run directory: {}", run_dir.display());
-    Ok(outcome)
 }
 
 /// Collects the per-process latency reports into `latency.json`.

@@ -8,12 +8,14 @@ use clap::Parser;
 use experiment::report::{self, Manifest, ManifestTraining};
 use experiment::spec::{Experiment, Training};
 use shared::run_dir;
+use std::collections::VecDeque;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Sender, channel};
+use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
@@ -207,55 +209,73 @@ fn run(cli: &Cli, plan: Plan) -> Result<bool> {
     if !launch.is_file() {
         bail!("no launch binary in {}", bin_dir.display());
     }
-    let Plan {
-        dir,
-        name,
-        eval_episodes,
-        trainings: all_trainings,
-        todo,
-    } = plan;
-
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let jobs = cli.jobs.unwrap_or(cores / 2).clamp(1, todo.len().max(1));
-    let total = all_trainings.len();
-    let episodes: Vec<u64> = all_trainings.iter().map(|t| t.config.episodes).collect();
+    let jobs = cli
+        .jobs
+        .unwrap_or(cores / 2)
+        .clamp(1, plan.todo.len().max(1));
+    let total = plan.trainings.len();
     println!(
-        "experiment {name}: {total} trainings, {} to run, {jobs} at once; directory {}",
-        todo.len(),
-        dir.display()
+        "experiment {}: {total} trainings, {} to run, {jobs} at once; directory {}",
+        plan.name,
+        plan.todo.len(),
+        plan.dir.display()
     );
-
     let interrupted = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
     }
+    let (rx, workers) = start_workers(&plan, jobs, &launch, &interrupted);
+    let mut board = Board::new(&plan.trainings, &plan.todo);
+    let mut last_print = Instant::now();
+    loop {
+        match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(event) => board.handle(event),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        if last_print.elapsed() >= Duration::from_secs(cli.progress_every.max(1)) {
+            last_print = Instant::now();
+            println!("{}", board.line());
+        }
+    }
+    for w in workers {
+        let _ = w.join();
+    }
+    finish(&plan, jobs, &board, interrupted.load(Ordering::Relaxed))
+}
+
+/// `jobs` threads, each taking the next training of the plan and running it to its end.
+fn start_workers(
+    plan: &Plan,
+    jobs: usize,
+    launch: &Path,
+    interrupted: &Arc<AtomicBool>,
+) -> (Receiver<Event>, Vec<JoinHandle<()>>) {
     let queue = Arc::new(Mutex::new(
-        todo.iter()
-            .copied()
-            .collect::<std::collections::VecDeque<_>>(),
+        plan.todo.iter().copied().collect::<VecDeque<_>>(),
     ));
     let (tx, rx) = channel();
-    let trainings = Arc::new(all_trainings.clone());
-    let workers: Vec<_> = (0..jobs)
+    let trainings = Arc::new(plan.trainings.clone());
+    let workers = (0..jobs)
         .map(|_| {
             let (queue, tx, trainings, interrupted) = (
                 Arc::clone(&queue),
                 tx.clone(),
                 Arc::clone(&trainings),
-                Arc::clone(&interrupted),
+                Arc::clone(interrupted),
             );
-            let (launch, dir, eval_episodes) = (launch.clone(), dir.clone(), eval_episodes);
+            let (launch, dir, eval_episodes) =
+                (launch.to_path_buf(), plan.dir.clone(), plan.eval_episodes);
             std::thread::spawn(move || {
-                loop {
-                    if interrupted.load(Ordering::Relaxed) {
-                        break;
-                    }
+                while !interrupted.load(Ordering::Relaxed) {
                     let Some(i) = queue.lock().expect("queue").pop_front() else {
                         break;
                     };
+                    let training = &trainings[i];
                     let result = train_and_evaluate(
                         i,
-                        &trainings[i],
+                        training,
                         &launch,
                         &dir,
                         eval_episodes,
@@ -267,110 +287,133 @@ fn run(cli: &Cli, plan: Plan) -> Result<bool> {
             })
         })
         .collect();
-    drop(tx);
+    (rx, workers)
+}
 
-    let start = Instant::now();
-    let mut done = episodes.clone();
-    let mut state = vec!["done"; total];
-    for &i in &todo {
-        done[i] = 0;
-        state[i] = "waiting";
+/// What the progress line shows: each training's state and episodes done.
+struct Board<'a> {
+    trainings: &'a [Training],
+    episodes: Vec<u64>,
+    done: Vec<u64>,
+    state: Vec<&'static str>,
+    finished: usize,
+    /// Episodes of trainings finished before this session (an experiment continued).
+    already_done: u64,
+    failures: Vec<String>,
+    start: Instant,
+}
+
+impl<'a> Board<'a> {
+    fn new(trainings: &'a [Training], todo: &[usize]) -> Board<'a> {
+        let episodes: Vec<u64> = trainings.iter().map(|t| t.config.episodes).collect();
+        let mut done = episodes.clone();
+        let mut state = vec!["done"; trainings.len()];
+        for &i in todo {
+            done[i] = 0;
+            state[i] = "waiting";
+        }
+        Board {
+            trainings,
+            already_done: done.iter().sum(),
+            finished: trainings.len() - todo.len(),
+            episodes,
+            done,
+            state,
+            failures: Vec::new(),
+            start: Instant::now(),
+        }
     }
-    let mut finished = total - todo.len();
-    let already_done: u64 = done.iter().sum();
-    let mut failures = Vec::new();
-    let mut last_print = Instant::now();
-    loop {
-        match rx.recv_timeout(Duration::from_millis(200)) {
-            Ok(Event::Started(i)) => state[i] = "training",
-            Ok(Event::Episode(i, k)) => done[i] = k,
-            Ok(Event::Evaluating(i)) => state[i] = "evaluating",
-            Ok(Event::Finished(i, result)) => {
-                finished += 1;
-                state[i] = "done";
-                done[i] = episodes[i];
+
+    fn handle(&mut self, event: Event) {
+        let total = self.trainings.len();
+        match event {
+            Event::Started(i) => self.state[i] = "training",
+            Event::Episode(i, k) => self.done[i] = k,
+            Event::Evaluating(i) => self.state[i] = "evaluating",
+            Event::Finished(i, result) => {
+                self.finished += 1;
+                let finished = self.finished;
+                self.state[i] = "done";
+                self.done[i] = self.episodes[i];
+                let name = &self.trainings[i].name;
                 match result {
                     Ok(()) => println!(
-                        "[{finished}/{total}] {} finished after {}",
-                        all_trainings[i].name,
-                        clock(start.elapsed())
+                        "[{finished}/{total}] {name} finished after {}",
+                        clock(self.start.elapsed())
                     ),
                     Err(e) => {
-                        state[i] = "failed";
-                        println!("[{finished}/{total}] {} FAILED: {e}", all_trainings[i].name);
-                        failures.push(all_trainings[i].name.clone());
+                        self.state[i] = "failed";
+                        println!("[{finished}/{total}] {name} FAILED: {e}");
+                        self.failures.push(name.clone());
                     }
                 }
             }
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
-        }
-        if last_print.elapsed() >= Duration::from_secs(cli.progress_every.max(1)) {
-            last_print = Instant::now();
-            let all: u64 = episodes.iter().sum();
-            let so_far: u64 = done.iter().sum();
-            let elapsed = start.elapsed().as_secs_f64();
-            // The rate of this session: trainings finished before a continue do not count.
-            let this_session = so_far - already_done;
-            let eta = if this_session > 0 {
-                clock(Duration::from_secs_f64(
-                    elapsed * (all - so_far) as f64 / this_session as f64,
-                ))
-            } else {
-                "?".into()
-            };
-            let running: Vec<String> = (0..total)
-                .filter(|&i| state[i] == "training" || state[i] == "evaluating")
-                .map(|i| {
-                    format!(
-                        "{} {}/{}{}",
-                        all_trainings[i].name,
-                        done[i],
-                        episodes[i],
-                        if state[i] == "evaluating" {
-                            " (evaluating)"
-                        } else {
-                            ""
-                        }
-                    )
-                })
-                .collect();
-            println!(
-                "trainings done {finished}/{total}  episodes {so_far}/{all}  elapsed {}  ETA {eta}  running: {}",
-                clock(start.elapsed()),
-                running.join(", ")
-            );
         }
     }
-    for w in workers {
-        let _ = w.join();
+
+    fn line(&self) -> String {
+        let all: u64 = self.episodes.iter().sum();
+        let so_far: u64 = self.done.iter().sum();
+        let elapsed = self.start.elapsed().as_secs_f64();
+        // The rate of this session: trainings finished before a continue do not count.
+        let this_session = so_far - self.already_done;
+        let eta = if this_session > 0 {
+            let left = elapsed * (all - so_far) as f64 / this_session as f64;
+            clock(Duration::from_secs_f64(left))
+        } else {
+            "?".into()
+        };
+        let running: Vec<String> = (0..self.trainings.len())
+            .filter(|&i| matches!(self.state[i], "training" | "evaluating"))
+            .map(|i| {
+                let evaluating = if self.state[i] == "evaluating" {
+                    " (evaluating)"
+                } else {
+                    ""
+                };
+                let name = &self.trainings[i].name;
+                format!("{name} {}/{}{evaluating}", self.done[i], self.episodes[i])
+            })
+            .collect();
+        format!(
+            "trainings done {}/{}  episodes {so_far}/{all}  elapsed {}  ETA {eta}  running: {}",
+            self.finished,
+            self.trainings.len(),
+            clock(self.start.elapsed()),
+            running.join(", ")
+        )
     }
-    let wall = start.elapsed();
-    let interrupted = interrupted.load(Ordering::Relaxed);
-    let table = report::report_experiment(&dir).context("writing the report")?;
+}
+
+/// The report, the wall clock, and the exit: false when interrupted, an error on failures.
+fn finish(plan: &Plan, jobs: usize, board: &Board, interrupted: bool) -> Result<bool> {
+    let wall = board.start.elapsed();
+    let table = report::report_experiment(&plan.dir).context("writing the report")?;
     let mut clock_file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(dir.join("wall-clock.txt"))?;
+        .open(plan.dir.join("wall-clock.txt"))?;
     writeln!(
         clock_file,
         "{:.0} s ({}) for {} trainings, {jobs} at once",
         wall.as_secs_f64(),
         clock(wall),
-        todo.len()
+        plan.todo.len()
     )?;
     println!("\n{table}");
     println!(
-        "{} of {total} trainings in {}; table, figures and logs in {}",
-        finished - failures.len(),
+        "{} of {} trainings in {}; table, figures and logs in {}",
+        board.finished - board.failures.len(),
+        plan.trainings.len(),
         clock(wall),
-        dir.display()
+        plan.dir.display()
     );
     if interrupted {
         println!("interrupted: the table covers the trainings that finished");
         return Ok(false);
     }
-    if !failures.is_empty() {
+    if !board.failures.is_empty() {
+        let failures = &board.failures;
         bail!(
             "{} training(s) failed: {}",
             failures.len(),
