@@ -157,7 +157,7 @@ impl Ports {
                 return Ok(false);
             }
         }
-        println!(
+        shared::say!(
             "all 8 processes ready after {:.0} ms",
             started.elapsed().as_secs_f64() * 1e3
         );
@@ -226,9 +226,10 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     if !ports.await_ready(&waitset, &mut status, &mut coordinator)? {
         return ports.control(ControlCommand::Stop);
     }
-    println!(
+    shared::say!(
         "running {} episodes of {} steps",
-        config.episodes, config.episode_steps
+        config.episodes,
+        config.episode_steps
     );
     ports.control(ControlCommand::Start)?;
     status.started = Instant::now();
@@ -347,7 +348,9 @@ impl Episodes {
         if let Some((from, to)) = ended.switch {
             // The switch: every leg sees the new policy in the next episode's first step.
             let episode = ended.episode + 1;
-            println!("policy {from} -> {to} from episode {episode} (0-based, as in episodes.csv)");
+            shared::say!(
+                "policy {from} -> {to} from episode {episode} (0-based, as in episodes.csv)"
+            );
             log.record_switch(episode, from, to)?;
             let (from, to) = (from.name().to_string(), to.name().to_string());
             self.switches.push(Switch { episode, from, to });
@@ -365,9 +368,10 @@ impl Episodes {
         };
         run_dir::write_json(run_dir, run_dir::PROGRESS, &progress)?;
         if done.is_multiple_of(config.progress_every.max(1)) || done == config.episodes {
-            println!(
+            shared::say!(
                 "episode {done}/{}  return {mean:.2}  final torso height {:.3} m  {speed:.0} steps/s",
-                config.episodes, ended.final_height
+                config.episodes,
+                ended.final_height
             );
         }
         Ok(())

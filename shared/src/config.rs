@@ -221,40 +221,24 @@ impl SimConfig {
                 "must be in 1..=64",
             ));
         }
-        if !(self.friction.is_finite() && self.friction >= 0.0) {
-            return Err(ConfigError::invalid(
-                f("friction"),
-                "must be a non-negative number",
-            ));
-        }
-        if !(self.gravity.is_finite() && self.gravity >= 0.0) {
-            return Err(ConfigError::invalid(
-                f("gravity"),
-                "must be a non-negative number",
-            ));
-        }
+        // Physically meaningful ranges: beyond them a run would not fail, it would simulate
+        // nonsense (a gravity of 1e6 m/s² sends the torso 400 m into the ground).
         let s = &self.servo;
-        for (name, v) in [
-            ("servo.stall_torque", s.stall_torque),
-            ("servo.no_load_speed", s.no_load_speed),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
+        let ranges: [(&str, f32, f32, f32); 8] = [
+            ("friction", self.friction, 0.0, 10.0),
+            ("gravity", self.gravity, 0.0, 100.0),
+            ("servo.stall_torque", s.stall_torque, 1e-3, 100.0),
+            ("servo.no_load_speed", s.no_load_speed, 1e-3, 100.0),
+            ("servo.armature", s.armature, 0.0, 1.0),
+            ("servo.damping", s.damping, 0.0, 100.0),
+            ("servo.kp", s.kp, 0.0, 1000.0),
+            ("servo.kd", s.kd, 0.0, 100.0),
+        ];
+        for (name, v, lo, hi) in ranges {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
                 return Err(ConfigError::invalid(
                     f(name),
-                    format!("must be positive, got {v}"),
-                ));
-            }
-        }
-        for (name, v) in [
-            ("servo.armature", s.armature),
-            ("servo.damping", s.damping),
-            ("servo.kp", s.kp),
-            ("servo.kd", s.kd),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(ConfigError::invalid(
-                    f(name),
-                    format!("must be non-negative, got {v}"),
+                    format!("must be in [{lo}, {hi}], got {v}"),
                 ));
             }
         }

@@ -1,6 +1,8 @@
 //! Every DDPG hyperparameter, with its default, in one struct (saved with each run).
 
 use crate::config::ConfigError;
+use crate::messages::MAX_PARAMS;
+use crate::run_config::PolicyKind;
 use serde::{Deserialize, Serialize};
 
 /// Exploration noise added to the actor's action while training.
@@ -58,13 +60,37 @@ impl Default for DdpgConfig {
 impl DdpgConfig {
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
         let f = |n: &str| format!("{prefix}{n}");
-        if self.hidden == 0 || self.hidden > 4096 {
-            return Err(ConfigError::invalid(f("hidden"), "must be in 1..=4096"));
+        // A leader sends its actor to its members in one `PolicyWeights` message.
+        let largest = PolicyKind::ALL
+            .into_iter()
+            .filter(|&p| p != PolicyKind::Centralized)
+            .map(|p| actor_parameters(p, self.hidden))
+            .max()
+            .unwrap_or(0);
+        if self.hidden == 0 || largest > MAX_PARAMS {
+            return Err(ConfigError::invalid(
+                f("hidden"),
+                format!(
+                    "must be in 1..={}: a leg's actor travels on the bus, at most {MAX_PARAMS} \
+                     parameters for the largest per-leg policy (hidden {} has {largest})",
+                    max_hidden(),
+                    self.hidden
+                ),
+            ));
         }
         for (name, v) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(ConfigError::invalid(f(name), "must be positive"));
+            if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+                return Err(ConfigError::invalid(
+                    f(name),
+                    format!("must be in (0, 1], got {v}"),
+                ));
             }
+        }
+        if self.updates_per_step == 0 || self.updates_per_step > 1000 {
+            return Err(ConfigError::invalid(
+                f("updates_per_step"),
+                "must be in 1..=1000",
+            ));
         }
         if !(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma)) {
             return Err(ConfigError::invalid(f("gamma"), "must be in [0, 1]"));
@@ -104,4 +130,23 @@ impl DdpgConfig {
             _ => Ok(()),
         }
     }
+}
+
+/// Parameters of a per-leg actor under `policy` (two hidden layers of `hidden`).
+fn actor_parameters(policy: PolicyKind, hidden: usize) -> usize {
+    let (obs, act) = crate::policy_io::dims(policy);
+    obs * hidden + hidden + hidden * hidden + hidden + hidden * act + act
+}
+
+/// The widest hidden layers whose every per-leg actor fits one `PolicyWeights` message.
+pub fn max_hidden() -> usize {
+    (1..=4096)
+        .take_while(|&h| {
+            PolicyKind::ALL
+                .into_iter()
+                .filter(|&p| p != PolicyKind::Centralized)
+                .all(|p| actor_parameters(p, h) <= MAX_PARAMS)
+        })
+        .last()
+        .unwrap_or(0)
 }

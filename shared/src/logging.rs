@@ -8,3 +8,13 @@ pub fn init() {
         .with_writer(std::io::stderr)
         .init();
 }
+
+/// `println!` for progress output that nobody has to read: a closed stdout (`launch | head -1`)
+/// drops the line instead of panicking the process and failing the run.
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}

@@ -379,6 +379,9 @@ impl RunConfig {
                 ),
             ));
         }
+        if self.progress_every == 0 {
+            return Err(ConfigError::invalid("progress_every", "must be at least 1"));
+        }
         if self.episode_steps == 0 {
             return Err(ConfigError::invalid("episode_steps", "must be at least 1"));
         }
@@ -469,6 +472,19 @@ mod tests {
             ("[stepping]\nwait = \"spin\"", "spin"),
             ("[stepping]\ntimeout = 3", "timeout"),
             ("name = \"a b\"", "name"),
+            ("progress_every = 0", "progress_every"),
+            // What used to pass the check and fail (or simulate nonsense) later.
+            ("[controller.ddpg]\nhidden = 86", "controller.ddpg.hidden"),
+            (
+                "[controller.ddpg]\nactor_lr = 1e30",
+                "controller.ddpg.actor_lr",
+            ),
+            (
+                "[controller.ddpg]\nupdates_per_step = 0",
+                "updates_per_step",
+            ),
+            ("[sim]\ngravity = 1e6", "sim.gravity"),
+            ("[sim.servo]\nkp = 1e30", "sim.servo.kp"),
         ];
         for (text, field) in cases {
             let e = parse_toml::<RunConfig>(text, Path::new("bad.toml"))
@@ -477,5 +493,20 @@ mod tests {
                 .to_string();
             assert!(e.contains(field), "{text:?} gave {e}");
         }
+    }
+
+    #[test]
+    fn the_widest_allowed_actor_fits_the_bus() {
+        let widest = crate::ddpg_config::max_hidden();
+        let mut c = RunConfig::default();
+        c.controller.ddpg.hidden = widest;
+        c.validate().unwrap();
+        c.controller.ddpg.hidden = widest + 1;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains(&format!("1..={widest}")), "{e}");
+        assert_eq!(
+            widest, 78,
+            "independent: 21 inputs, 3 actions, 8192 parameters"
+        );
     }
 }

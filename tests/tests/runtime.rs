@@ -204,6 +204,18 @@ impl Drop for Launch {
     }
 }
 
+/// Kills every process of an instance when dropped (for tests that spawn `launch` themselves).
+struct Cleanup(String);
+
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        for pid in processes_of(&self.0) {
+            // SAFETY: processes found by their instance argument.
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        }
+    }
+}
+
 /// `coordinator ctl --instance INSTANCE ARGS…`, run to its end.
 fn ctl(instance: &str, args: &[&str]) -> std::process::Output {
     Command::new(bin_dir().join("coordinator"))
@@ -512,6 +524,44 @@ fn two_instances_run_side_by_side() {
 }
 
 #[test]
+fn a_closed_stdout_does_not_end_the_run() {
+    // `scripts/launch CONFIG | head -1`: the reader goes after the first line.
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "closed.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 3")],
+    );
+    build_binaries();
+    let name = instance("closed");
+    let mut child = Command::new(bin_dir().join("launch"))
+        .arg(&cfg)
+        .args(["--instance", &name, "--runs-dir"])
+        .arg(tmp.path().join("runs"))
+        .current_dir(workspace())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let _guard = Cleanup(name.clone());
+    let mut first = String::new();
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    std::io::BufRead::read_line(&mut stdout, &mut first).unwrap();
+    assert!(first.starts_with("instance "), "{first}");
+    drop(stdout);
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = run_dir::read_summary(&only_run_dir(&tmp.path().join("runs"))).unwrap();
+    assert_eq!(summary.outcome, run_dir::Outcome::Finished);
+    assert_eq!(summary.episodes, 3);
+}
+
+#[test]
 fn control_client_reports_status_and_stops_the_run() {
     let tmp = tempfile::tempdir().unwrap();
     let long = config(
@@ -532,6 +582,18 @@ fn control_client_reports_status_and_stops_the_run() {
         String::from_utf8_lossy(&status.stderr)
     );
     assert!(text.contains("/10000") && text.contains("R3"), "{text}");
+    // The same instance name again: refused as such, and the running instance goes on.
+    let twice = Command::new(bin_dir().join("launch"))
+        .arg(&long)
+        .args(["--instance", &name, "--runs-dir"])
+        .arg(tmp.path().join("twice"))
+        .current_dir(workspace())
+        .output()
+        .unwrap();
+    assert!(!twice.status.success());
+    let err = String::from_utf8_lossy(&twice.stderr);
+    assert!(err.contains("already running"), "{err}");
+    assert!(ctl(&name, &["status"]).status.success());
     let stop = ctl(&name, &["stop"]);
     assert!(stop.status.success());
     let (status, out, err) = run.wait(Duration::from_secs(10));

@@ -92,7 +92,7 @@ fn main() {
         }
     };
     if cli.check {
-        println!("{}: valid\n\n{}", cli.config.display(), config.to_toml());
+        shared::say!("{}: valid\n\n{}", cli.config.display(), config.to_toml());
         return;
     }
     match launch(&cli, &config) {
@@ -266,14 +266,22 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
             .to_path_buf(),
     };
     // Whatever a killed run left in shared memory goes before this one starts.
-    Bus::new(&instance, "launch")?.cleanup_dead_nodes();
+    let bus = Bus::new(&instance, "launch")?;
+    bus.cleanup_dead_nodes();
+    if bus.ctl(false).is_ok() {
+        anyhow::bail!(
+            "instance `{instance}` is already running (its coordinator serves \
+             hexapod/{instance}/ctl): choose another --instance"
+        );
+    }
+    drop(bus);
     let run_dir = prepare_run_dir(cli, config)?;
 
     let terminate = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&terminate))?;
     signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&terminate))?;
 
-    println!("instance {instance}: run directory {}", run_dir.display());
+    shared::say!("instance {instance}: run directory {}", run_dir.display());
     let mut processes = spawn_all(&bin_dir, &instance, &run_dir)?;
     let pids: serde_json::Map<String, serde_json::Value> = processes
         .iter()
@@ -285,7 +293,7 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
     if run_dir.join(run_dir::SUMMARY).exists() {
         print_summary(&run_dir)?;
     }
-    println!("run directory: {}", run_dir.display());
+    shared::say!("run directory: {}", run_dir.display());
     Ok(outcome)
 }
 
@@ -430,7 +438,7 @@ fn merge_latency(run: &Path) -> Result<()> {
 
 fn print_summary(run: &Path) -> Result<()> {
     let s = run_dir::read_summary(run)?;
-    println!(
+    shared::say!(
         "{}: {} episodes, {} steps in {:.1} s ({:.0} steps/s), mean return {:.2}, last final torso height {:.3} m",
         s.outcome,
         s.episodes,
