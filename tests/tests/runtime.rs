@@ -862,6 +862,45 @@ fn a_trained_policy_is_checkpointed_evaluated_and_a_corrupt_checkpoint_refused()
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("actor.safetensors"), "{err}");
     assert!(processes_of(&instance("corrupt")).is_empty());
+    assert!(
+        !tmp.path().join("eval2").exists(),
+        "refused before anything is written"
+    );
+
+    // A resume of the corrupt run is refused too, and leaves its directory as it was.
+    let before = tree_contents(&trained);
+    let out = Command::new(bin_dir().join("launch"))
+        .arg("--resume")
+        .arg(&trained)
+        .args(["--episodes", "4", "--instance", &instance("corrupt-resume")])
+        .current_dir(workspace())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("actor.safetensors"), "{err}");
+    assert!(
+        tree_contents(&trained) == before,
+        "the run directory changed"
+    );
+}
+
+/// Every file under `dir` with its contents, sorted by path.
+fn tree_contents(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut files = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for entry in std::fs::read_dir(&d).unwrap().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                todo.push(path);
+            } else {
+                files.push((path.clone(), std::fs::read(&path).unwrap()));
+            }
+        }
+    }
+    files.sort();
+    files
 }
 
 #[test]

@@ -84,6 +84,8 @@ fn main() {
         (None, Some(run)) => resume_config(run, cli.episodes),
         (None, None) => RunConfig::load(&cli.config).map_err(|e| e.to_string()),
     };
+    // A run pointed at by --eval or --resume is checked whole before anything is written to it.
+    let config = config.and_then(|c| check_checkpoints(&c).map(|()| c));
     let config = match config {
         Ok(c) => c,
         Err(e) => {
@@ -114,6 +116,24 @@ fn take_checkpoint_policy(run: &Path, config: &mut RunConfig) -> Result<(), Stri
         config.controller.policy = name
             .parse()
             .map_err(|e| format!("{}: {e}", run_dir::checkpoint_dir(run, 0).display()))?;
+    }
+    Ok(())
+}
+
+/// Loads every group's checkpoint that `--eval` or `--resume` will use, as its learner will:
+/// a missing, mismatched or corrupt one is refused here, naming the file, before any process
+/// starts or any file is written.
+fn check_checkpoints(config: &RunConfig) -> Result<(), String> {
+    if config.controller.evaluate.is_none() && config.controller.resume.is_none() {
+        return Ok(());
+    }
+    let policy = config.controller.policy;
+    let mut groups = policy.groups().to_vec();
+    groups.sort_unstable();
+    groups.dedup();
+    for group in groups {
+        learning::Learner::new(config, policy, group, None, config.first_episode)
+            .map_err(|e| format!("checkpoint of group {group}: {e}"))?;
     }
     Ok(())
 }
@@ -282,6 +302,7 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
     signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&terminate))?;
 
     shared::say!("instance {instance}: run directory {}", run_dir.display());
+    let launched = std::time::SystemTime::now();
     let mut processes = spawn_all(&bin_dir, &instance, &run_dir)?;
     let pids: serde_json::Map<String, serde_json::Value> = processes
         .iter()
@@ -290,7 +311,12 @@ fn launch(cli: &Cli, config: &RunConfig) -> Result<Outcome> {
     run_dir::write_json(&run_dir, run_dir::PROCESSES, &pids)?;
     let outcome = watch(&mut processes, &terminate)?;
     merge_latency(&run_dir)?;
-    if run_dir.join(run_dir::SUMMARY).exists() {
+    // Only this launch's summary: a resumed run's directory holds the one of the run before.
+    let summary = run_dir.join(run_dir::SUMMARY);
+    let written_now = std::fs::metadata(&summary)
+        .and_then(|m| m.modified())
+        .is_ok_and(|t| t >= launched);
+    if written_now {
         print_summary(&run_dir)?;
     }
     shared::say!("run directory: {}", run_dir.display());
@@ -432,7 +458,10 @@ fn merge_latency(run: &Path) -> Result<()> {
             std::fs::remove_file(&path)?;
         }
     }
-    run_dir::write_json(run, run_dir::LATENCY, &merged)?;
+    // Processes that never got to write theirs leave an earlier launch's file as it was.
+    if !merged.is_empty() {
+        run_dir::write_json(run, run_dir::LATENCY, &merged)?;
+    }
     Ok(())
 }
 
