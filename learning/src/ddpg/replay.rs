@@ -148,18 +148,25 @@ impl ReplayBuffer {
         ] {
             out.write_all(&(v as u64).to_le_bytes())?;
         }
-        for data in [
-            &self.obs,
-            &self.action,
-            &self.reward,
-            &self.next_obs,
-            &self.terminal,
-        ] {
-            for v in data.iter() {
+        // Only the rows filled so far (rows fill from 0; once full, all of them): a checkpoint
+        // after two episodes of a 10 M buffer is a few MB, not 720.
+        for (data, width) in self.columns() {
+            for v in &data[..self.len * width] {
                 out.write_all(&v.to_le_bytes())?;
             }
         }
         out.flush()
+    }
+
+    /// Each column of the buffer with its width in floats per row.
+    fn columns(&self) -> [(&Vec<f32>, usize); 5] {
+        [
+            (&self.obs, self.obs_dim),
+            (&self.action, self.act_dim),
+            (&self.reward, 1),
+            (&self.next_obs, self.obs_dim),
+            (&self.terminal, 1),
+        ]
     }
 
     /// Reads what [`ReplayBuffer::save`] wrote into this buffer, which must have the same
@@ -180,21 +187,29 @@ impl ReplayBuffer {
                 self.capacity, self.obs_dim, self.act_dim
             ));
         }
-        let floats = capacity * (2 * obs_dim + act_dim + 2);
-        if bytes.len() != 48 + 4 * floats || len > capacity || head >= capacity.max(1) {
+        let row = 2 * obs_dim + act_dim + 2;
+        if len > capacity || head >= capacity.max(1) {
             return Err(bad());
         }
+        // The filled rows; files of earlier versions hold every row of the capacity.
+        let rows = match bytes.len() - 48 {
+            n if n == 4 * len * row => len,
+            n if n == 4 * capacity * row => capacity,
+            _ => return Err(format!("{}: truncated or padded", bad())),
+        };
         let mut values = bytes[48..]
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")));
-        for data in [
-            &mut self.obs,
-            &mut self.action,
-            &mut self.reward,
-            &mut self.next_obs,
-            &mut self.terminal,
+        let (o, a) = (self.obs_dim, self.act_dim);
+        for (data, width) in [
+            (&mut self.obs, o),
+            (&mut self.action, a),
+            (&mut self.reward, 1),
+            (&mut self.next_obs, o),
+            (&mut self.terminal, 1),
         ] {
-            for v in data.iter_mut() {
+            data.fill(0.0);
+            for v in &mut data[..rows * width] {
                 *v = values.next().expect("length checked");
             }
         }
@@ -248,6 +263,22 @@ mod tests {
         );
         std::fs::write(&path, b"junk").unwrap();
         assert!(c.load(&path).is_err());
+
+        // A partly filled buffer is stored at its filled size and reads back the same.
+        let mut big = ReplayBuffer::new(2, 1, 1000);
+        big.push(&[1.0, 2.0], &[3.0], 4.0, &[5.0, 6.0], true);
+        big.push(&[7.0, 8.0], &[9.0], 10.0, &[11.0, 12.0], false);
+        big.save(&path).unwrap();
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), 48 + 4 * 2 * 7);
+        let mut back = ReplayBuffer::new(2, 1, 1000);
+        back.load(&path).unwrap();
+        assert_eq!(back.len(), 2);
+        let rows = |b: &ReplayBuffer| b.iter().map(|t| (t.0.to_vec(), t.2)).collect::<Vec<_>>();
+        assert_eq!(rows(&back), rows(&big));
+        // A truncated file is refused.
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 4]).unwrap();
+        assert!(back.load(&path).unwrap_err().contains("truncated"));
         std::fs::remove_file(&path).ok();
     }
 }
