@@ -25,6 +25,8 @@ pub enum LearnerError {
     },
     #[error("{0} did not appear within 10 s")]
     HandOffMissing(String),
+    #[error("checkpoint {path}: {message}")]
+    Corrupt { path: String, message: String },
 }
 
 fn io<'p>(
@@ -81,10 +83,10 @@ impl Learner {
         let mut ddpg = Ddpg::new(ddpg_config, obs_dim, act_dim, seed);
         let group_dir = |run: &Path| run_dir::checkpoint_dir(run, group);
         if let Some(source) = &config.controller.resume {
-            ddpg.resume(&group_dir(source))?;
+            ddpg.resume(&verified(&run_dir::complete_checkpoint_dir(source, group))?)?;
         }
         if let Some(source) = &config.controller.evaluate {
-            ddpg.load(&group_dir(source))?;
+            ddpg.load(&verified(&run_dir::complete_checkpoint_dir(source, group))?)?;
         }
         let evaluating = config.controller.evaluate.is_some();
         let log = match run_dir {
@@ -180,9 +182,16 @@ impl Learner {
         if self.evaluating {
             return Ok(());
         }
-        self.ddpg.save(dir)?;
-        let path = dir.join(run_dir::POLICY_FILE);
+        // Written whole beside the previous checkpoint, which it replaces only when complete.
+        let partial = run_dir::checkpoint_sibling(dir, ".partial");
+        if partial.exists() {
+            std::fs::remove_dir_all(&partial).map_err(io("removing", &partial))?;
+        }
+        self.ddpg.save(&partial)?;
+        let path = partial.join(run_dir::POLICY_FILE);
         std::fs::write(&path, self.policy.name()).map_err(io("writing", &path))?;
+        write_manifest(&partial)?;
+        replace_dir(&partial, dir)?;
         tracing::debug!(dir = %dir.display(), "checkpoint written");
         Ok(())
     }
@@ -221,6 +230,95 @@ impl Learner {
         self.ddpg.embed_from(&old, &inputs, &actions);
         Ok(())
     }
+}
+
+/// The manifest of a checkpoint folder: every file's name, size and CRC-32.
+const MANIFEST: &str = "manifest.json";
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ManifestEntry {
+    file: String,
+    bytes: u64,
+    crc32: u32,
+}
+
+/// Lists every file of `dir` with its size and checksum in `manifest.json`, after making the
+/// files durable; the manifest is written (and synced) last.
+fn write_manifest(dir: &Path) -> Result<(), LearnerError> {
+    let mut entries = Vec::new();
+    let listing = std::fs::read_dir(dir).map_err(io("listing", dir))?;
+    for entry in listing {
+        let path = entry.map_err(io("listing", dir))?.path();
+        let bytes = std::fs::read(&path).map_err(io("reading", &path))?;
+        std::fs::File::open(&path)
+            .and_then(|f| f.sync_all())
+            .map_err(io("syncing", &path))?;
+        let file = path
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .to_string();
+        let crc32 = crc32fast::hash(&bytes);
+        entries.push(ManifestEntry {
+            file,
+            bytes: bytes.len() as u64,
+            crc32,
+        });
+    }
+    entries.sort_by(|a, b| a.file.cmp(&b.file));
+    let path = dir.join(MANIFEST);
+    let json = serde_json::to_string_pretty(&entries).expect("a manifest serializes");
+    std::fs::write(&path, json).map_err(io("writing", &path))?;
+    std::fs::File::open(&path)
+        .and_then(|f| f.sync_all())
+        .map_err(io("syncing", &path))
+}
+
+/// Puts the complete `partial` folder in the place of `dir`: `dir` moves to `<dir>.previous`,
+/// `partial` to `dir`, then the previous one goes. A crash between the renames leaves
+/// `<dir>.previous` complete, and loading falls back to it.
+fn replace_dir(partial: &Path, dir: &Path) -> Result<(), LearnerError> {
+    let previous = run_dir::checkpoint_sibling(dir, ".previous");
+    if previous.exists() && dir.exists() {
+        std::fs::remove_dir_all(&previous).map_err(io("removing", &previous))?;
+    }
+    if dir.exists() {
+        std::fs::rename(dir, &previous).map_err(io("moving aside", dir))?;
+    }
+    std::fs::rename(partial, dir).map_err(io("renaming", partial))?;
+    if previous.exists() {
+        std::fs::remove_dir_all(&previous).map_err(io("removing", &previous))?;
+    }
+    if let Some(parent) = dir.parent() {
+        std::fs::File::open(parent)
+            .and_then(|f| f.sync_all())
+            .map_err(io("syncing", parent))?;
+    }
+    Ok(())
+}
+
+/// `dir`, once every file its manifest lists is there with its size and checksum. A checkpoint
+/// of an earlier version, without a manifest, is taken as it is.
+fn verified(dir: &Path) -> Result<PathBuf, LearnerError> {
+    let corrupt = |path: &Path, message: String| LearnerError::Corrupt {
+        path: path.display().to_string(),
+        message,
+    };
+    let manifest = dir.join(MANIFEST);
+    let Ok(text) = std::fs::read_to_string(&manifest) else {
+        return Ok(dir.to_path_buf());
+    };
+    let entries: Vec<ManifestEntry> =
+        serde_json::from_str(&text).map_err(|e| corrupt(&manifest, e.to_string()))?;
+    for e in entries {
+        let path = dir.join(&e.file);
+        let bytes = std::fs::read(&path).map_err(|err| corrupt(&path, err.to_string()))?;
+        if bytes.len() as u64 != e.bytes || crc32fast::hash(&bytes) != e.crc32 {
+            let message = "does not match the checkpoint's manifest (incomplete or corrupt)";
+            return Err(corrupt(&path, message.into()));
+        }
+    }
+    Ok(dir.to_path_buf())
 }
 
 fn await_file(path: &Path) -> Result<(), LearnerError> {
@@ -299,5 +397,68 @@ impl LearningLog {
 
     fn flush(&mut self) -> Result<(), LearnerError> {
         self.file.flush().map_err(io("writing", &self.path))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> RunConfig {
+        let mut c = RunConfig::default();
+        c.controller.ddpg.hidden = 8;
+        c.controller.ddpg.batch_size = 4;
+        c.controller.ddpg.buffer_capacity = 64;
+        c.controller.ddpg.warmup_steps = 0;
+        c
+    }
+
+    fn trained(run: &Path) -> Learner {
+        let mut l = Learner::new(&config(), PolicyKind::SingleLeg, 0, Some(run), 0).unwrap();
+        for k in 0..10 {
+            let x = [0.1 * k as f32; 7];
+            l.store(&x, &[0.5, -0.5], 0.25, &x, false);
+            l.learn();
+        }
+        l
+    }
+
+    #[test]
+    fn a_checkpoint_replaces_the_previous_one_whole_and_is_verified_when_loaded() {
+        let run = tempfile::tempdir().unwrap();
+        let mut learner = trained(run.path());
+        learner.save().unwrap();
+        learner.save().unwrap();
+        let dir = run_dir::checkpoint_dir(run.path(), 0);
+        assert!(dir.join(MANIFEST).is_file() && dir.join("replay.bin").is_file());
+        for suffix in [".partial", ".previous"] {
+            assert!(
+                !run_dir::checkpoint_sibling(&dir, suffix).exists(),
+                "{suffix} left"
+            );
+        }
+        let mut resume = config();
+        resume.controller.resume = Some(run.path().to_path_buf());
+        Learner::new(&resume, PolicyKind::SingleLeg, 0, None, 0).unwrap();
+
+        // Killed between the two renames: the previous checkpoint is complete and is used.
+        std::fs::rename(&dir, run_dir::checkpoint_sibling(&dir, ".previous")).unwrap();
+        Learner::new(&resume, PolicyKind::SingleLeg, 0, None, 0).unwrap();
+        std::fs::rename(run_dir::checkpoint_sibling(&dir, ".previous"), &dir).unwrap();
+
+        // One flipped bit in the critic: refused, naming the file.
+        let critic = dir.join("critic.safetensors");
+        let mut bytes = std::fs::read(&critic).unwrap();
+        let last = bytes.len() - 1;
+        bytes[last] ^= 1;
+        std::fs::write(&critic, bytes).unwrap();
+        let e = Learner::new(&resume, PolicyKind::SingleLeg, 0, None, 0)
+            .err()
+            .expect("a corrupt checkpoint is refused")
+            .to_string();
+        assert!(
+            e.contains("critic.safetensors") && e.contains("manifest"),
+            "{e}"
+        );
     }
 }

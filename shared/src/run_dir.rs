@@ -157,6 +157,26 @@ pub fn checkpoint_dir(run: &Path, group: u8) -> PathBuf {
     run.join("checkpoints").join(format!("group-{group}"))
 }
 
+/// The checkpoint folder `dir` with a suffix: `group-0.partial` (being written) or
+/// `group-0.previous` (the one it replaces, for the moment between two renames).
+pub fn checkpoint_sibling(dir: &Path, suffix: &str) -> PathBuf {
+    let mut name = dir.file_name().unwrap_or_default().to_os_string();
+    name.push(suffix);
+    dir.with_file_name(name)
+}
+
+/// Where group `group`'s complete checkpoint of `run` is: its folder, or, after a crash
+/// between the two renames that replace a checkpoint, the previous one.
+pub fn complete_checkpoint_dir(run: &Path, group: u8) -> PathBuf {
+    let dir = checkpoint_dir(run, group);
+    let previous = checkpoint_sibling(&dir, ".previous");
+    if !dir.exists() && previous.is_dir() {
+        previous
+    } else {
+        dir
+    }
+}
+
 /// Where the leaders of the policy in force until `episode` leave their networks for the
 /// next policy: `<run>/switches/episode-<episode>/`.
 pub fn switch_dir(run: &Path, episode: u64) -> PathBuf {
@@ -207,7 +227,7 @@ pub fn read_progress(run: &Path) -> Option<Progress> {
 
 /// The policy of the checkpoints in `<run>/checkpoints/group-0/`, if there are any.
 pub fn checkpoint_policy(run: &Path) -> Option<Result<String, RunDirError>> {
-    let path = checkpoint_dir(run, 0).join(POLICY_FILE);
+    let path = complete_checkpoint_dir(run, 0).join(POLICY_FILE);
     path.exists().then(|| {
         std::fs::read_to_string(&path)
             .map(|s| s.trim().to_string())
