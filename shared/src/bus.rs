@@ -4,7 +4,7 @@
 //! | service | payload | publishers | subscribers | history | event (who waits on it) |
 //! |---|---|---|---|---|---|
 //! | `body-state` | [`BodyState`] | 1 sim-server | 6 legs, coordinator, spare | 0 | legs, coordinator |
-//! | `step-info` | [`StepInfo`] | 1 coordinator | 6 legs, sim-server, spare | 0 | legs, sim-server |
+//! | `step-info` | [`StepInfo`] | 1 coordinator | 6 legs, sim-server, spare | 0 | sim-server, relaying legs |
 //! | `leg-command` | [`LegCommand`] | 6 legs | sim-server, spare | 0 | sim-server |
 //! | `neighbour` | [`NeighbourMessage`] | 6 legs | 6 legs, spare | 0 | none: read with the next step |
 //! | `control` | [`Control`] | 1 coordinator | all | 0 | all |
