@@ -385,22 +385,35 @@ impl Episodes {
         run_dir: &Path,
     ) -> Result<()> {
         let wall = self.started.elapsed().as_secs_f64();
-        let launched = coordinator.episodes_done - config.first_episode;
+        // A resumed run's summary counts the whole run: the launches before this one too.
+        let before = match config.first_episode {
+            0 => None,
+            _ => run_dir::read_summary(run_dir).ok(),
+        };
+        let (earlier_steps, earlier_wall, earlier_return_sum, mut switches) = match before {
+            Some(b) => {
+                let sum = b.mean_return * config.first_episode as f64;
+                (b.steps, b.wall_seconds, sum, b.switches)
+            }
+            None => (0, 0.0, 0.0, Vec::new()),
+        };
+        switches.extend(self.switches);
+        let episodes = coordinator.episodes_done;
         let summary = Summary {
             outcome,
-            episodes: coordinator.episodes_done,
-            steps: coordinator.steps,
-            wall_seconds: wall,
+            episodes,
+            steps: earlier_steps + coordinator.steps,
+            wall_seconds: earlier_wall + wall,
             steps_per_second: coordinator.steps as f64 / wall.max(1e-9),
             first_episode: config.first_episode,
-            mean_return: if launched > 0 {
-                self.return_sum / launched as f64
+            mean_return: if episodes > 0 {
+                (earlier_return_sum + self.return_sum) / episodes as f64
             } else {
                 0.0
             },
             last_final_torso_height: self.last_final_height,
             policy: coordinator.policy().map(|p| p.name().to_string()),
-            switches: self.switches,
+            switches,
         };
         Ok(run_dir::write_json(run_dir, run_dir::SUMMARY, &summary)?)
     }

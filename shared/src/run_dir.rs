@@ -70,15 +70,17 @@ pub struct Switch {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub outcome: Outcome,
-    /// Episodes done, counting those of the runs it resumed.
+    /// Episodes done, counting those of the launches it resumed.
     pub episodes: u64,
-    /// Control steps of this launch.
+    /// Control steps of the whole run (every launch of it).
     pub steps: u64,
+    /// Wall-clock seconds of the whole run.
     pub wall_seconds: f64,
+    /// Control steps per second of this launch.
     pub steps_per_second: f64,
     /// The first episode of this launch (0 unless resumed).
     pub first_episode: u64,
-    /// Mean over this launch's episodes of the mean return of the legs.
+    /// Mean over every episode of the run of the mean return of the legs.
     pub mean_return: f64,
     pub last_final_torso_height: f32,
     /// The policy in force at the end (a DDPG run), or `None` (scripted).

@@ -975,9 +975,19 @@ fn resume_continues_the_episode_count_and_the_replay_buffer() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let (_, episodes) = csv(&dir.join("episodes.csv"));
+    let (header, episodes) = csv(&dir.join("episodes.csv"));
     let numbers: Vec<f64> = episodes.iter().map(|r| r[0]).collect();
     assert_eq!(numbers, vec![0.0, 1.0, 2.0, 3.0, 4.0]);
+    // The summary counts the whole run, both launches.
+    let summary = run_dir::read_summary(&dir).unwrap();
+    assert_eq!((summary.episodes, summary.steps), (5, 5 * 150));
+    assert_eq!(summary.first_episode, 3);
+    let mean = header.iter().position(|h| h == "mean_return").unwrap();
+    let logged = episodes.iter().map(|r| r[mean]).sum::<f64>() / 5.0;
+    assert!(
+        (summary.mean_return - logged).abs() < 1e-3,
+        "{summary:?} vs {logged}"
+    );
     let after = counters(&dir);
     // Six legs' transitions of two more episodes went into the same learner.
     let added = after["steps"].as_u64().unwrap() - before["steps"].as_u64().unwrap();
