@@ -137,6 +137,19 @@ impl Learner {
         }
     }
 
+    /// Stores a transition as it travels on the bus.
+    pub fn store_transition(&mut self, t: &shared::messages::Transition) {
+        let (o, a) = (usize::from(t.obs_dim), usize::from(t.act_dim));
+        let terminal = t.terminal != 0;
+        self.store(
+            &t.obs[..o],
+            &t.action[..a],
+            t.reward,
+            &t.next_obs[..o],
+            terminal,
+        );
+    }
+
     /// The updates of one control step, once warm; a diagnostics row every `LOG_EVERY`.
     pub fn learn(&mut self) {
         self.control_steps += 1;

@@ -163,16 +163,7 @@ fn work(
     };
     while let Ok(job) = jobs.recv() {
         match job {
-            Job::Store(t) => {
-                let (o, a) = (usize::from(t.obs_dim), usize::from(t.act_dim));
-                learner.store(
-                    &t.obs[..o],
-                    &t.action[..a],
-                    t.reward,
-                    &t.next_obs[..o],
-                    t.terminal != 0,
-                );
-            }
+            Job::Store(t) => learner.store_transition(&t),
             Job::Learn => learner.learn(),
             Job::EndEpisode(episode) => {
                 if let Err(e) = learner.end_episode(episode) {

@@ -78,17 +78,7 @@ enum Leader {
 impl Leader {
     fn store(&mut self, t: &Transition) -> Result<()> {
         match self {
-            Leader::Inline(l) => {
-                let (o, a) = (usize::from(t.obs_dim), usize::from(t.act_dim));
-                let terminal = t.terminal != 0;
-                l.store(
-                    &t.obs[..o],
-                    &t.action[..a],
-                    t.reward,
-                    &t.next_obs[..o],
-                    terminal,
-                );
-            }
+            Leader::Inline(l) => l.store_transition(t),
             Leader::Thread(w) => w.store(t)?,
         }
         Ok(())
