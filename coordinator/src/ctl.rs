@@ -17,6 +17,9 @@ pub enum Request {
 }
 
 pub fn request(instance: &str, request: Request) -> Result<CtlReply> {
+    if !shared::instance::is_running(instance)? {
+        bail!("no running instance `{instance}`");
+    }
     let bus = Bus::new(instance, &format!("ctl-{}", std::process::id()))?;
     let service = bus.ctl(false).with_context(|| {
         format!("no running instance `{instance}` (its coordinator serves hexapod/{instance}/ctl)")

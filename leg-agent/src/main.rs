@@ -70,9 +70,7 @@ fn main() -> Result<()> {
             "step_info_publish_to_leg_receive": latencies.info_to_leg.summary(),
             "leg_compute": latencies.compute.summary(),
         });
-        let path = run_dir::process_latency(dir, cli.leg.name());
-        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        run_dir::write_process_latency(dir, cli.leg.name(), &report)?;
     }
     result.with_context(|| format!("leg-agent {}", cli.leg))
 }

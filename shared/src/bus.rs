@@ -20,6 +20,7 @@
 //! coordinator, having heard from all, sends [`Control`] `START`. Whatever the start order, no
 //! message of an episode is sent before every port that should receive it exists.
 
+use crate::instance;
 use crate::messages::{
     BodyState, Control, ControlCommand, CtlReply, CtlRequest, LegCommand, NeighbourMessage,
     PROCESSES, PolicyWeights, Ready, StepInfo, Transition,
@@ -43,6 +44,13 @@ use std::time::{Duration, Instant};
 pub struct BusError {
     pub service: String,
     pub message: String,
+}
+
+fn instance_err(instance: &str, e: instance::InstanceError) -> BusError {
+    BusError {
+        service: format!("hexapod/{instance}"),
+        message: e.to_string(),
+    }
 }
 
 pub(crate) fn err(service: &str, e: impl std::fmt::Debug) -> BusError {
@@ -74,6 +82,19 @@ pub struct Topic<T: Payload> {
     name: String,
 }
 
+/// The iceoryx2 configuration of the running launch of `instance`.
+fn iceoryx2_config(instance: &str) -> Result<iceoryx2::config::Config, BusError> {
+    let dir = instance::runtime_dir().map_err(|e| instance_err(instance, e))?;
+    let token = instance::token(&dir, instance).map_err(|e| instance_err(instance, e))?;
+    let mut config = iceoryx2::config::Config::default();
+    let root = iceoryx2::prelude::Path::new(dir.as_os_str().as_encoded_bytes())
+        .map_err(|e| err(instance, e))?;
+    config.global.set_root_path(&root);
+    config.global.prefix =
+        FileName::new(instance::prefix(&token).as_bytes()).map_err(|e| err(instance, e))?;
+    Ok(config)
+}
+
 /// Checks an instance name: letters, digits, `-` and `_`.
 pub fn validate_instance(instance: &str) -> Result<(), BusError> {
     if instance.is_empty()
@@ -91,17 +112,31 @@ pub fn validate_instance(instance: &str) -> Result<(), BusError> {
 }
 
 impl Bus {
-    /// Creates this process's node for `instance`.
+    /// Creates this process's node for `instance`, whose launch must hold it
+    /// ([`crate::instance::InstanceLock`]): its files go to the user's private runtime
+    /// directory, named with that launch's token.
     pub fn new(instance: &str, process: &str) -> Result<Bus, BusError> {
         validate_instance(instance)?;
         // iceoryx2's own log goes to stderr; keep it to errors unless IOX2_LOG_LEVEL says otherwise.
         set_log_level_from_env_or(LogLevel::Error);
+        let config = iceoryx2_config(instance)?;
         let name = NodeName::new(&format!("{instance}-{process}")).map_err(|e| err(process, e))?;
         let node = NodeBuilder::new()
             .name(&name)
+            .config(&config)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(|e| err(process, e))?;
+        // iceoryx2 creates its global management segment writable by every user.
+        let prefix = config.global.prefix.to_string();
+        if let Ok(entries) = std::fs::read_dir(instance::SHM_DIR) {
+            for e in entries.flatten() {
+                let file = e.file_name().to_string_lossy().into_owned();
+                if file.starts_with(&prefix) && file.ends_with(".global_mgmt") {
+                    instance::make_private(&e.path()).map_err(|e| instance_err(instance, e))?;
+                }
+            }
+        }
         Ok(Bus {
             instance: instance.to_string(),
             node,
@@ -114,12 +149,6 @@ impl Bus {
 
     pub fn instance(&self) -> &str {
         &self.instance
-    }
-
-    /// Removes what processes that died without cleaning up left in shared memory.
-    pub fn cleanup_dead_nodes(&self) {
-        let state = self.node.try_cleanup_dead_nodes();
-        tracing::debug!(?state, "stale iceoryx2 resources cleaned");
     }
 
     /// Full service name of `topic` in this instance.
@@ -484,15 +513,20 @@ pub fn drain(listener: &Listener<ipc::Service>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::instance::InstanceLock;
     use crate::messages::Stamp;
+    use std::os::unix::fs::PermissionsExt;
 
-    fn instance(test: &str) -> String {
-        format!("test-{test}-{}", std::process::id())
+    /// A unique instance name, held for the test (its files go when the test ends).
+    fn instance(test: &str) -> (String, InstanceLock) {
+        let name = format!("test-{test}-{}", std::process::id());
+        let lock = InstanceLock::acquire(&name, Duration::ZERO).unwrap();
+        (name, lock)
     }
 
     #[test]
     fn body_state_published_arrives_with_its_step_and_wakes_the_waitset() {
-        let name = instance("arrives");
+        let (name, _held) = instance("arrives");
         let sim = Bus::new(&name, "sim").unwrap();
         let leg = Bus::new(&name, "leg").unwrap();
         let sender = Sender::new(&sim.body_state().unwrap()).unwrap();
@@ -535,7 +569,7 @@ mod tests {
 
     #[test]
     fn ready_from_every_leg_reaches_the_coordinator() {
-        let name = instance("ready");
+        let (name, _held) = instance("ready");
         let coordinator = Bus::new(&name, "coordinator").unwrap();
         let subscriber = coordinator.ready().unwrap().subscriber().unwrap();
         let legs: Vec<Bus> = (0..LEG_COUNT)
@@ -564,8 +598,10 @@ mod tests {
 
     #[test]
     fn instances_do_not_see_each_other() {
-        let a = Bus::new(&instance("a"), "sim").unwrap();
-        let b = Bus::new(&instance("b"), "leg").unwrap();
+        let (a, _held_a) = instance("a");
+        let (b, _held_b) = instance("b");
+        let a = Bus::new(&a, "sim").unwrap();
+        let b = Bus::new(&b, "leg").unwrap();
         let sender = Sender::new(&a.step_info().unwrap()).unwrap();
         let subscriber = b.step_info().unwrap().subscriber().unwrap();
         sender.send(StepInfo::default()).unwrap();
@@ -578,5 +614,31 @@ mod tests {
         let e = Bus::new("a/b", "sim").err().expect("refused").to_string();
         assert!(e.contains("a/b"), "{e}");
         assert!(Bus::new("", "sim").is_err());
+    }
+
+    #[test]
+    fn a_bus_keeps_its_files_private_and_needs_a_held_instance() {
+        let e = Bus::new("test-never-launched", "sim")
+            .err()
+            .expect("refused");
+        assert!(e.to_string().contains("not running"), "{e}");
+        let (name, _held) = instance("private");
+        let _bus = Bus::new(&name, "sim").unwrap();
+        let dir = crate::instance::runtime_dir().unwrap();
+        let token = crate::instance::token(&dir, &name).unwrap();
+        let files = crate::instance::files_of(&dir, &token);
+        assert!(
+            files
+                .iter()
+                .any(|f| f.starts_with(crate::instance::SHM_DIR))
+        );
+        // The runtime directory is 0700; what lies in /dev/shm must be private on its own.
+        for f in files
+            .iter()
+            .filter(|f| f.starts_with(crate::instance::SHM_DIR))
+        {
+            let mode = std::fs::metadata(&f).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode & 0o077, 0, "{} has mode {mode:o}", f.display());
+        }
     }
 }

@@ -7,6 +7,7 @@ pub mod bus;
 pub mod clock;
 pub mod config;
 pub mod ddpg_config;
+pub mod instance;
 pub mod latency;
 pub mod logging;
 pub mod messages;

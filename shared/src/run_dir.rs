@@ -9,7 +9,7 @@
 //! | `episodes.csv`, `steps.csv`, `rewards.csv`, `switches.csv` | coordinator | CSV with a header |
 //! | `progress.json` | coordinator, after every episode | [`Progress`] |
 //! | `summary.json` | coordinator, at the end | [`Summary`] |
-//! | `latency.json` | launch, merged from each process's `latency-<process>.json` | per process |
+//! | `latency.json` | each process, merging every `latency-<process>.json` present (the launcher removes those at the end) | per process |
 //! | `checkpoints/group-<g>/` | each learner | networks, optimizers, replay, `policy.txt` |
 //! | `learning-<g>.csv` | each learner | [`LearningRow`] |
 //! | `policy-<leg>.json` | each leg | [`PolicyHash`] |
@@ -193,6 +193,62 @@ pub fn learning_csv(run: &Path, group: u8) -> PathBuf {
 /// `<run>/latency-<process>.json`, each process's own report before the launcher merges them.
 pub fn process_latency(run: &Path, process: &str) -> PathBuf {
     run.join(format!("latency-{process}.json"))
+}
+
+/// Writes `process`'s latency report and merges every report present into `latency.json`, so
+/// that the merged file is complete whatever ends the run, a killed launcher included.
+pub fn write_process_latency(
+    run: &Path,
+    process: &str,
+    report: &serde_json::Value,
+) -> Result<(), RunDirError> {
+    let path = process_latency(run, process);
+    let text = serde_json::to_string_pretty(report).map_err(|e| error(&path, e))?;
+    let _lock = lock(run)?;
+    std::fs::write(&path, text).map_err(|e| error(&path, e))?;
+    merge_locked(run, false)
+}
+
+/// An exclusive lock on the run directory, held until the returned file closes.
+fn lock(run: &Path) -> Result<std::fs::File, RunDirError> {
+    let dir = std::fs::File::open(run).map_err(|e| error(run, e))?;
+    // SAFETY: flock on a descriptor we own.
+    if unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&dir), libc::LOCK_EX) } != 0 {
+        return Err(error(run, std::io::Error::last_os_error()));
+    }
+    Ok(dir)
+}
+
+/// Collects the per-process latency reports (`latency-sim.json`, `latency-L1.json`, …) into
+/// `latency.json` under a lock on the run directory; `remove_reports` then deletes them (the
+/// launcher does at the end of a run). A process that wrote no report this launch leaves an
+/// earlier launch's `latency.json` as it was.
+pub fn merge_latency(run: &Path, remove_reports: bool) -> Result<(), RunDirError> {
+    let _lock = lock(run)?;
+    merge_locked(run, remove_reports)
+}
+
+fn merge_locked(run: &Path, remove_reports: bool) -> Result<(), RunDirError> {
+    let names = std::iter::once("sim").chain(crate::Leg::ALL.iter().map(|l| l.name()));
+    let mut merged = serde_json::Map::new();
+    let mut reports = Vec::new();
+    for name in names {
+        let path = process_latency(run, name);
+        if let Ok(text) = std::fs::read_to_string(&path) {
+            let value = serde_json::from_str(&text).map_err(|e| error(&path, e))?;
+            merged.insert(name.to_string(), value);
+            reports.push(path);
+        }
+    }
+    if !merged.is_empty() {
+        write_json(run, LATENCY, &merged)?;
+    }
+    if remove_reports {
+        for path in reports {
+            std::fs::remove_file(&path).map_err(|e| error(&path, e))?;
+        }
+    }
+    Ok(())
 }
 
 /// `<run>/policy-<leg>.json`.

@@ -98,6 +98,7 @@ pub fn iceoryx2_rounds(
     warmup: u64,
 ) -> Result<RoundResult> {
     let instance = format!("bench-round-{}-{}", std::process::id(), strategy_name(wait));
+    let _held = shared::instance::InstanceLock::acquire(&instance, Duration::ZERO)?;
     let bus = Bus::new(&instance, "sim")?;
     let state_tx = Sender::new(&bus.body_state()?)?;
     let commands = bus.leg_command()?;

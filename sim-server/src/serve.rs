@@ -412,7 +412,5 @@ fn write_latencies(dir: &Path, l: &Latencies, rejected: u64) -> Result<()> {
         "real_time_command_age_at_apply": age,
         "rejected_commands": rejected,
     });
-    let path = shared::run_dir::process_latency(dir, "sim");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
-        .with_context(|| format!("writing {}", path.display()))
+    Ok(shared::run_dir::write_process_latency(dir, "sim", &report)?)
 }

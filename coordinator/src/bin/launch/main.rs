@@ -1,0 +1,195 @@
+//! `launch [CONFIG]` (run through `scripts/launch`): validates a run configuration, creates the
+//! run directory, starts sim-server, six leg-agents and the coordinator on one instance's bus,
+//! watches them, and stops all of them cleanly when the run ends, when one of them dies or hangs,
+//! or on Ctrl-C. Exit status: 0 when the run finished, 1 when a process failed, 2 for a bad
+//! config, 130 when interrupted (the logs are written all the same).
+
+mod preflight;
+mod supervise;
+
+use anyhow::{Context, Result, anyhow};
+use clap::Parser;
+use shared::RunConfig;
+use shared::bus::validate_instance;
+use shared::instance::InstanceLock;
+use shared::run_dir;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+use supervise::{Outcome, Supervisor};
+
+/// How long a launch waits for the processes of an earlier launch of its instance to end.
+const INSTANCE_WAIT: Duration = Duration::from_secs(3);
+
+#[derive(Parser)]
+#[command(
+    name = "launch",
+    version,
+    about = "Start, watch and stop all processes of one hexapod run"
+)]
+struct Cli {
+    /// Run configuration (TOML); see configs/ for examples.
+    #[arg(default_value = "configs/stand-up.toml")]
+    config: PathBuf,
+    /// Instance name (letters, digits, '-', '_'): the bus services live under
+    /// `hexapod/<instance>/`, so instances with different names run side by side.
+    /// Default: the config's name and this process's id.
+    #[arg(long)]
+    instance: Option<String>,
+    /// Validate the configuration, print it resolved, and exit without starting anything.
+    #[arg(long)]
+    check: bool,
+    /// Directory that receives the run directory `<name>-<time>/`.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Directory of the sim-server, leg-agent and coordinator binaries (default: this binary's).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+    /// Evaluate the policy a finished DDPG run saved (RUN_DIR/checkpoints), without noise or
+    /// learning, with that run's configuration; the evaluation gets a run directory of its own
+    /// (`<name>-eval-<time>`) whose steps.csv holds the torques and torso height per step.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "config")]
+    eval: Option<PathBuf>,
+    /// Episodes of an evaluation.
+    #[arg(long, default_value_t = 1, requires = "eval")]
+    eval_episodes: u64,
+    /// Go on with a DDPG run from its last checkpoint: networks, optimizers, replay buffer and
+    /// episode count, in the same run directory (episodes.csv is appended to).
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["config", "eval"])]
+    resume: Option<PathBuf>,
+    /// With --resume: the total number of episodes to reach (default: the run's own).
+    #[arg(long, requires = "resume")]
+    episodes: Option<u64>,
+}
+
+fn main() {
+    shared::logging::init();
+    let cli = Cli::parse();
+    let config = match (&cli.eval, &cli.resume) {
+        (Some(run), _) => preflight::evaluation_config(run, cli.eval_episodes),
+        (None, Some(run)) => preflight::resume_config(run, cli.episodes),
+        (None, None) => RunConfig::load(&cli.config).map_err(|e| e.to_string()),
+    };
+    // Everything the processes will load is checked before anything is written or started.
+    let bin_dir = bin_dir(&cli);
+    let config = config.and_then(|c| {
+        preflight::check_checkpoints(&c)?;
+        preflight::check_model(&c, bin_dir.as_ref().map_err(|e| e.to_string())?)?;
+        Ok(c)
+    });
+    let config = match config {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("launch: {e}");
+            std::process::exit(2);
+        }
+    };
+    if cli.check {
+        shared::say!("{}: valid\n\n{}", cli.config.display(), config.to_toml());
+        return;
+    }
+    let outcome = bin_dir.and_then(|bin_dir| launch(&cli, &config, &bin_dir));
+    match outcome {
+        Ok(Outcome::Finished) => {}
+        Ok(Outcome::Failed) => std::process::exit(1),
+        Ok(Outcome::Interrupted) => std::process::exit(130),
+        Err(e) => {
+            eprintln!("launch: {e:#}");
+            std::process::exit(1);
+        }
+    }
+}
+
+/// The directory of the sim-server, leg-agent and coordinator binaries.
+fn bin_dir(cli: &Cli) -> Result<PathBuf> {
+    match &cli.bin_dir {
+        Some(d) => Ok(d.clone()),
+        None => Ok(std::env::current_exe()?
+            .parent()
+            .ok_or_else(|| anyhow!("cannot locate the binaries next to the launcher"))?
+            .to_path_buf()),
+    }
+}
+
+fn create_run_dir(runs: &Path, name: &str) -> Result<PathBuf> {
+    shared::provenance::create_timestamped_dir(runs, name)
+        .with_context(|| format!("creating a run directory in {}", runs.display()))
+}
+
+fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
+    let instance = cli
+        .instance
+        .clone()
+        .unwrap_or_else(|| format!("{}-{}", config.name, std::process::id()));
+    validate_instance(&instance)?;
+    // Held by this launch and its processes: whatever an earlier launch of the instance left
+    // goes first, and a running one is named.
+    let lock = InstanceLock::acquire(&instance, INSTANCE_WAIT)?;
+    let run_dir = prepare_run_dir(cli, config)?;
+
+    let terminate = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&terminate))?;
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&terminate))?;
+
+    shared::say!("instance {instance}: run directory {}", run_dir.display());
+    let launched = std::time::SystemTime::now();
+    lock.inherit()?;
+    let hung_after = Duration::from_millis(config.stepping.timeout_ms);
+    let mut processes = Supervisor::start(bin_dir, &instance, &run_dir, hung_after)?;
+    let pids = processes.pids();
+    lock.record_holders(&pids)?;
+    let pids: serde_json::Map<String, serde_json::Value> = pids
+        .into_iter()
+        .map(|(name, pid)| (name, serde_json::Value::from(pid)))
+        .collect();
+    run_dir::write_json(&run_dir, run_dir::PROCESSES, &pids)?;
+    let outcome = processes.watch(&terminate)?;
+    drop(lock);
+    run_dir::merge_latency(&run_dir, true)?;
+    // Only this launch's summary: a resumed run's directory holds the one of the run before.
+    let summary = run_dir.join(run_dir::SUMMARY);
+    let written_now = std::fs::metadata(&summary)
+        .and_then(|m| m.modified())
+        .is_ok_and(|t| t >= launched);
+    if written_now {
+        print_summary(&run_dir)?;
+    }
+    shared::say!("run directory: {}", run_dir.display());
+    Ok(outcome)
+}
+
+/// The run directory (a new one, or the resumed run's) with the resolved config and one more
+/// line of `revision.txt`.
+fn prepare_run_dir(cli: &Cli, config: &RunConfig) -> Result<PathBuf> {
+    let run_dir = match &cli.resume {
+        Some(run) => run.clone(),
+        None => create_run_dir(&cli.runs_dir, &config.name)?,
+    };
+    std::fs::write(run_dir.join(run_dir::CONFIG), config.to_toml())?;
+    // One line per launch of this run directory (a resumed run has several).
+    let mut revision = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(run_dir.join(run_dir::REVISION))?;
+    std::io::Write::write_all(
+        &mut revision,
+        (shared::provenance::git_revision() + "\n").as_bytes(),
+    )?;
+    Ok(run_dir)
+}
+
+fn print_summary(run: &Path) -> Result<()> {
+    let s = run_dir::read_summary(run)?;
+    shared::say!(
+        "{}: {} episodes, {} steps in {:.1} s ({:.0} steps/s), mean return {:.2}, last final torso height {:.3} m",
+        s.outcome,
+        s.episodes,
+        s.steps,
+        s.wall_seconds,
+        s.steps_per_second,
+        s.mean_return,
+        s.last_final_torso_height,
+    );
+    Ok(())
+}

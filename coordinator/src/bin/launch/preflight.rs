@@ -1,0 +1,116 @@
+//! What the launcher checks before it writes anything or starts any process: the configuration
+//! of a new, evaluated or resumed run, the checkpoints it will load, the robot model.
+
+use shared::RunConfig;
+use shared::run_dir;
+use std::path::Path;
+
+/// The policy the checkpoints of `run` hold: a run that switched policy ends under another
+/// policy than its `config.toml` names.
+fn take_checkpoint_policy(run: &Path, config: &mut RunConfig) -> Result<(), String> {
+    if let Some(name) = run_dir::checkpoint_policy(run) {
+        let name = name.map_err(|e| e.to_string())?;
+        config.controller.policy = name
+            .parse()
+            .map_err(|e| format!("{}: {e}", run_dir::checkpoint_dir(run, 0).display()))?;
+    }
+    Ok(())
+}
+
+/// Loads every group's checkpoint that `--eval` or `--resume` will use, as its learner will:
+/// a missing, mismatched or corrupt one is refused here, naming the file, before any process
+/// starts or any file is written.
+pub fn check_checkpoints(config: &RunConfig) -> Result<(), String> {
+    if config.controller.evaluate.is_none() && config.controller.resume.is_none() {
+        return Ok(());
+    }
+    let policy = config.controller.policy;
+    let mut groups = policy.groups().to_vec();
+    groups.sort_unstable();
+    groups.dedup();
+    for group in groups {
+        learning::Learner::new(config, policy, group, None, config.first_episode)
+            .map_err(|e| format!("checkpoint of group {group}: {e}"))?;
+    }
+    Ok(())
+}
+
+/// The configuration of an evaluation of `run`: its own, evaluating its checkpoints.
+pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
+    let mut config = RunConfig::load(&run.join(run_dir::CONFIG))
+        .map_err(|e| format!("{} is not a run directory: {e}", run.display()))?;
+    if config.controller.kind != shared::run_config::ControllerKind::Ddpg {
+        return Err(format!(
+            "{} is not a DDPG run: nothing to evaluate",
+            run.display()
+        ));
+    }
+    if !run.join("checkpoints").is_dir() {
+        return Err(format!("{} has no checkpoints/ to evaluate", run.display()));
+    }
+    take_checkpoint_policy(run, &mut config)?;
+    config.name = format!("{}-eval", config.name);
+    config.episodes = episodes;
+    config.progress_every = 1;
+    config.controller.evaluate = Some(
+        run.canonicalize()
+            .map_err(|e| format!("{}: {e}", run.display()))?,
+    );
+    config.validate().map_err(|e| e.to_string())?;
+    Ok(config)
+}
+
+/// The configuration that continues `run` from its checkpoints up to `episodes` in all.
+pub fn resume_config(run: &Path, episodes: Option<u64>) -> Result<RunConfig, String> {
+    let mut config = RunConfig::load(&run.join(run_dir::CONFIG))
+        .map_err(|e| format!("{} is not a run directory: {e}", run.display()))?;
+    if config.controller.kind != shared::run_config::ControllerKind::Ddpg {
+        return Err(format!(
+            "{} is not a DDPG run: nothing to resume",
+            run.display()
+        ));
+    }
+    if !run.join("checkpoints").is_dir() {
+        return Err(format!(
+            "{} has no checkpoints/ to resume from",
+            run.display()
+        ));
+    }
+    take_checkpoint_policy(run, &mut config)?;
+    let episodes_csv = run.join(run_dir::EPISODES);
+    let log = std::fs::read_to_string(&episodes_csv)
+        .map_err(|e| format!("{}: {e}", episodes_csv.display()))?;
+    config.first_episode = log.lines().skip(1).filter(|l| !l.trim().is_empty()).count() as u64;
+    if let Some(n) = episodes {
+        config.episodes = n;
+    }
+    config.controller.resume = Some(
+        run.canonicalize()
+            .map_err(|e| format!("{}: {e}", run.display()))?,
+    );
+    config.controller.evaluate = None;
+    config.validate().map_err(|e| e.to_string())?;
+    Ok(config)
+}
+
+/// Checks the robot model a run names (`sim.model`) with `sim-server check-model`, the check the
+/// simulator itself makes, so that a bad URDF is refused before any process starts.
+pub fn check_model(config: &RunConfig, bin_dir: &Path) -> Result<(), String> {
+    let Some(model) = &config.sim.model else {
+        return Ok(());
+    };
+    let program = bin_dir.join("sim-server");
+    let out = std::process::Command::new(&program)
+        .arg("check-model")
+        .arg("--model")
+        .arg(model)
+        .env("RUST_LOG", "error")
+        .output()
+        .map_err(|e| format!("starting {}: {e}", program.display()))?;
+    if out.status.success() {
+        return Ok(());
+    }
+    let err = String::from_utf8_lossy(&out.stderr);
+    let err = err.trim().trim_start_matches("Error: ");
+    Err(format!("sim.model = {}: {err}", model.display()))
+}

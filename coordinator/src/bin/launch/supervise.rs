@@ -1,0 +1,341 @@
+//! The launcher's processes: starting them, watching them, naming the one that failed or hung,
+//! and stopping all of them.
+
+use anyhow::{Context, Result};
+use shared::Leg;
+use shared::instance::{ProcessState, process_state};
+use shared::run_dir;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime};
+
+/// How long the others get to stop after one process died or the user interrupted.
+const STOP_GRACE: Duration = Duration::from_millis(800);
+/// How long the others get to stop after a Ctrl-C.
+const INTERRUPT_GRACE: Duration = Duration::from_secs(2);
+/// How long the others get to finish after the coordinator ended the run.
+const FINISH_GRACE: Duration = Duration::from_secs(3);
+/// How long stopping waits for a checkpoint being written, beyond the grace.
+const CHECKPOINT_WAIT: Duration = Duration::from_secs(120);
+
+/// How a run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    Finished,
+    Failed,
+    Interrupted,
+}
+
+pub struct Process {
+    pub name: String,
+    pub child: Child,
+    status: Option<ExitStatus>,
+    stopped_since: Option<Instant>,
+}
+
+/// The processes of one launch, and what the launcher needs to stop them well.
+pub struct Supervisor {
+    pub processes: Vec<Process>,
+    run_dir: PathBuf,
+    launched: SystemTime,
+    /// A process stopped (SIGSTOP, a debugger) this long has hung the run.
+    hung_after: Duration,
+}
+
+pub fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exited with status {code}"),
+        (None, Some(signal)) => format!("was killed by signal {signal} ({})", signal_name(signal)),
+        _ => "ended".into(),
+    }
+}
+
+fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        _ => "signal",
+    }
+}
+
+fn spawn(bin_dir: &Path, name: &str, program: &str, args: &[String]) -> Result<Process> {
+    let path = bin_dir.join(program);
+    let mut command = Command::new(&path);
+    command.args(args);
+    let launcher = std::process::id() as i32;
+    // SAFETY: prctl and getppid are async-signal-safe. The child gets SIGTERM if the launcher
+    // dies, so no process outlives a killed launcher; one whose launcher died before the prctl
+    // took effect sees another parent and does not start.
+    unsafe {
+        command.pre_exec(move || {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            if libc::getppid() != launcher {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+    let child = command
+        .spawn()
+        .with_context(|| format!("starting {name} ({})", path.display()))?;
+    Ok(Process {
+        name: name.to_string(),
+        child,
+        status: None,
+        stopped_since: None,
+    })
+}
+
+impl Supervisor {
+    /// Starts the eight processes of `instance` (stopping those started if one cannot be).
+    pub fn start(
+        bin_dir: &Path,
+        instance: &str,
+        run_dir: &Path,
+        hung_after: Duration,
+    ) -> Result<Supervisor> {
+        let config_path = run_dir.join(run_dir::CONFIG);
+        let common = |extra: &[&str]| -> Vec<String> {
+            let mut args: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+            args.extend([
+                "--instance".into(),
+                instance.to_string(),
+                "--config".into(),
+                config_path.display().to_string(),
+                "--run-dir".into(),
+                run_dir.display().to_string(),
+            ]);
+            args
+        };
+        let mut s = Supervisor {
+            processes: Vec::new(),
+            run_dir: run_dir.to_path_buf(),
+            launched: SystemTime::now(),
+            hung_after,
+        };
+        let started = (|| -> Result<()> {
+            let sim = common(&["serve"]);
+            s.processes
+                .push(spawn(bin_dir, "sim-server", "sim-server", &sim)?);
+            for leg in Leg::ALL {
+                let name = format!("leg-agent {leg}");
+                let args = common(&["--leg", leg.name()]);
+                s.processes.push(spawn(bin_dir, &name, "leg-agent", &args)?);
+            }
+            let args = common(&["run"]);
+            s.processes
+                .push(spawn(bin_dir, "coordinator", "coordinator", &args)?);
+            Ok(())
+        })();
+        if let Err(e) = started {
+            s.stop(STOP_GRACE);
+            return Err(e);
+        }
+        Ok(s)
+    }
+
+    /// Name and pid of every process.
+    pub fn pids(&self) -> Vec<(String, u32)> {
+        self.processes
+            .iter()
+            .map(|p| (p.name.clone(), p.child.id()))
+            .collect()
+    }
+
+    fn signal_all(&self, signal: i32) {
+        for p in self.processes.iter().filter(|p| p.status.is_none()) {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe { libc::kill(p.child.id() as i32, signal) };
+        }
+    }
+
+    /// Asks every process to stop (a stopped one is continued so that it can), waits up to
+    /// `grace` (longer while a checkpoint is being written), then kills the rest.
+    fn stop(&mut self, grace: Duration) {
+        self.signal_all(libc::SIGTERM);
+        self.signal_all(libc::SIGCONT);
+        let start = Instant::now();
+        let mut said = false;
+        loop {
+            self.poll_exits();
+            if self.processes.iter().all(|p| p.status.is_some()) {
+                return;
+            }
+            let writing = self.checkpoints_being_written();
+            let limit = if writing.is_empty() {
+                grace
+            } else {
+                grace + CHECKPOINT_WAIT
+            };
+            if !writing.is_empty() && !said && start.elapsed() > grace {
+                eprintln!(
+                    "launch: waiting for {} to be written (at most {:?} more)",
+                    writing.join(", "),
+                    CHECKPOINT_WAIT
+                );
+                said = true;
+            }
+            if start.elapsed() > limit {
+                self.signal_all(libc::SIGKILL);
+                for p in self.processes.iter_mut().filter(|p| p.status.is_none()) {
+                    p.status = p.child.wait().ok();
+                }
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// The checkpoints this launch's learners are writing now (`group-<g>.partial/`).
+    fn checkpoints_being_written(&self) -> Vec<String> {
+        let Ok(entries) = std::fs::read_dir(self.run_dir.join("checkpoints")) else {
+            return Vec::new();
+        };
+        entries
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".partial"))
+            .filter(|e| {
+                e.metadata()
+                    .and_then(|m| m.modified())
+                    .is_ok_and(|t| t >= self.launched)
+            })
+            .map(|e| format!("checkpoints/{}", e.file_name().to_string_lossy()))
+            .collect()
+    }
+
+    fn poll_exits(&mut self) {
+        for p in self.processes.iter_mut().filter(|p| p.status.is_none()) {
+            if let Ok(Some(s)) = p.child.try_wait() {
+                p.status = Some(s);
+            }
+        }
+    }
+
+    /// The process that has been stopped longest, if any, and for how long.
+    fn longest_stopped(&mut self) -> Option<(usize, Duration)> {
+        let now = Instant::now();
+        for p in self.processes.iter_mut().filter(|p| p.status.is_none()) {
+            if process_state(p.child.id()) == ProcessState::Stopped {
+                p.stopped_since.get_or_insert(now);
+            } else {
+                p.stopped_since = None;
+            }
+        }
+        self.processes
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| p.stopped_since.map(|t| (i, now - t)))
+            .max_by_key(|&(_, d)| d)
+    }
+
+    /// Names a process that stopped running code as the cause of the run's end.
+    fn report_hung(&self, i: usize, stopped: Duration, other: Option<usize>) {
+        let p = &self.processes[i];
+        let because = match other {
+            Some(o) => format!(
+                " ({} {} waiting for it)",
+                self.processes[o].name,
+                describe(self.processes[o].status.expect("ended"))
+            ),
+            None => String::new(),
+        };
+        eprintln!(
+            "launch: {} (pid {}) hung: it is stopped (SIGSTOP or a debugger) and has run no \
+             code for {:.1} s{because}; stopping all processes",
+            p.name,
+            p.child.id(),
+            stopped.as_secs_f64()
+        );
+    }
+
+    /// Watches the processes until the run ends: the coordinator finished and the others
+    /// followed, one of them failed or hung (the others are stopped), or the user interrupted.
+    pub fn watch(&mut self, terminate: &AtomicBool) -> Result<Outcome> {
+        let coordinator = self.processes.len() - 1;
+        let mut finishing_since: Option<Instant> = None;
+        loop {
+            if terminate.load(Ordering::Relaxed) {
+                eprintln!("launch: interrupted, stopping all processes");
+                self.stop(INTERRUPT_GRACE);
+                return Ok(Outcome::Interrupted);
+            }
+            let failed = self.newly_failed(&mut finishing_since)?;
+            let stopped = self.longest_stopped();
+            // A stopped process is what the others complain about: it is named, not them.
+            if let Some((i, d)) = stopped
+                && (failed.is_some() || d >= self.hung_after)
+            {
+                self.report_hung(i, d, failed);
+                self.stop(STOP_GRACE);
+                return Ok(Outcome::Failed);
+            }
+            if let Some(i) = failed {
+                let p = &self.processes[i];
+                let how = describe(p.status.expect("ended"));
+                eprintln!(
+                    "launch: {} (pid {}) {how}; stopping the others",
+                    p.name,
+                    p.child.id()
+                );
+                self.stop(STOP_GRACE);
+                return Ok(Outcome::Failed);
+            }
+            if self.processes.iter().all(|p| p.status.is_some()) {
+                let finished = self.processes[coordinator]
+                    .status
+                    .is_some_and(|s| s.success());
+                return Ok(if finished {
+                    Outcome::Finished
+                } else {
+                    Outcome::Failed
+                });
+            }
+            if let Some(since) = finishing_since
+                && since.elapsed() > FINISH_GRACE
+            {
+                return Ok(self.lingering());
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Collects exits; returns a process that failed, and notes when the first one finished.
+    fn newly_failed(&mut self, finishing_since: &mut Option<Instant>) -> Result<Option<usize>> {
+        let mut failed = None;
+        for (i, p) in self.processes.iter_mut().enumerate() {
+            if p.status.is_some() {
+                continue;
+            }
+            if let Some(status) = p.child.try_wait()? {
+                p.status = Some(status);
+                if status.success() {
+                    finishing_since.get_or_insert(Instant::now());
+                } else {
+                    failed = Some(i);
+                }
+            }
+        }
+        Ok(failed)
+    }
+
+    /// The run ended but some processes did not stop: they are killed.
+    fn lingering(&mut self) -> Outcome {
+        let waiting: Vec<&str> = self
+            .processes
+            .iter()
+            .filter(|p| p.status.is_none())
+            .map(|p| p.name.as_str())
+            .collect();
+        eprintln!(
+            "launch: the run ended but {} did not stop; killing",
+            waiting.join(", ")
+        );
+        self.stop(Duration::ZERO);
+        Outcome::Failed
+    }
+}

@@ -1,0 +1,449 @@
+//! Where an instance's shared memory lives, who holds it, and how what a crash left is removed.
+//!
+//! Every file iceoryx2 creates for this project is private to the user who runs it:
+//!
+//! ```text
+//! $HEXAPOD_RUNTIME_DIR, default /tmp/hexapod-<uid>/   mode 0700, owned by the user (checked)
+//!   <instance>.lock    flock(2) held by the launcher and, inherited, by its eight processes
+//!   <instance>.token   this launch's random token
+//!   services/ nodes/ hx.<token>.*   iceoryx2's service, node and event files
+//! /dev/shm/hx.<token>.*             iceoryx2's shared memory (mode 0600)
+//! ```
+//!
+//! A launch takes the instance with [`InstanceLock::acquire`]: it waits (bounded) until no process
+//! of an earlier launch of the instance is left, removes every file that launch left, whatever
+//! killed it and whenever, and draws a new token, so nothing of the old launch can be opened by
+//! mistake and nobody can create a file under a name the new launch will use before it does.
+//! Dropping the lock removes the instance's files again.
+
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Write};
+use std::os::fd::AsRawFd;
+use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt, PermissionsExt};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Environment variable that moves the per-user runtime directory.
+pub const RUNTIME_DIR_VAR: &str = "HEXAPOD_RUNTIME_DIR";
+/// Where POSIX shared memory objects appear as files on Linux.
+pub const SHM_DIR: &str = "/dev/shm";
+/// Longest runtime directory path: iceoryx2's event sockets live in it and a Unix socket's path
+/// has at most 107 bytes (`<dir>/hx.<16 hex>.<30 digits>.event`).
+const MAX_RUNTIME_DIR: usize = 50;
+
+#[derive(Debug, thiserror::Error)]
+pub enum InstanceError {
+    #[error(
+        "{path} is not private to this user ({reason}): another user may have created it. \
+         Remove it, or set {RUNTIME_DIR_VAR} to a directory of your own"
+    )]
+    NotPrivate { path: PathBuf, reason: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(
+        "instance `{instance}` is in use by {holders} (waited {waited:?}): choose another \
+         --instance, or stop them (kill {pids})"
+    )]
+    InUse {
+        instance: String,
+        holders: String,
+        pids: String,
+        waited: Duration,
+    },
+    #[error("instance `{instance}` is not running (no launch holds {path})")]
+    NotRunning { instance: String, path: PathBuf },
+    #[error("{RUNTIME_DIR_VAR}={path} is longer than {MAX_RUNTIME_DIR} bytes (Unix socket paths)")]
+    TooLong { path: PathBuf },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> InstanceError + '_ {
+    move |source| InstanceError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The user's runtime directory, created with mode 0700 if missing and refused if it is not a
+/// directory owned by this user that nobody else can enter.
+pub fn runtime_dir() -> Result<PathBuf, InstanceError> {
+    // SAFETY: geteuid never fails.
+    let uid = unsafe { libc::geteuid() };
+    let dir = std::env::var_os(RUNTIME_DIR_VAR)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| std::env::temp_dir().join(format!("hexapod-{uid}")));
+    if dir.as_os_str().len() > MAX_RUNTIME_DIR {
+        return Err(InstanceError::TooLong { path: dir });
+    }
+    match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(io(&dir)(e)),
+    }
+    let meta = std::fs::symlink_metadata(&dir).map_err(io(&dir))?;
+    let not_private = |reason: String| InstanceError::NotPrivate {
+        path: dir.clone(),
+        reason,
+    };
+    if !meta.is_dir() {
+        return Err(not_private("not a directory".into()));
+    }
+    if meta.uid() != uid {
+        return Err(not_private(format!("owned by uid {}", meta.uid())));
+    }
+    if meta.permissions().mode() & 0o077 != 0 {
+        return Err(not_private(format!(
+            "mode {:o}",
+            meta.permissions().mode() & 0o777
+        )));
+    }
+    Ok(dir)
+}
+
+/// File name prefix of every iceoryx2 file of one launch.
+pub fn prefix(token: &str) -> String {
+    format!("hx.{token}.")
+}
+
+fn token_path(dir: &Path, instance: &str) -> PathBuf {
+    dir.join(format!("{instance}.token"))
+}
+
+fn lock_path(dir: &Path, instance: &str) -> PathBuf {
+    dir.join(format!("{instance}.lock"))
+}
+
+/// The token of the running launch of `instance`, if it has one.
+pub fn token(dir: &Path, instance: &str) -> Result<String, InstanceError> {
+    let path = token_path(dir, instance);
+    match std::fs::read_to_string(&path) {
+        Ok(t) => Ok(t.trim().to_string()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(InstanceError::NotRunning {
+            instance: instance.to_string(),
+            path,
+        }),
+        Err(e) => Err(io(&path)(e)),
+    }
+}
+
+/// Whether some process holds the lock of `instance` (a launch of it is running or stopping).
+pub fn is_running(instance: &str) -> Result<bool, InstanceError> {
+    let dir = runtime_dir()?;
+    let path = lock_path(&dir, instance);
+    let file = match File::open(&path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(e) => return Err(io(&path)(e)),
+    };
+    // SAFETY: flock on a descriptor we own; released when `file` closes.
+    let free = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) } == 0;
+    Ok(!free)
+}
+
+/// What the kernel says a process is doing (`/proc/<pid>/stat`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProcessState {
+    Running,
+    /// Stopped by a signal (SIGSTOP, SIGTSTP) or a debugger: it runs no code.
+    Stopped,
+    Zombie,
+    Gone,
+}
+
+pub fn process_state(pid: u32) -> ProcessState {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return ProcessState::Gone;
+    };
+    // `pid (comm) S ...`: comm may hold spaces and parentheses, the state follows the last ')'.
+    let state = stat
+        .rfind(')')
+        .and_then(|i| stat[i + 1..].trim_start().chars().next());
+    match state {
+        Some('T' | 't') => ProcessState::Stopped,
+        Some('Z' | 'X') => ProcessState::Zombie,
+        Some(_) => ProcessState::Running,
+        None => ProcessState::Gone,
+    }
+}
+
+/// Exclusive hold of one instance for one launch; see the module's documentation.
+pub struct InstanceLock {
+    file: File,
+    dir: PathBuf,
+    instance: String,
+}
+
+impl InstanceLock {
+    /// Takes `instance`: waits up to `wait` for the processes of an earlier launch to end, then
+    /// removes what they left and draws a new token.
+    pub fn acquire(instance: &str, wait: Duration) -> Result<InstanceLock, InstanceError> {
+        let dir = runtime_dir()?;
+        let path = lock_path(&dir, instance);
+        let start = Instant::now();
+        let file = loop {
+            let mut file = OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .mode(0o600)
+                .open(&path)
+                .map_err(io(&path))?;
+            // SAFETY: flock on a descriptor we own.
+            if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+                if start.elapsed() >= wait {
+                    return Err(in_use(instance, &mut file, start.elapsed()));
+                }
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+            // The last holder removes the file before it lets go: a lock on a removed file
+            // holds nothing, so take the one on the path again.
+            let same = std::fs::metadata(&path)
+                .is_ok_and(|m| file.metadata().is_ok_and(|f| f.ino() == m.ino()));
+            if same {
+                break file;
+            }
+        };
+        wipe(&dir, instance)?;
+        let token = new_token().map_err(io(Path::new("/dev/urandom")))?;
+        let tmp = dir.join(format!("{instance}.token.new"));
+        std::fs::write(&tmp, &token).map_err(io(&tmp))?;
+        let target = token_path(&dir, instance);
+        std::fs::rename(&tmp, &target).map_err(io(&target))?;
+        let lock = InstanceLock {
+            file,
+            dir,
+            instance: instance.to_string(),
+        };
+        lock.record_holders(&[("launch".to_string(), std::process::id())])?;
+        Ok(lock)
+    }
+
+    /// Writes who holds the instance (for the message a later launch gives if they linger).
+    pub fn record_holders(&self, holders: &[(String, u32)]) -> Result<(), InstanceError> {
+        let path = lock_path(&self.dir, &self.instance);
+        let mut text = String::new();
+        for (name, pid) in holders {
+            text.push_str(&format!("{pid} {name}\n"));
+        }
+        let mut f = &self.file;
+        f.set_len(0).map_err(io(&path))?;
+        std::io::Seek::rewind(&mut f).map_err(io(&path))?;
+        f.write_all(text.as_bytes()).map_err(io(&path))
+    }
+
+    /// Lets processes spawned from now on inherit the lock, so that the instance stays held
+    /// until the last of them has ended, even if the launcher is killed.
+    pub fn inherit(&self) -> Result<(), InstanceError> {
+        // SAFETY: fcntl on a descriptor we own; clears only FD_CLOEXEC.
+        if unsafe { libc::fcntl(self.file.as_raw_fd(), libc::F_SETFD, 0) } != 0 {
+            return Err(io(&lock_path(&self.dir, &self.instance))(
+                std::io::Error::last_os_error(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl Drop for InstanceLock {
+    fn drop(&mut self) {
+        if let Err(e) = wipe(&self.dir, &self.instance) {
+            tracing::warn!("removing the files of instance `{}`: {e}", self.instance);
+        }
+        // Removed while still held (see `acquire`); the lock goes when the file closes.
+        let _ = std::fs::remove_file(lock_path(&self.dir, &self.instance));
+    }
+}
+
+fn in_use(instance: &str, file: &mut File, waited: Duration) -> InstanceError {
+    let mut text = String::new();
+    let _ = std::io::Seek::rewind(file).and_then(|_| file.read_to_string(&mut text));
+    let mut holders = Vec::new();
+    let mut pids = Vec::new();
+    for line in text.lines() {
+        let Some((pid, name)) = line.split_once(' ') else {
+            continue;
+        };
+        let Ok(pid) = pid.parse::<u32>() else {
+            continue;
+        };
+        match process_state(pid) {
+            ProcessState::Gone | ProcessState::Zombie => {}
+            state => {
+                let stopped = if state == ProcessState::Stopped {
+                    ", stopped"
+                } else {
+                    ""
+                };
+                holders.push(format!("{name} (pid {pid}{stopped})"));
+                pids.push(pid.to_string());
+            }
+        }
+    }
+    if holders.is_empty() {
+        holders.push("processes of an earlier launch".into());
+        pids.push("their pids: fuser <runtime dir>/<instance>.lock".into());
+    }
+    InstanceError::InUse {
+        instance: instance.to_string(),
+        holders: holders.join(", "),
+        pids: pids.join(" "),
+        waited,
+    }
+}
+
+fn new_token() -> std::io::Result<String> {
+    let mut bytes = [0u8; 8];
+    File::open("/dev/urandom")?.read_exact(&mut bytes)?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Removes every file of the last launch of `instance` (the caller holds its lock).
+fn wipe(dir: &Path, instance: &str) -> Result<(), InstanceError> {
+    let token = match token(dir, instance) {
+        Ok(t) => t,
+        Err(InstanceError::NotRunning { .. }) => return Ok(()),
+        Err(e) => return Err(e),
+    };
+    let prefix = prefix(&token);
+    for d in [
+        dir.to_path_buf(),
+        dir.join("services"),
+        dir.join("nodes"),
+        PathBuf::from(SHM_DIR),
+    ] {
+        remove_with_prefix(&d, &prefix)?;
+    }
+    let path = token_path(dir, instance);
+    std::fs::remove_file(&path).map_err(io(&path))
+}
+
+fn remove_with_prefix(dir: &Path, prefix: &str) -> Result<(), InstanceError> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(io(dir)(e)),
+    };
+    for entry in entries.flatten() {
+        if entry.file_name().to_string_lossy().starts_with(prefix) {
+            let path = entry.path();
+            match std::fs::remove_file(&path) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(io(&path)(e)),
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Makes a file iceoryx2 created readable and writable by this user only (its global management
+/// segment is created for every user).
+pub fn make_private(path: &Path) -> Result<(), InstanceError> {
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).map_err(io(path))
+}
+
+/// Every file of the running launch with `token`, in the runtime and shared-memory directories.
+pub fn files_of(dir: &Path, token: &str) -> Vec<PathBuf> {
+    let prefix = prefix(token);
+    let mut files = Vec::new();
+    for d in [
+        dir.to_path_buf(),
+        dir.join("services"),
+        dir.join("nodes"),
+        PathBuf::from(SHM_DIR),
+    ] {
+        if let Ok(entries) = std::fs::read_dir(&d) {
+            files.extend(
+                entries
+                    .flatten()
+                    .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                    .map(|e| e.path()),
+            );
+        }
+    }
+    files
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn name(test: &str) -> String {
+        format!("unit-{test}-{}", std::process::id())
+    }
+
+    #[test]
+    fn a_second_acquire_waits_then_names_the_holder() {
+        let instance = name("held");
+        let held = InstanceLock::acquire(&instance, Duration::ZERO).unwrap();
+        assert!(is_running(&instance).unwrap());
+        let e = InstanceLock::acquire(&instance, Duration::from_millis(50))
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(
+            e.contains(&format!("launch (pid {})", std::process::id())),
+            "{e}"
+        );
+        drop(held);
+        assert!(!is_running(&instance).unwrap());
+        InstanceLock::acquire(&instance, Duration::ZERO).unwrap();
+    }
+
+    #[test]
+    fn acquiring_removes_what_a_crashed_launch_left_and_draws_a_new_token() {
+        let instance = name("wipe");
+        let dir = runtime_dir().unwrap();
+        // What a killed launch leaves: its token and files, and a lock nobody holds.
+        let old = "00112233deadbeef";
+        std::fs::write(token_path(&dir, &instance), old).unwrap();
+        let left = [
+            dir.join(format!("{}1.event", prefix(old))),
+            PathBuf::from(SHM_DIR).join(format!("{}x.data", prefix(old))),
+        ];
+        for f in &left {
+            std::fs::write(f, b"").unwrap();
+        }
+        let other = PathBuf::from(SHM_DIR).join(format!("{}x.data", prefix("0011223344556677")));
+        std::fs::write(&other, b"").unwrap();
+
+        let lock = InstanceLock::acquire(&instance, Duration::ZERO).unwrap();
+        for f in &left {
+            assert!(!f.exists(), "{} left", f.display());
+        }
+        assert!(other.exists(), "another launch's file was removed");
+        let new = token(&dir, &instance).unwrap();
+        assert_ne!(new, old);
+        let mine = PathBuf::from(SHM_DIR).join(format!("{}y.data", prefix(&new)));
+        std::fs::write(&mine, b"").unwrap();
+        drop(lock);
+        assert!(!mine.exists(), "the launch's own files outlived its lock");
+        assert!(token(&dir, &instance).is_err());
+        std::fs::remove_file(other).unwrap();
+    }
+
+    #[test]
+    fn the_state_of_a_stopped_process_is_read_from_proc() {
+        assert_eq!(process_state(std::process::id()), ProcessState::Running);
+        let mut child = std::process::Command::new("sleep")
+            .arg("5")
+            .spawn()
+            .unwrap();
+        unsafe { libc::kill(child.id() as i32, libc::SIGSTOP) };
+        let start = Instant::now();
+        while process_state(child.id()) != ProcessState::Stopped {
+            assert!(
+                start.elapsed() < Duration::from_secs(2),
+                "never seen stopped"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        child.kill().unwrap();
+        child.wait().unwrap();
+        assert_eq!(process_state(child.id()), ProcessState::Gone);
+    }
+}
