@@ -44,8 +44,8 @@ pub enum InstanceError {
         source: std::io::Error,
     },
     #[error(
-        "instance `{instance}` is in use by {holders} (waited {waited:?}): choose another \
-         --instance, or stop them (kill {pids})"
+        "instance `{instance}` is already running: held by {holders} (waited {waited:.1?}); \
+         choose another --instance, or stop them (kill {pids})"
     )]
     InUse {
         instance: String,

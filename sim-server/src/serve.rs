@@ -133,6 +133,13 @@ fn publish(
     step: u64,
     tx: &Sender<BodyState>,
 ) -> Result<u64> {
+    if let Some(what) = sim.sensors().blow_up() {
+        anyhow::bail!(
+            "the physics blew up in episode {} at step {step}: {what} (check the sim, servo and \
+             controller settings of the run)",
+            episode + 1
+        );
+    }
     fill_state(sim.sensors(), episode, step, state);
     let now = monotonic_ns();
     state.stamp.sent_ns = now;

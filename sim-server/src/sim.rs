@@ -82,6 +82,52 @@ pub struct SensorState {
     pub torso_angular_velocity: [f32; 3],
 }
 
+/// Beyond these the state is a numerical blow-up, not motion: the robot is 0.1 m tall, weighs
+/// 2 kg and its servos turn at 6 rad/s.
+const MAX_TORSO_DISTANCE: f32 = 1000.0; // m, horizontal
+const TORSO_HEIGHT_RANGE: std::ops::RangeInclusive<f32> = -1.0..=10.0; // m
+const MAX_TORSO_SPEED: f32 = 50.0; // m/s
+const MAX_ANGULAR_SPEED: f32 = 500.0; // rad/s, torso and joints
+
+impl SensorState {
+    /// The first non-finite or runaway value of the state, named, if the physics blew up.
+    pub fn blow_up(&self) -> Option<String> {
+        let norm = |v: &[f32; 3]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        let named: [(&str, &[f32]); 8] = [
+            ("joint angle", &self.joint_angle),
+            ("joint velocity", &self.joint_velocity),
+            ("joint torque", &self.joint_torque),
+            ("foot force", &self.foot_force),
+            ("torso position", &self.torso_position),
+            ("torso orientation", &self.torso_quaternion),
+            ("torso linear velocity", &self.torso_linear_velocity),
+            ("torso angular velocity", &self.torso_angular_velocity),
+        ];
+        for (name, values) in named {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Some(format!("{name}[{i}] is {}", values[i]));
+            }
+        }
+        let [x, y, z] = self.torso_position;
+        if x.hypot(y) > MAX_TORSO_DISTANCE || !TORSO_HEIGHT_RANGE.contains(&z) {
+            return Some(format!("the torso is at ({x:.1}, {y:.1}, {z:.1}) m"));
+        }
+        let speed = norm(&self.torso_linear_velocity);
+        if speed > MAX_TORSO_SPEED {
+            return Some(format!("the torso moves at {speed:.1} m/s"));
+        }
+        let spin = norm(&self.torso_angular_velocity);
+        let joint = self.joint_velocity.iter().fold(0f32, |m, v| m.max(v.abs()));
+        if spin.max(joint) > MAX_ANGULAR_SPEED {
+            return Some(format!(
+                "angular speed {:.0} rad/s (torso {spin:.0}, fastest joint {joint:.0})",
+                spin.max(joint)
+            ));
+        }
+        None
+    }
+}
+
 /// Distance from the ground of the lowest point when a pose is placed at reset, m.
 const DROP_CLEARANCE: f32 = 1e-3;
 

@@ -451,3 +451,27 @@ fn check_model_command_reports_and_fails_on_bad_files() {
     assert!(err.contains("broken.urdf"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn a_blown_up_state_is_named_and_a_sound_one_is_not() {
+    let mut s = sim(SimConfig::default());
+    s.reset(InitialPose::Lying, 0.0, 1);
+    for _ in 0..500 {
+        s.step();
+        assert_eq!(s.sensors().blow_up(), None);
+    }
+    let sound = s.sensors().clone();
+    let mut nan = sound.clone();
+    nan.joint_velocity[4] = f32::NAN;
+    assert_eq!(
+        nan.blow_up().as_deref(),
+        Some("joint velocity[4] is NaN"),
+        "a non-finite value"
+    );
+    let mut fallen = sound.clone();
+    fallen.torso_position[2] = -438.8;
+    assert!(fallen.blow_up().unwrap().contains("-438.8"));
+    let mut flung = sound;
+    flung.torso_linear_velocity = [80.0, 0.0, 0.0];
+    assert!(flung.blow_up().unwrap().contains("80.0 m/s"));
+}

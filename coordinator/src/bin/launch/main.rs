@@ -138,7 +138,8 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
     let hung_after = Duration::from_millis(config.stepping.timeout_ms);
     let mut processes = Supervisor::start(bin_dir, &instance, &run_dir, hung_after)?;
     let pids = processes.pids();
-    lock.record_holders(&pids)?;
+    let launcher = ("launch".to_string(), std::process::id());
+    lock.record_holders(&[&[launcher][..], &pids].concat())?;
     let pids: serde_json::Map<String, serde_json::Value> = pids
         .into_iter()
         .map(|(name, pid)| (name, serde_json::Value::from(pid)))

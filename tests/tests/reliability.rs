@@ -1,0 +1,252 @@
+//! What a crash, a hang or another user does to a run: kills during start-up, stopped
+//! processes, a killed launcher, and a second local user. Each test launches the real
+//! processes under its own instance names and stops all of them when it ends.
+
+use e2e_tests::*;
+use shared::instance::{self, ProcessState};
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// The pids named in a run directory's `processes.json`, once the launcher has written it.
+fn pids_of_run(runs: &Path) -> Option<serde_json::Map<String, serde_json::Value>> {
+    let dir = std::fs::read_dir(runs).ok()?.flatten().next()?.path();
+    let text = std::fs::read_to_string(dir.join("processes.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+fn wait_until_gone(instance: &str, limit: Duration) {
+    let start = Instant::now();
+    while !processes_of(instance).is_empty() {
+        assert!(
+            start.elapsed() < limit,
+            "processes of {instance} left after {limit:?}: {:?}",
+            processes_of(instance)
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// A small deterministic generator for the trials' kill times and victims.
+struct Lcg(u64);
+
+impl Lcg {
+    fn below(&mut self, n: u64) -> u64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 33) % n
+    }
+}
+
+#[test]
+fn a_process_killed_during_start_up_never_wedges_the_next_launch() {
+    let tmp = tempfile::tempdir().unwrap();
+    let short = config(
+        tmp.path(),
+        "short.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 1"), ("", "episode_steps = 20")],
+    );
+    let name = instance("startup-kill");
+    let _cleanup = Cleanup(name.clone());
+    let mut rng = Lcg(20261214);
+    for trial in 0..20 {
+        let runs = tmp.path().join(format!("killed-{trial}"));
+        let mut run = Launch::start(&short, &name, &runs);
+        let delay = Duration::from_millis(20 + rng.below(181));
+        std::thread::sleep(delay);
+        // The launcher or any process it has started by now.
+        let mut candidates = processes_of(&name);
+        candidates.sort_unstable();
+        let victim = candidates[rng.below(candidates.len() as u64) as usize];
+        // SAFETY: a process of this test's instance.
+        unsafe { libc::kill(victim as i32, libc::SIGKILL) };
+        let _ = run.wait(Duration::from_secs(20));
+        drop(run);
+
+        let mut again = Launch::start(&short, &name, &tmp.path().join(format!("next-{trial}")));
+        let (status, out, err) = again.wait(Duration::from_secs(30));
+        assert!(
+            status.success(),
+            "trial {trial}: killed pid {victim} after {delay:?}; the next launch failed:\n{out}\n{err}"
+        );
+        assert!(out.contains("all 8 processes ready"), "{out}");
+    }
+    let dir = instance::runtime_dir().unwrap();
+    assert!(
+        instance::token(&dir, &name).is_err(),
+        "the instance's files outlived its last launch"
+    );
+    assert!(!instance::is_running(&name).unwrap());
+}
+
+#[test]
+fn a_stopped_process_is_named_as_the_one_that_hung_whichever_it_is() {
+    let tmp = tempfile::tempdir().unwrap();
+    let long = config(
+        tmp.path(),
+        "long.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 10000"), ("stepping", "timeout_ms = 500")],
+    );
+    for who in ["sim-server", "coordinator", "leg-agent R2"] {
+        let name = instance(&format!("hang-{}", who.replace(' ', "-")));
+        let runs = tmp.path().join(&name);
+        let mut run = Launch::start(&long, &name, &runs);
+        run.wait_for_line("episode 1/", Duration::from_secs(30));
+        let pid = pids_of_run(&runs).unwrap()[who].as_u64().unwrap() as u32;
+        // SAFETY: a process of this test's instance.
+        unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+        assert_eq!(
+            {
+                std::thread::sleep(Duration::from_millis(50));
+                instance::process_state(pid)
+            },
+            ProcessState::Stopped
+        );
+        let (status, _, err) = run.wait(Duration::from_secs(10));
+        assert_eq!(status.code(), Some(1), "{who}: {err}");
+        assert!(
+            err.contains(&format!("{who} (pid {pid}) hung")),
+            "{who} stopped, but the launcher said:\n{err}"
+        );
+        wait_until_gone(&name, Duration::from_secs(2));
+    }
+}
+
+#[test]
+fn a_killed_launcher_leaves_merged_latencies_and_a_clean_instance() {
+    let tmp = tempfile::tempdir().unwrap();
+    let long = config(
+        tmp.path(),
+        "long.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 10000")],
+    );
+    let name = instance("launcher-kill");
+    let runs = tmp.path().join("runs");
+    let mut run = Launch::start(&long, &name, &runs);
+    run.wait_for_line("episode 2/", Duration::from_secs(30));
+    run.child.kill().unwrap();
+    run.child.wait().unwrap();
+    // Its processes follow it (they get SIGTERM when their parent dies) and write their logs.
+    wait_until_gone(&name, Duration::from_secs(5));
+    let dir = only_run_dir(&runs);
+    let latency: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("latency.json")).unwrap()).unwrap();
+    for process in ["sim", "L1", "L2", "L3", "R1", "R2", "R3"] {
+        assert!(
+            latency.get(process).is_some(),
+            "{process} missing: {latency}"
+        );
+    }
+
+    let short = config(
+        tmp.path(),
+        "short.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 1")],
+    );
+    let mut again = Launch::start(&short, &name, &tmp.path().join("again"));
+    let (status, out, err) = again.wait(Duration::from_secs(30));
+    assert!(status.success(), "{out}\n{err}");
+}
+
+/// `sh -c script` as the unprivileged user `nobody` (uid 65534).
+fn as_nobody(script: &str) -> std::process::Output {
+    let mut command = Command::new("sh");
+    command.args(["-c", script]);
+    // SAFETY: setgroups, setgid and setuid are async-signal-safe.
+    unsafe {
+        command.pre_exec(|| {
+            if libc::setgroups(0, std::ptr::null()) != 0
+                || libc::setgid(65534) != 0
+                || libc::setuid(65534) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    command.output().unwrap()
+}
+
+#[test]
+fn another_user_can_neither_read_nor_break_nor_squat_a_run() {
+    // SAFETY: geteuid never fails.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("needs root, to act as a second user: not run");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let long = config(
+        tmp.path(),
+        "long.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 10000")],
+    );
+    let name = instance("other-user");
+    let run = Launch::start(&long, &name, &tmp.path().join("runs"));
+    run.wait_for_line("episode 1/", Duration::from_secs(30));
+    let dir = instance::runtime_dir().unwrap();
+    let token = instance::token(&dir, &name).unwrap();
+    let files = instance::files_of(&dir, &token);
+    let shared_memory: Vec<_> = files
+        .iter()
+        .filter(|f| f.starts_with(instance::SHM_DIR))
+        .collect();
+    assert!(shared_memory.len() > 10, "{files:?}");
+
+    // Read: neither the runtime directory (service names, the token) nor the shared memory.
+    let listing = as_nobody(&format!("ls {}", dir.display()));
+    assert!(
+        !listing.status.success(),
+        "nobody listed the runtime directory"
+    );
+    for f in &shared_memory {
+        let read = as_nobody(&format!("cat {} > /dev/null", f.display()));
+        assert!(!read.status.success(), "nobody read {}", f.display());
+        // Break: no file of the run can be written, truncated or removed.
+        let write = as_nobody(&format!(
+            "echo x > {0} || truncate -s 0 {0} || rm -f {0}",
+            f.display()
+        ));
+        assert!(!write.status.success(), "nobody changed {}", f.display());
+        assert!(f.exists(), "{} was removed", f.display());
+    }
+    let status = ctl(&name, &["status"]);
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+
+    // Squat: a runtime directory another user made first is refused, naming it.
+    let enter = std::os::unix::fs::PermissionsExt::from_mode(0o755);
+    std::fs::set_permissions(tmp.path(), enter).unwrap();
+    let squat = tmp.path().join("squat");
+    std::fs::create_dir(&squat).unwrap();
+    std::fs::set_permissions(&squat, std::os::unix::fs::PermissionsExt::from_mode(0o777)).unwrap();
+    let planted = squat.join("rt");
+    let made = as_nobody(&format!("mkdir -m 700 {}", planted.display()));
+    assert!(made.status.success());
+    build_binaries();
+    let out = Command::new(bin_dir().join("launch"))
+        .arg(&long)
+        .args(["--instance", &instance("squatted"), "--runs-dir"])
+        .arg(tmp.path().join("squatted-runs"))
+        .env(instance::RUNTIME_DIR_VAR, &planted)
+        .current_dir(workspace())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&planted.display().to_string()) && err.contains("owned by uid 65534"),
+        "{err}"
+    );
+    assert!(processes_of(&instance("squatted")).is_empty());
+}
