@@ -637,7 +637,7 @@ mod tests {
             .iter()
             .filter(|f| f.starts_with(crate::instance::SHM_DIR))
         {
-            let mode = std::fs::metadata(&f).unwrap().permissions().mode() & 0o777;
+            let mode = std::fs::metadata(f).unwrap().permissions().mode() & 0o777;
             assert_eq!(mode & 0o077, 0, "{} has mode {mode:o}", f.display());
         }
     }
