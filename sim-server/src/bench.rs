@@ -47,6 +47,8 @@ pub struct Report {
     pub steps_per_repetition: usize,
     pub repetitions: usize,
     pub results: Vec<ScenarioResult>,
+    /// How faithful the physics is at the joint (see `fidelity`).
+    pub fidelity: crate::fidelity::Fidelity,
 }
 
 /// Runs every scenario `repetitions` times for `steps` physics steps each.
@@ -70,6 +72,7 @@ pub fn run(
         steps_per_repetition: steps,
         repetitions,
         results,
+        fidelity: crate::fidelity::measure(config, model),
     }
 }
 
@@ -152,6 +155,22 @@ impl Report {
                 r.final_torso_height
             ));
         }
+        let f = &self.fidelity;
+        out.push_str(&format!(
+            "fidelity: velocity chatter {:.3} rad/s peak to peak at {:.2} rad/s (peak {:.0} % of no-load speed), \
+             armature transient error {:.1} % (tibia, femur {:.2}, {:.2} rad/s; predicted {:.2}, {:.2}), \
+             foot penetration {:.3} mm, torso penetration {:.3} mm\n",
+            f.velocity_chatter_rad_s,
+            f.velocity_plateau_rad_s,
+            f.velocity_peak_over_no_load * 100.0,
+            f.armature_transient_error * 100.0,
+            f.armature_transient_simulated[0],
+            f.armature_transient_simulated[1],
+            f.armature_transient_predicted[0],
+            f.armature_transient_predicted[1],
+            f.foot_penetration_mm,
+            f.torso_penetration_mm,
+        ));
         out
     }
 }

@@ -454,6 +454,16 @@ impl Simulation {
         *self.world.bodies[self.bodies[link]].position()
     }
 
+    /// Lowest Z of the collision shapes of link `link` (negative: below the ground), m.
+    pub fn lowest_point_of_link(&self, link: usize) -> f32 {
+        let pose = self.link_pose(link);
+        self.model.links[link]
+            .collisions
+            .iter()
+            .map(|c| lowest_point(&(pose * c.origin), &c.shape))
+            .fold(f32::INFINITY, f32::min)
+    }
+
     /// World position and unit axis of joint `joint`.
     pub fn joint_axis(&self, joint: usize) -> (Vector, Vector) {
         let j = &self.model.joints[joint];
