@@ -100,9 +100,9 @@ pub struct ServoConfig {
     /// kg·m², added to each joint's child link about the joint axis. It sets the servo's
     /// mechanical time constant `(armature + link inertia) · no_load_speed / stall_torque`,
     /// which must exceed the physics step for the torque-speed limit to be resolved (the
-    /// tibia alone gives 0.7 ms). The default, 2e-4, makes it 1.5 ms for the tibia; larger
-    /// values are closer to a real rotor but, attached to a rigid link, they also add to the
-    /// parent's rotation and slow the solver's convergence (see the README).
+    /// tibia alone gives 0.7 ms). The default, 2e-4, makes it 1.5 ms for the tibia. On the link
+    /// it also adds to the parent's rotation about the axis, which a rotor on the joint
+    /// coordinate would not (see the README, *Physics fidelity*).
     pub armature: f32,
     /// Viscous damping of the gearbox in N·m·s/rad, applied whenever the joint is powered.
     pub damping: f32,
@@ -146,6 +146,11 @@ pub struct SimConfig {
     pub stabilization_iterations: usize,
     /// Which links collide with the ground: `torso-and-feet` or `all-links`.
     pub contact: Contact,
+    /// Natural frequency of the ground contact's softness, Hz (rapier scales it by the mass the
+    /// contact moves): higher is firmer. At 200 Hz a standing foot rests about 0.1 mm deep.
+    pub contact_frequency: f32,
+    /// Damping ratio of the ground contact's softness.
+    pub contact_damping_ratio: f32,
     /// Interpretation of joint commands: `torque` or `position`.
     pub actuation: Actuation,
     /// Friction coefficient of feet and body on the ground.
@@ -169,6 +174,8 @@ impl Default for SimConfig {
             pgs_iterations: 3,
             stabilization_iterations: 0,
             contact: Contact::TorsoAndFeet,
+            contact_frequency: 200.0,
+            contact_damping_ratio: 10.0,
             actuation: Actuation::Torque,
             friction: 1.0,
             gravity: 9.81,
@@ -224,8 +231,15 @@ impl SimConfig {
         // Physically meaningful ranges: beyond them a run would not fail, it would simulate
         // nonsense (a gravity of 1e6 m/s² sends the torso 400 m into the ground).
         let s = &self.servo;
-        let ranges: [(&str, f32, f32, f32); 8] = [
+        let ranges: [(&str, f32, f32, f32); 10] = [
             ("friction", self.friction, 0.0, 10.0),
+            ("contact_frequency", self.contact_frequency, 1.0, 2000.0),
+            (
+                "contact_damping_ratio",
+                self.contact_damping_ratio,
+                0.01,
+                100.0,
+            ),
             ("gravity", self.gravity, 0.0, 100.0),
             ("servo.stall_torque", s.stall_torque, 1e-3, 100.0),
             ("servo.no_load_speed", s.no_load_speed, 1e-3, 100.0),

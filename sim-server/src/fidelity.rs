@@ -1,9 +1,10 @@
 //! How faithful the physics is at the joint, as three figures that `sim-server bench` reports
 //! (`fidelity` in its JSON) and `tests/physics.rs` holds to their targets:
 //!
-//! - `velocity_chatter_rad_s`: peak-to-peak velocity of L1's femur while a servo step of
-//!   0.5 rad drives it at its speed limit (torso pinned, position mode, the middle 20–60 % of
-//!   the step). A smooth motor gives a smooth velocity; chatter is solver error.
+//! - `velocity_chatter_rad_s`: how much the velocity of L1's femur oscillates from one physics
+//!   step to the next while a servo step of 0.5 rad drives it at its speed limit (torso pinned,
+//!   position mode, the middle 20–60 % of the step): the peak-to-peak of that oscillation (see
+//!   `servo_step_chatter`). A smooth motor gives a smooth velocity; chatter is solver error.
 //! - `armature_transient_error`: the femur's and tibia's velocities after the first physics step
 //!   of a stall-torque tibia step from rest (torso pinned, coxa locked, no gravity), against the
 //!   joint-space prediction `(M + dt·D) Δq̇ = τ dt` with the servo's rotor inertia on the joint
@@ -54,8 +55,10 @@ pub fn measure(config: &SimConfig, model: &RobotModel) -> Fidelity {
     }
 }
 
-/// Peak-to-peak and mean velocity of L1's femur in the middle of a servo step, and the peak
-/// joint speed over the no-load speed.
+/// Chatter and mean velocity of L1's femur in the middle of a servo step, and the peak joint
+/// speed over the no-load speed. Chatter is the peak-to-peak of the velocity's step-to-step
+/// oscillation, `ω_k − (ω_{k−1} + ω_{k+1}) / 2`, halved: for a velocity alternating between a
+/// and b it is |a − b|, for a smooth rise or plateau it is zero.
 fn servo_step_chatter(config: &SimConfig, model: &RobotModel) -> (f32, f32, f32) {
     let mut s = Simulation::new(
         SimConfig {
@@ -71,22 +74,30 @@ fn servo_step_chatter(config: &SimConfig, model: &RobotModel) -> (f32, f32, f32)
     let start = targets[femur];
     targets[femur] += SERVO_STEP;
     s.set_commands(&targets);
-    let (mut lo, mut hi, mut sum, mut n, mut peak) = (f32::MAX, f32::MIN, 0.0, 0, 0f32);
+    let mut window = Vec::new();
+    let mut peak = 0f32;
     for _ in 0..400 {
         s.step();
         let st = s.sensors();
         let done = (st.joint_angle[femur] - start) / SERVO_STEP;
-        let v = st.joint_velocity[femur];
         peak = peak.max(st.joint_velocity.iter().fold(0f32, |m, w| m.max(w.abs())));
         if (0.2..=0.6).contains(&done) {
-            (lo, hi, sum, n) = (lo.min(v), hi.max(v), sum + v, n + 1);
+            window.push(st.joint_velocity[femur]);
         }
     }
     let no_load = config.servo.no_load_speed;
-    if n == 0 {
+    if window.len() < 3 {
         return (f32::NAN, peak / no_load, f32::NAN);
     }
-    (hi - lo, peak / no_load, sum / n as f32)
+    let wiggle: Vec<f32> = window
+        .windows(3)
+        .map(|w| w[1] - (w[0] + w[2]) / 2.0)
+        .collect();
+    let (lo, hi) = wiggle
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(lo, hi), &r| (lo.min(r), hi.max(r)));
+    let mean = window.iter().sum::<f32>() / window.len() as f32;
+    ((hi - lo) / 2.0, peak / no_load, mean)
 }
 
 /// Joint-space inertia matrix of the joints `joints` (all on one leg, in chain order) at the

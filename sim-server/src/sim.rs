@@ -11,20 +11,27 @@
 //! each setting and what it costs in accuracy.
 //!
 //! Solver settings: 2 substeps × `pgs_iterations` Gauss-Seidel passes, no relaxation pass, no
-//! CCD, and each joint's limit rows in the solver only while the joint is near its limit.
+//! CCD, each joint's limit rows in the solver only while the joint is near its limit, and a
+//! firm ground (`contact_frequency`, 200 Hz: a standing foot rests 0.08 mm deep).
 //!
 //! # Torque actuation
 //! rapier has no joint-torque setter. An exact joint torque τ is applied as an equal and
 //! opposite pair of body torques about the joint axis in world frame: `+τ·a` on the child
-//! and `−τ·a` on the parent, after clearing last step's torques. (Velocity motors with a force
-//! cap deliver only part of the torque on impulse-joint chains.)
+//! and `−τ·a` on the parent, after clearing last step's torques.
 //!
 //! # Servo dynamics
 //! Each joint's torque comes from the AX-12A model in `actuator` (torque-speed limit, gearbox
-//! damping, position loop), and each joint carries the rotor's reflected inertia (`armature`),
-//! as a real servo does: without it the tibia's own inertia (~2e-4 kg·m²) would give the motor
-//! a time constant below the physics step, and the torque-speed limit would overshoot.
-//!
+//! damping, position loop). While the motor is on its torque-speed line (driving at its limit),
+//! that line is the joint's velocity motor in the solver (a force-based damping towards ±ω₀),
+//! so it is evaluated at the end-of-step speed and the joint runs at its limit smoothly; an
+//! explicit clamp on the last step's speed overshot the no-load speed by 18 % and chattered by
+//! 1.2 rad/s with a two-step period. Otherwise the torque is explicit, at the last step's speed.
+//! Each joint carries the rotor's reflected inertia (`armature`) on its child link, as a real
+//! servo's turns with the joint: without it the tibia's own inertia (~2e-4 kg·m²) would give
+//! the motor a time constant below the physics step. On the link it also resists the parent's
+//! rotation about the joint axis (see the README, *Physics fidelity*, for what that costs and
+//! why the joint-coordinate form was not kept).
+
 //! # DoF lock and disabled joints
 //! A locked joint becomes a fixed joint at the angle it has when locked (its child frame is
 //! re-based to that angle and all six axes are locked), so the solver holds it rigid; a
@@ -34,7 +41,7 @@
 //! `reset` builds a fresh world, so an episode depends only on its initial state and the
 //! commands: the same sequence gives bit-identical states (no parallelism, no wall clock).
 
-use crate::actuator::Servo;
+use crate::actuator::{Drive, Servo};
 use crate::model::{Collision, RobotModel, Shape};
 use crate::pose;
 use rand::{Rng, SeedableRng};
@@ -159,6 +166,10 @@ pub struct Simulation {
     modes: [JointMode; NUM_JOINTS],
     /// Whether each joint's limit constraint is in the solver (only near the limit).
     limit_active: [bool; NUM_JOINTS],
+    /// Each joint's drive in the last step (its torque is read at the end-of-step speed).
+    drives: [Drive; NUM_JOINTS],
+    /// Each joint's motor in the solver: damping and target speed (zero damping: none).
+    motors: [(f32, f32); NUM_JOINTS],
     sensors: SensorState,
     rejected_commands: u64,
 }
@@ -185,6 +196,8 @@ impl Simulation {
             commands: [0.0; NUM_JOINTS],
             modes: [JointMode::Active; NUM_JOINTS],
             limit_active: [true; NUM_JOINTS],
+            drives: [Drive::default(); NUM_JOINTS],
+            motors: [(0.0, 0.0); NUM_JOINTS],
             sensors: SensorState::default(),
             rejected_commands: 0,
         };
@@ -278,6 +291,7 @@ impl Simulation {
         self.ground = ground;
         self.commands = [0.0; NUM_JOINTS];
         self.limit_active = [true; NUM_JOINTS];
+        self.motors = [(0.0, 0.0); NUM_JOINTS];
         self.sensors = SensorState::default();
         // Collision detection without time passing, so that contacts are known at step 0.
         self.world.integration_parameters.dt = 0.0;
@@ -355,8 +369,8 @@ impl Simulation {
         for i in 0..NUM_JOINTS {
             let q = self.sensors.joint_angle[i];
             let omega = self.sensors.joint_velocity[i];
-            let tau = match self.modes[i] {
-                JointMode::Locked | JointMode::Disabled => 0.0,
+            let drive = match self.modes[i] {
+                JointMode::Locked | JointMode::Disabled => Drive::default(),
                 JointMode::Active => {
                     let command = match self.config.actuation {
                         Actuation::Torque => self.commands[i],
@@ -364,23 +378,69 @@ impl Simulation {
                             self.servo.position_command(self.commands[i], q, omega)
                         }
                     };
-                    self.servo.joint_torque(command, omega)
+                    self.servo.drive(command, omega)
                 }
             };
-            self.sensors.joint_torque[i] = tau;
-            if tau != 0.0 {
+            // On the motor's torque-speed line the drive goes to the solver, evaluated at the
+            // end-of-step speed; otherwise it is a torque at the last step's speed.
+            let on_line = drive.damping > self.servo.damping;
+            self.set_joint_motor(i, if on_line { drive } else { Drive::default() });
+            let explicit = if on_line { 0.0 } else { drive.torque(omega) };
+            self.drives[i] = if on_line {
+                drive
+            } else {
+                Drive {
+                    explicit,
+                    ..Drive::default()
+                }
+            };
+            if explicit != 0.0 {
                 let j = &self.model.joints[i];
                 let (parent, child) = (self.bodies[j.parent], self.bodies[j.child]);
                 let (frame, axis) = self.joint_frames[i];
                 let axis_world = *self.world.bodies[parent].rotation() * (frame * axis);
-                self.world.bodies[child].add_torque(axis_world * tau, false);
-                self.world.bodies[parent].add_torque(-axis_world * tau, false);
+                self.world.bodies[child].add_torque(axis_world * explicit, false);
+                self.world.bodies[parent].add_torque(-axis_world * explicit, false);
             }
         }
         self.update_limit_rows();
         self.world.step();
         self.sensors.step += 1;
         self.read_sensors(self.sensors.time + dt);
+        for i in 0..NUM_JOINTS {
+            self.sensors.joint_torque[i] = match self.modes[i] {
+                JointMode::Active => self.drives[i].torque(self.sensors.joint_velocity[i]),
+                JointMode::Locked | JointMode::Disabled => 0.0,
+            };
+        }
+    }
+
+    /// The joint's velocity motor: `drive`'s damping towards its target speed, solved with the
+    /// constraints (none when its damping is zero). It is touched only when it changes, which
+    /// keeps the solver's joint assembly from one step to the next.
+    fn set_joint_motor(&mut self, joint: usize, drive: Drive) {
+        let motor = (drive.damping, drive.target_velocity);
+        if motor == self.motors[joint] {
+            return;
+        }
+        self.motors[joint] = motor;
+        let Some(j) = self.world.impulse_joints.get_mut(self.joints[joint], false) else {
+            return;
+        };
+        if drive.damping > 0.0 {
+            j.data
+                .set_motor(
+                    JointAxis::AngX,
+                    0.0,
+                    drive.target_velocity,
+                    0.0,
+                    drive.damping,
+                )
+                .set_motor_model(JointAxis::AngX, MotorModel::ForceBased)
+                .set_motor_max_force(JointAxis::AngX, Real::MAX);
+        } else {
+            j.data.motor_axes.set(JointAxesMask::ANG_X, false);
+        }
     }
 
     /// Keeps a joint's limit constraint in the solver only while the joint is within reach of
@@ -498,6 +558,9 @@ fn new_world(config: &SimConfig) -> (PhysicsWorld, ColliderHandle) {
     // Nothing on this robot moves fast enough to tunnel through the ground in 1 ms
     // (a foot would need > 10 m/s): no continuous collision detection.
     params.max_ccd_substeps = 0;
+    // The ground is the only fixed body the robot touches.
+    params.static_contact_softness =
+        SpringCoefficients::new(config.contact_frequency, config.contact_damping_ratio);
     let ground = world.colliders.insert(
         ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
             .friction(config.friction)
@@ -512,7 +575,8 @@ fn new_world(config: &SimConfig) -> (PhysicsWorld, ColliderHandle) {
 
 /// Each link's inertia with the servos' rotors. The rotor inertia, reflected through the
 /// gearbox, turns with the joint: it adds `armature · a aᵀ` to the child link's inertia (a: the
-/// joint axis in the child frame).
+/// joint axis in the child frame). On the link it also resists the parent's rotation about that
+/// axis, which a rotor on the joint coordinate would not (see the README, *Physics fidelity*).
 fn link_inertias(model: &RobotModel, armature: f32) -> Vec<Matrix> {
     let mut inertia: Vec<Matrix> = model
         .links

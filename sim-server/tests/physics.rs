@@ -475,3 +475,49 @@ fn a_blown_up_state_is_named_and_a_sound_one_is_not() {
     flung.torso_linear_velocity = [80.0, 0.0, 0.0];
     assert!(flung.blow_up().unwrap().contains("80.0 m/s"));
 }
+
+#[test]
+fn a_servo_at_its_speed_limit_runs_smoothly_and_feet_rest_on_the_ground() {
+    let f = sim_server::fidelity::measure(&SimConfig::default(), &RobotModel::phantomx().unwrap());
+    assert!(
+        f.velocity_chatter_rad_s <= 0.1,
+        "chatter {} rad/s",
+        f.velocity_chatter_rad_s
+    );
+    assert!(
+        f.velocity_peak_over_no_load <= 1.02,
+        "peak speed {} × no-load",
+        f.velocity_peak_over_no_load
+    );
+    // At its limit the femur runs at most 10 % below the no-load speed's load line.
+    assert!(
+        f.velocity_plateau_rad_s > 4.5,
+        "plateau {} rad/s",
+        f.velocity_plateau_rad_s
+    );
+    assert!(
+        f.foot_penetration_mm <= 0.3,
+        "foot {} mm deep",
+        f.foot_penetration_mm
+    );
+    assert!(f.torso_penetration_mm <= 0.3);
+}
+
+#[test]
+fn the_joint_space_prediction_matches_the_simulation_without_rotor_inertia() {
+    // Without a rotor (armature 0) where the rotor sits does not matter, and without gearbox
+    // damping neither does how damping is integrated: the first-step velocities of a tibia
+    // torque step must follow M Δq̇ = τ dt from the model's inertias. With the rotor,
+    // `armature_transient_error` reports how far the link-based rotor is from it.
+    let mut config = SimConfig::default();
+    config.servo.armature = 0.0;
+    config.servo.damping = 0.0;
+    let f = sim_server::fidelity::measure(&config, &RobotModel::phantomx().unwrap());
+    assert!(
+        f.armature_transient_error < 0.05,
+        "simulated {:?}, predicted {:?}",
+        f.armature_transient_simulated,
+        f.armature_transient_predicted
+    );
+    assert!(f.armature_transient_predicted[0] > 1.0 && f.armature_transient_predicted[1] < 0.0);
+}
