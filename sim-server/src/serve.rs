@@ -30,6 +30,27 @@ struct Latencies {
     late: [u64; LEG_COUNT],
     /// Real-time: age of each leg's command when a step applies it (send → apply).
     age_at_apply: [LatencyStats; LEG_COUNT],
+    /// The physics of one control step (all its physics steps).
+    physics: LatencyStats,
+    /// Per episode: mean physics time of a control step, µs (where a long run's time goes).
+    physics_by_episode: Vec<f32>,
+    /// This episode's physics time so far, ns, and its control steps.
+    episode_physics: (u64, u64),
+}
+
+impl Latencies {
+    fn record_physics(&mut self, ns: u64) {
+        self.physics.record(ns);
+        self.episode_physics.0 += ns;
+        self.episode_physics.1 += 1;
+    }
+
+    fn end_episode(&mut self) {
+        let (ns, n) = std::mem::take(&mut self.episode_physics);
+        if n > 0 {
+            self.physics_by_episode.push(ns as f32 / n as f32 / 1e3);
+        }
+    }
 }
 
 fn fill_state(s: &SensorState, episode: u64, step: u64, out: &mut BodyState) {
@@ -88,6 +109,9 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
         round: LatencyStats::new(),
         late: [0; LEG_COUNT],
         age_at_apply: std::array::from_fn(|_| LatencyStats::new()),
+        physics: LatencyStats::new(),
+        physics_by_episode: Vec::with_capacity(config.episodes as usize),
+        episode_physics: (0, 0),
     };
     let result = match config.stepping.mode {
         SteppingMode::Lockstep => run_lockstep(
@@ -277,10 +301,13 @@ fn run_lockstep(
         if gather.end.is_some_and(StepEnd::ends_episode) {
             episode += 1;
             step = 0;
+            latencies.end_episode();
             reset_for(sim, config, episode);
         } else {
             sim.set_commands(&gather.commands);
+            let start = monotonic_ns();
             sim.control_step();
+            latencies.record_physics(monotonic_ns().saturating_sub(start));
             step += 1;
         }
         gather = Gather::new(episode, step, gather.commands);
@@ -418,6 +445,8 @@ fn write_latencies(dir: &Path, l: &Latencies, rejected: u64) -> Result<()> {
         "late_commands": late,
         "real_time_command_age_at_apply": age,
         "rejected_commands": rejected,
+        "physics_per_control_step": l.physics.summary(),
+        "physics_us_per_control_step_by_episode": l.physics_by_episode,
     });
     Ok(shared::run_dir::write_process_latency(dir, "sim", &report)?)
 }
