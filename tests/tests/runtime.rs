@@ -231,6 +231,31 @@ fn bad_configs_are_refused_before_any_process_starts() {
             "a run directory was created for a bad config"
         );
     }
+    // A robot model the simulator would refuse is refused before anything starts, too.
+    let urdf = tmp.path().join("bad.urdf");
+    std::fs::write(
+        &urdf,
+        "<robot name=\"x\"><link name=\"base_link\"/></robot>",
+    )
+    .unwrap();
+    let model_line = format!("model = \"{}\"", urdf.display());
+    let cfg = config(
+        tmp.path(),
+        "bad-model.toml",
+        "stand-up-scripted.toml",
+        &[("sim", &model_line)],
+    );
+    let name = instance("bad-model");
+    let mut run = Launch::start(&cfg, &name, &tmp.path().join("runs"));
+    let (status, _, err) = run.wait(Duration::from_secs(20));
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("sim.model") && err.contains("bad.urdf"),
+        "{err}"
+    );
+    assert!(processes_of(&name).is_empty());
+    assert!(!tmp.path().join("runs").exists());
+
     let mut missing = Launch::start(
         &tmp.path().join("nope.toml"),
         &instance("missing"),

@@ -339,3 +339,61 @@ impl Supervisor {
         Outcome::Failed
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A process that, like a leader asked to stop, writes its checkpoint for `secs` first.
+    fn writing_checkpoint(run: &Path, secs: f64) -> Process {
+        let partial = run.join("checkpoints/group-0.partial");
+        let script = format!(
+            "trap '' TERM; mkdir -p {0}; sleep {secs}; rmdir {0}",
+            partial.display()
+        );
+        Process {
+            name: "leg-agent L1".into(),
+            child: Command::new("sh").args(["-c", &script]).spawn().unwrap(),
+            status: None,
+            stopped_since: None,
+        }
+    }
+
+    #[test]
+    fn stopping_waits_for_a_checkpoint_being_written_then_kills_what_is_left() {
+        let run = tempfile::tempdir().unwrap();
+        let mut s = Supervisor {
+            processes: vec![writing_checkpoint(run.path(), 1.0)],
+            run_dir: run.path().to_path_buf(),
+            launched: SystemTime::now() - Duration::from_secs(1),
+            hung_after: Duration::from_secs(2),
+        };
+        std::thread::sleep(Duration::from_millis(200));
+        let start = Instant::now();
+        s.stop(Duration::from_millis(100));
+        let status = s.processes[0].status.expect("ended");
+        assert_eq!(status.code(), Some(0), "killed while writing: {status:?}");
+        assert!(start.elapsed() >= Duration::from_millis(700));
+
+        // Without a checkpoint being written, the grace is all it gets.
+        let mut s = Supervisor {
+            processes: vec![Process {
+                name: "sim-server".into(),
+                child: Command::new("sh")
+                    .args(["-c", "trap '' TERM; sleep 5"])
+                    .spawn()
+                    .unwrap(),
+                status: None,
+                stopped_since: None,
+            }],
+            run_dir: run.path().to_path_buf(),
+            launched: SystemTime::now(),
+            hung_after: Duration::from_secs(2),
+        };
+        std::thread::sleep(Duration::from_millis(100));
+        let start = Instant::now();
+        s.stop(Duration::from_millis(100));
+        assert_eq!(s.processes[0].status.unwrap().signal(), Some(libc::SIGKILL));
+        assert!(start.elapsed() < Duration::from_secs(2));
+    }
+}
