@@ -301,6 +301,17 @@ fn new_token() -> std::io::Result<String> {
     Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
 }
 
+/// The directories a launch's files are in: the runtime directory, iceoryx2's two below it, and
+/// the shared-memory directory.
+fn launch_dirs(dir: &Path) -> [PathBuf; 4] {
+    [
+        dir.to_path_buf(),
+        dir.join("services"),
+        dir.join("nodes"),
+        PathBuf::from(SHM_DIR),
+    ]
+}
+
 /// Removes every file of the last launch of `instance` (the caller holds its lock).
 fn wipe(dir: &Path, instance: &str) -> Result<(), InstanceError> {
     let token = match token(dir, instance) {
@@ -309,12 +320,7 @@ fn wipe(dir: &Path, instance: &str) -> Result<(), InstanceError> {
         Err(e) => return Err(e),
     };
     let prefix = prefix(&token);
-    for d in [
-        dir.to_path_buf(),
-        dir.join("services"),
-        dir.join("nodes"),
-        PathBuf::from(SHM_DIR),
-    ] {
+    for d in launch_dirs(dir) {
         remove_with_prefix(&d, &prefix)?;
     }
     let path = token_path(dir, instance);
@@ -350,12 +356,7 @@ pub fn make_private(path: &Path) -> Result<(), InstanceError> {
 pub fn files_of(dir: &Path, token: &str) -> Vec<PathBuf> {
     let prefix = prefix(token);
     let mut files = Vec::new();
-    for d in [
-        dir.to_path_buf(),
-        dir.join("services"),
-        dir.join("nodes"),
-        PathBuf::from(SHM_DIR),
-    ] {
+    for d in launch_dirs(dir) {
         if let Ok(entries) = std::fs::read_dir(&d) {
             files.extend(
                 entries

@@ -90,6 +90,16 @@ pub fn config(dir: &Path, file: &str, base: &str, changes: &[(&str, &str)]) -> P
     path
 }
 
+/// A scripted stand-up of 10 000 episodes in `dir`: a run that goes on until it is stopped.
+pub fn endless_config(dir: &Path) -> PathBuf {
+    config(
+        dir,
+        "long.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 10000")],
+    )
+}
+
 /// A running launcher; dropping it stops every process of its instance.
 pub struct Launch {
     pub child: Child,

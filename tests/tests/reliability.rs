@@ -120,12 +120,7 @@ fn a_stopped_process_is_named_as_the_one_that_hung_whichever_it_is() {
 #[test]
 fn a_killed_launcher_leaves_merged_latencies_and_a_clean_instance() {
     let tmp = tempfile::tempdir().unwrap();
-    let long = config(
-        tmp.path(),
-        "long.toml",
-        "stand-up-scripted.toml",
-        &[("", "episodes = 10000")],
-    );
+    let long = endless_config(tmp.path());
     let name = instance("launcher-kill");
     let runs = tmp.path().join("runs");
     let mut run = Launch::start(&long, &name, &runs);
@@ -182,12 +177,7 @@ fn another_user_can_neither_read_nor_break_nor_squat_a_run() {
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
-    let long = config(
-        tmp.path(),
-        "long.toml",
-        "stand-up-scripted.toml",
-        &[("", "episodes = 10000")],
-    );
+    let long = endless_config(tmp.path());
     let name = instance("other-user");
     let run = Launch::start(&long, &name, &tmp.path().join("runs"));
     run.wait_for_line("episode 1/", Duration::from_secs(30));

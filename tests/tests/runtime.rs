@@ -151,12 +151,7 @@ fn lockstep_runs_with_the_same_seed_write_identical_logs() {
 #[test]
 fn a_killed_leg_stops_the_run_and_the_next_launch_is_clean() {
     let tmp = tempfile::tempdir().unwrap();
-    let long = config(
-        tmp.path(),
-        "long.toml",
-        "stand-up-scripted.toml",
-        &[("", "episodes = 10000")],
-    );
+    let long = endless_config(tmp.path());
     let name = instance("kill");
     let runs = tmp.path().join("runs");
     let mut run = Launch::start(&long, &name, &runs);
@@ -333,12 +328,7 @@ fn a_closed_stdout_does_not_end_the_run() {
 #[test]
 fn control_client_reports_status_and_stops_the_run() {
     let tmp = tempfile::tempdir().unwrap();
-    let long = config(
-        tmp.path(),
-        "long.toml",
-        "stand-up-scripted.toml",
-        &[("", "episodes = 10000")],
-    );
+    let long = endless_config(tmp.path());
     let name = instance("ctl");
     let runs = tmp.path().join("runs");
     let mut run = Launch::start(&long, &name, &runs);

@@ -35,20 +35,27 @@ pub fn check_checkpoints(config: &RunConfig) -> Result<(), String> {
     Ok(())
 }
 
-/// The configuration of an evaluation of `run`: its own, evaluating its checkpoints.
-pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
+/// The configuration of the DDPG run in `run`, with the policy its checkpoints hold; `verb`
+/// and `from` say what the caller wants of it, for the errors.
+fn ddpg_run_config(run: &Path, verb: &str, from: &str) -> Result<RunConfig, String> {
     let mut config = RunConfig::load(&run.join(run_dir::CONFIG))
         .map_err(|e| format!("{} is not a run directory: {e}", run.display()))?;
     if config.controller.kind != shared::run_config::ControllerKind::Ddpg {
         return Err(format!(
-            "{} is not a DDPG run: nothing to evaluate",
+            "{} is not a DDPG run: nothing to {verb}",
             run.display()
         ));
     }
     if !run.join("checkpoints").is_dir() {
-        return Err(format!("{} has no checkpoints/ to evaluate", run.display()));
+        return Err(format!("{} has no checkpoints/ {from}", run.display()));
     }
     take_checkpoint_policy(run, &mut config)?;
+    Ok(config)
+}
+
+/// The configuration of an evaluation of `run`: its own, evaluating its checkpoints.
+pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
+    let mut config = ddpg_run_config(run, "evaluate", "to evaluate")?;
     config.name = format!("{}-eval", config.name);
     config.episodes = episodes;
     config.progress_every = 1;
@@ -62,21 +69,7 @@ pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String>
 
 /// The configuration that continues `run` from its checkpoints up to `episodes` in all.
 pub fn resume_config(run: &Path, episodes: Option<u64>) -> Result<RunConfig, String> {
-    let mut config = RunConfig::load(&run.join(run_dir::CONFIG))
-        .map_err(|e| format!("{} is not a run directory: {e}", run.display()))?;
-    if config.controller.kind != shared::run_config::ControllerKind::Ddpg {
-        return Err(format!(
-            "{} is not a DDPG run: nothing to resume",
-            run.display()
-        ));
-    }
-    if !run.join("checkpoints").is_dir() {
-        return Err(format!(
-            "{} has no checkpoints/ to resume from",
-            run.display()
-        ));
-    }
-    take_checkpoint_policy(run, &mut config)?;
+    let mut config = ddpg_run_config(run, "resume", "to resume from")?;
     let episodes_csv = run.join(run_dir::EPISODES);
     let log = std::fs::read_to_string(&episodes_csv)
         .map_err(|e| format!("{}: {e}", episodes_csv.display()))?;
