@@ -6,9 +6,11 @@
 pub mod bus;
 pub mod clock;
 pub mod config;
+pub mod delay_line;
 pub mod ddpg_config;
 pub mod instance;
 pub mod latency;
+pub mod latency_knobs;
 pub mod logging;
 pub mod messages;
 pub mod policy;

@@ -315,6 +315,9 @@ pub struct RunConfig {
     pub stepping: SteppingConfig,
     pub episode: EpisodeConfig,
     pub sim: SimConfig,
+    /// Delays, drops and rates injected per leg, the servo bus model, and where each process
+    /// runs (see [`crate::latency_knobs`]).
+    pub latency: crate::latency_knobs::LatencyConfig,
 }
 
 impl Default for RunConfig {
@@ -331,6 +334,7 @@ impl Default for RunConfig {
             stepping: SteppingConfig::default(),
             episode: EpisodeConfig::default(),
             sim: SimConfig::default(),
+            latency: crate::latency_knobs::LatencyConfig::default(),
         }
     }
 }
@@ -435,7 +439,14 @@ impl RunConfig {
                 "must be in 0..=1 rad",
             ));
         }
-        self.sim.validate("sim.")
+        self.sim.validate("sim.")?;
+        self.latency.validate()
+    }
+
+    /// How the process `name` (`sim`, `coordinator` or a leg) waits: its `[latency.*]` section's
+    /// `wait`, else `stepping.wait`.
+    pub fn wait_of(&self, name: &str) -> WaitStrategy {
+        self.latency.process(name).wait.unwrap_or(self.stepping.wait)
     }
 
     /// The resolved configuration as TOML (written into every run directory).
