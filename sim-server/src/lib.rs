@@ -4,6 +4,7 @@
 
 pub mod actuator;
 pub mod bench;
+pub mod command_path;
 pub mod fidelity;
 pub mod model;
 pub mod pose;

@@ -11,10 +11,11 @@ use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use shared::bus::{Bus, ControlInbox, Sender, Wake, await_start, drain, wait_until};
 use shared::clock::monotonic_ns;
-use shared::latency::{LatencyStats, LatencySummary};
+use shared::latency::{LatencyStats, LatencySummary, LegCommandReport};
 use shared::messages::{BodyState, LegCommand, Process, Ready, Stamp, StepEnd, StepInfo};
 use shared::run_config::SteppingMode;
-use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
+use shared::{LEG_COUNT, Leg, RunConfig};
+use sim_server::command_path::CommandPath;
 use sim_server::{RobotModel, SensorState, Simulation};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -26,10 +27,10 @@ struct Latencies {
     command: [LatencyStats; LEG_COUNT],
     /// State published → last command of the step received.
     round: LatencyStats,
-    /// Real-time: commands applied that were older than `late_after_steps`, per leg.
+    /// Commands applied that were older than `late_after_steps`, per leg.
     late: [u64; LEG_COUNT],
-    /// Real-time: age of each leg's command when a step applies it (send → apply).
-    age_at_apply: [LatencyStats; LEG_COUNT],
+    /// Real time: how late the state of a control step was published against the wall clock.
+    publish_lateness: LatencyStats,
     /// The physics of one control step (all its physics steps).
     physics: LatencyStats,
     /// Per episode: mean physics time of a control step, µs (where a long run's time goes).
@@ -39,6 +40,18 @@ struct Latencies {
 }
 
 impl Latencies {
+    fn new(config: &RunConfig) -> Latencies {
+        Latencies {
+            command: std::array::from_fn(|_| LatencyStats::new()),
+            round: LatencyStats::new(),
+            late: [0; LEG_COUNT],
+            publish_lateness: LatencyStats::new(),
+            physics: LatencyStats::new(),
+            physics_by_episode: Vec::with_capacity(config.episodes as usize),
+            episode_physics: (0, 0),
+        }
+    }
+
     fn record_physics(&mut self, ns: u64) {
         self.physics.record(ns);
         self.episode_physics.0 += ns;
@@ -49,6 +62,25 @@ impl Latencies {
         let (ns, n) = std::mem::take(&mut self.episode_physics);
         if n > 0 {
             self.physics_by_episode.push(ns as f32 / n as f32 / 1e3);
+        }
+    }
+
+    /// A command from `leg` arrived: its transport latency, ns.
+    fn record_command(&mut self, c: &LegCommand, state: &mut BodyState) -> u64 {
+        let leg = c.leg as usize;
+        let latency = monotonic_ns().saturating_sub(c.stamp.sent_ns);
+        self.command[leg].record(latency);
+        state.command_latency_us[leg] = latency as f32 / 1000.0;
+        latency
+    }
+
+    /// Each leg's command age at the start of step `step`, into the state and the late count.
+    fn record_ages(&mut self, path: &CommandPath, step: u64, late_after: u64, s: &mut BodyState) {
+        s.command_age_steps = path.ages(step);
+        for (late, &age) in self.late.iter_mut().zip(&s.command_age_steps) {
+            if u64::from(age) > late_after {
+                *late += 1;
+            }
         }
     }
 }
@@ -104,72 +136,83 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
         return Ok(());
     }
 
-    let mut latencies = Latencies {
-        command: std::array::from_fn(|_| LatencyStats::new()),
-        round: LatencyStats::new(),
-        late: [0; LEG_COUNT],
-        age_at_apply: std::array::from_fn(|_| LatencyStats::new()),
-        physics: LatencyStats::new(),
-        physics_by_episode: Vec::with_capacity(config.episodes as usize),
-        episode_physics: (0, 0),
+    let mut latencies = Latencies::new(config);
+    let mut path = CommandPath::new(config);
+    let mut stepper = Stepper {
+        config,
+        sim: &mut sim,
+        path: &mut path,
+        latencies: &mut latencies,
+        state: BodyState::default(),
+        state_tx: &state_tx,
     };
+    let rx = (&commands_rx, &step_info_rx);
     let result = match config.stepping.mode {
-        SteppingMode::Lockstep => run_lockstep(
-            config,
-            &mut sim,
-            &state_tx,
-            (&commands_rx, &step_info_rx),
-            &waitset,
-            drain_all,
-            &mut control,
-            &mut latencies,
-        ),
-        SteppingMode::RealTime => run_real_time(
-            config,
-            &mut sim,
-            &state_tx,
-            &commands_rx,
-            &waitset,
-            [&commands_listener, &info_listener, &control_listener],
-            &step_info_rx,
-            &mut control,
-            &mut latencies,
-        ),
+        SteppingMode::Lockstep => run_lockstep(&mut stepper, rx, &waitset, drain_all, &mut control),
+        SteppingMode::RealTime => run_real_time(&mut stepper, rx, &waitset, drain_all, &mut control),
     };
     if let Some(dir) = run_dir {
-        write_latencies(dir, &latencies, sim.rejected_commands())?;
+        write_latencies(dir, &latencies, &path, sim.rejected_commands())?;
     }
     result
 }
 
-fn reset_for(sim: &mut Simulation, config: &RunConfig, episode: u64) {
-    sim.reset(
-        config.episode.initial_pose,
-        config.episode.perturbation,
-        config.seed.wrapping_add(episode),
-    );
+/// The simulator's side of a step, common to both stepping modes.
+struct Stepper<'a> {
+    config: &'a RunConfig,
+    sim: &'a mut Simulation,
+    path: &'a mut CommandPath,
+    latencies: &'a mut Latencies,
+    state: BodyState,
+    state_tx: &'a Sender<BodyState>,
 }
 
-fn publish(
-    sim: &Simulation,
-    state: &mut BodyState,
-    episode: u64,
-    step: u64,
-    tx: &Sender<BodyState>,
-) -> Result<u64> {
-    if let Some(what) = sim.sensors().blow_up() {
-        anyhow::bail!(
-            "the physics blew up in episode {} at step {step}: {what} (check the sim, servo and \
-             controller settings of the run)",
-            episode + 1
+impl Stepper<'_> {
+    /// Starts episode `episode`: the robot in its initial pose, every servo holding it.
+    fn reset(&mut self, episode: u64) {
+        let c = self.config;
+        self.sim.reset(
+            c.episode.initial_pose,
+            c.episode.perturbation,
+            c.seed.wrapping_add(episode),
         );
+        let held = match c.sim.actuation {
+            shared::Actuation::Position => self.sim.sensors().joint_angle,
+            shared::Actuation::Torque => [0.0; shared::NUM_JOINTS],
+        };
+        self.path.reset(&held);
+        self.sim.set_commands(self.path.applied());
     }
-    fill_state(sim.sensors(), episode, step, state);
-    let now = monotonic_ns();
-    state.stamp.sent_ns = now;
-    tx.send(*state)?;
-    state.seq += 1;
-    Ok(now)
+
+    /// Physics step `now` of the episode, with the commands due by then (`now_ns`: the wall
+    /// clock in real time, 0 in lockstep).
+    fn physics_step(&mut self, now: u64, now_ns: u64) {
+        if self.path.at_physics_step(now, now_ns) {
+            self.sim.set_commands(self.path.applied());
+        }
+        self.sim.step();
+    }
+
+    /// Publishes the state of step `step` of `episode`; returns when it was sent.
+    fn publish(&mut self, episode: u64, step: u64) -> Result<u64> {
+        let late_after = self.config.stepping.late_after_steps;
+        self.latencies
+            .record_ages(self.path, step, late_after, &mut self.state);
+        let (sim, state) = (&*self.sim, &mut self.state);
+        if let Some(what) = sim.sensors().blow_up() {
+            anyhow::bail!(
+                "the physics blew up in episode {} at step {step}: {what} (check the sim, servo \
+                 and controller settings of the run)",
+                episode + 1
+            );
+        }
+        fill_state(sim.sensors(), episode, step, state);
+        let now = monotonic_ns();
+        state.stamp.sent_ns = now;
+        self.state_tx.send(*state)?;
+        state.seq += 1;
+        Ok(now)
+    }
 }
 
 /// What the simulator needs before it leaves step k of an episode: the six legs' commands and
@@ -178,40 +221,32 @@ struct Gather {
     episode: u64,
     step: u64,
     have: [bool; LEG_COUNT],
-    commands: [f32; shared::NUM_JOINTS],
     end: Option<StepEnd>,
 }
 
 impl Gather {
-    fn new(episode: u64, step: u64, commands: [f32; shared::NUM_JOINTS]) -> Gather {
+    fn new(episode: u64, step: u64) -> Gather {
         Gather {
             episode,
             step,
             have: [false; LEG_COUNT],
-            commands,
             end: None,
         }
     }
 
-    /// Takes what has arrived; true once everything is in.
-    fn collect(
-        &mut self,
-        commands_rx: &Subscriber<LegCommand>,
-        info_rx: &Subscriber<StepInfo>,
-        latencies: &mut Latencies,
-        state: &mut BodyState,
-    ) -> Result<bool> {
+    /// Takes what has arrived into the command path; true once everything is in.
+    fn collect(&mut self, (commands_rx, info_rx): Rx, s: &mut Stepper) -> Result<bool> {
+        let now = self.step * s.config.sim.substeps() as u64;
         while let Some(c) = commands_rx.receive()? {
             if (c.episode, c.stamp.step) != (self.episode, self.step) || c.leg as usize >= LEG_COUNT
             {
                 continue; // a straggler of an earlier step
             }
+            let latency = s.latencies.record_command(&c, &mut s.state);
+            let ids = (self.episode, self.step);
             let leg = c.leg as usize;
-            let latency = monotonic_ns().saturating_sub(c.stamp.sent_ns);
-            latencies.command[leg].record(latency);
-            state.command_latency_us[leg] = latency as f32 / 1000.0;
-            self.commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG]
-                .copy_from_slice(&c.command);
+            s.path
+                .offer(leg, ids, now, &c.command, (c.stamp.sent_ns, latency));
             self.have[leg] = true;
         }
         while let Some(info) = info_rx.receive()? {
@@ -238,40 +273,38 @@ impl Gather {
 }
 
 type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+type Rx<'a> = (&'a Subscriber<LegCommand>, &'a Subscriber<StepInfo>);
 
-#[allow(clippy::too_many_arguments)]
+/// Lockstep: waits for the six commands and the step info of step k, then steps (or resets).
 fn run_lockstep(
-    config: &RunConfig,
-    sim: &mut Simulation,
-    state_tx: &Sender<BodyState>,
-    (commands_rx, info_rx): (&Subscriber<LegCommand>, &Subscriber<StepInfo>),
+    s: &mut Stepper,
+    rx: Rx,
     waitset: &WaitSet<ipc::Service>,
     mut drain_all: impl FnMut(),
     control: &mut ControlInbox,
-    latencies: &mut Latencies,
 ) -> Result<()> {
+    let config = s.config;
     let timeout = Duration::from_millis(config.stepping.timeout_ms);
     let spin = Duration::from_micros(config.stepping.spin_us);
-    let mut state = BodyState::default();
-    let mut gather = Gather::new(config.first_episode, 0, [0.0; shared::NUM_JOINTS]);
-    reset_for(sim, config, gather.episode);
-    let mut published_ns = publish(sim, &mut state, gather.episode, 0, state_tx)?;
+    let wait = config.wait_of("sim");
+    let substeps = config.sim.substeps() as u64;
+    let mut gather = Gather::new(config.first_episode, 0);
+    s.reset(gather.episode);
+    let mut published_ns = s.publish(gather.episode, 0)?;
     loop {
         let deadline = Instant::now() + timeout;
         loop {
             let mut failed = None;
             let wake = wait_until(
                 waitset,
-                config.stepping.wait,
+                wait,
                 spin,
                 Duration::from_millis(100),
                 || {
-                    gather
-                        .collect(commands_rx, info_rx, latencies, &mut state)
-                        .unwrap_or_else(|e| {
-                            failed = Some(e);
-                            true
-                        })
+                    gather.collect(rx, s).unwrap_or_else(|e| {
+                        failed = Some(e);
+                        true
+                    })
                 },
                 &mut drain_all,
             )?;
@@ -294,99 +327,97 @@ fn run_lockstep(
                 );
             }
         }
-        latencies
+        s.latencies
             .round
             .record(monotonic_ns().saturating_sub(published_ns));
         let (mut episode, mut step) = (gather.episode, gather.step);
         if gather.end.is_some_and(StepEnd::ends_episode) {
             episode += 1;
             step = 0;
-            latencies.end_episode();
-            reset_for(sim, config, episode);
+            s.latencies.end_episode();
+            s.reset(episode);
         } else {
-            sim.set_commands(&gather.commands);
             let start = monotonic_ns();
-            sim.control_step();
-            latencies.record_physics(monotonic_ns().saturating_sub(start));
+            for i in 0..substeps {
+                s.physics_step(step * substeps + i, 0);
+            }
+            s.latencies
+                .record_physics(monotonic_ns().saturating_sub(start));
+            s.path.end_control_step(step);
             step += 1;
         }
-        gather = Gather::new(episode, step, gather.commands);
-        published_ns = publish(sim, &mut state, episode, step, state_tx)?;
+        gather = Gather::new(episode, step);
+        published_ns = s.publish(episode, step)?;
     }
 }
 
-/// Real time: each leg's latest command, when it was sent and for which step.
-#[derive(Default)]
-struct Latest {
-    commands: [f32; shared::NUM_JOINTS],
-    step: [u64; LEG_COUNT],
-    sent_ns: [u64; LEG_COUNT],
-}
-
-impl Latest {
-    fn take(&mut self, c: &LegCommand, latencies: &mut Latencies, state: &mut BodyState) {
-        let leg = c.leg as usize;
-        let latency = monotonic_ns().saturating_sub(c.stamp.sent_ns);
-        latencies.command[leg].record(latency);
-        state.command_latency_us[leg] = latency as f32 / 1000.0;
-        self.commands[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG].copy_from_slice(&c.command);
-        self.step[leg] = c.stamp.step;
-        self.sent_ns[leg] = c.stamp.sent_ns;
-    }
-
-    /// Records how old each command is when step `step` applies it.
-    fn record_age(&self, step: u64, late_after: u64, l: &mut Latencies, state: &mut BodyState) {
-        let now = monotonic_ns();
-        for (sent, stats) in self.sent_ns.iter().zip(&mut l.age_at_apply) {
-            if *sent > 0 {
-                stats.record(now.saturating_sub(*sent));
-            }
-        }
-        for ((sent_at, age), late) in self
-            .step
-            .iter()
-            .zip(&mut state.command_age_steps)
-            .zip(&mut l.late)
-        {
-            *age = step.saturating_sub(*sent_at) as u32;
-            if u64::from(*age) > late_after {
-                *late += 1;
-            }
-        }
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
+/// Real time: the physics advances one physics step (`sim.dt`) at a time on the wall clock;
+/// every command acts from the first physics step after it arrives (plus its injected
+/// delay), and the state is published at each control period.
 fn run_real_time(
-    config: &RunConfig,
-    sim: &mut Simulation,
-    state_tx: &Sender<BodyState>,
-    commands_rx: &Subscriber<LegCommand>,
+    s: &mut Stepper,
+    (commands_rx, info_rx): Rx,
     waitset: &WaitSet<ipc::Service>,
-    listeners: [&iceoryx2::port::listener::Listener<ipc::Service>; 3],
-    step_info_rx: &Subscriber<StepInfo>,
+    mut drain_all: impl FnMut(),
     control: &mut ControlInbox,
-    latencies: &mut Latencies,
 ) -> Result<()> {
-    let period = Duration::from_secs_f64(config.control_dt());
-    let timer = waitset.attach_interval(period)?;
-    let mut state = BodyState::default();
-    let mut latest = Latest::default();
+    let config = s.config;
+    let substeps = config.sim.substeps() as u64;
+    let dt_ns = (config.sim.dt * 1e9).round() as u64;
     let (mut episode, mut step) = (config.first_episode, 0u64);
-    reset_for(sim, config, episode);
-    publish(sim, &mut state, episode, step, state_tx)?;
+    s.reset(episode);
+    let start = s.publish(episode, step)?;
+    // Physics steps run since the start, and since the episode began.
+    let (mut done, mut now) = (0u64, 0u64);
+    let mut ended = false;
     loop {
-        let mut tick = false;
+        let due = (monotonic_ns().saturating_sub(start)) / dt_ns;
+        while done < due {
+            while let Some(c) = commands_rx.receive()? {
+                if c.episode == episode && (c.leg as usize) < LEG_COUNT {
+                    let latency = s.latencies.record_command(&c, &mut s.state);
+                    let ids = (episode, c.stamp.step);
+                    let sent = (c.stamp.sent_ns, latency);
+                    s.path.offer(c.leg as usize, ids, now, &c.command, sent);
+                }
+            }
+            let physics_start = monotonic_ns();
+            s.physics_step(now, physics_start);
+            s.latencies.episode_physics.0 += monotonic_ns() - physics_start;
+            (done, now) = (done + 1, now + 1);
+            if now % substeps != 0 {
+                continue;
+            }
+            // A control period is over.
+            s.path.end_control_step(step);
+            while let Some(info) = info_rx.receive()? {
+                ended |= info.episode == episode && StepEnd::try_from(info.end)?.ends_episode();
+            }
+            if ended {
+                s.latencies.end_episode();
+                (episode, step, now, ended) = (episode + 1, 0, 0, false);
+                s.reset(episode);
+            } else {
+                step += 1;
+                s.latencies.episode_physics.1 += 1;
+            }
+            let scheduled = start + done * dt_ns;
+            let sent = s.publish(episode, step)?;
+            s.latencies
+                .publish_lateness
+                .record(sent.saturating_sub(scheduled));
+        }
+        let next = start + (done + 1) * dt_ns;
+        let wait = Duration::from_nanos(next.saturating_sub(monotonic_ns()));
         let result = waitset
             .wait_and_process_once_with_timeout(
-                |id| {
-                    tick |= id.has_event_from(&timer);
-                    listeners.iter().for_each(|l| drain(l));
+                |_| {
+                    drain_all();
                     CallbackProgression::Continue
                 },
-                period * 4,
+                wait,
             )
-            .context("waiting for the step timer")?;
+            .context("waiting for the next physics step")?;
         if matches!(
             result,
             iceoryx2::waitset::WaitSetRunResult::TerminationRequest
@@ -395,38 +426,10 @@ fn run_real_time(
         {
             return Ok(());
         }
-        while let Some(c) = commands_rx.receive()? {
-            if c.episode == episode && (c.leg as usize) < LEG_COUNT {
-                latest.take(&c, latencies, &mut state);
-            }
-        }
-        if !tick {
-            continue;
-        }
-        let mut done = false;
-        while let Some(info) = step_info_rx.receive()? {
-            done |= info.episode == episode && StepEnd::try_from(info.end)?.ends_episode();
-        }
-        if done {
-            (episode, step) = (episode + 1, 0);
-            latest = Latest::default();
-            reset_for(sim, config, episode);
-        } else {
-            latest.record_age(
-                step,
-                config.stepping.late_after_steps,
-                latencies,
-                &mut state,
-            );
-            sim.set_commands(&latest.commands);
-            sim.control_step();
-            step += 1;
-        }
-        publish(sim, &mut state, episode, step, state_tx)?;
     }
 }
 
-fn write_latencies(dir: &Path, l: &Latencies, rejected: u64) -> Result<()> {
+fn write_latencies(dir: &Path, l: &Latencies, path: &CommandPath, rejected: u64) -> Result<()> {
     let command: BTreeMap<&str, LatencySummary> = Leg::ALL
         .iter()
         .map(|leg| (leg.name(), l.command[leg.index()].summary()))
@@ -435,15 +438,17 @@ fn write_latencies(dir: &Path, l: &Latencies, rejected: u64) -> Result<()> {
         .iter()
         .map(|leg| (leg.name(), l.late[leg.index()]))
         .collect();
-    let age: BTreeMap<&str, LatencySummary> = Leg::ALL
-        .iter()
-        .map(|leg| (leg.name(), l.age_at_apply[leg.index()].summary()))
+    let legs: BTreeMap<&str, LegCommandReport> = path
+        .report()
+        .into_iter()
+        .map(|(leg, r)| (leg.name(), r))
         .collect();
     let report = serde_json::json!({
         "leg_send_to_sim_receive": command,
         "round_state_published_to_last_command": l.round.summary(),
         "late_commands": late,
-        "real_time_command_age_at_apply": age,
+        "legs": legs,
+        "real_time_publish_lateness": l.publish_lateness.summary(),
         "rejected_commands": rejected,
         "physics_per_control_step": l.physics.summary(),
         "physics_us_per_control_step_by_episode": l.physics_by_episode,

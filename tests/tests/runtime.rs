@@ -398,7 +398,7 @@ fn real_time_stepping_runs_on_the_wall_clock() {
     assert!(latency["sim"]["late_commands"]["L1"].is_u64(), "{latency}");
     // Every leg's commands were applied, and they were younger than a few control periods.
     for leg in ["L1", "L2", "L3", "R1", "R2", "R3"] {
-        let age = &latency["sim"]["real_time_command_age_at_apply"][leg];
+        let age = &latency["sim"]["legs"][leg]["command_age"];
         assert!(age["count"].as_u64().unwrap() >= 40, "{latency}");
         assert!(age["p50_us"].as_f64().unwrap() < 60_000.0, "{latency}");
     }
