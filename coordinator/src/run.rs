@@ -175,7 +175,7 @@ impl Ports {
         let mut failed = None;
         let wake = wait_until(
             waitset,
-            config.stepping.wait,
+            config.wait_of("coordinator"),
             Duration::from_micros(config.stepping.spin_us),
             Duration::from_millis(100),
             || {

@@ -302,12 +302,40 @@ impl Learned {
         (episode, step, seq): (u64, u64, u64),
         acted: u64,
         command: &mut [f32; JOINTS_PER_LEG],
+        repeat: Option<[f32; MAX_ACT]>,
     ) -> Result<([f32; MAX_ACT], bool)> {
         let published = self.sync(acted)?;
         let mut x = [0.0f32; MAX_OBS];
         features(self.policy, obs, self.config.task.goal_height, &mut x);
+        let action = match repeat {
+            // Under a rate divider between decisions: the last action and command again.
+            Some(action) => action,
+            None => self.decide(obs, &x, command),
+        };
+        // In real time a step's reward may never come: the step before it then has no
+        // transition, and this one follows the last step acted on.
+        if let Some(unrewarded) = self.current.take() {
+            self.previous = Some(unrewarded);
+        }
+        self.current = Some(Acted {
+            episode,
+            step,
+            seq,
+            features: x,
+            action,
+        });
+        Ok((action, published))
+    }
+
+    /// The actor's action for the features `x` (explore while learning, greedy when
+    /// evaluating), and its joint commands.
+    fn decide(
+        &mut self,
+        obs: &Observation,
+        x: &[f32; MAX_OBS],
+        command: &mut [f32; JOINTS_PER_LEG],
+    ) -> [f32; MAX_ACT] {
         let mut action = [0.0f32; MAX_ACT];
-        // Explore (warm-up, then noise) while learning; act greedily when evaluating.
         self.explorer.act(
             &x[..self.obs_dim],
             &mut action[..self.act_dim],
@@ -325,19 +353,7 @@ impl Learned {
             &action[..self.act_dim],
             command,
         );
-        // In real time a step's reward may never come: the step before it then has no
-        // transition, and this one follows the last step acted on.
-        if let Some(unrewarded) = self.current.take() {
-            self.previous = Some(unrewarded);
-        }
-        self.current = Some(Acted {
-            episode,
-            step,
-            seq,
-            features: x,
-            action,
-        });
-        Ok((action, published))
+        action
     }
 
     /// The coordinator's word on a step: completes the transition that ended there (returned

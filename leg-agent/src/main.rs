@@ -18,7 +18,7 @@ use observation::NeighbourInbox;
 use ports::{Event, Ports};
 use shared::bus::Bus;
 use shared::clock::monotonic_ns;
-use shared::latency::LatencyStats;
+use shared::latency::{LatencyStats, LegReport};
 use shared::run_config::{PolicyKind, SteppingMode};
 use shared::run_dir::{self, PolicyHash};
 use shared::{Leg, RunConfig};
@@ -62,22 +62,34 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     let config = RunConfig::load(&cli.config)?;
     let mut latencies = Latencies::default();
-    let result = run(&cli, &config, &mut latencies);
+    let leg = cli.leg;
+    let mut task = LegTask::new(leg, &config, cli.run_dir.as_deref())
+        .with_context(|| format!("leg-agent {leg}"))?;
+    let mut inbox = NeighbourInbox::new(leg, &config.latency.leg(leg), config.seed);
+    let result = run(&cli, &config, (&mut task, &mut inbox), &mut latencies);
     if let Some(dir) = &cli.run_dir {
-        let report = serde_json::json!({
-            "leg": cli.leg.name(),
-            "state_publish_to_leg_receive": latencies.state_to_leg.summary(),
-            "step_info_publish_to_leg_receive": latencies.info_to_leg.summary(),
-            "leg_compute": latencies.compute.summary(),
-        });
-        run_dir::write_process_latency(dir, cli.leg.name(), &report)?;
+        let report = LegReport {
+            leg: leg.name().to_string(),
+            state_publish_to_leg_receive: latencies.state_to_leg.summary(),
+            step_info_publish_to_leg_receive: latencies.info_to_leg.summary(),
+            leg_compute: latencies.compute.summary(),
+            observation_age_steps: task.counts.observation_age_steps.summary(),
+            neighbour_drops: inbox.dropped(),
+            decisions: task.counts.decisions,
+            steps: task.counts.steps,
+        };
+        run_dir::write_process_latency(dir, leg.name(), &serde_json::to_value(report)?)?;
     }
-    result.with_context(|| format!("leg-agent {}", cli.leg))
+    result.with_context(|| format!("leg-agent {leg}"))
 }
 
-fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
+fn run(
+    cli: &Cli,
+    config: &RunConfig,
+    (task, inbox): (&mut LegTask, &mut NeighbourInbox),
+    latencies: &mut Latencies,
+) -> Result<()> {
     let leg = cli.leg;
-    let mut task = LegTask::new(leg, config, cli.run_dir.as_deref())?;
     let bus = Bus::new(&cli.instance, &format!("leg-{leg}"))?;
     let (ports, mut inputs) = Ports::open(&bus, leg, config)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
@@ -87,7 +99,6 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         return Ok(());
     }
     let lockstep = config.stepping.mode == SteppingMode::Lockstep;
-    let mut inbox = NeighbourInbox::new(leg);
     let mut out = LegOutput::default();
     // Held for its attachment: what wakes the leg (it changes when a switch starts or ends a
     // relay).
@@ -103,29 +114,29 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
         match inputs.next_event(&ports, &waitset, latencies)? {
             Event::Info(info) => {
                 task.step(&LegInput::Info(&info), &mut out)?;
-                ports.send(&out, &task)?;
+                ports.send(&out, task)?;
             }
             Event::State(state) => {
                 let start = monotonic_ns();
-                ports.read_neighbours(&mut inbox)?;
+                ports.read_neighbours(inbox)?;
                 if !lockstep {
-                    ports.take_weights(&mut task)?;
+                    ports.take_weights(task)?;
                 }
                 let input = LegInput::State {
                     state: &state,
-                    inbox: &inbox,
+                    inbox,
                 };
                 while let Stepped::AwaitWeights { group, version } = task.step(&input, &mut out)? {
-                    ports.await_weights(&weights_waitset, group, version, &mut task)?;
+                    ports.await_weights(&weights_waitset, group, version, task)?;
                 }
-                ports.send(&out, &task)?;
+                ports.send(&out, task)?;
                 if out.command.is_some() {
                     latencies
                         .compute
                         .record(monotonic_ns().saturating_sub(start));
                 }
                 // Learning comes after the command, overlapping the physics step.
-                ports.take_transitions(&mut task)?;
+                ports.take_transitions(task)?;
                 task.learn(state.seq)?;
             }
             Event::Stop => break,
@@ -133,7 +144,7 @@ fn run(cli: &Cli, config: &RunConfig, latencies: &mut Latencies) -> Result<()> {
     }
     task.finish()?;
     if let Some(dir) = &cli.run_dir {
-        write_policy_hash(dir, leg, &mut task)?;
+        write_policy_hash(dir, leg, task)?;
     }
     Ok(())
 }

@@ -1,59 +1,100 @@
 //! What one leg may see at a step: its own joints, the torso values it is allowed, its
 //! neighbours' messages of the previous step, and its group and phase.
 
+use shared::delay_line::DelayLine;
+use shared::latency_knobs::{Delay, LegKnobs, Stream, draw};
 use shared::messages::{BodyState, NEIGHBOUR_MESSAGE_LEN, NeighbourMessage};
 pub use shared::policy_io::{MAX_NEIGHBOURS, Observation};
 use shared::{JOINTS_PER_LEG, Leg};
 
-/// Neighbour messages, the two newest per neighbour: a neighbour's message of the current step
-/// can arrive before this leg acts, and must not hide the one of the previous step, which the
-/// observation uses (whatever the timing, so that lockstep runs stay deterministic).
+/// Neighbour messages on their way to this leg. A neighbour's message of step j is seen from
+/// step j + 1 (plus the leg's `neighbour_delay`), whatever the timing: one of the current step
+/// can arrive before this leg acts and must stay hidden, so that lockstep runs stay
+/// deterministic. The newest message seen is used; a dropped one (`neighbour_drop`) never is.
 #[derive(Clone, Debug)]
 pub struct NeighbourInbox {
+    leg: Leg,
     neighbours: [Option<Leg>; MAX_NEIGHBOURS],
-    latest: [Option<NeighbourMessage>; MAX_NEIGHBOURS],
-    previous: [Option<NeighbourMessage>; MAX_NEIGHBOURS],
+    lines: [DelayLine<NeighbourMessage>; MAX_NEIGHBOURS],
+    delay: Delay,
+    drop: f32,
+    seed: u64,
+    dropped: u64,
+}
+
+/// Episode and step as one ordered key (steps stay below 2³²).
+fn key(episode: u64, step: u64) -> u64 {
+    (episode << 32) | (step & 0xffff_ffff)
 }
 
 impl NeighbourInbox {
-    pub fn new(leg: Leg) -> NeighbourInbox {
+    /// The inbox of `leg`, with its neighbour-message knobs.
+    pub fn new(leg: Leg, knobs: &LegKnobs, seed: u64) -> NeighbourInbox {
         let mut neighbours = [None; MAX_NEIGHBOURS];
         for (slot, n) in neighbours.iter_mut().zip(leg.neighbours()) {
             *slot = Some(n);
         }
+        let capacity = knobs.neighbour_delay.max_steps(1.0) as usize + 3;
         NeighbourInbox {
+            leg,
             neighbours,
-            latest: [None; MAX_NEIGHBOURS],
-            previous: [None; MAX_NEIGHBOURS],
+            lines: std::array::from_fn(|_| DelayLine::new(capacity)),
+            delay: knobs.neighbour_delay,
+            drop: knobs.neighbour_drop,
+            seed,
+            dropped: 0,
         }
     }
 
-    /// Keeps `m` if it is from a neighbour; messages from other legs are ignored.
+    /// Keeps `m` if it is from a neighbour and not lost; messages from other legs are ignored.
     pub fn offer(&mut self, m: &NeighbourMessage) {
-        for i in 0..MAX_NEIGHBOURS {
-            if self.neighbours[i].map(|l| l.index() as u8) == Some(m.leg) {
-                self.previous[i] = self.latest[i];
-                self.latest[i] = Some(*m);
-            }
+        let Some(i) = (0..MAX_NEIGHBOURS)
+            .find(|&i| self.neighbours[i].map(|l| l.index() as u8) == Some(m.leg))
+        else {
+            return;
+        };
+        let (me, from) = (self.leg.index(), usize::from(m.leg));
+        let (episode, step) = (m.episode, m.stamp.step);
+        if self.drop > 0.0
+            && draw(self.seed, Stream::NeighbourDrop, me, from, episode, step)
+                < f64::from(self.drop)
+        {
+            self.dropped += 1;
+            return;
         }
+        let u = if self.delay.is_random() {
+            draw(self.seed, Stream::NeighbourDelay, me, from, episode, step)
+        } else {
+            0.0
+        };
+        let delay = u64::from(self.delay.steps(u, 1.0));
+        let origin = key(episode, step);
+        self.lines[i].push(origin, origin + 1 + delay, *m);
     }
 
-    /// Each neighbour's values of `episode` sent at step `step - 1`; zero if there is none.
+    /// Each neighbour's newest values of `episode` seen at step `step`; zero if there is none.
+    /// (A line keeps the newest `delay + 3` messages: all that can be due or on their way.)
     fn values(&self, episode: u64, step: u64) -> [[f32; NEIGHBOUR_MESSAGE_LEN]; MAX_NEIGHBOURS] {
-        std::array::from_fn(|i| {
-            [self.latest[i], self.previous[i]]
-                .into_iter()
-                .flatten()
-                .find(|m| m.episode == episode && m.stamp.step + 1 == step)
-                .map_or([0.0; NEIGHBOUR_MESSAGE_LEN], |m| m.values)
+        let now = key(episode, step);
+        std::array::from_fn(|i| match self.lines[i].peek_due(now) {
+            Some((origin, m)) if origin >> 32 == episode => m.values,
+            _ => [0.0; NEIGHBOUR_MESSAGE_LEN],
         })
+    }
+
+    /// Messages lost on the way to this leg.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
     }
 }
 
-/// Builds the observation of `leg` from the state of one step and its (group, phase).
+/// Builds the observation of `leg` at step `now` (`(episode, step)`) from the body state it
+/// sees (that of step `now`, or an older one under an observation delay) and its (group,
+/// phase).
 pub fn observe(
     leg: Leg,
     state: &BodyState,
+    now: (u64, u64),
     (group, phase): (u8, f32),
     inbox: &NeighbourInbox,
 ) -> Observation {
@@ -70,7 +111,7 @@ pub fn observe(
         roll: state.torso_rpy[0],
         pitch: state.torso_rpy[1],
         foot_contact: state.foot_contact[leg.index()] != 0,
-        neighbours: inbox.values(state.episode, state.stamp.step),
+        neighbours: inbox.values(now.0, now.1),
         group,
         phase,
     }
@@ -90,7 +131,7 @@ mod tests {
         state.torso_position[2] = 0.1;
         state.episode = 2;
         state.stamp.step = 5;
-        let mut inbox = NeighbourInbox::new(Leg::R1);
+        let mut inbox = NeighbourInbox::new(Leg::R1, &LegKnobs::default(), 1);
         let msg = |leg: Leg, step: u64, v: f32| NeighbourMessage {
             stamp: Stamp { step, sent_ns: 0 },
             episode: 2,
@@ -101,7 +142,7 @@ mod tests {
         inbox.offer(&msg(Leg::R2, 5, 9.0)); // …and its message of this step, arrived early
         inbox.offer(&msg(Leg::L1, 5, 2.0)); // opposite, but only of this step: not yet
         inbox.offer(&msg(Leg::L3, 4, 3.0)); // not a neighbour
-        let o = observe(Leg::R1, &state, (1, 0.5), &inbox);
+        let o = observe(Leg::R1, &state, (2, 5), (1, 0.5), &inbox);
         assert_eq!(o.joint_angle, [9.0, 10.0, 11.0]);
         assert_eq!(o.torso_height, 0.1);
         assert_eq!(
@@ -113,5 +154,52 @@ mod tests {
             "L1's message of this step is not visible yet"
         );
         assert_eq!((o.group, o.phase), (1, 0.5));
+    }
+
+    fn message(leg: Leg, episode: u64, step: u64) -> NeighbourMessage {
+        NeighbourMessage {
+            stamp: Stamp { step, sent_ns: 0 },
+            episode,
+            leg: leg.index() as u8,
+            values: [step as f32 + 1.0; NEIGHBOUR_MESSAGE_LEN],
+        }
+    }
+
+    #[test]
+    fn neighbour_messages_arrive_late_or_never_as_the_knobs_say() {
+        let knobs = |text: &str| {
+            let c: shared::RunConfig =
+                shared::config::parse_toml(text, std::path::Path::new("t.toml")).unwrap();
+            c.latency.leg(Leg::L1)
+        };
+        let mut late = NeighbourInbox::new(
+            Leg::L1,
+            &knobs("[latency.L1]\nneighbour_delay_steps = 2"),
+            1,
+        );
+        let mut seen = Vec::new();
+        for step in 0..8 {
+            late.offer(&message(Leg::L2, 0, step));
+            seen.push(late.values(0, step)[0][0]);
+        }
+        // The message of step j is seen from step j + 3 (j + 1, plus 2).
+        assert_eq!(seen, [0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+        assert_eq!(late.values(1, 0)[0], [0.0; 4], "nothing of another episode");
+
+        let mut lossy =
+            NeighbourInbox::new(Leg::L1, &knobs("[latency.all]\nneighbour_drop = 0.5"), 3);
+        let mut held = 0;
+        for step in 0..400 {
+            lossy.offer(&message(Leg::L2, 0, step));
+            let v = lossy.values(0, step + 1)[0][0];
+            assert!(v <= step as f32 + 1.0, "never a message from the future");
+            held += u32::from(v < step as f32 + 1.0);
+        }
+        assert!((150..250).contains(&lossy.dropped()), "{}", lossy.dropped());
+        assert_eq!(
+            u64::from(held),
+            lossy.dropped(),
+            "a lost message leaves the last one seen"
+        );
     }
 }

@@ -101,7 +101,7 @@ impl Ports {
             stopping: false,
             infos: VecDeque::with_capacity(4 * shared::bus::SUBSCRIBER_BUFFER),
             state: None,
-            wait: config.stepping.wait,
+            wait: config.wait_of(leg.name()),
             spin: Duration::from_micros(config.stepping.spin_us),
             idle_since: Instant::now(),
         };

@@ -11,6 +11,10 @@ use crate::controller::{self, Controller};
 use crate::learned::Learned;
 use crate::observation::{NeighbourInbox, observe};
 use anyhow::{Context, Result};
+use shared::delay_line::DelayLine;
+use shared::latency::StepHistogram;
+use shared::latency_knobs::{Delay, LegKnobs, Stream, draw};
+use shared::messages::MAX_ACT;
 use shared::messages::{
     BodyState, LegCommand, NEIGHBOUR_MESSAGE_LEN, NeighbourMessage, PolicyWeights, Stamp, StepEnd,
     StepInfo, Transition,
@@ -85,6 +89,61 @@ pub struct LegTask {
     acted: u64,
     /// Relay: the step acted on and whether its foot was down.
     relayed: Option<(u64, u64, bool)>,
+    /// This leg's latency knobs, and what they made of its steps.
+    knobs: LegKnobs,
+    delayed: DelayedStates,
+    /// Under a rate divider: the command, message and action repeated until the next decision.
+    held: Option<Held>,
+    pub counts: LegCounts,
+}
+
+/// What a leg counts of its own steps (for its `latency.json` report).
+#[derive(Clone, Debug, Default)]
+pub struct LegCounts {
+    pub observation_age_steps: StepHistogram,
+    pub decisions: u64,
+    pub steps: u64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Held {
+    episode: u64,
+    command: [f32; JOINTS_PER_LEG],
+    message: [f32; NEIGHBOUR_MESSAGE_LEN],
+    action: [f32; MAX_ACT],
+}
+
+/// The body states on their way to a leg under an observation delay: at step k it sees the
+/// newest state due by k (the state of step j is due at j + d).
+struct DelayedStates {
+    line: DelayLine<BodyState>,
+    seen: Option<BodyState>,
+}
+
+impl DelayedStates {
+    fn new(knobs: &LegKnobs) -> DelayedStates {
+        let capacity = knobs.observation_delay.max_steps(1.0) as usize + 2;
+        DelayedStates {
+            line: DelayLine::new(capacity),
+            seen: None,
+        }
+    }
+
+    /// The state the leg sees when `state` arrives, `delay` steps being its own delay.
+    fn see(&mut self, state: &BodyState, delay: u64) -> &BodyState {
+        let step = state.stamp.step;
+        if step == 0 {
+            // A new episode: nothing of the last one is seen.
+            self.line.clear();
+            self.seen = None;
+        }
+        self.line.push(step, step + delay, *state);
+        if let Some(due) = self.line.take_due(step) {
+            self.seen = Some(due.value);
+        }
+        // Before the first delayed state is due, the episode's first state is seen.
+        self.seen.get_or_insert(*state)
+    }
 }
 
 fn brain_for(
@@ -126,6 +185,10 @@ impl LegTask {
             next_policy: learned.then_some(config.controller.policy),
             acted: 0,
             relayed: None,
+            knobs: config.latency.leg(leg),
+            delayed: DelayedStates::new(&config.latency.leg(leg)),
+            held: None,
+            counts: LegCounts::default(),
         })
     }
 
@@ -191,15 +254,38 @@ impl LegTask {
         {
             return Ok(Stepped::AwaitWeights { group, version });
         }
-        let obs = observe(self.leg, state, (self.group, self.phase), inbox);
         let (episode, step) = (state.episode, state.stamp.step);
-        let mut command = [0.0f32; JOINTS_PER_LEG];
-        let mut message = [0.0f32; NEIGHBOUR_MESSAGE_LEN];
+        let delayed = self.see(state);
+        let seen = delayed.as_ref().unwrap_or(state);
+        let obs = observe(
+            self.leg,
+            seen,
+            (episode, step),
+            (self.group, self.phase),
+            inbox,
+        );
+        self.counts.steps += 1;
+        // Under a rate divider the leg decides at steps 0, n, 2n, … and repeats in between.
+        let held = self
+            .held
+            .filter(|h| h.episode == episode && step % u64::from(self.knobs.rate_divider) != 0);
+        let mut command = held.map_or([0.0; JOINTS_PER_LEG], |h| h.command);
+        let mut message = held.map_or([0.0; NEIGHBOUR_MESSAGE_LEN], |h| h.message);
+        let mut action = held.map_or([0.0; MAX_ACT], |h| h.action);
+        if held.is_none() {
+            self.counts.decisions += 1;
+        }
         match &mut self.brain {
-            Brain::Scripted(c) => c.act(&obs, &mut command, &mut message),
+            Brain::Scripted(c) => {
+                if held.is_none() {
+                    c.act(&obs, &mut command, &mut message);
+                }
+            }
             Brain::Learned(l) => {
-                let (action, published) =
-                    l.act(&obs, (episode, step, state.seq), self.acted, &mut command)?;
+                let ids = (episode, step, state.seq);
+                let repeat = held.map(|h| h.action);
+                let published;
+                (action, published) = l.act(&obs, ids, self.acted, &mut command, repeat)?;
                 message = [action[0], action[1], action[2], contact(obs.foot_contact)];
                 out.weights = published;
             }
@@ -210,8 +296,46 @@ impl LegTask {
             }
         }
         self.acted += 1;
+        if self.knobs.rate_divider > 1 {
+            self.held = Some(Held {
+                episode,
+                command,
+                message,
+                action,
+            });
+        }
         self.emit(episode, step, command, message, out);
         Ok(Stepped::Done)
+    }
+
+    /// The older body state the leg acts on when `state` arrives under an observation delay
+    /// (none: it acts on `state`).
+    fn see(&mut self, state: &BodyState) -> Option<BodyState> {
+        let delay = self.knobs.observation_delay;
+        if delay == Delay::None {
+            self.counts.observation_age_steps.record(0);
+            return None;
+        }
+        let u = if delay.is_random() {
+            let leg = self.leg.index();
+            draw(
+                self.config.seed,
+                Stream::ObservationDelay,
+                leg,
+                0,
+                state.episode,
+                state.stamp.step,
+            )
+        } else {
+            0.0
+        };
+        let d = u64::from(delay.steps(u, 1.0));
+        let step = state.stamp.step;
+        let seen = *self.delayed.see(state, d);
+        self.counts
+            .observation_age_steps
+            .record(step - seen.stamp.step);
+        Some(seen)
     }
 
     fn emit(
@@ -363,7 +487,7 @@ mod tests {
 
     /// Steps `task` on `state`, handing it `weights` if it waits for them.
     fn act(task: &mut LegTask, state: &BodyState, weights: Option<&PolicyWeights>) -> LegOutput {
-        let inbox = NeighbourInbox::new(task.leg);
+        let inbox = NeighbourInbox::new(task.leg, &task.knobs, 1);
         let input = LegInput::State {
             state,
             inbox: &inbox,
@@ -395,6 +519,68 @@ mod tests {
         );
         assert_eq!(out.message.expect("a message").leg, Leg::R2.index() as u8);
         assert!(out.transition.is_none() && !out.weights);
+    }
+
+    fn with_latency(mut config: RunConfig, latency: &str) -> RunConfig {
+        let text = format!("{}\n{latency}", config.to_toml());
+        config = shared::config::parse_toml(&text, Path::new("t.toml")).unwrap();
+        config.validate().unwrap();
+        config
+    }
+
+    #[test]
+    fn under_an_observation_delay_a_leg_acts_on_the_state_of_k_minus_d() {
+        let late = with_latency(
+            RunConfig::default(),
+            "[latency.L3]\nobservation_delay_steps = 2\n",
+        );
+        let mut delayed = LegTask::new(Leg::L3, &late, None).unwrap();
+        let mut seen = Vec::new();
+        for episode in 0..2 {
+            for step in 0..5 {
+                let s = state(episode, step, step);
+                seen.push(delayed.see(&s).map(|s| (s.episode, s.stamp.step)));
+                let out = act(&mut delayed, &s, None);
+                assert_eq!(out.command.unwrap().stamp.step, step, "it answers step k");
+            }
+        }
+        // The first state until the delay has passed, then k − 2; a new episode starts over.
+        let expected: Vec<_> = (0..2)
+            .flat_map(|e| [0, 0, 0, 1, 2].map(|s| Some((e, s))))
+            .collect();
+        assert_eq!(seen, expected);
+        let ages = delayed.counts.observation_age_steps.summary();
+        assert_eq!((ages.count, ages.max), (20, 2));
+        let mut on_time = LegTask::new(Leg::L3, &RunConfig::default(), None).unwrap();
+        assert_eq!(
+            on_time.see(&state(0, 3, 3)),
+            None,
+            "no delay: the state itself"
+        );
+    }
+
+    #[test]
+    fn a_rate_divider_of_n_changes_the_command_only_every_n_steps() {
+        let config = with_latency(
+            ddpg_config(PolicyKind::Independent),
+            "[latency.R1]\nrate_divider = 3\n",
+        );
+        let mut task = LegTask::new(Leg::R1, &config, None).unwrap();
+        let mut commands = Vec::new();
+        for step in 0..9 {
+            let out = act(&mut task, &state(0, step, step), None);
+            commands.push(out.command.unwrap().command);
+            tell(
+                &mut task,
+                &info(0, step, 0.1, StepEnd::Running, PolicyKind::Independent),
+            );
+        }
+        for (step, c) in commands.iter().enumerate() {
+            let decided = commands[step - step % 3];
+            assert_eq!(*c, decided, "step {step} repeats step {}", step - step % 3);
+        }
+        assert_ne!(commands[0], commands[3]);
+        assert_eq!((task.counts.decisions, task.counts.steps), (3, 9));
     }
 
     #[test]

@@ -79,12 +79,6 @@ impl<T: Copy> DelayLine<T> {
             .map(|e| (e.origin, &e.value))
     }
 
-    /// Forgets entries made before `origin` that a newer due entry hides (keeps the line short
-    /// for [`DelayLine::peek_due`] readers).
-    pub fn forget_older_than(&mut self, origin: u64) {
-        self.entries.retain(|e| e.origin >= origin);
-    }
-
     pub fn clear(&mut self) {
         self.entries.clear();
     }
@@ -131,7 +125,6 @@ mod tests {
         assert_eq!(line.overflowed(), 3);
         assert_eq!(line.entries.as_ptr(), ptr);
         assert_eq!(line.peek_due(100), Some((4, &4)));
-        line.forget_older_than(4);
-        assert_eq!(line.len(), 1);
+        assert_eq!(line.len(), 2, "peeking leaves the entries");
     }
 }

@@ -207,7 +207,10 @@ mod tests {
         }
         h.record(1000);
         let s = h.summary();
-        assert_eq!((s.count, s.p50, s.p90, s.max), (11, 1, 9, StepHistogram::MAX));
+        assert_eq!(
+            (s.count, s.p50, s.p90, s.max),
+            (11, 1, 9, StepHistogram::MAX)
+        );
         assert_eq!(&s.counts[..4], &[5, 3, 1, 0]);
         assert_eq!(StepHistogram::new().summary().count, 0);
     }

@@ -384,7 +384,10 @@ impl Knobs {
             if let Some(p) = p
                 && !(p.is_finite() && (0.0..1.0).contains(&p))
             {
-                return Err(bad(key, format!("a probability in 0..1 is needed, got {p}")));
+                return Err(bad(
+                    key,
+                    format!("a probability in 0..1 is needed, got {p}"),
+                ));
             }
         }
         if let Some(n) = self.rate_divider
@@ -470,7 +473,10 @@ impl LatencyConfig {
             bus_ms: self.bus.command_delay_ms(self.bus_return_delay_us)[leg.index()],
             ..LegKnobs::default()
         };
-        for s in leg_sections(leg).iter().filter_map(|n| self.sections.get(*n)) {
+        for s in leg_sections(leg)
+            .iter()
+            .filter_map(|n| self.sections.get(*n))
+        {
             k.observation_delay = s.observation_delay().unwrap_or(k.observation_delay);
             k.command_delay = s.command_delay().unwrap_or(k.command_delay);
             k.command_drop = s.command_drop.unwrap_or(k.command_drop);
@@ -547,7 +553,10 @@ mod tests {
     fn bad_knobs_name_the_key() {
         let cases = [
             ("[latency.L7]\ncommand_drop = 0.1", "latency.L7"),
-            ("[latency.L1]\ncommand_drop = 1.0", "latency.L1.command_drop"),
+            (
+                "[latency.L1]\ncommand_drop = 1.0",
+                "latency.L1.command_drop",
+            ),
             ("[latency.L1]\ncommand_delay = 2", "command_delay"),
             (
                 "[latency.all]\ncommand_delay_steps = 1\ncommand_delay_ms = 3.0",
@@ -561,7 +570,10 @@ mod tests {
             ("[latency.sim]\ncommand_drop = 0.1", "latency.sim"),
             ("[latency.sim]\ncpus = [4096]", "latency.sim.cpus"),
             ("[latency]\nbus = \"can\"", "can"),
-            ("[latency]\nbus_return_delay_us = 900", "bus_return_delay_us"),
+            (
+                "[latency]\nbus_return_delay_us = 900",
+                "bus_return_delay_us",
+            ),
             (
                 "[latency.L1]\ncommand_delay_steps = 1000",
                 "latency.L1.command_delay",
@@ -605,7 +617,10 @@ mod tests {
             seen[uniform.sample(draw(1, Stream::ObservationDelay, 0, 0, 0, step)) as usize] += 1;
         }
         assert_eq!(&seen[..2], &[0, 0]);
-        assert!(seen[2..].iter().all(|&c| (9_500..10_500).contains(&c)), "{seen:?}");
+        assert!(
+            seen[2..].iter().all(|&c| (9_500..10_500).contains(&c)),
+            "{seen:?}"
+        );
         assert_eq!(
             draw(3, Stream::CommandDrop, 1, 0, 2, 9),
             draw(3, Stream::CommandDrop, 1, 0, 2, 9)
@@ -621,11 +636,17 @@ mod tests {
         let one = BusProfile::OneBus.command_delay_ms(250.0);
         let per_leg = BusProfile::BusPerLeg.command_delay_ms(250.0);
         // 18 reads with the default return delay: ~12 ms, as measured on the robot.
-        assert!((one[5] - 12.0 - 6.0 * BUS_LEG_WRITE_MS).abs() < 0.01, "{one:?}");
+        assert!(
+            (one[5] - 12.0 - 6.0 * BUS_LEG_WRITE_MS).abs() < 0.01,
+            "{one:?}"
+        );
         assert!(one.windows(2).all(|w| w[1] > w[0]));
         assert!(per_leg.iter().all(|&d| (d - one[0]).abs() < 1e-6));
         let fast = BusProfile::BusPerLeg.command_delay_ms(0.0);
-        assert!((fast[0] - (3.5 / 6.0 + BUS_LEG_WRITE_MS)).abs() < 0.01, "{fast:?}");
+        assert!(
+            (fast[0] - (3.5 / 6.0 + BUS_LEG_WRITE_MS)).abs() < 0.01,
+            "{fast:?}"
+        );
         assert_eq!(Delay::Ms(2.5).physics_steps(0.0, 20, 0.001), 3);
         assert_eq!(Delay::Ms(2.0).physics_steps(0.0, 20, 0.001), 2);
         assert_eq!(Delay::Steps(2).physics_steps(0.0, 20, 0.001), 40);

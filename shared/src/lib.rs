@@ -6,8 +6,8 @@
 pub mod bus;
 pub mod clock;
 pub mod config;
-pub mod delay_line;
 pub mod ddpg_config;
+pub mod delay_line;
 pub mod instance;
 pub mod latency;
 pub mod latency_knobs;

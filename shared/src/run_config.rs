@@ -446,7 +446,10 @@ impl RunConfig {
     /// How the process `name` (`sim`, `coordinator` or a leg) waits: its `[latency.*]` section's
     /// `wait`, else `stepping.wait`.
     pub fn wait_of(&self, name: &str) -> WaitStrategy {
-        self.latency.process(name).wait.unwrap_or(self.stepping.wait)
+        self.latency
+            .process(name)
+            .wait
+            .unwrap_or(self.stepping.wait)
     }
 
     /// The resolved configuration as TOML (written into every run directory).

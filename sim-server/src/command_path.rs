@@ -250,10 +250,7 @@ mod tests {
         assert_eq!(held, [-1.0, -1.0, 0.0, 1.0, 2.0, 3.0]);
         let report = p.report();
         let l1 = &report[0].1;
-        assert_eq!(
-            (l1.command_age_steps.p50, l1.command_age_steps.max),
-            (2, 2)
-        );
+        assert_eq!((l1.command_age_steps.p50, l1.command_age_steps.max), (2, 2));
         assert_eq!(l1.deadline_misses, 6);
         let r3 = &report[5].1;
         assert_eq!((r3.command_age_steps.max, r3.deadline_misses), (0, 0));
@@ -305,8 +302,14 @@ mod tests {
 
     #[test]
     fn random_delays_repeat_with_the_seed_and_the_newest_command_wins() {
-        let a = drive(&mut path("[latency.all]\ncommand_delay_random = \"wifi\"\n"), 300);
-        let b = drive(&mut path("[latency.all]\ncommand_delay_random = \"wifi\"\n"), 300);
+        let a = drive(
+            &mut path("[latency.all]\ncommand_delay_random = \"wifi\"\n"),
+            300,
+        );
+        let b = drive(
+            &mut path("[latency.all]\ncommand_delay_random = \"wifi\"\n"),
+            300,
+        );
         assert_eq!(a, b);
         assert!(a.windows(2).all(|w| w[1] >= w[0]), "never an older command");
         let c = drive(

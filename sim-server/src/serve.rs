@@ -149,7 +149,9 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
     let rx = (&commands_rx, &step_info_rx);
     let result = match config.stepping.mode {
         SteppingMode::Lockstep => run_lockstep(&mut stepper, rx, &waitset, drain_all, &mut control),
-        SteppingMode::RealTime => run_real_time(&mut stepper, rx, &waitset, drain_all, &mut control),
+        SteppingMode::RealTime => {
+            run_real_time(&mut stepper, rx, &waitset, drain_all, &mut control)
+        }
     };
     if let Some(dir) = run_dir {
         write_latencies(dir, &latencies, &path, sim.rejected_commands())?;
