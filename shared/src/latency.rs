@@ -147,6 +147,9 @@ pub struct LegCommandReport {
     pub superseded: u64,
     /// Commands that acted on the servos.
     pub applied: u64,
+    /// Applied commands that differed from the one before (a leg under a rate divider of n
+    /// changes its command at most every n steps).
+    pub changed: u64,
     /// Control steps that ended before the command answering them had acted.
     pub deadline_misses: u64,
     /// Age when applied, in control steps (step applied − step answered).

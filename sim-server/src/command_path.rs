@@ -19,6 +19,7 @@ struct LegStats {
     dropped: u64,
     superseded: u64,
     applied: u64,
+    changed: u64,
     deadline_misses: u64,
     age_steps: StepHistogram,
     /// Send (or, in lockstep, the answered state's sim time) → first physics step with it, ns.
@@ -35,6 +36,7 @@ impl LegStats {
             dropped: 0,
             superseded: 0,
             applied: 0,
+            changed: 0,
             deadline_misses: 0,
             age_steps: StepHistogram::new(),
             age: LatencyStats::new(),
@@ -154,8 +156,11 @@ impl CommandPath {
                 now_ns.saturating_sub(due.value.sent_ns)
             };
             stats.age.record(age_ns);
-            self.applied[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG]
-                .copy_from_slice(&due.value.command);
+            let joints = &mut self.applied[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG];
+            if joints != due.value.command {
+                stats.changed += 1;
+            }
+            joints.copy_from_slice(&due.value.command);
             self.applied_origin[leg] = Some(due.origin);
             changed = true;
         }
@@ -200,6 +205,7 @@ impl CommandPath {
                     dropped: s.dropped,
                     superseded: s.superseded,
                     applied: s.applied,
+                    changed: s.changed,
                     deadline_misses: s.deadline_misses,
                     command_age_steps: s.age_steps.summary(),
                     command_age: s.age.summary(),

@@ -222,7 +222,8 @@ impl Stepper<'_> {
 struct Gather {
     episode: u64,
     step: u64,
-    have: [bool; LEG_COUNT],
+    /// Each leg's command, with its send time and transport latency, once it is in.
+    have: [Option<([f32; shared::JOINTS_PER_LEG], (u64, u64))>; LEG_COUNT],
     end: Option<StepEnd>,
 }
 
@@ -231,32 +232,37 @@ impl Gather {
         Gather {
             episode,
             step,
-            have: [false; LEG_COUNT],
+            have: [None; LEG_COUNT],
             end: None,
         }
     }
 
-    /// Takes what has arrived into the command path; true once everything is in.
+    /// Takes what has arrived; true once everything is in.
     fn collect(&mut self, (commands_rx, info_rx): Rx, s: &mut Stepper) -> Result<bool> {
-        let now = self.step * s.config.sim.substeps() as u64;
         while let Some(c) = commands_rx.receive()? {
             if (c.episode, c.stamp.step) != (self.episode, self.step) || c.leg as usize >= LEG_COUNT
             {
                 continue; // a straggler of an earlier step
             }
             let latency = s.latencies.record_command(&c, &mut s.state);
-            let ids = (self.episode, self.step);
-            let leg = c.leg as usize;
-            s.path
-                .offer(leg, ids, now, &c.command, (c.stamp.sent_ns, latency));
-            self.have[leg] = true;
+            self.have[c.leg as usize] = Some((c.command, (c.stamp.sent_ns, latency)));
         }
         while let Some(info) = info_rx.receive()? {
             if (info.episode, info.stamp.step) == (self.episode, self.step) {
                 self.end = Some(StepEnd::try_from(info.end)?);
             }
         }
-        Ok(self.end.is_some() && self.have.iter().all(|&h| h))
+        Ok(self.end.is_some() && self.have.iter().all(Option::is_some))
+    }
+
+    /// The step goes on: its commands set off to the servos (from its first physics step).
+    fn send_commands(&self, path: &mut CommandPath, substeps: u64) {
+        let ids = (self.episode, self.step);
+        for (leg, have) in self.have.iter().enumerate() {
+            if let Some((command, sent)) = have {
+                path.offer(leg, ids, self.step * substeps, command, *sent);
+            }
+        }
     }
 
     /// Who has not sent what the step needs.
@@ -264,7 +270,7 @@ impl Gather {
         let mut missing: Vec<String> = Leg::ALL
             .iter()
             .zip(self.have)
-            .filter(|(_, h)| !h)
+            .filter(|(_, h)| h.is_none())
             .map(|(l, _)| format!("leg-agent {l} (command)"))
             .collect();
         if self.end.is_none() {
@@ -339,6 +345,7 @@ fn run_lockstep(
             s.latencies.end_episode();
             s.reset(episode);
         } else {
+            gather.send_commands(s.path, substeps);
             let start = monotonic_ns();
             for i in 0..substeps {
                 s.physics_step(step * substeps + i, 0);

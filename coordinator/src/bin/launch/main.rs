@@ -136,7 +136,8 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
     let launched = std::time::SystemTime::now();
     lock.inherit()?;
     let hung_after = Duration::from_millis(config.stepping.timeout_ms);
-    let mut processes = Supervisor::start(bin_dir, &instance, &run_dir, hung_after)?;
+    let mut processes =
+        Supervisor::start(bin_dir, &instance, &run_dir, hung_after, &config.latency)?;
     let pids = processes.pids();
     let launcher = ("launch".to_string(), std::process::id());
     lock.record_holders(&[&[launcher][..], &pids].concat())?;

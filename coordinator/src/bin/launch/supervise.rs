@@ -3,6 +3,7 @@
 
 use anyhow::{Context, Result};
 use shared::Leg;
+use shared::latency_knobs::LatencyConfig;
 use shared::instance::{ProcessState, process_state};
 use shared::run_dir;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -63,19 +64,38 @@ fn signal_name(signal: i32) -> &'static str {
     }
 }
 
-fn spawn(bin_dir: &Path, name: &str, program: &str, args: &[String]) -> Result<Process> {
+/// Starts `program` as the process `name`, on the CPUs `cpus` if given.
+fn spawn(
+    bin_dir: &Path,
+    (name, program): (&str, &str),
+    args: &[String],
+    cpus: Option<&[usize]>,
+) -> Result<Process> {
     let path = bin_dir.join(program);
     let mut command = Command::new(&path);
     command.args(args);
     let launcher = std::process::id() as i32;
-    // SAFETY: prctl and getppid are async-signal-safe. The child gets SIGTERM if the launcher
-    // dies, so no process outlives a killed launcher; one whose launcher died before the prctl
-    // took effect sees another parent and does not start.
+    let affinity = cpus.map(|cpus| {
+        // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes within it.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        for &c in cpus {
+            unsafe { libc::CPU_SET(c, &mut set) };
+        }
+        set
+    });
+    // SAFETY: prctl, getppid and sched_setaffinity are async-signal-safe. The child gets
+    // SIGTERM if the launcher dies, so no process outlives a killed launcher; one whose
+    // launcher died before the prctl took effect sees another parent and does not start.
     unsafe {
         command.pre_exec(move || {
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
             if libc::getppid() != launcher {
                 libc::_exit(1);
+            }
+            if let Some(set) = &affinity
+                && libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set) != 0
+            {
+                return Err(std::io::Error::last_os_error());
             }
             Ok(())
         });
@@ -98,6 +118,7 @@ impl Supervisor {
         instance: &str,
         run_dir: &Path,
         hung_after: Duration,
+        latency: &LatencyConfig,
     ) -> Result<Supervisor> {
         let config_path = run_dir.join(run_dir::CONFIG);
         let common = |extra: &[&str]| -> Vec<String> {
@@ -119,17 +140,22 @@ impl Supervisor {
             hung_after,
         };
         let started = (|| -> Result<()> {
+            let cpus = |process: &str| latency.process(process).cpus;
             let sim = common(&["serve"]);
-            s.processes
-                .push(spawn(bin_dir, "sim-server", "sim-server", &sim)?);
+            let at = cpus("sim");
+            let p = spawn(bin_dir, ("sim-server", "sim-server"), &sim, at.as_deref())?;
+            s.processes.push(p);
             for leg in Leg::ALL {
                 let name = format!("leg-agent {leg}");
                 let args = common(&["--leg", leg.name()]);
-                s.processes.push(spawn(bin_dir, &name, "leg-agent", &args)?);
+                let at = cpus(leg.name());
+                let p = spawn(bin_dir, (&name, "leg-agent"), &args, at.as_deref())?;
+                s.processes.push(p);
             }
             let args = common(&["run"]);
-            s.processes
-                .push(spawn(bin_dir, "coordinator", "coordinator", &args)?);
+            let at = cpus("coordinator");
+            let p = spawn(bin_dir, ("coordinator", "coordinator"), &args, at.as_deref())?;
+            s.processes.push(p);
             Ok(())
         })();
         if let Err(e) = started {

@@ -1,0 +1,143 @@
+//! End-to-end tests of the latency knobs (`[latency.*]`): each launches the real launcher on an
+//! instance named for the test; a guard stops every process of the test when it ends.
+
+use e2e_tests::*;
+use serde_json::Value;
+use std::path::Path;
+use std::time::Duration;
+
+const LEGS: [&str; 6] = ["L1", "L2", "L3", "R1", "R2", "R3"];
+
+fn latency_of(dir: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("latency.json")).unwrap()).unwrap()
+}
+
+fn sim_leg<'a>(latency: &'a Value, leg: &str) -> &'a Value {
+    &latency["sim"]["legs"][leg]
+}
+
+fn count(v: &Value, key: &str) -> u64 {
+    v[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("no `{key}` in {v}"))
+}
+
+#[test]
+fn lockstep_delays_drops_and_rate_dividers_act_on_their_leg_only() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "knobs.toml",
+        "stand-up-scripted.toml",
+        &[
+            ("", "episodes = 2"),
+            ("latency.L1", "command_delay_steps = 3"),
+            ("latency.R2", "command_drop = 0.2"),
+            ("latency.L3", "rate_divider = 4"),
+        ],
+    );
+    let runs = tmp.path().join("runs");
+    let dir = run_to_end(&cfg, &instance("knobs"), &runs, Duration::from_secs(60));
+    let latency = latency_of(&dir);
+    // 2 episodes of 150 steps: 300 commands applied per leg.
+    for leg in LEGS {
+        let l = sim_leg(&latency, leg);
+        let age = &l["command_age_steps"];
+        let expected = if leg == "L1" { 3 } else { 0 };
+        assert_eq!(
+            (count(age, "p50"), count(age, "max")),
+            (expected, expected),
+            "{leg}: {l}"
+        );
+        let misses = count(l, "deadline_misses");
+        let dropped = count(l, "dropped");
+        match leg {
+            "L1" => assert_eq!(misses, 300, "{l}"),
+            "R2" => {
+                assert!((30..90).contains(&dropped), "{l}");
+                assert_eq!(count(l, "applied") + dropped, count(l, "received"), "{l}");
+                assert_eq!(misses, dropped, "a lost command misses its step: {l}");
+            }
+            _ => assert_eq!((misses, dropped), (0, 0), "{leg}: {l}"),
+        }
+    }
+    // L3 decides at steps 0, 4, 8, … of each episode: 38 + 38 decisions, and its servos'
+    // targets change at most that often.
+    let l3 = &latency["L3"];
+    assert_eq!(count(l3, "decisions"), 2 * 38, "{l3}");
+    assert!(count(sim_leg(&latency, "L3"), "changed") <= 2 * 38);
+    let (l2, l3) = (sim_leg(&latency, "L2"), sim_leg(&latency, "L3"));
+    assert!(count(l2, "changed") > 2 * count(l3, "changed"), "{l2}\n{l3}");
+}
+
+#[test]
+fn random_knobs_repeat_bit_for_bit_with_the_same_seed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let knobs = [
+        ("", "episodes = 2"),
+        ("controller", "policy = \"independent\""),
+        ("controller.ddpg", "warmup_steps = 100"),
+        ("latency.all", "command_delay_random = \"wifi\""),
+        ("latency.tripod-a", "observation_delay_random = { uniform_steps = [0, 2] }"),
+        ("latency.L2", "neighbour_drop = 0.3"),
+        ("latency.R1", "neighbour_delay_random = \"wifi\""),
+        ("latency.R3", "command_drop = 0.1"),
+    ];
+    let mut logs = Vec::new();
+    for (i, seed) in [1, 1, 2].iter().enumerate() {
+        let mut changes = knobs.to_vec();
+        let seed_line = format!("seed = {seed}");
+        changes.push(("", &seed_line));
+        let cfg = config(tmp.path(), &format!("r{i}.toml"), "stand-up.toml", &changes);
+        let runs = tmp.path().join(format!("runs{i}"));
+        let dir = run_to_end(
+            &cfg,
+            &instance(&format!("rnd{i}")),
+            &runs,
+            Duration::from_secs(120),
+        );
+        let latency = latency_of(&dir);
+        let ages: Vec<Value> = LEGS
+            .iter()
+            .map(|l| sim_leg(&latency, l)["command_age_steps"].clone())
+            .collect();
+        assert!(count(&latency["L2"], "neighbour_drops") > 0, "{latency}");
+        logs.push((std::fs::read(dir.join("steps.csv")).unwrap(), ages));
+    }
+    assert!(logs[0] == logs[1], "the same seed and knobs gave another run");
+    assert!(logs[0].0 != logs[2].0, "another seed gave the same run");
+    let wifi = &logs[0].1[0];
+    assert!(count(wifi, "p50") >= 1 && count(wifi, "max") <= 6, "{wifi}");
+}
+
+#[test]
+fn in_real_time_a_delay_above_the_control_period_makes_that_leg_miss_its_deadlines() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "rt.toml",
+        "stand-up-scripted.toml",
+        &[
+            ("", "episodes = 1"),
+            ("", "episode_steps = 100"),
+            ("stepping", "mode = \"real-time\""),
+            ("latency.R2", "command_delay_ms = 30.0"),
+        ],
+    );
+    let runs = tmp.path().join("runs");
+    let dir = run_to_end(&cfg, &instance("rtlate"), &runs, Duration::from_secs(60));
+    let latency = latency_of(&dir);
+    let steps = 100;
+    for leg in LEGS {
+        let l = sim_leg(&latency, leg);
+        let misses = count(l, "deadline_misses");
+        if leg == "R2" {
+            assert!(misses >= steps - 2, "{leg}: {l}");
+            let age_us = l["command_age"]["p50_us"].as_f64().unwrap();
+            assert!((30_000.0..45_000.0).contains(&age_us), "{l}");
+        } else {
+            // The others answer within a period except when the machine stalls them.
+            assert!(misses < steps / 10, "{leg}: {misses} misses: {l}");
+        }
+    }
+}
