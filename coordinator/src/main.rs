@@ -7,6 +7,7 @@ mod run;
 mod run_log;
 mod step;
 mod task;
+mod top;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -57,6 +58,20 @@ enum CtlAction {
     },
     /// Finish the current episode now, write the logs and stop all processes.
     Stop,
+    /// A live view of the instance's processes: CPU %, memory, rate, latency p50/p99/max over
+    /// the coordinator's last one-second window, late steps, drops and deadline misses.
+    Top {
+        /// Print one snapshot and exit.
+        #[arg(long)]
+        once: bool,
+        /// JSON instead of a table (with --once: one document with a `processes` list; else
+        /// one line per refresh).
+        #[arg(long)]
+        json: bool,
+        /// Refresh period, and the span CPU % is measured over, ms.
+        #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(50..=60_000))]
+        interval_ms: u64,
+    },
     /// Switch the DDPG policy at the next episode boundary (all legs at once). A new group's
     /// controller starts from the one its leader's leg had, embedded by feature and action
     /// name; switches to or from `centralized` start afresh.
@@ -77,25 +92,42 @@ fn main() -> Result<()> {
             let config = shared::RunConfig::load(&config)?;
             run::run(&instance, &config, &run_dir)
         }
-        Command::Ctl { instance, action } => {
-            let request = match action {
-                CtlAction::Status { .. } => ctl::Request::Status,
-                CtlAction::Stop => ctl::Request::Stop,
-                CtlAction::Switch { policy } => ctl::Request::Switch(policy),
-            };
-            let reply = ctl::request(&instance, request)?;
-            if let ctl::Request::Switch(policy) = request {
-                anyhow::ensure!(
-                    reply.refused == 0,
-                    "instance `{instance}` refused the switch to {policy} (not a DDPG run)"
-                );
-                println!("switching to {policy} at the next episode boundary");
-            }
-            match action {
-                CtlAction::Status { raw: true } => println!("{reply:?}"),
-                _ => ctl::print(&reply)?,
-            }
-            Ok(())
-        }
+        Command::Ctl {
+            instance,
+            action:
+                CtlAction::Top {
+                    once,
+                    json,
+                    interval_ms,
+                },
+        } => top::top(
+            &instance,
+            std::time::Duration::from_millis(interval_ms),
+            once,
+            json,
+        ),
+        Command::Ctl { instance, action } => ask(&instance, action),
     }
+}
+
+/// `ctl status|stop|switch`: one request, its answer printed.
+fn ask(instance: &str, action: CtlAction) -> Result<()> {
+    let request = match action {
+        CtlAction::Status { .. } | CtlAction::Top { .. } => ctl::Request::Status,
+        CtlAction::Stop => ctl::Request::Stop,
+        CtlAction::Switch { policy } => ctl::Request::Switch(policy),
+    };
+    let reply = ctl::request(instance, request)?;
+    if let ctl::Request::Switch(policy) = request {
+        anyhow::ensure!(
+            reply.refused == 0,
+            "instance `{instance}` refused the switch to {policy} (not a DDPG run)"
+        );
+        println!("switching to {policy} at the next episode boundary");
+    }
+    match action {
+        CtlAction::Status { raw: true } => println!("{reply:?}"),
+        _ => ctl::print(&reply)?,
+    }
+    Ok(())
 }

@@ -53,8 +53,38 @@ enum Event {
 /// What the control client can see.
 struct Status {
     reply: CtlReply,
-    latency: [LatencyStats; LEG_COUNT],
+    window: Window,
     started: Instant,
+    late_after: u64,
+    rate_divider: [u32; LEG_COUNT],
+}
+
+/// The figures of the last second or so (`ctl status`, `ctl top`); the reply holds the last
+/// full window's.
+struct Window {
+    started: Instant,
+    steps: u64,
+    command: [LatencyStats; LEG_COUNT],
+    state: LatencyStats,
+    step_time: LatencyStats,
+}
+
+const WINDOW: Duration = Duration::from_secs(1);
+
+impl Window {
+    fn new() -> Window {
+        Window {
+            started: Instant::now(),
+            steps: 0,
+            command: std::array::from_fn(|_| LatencyStats::new()),
+            state: LatencyStats::new(),
+            step_time: LatencyStats::new(),
+        }
+    }
+}
+
+fn triple(s: shared::latency::LatencySummary) -> [f32; 3] {
+    [s.p50_us as f32, s.p99_us as f32, s.max_us as f32]
 }
 
 impl Ports {
@@ -102,11 +132,6 @@ impl Ports {
             }
             reply.policy = PolicyKind::encode(coordinator.policy());
             reply.pending_policy = PolicyKind::encode(coordinator.pending());
-            for leg in 0..LEG_COUNT {
-                let s = status.latency[leg].summary();
-                reply.latency_p50_us[leg] = s.p50_us as f32;
-                reply.latency_p99_us[leg] = s.p99_us as f32;
-            }
             let seconds = status.started.elapsed().as_secs_f32().max(1e-3);
             reply.steps_per_second = coordinator.steps as f32 / seconds;
             reply.stopping = u8::from(coordinator.stop_requested());
@@ -220,8 +245,10 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
             episodes: config.episodes,
             ..CtlReply::default()
         },
-        latency: std::array::from_fn(|_| LatencyStats::new()),
+        window: Window::new(),
         started: Instant::now(),
+        late_after: config.stepping.late_after_steps,
+        rate_divider: config.latency.legs().map(|k| k.rate_divider),
     };
     if !ports.await_ready(&waitset, &mut status, &mut coordinator)? {
         return ports.control(ControlCommand::Stop);
@@ -285,10 +312,12 @@ impl Shell<'_> {
             };
             idle_since = Instant::now();
             handled = Some((state.episode, state.stamp.step));
-            status.record_latency(&state);
+            let received = monotonic_ns();
+            status.record_state(&state, received);
             let mut stepped = coordinator.step(&state)?;
             stepped.info.stamp.sent_ns = monotonic_ns();
             self.ports.info_tx.send(stepped.info)?;
+            status.record_step(stepped.info.stamp.sent_ns.saturating_sub(received));
             coordinator.learn();
             status.show(&stepped.info, coordinator);
             if let Some(record) = stepped.record {
@@ -310,12 +339,52 @@ impl Shell<'_> {
 }
 
 impl Status {
-    fn record_latency(&mut self, state: &BodyState) {
-        for (stats, &us) in self.latency.iter_mut().zip(&state.command_latency_us) {
+    /// A state arrived at `received` (ns): its latencies and the sim's per-leg counters.
+    fn record_state(&mut self, state: &BodyState, received: u64) {
+        let w = &mut self.window;
+        for (stats, &us) in w.command.iter_mut().zip(&state.command_latency_us) {
             if us > 0.0 {
                 stats.record((us * 1000.0) as u64);
             }
         }
+        w.state.record(received.saturating_sub(state.stamp.sent_ns));
+        w.steps += 1;
+        let r = &mut self.reply;
+        for leg in 0..LEG_COUNT {
+            r.command_drops[leg] = u64::from(state.command_drops[leg]);
+            r.deadline_misses[leg] = u64::from(state.deadline_misses[leg]);
+            let age = state.command_age_steps[leg];
+            if age != u32::MAX && u64::from(age) > self.late_after {
+                r.late_steps[leg] += 1;
+            }
+        }
+    }
+
+    /// The coordinator's step took `ns`; a full window goes into the reply.
+    fn record_step(&mut self, ns: u64) {
+        self.window.step_time.record(ns);
+        let elapsed = self.window.started.elapsed();
+        if elapsed < WINDOW {
+            return;
+        }
+        let (w, r) = (&mut self.window, &mut self.reply);
+        let seconds = elapsed.as_secs_f32();
+        r.window_s = seconds;
+        r.window_steps_per_second = w.steps as f32 / seconds;
+        for leg in 0..LEG_COUNT {
+            let s = w.command[leg].summary();
+            r.latency_p50_us[leg] = s.p50_us as f32;
+            r.latency_p99_us[leg] = s.p99_us as f32;
+            r.latency_max_us[leg] = s.max_us as f32;
+            r.leg_rate_hz[leg] = r.window_steps_per_second / self.rate_divider[leg] as f32;
+        }
+        r.state_latency_us = triple(w.state.summary());
+        r.coordinator_step_us = triple(w.step_time.summary());
+        // Reset in place: the histograms are allocated once.
+        w.command.iter_mut().for_each(LatencyStats::reset);
+        w.state.reset();
+        w.step_time.reset();
+        (w.started, w.steps) = (Instant::now(), 0);
     }
 
     fn show(&mut self, info: &StepInfo, coordinator: &Coordinator) {

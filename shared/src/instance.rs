@@ -142,6 +142,42 @@ pub fn is_running(instance: &str) -> Result<bool, InstanceError> {
     Ok(!free)
 }
 
+/// Who holds `instance`, as its launcher recorded them: (name, pid) of the launcher and of each
+/// of its processes. Empty when the instance is not running.
+pub fn holders(instance: &str) -> Result<Vec<(String, u32)>, InstanceError> {
+    let path = lock_path(&runtime_dir()?, instance);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(io(&path)(e)),
+    };
+    Ok(text
+        .lines()
+        .filter_map(|l| {
+            let (pid, name) = l.split_once(' ')?;
+            Some((name.to_string(), pid.parse().ok()?))
+        })
+        .collect())
+}
+
+/// CPU time (user + system, in clock ticks) and resident memory (bytes) of a process, from
+/// `/proc/<pid>/stat`; none once it is gone.
+pub fn process_usage(pid: u32) -> Option<(u64, u64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // After `pid (comm)`: state is field 3, utime 14, stime 15, rss (pages) 24.
+    let fields: Vec<&str> = stat[stat.rfind(')')? + 1..].split_whitespace().collect();
+    let field = |n: usize| fields.get(n - 3)?.parse::<u64>().ok();
+    // SAFETY: sysconf has no preconditions.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(1) as u64;
+    Some((field(14)? + field(15)?, field(24)? * page))
+}
+
+/// Clock ticks per second of [`process_usage`]'s CPU time.
+pub fn clock_ticks_per_second() -> u64 {
+    // SAFETY: sysconf has no preconditions.
+    unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as u64
+}
+
 /// What the kernel says a process is doing (`/proc/<pid>/stat`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ProcessState {

@@ -87,8 +87,13 @@ pub struct BodyState {
     pub torso_angular_velocity: [f32; 3],
     /// Per leg: send → simulator receive time of the command applied in the last step, µs.
     pub command_latency_us: [f32; LEG_COUNT],
-    /// Per leg: how many control steps old the applied command was (0 in lockstep).
+    /// Per leg: how many control steps old the applied command is (`u32::MAX`: none yet in
+    /// this episode; 0 in lockstep without a command delay).
     pub command_age_steps: [u32; LEG_COUNT],
+    /// Per leg, since the simulator started: commands lost (`command_drop`) and control steps
+    /// that ended before the command answering them had acted.
+    pub command_drops: [u32; LEG_COUNT],
+    pub deadline_misses: [u32; LEG_COUNT],
 }
 
 /// One leg's joint commands for a control step.
@@ -279,6 +284,22 @@ pub struct CtlReply {
     pub latency_p99_us: [f32; LEG_COUNT],
     /// Control steps per second of wall-clock time since the start.
     pub steps_per_second: f32,
+    /// The last full window (about 1 s) of the figures below: its length, s, and its rate.
+    pub window_s: f32,
+    pub window_steps_per_second: f32,
+    /// Per leg, in the window: the largest command send → simulator receive, µs (p50 and p99
+    /// are `latency_p50_us`, `latency_p99_us`), and decisions per second (`rate_divider`).
+    pub latency_max_us: [f32; LEG_COUNT],
+    pub leg_rate_hz: [f32; LEG_COUNT],
+    /// State published → coordinator receive, µs: p50, p99, max of the window.
+    pub state_latency_us: [f32; 3],
+    /// The coordinator's step (state received → step info sent), µs: p50, p99, max.
+    pub coordinator_step_us: [f32; 3],
+    /// Per leg, since the start: commands lost, deadlines missed, and states published with
+    /// the leg's command older than `stepping.late_after_steps`.
+    pub command_drops: [u64; LEG_COUNT],
+    pub deadline_misses: [u64; LEG_COUNT],
+    pub late_steps: [u64; LEG_COUNT],
     /// 1 once a stop was requested.
     pub stopping: u8,
     /// The policy in force (`PolicyKind::encode`: none in a scripted run).

@@ -189,6 +189,15 @@ impl CommandPath {
             .map(|o| o.map_or(u32::MAX, |o| step.saturating_sub(o) as u32))
     }
 
+    /// Each leg's commands lost and deadlines missed so far (saturating).
+    pub fn counters(&self) -> ([u32; LEG_COUNT], [u32; LEG_COUNT]) {
+        let clip = |v: u64| v.min(u64::from(u32::MAX)) as u32;
+        (
+            std::array::from_fn(|i| clip(self.stats[i].dropped)),
+            std::array::from_fn(|i| clip(self.stats[i].deadline_misses)),
+        )
+    }
+
     /// Each leg's figures, for `latency-sim.json`.
     pub fn report(&self) -> Vec<(Leg, LegCommandReport)> {
         Leg::ALL

@@ -77,8 +77,9 @@ impl Latencies {
     /// Each leg's command age at the start of step `step`, into the state and the late count.
     fn record_ages(&mut self, path: &CommandPath, step: u64, late_after: u64, s: &mut BodyState) {
         s.command_age_steps = path.ages(step);
+        (s.command_drops, s.deadline_misses) = path.counters();
         for (late, &age) in self.late.iter_mut().zip(&s.command_age_steps) {
-            if u64::from(age) > late_after {
+            if age != u32::MAX && u64::from(age) > late_after {
                 *late += 1;
             }
         }

@@ -67,7 +67,10 @@ fn lockstep_delays_drops_and_rate_dividers_act_on_their_leg_only() {
     assert_eq!(count(l3, "decisions"), 2 * 38, "{l3}");
     assert!(count(sim_leg(&latency, "L3"), "changed") <= 2 * 38);
     let (l2, l3) = (sim_leg(&latency, "L2"), sim_leg(&latency, "L3"));
-    assert!(count(l2, "changed") > 2 * count(l3, "changed"), "{l2}\n{l3}");
+    assert!(
+        count(l2, "changed") > 2 * count(l3, "changed"),
+        "{l2}\n{l3}"
+    );
 }
 
 #[test]
@@ -78,7 +81,10 @@ fn random_knobs_repeat_bit_for_bit_with_the_same_seed() {
         ("controller", "policy = \"independent\""),
         ("controller.ddpg", "warmup_steps = 100"),
         ("latency.all", "command_delay_random = \"wifi\""),
-        ("latency.tripod-a", "observation_delay_random = { uniform_steps = [0, 2] }"),
+        (
+            "latency.tripod-a",
+            "observation_delay_random = { uniform_steps = [0, 2] }",
+        ),
         ("latency.L2", "neighbour_drop = 0.3"),
         ("latency.R1", "neighbour_delay_random = \"wifi\""),
         ("latency.R3", "command_drop = 0.1"),
@@ -104,7 +110,10 @@ fn random_knobs_repeat_bit_for_bit_with_the_same_seed() {
         assert!(count(&latency["L2"], "neighbour_drops") > 0, "{latency}");
         logs.push((std::fs::read(dir.join("steps.csv")).unwrap(), ages));
     }
-    assert!(logs[0] == logs[1], "the same seed and knobs gave another run");
+    assert!(
+        logs[0] == logs[1],
+        "the same seed and knobs gave another run"
+    );
     assert!(logs[0].0 != logs[2].0, "another seed gave the same run");
     let wifi = &logs[0].1[0];
     assert!(count(wifi, "p50") >= 1 && count(wifi, "max") <= 6, "{wifi}");
@@ -140,4 +149,55 @@ fn in_real_time_a_delay_above_the_control_period_makes_that_leg_miss_its_deadlin
             assert!(misses < steps / 10, "{leg}: {misses} misses: {l}");
         }
     }
+}
+
+#[test]
+fn ctl_top_once_json_reports_all_eight_processes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = endless_config(tmp.path());
+    let name = instance("top");
+    let run = Launch::start(&cfg, &name, &tmp.path().join("runs"));
+    run.wait_for_line("all 8 processes ready", Duration::from_secs(30));
+    // Past the coordinator's first one-second window.
+    std::thread::sleep(Duration::from_millis(1500));
+    let out = ctl(&name, &["top", "--once", "--json", "--interval-ms", "300"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let snapshot: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let processes = snapshot["processes"].as_array().unwrap();
+    let names: Vec<&str> = processes
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    let mut expected = vec!["sim-server".to_string(), "coordinator".to_string()];
+    expected.extend(LEGS.iter().map(|l| format!("leg-agent {l}")));
+    for e in &expected {
+        assert!(names.contains(&e.as_str()), "{e} missing in {names:?}");
+    }
+    assert_eq!(processes.len(), 8, "{names:?}");
+    for p in processes {
+        assert!(p["rss_mib"].as_f64().unwrap() > 1.0, "{p}");
+        assert!(p["cpu_percent"].as_f64().unwrap() >= 0.0, "{p}");
+        assert!(
+            p["rate_hz"].as_f64().unwrap() > 10.0,
+            "a scripted run steps: {p}"
+        );
+    }
+    let sim = processes
+        .iter()
+        .find(|p| p["name"] == "sim-server")
+        .unwrap();
+    assert!(
+        sim["cpu_percent"].as_f64().unwrap() > 1.0,
+        "the sim works: {sim}"
+    );
+    let table = ctl(&name, &["top", "--once", "--interval-ms", "100"]);
+    let text = String::from_utf8_lossy(&table.stdout);
+    assert!(
+        text.contains("leg-agent R3") && text.contains("p99 µs"),
+        "{text}"
+    );
 }

@@ -3,8 +3,8 @@
 
 use anyhow::{Context, Result};
 use shared::Leg;
-use shared::latency_knobs::LatencyConfig;
 use shared::instance::{ProcessState, process_state};
+use shared::latency_knobs::LatencyConfig;
 use shared::run_dir;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -154,7 +154,12 @@ impl Supervisor {
             }
             let args = common(&["run"]);
             let at = cpus("coordinator");
-            let p = spawn(bin_dir, ("coordinator", "coordinator"), &args, at.as_deref())?;
+            let p = spawn(
+                bin_dir,
+                ("coordinator", "coordinator"),
+                &args,
+                at.as_deref(),
+            )?;
             s.processes.push(p);
             Ok(())
         })();
