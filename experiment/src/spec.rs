@@ -35,6 +35,139 @@ struct TrainingFile {
     policy: String,
     seed: u64,
     paper: Option<PaperRow>,
+    /// Latency knobs of this training (replacing the base's), e.g. a randomised delay to train
+    /// robust controllers: `latency = { all = { command_delay_random = { uniform_steps = [0, 4] } } }`.
+    latency: Option<shared::latency_knobs::LatencyConfig>,
+}
+
+/// `[study]`: every trained controller is evaluated again under each of these conditions.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StudyFile {
+    #[serde(default = "one")]
+    eval_episodes: u64,
+    /// Command delays, control steps, applied to each scope in turn (0: one condition, `none`).
+    #[serde(default)]
+    delays: Vec<u32>,
+    /// `[latency.<scope>]` sections the delays go to: a leg, `tripod-a`, `all`, …
+    #[serde(default)]
+    scopes: Vec<String>,
+    /// Named conditions on every leg: `wifi` (the Wi-Fi delay distribution), `one-bus`,
+    /// `bus-per-leg` (the servo bus profiles).
+    #[serde(default)]
+    profiles: Vec<String>,
+    /// Conditions (by name) also evaluated in real time, as `rt-<name>`.
+    #[serde(default)]
+    real_time: Vec<String>,
+}
+
+/// One evaluation condition of a study.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Condition {
+    pub name: String,
+    /// The latency section the delay goes to (`all` for profiles and `none`).
+    pub scope: String,
+    pub delay_steps: Option<u32>,
+    pub profile: Option<String>,
+    pub real_time: bool,
+    pub latency: shared::latency_knobs::LatencyConfig,
+}
+
+/// A study, resolved.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Study {
+    pub eval_episodes: u64,
+    pub conditions: Vec<Condition>,
+}
+
+impl StudyFile {
+    fn resolve(&self) -> Result<Study, String> {
+        use shared::latency_knobs::{BusProfile, Knobs, LatencyConfig, RandomDelay};
+        if self.eval_episodes == 0 {
+            return Err("eval_episodes must be at least 1".into());
+        }
+        let with = |scope: &str, knobs: Knobs| {
+            let mut l = LatencyConfig::default();
+            l.sections.insert(scope.to_string(), knobs);
+            l
+        };
+        let mut conditions = vec![Condition {
+            name: "none".into(),
+            scope: "all".into(),
+            delay_steps: Some(0),
+            profile: None,
+            real_time: false,
+            latency: LatencyConfig::default(),
+        }];
+        for scope in &self.scopes {
+            for &d in self.delays.iter().filter(|&&d| d > 0) {
+                let knobs = Knobs {
+                    command_delay_steps: Some(d),
+                    ..Knobs::default()
+                };
+                conditions.push(Condition {
+                    name: format!("{scope}-d{d}"),
+                    scope: scope.clone(),
+                    delay_steps: Some(d),
+                    profile: None,
+                    real_time: false,
+                    latency: with(scope, knobs),
+                });
+            }
+        }
+        for profile in &self.profiles {
+            let latency = match profile.as_str() {
+                "wifi" => with(
+                    "all",
+                    Knobs {
+                        command_delay_random: Some(RandomDelay::Wifi),
+                        ..Knobs::default()
+                    },
+                ),
+                "one-bus" | "bus-per-leg" => LatencyConfig {
+                    bus: if profile == "one-bus" {
+                        BusProfile::OneBus
+                    } else {
+                        BusProfile::BusPerLeg
+                    },
+                    ..LatencyConfig::default()
+                },
+                other => {
+                    return Err(format!(
+                        "unknown profile `{other}` (wifi, one-bus or bus-per-leg)"
+                    ));
+                }
+            };
+            conditions.push(Condition {
+                name: profile.clone(),
+                scope: "all".into(),
+                delay_steps: None,
+                profile: Some(profile.clone()),
+                real_time: false,
+                latency,
+            });
+        }
+        for name in &self.real_time {
+            let Some(c) = conditions.iter().find(|c| &c.name == name) else {
+                return Err(format!("real_time: no condition `{name}`"));
+            };
+            let mut c = c.clone();
+            c.name = format!("rt-{name}");
+            c.real_time = true;
+            conditions.push(c);
+        }
+        for c in &conditions {
+            let mut config = RunConfig::default();
+            config.latency = c.latency.clone();
+            config
+                .validate()
+                .map_err(|e| format!("condition `{}`: {e}", c.name))?;
+        }
+        Ok(Study {
+            eval_episodes: self.eval_episodes,
+            conditions,
+        })
+    }
 }
 
 /// Episode counts of the `--quick` preset.
@@ -59,6 +192,7 @@ struct ExperimentFile {
     quick: Option<Quick>,
     #[serde(default)]
     training: Vec<TrainingFile>,
+    study: Option<StudyFile>,
 }
 
 fn one() -> u64 {
@@ -89,6 +223,7 @@ pub struct Experiment {
     pub name: String,
     pub eval_episodes: u64,
     pub trainings: Vec<Training>,
+    pub study: Option<Study>,
 }
 
 impl TrainingFile {
@@ -105,6 +240,9 @@ impl TrainingFile {
         config.episode_steps = steps;
         config.progress_every = 1;
         config.controller.policy = policy;
+        if let Some(latency) = &self.latency {
+            config.latency = latency.clone();
+        }
         config.validate().map_err(|e| e.to_string())?;
         Ok(Training {
             name: self.name.clone(),
@@ -178,10 +316,17 @@ impl Experiment {
                 .map_err(|message| invalid(&entry, message))?;
             trainings.push(training);
         }
+        let study = file
+            .study
+            .as_ref()
+            .map(StudyFile::resolve)
+            .transpose()
+            .map_err(|m| invalid("study", m))?;
         Ok(Experiment {
             name: file.name,
             eval_episodes: file.eval_episodes,
             trainings,
+            study,
         })
     }
 }
@@ -219,6 +364,43 @@ mod tests {
         assert_eq!(t.paper.unwrap().sd, 0.2);
         let q = Experiment::load(&path, true).unwrap();
         assert_eq!(q.trainings[0].config.episode_steps, 5);
+    }
+
+    #[test]
+    fn a_study_resolves_into_conditions() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(
+            dir.path(),
+            "[[training]]\nname = \"a\"\npolicy = \"tripod\"\nseed = 1\n\
+             latency = { all = { command_delay_random = { uniform_steps = [0, 4] } } }\n\
+             [study]\ndelays = [0, 2]\nscopes = [\"L1\", \"all\"]\n\
+             profiles = [\"wifi\", \"one-bus\"]\nreal_time = [\"none\", \"one-bus\"]\n",
+        );
+        let e = Experiment::load(&path, false).unwrap();
+        let names: Vec<_> = e
+            .study
+            .unwrap()
+            .conditions
+            .iter()
+            .map(|c| c.name.clone())
+            .collect();
+        assert_eq!(
+            names,
+            ["none", "L1-d2", "all-d2", "wifi", "one-bus", "rt-none", "rt-one-bus"]
+        );
+        assert_eq!(
+            e.trainings[0].config.latency.leg(shared::Leg::R3).command_delay,
+            shared::latency_knobs::Delay::Random(
+                shared::latency_knobs::RandomDelay::UniformSteps([0, 4])
+            )
+        );
+        let bad = write(
+            dir.path(),
+            "[[training]]\nname = \"a\"\npolicy = \"tripod\"\nseed = 1\n\
+             [study]\nprofiles = [\"can-bus\"]\n",
+        );
+        let err = Experiment::load(&bad, false).unwrap_err().to_string();
+        assert!(err.contains("study: unknown profile `can-bus`"), "{err}");
     }
 
     #[test]

@@ -54,6 +54,13 @@ struct Cli {
     /// Episodes of an evaluation.
     #[arg(long, default_value_t = 1, requires = "eval")]
     eval_episodes: u64,
+    /// Evaluate under other latency knobs: a TOML file whose `[latency]` tables (see the
+    /// README's "Latency per leg") replace the evaluated run's.
+    #[arg(long, value_name = "FILE", requires = "eval")]
+    eval_latency: Option<PathBuf>,
+    /// Evaluate in real time (`stepping.mode = "real-time"`) instead of the run's stepping.
+    #[arg(long, requires = "eval")]
+    eval_real_time: bool,
     /// Go on with a DDPG run from its last checkpoint: networks, optimizers, replay buffer and
     /// episode count, in the same run directory (episodes.csv is appended to).
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["config", "eval"])]
@@ -67,7 +74,10 @@ fn main() {
     shared::logging::init();
     let cli = Cli::parse();
     let config = match (&cli.eval, &cli.resume) {
-        (Some(run), _) => preflight::evaluation_config(run, cli.eval_episodes),
+        (Some(run), _) => preflight::evaluation_config(run, cli.eval_episodes).and_then(|mut c| {
+            preflight::evaluate_under(&mut c, cli.eval_latency.as_deref(), cli.eval_real_time)?;
+            Ok(c)
+        }),
         (None, Some(run)) => preflight::resume_config(run, cli.episodes),
         (None, None) => RunConfig::load(&cli.config).map_err(|e| e.to_string()),
     };

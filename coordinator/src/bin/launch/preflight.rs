@@ -67,6 +67,31 @@ pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String>
     Ok(config)
 }
 
+/// An evaluation under the latency knobs of `latency` (a TOML file with `[latency]` tables)
+/// and, with `real_time`, on the wall clock.
+pub fn evaluate_under(
+    config: &mut RunConfig,
+    latency: Option<&Path>,
+    real_time: bool,
+) -> Result<(), String> {
+    #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Knobs {
+        #[serde(default)]
+        latency: shared::latency_knobs::LatencyConfig,
+    }
+    if let Some(path) = latency {
+        let knobs: Knobs = shared::config::load_toml(path).map_err(|e| e.to_string())?;
+        config.latency = knobs.latency;
+    }
+    if real_time {
+        config.stepping.mode = shared::run_config::SteppingMode::RealTime;
+    }
+    config
+        .validate()
+        .map_err(|e| format!("{}: {e}", latency.unwrap_or(Path::new("")).display()))
+}
+
 /// The configuration that continues `run` from its checkpoints up to `episodes` in all.
 pub fn resume_config(run: &Path, episodes: Option<u64>) -> Result<RunConfig, String> {
     let mut config = ddpg_run_config(run, "resume", "to resume from")?;

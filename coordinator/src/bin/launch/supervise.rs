@@ -394,17 +394,18 @@ mod tests {
     fn stopping_waits_for_a_checkpoint_being_written_then_kills_what_is_left() {
         let run = tempfile::tempdir().unwrap();
         let mut s = Supervisor {
-            processes: vec![writing_checkpoint(run.path(), 1.0)],
+            processes: vec![writing_checkpoint(run.path(), 2.0)],
             run_dir: run.path().to_path_buf(),
             launched: SystemTime::now() - Duration::from_secs(1),
             hung_after: Duration::from_secs(2),
         };
         std::thread::sleep(Duration::from_millis(200));
         let start = Instant::now();
-        s.stop(Duration::from_millis(100));
+        // The writing outlasts the grace by far; the grace is left for exiting after it.
+        s.stop(Duration::from_millis(300));
         let status = s.processes[0].status.expect("ended");
         assert_eq!(status.code(), Some(0), "killed while writing: {status:?}");
-        assert!(start.elapsed() >= Duration::from_millis(700));
+        assert!(start.elapsed() >= Duration::from_millis(1500));
 
         // Without a checkpoint being written, the grace is all it gets.
         let mut s = Supervisor {
