@@ -3,6 +3,8 @@
 //! torques and height, learning curves).
 
 pub mod analysis;
+pub mod latency_report;
 pub mod plots;
 pub mod report;
 pub mod spec;
+pub mod study;

@@ -20,7 +20,7 @@ pub struct PlotError {
     message: String,
 }
 
-fn register_font() {
+pub(crate) fn register_font() {
     static FONT: Once = Once::new();
     FONT.call_once(|| {
         // The bytes are DejaVu Sans, a valid TrueType font.
@@ -32,7 +32,7 @@ fn register_font() {
     });
 }
 
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 
 /// The heatmap's cells: one per (episode, step), episode-major; NaN where an episode ended
 /// early.
@@ -98,6 +98,11 @@ fn scale(image: &[u8], (w, h): (usize, usize), (width, height): (usize, usize)) 
         }
     }
     out
+}
+
+/// The error of drawing into `path`.
+pub(crate) fn plot_error(path: &Path) -> impl Fn(String) -> PlotError + '_ {
+    error(path)
 }
 
 fn error(path: &Path) -> impl Fn(String) -> PlotError + '_ {

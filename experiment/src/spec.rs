@@ -62,7 +62,7 @@ struct StudyFile {
 }
 
 /// One evaluation condition of a study.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, Deserialize)]
 pub struct Condition {
     pub name: String,
     /// The latency section the delay goes to (`all` for profiles and `none`).
@@ -74,7 +74,7 @@ pub struct Condition {
 }
 
 /// A study, resolved.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, Deserialize)]
 pub struct Study {
     pub eval_episodes: u64,
     pub conditions: Vec<Condition>,
@@ -386,13 +386,25 @@ mod tests {
             .collect();
         assert_eq!(
             names,
-            ["none", "L1-d2", "all-d2", "wifi", "one-bus", "rt-none", "rt-one-bus"]
+            [
+                "none",
+                "L1-d2",
+                "all-d2",
+                "wifi",
+                "one-bus",
+                "rt-none",
+                "rt-one-bus"
+            ]
         );
         assert_eq!(
-            e.trainings[0].config.latency.leg(shared::Leg::R3).command_delay,
-            shared::latency_knobs::Delay::Random(
-                shared::latency_knobs::RandomDelay::UniformSteps([0, 4])
-            )
+            e.trainings[0]
+                .config
+                .latency
+                .leg(shared::Leg::R3)
+                .command_delay,
+            shared::latency_knobs::Delay::Random(shared::latency_knobs::RandomDelay::UniformSteps(
+                [0, 4]
+            ))
         );
         let bad = write(
             dir.path(),

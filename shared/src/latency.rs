@@ -4,6 +4,7 @@
 
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// Recorded latencies in nanoseconds, from 100 ns to 10 s at 3 significant digits.
 pub struct LatencyStats {
@@ -182,6 +183,36 @@ pub struct LegReport {
     pub decisions: u64,
     /// Steps it answered.
     pub steps: u64,
+}
+
+/// What the simulator writes (`latency.json`: `sim`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SimLatencyReport {
+    /// Per leg: command send → simulator receive.
+    pub leg_send_to_sim_receive: BTreeMap<String, LatencySummary>,
+    /// State published → last command of the step received (lockstep).
+    pub round_state_published_to_last_command: LatencySummary,
+    /// Per leg: states published with its command older than `stepping.late_after_steps`.
+    pub late_commands: BTreeMap<String, u64>,
+    /// Per leg: what became of its commands.
+    pub legs: BTreeMap<String, LegCommandReport>,
+    /// Real time: how late each control period's state went out against the wall clock.
+    pub real_time_publish_lateness: LatencySummary,
+    pub rejected_commands: u64,
+    /// The physics of one control step (lockstep).
+    pub physics_per_control_step: LatencySummary,
+    pub physics_us_per_control_step_by_episode: Vec<f32>,
+}
+
+/// A run's `latency.json`: the simulator's report and each leg's.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RunLatencyReport {
+    pub sim: SimLatencyReport,
+    /// `L1` … `R3`.
+    #[serde(flatten)]
+    pub legs: BTreeMap<String, LegReport>,
 }
 
 #[cfg(test)]

@@ -11,13 +11,12 @@ use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use shared::bus::{Bus, ControlInbox, Sender, Wake, await_start, drain, wait_until};
 use shared::clock::monotonic_ns;
-use shared::latency::{LatencyStats, LatencySummary, LegCommandReport};
+use shared::latency::{LatencyStats, SimLatencyReport};
 use shared::messages::{BodyState, LegCommand, Process, Ready, Stamp, StepEnd, StepInfo};
 use shared::run_config::SteppingMode;
 use shared::{LEG_COUNT, Leg, RunConfig};
 use sim_server::command_path::CommandPath;
 use sim_server::{RobotModel, SensorState, Simulation};
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -440,28 +439,29 @@ fn run_real_time(
 }
 
 fn write_latencies(dir: &Path, l: &Latencies, path: &CommandPath, rejected: u64) -> Result<()> {
-    let command: BTreeMap<&str, LatencySummary> = Leg::ALL
-        .iter()
-        .map(|leg| (leg.name(), l.command[leg.index()].summary()))
-        .collect();
-    let late: BTreeMap<&str, u64> = Leg::ALL
-        .iter()
-        .map(|leg| (leg.name(), l.late[leg.index()]))
-        .collect();
-    let legs: BTreeMap<&str, LegCommandReport> = path
-        .report()
-        .into_iter()
-        .map(|(leg, r)| (leg.name(), r))
-        .collect();
-    let report = serde_json::json!({
-        "leg_send_to_sim_receive": command,
-        "round_state_published_to_last_command": l.round.summary(),
-        "late_commands": late,
-        "legs": legs,
-        "real_time_publish_lateness": l.publish_lateness.summary(),
-        "rejected_commands": rejected,
-        "physics_per_control_step": l.physics.summary(),
-        "physics_us_per_control_step_by_episode": l.physics_by_episode,
-    });
-    Ok(shared::run_dir::write_process_latency(dir, "sim", &report)?)
+    let per_leg = |f: &dyn Fn(usize) -> u64| {
+        Leg::ALL
+            .iter()
+            .map(|leg| (leg.name().to_string(), f(leg.index())))
+            .collect()
+    };
+    let report = SimLatencyReport {
+        leg_send_to_sim_receive: Leg::ALL
+            .iter()
+            .map(|leg| (leg.name().to_string(), l.command[leg.index()].summary()))
+            .collect(),
+        round_state_published_to_last_command: l.round.summary(),
+        late_commands: per_leg(&|i| l.late[i]),
+        legs: path
+            .report()
+            .into_iter()
+            .map(|(leg, r)| (leg.name().to_string(), r))
+            .collect(),
+        real_time_publish_lateness: l.publish_lateness.summary(),
+        rejected_commands: rejected,
+        physics_per_control_step: l.physics.summary(),
+        physics_us_per_control_step_by_episode: l.physics_by_episode.clone(),
+    };
+    let value = serde_json::to_value(report)?;
+    Ok(shared::run_dir::write_process_latency(dir, "sim", &value)?)
 }

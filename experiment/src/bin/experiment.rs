@@ -6,7 +6,7 @@
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use experiment::report::{self, Manifest, ManifestTraining};
-use experiment::spec::{Experiment, Training};
+use experiment::spec::{Experiment, Study, Training};
 use shared::run_dir;
 use std::collections::VecDeque;
 use std::io::Write;
@@ -100,6 +100,14 @@ struct Plan {
     eval_episodes: u64,
     trainings: Vec<Training>,
     todo: Vec<usize>,
+    study: Option<Study>,
+}
+
+/// What follows each training: its greedy evaluation, and the study's conditions.
+#[derive(Clone)]
+struct Evaluations {
+    episodes: u64,
+    study: Option<Study>,
 }
 
 /// A new experiment directory for `experiment`, with every training to run.
@@ -130,6 +138,7 @@ fn new_plan(cli: &Cli, experiment: Experiment) -> Result<Plan> {
             })
             .collect(),
         eval_episodes: experiment.eval_episodes,
+        study: experiment.study.clone(),
     };
     std::fs::write(
         dir.join("manifest.json"),
@@ -146,6 +155,7 @@ fn new_plan(cli: &Cli, experiment: Experiment) -> Result<Plan> {
         eval_episodes: experiment.eval_episodes,
         todo: (0..experiment.trainings.len()).collect(),
         trainings: experiment.trainings,
+        study: experiment.study,
     })
 }
 
@@ -194,6 +204,7 @@ fn continue_plan(dir: &Path) -> Result<Plan> {
         eval_episodes: manifest.eval_episodes,
         trainings,
         todo,
+        study: manifest.study,
     })
 }
 
@@ -265,8 +276,11 @@ fn start_workers(
                 Arc::clone(&trainings),
                 Arc::clone(interrupted),
             );
-            let (launch, dir, eval_episodes) =
-                (launch.to_path_buf(), plan.dir.clone(), plan.eval_episodes);
+            let evaluations = Evaluations {
+                episodes: plan.eval_episodes,
+                study: plan.study.clone(),
+            };
+            let (launch, dir) = (launch.to_path_buf(), plan.dir.clone());
             std::thread::spawn(move || {
                 while !interrupted.load(Ordering::Relaxed) {
                     let Some(i) = queue.lock().expect("queue").pop_front() else {
@@ -278,7 +292,7 @@ fn start_workers(
                         training,
                         &launch,
                         &dir,
-                        eval_episodes,
+                        &evaluations,
                         &tx,
                         &interrupted,
                     );
@@ -388,7 +402,10 @@ impl<'a> Board<'a> {
 /// The report, the wall clock, and the exit: false when interrupted, an error on failures.
 fn finish(plan: &Plan, jobs: usize, board: &Board, interrupted: bool) -> Result<bool> {
     let wall = board.start.elapsed();
-    let table = report::report_experiment(&plan.dir).context("writing the report")?;
+    let mut table = report::report_experiment(&plan.dir).context("writing the report")?;
+    if let Some(study) = experiment::study::report_if_any(&plan.dir).context("the study")? {
+        table = format!("{table}\n\nLatency study (mean reward per step):\n\n{study}");
+    }
     let mut clock_file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -468,7 +485,7 @@ fn train_and_evaluate(
     training: &Training,
     launch: &Path,
     dir: &Path,
-    eval_episodes: u64,
+    evaluations: &Evaluations,
     tx: &Sender<Event>,
     interrupted: &AtomicBool,
 ) -> Result<()> {
@@ -520,8 +537,40 @@ fn train_and_evaluate(
     let mut eval = Command::new(launch);
     eval.arg("--eval")
         .arg(&run)
-        .args(["--eval-episodes", &eval_episodes.to_string()])
+        .args(["--eval-episodes", &evaluations.episodes.to_string()])
         .args(["--instance", &instance("eval"), "--runs-dir"])
         .arg(tdir.join("eval"));
-    launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)
+    launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)?;
+    let Some(study) = &evaluations.study else {
+        return Ok(());
+    };
+    // The study: the trained controller again, under each condition's latency knobs.
+    let study_dir = tdir.join("study");
+    std::fs::create_dir_all(&study_dir)?;
+    for c in &study.conditions {
+        if interrupted.load(Ordering::Relaxed) {
+            bail!("interrupted");
+        }
+        let knobs = study_dir.join(format!("{}.toml", c.name));
+        let table = toml::to_string(&serde_json::json!({ "latency": c.latency }))?;
+        std::fs::write(&knobs, table)?;
+        let mut eval = Command::new(launch);
+        eval.arg("--eval")
+            .arg(&run)
+            .args(["--eval-episodes", &study.eval_episodes.to_string()])
+            .arg("--eval-latency")
+            .arg(&knobs)
+            .args([
+                "--instance",
+                &instance(&format!("s-{}", c.name)),
+                "--runs-dir",
+            ])
+            .arg(study_dir.join(&c.name));
+        if c.real_time {
+            eval.arg("--eval-real-time");
+        }
+        let log = study_dir.join(format!("{}.log", c.name));
+        launch_and_follow(eval, &log, || {}, interrupted)?;
+    }
+    Ok(())
 }

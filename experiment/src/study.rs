@@ -1,0 +1,299 @@
+//! The latency study of an experiment (`[study]`): every trained controller evaluated again
+//! under each condition (delays on one leg, a tripod, all legs; the Wi-Fi distribution; the
+//! servo bus profiles; real time). Reads each evaluation's logs and writes `study.csv`,
+//! `study.md`, `study.json` and the figures `study-delay.png` (task performance against the
+//! delay, per scope) and `study-conditions.png` (every condition, per training).
+
+use crate::analysis::Table;
+use crate::latency_report::RunLatency;
+use crate::plots::{FONT, plot_error, register_font};
+use crate::report::{Manifest, find_run};
+use crate::spec::{Condition, Study};
+use anyhow::{Context, Result};
+use plotters::prelude::*;
+use serde::Serialize;
+use std::path::Path;
+
+/// One evaluation of the study.
+#[derive(Clone, Debug, Serialize)]
+pub struct StudyRow {
+    pub training: String,
+    pub policy: String,
+    pub seed: u64,
+    pub condition: String,
+    pub scope: String,
+    pub delay_steps: Option<u32>,
+    pub real_time: bool,
+    /// Mean reward per step over the evaluation's episodes.
+    pub reward_per_step: f64,
+    pub final_height_m: f64,
+    /// Mean over the legs of the mean command age, steps; and all legs' deadline misses.
+    pub command_age_steps_mean: f64,
+    pub deadline_misses: u64,
+}
+
+fn measure(run: &Path) -> Result<(f64, f64, f64, u64)> {
+    let table = Table::read(&run.join("episodes.csv"))?;
+    let values = |name: &str| {
+        table
+            .values(name)
+            .with_context(|| format!("{}: no column {name}", run.display()))
+    };
+    let (returns, steps, heights) = (
+        values("mean_return")?,
+        values("steps")?,
+        values("final_torso_height")?,
+    );
+    let n = returns.len().max(1) as f64;
+    let per_step = returns
+        .iter()
+        .zip(&steps)
+        .map(|(r, s)| r / s.max(1.0))
+        .sum::<f64>()
+        / n;
+    let height = heights.iter().sum::<f64>() / n;
+    let latency = RunLatency::read(run)?;
+    let legs = latency.legs.len().max(1) as f64;
+    let age = latency
+        .legs
+        .values()
+        .map(|f| f.command_age_steps_mean)
+        .sum::<f64>()
+        / legs;
+    let misses = latency.legs.values().map(|f| f.deadline_misses).sum();
+    Ok((per_step, height, age, misses))
+}
+
+/// Every evaluation of the study that finished.
+pub fn rows(dir: &Path, manifest: &Manifest, study: &Study) -> Vec<StudyRow> {
+    let mut rows = Vec::new();
+    for t in &manifest.trainings {
+        for c in &study.conditions {
+            let Some(run) = find_run(&dir.join(&t.name).join("study").join(&c.name)) else {
+                continue;
+            };
+            let Ok((reward_per_step, final_height_m, age, misses)) = measure(&run) else {
+                continue;
+            };
+            rows.push(StudyRow {
+                training: t.name.clone(),
+                policy: t.policy.to_string(),
+                seed: t.seed,
+                condition: c.name.clone(),
+                scope: c.scope.clone(),
+                delay_steps: c.delay_steps,
+                real_time: c.real_time,
+                reward_per_step,
+                final_height_m,
+                command_age_steps_mean: age,
+                deadline_misses: misses,
+            });
+        }
+    }
+    rows
+}
+
+/// The study's table: a row per condition, a column per training.
+pub fn table(rows: &[StudyRow], study: &Study) -> String {
+    let mut trainings: Vec<&str> = rows.iter().map(|r| r.training.as_str()).collect();
+    trainings.dedup();
+    let mut t = format!("| condition | {} |\n|---|", trainings.join(" | "));
+    t.push_str(&"---|".repeat(trainings.len()));
+    t.push('\n');
+    for c in &study.conditions {
+        let cells: Vec<String> = trainings
+            .iter()
+            .map(|tr| {
+                rows.iter()
+                    .find(|r| r.training == *tr && r.condition == c.name)
+                    .map_or("–".into(), |r| {
+                        format!("{:.3} ({:.3} m)", r.reward_per_step, r.final_height_m)
+                    })
+            })
+            .collect();
+        t.push_str(&format!("| {} | {} |\n", c.name, cells.join(" | ")));
+    }
+    t
+}
+
+/// Writes the study's files into `dir` if its manifest has a study; returns its table.
+pub fn report_if_any(dir: &Path) -> Result<Option<String>> {
+    let path = dir.join("manifest.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(None);
+    };
+    let manifest: Manifest =
+        serde_json::from_str(&text).with_context(|| path.display().to_string())?;
+    let Some(study) = &manifest.study else {
+        return Ok(None);
+    };
+    let rows = rows(dir, &manifest, study);
+    let mut csv = csv::Writer::from_path(dir.join("study.csv"))?;
+    for r in &rows {
+        csv.serialize(r)?;
+    }
+    csv.flush()?;
+    std::fs::write(dir.join("study.json"), serde_json::to_string_pretty(&rows)?)?;
+    let table = table(&rows, study);
+    std::fs::write(dir.join("study.md"), &table)?;
+    if !rows.is_empty() {
+        plot_delays(&rows, &study.conditions, &dir.join("study-delay.png"))?;
+        plot_conditions(&rows, &study.conditions, &dir.join("study-conditions.png"))?;
+    }
+    Ok(Some(table))
+}
+
+/// Task performance against the command delay: a line per (training, scope).
+fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Result<()> {
+    register_font();
+    let lockstep = |r: &&StudyRow| !r.real_time && r.delay_steps.is_some();
+    let mut scopes: Vec<&str> = conditions
+        .iter()
+        .filter(|c| c.delay_steps.is_some_and(|d| d > 0))
+        .map(|c| c.scope.as_str())
+        .collect();
+    scopes.dedup();
+    let mut trainings: Vec<&str> = rows.iter().map(|r| r.training.as_str()).collect();
+    trainings.dedup();
+    let max_delay = rows.iter().filter_map(|r| r.delay_steps).max().unwrap_or(1);
+    let (lo, hi) = rows
+        .iter()
+        .filter(lockstep)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| {
+            (lo.min(r.reward_per_step), hi.max(r.reward_per_step))
+        });
+    let (lo, hi) = if hi > lo {
+        (lo, hi)
+    } else {
+        (lo - 1.0, lo + 1.0)
+    };
+    let root = BitMapBackend::new(png, (1000, 600)).into_drawing_area();
+    let draw = || -> Result<(), String> {
+        let e = |e: DrawingAreaErrorKind<_>| format!("{e:?}");
+        root.fill(&WHITE).map_err(e)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption("stand-up under a command delay (lockstep)", (FONT, 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(
+                -0.2..f64::from(max_delay) + 0.2,
+                lo - 0.05 * (hi - lo)..hi + 0.05 * (hi - lo),
+            )
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("command delay, control steps of 20 ms")
+            .y_desc("mean reward per step")
+            .label_style((FONT, 14))
+            .draw()
+            .map_err(e)?;
+        let styles = [0, 1, 2, 3, 4, 5];
+        for (ti, training) in trainings.iter().enumerate() {
+            for (si, scope) in scopes.iter().enumerate() {
+                let points: Vec<(f64, f64)> = rows
+                    .iter()
+                    .filter(lockstep)
+                    .filter(|r| r.training == *training)
+                    .filter(|r| r.scope == *scope || r.condition == "none")
+                    .map(|r| (f64::from(r.delay_steps.unwrap_or(0)), r.reward_per_step))
+                    .collect();
+                let colour = Palette99::pick(ti * scopes.len() + si).to_rgba();
+                let width = 1 + styles[si % styles.len()] as u32 % 3;
+                chart
+                    .draw_series(LineSeries::new(
+                        points.clone(),
+                        colour.stroke_width(width + 1),
+                    ))
+                    .map_err(e)?
+                    .label(format!("{training}, delay on {scope}"))
+                    .legend(move |(x, y)| {
+                        PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(3))
+                    });
+                chart
+                    .draw_series(points.iter().map(|&p| Circle::new(p, 4, colour.filled())))
+                    .map_err(e)?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 13))
+            .draw()
+            .map_err(e)?;
+        root.present().map_err(e)
+    };
+    draw().map_err(plot_error(png))?;
+    Ok(())
+}
+
+/// Every condition (bars), per training.
+fn plot_conditions(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Result<()> {
+    register_font();
+    let mut trainings: Vec<&str> = rows.iter().map(|r| r.training.as_str()).collect();
+    trainings.dedup();
+    let names: Vec<&str> = conditions.iter().map(|c| c.name.as_str()).collect();
+    let (lo, hi) = rows.iter().fold((0.0f64, 0.0f64), |(lo, hi), r| {
+        (lo.min(r.reward_per_step), hi.max(r.reward_per_step))
+    });
+    let width = trainings.len() + 1;
+    let slots = (names.len() * width) as f64;
+    let root = BitMapBackend::new(png, (1400, 600)).into_drawing_area();
+    let draw = || -> Result<(), String> {
+        let e = |e: DrawingAreaErrorKind<_>| format!("{e:?}");
+        root.fill(&WHITE).map_err(e)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption("stand-up under each latency condition", (FONT, 20))
+            .margin(12)
+            .x_label_area_size(60)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..slots, lo - 0.05..hi + 0.05)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(names.len() * 2)
+            .x_label_formatter(&|x| {
+                names
+                    .get((*x / width as f64) as usize)
+                    .map_or(String::new(), |n| n.to_string())
+            })
+            .y_desc("mean reward per step")
+            .label_style((FONT, 12))
+            .draw()
+            .map_err(e)?;
+        for (ti, training) in trainings.iter().enumerate() {
+            let colour = Palette99::pick(ti).to_rgba();
+            let bars = names.iter().enumerate().filter_map(|(ci, name)| {
+                let r = rows
+                    .iter()
+                    .find(|r| r.training == *training && r.condition == *name)?;
+                let x = (ci * width + ti) as f64 + 0.5;
+                Some(Rectangle::new(
+                    [(x, 0.0), (x + 0.9, r.reward_per_step)],
+                    colour.filled(),
+                ))
+            });
+            chart
+                .draw_series(bars)
+                .map_err(e)?
+                .label(*training)
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 12, y + 5)], colour.filled())
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 13))
+            .draw()
+            .map_err(e)?;
+        root.present().map_err(e)
+    };
+    draw().map_err(plot_error(png))?;
+    Ok(())
+}
