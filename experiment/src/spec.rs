@@ -80,9 +80,34 @@ pub struct Study {
     pub conditions: Vec<Condition>,
 }
 
+/// The knobs of a named profile on every leg.
+fn profile_latency(profile: &str) -> Result<shared::latency_knobs::LatencyConfig, String> {
+    use shared::latency_knobs::{BusProfile, Knobs, LatencyConfig, RandomDelay};
+    let bus = |bus| LatencyConfig {
+        bus,
+        ..LatencyConfig::default()
+    };
+    match profile {
+        "wifi" => {
+            let mut l = LatencyConfig::default();
+            let knobs = Knobs {
+                command_delay_random: Some(RandomDelay::Wifi),
+                ..Knobs::default()
+            };
+            l.sections.insert("all".into(), knobs);
+            Ok(l)
+        }
+        "one-bus" => Ok(bus(BusProfile::OneBus)),
+        "bus-per-leg" => Ok(bus(BusProfile::BusPerLeg)),
+        other => Err(format!(
+            "unknown profile `{other}` (wifi, one-bus or bus-per-leg)"
+        )),
+    }
+}
+
 impl StudyFile {
     fn resolve(&self) -> Result<Study, String> {
-        use shared::latency_knobs::{BusProfile, Knobs, LatencyConfig, RandomDelay};
+        use shared::latency_knobs::{Knobs, LatencyConfig};
         if self.eval_episodes == 0 {
             return Err("eval_episodes must be at least 1".into());
         }
@@ -116,28 +141,7 @@ impl StudyFile {
             }
         }
         for profile in &self.profiles {
-            let latency = match profile.as_str() {
-                "wifi" => with(
-                    "all",
-                    Knobs {
-                        command_delay_random: Some(RandomDelay::Wifi),
-                        ..Knobs::default()
-                    },
-                ),
-                "one-bus" | "bus-per-leg" => LatencyConfig {
-                    bus: if profile == "one-bus" {
-                        BusProfile::OneBus
-                    } else {
-                        BusProfile::BusPerLeg
-                    },
-                    ..LatencyConfig::default()
-                },
-                other => {
-                    return Err(format!(
-                        "unknown profile `{other}` (wifi, one-bus or bus-per-leg)"
-                    ));
-                }
-            };
+            let latency = profile_latency(profile)?;
             conditions.push(Condition {
                 name: profile.clone(),
                 scope: "all".into(),

@@ -143,7 +143,19 @@ pub fn report_if_any(dir: &Path) -> Result<Option<String>> {
     Ok(Some(table))
 }
 
-/// Task performance against the command delay: a line per (training, scope).
+/// The range of `values`, never empty.
+fn span(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    if hi > lo {
+        (lo, hi)
+    } else {
+        (lo - 1.0, lo + 1.0)
+    }
+}
+
+/// Task performance against the command delay: a panel per scope, a line per training.
 fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Result<()> {
     register_font();
     let lockstep = |r: &&StudyRow| !r.real_time && r.delay_steps.is_some();
@@ -155,42 +167,33 @@ fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Resul
     scopes.dedup();
     let mut trainings: Vec<&str> = rows.iter().map(|r| r.training.as_str()).collect();
     trainings.dedup();
-    let max_delay = rows.iter().filter_map(|r| r.delay_steps).max().unwrap_or(1);
-    let (lo, hi) = rows
-        .iter()
-        .filter(lockstep)
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| {
-            (lo.min(r.reward_per_step), hi.max(r.reward_per_step))
-        });
-    let (lo, hi) = if hi > lo {
-        (lo, hi)
-    } else {
-        (lo - 1.0, lo + 1.0)
-    };
-    let root = BitMapBackend::new(png, (1000, 600)).into_drawing_area();
+    let max_delay = f64::from(rows.iter().filter_map(|r| r.delay_steps).max().unwrap_or(1));
+    let (lo, hi) = span(rows.iter().filter(lockstep).map(|r| r.reward_per_step));
+    let pad = 0.05 * (hi - lo);
+    let root = BitMapBackend::new(png, (1500, 520)).into_drawing_area();
     let draw = || -> Result<(), String> {
         let e = |e: DrawingAreaErrorKind<_>| format!("{e:?}");
         root.fill(&WHITE).map_err(e)?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption("stand-up under a command delay (lockstep)", (FONT, 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d(
-                -0.2..f64::from(max_delay) + 0.2,
-                lo - 0.05 * (hi - lo)..hi + 0.05 * (hi - lo),
-            )
-            .map_err(e)?;
-        chart
-            .configure_mesh()
-            .x_desc("command delay, control steps of 20 ms")
-            .y_desc("mean reward per step")
-            .label_style((FONT, 14))
-            .draw()
-            .map_err(e)?;
-        let styles = [0, 1, 2, 3, 4, 5];
-        for (ti, training) in trainings.iter().enumerate() {
-            for (si, scope) in scopes.iter().enumerate() {
+        for (panel, scope) in root
+            .split_evenly((1, scopes.len().max(1)))
+            .iter()
+            .zip(&scopes)
+        {
+            let mut chart = ChartBuilder::on(panel)
+                .caption(format!("command delay on {scope}"), (FONT, 18))
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(60)
+                .build_cartesian_2d(-0.2..max_delay + 0.2, lo - pad..hi + pad)
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .x_desc("delay, control steps of 20 ms (lockstep)")
+                .y_desc("mean reward per step")
+                .label_style((FONT, 13))
+                .draw()
+                .map_err(e)?;
+            for (ti, training) in trainings.iter().enumerate() {
                 let points: Vec<(f64, f64)> = rows
                     .iter()
                     .filter(lockstep)
@@ -198,15 +201,11 @@ fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Resul
                     .filter(|r| r.scope == *scope || r.condition == "none")
                     .map(|r| (f64::from(r.delay_steps.unwrap_or(0)), r.reward_per_step))
                     .collect();
-                let colour = Palette99::pick(ti * scopes.len() + si).to_rgba();
-                let width = 1 + styles[si % styles.len()] as u32 % 3;
+                let colour = Palette99::pick(ti).to_rgba();
                 chart
-                    .draw_series(LineSeries::new(
-                        points.clone(),
-                        colour.stroke_width(width + 1),
-                    ))
+                    .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
                     .map_err(e)?
-                    .label(format!("{training}, delay on {scope}"))
+                    .label(*training)
                     .legend(move |(x, y)| {
                         PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(3))
                     });
@@ -214,15 +213,15 @@ fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Resul
                     .draw_series(points.iter().map(|&p| Circle::new(p, 4, colour.filled())))
                     .map_err(e)?;
             }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerLeft)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font((FONT, 13))
+                .draw()
+                .map_err(e)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 13))
-            .draw()
-            .map_err(e)?;
         root.present().map_err(e)
     };
     draw().map_err(plot_error(png))?;

@@ -65,7 +65,8 @@ fn main() -> Result<()> {
     let leg = cli.leg;
     let mut task = LegTask::new(leg, &config, cli.run_dir.as_deref())
         .with_context(|| format!("leg-agent {leg}"))?;
-    let mut inbox = NeighbourInbox::new(leg, &config.latency.leg(leg), config.seed);
+    let knobs = config.latency.leg(leg);
+    let mut inbox = NeighbourInbox::new(leg, &knobs, config.seed, config.control_dt());
     let result = run(&cli, &config, (&mut task, &mut inbox), &mut latencies);
     if let Some(dir) = &cli.run_dir {
         let report = LegReport {

@@ -19,6 +19,7 @@ pub struct NeighbourInbox {
     delay: Delay,
     drop: f32,
     seed: u64,
+    control_dt: f64,
     dropped: u64,
 }
 
@@ -28,13 +29,14 @@ fn key(episode: u64, step: u64) -> u64 {
 }
 
 impl NeighbourInbox {
-    /// The inbox of `leg`, with its neighbour-message knobs.
-    pub fn new(leg: Leg, knobs: &LegKnobs, seed: u64) -> NeighbourInbox {
+    /// The inbox of `leg`, with its neighbour-message knobs (a delay in ms counts as the
+    /// control steps of `control_dt` s it spans, rounded up).
+    pub fn new(leg: Leg, knobs: &LegKnobs, seed: u64, control_dt: f64) -> NeighbourInbox {
         let mut neighbours = [None; MAX_NEIGHBOURS];
         for (slot, n) in neighbours.iter_mut().zip(leg.neighbours()) {
             *slot = Some(n);
         }
-        let capacity = knobs.neighbour_delay.max_steps(1.0) as usize + 3;
+        let capacity = knobs.neighbour_delay.max_steps(control_dt) as usize + 3;
         NeighbourInbox {
             leg,
             neighbours,
@@ -42,6 +44,7 @@ impl NeighbourInbox {
             delay: knobs.neighbour_delay,
             drop: knobs.neighbour_drop,
             seed,
+            control_dt,
             dropped: 0,
         }
     }
@@ -67,7 +70,7 @@ impl NeighbourInbox {
         } else {
             0.0
         };
-        let delay = u64::from(self.delay.steps(u, 1.0));
+        let delay = u64::from(self.delay.steps(u, self.control_dt));
         let origin = key(episode, step);
         self.lines[i].push(origin, origin + 1 + delay, *m);
     }
@@ -131,7 +134,7 @@ mod tests {
         state.torso_position[2] = 0.1;
         state.episode = 2;
         state.stamp.step = 5;
-        let mut inbox = NeighbourInbox::new(Leg::R1, &LegKnobs::default(), 1);
+        let mut inbox = NeighbourInbox::new(Leg::R1, &LegKnobs::default(), 1, 0.02);
         let msg = |leg: Leg, step: u64, v: f32| NeighbourMessage {
             stamp: Stamp { step, sent_ns: 0 },
             episode: 2,
@@ -174,20 +177,25 @@ mod tests {
         };
         let mut late = NeighbourInbox::new(
             Leg::L1,
-            &knobs("[latency.L1]\nneighbour_delay_steps = 2"),
+            &knobs("[latency.L1]\nneighbour_delay_ms = 30.0"),
             1,
+            0.02,
         );
         let mut seen = Vec::new();
         for step in 0..8 {
             late.offer(&message(Leg::L2, 0, step));
             seen.push(late.values(0, step)[0][0]);
         }
-        // The message of step j is seen from step j + 3 (j + 1, plus 2).
+        // 30 ms at 50 Hz: 2 steps. The message of step j is seen from step j + 3.
         assert_eq!(seen, [0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
         assert_eq!(late.values(1, 0)[0], [0.0; 4], "nothing of another episode");
 
-        let mut lossy =
-            NeighbourInbox::new(Leg::L1, &knobs("[latency.all]\nneighbour_drop = 0.5"), 3);
+        let mut lossy = NeighbourInbox::new(
+            Leg::L1,
+            &knobs("[latency.all]\nneighbour_drop = 0.5"),
+            3,
+            0.02,
+        );
         let mut held = 0;
         for step in 0..400 {
             lossy.offer(&message(Leg::L2, 0, step));

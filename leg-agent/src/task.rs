@@ -121,8 +121,8 @@ struct DelayedStates {
 }
 
 impl DelayedStates {
-    fn new(knobs: &LegKnobs) -> DelayedStates {
-        let capacity = knobs.observation_delay.max_steps(1.0) as usize + 2;
+    fn new(knobs: &LegKnobs, control_dt: f64) -> DelayedStates {
+        let capacity = knobs.observation_delay.max_steps(control_dt) as usize + 2;
         DelayedStates {
             line: DelayLine::new(capacity),
             seen: None,
@@ -186,7 +186,7 @@ impl LegTask {
             acted: 0,
             relayed: None,
             knobs: config.latency.leg(leg),
-            delayed: DelayedStates::new(&config.latency.leg(leg)),
+            delayed: DelayedStates::new(&config.latency.leg(leg), config.control_dt()),
             held: None,
             counts: LegCounts::default(),
         })
@@ -329,7 +329,7 @@ impl LegTask {
         } else {
             0.0
         };
-        let d = u64::from(delay.steps(u, 1.0));
+        let d = u64::from(delay.steps(u, self.config.control_dt()));
         let step = state.stamp.step;
         let seen = *self.delayed.see(state, d);
         self.counts
@@ -487,7 +487,7 @@ mod tests {
 
     /// Steps `task` on `state`, handing it `weights` if it waits for them.
     fn act(task: &mut LegTask, state: &BodyState, weights: Option<&PolicyWeights>) -> LegOutput {
-        let inbox = NeighbourInbox::new(task.leg, &task.knobs, 1);
+        let inbox = NeighbourInbox::new(task.leg, &task.knobs, 1, 0.02);
         let input = LegInput::State {
             state,
             inbox: &inbox,

@@ -29,7 +29,8 @@
 //!   step k delayed by d steps is applied at step k + d; a delay in ms is applied at the first
 //!   physics step (1 ms) at or after it. A dropped command never arrives: the servo holds its
 //!   last target or torque. When delays overtake each other the newest command wins.
-//! - **observation** delay: in the leg, which acts at step k on the body state of step k − d.
+//! - **observation** delay: in the leg, which acts at step k on the body state of step k − d
+//!   (a delay in ms: the newest state at least that old, i.e. whole control steps rounded up).
 //! - **neighbour** delay and drops: in the receiving leg, which sees a neighbour's message of
 //!   step j at step j + 1 + d (instead of j + 1); a dropped message is never seen.
 //! - **rate divider** n: the leg decides at steps 0, n, 2n, … of an episode and repeats its
@@ -67,7 +68,8 @@ pub enum Delay {
     #[default]
     None,
     Steps(u32),
-    /// Commands only: milliseconds, applied at physics-step resolution.
+    /// Milliseconds: commands act at physics-step resolution, observations and neighbour
+    /// messages at whole control steps (rounded up).
     Ms(f32),
     Random(RandomDelay),
 }
@@ -203,6 +205,10 @@ pub struct Knobs {
     /// The leg acts on the body state of this many steps before.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub observation_delay_steps: Option<u32>,
+    /// The same in ms: the leg acts on the newest state at least this old (whole control
+    /// steps, rounded up).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub observation_delay_ms: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub observation_delay_random: Option<RandomDelay>,
     /// The leg's command of step k is applied at step k + this.
@@ -220,6 +226,9 @@ pub struct Knobs {
     /// Extra steps before the leg sees its neighbours' messages.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub neighbour_delay_steps: Option<u32>,
+    /// The same in ms (whole control steps, rounded up).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub neighbour_delay_ms: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub neighbour_delay_random: Option<RandomDelay>,
     /// Probability that a neighbour's message to this leg is lost.
@@ -307,24 +316,27 @@ fn is_leg_section(name: &str) -> bool {
 
 impl Knobs {
     fn command_delay(&self) -> Option<Delay> {
-        match (
+        delay_of(
             self.command_delay_steps,
             self.command_delay_ms,
             self.command_delay_random,
-        ) {
-            (Some(d), _, _) => Some(Delay::Steps(d)),
-            (_, Some(ms), _) => Some(Delay::Ms(ms)),
-            (_, _, Some(r)) => Some(Delay::Random(r)),
-            _ => None,
-        }
+        )
     }
 
     fn observation_delay(&self) -> Option<Delay> {
-        delay_of(self.observation_delay_steps, self.observation_delay_random)
+        delay_of(
+            self.observation_delay_steps,
+            self.observation_delay_ms,
+            self.observation_delay_random,
+        )
     }
 
     fn neighbour_delay(&self) -> Option<Delay> {
-        delay_of(self.neighbour_delay_steps, self.neighbour_delay_random)
+        delay_of(
+            self.neighbour_delay_steps,
+            self.neighbour_delay_ms,
+            self.neighbour_delay_random,
+        )
     }
 
     fn has_leg_knobs(&self) -> bool {
@@ -352,6 +364,7 @@ impl Knobs {
                 "observation_delay",
                 set(&[
                     self.observation_delay_steps.is_some(),
+                    self.observation_delay_ms.is_some(),
                     self.observation_delay_random.is_some(),
                 ]),
             ),
@@ -359,6 +372,7 @@ impl Knobs {
                 "neighbour_delay",
                 set(&[
                     self.neighbour_delay_steps.is_some(),
+                    self.neighbour_delay_ms.is_some(),
                     self.neighbour_delay_random.is_some(),
                 ]),
             ),
@@ -410,8 +424,11 @@ impl Knobs {
     }
 }
 
-fn delay_of(steps: Option<u32>, random: Option<RandomDelay>) -> Option<Delay> {
-    steps.map(Delay::Steps).or(random.map(Delay::Random))
+fn delay_of(steps: Option<u32>, ms: Option<f32>, random: Option<RandomDelay>) -> Option<Delay> {
+    steps
+        .map(Delay::Steps)
+        .or(ms.map(Delay::Ms))
+        .or(random.map(Delay::Random))
 }
 
 fn check_delay(d: Delay) -> Result<(), String> {
@@ -651,5 +668,7 @@ mod tests {
         assert_eq!(Delay::Ms(2.0).physics_steps(0.0, 20, 0.001), 2);
         assert_eq!(Delay::Steps(2).physics_steps(0.0, 20, 0.001), 40);
         assert_eq!(Delay::Ms(25.0).steps(0.0, 0.02), 2);
+        assert_eq!(Delay::Ms(20.0).steps(0.0, 0.02), 1);
+        assert_eq!(Delay::Ms(0.0).steps(0.0, 0.02), 0);
     }
 }

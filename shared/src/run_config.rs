@@ -33,6 +33,26 @@ pub struct TaskConfig {
     pub max_tilt_deg: f32,
 }
 
+impl TaskConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        positive("task.goal_height", self.goal_height)?;
+        positive("task.reference_speed", self.reference_speed)?;
+        if !(self.height_weight.is_finite() && self.height_weight >= 0.0) {
+            return Err(ConfigError::invalid(
+                "task.height_weight",
+                "must be non-negative",
+            ));
+        }
+        if !(self.max_tilt_deg.is_finite() && (0.0..=180.0).contains(&self.max_tilt_deg)) {
+            return Err(ConfigError::invalid(
+                "task.max_tilt_deg",
+                "must be in 0..=180",
+            ));
+        }
+        Ok(())
+    }
+}
+
 impl Default for TaskConfig {
     fn default() -> Self {
         TaskConfig {
@@ -389,21 +409,7 @@ impl RunConfig {
         if self.episode_steps == 0 {
             return Err(ConfigError::invalid("episode_steps", "must be at least 1"));
         }
-        positive("task.goal_height", self.task.goal_height)?;
-        positive("task.reference_speed", self.task.reference_speed)?;
-        if !(self.task.height_weight.is_finite() && self.task.height_weight >= 0.0) {
-            return Err(ConfigError::invalid(
-                "task.height_weight",
-                "must be non-negative",
-            ));
-        }
-        if !(self.task.max_tilt_deg.is_finite() && (0.0..=180.0).contains(&self.task.max_tilt_deg))
-        {
-            return Err(ConfigError::invalid(
-                "task.max_tilt_deg",
-                "must be in 0..=180",
-            ));
-        }
+        self.task.validate()?;
         positive("controller.rise_time", self.controller.rise_time)?;
         positive("controller.gait_period", self.controller.gait_period)?;
         if !self.controller.stride.is_finite() || !self.controller.lift.is_finite() {

@@ -541,10 +541,21 @@ fn train_and_evaluate(
         .args(["--instance", &instance("eval"), "--runs-dir"])
         .arg(tdir.join("eval"));
     launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)?;
-    let Some(study) = &evaluations.study else {
-        return Ok(());
-    };
-    // The study: the trained controller again, under each condition's latency knobs.
+    match &evaluations.study {
+        Some(study) => run_study(study, &run, (launch, &tdir), &instance, interrupted),
+        None => Ok(()),
+    }
+}
+
+/// The study: the controller trained in `run` evaluated again under each condition's knobs,
+/// into `<training>/study/<condition>/`.
+fn run_study(
+    study: &Study,
+    run: &Path,
+    (launch, tdir): (&Path, &Path),
+    instance: &dyn Fn(&str) -> String,
+    interrupted: &AtomicBool,
+) -> Result<()> {
     let study_dir = tdir.join("study");
     std::fs::create_dir_all(&study_dir)?;
     for c in &study.conditions {
@@ -556,7 +567,7 @@ fn train_and_evaluate(
         std::fs::write(&knobs, table)?;
         let mut eval = Command::new(launch);
         eval.arg("--eval")
-            .arg(&run)
+            .arg(run)
             .args(["--eval-episodes", &study.eval_episodes.to_string()])
             .arg("--eval-latency")
             .arg(&knobs)
