@@ -161,8 +161,10 @@ impl StudyFile {
             conditions.push(c);
         }
         for c in &conditions {
-            let mut config = RunConfig::default();
-            config.latency = c.latency.clone();
+            let config = RunConfig {
+                latency: c.latency.clone(),
+                ..RunConfig::default()
+            };
             config
                 .validate()
                 .map_err(|e| format!("condition `{}`: {e}", c.name))?;

@@ -217,13 +217,16 @@ impl Stepper<'_> {
     }
 }
 
+/// A leg's command, with its send time and transport latency, ns.
+type Arrived = ([f32; shared::JOINTS_PER_LEG], (u64, u64));
+
 /// What the simulator needs before it leaves step k of an episode: the six legs' commands and
 /// the coordinator's word on the step.
 struct Gather {
     episode: u64,
     step: u64,
-    /// Each leg's command, with its send time and transport latency, once it is in.
-    have: [Option<([f32; shared::JOINTS_PER_LEG], (u64, u64))>; LEG_COUNT],
+    /// Each leg's command once it is in.
+    have: [Option<Arrived>; LEG_COUNT],
     end: Option<StepEnd>,
 }
 
