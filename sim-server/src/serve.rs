@@ -13,7 +13,7 @@ use shared::bus::{Bus, ControlInbox, Sender, Wake, await_start, drain, wait_unti
 use shared::clock::monotonic_ns;
 use shared::latency::{LatencyStats, SimLatencyReport};
 use shared::messages::{BodyState, LegCommand, Process, Ready, Stamp, StepEnd, StepInfo};
-use shared::run_config::SteppingMode;
+use shared::run_config::{SteppingMode, WaitStrategy};
 use shared::{LEG_COUNT, Leg, RunConfig};
 use sim_server::command_path::CommandPath;
 use sim_server::{RobotModel, SensorState, Simulation};
@@ -346,6 +346,11 @@ fn run_lockstep(
             episode += 1;
             step = 0;
             s.latencies.end_episode();
+            if episode >= config.episodes {
+                // The run's last episode is over: no state of an episode that is not part of
+                // the run (legs would act and learn on it, or not, as timing has it).
+                return await_stop(config, waitset, drain_all, control);
+            }
             s.reset(episode);
         } else {
             gather.send_commands(s.path, substeps);
@@ -360,6 +365,35 @@ fn run_lockstep(
         }
         gather = Gather::new(episode, step);
         published_ns = s.publish(episode, step)?;
+    }
+}
+
+/// After the last episode: waits for the coordinator's stop (or SIGINT/SIGTERM).
+fn await_stop(
+    config: &RunConfig,
+    waitset: &WaitSet<ipc::Service>,
+    mut drain_all: impl FnMut(),
+    control: &mut ControlInbox,
+) -> Result<()> {
+    let deadline = Instant::now() + Duration::from_millis(config.stepping.timeout_ms);
+    loop {
+        let wake = wait_until(
+            waitset,
+            WaitStrategy::Block,
+            Duration::ZERO,
+            Duration::from_millis(100),
+            || false,
+            &mut drain_all,
+        )?;
+        if wake == Wake::Terminate || control.stopped()? {
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "the run's last episode ended but the coordinator did not stop it within {} ms",
+                config.stepping.timeout_ms
+            );
+        }
     }
 }
 

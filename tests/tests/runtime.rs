@@ -690,6 +690,7 @@ fn lockstep_learning_is_deterministic_whatever_the_wait_strategy() {
         logs.push((
             std::fs::read(dir.join("episodes.csv")).unwrap(),
             std::fs::read(dir.join("steps.csv")).unwrap(),
+            policy_hashes(&dir),
         ));
     }
     assert!(
