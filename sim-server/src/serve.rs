@@ -397,9 +397,10 @@ fn await_stop(
     }
 }
 
-/// Real time: the physics advances one physics step (`sim.dt`) at a time on the wall clock;
-/// every command acts from the first physics step after it arrives (plus its injected
-/// delay), and the state is published at each control period.
+/// Real time: the physics advances one physics step (`sim.dt`) at a time on the wall clock (a
+/// timer of that period wakes the simulator); every command acts from the first physics step
+/// after it arrives (plus its injected delay), and the state is published at each control
+/// period.
 fn run_real_time(
     s: &mut Stepper,
     (commands_rx, info_rx): Rx,
@@ -408,60 +409,53 @@ fn run_real_time(
     control: &mut ControlInbox,
 ) -> Result<()> {
     let config = s.config;
-    let substeps = config.sim.substeps() as u64;
-    let dt_ns = (config.sim.dt * 1e9).round() as u64;
-    let (mut episode, mut step) = (config.first_episode, 0u64);
-    s.reset(episode);
-    let start = s.publish(episode, step)?;
-    // Physics steps run since the start, and since the episode began.
-    let (mut done, mut now) = (0u64, 0u64);
-    let mut ended = false;
+    let dt = Duration::from_secs_f64(config.sim.dt);
+    let tick = waitset.attach_interval(dt)?;
+    let mut clock = Clock {
+        episode: config.first_episode,
+        step: 0,
+        done: 0,
+        now: 0,
+        ended: false,
+        start: 0,
+        dt_ns: dt.as_nanos() as u64,
+        substeps: config.sim.substeps() as u64,
+    };
+    s.reset(clock.episode);
+    // The wall clock of the run starts at a tick of the timer, so that the ticks fall on the
+    // physics steps' times and the lateness measured is the timer's jitter.
+    let mut ticked = false;
+    while !ticked {
+        waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    ticked |= id.has_event_from(&tick);
+                    CallbackProgression::Continue
+                },
+                dt * 4,
+            )
+            .context("waiting for the first tick")?;
+    }
+    clock.start = monotonic_ns();
+    s.publish(clock.episode, 0)?;
     loop {
-        let due = (monotonic_ns().saturating_sub(start)) / dt_ns;
-        while done < due {
-            while let Some(c) = commands_rx.receive()? {
-                if c.episode == episode && (c.leg as usize) < LEG_COUNT {
-                    let latency = s.latencies.record_command(&c, &mut s.state);
-                    let ids = (episode, c.stamp.step);
-                    let sent = (c.stamp.sent_ns, latency);
-                    s.path.offer(c.leg as usize, ids, now, &c.command, sent);
-                }
+        // Commands are taken as soon as they wake the simulator (their receive time is
+        // honest), and act from the next physics step.
+        clock.receive(s, commands_rx)?;
+        let due = monotonic_ns().saturating_sub(clock.start) / clock.dt_ns;
+        while clock.done < due {
+            clock.receive(s, commands_rx)?;
+            if !clock.physics_step(s, info_rx)? {
+                return await_stop(config, waitset, drain_all, control);
             }
-            let physics_start = monotonic_ns();
-            s.physics_step(now, physics_start);
-            s.latencies.episode_physics.0 += monotonic_ns() - physics_start;
-            (done, now) = (done + 1, now + 1);
-            if now % substeps != 0 {
-                continue;
-            }
-            // A control period is over.
-            s.path.end_control_step(step);
-            while let Some(info) = info_rx.receive()? {
-                ended |= info.episode == episode && StepEnd::try_from(info.end)?.ends_episode();
-            }
-            if ended {
-                s.latencies.end_episode();
-                (episode, step, now, ended) = (episode + 1, 0, 0, false);
-                s.reset(episode);
-            } else {
-                step += 1;
-                s.latencies.episode_physics.1 += 1;
-            }
-            let scheduled = start + done * dt_ns;
-            let sent = s.publish(episode, step)?;
-            s.latencies
-                .publish_lateness
-                .record(sent.saturating_sub(scheduled));
         }
-        let next = start + (done + 1) * dt_ns;
-        let wait = Duration::from_nanos(next.saturating_sub(monotonic_ns()));
         let result = waitset
             .wait_and_process_once_with_timeout(
                 |_| {
                     drain_all();
                     CallbackProgression::Continue
                 },
-                wait,
+                dt * 4,
             )
             .context("waiting for the next physics step")?;
         if matches!(
@@ -472,6 +466,69 @@ fn run_real_time(
         {
             return Ok(());
         }
+    }
+}
+
+/// Where a real-time run is: episode and control step, physics steps since the start and
+/// since the episode began, and the wall clock it keeps to.
+struct Clock {
+    episode: u64,
+    step: u64,
+    done: u64,
+    now: u64,
+    ended: bool,
+    /// When the first state went out, ns.
+    start: u64,
+    dt_ns: u64,
+    substeps: u64,
+}
+
+impl Clock {
+    fn receive(&self, s: &mut Stepper, commands_rx: &Subscriber<LegCommand>) -> Result<()> {
+        while let Some(c) = commands_rx.receive()? {
+            if c.episode == self.episode && (c.leg as usize) < LEG_COUNT {
+                let latency = s.latencies.record_command(&c, &mut s.state);
+                let ids = (self.episode, c.stamp.step);
+                let sent = (c.stamp.sent_ns, latency);
+                s.path
+                    .offer(c.leg as usize, ids, self.now, &c.command, sent);
+            }
+        }
+        Ok(())
+    }
+
+    /// One physics step; at the end of a control period, the state (or the next episode's
+    /// first). False once the run's last episode is over.
+    fn physics_step(&mut self, s: &mut Stepper, info_rx: &Subscriber<StepInfo>) -> Result<bool> {
+        let physics_start = monotonic_ns();
+        s.physics_step(self.now, physics_start);
+        s.latencies.episode_physics.0 += monotonic_ns() - physics_start;
+        (self.done, self.now) = (self.done + 1, self.now + 1);
+        if !self.now.is_multiple_of(self.substeps) {
+            return Ok(true);
+        }
+        s.path.end_control_step(self.step);
+        while let Some(info) = info_rx.receive()? {
+            self.ended |=
+                info.episode == self.episode && StepEnd::try_from(info.end)?.ends_episode();
+        }
+        if self.ended {
+            s.latencies.end_episode();
+            (self.episode, self.step, self.now, self.ended) = (self.episode + 1, 0, 0, false);
+            if self.episode >= s.config.episodes {
+                return Ok(false);
+            }
+            s.reset(self.episode);
+        } else {
+            self.step += 1;
+            s.latencies.episode_physics.1 += 1;
+        }
+        let scheduled = self.start + self.done * self.dt_ns;
+        let sent = s.publish(self.episode, self.step)?;
+        s.latencies
+            .publish_lateness
+            .record(sent.saturating_sub(scheduled));
+        Ok(true)
     }
 }
 
