@@ -453,7 +453,10 @@ fn check_delay(d: Delay) -> Result<(), String> {
 impl LatencyConfig {
     /// Checks every section; the error names the first bad key.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let cpus = std::thread::available_parallelism().map_or(1, usize::from);
+        // The machine's CPUs, not this process's share: a process placed on one CPU reads the
+        // same config as the launcher.
+        // SAFETY: sysconf has no preconditions.
+        let cpus = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) }.max(1) as usize;
         if !(self.bus_return_delay_us.is_finite()
             && (0.0..=508.0).contains(&self.bus_return_delay_us))
         {

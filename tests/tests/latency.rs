@@ -151,10 +151,32 @@ fn in_real_time_a_delay_above_the_control_period_makes_that_leg_miss_its_deadlin
     }
 }
 
+/// The CPUs a process may run on, as the kernel lists them (`0-1`, `1`).
+fn allowed_cpus(pid: u64) -> String {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap()
+        .trim()
+        .to_string()
+}
+
 #[test]
-fn ctl_top_once_json_reports_all_eight_processes() {
+fn ctl_top_once_json_reports_all_eight_processes_placed_as_configured() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = endless_config(tmp.path());
+    let last_cpu = std::thread::available_parallelism().map_or(1, usize::from) - 1;
+    let cpus = format!("cpus = [{last_cpu}]");
+    let cfg = config(
+        tmp.path(),
+        "top.toml",
+        "stand-up-scripted.toml",
+        &[
+            ("", "episodes = 10000"),
+            ("latency.sim", "cpus = [0]"),
+            ("latency.R3", &cpus),
+        ],
+    );
     let name = instance("top");
     let run = Launch::start(&cfg, &name, &tmp.path().join("runs"));
     run.wait_for_line("all 8 processes ready", Duration::from_secs(30));
@@ -194,6 +216,12 @@ fn ctl_top_once_json_reports_all_eight_processes() {
         sim["cpu_percent"].as_f64().unwrap() > 1.0,
         "the sim works: {sim}"
     );
+    let pid = |name: &str| {
+        let p = processes.iter().find(|p| p["name"] == name).unwrap();
+        p["pid"].as_u64().unwrap()
+    };
+    assert_eq!(allowed_cpus(pid("sim-server")), "0");
+    assert_eq!(allowed_cpus(pid("leg-agent R3")), last_cpu.to_string());
     let table = ctl(&name, &["top", "--once", "--interval-ms", "100"]);
     let text = String::from_utf8_lossy(&table.stdout);
     assert!(
