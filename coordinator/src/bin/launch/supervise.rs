@@ -191,6 +191,10 @@ impl Supervisor {
         self.signal_all(libc::SIGTERM);
         self.signal_all(libc::SIGCONT);
         let start = Instant::now();
+        // A checkpoint being written holds the kill off (up to CHECKPOINT_WAIT), and its writer
+        // gets the whole grace again once it is written, to exit.
+        let mut deadline = start + grace;
+        let last = start + grace + CHECKPOINT_WAIT;
         let mut said = false;
         loop {
             self.poll_exits();
@@ -198,12 +202,11 @@ impl Supervisor {
                 return;
             }
             let writing = self.checkpoints_being_written();
-            let limit = if writing.is_empty() {
-                grace
-            } else {
-                grace + CHECKPOINT_WAIT
-            };
-            if !writing.is_empty() && !said && start.elapsed() > grace {
+            let now = Instant::now();
+            if !writing.is_empty() {
+                deadline = deadline.max(now + grace).min(last);
+            }
+            if !writing.is_empty() && !said && now > start + grace {
                 eprintln!(
                     "launch: waiting for {} to be written (at most {:?} more)",
                     writing.join(", "),
@@ -211,7 +214,7 @@ impl Supervisor {
                 );
                 said = true;
             }
-            if start.elapsed() > limit {
+            if now > deadline {
                 self.signal_all(libc::SIGKILL);
                 for p in self.processes.iter_mut().filter(|p| p.status.is_none()) {
                     p.status = p.child.wait().ok();
