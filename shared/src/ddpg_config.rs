@@ -1,4 +1,4 @@
-//! Every DDPG hyperparameter, with its default, in one struct (saved with each run).
+//! Every DDPG (and TD3) hyperparameter, with its default, in one struct (saved with each run).
 
 use crate::config::ConfigError;
 use crate::messages::MAX_PARAMS;
@@ -15,9 +15,24 @@ pub enum NoiseConfig {
     OrnsteinUhlenbeck { theta: f32, sigma: f32 },
 }
 
+/// The actor-critic algorithm of the learners.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// DDPG (Lillicrap et al. 2016): the paper's.
+    #[default]
+    Ddpg,
+    /// TD3 (Fujimoto et al. 2018): twin critics whose minimum is the target, the actor and the
+    /// targets updated every `policy_delay` critic updates, and clipped noise on the target
+    /// action (`target_noise`, `target_noise_clip`).
+    Td3,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DdpgConfig {
+    /// `ddpg` or `td3`.
+    pub algorithm: Algorithm,
     /// Width of the two hidden layers of actor and critic.
     pub hidden: usize,
     pub actor_lr: f64,
@@ -37,6 +52,12 @@ pub struct DdpgConfig {
     /// Gradient updates per environment step once warm.
     pub updates_per_step: usize,
     pub noise: NoiseConfig,
+    /// TD3: critic updates per actor (and target) update.
+    pub policy_delay: usize,
+    /// TD3: standard deviation of the Gaussian noise on the target action, and its clip
+    /// (in units of the action range).
+    pub target_noise: f32,
+    pub target_noise_clip: f32,
 }
 
 impl Default for DdpgConfig {
@@ -53,6 +74,10 @@ impl Default for DdpgConfig {
             warmup_steps: 1000,
             updates_per_step: 1,
             noise: NoiseConfig::Gaussian { sigma: 0.1 },
+            algorithm: Algorithm::Ddpg,
+            policy_delay: 2,
+            target_noise: 0.2,
+            target_noise_clip: 0.5,
         }
     }
 }
@@ -112,6 +137,23 @@ impl DdpgConfig {
                 f("buffer_capacity"),
                 "must be at most 10 000 000",
             ));
+        }
+        if self.policy_delay == 0 || self.policy_delay > 100 {
+            return Err(ConfigError::invalid(
+                f("policy_delay"),
+                "must be in 1..=100",
+            ));
+        }
+        for (name, v) in [
+            ("target_noise", self.target_noise),
+            ("target_noise_clip", self.target_noise_clip),
+        ] {
+            if !(v.is_finite() && (0.0..=2.0).contains(&v)) {
+                return Err(ConfigError::invalid(
+                    f(name),
+                    format!("must be in [0, 2] (action units), got {v}"),
+                ));
+            }
         }
         let sigma_ok = |s: f32| s.is_finite() && s >= 0.0;
         match self.noise {

@@ -504,6 +504,15 @@ mod tests {
                 "updates_per_step",
             ),
             ("[sim]\ngravity = 1e6", "sim.gravity"),
+            ("[controller.ddpg]\nalgorithm = \"sac\"", "sac"),
+            (
+                "[controller.ddpg]\npolicy_delay = 0",
+                "controller.ddpg.policy_delay",
+            ),
+            (
+                "[controller.ddpg]\ntarget_noise = -1",
+                "controller.ddpg.target_noise",
+            ),
             ("[sim.servo]\nkp = 1e30", "sim.servo.kp"),
         ];
         for (text, field) in cases {

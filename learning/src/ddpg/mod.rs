@@ -1,15 +1,17 @@
-//! DDPG (Lillicrap et al. 2016) with burn 0.22 on the flex CPU backend, single-threaded.
+//! DDPG (Lillicrap et al. 2016), and TD3 (Fujimoto et al. 2018) beside it, with burn 0.22 on
+//! the flex CPU backend, single-threaded.
 //!
 //! Reading order: [`DdpgConfig`] (every hyperparameter, in `shared::ddpg_config`), [`replay`], [`noise`], [`networks`], then
-//! [`Ddpg::update`] below, which is the whole algorithm. The control loop never touches burn:
-//! it runs [`Policy`], a plain-array copy of the actor refreshed after each update.
+//! [`Ddpg::update`] below, which is the whole algorithm (TD3 is three changes to it, each
+//! marked). The control loop never touches burn: it runs [`Policy`], a plain-array copy of the
+//! actor refreshed after each update.
 
 pub mod networks;
 pub mod noise;
 pub mod replay;
 
 pub use networks::{Actor, Critic, Policy};
-pub use shared::ddpg_config::{DdpgConfig, NoiseConfig};
+pub use shared::ddpg_config::{Algorithm, DdpgConfig, NoiseConfig};
 
 use burn::module::{ModuleMapper, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -117,14 +119,25 @@ pub struct Ddpg {
     critic_target: Critic,
     actor_opt: ModuleOptimizer,
     critic_opt: ModuleOptimizer,
+    /// TD3: the second critic, its target and its optimizer.
+    twin: Option<Twin>,
     explorer: Explorer,
     pub replay: ReplayBuffer,
     rng: ChaCha8Rng,
     batch: Batch,
     steps: u64,
     updates: u64,
+    /// The actor's loss at its last update (TD3 skips it on most updates).
+    last_actor_loss: f32,
     /// Started from another agent's networks: no random warm-up.
     skip_warmup: bool,
+}
+
+/// TD3's second critic.
+struct Twin {
+    critic: Critic,
+    target: Critic,
+    opt: ModuleOptimizer,
 }
 
 /// Collects the float parameters of a module as data (shape and values), in visiting order.
@@ -221,6 +234,23 @@ pub fn embed_mlp(
     new
 }
 
+/// One Adam step of `critic` regressing Q(s, a) on `target`; the new critic and the loss.
+fn critic_step(
+    critic: Critic,
+    opt: &mut ModuleOptimizer,
+    lr: f64,
+    (obs, action, target): (Tensor<2>, Tensor<2>, Tensor<2>),
+) -> (Critic, f32) {
+    let loss = critic
+        .forward(obs, action)
+        .sub(target)
+        .powf_scalar(2.0)
+        .mean();
+    let value = loss.clone().into_scalar::<f32>();
+    let grads = GradientsParams::from_grads(loss.backward(), &critic);
+    (opt.step(lr, critic, grads), value)
+}
+
 /// `module` with its float parameters replaced by `values` (flattened in visiting order);
 /// `grad`: the parameters take part in autodiff (online networks, not targets).
 fn replace_parameters<M: Module>(module: M, values: &[f32], grad: bool) -> M {
@@ -281,7 +311,16 @@ impl Ddpg {
         let actor = Actor::new(obs_dim, act_dim, config.hidden, &device);
         let critic = Critic::new(obs_dim, act_dim, config.hidden, &device);
         let adam = AdamConfig::new().with_epsilon(config.adam_epsilon);
+        let twin = (config.algorithm == Algorithm::Td3).then(|| {
+            let critic = Critic::new(obs_dim, act_dim, config.hidden, &device);
+            Twin {
+                target: critic.valid(),
+                critic,
+                opt: adam.init(),
+            }
+        });
         Ddpg {
+            twin,
             actor_target: actor.valid(),
             critic_target: critic.valid(),
             plain: Device::flex(),
@@ -293,6 +332,7 @@ impl Ddpg {
             batch: Batch::default(),
             steps: 0,
             updates: 0,
+            last_actor_loss: 0.0,
             skip_warmup: false,
             actor,
             critic,
@@ -366,36 +406,47 @@ impl Ddpg {
         )
     }
 
-    /// One DDPG update from a uniformly sampled batch.
+    /// One update from a uniformly sampled batch: the critic (both, under TD3) always; the
+    /// actor and the targets every update (DDPG) or every `policy_delay` updates (TD3).
     pub fn update(&mut self) -> UpdateStats {
         self.replay
             .sample(&mut self.rng, self.config.batch_size, &mut self.batch);
-        let b = &self.batch;
-        let obs = self.tensor(&b.obs, self.obs_dim);
-        let action = self.tensor(&b.action, self.act_dim);
-        let reward = self.tensor(&b.reward, 1);
-        let next_obs = self.plain_tensor(&b.next_obs, self.obs_dim);
-        let not_terminal = self.tensor(&b.terminal, 1).neg().add_scalar(1.0);
+        let target = self.critic_targets_of_batch();
+        let obs = self.tensor(&self.batch.obs, self.obs_dim);
+        let action = self.tensor(&self.batch.action, self.act_dim);
 
-        // Critic: regress Q(s, a) on r + γ (1 − terminal) Q'(s', μ'(s')). The target networks
-        // run on the plain device (no graph); a time-out is not terminal and bootstraps.
-        let next_q = self
-            .critic_target
-            .forward(next_obs.clone(), self.actor_target.forward(next_obs));
-        let next_q = Tensor::<2>::from_data(next_q.into_data(), &self.device);
-        let target = reward
-            .add(not_terminal.mul(next_q).mul_scalar(self.config.gamma))
-            .detach();
-        let q = self.critic.forward(obs.clone(), action);
-        let critic_loss = q.sub(target).powf_scalar(2.0).mean();
-        let critic_loss_value = critic_loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
-        self.critic = self
-            .critic_opt
-            .step(self.config.critic_lr, self.critic.clone(), grads);
+        // Critic: regress Q(s, a) on the target (TD3: both critics, on the same target).
+        let critic_lr = self.config.critic_lr;
+        let critic_loss_value;
+        (self.critic, critic_loss_value) = critic_step(
+            self.critic.clone(),
+            &mut self.critic_opt,
+            critic_lr,
+            (obs.clone(), action.clone(), target.clone()),
+        );
+        if let Some(twin) = &mut self.twin {
+            (twin.critic, _) = critic_step(
+                twin.critic.clone(),
+                &mut twin.opt,
+                critic_lr,
+                (obs.clone(), action, target),
+            );
+        }
+        self.updates += 1;
+        // TD3 (change 3 of 3): the actor and the targets move every `policy_delay` updates.
+        let delay = match self.config.algorithm {
+            Algorithm::Ddpg => 1,
+            Algorithm::Td3 => self.config.policy_delay as u64,
+        };
+        if !self.updates.is_multiple_of(delay) {
+            return UpdateStats {
+                critic_loss: critic_loss_value,
+                actor_loss: self.last_actor_loss,
+            };
+        }
 
-        // Actor: ascend Q(s, μ(s)). Only the actor's gradients are kept, so the critic is
-        // not moved by this loss.
+        // Actor: ascend Q(s, μ(s)) (the first critic's, under TD3). Only the actor's gradients
+        // are kept, so the critic is not moved by this loss.
         let actor_loss = self
             .critic
             .forward(obs.clone(), self.actor.forward(obs))
@@ -408,15 +459,87 @@ impl Ddpg {
             .step(self.config.actor_lr, self.actor.clone(), grads);
 
         // Targets trail the online networks.
-        self.actor_target = soft_update(self.actor_target.clone(), &self.actor, self.config.tau);
-        self.critic_target = soft_update(self.critic_target.clone(), &self.critic, self.config.tau);
+        let tau = self.config.tau;
+        self.actor_target = soft_update(self.actor_target.clone(), &self.actor, tau);
+        self.critic_target = soft_update(self.critic_target.clone(), &self.critic, tau);
+        if let Some(twin) = &mut self.twin {
+            twin.target = soft_update(twin.target.clone(), &twin.critic, tau);
+        }
 
         *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
-        self.updates += 1;
+        self.last_actor_loss = actor_loss_value;
         UpdateStats {
             critic_loss: critic_loss_value,
             actor_loss: actor_loss_value,
         }
+    }
+
+    /// The critics' regression targets for the sampled batch:
+    /// r + γ (1 − terminal) Q'(s', μ'(s')), where TD3 takes the smaller of its two target
+    /// critics and adds clipped noise to μ'(s'). The targets run on the plain device (no
+    /// graph); a time-out is not terminal and bootstraps.
+    fn critic_targets_of_batch(&mut self) -> Tensor<2> {
+        let b = &self.batch;
+        let reward = self.tensor(&b.reward, 1);
+        let not_terminal = self.tensor(&b.terminal, 1).neg().add_scalar(1.0);
+        let next_obs = self.plain_tensor(&b.next_obs, self.obs_dim);
+        let mut next_action = self.actor_target.forward(next_obs.clone());
+        if self.twin.is_some() && self.config.target_noise > 0.0 {
+            // TD3 (change 1 of 3): target policy smoothing.
+            let (sigma, clip) = (self.config.target_noise, self.config.target_noise_clip);
+            let normal = rand_distr::Normal::new(0.0f32, sigma).expect("a valid sigma");
+            let n = b.size * self.act_dim;
+            let noise: Vec<f32> = (0..n)
+                .map(|_| {
+                    rand_distr::Distribution::sample(&normal, &mut self.rng).clamp(-clip, clip)
+                })
+                .collect();
+            next_action = next_action
+                .add(self.plain_tensor(&noise, self.act_dim))
+                .clamp(-1.0, 1.0);
+        }
+        let mut next_q = self
+            .critic_target
+            .forward(next_obs.clone(), next_action.clone());
+        if let Some(twin) = &self.twin {
+            // TD3 (change 2 of 3): the smaller of the twin target critics.
+            next_q = next_q.min_pair(twin.target.forward(next_obs, next_action));
+        }
+        let next_q = Tensor::<2>::from_data(next_q.into_data(), &self.device);
+        reward
+            .add(not_terminal.mul(next_q).mul_scalar(self.config.gamma))
+            .detach()
+    }
+
+    /// The critics' regression targets for `batch`, as [`Ddpg::update`] computes them (for
+    /// checking them on a constructed batch).
+    pub fn critic_targets(&mut self, batch: &Batch) -> Vec<f32> {
+        self.batch = batch.clone();
+        let t = self.critic_targets_of_batch();
+        t.into_data().try_to_vec::<f32>().expect("f32 targets")
+    }
+
+    /// Q'₁(s, a) and, under TD3, Q'₂(s, a) of the target critics.
+    pub fn target_critic_values(
+        &self,
+        obs: &[f32],
+        action: &[f32],
+    ) -> (Vec<f32>, Option<Vec<f32>>) {
+        let (s, a) = (
+            self.plain_tensor(obs, self.obs_dim),
+            self.plain_tensor(action, self.act_dim),
+        );
+        let values = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().expect("f32 values");
+        let q1 = values(self.critic_target.forward(s.clone(), a.clone()));
+        let q2 = self.twin.as_ref().map(|t| values(t.target.forward(s, a)));
+        (q1, q2)
+    }
+
+    /// The target actor's action μ'(s) (no smoothing noise).
+    pub fn target_actions(&self, obs: &[f32]) -> Vec<f32> {
+        let s = self.plain_tensor(obs, self.obs_dim);
+        let a = self.actor_target.forward(s);
+        a.into_data().try_to_vec::<f32>().expect("f32 actions")
     }
 
     /// The critic's loss on a batch (regressed on the batch's rewards) and its gradient with
@@ -537,12 +660,24 @@ impl Ddpg {
         let critic_target = critic(&flat(&|c| old.critic_target.visit(c)));
         self.actor_target = set_plain_parameters(self.actor_target.clone(), &actor_target);
         self.critic_target = set_plain_parameters(self.critic_target.clone(), &critic_target);
+        if let Some(twin) = &mut self.twin {
+            // From the old twin if it had one, else from its only critic.
+            let (online, target) = match &old.twin {
+                Some(t) => (flat(&|c| t.critic.visit(c)), flat(&|c| t.target.visit(c))),
+                None => (
+                    old.critic_parameters(),
+                    flat(&|c| old.critic_target.visit(c)),
+                ),
+            };
+            twin.critic = set_parameters(twin.critic.clone(), &critic(&online));
+            twin.target = set_plain_parameters(twin.target.clone(), &critic(&target));
+        }
         self.skip_warmup = true;
         self.explorer.skip_warmup();
     }
 
-    /// Writes `actor.safetensors`, `critic.safetensors` (and their targets) and the two
-    /// optimizers' states into `dir`.
+    /// Writes `actor.safetensors`, `critic.safetensors` (and their targets; TD3 also
+    /// `critic2.safetensors` and its target) and the optimizers' states into `dir`.
     pub fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
         self.write(dir, true)
     }
@@ -569,6 +704,10 @@ impl Ddpg {
         save_into(&self.critic, &dir.join("critic.safetensors"))?;
         save_into(&self.actor_target, &dir.join("actor_target.safetensors"))?;
         save_into(&self.critic_target, &dir.join("critic_target.safetensors"))?;
+        if let Some(twin) = &self.twin {
+            save_into(&twin.critic, &dir.join("critic2.safetensors"))?;
+            save_into(&twin.target, &dir.join("critic2_target.safetensors"))?;
+        }
         if !with_state {
             return Ok(());
         }
@@ -581,10 +720,17 @@ impl Ddpg {
         })
         .expect("counters serialize");
         std::fs::write(&counters, json).map_err(|e| io(&counters, e))?;
+        let twin_opt = self
+            .twin
+            .as_ref()
+            .map(|t| ("critic2_optimizer.bin", &t.opt));
         for (name, opt) in [
             ("actor_optimizer.bin", &self.actor_opt),
             ("critic_optimizer.bin", &self.critic_opt),
-        ] {
+        ]
+        .into_iter()
+        .chain(twin_opt)
+        {
             let path = dir.join(name);
             opt.save(&path).map_err(|e| io(&path, format!("{e:?}")))?;
         }
@@ -634,6 +780,10 @@ impl Ddpg {
             &mut self.critic_target,
             &dir.join("critic_target.safetensors"),
         )?;
+        if let Some(twin) = &mut self.twin {
+            load_into(&mut twin.critic, &dir.join("critic2.safetensors"))?;
+            load_into(&mut twin.target, &dir.join("critic2_target.safetensors"))?;
+        }
         *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
         if !with_state {
             return Ok(());
@@ -649,6 +799,13 @@ impl Ddpg {
             .init()
             .load(&critic_opt)
             .map_err(|e| io(&critic_opt, format!("{e:?}")))?;
+        if let Some(twin) = &mut self.twin {
+            let path = dir.join("critic2_optimizer.bin");
+            twin.opt = adam
+                .init()
+                .load(&path)
+                .map_err(|e| io(&path, format!("{e:?}")))?;
+        }
         *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
         Ok(())
     }

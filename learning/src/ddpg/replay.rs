@@ -20,7 +20,7 @@ pub struct ReplayBuffer {
 }
 
 /// A sampled batch, laid out row-major for the networks; reused between updates.
-#[derive(Default)]
+#[derive(Clone, Debug, Default)]
 pub struct Batch {
     pub size: usize,
     pub obs: Vec<f32>,

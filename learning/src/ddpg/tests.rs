@@ -132,16 +132,29 @@ fn point_episode(agent: &mut Ddpg, start: f32, target: f32, learn: bool) -> f32 
     ret
 }
 
-#[test]
-fn ddpg_learns_to_move_a_point_to_its_target() {
-    let config = DdpgConfig {
+fn point_config(algorithm: Algorithm) -> DdpgConfig {
+    DdpgConfig {
         hidden: 32,
         batch_size: 32,
         buffer_capacity: 20_000,
         warmup_steps: 300,
         noise: NoiseConfig::Gaussian { sigma: 0.2 },
+        algorithm,
         ..DdpgConfig::default()
-    };
+    }
+}
+
+#[test]
+fn ddpg_learns_to_move_a_point_to_its_target() {
+    learns_to_move_a_point(point_config(Algorithm::Ddpg));
+}
+
+#[test]
+fn td3_learns_to_move_a_point_to_its_target() {
+    learns_to_move_a_point(point_config(Algorithm::Td3));
+}
+
+fn learns_to_move_a_point(config: DdpgConfig) {
     let mut agent = Ddpg::new(config, 1, 1, 11);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let evaluate = |agent: &mut Ddpg| -> f32 {
@@ -167,6 +180,97 @@ fn ddpg_learns_to_move_a_point_to_its_target() {
         trained > untrained + 15.0,
         "trained {trained} vs untrained {untrained}"
     );
+}
+
+#[test]
+fn td3_targets_take_the_smaller_twin_critic_and_ddpg_its_only_one() {
+    let mut batch = random_batch(5);
+    batch.next_obs = random_batch(6).obs;
+    batch.terminal = vec![0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let no_noise = |algorithm| DdpgConfig {
+        algorithm,
+        target_noise: 0.0,
+        ..tiny()
+    };
+    for algorithm in [Algorithm::Ddpg, Algorithm::Td3] {
+        let mut agent = Ddpg::new(no_noise(algorithm), 3, 2, 21);
+        let next_action = agent.target_actions(&batch.next_obs);
+        let (q1, q2) = agent.target_critic_values(&batch.next_obs, &next_action);
+        assert_eq!(q2.is_some(), algorithm == Algorithm::Td3);
+        let targets = agent.critic_targets(&batch);
+        let gamma = agent.config().gamma;
+        let mut differ = 0;
+        for i in 0..batch.size {
+            let next = match &q2 {
+                Some(q2) => q1[i].min(q2[i]),
+                None => q1[i],
+            };
+            differ += usize::from(q2.as_ref().is_some_and(|q2| q1[i] != q2[i]));
+            let expected = batch.reward[i] + gamma * (1.0 - batch.terminal[i]) * next;
+            assert!(
+                (targets[i] - expected).abs() < 1e-6,
+                "{algorithm:?} row {i}: {} against {expected}",
+                targets[i]
+            );
+        }
+        if algorithm == Algorithm::Td3 {
+            assert_eq!(differ, batch.size, "the twins start from different weights");
+        }
+    }
+    // With smoothing the target action moves, within the clip.
+    let mut smoothed = Ddpg::new(tiny_td3(), 3, 2, 21);
+    let plain = Ddpg::new(no_noise(Algorithm::Td3), 3, 2, 21).critic_targets(&batch);
+    assert_ne!(smoothed.critic_targets(&batch), plain);
+}
+
+fn tiny_td3() -> DdpgConfig {
+    DdpgConfig {
+        algorithm: Algorithm::Td3,
+        ..tiny()
+    }
+}
+
+#[test]
+fn td3_updates_its_actor_every_policy_delay_updates_and_checkpoints_both_critics() {
+    let config = DdpgConfig {
+        policy_delay: 3,
+        ..tiny_td3()
+    };
+    let mut agent = Ddpg::new(config.clone(), 3, 2, 4);
+    for k in 0..8 {
+        let v = k as f32 / 8.0;
+        agent.store(&[v, -v, 0.5], &[v, 0.0], v, &[v, v, v], false);
+    }
+    let mut actor = agent.actor_parameters();
+    for update in 1..=6 {
+        agent.update();
+        let now = agent.actor_parameters();
+        assert_eq!(now != actor, update % 3 == 0, "update {update}");
+        actor = now;
+    }
+    let dir = tempfile_dir("td3-ckpt");
+    agent.save(&dir).unwrap();
+    for f in [
+        "critic2.safetensors",
+        "critic2_target.safetensors",
+        "critic2_optimizer.bin",
+    ] {
+        assert!(dir.join(f).is_file(), "{f}");
+    }
+    let mut restored = Ddpg::new(config, 3, 2, 99);
+    restored.load(&dir).unwrap();
+    let next = [0.1, 0.2, 0.3, -0.3, 0.0, 0.9];
+    let a = agent.target_actions(&next);
+    assert_eq!(
+        agent.target_critic_values(&next, &a),
+        restored.target_critic_values(&next, &a)
+    );
+    let e = Ddpg::new(tiny(), 3, 2, 1).load(&dir).map(|_| ());
+    assert!(
+        e.is_ok(),
+        "a DDPG agent reads a TD3 checkpoint's actor and first critic"
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
