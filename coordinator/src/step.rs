@@ -125,7 +125,9 @@ impl Coordinator {
         let mut record = None;
         if step > 0 {
             let task = &self.config.task;
-            reward = [task::reward(task, &self.previous, state, self.control_dt); LEG_COUNT];
+            let servo = &self.config.sim.servo;
+            let power = servo.stall_torque * servo.no_load_speed;
+            reward = [task::reward(task, &self.previous, state, self.control_dt, power); LEG_COUNT];
             for (r, x) in self.returns.iter_mut().zip(reward) {
                 *r += x;
             }

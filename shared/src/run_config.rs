@@ -14,7 +14,9 @@ pub enum TaskKind {
     /// Bring the torso from the ground to the goal height and hold it there (the paper's task).
     #[default]
     StandUp,
-    /// Cover distance along +X, with a small reward for keeping the torso up.
+    /// Walk along +X (the initial heading): forward speed, less sideways drift and power,
+    /// plus terms for torso height and uprightness; a fall ends the episode (see
+    /// [`TaskConfig`]).
     Walk,
 }
 
@@ -27,8 +29,19 @@ pub struct TaskConfig {
     pub goal_height: f32,
     /// Walk: forward speed, m/s, that earns a reward of 1 per step.
     pub reference_speed: f32,
-    /// Walk: weight of the torso-height term.
+    /// Walk: weight of the torso-height term (height over the goal, at most 1).
     pub height_weight: f32,
+    /// Walk: weight of the uprightness term (cosine of the torso's tilt).
+    pub upright_weight: f32,
+    /// Walk: penalty per `reference_speed` of sideways speed.
+    pub lateral_weight: f32,
+    /// Walk: penalty for the servos' mechanical power Σ|τ·ω|, as a fraction of 18 servos at
+    /// stall torque and no-load speed.
+    pub energy_weight: f32,
+    /// Walk: the torso below this fraction of the goal height is a fall: the episode ends
+    /// (terminal) with `fall_penalty` taken off that step's reward (0: never).
+    pub fall_height: f32,
+    pub fall_penalty: f32,
     /// End the episode early when the torso tilts more than this, degrees (0: never).
     pub max_tilt_deg: f32,
 }
@@ -37,10 +50,21 @@ impl TaskConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         positive("task.goal_height", self.goal_height)?;
         positive("task.reference_speed", self.reference_speed)?;
-        if !(self.height_weight.is_finite() && self.height_weight >= 0.0) {
+        for (field, v) in [
+            ("task.height_weight", self.height_weight),
+            ("task.upright_weight", self.upright_weight),
+            ("task.lateral_weight", self.lateral_weight),
+            ("task.energy_weight", self.energy_weight),
+            ("task.fall_penalty", self.fall_penalty),
+        ] {
+            if !(v.is_finite() && (0.0..=100.0).contains(&v)) {
+                return Err(ConfigError::invalid(field, "must be in 0..=100"));
+            }
+        }
+        if !(self.fall_height.is_finite() && (0.0..1.0).contains(&self.fall_height)) {
             return Err(ConfigError::invalid(
-                "task.height_weight",
-                "must be non-negative",
+                "task.fall_height",
+                "must be in 0..1 (a fraction of the goal height; 0: no fall)",
             ));
         }
         if !(self.max_tilt_deg.is_finite() && (0.0..=180.0).contains(&self.max_tilt_deg)) {
@@ -60,6 +84,11 @@ impl Default for TaskConfig {
             goal_height: 0.11,
             reference_speed: 0.1,
             height_weight: 0.1,
+            upright_weight: 0.1,
+            lateral_weight: 0.5,
+            energy_weight: 0.1,
+            fall_height: 0.5,
+            fall_penalty: 1.0,
             max_tilt_deg: 0.0,
         }
     }
