@@ -47,12 +47,27 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let mut reports = Vec::new();
     for run in &runs {
-        let report = RunLatency::read(run)?;
+        // One run: its error is the answer. Many: a run that cannot be read is named and
+        // skipped (an older revision's, one still running).
+        let report = match RunLatency::read(run) {
+            Ok(r) => r,
+            Err(e) if runs.len() > 1 => {
+                eprintln!("latency-report: skipping {e}");
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
         std::fs::write(run.join("latency-report.md"), report.table())?;
         if !cli.no_plots {
             report.plot(run)?;
         }
         reports.push(report);
+    }
+    if reports.is_empty() {
+        bail!(
+            "no run under {} has per-leg latency figures",
+            cli.dir.display()
+        );
     }
     let study = experiment::study::report_if_any(&cli.dir)?;
     if cli.json {
