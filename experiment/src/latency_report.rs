@@ -2,7 +2,7 @@
 //! `scripts/latency-report --json` prints), a Markdown table, and PNG histograms of the command
 //! age and the per-hop latency percentiles.
 
-use crate::plots::{FONT, PlotError, plot_error, register_font};
+use crate::plots::{FONT, PlotError, draw_legend, plot_error, register_font};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Serialize;
@@ -302,15 +302,7 @@ fn hops_panel<DB: DrawingBackend>(
         });
         chart.draw_series(whiskers).map_err(e)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font((FONT, 13))
-        .draw()
-        .map_err(e)?;
-    Ok(())
+    draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)
 }
 
 /// Every run directory (holding a `latency.json`) at or under `dir`, up to four levels down.

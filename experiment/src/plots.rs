@@ -329,8 +329,9 @@ fn draw_height<DB: DrawingBackend>(
 }
 
 /// The legend box of a one-axis chart.
-fn draw_legend<'a, DB: DrawingBackend + 'a>(
-    chart: &mut ChartContext<'a, DB, Xy>,
+/// The legend of a chart's labelled series, boxed, at `position`.
+pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
     position: SeriesLabelPosition,
 ) -> Result<(), String> {
     chart

@@ -6,7 +6,7 @@
 
 use crate::analysis::Table;
 use crate::latency_report::RunLatency;
-use crate::plots::{FONT, plot_error, register_font};
+use crate::plots::{FONT, draw_legend, plot_error, register_font};
 use crate::report::{Manifest, find_run};
 use crate::spec::{Condition, Study};
 use anyhow::{Context, Result};
@@ -213,14 +213,7 @@ fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Resul
                     .draw_series(points.iter().map(|&p| Circle::new(p, 4, colour.filled())))
                     .map_err(e)?;
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerLeft)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font((FONT, 13))
-                .draw()
-                .map_err(e)?;
+            draw_legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
         }
         root.present().map_err(e)
     };
@@ -283,14 +276,7 @@ fn plot_conditions(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> R
                     Rectangle::new([(x, y - 5), (x + 12, y + 5)], colour.filled())
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 13))
-            .draw()
-            .map_err(e)?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         root.present().map_err(e)
     };
     draw().map_err(plot_error(png))?;
