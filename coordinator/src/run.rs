@@ -37,6 +37,8 @@ struct Ports {
     control_tx: Sender<Control>,
     ready_rx: Subscriber<ipc::Service, shared::messages::Ready, ()>,
     ctl: CtlServer,
+    /// Whether the recorder runs (`record`): the barrier waits for it too.
+    recording: bool,
 }
 
 /// What the coordinator's loop handles.
@@ -88,7 +90,7 @@ fn triple(s: shared::latency::LatencySummary) -> [f32; 3] {
 }
 
 impl Ports {
-    fn open(bus: &Bus) -> Result<Ports> {
+    fn open(bus: &Bus, recording: bool) -> Result<Ports> {
         let state = bus.body_state()?;
         Ok(Ports {
             state_rx: state.subscriber()?,
@@ -97,6 +99,7 @@ impl Ports {
             control_tx: Sender::new(&bus.control()?)?,
             ready_rx: bus.ready()?.subscriber()?,
             ctl: bus.ctl(true)?.server_builder().create()?,
+            recording,
         })
     }
 
@@ -148,12 +151,15 @@ impl Ports {
         coordinator: &mut Coordinator,
     ) -> Result<bool> {
         let started = Instant::now();
-        let mut ready = [false; 1 + LEG_COUNT];
+        // The simulator, the legs, and the recorder (ready from the start if there is none).
+        let mut ready = [false; 2 + LEG_COUNT];
+        ready[1 + LEG_COUNT] = !self.recording;
         while !ready.iter().all(|&r| r) {
             while let Some(r) = self.ready_rx.receive()? {
                 match Process::try_from(r.process)? {
                     Process::Sim => ready[0] = true,
                     Process::Leg(leg) => ready[1 + leg.index()] = true,
+                    Process::Recorder => ready[1 + LEG_COUNT] = true,
                     Process::Coordinator => {}
                 }
             }
@@ -164,6 +170,7 @@ impl Ports {
             if started.elapsed() > READY_TIMEOUT {
                 let missing: Vec<String> = std::iter::once(Process::Sim)
                     .chain(Leg::ALL.map(Process::Leg))
+                    .chain(std::iter::once(Process::Recorder))
                     .zip(ready)
                     .filter(|(_, r)| !r)
                     .map(|(p, _)| p.name())
@@ -183,7 +190,8 @@ impl Ports {
             }
         }
         shared::say!(
-            "all 8 processes ready after {:.0} ms",
+            "all {} processes ready after {:.0} ms",
+            shared::messages::PROCESSES + usize::from(self.recording),
             started.elapsed().as_secs_f64() * 1e3
         );
         Ok(true)
@@ -231,7 +239,7 @@ impl Ports {
 
 pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let bus = Bus::new(instance, "coordinator")?;
-    let ports = Ports::open(&bus)?;
+    let ports = Ports::open(&bus, config.records())?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let _state_guard = waitset.attach_notification(&ports.state_listener)?;
     let mut coordinator = Coordinator::new(config, Some(run_dir))?;

@@ -5,25 +5,20 @@
 //! simulator can publish step k+1); the coordinator's `StepInfo` of the same step, computed in
 //! parallel, completes the leg's transition. A group leader learns after its command.
 
-mod controller;
-mod learned;
-mod observation;
-mod ports;
-mod task;
-
 use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
-use observation::NeighbourInbox;
-use ports::{Event, Ports};
+use leg_agent::Latencies;
+use leg_agent::observation::NeighbourInbox;
+use leg_agent::ports::{Event, Ports};
+use leg_agent::task::{LegInput, LegOutput, LegTask, Stepped};
 use shared::bus::Bus;
 use shared::clock::monotonic_ns;
-use shared::latency::{LatencyStats, LegReport};
+use shared::latency::LegReport;
 use shared::run_config::{PolicyKind, SteppingMode};
 use shared::run_dir::{self, PolicyHash};
 use shared::{Leg, RunConfig};
 use std::path::{Path, PathBuf};
-use task::{LegInput, LegOutput, LegTask, Stepped};
 
 #[derive(Parser)]
 #[command(
@@ -44,17 +39,6 @@ struct Cli {
     /// Run directory to write `latency-<leg>.json` and `policy-<leg>.json` into.
     #[arg(long)]
     run_dir: Option<PathBuf>,
-}
-
-/// Latency as this leg sees it, written to `latency-<leg>.json`.
-#[derive(Default)]
-pub struct Latencies {
-    /// Body state published → read by this leg.
-    pub state_to_leg: LatencyStats,
-    /// Step info published → read by this leg.
-    pub info_to_leg: LatencyStats,
-    /// State read → command published.
-    pub compute: LatencyStats,
 }
 
 fn main() -> Result<()> {

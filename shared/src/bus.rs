@@ -8,10 +8,15 @@
 //! | `leg-command` | [`LegCommand`] | 6 legs | sim-server, spare | 0 | sim-server |
 //! | `neighbour` | [`NeighbourMessage`] | 6 legs | 6 legs, spare | 0 | none: read with the next step |
 //! | `control` | [`Control`] | 1 coordinator | all | 0 | all |
-//! | `ready` | [`Ready`] | all 8 processes | coordinator, spare | 0 | none: polled at start-up |
+//! | `ready` | [`Ready`] | all 8 processes and the recorder | coordinator, spare | 0 | none: polled at start-up |
 //! | `transition` | [`Transition`] | 6 legs | 6 legs (each leader keeps its group's), spare | 0 | none: drained each step |
 //! | `weights` | [`PolicyWeights`] | 6 legs (group leaders) | 6 legs, spare | 0 | members, at sync steps |
 //! | `ctl` | [`CtlRequest`] → [`CtlReply`] | request-response: coordinator serves, `coordinator ctl` asks | | | none: polled each step |
+//!
+//! The "spare" subscriber of each topic is the recorder's (`record`), which opens it with a
+//! deeper buffer ([`Topic::recorder_subscriber`]: [`RECORDER_STEPS`] steps of messages) so that it
+//! can fall behind by that much without losing anything; the others keep their own small
+//! buffers.
 //!
 //! Pub-sub wakes nobody: a topic that a process waits on has an event service beside it
 //! (`<topic>/ready`), and every process blocks in one WaitSet on its listeners. History 0 means
@@ -64,6 +69,8 @@ pub(crate) fn err(service: &str, e: impl std::fmt::Debug) -> BusError {
 pub const MAX_SUBSCRIBERS: usize = LEG_COUNT + 2;
 /// Samples a subscriber keeps before the oldest is dropped.
 pub const SUBSCRIBER_BUFFER: usize = 4;
+/// Control steps of messages the recorder's subscribers hold before the oldest is dropped.
+pub const RECORDER_STEPS: usize = 64;
 
 /// Payloads that can travel on the bus.
 pub trait Payload: std::fmt::Debug + ZeroCopySend + Copy + 'static {}
@@ -80,6 +87,9 @@ pub struct Topic<T: Payload> {
     pub pubsub: PubSubFactory<ipc::Service, T, ()>,
     pub event: Option<EventFactory<ipc::Service>>,
     name: String,
+    /// Samples a subscriber keeps, and the recorder's subscriber.
+    buffer: usize,
+    recorder_buffer: usize,
 }
 
 /// The iceoryx2 configuration of the running launch of `instance`.
@@ -156,11 +166,12 @@ impl Bus {
         format!("hexapod/{}/{topic}", self.instance)
     }
 
+    /// `buffer` samples per subscriber, `recorder_buffer` for the recorder's.
     fn topic<T: Payload>(
         &self,
         topic: &str,
         publishers: usize,
-        buffer: usize,
+        (buffer, recorder_buffer): (usize, usize),
         waited_on: bool,
     ) -> Result<Topic<T>, BusError> {
         let name = self.service_name(topic);
@@ -172,7 +183,7 @@ impl Bus {
             .max_publishers(publishers)
             .max_subscribers(MAX_SUBSCRIBERS)
             .history_size(0)
-            .subscriber_max_buffer_size(buffer)
+            .subscriber_max_buffer_size(buffer.max(recorder_buffer))
             .open_or_create()
             .map_err(|e| err(&name, e))?;
         let event = if waited_on {
@@ -197,47 +208,54 @@ impl Bus {
             pubsub,
             event,
             name,
+            buffer,
+            recorder_buffer,
         })
     }
 
     /// The simulator's state after each control step.
     pub fn body_state(&self) -> Result<Topic<BodyState>, BusError> {
-        self.topic("body-state", 1, SUBSCRIBER_BUFFER, true)
+        self.topic("body-state", 1, (SUBSCRIBER_BUFFER, RECORDER_STEPS), true)
     }
 
     /// The coordinator's rewards and assignments for each step.
     pub fn step_info(&self) -> Result<Topic<StepInfo>, BusError> {
-        self.topic("step-info", 1, SUBSCRIBER_BUFFER, true)
+        self.topic("step-info", 1, (SUBSCRIBER_BUFFER, RECORDER_STEPS), true)
     }
 
     /// The six legs' commands.
     pub fn leg_command(&self) -> Result<Topic<LegCommand>, BusError> {
-        self.topic("leg-command", LEG_COUNT, 2 * LEG_COUNT, true)
+        let recorded = LEG_COUNT * RECORDER_STEPS;
+        self.topic("leg-command", LEG_COUNT, (2 * LEG_COUNT, recorded), true)
     }
 
     /// Messages between neighbouring legs.
     pub fn neighbour(&self) -> Result<Topic<NeighbourMessage>, BusError> {
-        self.topic("neighbour", LEG_COUNT, 2 * LEG_COUNT, false)
+        let recorded = LEG_COUNT * RECORDER_STEPS;
+        self.topic("neighbour", LEG_COUNT, (2 * LEG_COUNT, recorded), false)
     }
 
     /// Start and stop, from the coordinator to all.
     pub fn control(&self) -> Result<Topic<Control>, BusError> {
-        self.topic("control", 1, SUBSCRIBER_BUFFER, true)
+        self.topic("control", 1, (SUBSCRIBER_BUFFER, SUBSCRIBER_BUFFER), true)
     }
 
     /// The start-up readiness barrier.
     pub fn ready(&self) -> Result<Topic<Ready>, BusError> {
-        self.topic("ready", PROCESSES, 4 * PROCESSES, false)
+        let publishers = PROCESSES + 1;
+        self.topic("ready", publishers, (4 * publishers, 4 * publishers), false)
     }
 
     /// Experience from every learning leg to its group's leader.
     pub fn transition(&self) -> Result<Topic<Transition>, BusError> {
-        self.topic("transition", LEG_COUNT, 8 * LEG_COUNT, false)
+        let recorded = LEG_COUNT * RECORDER_STEPS;
+        self.topic("transition", LEG_COUNT, (8 * LEG_COUNT, recorded), false)
     }
 
     /// Actor weights from group leaders to their members.
     pub fn weights(&self) -> Result<Topic<PolicyWeights>, BusError> {
-        self.topic("weights", LEG_COUNT, 2 * LEG_COUNT, true)
+        // Weights are 32 KiB each and come at most once per sync step and group.
+        self.topic("weights", LEG_COUNT, (2 * LEG_COUNT, 4 * LEG_COUNT), true)
     }
 
     /// The control client's service. `create` for the coordinator, open only for a client, so
@@ -278,6 +296,16 @@ impl<T: Payload> Topic<T> {
     pub fn subscriber(&self) -> Result<Subscriber<ipc::Service, T, ()>, BusError> {
         self.pubsub
             .subscriber_builder()
+            .buffer_size(self.buffer)
+            .create()
+            .map_err(|e| err(&self.name, e))
+    }
+
+    /// The recorder's subscriber, which holds [`RECORDER_STEPS`] steps of samples.
+    pub fn recorder_subscriber(&self) -> Result<Subscriber<ipc::Service, T, ()>, BusError> {
+        self.pubsub
+            .subscriber_builder()
+            .buffer_size(self.recorder_buffer)
             .create()
             .map_err(|e| err(&self.name, e))
     }

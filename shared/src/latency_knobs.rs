@@ -470,12 +470,12 @@ impl LatencyConfig {
         }
         for (name, knobs) in &self.sections {
             let field = format!("latency.{name}");
-            let process = matches!(name.as_str(), "sim" | "coordinator");
+            let process = matches!(name.as_str(), "sim" | "coordinator" | "recorder");
             if !process && !is_leg_section(name) {
                 return Err(ConfigError::invalid(
                     field,
                     "unknown section: use all, left, right, tripod-a, tripod-b, L1..L3, R1..R3, \
-                     sim or coordinator",
+                     sim, coordinator or recorder",
                 ));
             }
             if process && knobs.has_leg_knobs() {

@@ -4,6 +4,7 @@
 //! experiment runner build this crate without burn (learning is the `learning` crate).
 
 pub mod bus;
+pub mod bus_log;
 pub mod clock;
 pub mod config;
 pub mod ddpg_config;

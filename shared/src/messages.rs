@@ -8,6 +8,7 @@
 
 use crate::topology::{JOINTS_PER_LEG, LEG_COUNT, Leg, NUM_JOINTS};
 use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
 
 /// A code on the wire that names nothing.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -49,7 +50,7 @@ macro_rules! wire_code {
 pub const NEIGHBOUR_MESSAGE_LEN: usize = 4;
 
 /// Who sent a message, when, for which control step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::Stamp")]
 #[repr(C)]
 pub struct Stamp {
@@ -60,7 +61,7 @@ pub struct Stamp {
 }
 
 /// The simulator's state after a control step: what legs and coordinator observe.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::BodyState")]
 #[repr(C)]
 pub struct BodyState {
@@ -97,7 +98,7 @@ pub struct BodyState {
 }
 
 /// One leg's joint commands for a control step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::LegCommand")]
 #[repr(C)]
 pub struct LegCommand {
@@ -110,7 +111,7 @@ pub struct LegCommand {
 }
 
 /// What a leg tells its neighbours after acting in a step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::NeighbourMessage")]
 #[repr(C)]
 pub struct NeighbourMessage {
@@ -146,7 +147,7 @@ impl StepEnd {
 /// The coordinator's word on step k, computed from `BodyState{k}` while the legs act on it:
 /// the reward of the transition into k, whether the episode ends at k, and what each leg is
 /// to do at step k+1.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::StepInfo")]
 #[repr(C)]
 pub struct StepInfo {
@@ -175,18 +176,21 @@ pub enum Process {
     Sim,
     Leg(Leg),
     Coordinator,
+    /// The optional ninth process, which writes the bus log (`record`).
+    Recorder,
 }
 
-/// Processes of an instance.
+/// Processes of an instance without the recorder.
 pub const PROCESSES: usize = 8;
 
 impl Process {
-    /// 0 the simulator, 1–6 the legs in `Leg::ALL` order, 7 the coordinator.
+    /// 0 the simulator, 1–6 the legs in `Leg::ALL` order, 7 the coordinator, 8 the recorder.
     pub fn code(self) -> u8 {
         match self {
             Process::Sim => 0,
             Process::Leg(leg) => 1 + leg.index() as u8,
             Process::Coordinator => 1 + LEG_COUNT as u8,
+            Process::Recorder => 2 + LEG_COUNT as u8,
         }
     }
 
@@ -195,6 +199,7 @@ impl Process {
             Process::Sim => "sim-server".into(),
             Process::Leg(leg) => format!("leg-agent {leg}"),
             Process::Coordinator => "coordinator".into(),
+            Process::Recorder => "recorder".into(),
         }
     }
 }
@@ -205,6 +210,7 @@ impl TryFrom<u8> for Process {
         match code {
             0 => Ok(Process::Sim),
             7 => Ok(Process::Coordinator),
+            8 => Ok(Process::Recorder),
             c => Leg::from_index(usize::from(c).wrapping_sub(1))
                 .map(Process::Leg)
                 .ok_or(UnknownCode {
@@ -319,7 +325,7 @@ pub const MAX_PARAMS: usize = 8192;
 
 /// One leg's experience of a step, sent to its group's leader, who learns from the pooled
 /// transitions of the group.
-#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::Transition")]
 #[repr(C)]
 pub struct Transition {
@@ -390,10 +396,15 @@ mod tests {
         );
         let e = StepEnd::try_from(9).unwrap_err().to_string();
         assert_eq!(e, "StepInfo::end: unknown code 9");
-        for p in [Process::Sim, Process::Leg(Leg::R3), Process::Coordinator] {
+        for p in [
+            Process::Sim,
+            Process::Leg(Leg::R3),
+            Process::Coordinator,
+            Process::Recorder,
+        ] {
             assert_eq!(Process::try_from(p.code()), Ok(p));
         }
-        assert_eq!(Process::try_from(8).unwrap_err().field, "Ready::process");
+        assert_eq!(Process::try_from(9).unwrap_err().field, "Ready::process");
         assert_eq!(CtlKind::try_from(2), Ok(CtlKind::Switch));
     }
 }

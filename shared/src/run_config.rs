@@ -342,6 +342,82 @@ impl Default for EpisodeConfig {
     }
 }
 
+/// Which episodes the recorder writes to the run's bus log (`record`): none (no recorder
+/// process runs), all, every n-th (episode numbers divisible by n), or the episodes of an
+/// evaluation (`launch --eval`; a training with this setting records nothing).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum RecordMode {
+    #[default]
+    Off,
+    All,
+    Every(u64),
+    Evaluation,
+}
+
+impl RecordMode {
+    /// Whether a run with this setting records anything (`evaluating`: it is a `launch --eval`).
+    pub fn records(self, evaluating: bool) -> bool {
+        match self {
+            RecordMode::Off => false,
+            RecordMode::Evaluation => evaluating,
+            RecordMode::All | RecordMode::Every(_) => true,
+        }
+    }
+
+    /// Whether episode `episode` is written.
+    pub fn records_episode(self, episode: u64, evaluating: bool) -> bool {
+        match self {
+            RecordMode::Every(n) => episode.is_multiple_of(n),
+            m => m.records(evaluating),
+        }
+    }
+}
+
+impl std::fmt::Display for RecordMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RecordMode::Off => f.write_str("off"),
+            RecordMode::All => f.write_str("all"),
+            RecordMode::Every(n) => write!(f, "every-{n}"),
+            RecordMode::Evaluation => f.write_str("evaluation"),
+        }
+    }
+}
+
+impl std::str::FromStr for RecordMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<RecordMode, String> {
+        let every = |n: &str| match n.parse::<u64>() {
+            Ok(n) if n > 0 => Ok(RecordMode::Every(n)),
+            _ => Err(format!("every-N needs a whole number N >= 1, got `{s}`")),
+        };
+        match s {
+            "off" => Ok(RecordMode::Off),
+            "all" => Ok(RecordMode::All),
+            "evaluation" => Ok(RecordMode::Evaluation),
+            _ => match s.strip_prefix("every-") {
+                Some(n) => every(n),
+                None => Err(format!(
+                    "unknown record mode `{s}`: use off, all, evaluation or every-N"
+                )),
+            },
+        }
+    }
+}
+
+impl Serialize for RecordMode {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for RecordMode {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<RecordMode, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 /// Everything a run needs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -359,6 +435,9 @@ pub struct RunConfig {
     /// Number of the first episode: a resumed run continues the count (set by
     /// `launch --resume`); `episodes` is the total, counting those already run.
     pub first_episode: u64,
+    /// Which episodes the recorder writes to `bus.log` ([`RecordMode`]: `off`, `all`,
+    /// `every-N`, `evaluation`).
+    pub record: RecordMode,
     pub task: TaskConfig,
     pub controller: ControllerConfig,
     pub stepping: SteppingConfig,
@@ -378,6 +457,7 @@ impl Default for RunConfig {
             episode_steps: 150,
             progress_every: 1,
             first_episode: 0,
+            record: RecordMode::Off,
             task: TaskConfig::default(),
             controller: ControllerConfig::default(),
             stepping: SteppingConfig::default(),
@@ -492,6 +572,16 @@ impl RunConfig {
         toml::to_string(self).expect("a run config always serializes")
     }
 
+    /// Whether this run is an evaluation of a saved policy (`launch --eval`).
+    pub fn evaluating(&self) -> bool {
+        self.controller.evaluate.is_some()
+    }
+
+    /// Whether the recorder runs.
+    pub fn records(&self) -> bool {
+        self.record.records(self.evaluating())
+    }
+
     /// Seconds of simulated time per control step.
     pub fn control_dt(&self) -> f64 {
         self.sim.dt * self.sim.substeps() as f64
@@ -543,6 +633,8 @@ mod tests {
                 "controller.ddpg.target_noise",
             ),
             ("[sim.servo]\nkp = 1e30", "sim.servo.kp"),
+            ("record = \"every-0\"", "every-N"),
+            ("record = \"some\"", "unknown record mode"),
         ];
         for (text, field) in cases {
             let e = parse_toml::<RunConfig>(text, Path::new("bad.toml"))
@@ -551,6 +643,24 @@ mod tests {
                 .to_string();
             assert!(e.contains(field), "{text:?} gave {e}");
         }
+    }
+
+    #[test]
+    fn record_modes_parse_round_trip_and_choose_episodes() {
+        for text in ["off", "all", "evaluation", "every-5"] {
+            let c: RunConfig = parse_toml(&format!("record = \"{text}\""), Path::new("x")).unwrap();
+            assert_eq!(c.record.to_string(), text);
+            let back: RunConfig = parse_toml(&c.to_toml(), Path::new("x")).unwrap();
+            assert_eq!(back.record, c.record);
+        }
+        let every = RecordMode::Every(5);
+        let chosen: Vec<u64> = (0..12)
+            .filter(|&e| every.records_episode(e, false))
+            .collect();
+        assert_eq!(chosen, [0, 5, 10]);
+        assert!(!RecordMode::Evaluation.records(false));
+        assert!(RecordMode::Evaluation.records_episode(3, true));
+        assert!(!RecordMode::Off.records(true));
     }
 
     #[test]

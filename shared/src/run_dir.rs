@@ -13,6 +13,7 @@
 //! | `checkpoints/group-<g>/` | each learner | networks, optimizers, replay, `policy.txt` |
 //! | `learning-<g>.csv` | each learner | [`LearningRow`] |
 //! | `policy-<leg>.json` | each leg | [`PolicyHash`] |
+//! | `bus.log`, `recording.json` | the recorder (`record`) | [`crate::bus_log`], its counts |
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -27,6 +28,9 @@ pub const SWITCHES: &str = "switches.csv";
 pub const PROGRESS: &str = "progress.json";
 pub const SUMMARY: &str = "summary.json";
 pub const LATENCY: &str = "latency.json";
+/// The recorder's log of the bus (`record`), and its summary.
+pub const BUS_LOG: &str = "bus.log";
+pub const RECORDING: &str = "recording.json";
 /// The policy a checkpoint holds, in its folder.
 pub const POLICY_FILE: &str = "policy.txt";
 

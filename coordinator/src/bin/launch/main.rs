@@ -1,5 +1,6 @@
 //! `launch [CONFIG]` (run through `scripts/launch`): validates a run configuration, creates the
-//! run directory, starts sim-server, six leg-agents and the coordinator on one instance's bus,
+//! run directory, starts sim-server, six leg-agents, the coordinator (and the recorder, when
+//! the config says `record`) on one instance's bus,
 //! watches them, and stops all of them cleanly when the run ends, when one of them dies or hangs,
 //! or on Ctrl-C. Exit status: 0 when the run finished, 1 when a process failed, 2 for a bad
 //! config, 130 when interrupted (the logs are written all the same).
@@ -68,6 +69,11 @@ struct Cli {
     /// With --resume: the total number of episodes to reach (default: the run's own).
     #[arg(long, requires = "resume")]
     episodes: Option<u64>,
+    /// Record the bus to RUN_DIR/bus.log (a ninth process, `recorder`), overriding the
+    /// config's `record`: off, all, evaluation (only `--eval` runs) or every-N (episodes
+    /// numbered 0, N, 2N, …).
+    #[arg(long, value_name = "MODE")]
+    record: Option<shared::run_config::RecordMode>,
 }
 
 fn main() {
@@ -81,6 +87,12 @@ fn main() {
         (None, Some(run)) => preflight::resume_config(run, cli.episodes),
         (None, None) => RunConfig::load(&cli.config).map_err(|e| e.to_string()),
     };
+    let config = config.map(|mut c| {
+        if let Some(mode) = cli.record {
+            c.record = mode;
+        }
+        c
+    });
     // Everything the processes will load is checked before anything is written or started.
     let bin_dir = bin_dir(&cli);
     let config = config.and_then(|c| {
@@ -146,8 +158,13 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
     let launched = std::time::SystemTime::now();
     lock.inherit()?;
     let hung_after = Duration::from_millis(config.stepping.timeout_ms);
-    let mut processes =
-        Supervisor::start(bin_dir, &instance, &run_dir, hung_after, &config.latency)?;
+    let mut processes = Supervisor::start(
+        bin_dir,
+        &instance,
+        &run_dir,
+        hung_after,
+        (&config.latency, config.records()),
+    )?;
     let pids = processes.pids();
     let launcher = ("launch".to_string(), std::process::id());
     lock.record_holders(&[&[launcher][..], &pids].concat())?;

@@ -112,13 +112,14 @@ fn spawn(
 }
 
 impl Supervisor {
-    /// Starts the eight processes of `instance` (stopping those started if one cannot be).
+    /// Starts the eight processes of `instance`, and the recorder if `record` (stopping those
+    /// started if one cannot be).
     pub fn start(
         bin_dir: &Path,
         instance: &str,
         run_dir: &Path,
         hung_after: Duration,
-        latency: &LatencyConfig,
+        (latency, record): (&LatencyConfig, bool),
     ) -> Result<Supervisor> {
         let config_path = run_dir.join(run_dir::CONFIG);
         let common = |extra: &[&str]| -> Vec<String> {
@@ -152,6 +153,13 @@ impl Supervisor {
                 let p = spawn(bin_dir, (&name, "leg-agent"), &args, at.as_deref())?;
                 s.processes.push(p);
             }
+            if record {
+                let args = common(&[]);
+                let at = cpus("recorder");
+                let p = spawn(bin_dir, ("recorder", "recorder"), &args, at.as_deref())?;
+                s.processes.push(p);
+            }
+            // The coordinator comes last: `watch` takes its exit status for the run's.
             let args = common(&["run"]);
             let at = cpus("coordinator");
             let p = spawn(
