@@ -122,9 +122,14 @@ pub fn lines(stream: impl std::io::Read + Send + 'static) -> Receiver<String> {
 
 impl Launch {
     pub fn start(config: &Path, instance: &str, runs: &Path) -> Launch {
+        Launch::start_with(&[config.as_os_str()], instance, runs)
+    }
+
+    /// `launch ARGS… --instance INSTANCE --runs-dir RUNS`.
+    pub fn start_with(args: &[&std::ffi::OsStr], instance: &str, runs: &Path) -> Launch {
         build_binaries();
         let mut child = Command::new(bin_dir().join("launch"))
-            .arg(config)
+            .args(args)
             .args(["--instance", instance, "--runs-dir"])
             .arg(runs)
             .current_dir(workspace())
