@@ -176,7 +176,7 @@ impl Recorder {
         self.summary.interrupted = interrupted;
         self.summary.episodes = self.selection.episodes_kept();
         run_dir::write_json(run, run_dir::RECORDING, &self.summary)?;
-        tracing::info!(
+        tracing::debug!(
             bytes = self.summary.bytes,
             episodes = self.summary.episodes,
             "bus log written"
@@ -231,7 +231,7 @@ fn run(cli: &Cli, config: &RunConfig) -> Result<()> {
     })? {
         return recorder.finish(&cli.run_dir, true);
     }
-    tracing::info!(mode = %config.record, path = %path.display(), "recording");
+    tracing::debug!(mode = %config.record, path = %path.display(), "recording");
     let mut interrupted = false;
     while !control.stopped()? {
         if !wait(&waitset, &ports)? {

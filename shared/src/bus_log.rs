@@ -31,6 +31,12 @@ pub enum LogError {
     NotALog { path: PathBuf },
     #[error("{path}: bus log format {found}, this build reads {VERSION}")]
     Version { path: PathBuf, found: u32 },
+    #[error("{path}: episode {wanted} is not in the log (it holds {available:?})")]
+    NoEpisode {
+        path: PathBuf,
+        wanted: u64,
+        available: Vec<u64>,
+    },
     #[error("{path}: record {index} at byte {offset} does not decode: {message}")]
     Corrupt {
         path: PathBuf,
@@ -245,6 +251,48 @@ impl BusLog {
         e.dedup();
         e
     }
+}
+
+/// One episode of a log: its body states in step order, and its step infos by step.
+#[derive(Debug)]
+pub struct EpisodeLog {
+    pub number: u64,
+    pub states: Vec<BodyState>,
+    pub infos: std::collections::BTreeMap<u64, StepInfo>,
+}
+
+/// Episode `wanted` of the log at `path` (default: the last one it holds).
+pub fn read_episode(path: &Path, wanted: Option<u64>) -> Result<EpisodeLog, LogError> {
+    let log = read(path)?;
+    let available = log.episodes();
+    let number = match (wanted, available.last()) {
+        (Some(w), _) if available.contains(&w) => w,
+        (None, Some(&last)) => last,
+        (w, _) => {
+            return Err(LogError::NoEpisode {
+                path: path.to_path_buf(),
+                wanted: w.unwrap_or(0),
+                available,
+            });
+        }
+    };
+    let mut states = Vec::new();
+    let mut infos = std::collections::BTreeMap::new();
+    for r in log.records {
+        match r.message {
+            Message::State(s) if s.episode == number => states.push(s),
+            Message::Info(i) if i.episode == number => {
+                infos.insert(i.stamp.step, i);
+            }
+            _ => {}
+        }
+    }
+    states.sort_by_key(|s| s.stamp.step);
+    Ok(EpisodeLog {
+        number,
+        states,
+        infos,
+    })
 }
 
 /// Reads the whole log at `path`.

@@ -3,8 +3,8 @@
 //! with the file and the element named, before any body is created.
 
 use rapier3d::glamx::EulerRot;
-use rapier3d::math::{Pose, Rotation, Vector};
-use shared::topology::{JointKind, Leg, NUM_JOINTS, joint_name};
+pub use rapier3d::math::{Pose, Rotation, Vector};
+use shared::topology::{JointKind, LEG_COUNT, Leg, NUM_JOINTS, joint_name};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -243,6 +243,48 @@ impl RobotModel {
                 * Pose::from_rotation(Rotation::from_axis_angle(j.axis, q));
         }
         poses
+    }
+
+    /// Pose of every link in the world for a torso at `position` with orientation `quaternion`
+    /// (`[x, y, z, w]`) and the given joint angles: what a body state says of the robot.
+    pub fn world_poses(
+        &self,
+        position: [f32; 3],
+        quaternion: [f32; 4],
+        angles: &[f32; NUM_JOINTS],
+    ) -> Vec<Pose> {
+        let torso = Pose::from_parts(
+            Vector::from_array(position),
+            Rotation::from_array(quaternion).normalize(),
+        );
+        self.link_poses(angles)
+            .into_iter()
+            .map(|p| torso * p)
+            .collect()
+    }
+
+    /// Each leg's foot: its link (the leg's last) and the lowest point of that link's first
+    /// collision shape along the shape's axis, in the link frame (the tip of the tibia).
+    pub fn feet(&self) -> [(usize, Vector); LEG_COUNT] {
+        std::array::from_fn(|leg| {
+            let link = self.joints[leg * 3 + 2].child;
+            let tip = match self.links[link].collisions.first() {
+                Some(c) => {
+                    let reach = match c.shape {
+                        Shape::Capsule {
+                            radius,
+                            half_length,
+                        } => radius + half_length,
+                        Shape::Cylinder { half_length, .. } => half_length,
+                        Shape::Sphere { radius } => radius,
+                        Shape::Box { half_extents } => half_extents.z,
+                    };
+                    c.origin * Vector::new(0.0, 0.0, -reach)
+                }
+                None => Vector::ZERO,
+            };
+            (link, tip)
+        })
     }
 
     /// The inertia about its centre of mass that each collision shape and the link's mass

@@ -1,0 +1,227 @@
+//! A run's bus log (`bus.log`, written by the recorder) as a rerun recording (`.rrd`): the torso
+//! and every link as their URDF collision shapes, posed from each body state by forward
+//! kinematics; the feet, coloured by contact, with their ground forces; the torso's path; and
+//! time series of height, forward speed, per-leg reward and command latency, per-joint angle
+//! and torque. Two timelines: `step` (the run's state count, across episodes) and `sim_time`.
+//!
+//! This crate is the only one that builds rerun: the runtime's processes never link it.
+
+use rerun::{
+    Arrows3D, Boxes3D, Capsules3D, Color, Cylinders3D, Ellipsoids3D, LineStrips3D, Points3D,
+    Quaternion, RecordingStream, Scalars, Transform3D,
+};
+use shared::bus_log;
+use shared::messages::{BodyState, StepInfo};
+use shared::topology::joint_names;
+use shared::{Leg, RunConfig, run_dir};
+use sim_server::RobotModel;
+use sim_server::model::Shape;
+use std::path::{Path, PathBuf};
+
+/// The rerun crate's version: `scripts/view` installs the viewer of the same one.
+pub const RERUN_VERSION: &str = "0.36.3";
+/// Metres of arrow per newton of foot force.
+const FORCE_SCALE: f32 = 0.02;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ViewError {
+    #[error(transparent)]
+    Log(#[from] bus_log::LogError),
+    #[error(transparent)]
+    Config(#[from] shared::ConfigError),
+    #[error(transparent)]
+    Model(#[from] sim_server::ModelError),
+    #[error("rerun: {0}")]
+    Rerun(String),
+}
+
+fn rerun_error(e: impl std::fmt::Display) -> ViewError {
+    ViewError::Rerun(e.to_string())
+}
+
+/// What went into a recording.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Written {
+    pub path: PathBuf,
+    pub episode: u64,
+    /// Body states drawn (frames on the `step` timeline).
+    pub frames: usize,
+}
+
+/// The robot model the run simulated.
+pub fn model_of(run: &Path) -> Result<RobotModel, ViewError> {
+    let config = RunConfig::load(&run.join(run_dir::CONFIG))?;
+    Ok(RobotModel::load(config.sim.model.as_deref())?)
+}
+
+fn quaternion(q: sim_server::model::Rotation) -> Quaternion {
+    Quaternion::from_xyzw(q.to_array())
+}
+
+/// Logs each link's collision shapes once, in the link's frame.
+fn log_shapes(rec: &RecordingStream, model: &RobotModel) -> Result<(), ViewError> {
+    let grey = Color::from_rgb(150, 160, 175);
+    for link in &model.links {
+        for (i, c) in link.collisions.iter().enumerate() {
+            let path = format!("robot/{}/shape_{i}", link.name);
+            let at = c.origin.translation.to_array();
+            let rot = quaternion(c.origin.rotation);
+            let logged = match c.shape {
+                Shape::Box { half_extents } => rec.log_static(
+                    path,
+                    &Boxes3D::from_centers_and_half_sizes([at], [half_extents.to_array()])
+                        .with_quaternions([rot])
+                        .with_colors([grey]),
+                ),
+                Shape::Sphere { radius } => rec.log_static(
+                    path,
+                    &Ellipsoids3D::from_centers_and_radii([at], [radius]).with_colors([grey]),
+                ),
+                Shape::Capsule {
+                    radius,
+                    half_length,
+                } => {
+                    // rerun's capsule runs from its origin along +Z; ours is centred.
+                    let start = (c.origin * sim_server::model::Vector::new(0.0, 0.0, -half_length))
+                        .to_array();
+                    rec.log_static(
+                        path,
+                        &Capsules3D::from_lengths_and_radii([2.0 * half_length], [radius])
+                            .with_translations([start])
+                            .with_quaternions([rot])
+                            .with_colors([grey]),
+                    )
+                }
+                Shape::Cylinder {
+                    radius,
+                    half_length,
+                } => rec.log_static(
+                    path,
+                    &Cylinders3D::from_lengths_and_radii([2.0 * half_length], [radius])
+                        .with_centers([at])
+                        .with_quaternions([rot])
+                        .with_colors([grey]),
+                ),
+            };
+            logged.map_err(rerun_error)?;
+        }
+    }
+    rec.log_static(
+        "world/ground",
+        &Boxes3D::from_centers_and_half_sizes([[0.0, 0.0, -0.001]], [[1.0, 1.0, 0.001]])
+            .with_colors([Color::from_rgb(90, 100, 90)]),
+    )
+    .map_err(rerun_error)
+}
+
+/// The scene of one body state: link poses, feet, forces, the torso's path so far.
+fn log_scene(
+    rec: &RecordingStream,
+    model: &RobotModel,
+    s: &BodyState,
+    path: &mut Vec<[f32; 3]>,
+) -> Result<(), ViewError> {
+    let poses = model.world_poses(s.torso_position, s.torso_quaternion, &s.joint_angle);
+    for (link, pose) in model.links.iter().zip(&poses) {
+        rec.log(
+            format!("robot/{}", link.name),
+            &Transform3D::from_translation_rotation(
+                pose.translation.to_array(),
+                quaternion(pose.rotation),
+            ),
+        )
+        .map_err(rerun_error)?;
+    }
+    let feet = model
+        .feet()
+        .map(|(link, tip)| (poses[link] * tip).to_array());
+    let colors = s.foot_contact.map(|c| {
+        if c != 0 {
+            Color::from_rgb(40, 200, 80)
+        } else {
+            Color::from_rgb(220, 60, 50)
+        }
+    });
+    rec.log(
+        "world/feet",
+        &Points3D::new(feet).with_colors(colors).with_radii([0.006]),
+    )
+    .map_err(rerun_error)?;
+    let forces = s.foot_force.map(|f| [0.0, 0.0, f * FORCE_SCALE]);
+    rec.log(
+        "world/foot_forces",
+        &Arrows3D::from_vectors(forces).with_origins(feet),
+    )
+    .map_err(rerun_error)?;
+    path.push(s.torso_position);
+    rec.log("world/torso_path", &LineStrips3D::new([path.clone()]))
+        .map_err(rerun_error)
+}
+
+fn scalar(rec: &RecordingStream, path: String, value: f32) -> Result<(), ViewError> {
+    rec.log(path, &Scalars::single(f64::from(value)))
+        .map_err(rerun_error)
+}
+
+/// The time series of one step.
+fn log_series(
+    rec: &RecordingStream,
+    s: &BodyState,
+    info: Option<&StepInfo>,
+    names: &[String],
+) -> Result<(), ViewError> {
+    scalar(rec, "plots/torso_height".into(), s.torso_position[2])?;
+    scalar(
+        rec,
+        "plots/forward_speed".into(),
+        s.torso_linear_velocity[0],
+    )?;
+    for leg in Leg::ALL {
+        let i = leg.index();
+        if let Some(info) = info {
+            scalar(rec, format!("plots/reward/{leg}"), info.reward[i])?;
+        }
+        if s.command_age_steps[i] != u32::MAX {
+            let path = format!("plots/command_latency_us/{leg}");
+            scalar(rec, path, s.command_latency_us[i])?;
+        }
+    }
+    for (j, name) in names.iter().enumerate() {
+        scalar(rec, format!("plots/joint_angle/{name}"), s.joint_angle[j])?;
+        scalar(rec, format!("plots/joint_torque/{name}"), s.joint_torque[j])?;
+    }
+    Ok(())
+}
+
+/// Writes episode `wanted` (default: the last recorded) of the run in `run` to `out` (default:
+/// `RUN/episode-N.rrd`).
+pub fn write_rrd(
+    run: &Path,
+    wanted: Option<u64>,
+    out: Option<&Path>,
+) -> Result<Written, ViewError> {
+    let episode = bus_log::read_episode(&run.join(run_dir::BUS_LOG), wanted)?;
+    let model = model_of(run)?;
+    let path = out.map_or_else(
+        || run.join(format!("episode-{}.rrd", episode.number)),
+        Path::to_path_buf,
+    );
+    let rec = rerun::RecordingStreamBuilder::new("hexapod")
+        .save(&path)
+        .map_err(rerun_error)?;
+    log_shapes(&rec, &model)?;
+    let names: Vec<String> = joint_names().collect();
+    let mut torso_path = Vec::with_capacity(episode.states.len());
+    for s in &episode.states {
+        rec.set_time_sequence("step", s.seq as i64);
+        rec.set_duration_secs("sim_time", s.sim_time);
+        log_scene(&rec, &model, s, &mut torso_path)?;
+        log_series(&rec, s, episode.infos.get(&s.stamp.step), &names)?;
+    }
+    rec.flush_blocking().map_err(rerun_error)?;
+    Ok(Written {
+        path,
+        episode: episode.number,
+        frames: episode.states.len(),
+    })
+}

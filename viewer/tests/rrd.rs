@@ -1,0 +1,107 @@
+//! An episode of a bus log converted to `.rrd` and read back with rerun's own decoder: the
+//! entities of the robot, its feet and its time series are there, with one frame per state.
+
+use rerun::external::re_log_encoding::DecoderApp;
+use rerun::log::{Chunk, LogMsg};
+use shared::bus_log::{LogWriter, Message, Record};
+use shared::messages::{BodyState, Stamp, StepInfo};
+use shared::{RunConfig, run_dir};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+const STEPS: u64 = 12;
+
+/// A run directory holding a config and a log of two episodes (the second has `STEPS` states).
+fn recorded_run(dir: &Path) {
+    std::fs::write(dir.join(run_dir::CONFIG), RunConfig::default().to_toml()).unwrap();
+    let mut log = LogWriter::create(&dir.join(run_dir::BUS_LOG)).unwrap();
+    let mut seq = 0;
+    for (episode, steps) in [(0, 3), (1, STEPS)] {
+        for step in 0..steps {
+            let mut s = BodyState {
+                stamp: Stamp { step, sent_ns: 0 },
+                seq,
+                episode,
+                sim_time: step as f64 * 0.02,
+                torso_position: [0.001 * step as f32, 0.0, 0.1],
+                torso_quaternion: [0.0, 0.0, 0.0, 1.0],
+                // No command has acted yet in any of these states.
+                command_age_steps: [u32::MAX; 6],
+                ..BodyState::default()
+            };
+            s.foot_contact[2] = 1;
+            s.foot_force[2] = 3.0;
+            s.joint_angle[4] = 0.02 * step as f32;
+            let info = StepInfo {
+                stamp: s.stamp,
+                episode,
+                reward: [0.1; 6],
+                ..StepInfo::default()
+            };
+            for message in [Message::State(s), Message::Info(info)] {
+                log.write(&Record {
+                    received_ns: seq,
+                    message,
+                })
+                .unwrap();
+            }
+            seq += 1;
+        }
+    }
+    log.flush().unwrap();
+}
+
+/// Rows per entity on the `step` timeline, read with rerun's decoder.
+fn rows_per_entity(rrd: &Path) -> BTreeMap<String, usize> {
+    let file = std::io::BufReader::new(std::fs::File::open(rrd).unwrap());
+    let mut rows = BTreeMap::new();
+    for msg in DecoderApp::decode_lazy(file) {
+        if let LogMsg::ArrowMsg(_, arrow) = msg.unwrap() {
+            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
+            let on_step = chunk.timelines().keys().any(|t| t.as_str() == "step");
+            let n = if on_step { chunk.num_rows() } else { 0 };
+            *rows.entry(chunk.entity_path().to_string()).or_default() += n;
+        }
+    }
+    rows
+}
+
+#[test]
+fn an_episode_converts_to_an_rrd_that_rerun_reads_back() {
+    let dir = tempfile::tempdir().unwrap();
+    recorded_run(dir.path());
+    let written = viewer::write_rrd(dir.path(), None, None).unwrap();
+    assert_eq!(written.episode, 1, "the last episode by default");
+    assert_eq!(written.frames, STEPS as usize);
+    assert_eq!(written.path, dir.path().join("episode-1.rrd"));
+    let rows = rows_per_entity(&written.path);
+    let model = sim_server::RobotModel::phantomx().unwrap();
+    assert_eq!(model.links.len(), 19);
+    for link in &model.links {
+        let pose = format!("/robot/{}", link.name);
+        assert_eq!(rows.get(&pose), Some(&(STEPS as usize)), "{pose}: {rows:?}");
+        let shape = format!("/robot/{}/shape_0", link.name);
+        assert_eq!(rows.get(&shape), Some(&0), "{shape} is static: {rows:?}");
+    }
+    for series in [
+        "/world/feet",
+        "/world/foot_forces",
+        "/world/torso_path",
+        "/plots/torso_height",
+        "/plots/forward_speed",
+        "/plots/reward/L1",
+        "/plots/joint_angle/L2_femur",
+        "/plots/joint_torque/R3_tibia",
+    ] {
+        assert_eq!(
+            rows.get(series),
+            Some(&(STEPS as usize)),
+            "{series}: {rows:?}"
+        );
+    }
+    // No command had acted: no latency to plot.
+    assert!(!rows.contains_key("/plots/command_latency_us/L1"));
+
+    let e = viewer::write_rrd(dir.path(), Some(7), None).unwrap_err();
+    assert!(e.to_string().contains("episode 7 is not in the log"), "{e}");
+}
