@@ -35,7 +35,7 @@ pub struct Options {
     /// Camera azimuth and elevation, degrees.
     pub azimuth: f32,
     pub elevation: f32,
-    /// Pixels per metre.
+    /// Pixels per metre in a 480-pixel-wide image (it scales with the width).
     pub scale: f32,
 }
 
@@ -81,7 +81,7 @@ impl Camera {
             right,
             up: right.cross(forward),
             forward,
-            scale: o.scale,
+            scale: o.scale * o.width as f32 / 480.0,
             centre: (o.width as f32 / 2.0, o.height as f32 * 0.62),
         }
     }

@@ -1,5 +1,6 @@
 //! An episode of a bus log converted to `.rrd` and read back with rerun's own decoder: the
-//! entities of the robot, its feet and its time series are there, with one frame per state.
+//! entities of the robot, its feet and its time series are there, with one frame per state;
+//! from a constructed log, and from a run the recorder recorded.
 
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg};
@@ -104,4 +105,26 @@ fn an_episode_converts_to_an_rrd_that_rerun_reads_back() {
 
     let e = viewer::write_rrd(dir.path(), Some(7), None).unwrap_err();
     assert!(e.to_string().contains("episode 7 is not in the log"), "{e}");
+}
+
+#[test]
+fn a_recorded_run_converts_with_a_frame_per_state() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = e2e_tests::config(
+        tmp.path(),
+        "walk.toml",
+        "walk.toml",
+        &[("", "episodes = 2"), ("", "record = \"all\"")],
+    );
+    let runs = tmp.path().join("runs");
+    let name = e2e_tests::instance("rrd");
+    let dir = e2e_tests::run_to_end(&cfg, &name, &runs, std::time::Duration::from_secs(60));
+    let config = RunConfig::load(&dir.join(run_dir::CONFIG)).unwrap();
+    let written = viewer::write_rrd(&dir, Some(0), None).unwrap();
+    let states = config.episode_steps as usize + 1;
+    assert_eq!(written.frames, states);
+    let rows = rows_per_entity(&written.path);
+    assert_eq!(rows.get("/robot/base_link"), Some(&states), "{rows:?}");
+    assert_eq!(rows.get("/plots/command_latency_us/R2"), Some(&(states - 1)));
+    assert!(rows.len() > 19 + 6 + 2 * 18, "{} entities", rows.len());
 }
