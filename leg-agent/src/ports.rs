@@ -15,7 +15,7 @@ use shared::clock::monotonic_ns;
 use shared::messages::{
     BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, Ready, StepInfo, Transition,
 };
-use shared::run_config::WaitStrategy;
+use shared::run_config::{SteppingMode, WaitStrategy};
 use shared::{Leg, RunConfig};
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -57,6 +57,65 @@ pub enum Event {
     Stop,
 }
 
+/// Which queued input a leg handles next.
+///
+/// A step's info comes after its state: the coordinator computes it from the same state, and
+/// may be quicker than this leg. In lockstep a state also comes only after the info of the state
+/// acted on before it. The simulator publishes `BodyState{k+1}` once it holds `StepInfo{k}`,
+/// but iceoryx2 hands a sample to its subscribers one after another: a coordinator preempted in
+/// the middle of publishing `StepInfo{k}` can leave it with the simulator and not yet with this
+/// leg, which then sees `BodyState{k+1}` first. Acting on it before handling `StepInfo{k}` would
+/// lose the transition into k, and with it the determinism of the run (found by replaying a
+/// recorded run that had diverged: `replay leg`).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Order {
+    lockstep: bool,
+    /// (episode, step) of the last state acted on, and of the last step info handled.
+    acted: Option<(u64, u64)>,
+    informed: Option<(u64, u64)>,
+}
+
+/// What [`Order::next`] says to do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Next {
+    Info,
+    State,
+    Wait,
+}
+
+impl Order {
+    pub fn new(lockstep: bool) -> Order {
+        Order {
+            lockstep,
+            ..Order::default()
+        }
+    }
+
+    /// Given the (episode, step) of the first queued info and of the pending state.
+    pub fn next(&self, info: Option<(u64, u64)>, state: Option<(u64, u64)>) -> Next {
+        match (info, state) {
+            (Some(i), Some(s)) if i >= s => {}
+            (Some(_), _) => return Next::Info,
+            _ => {}
+        }
+        match state {
+            Some(_) if self.lockstep && self.acted.is_some() && self.informed < self.acted => {
+                Next::Wait
+            }
+            Some(_) => Next::State,
+            None => Next::Wait,
+        }
+    }
+
+    pub fn handled_info(&mut self, key: (u64, u64)) {
+        self.informed = self.informed.max(Some(key));
+    }
+
+    pub fn acted_on(&mut self, key: (u64, u64)) {
+        self.acted = Some(key);
+    }
+}
+
 /// Received and not yet handled, and how to wait for more.
 pub struct Inputs {
     control: ControlInbox,
@@ -64,6 +123,7 @@ pub struct Inputs {
     stopping: bool,
     infos: VecDeque<StepInfo>,
     state: Option<BodyState>,
+    order: Order,
     wait: WaitStrategy,
     spin: Duration,
     idle_since: Instant,
@@ -101,6 +161,7 @@ impl Ports {
             stopping: false,
             infos: VecDeque::with_capacity(4 * shared::bus::SUBSCRIBER_BUFFER),
             state: None,
+            order: Order::new(config.stepping.mode == SteppingMode::Lockstep),
             wait: config.wait_of(leg.name()),
             spin: Duration::from_micros(config.stepping.spin_us),
             idle_since: Instant::now(),
@@ -280,10 +341,16 @@ impl Inputs {
         if fresh {
             take_infos(&mut self.infos)?;
         }
-        Ok(!self.infos.is_empty() || self.state.is_some())
+        Ok(self.next() != Next::Wait)
     }
 
-    /// The next event: queued inputs first (infos before the state), else a wait.
+    fn next(&self) -> Next {
+        let info = self.infos.front().map(|i| (i.episode, i.stamp.step));
+        let state = self.state.map(|s| (s.episode, s.stamp.step));
+        self.order.next(info, state)
+    }
+
+    /// The next event: queued inputs first, in [`Order`], else a wait.
     pub fn next_event(
         &mut self,
         ports: &Ports,
@@ -291,16 +358,18 @@ impl Inputs {
         latencies: &mut Latencies,
     ) -> Result<Event> {
         loop {
-            // A step's info comes after its state: the coordinator computes it from the same
-            // state, and may be quicker than this leg.
-            let state_key = self.state.map(|s| (s.episode, s.stamp.step));
-            match (self.infos.front(), state_key) {
-                (Some(i), Some(key)) if (i.episode, i.stamp.step) >= key => {}
-                (Some(_), _) => return Ok(Event::Info(self.infos.pop_front().expect("front"))),
-                _ => {}
-            }
-            if let Some(state) = self.state.take() {
-                return Ok(Event::State(state));
+            match self.next() {
+                Next::Info => {
+                    let info = self.infos.pop_front().expect("front");
+                    self.order.handled_info((info.episode, info.stamp.step));
+                    return Ok(Event::Info(info));
+                }
+                Next::State => {
+                    let state = self.state.take().expect("a state");
+                    self.order.acted_on((state.episode, state.stamp.step));
+                    return Ok(Event::State(state));
+                }
+                Next::Wait => {}
             }
             if self.stopping {
                 return Ok(Event::Stop);
@@ -336,5 +405,40 @@ impl Inputs {
                 _ => self.idle_since = Instant::now(),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn in_lockstep_a_state_waits_for_the_info_of_the_state_before() {
+        let mut o = Order::new(true);
+        assert_eq!(o.next(None, Some((0, 0))), Next::State);
+        o.acted_on((0, 0));
+        // The info of step 0 comes after its state, even when it is received first.
+        assert_eq!(o.next(Some((0, 0)), None), Next::Info);
+        // State 1 delivered before info 0 reached this leg: wait for it.
+        assert_eq!(o.next(None, Some((0, 1))), Next::Wait);
+        assert_eq!(o.next(Some((0, 0)), Some((0, 1))), Next::Info);
+        o.handled_info((0, 0));
+        assert_eq!(o.next(None, Some((0, 1))), Next::State);
+        o.acted_on((0, 1));
+        // Its info may come first: the state still goes first.
+        assert_eq!(o.next(Some((0, 2)), Some((0, 2))), Next::Wait);
+        o.handled_info((0, 1));
+        assert_eq!(o.next(Some((0, 2)), Some((0, 2))), Next::State);
+        // A new episode's first state after the last one's final info.
+        assert_eq!(o.next(None, Some((1, 0))), Next::State);
+        assert_eq!(o.next(None, None), Next::Wait);
+    }
+
+    #[test]
+    fn in_real_time_the_freshest_state_does_not_wait() {
+        let mut o = Order::new(false);
+        o.acted_on((0, 4));
+        assert_eq!(o.next(None, Some((0, 6))), Next::State);
+        assert_eq!(o.next(Some((0, 4)), Some((0, 6))), Next::Info);
     }
 }

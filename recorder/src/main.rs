@@ -131,8 +131,9 @@ impl Recorder {
             received_ns: monotonic_ns(),
             message,
         };
-        self.log.write(&record)?;
+        let bytes = self.log.write(&record)?;
         *self.summary.records.entry(kind).or_default() += 1;
+        *self.summary.bytes_per_kind.entry(kind).or_default() += bytes;
         if end_of_episode {
             self.log.flush()?;
         }

@@ -102,6 +102,8 @@ pub struct RecordingSummary {
     /// Steps missing from a stream of the log (see [`Continuity`]).
     pub gaps: BTreeMap<Kind, u64>,
     pub bytes: u64,
+    /// Bytes of the log per message kind.
+    pub bytes_per_kind: BTreeMap<Kind, u64>,
     /// The recorder's work per wake-up (receive, encode, write), µs.
     pub work: shared::latency::LatencySummary,
     /// Whether the recorder stopped before the run ended (SIGINT/SIGTERM).

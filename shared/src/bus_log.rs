@@ -190,7 +190,8 @@ impl LogWriter {
         }
     }
 
-    pub fn write(&mut self, record: &Record) -> Result<(), LogError> {
+    /// Appends `record`; returns the bytes it took, its length prefix included.
+    pub fn write(&mut self, record: &Record) -> Result<u64, LogError> {
         let mut buf = std::mem::take(&mut self.scratch);
         buf.clear();
         let buf = postcard::to_extend(record, buf).map_err(|e| {
@@ -206,7 +207,8 @@ impl LogWriter {
             .and_then(|()| self.out.write_all(&buf));
         self.bytes += 4 + u64::from(len);
         self.scratch = buf;
-        written.map_err(|e| self.io(e))
+        written.map_err(|e| self.io(e))?;
+        Ok(4 + u64::from(len))
     }
 
     /// Bytes written so far, header included.

@@ -481,6 +481,12 @@ impl LatencyConfig {
             if process && knobs.has_leg_knobs() {
                 return Err(ConfigError::invalid(field, LEG_ONLY));
             }
+            if name == "recorder" && knobs.wait.is_some() {
+                return Err(ConfigError::invalid(
+                    format!("{field}.wait"),
+                    "the recorder always blocks (it is off the critical path): only cpus",
+                ));
+            }
             knobs.validate(&field, cpus)?;
         }
         Ok(())
@@ -589,6 +595,10 @@ mod tests {
             ("[latency.L1]\nrate_divider = 0", "latency.L1.rate_divider"),
             ("[latency.sim]\ncommand_drop = 0.1", "latency.sim"),
             ("[latency.sim]\ncpus = [4096]", "latency.sim.cpus"),
+            (
+                "[latency.recorder]\nwait = \"yield\"",
+                "latency.recorder.wait",
+            ),
             ("[latency]\nbus = \"can\"", "can"),
             (
                 "[latency]\nbus_return_delay_us = 900",

@@ -182,7 +182,7 @@ fn every_nth_episode_is_recorded_and_a_learning_leg_needs_the_episodes_before_it
     );
     let (code, out, err) = replay(&eval_dir, "L3", Some(1));
     assert_eq!(code, 0, "{out}\n{err}");
-    assert!(out.contains("episodes [1]"), "{out}");
+    assert!(out.contains("of episode 1:"), "{out}");
 }
 
 #[test]

@@ -125,6 +125,9 @@ fn a_recorded_run_converts_with_a_frame_per_state() {
     assert_eq!(written.frames, states);
     let rows = rows_per_entity(&written.path);
     assert_eq!(rows.get("/robot/base_link"), Some(&states), "{rows:?}");
-    assert_eq!(rows.get("/plots/command_latency_us/R2"), Some(&(states - 1)));
+    assert_eq!(
+        rows.get("/plots/command_latency_us/R2"),
+        Some(&(states - 1))
+    );
     assert!(rows.len() > 19 + 6 + 2 * 18, "{} entities", rows.len());
 }
