@@ -34,7 +34,18 @@ pub fn build_binaries() {
     BUILD.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            .args(["build", "--release", "--quiet", "--bins"])
+            // The same selection as `scripts/test` (`cargo test --release --workspace`), so
+            // that features resolve alike and this finds everything built: the viewer's rerun
+            // turns on features of shared dependencies (serde's `rc`, …) that a build of the
+            // default members alone would compile without.
+            .args([
+                "build",
+                "--release",
+                "--quiet",
+                "--workspace",
+                "--bins",
+                "--tests",
+            ])
             .current_dir(workspace())
             .status()
             .expect("run cargo build");

@@ -4,12 +4,16 @@
 //! time series of height, forward speed, per-leg reward and command latency, per-joint angle
 //! and torque. Two timelines: `step` (the run's state count, across episodes) and `sim_time`.
 //!
-//! This crate is the only one that builds rerun: the runtime's processes never link it.
+//! This crate is the only one that builds rerun (its SDK, `re_sdk`): the runtime's processes
+//! never link it.
 
-use rerun::{
-    Arrows3D, Boxes3D, Capsules3D, Color, Cylinders3D, Ellipsoids3D, LineStrips3D, Points3D,
-    Quaternion, RecordingStream, Scalars, Transform3D,
+use re_sdk::RecordingStream;
+use re_sdk_types::archetypes::{
+    Arrows3D, Boxes3D, Capsules3D, Cylinders3D, Ellipsoids3D, LineStrips3D, Points3D, Scalars,
+    Transform3D,
 };
+use re_sdk_types::components::Color;
+use re_sdk_types::datatypes::Quaternion;
 use shared::bus_log;
 use shared::messages::{BodyState, StepInfo};
 use shared::topology::joint_names;
@@ -18,7 +22,7 @@ use sim_server::RobotModel;
 use sim_server::model::Shape;
 use std::path::{Path, PathBuf};
 
-/// The rerun crate's version: `scripts/view` installs the viewer of the same one.
+/// The rerun SDK's version: `scripts/view` installs the viewer of the same one.
 pub const RERUN_VERSION: &str = "0.36.3";
 /// Metres of arrow per newton of foot force.
 const FORCE_SCALE: f32 = 0.02;
@@ -206,7 +210,7 @@ pub fn write_rrd(
         || run.join(format!("episode-{}.rrd", episode.number)),
         Path::to_path_buf,
     );
-    let rec = rerun::RecordingStreamBuilder::new("hexapod")
+    let rec = re_sdk::RecordingStreamBuilder::new("hexapod")
         .save(&path)
         .map_err(rerun_error)?;
     log_shapes(&rec, &model)?;
@@ -224,4 +228,24 @@ pub fn write_rrd(
         episode: episode.number,
         frames: episode.states.len(),
     })
+}
+
+/// Rows per entity path on the `step` timeline of the recording at `path` (0 for static
+/// entities), read with rerun's own decoder: what `to-rrd` checks after writing.
+pub fn rows_per_entity(
+    path: &Path,
+) -> Result<std::collections::BTreeMap<String, usize>, ViewError> {
+    use re_log_encoding::DecoderApp;
+    use re_sdk::log::{Chunk, LogMsg};
+    let file = std::fs::File::open(path).map_err(rerun_error)?;
+    let mut rows = std::collections::BTreeMap::new();
+    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
+        if let LogMsg::ArrowMsg(_, arrow) = msg.map_err(rerun_error)? {
+            let chunk = Chunk::from_arrow_msg(&arrow).map_err(rerun_error)?;
+            let on_step = chunk.timelines().keys().any(|t| t.as_str() == "step");
+            let n = if on_step { chunk.num_rows() } else { 0 };
+            *rows.entry(chunk.entity_path().to_string()).or_default() += n;
+        }
+    }
+    Ok(rows)
 }

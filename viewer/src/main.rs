@@ -27,11 +27,15 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     let written = viewer::write_rrd(&cli.run_dir, cli.episode, cli.out.as_deref())
         .map_err(|e| anyhow::anyhow!("{}: {e}", cli.run_dir.display()))?;
+    // Read back with rerun's decoder: what the viewer will see.
+    let rows = viewer::rows_per_entity(&written.path)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", written.path.display()))?;
     println!(
-        "{}: episode {}, {} steps",
+        "{}: episode {}, {} steps, {} entities",
         written.path.display(),
         written.episode,
-        written.frames
+        written.frames,
+        rows.len()
     );
     Ok(())
 }

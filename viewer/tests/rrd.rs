@@ -2,8 +2,6 @@
 //! entities of the robot, its feet and its time series are there, with one frame per state;
 //! from a constructed log, and from a run the recorder recorded.
 
-use rerun::external::re_log_encoding::DecoderApp;
-use rerun::log::{Chunk, LogMsg};
 use shared::bus_log::{LogWriter, Message, Record};
 use shared::messages::{BodyState, Stamp, StepInfo};
 use shared::{RunConfig, run_dir};
@@ -52,19 +50,8 @@ fn recorded_run(dir: &Path) {
     log.flush().unwrap();
 }
 
-/// Rows per entity on the `step` timeline, read with rerun's decoder.
 fn rows_per_entity(rrd: &Path) -> BTreeMap<String, usize> {
-    let file = std::io::BufReader::new(std::fs::File::open(rrd).unwrap());
-    let mut rows = BTreeMap::new();
-    for msg in DecoderApp::decode_lazy(file) {
-        if let LogMsg::ArrowMsg(_, arrow) = msg.unwrap() {
-            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
-            let on_step = chunk.timelines().keys().any(|t| t.as_str() == "step");
-            let n = if on_step { chunk.num_rows() } else { 0 };
-            *rows.entry(chunk.entity_path().to_string()).or_default() += n;
-        }
-    }
-    rows
+    viewer::rows_per_entity(rrd).unwrap()
 }
 
 #[test]
