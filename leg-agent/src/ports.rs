@@ -95,6 +95,9 @@ impl Order {
     pub fn next(&self, info: Option<(u64, u64)>, state: Option<(u64, u64)>) -> Next {
         match (info, state) {
             (Some(i), Some(s)) if i >= s => {}
+            // In lockstep an info waits for its state to be acted on: the simulator, preempted
+            // while publishing `BodyState{k}`, can leave it with the coordinator first.
+            (Some(i), _) if self.lockstep && self.acted.is_none_or(|a| i > a) => {}
             (Some(_), _) => return Next::Info,
             _ => {}
         }
@@ -429,6 +432,8 @@ mod tests {
         assert_eq!(o.next(Some((0, 2)), Some((0, 2))), Next::Wait);
         o.handled_info((0, 1));
         assert_eq!(o.next(Some((0, 2)), Some((0, 2))), Next::State);
+        // Info 2 delivered before state 2 reached this leg: it waits for the state.
+        assert_eq!(o.next(Some((0, 2)), None), Next::Wait);
         // A new episode's first state after the last one's final info.
         assert_eq!(o.next(None, Some((1, 0))), Next::State);
         assert_eq!(o.next(None, None), Next::Wait);
