@@ -22,7 +22,8 @@ use shared::{LEG_COUNT, Leg, RunConfig};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// How long the processes have to open their ports at start-up.
+/// How long the processes have to open their ports at start-up (on one host; a run split
+/// across hosts gives the others `network.join_timeout_s` to join).
 const READY_TIMEOUT: Duration = Duration::from_secs(30);
 /// With no body state for this long during the run, the simulator is gone.
 const IDLE_LIMIT: Duration = Duration::from_secs(5);
@@ -39,6 +40,8 @@ struct Ports {
     ctl: CtlServer,
     /// Whether the recorder runs (`record`): the barrier waits for it too.
     recording: bool,
+    /// How long the readiness barrier waits for every process.
+    ready_timeout: Duration,
 }
 
 /// What the coordinator's loop handles.
@@ -90,7 +93,7 @@ fn triple(s: shared::latency::LatencySummary) -> [f32; 3] {
 }
 
 impl Ports {
-    fn open(bus: &Bus, recording: bool) -> Result<Ports> {
+    fn open(bus: &Bus, recording: bool, ready_timeout: Duration) -> Result<Ports> {
         let state = bus.body_state()?;
         Ok(Ports {
             state_rx: state.subscriber()?,
@@ -100,6 +103,7 @@ impl Ports {
             ready_rx: bus.ready()?.subscriber()?,
             ctl: bus.ctl(true)?.server_builder().create()?,
             recording,
+            ready_timeout,
         })
     }
 
@@ -167,7 +171,7 @@ impl Ports {
             if coordinator.stop_requested() {
                 return Ok(false);
             }
-            if started.elapsed() > READY_TIMEOUT {
+            if started.elapsed() > self.ready_timeout {
                 let missing: Vec<String> = std::iter::once(Process::Sim)
                     .chain(Leg::ALL.map(Process::Leg))
                     .chain(std::iter::once(Process::Recorder))
@@ -175,7 +179,7 @@ impl Ports {
                     .filter(|(_, r)| !r)
                     .map(|(p, _)| p.name())
                     .collect();
-                let limit = READY_TIMEOUT.as_secs();
+                let limit = self.ready_timeout.as_secs();
                 bail!("not ready after {limit} s: {}", missing.join(", "));
             }
             let wake = waitset.wait_and_process_once_with_timeout(
@@ -239,7 +243,12 @@ impl Ports {
 
 pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let bus = Bus::new(instance, "coordinator")?;
-    let ports = Ports::open(&bus, config.records())?;
+    let ready_timeout = if config.is_placed() {
+        Duration::from_secs_f64(config.network.join_timeout_s)
+    } else {
+        READY_TIMEOUT
+    };
+    let ports = Ports::open(&bus, config.records(), ready_timeout)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let _state_guard = waitset.attach_notification(&ports.state_listener)?;
     let mut coordinator = Coordinator::new(config, Some(run_dir))?;

@@ -78,12 +78,12 @@ impl Ports {
         let weights = bus.weights()?;
         let control = bus.control()?;
         let ports = Ports {
-            state: state.recorder_subscriber()?,
-            info: info.recorder_subscriber()?,
-            command: command.recorder_subscriber()?,
-            neighbour: neighbour.recorder_subscriber()?,
-            transition: transition.recorder_subscriber()?,
-            weights: weights.recorder_subscriber()?,
+            state: state.deep_subscriber()?,
+            info: info.deep_subscriber()?,
+            command: command.deep_subscriber()?,
+            neighbour: neighbour.deep_subscriber()?,
+            transition: transition.deep_subscriber()?,
+            weights: weights.deep_subscriber()?,
             state_listener: state.listener()?,
             control_listener: control.listener()?,
             ready_tx: Sender::new(&bus.ready()?)?,

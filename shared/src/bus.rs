@@ -13,10 +13,12 @@
 //! | `weights` | [`PolicyWeights`] | 6 legs (group leaders) | 6 legs, spare | 0 | members, at sync steps |
 //! | `ctl` | [`CtlRequest`] → [`CtlReply`] | request-response: coordinator serves, `coordinator ctl` asks | | | none: polled each step |
 //!
-//! The "spare" subscriber of each topic is the recorder's (`record`), which opens it with a
-//! deeper buffer ([`Topic::recorder_subscriber`]: [`RECORDER_STEPS`] steps of messages) so that it
-//! can fall behind by that much without losing anything; the others keep their own small
-//! buffers.
+//! The "spare" subscribers of each topic are the recorder's (`record`) and the bridge's (a run
+//! split across hosts, `[placement]`), which open them with a deeper buffer
+//! ([`Topic::deep_subscriber`]: [`RECORDER_STEPS`] steps of messages) so that they can fall
+//! behind by that much without losing anything; the others keep their own small buffers. On a
+//! host without the simulator (or the coordinator) the bridge publishes its messages, received
+//! from the other host, in its place, with their events.
 //!
 //! Pub-sub wakes nobody: a topic that a process waits on has an event service beside it
 //! (`<topic>/ready`), and every process blocks in one WaitSet on its listeners. History 0 means
@@ -65,8 +67,9 @@ pub(crate) fn err(service: &str, e: impl std::fmt::Debug) -> BusError {
     }
 }
 
-/// Subscribers (and listeners) per topic: 6 legs, the coordinator or simulator, one spare.
-pub const MAX_SUBSCRIBERS: usize = LEG_COUNT + 2;
+/// Subscribers (and listeners) per topic: 6 legs, the coordinator or simulator, the recorder,
+/// and the bridge of a run split across hosts.
+pub const MAX_SUBSCRIBERS: usize = LEG_COUNT + 3;
 /// Samples a subscriber keeps before the oldest is dropped.
 pub const SUBSCRIBER_BUFFER: usize = 4;
 /// Control steps of messages the recorder's subscribers hold before the oldest is dropped.
@@ -301,8 +304,9 @@ impl<T: Payload> Topic<T> {
             .map_err(|e| err(&self.name, e))
     }
 
-    /// The recorder's subscriber, which holds [`RECORDER_STEPS`] steps of samples.
-    pub fn recorder_subscriber(&self) -> Result<Subscriber<ipc::Service, T, ()>, BusError> {
+    /// A subscriber that holds [`RECORDER_STEPS`] steps of samples, for the processes that must
+    /// not lose one when they fall behind: the recorder and the bridge.
+    pub fn deep_subscriber(&self) -> Result<Subscriber<ipc::Service, T, ()>, BusError> {
         self.pubsub
             .subscriber_builder()
             .buffer_size(self.recorder_buffer)
@@ -349,6 +353,11 @@ impl<T: Payload> Sender<T> {
             },
             name: topic.name.clone(),
         })
+    }
+
+    /// The publisher's id, which its samples carry in their header.
+    pub fn publisher_id(&self) -> iceoryx2::identifiers::UniquePublisherId {
+        self.publisher.id()
     }
 
     /// Publishes `value` (copied into shared memory) and wakes the listeners.

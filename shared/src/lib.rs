@@ -14,6 +14,7 @@ pub mod latency;
 pub mod latency_knobs;
 pub mod logging;
 pub mod messages;
+pub mod placement;
 pub mod policy;
 pub mod policy_io;
 pub mod provenance;

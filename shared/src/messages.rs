@@ -222,7 +222,7 @@ impl TryFrom<u8> for Process {
 }
 
 /// "My ports are open": the start-up readiness barrier.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::Ready")]
 #[repr(C)]
 pub struct Ready {
@@ -241,7 +241,7 @@ wire_code! {
 }
 
 /// The coordinator's commands to all processes.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::Control")]
 #[repr(C)]
 pub struct Control {

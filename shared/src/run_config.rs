@@ -446,6 +446,11 @@ pub struct RunConfig {
     /// Delays, drops and rates injected per leg, the servo bus model, and where each process
     /// runs (see [`crate::latency_knobs`]).
     pub latency: crate::latency_knobs::LatencyConfig,
+    /// Which host runs which process (part name → processes); empty: all on one host. See
+    /// [`crate::placement`].
+    pub placement: crate::placement::Placement,
+    /// How the parts of a placed run reach each other.
+    pub network: crate::placement::NetworkConfig,
 }
 
 impl Default for RunConfig {
@@ -464,6 +469,8 @@ impl Default for RunConfig {
             episode: EpisodeConfig::default(),
             sim: SimConfig::default(),
             latency: crate::latency_knobs::LatencyConfig::default(),
+            placement: crate::placement::Placement::new(),
+            network: crate::placement::NetworkConfig::default(),
         }
     }
 }
@@ -555,7 +562,35 @@ impl RunConfig {
             ));
         }
         self.sim.validate("sim.")?;
-        self.latency.validate()
+        self.latency.validate()?;
+        self.validate_network()
+    }
+
+    fn validate_network(&self) -> Result<(), ConfigError> {
+        crate::placement::validate(&self.placement)?;
+        let n = &self.network;
+        if !(n.join_timeout_s.is_finite() && n.join_timeout_s > 0.0) {
+            return Err(ConfigError::invalid(
+                "network.join_timeout_s",
+                "must be a positive number of seconds",
+            ));
+        }
+        if n.lease_ms == 0 || (self.is_placed() && n.lease_ms >= self.stepping.timeout_ms) {
+            return Err(ConfigError::invalid(
+                "network.lease_ms",
+                format!(
+                    "must be at least 1 and below stepping.timeout_ms ({} ms), so that a lost \
+                     host is named before a missing command is",
+                    self.stepping.timeout_ms
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether the run is split across hosts (`[placement]`).
+    pub fn is_placed(&self) -> bool {
+        self.placement.values().any(|names| !names.is_empty())
     }
 
     /// How the process `name` (`sim`, `coordinator` or a leg) waits: its `[latency.*]` section's

@@ -31,6 +31,8 @@ pub const LATENCY: &str = "latency.json";
 /// The recorder's log of the bus (`record`), and its summary.
 pub const BUS_LOG: &str = "bus.log";
 pub const RECORDING: &str = "recording.json";
+/// Which part of a run split across hosts this host ran (`[placement]`).
+pub const PART: &str = "part.json";
 /// The policy a checkpoint holds, in its folder.
 pub const POLICY_FILE: &str = "policy.txt";
 

@@ -138,8 +138,28 @@ impl Launch {
 
     /// `launch ARGS… --instance INSTANCE --runs-dir RUNS`.
     pub fn start_with(args: &[&std::ffi::OsStr], instance: &str, runs: &Path) -> Launch {
+        Launch::start_in(&[], args, instance, runs)
+    }
+
+    /// The same, run through `wrapper` (e.g. `ip netns exec NS env VAR=…`), which must exec
+    /// the launcher in its own process.
+    pub fn start_in(
+        wrapper: &[&str],
+        args: &[&std::ffi::OsStr],
+        instance: &str,
+        runs: &Path,
+    ) -> Launch {
         build_binaries();
-        let mut child = Command::new(bin_dir().join("launch"))
+        let launch = bin_dir().join("launch");
+        let mut command = match wrapper.split_first() {
+            Some((program, rest)) => {
+                let mut c = Command::new(program);
+                c.args(rest).arg(&launch);
+                c
+            }
+            None => Command::new(&launch),
+        };
+        let mut child = command
             .args(args)
             .args(["--instance", instance, "--runs-dir"])
             .arg(runs)

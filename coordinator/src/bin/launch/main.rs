@@ -13,6 +13,7 @@ use clap::Parser;
 use shared::RunConfig;
 use shared::bus::validate_instance;
 use shared::instance::InstanceLock;
+use shared::placement::{self, Role};
 use shared::run_dir;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -74,6 +75,19 @@ struct Cli {
     /// numbered 0, N, 2N, …).
     #[arg(long, value_name = "MODE")]
     record: Option<shared::run_config::RecordMode>,
+    /// With a `[placement]` in the config: the part this host runs (its processes and a
+    /// `bridge` that joins the other parts over Zenoh). The coordinator's part listens
+    /// (`network.listen`), the others connect to it (`network.connect`). Default: main.
+    #[arg(long, value_name = "NAME")]
+    part: Option<String>,
+    /// The Zenoh endpoint the coordinator's part listens on, instead of `network.listen`
+    /// (e.g. tcp/10.0.0.1:7447).
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Option<String>,
+    /// A Zenoh endpoint of the coordinator's part, for the other parts, instead of
+    /// `network.connect` (e.g. tcp/10.0.0.1:7447); repeatable.
+    #[arg(long, value_name = "ENDPOINT")]
+    connect: Vec<String>,
 }
 
 fn main() {
@@ -87,17 +101,26 @@ fn main() {
         (None, Some(run)) => preflight::resume_config(run, cli.episodes),
         (None, None) => RunConfig::load(&cli.config).map_err(|e| e.to_string()),
     };
-    let config = config.map(|mut c| {
+    let config = config.and_then(|mut c| {
         if let Some(mode) = cli.record {
             c.record = mode;
         }
-        c
+        if let Some(listen) = &cli.listen {
+            c.network.listen = listen.clone();
+        }
+        if !cli.connect.is_empty() {
+            c.network.connect = cli.connect.clone();
+        }
+        c.validate().map_err(|e| e.to_string())?;
+        Ok(c)
     });
     // Everything the processes will load is checked before anything is written or started.
     let bin_dir = bin_dir(&cli);
     let config = config.and_then(|c| {
         preflight::check_checkpoints(&c)?;
-        preflight::check_model(&c, bin_dir.as_ref().map_err(|e| e.to_string())?)?;
+        let bin_dir = bin_dir.as_ref().map_err(|e| e.to_string())?;
+        preflight::check_model(&c, bin_dir)?;
+        preflight::check_part(&c, cli.part.as_deref(), bin_dir)?;
         Ok(c)
     });
     let config = match config {
@@ -140,10 +163,14 @@ fn create_run_dir(runs: &Path, name: &str) -> Result<PathBuf> {
 }
 
 fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
-    let instance = cli
-        .instance
-        .clone()
-        .unwrap_or_else(|| format!("{}-{}", config.name, std::process::id()));
+    // Every part of a placed run must name the same instance: by default the config's name.
+    let instance = cli.instance.clone().unwrap_or_else(|| {
+        if config.is_placed() {
+            config.name.clone()
+        } else {
+            format!("{}-{}", config.name, std::process::id())
+        }
+    });
     validate_instance(&instance)?;
     // Held by this launch and its processes: whatever an earlier launch of the instance left
     // goes first, and a running one is named.
@@ -158,12 +185,13 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
     let launched = std::time::SystemTime::now();
     lock.inherit()?;
     let hung_after = Duration::from_millis(config.stepping.timeout_ms);
+    let (roles, bridge) = share(cli, config, &instance, &run_dir)?;
     let mut processes = Supervisor::start(
         bin_dir,
-        &instance,
-        &run_dir,
+        (&instance, &run_dir),
         hung_after,
-        (&config.latency, config.records()),
+        &config.latency,
+        (&roles, bridge),
     )?;
     let pids = processes.pids();
     let launcher = ("launch".to_string(), std::process::id());
@@ -186,6 +214,58 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
     }
     shared::say!("run directory: {}", run_dir.display());
     Ok(outcome)
+}
+
+/// The processes this host runs and, for a placed run, the bridge's arguments (its part is
+/// written to the run directory's `part.json`).
+fn share(
+    cli: &Cli,
+    config: &RunConfig,
+    instance: &str,
+    run_dir: &Path,
+) -> Result<(Vec<Role>, Option<Vec<String>>)> {
+    if !config.is_placed() {
+        return Ok((Role::all(config.records()), None));
+    }
+    let name = cli.part.as_deref().unwrap_or(placement::MAIN_PART);
+    let part = placement::part(&config.placement, name, config.records())?;
+    let network = &config.network;
+    let endpoints = if part.hub {
+        vec![network.listen.clone()]
+    } else {
+        network.connect.clone()
+    };
+    let record = serde_json::json!({
+        "part": part.name,
+        "instance": instance,
+        "processes": part.roles.iter().map(|r| r.name()).collect::<Vec<_>>(),
+        "parts": part.parts,
+        "hub": part.hub,
+        if part.hub { "listen" } else { "connect" }: endpoints,
+        "exports": part.exports.iter().map(|t| t.name()).collect::<Vec<_>>(),
+        "imports": part.imports.iter().map(|t| t.name()).collect::<Vec<_>>(),
+    });
+    run_dir::write_json(run_dir, run_dir::PART, &record)?;
+    shared::say!(
+        "part {} of {}: {} ({})",
+        part.name,
+        part.parts.join(", "),
+        record["processes"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|v| v.as_str()).collect::<Vec<_>>().join(" "))
+            .unwrap_or_default(),
+        if part.hub {
+            format!("listening on {}", network.listen)
+        } else {
+            format!("connecting to {}", network.connect.join(", "))
+        }
+    );
+    let mut args = vec!["--part".to_string(), part.name.clone()];
+    for e in &network.connect {
+        args.extend(["--connect".to_string(), e.clone()]);
+    }
+    args.extend(["--listen".to_string(), network.listen.clone()]);
+    Ok((part.roles, Some(args)))
 }
 
 /// The run directory (a new one, or the resumed run's) with the resolved config and one more

@@ -132,3 +132,33 @@ pub fn check_model(config: &RunConfig, bin_dir: &Path) -> Result<(), String> {
     let err = err.trim().trim_start_matches("Error: ");
     Err(format!("sim.model = {}: {err}", model.display()))
 }
+
+/// Checks `launch --part` against the config's placement, and that the bridge is built.
+pub fn check_part(config: &RunConfig, part: Option<&str>, bin_dir: &Path) -> Result<(), String> {
+    if !config.is_placed() {
+        return match part {
+            Some(p) => Err(format!(
+                "--part {p}: the config has no [placement], so the run has no parts"
+            )),
+            None => Ok(()),
+        };
+    }
+    let name = part.unwrap_or(shared::placement::MAIN_PART);
+    let part = shared::placement::part(&config.placement, name, config.records())
+        .map_err(|e| e.to_string())?;
+    if !part.hub && config.network.connect.is_empty() {
+        return Err(format!(
+            "part `{name}` connects to the coordinator's part: give its address with \
+             network.connect in the config or --connect tcp/HOST:7447"
+        ));
+    }
+    let bridge = bin_dir.join("bridge");
+    if !bridge.is_file() {
+        return Err(format!(
+            "a placed run needs the bridge, and {} is not built: cargo build --release -p bridge \
+             (scripts/launch builds it when given --part)",
+            bridge.display()
+        ));
+    }
+    Ok(())
+}

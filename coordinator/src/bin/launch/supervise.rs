@@ -2,7 +2,7 @@
 //! and stopping all of them.
 
 use anyhow::{Context, Result};
-use shared::Leg;
+use shared::placement::Role;
 use shared::instance::{ProcessState, process_state};
 use shared::latency_knobs::LatencyConfig;
 use shared::run_dir;
@@ -112,18 +112,20 @@ fn spawn(
 }
 
 impl Supervisor {
-    /// Starts the eight processes of `instance`, and the recorder if `record` (stopping those
-    /// started if one cannot be).
+    /// Starts the processes `roles` of `instance` (all eight, and the recorder if the run
+    /// records; one host's share of a placed run), plus the bridge with `bridge` arguments
+    /// when the run is placed. Those started are stopped if one cannot be. The last process is
+    /// the one whose exit is the run's: the coordinator, or the bridge of a part without it.
     pub fn start(
         bin_dir: &Path,
-        instance: &str,
-        run_dir: &Path,
+        (instance, run_dir): (&str, &Path),
         hung_after: Duration,
-        (latency, record): (&LatencyConfig, bool),
+        latency: &LatencyConfig,
+        (roles, bridge): (&[Role], Option<Vec<String>>),
     ) -> Result<Supervisor> {
         let config_path = run_dir.join(run_dir::CONFIG);
-        let common = |extra: &[&str]| -> Vec<String> {
-            let mut args: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        let common = |extra: &[String]| -> Vec<String> {
+            let mut args: Vec<String> = extra.to_vec();
             args.extend([
                 "--instance".into(),
                 instance.to_string(),
@@ -140,35 +142,32 @@ impl Supervisor {
             launched: SystemTime::now(),
             hung_after,
         };
+        let hub = roles.contains(&Role::Coordinator);
+        let mut order: Vec<(String, &str, Vec<String>, &str)> = roles
+            .iter()
+            .map(|&role| match role {
+                Role::Sim => ("sim-server".into(), "sim-server", vec!["serve".into()], "sim"),
+                Role::Leg(leg) => (
+                    format!("leg-agent {leg}"),
+                    "leg-agent",
+                    vec!["--leg".into(), leg.name().into()],
+                    leg.name(),
+                ),
+                Role::Recorder => ("recorder".into(), "recorder", vec![], "recorder"),
+                Role::Coordinator => ("coordinator".into(), "coordinator", vec!["run".into()], "coordinator"),
+            })
+            .collect();
+        if let Some(args) = bridge {
+            // The coordinator's bridge starts first (it listens); another part's comes last.
+            let at = if hub { 0 } else { order.len() };
+            order.insert(at, ("bridge".into(), "bridge", args, "bridge"));
+        }
         let started = (|| -> Result<()> {
-            let cpus = |process: &str| latency.process(process).cpus;
-            let sim = common(&["serve"]);
-            let at = cpus("sim");
-            let p = spawn(bin_dir, ("sim-server", "sim-server"), &sim, at.as_deref())?;
-            s.processes.push(p);
-            for leg in Leg::ALL {
-                let name = format!("leg-agent {leg}");
-                let args = common(&["--leg", leg.name()]);
-                let at = cpus(leg.name());
-                let p = spawn(bin_dir, (&name, "leg-agent"), &args, at.as_deref())?;
+            for (name, program, extra, knobs) in &order {
+                let at = latency.process(knobs).cpus;
+                let p = spawn(bin_dir, (name, program), &common(extra), at.as_deref())?;
                 s.processes.push(p);
             }
-            if record {
-                let args = common(&[]);
-                let at = cpus("recorder");
-                let p = spawn(bin_dir, ("recorder", "recorder"), &args, at.as_deref())?;
-                s.processes.push(p);
-            }
-            // The coordinator comes last: `watch` takes its exit status for the run's.
-            let args = common(&["run"]);
-            let at = cpus("coordinator");
-            let p = spawn(
-                bin_dir,
-                ("coordinator", "coordinator"),
-                &args,
-                at.as_deref(),
-            )?;
-            s.processes.push(p);
             Ok(())
         })();
         if let Err(e) = started {

@@ -1,0 +1,398 @@
+//! The iceoryx2 side: a deep subscriber per exported topic, whose messages go out in the order
+//! they were sent, and a thread that publishes what the other parts sent (with the topic's
+//! event), as if its own processes had.
+//!
+//! Order out: each wake-up takes what every subscriber holds, again and again until a pass
+//! finds nothing, then sends it all sorted by send time. A message sent after another was
+//! received (say `BodyState{k+1}` after a leg's `NeighbourMessage{k}`) was sent after it too,
+//! so once a pass comes back empty, whatever preceded a collected message is collected with it,
+//! and goes first. The receivers' lockstep determinism rests on this: a leg must hold its
+//! neighbours' messages of step k when `BodyState{k+1}` arrives, wherever they were sent from.
+
+use crate::link::{Incoming, Link};
+use crate::wire::{MAX_ENCODED, Wire};
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use shared::bus::{self, Bus, Sender};
+use shared::messages::{
+    BodyState, Control, ControlCommand, LegCommand, NeighbourMessage, PolicyWeights, Ready,
+    StepInfo, Transition,
+};
+use shared::placement::{Part, Topic};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+type Rx<T> = Subscriber<ipc::Service, T, ()>;
+type PublisherId = iceoryx2::identifiers::UniquePublisherId;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wake {
+    Ready,
+    /// SIGINT or SIGTERM.
+    Terminate,
+}
+
+/// What one wake-up collected: encoded messages and, per message, its send time and place.
+#[derive(Default)]
+struct Batch {
+    bytes: Vec<u8>,
+    entries: Vec<(u64, usize, Topic, usize, usize)>,
+}
+
+impl Batch {
+    fn push<T: Wire>(&mut self, m: &T) -> Result<()> {
+        let start = self.bytes.len();
+        self.bytes.resize(start + MAX_ENCODED, 0);
+        let n = m.encode(&mut self.bytes[start..])?;
+        self.bytes.truncate(start + n);
+        let order = self.entries.len();
+        self.entries
+            .push((m.sent_ns(), order, T::TOPIC, start, start + n));
+        Ok(())
+    }
+
+    fn clear(&mut self) {
+        self.bytes.clear();
+        self.entries.clear();
+    }
+}
+
+/// A subscriber of an exported topic, and the count of local publishers on it.
+struct Export<T: Payload> {
+    rx: Rx<T>,
+    publishers: Box<dyn Fn() -> usize>,
+}
+
+use shared::bus::Payload;
+
+impl<T: Wire> Export<T> {
+    fn open(topic: bus::Topic<T>) -> Result<Export<T>> {
+        Ok(Export {
+            rx: topic.deep_subscriber()?,
+            publishers: Box::new(move || topic.pubsub.dynamic_config().number_of_publishers()),
+        })
+    }
+
+    /// Moves what arrived from local processes into `batch`; the number of messages seen.
+    fn collect(
+        &self,
+        own: &[PublisherId],
+        batch: &mut Batch,
+        mut seen: impl FnMut(&T),
+    ) -> Result<usize> {
+        let mut n = 0;
+        while let Some(s) = self.rx.receive()? {
+            n += 1;
+            seen(&s);
+            if !own.contains(&s.header().publisher_id()) {
+                batch.push::<T>(&s)?;
+            }
+        }
+        Ok(n)
+    }
+}
+
+/// The exported topics' subscribers (none for a topic this part does not export).
+struct Exports {
+    state: Option<Export<BodyState>>,
+    info: Option<Export<StepInfo>>,
+    command: Option<Export<LegCommand>>,
+    neighbour: Option<Export<NeighbourMessage>>,
+    ready: Option<Export<Ready>>,
+    transition: Option<Export<Transition>>,
+    weights: Option<Export<PolicyWeights>>,
+    /// Always read: the stop tells the bridge the run is over. Forwarded when exported.
+    control: Export<Control>,
+    export_control: bool,
+}
+
+fn export<T: Wire>(
+    part: &Part,
+    topic: Result<bus::Topic<T>, bus::BusError>,
+) -> Result<Option<Export<T>>> {
+    if part.exports.contains(&T::TOPIC) {
+        Ok(Some(Export::open(topic?)?))
+    } else {
+        Ok(None)
+    }
+}
+
+/// The bridge's two halves on the local bus.
+pub struct Forwarder {
+    _bus: Bus,
+    exports: Exports,
+    /// Listeners of the exported topics that have an event, and of control.
+    listeners: Vec<Listener<ipc::Service>>,
+    own: Vec<PublisherId>,
+    /// Imported topics, each with one publisher of the bridge's.
+    imported: Vec<Topic>,
+    batch: Batch,
+    stopped: bool,
+    done: Arc<AtomicBool>,
+    inbound: Option<std::thread::JoinHandle<()>>,
+    inbound_error: Arc<Mutex<Option<String>>>,
+}
+
+impl Forwarder {
+    /// Opens the exported topics' subscribers and starts the thread that publishes imports.
+    pub fn open(instance: &str, part: &Part, link: &mut Link) -> Result<Forwarder> {
+        let bus = Bus::new(instance, "bridge-out")?;
+        let control = bus.control()?;
+        let exports = Exports {
+            state: export(part, bus.body_state())?,
+            info: export(part, bus.step_info())?,
+            command: export(part, bus.leg_command())?,
+            neighbour: export(part, bus.neighbour())?,
+            ready: export(part, bus.ready())?,
+            transition: export(part, bus.transition())?,
+            weights: export(part, bus.weights())?,
+            control: Export::open(bus.control()?)?,
+            export_control: part.exports.contains(&Topic::Control),
+        };
+        let mut listeners = vec![control.listener()?];
+        for t in &part.exports {
+            let l = match t {
+                Topic::BodyState => Some(bus.body_state()?.listener()?),
+                Topic::StepInfo => Some(bus.step_info()?.listener()?),
+                Topic::LegCommand => Some(bus.leg_command()?.listener()?),
+                Topic::Weights => Some(bus.weights()?.listener()?),
+                _ => None,
+            };
+            listeners.extend(l);
+        }
+        let inbox = link.take_inbox().context("the inbox is taken")?;
+        let done = Arc::new(AtomicBool::new(false));
+        let inbound_error = Arc::new(Mutex::new(None));
+        let (ids_tx, ids_rx) = std::sync::mpsc::channel();
+        let inbound = {
+            let (instance, imports) = (instance.to_string(), part.imports.clone());
+            let (done, error) = (Arc::clone(&done), Arc::clone(&inbound_error));
+            std::thread::Builder::new()
+                .name("inbound".into())
+                .spawn(move || inbound(&instance, &imports, inbox, ids_tx, (&done, &error)))?
+        };
+        let own = ids_rx
+            .recv()
+            .map_err(|_| anyhow!("the inbound thread ended at start-up"))?
+            .map_err(|e| anyhow!("opening the imported topics: {e}"))?;
+        Ok(Forwarder {
+            _bus: bus,
+            exports,
+            listeners,
+            own,
+            imported: part.imports.clone(),
+            batch: Batch::default(),
+            stopped: false,
+            done,
+            inbound: Some(inbound),
+            inbound_error,
+        })
+    }
+
+    /// Whether the run's stop has been seen (from the local coordinator or a bridged one).
+    pub fn stopped(&self) -> bool {
+        self.stopped
+    }
+
+    /// Whether every local process has closed its ports on the exported topics.
+    pub fn local_publishers_gone(&self) -> bool {
+        let e = &self.exports;
+        let counts = [
+            e.state.as_ref().map(|x| (Topic::BodyState, (x.publishers)())),
+            e.info.as_ref().map(|x| (Topic::StepInfo, (x.publishers)())),
+            e.command.as_ref().map(|x| (Topic::LegCommand, (x.publishers)())),
+            e.neighbour.as_ref().map(|x| (Topic::Neighbour, (x.publishers)())),
+            e.transition.as_ref().map(|x| (Topic::Transition, (x.publishers)())),
+            e.weights.as_ref().map(|x| (Topic::Weights, (x.publishers)())),
+        ];
+        counts.into_iter().flatten().all(|(topic, n)| {
+            let own = usize::from(self.imported.contains(&topic));
+            n <= own
+        })
+    }
+
+    /// The listeners to wait on (the exported topics' events and control's), for the caller's
+    /// waitset.
+    pub fn take_listeners(&mut self) -> Vec<Listener<ipc::Service>> {
+        std::mem::take(&mut self.listeners)
+    }
+
+    /// Waits in `waitset` (at most [`bus::MAX_BLOCK`]), then sends what came, in order.
+    pub fn step(
+        &mut self,
+        (waitset, listeners): (&WaitSet<ipc::Service>, &[Listener<ipc::Service>]),
+        link: &Link,
+    ) -> Result<Wake> {
+        if let Some(e) = self.inbound_error.lock().expect("not poisoned").take() {
+            bail!("publishing what the other parts sent: {e}");
+        }
+        let result = waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, bus::MAX_BLOCK)?;
+        for l in listeners {
+            bus::drain(l);
+        }
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            return Ok(Wake::Terminate);
+        }
+        while self.collect()? > 0 {}
+        self.send(link)?;
+        Ok(Wake::Ready)
+    }
+
+    /// One pass over every subscriber; the number of messages seen.
+    fn collect(&mut self) -> Result<usize> {
+        let (e, own, batch) = (&self.exports, &self.own[..], &mut self.batch);
+        let mut n = 0;
+        macro_rules! take {
+            ($($field:ident),*) => {$(
+                if let Some(x) = &e.$field {
+                    n += x.collect(own, batch, |_| {})?;
+                }
+            )*};
+        }
+        take!(state, info, command, neighbour, ready, transition, weights);
+        let mut stop = false;
+        let mut control = Batch::default();
+        n += e.control.collect(own, &mut control, |c| {
+            stop |= ControlCommand::try_from(c.command) == Ok(ControlCommand::Stop);
+        })?;
+        if e.export_control {
+            for &(sent, _, topic, a, b) in &control.entries {
+                let start = batch.bytes.len();
+                batch.bytes.extend_from_slice(&control.bytes[a..b]);
+                let order = batch.entries.len();
+                batch
+                    .entries
+                    .push((sent, order, topic, start, start + (b - a)));
+            }
+        }
+        self.stopped |= stop;
+        Ok(n)
+    }
+
+    fn send(&mut self, link: &Link) -> Result<()> {
+        let batch = &mut self.batch;
+        batch
+            .entries
+            .sort_unstable_by_key(|&(sent, order, ..)| (sent, order));
+        for &(_, _, topic, a, b) in &batch.entries {
+            link.put(topic, &batch.bytes[a..b])?;
+        }
+        batch.clear();
+        Ok(())
+    }
+}
+
+impl Drop for Forwarder {
+    fn drop(&mut self) {
+        self.done.store(true, Ordering::Relaxed);
+        if let Some(t) = self.inbound.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The imported topics' senders (one publisher and notifier each).
+#[derive(Default)]
+struct Imports {
+    state: Option<Sender<BodyState>>,
+    info: Option<Sender<StepInfo>>,
+    command: Option<Sender<LegCommand>>,
+    neighbour: Option<Sender<NeighbourMessage>>,
+    control: Option<Sender<Control>>,
+    ready: Option<Sender<Ready>>,
+    transition: Option<Sender<Transition>>,
+    weights: Option<Sender<PolicyWeights>>,
+}
+
+fn open_imports(bus: &Bus, topics: &[Topic]) -> Result<(Imports, Vec<PublisherId>)> {
+    let mut i = Imports::default();
+    let mut ids = Vec::new();
+    for t in topics {
+        macro_rules! open {
+            ($field:ident, $topic:ident) => {{
+                let s = Sender::new(&bus.$topic()?)?;
+                ids.push(s.publisher_id());
+                i.$field = Some(s);
+            }};
+        }
+        match t {
+            Topic::BodyState => open!(state, body_state),
+            Topic::StepInfo => open!(info, step_info),
+            Topic::LegCommand => open!(command, leg_command),
+            Topic::Neighbour => open!(neighbour, neighbour),
+            Topic::Control => open!(control, control),
+            Topic::Ready => open!(ready, ready),
+            Topic::Transition => open!(transition, transition),
+            Topic::Weights => open!(weights, weights),
+        }
+    }
+    Ok((i, ids))
+}
+
+fn publish<T: Wire>(sender: &Option<Sender<T>>, bytes: &[u8]) -> Result<()> {
+    let sender = sender
+        .as_ref()
+        .ok_or_else(|| anyhow!("{} arrived but is not imported", T::TOPIC.name()))?;
+    sender.send(T::decode(bytes)?)?;
+    Ok(())
+}
+
+impl Imports {
+    fn publish(&self, topic: Topic, bytes: &[u8]) -> Result<()> {
+        match topic {
+            Topic::BodyState => publish(&self.state, bytes),
+            Topic::StepInfo => publish(&self.info, bytes),
+            Topic::LegCommand => publish(&self.command, bytes),
+            Topic::Neighbour => publish(&self.neighbour, bytes),
+            Topic::Control => publish(&self.control, bytes),
+            Topic::Ready => publish(&self.ready, bytes),
+            Topic::Transition => publish(&self.transition, bytes),
+            Topic::Weights => publish(&self.weights, bytes),
+        }
+    }
+}
+
+type IdsTx = std::sync::mpsc::Sender<Result<Vec<PublisherId>, String>>;
+
+/// The inbound thread: publishes every imported sample on the local bus, in arrival order.
+fn inbound(
+    instance: &str,
+    topics: &[Topic],
+    inbox: Receiver<Incoming>,
+    ids: IdsTx,
+    (done, error): (&AtomicBool, &Mutex<Option<String>>),
+) {
+    let bus = Bus::new(instance, "bridge-in").map_err(anyhow::Error::from);
+    let imports = bus.and_then(|bus| Ok((open_imports(&bus, topics)?, bus)));
+    let (imports, _bus) = match imports {
+        Ok(((imports, own), bus)) => {
+            let _ = ids.send(Ok(own));
+            (imports, bus)
+        }
+        Err(e) => {
+            let _ = ids.send(Err(format!("{e:#}")));
+            return;
+        }
+    };
+    while !done.load(Ordering::Relaxed) {
+        match inbox.recv_timeout(Duration::from_millis(50)) {
+            Ok((topic, sample)) => {
+                if let Err(e) = imports.publish(topic, &sample.payload().to_bytes()) {
+                    *error.lock().expect("not poisoned") = Some(format!("{e:#}"));
+                    return;
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return,
+        }
+    }
+}
