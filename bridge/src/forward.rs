@@ -203,12 +203,22 @@ impl Forwarder {
     pub fn local_publishers_gone(&self) -> bool {
         let e = &self.exports;
         let counts = [
-            e.state.as_ref().map(|x| (Topic::BodyState, (x.publishers)())),
+            e.state
+                .as_ref()
+                .map(|x| (Topic::BodyState, (x.publishers)())),
             e.info.as_ref().map(|x| (Topic::StepInfo, (x.publishers)())),
-            e.command.as_ref().map(|x| (Topic::LegCommand, (x.publishers)())),
-            e.neighbour.as_ref().map(|x| (Topic::Neighbour, (x.publishers)())),
-            e.transition.as_ref().map(|x| (Topic::Transition, (x.publishers)())),
-            e.weights.as_ref().map(|x| (Topic::Weights, (x.publishers)())),
+            e.command
+                .as_ref()
+                .map(|x| (Topic::LegCommand, (x.publishers)())),
+            e.neighbour
+                .as_ref()
+                .map(|x| (Topic::Neighbour, (x.publishers)())),
+            e.transition
+                .as_ref()
+                .map(|x| (Topic::Transition, (x.publishers)())),
+            e.weights
+                .as_ref()
+                .map(|x| (Topic::Weights, (x.publishers)())),
         ];
         counts.into_iter().flatten().all(|(topic, n)| {
             let own = usize::from(self.imported.contains(&topic));
@@ -231,8 +241,10 @@ impl Forwarder {
         if let Some(e) = self.inbound_error.lock().expect("not poisoned").take() {
             bail!("publishing what the other parts sent: {e}");
         }
-        let result = waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, bus::MAX_BLOCK)?;
+        let result = waitset.wait_and_process_once_with_timeout(
+            |_| CallbackProgression::Continue,
+            bus::MAX_BLOCK,
+        )?;
         for l in listeners {
             bus::drain(l);
         }

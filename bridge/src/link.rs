@@ -60,7 +60,10 @@ fn config(part: &Part, network: &NetworkConfig) -> Result<zenoh::Config> {
     let quoted = |v: &[String]| serde_json_list(v);
     if part.hub {
         set("mode", "\"router\"".into())?;
-        set("listen/endpoints", quoted(std::slice::from_ref(&network.listen)))?;
+        set(
+            "listen/endpoints",
+            quoted(std::slice::from_ref(&network.listen)),
+        )?;
     } else {
         if network.connect.is_empty() {
             return Err(anyhow!(
@@ -153,6 +156,10 @@ impl Link {
                 .map_err(zenoh_err(&key))?,
         );
         Ok(())
+    }
+
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
     }
 
     /// Where this part listens or connects, for messages.

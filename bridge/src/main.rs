@@ -7,6 +7,7 @@
 //! run is over and the other parts have gone, 1 when a part was lost (its link went down, its
 //! processes died) or never joined, naming it.
 
+mod ctl;
 mod link;
 mod wire;
 
@@ -72,9 +73,15 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let part = placement::part(&config.placement, &cli.part, config.records())?;
     tracing::debug!(part = %part.name, exports = ?part.exports, imports = ?part.imports, "bridge");
-    let mut link =
-        Link::open(&cli.instance, &part, &config.network).context("opening the link")?;
+    let mut link = Link::open(&cli.instance, &part, &config.network).context("opening the link")?;
     let mut forward = forward::Forwarder::open(&cli.instance, &part, &mut link)?;
+    let ctl_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let _answering = if part.hub {
+        Some(ctl::Answering::start(link.session(), &cli.instance)?)
+    } else {
+        ctl::serve(link.session().clone(), &cli.instance, ctl_done.clone())?;
+        None
+    };
     link.announce()?;
     let listeners = forward.take_listeners();
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
@@ -82,7 +89,14 @@ fn run(cli: &Cli) -> Result<()> {
         .iter()
         .map(|l| waitset.attach_notification(l))
         .collect::<Result<Vec<_>, _>>()?;
-    watch(&part, &config, (&link, &mut forward), (&waitset, &listeners))
+    let watched = watch(
+        &part,
+        &config,
+        (&link, &mut forward),
+        (&waitset, &listeners),
+    );
+    ctl_done.store(true, std::sync::atomic::Ordering::Relaxed);
+    watched
 }
 
 type Wait<'a> = (

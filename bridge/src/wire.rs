@@ -13,7 +13,10 @@ use shared::placement::Topic;
 #[derive(Debug, thiserror::Error)]
 pub enum WireError {
     #[error("{topic}: {message}")]
-    Codec { topic: &'static str, message: String },
+    Codec {
+        topic: &'static str,
+        message: String,
+    },
 }
 
 fn codec(topic: Topic, e: impl std::fmt::Display) -> WireError {
@@ -160,7 +163,10 @@ mod tests {
             ..LegCommand::default()
         });
         round_trip(Control { stamp, command: 2 });
-        round_trip(Ready { process: 3, pid: 77 });
+        round_trip(Ready {
+            process: 3,
+            pid: 77,
+        });
         let mut t = Transition {
             stamp,
             reward: -0.25,

@@ -263,7 +263,7 @@ wire_code! {
 }
 
 /// A request of the control client (`coordinator ctl`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::CtlRequest")]
 #[repr(C)]
 pub struct CtlRequest {
@@ -274,7 +274,7 @@ pub struct CtlRequest {
 }
 
 /// The coordinator's answer to the control client.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("hexapod::CtlReply")]
 #[repr(C)]
 pub struct CtlReply {

@@ -89,7 +89,10 @@ impl Role {
             "sim" => Some(Role::Sim),
             "coordinator" => Some(Role::Coordinator),
             "recorder" => Some(Role::Recorder),
-            n => Leg::ALL.iter().find(|l| l.name() == n).map(|&l| Role::Leg(l)),
+            n => Leg::ALL
+                .iter()
+                .find(|l| l.name() == n)
+                .map(|&l| Role::Leg(l)),
         }
     }
 }

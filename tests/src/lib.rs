@@ -92,9 +92,21 @@ pub fn config(dir: &Path, file: &str, base: &str, changes: &[(&str, &str)]) -> P
         out.push(line.to_string());
     }
     flush(&table, &mut out, &mut pending);
-    for (t, line) in pending {
+    // Tables the base does not have, each once, with all of its lines.
+    let mut tables: Vec<&str> = Vec::new();
+    for (t, _) in &pending {
+        if !tables.contains(t) {
+            tables.push(t);
+        }
+    }
+    for t in tables {
         out.push(format!("[{t}]"));
-        out.push(line.to_string());
+        out.extend(
+            pending
+                .iter()
+                .filter(|(table, _)| *table == t)
+                .map(|(_, line)| line.to_string()),
+        );
     }
     let path = dir.join(file);
     std::fs::write(&path, out.join("\n") + "\n").unwrap();

@@ -40,7 +40,14 @@ impl Hosts {
         ip(&["netns", "add", &hosts.a]);
         ip(&["netns", "add", &hosts.b]);
         ip(&[
-            "link", "add", &hosts.veth_a, "type", "veth", "peer", "name", &veth_b,
+            "link",
+            "add",
+            &hosts.veth_a,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            &veth_b,
         ]);
         ip(&["link", "set", &hosts.veth_a, "netns", &hosts.a]);
         ip(&["link", "set", &veth_b, "netns", &hosts.b]);
@@ -88,12 +95,17 @@ fn placed(dir: &Path, base: &str, changes: &[(&str, &str)], hub: &str) -> PathBu
 /// machine the hosts would otherwise share /dev/shm and see each other's bus).
 fn start_parts(hosts: &Hosts, cfg: &Path, name: &str, tmp: &Path) -> (Launch, Launch) {
     let start = |ns: &str, part: &str| {
+        // Created by the launcher (private to the user).
         let runtime = tmp.join(format!("rt-{part}"));
-        std::fs::create_dir_all(&runtime).unwrap();
         let env = format!("HEXAPOD_RUNTIME_DIR={}", runtime.display());
         let runs = tmp.join(format!("runs-{part}"));
         let args = [cfg.as_os_str(), "--part".as_ref(), part.as_ref()];
-        Launch::start_in(&["ip", "netns", "exec", ns, "env", &env], &args, name, &runs)
+        Launch::start_in(
+            &["ip", "netns", "exec", ns, "env", &env],
+            &args,
+            name,
+            &runs,
+        )
     };
     // The far part first: it waits for the coordinator's to listen.
     let b = start(&hosts.b, "host-b");
@@ -117,7 +129,8 @@ fn a_lockstep_training_split_across_two_hosts_learns_exactly_as_on_one() {
     ];
     let one = config(tmp.path(), "one.toml", "stand-up.toml", &changes);
     let runs = tmp.path().join("runs-one");
-    let single = e2e_tests::run_to_end(&one, &instance("one-host"), &runs, Duration::from_secs(120));
+    let single =
+        e2e_tests::run_to_end(&one, &instance("one-host"), &runs, Duration::from_secs(120));
 
     let hosts = Hosts::create("t", 1);
     let cfg = placed(tmp.path(), "stand-up.toml", &changes, &hosts.hub());
@@ -136,7 +149,10 @@ fn a_lockstep_training_split_across_two_hosts_learns_exactly_as_on_one() {
     );
     let (pa, pb) = (part_of(&run_a), part_of(&run_b));
     assert_eq!(pa["part"], "main");
-    assert_eq!(pa["processes"], serde_json::json!(["sim", "R1", "R2", "R3", "coordinator"]));
+    assert_eq!(
+        pa["processes"],
+        serde_json::json!(["sim", "R1", "R2", "R3", "coordinator"])
+    );
     assert_eq!(pb["part"], "host-b");
     assert_eq!(pb["processes"], serde_json::json!(["L1", "L2", "L3"]));
     assert!(processes_of(&name).is_empty(), "processes left running");
@@ -155,6 +171,24 @@ fn a_cut_link_is_named_by_both_parts_and_stops_everything() {
     let name = instance("cut");
     let (mut a, mut b) = start_parts(&hosts, &cfg, &name, tmp.path());
     a.wait_for_line("episode 2/", Duration::from_secs(60));
+    // The control client works from the far host too (its bridge passes requests on).
+    let runtime = format!(
+        "HEXAPOD_RUNTIME_DIR={}",
+        tmp.path().join("rt-host-b").display()
+    );
+    let coordinator = e2e_tests::bin_dir().join("coordinator");
+    let status = Command::new("ip")
+        .args(["netns", "exec", &hosts.b, "env", &runtime])
+        .arg(&coordinator)
+        .args(["ctl", "--instance", &name, "status"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        status.status.success() && said.contains("/10000") && said.contains("L1"),
+        "ctl status on host-b: {said}{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
     hosts.cut();
     let cut = Instant::now();
     // The lease (network.lease_ms, 1 s) names the lost part before the simulator's 2 s

@@ -252,7 +252,11 @@ fn share(
         part.parts.join(", "),
         record["processes"]
             .as_array()
-            .map(|a| a.iter().filter_map(|v| v.as_str()).collect::<Vec<_>>().join(" "))
+            .map(|a| a
+                .iter()
+                .filter_map(|v| v.as_str())
+                .collect::<Vec<_>>()
+                .join(" "))
             .unwrap_or_default(),
         if part.hub {
             format!("listening on {}", network.listen)

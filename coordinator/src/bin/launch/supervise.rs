@@ -2,9 +2,9 @@
 //! and stopping all of them.
 
 use anyhow::{Context, Result};
-use shared::placement::Role;
 use shared::instance::{ProcessState, process_state};
 use shared::latency_knobs::LatencyConfig;
+use shared::placement::Role;
 use shared::run_dir;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -146,7 +146,12 @@ impl Supervisor {
         let mut order: Vec<(String, &str, Vec<String>, &str)> = roles
             .iter()
             .map(|&role| match role {
-                Role::Sim => ("sim-server".into(), "sim-server", vec!["serve".into()], "sim"),
+                Role::Sim => (
+                    "sim-server".into(),
+                    "sim-server",
+                    vec!["serve".into()],
+                    "sim",
+                ),
                 Role::Leg(leg) => (
                     format!("leg-agent {leg}"),
                     "leg-agent",
@@ -154,7 +159,12 @@ impl Supervisor {
                     leg.name(),
                 ),
                 Role::Recorder => ("recorder".into(), "recorder", vec![], "recorder"),
-                Role::Coordinator => ("coordinator".into(), "coordinator", vec!["run".into()], "coordinator"),
+                Role::Coordinator => (
+                    "coordinator".into(),
+                    "coordinator",
+                    vec!["run".into()],
+                    "coordinator",
+                ),
             })
             .collect();
         if let Some(args) = bridge {
