@@ -219,7 +219,7 @@ pub fn validate(placement: &Placement) -> Result<(), ConfigError> {
 }
 
 /// The part that runs `role`.
-pub fn part_of<'p>(placement: &'p Placement, role: Role) -> &'p str {
+pub fn part_of(placement: &Placement, role: Role) -> &str {
     placement
         .iter()
         .find(|(_, names)| names.iter().any(|n| Role::parse(n) == Some(role)))

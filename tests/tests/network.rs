@@ -205,4 +205,18 @@ fn a_cut_link_is_named_by_both_parts_and_stops_everything() {
         std::thread::sleep(Duration::from_millis(50));
     }
     assert!(processes_of(&name).is_empty(), "processes left running");
+
+    // Once the link is back, the next launch of the instance on both hosts runs to its end.
+    ip(&["-n", &hosts.a, "link", "set", &hosts.veth_a, "up"]);
+    let short = placed(
+        tmp.path(),
+        "stand-up-scripted.toml",
+        &[("", "episodes = 1")],
+        &hosts.hub(),
+    );
+    let (mut a, mut b) = start_parts(&hosts, &short, &name, tmp.path());
+    let (status_a, out_a, err_a) = a.wait(Duration::from_secs(60));
+    let (status_b, _, err_b) = b.wait(Duration::from_secs(30));
+    assert!(status_a.success(), "main after the cut: {out_a}\n{err_a}");
+    assert!(status_b.success(), "host-b after the cut: {err_b}");
 }
