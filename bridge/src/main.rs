@@ -8,6 +8,7 @@
 //! processes died) or never joined, naming it.
 
 mod ctl;
+mod handover;
 mod link;
 mod wire;
 
@@ -33,9 +34,10 @@ struct Cli {
     /// The run configuration, with its `[placement]` and `[network]`.
     #[arg(long)]
     config: PathBuf,
-    /// This host's run directory (unused; accepted like every process of a launch).
+    /// This host's run directory: policy switches' hand-overs (`switches/`) written here are
+    /// sent to the other parts, and theirs written here.
     #[arg(long)]
-    run_dir: Option<PathBuf>,
+    run_dir: PathBuf,
     /// The part of the placement this host runs.
     #[arg(long)]
     part: String,
@@ -82,6 +84,7 @@ fn run(cli: &Cli) -> Result<()> {
         ctl::serve(link.session().clone(), &cli.instance, ctl_done.clone())?;
         None
     };
+    let mut handovers = handover::Handovers::open(link.session(), &cli.instance, &cli.run_dir)?;
     link.announce()?;
     let listeners = forward.take_listeners();
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
@@ -92,7 +95,7 @@ fn run(cli: &Cli) -> Result<()> {
     let watched = watch(
         &part,
         &config,
-        (&link, &mut forward),
+        (&link, &mut forward, &mut handovers),
         (&waitset, &listeners),
     );
     ctl_done.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -108,7 +111,7 @@ type Wait<'a> = (
 fn watch(
     part: &Part,
     config: &RunConfig,
-    (link, forward): (&Link, &mut forward::Forwarder),
+    (link, forward, handovers): (&Link, &mut forward::Forwarder, &mut handover::Handovers),
     wait: Wait,
 ) -> Result<()> {
     let join_timeout = std::time::Duration::from_secs_f64(config.network.join_timeout_s);
@@ -117,6 +120,7 @@ fn watch(
     let mut stopped_at = None;
     loop {
         let wake = forward.step(wait, link)?;
+        handovers.exchange()?;
         for event in link.part_events() {
             match event {
                 PartEvent::Joined(name) => {

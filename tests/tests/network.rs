@@ -113,6 +113,29 @@ fn start_parts(hosts: &Hosts, cfg: &Path, name: &str, tmp: &Path) -> (Launch, La
     (a, b)
 }
 
+/// `coordinator ctl --instance NAME ARGS…` on host `ns` (its part's runtime directory).
+fn ctl_on(ns: &str, part: &str, tmp: &Path, name: &str, args: &[&str]) -> String {
+    let runtime = format!(
+        "HEXAPOD_RUNTIME_DIR={}",
+        tmp.join(format!("rt-{part}")).display()
+    );
+    let out = Command::new("ip")
+        .args(["netns", "exec", ns, "env", &runtime])
+        .arg(e2e_tests::bin_dir().join("coordinator"))
+        .args(["ctl", "--instance", name])
+        .args(args)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "ctl {} on {part}: {said}{}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    said
+}
+
 fn part_of(run: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(run.join("part.json")).expect("part.json");
     serde_json::from_str(&text).unwrap()
@@ -171,24 +194,6 @@ fn a_cut_link_is_named_by_both_parts_and_stops_everything() {
     let name = instance("cut");
     let (mut a, mut b) = start_parts(&hosts, &cfg, &name, tmp.path());
     a.wait_for_line("episode 2/", Duration::from_secs(60));
-    // The control client works from the far host too (its bridge passes requests on).
-    let runtime = format!(
-        "HEXAPOD_RUNTIME_DIR={}",
-        tmp.path().join("rt-host-b").display()
-    );
-    let coordinator = e2e_tests::bin_dir().join("coordinator");
-    let status = Command::new("ip")
-        .args(["netns", "exec", &hosts.b, "env", &runtime])
-        .arg(&coordinator)
-        .args(["ctl", "--instance", &name, "status"])
-        .output()
-        .unwrap();
-    let said = String::from_utf8_lossy(&status.stdout);
-    assert!(
-        status.status.success() && said.contains("/10000") && said.contains("L1"),
-        "ctl status on host-b: {said}{}",
-        String::from_utf8_lossy(&status.stderr)
-    );
     hosts.cut();
     let cut = Instant::now();
     // The lease (network.lease_ms, 1 s) names the lost part before the simulator's 2 s
@@ -219,4 +224,56 @@ fn a_cut_link_is_named_by_both_parts_and_stops_everything() {
     let (status_b, _, err_b) = b.wait(Duration::from_secs(30));
     assert!(status_a.success(), "main after the cut: {out_a}\n{err_a}");
     assert!(status_b.success(), "host-b after the cut: {err_b}");
+}
+
+#[test]
+fn a_policy_switch_asked_on_the_far_host_hands_the_networks_across() {
+    let tmp = tempfile::tempdir().unwrap();
+    let hosts = Hosts::create("s", 3);
+    // single-leg: L1 on host-b leads every leg. After the switch to tripod R1, at home, leads
+    // one group and starts from the networks L1 handed on, written on host-b.
+    let cfg = placed(
+        tmp.path(),
+        "stand-up.toml",
+        &[
+            ("", "episodes = 400"),
+            ("", "episode_steps = 50"),
+            ("", "progress_every = 1"),
+            ("controller.ddpg", "warmup_steps = 100"),
+        ],
+        &hosts.hub(),
+    );
+    let name = instance("switch");
+    let (mut a, mut b) = start_parts(&hosts, &cfg, &name, tmp.path());
+    a.wait_for_line("episode 2/", Duration::from_secs(60));
+    // The control client works from the far host (its bridge passes requests on).
+    let status = ctl_on(&hosts.b, "host-b", tmp.path(), &name, &["status"]);
+    assert!(status.contains("/400") && status.contains("L1"), "{status}");
+    ctl_on(&hosts.b, "host-b", tmp.path(), &name, &["switch", "tripod"]);
+    a.wait_for_line("policy single-leg -> tripod", Duration::from_secs(30));
+    // Two episodes under the new policy (R1 took over, or it would have failed by now).
+    for _ in 0..2 {
+        a.wait_for_line("episode ", Duration::from_secs(60));
+    }
+    ctl_on(&hosts.a, "main", tmp.path(), &name, &["stop"]);
+    let (status_a, out_a, err_a) = a.wait(Duration::from_secs(30));
+    let (status_b, _, err_b) = b.wait(Duration::from_secs(30));
+    assert!(status_a.success(), "main: {out_a}\n{err_a}");
+    assert!(status_b.success(), "host-b: {err_b}");
+    let run_a = only_run_dir(&tmp.path().join("runs-main"));
+    let text = std::fs::read_to_string(run_a.join("switches.csv")).unwrap();
+    let at: u64 = text
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    for runs in ["runs-main", "runs-host-b"] {
+        let marker = format!("switches/episode-{at}/group-0/complete");
+        let run = only_run_dir(&tmp.path().join(runs));
+        assert!(run.join(&marker).is_file(), "{runs}: no {marker}");
+    }
 }
