@@ -182,7 +182,7 @@ fn a_lockstep_training_split_across_two_hosts_learns_exactly_as_on_one() {
 }
 
 #[test]
-fn a_cut_link_is_named_by_both_parts_and_stops_everything() {
+fn a_cut_link_or_a_dead_far_process_is_named_by_both_parts_and_stops_everything() {
     let tmp = tempfile::tempdir().unwrap();
     let hosts = Hosts::create("c", 2);
     let cfg = placed(
@@ -211,8 +211,21 @@ fn a_cut_link_is_named_by_both_parts_and_stops_everything() {
     }
     assert!(processes_of(&name).is_empty(), "processes left running");
 
-    // Once the link is back, the next launch of the instance on both hosts runs to its end.
+    // With the link back, a far process that dies is named on its host, and its part by the
+    // other.
     ip(&["-n", &hosts.a, "link", "set", &hosts.veth_a, "up"]);
+    let (mut a, mut b) = start_parts(&hosts, &cfg, &name, tmp.path());
+    a.wait_for_line("episode 2/", Duration::from_secs(60));
+    let leg = leg_pid(&name, "L2");
+    // SAFETY: a process of this test's instance.
+    unsafe { libc::kill(leg as i32, libc::SIGKILL) };
+    let (status_a, _, err_a) = a.wait(Duration::from_secs(15));
+    let (status_b, _, err_b) = b.wait(Duration::from_secs(15));
+    assert!(!status_a.success() && !status_b.success());
+    assert!(err_b.contains("leg-agent L2"), "host-b said: {err_b}");
+    assert!(err_a.contains("lost part `host-b`"), "main said: {err_a}");
+
+    // After both faults the next launch of the instance on both hosts runs to its end.
     let short = placed(
         tmp.path(),
         "stand-up-scripted.toml",
@@ -222,8 +235,24 @@ fn a_cut_link_is_named_by_both_parts_and_stops_everything() {
     let (mut a, mut b) = start_parts(&hosts, &short, &name, tmp.path());
     let (status_a, out_a, err_a) = a.wait(Duration::from_secs(60));
     let (status_b, _, err_b) = b.wait(Duration::from_secs(30));
-    assert!(status_a.success(), "main after the cut: {out_a}\n{err_a}");
-    assert!(status_b.success(), "host-b after the cut: {err_b}");
+    assert!(
+        status_a.success(),
+        "main after the faults: {out_a}\n{err_a}"
+    );
+    assert!(status_b.success(), "host-b after the faults: {err_b}");
+}
+
+/// The pid of `leg`'s leg-agent of `instance`.
+fn leg_pid(instance: &str, leg: &str) -> u32 {
+    processes_of(instance)
+        .into_iter()
+        .find(|pid| {
+            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+            args.first().is_some_and(|a| a.ends_with(b"leg-agent"))
+                && args.contains(&leg.as_bytes())
+        })
+        .unwrap_or_else(|| panic!("no leg-agent {leg} of {instance}"))
 }
 
 #[test]
