@@ -38,26 +38,44 @@ pub enum Wake {
 }
 
 /// What one wake-up collected: encoded messages and, per message, its send time and place.
+/// `bytes` only grows (zeroed once): a message is encoded into it at `used`.
 #[derive(Default)]
 struct Batch {
     bytes: Vec<u8>,
+    used: usize,
     entries: Vec<(u64, usize, Topic, usize, usize)>,
 }
 
 impl Batch {
     fn push<T: Wire>(&mut self, m: &T) -> Result<()> {
-        let start = self.bytes.len();
-        self.bytes.resize(start + MAX_ENCODED, 0);
+        let start = self.used;
+        if self.bytes.len() < start + MAX_ENCODED {
+            self.bytes.resize(2 * (start + MAX_ENCODED), 0);
+        }
         let n = m.encode(&mut self.bytes[start..])?;
-        self.bytes.truncate(start + n);
+        self.used = start + n;
         let order = self.entries.len();
         self.entries
             .push((m.sent_ns(), order, T::TOPIC, start, start + n));
         Ok(())
     }
 
+    /// Appends `other`'s messages.
+    fn extend(&mut self, other: &Batch) {
+        for &(sent, _, topic, a, b) in &other.entries {
+            let start = self.used;
+            if self.bytes.len() < start + (b - a) {
+                self.bytes.resize(2 * (start + (b - a)), 0);
+            }
+            self.bytes[start..start + (b - a)].copy_from_slice(&other.bytes[a..b]);
+            self.used = start + (b - a);
+            let order = self.entries.len();
+            self.entries.push((sent, order, topic, start, self.used));
+        }
+    }
+
     fn clear(&mut self) {
-        self.bytes.clear();
+        self.used = 0;
         self.entries.clear();
     }
 }
@@ -277,14 +295,7 @@ impl Forwarder {
             stop |= ControlCommand::try_from(c.command) == Ok(ControlCommand::Stop);
         })?;
         if e.export_control {
-            for &(sent, _, topic, a, b) in &control.entries {
-                let start = batch.bytes.len();
-                batch.bytes.extend_from_slice(&control.bytes[a..b]);
-                let order = batch.entries.len();
-                batch
-                    .entries
-                    .push((sent, order, topic, start, start + (b - a)));
-            }
+            batch.extend(&control);
         }
         self.stopped |= stop;
         Ok(n)
