@@ -22,7 +22,7 @@ use shared::messages::{
     StepInfo, Transition,
 };
 use shared::placement::{Part, Topic};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -97,9 +97,10 @@ impl<T: Wire> Export<T> {
     }
 
     /// Moves what arrived from local processes into `batch`; the number of messages seen.
+    /// `shift`: ns to add to send times, onto the coordinator host's clock.
     fn collect(
         &self,
-        own: &[PublisherId],
+        (own, shift): (&[PublisherId], i64),
         batch: &mut Batch,
         mut seen: impl FnMut(&T),
     ) -> Result<usize> {
@@ -108,7 +109,9 @@ impl<T: Wire> Export<T> {
             n += 1;
             seen(&s);
             if !own.contains(&s.header().publisher_id()) {
-                batch.push::<T>(&s)?;
+                let mut m = *s;
+                m.shift(shift);
+                batch.push::<T>(&m)?;
             }
         }
         Ok(n)
@@ -154,11 +157,19 @@ pub struct Forwarder {
     done: Arc<AtomicBool>,
     inbound: Option<std::thread::JoinHandle<()>>,
     inbound_error: Arc<Mutex<Option<String>>>,
+    /// The coordinator host's clock minus this host's, ns (0 on that host).
+    clock_offset: Arc<AtomicI64>,
 }
 
 impl Forwarder {
     /// Opens the exported topics' subscribers and starts the thread that publishes imports.
-    pub fn open(instance: &str, part: &Part, link: &mut Link) -> Result<Forwarder> {
+    /// `clock_offset`: the coordinator host's clock minus this host's (see `crate::clock`).
+    pub fn open(
+        instance: &str,
+        part: &Part,
+        link: &mut Link,
+        clock_offset: Arc<AtomicI64>,
+    ) -> Result<Forwarder> {
         let bus = Bus::new(instance, "bridge-out")?;
         let control = bus.control()?;
         let exports = Exports {
@@ -190,9 +201,12 @@ impl Forwarder {
         let inbound = {
             let (instance, imports) = (instance.to_string(), part.imports.clone());
             let (done, error) = (Arc::clone(&done), Arc::clone(&inbound_error));
+            let offset = Arc::clone(&clock_offset);
             std::thread::Builder::new()
                 .name("inbound".into())
-                .spawn(move || inbound(&instance, &imports, inbox, ids_tx, (&done, &error)))?
+                .spawn(move || {
+                    inbound(&instance, &imports, inbox, ids_tx, (&done, &error, &offset))
+                })?
         };
         let own = ids_rx
             .recv()
@@ -209,6 +223,7 @@ impl Forwarder {
             done,
             inbound: Some(inbound),
             inbound_error,
+            clock_offset,
         })
     }
 
@@ -279,7 +294,8 @@ impl Forwarder {
 
     /// One pass over every subscriber; the number of messages seen.
     fn collect(&mut self) -> Result<usize> {
-        let (e, own, batch) = (&self.exports, &self.own[..], &mut self.batch);
+        let shift = self.clock_offset.load(Ordering::Relaxed);
+        let (e, own, batch) = (&self.exports, (&self.own[..], shift), &mut self.batch);
         let mut n = 0;
         macro_rules! take {
             ($($field:ident),*) => {$(
@@ -361,25 +377,29 @@ fn open_imports(bus: &Bus, topics: &[Topic]) -> Result<(Imports, Vec<PublisherId
     Ok((i, ids))
 }
 
-fn publish<T: Wire>(sender: &Option<Sender<T>>, bytes: &[u8]) -> Result<()> {
+/// Publishes a message from another part, its send time moved onto this host's clock
+/// (`shift` ns later).
+fn publish<T: Wire>(sender: &Option<Sender<T>>, bytes: &[u8], shift: i64) -> Result<()> {
     let sender = sender
         .as_ref()
         .ok_or_else(|| anyhow!("{} arrived but is not imported", T::TOPIC.name()))?;
-    sender.send(T::decode(bytes)?)?;
+    let mut m = T::decode(bytes)?;
+    m.shift(shift);
+    sender.send(m)?;
     Ok(())
 }
 
 impl Imports {
-    fn publish(&self, topic: Topic, bytes: &[u8]) -> Result<()> {
+    fn publish(&self, topic: Topic, bytes: &[u8], shift: i64) -> Result<()> {
         match topic {
-            Topic::BodyState => publish(&self.state, bytes),
-            Topic::StepInfo => publish(&self.info, bytes),
-            Topic::LegCommand => publish(&self.command, bytes),
-            Topic::Neighbour => publish(&self.neighbour, bytes),
-            Topic::Control => publish(&self.control, bytes),
-            Topic::Ready => publish(&self.ready, bytes),
-            Topic::Transition => publish(&self.transition, bytes),
-            Topic::Weights => publish(&self.weights, bytes),
+            Topic::BodyState => publish(&self.state, bytes, shift),
+            Topic::StepInfo => publish(&self.info, bytes, shift),
+            Topic::LegCommand => publish(&self.command, bytes, shift),
+            Topic::Neighbour => publish(&self.neighbour, bytes, shift),
+            Topic::Control => publish(&self.control, bytes, shift),
+            Topic::Ready => publish(&self.ready, bytes, shift),
+            Topic::Transition => publish(&self.transition, bytes, shift),
+            Topic::Weights => publish(&self.weights, bytes, shift),
         }
     }
 }
@@ -392,7 +412,7 @@ fn inbound(
     topics: &[Topic],
     inbox: Receiver<Incoming>,
     ids: IdsTx,
-    (done, error): (&AtomicBool, &Mutex<Option<String>>),
+    (done, error, offset): (&AtomicBool, &Mutex<Option<String>>, &AtomicI64),
 ) {
     let bus = Bus::new(instance, "bridge-in").map_err(anyhow::Error::from);
     let imports = bus.and_then(|bus| Ok((open_imports(&bus, topics)?, bus)));
@@ -409,7 +429,8 @@ fn inbound(
     while !done.load(Ordering::Relaxed) {
         match inbox.recv_timeout(Duration::from_millis(50)) {
             Ok((topic, sample)) => {
-                if let Err(e) = imports.publish(topic, &sample.payload().to_bytes()) {
+                let shift = -offset.load(Ordering::Relaxed);
+                if let Err(e) = imports.publish(topic, &sample.payload().to_bytes(), shift) {
                     *error.lock().expect("not poisoned") = Some(format!("{e:#}"));
                     return;
                 }

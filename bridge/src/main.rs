@@ -7,6 +7,7 @@
 //! run is over and the other parts have gone, 1 when a part was lost (its link went down, its
 //! processes died) or never joined, naming it.
 
+mod clock;
 mod ctl;
 mod handover;
 mod link;
@@ -76,8 +77,18 @@ fn run(cli: &Cli) -> Result<()> {
     let part = placement::part(&config.placement, &cli.part, config.records())?;
     tracing::debug!(part = %part.name, exports = ?part.exports, imports = ?part.imports, "bridge");
     let mut link = Link::open(&cli.instance, &part, &config.network).context("opening the link")?;
-    let mut forward = forward::Forwarder::open(&cli.instance, &part, &mut link)?;
     let ctl_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (clock_offset, _clock) = if part.hub {
+        let answering = clock::answer(link.session(), &cli.instance)?;
+        (Default::default(), Some(answering))
+    } else {
+        let session = link.session().clone();
+        (
+            clock::follow(session, &cli.instance, ctl_done.clone())?,
+            None,
+        )
+    };
+    let mut forward = forward::Forwarder::open(&cli.instance, &part, &mut link, clock_offset)?;
     let _answering = if part.hub {
         Some(ctl::Answering::start(link.session(), &cli.instance)?)
     } else {

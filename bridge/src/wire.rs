@@ -32,14 +32,24 @@ pub trait Wire: Payload {
     /// Writes the message into `buf`; the number of bytes written.
     fn encode(&self, buf: &mut [u8]) -> Result<usize, WireError>;
     fn decode(bytes: &[u8]) -> Result<Self, WireError>;
+    /// Its stamp; `None` for readiness, which has none.
+    fn stamp_mut(&mut self) -> Option<&mut Stamp>;
     /// The sender's `CLOCK_MONOTONIC` at sending (0 where the message has no stamp): the
     /// bridge sends what it collected in this order, which is the order the messages were sent
     /// in on its host.
     fn sent_ns(&self) -> u64;
+    /// Moves the send time onto another host's clock, `by` ns later.
+    fn shift(&mut self, by: i64) {
+        if let Some(s) = self.stamp_mut()
+            && s.sent_ns != 0
+        {
+            s.sent_ns = s.sent_ns.saturating_add_signed(by);
+        }
+    }
 }
 
 macro_rules! serde_wire {
-    ($($ty:ty => $topic:ident, $sent:expr;)*) => {$(
+    ($($ty:ty => $topic:ident, $stamp:expr;)*) => {$(
         impl Wire for $ty {
             const TOPIC: Topic = Topic::$topic;
             fn encode(&self, buf: &mut [u8]) -> Result<usize, WireError> {
@@ -50,22 +60,26 @@ macro_rules! serde_wire {
             fn decode(bytes: &[u8]) -> Result<Self, WireError> {
                 postcard::from_bytes(bytes).map_err(|e| codec(Self::TOPIC, e))
             }
+            fn stamp_mut(&mut self) -> Option<&mut Stamp> {
+                let stamp: fn(&mut $ty) -> Option<&mut Stamp> = $stamp;
+                stamp(self)
+            }
             fn sent_ns(&self) -> u64 {
-                let sent: fn(&$ty) -> u64 = $sent;
-                sent(self)
+                let mut copy = *self;
+                copy.stamp_mut().map_or(0, |s| s.sent_ns)
             }
         }
     )*};
 }
 
 serde_wire! {
-    BodyState => BodyState, |m| m.stamp.sent_ns;
-    StepInfo => StepInfo, |m| m.stamp.sent_ns;
-    LegCommand => LegCommand, |m| m.stamp.sent_ns;
-    NeighbourMessage => Neighbour, |m| m.stamp.sent_ns;
-    Control => Control, |m| m.stamp.sent_ns;
-    Ready => Ready, |_| 0;
-    Transition => Transition, |m| m.stamp.sent_ns;
+    BodyState => BodyState, |m| Some(&mut m.stamp);
+    StepInfo => StepInfo, |m| Some(&mut m.stamp);
+    LegCommand => LegCommand, |m| Some(&mut m.stamp);
+    NeighbourMessage => Neighbour, |m| Some(&mut m.stamp);
+    Control => Control, |m| Some(&mut m.stamp);
+    Ready => Ready, |_| None;
+    Transition => Transition, |m| Some(&mut m.stamp);
 }
 
 /// The fields of [`PolicyWeights`] before its values.
@@ -122,6 +136,10 @@ impl Wire for PolicyWeights {
             *v = f32::from_le_bytes(chunk.try_into().expect("4 bytes"));
         }
         Ok(w)
+    }
+
+    fn stamp_mut(&mut self) -> Option<&mut Stamp> {
+        Some(&mut self.stamp)
     }
 
     fn sent_ns(&self) -> u64 {
