@@ -16,7 +16,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use shared::bus::{self, Bus, Sender};
+use shared::bus::{self, Bus, Payload, Sender};
 use shared::messages::{
     BodyState, Control, ControlCommand, LegCommand, NeighbourMessage, PolicyWeights, Ready,
     StepInfo, Transition,
@@ -60,20 +60,6 @@ impl Batch {
         Ok(())
     }
 
-    /// Appends `other`'s messages.
-    fn extend(&mut self, other: &Batch) {
-        for &(sent, _, topic, a, b) in &other.entries {
-            let start = self.used;
-            if self.bytes.len() < start + (b - a) {
-                self.bytes.resize(2 * (start + (b - a)), 0);
-            }
-            self.bytes[start..start + (b - a)].copy_from_slice(&other.bytes[a..b]);
-            self.used = start + (b - a);
-            let order = self.entries.len();
-            self.entries.push((sent, order, topic, start, self.used));
-        }
-    }
-
     fn clear(&mut self) {
         self.used = 0;
         self.entries.clear();
@@ -86,8 +72,6 @@ struct Export<T: Payload> {
     publishers: Box<dyn Fn() -> usize>,
 }
 
-use shared::bus::Payload;
-
 impl<T: Wire> Export<T> {
     fn open(topic: bus::Topic<T>) -> Result<Export<T>> {
         Ok(Export {
@@ -96,19 +80,22 @@ impl<T: Wire> Export<T> {
         })
     }
 
-    /// Moves what arrived from local processes into `batch`; the number of messages seen.
-    /// `shift`: ns to add to send times, onto the coordinator host's clock.
+    /// Moves what arrived from local processes into `batch` (if any: a topic only watched
+    /// is not forwarded); the number of messages seen. `shift`: ns to add to send times,
+    /// onto the coordinator host's clock.
     fn collect(
         &self,
         (own, shift): (&[PublisherId], i64),
-        batch: &mut Batch,
+        mut batch: Option<&mut Batch>,
         mut seen: impl FnMut(&T),
     ) -> Result<usize> {
         let mut n = 0;
         while let Some(s) = self.rx.receive()? {
             n += 1;
             seen(&s);
-            if !own.contains(&s.header().publisher_id()) {
+            if let Some(batch) = batch.as_deref_mut()
+                && !own.contains(&s.header().publisher_id())
+            {
                 let mut m = *s;
                 m.shift(shift);
                 batch.push::<T>(&m)?;
@@ -300,19 +287,16 @@ impl Forwarder {
         macro_rules! take {
             ($($field:ident),*) => {$(
                 if let Some(x) = &e.$field {
-                    n += x.collect(own, batch, |_| {})?;
+                    n += x.collect(own, Some(&mut *batch), |_| {})?;
                 }
             )*};
         }
         take!(state, info, command, neighbour, ready, transition, weights);
         let mut stop = false;
-        let mut control = Batch::default();
-        n += e.control.collect(own, &mut control, |c| {
+        let forward = e.export_control.then_some(batch);
+        n += e.control.collect(own, forward, |c| {
             stop |= ControlCommand::try_from(c.command) == Ok(ControlCommand::Stop);
         })?;
-        if e.export_control {
-            batch.extend(&control);
-        }
         self.stopped |= stop;
         Ok(n)
     }

@@ -49,7 +49,7 @@ pub trait Wire: Payload {
 }
 
 macro_rules! serde_wire {
-    ($($ty:ty => $topic:ident, $stamp:expr;)*) => {$(
+    ($($ty:ty => $topic:ident, $stamp:expr, $sent:expr;)*) => {$(
         impl Wire for $ty {
             const TOPIC: Topic = Topic::$topic;
             fn encode(&self, buf: &mut [u8]) -> Result<usize, WireError> {
@@ -65,21 +65,21 @@ macro_rules! serde_wire {
                 stamp(self)
             }
             fn sent_ns(&self) -> u64 {
-                let mut copy = *self;
-                copy.stamp_mut().map_or(0, |s| s.sent_ns)
+                let sent: fn(&$ty) -> u64 = $sent;
+                sent(self)
             }
         }
     )*};
 }
 
 serde_wire! {
-    BodyState => BodyState, |m| Some(&mut m.stamp);
-    StepInfo => StepInfo, |m| Some(&mut m.stamp);
-    LegCommand => LegCommand, |m| Some(&mut m.stamp);
-    NeighbourMessage => Neighbour, |m| Some(&mut m.stamp);
-    Control => Control, |m| Some(&mut m.stamp);
-    Ready => Ready, |_| None;
-    Transition => Transition, |m| Some(&mut m.stamp);
+    BodyState => BodyState, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    StepInfo => StepInfo, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    LegCommand => LegCommand, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    NeighbourMessage => Neighbour, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    Control => Control, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    Ready => Ready, |_| None, |_| 0;
+    Transition => Transition, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
 }
 
 /// The fields of [`PolicyWeights`] before its values.
