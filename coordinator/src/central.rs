@@ -6,18 +6,18 @@
 use anyhow::{Context, Result};
 use learning::Learner;
 use shared::messages::{BodyState, StepEnd};
-use shared::policy_io::{CENTRAL_OBS, central_commands, central_features};
+use shared::policy_io::{LowPass, MAX_CENTRAL_OBS, Posing};
 use shared::run_config::PolicyKind;
-use shared::{Actuation, JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS, RunConfig};
+use shared::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS, RunConfig};
 use std::path::Path;
 
 pub struct Central {
     learner: Learner,
-    actuation: Actuation,
-    stall: f32,
-    goal_height: f32,
+    posing: Posing,
+    /// `controller.action_filter`, on every leg's commands.
+    filter: LowPass<NUM_JOINTS>,
     /// The previous step's features and action, while an episode runs.
-    previous: Option<([f32; CENTRAL_OBS], [f32; NUM_JOINTS])>,
+    previous: Option<([f32; MAX_CENTRAL_OBS], [f32; NUM_JOINTS])>,
 }
 
 impl Central {
@@ -27,9 +27,8 @@ impl Central {
             .context("the centralized controller")?;
         Ok(Central {
             learner,
-            actuation: config.sim.actuation,
-            stall: config.sim.servo.stall_torque,
-            goal_height: config.task.goal_height,
+            posing: Posing::new(config, PolicyKind::Centralized),
+            filter: LowPass::new(config.controller.action_filter),
             previous: None,
         })
     }
@@ -43,21 +42,26 @@ impl Central {
         end: StepEnd,
         out: &mut [[f32; JOINTS_PER_LEG]; LEG_COUNT],
     ) {
-        let mut x = [0.0f32; CENTRAL_OBS];
-        central_features(state, self.goal_height, &mut x);
+        let mut x = [0.0f32; MAX_CENTRAL_OBS];
+        let n = self.posing.central_features(state, &mut x);
         if let Some((obs, action)) = &self.previous {
             self.learner
-                .store(obs, action, reward, &x, end.is_terminal());
+                .store(&obs[..n], action, reward, &x[..n], end.is_terminal());
         }
         if end.ends_episode() {
             self.previous = None;
             self.learner.ddpg().start_episode();
+            self.filter.reset();
             return;
         }
         let mut action = [0.0f32; NUM_JOINTS];
         let explore = !self.learner.evaluating();
-        self.learner.ddpg().act(&x, &mut action, explore);
-        central_commands(self.actuation, self.stall, state, &action, out);
+        self.learner.ddpg().act(&x[..n], &mut action, explore);
+        self.posing.central_commands(state, &action, out);
+        let mut flat = [0.0f32; NUM_JOINTS];
+        flat.copy_from_slice(out.as_flattened());
+        self.filter.apply(&mut flat);
+        out.as_flattened_mut().copy_from_slice(&flat);
         self.previous = Some((x, action));
     }
 

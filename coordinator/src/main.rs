@@ -3,6 +3,7 @@
 
 mod central;
 mod ctl;
+mod gait;
 mod run;
 mod run_log;
 mod step;

@@ -17,7 +17,7 @@ use shared::messages::{
     BodyState, Control, ControlCommand, CtlKind, CtlReply, CtlRequest, Process, Stamp, StepInfo,
 };
 use shared::run_config::PolicyKind;
-use shared::run_dir::{self, Outcome, Progress, Summary, Switch};
+use shared::run_dir::{self, Outcome, Progress, Summary, Switch, WalkMeasures};
 use shared::{LEG_COUNT, Leg, RunConfig};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -256,6 +256,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         run_dir,
         config.episode_steps as usize,
         config.first_episode > 0,
+        config.task.kind == shared::run_config::TaskKind::Walk,
     )?;
     let mut status = Status {
         reply: CtlReply {
@@ -282,6 +283,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         return_sum: 0.0,
         last_final_height: 0.0,
         switches: Vec::new(),
+        walks: Vec::new(),
     };
     let shell = Shell {
         ports: &ports,
@@ -418,6 +420,8 @@ struct Episodes {
     return_sum: f64,
     last_final_height: f32,
     switches: Vec<Switch>,
+    /// A walk: every episode's measures.
+    walks: Vec<WalkMeasures>,
 }
 
 impl Episodes {
@@ -443,6 +447,15 @@ impl Episodes {
         }
         let mean = ended.returns.iter().sum::<f32>() / LEG_COUNT as f32;
         self.return_sum += f64::from(mean);
+        let walked = match ended.walk {
+            Some(mut w) => {
+                w.wall_s = self.started.elapsed().as_secs_f64();
+                log.record_walk(&w)?;
+                self.walks.push(w);
+                format!("  {:.3} m/s", w.speed_m_s)
+            }
+            None => String::new(),
+        };
         let done = coordinator.episodes_done;
         let speed = coordinator.steps as f64 / self.started.elapsed().as_secs_f64().max(1e-3);
         let progress = Progress {
@@ -455,7 +468,7 @@ impl Episodes {
         run_dir::write_json(run_dir, run_dir::PROGRESS, &progress)?;
         if done.is_multiple_of(config.progress_every.max(1)) || done == config.episodes {
             shared::say!(
-                "episode {done}/{}  return {mean:.2}  final torso height {:.3} m  {speed:.0} steps/s",
+                "episode {done}/{}  return {mean:.2}  final torso height {:.3} m{walked}  {speed:.0} steps/s",
                 config.episodes,
                 ended.final_height
             );
@@ -500,6 +513,7 @@ impl Episodes {
             last_final_torso_height: self.last_final_height,
             policy: coordinator.policy().map(|p| p.name().to_string()),
             switches,
+            walk: crate::gait::combine(&self.walks),
         };
         Ok(run_dir::write_json(run_dir, run_dir::SUMMARY, &summary)?)
     }

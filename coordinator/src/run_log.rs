@@ -1,10 +1,11 @@
 //! The coordinator's part of the run directory: `episodes.csv` (one row per episode, appended
-//! and flushed as each ends), `steps.csv` (every step of the last finished episode), `rewards.csv` and
-//! `switches.csv`; file names from `shared::run_dir`.
+//! and flushed as each ends), `steps.csv` (every step of the last finished episode), `rewards.csv`,
+//! `switches.csv` and, walking, `walk.csv` (a [`WalkMeasures`] row per episode); file names
+//! from `shared::run_dir`.
 
 use anyhow::{Context, Result};
 use shared::messages::BodyState;
-use shared::run_dir;
+use shared::run_dir::{self, WalkMeasures};
 use shared::{LEG_COUNT, Leg, NUM_JOINTS};
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -17,6 +18,11 @@ pub struct StepRecord {
     pub reward: [f32; LEG_COUNT],
     pub torso_height: f32,
     pub torque: [f32; NUM_JOINTS],
+    /// The torso's position in the ground plane and its velocity along +X, m and m/s.
+    pub torso_xy: [f32; 2],
+    pub forward_velocity: f32,
+    /// 1 where a foot touches the ground (L1…R3): the footfall diagram.
+    pub contact: [u8; LEG_COUNT],
 }
 
 impl StepRecord {
@@ -26,6 +32,9 @@ impl StepRecord {
             reward,
             torso_height: state.torso_position[2],
             torque: state.joint_torque,
+            torso_xy: [state.torso_position[0], state.torso_position[1]],
+            forward_velocity: state.torso_linear_velocity[0],
+            contact: state.foot_contact,
         }
     }
 }
@@ -37,11 +46,14 @@ pub struct RunLog {
     rewards: BufWriter<File>,
     /// The current episode's steps (capacity preallocated for a whole episode).
     steps: Vec<StepRecord>,
+    /// `walk.csv`, in a walk.
+    walk: Option<csv::Writer<File>>,
 }
 
 impl RunLog {
-    /// Creates the logs in `dir`, or with `append` goes on with its `episodes.csv` (a resumed run).
-    pub fn create(dir: &Path, episode_steps: usize, append: bool) -> Result<RunLog> {
+    /// Creates the logs in `dir`, or with `append` goes on with its `episodes.csv` (a resumed
+    /// run); `walk`: also `walk.csv`.
+    pub fn create(dir: &Path, episode_steps: usize, append: bool, walk: bool) -> Result<RunLog> {
         let open = |name: &str| -> Result<BufWriter<File>> {
             let path = dir.join(name);
             let file = std::fs::OpenOptions::new()
@@ -67,11 +79,29 @@ impl RunLog {
             )?;
         }
         episodes.flush()?;
+        let walk = match walk {
+            true => {
+                let path = dir.join(run_dir::WALK);
+                let header = !(append && path.is_file());
+                let file = std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(&path)
+                    .with_context(|| format!("opening {}", path.display()))?;
+                Some(
+                    csv::WriterBuilder::new()
+                        .has_headers(header)
+                        .from_writer(file),
+                )
+            }
+            false => None,
+        };
         Ok(RunLog {
             dir: dir.to_path_buf(),
             episodes,
             rewards,
             steps: Vec::with_capacity(episode_steps + 1),
+            walk,
         })
     }
 
@@ -119,25 +149,41 @@ impl RunLog {
         let torques: Vec<String> = shared::topology::joint_names()
             .map(|n| format!("torque_{n}"))
             .collect();
+        let contacts: Vec<String> = Leg::ALL.iter().map(|l| format!("contact_{l}")).collect();
         writeln!(
             out,
-            "step,{},torso_height,{}",
+            "step,{},torso_height,{},torso_x,torso_y,forward_velocity,{}",
             rewards.join(","),
-            torques.join(",")
+            torques.join(","),
+            contacts.join(",")
         )?;
         for r in &self.steps {
             let rewards: Vec<String> = r.reward.iter().map(|v| v.to_string()).collect();
             let torques: Vec<String> = r.torque.iter().map(|v| v.to_string()).collect();
+            let contacts: Vec<String> = r.contact.iter().map(|v| v.to_string()).collect();
             writeln!(
                 out,
-                "{},{},{},{}",
+                "{},{},{},{},{},{},{},{}",
                 r.step,
                 rewards.join(","),
                 r.torso_height,
-                torques.join(",")
+                torques.join(","),
+                r.torso_xy[0],
+                r.torso_xy[1],
+                r.forward_velocity,
+                contacts.join(",")
             )?;
         }
         out.flush()?;
+        Ok(())
+    }
+
+    /// A walk's episode: its row of `walk.csv`, flushed.
+    pub fn record_walk(&mut self, measures: &WalkMeasures) -> Result<()> {
+        if let Some(w) = &mut self.walk {
+            w.serialize(measures)?;
+            w.flush()?;
+        }
         Ok(())
     }
 

@@ -4,12 +4,13 @@
 //! (`run.rs`) receives the states, publishes what this returns and writes the logs.
 
 use crate::central::Central;
+use crate::gait::{WalkMeasures, WalkMeter};
 use crate::run_log::StepRecord;
 use crate::task;
 use anyhow::Result;
 use shared::messages::{BodyState, Stamp, StepEnd, StepInfo};
 use shared::policy::assignment;
-use shared::run_config::{ControllerKind, PolicyKind};
+use shared::run_config::{ControllerKind, PolicyKind, TaskKind};
 use shared::{JOINTS_PER_LEG, LEG_COUNT, RunConfig};
 use std::path::{Path, PathBuf};
 
@@ -23,6 +24,8 @@ pub struct EpisodeEnded {
     pub switch: Option<(PolicyKind, PolicyKind)>,
     /// No episode follows: every episode has run, or a stop was requested.
     pub run_over: bool,
+    /// A walk: what the episode achieved.
+    pub walk: Option<WalkMeasures>,
 }
 
 /// What one state gives.
@@ -48,6 +51,8 @@ pub struct Coordinator {
     episode: Option<u64>,
     previous: BodyState,
     returns: [f32; LEG_COUNT],
+    /// A walk's measures of the episode under way.
+    meter: WalkMeter,
     /// Episodes done, counting those of a resumed run.
     pub episodes_done: u64,
     /// Control steps of this launch.
@@ -78,6 +83,7 @@ impl Coordinator {
             episode: None,
             previous: BodyState::default(),
             returns: [0.0; LEG_COUNT],
+            meter: WalkMeter::default(),
             episodes_done: config.first_episode,
             steps: 0,
         })
@@ -109,6 +115,11 @@ impl Coordinator {
         self.stop_requested
     }
 
+    /// Whether this launch has run the `total_steps` budget.
+    fn budget_spent(&self) -> bool {
+        self.config.total_steps > 0 && self.steps >= self.config.total_steps
+    }
+
     pub fn returns(&self) -> [f32; LEG_COUNT] {
         self.returns
     }
@@ -119,6 +130,11 @@ impl Coordinator {
             self.episode = Some(state.episode);
             self.returns = [0.0; LEG_COUNT];
             self.previous = *state;
+            self.meter = WalkMeter::default();
+        }
+        if self.config.task.kind == TaskKind::Walk {
+            self.meter
+                .observe(state, self.config.task.goal_height, self.control_dt);
         }
         let step = state.stamp.step;
         let mut reward = [0.0; LEG_COUNT];
@@ -127,7 +143,10 @@ impl Coordinator {
             let task = &self.config.task;
             let servo = &self.config.sim.servo;
             let power = servo.stall_torque * servo.no_load_speed;
-            reward = [task::reward(task, &self.previous, state, self.control_dt, power); LEG_COUNT];
+            let body = task::reward(task, &self.previous, state, self.control_dt, power);
+            let period = self.config.controller.gait_period;
+            let gait = task::gait_terms(task, period, &self.phase, state);
+            reward = gait.map(|g| body + g);
             for (r, x) in self.returns.iter_mut().zip(reward) {
                 *r += x;
             }
@@ -141,7 +160,13 @@ impl Coordinator {
         };
         let mut command = [[0.0f32; JOINTS_PER_LEG]; LEG_COUNT];
         if let Some(c) = &mut self.central {
-            c.step(state, reward[0], end, &mut command);
+            // Its reward is the legs' mean (all equal without a gait term).
+            let mean = if self.config.task.gait_weight == 0.0 {
+                reward[0]
+            } else {
+                reward.iter().sum::<f32>() / LEG_COUNT as f32
+            };
+            c.step(state, mean, end, &mut command);
         }
         let policy = self.policy.unwrap_or_default();
         let info = StepInfo {
@@ -157,7 +182,7 @@ impl Coordinator {
         };
         self.previous = *state;
         let ended = if end.ends_episode() {
-            Some(self.end_episode(state, policy, next_policy)?)
+            Some(self.end_episode(state, policy, next_policy, end.is_terminal())?)
         } else {
             None
         };
@@ -173,7 +198,7 @@ impl Coordinator {
             StepEnd::Terminal
         } else if state.stamp.step >= self.config.episode_steps {
             StepEnd::TimeUp
-        } else if self.stop_requested {
+        } else if self.stop_requested || self.budget_spent() {
             StepEnd::Stopped
         } else {
             StepEnd::Running
@@ -185,6 +210,7 @@ impl Coordinator {
         state: &BodyState,
         policy: PolicyKind,
         next: PolicyKind,
+        terminal: bool,
     ) -> Result<EpisodeEnded> {
         let episode = state.episode;
         if let Some(c) = &mut self.central {
@@ -211,7 +237,11 @@ impl Coordinator {
             returns: self.returns,
             final_height: state.torso_position[2],
             switch,
-            run_over: self.episodes_done >= self.config.episodes || self.stop_requested,
+            run_over: self.episodes_done >= self.config.episodes
+                || self.stop_requested
+                || self.budget_spent(),
+            walk: (self.config.task.kind == TaskKind::Walk)
+                .then(|| self.meter.finish(episode, terminal)),
         })
     }
 

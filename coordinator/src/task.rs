@@ -1,5 +1,6 @@
 //! The tasks' rewards and termination, from body state alone (pure functions).
 
+use shared::LEG_COUNT;
 use shared::messages::BodyState;
 use shared::run_config::{TaskConfig, TaskKind};
 
@@ -22,6 +23,12 @@ pub struct WalkTerms {
     pub upright: f32,
     /// Σ|τ·ω| of the 18 joints over the power of 18 servos at stall torque and no-load speed.
     pub power: f32,
+    /// Torso yaw rate, rad/s, and yaw (away from the initial heading, 0), rad.
+    pub yaw_rate: f32,
+    pub yaw: f32,
+    /// Torso roll and pitch, rad.
+    pub roll: f32,
+    pub pitch: f32,
 }
 
 impl WalkTerms {
@@ -41,21 +48,46 @@ impl WalkTerms {
             height: state.torso_position[2],
             upright: tilt_degrees(state).to_radians().cos(),
             power: power / (state.joint_torque.len() as f32 * servo_power).max(1e-6),
+            yaw_rate: state.torso_angular_velocity[2],
+            yaw: state.torso_rpy[2],
+            roll: state.torso_rpy[0],
+            pitch: state.torso_rpy[1],
         }
     }
 }
 
-/// Walk reward: forward speed in units of `reference_speed`, less `lateral_weight` times the
-/// sideways speed (same unit) and `energy_weight` times the power fraction, plus
-/// `height_weight` times the height over the goal (at most 1) and `upright_weight` times the
-/// uprightness; a fall (below `fall_height` of the goal) costs `fall_penalty` more.
+/// The speed term of the walk reward, for a forward speed `v` and the reference speed `v_ref`:
+/// `v / v_ref`, or (`band`) 1 in [v_ref, 2 v_ref], falling linearly outside it.
+pub fn speed_term(v: f32, v_ref: f32, band: bool) -> f32 {
+    let x = v / v_ref;
+    if !band || x < 1.0 {
+        x
+    } else if x <= 2.0 {
+        1.0
+    } else {
+        3.0 - x
+    }
+}
+
+/// Walk reward: the speed term ([`speed_term`]), less `lateral_weight` times the sideways
+/// speed (in units of `reference_speed`), `yaw_weight` times the yaw rate, `heading_weight`
+/// times the yaw away from the initial heading, `tilt_weight`
+/// times roll² + pitch² and `energy_weight` times the power fraction, plus `height_weight`
+/// times the height over the goal (at most 1) and `upright_weight` times the uprightness;
+/// clipped at 0 (`clip_reward`); a fall (below `fall_height` of the goal) costs
+/// `fall_penalty` more.
 pub fn walk_reward(t: &WalkTerms, c: &TaskConfig) -> f32 {
     let fallen = fell(c, t.height);
-    t.forward / c.reference_speed - c.lateral_weight * t.lateral.abs() / c.reference_speed
+    let r = speed_term(t.forward, c.reference_speed, c.speed_band)
+        - c.lateral_weight * t.lateral.abs() / c.reference_speed
+        - c.yaw_weight * t.yaw_rate.abs()
+        - c.heading_weight * t.yaw.abs()
+        - c.tilt_weight * (t.roll * t.roll + t.pitch * t.pitch)
         + c.height_weight * (t.height / c.goal_height).clamp(0.0, 1.0)
         + c.upright_weight * t.upright
-        - c.energy_weight * t.power
-        - if fallen { c.fall_penalty } else { 0.0 }
+        - c.energy_weight * t.power;
+    let r = if c.clip_reward { r.max(0.0) } else { r };
+    r - if fallen { c.fall_penalty } else { 0.0 }
 }
 
 /// Whether a walking torso at `height` has fallen.
@@ -89,6 +121,30 @@ pub fn reward(
             config,
         ),
     }
+}
+
+/// The walk's per-leg gait terms in `state`: `gait_weight` for each leg whose foot is off the
+/// ground in the first `swing_share` of its cycle (`period` s, the leg `phase` cycles ahead)
+/// or on the ground in the rest; 0 for the others, and for every leg outside a walk.
+pub fn gait_terms(
+    config: &TaskConfig,
+    period: f32,
+    phase: &[f32; LEG_COUNT],
+    state: &BodyState,
+) -> [f32; LEG_COUNT] {
+    if config.kind != TaskKind::Walk || config.gait_weight == 0.0 {
+        return [0.0; LEG_COUNT];
+    }
+    let t = state.sim_time as f32 / period;
+    std::array::from_fn(|leg| {
+        let swing = (t + phase[leg]).rem_euclid(1.0) < config.swing_share;
+        let lifted = state.foot_contact[leg] == 0;
+        if swing == lifted {
+            config.gait_weight
+        } else {
+            0.0
+        }
+    })
 }
 
 /// Whether the episode ends early in `state`: the torso tipped over, or (walking) fell.
@@ -182,6 +238,133 @@ mod tests {
         assert!(
             !terminated(&TaskConfig::default(), &lying),
             "no fall in stand-up"
+        );
+    }
+
+    /// The band reward of walk-learn's kind: v = 0.25 m/s, yaw 0.1, tilt 10, clipped,
+    /// 30° tilt and a torso below 60 % of the goal end the episode.
+    fn band() -> TaskConfig {
+        TaskConfig {
+            kind: TaskKind::Walk,
+            reference_speed: 0.25,
+            speed_band: true,
+            yaw_weight: 0.1,
+            tilt_weight: 10.0,
+            clip_reward: true,
+            height_weight: 0.0,
+            upright_weight: 0.0,
+            energy_weight: 0.0,
+            lateral_weight: 0.5,
+            fall_height: 0.6,
+            fall_penalty: 0.0,
+            max_tilt_deg: 30.0,
+            ..TaskConfig::default()
+        }
+    }
+
+    /// The band reward of a torso moving at (`vx`, `vy`) m/s at `height`, with `roll` and
+    /// `pitch` (rad) and yaw rate `yaw` (rad/s), and whether that state ends the episode.
+    fn banded(vx: f32, vy: f32, height: f32, (roll, pitch): (f32, f32), yaw: f32) -> (f32, bool) {
+        let dt = 0.02;
+        let previous = BodyState {
+            torso_position: [0.5, -0.2, height],
+            ..BodyState::default()
+        };
+        // The quaternion of roll about X then pitch about Y (small angles compose exactly
+        // enough for the tilt test: only one of them is non-zero in each case).
+        let (sr, cr) = (0.5 * roll).sin_cos();
+        let (sp, cp) = (0.5 * pitch).sin_cos();
+        let state = BodyState {
+            torso_position: [0.5 + vx * dt, -0.2 + vy * dt, height],
+            torso_quaternion: [sr * cp, cr * sp, -sr * sp, cr * cp],
+            torso_rpy: [roll, pitch, 0.0],
+            torso_angular_velocity: [0.0, 0.0, yaw],
+            ..BodyState::default()
+        };
+        let c = band();
+        (
+            reward(&c, &previous, &state, dt, 1.5 * 6.2),
+            terminated(&c, &state),
+        )
+    }
+
+    #[test]
+    fn band_walk_reward_and_termination_of_constructed_states() {
+        let up = (0.0, 0.0);
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-3;
+        // Still: nothing, and the episode goes on.
+        assert_eq!(banded(0.0, 0.0, 0.11, up, 0.0), (0.0, false));
+        // Forward below the band: the fraction of v; in the band: 1 throughout.
+        assert!(close(banded(0.125, 0.0, 0.11, up, 0.0).0, 0.5));
+        for v in [0.25, 0.4, 0.5] {
+            assert!(close(banded(v, 0.0, 0.11, up, 0.0).0, 1.0), "{v} m/s");
+        }
+        // Too fast: falls off linearly, 0 at 3v and clipped beyond.
+        assert!(close(banded(0.625, 0.0, 0.11, up, 0.0).0, 0.5));
+        assert_eq!(banded(1.0, 0.0, 0.11, up, 0.0).0, 0.0);
+        // Backward: clipped at 0, never negative.
+        assert_eq!(banded(-0.3, 0.0, 0.11, up, 0.0).0, 0.0);
+        // Sideways while in the band: 0.5 per v of sideways speed.
+        assert!(close(banded(0.3, 0.125, 0.11, up, 0.0).0, 0.75));
+        // Yawing at 2 rad/s: 0.2 less.
+        assert!(close(banded(0.3, 0.0, 0.11, up, 2.0).0, 0.8));
+        assert!(close(banded(0.3, 0.0, 0.11, up, -2.0).0, 0.8));
+        // Off the initial heading by 0.2 rad: 0.5 × 0.2 less with a heading weight of 0.5.
+        let c = TaskConfig {
+            heading_weight: 0.5,
+            ..band()
+        };
+        let turned = WalkTerms {
+            forward: 0.3,
+            height: 0.11,
+            upright: 1.0,
+            yaw: -0.2,
+            ..WalkTerms::default()
+        };
+        assert!(close(walk_reward(&turned, &c), 0.9));
+        // Tilted 10° in pitch: 10·(0.1745)² ≈ 0.305 less, going on; 35° in roll ends it.
+        let (r, end) = banded(0.3, 0.0, 0.11, (0.0, 10f32.to_radians()), 0.0);
+        assert!(
+            close(r, 1.0 - 10.0 * 10f32.to_radians().powi(2)) && !end,
+            "{r}"
+        );
+        let (r, end) = banded(0.3, 0.0, 0.11, (35f32.to_radians(), 0.0), 0.0);
+        assert!(end && r == 0.0, "{r} {end}");
+        // Trunk on the ground (below 60 % of the goal height): terminal.
+        assert!(banded(0.3, 0.0, 0.05, up, 0.0).1);
+        assert!(!banded(0.3, 0.0, 0.07, up, 0.0).1);
+    }
+
+    #[test]
+    fn each_leg_earns_the_gait_term_when_its_foot_follows_its_phase() {
+        let c = TaskConfig {
+            gait_weight: 0.2,
+            ..band()
+        };
+        let phase = shared::policy::phase_offsets();
+        // 0.1 s into a 0.5 s cycle: the first tripod (offset 0) swings, the second stands.
+        let mut state = BodyState {
+            sim_time: 0.1,
+            foot_contact: [0, 1, 0, 1, 0, 1], // L1, L3, R2 lifted (L2, R1, R3 down)
+            ..BodyState::default()
+        };
+        assert_eq!(gait_terms(&c, 0.5, &phase, &state), [0.2; LEG_COUNT]);
+        // Every foot down: only the standing tripod earns it.
+        state.foot_contact = [1; LEG_COUNT];
+        assert_eq!(
+            gait_terms(&c, 0.5, &phase, &state),
+            [0.0, 0.2, 0.0, 0.2, 0.0, 0.2]
+        );
+        // Half a cycle later the roles swap.
+        state.sim_time = 0.35;
+        assert_eq!(
+            gait_terms(&c, 0.5, &phase, &state),
+            [0.2, 0.0, 0.2, 0.0, 0.2, 0.0]
+        );
+        assert_eq!(
+            gait_terms(&TaskConfig::default(), 0.5, &phase, &state),
+            [0.0; LEG_COUNT],
+            "no gait term when standing up"
         );
     }
 

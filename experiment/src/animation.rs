@@ -37,6 +37,8 @@ pub struct Options {
     pub elevation: f32,
     /// Pixels per metre in a 480-pixel-wide image (it scales with the width).
     pub scale: f32,
+    /// Draw only the first this many control steps of the episode (None: all of it).
+    pub steps: Option<usize>,
 }
 
 impl Default for Options {
@@ -48,6 +50,7 @@ impl Default for Options {
             azimuth: -125.0,
             elevation: 22.0,
             scale: 620.0,
+            steps: None,
         }
     }
 }
@@ -342,7 +345,8 @@ pub fn animate(
         .into_drawing_area();
     let caption = format!("{} · episode {}", config.name, episode.number);
     let mut frames = 0;
-    for s in episode.states.iter().step_by(every) {
+    let shown = o.steps.unwrap_or(usize::MAX).saturating_add(1);
+    for s in episode.states.iter().take(shown).step_by(every) {
         frame(&root, &model, s, (o, &caption)).map_err(|e| draw_error(&e))?;
         root.present().map_err(|e| draw_error(&e))?;
         frames += 1;

@@ -9,3 +9,4 @@ pub mod plots;
 pub mod report;
 pub mod spec;
 pub mod study;
+pub mod walk;

@@ -20,6 +20,15 @@ pub struct PlotError {
     message: String,
 }
 
+impl PlotError {
+    pub(crate) fn new(path: &Path, message: String) -> PlotError {
+        PlotError {
+            path: path.display().to_string(),
+            message,
+        }
+    }
+}
+
 pub(crate) fn register_font() {
     static FONT: Once = Once::new();
     FONT.call_once(|| {

@@ -311,7 +311,14 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
             &dir.join("curves-policies.png"),
         )?;
     }
-    let table = table(&rows);
+    let mut table = table(&rows);
+    let walking = manifest.trainings.iter().any(|t| {
+        shared::RunConfig::load(&dir.join(&t.name).join(run_dir::CONFIG))
+            .is_ok_and(|c| c.task.kind == TaskKind::Walk)
+    });
+    if walking {
+        table = crate::walk::report(dir, &manifest)?;
+    }
     let path = dir.join("table.md");
     std::fs::write(&path, &table).map_err(|e| io(&path, e))?;
     let results: Vec<serde_json::Value> = rows

@@ -38,6 +38,12 @@ struct TrainingFile {
     /// Latency knobs of this training (replacing the base's), e.g. a randomised delay to train
     /// robust controllers: `latency = { all = { command_delay_random = { uniform_steps = [0, 4] } } }`.
     latency: Option<shared::latency_knobs::LatencyConfig>,
+    /// The learner of this training (replacing the base's `controller.ddpg.algorithm`): `ddpg`,
+    /// `td3` or `crossq` (an ablation of learners on one policy).
+    algorithm: Option<shared::ddpg_config::Algorithm>,
+    /// `[controller.ddpg]` keys of this training, replacing the base's one by one, e.g.
+    /// `ddpg = { adam_beta1 = 0.5, critic_hidden = 128 }`.
+    ddpg: Option<toml::Table>,
 }
 
 /// `[study]`: every trained controller is evaluated again under each of these conditions.
@@ -182,6 +188,8 @@ impl StudyFile {
 pub struct Quick {
     pub episodes: u64,
     pub episode_steps: u64,
+    /// A step budget for each training (replacing the experiment's).
+    pub total_steps: Option<u64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -192,6 +200,9 @@ struct ExperimentFile {
     base: PathBuf,
     episodes: u64,
     episode_steps: u64,
+    /// Control steps each training may run in all (replacing the base's `total_steps`; 0: no
+    /// budget). Equal budgets make trainings of different policies comparable.
+    total_steps: Option<u64>,
     /// Greedy evaluation episodes after each training (Fig. 4, final height error).
     #[serde(default = "one")]
     eval_episodes: u64,
@@ -234,7 +245,11 @@ pub struct Experiment {
 
 impl TrainingFile {
     /// The training's run configuration: the base with this entry's name, seed and policy.
-    fn resolve(&self, base: &RunConfig, (episodes, steps): (u64, u64)) -> Result<Training, String> {
+    fn resolve(
+        &self,
+        base: &RunConfig,
+        (episodes, steps, budget): (u64, u64, Option<u64>),
+    ) -> Result<Training, String> {
         if !valid_name(&self.name) {
             return Err("a name of letters, digits, - and _ is needed".into());
         }
@@ -246,6 +261,18 @@ impl TrainingFile {
         config.episode_steps = steps;
         config.progress_every = 1;
         config.controller.policy = policy;
+        if let Some(budget) = budget {
+            config.total_steps = budget;
+        }
+        if let Some(algorithm) = self.algorithm {
+            config.controller.ddpg.algorithm = algorithm;
+        }
+        if let Some(keys) = &self.ddpg {
+            let mut table =
+                toml::Table::try_from(&config.controller.ddpg).map_err(|e| format!("ddpg: {e}"))?;
+            table.extend(keys.clone());
+            config.controller.ddpg = table.try_into().map_err(|e| format!("ddpg: {e}"))?;
+        }
         if let Some(latency) = &self.latency {
             config.latency = latency.clone();
         }
@@ -283,9 +310,13 @@ impl Experiment {
                 format!("`{}`: use letters, digits, - and _", file.name),
             ));
         }
-        let (episodes, episode_steps) = match (quick, file.quick) {
-            (false, _) => (file.episodes, file.episode_steps),
-            (true, Some(q)) => (q.episodes, q.episode_steps),
+        let (episodes, episode_steps, budget) = match (quick, file.quick) {
+            (false, _) => (file.episodes, file.episode_steps, file.total_steps),
+            (true, Some(q)) => (
+                q.episodes,
+                q.episode_steps,
+                q.total_steps.or(file.total_steps),
+            ),
             (true, None) => return Err(invalid("quick", "no [quick] preset in this file".into())),
         };
         let entry = if quick { "quick" } else { "episodes" };
@@ -318,7 +349,7 @@ impl Experiment {
                 return Err(invalid(&entry, "duplicate name".into()));
             }
             let training = t
-                .resolve(&base, (episodes, episode_steps))
+                .resolve(&base, (episodes, episode_steps, budget))
                 .map_err(|message| invalid(&entry, message))?;
             trainings.push(training);
         }
@@ -370,6 +401,36 @@ mod tests {
         assert_eq!(t.paper.unwrap().sd, 0.2);
         let q = Experiment::load(&path, true).unwrap();
         assert_eq!(q.trainings[0].config.episode_steps, 5);
+    }
+
+    #[test]
+    fn a_training_may_replace_the_learner_its_keys_and_the_step_budget() {
+        let dir = tempfile::tempdir().unwrap();
+        let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/walk-ablation.toml");
+        let e = Experiment::load(&base, false).unwrap();
+        let learners: Vec<_> = e
+            .trainings
+            .iter()
+            .map(|t| t.config.controller.ddpg.algorithm)
+            .collect();
+        use shared::ddpg_config::Algorithm;
+        assert_eq!(
+            learners,
+            [Algorithm::Ddpg, Algorithm::Td3, Algorithm::CrossQ]
+        );
+        let crossq = &e.trainings[2].config.controller.ddpg;
+        assert_eq!((crossq.adam_beta1, crossq.policy_delay), (0.5, 3));
+        assert_eq!(e.trainings[1].config.controller.ddpg.adam_beta1, 0.9);
+        assert!(e.trainings.iter().all(|t| t.config.total_steps == 300_000));
+        let quick = Experiment::load(&base, true).unwrap();
+        assert_eq!(quick.trainings[0].config.total_steps, 20_000);
+        let bad = write(
+            dir.path(),
+            "[[training]]\nname = \"a\"\npolicy = \"tripod\"\nseed = 1\n\
+             ddpg = { hidden_units = 3 }\n",
+        );
+        let err = Experiment::load(&bad, false).unwrap_err().to_string();
+        assert!(err.contains("hidden_units"), "{err}");
     }
 
     #[test]

@@ -47,6 +47,8 @@ const LOG_EVERY: u64 = 200;
 pub struct Learner {
     ddpg: Ddpg,
     policy: PolicyKind,
+    /// Its features and actions (a switch embeds the old policy's networks by their names).
+    posing: policy_io::Posing,
     group: u8,
     updates_per_step: usize,
     checkpoint_every: u64,
@@ -70,7 +72,8 @@ impl Learner {
         run_dir: Option<&Path>,
         episode: u64,
     ) -> Result<Learner, LearnerError> {
-        let (obs_dim, act_dim) = policy_io::dims(policy);
+        let posing = policy_io::Posing::new(config, policy);
+        let (obs_dim, act_dim) = posing.dims();
         // A switch's fresh networks get their own seed, from the episode they start at.
         let salt = episode
             .wrapping_sub(config.first_episode)
@@ -96,6 +99,7 @@ impl Learner {
         Ok(Learner {
             ddpg,
             policy,
+            posing,
             group,
             updates_per_step: config.controller.ddpg.updates_per_step,
             checkpoint_every: config.controller.checkpoint_every,
@@ -229,17 +233,15 @@ impl Learner {
     ) -> Result<(), LearnerError> {
         let from = switch_dir.join(format!("group-{old_group}"));
         await_file(&from.join("complete"))?;
-        let (o, a) = policy_io::dims(old_policy);
+        let before = policy_io::Posing {
+            policy: old_policy,
+            ..self.posing
+        };
+        let (o, a) = before.dims();
         let mut old = Ddpg::new(self.ddpg.config().clone(), o, a, 0);
         old.load_networks(&from)?;
-        let inputs = policy_io::name_map(
-            &policy_io::feature_names(old_policy),
-            &policy_io::feature_names(self.policy),
-        );
-        let actions = policy_io::name_map(
-            &policy_io::action_names(old_policy),
-            &policy_io::action_names(self.policy),
-        );
+        let inputs = policy_io::name_map(&before.feature_names(), &self.posing.feature_names());
+        let actions = policy_io::name_map(&before.action_names(), &self.posing.action_names());
         self.ddpg.embed_from(&old, &inputs, &actions);
         Ok(())
     }

@@ -21,7 +21,7 @@ use anyhow::{Context, Result, bail};
 use learning::ddpg::{Explorer, Policy};
 use learning::{Learner, LearnerError, LearnerThread};
 use shared::messages::{MAX_ACT, MAX_OBS, MAX_PARAMS, PolicyWeights, Stamp, StepInfo, Transition};
-use shared::policy_io::{commands, dims, features};
+use shared::policy_io::{LowPass, Posing};
 use shared::run_config::{LearnerMode, PolicyKind};
 use shared::run_dir;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
@@ -42,6 +42,10 @@ pub struct Learned {
     leg: Leg,
     config: RunConfig,
     policy: PolicyKind,
+    /// What the controller sees and what its actions mean.
+    posing: Posing,
+    /// `controller.action_filter` on the joint commands.
+    filter: LowPass<JOINTS_PER_LEG>,
     group: u8,
     obs_dim: usize,
     act_dim: usize,
@@ -146,7 +150,8 @@ impl Learned {
         carry: Option<(&Path, PolicyKind)>,
     ) -> Result<Learned> {
         let ddpg = &config.controller.ddpg;
-        let (obs_dim, act_dim) = dims(policy);
+        let posing = Posing::new(config, policy);
+        let (obs_dim, act_dim) = posing.dims();
         let groups = policy.groups();
         let group = groups[leg.index()];
         let salt = episode
@@ -186,6 +191,8 @@ impl Learned {
             leg,
             config: config.clone(),
             policy,
+            posing,
+            filter: LowPass::new(config.controller.action_filter),
             group,
             obs_dim,
             act_dim,
@@ -306,7 +313,7 @@ impl Learned {
     ) -> Result<([f32; MAX_ACT], bool)> {
         let published = self.sync(acted)?;
         let mut x = [0.0f32; MAX_OBS];
-        features(self.policy, obs, self.config.task.goal_height, &mut x);
+        self.posing.features(self.leg, obs, &mut x);
         let action = match repeat {
             // Under a rate divider between decisions: the last action and command again.
             Some(action) => action,
@@ -341,18 +348,9 @@ impl Learned {
             &mut action[..self.act_dim],
             !self.evaluating,
         );
-        let (actuation, stall) = (
-            self.config.sim.actuation,
-            self.config.sim.servo.stall_torque,
-        );
-        commands(
-            self.policy,
-            actuation,
-            stall,
-            obs,
-            &action[..self.act_dim],
-            command,
-        );
+        self.posing
+            .commands(self.leg, obs, &action[..self.act_dim], command);
+        self.filter.apply(command);
         action
     }
 
@@ -406,6 +404,7 @@ impl Learned {
         self.previous = None;
         self.current = None;
         self.explorer.start_episode();
+        self.filter.reset();
         let Some(learner) = &mut self.learner else {
             return Ok(());
         };

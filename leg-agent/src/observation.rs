@@ -113,6 +113,7 @@ pub fn observe(
         torso_height: state.torso_position[2],
         roll: state.torso_rpy[0],
         pitch: state.torso_rpy[1],
+        yaw: state.torso_rpy[2],
         foot_contact: state.foot_contact[leg.index()] != 0,
         neighbours: inbox.values(now.0, now.1),
         group,

@@ -26,6 +26,12 @@ pub enum Algorithm {
     /// targets updated every `policy_delay` critic updates, and clipped noise on the target
     /// action (`target_noise`, `target_noise_clip`).
     Td3,
+    /// CrossQ (Bhatt et al. 2024) on TD3's deterministic actor: two critics with batch
+    /// renormalisation (`critic_hidden` wide) trained on (s, a) and (s', μ(s')) in one batch,
+    /// no target networks, the actor every `policy_delay` updates on the smaller critic; use
+    /// with `adam_beta1 = 0.5`.
+    #[serde(rename = "crossq")]
+    CrossQ,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -58,6 +64,15 @@ pub struct DdpgConfig {
     /// (in units of the action range).
     pub target_noise: f32,
     pub target_noise_clip: f32,
+    /// Width of the critics' hidden layers (0: `hidden`). The actor's width stays `hidden`,
+    /// since it travels on the bus.
+    pub critic_hidden: usize,
+    /// Adam's β₁ for every network (CrossQ's recipe: 0.5).
+    pub adam_beta1: f32,
+    /// CrossQ: updates with plain batch normalisation before renormalisation starts.
+    pub renorm_warmup: u64,
+    /// CrossQ: weight of a batch's statistics in the running ones.
+    pub norm_momentum: f64,
 }
 
 impl Default for DdpgConfig {
@@ -78,18 +93,32 @@ impl Default for DdpgConfig {
             policy_delay: 2,
             target_noise: 0.2,
             target_noise_clip: 0.5,
+            critic_hidden: 0,
+            adam_beta1: 0.9,
+            renorm_warmup: 10_000,
+            norm_momentum: 0.01,
         }
     }
 }
 
 impl DdpgConfig {
-    pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
+    /// The critics' hidden width.
+    pub fn critic_width(&self) -> usize {
+        match self.critic_hidden {
+            0 => self.hidden,
+            w => w,
+        }
+    }
+
+    /// Checks every field; `clock`: features the walk posing (phase clock, yaw) adds to every
+    /// observation.
+    pub fn validate(&self, prefix: &str, clock: usize) -> Result<(), ConfigError> {
         let f = |n: &str| format!("{prefix}{n}");
         // A leader sends its actor to its members in one `PolicyWeights` message.
         let largest = PolicyKind::ALL
             .into_iter()
             .filter(|&p| p != PolicyKind::Centralized)
-            .map(|p| actor_parameters(p, self.hidden))
+            .map(|p| actor_parameters(p, self.hidden, clock))
             .max()
             .unwrap_or(0);
         if self.hidden == 0 || largest > MAX_PARAMS {
@@ -98,7 +127,7 @@ impl DdpgConfig {
                 format!(
                     "must be in 1..={}: a leg's actor travels on the bus, at most {MAX_PARAMS} \
                      parameters for the largest per-leg policy (hidden {} has {largest})",
-                    max_hidden(),
+                    max_hidden(clock),
                     self.hidden
                 ),
             ));
@@ -155,6 +184,24 @@ impl DdpgConfig {
                 ));
             }
         }
+        if self.critic_hidden > 4096 {
+            return Err(ConfigError::invalid(
+                f("critic_hidden"),
+                "must be at most 4096 (0: hidden)",
+            ));
+        }
+        if !(self.adam_beta1.is_finite() && (0.0..1.0).contains(&self.adam_beta1)) {
+            return Err(ConfigError::invalid(f("adam_beta1"), "must be in [0, 1)"));
+        }
+        if !(self.norm_momentum.is_finite()
+            && self.norm_momentum > 0.0
+            && self.norm_momentum <= 1.0)
+        {
+            return Err(ConfigError::invalid(
+                f("norm_momentum"),
+                "must be in (0, 1]",
+            ));
+        }
         let sigma_ok = |s: f32| s.is_finite() && s >= 0.0;
         match self.noise {
             NoiseConfig::Gaussian { sigma } if !sigma_ok(sigma) => Err(ConfigError::invalid(
@@ -174,20 +221,23 @@ impl DdpgConfig {
     }
 }
 
-/// Parameters of a per-leg actor under `policy` (two hidden layers of `hidden`).
-fn actor_parameters(policy: PolicyKind, hidden: usize) -> usize {
-    let (obs, act) = crate::policy_io::dims(policy);
+/// Parameters of a per-leg actor under `policy` (two hidden layers of `hidden`), with `clock`
+/// extra features (phase clock, yaw).
+fn actor_parameters(policy: PolicyKind, hidden: usize, clock: usize) -> usize {
+    let (obs, act) = crate::policy_io::Posing::plain(policy).dims();
+    let obs = obs + clock;
     obs * hidden + hidden + hidden * hidden + hidden + hidden * act + act
 }
 
-/// The widest hidden layers whose every per-leg actor fits one `PolicyWeights` message.
-pub fn max_hidden() -> usize {
+/// The widest hidden layers whose every per-leg actor (with `clock` extra features) fits
+/// one `PolicyWeights` message.
+pub fn max_hidden(clock: usize) -> usize {
     (1..=4096)
         .take_while(|&h| {
             PolicyKind::ALL
                 .into_iter()
                 .filter(|&p| p != PolicyKind::Centralized)
-                .all(|p| actor_parameters(p, h) <= MAX_PARAMS)
+                .all(|p| actor_parameters(p, h, clock) <= MAX_PARAMS)
         })
         .last()
         .unwrap_or(0)

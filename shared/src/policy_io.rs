@@ -4,7 +4,7 @@
 //! and a policy switch uses the names to carry weights from one policy's network to another's.
 
 use crate::messages::{BodyState, NEIGHBOUR_MESSAGE_LEN};
-use crate::run_config::PolicyKind;
+use crate::run_config::{PolicyKind, RunConfig};
 use crate::{Actuation, JOINTS_PER_LEG, JointKind, LEG_COUNT, Leg, NUM_JOINTS};
 
 /// Up to three neighbours (front, rear, opposite).
@@ -33,6 +33,8 @@ pub struct Observation {
     pub torso_height: f32,
     pub roll: f32,
     pub pitch: f32,
+    /// The torso's yaw, rad: the heading away from the initial one (0).
+    pub yaw: f32,
     pub foot_contact: bool,
     /// Messages of the neighbours from the previous step, in `Leg::neighbours` order; zero
     /// when a neighbour has not spoken yet in this episode.
@@ -43,13 +45,249 @@ pub struct Observation {
     pub phase: f32,
 }
 
-/// Size of a policy's observation and action.
-pub fn dims(policy: PolicyKind) -> (usize, usize) {
-    match policy {
-        PolicyKind::SingleLeg => (7, 2),
-        PolicyKind::Tripod => (9, 3),
-        PolicyKind::Independent => (9 + MAX_NEIGHBOURS * NEIGHBOUR_MESSAGE_LEN, 3),
-        PolicyKind::Centralized => (CENTRAL_OBS, NUM_JOINTS),
+/// Size of the centralized observation with the yaw and a phase clock.
+pub const MAX_CENTRAL_OBS: usize = CENTRAL_OBS + 3;
+
+/// How a policy's controller is posed: the features it sees, in order and by name, and what
+/// its actions in [-1, 1] mean. Built from the run config ([`Posing::new`]); the paper's
+/// stand-up uses [`Posing::plain`]: no phase clock, no mirroring, ±[`POSITION_RANGE`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Posing {
+    pub policy: PolicyKind,
+    pub goal_height: f32,
+    /// Gait period of the phase clock, s (`None`: no clock features).
+    pub clock: Option<f32>,
+    /// Right legs see and act mirrored (per-leg policies only).
+    pub mirror: bool,
+    /// The controllers see the torso's yaw (feature `yaw`).
+    pub heading: bool,
+    /// Position actuation: an action of ±1 moves each joint's target this far, rad.
+    pub range: [f32; JOINTS_PER_LEG],
+    pub actuation: Actuation,
+    /// Stall torque, N·m (torque actuation: an action of ±1 is ± this).
+    pub stall: f32,
+}
+
+impl Posing {
+    /// The posing of `policy` in a run of `config` (`controller.phase_clock`, `mirror`,
+    /// `action_range`; the task's goal height; the actuation).
+    pub fn new(config: &RunConfig, policy: PolicyKind) -> Posing {
+        let c = &config.controller;
+        Posing {
+            policy,
+            goal_height: config.task.goal_height,
+            clock: c.phase_clock.then_some(c.gait_period),
+            mirror: c.mirror && policy != PolicyKind::Centralized,
+            heading: c.heading,
+            range: c.action_range,
+            actuation: config.sim.actuation,
+            stall: config.sim.servo.stall_torque,
+        }
+    }
+
+    /// The posing of `policy` under the default config: the paper's features and range.
+    pub fn plain(policy: PolicyKind) -> Posing {
+        Posing::new(&RunConfig::default(), policy)
+    }
+
+    /// Size of the observation and of the action.
+    pub fn dims(&self) -> (usize, usize) {
+        let clock = if self.clock.is_some() { 2 } else { 0 } + usize::from(self.heading);
+        let (obs, act) = match self.policy {
+            PolicyKind::SingleLeg => (7, 2),
+            PolicyKind::Tripod => (9, 3),
+            PolicyKind::Independent => (9 + MAX_NEIGHBOURS * NEIGHBOUR_MESSAGE_LEN, 3),
+            PolicyKind::Centralized => (CENTRAL_OBS, NUM_JOINTS),
+        };
+        (obs + clock, act)
+    }
+
+    /// -1 for a right leg under mirroring, else 1: the sign of its coxa and roll.
+    pub fn side(&self, leg: Leg) -> f32 {
+        if self.mirror && !leg.is_left() {
+            -1.0
+        } else {
+            1.0
+        }
+    }
+
+    /// The clock features at `time` s for a leg `offset` cycles ahead, if there is a clock.
+    fn clock_features(&self, time: f32, offset: f32) -> Option<[f32; 2]> {
+        self.clock.map(|period| {
+            let angle = std::f32::consts::TAU * (time / period + offset).rem_euclid(1.0);
+            let (s, c) = angle.sin_cos();
+            [s, c]
+        })
+    }
+
+    /// The name of every feature, in order (`femur.q`, `L1.tibia.v`, `height`, `phase.sin`,
+    /// `n0.2` for value 2 of the first neighbour's message, …).
+    pub fn feature_names(&self) -> Vec<String> {
+        let policy = self.policy;
+        let torso = ["height", "roll", "pitch"].map(String::from);
+        let joints = |legs: &[Option<Leg>], kinds: &[JointKind]| -> Vec<String> {
+            let prefix = |l: &Option<Leg>| l.map(|l| format!("{l}.")).unwrap_or_default();
+            let q = legs.iter().flat_map(|l| {
+                kinds
+                    .iter()
+                    .map(move |k| format!("{}{}.q", prefix(l), k.name()))
+            });
+            let v = legs.iter().flat_map(|l| {
+                kinds
+                    .iter()
+                    .map(move |k| format!("{}{}.v", prefix(l), k.name()))
+            });
+            q.chain(v).collect()
+        };
+        let mut names = match policy {
+            PolicyKind::Centralized => {
+                // All angles, then all velocities, leg-major like `BodyState`.
+                let legs: Vec<_> = Leg::ALL.into_iter().map(Some).collect();
+                joints(&legs, &JointKind::ALL)
+            }
+            p => joints(&[None], acted_joints(p)),
+        };
+        names.extend(torso);
+        if self.heading {
+            names.push("yaw".into());
+        }
+        if self.clock.is_some() {
+            names.extend(["phase.sin", "phase.cos"].map(String::from));
+        }
+        if policy == PolicyKind::Independent {
+            for n in 0..MAX_NEIGHBOURS {
+                names.extend((0..NEIGHBOUR_MESSAGE_LEN).map(|i| format!("n{n}.{i}")));
+            }
+        }
+        names
+    }
+
+    /// The name of every action (`femur`, `L2.coxa`, …).
+    pub fn action_names(&self) -> Vec<String> {
+        match self.policy {
+            PolicyKind::Centralized => Leg::ALL
+                .into_iter()
+                .flat_map(|l| JointKind::ALL.map(|k| format!("{l}.{}", k.name())))
+                .collect(),
+            p => acted_joints(p)
+                .iter()
+                .map(|k| k.name().to_string())
+                .collect(),
+        }
+    }
+
+    /// The features `leg` sees (a per-leg policy), into `out` (its first `dims().0` values).
+    pub fn features(&self, leg: Leg, obs: &Observation, out: &mut [f32]) -> usize {
+        let mut n = 0;
+        let mut put = |v: f32| {
+            out[n] = v;
+            n += 1;
+        };
+        let side = self.side(leg);
+        let sign = |k: &JointKind| if *k == JointKind::Coxa { side } else { 1.0 };
+        let kinds = acted_joints(self.policy);
+        kinds
+            .iter()
+            .for_each(|k| put(sign(k) * obs.joint_angle[k.index()]));
+        kinds
+            .iter()
+            .for_each(|k| put(sign(k) * obs.joint_velocity[k.index()] / SPEED_SCALE));
+        put(obs.torso_height / self.goal_height);
+        put(side * obs.roll);
+        put(obs.pitch);
+        if self.heading {
+            put(side * obs.yaw);
+        }
+        if let Some(clock) = self.clock_features(obs.time, obs.phase) {
+            clock.into_iter().for_each(&mut put);
+        }
+        if self.policy == PolicyKind::Independent {
+            obs.neighbours.iter().flatten().for_each(|&v| put(v));
+        }
+        n
+    }
+
+    /// The centralized policy's features: the whole body state (and the first tripod's
+    /// clock), into `out` (`dims().0` values).
+    pub fn central_features(&self, state: &BodyState, out: &mut [f32]) -> usize {
+        out[..NUM_JOINTS].copy_from_slice(&state.joint_angle);
+        for (o, v) in out[NUM_JOINTS..2 * NUM_JOINTS]
+            .iter_mut()
+            .zip(&state.joint_velocity)
+        {
+            *o = v / SPEED_SCALE;
+        }
+        out[2 * NUM_JOINTS] = state.torso_position[2] / self.goal_height;
+        out[2 * NUM_JOINTS + 1] = state.torso_rpy[0];
+        out[2 * NUM_JOINTS + 2] = state.torso_rpy[1];
+        let mut n = CENTRAL_OBS;
+        if self.heading {
+            out[n] = state.torso_rpy[2];
+            n += 1;
+        }
+        if let Some(clock) = self.clock_features(state.sim_time as f32, 0.0) {
+            out[n..n + 2].copy_from_slice(&clock);
+            n += 2;
+        }
+        n
+    }
+
+    /// The command of one joint for an action in [-1, 1], or for a held joint (`None`).
+    fn joint_command(
+        &self,
+        kind: JointKind,
+        action: Option<f32>,
+        angle: f32,
+        velocity: f32,
+    ) -> f32 {
+        let j = kind.index();
+        match (self.actuation, action) {
+            (Actuation::Torque, Some(a)) => a * self.stall,
+            (Actuation::Position, Some(a)) => STANDING[j] + a * self.range[j],
+            (Actuation::Torque, None) => HOLD_KP * (STANDING[j] - angle) - HOLD_KD * velocity,
+            (Actuation::Position, None) => STANDING[j],
+        }
+    }
+
+    /// `leg`'s joint commands for a per-leg policy's action (mirrored back on the right).
+    pub fn commands(
+        &self,
+        leg: Leg,
+        obs: &Observation,
+        action: &[f32],
+        out: &mut [f32; JOINTS_PER_LEG],
+    ) {
+        let kinds = acted_joints(self.policy);
+        let side = self.side(leg);
+        for kind in JointKind::ALL {
+            let sign = if kind == JointKind::Coxa { side } else { 1.0 };
+            let a = kinds
+                .iter()
+                .position(|&k| k == kind)
+                .map(|i| sign * action[i]);
+            let j = kind.index();
+            out[j] = self.joint_command(kind, a, obs.joint_angle[j], obs.joint_velocity[j]);
+        }
+    }
+
+    /// Every leg's joint commands for a centralized action (18 values, leg-major).
+    pub fn central_commands(
+        &self,
+        state: &BodyState,
+        action: &[f32],
+        out: &mut [[f32; JOINTS_PER_LEG]; LEG_COUNT],
+    ) {
+        for (leg, commands) in out.iter_mut().enumerate() {
+            for kind in JointKind::ALL {
+                let j = leg * JOINTS_PER_LEG + kind.index();
+                commands[kind.index()] = self.joint_command(
+                    kind,
+                    Some(action[j]),
+                    state.joint_angle[j],
+                    state.joint_velocity[j],
+                );
+            }
+        }
     }
 }
 
@@ -61,65 +299,6 @@ fn acted_joints(policy: PolicyKind) -> &'static [JointKind] {
     }
 }
 
-/// The name of every feature of a policy's observation, in order (`femur.q`, `L1.tibia.v`,
-/// `height`, `n0.2` for value 2 of the first neighbour's message, …).
-pub fn feature_names(policy: PolicyKind) -> Vec<String> {
-    let torso = ["height", "roll", "pitch"].map(String::from);
-    let joints = |legs: &[Option<Leg>], kinds: &[JointKind]| -> Vec<String> {
-        let prefix = |l: &Option<Leg>| l.map(|l| format!("{l}.")).unwrap_or_default();
-        let q = legs.iter().flat_map(|l| {
-            kinds
-                .iter()
-                .map(move |k| format!("{}{}.q", prefix(l), k.name()))
-        });
-        let v = legs.iter().flat_map(|l| {
-            kinds
-                .iter()
-                .map(move |k| format!("{}{}.v", prefix(l), k.name()))
-        });
-        q.chain(v).collect()
-    };
-    let mut names = match policy {
-        PolicyKind::Centralized => {
-            let legs: Vec<_> = Leg::ALL.into_iter().map(Some).collect();
-            // All angles, then all velocities, leg-major like `BodyState`.
-            let q = legs.iter().flat_map(|l| {
-                JointKind::ALL
-                    .iter()
-                    .map(move |k| format!("{}.{}.q", l.expect("a leg"), k.name()))
-            });
-            let v = legs.iter().flat_map(|l| {
-                JointKind::ALL
-                    .iter()
-                    .map(move |k| format!("{}.{}.v", l.expect("a leg"), k.name()))
-            });
-            q.chain(v).collect()
-        }
-        p => joints(&[None], acted_joints(p)),
-    };
-    names.extend(torso);
-    if policy == PolicyKind::Independent {
-        for n in 0..MAX_NEIGHBOURS {
-            names.extend((0..NEIGHBOUR_MESSAGE_LEN).map(|i| format!("n{n}.{i}")));
-        }
-    }
-    names
-}
-
-/// The name of every action of a policy (`femur`, `L2.coxa`, …).
-pub fn action_names(policy: PolicyKind) -> Vec<String> {
-    match policy {
-        PolicyKind::Centralized => Leg::ALL
-            .into_iter()
-            .flat_map(|l| JointKind::ALL.map(|k| format!("{l}.{}", k.name())))
-            .collect(),
-        p => acted_joints(p)
-            .iter()
-            .map(|k| k.name().to_string())
-            .collect(),
-    }
-}
-
 /// For every input of `to`, the index of the same input in `from` (None: new input).
 pub fn name_map(from: &[String], to: &[String]) -> Vec<Option<usize>> {
     to.iter()
@@ -127,104 +306,35 @@ pub fn name_map(from: &[String], to: &[String]) -> Vec<Option<usize>> {
         .collect()
 }
 
-/// The features a per-leg policy sees, into `out` (its first `dims(policy).0` values).
-pub fn features(policy: PolicyKind, obs: &Observation, goal_height: f32, out: &mut [f32]) -> usize {
-    let mut n = 0;
-    let mut put = |v: f32| {
-        out[n] = v;
-        n += 1;
-    };
-    let kinds = acted_joints(policy);
-    kinds.iter().for_each(|k| put(obs.joint_angle[k.index()]));
-    kinds
-        .iter()
-        .for_each(|k| put(obs.joint_velocity[k.index()] / SPEED_SCALE));
-    put(obs.torso_height / goal_height);
-    put(obs.roll);
-    put(obs.pitch);
-    if policy == PolicyKind::Independent {
-        obs.neighbours.iter().flatten().for_each(|&v| put(v));
-    }
-    n
+/// A first-order low-pass on joint commands (`controller.action_filter`):
+/// `c ← a·c + (1 − a)·command`; each episode starts from its first command.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LowPass<const N: usize> {
+    a: f32,
+    last: Option<[f32; N]>,
 }
 
-/// The centralized policy's features: the whole body state, into `out` (`CENTRAL_OBS` values).
-pub fn central_features(state: &BodyState, goal_height: f32, out: &mut [f32]) -> usize {
-    out[..NUM_JOINTS].copy_from_slice(&state.joint_angle);
-    for (o, v) in out[NUM_JOINTS..2 * NUM_JOINTS]
-        .iter_mut()
-        .zip(&state.joint_velocity)
-    {
-        *o = v / SPEED_SCALE;
+impl<const N: usize> LowPass<N> {
+    pub fn new(a: f32) -> LowPass<N> {
+        LowPass { a, last: None }
     }
-    out[2 * NUM_JOINTS] = state.torso_position[2] / goal_height;
-    out[2 * NUM_JOINTS + 1] = state.torso_rpy[0];
-    out[2 * NUM_JOINTS + 2] = state.torso_rpy[1];
-    CENTRAL_OBS
-}
 
-/// The command of one joint for an action in [-1, 1], or for a held joint (`None`).
-pub fn joint_command(
-    actuation: Actuation,
-    stall: f32,
-    kind: JointKind,
-    action: Option<f32>,
-    angle: f32,
-    velocity: f32,
-) -> f32 {
-    let j = kind.index();
-    match (actuation, action) {
-        (Actuation::Torque, Some(a)) => a * stall,
-        (Actuation::Position, Some(a)) => STANDING[j] + a * POSITION_RANGE,
-        (Actuation::Torque, None) => HOLD_KP * (STANDING[j] - angle) - HOLD_KD * velocity,
-        (Actuation::Position, None) => STANDING[j],
-    }
-}
-
-/// One leg's joint commands for a per-leg policy's action.
-pub fn commands(
-    policy: PolicyKind,
-    actuation: Actuation,
-    stall: f32,
-    obs: &Observation,
-    action: &[f32],
-    out: &mut [f32; JOINTS_PER_LEG],
-) {
-    let kinds = acted_joints(policy);
-    for kind in JointKind::ALL {
-        let a = kinds.iter().position(|&k| k == kind).map(|i| action[i]);
-        let j = kind.index();
-        out[j] = joint_command(
-            actuation,
-            stall,
-            kind,
-            a,
-            obs.joint_angle[j],
-            obs.joint_velocity[j],
-        );
-    }
-}
-
-/// Every leg's joint commands for a centralized action (18 values, leg-major).
-pub fn central_commands(
-    actuation: Actuation,
-    stall: f32,
-    state: &BodyState,
-    action: &[f32],
-    out: &mut [[f32; JOINTS_PER_LEG]; LEG_COUNT],
-) {
-    for (leg, commands) in out.iter_mut().enumerate() {
-        for kind in JointKind::ALL {
-            let j = leg * JOINTS_PER_LEG + kind.index();
-            commands[kind.index()] = joint_command(
-                actuation,
-                stall,
-                kind,
-                Some(action[j]),
-                state.joint_angle[j],
-                state.joint_velocity[j],
-            );
+    /// Filters `command` in place (no change at all when `a` is 0).
+    pub fn apply(&mut self, command: &mut [f32; N]) {
+        if self.a == 0.0 {
+            return;
         }
+        if let Some(last) = &self.last {
+            for (c, l) in command.iter_mut().zip(last) {
+                *c = self.a * l + (1.0 - self.a) * *c;
+            }
+        }
+        self.last = Some(*command);
+    }
+
+    /// A new episode.
+    pub fn reset(&mut self) {
+        self.last = None;
     }
 }
 
@@ -232,12 +342,29 @@ pub fn central_commands(
 mod tests {
     use super::*;
 
+    fn plain(p: PolicyKind) -> Posing {
+        Posing::plain(p)
+    }
+
+    /// `policy` with the phase clock (1 s), mirroring and walk-learn's action box.
+    fn walking(policy: PolicyKind) -> Posing {
+        let mut c = RunConfig::default();
+        c.controller.phase_clock = true;
+        c.controller.mirror = true;
+        c.controller.heading = true;
+        c.controller.action_range = [0.4, 0.5, 0.5];
+        c.sim.actuation = Actuation::Position;
+        Posing::new(&c, policy)
+    }
+
     #[test]
     fn names_match_dims_and_features() {
         for p in PolicyKind::ALL {
-            let (o, a) = dims(p);
-            assert_eq!(feature_names(p).len(), o, "{p}");
-            assert_eq!(action_names(p).len(), a, "{p}");
+            for posing in [plain(p), walking(p)] {
+                let (o, a) = posing.dims();
+                assert_eq!(posing.feature_names().len(), o, "{p}");
+                assert_eq!(posing.action_names().len(), a, "{p}");
+            }
         }
         let obs = Observation {
             joint_angle: [0.1, 0.2, 0.3],
@@ -246,27 +373,107 @@ mod tests {
             ..Observation::default()
         };
         let mut x = [0.0; 32];
-        assert_eq!(features(PolicyKind::SingleLeg, &obs, 0.11, &mut x), 7);
+        let single = plain(PolicyKind::SingleLeg);
+        assert_eq!(single.features(Leg::L1, &obs, &mut x), 7);
         assert_eq!(&x[..7], &[0.2, 0.3, 0.0, -1.0, 0.5, 0.0, 0.0]);
         assert_eq!(
-            feature_names(PolicyKind::SingleLeg)[..4],
+            single.feature_names()[..4],
             ["femur.q", "tibia.q", "femur.v", "tibia.v"]
         );
-        assert_eq!(features(PolicyKind::Tripod, &obs, 0.11, &mut x), 9);
+        let tripod = plain(PolicyKind::Tripod);
+        assert_eq!(tripod.features(Leg::R1, &obs, &mut x), 9);
         assert_eq!(&x[..6], &[0.1, 0.2, 0.3, 1.0, 0.0, -1.0]);
-        assert_eq!(feature_names(PolicyKind::Centralized)[19], "L1.femur.v");
+        let central = plain(PolicyKind::Centralized);
+        assert_eq!(central.feature_names()[19], "L1.femur.v");
         let mut state = BodyState::default();
         state.joint_velocity[1] = 3.1;
-        let mut c = [0.0; CENTRAL_OBS];
-        central_features(&state, 0.11, &mut c);
+        let mut c = [0.0; MAX_CENTRAL_OBS];
+        assert_eq!(central.central_features(&state, &mut c), CENTRAL_OBS);
         assert_eq!(c[19], 0.5);
+        state.torso_rpy[2] = 0.3;
+        assert_eq!(
+            walking(PolicyKind::Centralized).central_features(&state, &mut c),
+            MAX_CENTRAL_OBS
+        );
+        assert_eq!(
+            c[CENTRAL_OBS..],
+            [0.3, 0.0, 1.0],
+            "yaw, then phase 0 at t = 0"
+        );
+    }
+
+    #[test]
+    fn the_two_tripods_clocks_are_half_a_cycle_apart() {
+        let posing = walking(PolicyKind::Tripod);
+        let names = posing.feature_names();
+        let (s, c) = (
+            names.iter().position(|n| n == "phase.sin").unwrap(),
+            names.iter().position(|n| n == "phase.cos").unwrap(),
+        );
+        let offsets = crate::policy::phase_offsets();
+        let mut a = [0.0; 32];
+        let mut b = [0.0; 32];
+        for t in [0.0f32, 0.13, 0.5, 0.77, 2.31] {
+            let obs = |leg: Leg| Observation {
+                time: t,
+                phase: offsets[leg.index()],
+                ..Observation::default()
+            };
+            posing.features(Leg::L1, &obs(Leg::L1), &mut a);
+            posing.features(Leg::R1, &obs(Leg::R1), &mut b);
+            assert!(
+                (a[s] + b[s]).abs() < 1e-5 && (a[c] + b[c]).abs() < 1e-5,
+                "t = {t}"
+            );
+            let expected = (std::f32::consts::TAU * t).sin_cos();
+            assert!((a[s] - expected.0).abs() < 1e-4 && (a[c] - expected.1).abs() < 1e-4);
+            // L1, R2, L3 share a phase.
+            posing.features(Leg::R2, &obs(Leg::R2), &mut b);
+            assert!((a[s] - b[s]).abs() < 1e-6 && (a[c] - b[c]).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn mirrored_legs_give_mirrored_commands_for_mirrored_inputs() {
+        let posing = walking(PolicyKind::Tripod);
+        let left = Observation {
+            joint_angle: [0.2, 0.4, -0.1],
+            joint_velocity: [1.0, -2.0, 0.5],
+            torso_height: 0.1,
+            roll: 0.05,
+            pitch: -0.02,
+            yaw: 0.1,
+            ..Observation::default()
+        };
+        // The right leg in the mirror image of the left one's situation.
+        let right = Observation {
+            joint_angle: [-0.2, 0.4, -0.1],
+            joint_velocity: [-1.0, -2.0, 0.5],
+            roll: -0.05,
+            yaw: -0.1,
+            ..left
+        };
+        let (mut a, mut b) = ([0.0; 32], [0.0; 32]);
+        let n = posing.features(Leg::L2, &left, &mut a);
+        posing.features(Leg::R2, &right, &mut b);
+        assert_eq!(a[..n], b[..n], "the same features on both sides");
+        // The same action means the mirrored command.
+        let action = [0.5, -0.25, 1.0];
+        let (mut cl, mut cr) = ([0.0; 3], [0.0; 3]);
+        posing.commands(Leg::L2, &left, &action, &mut cl);
+        posing.commands(Leg::R2, &right, &action, &mut cr);
+        assert_eq!(cl, [0.2, STANDING[1] - 0.125, STANDING[2] + 0.5]);
+        assert_eq!(cr, [-cl[0], cl[1], cl[2]]);
+        // Without mirroring, the right leg sees its own angles.
+        plain(PolicyKind::Tripod).features(Leg::R2, &right, &mut b);
+        assert_eq!(b[0], -0.2);
     }
 
     #[test]
     fn single_leg_features_embed_into_tripod_by_name() {
         let map = name_map(
-            &feature_names(PolicyKind::SingleLeg),
-            &feature_names(PolicyKind::Tripod),
+            &plain(PolicyKind::SingleLeg).feature_names(),
+            &plain(PolicyKind::Tripod).feature_names(),
         );
         assert_eq!(
             map,
@@ -283,8 +490,8 @@ mod tests {
             ]
         );
         let actions = name_map(
-            &action_names(PolicyKind::SingleLeg),
-            &action_names(PolicyKind::Tripod),
+            &plain(PolicyKind::SingleLeg).action_names(),
+            &plain(PolicyKind::Tripod).action_names(),
         );
         assert_eq!(actions, [None, Some(0), Some(1)]);
     }
@@ -293,27 +500,22 @@ mod tests {
     fn actions_map_to_torques_or_targets_and_single_leg_holds_its_coxa() {
         let obs = Observation::default();
         let mut c = [0.0; 3];
-        commands(
-            PolicyKind::SingleLeg,
-            Actuation::Torque,
-            1.5,
-            &obs,
-            &[1.0, -0.5],
-            &mut c,
-        );
+        let torque = |p| Posing {
+            actuation: Actuation::Torque,
+            stall: 1.5,
+            ..plain(p)
+        };
+        let position = |p| Posing {
+            actuation: Actuation::Position,
+            ..plain(p)
+        };
+        torque(PolicyKind::SingleLeg).commands(Leg::L1, &obs, &[1.0, -0.5], &mut c);
         assert_eq!(c[1..], [1.5, -0.75]);
         assert!(
             c[0].abs() < 1e-6,
             "coxa at its standing angle needs no holding torque"
         );
-        commands(
-            PolicyKind::Tripod,
-            Actuation::Position,
-            1.5,
-            &obs,
-            &[0.0, 1.0, -1.0],
-            &mut c,
-        );
+        position(PolicyKind::Tripod).commands(Leg::L1, &obs, &[0.0, 1.0, -1.0], &mut c);
         assert_eq!(
             c,
             [
@@ -325,9 +527,7 @@ mod tests {
         let mut all = [[0.0; 3]; LEG_COUNT];
         let mut action = [0.0; NUM_JOINTS];
         action[3 * 4 + 2] = 1.0; // R2 tibia
-        central_commands(
-            Actuation::Position,
-            1.5,
+        position(PolicyKind::Centralized).central_commands(
             &BodyState::default(),
             &action,
             &mut all,
@@ -337,5 +537,20 @@ mod tests {
             [STANDING[0], STANDING[1], STANDING[2] + POSITION_RANGE]
         );
         assert_eq!(all[0], STANDING);
+    }
+
+    #[test]
+    fn the_low_pass_starts_at_the_first_command_and_follows_the_others() {
+        let mut f = LowPass::<2>::new(0.75);
+        let mut c = [1.0, -1.0];
+        f.apply(&mut c);
+        assert_eq!(c, [1.0, -1.0]);
+        let mut c = [0.0, 1.0];
+        f.apply(&mut c);
+        assert_eq!(c, [0.75, -0.5]);
+        f.reset();
+        let mut c = [0.0, 1.0];
+        f.apply(&mut c);
+        assert_eq!(c, [0.0, 1.0]);
     }
 }

@@ -44,6 +44,25 @@ pub struct TaskConfig {
     pub fall_penalty: f32,
     /// End the episode early when the torso tilts more than this, degrees (0: never).
     pub max_tilt_deg: f32,
+    /// Walk: the speed term is a band: 1 for a forward speed in [v, 2v] (v =
+    /// `reference_speed`), falling linearly outside it (0 at standstill and at 3v, negative
+    /// backwards). false: forward speed / v.
+    pub speed_band: bool,
+    /// Walk: penalty per rad/s of yaw rate.
+    pub yaw_weight: f32,
+    /// Walk: penalty per rad of yaw away from the initial heading.
+    pub heading_weight: f32,
+    /// Walk: penalty times roll² + pitch² (rad²).
+    pub tilt_weight: f32,
+    /// Walk: the reward is clipped at 0 from below (before the fall penalty), so that staying
+    /// up is never worse than falling.
+    pub clip_reward: bool,
+    /// Walk, per leg: this much more for each step in which the leg's foot does what its gait
+    /// phase says: off the ground in the first `swing_share` of its cycle (period
+    /// `controller.gait_period`, offset the leg's phase), on the ground in the rest. Each leg
+    /// is rewarded for its own foot; the centralized controller gets the legs' mean.
+    pub gait_weight: f32,
+    pub swing_share: f32,
 }
 
 impl TaskConfig {
@@ -56,6 +75,10 @@ impl TaskConfig {
             ("task.lateral_weight", self.lateral_weight),
             ("task.energy_weight", self.energy_weight),
             ("task.fall_penalty", self.fall_penalty),
+            ("task.yaw_weight", self.yaw_weight),
+            ("task.heading_weight", self.heading_weight),
+            ("task.tilt_weight", self.tilt_weight),
+            ("task.gait_weight", self.gait_weight),
         ] {
             if !(v.is_finite() && (0.0..=100.0).contains(&v)) {
                 return Err(ConfigError::invalid(field, "must be in 0..=100"));
@@ -65,6 +88,12 @@ impl TaskConfig {
             return Err(ConfigError::invalid(
                 "task.fall_height",
                 "must be in 0..1 (a fraction of the goal height; 0: no fall)",
+            ));
+        }
+        if !(self.swing_share.is_finite() && self.swing_share > 0.0 && self.swing_share < 1.0) {
+            return Err(ConfigError::invalid(
+                "task.swing_share",
+                "must be in (0, 1): the share of a gait cycle a foot swings",
             ));
         }
         if !(self.max_tilt_deg.is_finite() && (0.0..=180.0).contains(&self.max_tilt_deg)) {
@@ -90,6 +119,13 @@ impl Default for TaskConfig {
             fall_height: 0.5,
             fall_penalty: 1.0,
             max_tilt_deg: 0.0,
+            speed_band: false,
+            yaw_weight: 0.0,
+            heading_weight: 0.0,
+            tilt_weight: 0.0,
+            clip_reward: false,
+            gait_weight: 0.0,
+            swing_share: 0.5,
         }
     }
 }
@@ -253,6 +289,24 @@ pub struct ControllerConfig {
     pub learner: LearnerMode,
     /// DDPG: every hyperparameter.
     pub ddpg: crate::ddpg_config::DdpgConfig,
+    /// DDPG: give each controller a phase clock, sin and cos of its gait phase
+    /// `2π (t / gait_period + offset)` (features `phase.sin`, `phase.cos`), the two tripods
+    /// half a cycle apart (`offset` 0 for {L1, R2, L3}, ½ for {R1, L2, R3}; the centralized
+    /// controller gets the first tripod's).
+    pub phase_clock: bool,
+    /// DDPG, per-leg policies: the right legs see and act in mirrored coordinates (their coxa
+    /// angle, coxa velocity, coxa action and the roll negated), so that one network shared by
+    /// both sides means the same motion on either.
+    pub mirror: bool,
+    /// DDPG: the controllers see the torso's yaw (feature `yaw`, mirrored with the roll), the
+    /// heading to hold being the initial one.
+    pub heading: bool,
+    /// DDPG, position actuation: an action of ±1 moves each joint's target this far from the
+    /// standing pose, rad (coxa, femur, tibia): the action box.
+    pub action_range: [f32; crate::JOINTS_PER_LEG],
+    /// DDPG: first-order low-pass on the joint commands, `c ← a·c + (1 − a)·command` at each
+    /// control step (0: none; each episode starts from its first command).
+    pub action_filter: f32,
 }
 
 impl Default for ControllerConfig {
@@ -270,6 +324,11 @@ impl Default for ControllerConfig {
             resume: None,
             learner: LearnerMode::default(),
             ddpg: crate::ddpg_config::DdpgConfig::default(),
+            phase_clock: false,
+            mirror: false,
+            heading: false,
+            action_range: [crate::policy_io::POSITION_RANGE; crate::JOINTS_PER_LEG],
+            action_filter: 0.0,
         }
     }
 }
@@ -430,6 +489,10 @@ pub struct RunConfig {
     pub episodes: u64,
     /// Control steps per episode.
     pub episode_steps: u64,
+    /// The run ends once this launch has run this many control steps (0: no budget;
+    /// `episodes` still ends it; a resumed run gets the budget again). The episode under way
+    /// stops there, as a time-out (not terminal).
+    pub total_steps: u64,
     /// Print a progress line every this many episodes (0: only at the end).
     pub progress_every: u64,
     /// Number of the first episode: a resumed run continues the count (set by
@@ -460,6 +523,7 @@ impl Default for RunConfig {
             seed: 1,
             episodes: 3,
             episode_steps: 150,
+            total_steps: 0,
             progress_every: 1,
             first_episode: 0,
             record: RecordMode::Off,
@@ -540,7 +604,37 @@ impl RunConfig {
                 "must be at least 1",
             ));
         }
-        self.controller.ddpg.validate("controller.ddpg.")?;
+        if self.task.gait_weight > 0.0
+            && self.controller.kind == ControllerKind::Ddpg
+            && !self.controller.phase_clock
+        {
+            return Err(ConfigError::invalid(
+                "task.gait_weight",
+                "rewards feet for following their gait phase: it needs controller.phase_clock = true",
+            ));
+        }
+        let clock =
+            if self.controller.phase_clock { 2 } else { 0 } + usize::from(self.controller.heading);
+        self.controller.ddpg.validate("controller.ddpg.", clock)?;
+        if !self
+            .controller
+            .action_range
+            .iter()
+            .all(|r| r.is_finite() && *r > 0.0 && *r <= 3.0)
+        {
+            return Err(ConfigError::invalid(
+                "controller.action_range",
+                "each joint's range must be in (0, 3] rad",
+            ));
+        }
+        if !(self.controller.action_filter.is_finite()
+            && (0.0..1.0).contains(&self.controller.action_filter))
+        {
+            return Err(ConfigError::invalid(
+                "controller.action_filter",
+                "must be in [0, 1) (0: no filter)",
+            ));
+        }
         if self.stepping.timeout_ms == 0 {
             return Err(ConfigError::invalid(
                 "stepping.timeout_ms",
@@ -669,6 +763,36 @@ mod tests {
             ),
             ("[sim.servo]\nkp = 1e30", "sim.servo.kp"),
             ("record = \"every-0\"", "every-N"),
+            (
+                "[controller]\naction_range = [0.4, 0.0, 0.4]",
+                "controller.action_range",
+            ),
+            (
+                "[controller]\naction_filter = 1.0",
+                "controller.action_filter",
+            ),
+            ("[task]\nswing_share = 1.5", "task.swing_share"),
+            (
+                "[task]\nkind = \"walk\"\ngait_weight = 0.3\n[controller]\nkind = \"ddpg\"",
+                "controller.phase_clock",
+            ),
+            ("[task]\nheading_weight = -1", "task.heading_weight"),
+            (
+                "[controller.ddpg]\ncritic_hidden = 10000",
+                "controller.ddpg.critic_hidden",
+            ),
+            (
+                "[controller.ddpg]\nadam_beta1 = 1.0",
+                "controller.ddpg.adam_beta1",
+            ),
+            (
+                "[controller.ddpg]\nalgorithm = \"crossq\"\nnorm_momentum = 0",
+                "controller.ddpg.norm_momentum",
+            ),
+            (
+                "[controller]\nphase_clock = true\nheading = true\n[controller.ddpg]\nhidden = 78",
+                "1..=77",
+            ),
             ("record = \"some\"", "unknown record mode"),
         ];
         for (text, field) in cases {
@@ -700,7 +824,7 @@ mod tests {
 
     #[test]
     fn the_widest_allowed_actor_fits_the_bus() {
-        let widest = crate::ddpg_config::max_hidden();
+        let widest = crate::ddpg_config::max_hidden(0);
         let mut c = RunConfig::default();
         c.controller.ddpg.hidden = widest;
         c.validate().unwrap();

@@ -7,6 +7,7 @@
 //! | `config.toml`, `revision.txt` | launch | [`RunConfig`](crate::RunConfig), the git revision |
 //! | `processes.json` | launch | process name → pid |
 //! | `episodes.csv`, `steps.csv`, `rewards.csv`, `switches.csv` | coordinator | CSV with a header |
+//! | `walk.csv` | coordinator, a row per episode of a walk | [`WalkMeasures`] |
 //! | `progress.json` | coordinator, after every episode | [`Progress`] |
 //! | `summary.json` | coordinator, at the end | [`Summary`] |
 //! | `latency.json` | each process, merging every `latency-<process>.json` present (the launcher removes those at the end) | per process |
@@ -27,6 +28,8 @@ pub const REWARDS: &str = "rewards.csv";
 pub const SWITCHES: &str = "switches.csv";
 pub const PROGRESS: &str = "progress.json";
 pub const SUMMARY: &str = "summary.json";
+/// The walk's measures per episode (walk task).
+pub const WALK: &str = "walk.csv";
 pub const LATENCY: &str = "latency.json";
 /// The recorder's log of the bus (`record`), and its summary.
 pub const BUS_LOG: &str = "bus.log";
@@ -92,6 +95,131 @@ pub struct Summary {
     /// The policy in force at the end (a DDPG run), or `None` (scripted).
     pub policy: Option<String>,
     pub switches: Vec<Switch>,
+    /// A walk: the measures of this launch's episodes together.
+    #[serde(default)]
+    pub walk: Option<WalkMeasures>,
+}
+
+/// A walking torso counts as up at or above this fraction of the goal height.
+pub const HEIGHT_OK: f32 = 0.8;
+
+/// What an episode of walking achieved (`walk.csv`, a row per episode; `summary.json`'s
+/// `walk` combines the episodes of the launch). Measured by the coordinator (`gait.rs`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct WalkMeasures {
+    pub episode: u64,
+    /// Control steps measured (transitions).
+    pub steps: u64,
+    pub seconds: f64,
+    /// Along the initial heading, m, and its mean speed, m/s.
+    pub distance_m: f64,
+    pub speed_m_s: f64,
+    /// Across the initial heading at the end, m, and |lateral| / |distance|.
+    pub lateral_m: f64,
+    pub lateral_drift_fraction: f64,
+    /// Steps with the torso at or above `HEIGHT_OK` of the goal height, of all steps.
+    pub height_ok_fraction: f64,
+    pub max_roll_deg: f64,
+    pub max_pitch_deg: f64,
+    /// The episode ended in a fall (terminal).
+    pub fell: bool,
+    /// Each leg's share of steps with its foot off the ground, and the extremes.
+    #[serde(rename = "swing_fraction_L1")]
+    pub swing_l1: f64,
+    #[serde(rename = "swing_fraction_L2")]
+    pub swing_l2: f64,
+    #[serde(rename = "swing_fraction_L3")]
+    pub swing_l3: f64,
+    #[serde(rename = "swing_fraction_R1")]
+    pub swing_r1: f64,
+    #[serde(rename = "swing_fraction_R2")]
+    pub swing_r2: f64,
+    #[serde(rename = "swing_fraction_R3")]
+    pub swing_r3: f64,
+    pub swing_fraction_min: f64,
+    pub swing_fraction_max: f64,
+    /// Σ|τ·ω|·dt over the 18 joints, J, and energy / (m g distance).
+    pub energy_j: f64,
+    pub cost_of_transport: f64,
+    /// Wall-clock seconds from the launch's start to the episode's end (the one column that
+    /// differs between two runs of the same seed).
+    pub wall_s: f64,
+}
+
+/// What a learned walk must achieve in a greedy evaluation: a mean forward speed of at least
+/// 0.25 m/s, lateral drift at most 10 % of the distance, the torso up (`HEIGHT_OK`) in at least
+/// 95 % of the steps, |roll| and |pitch| within 20°, no fall, and every foot in swing for 20–60 %
+/// of the time.
+pub const WALK_BAR_SPEED: f64 = 0.25;
+
+impl WalkMeasures {
+    /// Where these measures miss the walking bar (empty: the bar is met).
+    pub fn shortfalls(&self) -> Vec<String> {
+        let mut miss = Vec::new();
+        let mut check = |ok: bool, what: String| {
+            if !ok {
+                miss.push(what);
+            }
+        };
+        check(
+            self.speed_m_s >= WALK_BAR_SPEED,
+            format!("speed {:.3} m/s < {WALK_BAR_SPEED}", self.speed_m_s),
+        );
+        check(
+            self.lateral_drift_fraction <= 0.10,
+            format!(
+                "lateral drift {:.0} % > 10 %",
+                100.0 * self.lateral_drift_fraction
+            ),
+        );
+        check(
+            self.height_ok_fraction >= 0.95,
+            format!("torso up {:.0} % < 95 %", 100.0 * self.height_ok_fraction),
+        );
+        check(
+            self.max_roll_deg <= 20.0 && self.max_pitch_deg <= 20.0,
+            format!(
+                "tilt {:.0}° roll / {:.0}° pitch > 20°",
+                self.max_roll_deg, self.max_pitch_deg
+            ),
+        );
+        check(!self.fell, "fell".into());
+        check(
+            self.swing_fraction_min >= 0.2 && self.swing_fraction_max <= 0.6,
+            format!(
+                "swing {:.0}–{:.0} % outside 20–60 %",
+                100.0 * self.swing_fraction_min,
+                100.0 * self.swing_fraction_max
+            ),
+        );
+        miss
+    }
+
+    /// Each leg's swing fraction, L1…R3.
+    pub fn swing_fraction(&self) -> [f64; crate::LEG_COUNT] {
+        [
+            self.swing_l1,
+            self.swing_l2,
+            self.swing_l3,
+            self.swing_r1,
+            self.swing_r2,
+            self.swing_r3,
+        ]
+    }
+
+    /// Sets each leg's swing fraction (L1…R3) and the extremes.
+    pub fn set_swing_fraction(&mut self, s: [f64; crate::LEG_COUNT]) {
+        [
+            self.swing_l1,
+            self.swing_l2,
+            self.swing_l3,
+            self.swing_r1,
+            self.swing_r2,
+            self.swing_r3,
+        ] = s;
+        self.swing_fraction_min = s.iter().copied().fold(f64::INFINITY, f64::min);
+        self.swing_fraction_max = s.iter().copied().fold(0.0, f64::max);
+    }
 }
 
 /// `progress.json`: rewritten after every episode, for programs that follow a run.

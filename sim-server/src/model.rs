@@ -509,6 +509,11 @@ mod tests {
         assert_eq!(m.joints.len(), NUM_JOINTS);
         let total = m.total_mass();
         assert!((2.0..2.5).contains(&total), "total mass {total}");
+        assert!(
+            (total - shared::ROBOT_MASS_KG).abs() < 1e-4,
+            "shared::ROBOT_MASS_KG is {}, the model {total}",
+            shared::ROBOT_MASS_KG
+        );
         for link in &m.links {
             let from_shape = RobotModel::shape_inertia(link).expect("one centred shape per link");
             let urdf = Vector::new(link.inertia[0][0], link.inertia[1][1], link.inertia[2][2]);

@@ -315,8 +315,14 @@ pub fn csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
         .split(',')
         .map(str::to_string)
         .collect();
-    let rows = lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
-        .collect();
+    // Booleans (`walk.csv`'s `fell`) read as 1 and 0.
+    let value = |v: &str| match v {
+        "true" => 1.0,
+        "false" => 0.0,
+        v => v
+            .parse()
+            .unwrap_or_else(|e| panic!("{}: `{v}`: {e}", path.display())),
+    };
+    let rows = lines.map(|l| l.split(',').map(value).collect()).collect();
     (header, rows)
 }

@@ -34,6 +34,9 @@ struct Cli {
     azimuth: f32,
     #[arg(long, default_value_t = 22.0)]
     elevation: f32,
+    /// Draw only the first N control steps of the episode (default: all of it).
+    #[arg(long, value_name = "N")]
+    steps: Option<usize>,
 }
 
 fn main() -> Result<()> {
@@ -44,6 +47,7 @@ fn main() -> Result<()> {
         every: cli.every,
         azimuth: cli.azimuth,
         elevation: cli.elevation,
+        steps: cli.steps,
         ..Options::default()
     };
     let done = animate(&cli.run_dir, cli.episode, cli.out.as_deref(), &options)

@@ -55,7 +55,8 @@ struct Cli {
 /// What a worker reports.
 enum Event {
     Started(usize),
-    Episode(usize, u64),
+    /// A training has run this many control steps.
+    Steps(usize, u64),
     Evaluating(usize),
     Finished(usize, Result<(), String>),
 }
@@ -304,14 +305,15 @@ fn start_workers(
     (rx, workers)
 }
 
-/// What the progress line shows: each training's state and episodes done.
+/// What the progress line shows: each training's state and control steps done (of its step
+/// budget, or of its episodes × episode steps).
 struct Board<'a> {
     trainings: &'a [Training],
     episodes: Vec<u64>,
     done: Vec<u64>,
     state: Vec<&'static str>,
     finished: usize,
-    /// Episodes of trainings finished before this session (an experiment continued).
+    /// Steps of trainings finished before this session (an experiment continued).
     already_done: u64,
     failures: Vec<String>,
     start: Instant,
@@ -319,7 +321,13 @@ struct Board<'a> {
 
 impl<'a> Board<'a> {
     fn new(trainings: &'a [Training], todo: &[usize]) -> Board<'a> {
-        let episodes: Vec<u64> = trainings.iter().map(|t| t.config.episodes).collect();
+        let episodes: Vec<u64> = trainings
+            .iter()
+            .map(|t| match t.config.total_steps {
+                0 => t.config.episodes * t.config.episode_steps,
+                budget => budget.min(t.config.episodes * t.config.episode_steps),
+            })
+            .collect();
         let mut done = episodes.clone();
         let mut state = vec!["done"; trainings.len()];
         for &i in todo {
@@ -342,7 +350,7 @@ impl<'a> Board<'a> {
         let total = self.trainings.len();
         match event {
             Event::Started(i) => self.state[i] = "training",
-            Event::Episode(i, k) => self.done[i] = k,
+            Event::Steps(i, k) => self.done[i] = k,
             Event::Evaluating(i) => self.state[i] = "evaluating",
             Event::Finished(i, result) => {
                 self.finished += 1;
@@ -390,7 +398,7 @@ impl<'a> Board<'a> {
             })
             .collect();
         format!(
-            "trainings done {}/{}  episodes {so_far}/{all}  elapsed {}  ETA {eta}  running: {}",
+            "trainings done {}/{}  steps {so_far}/{all}  elapsed {}  ETA {eta}  running: {}",
             self.finished,
             self.trainings.len(),
             clock(self.start.elapsed()),
@@ -522,10 +530,10 @@ fn train_and_evaluate(
     let follow = || {
         let done = report::find_run(&tdir)
             .and_then(|run| run_dir::read_progress(&run))
-            .map_or(0, |p| p.episodes_done);
+            .map_or(0, |p| p.steps);
         if done != seen {
             seen = done;
-            let _ = tx.send(Event::Episode(i, done));
+            let _ = tx.send(Event::Steps(i, done));
         }
     };
     launch_and_follow(train, &tdir.join("train.log"), follow, interrupted)?;

@@ -10,7 +10,7 @@ pub mod networks;
 pub mod noise;
 pub mod replay;
 
-pub use networks::{Actor, Critic, Policy};
+pub use networks::{Actor, Critic, Norm, NormCritic, Policy, TwinNormCritic};
 pub use shared::ddpg_config::{Algorithm, DdpgConfig, NoiseConfig};
 
 use burn::module::{ModuleMapper, ModuleVisitor, Param};
@@ -38,6 +38,11 @@ fn io(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
         message: e.to_string(),
     }
 }
+
+/// CrossQ's critics and their optimizer in a checkpoint (in place of DDPG's critic and the
+/// targets).
+const CROSSQ_CRITICS: &str = "crossq_critics.safetensors";
+const CROSSQ_OPTIMIZER: &str = "crossq_critics_optimizer.bin";
 
 /// Environment steps and updates of a learner, saved with its checkpoint.
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -121,6 +126,8 @@ pub struct Ddpg {
     critic_opt: ModuleOptimizer,
     /// TD3: the second critic, its target and its optimizer.
     twin: Option<Twin>,
+    /// CrossQ: its two batch-renormalised critics (the DDPG critic and the targets are unused).
+    crossq: Option<CrossQ>,
     explorer: Explorer,
     pub replay: ReplayBuffer,
     rng: ChaCha8Rng,
@@ -131,6 +138,12 @@ pub struct Ddpg {
     last_actor_loss: f32,
     /// Started from another agent's networks: no random warm-up.
     skip_warmup: bool,
+}
+
+/// CrossQ's critics and their optimizer.
+struct CrossQ {
+    critics: TwinNormCritic,
+    opt: ModuleOptimizer,
 }
 
 /// TD3's second critic.
@@ -301,6 +314,13 @@ pub fn flush_subnormals_to_zero() {
     }
 }
 
+/// Adam as the config says (ε, β₁).
+fn adam(config: &DdpgConfig) -> AdamConfig {
+    AdamConfig::new()
+        .with_epsilon(config.adam_epsilon)
+        .with_beta_1(config.adam_beta1)
+}
+
 impl Ddpg {
     /// A new agent for `obs_dim` observations and `act_dim` actions in [-1, 1]. Sets the
     /// calling thread to flush subnormals to zero (see [`flush_subnormals_to_zero`]).
@@ -309,18 +329,30 @@ impl Ddpg {
         let device = Device::flex().autodiff();
         device.seed(seed);
         let actor = Actor::new(obs_dim, act_dim, config.hidden, &device);
-        let critic = Critic::new(obs_dim, act_dim, config.hidden, &device);
-        let adam = AdamConfig::new().with_epsilon(config.adam_epsilon);
+        let width = config.critic_width();
+        let critic = Critic::new(obs_dim, act_dim, width, &device);
+        let adam = adam(&config);
         let twin = (config.algorithm == Algorithm::Td3).then(|| {
-            let critic = Critic::new(obs_dim, act_dim, config.hidden, &device);
+            let critic = Critic::new(obs_dim, act_dim, width, &device);
             Twin {
                 target: critic.valid(),
                 critic,
                 opt: adam.init(),
             }
         });
+        let crossq = (config.algorithm == Algorithm::CrossQ).then(|| {
+            let m = config.norm_momentum;
+            CrossQ {
+                critics: TwinNormCritic {
+                    q1: NormCritic::new(obs_dim, act_dim, width, m, &device),
+                    q2: NormCritic::new(obs_dim, act_dim, width, m, &device),
+                },
+                opt: adam.init(),
+            }
+        });
         Ddpg {
             twin,
+            crossq,
             actor_target: actor.valid(),
             critic_target: critic.valid(),
             plain: Device::flex(),
@@ -411,6 +443,9 @@ impl Ddpg {
     pub fn update(&mut self) -> UpdateStats {
         self.replay
             .sample(&mut self.rng, self.config.batch_size, &mut self.batch);
+        if self.crossq.is_some() {
+            return self.update_crossq();
+        }
         let target = self.critic_targets_of_batch();
         let obs = self.tensor(&self.batch.obs, self.obs_dim);
         let action = self.tensor(&self.batch.action, self.act_dim);
@@ -436,7 +471,7 @@ impl Ddpg {
         // TD3 (change 3 of 3): the actor and the targets move every `policy_delay` updates.
         let delay = match self.config.algorithm {
             Algorithm::Ddpg => 1,
-            Algorithm::Td3 => self.config.policy_delay as u64,
+            Algorithm::Td3 | Algorithm::CrossQ => self.config.policy_delay as u64,
         };
         if !self.updates.is_multiple_of(delay) {
             return UpdateStats {
@@ -472,6 +507,110 @@ impl Ddpg {
             critic_loss: critic_loss_value,
             actor_loss: actor_loss_value,
         }
+    }
+
+    /// CrossQ's update on the sampled batch: both critics regress Q(s, a) on
+    /// r + γ (1 − terminal) min Q(s', μ(s')), where (s, a) and (s', μ(s')) pass the critics as
+    /// one batch (training mode: the same batch statistics normalise both), the next values
+    /// held constant; no target networks. Every `policy_delay` updates the actor ascends the
+    /// smaller critic in evaluation mode (running statistics).
+    fn update_crossq(&mut self) -> UpdateStats {
+        let b = self.batch.size;
+        let obs = self.tensor(&self.batch.obs, self.obs_dim);
+        let action = self.tensor(&self.batch.action, self.act_dim);
+        let next_obs = self.tensor(&self.batch.next_obs, self.obs_dim);
+        let reward = self.tensor(&self.batch.reward, 1);
+        let not_terminal = self.tensor(&self.batch.terminal, 1).neg().add_scalar(1.0);
+        // μ(s') of the current actor, as data (no graph through the actor).
+        let plain_next = self.plain_tensor(&self.batch.next_obs, self.obs_dim);
+        let mut next_action = self.actor.valid().forward(plain_next);
+        if self.config.target_noise > 0.0 {
+            let (sigma, clip) = (self.config.target_noise, self.config.target_noise_clip);
+            let normal = rand_distr::Normal::new(0.0f32, sigma).expect("a valid sigma");
+            let noise: Vec<f32> = (0..b * self.act_dim)
+                .map(|_| {
+                    rand_distr::Distribution::sample(&normal, &mut self.rng).clamp(-clip, clip)
+                })
+                .collect();
+            next_action = next_action
+                .add(self.plain_tensor(&noise, self.act_dim))
+                .clamp(-1.0, 1.0);
+        }
+        let next_action = Tensor::<2>::from_data(next_action.into_data(), &self.device);
+        let crossq = self.crossq.as_mut().expect("a CrossQ agent");
+        let renorm = self.updates >= self.config.renorm_warmup;
+        let norm = Norm::Train { renorm };
+        let all_obs = Tensor::cat(vec![obs.clone(), next_obs], 0);
+        let all_action = Tensor::cat(vec![action, next_action], 0);
+        let critics = crossq.critics.clone();
+        let q1 = critics
+            .q1
+            .forward(all_obs.clone(), all_action.clone(), norm);
+        let q2 = critics.q2.forward(all_obs, all_action, norm);
+        let next_q = q1
+            .clone()
+            .narrow(0, b, b)
+            .min_pair(q2.clone().narrow(0, b, b))
+            .detach();
+        let target = reward
+            .add(not_terminal.mul(next_q).mul_scalar(self.config.gamma))
+            .detach();
+        let loss = q1
+            .narrow(0, 0, b)
+            .sub(target.clone())
+            .powf_scalar(2.0)
+            .mean()
+            .add(q2.narrow(0, 0, b).sub(target).powf_scalar(2.0).mean());
+        let critic_loss = 0.5 * loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &critics);
+        crossq.critics = crossq.opt.step(self.config.critic_lr, critics, grads);
+        self.updates += 1;
+        if !self.updates.is_multiple_of(self.config.policy_delay as u64) {
+            return UpdateStats {
+                critic_loss,
+                actor_loss: self.last_actor_loss,
+            };
+        }
+        let critics = &crossq.critics;
+        let pi = self.actor.forward(obs.clone());
+        let actor_loss = critics
+            .q1
+            .forward(obs.clone(), pi.clone(), Norm::Eval)
+            .min_pair(critics.q2.forward(obs, pi, Norm::Eval))
+            .mean()
+            .neg();
+        let actor_loss_value = actor_loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+        self.actor = self
+            .actor_opt
+            .step(self.config.actor_lr, self.actor.clone(), grads);
+        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
+        self.last_actor_loss = actor_loss_value;
+        UpdateStats {
+            critic_loss,
+            actor_loss: actor_loss_value,
+        }
+    }
+
+    /// CrossQ: the critics' values Q₁(s, a), Q₂(s, a) in `norm` mode (checking the
+    /// normalisation on a constructed batch; a training-mode call moves the running
+    /// statistics as an update would).
+    pub fn crossq_values(
+        &self,
+        obs: &[f32],
+        action: &[f32],
+        norm: Norm,
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        let c = &self.crossq.as_ref()?.critics;
+        let (s, a) = (
+            self.tensor(obs, self.obs_dim),
+            self.tensor(action, self.act_dim),
+        );
+        let values = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().expect("f32 values");
+        Some((
+            values(c.q1.forward(s.clone(), a.clone(), norm)),
+            values(c.q2.forward(s, a, norm)),
+        ))
     }
 
     /// The critics' regression targets for the sampled batch:
@@ -627,8 +766,10 @@ impl Ddpg {
     /// share, and needs no random warm-up: it updates once a batch of new experience is in.
     pub fn embed_from(&mut self, old: &Ddpg, inputs: &[Option<usize>], actions: &[Option<usize>]) {
         let hidden = self.config.hidden;
+        let width = self.config.critic_width();
         assert_eq!(
-            old.config.hidden, hidden,
+            (old.config.hidden, old.config.critic_width()),
+            (hidden, width),
             "embedding needs equal hidden sizes"
         );
         assert_eq!(inputs.len(), self.obs_dim);
@@ -643,12 +784,19 @@ impl Ddpg {
             embed_mlp(
                 p,
                 old.obs_dim + old.act_dim,
-                hidden,
+                width,
                 1,
                 &critic_inputs,
                 &[Some(0)],
             )
         };
+        if self.crossq.is_some() {
+            // CrossQ's critics are not plain MLPs: they start afresh; the actor carries over.
+            self.set_actor_parameters(&actor(&old.actor_parameters()));
+            self.skip_warmup = true;
+            self.explorer.skip_warmup();
+            return;
+        }
         self.set_actor_parameters(&actor(&old.actor_parameters()));
         self.set_critic_parameters(&critic(&old.critic_parameters()));
         let flat = |m: &dyn Fn(&mut Collect)| {
@@ -677,7 +825,8 @@ impl Ddpg {
     }
 
     /// Writes `actor.safetensors`, `critic.safetensors` (and their targets; TD3 also
-    /// `critic2.safetensors` and its target) and the optimizers' states into `dir`.
+    /// `critic2.safetensors` and its target; CrossQ instead of the critic and the targets
+    /// `crossq_critics.safetensors`) and the optimizers' states into `dir`.
     pub fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
         self.write(dir, true)
     }
@@ -701,9 +850,13 @@ impl Ddpg {
         }
         std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
         save_into(&self.actor, &dir.join("actor.safetensors"))?;
-        save_into(&self.critic, &dir.join("critic.safetensors"))?;
-        save_into(&self.actor_target, &dir.join("actor_target.safetensors"))?;
-        save_into(&self.critic_target, &dir.join("critic_target.safetensors"))?;
+        if let Some(crossq) = &self.crossq {
+            save_into(&crossq.critics, &dir.join(CROSSQ_CRITICS))?;
+        } else {
+            save_into(&self.critic, &dir.join("critic.safetensors"))?;
+            save_into(&self.actor_target, &dir.join("actor_target.safetensors"))?;
+            save_into(&self.critic_target, &dir.join("critic_target.safetensors"))?;
+        }
         if let Some(twin) = &self.twin {
             save_into(&twin.critic, &dir.join("critic2.safetensors"))?;
             save_into(&twin.target, &dir.join("critic2_target.safetensors"))?;
@@ -724,12 +877,13 @@ impl Ddpg {
             .twin
             .as_ref()
             .map(|t| ("critic2_optimizer.bin", &t.opt));
-        for (name, opt) in [
-            ("actor_optimizer.bin", &self.actor_opt),
-            ("critic_optimizer.bin", &self.critic_opt),
-        ]
-        .into_iter()
-        .chain(twin_opt)
+        let critic_opt = match &self.crossq {
+            Some(c) => (CROSSQ_OPTIMIZER, &c.opt),
+            None => ("critic_optimizer.bin", &self.critic_opt),
+        };
+        for (name, opt) in [("actor_optimizer.bin", &self.actor_opt), critic_opt]
+            .into_iter()
+            .chain(twin_opt)
         {
             let path = dir.join(name);
             opt.save(&path).map_err(|e| io(&path, format!("{e:?}")))?;
@@ -771,15 +925,19 @@ impl Ddpg {
             Ok(())
         }
         load_into(&mut self.actor, &dir.join("actor.safetensors"))?;
-        load_into(&mut self.critic, &dir.join("critic.safetensors"))?;
-        load_into(
-            &mut self.actor_target,
-            &dir.join("actor_target.safetensors"),
-        )?;
-        load_into(
-            &mut self.critic_target,
-            &dir.join("critic_target.safetensors"),
-        )?;
+        if let Some(crossq) = &mut self.crossq {
+            load_into(&mut crossq.critics, &dir.join(CROSSQ_CRITICS))?;
+        } else {
+            load_into(&mut self.critic, &dir.join("critic.safetensors"))?;
+            load_into(
+                &mut self.actor_target,
+                &dir.join("actor_target.safetensors"),
+            )?;
+            load_into(
+                &mut self.critic_target,
+                &dir.join("critic_target.safetensors"),
+            )?;
+        }
         if let Some(twin) = &mut self.twin {
             load_into(&mut twin.critic, &dir.join("critic2.safetensors"))?;
             load_into(&mut twin.target, &dir.join("critic2_target.safetensors"))?;
@@ -788,17 +946,22 @@ impl Ddpg {
         if !with_state {
             return Ok(());
         }
-        let adam = AdamConfig::new().with_epsilon(self.config.adam_epsilon);
+        let adam = adam(&self.config);
         let actor_opt = dir.join("actor_optimizer.bin");
         self.actor_opt = adam
             .init()
             .load(&actor_opt)
             .map_err(|e| io(&actor_opt, format!("{e:?}")))?;
-        let critic_opt = dir.join("critic_optimizer.bin");
-        self.critic_opt = adam
-            .init()
-            .load(&critic_opt)
-            .map_err(|e| io(&critic_opt, format!("{e:?}")))?;
+        let load_opt = |name: &str| {
+            let path = dir.join(name);
+            adam.init()
+                .load(&path)
+                .map_err(|e| io(&path, format!("{e:?}")))
+        };
+        match &mut self.crossq {
+            Some(c) => c.opt = load_opt(CROSSQ_OPTIMIZER)?,
+            None => self.critic_opt = load_opt("critic_optimizer.bin")?,
+        }
         if let Some(twin) = &mut self.twin {
             let path = dir.join("critic2_optimizer.bin");
             twin.opt = adam

@@ -374,3 +374,173 @@ fn subnormals_are_flushed_to_zero_once_an_agent_exists() {
         assert_eq!(halved, 0.0, "a subnormal result is flushed");
     }
 }
+
+fn tiny_crossq() -> DdpgConfig {
+    DdpgConfig {
+        algorithm: Algorithm::CrossQ,
+        adam_beta1: 0.5,
+        policy_delay: 3,
+        ..tiny()
+    }
+}
+
+#[test]
+fn crossq_learns_to_move_a_point_at_least_as_fast_as_td3() {
+    let crossq = DdpgConfig {
+        algorithm: Algorithm::CrossQ,
+        adam_beta1: 0.5,
+        policy_delay: 3,
+        renorm_warmup: 1000,
+        ..point_config(Algorithm::CrossQ)
+    };
+    let (td3, crossq) = (
+        point_learning_curve(point_config(Algorithm::Td3)),
+        point_learning_curve(crossq),
+    );
+    // Returns after 15, 30 and 60 training episodes.
+    for (k, (t, c)) in td3.iter().zip(&crossq).enumerate() {
+        assert!(
+            *c >= t - 1.0,
+            "checkpoint {k}: CrossQ {c} against TD3 {t} (all: {crossq:?} against {td3:?})"
+        );
+    }
+    assert!(crossq[2] > -8.0, "{crossq:?}");
+}
+
+/// The greedy return on the point problem after 15, 30 and 60 training episodes.
+fn point_learning_curve(config: DdpgConfig) -> [f32; 3] {
+    let mut agent = Ddpg::new(config, 1, 1, 11);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let evaluate = |agent: &mut Ddpg| -> f32 {
+        [(-1.0, 0.5), (1.0, -0.5), (0.0, 1.0), (0.8, 0.0)]
+            .iter()
+            .map(|&(s, t)| point_episode(agent, s, t, false))
+            .sum::<f32>()
+            / 4.0
+    };
+    let mut curve = [0.0; 3];
+    let mut done = 0;
+    for (slot, until) in curve.iter_mut().zip([15, 30, 60]) {
+        while done < until {
+            let (s, t) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            point_episode(&mut agent, s, t, true);
+            done += 1;
+        }
+        *slot = evaluate(&mut agent);
+    }
+    curve
+}
+
+#[test]
+fn batch_renormalisation_uses_the_batch_in_training_and_the_running_statistics_in_evaluation() {
+    use networks::BatchRenorm;
+    let device = Device::flex();
+    // Two features over four rows: means (2, −1), biased variances (5, 0.5).
+    let x = Tensor::<2>::from_data(
+        TensorData::new(vec![-1.0f32, -2.0, 1.0, -1.0, 3.0, -1.0, 5.0, 0.0], [4, 2]),
+        &device,
+    );
+    let rows = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+    let layer = BatchRenorm::new(2, 0.25, &device);
+    let eps = layer.epsilon as f32;
+    // Evaluation before any training: the initial running statistics (0, 1).
+    let eval = rows(layer.forward(x.clone(), Norm::Eval));
+    let expected: Vec<f32> = rows(x.clone())
+        .iter()
+        .map(|v| v / (1.0 + eps).sqrt())
+        .collect();
+    assert!(close(&eval, &expected), "{eval:?}");
+    // Training: each feature normalised by the batch's own mean and variance…
+    let train = rows(layer.forward(x.clone(), Norm::Train { renorm: false }));
+    let (mean, var) = ([2.0f32, -1.0], [5.0f32, 0.5]);
+    let by_batch: Vec<f32> = rows(x.clone())
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (v - mean[i % 2]) / (var[i % 2] + eps).sqrt())
+        .collect();
+    assert!(close(&train, &by_batch), "{train:?}");
+    // …and the running statistics moved a quarter of the way to the batch's.
+    let running_mean = layer
+        .running_mean
+        .value()
+        .into_data()
+        .to_vec::<f32>()
+        .unwrap();
+    let running_var = layer
+        .running_var
+        .value()
+        .into_data()
+        .to_vec::<f32>()
+        .unwrap();
+    assert!(close(&running_mean, &[0.5, -0.25]), "{running_mean:?}");
+    assert!(
+        close(&running_var, &[0.75 + 1.25, 0.75 + 0.125]),
+        "{running_var:?}"
+    );
+    // Evaluation now uses those running statistics, not the batch's.
+    let eval = rows(layer.forward(x.clone(), Norm::Eval));
+    let by_running: Vec<f32> = rows(x.clone())
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (v - running_mean[i % 2]) / (running_var[i % 2] + eps).sqrt())
+        .collect();
+    assert!(close(&eval, &by_running), "{eval:?}");
+    // Renormalisation: the batch-normalised value times r = σ_B / σ, plus d = (μ_B − μ) / σ
+    // (σ, μ: the running statistics before this batch), within r ∈ [1/3, 3], d ∈ [−5, 5].
+    let (m0, v0) = (running_mean.clone(), running_var.clone());
+    let renorm = rows(layer.forward(x.clone(), Norm::Train { renorm: true }));
+    let expected: Vec<f32> = by_batch
+        .iter()
+        .enumerate()
+        .map(|(i, b)| {
+            let f = i % 2;
+            let sigma = (v0[f] + eps).sqrt();
+            let r = ((var[f] + eps).sqrt() / sigma).clamp(1.0 / 3.0, 3.0);
+            let d = ((mean[f] - m0[f]) / sigma).clamp(-5.0, 5.0);
+            b * r + d
+        })
+        .collect();
+    assert!(close(&renorm, &expected), "{renorm:?} against {expected:?}");
+}
+
+fn close(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4)
+}
+
+#[test]
+fn crossq_has_no_target_networks_and_checkpoints_its_critics() {
+    let mut agent = Ddpg::new(tiny_crossq(), 3, 2, 4);
+    for k in 0..8 {
+        let v = k as f32 / 8.0;
+        agent.store(&[v, -v, 0.5], &[v, 0.0], v, &[v, v, v], v > 0.8);
+    }
+    let mut actor = agent.actor_parameters();
+    for update in 1..=6 {
+        agent.update();
+        let now = agent.actor_parameters();
+        assert_eq!(now != actor, update % 3 == 0, "update {update}");
+        actor = now;
+    }
+    let dir = tempfile_dir("crossq-ckpt");
+    agent.save(&dir).unwrap();
+    assert!(dir.join("crossq_critics.safetensors").is_file());
+    assert!(dir.join("crossq_critics_optimizer.bin").is_file());
+    assert!(
+        !dir.join("critic_target.safetensors").exists(),
+        "no targets"
+    );
+    let mut restored = Ddpg::new(tiny_crossq(), 3, 2, 99);
+    restored.load(&dir).unwrap();
+    let (obs, action) = ([0.1, 0.2, 0.3, -0.3, 0.0, 0.9], [0.5, -0.5, 0.0, 1.0]);
+    // The running statistics came back with the weights.
+    assert_eq!(
+        agent.crossq_values(&obs, &action, Norm::Eval),
+        restored.crossq_values(&obs, &action, Norm::Eval)
+    );
+    assert!(
+        Ddpg::new(tiny(), 3, 2, 1)
+            .crossq_values(&obs, &action, Norm::Eval)
+            .is_none()
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

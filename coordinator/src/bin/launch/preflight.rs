@@ -58,6 +58,7 @@ pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String>
     let mut config = ddpg_run_config(run, "evaluate", "to evaluate")?;
     config.name = format!("{}-eval", config.name);
     config.episodes = episodes;
+    config.total_steps = 0;
     config.progress_every = 1;
     config.controller.evaluate = Some(
         run.canonicalize()

@@ -1,0 +1,631 @@
+//! The report of a walking experiment (`experiments/walk.toml`): for every training its
+//! greedy evaluation against the walking bar ([`WalkMeasures::shortfalls`]), its cost and
+//! time, and when its training episodes first met the bar; Welch's t-test of the evaluation
+//! speeds of the best decentralized policy against the centralized one; the figures (learning
+//! curves against steps and wall clock, a footfall diagram and torso height and speed over
+//! each evaluation). Writes `walk-results.json` (a row per training), `walk-welch.json`,
+//! `walk-table.md` and the figures into the experiment directory.
+
+use crate::plots::{FONT, PlotError, draw_legend, register_font};
+use crate::report::{Manifest, ReportError, find_run};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde::Serialize;
+use shared::run_config::PolicyKind;
+use shared::run_dir::{self, WalkMeasures};
+use shared::{LEG_COUNT, Leg, RunConfig};
+use statrs::distribution::{ContinuousCDF, StudentsT};
+use std::path::{Path, PathBuf};
+
+fn io(path: &Path, e: impl std::fmt::Display) -> ReportError {
+    ReportError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+fn plot_error(path: &Path) -> impl Fn(String) -> PlotError + '_ {
+    move |message| PlotError::new(path, message)
+}
+
+/// One training of a walking experiment, measured (a row of `walk-results.json`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct WalkRow {
+    pub training: String,
+    pub policy: PolicyKind,
+    pub seed: u64,
+    /// The learner (`ddpg`, `td3`, `crossq`).
+    pub algorithm: String,
+    /// Control steps trained.
+    pub steps: u64,
+    pub wall_clock_s: f64,
+    pub steps_per_second: f64,
+    /// Of the greedy evaluation (all its episodes together).
+    pub speed_m_s: f64,
+    pub height_ok_fraction: f64,
+    pub lateral_drift_fraction: f64,
+    pub swing_fraction_min: f64,
+    pub swing_fraction_max: f64,
+    pub max_roll_deg: f64,
+    pub max_pitch_deg: f64,
+    pub cost_of_transport: f64,
+    /// Evaluation episodes that ended in a fall.
+    pub falls: u64,
+    /// Training episodes that ended in a fall.
+    pub training_falls: u64,
+    pub meets_bar: bool,
+    /// Where the evaluation misses the bar.
+    pub shortfalls: Vec<String>,
+    /// The first training episode (with its exploration noise) that met the bar: control steps
+    /// and wall-clock seconds into the training.
+    pub steps_to_bar: Option<u64>,
+    pub time_to_bar_s: Option<f64>,
+    /// Mean evaluation speed of each evaluation episode (Welch's test takes one per training).
+    pub eval_episode_speeds: Vec<f64>,
+}
+
+/// Welch's t-test of two groups' evaluation speeds (one value per training).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Welch {
+    pub a: String,
+    pub b: String,
+    pub mean_a: f64,
+    pub mean_b: f64,
+    pub sd_a: f64,
+    pub sd_b: f64,
+    pub t: f64,
+    pub df: f64,
+    /// Two-sided.
+    pub p: f64,
+}
+
+fn mean_sd(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let mean = x.iter().sum::<f64>() / n;
+    let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
+}
+
+/// Welch's unequal-variance t-test of `a` against `b` (at least two values each).
+pub fn welch(a_name: &str, a: &[f64], b_name: &str, b: &[f64]) -> Option<Welch> {
+    if a.len() < 2 || b.len() < 2 {
+        return None;
+    }
+    let ((ma, sa), (mb, sb)) = (mean_sd(a), mean_sd(b));
+    let (va, vb) = (sa * sa / a.len() as f64, sb * sb / b.len() as f64);
+    let se = (va + vb).sqrt();
+    if se == 0.0 {
+        return None;
+    }
+    let t = (ma - mb) / se;
+    let df =
+        (va + vb).powi(2) / (va * va / (a.len() as f64 - 1.0) + vb * vb / (b.len() as f64 - 1.0));
+    let dist = StudentsT::new(0.0, 1.0, df).ok()?;
+    Some(Welch {
+        a: a_name.into(),
+        b: b_name.into(),
+        mean_a: ma,
+        mean_b: mb,
+        sd_a: sa,
+        sd_b: sb,
+        t,
+        df,
+        p: 2.0 * (1.0 - dist.cdf(t.abs())),
+    })
+}
+
+/// Every row of a run's `walk.csv`.
+pub fn read_walk(run: &Path) -> Result<Vec<WalkMeasures>, ReportError> {
+    let path = run.join(run_dir::WALK);
+    let mut reader = csv::Reader::from_path(&path).map_err(|e| io(&path, e))?;
+    reader
+        .deserialize()
+        .collect::<Result<Vec<WalkMeasures>, _>>()
+        .map_err(|e| io(&path, e))
+}
+
+/// An evaluation episode's steps: time, torso height and forward velocity, foot contacts.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EvalSteps {
+    pub time: Vec<f64>,
+    pub height: Vec<f64>,
+    pub forward_velocity: Vec<f64>,
+    pub contact: [Vec<bool>; LEG_COUNT],
+}
+
+/// The last episode of a run's `steps.csv`.
+pub fn read_eval_steps(run: &Path, control_dt: f64) -> Result<EvalSteps, ReportError> {
+    let path = run.join(run_dir::STEPS);
+    let mut reader = csv::Reader::from_path(&path).map_err(|e| io(&path, e))?;
+    let headers = reader.headers().map_err(|e| io(&path, e))?.clone();
+    let column = |name: &str| {
+        headers
+            .iter()
+            .position(|h| h == name)
+            .ok_or_else(|| io(&path, format!("no column `{name}`")))
+    };
+    let (step, height, velocity) = (
+        column("step")?,
+        column("torso_height")?,
+        column("forward_velocity")?,
+    );
+    let contacts: Vec<usize> = Leg::ALL
+        .iter()
+        .map(|l| column(&format!("contact_{l}")))
+        .collect::<Result<_, _>>()?;
+    let mut out = EvalSteps::default();
+    for record in reader.records() {
+        let record = record.map_err(|e| io(&path, e))?;
+        let value = |i: usize| -> Result<f64, ReportError> {
+            record[i].parse::<f64>().map_err(|e| io(&path, e))
+        };
+        out.time.push(value(step)? * control_dt);
+        out.height.push(value(height)?);
+        out.forward_velocity.push(value(velocity)?);
+        for (leg, &c) in contacts.iter().enumerate() {
+            out.contact[leg].push(value(c)? != 0.0);
+        }
+    }
+    Ok(out)
+}
+
+/// A training's learning curve: (control steps, wall seconds, speed, return) per episode.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Curve {
+    pub label: String,
+    pub policy: PolicyKind,
+    pub points: Vec<[f64; 4]>,
+}
+
+/// The training's row and curve, when both its training and its evaluation finished.
+fn measure(
+    training: &str,
+    policy: PolicyKind,
+    seed: u64,
+    dir: &Path,
+) -> Result<Option<(WalkRow, Curve)>, ReportError> {
+    let (Some(run), Some(eval)) = (find_run(dir), find_run(&dir.join("eval"))) else {
+        return Ok(None);
+    };
+    let summary = run_dir::read_summary(&run).map_err(|e| io(&run, e))?;
+    let eval_summary = run_dir::read_summary(&eval).map_err(|e| io(&eval, e))?;
+    let config = RunConfig::load(&run.join(run_dir::CONFIG)).map_err(|e| io(&run, e))?;
+    let Some(walked) = eval_summary.walk else {
+        return Err(io(&eval, "no walk measures in summary.json: not a walk"));
+    };
+    let episodes = read_walk(&run)?;
+    let eval_episodes = read_walk(&eval)?;
+    let returns = crate::analysis::RunLogs::read(&run)?.returns;
+    let mut steps = 0;
+    let mut to_bar = None;
+    let mut points = Vec::new();
+    for (m, r) in episodes.iter().zip(&returns) {
+        steps += m.steps;
+        if to_bar.is_none() && m.shortfalls().is_empty() {
+            to_bar = Some((steps, m.wall_s));
+        }
+        points.push([steps as f64, m.wall_s, m.speed_m_s, *r]);
+    }
+    let shortfalls = walked.shortfalls();
+    let row = WalkRow {
+        training: training.into(),
+        policy,
+        seed,
+        algorithm: serde_json::to_value(config.controller.ddpg.algorithm)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default(),
+        steps: summary.steps,
+        wall_clock_s: summary.wall_seconds,
+        steps_per_second: summary.steps_per_second,
+        speed_m_s: walked.speed_m_s,
+        height_ok_fraction: walked.height_ok_fraction,
+        lateral_drift_fraction: walked.lateral_drift_fraction,
+        swing_fraction_min: walked.swing_fraction_min,
+        swing_fraction_max: walked.swing_fraction_max,
+        max_roll_deg: walked.max_roll_deg,
+        max_pitch_deg: walked.max_pitch_deg,
+        cost_of_transport: walked.cost_of_transport,
+        falls: eval_episodes.iter().filter(|m| m.fell).count() as u64,
+        training_falls: episodes.iter().filter(|m| m.fell).count() as u64,
+        meets_bar: shortfalls.is_empty(),
+        shortfalls,
+        steps_to_bar: to_bar.map(|(s, _)| s),
+        time_to_bar_s: to_bar.map(|(_, t)| t),
+        eval_episode_speeds: eval_episodes.iter().map(|m| m.speed_m_s).collect(),
+    };
+    let curve = Curve {
+        label: training.into(),
+        policy,
+        points,
+    };
+    let dt = config.control_dt();
+    let steps_of_eval = read_eval_steps(&eval, dt)?;
+    let parent = dir.parent().unwrap_or(dir);
+    footfall(
+        &steps_of_eval,
+        &format!("{training}: footfalls of the greedy evaluation (black: foot down)"),
+        &parent.join(format!("footfall-{training}.png")),
+    )?;
+    height_and_speed(
+        &steps_of_eval,
+        &format!("{training}: greedy evaluation, {:.3} m/s", walked.speed_m_s),
+        &parent.join(format!("eval-{training}.png")),
+    )?;
+    Ok(Some((row, curve)))
+}
+
+/// The Markdown table of the rows.
+pub fn table(rows: &[WalkRow], missing: &[(String, String)]) -> String {
+    let mut t = String::from(
+        "| training | policy | learner | seed | steps | wall clock | steps/s | speed (m/s) | torso up | lateral drift | swing | max tilt | falls (eval / training) | cost of transport | first training episode at the bar | bar |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let bar = if r.meets_bar {
+            "met".to_string()
+        } else {
+            format!("missed: {}", r.shortfalls.join(", "))
+        };
+        let to_bar = match (r.steps_to_bar, r.time_to_bar_s) {
+            (Some(s), Some(w)) => format!("{s} steps, {:.0} s", w),
+            _ => "never".into(),
+        };
+        t += &format!(
+            "| {} | {} | {} | {} | {} | {:.0} s | {:.0} | {:.3} | {:.0} % | {:.0} % | {:.0}–{:.0} % | {:.0}° | {} / {} | {:.2} | {} | {} |\n",
+            r.training,
+            r.policy,
+            r.algorithm,
+            r.seed,
+            r.steps,
+            r.wall_clock_s,
+            r.steps_per_second,
+            r.speed_m_s,
+            100.0 * r.height_ok_fraction,
+            100.0 * r.lateral_drift_fraction,
+            100.0 * r.swing_fraction_min,
+            100.0 * r.swing_fraction_max,
+            r.max_roll_deg.max(r.max_pitch_deg),
+            r.falls,
+            r.training_falls,
+            r.cost_of_transport,
+            to_bar,
+            bar
+        );
+    }
+    for (name, why) in missing {
+        t += &format!("| {name} | | | | | | | | | | | | | | | {why} |\n");
+    }
+    t
+}
+
+/// The walking report of an experiment directory; returns its table.
+pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
+    let mut rows = Vec::new();
+    let mut curves = Vec::new();
+    let mut missing = Vec::new();
+    for t in &manifest.trainings {
+        match measure(&t.name, t.policy, t.seed, &dir.join(&t.name))? {
+            Some((row, curve)) => {
+                rows.push(row);
+                curves.push(curve);
+            }
+            None => missing.push((t.name.clone(), "not finished".to_string())),
+        }
+    }
+    // Best decentralized policy (highest mean evaluation speed) against centralized.
+    let speeds = |p: PolicyKind| -> Vec<f64> {
+        rows.iter()
+            .filter(|r| r.policy == p)
+            .map(|r| r.speed_m_s)
+            .collect()
+    };
+    let best = [
+        PolicyKind::Tripod,
+        PolicyKind::Independent,
+        PolicyKind::SingleLeg,
+    ]
+    .into_iter()
+    .filter(|&p| !speeds(p).is_empty())
+    .max_by(|&a, &b| mean_sd(&speeds(a)).0.total_cmp(&mean_sd(&speeds(b)).0));
+    let test = best.and_then(|p| {
+        welch(
+            p.name(),
+            &speeds(p),
+            PolicyKind::Centralized.name(),
+            &speeds(PolicyKind::Centralized),
+        )
+    });
+    let mut table = table(&rows, &missing);
+    if let Some(w) = &test {
+        table += &format!(
+            "\nWelch's t-test on evaluation speed, {} ({:.3} ± {:.3} m/s) against {} ({:.3} ± {:.3} m/s): t = {:.2}, df = {:.1}, p = {:.3} (two-sided).\n",
+            w.a, w.mean_a, w.sd_a, w.b, w.mean_b, w.sd_b, w.t, w.df, w.p
+        );
+    }
+    if !curves.is_empty() {
+        learning_curves(
+            &curves,
+            &format!(
+                "{}: training episodes (with exploration noise), per training",
+                manifest.name
+            ),
+            &dir.join("walk-curves.png"),
+        )?;
+    }
+    let path = dir.join("walk-table.md");
+    std::fs::write(&path, &table).map_err(|e| io(&path, e))?;
+    let write = |name: &str, json: serde_json::Value| -> Result<(), ReportError> {
+        let path = dir.join(name);
+        let text = serde_json::to_string_pretty(&json).map_err(|e| io(&path, e))?;
+        std::fs::write(&path, text).map_err(|e| io(&path, e))
+    };
+    write("walk-results.json", serde_json::json!(rows))?;
+    write(
+        "walk-welch.json",
+        serde_json::json!({ "test": test, "missing": missing }),
+    )?;
+    Ok(table)
+}
+
+const POLICY_COLOURS: [RGBColor; 4] = [
+    RGBColor(0x1f, 0x77, 0xb4),
+    RGBColor(0xd6, 0x27, 0x28),
+    RGBColor(0x2c, 0xa0, 0x2c),
+    RGBColor(0x94, 0x67, 0xbd),
+];
+
+fn policy_colour(p: PolicyKind) -> RGBColor {
+    POLICY_COLOURS[usize::from(p.code()) % POLICY_COLOURS.len()]
+}
+
+/// Moving average over `w` points.
+fn smooth(v: &[f64], w: usize) -> Vec<f64> {
+    (0..v.len())
+        .map(|i| {
+            let from = (i + 1).saturating_sub(w.max(1));
+            v[from..=i].iter().sum::<f64>() / (i + 1 - from) as f64
+        })
+        .collect()
+}
+
+/// Speed and return per training episode against control steps and against wall clock.
+pub fn learning_curves(curves: &[Curve], title: &str, png: &Path) -> Result<(), PlotError> {
+    register_font();
+    let root = BitMapBackend::new(png, (1200, 800)).into_drawing_area();
+    draw_learning(&root, curves, title).map_err(plot_error(png))
+}
+
+fn draw_learning<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    curves: &[Curve],
+    title: &str,
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let root = root.titled(title, (FONT, 22)).map_err(e)?;
+    let panels = root.split_evenly((2, 2));
+    let specs = [
+        (0, 2, "control steps", "speed (m/s), moving average of 5"),
+        (1, 2, "wall clock (s)", "speed (m/s), moving average of 5"),
+        (0, 3, "control steps", "return, moving average of 5"),
+        (1, 3, "wall clock (s)", "return, moving average of 5"),
+    ];
+    for (panel, (x, y, x_desc, y_desc)) in panels.iter().zip(specs) {
+        let series: Vec<(&Curve, Vec<(f64, f64)>)> = curves
+            .iter()
+            .map(|c| {
+                let ys = smooth(&c.points.iter().map(|p| p[y]).collect::<Vec<_>>(), 5);
+                (c, c.points.iter().map(|p| p[x]).zip(ys).collect())
+            })
+            .collect();
+        let (x_max, lo, hi) = series.iter().flat_map(|(_, s)| s.iter()).fold(
+            (1.0f64, f64::INFINITY, f64::NEG_INFINITY),
+            |(xm, lo, hi), &(px, py)| (xm.max(px), lo.min(py), hi.max(py)),
+        );
+        let (lo, hi) = if lo.is_finite() && hi > lo {
+            (lo, hi)
+        } else {
+            (0.0, 1.0)
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .margin(10)
+            .x_label_area_size(36)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..x_max, lo..hi + 0.05 * (hi - lo))
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style((FONT, 13))
+            .draw()
+            .map_err(e)?;
+        for (curve, points) in series {
+            let colour = policy_colour(curve.policy);
+            chart
+                .draw_series(LineSeries::new(points, colour.stroke_width(1)))
+                .map_err(e)?
+                .label(curve.label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2))
+                });
+        }
+        if y == 2 {
+            let bar = run_dir::WALK_BAR_SPEED;
+            chart
+                .draw_series(LineSeries::new(
+                    [(0.0, bar), (x_max, bar)],
+                    BLACK.mix(0.5).stroke_width(1),
+                ))
+                .map_err(e)?;
+        }
+        draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// The footfall (gait) diagram of the first 4 s: per leg, a black bar while its foot is down.
+pub fn footfall(steps: &EvalSteps, title: &str, png: &Path) -> Result<(), PlotError> {
+    register_font();
+    let root = BitMapBackend::new(png, (1000, 320)).into_drawing_area();
+    draw_footfall(&root, steps, title).map_err(plot_error(png))
+}
+
+fn draw_footfall<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    steps: &EvalSteps,
+    title: &str,
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let shown = steps.time.iter().take_while(|&&t| t <= 4.0).count();
+    let t_max = steps
+        .time
+        .get(shown.saturating_sub(1))
+        .copied()
+        .unwrap_or(1.0);
+    let dt = if steps.time.len() > 1 {
+        steps.time[1] - steps.time[0]
+    } else {
+        0.02
+    };
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, (FONT, 18))
+        .margin(10)
+        .x_label_area_size(34)
+        .y_label_area_size(40)
+        .build_cartesian_2d(0.0..t_max, 0.0..LEG_COUNT as f64)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .disable_y_mesh()
+        .x_desc("time (s)")
+        .y_labels(LEG_COUNT)
+        .y_label_formatter(&|y| {
+            Leg::ALL
+                .get(LEG_COUNT - 1 - (*y as usize).min(LEG_COUNT - 1))
+                .map(|l| l.to_string())
+                .unwrap_or_default()
+        })
+        .label_style((FONT, 13))
+        .draw()
+        .map_err(e)?;
+    for (leg, contact) in steps.contact.iter().enumerate() {
+        let row = (LEG_COUNT - 1 - leg) as f64;
+        chart
+            .draw_series(
+                contact
+                    .iter()
+                    .zip(&steps.time)
+                    .take(shown)
+                    .filter(|(c, _)| **c)
+                    .map(|(_, &t)| {
+                        Rectangle::new([(t - dt, row + 0.15), (t, row + 0.85)], BLACK.filled())
+                    }),
+            )
+            .map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// Torso height and forward speed over an evaluation.
+pub fn height_and_speed(steps: &EvalSteps, title: &str, png: &Path) -> Result<(), PlotError> {
+    register_font();
+    let root = BitMapBackend::new(png, (1000, 480)).into_drawing_area();
+    draw_height_and_speed(&root, steps, title).map_err(plot_error(png))
+}
+
+fn draw_height_and_speed<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    steps: &EvalSteps,
+    title: &str,
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let root = root.titled(title, (FONT, 18)).map_err(e)?;
+    let (upper, lower) = root.split_vertically(220);
+    let t_max = steps.time.last().copied().unwrap_or(1.0).max(0.1);
+    let panels: [(&DrawingArea<DB, Shift>, &str, Vec<f64>, f64); 2] = [
+        (&upper, "torso height (m)", steps.height.clone(), 0.0),
+        (
+            &lower,
+            "forward speed (m/s), 0.5 s average",
+            smooth(&steps.forward_velocity, 25),
+            run_dir::WALK_BAR_SPEED,
+        ),
+    ];
+    for (area, desc, values, line) in panels {
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+                (lo.min(v), hi.max(v))
+            });
+        let (lo, hi) = if lo.is_finite() && hi > lo {
+            (lo.min(0.0), hi.max(line))
+        } else {
+            (0.0, 1.0)
+        };
+        let mut chart = ChartBuilder::on(area)
+            .margin(10)
+            .x_label_area_size(34)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..t_max, lo..hi + 0.05 * (hi - lo))
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc(desc)
+            .label_style((FONT, 13))
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(LineSeries::new(
+                steps.time.iter().copied().zip(values),
+                BLUE.stroke_width(2),
+            ))
+            .map_err(e)?;
+        if line > 0.0 {
+            chart
+                .draw_series(LineSeries::new(
+                    [(0.0, line), (t_max, line)],
+                    BLACK.mix(0.5).stroke_width(1),
+                ))
+                .map_err(e)?;
+        }
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// Where the figures of a training go.
+pub fn figures(dir: &Path, training: &str) -> [PathBuf; 2] {
+    [
+        dir.join(format!("footfall-{training}.png")),
+        dir.join(format!("eval-{training}.png")),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn welch_matches_a_worked_example() {
+        // Two samples with a known Welch result (computed by hand):
+        // a = 1, 2, 3, 4 (mean 2.5, var 5/3), b = 3, 5, 7 (mean 5, var 4).
+        let w = welch("a", &[1.0, 2.0, 3.0, 4.0], "b", &[3.0, 5.0, 7.0]).unwrap();
+        let (va, vb) = (5.0 / 3.0 / 4.0, 4.0 / 3.0);
+        let t = -2.5 / f64::sqrt(va + vb);
+        assert!((w.t - t).abs() < 1e-12);
+        let df = (va + vb) * (va + vb) / (va * va / 3.0 + vb * vb / 2.0);
+        assert!((w.df - df).abs() < 1e-9);
+        assert!(w.p > 0.05 && w.p < 0.2, "p = {}", w.p);
+        // Far apart with little spread: significant.
+        let w = welch("a", &[0.30, 0.31, 0.29], "b", &[0.10, 0.12, 0.11]).unwrap();
+        assert!(w.p < 0.001, "p = {}", w.p);
+        assert!(welch("a", &[1.0], "b", &[1.0, 2.0]).is_none());
+    }
+}
