@@ -438,6 +438,7 @@ fn draw_learning<DB: DrawingBackend>(
             .configure_mesh()
             .x_desc(x_desc)
             .y_desc(y_desc)
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .label_style((FONT, 13))
             .draw()
             .map_err(e)?;
@@ -491,12 +492,13 @@ fn draw_footfall<DB: DrawingBackend>(
     } else {
         0.02
     };
+    // Leg L1 on the top row (y = 5) down to R3 (y = 0), each row centred on its label.
     let mut chart = ChartBuilder::on(root)
         .caption(title, (FONT, 18))
         .margin(10)
         .x_label_area_size(34)
         .y_label_area_size(40)
-        .build_cartesian_2d(0.0..t_max, 0.0..LEG_COUNT as f64)
+        .build_cartesian_2d(0.0..t_max, -0.5..LEG_COUNT as f64 - 0.5)
         .map_err(e)?;
     chart
         .configure_mesh()
@@ -504,10 +506,11 @@ fn draw_footfall<DB: DrawingBackend>(
         .x_desc("time (s)")
         .y_labels(LEG_COUNT)
         .y_label_formatter(&|y| {
-            Leg::ALL
-                .get(LEG_COUNT - 1 - (*y as usize).min(LEG_COUNT - 1))
-                .map(|l| l.to_string())
-                .unwrap_or_default()
+            let row = y.round();
+            if (y - row).abs() > 1e-6 || !(0.0..LEG_COUNT as f64).contains(&row) {
+                return String::new();
+            }
+            Leg::ALL[LEG_COUNT - 1 - row as usize].to_string()
         })
         .label_style((FONT, 13))
         .draw()
@@ -522,7 +525,7 @@ fn draw_footfall<DB: DrawingBackend>(
                     .take(shown)
                     .filter(|(c, _)| **c)
                     .map(|(_, &t)| {
-                        Rectangle::new([(t - dt, row + 0.15), (t, row + 0.85)], BLACK.filled())
+                        Rectangle::new([(t - dt, row - 0.35), (t, row + 0.35)], BLACK.filled())
                     }),
             )
             .map_err(e)?;
