@@ -15,7 +15,7 @@ use shared::run_config::PolicyKind;
 use shared::run_dir::{self, WalkMeasures};
 use shared::{LEG_COUNT, Leg, RunConfig};
 use statrs::distribution::{ContinuousCDF, StudentsT};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 fn io(path: &Path, e: impl std::fmt::Display) -> ReportError {
     ReportError::Io {
@@ -244,12 +244,15 @@ fn measure(
     let parent = dir.parent().unwrap_or(dir);
     footfall(
         &steps_of_eval,
-        &format!("{training}: footfalls of the greedy evaluation (black: foot down)"),
+        &format!("{training}: footfalls, the last greedy evaluation episode (black: foot down)"),
         &parent.join(format!("footfall-{training}.png")),
     )?;
     height_and_speed(
         &steps_of_eval,
-        &format!("{training}: greedy evaluation, {:.3} m/s", walked.speed_m_s),
+        &format!(
+            "{training}: the last greedy evaluation episode (all episodes: {:.3} m/s)",
+            walked.speed_m_s
+        ),
         &parent.join(format!("eval-{training}.png")),
     )?;
     Ok(Some((row, curve)))
@@ -551,7 +554,7 @@ fn draw_height_and_speed<DB: DrawingBackend>(
     let root = root.titled(title, (FONT, 18)).map_err(e)?;
     let (upper, lower) = root.split_vertically(220);
     let t_max = steps.time.last().copied().unwrap_or(1.0).max(0.1);
-    let panels: [(&DrawingArea<DB, Shift>, &str, Vec<f64>, f64); 2] = [
+    let panels = [
         (&upper, "torso height (m)", steps.height.clone(), 0.0),
         (
             &lower,
@@ -601,14 +604,6 @@ fn draw_height_and_speed<DB: DrawingBackend>(
     }
     root.present().map_err(e)?;
     Ok(())
-}
-
-/// Where the figures of a training go.
-pub fn figures(dir: &Path, training: &str) -> [PathBuf; 2] {
-    [
-        dir.join(format!("footfall-{training}.png")),
-        dir.join(format!("eval-{training}.png")),
-    ]
 }
 
 #[cfg(test)]

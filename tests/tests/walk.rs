@@ -52,8 +52,8 @@ fn a_short_seeded_walking_training_beats_a_random_policy_on_forward_progress() {
         mean_of_last(&dirs[0], "speed_m_s", 5),
         mean_of_last(&dirs[1], "speed_m_s", 5),
     );
-    // Measured (seed 1, 24 000 steps): trained MEASURED_TRAINED m/s over its last 5 episodes,
-    // random MEASURED_RANDOM m/s.
+    // Measured (seed 1, 24 000 steps of 500-step episodes): trained 0.23 m/s over its last 5
+    // episodes, random 0.025 m/s; the greedy evaluation 0.30 m/s.
     assert!(
         trained_speed > random_speed + MARGIN,
         "trained {trained_speed} m/s against random {random_speed} m/s"
@@ -98,6 +98,6 @@ fn a_short_seeded_walking_training_beats_a_random_policy_on_forward_progress() {
     assert_eq!(rows.len(), 500);
 }
 
-/// Forward speed by which the trained controller must beat the random one, m/s: below half of
-/// what was measured (see above).
-const MARGIN: f64 = 0.03;
+/// Forward speed by which the trained controller must beat the random one, m/s: half of the
+/// smaller measured difference (see above).
+const MARGIN: f64 = 0.1;
