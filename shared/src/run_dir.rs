@@ -432,6 +432,37 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_walking_bar_names_each_measure_it_misses() {
+        let mut w = WalkMeasures {
+            speed_m_s: 0.3,
+            lateral_drift_fraction: 0.05,
+            height_ok_fraction: 0.99,
+            max_roll_deg: 5.0,
+            max_pitch_deg: 4.0,
+            ..WalkMeasures::default()
+        };
+        w.set_swing_fraction([0.3, 0.4, 0.25, 0.3, 0.5, 0.35]);
+        assert_eq!((w.swing_fraction_min, w.swing_fraction_max), (0.25, 0.5));
+        assert!(w.shortfalls().is_empty(), "{:?}", w.shortfalls());
+        w.speed_m_s = 0.2;
+        w.fell = true;
+        w.set_swing_fraction([0.3, 0.4, 0.1, 0.3, 0.5, 0.35]);
+        let miss = w.shortfalls();
+        assert_eq!(miss.len(), 3, "{miss:?}");
+        assert!(miss[0].starts_with("speed 0.200"), "{miss:?}");
+        assert_eq!(miss[1], "fell");
+        assert!(miss[2].starts_with("swing 10–50 %"), "{miss:?}");
+        // A summary written before walks were measured still reads.
+        let old: Summary = serde_json::from_str(
+            r#"{"outcome":"finished","episodes":1,"steps":2,"wall_seconds":1.0,
+                "steps_per_second":2.0,"first_episode":0,"mean_return":0.0,
+                "last_final_torso_height":0.1,"policy":null,"switches":[]}"#,
+        )
+        .unwrap();
+        assert_eq!(old.walk, None);
+    }
+
+    #[test]
     fn summary_round_trips_and_names_the_outcome_in_kebab_case() {
         let dir = tempfile::tempdir().unwrap();
         let s = Summary {
@@ -449,6 +480,11 @@ mod tests {
                 from: "single-leg".into(),
                 to: "tripod".into(),
             }],
+            walk: Some(WalkMeasures {
+                speed_m_s: 0.3,
+                swing_l1: 0.25,
+                ..WalkMeasures::default()
+            }),
         };
         write_json(dir.path(), SUMMARY, &s).unwrap();
         let text = std::fs::read_to_string(dir.path().join(SUMMARY)).unwrap();

@@ -101,12 +101,12 @@ impl BatchRenorm {
         let beta = self.beta.val().unsqueeze::<2>();
         let running_mean = self
             .running_mean
-            .value()
+            .value_sync()
             .to_device(&device)
             .unsqueeze::<2>();
         let running_std = self
             .running_var
-            .value()
+            .value_sync()
             .to_device(&device)
             .add_scalar(self.epsilon)
             .sqrt()
