@@ -179,7 +179,7 @@ mod tests {
         assert!((w.height_ok_fraction - 0.9).abs() < 1e-9);
         assert_eq!(w.swing_fraction(), [0.5, 0.0, 0.5, 0.0, 0.5, 0.0]);
         assert_eq!((w.swing_fraction_min, w.swing_fraction_max), (0.0, 0.5));
-        let both = combine(&[w.clone(), w]).unwrap();
+        let both = combine(&[w, w]).unwrap();
         assert_eq!(both.steps, 200);
         assert!(
             (both.speed_m_s - 0.5).abs() < 1e-5 && (both.lateral_drift_fraction - 0.1).abs() < 1e-4
