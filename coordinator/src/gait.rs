@@ -51,13 +51,7 @@ impl WalkMeter {
         for (s, &c) in self.swing.iter_mut().zip(&state.foot_contact) {
             *s += u64::from(c == 0);
         }
-        let power: f32 = state
-            .joint_torque
-            .iter()
-            .zip(&state.joint_velocity)
-            .map(|(t, w)| (t * w).abs())
-            .sum();
-        self.energy += f64::from(power * dt);
+        self.energy += f64::from(crate::task::mechanical_power(state) * dt);
     }
 
     /// The episode's measures; `fell`: it ended in a terminal state.

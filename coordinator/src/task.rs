@@ -11,6 +11,16 @@ pub fn stand_up_reward(height: f32, goal: f32) -> f32 {
     0.5 - 1.5 * error
 }
 
+/// The servos' mechanical power Σ|τ·ω| over the 18 joints, W.
+pub fn mechanical_power(state: &BodyState) -> f32 {
+    state
+        .joint_torque
+        .iter()
+        .zip(&state.joint_velocity)
+        .map(|(t, w)| (t * w).abs())
+        .sum()
+}
+
 /// What the walk reward is made of, for one transition.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct WalkTerms {
@@ -36,12 +46,7 @@ impl WalkTerms {
     /// torque times its no-load speed, W.
     pub fn of(previous: &BodyState, state: &BodyState, control_dt: f32, servo_power: f32) -> Self {
         let dt = control_dt.max(1e-6);
-        let power: f32 = state
-            .joint_torque
-            .iter()
-            .zip(&state.joint_velocity)
-            .map(|(t, w)| (t * w).abs())
-            .sum();
+        let power = mechanical_power(state);
         WalkTerms {
             forward: (state.torso_position[0] - previous.torso_position[0]) / dt,
             lateral: (state.torso_position[1] - previous.torso_position[1]) / dt,

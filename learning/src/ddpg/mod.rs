@@ -525,16 +525,7 @@ impl Ddpg {
         let plain_next = self.plain_tensor(&self.batch.next_obs, self.obs_dim);
         let mut next_action = self.actor.valid().forward(plain_next);
         if self.config.target_noise > 0.0 {
-            let (sigma, clip) = (self.config.target_noise, self.config.target_noise_clip);
-            let normal = rand_distr::Normal::new(0.0f32, sigma).expect("a valid sigma");
-            let noise: Vec<f32> = (0..b * self.act_dim)
-                .map(|_| {
-                    rand_distr::Distribution::sample(&normal, &mut self.rng).clamp(-clip, clip)
-                })
-                .collect();
-            next_action = next_action
-                .add(self.plain_tensor(&noise, self.act_dim))
-                .clamp(-1.0, 1.0);
+            next_action = self.smoothed(next_action, b);
         }
         let next_action = Tensor::<2>::from_data(next_action.into_data(), &self.device);
         let crossq = self.crossq.as_mut().expect("a CrossQ agent");
@@ -613,6 +604,19 @@ impl Ddpg {
         ))
     }
 
+    /// Target policy smoothing (TD3, CrossQ): `rows` next actions (plain device) plus Gaussian
+    /// noise of `target_noise`, clipped at `target_noise_clip`, within [-1, 1].
+    fn smoothed(&mut self, action: Tensor<2>, rows: usize) -> Tensor<2> {
+        let (sigma, clip) = (self.config.target_noise, self.config.target_noise_clip);
+        let normal = rand_distr::Normal::new(0.0f32, sigma).expect("a valid sigma");
+        let noise: Vec<f32> = (0..rows * self.act_dim)
+            .map(|_| rand_distr::Distribution::sample(&normal, &mut self.rng).clamp(-clip, clip))
+            .collect();
+        action
+            .add(self.plain_tensor(&noise, self.act_dim))
+            .clamp(-1.0, 1.0)
+    }
+
     /// The critics' regression targets for the sampled batch:
     /// r + γ (1 − terminal) Q'(s', μ'(s')), where TD3 takes the smaller of its two target
     /// critics and adds clipped noise to μ'(s'). The targets run on the plain device (no
@@ -625,17 +629,7 @@ impl Ddpg {
         let mut next_action = self.actor_target.forward(next_obs.clone());
         if self.twin.is_some() && self.config.target_noise > 0.0 {
             // TD3 (change 1 of 3): target policy smoothing.
-            let (sigma, clip) = (self.config.target_noise, self.config.target_noise_clip);
-            let normal = rand_distr::Normal::new(0.0f32, sigma).expect("a valid sigma");
-            let n = b.size * self.act_dim;
-            let noise: Vec<f32> = (0..n)
-                .map(|_| {
-                    rand_distr::Distribution::sample(&normal, &mut self.rng).clamp(-clip, clip)
-                })
-                .collect();
-            next_action = next_action
-                .add(self.plain_tensor(&noise, self.act_dim))
-                .clamp(-1.0, 1.0);
+            next_action = self.smoothed(next_action, b.size);
         }
         let mut next_q = self
             .critic_target
