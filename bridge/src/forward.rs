@@ -15,7 +15,6 @@ use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use shared::bus::{self, Bus, Payload, Sender};
 use shared::messages::{
     BodyState, Control, ControlCommand, LegCommand, NeighbourMessage, PolicyWeights, Ready,
@@ -268,10 +267,7 @@ impl Forwarder {
         for l in listeners {
             bus::drain(l);
         }
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if bus::terminated(result) {
             return Ok(Wake::Terminate);
         }
         while self.collect()? > 0 {}

@@ -9,10 +9,10 @@ use anyhow::{Result, bail};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use shared::bus::{Bus, Sender, Wake, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
+use shared::liveness::Peer;
 use shared::messages::{
     BodyState, Control, ControlCommand, CtlKind, CtlReply, CtlRequest, Process, Stamp, StepInfo,
 };
@@ -25,7 +25,8 @@ use std::time::{Duration, Instant};
 /// How long the processes have to open their ports at start-up (on one host; a run split
 /// across hosts gives the others `network.join_timeout_s` to join).
 const READY_TIMEOUT: Duration = Duration::from_secs(30);
-/// With no body state for this long during the run, the simulator is gone.
+/// With no body state for this long, the coordinator looks whether the simulator still runs
+/// (`shared::liveness::Peer`): a slow step is waited for, a dead simulator is not.
 const IDLE_LIMIT: Duration = Duration::from_secs(5);
 
 type CtlServer = iceoryx2::port::server::Server<ipc::Service, CtlRequest, (), CtlReply, ()>;
@@ -186,10 +187,7 @@ impl Ports {
                 |_| CallbackProgression::Continue,
                 Duration::from_millis(20),
             )?;
-            if matches!(
-                wake,
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-            ) {
+            if shared::bus::terminated(wake) {
                 return Ok(false);
             }
         }
@@ -290,6 +288,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         waitset: &waitset,
         config,
         run_dir,
+        sim: Peer::new(instance, "sim-server", &config.stepping),
     };
     let result = shell.run_steps(&mut coordinator, &mut status, &mut log, &mut episodes);
     ports.control(ControlCommand::Stop)?;
@@ -304,6 +303,7 @@ struct Shell<'a> {
     waitset: &'a WaitSet<ipc::Service>,
     config: &'a RunConfig,
     run_dir: &'a Path,
+    sim: Peer,
 }
 
 impl Shell<'_> {
@@ -323,8 +323,10 @@ impl Shell<'_> {
             let state = match event {
                 Event::Terminate => return Ok(Outcome::Interrupted),
                 Event::Idle if idle_since.elapsed() > IDLE_LIMIT => {
-                    let limit = IDLE_LIMIT.as_secs();
-                    bail!("no body state from sim-server for {limit} s");
+                    if let Some(why) = self.sim.gone(idle_since.elapsed()) {
+                        bail!("no body state: {why}");
+                    }
+                    continue;
                 }
                 Event::Idle => continue,
                 Event::State(state) => state,

@@ -1,38 +1,47 @@
 //! A [`Learner`] on a thread of its own, so that the thread that acts never waits for updates.
 //!
-//! The acting thread sends jobs in order (store these transitions, learn for a step, end an
-//! episode, take a snapshot of the actor); the worker runs them in that order, so what it
-//! computes does not depend on timing: a snapshot holds exactly the updates of the jobs sent
-//! before it, as the inline learner would. The worker runs at the lowest priority (nice 19):
-//! on a machine with fewer cores than processes the acting of every process comes first and
-//! the updates fill the time left, instead of holding a core while the others wait for it.
-//! A snapshot (at a weight-sync step) and the end of the run wait for the worker to catch up.
+//! The acting thread queues jobs in order (store these transitions, learn for a step, end an
+//! episode); whichever thread runs them, they run in that order on the one learner, so what it
+//! computes does not depend on timing: a snapshot holds exactly the updates of the jobs queued
+//! before it, as the inline learner would.
+//!
+//! The worker runs at the lowest priority (nice 19): on a machine with fewer cores than
+//! processes the acting of every process comes first and the updates fill the time left,
+//! instead of holding a core while the others wait for it. When the acting thread needs the
+//! learner caught up (a snapshot at a weight-sync step, a hand-on, the checkpoint, or a full
+//! queue), it does not wait for the nice-19 thread to get there: it runs the jobs still queued
+//! itself, at its own priority. On a busy machine a nice-19 thread gets about 1.5 % of a core
+//! against two nice-0 compilers; waiting for it held every leg of the group, and the lockstep
+//! with them, for seconds (a priority inversion). What the acting thread can still wait for is
+//! the one job the worker is running when it asks.
 
 use crate::{Learner, LearnerError};
+use shared::latency::{LatencyStats, LatencySummary};
 use shared::messages::Transition;
-use std::path::PathBuf;
-use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
-use std::sync::{Arc, Mutex};
+use std::collections::VecDeque;
+use std::path::Path;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
+use std::time::Instant;
 
-/// Jobs in flight before the acting thread waits for the worker (about 30 steps of six legs).
+/// Jobs queued before the acting thread runs some itself (about 30 steps of six legs).
 const QUEUE: usize = 256;
 
-// Jobs live in the channel's preallocated ring: a boxed transition would allocate per job.
+// Jobs live in the queue's preallocated ring: a boxed transition would allocate per job.
 #[allow(clippy::large_enum_variant)]
 enum Job {
     Store(Transition),
     Learn,
     EndEpisode(u64),
-    HandOn(PathBuf),
-    Snapshot,
-    Save,
 }
 
-enum Reply {
-    /// A snapshot is in the shared buffer, or a save is done.
-    Done,
-    Failed(String),
+fn run(learner: &mut Learner, job: Job) -> Result<(), LearnerError> {
+    match job {
+        Job::Store(t) => learner.store_transition(&t),
+        Job::Learn => learner.learn(),
+        Job::EndEpisode(episode) => learner.end_episode(episode)?,
+    }
+    Ok(())
 }
 
 /// The worker's failure, or its end, as the acting thread sees it.
@@ -44,20 +53,59 @@ pub enum WorkerError {
     Gone,
 }
 
+impl From<LearnerError> for WorkerError {
+    fn from(e: LearnerError) -> Self {
+        WorkerError::Failed(e.to_string())
+    }
+}
+
+struct Queue {
+    jobs: VecDeque<Job>,
+    closed: bool,
+    failed: Option<String>,
+}
+
+/// Lock order: `learner` before `queue`. The queue's lock is held only to push or pop a job.
+struct Shared {
+    queue: Mutex<Queue>,
+    /// Signalled when a job is queued or the queue is closed.
+    ready: Condvar,
+    learner: Mutex<Learner>,
+}
+
+impl Shared {
+    fn queue(&self) -> Result<MutexGuard<'_, Queue>, WorkerError> {
+        self.queue.lock().map_err(|_| WorkerError::Gone)
+    }
+
+    fn pop(&self) -> Result<Option<Job>, WorkerError> {
+        Ok(self.queue()?.jobs.pop_front())
+    }
+}
+
 pub struct LearnerThread {
-    jobs: SyncSender<Job>,
-    replies: Receiver<Reply>,
-    snapshot: Arc<Mutex<Vec<f32>>>,
+    shared: Arc<Shared>,
     handle: Option<JoinHandle<()>>,
+    /// How long the acting thread waited to have the learner caught up.
+    waits: LatencyStats,
 }
 
 impl LearnerThread {
+    /// Moves `learner` to a new worker thread. Called on the acting thread, which (like the
+    /// worker) flushes subnormals to zero, so that the jobs it runs itself compute the same.
     pub fn spawn(learner: Learner) -> LearnerThread {
-        // A bounded channel is a preallocated ring: sending a job allocates nothing.
-        let (jobs, job_rx) = sync_channel::<Job>(QUEUE);
-        let (reply_tx, replies) = sync_channel::<Reply>(4);
-        let snapshot = Arc::new(Mutex::new(Vec::with_capacity(shared::messages::MAX_PARAMS)));
-        let shared_snapshot = Arc::clone(&snapshot);
+        crate::ddpg::flush_subnormals_to_zero();
+        let shared = Arc::new(Shared {
+            queue: Mutex::new(Queue {
+                // A preallocated ring: queueing a job allocates nothing.
+                jobs: VecDeque::with_capacity(QUEUE),
+                closed: false,
+                failed: None,
+            }),
+            ready: Condvar::new(),
+            learner: Mutex::new(learner),
+        });
+        let worker = Arc::clone(&shared);
         let handle = std::thread::Builder::new()
             .name("learner".into())
             .spawn(move || {
@@ -68,127 +116,178 @@ impl LearnerThread {
                     let tid = libc::gettid();
                     libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19);
                 }
-                work(learner, job_rx, reply_tx, shared_snapshot);
+                if let Err(e) = work(&worker)
+                    && let Ok(mut q) = worker.queue.lock()
+                {
+                    q.failed = Some(match e {
+                        WorkerError::Failed(message) => message,
+                        gone => gone.to_string(),
+                    });
+                }
             })
             .expect("a thread can be spawned");
         LearnerThread {
-            jobs,
-            replies,
-            snapshot,
+            shared,
             handle: Some(handle),
+            waits: LatencyStats::new(),
         }
     }
 
-    fn send(&self, job: Job) -> Result<(), WorkerError> {
-        self.check()?;
-        self.jobs.send(job).map_err(|_| self.failure())
-    }
-
-    /// A failure the worker reported, without waiting.
-    fn check(&self) -> Result<(), WorkerError> {
-        match self.replies.try_recv() {
-            Ok(Reply::Failed(e)) => Err(WorkerError::Failed(e)),
-            _ => Ok(()),
+    fn send(&mut self, job: Job) -> Result<(), WorkerError> {
+        let mut q = self.shared.queue()?;
+        if let Some(e) = &q.failed {
+            return Err(WorkerError::Failed(e.clone()));
         }
-    }
-
-    fn failure(&self) -> WorkerError {
-        match self.replies.recv() {
-            Ok(Reply::Failed(e)) => WorkerError::Failed(e),
-            _ => WorkerError::Gone,
+        if q.jobs.len() < QUEUE {
+            q.jobs.push_back(job);
+            drop(q);
+            self.shared.ready.notify_one();
+            return Ok(());
         }
+        drop(q);
+        // Full: the acting thread catches up itself rather than wait for the worker.
+        let mut learner = self.caught_up()?;
+        run(&mut learner, job)?;
+        Ok(())
     }
 
-    fn wait(&self) -> Result<(), WorkerError> {
-        match self.replies.recv() {
-            Ok(Reply::Done) => Ok(()),
-            Ok(Reply::Failed(e)) => Err(WorkerError::Failed(e)),
-            Err(_) => Err(WorkerError::Gone),
+    /// The learner, with every job queued so far run (by this thread, at its priority, those
+    /// the worker has not begun); the time it took is recorded as a wait.
+    fn caught_up(&mut self) -> Result<MutexGuard<'_, Learner>, WorkerError> {
+        let start = Instant::now();
+        let shared = &*self.shared;
+        if let Some(e) = &shared.queue()?.failed {
+            return Err(WorkerError::Failed(e.clone()));
         }
+        let mut learner = shared.learner.lock().map_err(|_| WorkerError::Gone)?;
+        while let Some(job) = shared.pop()? {
+            run(&mut learner, job)?;
+        }
+        self.waits.record(start.elapsed().as_nanos() as u64);
+        Ok(learner)
     }
 
-    pub fn store(&self, t: &Transition) -> Result<(), WorkerError> {
+    pub fn store(&mut self, t: &Transition) -> Result<(), WorkerError> {
         self.send(Job::Store(*t))
     }
 
-    pub fn learn(&self) -> Result<(), WorkerError> {
+    pub fn learn(&mut self) -> Result<(), WorkerError> {
         self.send(Job::Learn)
     }
 
-    pub fn end_episode(&self, episode: u64) -> Result<(), WorkerError> {
+    pub fn end_episode(&mut self, episode: u64) -> Result<(), WorkerError> {
         self.send(Job::EndEpisode(episode))
     }
 
-    pub fn hand_on(&self, dir: PathBuf) -> Result<(), WorkerError> {
-        self.send(Job::HandOn(dir))?;
-        self.wait()
+    pub fn hand_on(&mut self, dir: &Path) -> Result<(), WorkerError> {
+        Ok(self.caught_up()?.hand_on(dir)?)
     }
 
-    /// The actor's parameters after every job sent so far, into `out`.
-    pub fn snapshot(&self, out: &mut [f32]) -> Result<usize, WorkerError> {
-        self.send(Job::Snapshot)?;
-        self.wait()?;
-        let params = self.snapshot.lock().map_err(|_| WorkerError::Gone)?;
-        let n = params.len().min(out.len());
-        out[..n].copy_from_slice(&params[..n]);
+    /// The actor's parameters after every job queued so far, into `out`; how many.
+    pub fn snapshot(&mut self, out: &mut [f32]) -> Result<usize, WorkerError> {
+        let mut learner = self.caught_up()?;
+        let mut n = 0;
+        for (slot, v) in out.iter_mut().zip(learner.actor().parameters()) {
+            *slot = v;
+            n += 1;
+        }
         Ok(n)
     }
 
     /// Writes the checkpoint once every job before it has run.
-    pub fn save(&self) -> Result<(), WorkerError> {
-        self.send(Job::Save)?;
-        self.wait()
+    pub fn save(&mut self) -> Result<(), WorkerError> {
+        Ok(self.caught_up()?.save()?)
+    }
+
+    /// How long the acting thread waited for the learner to be caught up (snapshots at
+    /// weight-sync steps, hand-ons, the checkpoint, a full queue).
+    pub fn waits(&self) -> LatencySummary {
+        self.waits.summary()
     }
 }
 
 impl Drop for LearnerThread {
     fn drop(&mut self) {
-        // Closing the queue ends the worker after the jobs already sent.
-        let (closed, _) = sync_channel(0);
-        drop(std::mem::replace(&mut self.jobs, closed));
+        // Closing the queue ends the worker after the jobs already queued.
+        if let Ok(mut q) = self.shared.queue.lock() {
+            q.closed = true;
+        }
+        self.shared.ready.notify_all();
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
     }
 }
 
-fn work(
-    mut learner: Learner,
-    jobs: Receiver<Job>,
-    replies: SyncSender<Reply>,
-    snapshot: Arc<Mutex<Vec<f32>>>,
-) {
-    let fail = |e: LearnerError| {
-        let _ = replies.send(Reply::Failed(e.to_string()));
-    };
-    while let Ok(job) = jobs.recv() {
-        match job {
-            Job::Store(t) => learner.store_transition(&t),
-            Job::Learn => learner.learn(),
-            Job::EndEpisode(episode) => {
-                if let Err(e) = learner.end_episode(episode) {
-                    return fail(e);
+/// The worker: runs queued jobs in order until the queue is closed and empty.
+fn work(shared: &Shared) -> Result<(), WorkerError> {
+    loop {
+        {
+            let mut q = shared.queue()?;
+            while q.jobs.is_empty() {
+                if q.closed {
+                    return Ok(());
                 }
+                q = shared.ready.wait(q).map_err(|_| WorkerError::Gone)?;
             }
-            Job::HandOn(dir) => match learner.hand_on(&dir) {
-                Ok(()) => {
-                    let _ = replies.send(Reply::Done);
-                }
-                Err(e) => return fail(e),
-            },
-            Job::Snapshot => {
-                if let Ok(mut out) = snapshot.lock() {
-                    out.clear();
-                    out.extend(learner.actor().parameters());
-                }
-                let _ = replies.send(Reply::Done);
-            }
-            Job::Save => match learner.save() {
-                Ok(()) => {
-                    let _ = replies.send(Reply::Done);
-                }
-                Err(e) => return fail(e),
-            },
         }
+        let mut learner = shared.learner.lock().map_err(|_| WorkerError::Gone)?;
+        // The acting thread may have run it in the meantime.
+        if let Some(job) = shared.pop()? {
+            run(&mut learner, job)?;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::RunConfig;
+    use shared::run_config::PolicyKind;
+
+    fn learner() -> Learner {
+        let mut config = RunConfig::default();
+        config.controller.ddpg.warmup_steps = 0;
+        config.controller.ddpg.batch_size = 8;
+        Learner::new(&config, PolicyKind::SingleLeg, 0, None, 0).unwrap()
+    }
+
+    fn transition(i: u32) -> Transition {
+        let (obs, act) = shared::policy_io::Posing::plain(PolicyKind::SingleLeg).dims();
+        let mut t = Transition {
+            seq: u64::from(i),
+            obs_dim: obs as u8,
+            act_dim: act as u8,
+            reward: (i % 7) as f32 * 0.1,
+            ..Transition::default()
+        };
+        for k in 0..obs {
+            t.obs[k] = ((i as usize * 7 + k) as f32).sin();
+            t.next_obs[k] = ((i as usize * 7 + k + 1) as f32).sin();
+        }
+        for k in 0..act {
+            t.action[k] = ((i as usize + k) as f32).cos();
+        }
+        t
+    }
+
+    /// Jobs run in order whoever runs them: a worker that was never given the time to run any
+    /// (the acting thread caught up itself) gives the actor the inline learner gives.
+    #[test]
+    fn the_same_jobs_give_the_same_actor_inline_and_on_the_thread() {
+        let mut inline = learner();
+        let mut threaded = LearnerThread::spawn(learner());
+        for i in 0..40 {
+            let t = transition(i);
+            inline.store_transition(&t);
+            inline.learn();
+            threaded.store(&t).unwrap();
+            threaded.learn().unwrap();
+        }
+        let want: Vec<f32> = inline.actor().parameters().collect();
+        let mut got = vec![0.0; want.len()];
+        assert_eq!(threaded.snapshot(&mut got).unwrap(), want.len());
+        assert_eq!(got, want);
+        assert_eq!(threaded.waits().count, 1);
     }
 }

@@ -20,6 +20,7 @@ use crate::observation::Observation;
 use anyhow::{Context, Result, bail};
 use learning::ddpg::{Explorer, Policy};
 use learning::{Learner, LearnerError, LearnerThread};
+use shared::latency::LatencySummary;
 use shared::messages::{MAX_ACT, MAX_OBS, MAX_PARAMS, PolicyWeights, Stamp, StepInfo, Transition};
 use shared::policy_io::{LowPass, Posing};
 use shared::run_config::{LearnerMode, PolicyKind};
@@ -121,7 +122,7 @@ impl Leader {
             }
             Leader::Thread(w) => {
                 if let Some(dir) = hand_on {
-                    w.hand_on(dir)?;
+                    w.hand_on(&dir)?;
                 }
                 Ok(w.end_episode(episode)?)
             }
@@ -132,6 +133,14 @@ impl Leader {
         match self {
             Leader::Inline(l) => l.save().map_err(learner_error),
             Leader::Thread(w) => Ok(w.save()?),
+        }
+    }
+
+    /// How long acting waited for the learner thread to catch up (none inline).
+    fn waits(&self) -> Option<LatencySummary> {
+        match self {
+            Leader::Inline(_) => None,
+            Leader::Thread(w) => Some(w.waits()),
         }
     }
 }
@@ -435,6 +444,16 @@ impl Learned {
             learner.store(&t)?;
         }
         learner.learn()
+    }
+
+    /// The leader of this leg's group.
+    pub fn leader(&self) -> Leg {
+        leader_of(self.group, &self.policy.groups())
+    }
+
+    /// Leader with a learner thread: how long acting waited for it to catch up.
+    pub fn learner_waits(&self) -> Option<LatencySummary> {
+        self.learner.as_ref().and_then(Leader::waits)
     }
 
     /// Leader: the checkpoint at the end of the run.

@@ -58,6 +58,7 @@ fn main() -> Result<()> {
             state_publish_to_leg_receive: latencies.state_to_leg.summary(),
             step_info_publish_to_leg_receive: latencies.info_to_leg.summary(),
             leg_compute: latencies.compute.summary(),
+            learner_wait: task.learner_waits().unwrap_or_default(),
             observation_age_steps: task.counts.observation_age_steps.summary(),
             neighbour_drops: inbox.dropped(),
             decisions: task.counts.decisions,
@@ -111,8 +112,13 @@ fn run(
                     state: &state,
                     inbox,
                 };
-                while let Stepped::AwaitWeights { group, version } = task.step(&input, &mut out)? {
-                    ports.await_weights(&weights_waitset, group, version, task)?;
+                while let Stepped::AwaitWeights {
+                    group,
+                    leader,
+                    version,
+                } = task.step(&input, &mut out)?
+                {
+                    ports.await_weights(&weights_waitset, (group, leader), version, task)?;
                 }
                 ports.send(&out, task)?;
                 if out.command.is_some() {

@@ -12,18 +12,18 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetGuard;
 use shared::bus::{Bus, ControlInbox, Sender, Wake, await_start, drain, wait_until};
 use shared::clock::monotonic_ns;
+use shared::liveness::Peer;
 use shared::messages::{
     BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, Ready, StepInfo, Transition,
 };
-use shared::run_config::{SteppingMode, WaitStrategy};
+use shared::run_config::{SteppingConfig, SteppingMode, WaitStrategy};
 use shared::{Leg, RunConfig};
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-/// With no message at all for this long, the rest of the system is gone.
+/// With no message at all for this long, a leg looks whether the simulator still runs
+/// (`shared::liveness::Peer`): a slow step is waited for, a dead simulator is not.
 const IDLE_LIMIT: Duration = Duration::from_secs(5);
-/// How long a member waits for its leader's weights at a sync step.
-const WEIGHTS_LIMIT: Duration = Duration::from_secs(10);
 
 type Rx<T> = Subscriber<ipc::Service, T, ()>;
 
@@ -44,6 +44,9 @@ pub struct Ports {
     weights_tx: Sender<PolicyWeights>,
     weights_rx: Rx<PolicyWeights>,
     weights_listener: Listener<ipc::Service>,
+    /// Who a member waits for at a sync step, and how patiently (`shared::liveness`).
+    instance: String,
+    stepping: SteppingConfig,
 }
 
 /// What a leg handles, in the order it must: a step's info after its state and before the
@@ -130,6 +133,7 @@ pub struct Inputs {
     wait: WaitStrategy,
     spin: Duration,
     idle_since: Instant,
+    sim: Peer,
 }
 
 pub type Guard<'w, 'a> = WaitSetGuard<'w, 'a, ipc::Service>;
@@ -158,6 +162,8 @@ impl Ports {
             weights_tx: Sender::new(&weights)?,
             weights_rx: weights.subscriber()?,
             weights_listener: weights.listener()?,
+            instance: bus.instance().to_string(),
+            stepping: config.stepping.clone(),
         };
         let inputs = Inputs {
             control: ControlInbox::new(&control)?,
@@ -168,6 +174,7 @@ impl Ports {
             wait: config.wait_of(leg.name()),
             spin: Duration::from_micros(config.stepping.spin_us),
             idle_since: Instant::now(),
+            sim: Peer::new(bus.instance(), "sim-server", &config.stepping),
         };
         Ok((ports, inputs))
     }
@@ -261,51 +268,62 @@ impl Ports {
         Ok(())
     }
 
-    /// A member at a sync step: waits (bounded) until it holds version `version` of `group`.
+    /// A member at a sync step: waits until it holds version `version` of `group`, as long as
+    /// its leader (`leader`) runs; a leader that cannot be seen gets twice
+    /// `stepping.hang_timeout_s`.
     pub fn await_weights(
         &self,
         waitset: &WaitSet<ipc::Service>,
-        group: u8,
+        (group, leader): (u8, Leg),
         version: u64,
         task: &mut LegTask,
     ) -> Result<()> {
-        let mut failed = None;
         let mut newest = None;
         let mut held = false;
-        let wake = wait_until(
-            waitset,
-            WaitStrategy::Block,
-            Duration::ZERO,
-            WEIGHTS_LIMIT,
-            || loop {
-                match self.weights_rx.receive() {
-                    Ok(Some(w)) if w.group == group => {
-                        newest = newest.max(Some(w.valid_from));
-                        held |= w.valid_from == version;
-                        task.offer_weights(&w);
+        let peer = Peer::new(
+            &self.instance,
+            &format!("leg-agent {leader}"),
+            &self.stepping,
+        );
+        let start = Instant::now();
+        loop {
+            let mut failed = None;
+            let wake = wait_until(
+                waitset,
+                WaitStrategy::Block,
+                Duration::ZERO,
+                Duration::from_secs(1),
+                || loop {
+                    match self.weights_rx.receive() {
+                        Ok(Some(w)) if w.group == group => {
+                            newest = newest.max(Some(w.valid_from));
+                            held |= w.valid_from == version;
+                            task.offer_weights(&w);
+                        }
+                        Ok(Some(_)) => {}
+                        Ok(None) => return held,
+                        Err(e) => {
+                            failed = Some(e);
+                            return true;
+                        }
                     }
-                    Ok(Some(_)) => {}
-                    Ok(None) => return held,
-                    Err(e) => {
-                        failed = Some(e);
-                        return true;
-                    }
-                }
-            },
-            || drain(&self.weights_listener),
-        )?;
-        if let Some(e) = failed {
-            bail!("receiving weights: {e:?}");
+                },
+                || drain(&self.weights_listener),
+            )?;
+            if let Some(e) = failed {
+                bail!("receiving weights: {e:?}");
+            }
+            if wake == Wake::Ready {
+                return Ok(());
+            }
+            if let Some(why) = peer.gone(start.elapsed()) {
+                let seen = newest.map_or("none".into(), |v: u64| v.to_string());
+                bail!(
+                    "no weights of group {group} for step {version}: {why} (newest seen in this \
+                     wait: {seen})"
+                );
+            }
         }
-        if wake != Wake::Ready {
-            let seen = newest.map_or("none".into(), |v: u64| v.to_string());
-            bail!(
-                "no weights from the leader of group {group} for step {version} within {} s \
-                 (newest seen in this wait: {seen})",
-                WEIGHTS_LIMIT.as_secs()
-            );
-        }
-        Ok(())
     }
 
     /// In real time a member takes the newest weights without waiting.
@@ -402,7 +420,9 @@ impl Inputs {
             }
             match wake {
                 Wake::Timeout if self.idle_since.elapsed() > IDLE_LIMIT => {
-                    bail!("nothing from the simulator for {} s", IDLE_LIMIT.as_secs())
+                    if let Some(why) = self.sim.gone(self.idle_since.elapsed()) {
+                        bail!("{why}");
+                    }
                 }
                 Wake::Timeout => {}
                 _ => self.idle_since = Instant::now(),

@@ -60,6 +60,8 @@ pub enum Stepped {
     /// ([`LegTask::offer_weights`]) and step the same state again.
     AwaitWeights {
         group: u8,
+        /// The group's leader, who sends them.
+        leader: Leg,
         version: u64,
     },
 }
@@ -252,7 +254,11 @@ impl LegTask {
         if let Brain::Learned(l) = &self.brain
             && let Some((group, version)) = l.awaits_weights(self.acted, self.lockstep)
         {
-            return Ok(Stepped::AwaitWeights { group, version });
+            return Ok(Stepped::AwaitWeights {
+                group,
+                leader: l.leader(),
+                version,
+            });
         }
         let (episode, step) = (state.episode, state.stamp.step);
         let delayed = self.see(state);
@@ -423,6 +429,14 @@ impl LegTask {
         match &mut self.brain {
             Brain::Learned(l) => l.save(),
             _ => Ok(()),
+        }
+    }
+
+    /// A leader with a learner thread: how long acting waited for it to catch up.
+    pub fn learner_waits(&self) -> Option<shared::latency::LatencySummary> {
+        match &self.brain {
+            Brain::Learned(l) => l.learner_waits(),
+            _ => None,
         }
     }
 

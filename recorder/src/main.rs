@@ -10,7 +10,6 @@ use clap::Parser;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use recorder::selection::{Continuity, RecordingSummary, Selection};
 use shared::RunConfig;
 use shared::bus::{Bus, ControlInbox, MAX_BLOCK, Sender, Topic, await_start, drain};
@@ -191,10 +190,7 @@ fn wait(waitset: &WaitSet<ipc::Service>, ports: &Ports) -> Result<bool> {
     let result =
         waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, MAX_BLOCK)?;
     ports.drain_listeners();
-    Ok(!matches!(
-        result,
-        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-    ))
+    Ok(!shared::bus::terminated(result))
 }
 
 fn main() -> Result<()> {

@@ -267,7 +267,7 @@ impl Replayer {
                 .task
                 .step(&input, &mut self.out)
                 .map_err(|e| Self::task_error(key, e))?;
-            let Stepped::AwaitWeights { group, version } = stepped else {
+            let Stepped::AwaitWeights { group, version, .. } = stepped else {
                 break;
             };
             let what = format!("weights of group {group} from step {version}");

@@ -455,10 +455,7 @@ pub fn wait_until(
                 block_for,
             )
             .map_err(|e| err("waitset", e))?;
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if terminated(result) {
             return Ok(Wake::Terminate);
         }
         if ready() {
@@ -468,6 +465,13 @@ pub fn wait_until(
             return Ok(Wake::Timeout);
         }
     }
+}
+
+/// Whether a wait ended because SIGINT or SIGTERM asked the process to stop. A wait that a
+/// signal only interrupted (`Interrupt`: the SIGCONT that continues a stopped process, …) is
+/// not: iceoryx2 reports a real request (SIGINT included) at the start of the next wait.
+pub fn terminated(result: WaitSetRunResult) -> bool {
+    result == WaitSetRunResult::TerminationRequest
 }
 
 /// The latest command of the coordinator's `control` topic.

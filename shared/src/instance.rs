@@ -338,48 +338,105 @@ fn new_token() -> std::io::Result<String> {
 }
 
 /// The directories a launch's files are in: the runtime directory, iceoryx2's two below it, and
-/// the shared-memory directory.
+/// the shared-memory directory. iceoryx2 keeps each node's files in a directory of its own
+/// under `nodes/`.
 fn launch_dirs(dir: &Path) -> [PathBuf; 4] {
     [
         dir.to_path_buf(),
         dir.join("services"),
-        dir.join("nodes"),
+        dir.join(NODES),
         PathBuf::from(SHM_DIR),
     ]
 }
 
-/// Removes every file of the last launch of `instance` (the caller holds its lock).
-fn wipe(dir: &Path, instance: &str) -> Result<(), InstanceError> {
+const NODES: &str = "nodes";
+
+/// Removes every file of the last launch of `instance` (the caller holds its lock), its token
+/// file included; how many.
+fn wipe(dir: &Path, instance: &str) -> Result<usize, InstanceError> {
     let token = match token(dir, instance) {
         Ok(t) => t,
-        Err(InstanceError::NotRunning { .. }) => return Ok(()),
+        Err(InstanceError::NotRunning { .. }) => return Ok(0),
         Err(e) => return Err(e),
     };
-    let prefix = prefix(&token);
-    for d in launch_dirs(dir) {
-        remove_with_prefix(&d, &prefix)?;
-    }
-    let path = token_path(dir, instance);
-    std::fs::remove_file(&path).map_err(io(&path))
-}
-
-fn remove_with_prefix(dir: &Path, prefix: &str) -> Result<(), InstanceError> {
-    let entries = match std::fs::read_dir(dir) {
-        Ok(e) => e,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(io(dir)(e)),
-    };
-    for entry in entries.flatten() {
-        if entry.file_name().to_string_lossy().starts_with(prefix) {
-            let path = entry.path();
-            match std::fs::remove_file(&path) {
-                Ok(()) => {}
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                Err(e) => return Err(io(&path)(e)),
-            }
+    let mut removed = 0;
+    for path in files_of(dir, &token) {
+        match std::fs::remove_file(&path) {
+            Ok(()) => removed += 1,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(io(&path)(e)),
+        }
+        // A node's directory goes with its last file.
+        if let Some(parent) = path.parent()
+            && parent.parent() == Some(&dir.join(NODES))
+        {
+            let _ = std::fs::remove_dir(parent);
         }
     }
-    Ok(())
+    let path = token_path(dir, instance);
+    std::fs::remove_file(&path).map_err(io(&path))?;
+    Ok(removed + 1)
+}
+
+/// What [`sweep`] removed.
+#[derive(Debug, Default, PartialEq, Eq)]
+pub struct Swept {
+    /// The dead instances, by name.
+    pub instances: Vec<String>,
+    /// Their files removed (shared memory, iceoryx2's files, tokens and locks).
+    pub files: usize,
+}
+
+/// Removes every file of every instance in this user's runtime directory whose lock nobody
+/// holds: launches killed as a whole (SIGKILL of the process group, the OOM killer) leave
+/// them. Each instance's lock is taken (without waiting) before anything of it is removed, so
+/// a launch running or starting at the same moment keeps its files. Only the user's own
+/// runtime directory (and the shared memory of its tokens) is touched.
+pub fn sweep() -> Result<Swept, InstanceError> {
+    let dir = runtime_dir()?;
+    let entries = std::fs::read_dir(&dir).map_err(io(&dir))?;
+    let mut names: Vec<String> = entries
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let instance = name
+                .strip_suffix(".lock")
+                .or_else(|| name.strip_suffix(".token"))?;
+            Some(instance.to_string())
+        })
+        .collect();
+    names.sort();
+    names.dedup();
+    let mut swept = Swept::default();
+    for instance in names {
+        let path = lock_path(&dir, &instance);
+        let existed = path.exists();
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .mode(0o600)
+            .open(&path)
+            .map_err(io(&path))?;
+        // SAFETY: flock on a descriptor we own.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            continue; // running, or being taken by a launch right now
+        }
+        let same = std::fs::metadata(&path)
+            .is_ok_and(|m| file.metadata().is_ok_and(|f| f.ino() == m.ino()));
+        if !same {
+            continue; // its last holder removed it as we opened it: nothing left
+        }
+        let removed = wipe(&dir, &instance)? + usize::from(existed);
+        // Removed while held, as a launch's own lock is (see `acquire`).
+        std::fs::remove_file(&path).map_err(io(&path))?;
+        if removed > 0 {
+            swept.files += removed;
+            swept.instances.push(instance);
+        }
+    }
+    Ok(swept)
 }
 
 /// Makes a file iceoryx2 created readable and writable by this user only (its global management
@@ -388,18 +445,27 @@ pub fn make_private(path: &Path) -> Result<(), InstanceError> {
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).map_err(io(path))
 }
 
-/// Every file of the running launch with `token`, in the runtime and shared-memory directories.
+/// Every file of the launch with `token`, in the runtime and shared-memory directories (node
+/// directories included).
 pub fn files_of(dir: &Path, token: &str) -> Vec<PathBuf> {
     let prefix = prefix(token);
     let mut files = Vec::new();
-    for d in launch_dirs(dir) {
-        if let Ok(entries) = std::fs::read_dir(&d) {
+    let mut add = |d: &Path| {
+        if let Ok(entries) = std::fs::read_dir(d) {
             files.extend(
                 entries
                     .flatten()
                     .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
                     .map(|e| e.path()),
             );
+        }
+    };
+    for d in launch_dirs(dir) {
+        add(&d);
+    }
+    if let Ok(nodes) = std::fs::read_dir(dir.join(NODES)) {
+        for node in nodes.flatten().filter(|e| e.path().is_dir()) {
+            add(&node.path());
         }
     }
     files
@@ -429,6 +495,47 @@ mod tests {
         drop(held);
         assert!(!is_running(&instance).unwrap());
         InstanceLock::acquire(&instance, Duration::ZERO).unwrap();
+    }
+
+    #[test]
+    fn a_sweep_removes_dead_instances_node_directories_included_and_keeps_running_ones() {
+        let dir = runtime_dir().unwrap();
+        // A launch killed as a whole: its token, a lock nobody holds, and its files.
+        let dead = name("dead");
+        let old = "a1b2c3d4e5f60718";
+        std::fs::write(token_path(&dir, &dead), old).unwrap();
+        std::fs::write(lock_path(&dir, &dead), "1 launch\n").unwrap();
+        let node = dir.join(NODES).join(format!("77{}", std::process::id()));
+        std::fs::create_dir_all(&node).unwrap();
+        let left = [
+            node.join(format!("{}node.details", prefix(old))),
+            dir.join(format!("{}1.event", prefix(old))),
+            PathBuf::from(SHM_DIR).join(format!("{}x.data", prefix(old))),
+        ];
+        for f in &left {
+            std::fs::write(f, b"").unwrap();
+        }
+        // A running one.
+        let live = name("live");
+        let held = InstanceLock::acquire(&live, Duration::ZERO).unwrap();
+        let kept =
+            PathBuf::from(SHM_DIR).join(format!("{}x.data", prefix(&token(&dir, &live).unwrap())));
+        std::fs::write(&kept, b"").unwrap();
+
+        let swept = sweep().unwrap();
+        assert!(swept.instances.contains(&dead), "{swept:?}");
+        assert!(!swept.instances.contains(&live), "{swept:?}");
+        // Three files, the token and the lock (other tests' dead instances may add to it).
+        assert!(swept.files >= 5, "{swept:?}");
+        for f in &left {
+            assert!(!f.exists(), "{} left", f.display());
+        }
+        assert!(!node.exists(), "the node directory was left");
+        assert!(!token_path(&dir, &dead).exists() && !lock_path(&dir, &dead).exists());
+        assert!(kept.exists(), "a running launch's file was removed");
+        assert!(is_running(&live).unwrap());
+        drop(held);
+        assert!(!kept.exists(), "the launch's own files go when it ends");
     }
 
     #[test]

@@ -175,6 +175,9 @@ pub struct LegReport {
     pub step_info_publish_to_leg_receive: LatencySummary,
     /// State read → command published.
     pub leg_compute: LatencySummary,
+    /// A leader with `controller.learner = "thread"`: how long acting waited for its learner
+    /// to be caught up (the snapshot at each weight-sync step, hand-ons, the checkpoint).
+    pub learner_wait: LatencySummary,
     /// How many steps old the state it acted on was (`observation_delay`).
     pub observation_age_steps: StepSummary,
     /// Neighbour messages lost on the way to it (`neighbour_drop`).

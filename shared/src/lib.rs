@@ -12,6 +12,7 @@ pub mod delay_line;
 pub mod instance;
 pub mod latency;
 pub mod latency_knobs;
+pub mod liveness;
 pub mod logging;
 pub mod messages;
 pub mod placement;

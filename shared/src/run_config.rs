@@ -365,8 +365,15 @@ pub struct SteppingConfig {
     pub wait: WaitStrategy,
     /// Spin budget of `spin-then-block` and `yield`, µs.
     pub spin_us: u64,
-    /// Lockstep: how long the simulator waits for a leg's command before naming it, ms.
+    /// A process stopped (SIGSTOP, a debugger) this long has hung the run, ms: the launcher
+    /// names it and stops the others. A placed run's `network.lease_ms` is below it.
     pub timeout_ms: u64,
+    /// While a lockstep step is slow, the simulator says every this many seconds who it waits
+    /// for, since when, and what each process did meanwhile.
+    pub slow_warning_s: f64,
+    /// A wait during which no process of the run made progress (ran code) for this long is a
+    /// hang, s: the run fails, naming who was waited for and the evidence.
+    pub hang_timeout_s: f64,
     /// Real-time: a leg's latest command older than this many steps is counted as late.
     pub late_after_steps: u64,
 }
@@ -378,6 +385,8 @@ impl Default for SteppingConfig {
             wait: WaitStrategy::Block,
             spin_us: 50,
             timeout_ms: 2000,
+            slow_warning_s: 5.0,
+            hang_timeout_s: 60.0,
             late_after_steps: 1,
         }
     }
@@ -640,6 +649,17 @@ impl RunConfig {
                 "stepping.timeout_ms",
                 "must be at least 1",
             ));
+        }
+        for (key, value) in [
+            ("stepping.slow_warning_s", self.stepping.slow_warning_s),
+            ("stepping.hang_timeout_s", self.stepping.hang_timeout_s),
+        ] {
+            if !(value.is_finite() && value > 0.0 && value <= 86_400.0) {
+                return Err(ConfigError::invalid(
+                    key,
+                    "must be a positive number of seconds, at most 86400 (a day)",
+                ));
+            }
         }
         if self.stepping.spin_us > 1_000_000 {
             return Err(ConfigError::invalid(

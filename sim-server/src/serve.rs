@@ -3,8 +3,9 @@
 //! episode, and stops on the coordinator's `STOP` or on SIGINT/SIGTERM.
 //!
 //! Lockstep: from step k the simulator steps (or resets) only once it holds the six commands of
-//! step k and `StepInfo{k}`; whatever is missing past `stepping.timeout_ms` is named in the
-//! error. Real-time: a wall-clock timer drives the steps and each leg's latest command is
+//! step k and `StepInfo{k}`. A slow step is waited for: every `stepping.slow_warning_s` the
+//! simulator says what is missing; it fails only when no process of the run made progress for
+//! `stepping.hang_timeout_s` (`shared::liveness`), naming what is missing and the evidence. Real-time: a wall-clock timer drives the steps and each leg's latest command is
 //! applied, its age recorded.
 
 use anyhow::{Context, Result, bail};
@@ -12,6 +13,7 @@ use iceoryx2::prelude::*;
 use shared::bus::{Bus, ControlInbox, Sender, Wake, await_start, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::{LatencyStats, SimLatencyReport};
+use shared::liveness::{Patience, Verdict};
 use shared::messages::{BodyState, LegCommand, Process, Ready, Stamp, StepEnd, StepInfo};
 use shared::run_config::{SteppingMode, WaitStrategy};
 use shared::{LEG_COUNT, Leg, RunConfig};
@@ -148,10 +150,22 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
     };
     let rx = (&commands_rx, &step_info_rx);
     let result = match config.stepping.mode {
-        SteppingMode::Lockstep => run_lockstep(&mut stepper, rx, &waitset, drain_all, &mut control),
-        SteppingMode::RealTime => {
-            run_real_time(&mut stepper, rx, &waitset, drain_all, &mut control)
-        }
+        SteppingMode::Lockstep => run_lockstep(
+            &mut stepper,
+            instance,
+            rx,
+            &waitset,
+            drain_all,
+            &mut control,
+        ),
+        SteppingMode::RealTime => run_real_time(
+            &mut stepper,
+            instance,
+            rx,
+            &waitset,
+            drain_all,
+            &mut control,
+        ),
     };
     if let Some(dir) = run_dir {
         write_latencies(dir, &latencies, &path, sim.rejected_commands())?;
@@ -289,13 +303,13 @@ type Rx<'a> = (&'a Subscriber<LegCommand>, &'a Subscriber<StepInfo>);
 /// Lockstep: waits for the six commands and the step info of step k, then steps (or resets).
 fn run_lockstep(
     s: &mut Stepper,
+    instance: &str,
     rx: Rx,
     waitset: &WaitSet<ipc::Service>,
     mut drain_all: impl FnMut(),
     control: &mut ControlInbox,
 ) -> Result<()> {
     let config = s.config;
-    let timeout = Duration::from_millis(config.stepping.timeout_ms);
     let spin = Duration::from_micros(config.stepping.spin_us);
     let wait = config.wait_of("sim");
     let substeps = config.sim.substeps() as u64;
@@ -303,7 +317,7 @@ fn run_lockstep(
     s.reset(gather.episode);
     let mut published_ns = s.publish(gather.episode, 0)?;
     loop {
-        let deadline = Instant::now() + timeout;
+        let mut patience = SlowWait::new(config, instance);
         loop {
             let mut failed = None;
             let wake = wait_until(
@@ -328,15 +342,14 @@ fn run_lockstep(
             if wake == Wake::Ready {
                 break;
             }
-            if Instant::now() > deadline {
-                bail!(
-                    "lockstep: nothing for episode {} step {} from {} within {} ms",
-                    gather.episode,
-                    gather.step,
+            patience.check(|| {
+                format!(
+                    "{} for episode {} step {}",
                     gather.missing(),
-                    config.stepping.timeout_ms
-                );
-            }
+                    gather.episode,
+                    gather.step
+                )
+            })?;
         }
         s.latencies
             .round
@@ -349,7 +362,7 @@ fn run_lockstep(
             if episode >= config.episodes {
                 // The run's last episode is over: no state of an episode that is not part of
                 // the run (legs would act and learn on it, or not, as timing has it).
-                return await_stop(config, waitset, drain_all, control);
+                return await_stop(config, instance, waitset, drain_all, control);
             }
             s.reset(episode);
         } else {
@@ -368,14 +381,48 @@ fn run_lockstep(
     }
 }
 
+/// A lockstep wait of the simulator: waited for while the run makes progress, said when slow,
+/// an error once nothing made progress for `stepping.hang_timeout_s`.
+struct SlowWait<'a> {
+    instance: &'a str,
+    patience: Patience,
+}
+
+impl SlowWait<'_> {
+    fn new<'a>(config: &RunConfig, instance: &'a str) -> SlowWait<'a> {
+        SlowWait {
+            instance,
+            patience: Patience::new(&config.stepping, Instant::now()),
+        }
+    }
+
+    fn check(&mut self, waiting_for: impl FnOnce() -> String) -> Result<()> {
+        let now = Instant::now();
+        let mut sample = shared::liveness::sample;
+        if !self.patience.watching() {
+            let processes = shared::liveness::run_processes(self.instance, "sim-server");
+            self.patience.watch(&processes, &mut sample);
+        }
+        match self.patience.check(now, waiting_for, &mut sample) {
+            Verdict::Wait => Ok(()),
+            Verdict::Slow(line) => {
+                eprintln!("sim-server: lockstep {line}");
+                Ok(())
+            }
+            Verdict::Hung(e) => bail!("lockstep hung: {e}"),
+        }
+    }
+}
+
 /// After the last episode: waits for the coordinator's stop (or SIGINT/SIGTERM).
 fn await_stop(
     config: &RunConfig,
+    instance: &str,
     waitset: &WaitSet<ipc::Service>,
     mut drain_all: impl FnMut(),
     control: &mut ControlInbox,
 ) -> Result<()> {
-    let deadline = Instant::now() + Duration::from_millis(config.stepping.timeout_ms);
+    let mut patience = SlowWait::new(config, instance);
     loop {
         let wake = wait_until(
             waitset,
@@ -388,12 +435,7 @@ fn await_stop(
         if wake == Wake::Terminate || control.stopped()? {
             return Ok(());
         }
-        if Instant::now() > deadline {
-            bail!(
-                "the run's last episode ended but the coordinator did not stop it within {} ms",
-                config.stepping.timeout_ms
-            );
-        }
+        patience.check(|| "the coordinator to stop the run after its last episode".into())?;
     }
 }
 
@@ -403,6 +445,7 @@ fn await_stop(
 /// period.
 fn run_real_time(
     s: &mut Stepper,
+    instance: &str,
     (commands_rx, info_rx): Rx,
     waitset: &WaitSet<ipc::Service>,
     mut drain_all: impl FnMut(),
@@ -446,7 +489,7 @@ fn run_real_time(
         while clock.done < due {
             clock.receive(s, commands_rx)?;
             if !clock.physics_step(s, info_rx)? {
-                return await_stop(config, waitset, drain_all, control);
+                return await_stop(config, instance, waitset, drain_all, control);
             }
         }
         let result = waitset
@@ -458,12 +501,7 @@ fn run_real_time(
                 dt * 4,
             )
             .context("waiting for the next physics step")?;
-        if matches!(
-            result,
-            iceoryx2::waitset::WaitSetRunResult::TerminationRequest
-                | iceoryx2::waitset::WaitSetRunResult::Interrupt
-        ) || control.stopped()?
-        {
+        if shared::bus::terminated(result) || control.stopped()? {
             return Ok(());
         }
     }

@@ -53,6 +53,7 @@ fn a_process_killed_during_start_up_never_wedges_the_next_launch() {
     let name = instance("startup-kill");
     let _cleanup = Cleanup(name.clone());
     let mut rng = Lcg(20261214);
+    let mut killed = Vec::new();
     for trial in 0..20 {
         let runs = tmp.path().join(format!("killed-{trial}"));
         let mut run = Launch::start(&short, &name, &runs);
@@ -66,6 +67,9 @@ fn a_process_killed_during_start_up_never_wedges_the_next_launch() {
         unsafe { libc::kill(victim as i32, libc::SIGKILL) };
         let _ = run.wait(Duration::from_secs(20));
         drop(run);
+        if let Ok(token) = instance::token(&instance::runtime_dir().unwrap(), &name) {
+            killed.push(token);
+        }
 
         let mut again = Launch::start(&short, &name, &tmp.path().join(format!("next-{trial}")));
         let (status, out, err) = again.wait(Duration::from_secs(30));
@@ -81,6 +85,11 @@ fn a_process_killed_during_start_up_never_wedges_the_next_launch() {
         "the instance's files outlived its last launch"
     );
     assert!(!instance::is_running(&name).unwrap());
+    // Nothing of a killed launch is left either, node directories included.
+    for token in &killed {
+        let left = instance::files_of(&dir, token);
+        assert!(left.is_empty(), "token {token}: {left:?}");
+    }
 }
 
 #[test]
@@ -239,4 +248,166 @@ fn another_user_can_neither_read_nor_break_nor_squat_a_run() {
         "{err}"
     );
     assert!(processes_of(&instance("squatted")).is_empty());
+}
+
+/// Busy loops at nice 0 (as a build beside a training), killed when dropped.
+struct Load(Vec<std::process::Child>);
+
+impl Load {
+    fn start(n: usize) -> Load {
+        Load(
+            (0..n)
+                .map(|_| {
+                    Command::new("sh")
+                        .args(["-c", "while :; do :; done"])
+                        .spawn()
+                        .unwrap()
+                })
+                .collect(),
+        )
+    }
+}
+
+impl Drop for Load {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Every file of a finished DDPG run that must not depend on timing: the episodes and the
+/// weights each leg acted with.
+fn learned(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files = vec!["episodes.csv".to_string()];
+    files.extend(["L1", "L2", "L3", "R1", "R2", "R3"].map(|l| format!("policy-{l}.json")));
+    files
+        .into_iter()
+        .map(|f| {
+            let bytes = std::fs::read(dir.join(&f)).unwrap();
+            (f, bytes)
+        })
+        .collect()
+}
+
+#[test]
+fn a_training_beside_two_busy_loops_finishes_and_learns_what_it_learns_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Tripod: at every weight-sync step the members wait for their leader's snapshot, which
+    // waits for the leader's learner thread (nice 19).
+    let cfg = config(
+        tmp.path(),
+        "tripod.toml",
+        "stand-up.toml",
+        &[
+            ("", "episodes = 4"),
+            ("controller", "policy = \"tripod\""),
+            ("controller.ddpg", "warmup_steps = 100"),
+        ],
+    );
+    let mut runs = Vec::new();
+    for loaded in [false, true] {
+        let _load = loaded.then(|| Load::start(2));
+        let name = instance(&format!("load-{loaded}"));
+        let dir = run_to_end(
+            &cfg,
+            &name,
+            &tmp.path().join(format!("runs-{loaded}")),
+            Duration::from_secs(300),
+        );
+        runs.push(learned(&dir));
+    }
+    for ((file, alone), (_, loaded)) in runs[0].iter().zip(&runs[1]) {
+        assert!(alone == loaded, "{file} differs under load");
+    }
+}
+
+#[test]
+fn a_launch_killed_as_a_whole_leaves_no_file_once_another_launch_starts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let name = instance("group-kill");
+    let _cleanup = Cleanup(name.clone());
+    let run = Launch::start(&endless_config(tmp.path()), &name, &tmp.path().join("runs"));
+    run.wait_for_line("episode 1/", Duration::from_secs(30));
+    let dir = instance::runtime_dir().unwrap();
+    let token = instance::token(&dir, &name).unwrap();
+    let files = instance::files_of(&dir, &token);
+    assert!(files.len() > 50, "{files:?}");
+    // As `kill -9 -PGID` or the OOM killer: all at once, nobody gets to clean up.
+    let pids = processes_of(&name);
+    assert!(pids.len() >= 9, "{pids:?}");
+    for sig in [libc::SIGSTOP, libc::SIGKILL] {
+        for &pid in &pids {
+            // SAFETY: processes of this test's instance.
+            unsafe { libc::kill(pid as i32, sig) };
+        }
+    }
+    wait_until_gone(&name, Duration::from_secs(5));
+    drop(run);
+    let left = instance::files_of(&dir, &token).len();
+    assert!(
+        left > 50,
+        "a whole-group kill left {left} files, expected all of them"
+    );
+
+    let short = config(
+        tmp.path(),
+        "short.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 1"), ("", "episode_steps = 20")],
+    );
+    let other = instance("after-group-kill");
+    let mut next = Launch::start(&short, &other, &tmp.path().join("next"));
+    let (status, out, err) = next.wait(Duration::from_secs(30));
+    assert!(status.success(), "{out}\n{err}");
+    assert!(out.contains("clean: removed"), "{out}");
+    let left = instance::files_of(&dir, &token);
+    assert!(
+        left.is_empty(),
+        "{} files of the killed launch left: {left:?}",
+        left.len()
+    );
+    assert!(instance::token(&dir, &name).is_err(), "its token is left");
+    assert!(
+        !dir.join(format!("{name}.lock")).exists(),
+        "its lock is left"
+    );
+}
+
+#[test]
+fn a_step_held_up_for_seconds_is_waited_for_and_said_then_the_run_finishes() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The launcher names a stopped process after `timeout_ms`; here it is held up for 7 s,
+    // longer than the legs and the coordinator wait before they look whether the simulator
+    // still runs (5 s), and the run must go on.
+    let cfg = config(
+        tmp.path(),
+        "slow.toml",
+        "stand-up-scripted.toml",
+        &[
+            ("", "episodes = 20"),
+            ("stepping", "timeout_ms = 30000"),
+            ("stepping", "slow_warning_s = 2.0"),
+        ],
+    );
+    let name = instance("held-up");
+    let runs = tmp.path().join("runs");
+    let mut run = Launch::start(&cfg, &name, &runs);
+    run.wait_for_line("episode 1/", Duration::from_secs(30));
+    let pid = pids_of_run(&runs).unwrap()["leg-agent L2"]
+        .as_u64()
+        .unwrap() as u32;
+    // SAFETY: a process of this test's instance.
+    unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_secs(7));
+    unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+    let (status, out, err) = run.wait(Duration::from_secs(60));
+    assert!(status.success(), "{out}\n{err}");
+    let said: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("sim-server: lockstep still waiting for leg-agent L2 (command)"))
+        .collect();
+    assert!(said.len() >= 2, "{err}");
+    assert!(said[0].contains("leg-agent L2 STOPPED"), "{}", said[0]);
 }

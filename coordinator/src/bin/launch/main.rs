@@ -42,6 +42,11 @@ struct Cli {
     /// Validate the configuration, print it resolved, and exit without starting anything.
     #[arg(long)]
     check: bool,
+    /// Only remove what dead launches left (every launch does this first): the shared memory,
+    /// iceoryx2 files, tokens and locks of every instance of this user that no process holds.
+    /// Prints what went and exits.
+    #[arg(long, conflicts_with_all = ["check", "eval", "resume"])]
+    clean: bool,
     /// Directory that receives the run directory `<name>-<time>/`.
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
@@ -93,6 +98,15 @@ struct Cli {
 fn main() {
     shared::logging::init();
     let cli = Cli::parse();
+    if cli.clean {
+        match sweep(true) {
+            Ok(()) => return,
+            Err(e) => {
+                eprintln!("launch: {e:#}");
+                std::process::exit(1);
+            }
+        }
+    }
     let config = match (&cli.eval, &cli.resume) {
         (Some(run), _) => preflight::evaluation_config(run, cli.eval_episodes).and_then(|mut c| {
             preflight::evaluate_under(&mut c, cli.eval_latency.as_deref(), cli.eval_real_time)?;
@@ -146,6 +160,28 @@ fn main() {
     }
 }
 
+/// Removes the files of dead instances of this user (see `shared::instance::sweep`) and says
+/// what went (`always`: also when nothing did).
+fn sweep(always: bool) -> Result<()> {
+    let swept = shared::instance::sweep().context("removing what dead launches left")?;
+    let dir = shared::instance::runtime_dir()?;
+    if swept.instances.is_empty() {
+        if always {
+            shared::say!("clean: no dead instance in {}", dir.display());
+        }
+    } else {
+        shared::say!(
+            "clean: removed {} files of {} dead instances ({}) from {} and {}",
+            swept.files,
+            swept.instances.len(),
+            swept.instances.join(", "),
+            dir.display(),
+            shared::instance::SHM_DIR,
+        );
+    }
+    Ok(())
+}
+
 /// The directory of the sim-server, leg-agent and coordinator binaries.
 fn bin_dir(cli: &Cli) -> Result<PathBuf> {
     match &cli.bin_dir {
@@ -172,6 +208,7 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
         }
     });
     validate_instance(&instance)?;
+    sweep(false)?;
     // Held by this launch and its processes: whatever an earlier launch of the instance left
     // goes first, and a running one is named.
     let lock = InstanceLock::acquire(&instance, INSTANCE_WAIT)?;
