@@ -317,6 +317,9 @@ impl Shell<'_> {
     ) -> Result<Outcome> {
         let mut handled = None;
         let mut idle_since = Instant::now();
+        let wall_budget = (self.config.wall_budget_s > 0.0)
+            .then(|| Duration::from_secs_f64(self.config.wall_budget_s));
+        let mut first_state: Option<Instant> = None;
         loop {
             let event = self.ports.next_event(self.waitset, self.config, handled)?;
             self.ports.serve_ctl(status, coordinator)?;
@@ -332,6 +335,11 @@ impl Shell<'_> {
                 Event::State(state) => state,
             };
             idle_since = Instant::now();
+            if let Some(budget) = wall_budget
+                && first_state.get_or_insert(idle_since).elapsed() >= budget
+            {
+                coordinator.out_of_time();
+            }
             handled = Some((state.episode, state.stamp.step));
             let received = monotonic_ns();
             status.record_state(&state, received);

@@ -47,6 +47,7 @@ pub struct Coordinator {
     policy: Option<PolicyKind>,
     pending: Option<PolicyKind>,
     stop_requested: bool,
+    out_of_time: bool,
     central: Option<Central>,
     episode: Option<u64>,
     previous: BodyState,
@@ -79,6 +80,7 @@ impl Coordinator {
             policy,
             pending: None,
             stop_requested: false,
+            out_of_time: false,
             central,
             episode: None,
             previous: BodyState::default(),
@@ -115,9 +117,14 @@ impl Coordinator {
         self.stop_requested
     }
 
-    /// Whether this launch has run the `total_steps` budget.
+    /// The `wall_budget_s` is spent: the run ends at the next step, as at `total_steps`.
+    pub fn out_of_time(&mut self) {
+        self.out_of_time = true;
+    }
+
+    /// Whether this launch has run its `total_steps` or `wall_budget_s` budget.
     fn budget_spent(&self) -> bool {
-        self.config.total_steps > 0 && self.steps >= self.config.total_steps
+        self.out_of_time || (self.config.total_steps > 0 && self.steps >= self.config.total_steps)
     }
 
     pub fn returns(&self) -> [f32; LEG_COUNT] {

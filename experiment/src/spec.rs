@@ -203,6 +203,9 @@ struct ExperimentFile {
     /// Control steps each training may run in all (replacing the base's `total_steps`; 0: no
     /// budget). Equal budgets make trainings of different policies comparable.
     total_steps: Option<u64>,
+    /// Wall-clock seconds each training may run (replacing the base's `wall_budget_s`): for
+    /// comparing learners at equal time. Not reproducible step for step.
+    wall_budget_s: Option<f64>,
     /// Greedy evaluation episodes after each training (Fig. 4, final height error).
     #[serde(default = "one")]
     eval_episodes: u64,
@@ -249,6 +252,7 @@ impl TrainingFile {
         &self,
         base: &RunConfig,
         (episodes, steps, budget): (u64, u64, Option<u64>),
+        wall_budget: Option<f64>,
     ) -> Result<Training, String> {
         if !valid_name(&self.name) {
             return Err("a name of letters, digits, - and _ is needed".into());
@@ -263,6 +267,9 @@ impl TrainingFile {
         config.controller.policy = policy;
         if let Some(budget) = budget {
             config.total_steps = budget;
+        }
+        if let Some(seconds) = wall_budget {
+            config.wall_budget_s = seconds;
         }
         if let Some(algorithm) = self.algorithm {
             config.controller.ddpg.algorithm = algorithm;
@@ -349,7 +356,7 @@ impl Experiment {
                 return Err(invalid(&entry, "duplicate name".into()));
             }
             let training = t
-                .resolve(&base, (episodes, episode_steps, budget))
+                .resolve(&base, (episodes, episode_steps, budget), file.wall_budget_s)
                 .map_err(|message| invalid(&entry, message))?;
             trainings.push(training);
         }

@@ -10,10 +10,10 @@
 //! instead of holding a core while the others wait for it. When the acting thread needs the
 //! learner caught up (a snapshot at a weight-sync step, a hand-on, the checkpoint, or a full
 //! queue), it does not wait for the nice-19 thread to get there: it runs the jobs still queued
-//! itself, at its own priority. On a busy machine a nice-19 thread gets about 1.5 % of a core
-//! against two nice-0 compilers; waiting for it held every leg of the group, and the lockstep
-//! with them, for seconds (a priority inversion). What the acting thread can still wait for is
-//! the one job the worker is running when it asks.
+//! itself, at its own priority, and the worker starts no job meanwhile. On a busy machine a
+//! nice-19 thread gets about 1.5 % of a core against two nice-0 compilers; waiting for it held
+//! every leg of the group, and the lockstep with them, for seconds (a priority inversion). What
+//! the acting thread can still wait for is the one job the worker is running when it asks.
 
 use crate::{Learner, LearnerError};
 use shared::latency::{LatencyStats, LatencySummary};
@@ -63,6 +63,9 @@ struct Queue {
     jobs: VecDeque<Job>,
     closed: bool,
     failed: Option<String>,
+    /// The acting thread wants the learner: the worker starts no job until it is done (a
+    /// mutex is not fair, and a worker that locks it again at once could keep it for many).
+    wanted: bool,
 }
 
 /// Lock order: `learner` before `queue`. The queue's lock is held only to push or pop a job.
@@ -101,6 +104,7 @@ impl LearnerThread {
                 jobs: VecDeque::with_capacity(QUEUE),
                 closed: false,
                 failed: None,
+                wanted: false,
             }),
             ready: Condvar::new(),
             learner: Mutex::new(learner),
@@ -146,25 +150,37 @@ impl LearnerThread {
         }
         drop(q);
         // Full: the acting thread catches up itself rather than wait for the worker.
-        let mut learner = self.caught_up()?;
-        run(&mut learner, job)?;
-        Ok(())
+        self.caught_up(|learner| Ok(run(learner, job)?))
     }
 
-    /// The learner, with every job queued so far run (by this thread, at its priority, those
-    /// the worker has not begun); the time it took is recorded as a wait.
-    fn caught_up(&mut self) -> Result<MutexGuard<'_, Learner>, WorkerError> {
+    /// Runs `f` on the learner once every job queued so far has run: by this thread, at its
+    /// priority, those the worker has not begun. The time until `f` starts is recorded as a
+    /// wait.
+    fn caught_up<R>(
+        &mut self,
+        f: impl FnOnce(&mut Learner) -> Result<R, WorkerError>,
+    ) -> Result<R, WorkerError> {
         let start = Instant::now();
-        let shared = &*self.shared;
-        if let Some(e) = &shared.queue()?.failed {
-            return Err(WorkerError::Failed(e.clone()));
+        let shared = Arc::clone(&self.shared);
+        let waits = &mut self.waits;
+        {
+            let mut q = shared.queue()?;
+            if let Some(e) = &q.failed {
+                return Err(WorkerError::Failed(e.clone()));
+            }
+            q.wanted = true;
         }
-        let mut learner = shared.learner.lock().map_err(|_| WorkerError::Gone)?;
-        while let Some(job) = shared.pop()? {
-            run(&mut learner, job)?;
-        }
-        self.waits.record(start.elapsed().as_nanos() as u64);
-        Ok(learner)
+        let result = (|| {
+            let mut learner = shared.learner.lock().map_err(|_| WorkerError::Gone)?;
+            while let Some(job) = shared.pop()? {
+                run(&mut learner, job)?;
+            }
+            waits.record(start.elapsed().as_nanos() as u64);
+            f(&mut learner)
+        })();
+        shared.queue()?.wanted = false;
+        shared.ready.notify_one();
+        result
     }
 
     pub fn store(&mut self, t: &Transition) -> Result<(), WorkerError> {
@@ -180,23 +196,24 @@ impl LearnerThread {
     }
 
     pub fn hand_on(&mut self, dir: &Path) -> Result<(), WorkerError> {
-        Ok(self.caught_up()?.hand_on(dir)?)
+        self.caught_up(|learner| Ok(learner.hand_on(dir)?))
     }
 
     /// The actor's parameters after every job queued so far, into `out`; how many.
     pub fn snapshot(&mut self, out: &mut [f32]) -> Result<usize, WorkerError> {
-        let mut learner = self.caught_up()?;
-        let mut n = 0;
-        for (slot, v) in out.iter_mut().zip(learner.actor().parameters()) {
-            *slot = v;
-            n += 1;
-        }
-        Ok(n)
+        self.caught_up(|learner| {
+            let mut n = 0;
+            for (slot, v) in out.iter_mut().zip(learner.actor().parameters()) {
+                *slot = v;
+                n += 1;
+            }
+            Ok(n)
+        })
     }
 
     /// Writes the checkpoint once every job before it has run.
     pub fn save(&mut self) -> Result<(), WorkerError> {
-        Ok(self.caught_up()?.save()?)
+        self.caught_up(|learner| Ok(learner.save()?))
     }
 
     /// How long the acting thread waited for the learner to be caught up (snapshots at
@@ -224,8 +241,8 @@ fn work(shared: &Shared) -> Result<(), WorkerError> {
     loop {
         {
             let mut q = shared.queue()?;
-            while q.jobs.is_empty() {
-                if q.closed {
+            while q.jobs.is_empty() || q.wanted {
+                if q.closed && q.jobs.is_empty() {
                     return Ok(());
                 }
                 q = shared.ready.wait(q).map_err(|_| WorkerError::Gone)?;

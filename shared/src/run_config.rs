@@ -502,6 +502,11 @@ pub struct RunConfig {
     /// `episodes` still ends it; a resumed run gets the budget again). The episode under way
     /// stops there, as a time-out (not terminal).
     pub total_steps: u64,
+    /// The run ends at the first step after this many seconds of wall clock since the run's
+    /// first state (0: no limit), as `total_steps` does. Wall clock depends on the machine:
+    /// a run with this limit is not reproducible step for step; it is for comparing learners
+    /// at equal time.
+    pub wall_budget_s: f64,
     /// Print a progress line every this many episodes (0: only at the end).
     pub progress_every: u64,
     /// Number of the first episode: a resumed run continues the count (set by
@@ -533,6 +538,7 @@ impl Default for RunConfig {
             episodes: 3,
             episode_steps: 150,
             total_steps: 0,
+            wall_budget_s: 0.0,
             progress_every: 1,
             first_episode: 0,
             record: RecordMode::Off,
@@ -648,6 +654,12 @@ impl RunConfig {
             return Err(ConfigError::invalid(
                 "stepping.timeout_ms",
                 "must be at least 1",
+            ));
+        }
+        if !(self.wall_budget_s.is_finite() && self.wall_budget_s >= 0.0) {
+            return Err(ConfigError::invalid(
+                "wall_budget_s",
+                "must be 0 (no limit) or a positive number of seconds",
             ));
         }
         for (key, value) in [

@@ -59,6 +59,7 @@ pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String>
     config.name = format!("{}-eval", config.name);
     config.episodes = episodes;
     config.total_steps = 0;
+    config.wall_budget_s = 0.0;
     config.progress_every = 1;
     config.controller.evaluate = Some(
         run.canonicalize()
