@@ -204,6 +204,36 @@ pub fn process_state(pid: u32) -> ProcessState {
     }
 }
 
+/// What taking an instance's lock file without waiting gave.
+enum Lock {
+    /// Held by this process: the file at the path, locked.
+    Held(File),
+    /// Another process holds it (the file, to read who from).
+    Busy(File),
+    /// Its last holder removed the file as we opened it: a lock on a removed file holds
+    /// nothing, so take the one on the path again.
+    Removed,
+}
+
+/// Opens (creating it, mode 0600) and locks `path` without waiting.
+fn try_lock(path: &Path) -> Result<Lock, InstanceError> {
+    let file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .mode(0o600)
+        .open(path)
+        .map_err(io(path))?;
+    // SAFETY: flock on a descriptor we own.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        return Ok(Lock::Busy(file));
+    }
+    let same = std::fs::metadata(path)
+        .is_ok_and(|m| file.metadata().is_ok_and(|f| f.ino() == m.ino()));
+    Ok(if same { Lock::Held(file) } else { Lock::Removed })
+}
+
 /// Exclusive hold of one instance for one launch; see the module's documentation.
 pub struct InstanceLock {
     file: File,
@@ -219,28 +249,13 @@ impl InstanceLock {
         let path = lock_path(&dir, instance);
         let start = Instant::now();
         let file = loop {
-            let mut file = OpenOptions::new()
-                .read(true)
-                .write(true)
-                .create(true)
-                .truncate(false)
-                .mode(0o600)
-                .open(&path)
-                .map_err(io(&path))?;
-            // SAFETY: flock on a descriptor we own.
-            if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-                if start.elapsed() >= wait {
+            match try_lock(&path)? {
+                Lock::Held(file) => break file,
+                Lock::Busy(mut file) if start.elapsed() >= wait => {
                     return Err(in_use(instance, &mut file, start.elapsed()));
                 }
-                std::thread::sleep(Duration::from_millis(20));
-                continue;
-            }
-            // The last holder removes the file before it lets go: a lock on a removed file
-            // holds nothing, so take the one on the path again.
-            let same = std::fs::metadata(&path)
-                .is_ok_and(|m| file.metadata().is_ok_and(|f| f.ino() == m.ino()));
-            if same {
-                break file;
+                Lock::Busy(_) => std::thread::sleep(Duration::from_millis(20)),
+                Lock::Removed => {}
             }
         };
         wipe(&dir, instance)?;
@@ -411,23 +426,11 @@ pub fn sweep() -> Result<Swept, InstanceError> {
     for instance in names {
         let path = lock_path(&dir, &instance);
         let existed = path.exists();
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .mode(0o600)
-            .open(&path)
-            .map_err(io(&path))?;
-        // SAFETY: flock on a descriptor we own.
-        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-            continue; // running, or being taken by a launch right now
-        }
-        let same = std::fs::metadata(&path)
-            .is_ok_and(|m| file.metadata().is_ok_and(|f| f.ino() == m.ino()));
-        if !same {
-            continue; // its last holder removed it as we opened it: nothing left
-        }
+        // Busy: running, or being taken by a launch right now. Removed: its last holder
+        // removed it as we opened it, and with it everything else.
+        let Lock::Held(_file) = try_lock(&path)? else {
+            continue;
+        };
         let removed = wipe(&dir, &instance)? + usize::from(existed);
         // Removed while held, as a launch's own lock is (see `acquire`).
         std::fs::remove_file(&path).map_err(io(&path))?;
