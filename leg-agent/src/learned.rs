@@ -291,9 +291,10 @@ impl Learned {
             w.len = learner.actor(&mut w.values)? as u32;
             w.valid_from = acted;
             w.group = self.group;
+            // Stamped with the clock when it is sent (`ports.rs`): the step reads no clock.
             w.stamp = Stamp {
                 step: acted,
-                sent_ns: shared::clock::monotonic_ns(),
+                sent_ns: 0,
             };
             publish = true;
             self.applied = None;
@@ -380,7 +381,7 @@ impl Learned {
             let t = Transition {
                 stamp: Stamp {
                     step: cur.step,
-                    sent_ns: shared::clock::monotonic_ns(),
+                    sent_ns: 0, // stamped when sent (`ports.rs`)
                 },
                 seq: cur.seq,
                 episode: cur.episode,

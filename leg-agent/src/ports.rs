@@ -248,7 +248,9 @@ impl Ports {
         if out.weights
             && let Some(w) = task.weights()
         {
-            self.weights_tx.send(*w)?;
+            let mut w = *w;
+            w.stamp.sent_ns = monotonic_ns();
+            self.weights_tx.send(w)?;
         }
         Ok(())
     }

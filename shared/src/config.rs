@@ -102,7 +102,7 @@ pub struct ServoConfig {
     /// which must exceed the physics step for the torque-speed limit to be resolved (the
     /// tibia alone gives 0.7 ms). The default, 2e-4, makes it 1.5 ms for the tibia. On the link
     /// it also adds to the parent's rotation about the axis, which a rotor on the joint
-    /// coordinate would not (see the README, *Physics fidelity*).
+    /// coordinate would not (see docs/simulator.md, *Physics fidelity*).
     pub armature: f32,
     /// Viscous damping of the gearbox in N·m·s/rad, applied whenever the joint is powered.
     pub damping: f32,
@@ -139,7 +139,7 @@ pub struct SimConfig {
     pub solver_iterations: usize,
     /// Gauss-Seidel passes over the constraints in each substep (rapier's
     /// `num_internal_pgs_iterations`). The light leg links under the heavy torso need more than
-    /// one for joint limits to hold under load; see the README's physics performance table.
+    /// one for joint limits to hold under load; see the physics performance table in docs/simulator.md.
     pub pgs_iterations: usize,
     /// Unbiased relaxation passes after each substep (rapier's
     /// `num_internal_stabilization_iterations`); 0 skips them.

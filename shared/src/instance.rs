@@ -229,9 +229,13 @@ fn try_lock(path: &Path) -> Result<Lock, InstanceError> {
     if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
         return Ok(Lock::Busy(file));
     }
-    let same = std::fs::metadata(path)
-        .is_ok_and(|m| file.metadata().is_ok_and(|f| f.ino() == m.ino()));
-    Ok(if same { Lock::Held(file) } else { Lock::Removed })
+    let same =
+        std::fs::metadata(path).is_ok_and(|m| file.metadata().is_ok_and(|f| f.ino() == m.ino()));
+    Ok(if same {
+        Lock::Held(file)
+    } else {
+        Lock::Removed
+    })
 }
 
 /// Exclusive hold of one instance for one launch; see the module's documentation.

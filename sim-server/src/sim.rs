@@ -7,7 +7,7 @@
 //! step costs 172 µs against 23 µs for impulse joints with the default solver settings below,
 //! and with those settings the impulse joints pass every accuracy test in `tests/physics.rs`
 //! (a joint holds a static load within 1e-3 rad for 2 s, a link accelerates at τ/I within
-//! 1 %, limits hold under stall torque). The README's performance table has the figures of
+//! 1 %, limits hold under stall torque). The performance table in docs/simulator.md has the figures of
 //! each setting and what it costs in accuracy.
 //!
 //! Solver settings: 2 substeps × `pgs_iterations` Gauss-Seidel passes, no relaxation pass, no
@@ -29,7 +29,7 @@
 //! Each joint carries the rotor's reflected inertia (`armature`) on its child link, as a real
 //! servo's turns with the joint: without it the tibia's own inertia (~2e-4 kg·m²) would give
 //! the motor a time constant below the physics step. On the link it also resists the parent's
-//! rotation about the joint axis (see the README, *Physics fidelity*, for what that costs and
+//! rotation about the joint axis (see docs/simulator.md, *Physics fidelity*, for what that costs and
 //! why the joint-coordinate form was not kept).
 
 //! # DoF lock and disabled joints
@@ -576,7 +576,7 @@ fn new_world(config: &SimConfig) -> (PhysicsWorld, ColliderHandle) {
 /// Each link's inertia with the servos' rotors. The rotor inertia, reflected through the
 /// gearbox, turns with the joint: it adds `armature · a aᵀ` to the child link's inertia (a: the
 /// joint axis in the child frame). On the link it also resists the parent's rotation about that
-/// axis, which a rotor on the joint coordinate would not (see the README, *Physics fidelity*).
+/// axis, which a rotor on the joint coordinate would not (see docs/simulator.md, *Physics fidelity*).
 fn link_inertias(model: &RobotModel, armature: f32) -> Vec<Matrix> {
     let mut inertia: Vec<Matrix> = model
         .links

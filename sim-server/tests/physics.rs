@@ -129,7 +129,7 @@ fn free_link_accelerates_at_torque_over_inertia() {
     config.servo.damping = 0.0;
     // The coxa turns the whole (locked) leg against the pinned torso, the femur the outer leg.
     // The tibia hangs on two locked joints of light links, whose compliance under iterative
-    // constraint solving shows as a few per cent: it is held to 5 % (see the README).
+    // constraint solving shows as a few per cent: it is held to 5 % (see docs/simulator.md).
     for (leg, kind, tolerance) in [
         (Leg::R1, JointKind::Coxa, 0.01),
         (Leg::L2, JointKind::Femur, 0.01),

@@ -34,10 +34,9 @@ pub fn build_binaries() {
     BUILD.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            // The same selection as `scripts/test` (`cargo test --release --workspace`), so
-            // that features resolve alike and this finds everything built: the viewer's rerun
-            // turns on features of shared dependencies (serde's `rc`, …) that a build of the
-            // default members alone would compile without.
+            // The same selection as `scripts/test` (`cargo test --release --workspace`): it
+            // finds everything built (tests/tests/build.rs: every selection resolves the same
+            // features).
             .args([
                 "build",
                 "--release",

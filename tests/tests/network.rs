@@ -1,7 +1,7 @@
 //! A run split across two hosts: two network namespaces joined by a veth pair, the simulator,
 //! the coordinator and R1–R3 in one, L1–L3 in the other, each part with its own launcher,
 //! runtime directory and shared memory, and a bridge between them over Zenoh. Needs root (to
-//! create namespaces), which CI has.
+//! create namespaces) and iproute2: ignored otherwise; `scripts/test` runs them as root.
 
 use e2e_tests::{Launch, config, instance, only_run_dir, processes_of};
 use std::path::{Path, PathBuf};
@@ -142,6 +142,7 @@ fn part_of(run: &Path) -> serde_json::Value {
 }
 
 #[test]
+#[ignore = "needs root and iproute2, for network namespaces (scripts/test runs it as root)"]
 fn a_lockstep_training_split_across_two_hosts_learns_exactly_as_on_one() {
     let tmp = tempfile::tempdir().unwrap();
     let changes = [
@@ -182,6 +183,7 @@ fn a_lockstep_training_split_across_two_hosts_learns_exactly_as_on_one() {
 }
 
 #[test]
+#[ignore = "needs root and iproute2, for network namespaces (scripts/test runs it as root)"]
 fn a_cut_link_or_a_dead_far_process_is_named_by_both_parts_and_stops_everything() {
     let tmp = tempfile::tempdir().unwrap();
     let hosts = Hosts::create("c", 2);
@@ -256,6 +258,7 @@ fn leg_pid(instance: &str, leg: &str) -> u32 {
 }
 
 #[test]
+#[ignore = "needs root and iproute2, for network namespaces (scripts/test runs it as root)"]
 fn a_policy_switch_asked_on_the_far_host_hands_the_networks_across() {
     let tmp = tempfile::tempdir().unwrap();
     let hosts = Hosts::create("s", 3);

@@ -179,12 +179,8 @@ fn as_nobody(script: &str) -> std::process::Output {
 }
 
 #[test]
+#[ignore = "needs root, to act as a second user (scripts/test runs it as root)"]
 fn another_user_can_neither_read_nor_break_nor_squat_a_run() {
-    // SAFETY: geteuid never fails.
-    if unsafe { libc::geteuid() } != 0 {
-        eprintln!("needs root, to act as a second user: not run");
-        return;
-    }
     let tmp = tempfile::tempdir().unwrap();
     let long = endless_config(tmp.path());
     let name = instance("other-user");

@@ -50,6 +50,10 @@ struct Cli {
     /// Seconds between progress lines.
     #[arg(long, default_value_t = 10)]
     progress_every: u64,
+    /// Run only these trainings of the file (names, comma-separated or repeated), e.g. the
+    /// seeds one sitting did not reach; the report covers these alone.
+    #[arg(long, value_delimiter = ',', value_name = "NAME")]
+    only: Vec<String>,
 }
 
 /// What a worker reports.
@@ -76,6 +80,18 @@ fn main() {
                     e.name = format!("{}-e{n}", e.name);
                     e.trainings.iter_mut().for_each(|t| t.config.episodes = n);
                 }
+                if let Err(unknown) = keep_only(&mut e.trainings, &cli.only) {
+                    eprintln!(
+                        "experiment: --only {unknown}: no such training in {} (it has {})",
+                        cli.file.display(),
+                        e.trainings
+                            .iter()
+                            .map(|t| t.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    );
+                    std::process::exit(2);
+                }
                 new_plan(&cli, e)
             }
             Err(e) => {
@@ -92,6 +108,21 @@ fn main() {
             std::process::exit(1);
         }
     }
+}
+
+/// Keeps the trainings named in `only` (all of them when it is empty); the first name that
+/// names none is the error.
+fn keep_only(trainings: &mut Vec<Training>, only: &[String]) -> Result<(), String> {
+    if let Some(unknown) = only
+        .iter()
+        .find(|n| !trainings.iter().any(|t| &t.name == *n))
+    {
+        return Err(unknown.clone());
+    }
+    if !only.is_empty() {
+        trainings.retain(|t| only.contains(&t.name));
+    }
+    Ok(())
 }
 
 /// What to run: the experiment directory, its trainings, and which of them still need a run.
@@ -592,4 +623,31 @@ fn run_study(
         launch_and_follow(eval, &log, || {}, interrupted)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn training(name: &str) -> Training {
+        Training {
+            name: name.into(),
+            policy: shared::run_config::PolicyKind::Tripod,
+            seed: 1,
+            paper: None,
+            config: shared::RunConfig::default(),
+        }
+    }
+
+    #[test]
+    fn only_keeps_the_named_trainings_in_file_order_and_refuses_an_unknown_name() {
+        let names = |ts: &[Training]| ts.iter().map(|t| t.name.clone()).collect::<Vec<_>>();
+        let mut all = vec![training("a-1"), training("b-1"), training("b-2")];
+        keep_only(&mut all, &[]).unwrap();
+        assert_eq!(names(&all), ["a-1", "b-1", "b-2"]);
+        keep_only(&mut all, &["b-2".into(), "a-1".into()]).unwrap();
+        assert_eq!(names(&all), ["a-1", "b-2"]);
+        assert_eq!(keep_only(&mut all, &["c".into()]), Err("c".into()));
+        assert_eq!(names(&all), ["a-1", "b-2"]);
+    }
 }

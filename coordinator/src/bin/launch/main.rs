@@ -62,7 +62,7 @@ struct Cli {
     #[arg(long, default_value_t = 1, requires = "eval")]
     eval_episodes: u64,
     /// Evaluate under other latency knobs: a TOML file whose `[latency]` tables (see the
-    /// README's "Latency per leg") replace the evaluated run's.
+    /// docs/latency.md, "Latency per leg") replace the evaluated run's.
     #[arg(long, value_name = "FILE", requires = "eval")]
     eval_latency: Option<PathBuf>,
     /// Evaluate in real time (`stepping.mode = "real-time"`) instead of the run's stepping.
