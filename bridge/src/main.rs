@@ -19,7 +19,7 @@ use iceoryx2::prelude::*;
 use link::{Link, PartEvent};
 use shared::RunConfig;
 use shared::placement::{self, Part};
-use std::path::PathBuf;
+use shared::process_args::ProcessArgs;
 
 #[derive(Parser)]
 #[command(
@@ -29,16 +29,11 @@ use std::path::PathBuf;
              (started by `launch --part`)"
 )]
 struct Cli {
-    /// Instance whose bus is forwarded (the same on every host).
-    #[arg(long)]
-    instance: String,
-    /// The run configuration, with its `[placement]` and `[network]`.
-    #[arg(long)]
-    config: PathBuf,
-    /// This host's run directory: policy switches' hand-overs (`switches/`) written here are
-    /// sent to the other parts, and theirs written here.
-    #[arg(long)]
-    run_dir: PathBuf,
+    /// The instance is the same on every host; the config has the `[placement]` and
+    /// `[network]`; policy switches' hand-overs (`switches/`) written to this host's run
+    /// directory are sent to the other parts, and theirs written here.
+    #[command(flatten)]
+    process: ProcessArgs,
     /// The part of the placement this host runs.
     #[arg(long)]
     part: String,
@@ -64,7 +59,7 @@ fn main() {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let mut config = RunConfig::load(&cli.config)?;
+    let mut config = RunConfig::load(&cli.process.config)?;
     if let Some(listen) = &cli.listen {
         config.network.listen = listen.clone();
     }
@@ -76,26 +71,36 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let part = placement::part(&config.placement, &cli.part, config.records())?;
     tracing::debug!(part = %part.name, exports = ?part.exports, imports = ?part.imports, "bridge");
-    let mut link = Link::open(&cli.instance, &part, &config.network).context("opening the link")?;
+    let mut link =
+        Link::open(&cli.process.instance, &part, &config.network).context("opening the link")?;
     let ctl_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let (clock_offset, _clock) = if part.hub {
-        let answering = clock::answer(link.session(), &cli.instance)?;
+        let answering = clock::answer(link.session(), &cli.process.instance)?;
         (Default::default(), Some(answering))
     } else {
         let session = link.session().clone();
         (
-            clock::follow(session, &cli.instance, ctl_done.clone())?,
+            clock::follow(session, &cli.process.instance, ctl_done.clone())?,
             None,
         )
     };
-    let mut forward = forward::Forwarder::open(&cli.instance, &part, &mut link, clock_offset)?;
+    let mut forward =
+        forward::Forwarder::open(&cli.process.instance, &part, &mut link, clock_offset)?;
     let _answering = if part.hub {
-        Some(ctl::Answering::start(link.session(), &cli.instance)?)
+        Some(ctl::Answering::start(
+            link.session(),
+            &cli.process.instance,
+        )?)
     } else {
-        ctl::serve(link.session().clone(), &cli.instance, ctl_done.clone())?;
+        ctl::serve(
+            link.session().clone(),
+            &cli.process.instance,
+            ctl_done.clone(),
+        )?;
         None
     };
-    let mut handovers = handover::Handovers::open(link.session(), &cli.instance, &cli.run_dir)?;
+    let mut handovers =
+        handover::Handovers::open(link.session(), &cli.process.instance, &cli.process.run_dir)?;
     link.announce()?;
     let listeners = forward.take_listeners();
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;

@@ -12,7 +12,7 @@ mod top;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use std::path::PathBuf;
+use shared::process_args::ProcessArgs;
 
 #[derive(Parser)]
 #[command(
@@ -28,17 +28,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run the experiment of a configuration on an instance's bus (started by `scripts/launch`).
-    Run {
-        /// Instance name: the bus services live under `hexapod/<instance>/`.
-        #[arg(long)]
-        instance: String,
-        /// Run configuration (TOML), as resolved by the launcher.
-        #[arg(long)]
-        config: PathBuf,
-        /// Run directory to write the logs into.
-        #[arg(long)]
-        run_dir: PathBuf,
-    },
+    Run(ProcessArgs),
     /// Ask a running instance for its state, or to stop gracefully.
     Ctl {
         /// Instance name given to `scripts/launch --instance`.
@@ -85,13 +75,9 @@ enum CtlAction {
 fn main() -> Result<()> {
     shared::logging::init();
     match Cli::parse().command {
-        Command::Run {
-            instance,
-            config,
-            run_dir,
-        } => {
-            let config = shared::RunConfig::load(&config)?;
-            run::run(&instance, &config, &run_dir)
+        Command::Run(process) => {
+            let config = shared::RunConfig::load(&process.config)?;
+            run::run(&process.instance, &config, &process.run_dir)
         }
         Command::Ctl {
             instance,

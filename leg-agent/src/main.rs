@@ -15,10 +15,11 @@ use leg_agent::task::{LegInput, LegOutput, LegTask, Stepped};
 use shared::bus::Bus;
 use shared::clock::monotonic_ns;
 use shared::latency::LegReport;
+use shared::process_args::ProcessArgs;
 use shared::run_config::{PolicyKind, SteppingMode};
 use shared::run_dir::{self, PolicyHash};
 use shared::{Leg, RunConfig};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 #[derive(Parser)]
 #[command(
@@ -30,42 +31,38 @@ struct Cli {
     /// The leg this process controls: L1 L2 L3 (left, front to rear) or R1 R2 R3.
     #[arg(long)]
     leg: Leg,
-    /// Instance name: the bus services live under `hexapod/<instance>/`.
-    #[arg(long)]
-    instance: String,
-    /// Run configuration (TOML), as resolved by the launcher.
-    #[arg(long)]
-    config: PathBuf,
-    /// Run directory to write `latency-<leg>.json` and `policy-<leg>.json` into.
-    #[arg(long)]
-    run_dir: Option<PathBuf>,
+    /// `--run-dir` receives `latency-<leg>.json` and `policy-<leg>.json`.
+    #[command(flatten)]
+    process: ProcessArgs,
 }
 
 fn main() -> Result<()> {
     shared::logging::init();
     let cli = Cli::parse();
-    let config = RunConfig::load(&cli.config)?;
+    let config = RunConfig::load(&cli.process.config)?;
     let mut latencies = Latencies::default();
     let leg = cli.leg;
-    let mut task = LegTask::new(leg, &config, cli.run_dir.as_deref())
+    let mut task = LegTask::new(leg, &config, Some(&cli.process.run_dir))
         .with_context(|| format!("leg-agent {leg}"))?;
     let knobs = config.latency.leg(leg);
     let mut inbox = NeighbourInbox::new(leg, &knobs, config.seed, config.control_dt());
     let result = run(&cli, &config, (&mut task, &mut inbox), &mut latencies);
-    if let Some(dir) = &cli.run_dir {
-        let report = LegReport {
-            leg: leg.name().to_string(),
-            state_publish_to_leg_receive: latencies.state_to_leg.summary(),
-            step_info_publish_to_leg_receive: latencies.info_to_leg.summary(),
-            leg_compute: latencies.compute.summary(),
-            learner_wait: task.learner_waits().unwrap_or_default(),
-            observation_age_steps: task.counts.observation_age_steps.summary(),
-            neighbour_drops: inbox.dropped(),
-            decisions: task.counts.decisions,
-            steps: task.counts.steps,
-        };
-        run_dir::write_process_latency(dir, leg.name(), &serde_json::to_value(report)?)?;
-    }
+    let report = LegReport {
+        leg: leg.name().to_string(),
+        state_publish_to_leg_receive: latencies.state_to_leg.summary(),
+        step_info_publish_to_leg_receive: latencies.info_to_leg.summary(),
+        leg_compute: latencies.compute.summary(),
+        learner_wait: task.learner_waits().unwrap_or_default(),
+        observation_age_steps: task.counts.observation_age_steps.summary(),
+        neighbour_drops: inbox.dropped(),
+        decisions: task.counts.decisions,
+        steps: task.counts.steps,
+    };
+    run_dir::write_process_latency(
+        &cli.process.run_dir,
+        leg.name(),
+        &serde_json::to_value(report)?,
+    )?;
     result.with_context(|| format!("leg-agent {leg}"))
 }
 
@@ -76,7 +73,7 @@ fn run(
     latencies: &mut Latencies,
 ) -> Result<()> {
     let leg = cli.leg;
-    let bus = Bus::new(&cli.instance, &format!("leg-{leg}"))?;
+    let bus = Bus::new(&cli.process.instance, &format!("leg-{leg}"))?;
     let (ports, mut inputs) = Ports::open(&bus, leg, config)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let weights_waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
@@ -134,9 +131,7 @@ fn run(
         }
     }
     task.finish()?;
-    if let Some(dir) = &cli.run_dir {
-        write_policy_hash(dir, leg, task)?;
-    }
+    write_policy_hash(&cli.process.run_dir, leg, task)?;
     Ok(())
 }
 

@@ -19,8 +19,8 @@ use shared::latency::LatencyStats;
 use shared::messages::{
     BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, Ready, StepInfo, Transition,
 };
+use shared::process_args::ProcessArgs;
 use shared::run_dir;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// After the stop, how long the recorder waits for the others to go (their last messages
@@ -34,16 +34,10 @@ const FINISH_LIMIT: Duration = Duration::from_secs(60);
     about = "Flight recorder of one hexapod run: writes the bus's messages to RUN_DIR/bus.log"
 )]
 struct Cli {
-    /// Instance name: the bus services live under `hexapod/<instance>/`.
-    #[arg(long)]
-    instance: String,
-    /// Run configuration (TOML), as resolved by the launcher; its `record` says which
-    /// episodes are written.
-    #[arg(long)]
-    config: PathBuf,
-    /// Run directory that receives `bus.log` and `recording.json`.
-    #[arg(long)]
-    run_dir: PathBuf,
+    /// The config's `record` says which episodes are written; `--run-dir` receives `bus.log`
+    /// and `recording.json`.
+    #[command(flatten)]
+    process: ProcessArgs,
 }
 
 type Rx<T> = Subscriber<ipc::Service, T, ()>;
@@ -196,19 +190,19 @@ fn wait(waitset: &WaitSet<ipc::Service>, ports: &Ports) -> Result<bool> {
 fn main() -> Result<()> {
     shared::logging::init();
     let cli = Cli::parse();
-    let config = RunConfig::load(&cli.config)?;
+    let config = RunConfig::load(&cli.process.config)?;
     run(&cli, &config).context("recorder")
 }
 
 fn run(cli: &Cli, config: &RunConfig) -> Result<()> {
-    let bus = Bus::new(&cli.instance, "recorder")?;
+    let bus = Bus::new(&cli.process.instance, "recorder")?;
     let (ports, mut control) = Ports::open(&bus)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let _guards = [
         waitset.attach_notification(&ports.state_listener)?,
         waitset.attach_notification(&ports.control_listener)?,
     ];
-    let path = cli.run_dir.join(run_dir::BUS_LOG);
+    let path = cli.process.run_dir.join(run_dir::BUS_LOG);
     let mut recorder = Recorder {
         log: LogWriter::create(&path)?,
         selection: Selection::new(config.record, config.evaluating()),
@@ -226,7 +220,7 @@ fn run(cli: &Cli, config: &RunConfig) -> Result<()> {
     if !await_start(&waitset, &ports.ready_tx, ready, &mut control, || {
         ports.drain_listeners()
     })? {
-        return recorder.finish(&cli.run_dir, true);
+        return recorder.finish(&cli.process.run_dir, true);
     }
     tracing::debug!(mode = %config.record, path = %path.display(), "recording");
     let mut interrupted = false;
@@ -249,5 +243,5 @@ fn run(cli: &Cli, config: &RunConfig) -> Result<()> {
         interrupted = !wait(&waitset, &ports)?;
     }
     recorder.take_all(&ports)?;
-    recorder.finish(&cli.run_dir, interrupted)
+    recorder.finish(&cli.process.run_dir, interrupted)
 }

@@ -18,6 +18,7 @@ pub mod messages;
 pub mod placement;
 pub mod policy;
 pub mod policy_io;
+pub mod process_args;
 pub mod provenance;
 pub mod run_config;
 pub mod run_dir;

@@ -6,6 +6,7 @@ mod serve;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use shared::process_args::ProcessArgs;
 use shared::{JointKind, SimConfig};
 use sim_server::{RobotModel, Simulation, bench};
 use std::path::PathBuf;
@@ -24,17 +25,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Serve the physics on the iceoryx2 bus of an instance (started by `scripts/launch`).
-    Serve {
-        /// Instance name: the bus services live under `hexapod/<instance>/`.
-        #[arg(long)]
-        instance: String,
-        /// Run configuration (TOML), as resolved by the launcher.
-        #[arg(long)]
-        config: PathBuf,
-        /// Run directory to write `latency-sim.json` into.
-        #[arg(long)]
-        run_dir: Option<PathBuf>,
-    },
+    Serve(ProcessArgs),
     /// Load a robot URDF, check it, and print its links, masses and joints.
     /// Exits non-zero with the file and element named if the model is unusable.
     CheckModel {
@@ -113,13 +104,9 @@ struct BenchArgs {
 fn main() -> Result<()> {
     shared::logging::init();
     match Cli::parse().command {
-        Command::Serve {
-            instance,
-            config,
-            run_dir,
-        } => {
-            let config = shared::RunConfig::load(&config)?;
-            serve::serve(&instance, &config, run_dir.as_deref())
+        Command::Serve(process) => {
+            let config = shared::RunConfig::load(&process.config)?;
+            serve::serve(&process.instance, &config, &process.run_dir)
         }
         Command::CheckModel { model } => check_model(model),
         Command::BenchRound {

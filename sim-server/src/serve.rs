@@ -103,7 +103,7 @@ fn fill_state(s: &SensorState, episode: u64, step: u64, out: &mut BodyState) {
     out.torso_angular_velocity = s.torso_angular_velocity;
 }
 
-pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Result<()> {
+pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let model = RobotModel::load(config.sim.model.as_deref())?;
     let mut sim = Simulation::new(config.sim.clone(), model);
 
@@ -167,9 +167,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: Option<&Path>) -> Resu
             &mut control,
         ),
     };
-    if let Some(dir) = run_dir {
-        write_latencies(dir, &latencies, &path, sim.rejected_commands())?;
-    }
+    write_latencies(run_dir, &latencies, &path, sim.rejected_commands())?;
     result
 }
 
