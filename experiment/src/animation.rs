@@ -6,11 +6,11 @@
 use crate::plots::{FONT, register_font};
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use robot::RobotModel;
+use robot::{Pose, Shape, Vector};
 use shared::bus_log::{self, LogError};
 use shared::messages::BodyState;
 use shared::{RunConfig, run_dir};
-use sim_server::RobotModel;
-use sim_server::model::{Pose, Shape, Vector};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -20,7 +20,7 @@ pub enum AnimationError {
     #[error(transparent)]
     Config(#[from] shared::ConfigError),
     #[error(transparent)]
-    Model(#[from] sim_server::ModelError),
+    Model(#[from] robot::ModelError),
     #[error("drawing {path}: {message}")]
     Draw { path: PathBuf, message: String },
 }

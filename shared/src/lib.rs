@@ -28,6 +28,6 @@ pub use config::{Actuation, ConfigError, Contact, InitialPose, ServoConfig, SimC
 pub use run_config::RunConfig;
 pub use topology::{JOINTS_PER_LEG, JointKind, LEG_COUNT, Leg, NUM_JOINTS};
 
-/// The robot's mass, kg: the sum of `sim-server/model/phantomx.urdf`'s links (checked by the
+/// The robot's mass, kg: the sum of `robot/model/phantomx.urdf`'s links (checked by the
 /// model's tests). The walk's cost of transport divides by this weight.
 pub const ROBOT_MASS_KG: f32 = 2.3008;

@@ -6,9 +6,10 @@ pub mod actuator;
 pub mod bench;
 pub mod command_path;
 pub mod fidelity;
-pub mod model;
 pub mod pose;
 pub mod sim;
 
-pub use model::{ModelError, RobotModel};
+/// The robot model lives in the `robot` crate (no physics engine), for the tools that only draw it.
+pub use robot as model;
+pub use robot::{ModelError, RobotModel};
 pub use sim::{JointMode, SensorState, Simulation};

@@ -14,12 +14,12 @@ use re_sdk_types::archetypes::{
 };
 use re_sdk_types::components::Color;
 use re_sdk_types::datatypes::Quaternion;
+use robot::RobotModel;
+use robot::Shape;
 use shared::bus_log;
 use shared::messages::{BodyState, StepInfo};
 use shared::topology::joint_names;
 use shared::{Leg, RunConfig, run_dir};
-use sim_server::RobotModel;
-use sim_server::model::Shape;
 use std::path::{Path, PathBuf};
 
 /// The rerun SDK's version: `scripts/view` installs the viewer of the same one.
@@ -34,7 +34,7 @@ pub enum ViewError {
     #[error(transparent)]
     Config(#[from] shared::ConfigError),
     #[error(transparent)]
-    Model(#[from] sim_server::ModelError),
+    Model(#[from] robot::ModelError),
     #[error("rerun: {0}")]
     Rerun(String),
 }
@@ -58,7 +58,7 @@ pub fn model_of(run: &Path) -> Result<RobotModel, ViewError> {
     Ok(RobotModel::load(config.sim.model.as_deref())?)
 }
 
-fn quaternion(q: sim_server::model::Rotation) -> Quaternion {
+fn quaternion(q: robot::Rotation) -> Quaternion {
     Quaternion::from_xyzw(q.to_array())
 }
 
@@ -86,8 +86,7 @@ fn log_shapes(rec: &RecordingStream, model: &RobotModel) -> Result<(), ViewError
                     half_length,
                 } => {
                     // rerun's capsule runs from its origin along +Z; ours is centred.
-                    let start = (c.origin * sim_server::model::Vector::new(0.0, 0.0, -half_length))
-                        .to_array();
+                    let start = (c.origin * robot::Vector::new(0.0, 0.0, -half_length)).to_array();
                     rec.log_static(
                         path,
                         &Capsules3D::from_lengths_and_radii([2.0 * half_length], [radius])

@@ -63,7 +63,7 @@ fn an_episode_converts_to_an_rrd_that_rerun_reads_back() {
     assert_eq!(written.frames, STEPS as usize);
     assert_eq!(written.path, dir.path().join("episode-1.rrd"));
     let rows = rows_per_entity(&written.path);
-    let model = sim_server::RobotModel::phantomx().unwrap();
+    let model = robot::RobotModel::phantomx().unwrap();
     assert_eq!(model.links.len(), 19);
     for link in &model.links {
         let pose = format!("/robot/{}", link.name);

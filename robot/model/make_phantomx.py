@@ -2,7 +2,7 @@
 """Writes phantomx.urdf from the PhantomX Mark II/III facts below (standard library only).
 
 The URDF is committed; run this only when a dimension or mass changes:
-    python3 sim-server/model/make_phantomx.py > sim-server/model/phantomx.urdf
+    python3 robot/model/make_phantomx.py > robot/model/phantomx.urdf
 
 Conventions: Z up, X forward, Y to the left. Each leg frame has X pointing outward from its hip.
 Coxa turns about +Z; femur and tibia turn about -Y of the leg frame, so a positive femur angle

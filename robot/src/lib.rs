@@ -1,14 +1,17 @@
 //! The robot model: a URDF read with `urdf-rs` and checked into plain structs that the
-//! physics builds from. Everything the physics needs is validated here, so a bad model fails
-//! with the file and the element named, before any body is created.
+//! physics (sim-server), the viewer and the animations build from, with its forward
+//! kinematics. Everything the physics needs is validated here, so a bad model fails with the
+//! file and the element named, before any body is created. No physics engine and no bus: the
+//! tools that only draw the robot build this alone.
 
-use rapier3d::glamx::EulerRot;
-pub use rapier3d::math::{Pose, Rotation, Vector};
+use glamx::EulerRot;
+/// rapier3d's own `math::{Pose, Rotation, Vector}` (f32).
+pub use glamx::{Pose3 as Pose, Rot3 as Rotation, Vec3 as Vector};
 use shared::topology::{JointKind, LEG_COUNT, Leg, NUM_JOINTS, joint_name};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-/// The PhantomX model shipped with the simulator (`sim-server/model/phantomx.urdf`).
+/// The PhantomX model shipped with the simulator (`robot/model/phantomx.urdf`).
 pub const PHANTOMX_URDF: &str = include_str!("../model/phantomx.urdf");
 
 /// A model that cannot be used, naming the file and the element at fault.
