@@ -5,7 +5,7 @@
 
 use crate::run_log::RunLog;
 use crate::step::{Coordinator, EpisodeEnded};
-use anyhow::{Result, bail};
+use anyhow::{Result, anyhow, bail};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -207,30 +207,25 @@ impl Ports {
         handled: Option<(u64, u64)>,
     ) -> Result<Event> {
         let mut current = None;
-        let mut failed = None;
         let wake = wait_until(
             waitset,
             config.wait_of("coordinator"),
             Duration::from_micros(config.stepping.spin_us),
             Duration::from_millis(100),
             || {
-                loop {
-                    match self.state_rx.receive() {
-                        Ok(Some(s)) => current = Some(*s),
-                        Ok(None) => break,
-                        Err(e) => {
-                            failed = Some(e);
-                            return true;
-                        }
-                    }
+                while let Some(s) = self
+                    .state_rx
+                    .receive()
+                    .map_err(|e| anyhow!("receiving body state: {e:?}"))?
+                {
+                    current = Some(*s);
                 }
-                current.is_some_and(|s: BodyState| Some((s.episode, s.stamp.step)) != handled)
+                Ok::<_, anyhow::Error>(
+                    current.is_some_and(|s: BodyState| Some((s.episode, s.stamp.step)) != handled),
+                )
             },
             || drain(&self.state_listener),
         )?;
-        if let Some(e) = failed {
-            bail!("receiving body state: {e:?}");
-        }
         Ok(match (wake, current) {
             (Wake::Terminate, _) => Event::Terminate,
             (Wake::Ready, Some(state)) => Event::State(state),
@@ -452,7 +447,6 @@ impl Episodes {
                 "policy {from} -> {to} from episode {episode} (0-based, as in episodes.csv)"
             );
             log.record_switch(episode, from, to)?;
-            let (from, to) = (from.name().to_string(), to.name().to_string());
             self.switches.push(Switch { episode, from, to });
         }
         let mean = ended.returns.iter().sum::<f32>() / LEG_COUNT as f32;

@@ -8,7 +8,6 @@ use crate::ddpg::{CheckpointError, Ddpg, Policy};
 use shared::run_config::PolicyKind;
 use shared::run_dir::{self, LearningRow};
 use shared::{RunConfig, policy_io};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -349,7 +348,7 @@ fn await_file(path: &Path) -> Result<(), LearnerError> {
 
 /// `learning-<group>.csv`: one row per `LOG_EVERY` updates, the means of that window.
 struct LearningLog {
-    file: std::io::BufWriter<std::fs::File>,
+    file: csv::Writer<std::fs::File>,
     path: PathBuf,
     window: LearningRow,
     count: u64,
@@ -367,9 +366,14 @@ impl LearningLog {
             .append(true)
             .open(&path)
             .map_err(io("opening", &path))?;
-        let mut file = std::io::BufWriter::new(file);
+        let mut file = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(file);
         if new {
-            writeln!(file, "{}", LearningRow::HEADER).map_err(io("writing", &path))?;
+            file.write_record(LearningRow::FIELDS)
+                .map_err(std::io::Error::from)
+                .and_then(|()| file.flush())
+                .map_err(io("writing", &path))?;
         }
         Ok(LearningLog {
             file,
@@ -397,7 +401,7 @@ impl LearningLog {
         let seconds = self.since.elapsed().as_secs_f64().max(1e-9);
         let row = LearningRow {
             update,
-            policy: policy.name().to_string(),
+            policy,
             critic_loss: w.critic_loss / n,
             actor_loss: w.actor_loss / n,
             // The actor's loss is −Q(s, μ(s)) averaged over the batch.
@@ -405,7 +409,7 @@ impl LearningLog {
             steps_per_second: (steps - self.steps_at_start) as f64 / seconds,
         };
         // A failed diagnostics write is reported at the next flush, not here in the hot loop.
-        let _ = writeln!(self.file, "{}", row.to_csv());
+        let _ = self.file.serialize(&row);
         self.window = LearningRow::default();
         self.count = 0;
     }
@@ -418,6 +422,17 @@ impl LearningLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_learning_log_header_names_the_row_s_fields_in_order() {
+        let mut w = csv::Writer::from_writer(Vec::new());
+        w.serialize(LearningRow::default()).unwrap();
+        let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
+        assert_eq!(
+            text.lines().next(),
+            Some(LearningRow::FIELDS.join(",").as_str())
+        );
+    }
 
     fn config() -> RunConfig {
         let mut c = RunConfig::default();

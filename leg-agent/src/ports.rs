@@ -5,7 +5,7 @@
 use crate::Latencies;
 use crate::observation::NeighbourInbox;
 use crate::task::{LegOutput, LegTask};
-use anyhow::{Result, bail};
+use anyhow::{Result, anyhow, bail};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -289,32 +289,27 @@ impl Ports {
         );
         let start = Instant::now();
         loop {
-            let mut failed = None;
             let wake = wait_until(
                 waitset,
                 WaitStrategy::Block,
                 Duration::ZERO,
                 Duration::from_secs(1),
-                || loop {
-                    match self.weights_rx.receive() {
-                        Ok(Some(w)) if w.group == group => {
+                || {
+                    while let Some(w) = self
+                        .weights_rx
+                        .receive()
+                        .map_err(|e| anyhow!("receiving weights: {e:?}"))?
+                    {
+                        if w.group == group {
                             newest = newest.max(Some(w.valid_from));
                             held |= w.valid_from == version;
                             task.offer_weights(&w);
                         }
-                        Ok(Some(_)) => {}
-                        Ok(None) => return held,
-                        Err(e) => {
-                            failed = Some(e);
-                            return true;
-                        }
                     }
+                    Ok::<_, anyhow::Error>(held)
                 },
                 || drain(&self.weights_listener),
             )?;
-            if let Some(e) = failed {
-                bail!("receiving weights: {e:?}");
-            }
             if wake == Wake::Ready {
                 return Ok(());
             }
@@ -397,23 +392,14 @@ impl Inputs {
             if self.stopping {
                 return Ok(Event::Stop);
             }
-            let mut failed = None;
             let wake = wait_until(
                 waitset,
                 self.wait,
                 self.spin,
                 Duration::from_millis(100),
-                || {
-                    self.poll(ports, latencies).unwrap_or_else(|e| {
-                        failed = Some(e);
-                        true
-                    })
-                },
+                || self.poll(ports, latencies),
                 || ports.drain_main(),
             )?;
-            if let Some(e) = failed {
-                return Err(e);
-            }
             if wake == Wake::Terminate || self.control.stopped()? {
                 // The last episode's final step info may still be queued: handle it first.
                 self.stopping = true;

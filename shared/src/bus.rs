@@ -394,31 +394,32 @@ pub enum Wake {
 ///
 /// Polling yields rather than busy-spins: with eight processes on two cores a busy spinner
 /// holds the core the process it waits for needs. `drain` empties every listener attached to
-/// `waitset`; it runs when the waitset fires and before each block.
-pub fn wait_until(
+/// `waitset`; it runs when the waitset fires and before each block. An error of `ready` (a
+/// receive that failed) ends the wait with that error.
+pub fn wait_until<E: From<BusError>>(
     waitset: &WaitSet<ipc::Service>,
     strategy: WaitStrategy,
     spin: Duration,
     timeout: Duration,
-    mut ready: impl FnMut() -> bool,
+    mut ready: impl FnMut() -> Result<bool, E>,
     mut drain: impl FnMut(),
-) -> Result<Wake, BusError> {
-    if ready() {
+) -> Result<Wake, E> {
+    if ready()? {
         return Ok(Wake::Ready);
     }
     let start = Instant::now();
     let deadline = start + timeout;
-    let poll_for = |budget: Duration, ready: &mut dyn FnMut() -> bool| {
+    let poll_for = |budget: Duration, ready: &mut dyn FnMut() -> Result<bool, E>| {
         let until = Instant::now() + budget;
         while Instant::now() < until {
-            if ready() {
-                return true;
+            if ready()? {
+                return Ok(true);
             }
             std::thread::yield_now();
         }
-        false
+        Ok::<_, E>(false)
     };
-    if strategy == WaitStrategy::SpinThenBlock && poll_for(spin.min(timeout), &mut ready) {
+    if strategy == WaitStrategy::SpinThenBlock && poll_for(spin.min(timeout), &mut ready)? {
         return Ok(Wake::Ready);
     }
     // A wake-up can be stale (a notification for a sample already read): wait again until the
@@ -432,12 +433,12 @@ pub fn wait_until(
         // then the one we wait for wakes nobody. Blocking at most `MAX_BLOCK` at a time turns
         // such a lost wake-up into one short poll.
         drain();
-        if ready() {
+        if ready()? {
             return Ok(Wake::Ready);
         }
         let remaining = deadline.saturating_duration_since(Instant::now());
         if strategy == WaitStrategy::Yield
-            && poll_for(remaining.min(Duration::from_millis(1)), &mut ready)
+            && poll_for(remaining.min(Duration::from_millis(1)), &mut ready)?
         {
             return Ok(Wake::Ready);
         }
@@ -458,7 +459,7 @@ pub fn wait_until(
         if terminated(result) {
             return Ok(Wake::Terminate);
         }
-        if ready() {
+        if ready()? {
             return Ok(Wake::Ready);
         }
         if Instant::now() >= deadline {
@@ -517,24 +518,14 @@ pub fn await_start(
 ) -> Result<bool, BusError> {
     loop {
         ready_tx.send(ready)?;
-        let mut failed = None;
         let wake = wait_until(
             waitset,
             WaitStrategy::Block,
             Duration::ZERO,
             Duration::from_millis(20),
-            || match control.poll() {
-                Ok(c) => c.is_some(),
-                Err(e) => {
-                    failed = Some(e);
-                    true
-                }
-            },
+            || Ok::<_, BusError>(control.poll()?.is_some()),
             &mut drain,
         )?;
-        if let Some(e) = failed {
-            return Err(e);
-        }
         if wake == Wake::Terminate {
             return Ok(false);
         }
@@ -598,7 +589,7 @@ mod tests {
                 if received.is_none() {
                     received = subscriber.receive().unwrap().map(|s| *s);
                 }
-                received.is_some()
+                Ok::<_, BusError>(received.is_some())
             },
             || drain(&listener),
         )

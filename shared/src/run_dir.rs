@@ -16,6 +16,7 @@
 //! | `policy-<leg>.json` | each leg | [`PolicyHash`] |
 //! | `bus.log`, `recording.json` | the recorder (`record`) | [`crate::bus_log`], its counts |
 
+use crate::run_config::PolicyKind;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -71,8 +72,8 @@ impl std::fmt::Display for Outcome {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Switch {
     pub episode: u64,
-    pub from: String,
-    pub to: String,
+    pub from: PolicyKind,
+    pub to: PolicyKind,
 }
 
 /// `summary.json`: what the coordinator says of a run when it ends.
@@ -248,7 +249,7 @@ pub struct PolicyHash {
 pub struct LearningRow {
     /// Updates done at the end of the window.
     pub update: u64,
-    pub policy: String,
+    pub policy: PolicyKind,
     pub critic_loss: f64,
     pub actor_loss: f64,
     /// Mean of Q(s, μ(s)) over the window's batches.
@@ -258,19 +259,15 @@ pub struct LearningRow {
 }
 
 impl LearningRow {
-    pub const HEADER: &str = "update,policy,critic_loss,actor_loss,mean_q,steps_per_second";
-
-    pub fn to_csv(&self) -> String {
-        format!(
-            "{},{},{:.6},{:.6},{:.6},{:.1}",
-            self.update,
-            self.policy,
-            self.critic_loss,
-            self.actor_loss,
-            self.mean_q,
-            self.steps_per_second
-        )
-    }
+    /// The header: the field names, in order (a log with no row yet still says what it holds).
+    pub const FIELDS: [&str; 6] = [
+        "update",
+        "policy",
+        "critic_loss",
+        "actor_loss",
+        "mean_q",
+        "steps_per_second",
+    ];
 }
 
 /// A file of the run directory that cannot be read or written, naming it.
@@ -477,8 +474,8 @@ mod tests {
             policy: Some("tripod".into()),
             switches: vec![Switch {
                 episode: 2,
-                from: "single-leg".into(),
-                to: "tripod".into(),
+                from: PolicyKind::SingleLeg,
+                to: PolicyKind::Tripod,
             }],
             walk: Some(WalkMeasures {
                 speed_m_s: 0.3,

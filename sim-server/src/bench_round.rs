@@ -129,7 +129,8 @@ pub fn iceoryx2_rounds(
             let sent = Instant::now();
             state_tx.send(state)?;
             let mut have = [false; LEG_COUNT];
-            let collect = || all_commands_in(&commands_rx, round, &mut have);
+            let collect =
+                || Ok::<_, anyhow::Error>(all_commands_in(&commands_rx, round, &mut have));
             let limit = Duration::from_millis(20);
             let wake = wait_until(&waitset, wait, spin, limit, collect, || drain(&listener))?;
             match wake {
@@ -178,7 +179,7 @@ pub fn iceoryx2_peer(instance: &str, leg: Leg, wait: WaitStrategy, spin_us: u64)
             while let Ok(Some(s)) = states_rx.receive() {
                 latest = Some(s.stamp.step);
             }
-            latest.is_some()
+            Ok::<_, anyhow::Error>(latest.is_some())
         };
         match wait_until(
             &waitset,

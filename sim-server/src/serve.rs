@@ -317,23 +317,18 @@ fn run_lockstep(
     loop {
         let mut patience = SlowWait::new(config, instance);
         loop {
-            let mut failed = None;
             let wake = wait_until(
                 waitset,
                 wait,
                 spin,
                 Duration::from_millis(100),
                 || {
-                    gather.collect(rx, s).unwrap_or_else(|e| {
-                        failed = Some(e);
-                        true
-                    })
+                    gather
+                        .collect(rx, s)
+                        .context("receiving the step's commands and info")
                 },
                 &mut drain_all,
             )?;
-            if let Some(e) = failed {
-                return Err(e.context("receiving the step's commands and info"));
-            }
             if wake == Wake::Terminate || control.stopped()? {
                 return Ok(());
             }
@@ -427,7 +422,7 @@ fn await_stop(
             WaitStrategy::Block,
             Duration::ZERO,
             Duration::from_millis(100),
-            || false,
+            || Ok::<_, anyhow::Error>(false),
             &mut drain_all,
         )?;
         if wake == Wake::Terminate || control.stopped()? {
