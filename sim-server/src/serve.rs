@@ -149,24 +149,18 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         state_tx: &state_tx,
     };
     let rx = (&commands_rx, &step_info_rx);
-    let result = match config.stepping.mode {
-        SteppingMode::Lockstep => run_lockstep(
-            &mut stepper,
-            instance,
-            rx,
-            &waitset,
-            drain_all,
-            &mut control,
-        ),
-        SteppingMode::RealTime => run_real_time(
-            &mut stepper,
-            instance,
-            rx,
-            &waitset,
-            drain_all,
-            &mut control,
-        ),
+    let run = match config.stepping.mode {
+        SteppingMode::Lockstep => run_lockstep,
+        SteppingMode::RealTime => run_real_time,
     };
+    let result = run(
+        &mut stepper,
+        instance,
+        rx,
+        &waitset,
+        drain_all,
+        &mut control,
+    );
     write_latencies(run_dir, &latencies, &path, sim.rejected_commands())?;
     result
 }
