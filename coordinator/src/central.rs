@@ -1,4 +1,4 @@
-//! The `centralized` policy: one DDPG controller for all 18 joints, run by the coordinator on
+//! A policy the coordinator decides (`centralized`): one DDPG controller for all 18 joints, run by the coordinator on
 //! the full body state, with the same [`Learner`] as a leg group's leader. The legs relay its
 //! commands (`StepInfo::command`), so the processes are the same as for the decentralized
 //! policies and only who decides differs. It learns after the step's info is out.
@@ -21,16 +21,25 @@ pub struct Central {
 }
 
 impl Central {
-    /// The controller of a run (from `episode` on): fresh, or loaded to evaluate or resume.
-    pub fn new(config: &RunConfig, run_dir: Option<&Path>, episode: u64) -> Result<Central> {
-        let learner = Learner::new(config, PolicyKind::Centralized, 0, run_dir, episode)
-            .context("the centralized controller")?;
-        Ok(Central {
+    /// The controller of `policy` if the coordinator decides it (from `episode` on): fresh,
+    /// or loaded to evaluate or resume. None for a policy the legs decide.
+    pub fn for_policy(
+        config: &RunConfig,
+        policy: PolicyKind,
+        run_dir: Option<&Path>,
+        episode: u64,
+    ) -> Result<Option<Central>> {
+        if policy.legs_decide() {
+            return Ok(None);
+        }
+        let learner = Learner::new(config, policy, 0, run_dir, episode)
+            .with_context(|| format!("the {policy} controller"))?;
+        Ok(Some(Central {
             learner,
-            posing: Posing::new(config, PolicyKind::Centralized),
+            posing: Posing::new(config, policy),
             filter: LowPass::new(config.controller.action_filter),
             previous: None,
-        })
+        }))
     }
 
     /// One step: stores the transition that ended here (reward `reward`) and, unless the

@@ -249,7 +249,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         run_dir,
         config.episode_steps as usize,
         config.first_episode > 0,
-        config.task.kind == shared::run_config::TaskKind::Walk,
+        coordinator.measures_walks(),
     )?;
     let mut status = Status {
         reply: CtlReply {

@@ -6,11 +6,11 @@
 use crate::central::Central;
 use crate::gait::{WalkMeasures, WalkMeter};
 use crate::run_log::StepRecord;
-use crate::task;
+use crate::task::{self, Task};
 use anyhow::Result;
 use shared::messages::{BodyState, Stamp, StepEnd, StepInfo};
 use shared::policy::assignment;
-use shared::run_config::{ControllerKind, PolicyKind, TaskKind};
+use shared::run_config::{ControllerKind, PolicyKind};
 use shared::{JOINTS_PER_LEG, LEG_COUNT, RunConfig};
 use std::path::{Path, PathBuf};
 
@@ -39,6 +39,7 @@ pub struct Stepped {
 
 pub struct Coordinator {
     config: RunConfig,
+    task: Box<dyn Task>,
     run_dir: Option<PathBuf>,
     control_dt: f32,
     group: [u8; LEG_COUNT],
@@ -52,8 +53,8 @@ pub struct Coordinator {
     episode: Option<u64>,
     previous: BodyState,
     returns: [f32; LEG_COUNT],
-    /// A walk's measures of the episode under way.
-    meter: WalkMeter,
+    /// The measures of the episode under way, for a task measured as a walk.
+    meter: Option<WalkMeter>,
     /// Episodes done, counting those of a resumed run.
     pub episodes_done: u64,
     /// Control steps of this launch.
@@ -66,13 +67,12 @@ impl Coordinator {
         let learned = config.controller.kind == ControllerKind::Ddpg;
         let policy = learned.then_some(config.controller.policy);
         let central = match policy {
-            Some(PolicyKind::Centralized) => {
-                Some(Central::new(config, run_dir, config.first_episode)?)
-            }
-            _ => None,
+            Some(p) => Central::for_policy(config, p, run_dir, config.first_episode)?,
+            None => None,
         };
         Ok(Coordinator {
             config: config.clone(),
+            task: task::for_run(config),
             run_dir: run_dir.map(Path::to_path_buf),
             control_dt: config.control_dt() as f32,
             group,
@@ -85,7 +85,7 @@ impl Coordinator {
             episode: None,
             previous: BodyState::default(),
             returns: [0.0; LEG_COUNT],
-            meter: WalkMeter::default(),
+            meter: None,
             episodes_done: config.first_episode,
             steps: 0,
         })
@@ -127,6 +127,11 @@ impl Coordinator {
         self.out_of_time || (self.config.total_steps > 0 && self.steps >= self.config.total_steps)
     }
 
+    /// Whether the task measures an episode as a walk (`walk.csv`).
+    pub fn measures_walks(&self) -> bool {
+        self.task.meter().is_some()
+    }
+
     pub fn returns(&self) -> [f32; LEG_COUNT] {
         self.returns
     }
@@ -137,23 +142,16 @@ impl Coordinator {
             self.episode = Some(state.episode);
             self.returns = [0.0; LEG_COUNT];
             self.previous = *state;
-            self.meter = WalkMeter::default();
+            self.meter = self.task.meter();
         }
-        if self.config.task.kind == TaskKind::Walk {
-            self.meter
-                .observe(state, self.config.task.goal_height, self.control_dt);
+        if let Some(meter) = &mut self.meter {
+            meter.observe(state, self.config.task.goal_height, self.control_dt);
         }
         let step = state.stamp.step;
         let mut reward = [0.0; LEG_COUNT];
         let mut record = None;
         if step > 0 {
-            let task = &self.config.task;
-            let servo = &self.config.sim.servo;
-            let power = servo.stall_torque * servo.no_load_speed;
-            let body = task::reward(task, &self.previous, state, self.control_dt, power);
-            let period = self.config.controller.gait_period;
-            let gait = task::gait_terms(task, period, &self.phase, state);
-            reward = gait.map(|g| body + g);
+            reward = self.task.reward(&self.previous, state, &self.phase);
             for (r, x) in self.returns.iter_mut().zip(reward) {
                 *r += x;
             }
@@ -201,7 +199,7 @@ impl Coordinator {
     }
 
     fn end_of(&self, state: &BodyState) -> StepEnd {
-        if task::terminated(&self.config.task, state) {
+        if self.task.terminated(state) {
             StepEnd::Terminal
         } else if state.stamp.step >= self.config.episode_steps {
             StepEnd::TimeUp
@@ -226,15 +224,10 @@ impl Coordinator {
         self.pending = None;
         let switch = (self.policy.is_some() && next != policy).then_some((policy, next));
         if switch.is_some() {
-            self.central = match next {
-                PolicyKind::Centralized => {
-                    let mut fresh = self.config.clone();
-                    fresh.controller.resume = None;
-                    fresh.controller.evaluate = None;
-                    Some(Central::new(&fresh, self.run_dir.as_deref(), episode + 1)?)
-                }
-                _ => None,
-            };
+            let mut fresh = self.config.clone();
+            fresh.controller.resume = None;
+            fresh.controller.evaluate = None;
+            self.central = Central::for_policy(&fresh, next, self.run_dir.as_deref(), episode + 1)?;
             self.policy = Some(next);
             self.group = next.groups();
         }
@@ -247,8 +240,7 @@ impl Coordinator {
             run_over: self.episodes_done >= self.config.episodes
                 || self.stop_requested
                 || self.budget_spent(),
-            walk: (self.config.task.kind == TaskKind::Walk)
-                .then(|| self.meter.finish(episode, terminal)),
+            walk: self.meter.as_ref().map(|m| m.finish(episode, terminal)),
         })
     }
 

@@ -323,22 +323,14 @@ pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
             .map(|r| r.speed_m_s)
             .collect()
     };
-    let best = [
-        PolicyKind::Tripod,
-        PolicyKind::Independent,
-        PolicyKind::SingleLeg,
-    ]
-    .into_iter()
-    .filter(|&p| !speeds(p).is_empty())
-    .max_by(|&a, &b| mean_sd(&speeds(a)).0.total_cmp(&mean_sd(&speeds(b)).0));
-    let test = best.and_then(|p| {
-        welch(
-            p.name(),
-            &speeds(p),
-            PolicyKind::Centralized.name(),
-            &speeds(PolicyKind::Centralized),
-        )
-    });
+    let best = PolicyKind::ALL
+        .into_iter()
+        .filter(|&p| p.legs_decide() && !speeds(p).is_empty())
+        .max_by(|&a, &b| mean_sd(&speeds(a)).0.total_cmp(&mean_sd(&speeds(b)).0));
+    let central = PolicyKind::ALL.into_iter().find(|p| !p.legs_decide());
+    let test = best
+        .zip(central)
+        .and_then(|(p, c)| welch(p.name(), &speeds(p), c.name(), &speeds(c)));
     let mut table = table(&rows, &missing);
     if let Some(w) = &test {
         table += &format!(

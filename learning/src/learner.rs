@@ -233,7 +233,7 @@ impl Learner {
         let from = switch_dir.join(format!("group-{old_group}"));
         await_file(&from.join("complete"))?;
         let before = policy_io::Posing {
-            policy: old_policy,
+            policy: old_policy.policy(),
             ..self.posing
         };
         let (o, a) = before.dims();

@@ -173,7 +173,7 @@ impl Learned {
             .wrapping_add(salt);
         let mut explorer =
             Explorer::new(ddpg, Policy::zeros(obs_dim, ddpg.hidden, act_dim), leg_seed);
-        let carried = carry.filter(|(_, old)| *old != PolicyKind::Centralized);
+        let carried = carry.filter(|(_, old)| old.legs_decide());
         let learner = if leader_of(group, &groups) == leg {
             let mut learner = Learner::new(config, policy, group, run_dir, episode)
                 .with_context(|| format!("the learner of group {group}"))?;

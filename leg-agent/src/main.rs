@@ -16,7 +16,7 @@ use shared::bus::Bus;
 use shared::clock::monotonic_ns;
 use shared::latency::LegReport;
 use shared::process_args::ProcessArgs;
-use shared::run_config::{PolicyKind, SteppingMode};
+use shared::run_config::SteppingMode;
 use shared::run_dir::{self, PolicyHash};
 use shared::{Leg, RunConfig};
 use std::path::Path;
@@ -88,7 +88,7 @@ fn run(
     let mut _step_guard = None;
     let mut relayed = None;
     loop {
-        let relaying = task.policy() == Some(PolicyKind::Centralized);
+        let relaying = task.relays();
         if relayed != Some(relaying) {
             drop(_step_guard.take());
             _step_guard = Some(ports.attach_step(&waitset, relaying)?);

@@ -70,8 +70,8 @@ pub enum Stepped {
 pub enum Brain {
     Scripted(Box<dyn Controller>),
     Learned(Box<Learned>),
-    /// Centralized policy: the coordinator's commands are relayed.
-    Relay,
+    /// A policy the coordinator decides (centralized): its commands are relayed.
+    Relay(PolicyKind),
 }
 
 pub struct LegTask {
@@ -157,8 +157,8 @@ fn brain_for(
     run_dir: Option<&Path>,
     carry: Option<(&Path, PolicyKind)>,
 ) -> Result<Brain> {
-    if policy == PolicyKind::Centralized {
-        return Ok(Brain::Relay);
+    if !policy.legs_decide() {
+        return Ok(Brain::Relay(policy));
     }
     let learned = Learned::new(leg, config, policy, episode, acted, run_dir, carry)?;
     Ok(Brain::Learned(Box::new(learned)))
@@ -199,8 +199,13 @@ impl LegTask {
         match &self.brain {
             Brain::Scripted(_) => None,
             Brain::Learned(l) => Some(l.policy()),
-            Brain::Relay => Some(PolicyKind::Centralized),
+            Brain::Relay(policy) => Some(*policy),
         }
+    }
+
+    /// Whether the leg relays the coordinator's commands (a policy the coordinator decides).
+    pub fn relays(&self) -> bool {
+        matches!(self.brain, Brain::Relay(_))
     }
 
     /// One input, its output into `out` (cleared first).
@@ -295,7 +300,7 @@ impl LegTask {
                 message = [action[0], action[1], action[2], contact(obs.foot_contact)];
                 out.weights = published;
             }
-            Brain::Relay => {
+            Brain::Relay(_) => {
                 self.relayed = Some((episode, step, obs.foot_contact));
                 self.acted += 1;
                 return Ok(Stepped::Done);
@@ -379,7 +384,7 @@ impl LegTask {
         match &mut self.brain {
             Brain::Scripted(_) => {}
             Brain::Learned(l) => out.transition = l.on_step_info(info, end)?,
-            Brain::Relay => {
+            Brain::Relay(_) => {
                 let acted = self.relayed.take();
                 if let Some((episode, step, foot)) = acted
                     && (episode, step) == (info.episode, info.stamp.step)
@@ -444,7 +449,7 @@ impl LegTask {
     pub fn acting_weights(&mut self) -> Option<(bool, Vec<f32>)> {
         match &mut self.brain {
             Brain::Learned(l) => Some((l.is_leader(), l.parameters())),
-            Brain::Relay => Some((false, Vec::new())),
+            Brain::Relay(_) => Some((false, Vec::new())),
             Brain::Scripted(_) => None,
         }
     }

@@ -117,7 +117,7 @@ impl DdpgConfig {
         // A leader sends its actor to its members in one `PolicyWeights` message.
         let largest = PolicyKind::ALL
             .into_iter()
-            .filter(|&p| p != PolicyKind::Centralized)
+            .filter(|&p| p.legs_decide())
             .map(|p| actor_parameters(p, self.hidden, clock))
             .max()
             .unwrap_or(0);
@@ -236,7 +236,7 @@ pub fn max_hidden(clock: usize) -> usize {
         .take_while(|&h| {
             PolicyKind::ALL
                 .into_iter()
-                .filter(|&p| p != PolicyKind::Centralized)
+                .filter(|&p| p.legs_decide())
                 .all(|p| actor_parameters(p, h, clock) <= MAX_PARAMS)
         })
         .last()

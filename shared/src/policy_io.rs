@@ -4,7 +4,8 @@
 //! and a policy switch uses the names to carry weights from one policy's network to another's.
 
 use crate::messages::{BodyState, NEIGHBOUR_MESSAGE_LEN};
-use crate::run_config::{PolicyKind, RunConfig};
+use crate::policy::{Decider, Policy, PolicyKind};
+use crate::run_config::RunConfig;
 use crate::{Actuation, JOINTS_PER_LEG, JointKind, LEG_COUNT, Leg, NUM_JOINTS};
 
 /// Up to three neighbours (front, rear, opposite).
@@ -51,9 +52,9 @@ pub const MAX_CENTRAL_OBS: usize = CENTRAL_OBS + 3;
 /// How a policy's controller is posed: the features it sees, in order and by name, and what
 /// its actions in [-1, 1] mean. Built from the run config ([`Posing::new`]); the paper's
 /// stand-up uses [`Posing::plain`]: no phase clock, no mirroring, ±[`POSITION_RANGE`].
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug)]
 pub struct Posing {
-    pub policy: PolicyKind,
+    pub policy: &'static dyn Policy,
     pub goal_height: f32,
     /// Gait period of the phase clock, s (`None`: no clock features).
     pub clock: Option<f32>,
@@ -72,12 +73,17 @@ impl Posing {
     /// The posing of `policy` in a run of `config` (`controller.phase_clock`, `mirror`,
     /// `action_range`; the task's goal height; the actuation).
     pub fn new(config: &RunConfig, policy: PolicyKind) -> Posing {
+        Posing::of(config, policy.policy())
+    }
+
+    /// [`Posing::new`] for any [`Policy`].
+    pub fn of(config: &RunConfig, policy: &'static dyn Policy) -> Posing {
         let c = &config.controller;
         Posing {
             policy,
             goal_height: config.task.goal_height,
             clock: c.phase_clock.then_some(c.gait_period),
-            mirror: c.mirror && policy != PolicyKind::Centralized,
+            mirror: c.mirror && policy.decider() == Decider::Legs,
             heading: c.heading,
             range: c.action_range,
             actuation: config.sim.actuation,
@@ -93,11 +99,17 @@ impl Posing {
     /// Size of the observation and of the action.
     pub fn dims(&self) -> (usize, usize) {
         let clock = if self.clock.is_some() { 2 } else { 0 } + usize::from(self.heading);
-        let (obs, act) = match self.policy {
-            PolicyKind::SingleLeg => (7, 2),
-            PolicyKind::Tripod => (9, 3),
-            PolicyKind::Independent => (9 + MAX_NEIGHBOURS * NEIGHBOUR_MESSAGE_LEN, 3),
-            PolicyKind::Centralized => (CENTRAL_OBS, NUM_JOINTS),
+        let (obs, act) = match self.policy.decider() {
+            Decider::Coordinator => (CENTRAL_OBS, NUM_JOINTS),
+            Decider::Legs => {
+                let joints = self.policy.joints().len();
+                let heard = if self.policy.hears_neighbours() {
+                    MAX_NEIGHBOURS * NEIGHBOUR_MESSAGE_LEN
+                } else {
+                    0
+                };
+                (2 * joints + 3 + heard, joints)
+            }
         };
         (obs + clock, act)
     }
@@ -139,13 +151,13 @@ impl Posing {
             });
             q.chain(v).collect()
         };
-        let mut names = match policy {
-            PolicyKind::Centralized => {
+        let mut names = match policy.decider() {
+            Decider::Coordinator => {
                 // All angles, then all velocities, leg-major like `BodyState`.
                 let legs: Vec<_> = Leg::ALL.into_iter().map(Some).collect();
                 joints(&legs, &JointKind::ALL)
             }
-            p => joints(&[None], acted_joints(p)),
+            Decider::Legs => joints(&[None], policy.joints()),
         };
         names.extend(torso);
         if self.heading {
@@ -154,7 +166,7 @@ impl Posing {
         if self.clock.is_some() {
             names.extend(["phase.sin", "phase.cos"].map(String::from));
         }
-        if policy == PolicyKind::Independent {
+        if policy.hears_neighbours() {
             for n in 0..MAX_NEIGHBOURS {
                 names.extend((0..NEIGHBOUR_MESSAGE_LEN).map(|i| format!("n{n}.{i}")));
             }
@@ -164,12 +176,14 @@ impl Posing {
 
     /// The name of every action (`femur`, `L2.coxa`, …).
     pub fn action_names(&self) -> Vec<String> {
-        match self.policy {
-            PolicyKind::Centralized => Leg::ALL
+        match self.policy.decider() {
+            Decider::Coordinator => Leg::ALL
                 .into_iter()
                 .flat_map(|l| JointKind::ALL.map(|k| format!("{l}.{}", k.name())))
                 .collect(),
-            p => acted_joints(p)
+            Decider::Legs => self
+                .policy
+                .joints()
                 .iter()
                 .map(|k| k.name().to_string())
                 .collect(),
@@ -185,7 +199,7 @@ impl Posing {
         };
         let side = self.side(leg);
         let sign = |k: &JointKind| if *k == JointKind::Coxa { side } else { 1.0 };
-        let kinds = acted_joints(self.policy);
+        let kinds = self.policy.joints();
         kinds
             .iter()
             .for_each(|k| put(sign(k) * obs.joint_angle[k.index()]));
@@ -201,7 +215,7 @@ impl Posing {
         if let Some(clock) = self.clock_features(obs.time, obs.phase) {
             clock.into_iter().for_each(&mut put);
         }
-        if self.policy == PolicyKind::Independent {
+        if self.policy.hears_neighbours() {
             obs.neighbours.iter().flatten().for_each(|&v| put(v));
         }
         n
@@ -257,7 +271,7 @@ impl Posing {
         action: &[f32],
         out: &mut [f32; JOINTS_PER_LEG],
     ) {
-        let kinds = acted_joints(self.policy);
+        let kinds = self.policy.joints();
         let side = self.side(leg);
         for kind in JointKind::ALL {
             let sign = if kind == JointKind::Coxa { side } else { 1.0 };
@@ -288,14 +302,6 @@ impl Posing {
                 );
             }
         }
-    }
-}
-
-/// The joints a per-leg policy acts on: single-leg holds its coxa.
-fn acted_joints(policy: PolicyKind) -> &'static [JointKind] {
-    match policy {
-        PolicyKind::SingleLeg => &[JointKind::Femur, JointKind::Tibia],
-        _ => &JointKind::ALL,
     }
 }
 

@@ -3,7 +3,6 @@
 //! field named, before any process starts.
 
 use crate::config::{ConfigError, InitialPose, SimConfig};
-use crate::messages::UnknownCode;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -143,107 +142,7 @@ pub enum ControllerKind {
     Ddpg,
 }
 
-/// Which legs share a learned controller (DDPG only).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum PolicyKind {
-    /// One controller for all six legs: femur and tibia, coxa held; sees its own femur and
-    /// tibia angle and velocity, torso height, roll and pitch (the paper's Fig. 2, left).
-    #[default]
-    SingleLeg,
-    /// One controller per tripod, all three joints; sees its own three joints and the torso.
-    Tripod,
-    /// One controller per leg; sees its own joints, the torso and its neighbours' messages.
-    Independent,
-    /// One controller for all 18 joints with the full observation, run by the coordinator; the
-    /// legs relay its commands (the baseline the decentralized policies are measured against).
-    Centralized,
-}
-
-impl PolicyKind {
-    pub const ALL: [PolicyKind; 4] = [
-        PolicyKind::SingleLeg,
-        PolicyKind::Tripod,
-        PolicyKind::Independent,
-        PolicyKind::Centralized,
-    ];
-
-    /// Group of every leg: legs of a group act with the same weights.
-    pub fn groups(self) -> [u8; crate::LEG_COUNT] {
-        use crate::Leg;
-        match self {
-            PolicyKind::SingleLeg | PolicyKind::Centralized => [0; crate::LEG_COUNT],
-            PolicyKind::Tripod => Leg::ALL.map(|l| l.tripod() as u8),
-            PolicyKind::Independent => Leg::ALL.map(|l| l.index() as u8),
-        }
-    }
-
-    /// The name used in configs and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            PolicyKind::SingleLeg => "single-leg",
-            PolicyKind::Tripod => "tripod",
-            PolicyKind::Independent => "independent",
-            PolicyKind::Centralized => "centralized",
-        }
-    }
-
-    /// The policy's code on the bus (`StepInfo::policy`).
-    pub fn code(self) -> u8 {
-        PolicyKind::ALL
-            .iter()
-            .position(|&p| p == self)
-            .expect("every policy is in ALL") as u8
-    }
-
-    /// An optional policy's code (`CtlReply::policy`): none is `u8::MAX`.
-    pub fn encode(policy: Option<PolicyKind>) -> u8 {
-        policy.map_or(u8::MAX, PolicyKind::code)
-    }
-
-    /// The inverse of [`PolicyKind::encode`].
-    pub fn decode(code: u8, field: &'static str) -> Result<Option<PolicyKind>, UnknownCode> {
-        match code {
-            u8::MAX => Ok(None),
-            c => PolicyKind::try_from(c).map(Some).map_err(|e| UnknownCode {
-                field,
-                code: e.code,
-            }),
-        }
-    }
-}
-
-impl TryFrom<u8> for PolicyKind {
-    type Error = UnknownCode;
-    fn try_from(code: u8) -> Result<PolicyKind, UnknownCode> {
-        PolicyKind::ALL
-            .get(usize::from(code))
-            .copied()
-            .ok_or(UnknownCode {
-                field: "StepInfo::policy",
-                code,
-            })
-    }
-}
-
-impl std::fmt::Display for PolicyKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for PolicyKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<PolicyKind, String> {
-        PolicyKind::ALL
-            .into_iter()
-            .find(|p| p.name() == s)
-            .ok_or_else(|| {
-                let names: Vec<_> = PolicyKind::ALL.iter().map(|p| p.name()).collect();
-                format!("unknown policy `{s}` (one of {})", names.join(", "))
-            })
-    }
-}
+pub use crate::policy::PolicyKind;
 
 /// Where a leg group's leader runs its updates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -317,7 +216,7 @@ impl Default for ControllerConfig {
             gait_period: 1.0,
             stride: 0.3,
             lift: 0.4,
-            policy: PolicyKind::SingleLeg,
+            policy: PolicyKind::default(),
             sync_every: 10,
             checkpoint_every: 0,
             evaluate: None,

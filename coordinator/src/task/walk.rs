@@ -1,24 +1,60 @@
-//! The tasks' rewards and termination, from body state alone (pure functions).
+//! `walk`: walk along +X, the initial heading.
 
-use shared::LEG_COUNT;
+use super::{Task, mechanical_power, tilt_degrees, tipped};
+use crate::gait::WalkMeter;
 use shared::messages::BodyState;
-use shared::run_config::{TaskConfig, TaskKind};
+use shared::run_config::TaskConfig;
+use shared::{LEG_COUNT, RunConfig};
 
-/// Stand-up reward in [-1, 0.5]: 0.5 at the goal height, falling linearly with the relative
-/// height error to -1 at an error of the whole goal height (torso on the ground) or more.
-pub fn stand_up_reward(height: f32, goal: f32) -> f32 {
-    let error = ((height - goal).abs() / goal).min(1.0);
-    0.5 - 1.5 * error
+/// Walk along +X: the reward of [`walk_reward`] for the body, plus each leg's gait term
+/// ([`gait_terms`]); a fall or a tilt past `max_tilt_deg` ends the episode, and an episode
+/// is measured as a walk ([`WalkMeter`]).
+#[derive(Clone, Debug)]
+pub struct Walk {
+    config: TaskConfig,
+    control_dt: f32,
+    /// One servo's stall torque times its no-load speed, W.
+    servo_power: f32,
+    /// The gait period of the gait terms, s.
+    period: f32,
 }
 
-/// The servos' mechanical power Σ|τ·ω| over the 18 joints, W.
-pub fn mechanical_power(state: &BodyState) -> f32 {
-    state
-        .joint_torque
-        .iter()
-        .zip(&state.joint_velocity)
-        .map(|(t, w)| (t * w).abs())
-        .sum()
+impl Walk {
+    pub fn new(config: &RunConfig) -> Walk {
+        let servo = &config.sim.servo;
+        Walk {
+            config: config.task.clone(),
+            control_dt: config.control_dt() as f32,
+            servo_power: servo.stall_torque * servo.no_load_speed,
+            period: config.controller.gait_period,
+        }
+    }
+}
+
+impl Task for Walk {
+    fn reward(
+        &self,
+        previous: &BodyState,
+        state: &BodyState,
+        phase: &[f32; LEG_COUNT],
+    ) -> [f32; LEG_COUNT] {
+        let terms = WalkTerms::of(previous, state, self.control_dt, self.servo_power);
+        let body = walk_reward(&terms, &self.config);
+        gait_terms(&self.config, self.period, phase, state).map(|g| body + g)
+    }
+
+    fn terminated(&self, state: &BodyState) -> bool {
+        tipped(self.config.max_tilt_deg, state) || fell(&self.config, state.torso_position[2])
+    }
+
+    fn meter(&self) -> Option<WalkMeter> {
+        Some(WalkMeter::default())
+    }
+}
+
+/// Whether a walking torso at `height` has fallen.
+fn fell(c: &TaskConfig, height: f32) -> bool {
+    c.fall_height > 0.0 && height < c.fall_height * c.goal_height
 }
 
 /// What the walk reward is made of, for one transition.
@@ -95,49 +131,16 @@ pub fn walk_reward(t: &WalkTerms, c: &TaskConfig) -> f32 {
     r - if fallen { c.fall_penalty } else { 0.0 }
 }
 
-/// Whether a walking torso at `height` has fallen.
-fn fell(c: &TaskConfig, height: f32) -> bool {
-    c.kind == TaskKind::Walk && c.fall_height > 0.0 && height < c.fall_height * c.goal_height
-}
-
-/// Angle between the torso's up axis and the vertical, degrees.
-pub fn tilt_degrees(state: &BodyState) -> f32 {
-    let [x, y, _, _] = state.torso_quaternion;
-    // z component of the rotated up axis: 1 - 2(x² + y²).
-    (1.0 - 2.0 * (x * x + y * y))
-        .clamp(-1.0, 1.0)
-        .acos()
-        .to_degrees()
-}
-
-/// The task's reward for the transition from `previous` to `state` (`servo_power`: one
-/// servo's stall torque times its no-load speed, W).
-pub fn reward(
-    config: &TaskConfig,
-    previous: &BodyState,
-    state: &BodyState,
-    control_dt: f32,
-    servo_power: f32,
-) -> f32 {
-    match config.kind {
-        TaskKind::StandUp => stand_up_reward(state.torso_position[2], config.goal_height),
-        TaskKind::Walk => walk_reward(
-            &WalkTerms::of(previous, state, control_dt, servo_power),
-            config,
-        ),
-    }
-}
-
 /// The walk's per-leg gait terms in `state`: `gait_weight` for each leg whose foot is off the
 /// ground in the first `swing_share` of its cycle (`period` s, the leg `phase` cycles ahead)
-/// or on the ground in the rest; 0 for the others, and for every leg outside a walk.
+/// or on the ground in the rest; 0 for the others.
 pub fn gait_terms(
     config: &TaskConfig,
     period: f32,
     phase: &[f32; LEG_COUNT],
     state: &BodyState,
 ) -> [f32; LEG_COUNT] {
-    if config.kind != TaskKind::Walk || config.gait_weight == 0.0 {
+    if config.gait_weight == 0.0 {
         return [0.0; LEG_COUNT];
     }
     let t = state.sim_time as f32 / period;
@@ -152,23 +155,30 @@ pub fn gait_terms(
     })
 }
 
-/// Whether the episode ends early in `state`: the torso tipped over, or (walking) fell.
-pub fn terminated(config: &TaskConfig, state: &BodyState) -> bool {
-    (config.max_tilt_deg > 0.0 && tilt_degrees(state) > config.max_tilt_deg)
-        || fell(config, state.torso_position[2])
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shared::run_config::TaskKind;
 
-    #[test]
-    fn stand_up_reward_spans_minus_one_to_a_half() {
-        assert_eq!(stand_up_reward(0.11, 0.11), 0.5);
-        assert!((stand_up_reward(0.0, 0.11) + 1.0).abs() < 1e-6);
-        assert!((stand_up_reward(0.055, 0.11) - (-0.25)).abs() < 1e-6);
-        assert!((stand_up_reward(0.165, 0.11) - (-0.25)).abs() < 1e-6);
-        assert_eq!(stand_up_reward(1.0, 0.11), -1.0);
+    /// The walk of `config` at 50 Hz, with AX-12A servos and a 1 s gait period.
+    fn task(config: &TaskConfig) -> Walk {
+        Walk {
+            config: config.clone(),
+            control_dt: 0.02,
+            servo_power: 1.5 * 6.2,
+            period: 1.0,
+        }
+    }
+
+    /// The body reward (every leg's, without a gait term) of `previous` → `state`.
+    fn reward(config: &TaskConfig, previous: &BodyState, state: &BodyState) -> f32 {
+        let r = task(config).reward(previous, state, &[0.0; LEG_COUNT]);
+        assert!(r.iter().all(|&x| x == r[0]));
+        r[0]
+    }
+
+    fn terminated(config: &TaskConfig, state: &BodyState) -> bool {
+        task(config).terminated(state)
     }
 
     fn walk() -> TaskConfig {
@@ -192,7 +202,7 @@ mod tests {
             joint_velocity: [speed; 18],
             ..BodyState::default()
         };
-        reward(&walk(), &previous, &state, 0.02, 1.5 * 6.2)
+        reward(&walk(), &previous, &state)
     }
 
     const UP: [f32; 4] = [0.0, 0.0, 0.0, 1.0];
@@ -240,10 +250,6 @@ mod tests {
             ..BodyState::default()
         };
         assert!(terminated(&c, &lying));
-        assert!(
-            !terminated(&TaskConfig::default(), &lying),
-            "no fall in stand-up"
-        );
     }
 
     /// The band reward of walk-learn's kind: v = 0.25 m/s, yaw 0.1, tilt 10, clipped,
@@ -287,10 +293,7 @@ mod tests {
             ..BodyState::default()
         };
         let c = band();
-        (
-            reward(&c, &previous, &state, dt, 1.5 * 6.2),
-            terminated(&c, &state),
-        )
+        (reward(&c, &previous, &state), terminated(&c, &state))
     }
 
     #[test]
@@ -367,28 +370,9 @@ mod tests {
             [0.2, 0.0, 0.2, 0.0, 0.2, 0.0]
         );
         assert_eq!(
-            gait_terms(&TaskConfig::default(), 0.5, &phase, &state),
+            gait_terms(&band(), 0.5, &phase, &state),
             [0.0; LEG_COUNT],
-            "no gait term when standing up"
+            "no gait term at a gait weight of 0"
         );
-    }
-
-    #[test]
-    fn tilt_and_termination() {
-        let mut s = BodyState {
-            torso_quaternion: [0.0, 0.0, 0.0, 1.0],
-            ..BodyState::default()
-        };
-        assert!(tilt_degrees(&s) < 1e-3);
-        // 90° about X.
-        let h = std::f32::consts::FRAC_1_SQRT_2;
-        s.torso_quaternion = [h, 0.0, 0.0, h];
-        assert!((tilt_degrees(&s) - 90.0).abs() < 1e-3);
-        let c = TaskConfig {
-            max_tilt_deg: 60.0,
-            ..TaskConfig::default()
-        };
-        assert!(terminated(&c, &s));
-        assert!(!terminated(&TaskConfig::default(), &s));
     }
 }

@@ -1,0 +1,283 @@
+//! The policies: which legs share a learned controller, what a controller sees and acts on,
+//! and who runs it (the legs or the coordinator). One type per policy, each in its own file
+//! ([`SingleLeg`], [`Tripod`], [`Independent`], [`Centralized`]), implementing [`Policy`];
+//! [`PolicyKind`] is only the tag that names one in configs, on the bus and in logs.
+//! Adding a policy is a file with its type and a line in the `policies!` table below.
+//!
+//! Also here: how the legs are grouped and the groups phased at the start of a run (the
+//! coordinator announces it from then on, in each `StepInfo`, for the next step). Scripted
+//! controllers: one group when standing up, the two tripods half a cycle apart when walking.
+//! DDPG: the groups of the configured policy (legs of a group share a controller), with the
+//! tripods' phases when `controller.phase_clock` is on, else no phase.
+
+mod centralized;
+mod independent;
+mod single_leg;
+mod tripod;
+
+pub use centralized::Centralized;
+pub use independent::Independent;
+pub use single_leg::SingleLeg;
+pub use tripod::Tripod;
+
+use crate::messages::UnknownCode;
+use crate::run_config::{ControllerConfig, ControllerKind};
+use crate::{JointKind, LEG_COUNT, Leg};
+use serde::{Deserialize, Serialize};
+
+/// Who runs a policy's controllers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Decider {
+    /// Each leg process runs its group's controller on its local observation (decentralized).
+    Legs,
+    /// The coordinator runs one controller on the whole body state; the legs relay its
+    /// commands (`StepInfo::command`).
+    Coordinator,
+}
+
+/// A way of splitting the robot's control into learned controllers. What a controller then
+/// sees, in order and by name, and what its actions mean follows from these answers
+/// ([`crate::policy_io::Posing`]).
+pub trait Policy: Send + Sync + std::fmt::Debug {
+    /// The name in configs, on the command line and in logs (kebab-case).
+    fn name(&self) -> &'static str;
+    /// Group of every leg: legs of a group act with the same weights, learned by one learner
+    /// (the group's first leg).
+    fn groups(&self) -> [u8; LEG_COUNT];
+    /// Who runs the controllers.
+    fn decider(&self) -> Decider {
+        Decider::Legs
+    }
+    /// The joints of a leg its controller acts on and observes; the others are held at the
+    /// standing pose. A coordinator-run policy acts on these joints of every leg.
+    fn joints(&self) -> &'static [JointKind] {
+        &JointKind::ALL
+    }
+    /// Whether a leg's controller also sees its neighbours' messages of the previous step.
+    fn hears_neighbours(&self) -> bool {
+        false
+    }
+}
+
+/// The table of policies: variant of [`PolicyKind`] (its kebab-case is the policy's name) and
+/// the type that implements it. Codes on the bus are the positions in this table.
+macro_rules! policies {
+    ($($(#[$doc:meta])* $variant:ident => $policy:expr),+ $(,)?) => {
+        /// Names a [`Policy`] in configs (`controller.policy`), on the command line, on the
+        /// bus (its code) and in logs.
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+        #[serde(rename_all = "kebab-case")]
+        pub enum PolicyKind {
+            $($(#[$doc])* $variant),+
+        }
+
+        impl PolicyKind {
+            /// Every policy, in code order.
+            pub const ALL: [PolicyKind; [$(stringify!($variant)),+].len()] =
+                [$(PolicyKind::$variant),+];
+
+            /// The policy this tag names.
+            pub fn policy(self) -> &'static dyn Policy {
+                match self {
+                    $(PolicyKind::$variant => &$policy),+
+                }
+            }
+        }
+    };
+}
+
+policies! {
+    /// [`SingleLeg`]: one controller for all six legs (the paper's Fig. 2, left).
+    SingleLeg => SingleLeg,
+    /// [`Tripod`]: one controller per tripod.
+    Tripod => Tripod,
+    /// [`Independent`]: one controller per leg, hearing its neighbours.
+    Independent => Independent,
+    /// [`Centralized`]: one controller for all 18 joints, run by the coordinator.
+    Centralized => Centralized,
+}
+
+impl Default for PolicyKind {
+    /// The paper's stand-up policy.
+    fn default() -> PolicyKind {
+        PolicyKind::SingleLeg
+    }
+}
+
+impl PolicyKind {
+    /// Group of every leg ([`Policy::groups`]).
+    pub fn groups(self) -> [u8; LEG_COUNT] {
+        self.policy().groups()
+    }
+
+    /// The name used in configs and on the command line ([`Policy::name`]).
+    pub fn name(self) -> &'static str {
+        self.policy().name()
+    }
+
+    /// Whether the legs decide (a decentralized policy), not the coordinator.
+    pub fn legs_decide(self) -> bool {
+        self.policy().decider() == Decider::Legs
+    }
+
+    /// The policy's code on the bus (`StepInfo::policy`).
+    pub fn code(self) -> u8 {
+        PolicyKind::ALL
+            .iter()
+            .position(|&p| p == self)
+            .expect("every policy is in ALL") as u8
+    }
+
+    /// An optional policy's code (`CtlReply::policy`): none is `u8::MAX`.
+    pub fn encode(policy: Option<PolicyKind>) -> u8 {
+        policy.map_or(u8::MAX, PolicyKind::code)
+    }
+
+    /// The inverse of [`PolicyKind::encode`].
+    pub fn decode(code: u8, field: &'static str) -> Result<Option<PolicyKind>, UnknownCode> {
+        match code {
+            u8::MAX => Ok(None),
+            c => PolicyKind::try_from(c).map(Some).map_err(|e| UnknownCode {
+                field,
+                code: e.code,
+            }),
+        }
+    }
+}
+
+impl TryFrom<u8> for PolicyKind {
+    type Error = UnknownCode;
+    fn try_from(code: u8) -> Result<PolicyKind, UnknownCode> {
+        PolicyKind::ALL
+            .get(usize::from(code))
+            .copied()
+            .ok_or(UnknownCode {
+                field: "StepInfo::policy",
+                code,
+            })
+    }
+}
+
+impl std::fmt::Display for PolicyKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for PolicyKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<PolicyKind, String> {
+        PolicyKind::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = PolicyKind::ALL.iter().map(|p| p.name()).collect();
+                format!("unknown policy `{s}` (one of {})", names.join(", "))
+            })
+    }
+}
+
+/// The tripod gait's phase offsets (cycles): 0 for {L1, R2, L3}, ½ for {R1, L2, R3}.
+pub fn phase_offsets() -> [f32; LEG_COUNT] {
+    Leg::ALL.map(|l| 0.5 * l.tripod() as f32)
+}
+
+/// Group and phase offset (cycles) of every leg.
+pub fn assignment(controller: &ControllerConfig) -> ([u8; LEG_COUNT], [f32; LEG_COUNT]) {
+    match controller.kind {
+        ControllerKind::Ddpg if controller.phase_clock => {
+            (controller.policy.groups(), phase_offsets())
+        }
+        ControllerKind::Ddpg => (controller.policy.groups(), [0.0; LEG_COUNT]),
+        ControllerKind::ScriptedStand => ([0; LEG_COUNT], [0.0; LEG_COUNT]),
+        ControllerKind::ScriptedTripod => (Leg::ALL.map(|l| l.tripod() as u8), phase_offsets()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tripods_are_half_a_cycle_apart() {
+        let tripod = ControllerConfig {
+            kind: ControllerKind::ScriptedTripod,
+            ..ControllerConfig::default()
+        };
+        let (group, phase) = assignment(&tripod);
+        assert_eq!(group[Leg::L1.index()], group[Leg::R2.index()]);
+        assert_ne!(group[Leg::L1.index()], group[Leg::R1.index()]);
+        assert_eq!((phase[Leg::R1.index()] - phase[Leg::L1.index()]).abs(), 0.5);
+        assert_eq!(assignment(&ControllerConfig::default()).0, [0; LEG_COUNT]);
+        let ddpg = ControllerConfig {
+            kind: ControllerKind::Ddpg,
+            policy: PolicyKind::Tripod,
+            ..ControllerConfig::default()
+        };
+        assert_eq!(assignment(&ddpg).0, Leg::ALL.map(|l| l.tripod() as u8));
+    }
+
+    /// A fifth policy as a user would add one: the front, middle and rear pair of legs each
+    /// share a controller, mirrored, acting on femur and tibia. Defining the type is all it
+    /// takes for the posing (features, names, commands, grouping) to serve it; a line in
+    /// the `policies!` table would give it a name in configs and a code on the bus.
+    #[derive(Debug)]
+    struct Pairs;
+
+    impl Policy for Pairs {
+        fn name(&self) -> &'static str {
+            "pairs"
+        }
+        fn groups(&self) -> [u8; LEG_COUNT] {
+            Leg::ALL.map(|l| (l.index() % 3) as u8)
+        }
+        fn joints(&self) -> &'static [JointKind] {
+            &[JointKind::Femur, JointKind::Tibia]
+        }
+    }
+
+    #[test]
+    fn a_policy_is_a_type_the_posing_serves() {
+        use crate::policy_io::{Observation, Posing};
+        let mut config = crate::RunConfig::default();
+        config.controller.mirror = true;
+        let posing = Posing::of(&config, &Pairs);
+        assert_eq!(posing.dims(), (7, 2));
+        assert_eq!(posing.feature_names().len(), 7);
+        assert_eq!(posing.action_names(), ["femur", "tibia"]);
+        assert!(posing.mirror, "the legs decide: mirroring applies");
+        let groups = Pairs.groups();
+        assert_eq!(groups[Leg::L1.index()], groups[Leg::R1.index()]);
+        assert_ne!(groups[Leg::L1.index()], groups[Leg::L2.index()]);
+        // Mirrored: a right leg seeing the left leg's roll negated gives the same features.
+        let left = Observation {
+            roll: 0.2,
+            torso_height: 0.11,
+            ..Observation::default()
+        };
+        let right = Observation { roll: -0.2, ..left };
+        let (mut a, mut b) = ([0.0; 7], [0.0; 7]);
+        assert_eq!(posing.features(Leg::L1, &left, &mut a), 7);
+        posing.features(Leg::R1, &right, &mut b);
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn every_registered_policy_is_named_by_its_tag() {
+        for kind in PolicyKind::ALL {
+            let tag = serde_json::to_value(kind).unwrap();
+            assert_eq!(
+                tag,
+                kind.policy().name(),
+                "the serde tag is the policy's name"
+            );
+            assert_eq!(kind.name().parse::<PolicyKind>(), Ok(kind));
+            assert_eq!(PolicyKind::try_from(kind.code()), Ok(kind));
+        }
+        assert!(PolicyKind::Centralized.policy().decider() == Decider::Coordinator);
+        assert_eq!(
+            PolicyKind::ALL.iter().filter(|p| p.legs_decide()).count(),
+            3
+        );
+    }
+}
