@@ -124,6 +124,45 @@ const LINK: (u8, u8, u8) = (70, 110, 170);
 const TORSO: (u8, u8, u8) = (60, 70, 90);
 const SHADOW: RGBColor = RGBColor(196, 198, 190);
 
+/// The items of a box of half extents `h` at `pose`: its faces towards the camera, and its
+/// shadow.
+fn box_items(
+    cam: &Camera,
+    pose: Pose,
+    h: Vector,
+    torso: bool,
+    items: &mut Vec<(f32, Item)>,
+    shadows: &mut Vec<Item>,
+) {
+    let ground = |p: Vector| cam.project(Vector::new(p.x, p.y, 0.0)).0;
+    let corner = |i: usize| {
+        let s = |bit: usize| if i & bit != 0 { 1.0 } else { -1.0 };
+        pose * Vector::new(s(1) * h.x, s(2) * h.y, s(4) * h.z)
+    };
+    // Each face: its corners in order, and its outward normal in the box frame.
+    let faces: [([usize; 4], Vector); 6] = [
+        ([0, 2, 6, 4], -Vector::X),
+        ([1, 3, 7, 5], Vector::X),
+        ([0, 1, 5, 4], -Vector::Y),
+        ([2, 3, 7, 6], Vector::Y),
+        ([0, 1, 3, 2], -Vector::Z),
+        ([4, 5, 7, 6], Vector::Z),
+    ];
+    let base = if torso { TORSO } else { LINK };
+    for (corners, normal) in faces {
+        let n = pose.rotation * normal;
+        if n.dot(cam.forward) >= 0.0 {
+            continue; // facing away
+        }
+        let pts: Vec<Vector> = corners.iter().map(|&i| corner(i)).collect();
+        let depth = pts.iter().map(|&p| cam.project(p).1).sum::<f32>() / 4.0;
+        let poly = pts.iter().map(|&p| cam.project(p).0).collect();
+        items.push((depth, Item::Polygon(poly, shade(base, n.dot(LIGHT)))));
+    }
+    let shadow = [0, 1, 3, 2].map(|i| ground(corner(i))).to_vec();
+    shadows.push(Item::Polygon(shadow, SHADOW));
+}
+
 /// The items of one collision shape of a link at `pose`, and its shadow on the ground.
 fn shape_items(
     cam: &Camera,
@@ -136,34 +175,7 @@ fn shape_items(
     let ground = |p: Vector| cam.project(Vector::new(p.x, p.y, 0.0)).0;
     let px = |m: f32| ((m * cam.scale).round() as u32).max(1);
     match *shape {
-        Shape::Box { half_extents: h } => {
-            let corner = |i: usize| {
-                let s = |bit: usize| if i & bit != 0 { 1.0 } else { -1.0 };
-                pose * Vector::new(s(1) * h.x, s(2) * h.y, s(4) * h.z)
-            };
-            // Each face: its corners in order, and its outward normal in the box frame.
-            let faces: [([usize; 4], Vector); 6] = [
-                ([0, 2, 6, 4], -Vector::X),
-                ([1, 3, 7, 5], Vector::X),
-                ([0, 1, 5, 4], -Vector::Y),
-                ([2, 3, 7, 6], Vector::Y),
-                ([0, 1, 3, 2], -Vector::Z),
-                ([4, 5, 7, 6], Vector::Z),
-            ];
-            let base = if torso { TORSO } else { LINK };
-            for (corners, normal) in faces {
-                let n = pose.rotation * normal;
-                if n.dot(cam.forward) >= 0.0 {
-                    continue; // facing away
-                }
-                let pts: Vec<Vector> = corners.iter().map(|&i| corner(i)).collect();
-                let depth = pts.iter().map(|&p| cam.project(p).1).sum::<f32>() / 4.0;
-                let poly = pts.iter().map(|&p| cam.project(p).0).collect();
-                items.push((depth, Item::Polygon(poly, shade(base, n.dot(LIGHT)))));
-            }
-            let shadow = [0, 1, 3, 2].map(|i| ground(corner(i))).to_vec();
-            shadows.push(Item::Polygon(shadow, SHADOW));
-        }
+        Shape::Box { half_extents: h } => box_items(cam, pose, h, torso, items, shadows),
         Shape::Capsule {
             radius,
             half_length,

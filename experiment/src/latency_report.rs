@@ -238,24 +238,29 @@ fn age_panel<DB: DrawingBackend>(
     Ok(())
 }
 
+/// A leg's (p50, p99) of one hop, µs.
+type Hop = fn(&LegFigures) -> (f64, f64);
+
+/// The hops of the per-leg latency panel.
+const HOPS: [(&str, Hop); 4] = [
+    ("state → leg", |f| {
+        (f.state_to_leg_us_p50, f.state_to_leg_us_p99)
+    }),
+    ("leg compute", |f| (f.compute_us_p50, f.compute_us_p99)),
+    ("leg → sim", |f| {
+        (f.command_latency_us_p50, f.command_latency_us_p99)
+    }),
+    ("jitter", |f| {
+        (f.command_jitter_us_p50, f.command_jitter_us_p99)
+    }),
+];
+
 fn hops_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     legs: &BTreeMap<String, LegFigures>,
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    type Hop = fn(&LegFigures) -> (f64, f64);
-    let hops: [(&str, Hop); 4] = [
-        ("state → leg", |f| {
-            (f.state_to_leg_us_p50, f.state_to_leg_us_p99)
-        }),
-        ("leg compute", |f| (f.compute_us_p50, f.compute_us_p99)),
-        ("leg → sim", |f| {
-            (f.command_latency_us_p50, f.command_latency_us_p99)
-        }),
-        ("jitter", |f| {
-            (f.command_jitter_us_p50, f.command_jitter_us_p99)
-        }),
-    ];
+    let hops = HOPS;
     let top = legs
         .values()
         .flat_map(|f| hops.iter().map(move |(_, h)| h(f).1))

@@ -267,6 +267,33 @@ fn draw_torques<DB: DrawingBackend>(
         .label_style((FONT, 14))
         .draw()
         .map_err(e)?;
+    draw_leg_torques(&mut chart, episode, leg, stall, end)?;
+    draw_height(&mut chart, episode, goal_height, end)?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+type Xy = Cartesian2d<RangedCoordf64, RangedCoordf64>;
+
+/// Torso height and the goal on the secondary axis of Fig. 4.
+/// The femur and tibia torques of `leg`, and the saturation lines at ± the lock fraction of
+/// `stall`.
+fn draw_leg_torques<DB: DrawingBackend>(
+    chart: &mut DualCoordChartContext<'_, DB, Xy, Xy>,
+    episode: &Episode,
+    leg: &str,
+    stall: f64,
+    end: f64,
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     // Where a torque counts as saturated.
     let limit = LOCK_TORQUE_FRACTION * stall;
     for y in [limit, -limit] {
@@ -292,22 +319,9 @@ fn draw_torques<DB: DrawingBackend>(
             .label(format!("{joint} torque"))
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
     }
-    draw_height(&mut chart, episode, goal_height, end)?;
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(e)?;
-    root.present().map_err(e)?;
     Ok(())
 }
 
-type Xy = Cartesian2d<RangedCoordf64, RangedCoordf64>;
-
-/// Torso height and the goal on the secondary axis of Fig. 4.
 fn draw_height<DB: DrawingBackend>(
     chart: &mut DualCoordChartContext<'_, DB, Xy, Xy>,
     episode: &Episode,
@@ -431,35 +445,52 @@ fn draw_curves<DB: DrawingBackend>(
         .map_err(e)?;
     for (i, (label, seeds, points)) in bands.iter().enumerate() {
         let colour = Palette99::pick(i).to_rgba();
-        let upper = points
-            .iter()
-            .enumerate()
-            .map(|(k, (m, s))| ((k + 1) as f64, m + s));
-        let lower = points
-            .iter()
-            .enumerate()
-            .rev()
-            .map(|(k, (m, s))| ((k + 1) as f64, m - s));
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                upper.chain(lower).collect::<Vec<_>>(),
-                colour.mix(0.2).filled(),
-            )))
-            .map_err(e)?;
-        chart
-            .draw_series(LineSeries::new(
-                points
-                    .iter()
-                    .enumerate()
-                    .map(|(k, (m, _))| ((k + 1) as f64, *m)),
-                colour.stroke_width(2),
-            ))
-            .map_err(e)?
-            .label(format!("{label} ({seeds} seeds)"))
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+        draw_band(
+            &mut chart,
+            points,
+            colour,
+            &format!("{label} ({seeds} seeds)"),
+        )?;
     }
     draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     root.present().map_err(e)?;
+    Ok(())
+}
+
+/// A mean curve per episode with its ± 1 SD band, labelled `label`.
+fn draw_band<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Xy>,
+    points: &[(f64, f64)],
+    colour: RGBAColor,
+    label: &str,
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let upper = points
+        .iter()
+        .enumerate()
+        .map(|(k, (m, s))| ((k + 1) as f64, m + s));
+    let lower = points
+        .iter()
+        .enumerate()
+        .rev()
+        .map(|(k, (m, s))| ((k + 1) as f64, m - s));
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            upper.chain(lower).collect::<Vec<_>>(),
+            colour.mix(0.2).filled(),
+        )))
+        .map_err(e)?;
+    chart
+        .draw_series(LineSeries::new(
+            points
+                .iter()
+                .enumerate()
+                .map(|(k, (m, _))| ((k + 1) as f64, *m)),
+            colour.stroke_width(2),
+        ))
+        .map_err(e)?
+        .label(label)
+        .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
     Ok(())
 }
 

@@ -100,23 +100,7 @@ pub fn report_run(run_dir: &Path, eval: Option<&Path>) -> Result<RunSummary, Rep
     let config = &logs.config;
     let (mean, sd) = reward_mean_sd(&logs.rewards);
     let cells = Cells::new(&logs.rewards);
-    let range = match config.task.kind {
-        TaskKind::StandUp => (-1.0, 0.5),
-        TaskKind::Walk => {
-            let (lo, hi) = cells
-                .values
-                .iter()
-                .filter(|v| v.is_finite())
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
-                    (lo.min(v), hi.max(v))
-                });
-            if hi > lo {
-                (lo, hi)
-            } else {
-                (lo - 1.0, lo + 1.0)
-            }
-        }
-    };
+    let range = heatmap_range(config.task.kind, &cells);
     let name = &config.name;
     let policy = config.controller.policy;
     let fig3 = run_dir.join("fig3-reward-heatmap.png");
@@ -166,6 +150,28 @@ pub fn report_run(run_dir: &Path, eval: Option<&Path>) -> Result<RunSummary, Rep
         evaluated: eval.is_some(),
         figures,
     })
+}
+
+/// The reward heatmap's colour range: the stand-up reward's [-1, 0.5], or the walk's
+/// observed range.
+fn heatmap_range(task: TaskKind, cells: &Cells) -> (f64, f64) {
+    match task {
+        TaskKind::StandUp => (-1.0, 0.5),
+        TaskKind::Walk => {
+            let (lo, hi) = cells
+                .values
+                .iter()
+                .filter(|v| v.is_finite())
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+                    (lo.min(v), hi.max(v))
+                });
+            if hi > lo {
+                (lo, hi)
+            } else {
+                (lo - 1.0, lo + 1.0)
+            }
+        }
+    }
 }
 
 /// `learning.png` from the run's `learning-<g>.csv` files, if it has any.
@@ -255,6 +261,27 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
     let manifest_path = dir.join("manifest.json");
     let text = std::fs::read_to_string(&manifest_path).map_err(|e| io(&manifest_path, e))?;
     let manifest: Manifest = serde_json::from_str(&text).map_err(|e| io(&manifest_path, e))?;
+    let (rows, curves) = report_trainings(dir, &manifest)?;
+    draw_curves(&manifest.name, &curves, dir)?;
+    let mut table = table(&rows);
+    let walking = manifest.trainings.iter().any(|t| {
+        shared::RunConfig::load(&dir.join(&t.name).join(run_dir::CONFIG))
+            .is_ok_and(|c| c.task.kind == TaskKind::Walk)
+    });
+    if walking {
+        table = crate::walk::report(dir, &manifest)?;
+    }
+    let path = dir.join("table.md");
+    std::fs::write(&path, &table).map_err(|e| io(&path, e))?;
+    write_results(dir, &rows)?;
+    Ok(table)
+}
+
+/// The returns per episode of each seed, per policy.
+type Curves = Vec<(PolicyKind, Vec<Vec<f64>>)>;
+
+/// Every training of the manifest measured (with its figures), and its returns.
+fn report_trainings(dir: &Path, manifest: &Manifest) -> Result<(Vec<Row>, Curves), ReportError> {
     let mut rows = Vec::new();
     let mut curves: Vec<(PolicyKind, Vec<Vec<f64>>)> = Vec::new();
     for t in &manifest.trainings {
@@ -279,19 +306,24 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
         };
         rows.push((t.clone(), summary));
     }
+    Ok((rows, curves))
+}
+
+/// `curves-<policy>.png` per policy and `curves-policies.png` of them all.
+fn draw_curves(name: &str, curves: &Curves, dir: &Path) -> Result<(), ReportError> {
     let episodes = curves
         .iter()
         .flat_map(|(_, s)| s.iter().map(Vec::len))
         .max()
         .unwrap_or(1);
     let window = (episodes / 50).max(1);
-    for (policy, seeds) in &curves {
+    for (policy, seeds) in curves {
         plots::learning_curves(
             &[(policy.to_string(), seeds.clone())],
             window,
             &format!(
                 "{}: {policy}, mean return per episode ± 1 SD across seeds",
-                manifest.name
+                name
             ),
             &dir.join(format!("curves-{policy}.png")),
         )?;
@@ -304,23 +336,15 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
         plots::learning_curves(
             &labelled,
             window,
-            &format!(
-                "{}: all policies, mean return per episode ± 1 SD",
-                manifest.name
-            ),
+            &format!("{}: all policies, mean return per episode ± 1 SD", name),
             &dir.join("curves-policies.png"),
         )?;
     }
-    let mut table = table(&rows);
-    let walking = manifest.trainings.iter().any(|t| {
-        shared::RunConfig::load(&dir.join(&t.name).join(run_dir::CONFIG))
-            .is_ok_and(|c| c.task.kind == TaskKind::Walk)
-    });
-    if walking {
-        table = crate::walk::report(dir, &manifest)?;
-    }
-    let path = dir.join("table.md");
-    std::fs::write(&path, &table).map_err(|e| io(&path, e))?;
+    Ok(())
+}
+
+/// `results.json`: every training with its result or why it has none.
+fn write_results(dir: &Path, rows: &[Row]) -> Result<(), ReportError> {
     let results: Vec<serde_json::Value> = rows
         .iter()
         .map(|(t, s)| match s {
@@ -333,6 +357,5 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
         &path,
         serde_json::to_string_pretty(&results).map_err(|e| io(&path, e))?,
     )
-    .map_err(|e| io(&path, e))?;
-    Ok(table)
+    .map_err(|e| io(&path, e))
 }

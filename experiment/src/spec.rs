@@ -113,15 +113,10 @@ fn profile_latency(profile: &str) -> Result<shared::latency_knobs::LatencyConfig
 
 impl StudyFile {
     fn resolve(&self) -> Result<Study, String> {
-        use shared::latency_knobs::{Knobs, LatencyConfig};
+        use shared::latency_knobs::LatencyConfig;
         if self.eval_episodes == 0 {
             return Err("eval_episodes must be at least 1".into());
         }
-        let with = |scope: &str, knobs: Knobs| {
-            let mut l = LatencyConfig::default();
-            l.sections.insert(scope.to_string(), knobs);
-            l
-        };
         let mut conditions = vec![Condition {
             name: "none".into(),
             scope: "all".into(),
@@ -130,22 +125,7 @@ impl StudyFile {
             real_time: false,
             latency: LatencyConfig::default(),
         }];
-        for scope in &self.scopes {
-            for &d in self.delays.iter().filter(|&&d| d > 0) {
-                let knobs = Knobs {
-                    command_delay_steps: Some(d),
-                    ..Knobs::default()
-                };
-                conditions.push(Condition {
-                    name: format!("{scope}-d{d}"),
-                    scope: scope.clone(),
-                    delay_steps: Some(d),
-                    profile: None,
-                    real_time: false,
-                    latency: with(scope, knobs),
-                });
-            }
-        }
+        conditions.extend(self.delay_conditions());
         for profile in &self.profiles {
             let latency = profile_latency(profile)?;
             conditions.push(Condition {
@@ -157,15 +137,8 @@ impl StudyFile {
                 latency,
             });
         }
-        for name in &self.real_time {
-            let Some(c) = conditions.iter().find(|c| &c.name == name) else {
-                return Err(format!("real_time: no condition `{name}`"));
-            };
-            let mut c = c.clone();
-            c.name = format!("rt-{name}");
-            c.real_time = true;
-            conditions.push(c);
-        }
+        let real_time = self.real_time_conditions(&conditions)?;
+        conditions.extend(real_time);
         for c in &conditions {
             let config = RunConfig {
                 latency: c.latency.clone(),
@@ -179,6 +152,49 @@ impl StudyFile {
             eval_episodes: self.eval_episodes,
             conditions,
         })
+    }
+
+    /// A command delay of each of `delays` (above 0) on each of `scopes`.
+    fn delay_conditions(&self) -> Vec<Condition> {
+        use shared::latency_knobs::{Knobs, LatencyConfig};
+        let mut conditions = Vec::new();
+        for scope in &self.scopes {
+            for &d in self.delays.iter().filter(|&&d| d > 0) {
+                let knobs = Knobs {
+                    command_delay_steps: Some(d),
+                    ..Knobs::default()
+                };
+                let mut latency = LatencyConfig::default();
+                latency.sections.insert(scope.to_string(), knobs);
+                conditions.push(Condition {
+                    name: format!("{scope}-d{d}"),
+                    scope: scope.clone(),
+                    delay_steps: Some(d),
+                    profile: None,
+                    real_time: false,
+                    latency,
+                });
+            }
+        }
+        conditions
+    }
+
+    /// `rt-<name>`: the condition `name` of `conditions` again, stepped in real time.
+    fn real_time_conditions(&self, conditions: &[Condition]) -> Result<Vec<Condition>, String> {
+        self.real_time
+            .iter()
+            .map(|name| {
+                let c = conditions
+                    .iter()
+                    .find(|c| &c.name == name)
+                    .ok_or_else(|| format!("real_time: no condition `{name}`"))?;
+                Ok(Condition {
+                    name: format!("rt-{name}"),
+                    real_time: true,
+                    ..c.clone()
+                })
+            })
+            .collect()
     }
 }
 
@@ -294,6 +310,45 @@ impl TrainingFile {
     }
 }
 
+impl ExperimentFile {
+    /// Episodes, steps per episode and step budget of every training (with `quick`, the
+    /// `[quick]` preset's), checked; an error names the entry.
+    fn counts(&self, quick: bool) -> Result<(u64, u64, Option<u64>), (&'static str, String)> {
+        let (episodes, episode_steps, budget) = match (quick, self.quick) {
+            (false, _) => (self.episodes, self.episode_steps, self.total_steps),
+            (true, Some(q)) => (
+                q.episodes,
+                q.episode_steps,
+                q.total_steps.or(self.total_steps),
+            ),
+            (true, None) => return Err(("quick", "no [quick] preset in this file".into())),
+        };
+        let entry = if quick { "quick" } else { "episodes" };
+        if episodes == 0 || episode_steps == 0 {
+            return Err((
+                entry,
+                "episodes and episode_steps must be at least 1".into(),
+            ));
+        }
+        if self.eval_episodes == 0 {
+            return Err(("eval_episodes", "must be at least 1".into()));
+        }
+        if self.training.is_empty() {
+            return Err(("training", "no [[training]] entries".into()));
+        }
+        Ok((episodes, episode_steps, budget))
+    }
+}
+
+/// The base run config of the trainings: a DDPG one.
+fn load_base(path: &Path) -> Result<RunConfig, String> {
+    let base = RunConfig::load(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    if base.controller.kind != shared::run_config::ControllerKind::Ddpg {
+        return Err(format!("{} is not a DDPG configuration", path.display()));
+    }
+    Ok(base)
+}
+
 impl Experiment {
     /// Reads and checks an experiment file; with `quick`, its `[quick]` episode counts.
     pub fn load(path: &Path, quick: bool) -> Result<Experiment, SpecError> {
@@ -317,37 +372,10 @@ impl Experiment {
                 format!("`{}`: use letters, digits, - and _", file.name),
             ));
         }
-        let (episodes, episode_steps, budget) = match (quick, file.quick) {
-            (false, _) => (file.episodes, file.episode_steps, file.total_steps),
-            (true, Some(q)) => (
-                q.episodes,
-                q.episode_steps,
-                q.total_steps.or(file.total_steps),
-            ),
-            (true, None) => return Err(invalid("quick", "no [quick] preset in this file".into())),
-        };
-        let entry = if quick { "quick" } else { "episodes" };
-        if episodes == 0 || episode_steps == 0 {
-            return Err(invalid(
-                entry,
-                "episodes and episode_steps must be at least 1".into(),
-            ));
-        }
-        if file.eval_episodes == 0 {
-            return Err(invalid("eval_episodes", "must be at least 1".into()));
-        }
-        if file.training.is_empty() {
-            return Err(invalid("training", "no [[training]] entries".into()));
-        }
+        let (episodes, episode_steps, budget) =
+            file.counts(quick).map_err(|(e, m)| invalid(e, m))?;
         let base_path = path.parent().unwrap_or(Path::new(".")).join(&file.base);
-        let base = RunConfig::load(&base_path)
-            .map_err(|e| invalid("base", format!("{}: {e}", base_path.display())))?;
-        if base.controller.kind != shared::run_config::ControllerKind::Ddpg {
-            return Err(invalid(
-                "base",
-                format!("{} is not a DDPG configuration", base_path.display()),
-            ));
-        }
+        let base = load_base(&base_path).map_err(|m| invalid("base", m))?;
         let mut names = HashSet::new();
         let mut trainings = Vec::new();
         for (i, t) in file.training.iter().enumerate() {

@@ -194,13 +194,7 @@ fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Resul
                 .draw()
                 .map_err(e)?;
             for (ti, training) in trainings.iter().enumerate() {
-                let points: Vec<(f64, f64)> = rows
-                    .iter()
-                    .filter(lockstep)
-                    .filter(|r| r.training == *training)
-                    .filter(|r| r.scope == *scope || r.condition == "none")
-                    .map(|r| (f64::from(r.delay_steps.unwrap_or(0)), r.reward_per_step))
-                    .collect();
+                let points = delay_points(rows, training, scope);
                 let colour = Palette99::pick(ti).to_rgba();
                 chart
                     .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
@@ -219,6 +213,16 @@ fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Resul
     };
     draw().map_err(plot_error(png))?;
     Ok(())
+}
+
+/// (delay, reward per step) of `training`'s lockstep conditions on `scope`, from no delay on.
+fn delay_points(rows: &[StudyRow], training: &str, scope: &str) -> Vec<(f64, f64)> {
+    rows.iter()
+        .filter(|r| !r.real_time && r.delay_steps.is_some())
+        .filter(|r| r.training == training)
+        .filter(|r| r.scope == scope || r.condition == "none")
+        .map(|r| (f64::from(r.delay_steps.unwrap_or(0)), r.reward_per_step))
+        .collect()
 }
 
 /// Every condition (bars), per training.

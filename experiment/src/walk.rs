@@ -196,16 +196,7 @@ fn measure(
     let episodes = read_walk(&run)?;
     let eval_episodes = read_walk(&eval)?;
     let returns = crate::analysis::RunLogs::read(&run)?.returns;
-    let mut steps = 0;
-    let mut to_bar = None;
-    let mut points = Vec::new();
-    for (m, r) in episodes.iter().zip(&returns) {
-        steps += m.steps;
-        if to_bar.is_none() && m.shortfalls().is_empty() {
-            to_bar = Some((steps, m.wall_s));
-        }
-        points.push([steps as f64, m.wall_s, m.speed_m_s, *r]);
-    }
+    let (points, to_bar) = curve_points(&episodes, &returns);
     let shortfalls = walked.shortfalls();
     let row = WalkRow {
         training: training.into(),
@@ -239,23 +230,54 @@ fn measure(
         policy,
         points,
     };
-    let dt = config.control_dt();
-    let steps_of_eval = read_eval_steps(&eval, dt)?;
-    let parent = dir.parent().unwrap_or(dir);
-    footfall(
-        &steps_of_eval,
-        &format!("{training}: footfalls, the last greedy evaluation episode (black: foot down)"),
-        &parent.join(format!("footfall-{training}.png")),
-    )?;
-    height_and_speed(
-        &steps_of_eval,
-        &format!(
-            "{training}: the last greedy evaluation episode (all episodes: {:.3} m/s)",
-            walked.speed_m_s
-        ),
-        &parent.join(format!("eval-{training}.png")),
+    let figures = dir.parent().unwrap_or(dir);
+    eval_figures(
+        training,
+        &eval,
+        config.control_dt(),
+        walked.speed_m_s,
+        figures,
     )?;
     Ok(Some((row, curve)))
+}
+
+/// Per training episode: steps so far, wall clock, speed and return; and the steps and wall
+/// clock at the end of the first episode that met the bar.
+fn curve_points(episodes: &[WalkMeasures], returns: &[f64]) -> (Vec<[f64; 4]>, Option<(u64, f64)>) {
+    let mut steps = 0;
+    let mut to_bar = None;
+    let mut points = Vec::new();
+    for (m, r) in episodes.iter().zip(returns) {
+        steps += m.steps;
+        if to_bar.is_none() && m.shortfalls().is_empty() {
+            to_bar = Some((steps, m.wall_s));
+        }
+        points.push([steps as f64, m.wall_s, m.speed_m_s, *r]);
+    }
+    (points, to_bar)
+}
+
+/// `footfall-<training>.png` and `eval-<training>.png` of the evaluation `eval`'s last
+/// episode, into `dir`; `speed`: the mean over all its episodes.
+fn eval_figures(
+    training: &str,
+    eval: &Path,
+    dt: f64,
+    speed: f64,
+    dir: &Path,
+) -> Result<(), ReportError> {
+    let steps = read_eval_steps(eval, dt)?;
+    footfall(
+        &steps,
+        &format!("{training}: footfalls, the last greedy evaluation episode (black: foot down)"),
+        &dir.join(format!("footfall-{training}.png")),
+    )?;
+    height_and_speed(
+        &steps,
+        &format!("{training}: the last greedy evaluation episode (all episodes: {speed:.3} m/s)"),
+        &dir.join(format!("eval-{training}.png")),
+    )?;
+    Ok(())
 }
 
 /// The Markdown table of the rows.
@@ -406,59 +428,68 @@ fn draw_learning<DB: DrawingBackend>(
         (0, 3, "control steps", "return, moving average of 5"),
         (1, 3, "wall clock (s)", "return, moving average of 5"),
     ];
-    for (panel, (x, y, x_desc, y_desc)) in panels.iter().zip(specs) {
-        let series: Vec<(&Curve, Vec<(f64, f64)>)> = curves
-            .iter()
-            .map(|c| {
-                let ys = smooth(&c.points.iter().map(|p| p[y]).collect::<Vec<_>>(), 5);
-                (c, c.points.iter().map(|p| p[x]).zip(ys).collect())
-            })
-            .collect();
-        let (x_max, lo, hi) = series.iter().flat_map(|(_, s)| s.iter()).fold(
-            (1.0f64, f64::INFINITY, f64::NEG_INFINITY),
-            |(xm, lo, hi), &(px, py)| (xm.max(px), lo.min(py), hi.max(py)),
-        );
-        let (lo, hi) = if lo.is_finite() && hi > lo {
-            (lo, hi)
-        } else {
-            (0.0, 1.0)
-        };
-        let mut chart = ChartBuilder::on(panel)
-            .margin(10)
-            .x_label_area_size(36)
-            .y_label_area_size(56)
-            .build_cartesian_2d(0.0..x_max, lo..hi + 0.05 * (hi - lo))
-            .map_err(e)?;
-        chart
-            .configure_mesh()
-            .x_desc(x_desc)
-            .y_desc(y_desc)
-            .x_label_formatter(&|x| format!("{x:.0}"))
-            .label_style((FONT, 13))
-            .draw()
-            .map_err(e)?;
-        for (curve, points) in series {
-            let colour = policy_colour(curve.policy);
-            chart
-                .draw_series(LineSeries::new(points, colour.stroke_width(1)))
-                .map_err(e)?
-                .label(curve.label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2))
-                });
-        }
-        if y == 2 {
-            let bar = run_dir::WALK_BAR_SPEED;
-            chart
-                .draw_series(LineSeries::new(
-                    [(0.0, bar), (x_max, bar)],
-                    BLACK.mix(0.5).stroke_width(1),
-                ))
-                .map_err(e)?;
-        }
-        draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    for (panel, spec) in panels.iter().zip(specs) {
+        draw_learning_panel(panel, curves, spec)?;
     }
     root.present().map_err(e)?;
+    Ok(())
+}
+
+/// One panel of the learning curves: column `x` of every curve's points against column `y`.
+fn draw_learning_panel<DB: DrawingBackend>(
+    panel: &DrawingArea<DB, Shift>,
+    curves: &[Curve],
+    (x, y, x_desc, y_desc): (usize, usize, &str, &str),
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let series: Vec<(&Curve, Vec<(f64, f64)>)> = curves
+        .iter()
+        .map(|c| {
+            let ys = smooth(&c.points.iter().map(|p| p[y]).collect::<Vec<_>>(), 5);
+            (c, c.points.iter().map(|p| p[x]).zip(ys).collect())
+        })
+        .collect();
+    let (x_max, lo, hi) = series.iter().flat_map(|(_, s)| s.iter()).fold(
+        (1.0f64, f64::INFINITY, f64::NEG_INFINITY),
+        |(xm, lo, hi), &(px, py)| (xm.max(px), lo.min(py), hi.max(py)),
+    );
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (0.0, 1.0)
+    };
+    let mut chart = ChartBuilder::on(panel)
+        .margin(10)
+        .x_label_area_size(36)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0.0..x_max, lo..hi + 0.05 * (hi - lo))
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .label_style((FONT, 13))
+        .draw()
+        .map_err(e)?;
+    for (curve, points) in series {
+        let colour = policy_colour(curve.policy);
+        chart
+            .draw_series(LineSeries::new(points, colour.stroke_width(1)))
+            .map_err(e)?
+            .label(curve.label.clone())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    if y == 2 {
+        let bar = run_dir::WALK_BAR_SPEED;
+        chart
+            .draw_series(LineSeries::new(
+                [(0.0, bar), (x_max, bar)],
+                BLACK.mix(0.5).stroke_width(1),
+            ))
+            .map_err(e)?;
+    }
+    draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     Ok(())
 }
 

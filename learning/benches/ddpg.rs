@@ -1,6 +1,7 @@
 //! `cargo bench -p learning --bench ddpg`: µs per DDPG update (batch 64 and 256, hidden 64; and
 //! the centralized controller's shape) and per actor forward of the control loop's policy, one thread. Prints a table and writes
 //! `target/ddpg-bench.json`.
+#![allow(clippy::too_many_lines)]
 
 use learning::ddpg::{Ddpg, DdpgConfig};
 use std::time::Instant;

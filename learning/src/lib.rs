@@ -1,6 +1,7 @@
 //! Learning for the hexapod's controllers: DDPG ([`ddpg`]) and the [`Learner`] that a leg
 //! group's leader and the coordinator's centralized controller both run. Only the processes
 //! that learn (leg-agent, coordinator) build this crate and burn with it.
+#![cfg_attr(test, allow(clippy::too_many_lines))]
 
 pub mod ddpg;
 pub mod learner;

@@ -163,33 +163,12 @@ impl Learned {
         let (obs_dim, act_dim) = posing.dims();
         let groups = policy.groups();
         let group = groups[leg.index()];
-        let salt = episode
-            .wrapping_sub(config.first_episode)
-            .wrapping_mul(7919);
-        let leg_seed = config
-            .seed
-            .wrapping_mul(1_000_003)
-            .wrapping_add(leg.index() as u64)
-            .wrapping_add(salt);
+        let leg_seed = leg_seed(config, leg, episode);
         let mut explorer =
             Explorer::new(ddpg, Policy::zeros(obs_dim, ddpg.hidden, act_dim), leg_seed);
         let carried = carry.filter(|(_, old)| old.legs_decide());
         let learner = if leader_of(group, &groups) == leg {
-            let mut learner = Learner::new(config, policy, group, run_dir, episode)
-                .with_context(|| format!("the learner of group {group}"))?;
-            let n = learner.actor().num_parameters();
-            if n > MAX_PARAMS {
-                bail!("the actor has {n} parameters; the bus carries at most {MAX_PARAMS}");
-            }
-            if let Some((dir, old)) = carried {
-                learner
-                    .take_over(dir, old, old.groups()[leg.index()])
-                    .map_err(learner_error)?;
-            }
-            Some(match config.controller.learner {
-                LearnerMode::Inline => Leader::Inline(Box::new(learner)),
-                LearnerMode::Thread => Leader::Thread(LearnerThread::spawn(learner)),
-            })
+            Some(leader(leg, config, policy, episode, run_dir, carried)?)
         } else {
             None
         };
@@ -472,6 +451,48 @@ pub fn leader_of(group: u8, groups: &[u8; LEG_COUNT]) -> Leg {
         .into_iter()
         .find(|l| groups[l.index()] == group)
         .expect("a group has at least one leg")
+}
+
+/// The seed of `leg`'s exploration in a run of `config` from `episode` on (a switch at a
+/// later episode draws anew).
+fn leg_seed(config: &RunConfig, leg: Leg, episode: u64) -> u64 {
+    let salt = episode
+        .wrapping_sub(config.first_episode)
+        .wrapping_mul(7919);
+    config
+        .seed
+        .wrapping_mul(1_000_003)
+        .wrapping_add(leg.index() as u64)
+        .wrapping_add(salt)
+}
+
+/// The learner a group's leader runs (inline or on its thread): fresh or loaded, or, with
+/// `carried` (a switch's directory and the policy before it), starting from the networks the
+/// old group of `leg` handed on.
+fn leader(
+    leg: Leg,
+    config: &RunConfig,
+    policy: PolicyKind,
+    episode: u64,
+    run_dir: Option<&Path>,
+    carried: Option<(&Path, PolicyKind)>,
+) -> Result<Leader> {
+    let group = policy.groups()[leg.index()];
+    let mut learner = Learner::new(config, policy, group, run_dir, episode)
+        .with_context(|| format!("the learner of group {group}"))?;
+    let n = learner.actor().num_parameters();
+    if n > MAX_PARAMS {
+        bail!("the actor has {n} parameters; the bus carries at most {MAX_PARAMS}");
+    }
+    if let Some((dir, old)) = carried {
+        learner
+            .take_over(dir, old, old.groups()[leg.index()])
+            .map_err(learner_error)?;
+    }
+    Ok(match config.controller.learner {
+        LearnerMode::Inline => Leader::Inline(Box::new(learner)),
+        LearnerMode::Thread => Leader::Thread(LearnerThread::spawn(learner)),
+    })
 }
 
 #[cfg(test)]

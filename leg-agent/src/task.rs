@@ -9,7 +9,7 @@
 
 use crate::controller::{self, Controller};
 use crate::learned::Learned;
-use crate::observation::{NeighbourInbox, observe};
+use crate::observation::{NeighbourInbox, Observation, observe};
 use anyhow::{Context, Result};
 use shared::delay_line::DelayLine;
 use shared::latency::StepHistogram;
@@ -266,20 +266,9 @@ impl LegTask {
             });
         }
         let (episode, step) = (state.episode, state.stamp.step);
-        let delayed = self.see(state);
-        let seen = delayed.as_ref().unwrap_or(state);
-        let obs = observe(
-            self.leg,
-            seen,
-            (episode, step),
-            (self.group, self.phase),
-            inbox,
-        );
+        let obs = self.observation(state, inbox);
         self.counts.steps += 1;
-        // Under a rate divider the leg decides at steps 0, n, 2n, … and repeats in between.
-        let held = self
-            .held
-            .filter(|h| h.episode == episode && step % u64::from(self.knobs.rate_divider) != 0);
+        let held = self.held_at(episode, step);
         let mut command = held.map_or([0.0; JOINTS_PER_LEG], |h| h.command);
         let mut message = held.map_or([0.0; NEIGHBOUR_MESSAGE_LEN], |h| h.message);
         let mut action = held.map_or([0.0; MAX_ACT], |h| h.action);
@@ -317,6 +306,27 @@ impl LegTask {
         }
         self.emit(episode, step, command, message, out);
         Ok(Stepped::Done)
+    }
+
+    /// What the leg sees of `state` (through its observation delay) and of its neighbours.
+    fn observation(&mut self, state: &BodyState, inbox: &NeighbourInbox) -> Observation {
+        let delayed = self.see(state);
+        let seen = delayed.as_ref().unwrap_or(state);
+        observe(
+            self.leg,
+            seen,
+            (state.episode, state.stamp.step),
+            (self.group, self.phase),
+            inbox,
+        )
+    }
+
+    /// The decision to repeat at `step`: under a rate divider n the leg decides at steps 0, n,
+    /// 2n, … of an episode and repeats its last decision in between.
+    fn held_at(&self, episode: u64, step: u64) -> Option<Held> {
+        self.held.filter(|h| {
+            h.episode == episode && !step.is_multiple_of(u64::from(self.knobs.rate_divider))
+        })
     }
 
     /// The older body state the leg acts on when `state` arrives under an observation delay

@@ -193,29 +193,7 @@ impl RobotModel {
             let mut parent_index = 0;
             let mut parent_name = root_name.clone();
             for kind in JointKind::ALL {
-                let name = joint_name(leg, kind);
-                let j = by_name
-                    .get(name.as_str())
-                    .ok_or_else(|| ModelError::MissingJoint {
-                        path: path.to_path_buf(),
-                        joint: name.clone(),
-                    })?;
-                let element = format!("joint `{name}`");
-                if j.joint_type != urdf_rs::JointType::Revolute {
-                    return Err(invalid(
-                        element,
-                        format!("must be revolute, is {:?}", j.joint_type),
-                    ));
-                }
-                if j.parent.link != parent_name {
-                    return Err(invalid(
-                        element,
-                        format!(
-                            "parent is `{}`, expected `{parent_name}` (the previous link of the leg)",
-                            j.parent.link
-                        ),
-                    ));
-                }
+                let j = leg_joint(&by_name, leg, kind, &parent_name, path)?;
                 let child = convert_link(urdf_link(&j.child.link)?, &invalid)?;
                 links.push(child);
                 let child_index = links.len() - 1;
@@ -499,6 +477,40 @@ fn convert_joint(
         effort: l.effort as f32,
         velocity: l.velocity as f32,
     })
+}
+
+/// The URDF joint of `leg`'s `kind` joint: present, revolute, and hanging from `parent` (the
+/// previous link of the leg).
+fn leg_joint<'a>(
+    by_name: &HashMap<&str, &'a urdf_rs::Joint>,
+    leg: Leg,
+    kind: JointKind,
+    parent: &str,
+    path: &Path,
+) -> Result<&'a urdf_rs::Joint, ModelError> {
+    let name = joint_name(leg, kind);
+    let j = by_name
+        .get(name.as_str())
+        .copied()
+        .ok_or_else(|| ModelError::MissingJoint {
+            path: path.to_path_buf(),
+            joint: name.clone(),
+        })?;
+    let invalid = |reason: String| ModelError::Invalid {
+        path: path.to_path_buf(),
+        element: format!("joint `{name}`"),
+        reason,
+    };
+    if j.joint_type != urdf_rs::JointType::Revolute {
+        return Err(invalid(format!("must be revolute, is {:?}", j.joint_type)));
+    }
+    if j.parent.link != parent {
+        return Err(invalid(format!(
+            "parent is `{}`, expected `{parent}` (the previous link of the leg)",
+            j.parent.link
+        )));
+    }
+    Ok(j)
 }
 
 #[cfg(test)]

@@ -27,6 +27,15 @@ impl ConfigError {
     }
 }
 
+/// `Ok` if `ok`, else the [`ConfigError::Invalid`] of `field` for `reason`.
+pub fn ensure(ok: bool, field: &str, reason: impl Into<String>) -> Result<(), ConfigError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(field, reason))
+    }
+}
+
 /// How joint commands are turned into torques.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -194,44 +203,47 @@ impl SimConfig {
     /// Checks every field; the error names the first bad one (`prefix` is prepended, e.g. `"sim."`).
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
         let f = |name: &str| format!("{prefix}{name}");
-        if !(self.dt.is_finite() && self.dt > 0.0 && self.dt <= 0.01) {
-            return Err(ConfigError::invalid(
-                f("dt"),
-                format!("must be in (0, 0.01] s, got {}", self.dt),
-            ));
-        }
-        if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
-            return Err(ConfigError::invalid(
-                f("control_hz"),
-                format!("must be positive, got {}", self.control_hz),
-            ));
-        }
+        ensure(
+            self.dt.is_finite() && self.dt > 0.0 && self.dt <= 0.01,
+            &f("dt"),
+            format!("must be in (0, 0.01] s, got {}", self.dt),
+        )?;
+        ensure(
+            self.control_hz.is_finite() && self.control_hz > 0.0,
+            &f("control_hz"),
+            format!("must be positive, got {}", self.control_hz),
+        )?;
         let ratio = 1.0 / (self.control_hz * self.dt);
-        if ratio < 1.0 - 1e-9 || (ratio - ratio.round()).abs() > 1e-6 {
-            return Err(ConfigError::invalid(
-                f("control_hz"),
-                format!(
-                    "the control period 1/{} s must be a whole number of physics steps of {} s",
-                    self.control_hz, self.dt
-                ),
-            ));
+        ensure(
+            ratio >= 1.0 - 1e-9 && (ratio - ratio.round()).abs() <= 1e-6,
+            &f("control_hz"),
+            format!(
+                "the control period 1/{} s must be a whole number of physics steps of {} s",
+                self.control_hz, self.dt
+            ),
+        )?;
+        for (name, n) in [
+            ("solver_iterations", self.solver_iterations),
+            ("pgs_iterations", self.pgs_iterations),
+        ] {
+            ensure((1..=64).contains(&n), &f(name), "must be in 1..=64")?;
         }
-        if !(1..=64).contains(&self.solver_iterations) {
-            return Err(ConfigError::invalid(
-                f("solver_iterations"),
-                "must be in 1..=64",
-            ));
+        for (name, v, lo, hi) in self.physical_ranges() {
+            ensure(
+                v.is_finite() && (lo..=hi).contains(&v),
+                &f(name),
+                format!("must be in [{lo}, {hi}], got {v}"),
+            )?;
         }
-        if !(1..=64).contains(&self.pgs_iterations) {
-            return Err(ConfigError::invalid(
-                f("pgs_iterations"),
-                "must be in 1..=64",
-            ));
-        }
-        // Physically meaningful ranges: beyond them a run would not fail, it would simulate
-        // nonsense (a gravity of 1e6 m/s² sends the torso 400 m into the ground).
+        Ok(())
+    }
+
+    /// Physically meaningful ranges (name, value, low, high): beyond them a run would not
+    /// fail, it would simulate nonsense (a gravity of 1e6 m/s² sends the torso 400 m into the
+    /// ground).
+    fn physical_ranges(&self) -> [(&'static str, f32, f32, f32); 10] {
         let s = &self.servo;
-        let ranges: [(&str, f32, f32, f32); 10] = [
+        [
             ("friction", self.friction, 0.0, 10.0),
             ("contact_frequency", self.contact_frequency, 1.0, 2000.0),
             (
@@ -247,16 +259,7 @@ impl SimConfig {
             ("servo.damping", s.damping, 0.0, 100.0),
             ("servo.kp", s.kp, 0.0, 1000.0),
             ("servo.kd", s.kd, 0.0, 100.0),
-        ];
-        for (name, v, lo, hi) in ranges {
-            if !(v.is_finite() && (lo..=hi).contains(&v)) {
-                return Err(ConfigError::invalid(
-                    f(name),
-                    format!("must be in [{lo}, {hi}], got {v}"),
-                ));
-            }
-        }
-        Ok(())
+        ]
     }
 }
 

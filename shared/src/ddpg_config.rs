@@ -1,6 +1,6 @@
 //! Every DDPG (and TD3) hyperparameter, with its default, in one struct (saved with each run).
 
-use crate::config::ConfigError;
+use crate::config::{ConfigError, ensure};
 use crate::messages::MAX_PARAMS;
 use crate::run_config::PolicyKind;
 use serde::{Deserialize, Serialize};
@@ -121,102 +121,106 @@ impl DdpgConfig {
             .map(|p| actor_parameters(p, self.hidden, clock))
             .max()
             .unwrap_or(0);
-        if self.hidden == 0 || largest > MAX_PARAMS {
-            return Err(ConfigError::invalid(
-                f("hidden"),
-                format!(
-                    "must be in 1..={}: a leg's actor travels on the bus, at most {MAX_PARAMS} \
-                     parameters for the largest per-leg policy (hidden {} has {largest})",
-                    max_hidden(clock),
-                    self.hidden
-                ),
-            ));
-        }
+        ensure(
+            self.hidden > 0 && largest <= MAX_PARAMS,
+            &f("hidden"),
+            format!(
+                "must be in 1..={}: a leg's actor travels on the bus, at most {MAX_PARAMS} \
+                 parameters for the largest per-leg policy (hidden {} has {largest})",
+                max_hidden(clock),
+                self.hidden
+            ),
+        )?;
+        self.validate_optimizer(&f)?;
+        self.validate_sizes(&f)?;
+        self.validate_noise(&f)
+    }
+
+    /// Learning rates, discount, soft updates, Adam and batch renormalisation.
+    fn validate_optimizer(&self, f: &dyn Fn(&str) -> String) -> Result<(), ConfigError> {
         for (name, v) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr)] {
-            if !(v.is_finite() && v > 0.0 && v <= 1.0) {
-                return Err(ConfigError::invalid(
-                    f(name),
-                    format!("must be in (0, 1], got {v}"),
-                ));
-            }
+            ensure(
+                v.is_finite() && v > 0.0 && v <= 1.0,
+                &f(name),
+                format!("must be in (0, 1], got {v}"),
+            )?;
         }
-        if self.updates_per_step == 0 || self.updates_per_step > 1000 {
-            return Err(ConfigError::invalid(
-                f("updates_per_step"),
-                "must be in 1..=1000",
-            ));
-        }
-        if !(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma)) {
-            return Err(ConfigError::invalid(f("gamma"), "must be in [0, 1]"));
-        }
-        if !(self.tau.is_finite() && self.tau > 0.0 && self.tau <= 1.0) {
-            return Err(ConfigError::invalid(f("tau"), "must be in (0, 1]"));
-        }
-        if !(self.adam_epsilon.is_finite() && self.adam_epsilon > 0.0) {
-            return Err(ConfigError::invalid(f("adam_epsilon"), "must be positive"));
-        }
-        if self.batch_size == 0 || self.batch_size > self.buffer_capacity {
-            return Err(ConfigError::invalid(
-                f("batch_size"),
-                "must be in 1..=buffer_capacity",
-            ));
-        }
-        if self.buffer_capacity > 10_000_000 {
-            return Err(ConfigError::invalid(
-                f("buffer_capacity"),
-                "must be at most 10 000 000",
-            ));
-        }
-        if self.policy_delay == 0 || self.policy_delay > 100 {
-            return Err(ConfigError::invalid(
-                f("policy_delay"),
-                "must be in 1..=100",
-            ));
-        }
+        let unit = |v: f32| v.is_finite() && v > 0.0 && v <= 1.0;
+        ensure(
+            self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma),
+            &f("gamma"),
+            "must be in [0, 1]",
+        )?;
+        ensure(unit(self.tau), &f("tau"), "must be in (0, 1]")?;
+        ensure(
+            self.adam_epsilon.is_finite() && self.adam_epsilon > 0.0,
+            &f("adam_epsilon"),
+            "must be positive",
+        )?;
+        ensure(
+            self.adam_beta1.is_finite() && (0.0..1.0).contains(&self.adam_beta1),
+            &f("adam_beta1"),
+            "must be in [0, 1)",
+        )?;
+        let momentum = self.norm_momentum;
+        ensure(
+            momentum.is_finite() && momentum > 0.0 && momentum <= 1.0,
+            &f("norm_momentum"),
+            "must be in (0, 1]",
+        )
+    }
+
+    /// Updates per step, batch, buffer, policy delay and critic width.
+    fn validate_sizes(&self, f: &dyn Fn(&str) -> String) -> Result<(), ConfigError> {
+        ensure(
+            (1..=1000).contains(&self.updates_per_step),
+            &f("updates_per_step"),
+            "must be in 1..=1000",
+        )?;
+        ensure(
+            self.batch_size > 0 && self.batch_size <= self.buffer_capacity,
+            &f("batch_size"),
+            "must be in 1..=buffer_capacity",
+        )?;
+        ensure(
+            self.buffer_capacity <= 10_000_000,
+            &f("buffer_capacity"),
+            "must be at most 10 000 000",
+        )?;
+        ensure(
+            (1..=100).contains(&self.policy_delay),
+            &f("policy_delay"),
+            "must be in 1..=100",
+        )?;
+        ensure(
+            self.critic_hidden <= 4096,
+            &f("critic_hidden"),
+            "must be at most 4096 (0: hidden)",
+        )
+    }
+
+    /// Exploration noise and TD3's target noise.
+    fn validate_noise(&self, f: &dyn Fn(&str) -> String) -> Result<(), ConfigError> {
         for (name, v) in [
             ("target_noise", self.target_noise),
             ("target_noise_clip", self.target_noise_clip),
         ] {
-            if !(v.is_finite() && (0.0..=2.0).contains(&v)) {
-                return Err(ConfigError::invalid(
-                    f(name),
-                    format!("must be in [0, 2] (action units), got {v}"),
-                ));
-            }
-        }
-        if self.critic_hidden > 4096 {
-            return Err(ConfigError::invalid(
-                f("critic_hidden"),
-                "must be at most 4096 (0: hidden)",
-            ));
-        }
-        if !(self.adam_beta1.is_finite() && (0.0..1.0).contains(&self.adam_beta1)) {
-            return Err(ConfigError::invalid(f("adam_beta1"), "must be in [0, 1)"));
-        }
-        if !(self.norm_momentum.is_finite()
-            && self.norm_momentum > 0.0
-            && self.norm_momentum <= 1.0)
-        {
-            return Err(ConfigError::invalid(
-                f("norm_momentum"),
-                "must be in (0, 1]",
-            ));
+            ensure(
+                v.is_finite() && (0.0..=2.0).contains(&v),
+                &f(name),
+                format!("must be in [0, 2] (action units), got {v}"),
+            )?;
         }
         let sigma_ok = |s: f32| s.is_finite() && s >= 0.0;
         match self.noise {
-            NoiseConfig::Gaussian { sigma } if !sigma_ok(sigma) => Err(ConfigError::invalid(
-                f("noise.sigma"),
-                "must be non-negative",
-            )),
-            NoiseConfig::OrnsteinUhlenbeck { theta, sigma }
-                if !(sigma_ok(sigma) && theta.is_finite() && theta > 0.0 && theta <= 1.0) =>
-            {
-                Err(ConfigError::invalid(
-                    f("noise"),
-                    "theta must be in (0, 1] and sigma non-negative",
-                ))
+            NoiseConfig::Gaussian { sigma } => {
+                ensure(sigma_ok(sigma), &f("noise.sigma"), "must be non-negative")
             }
-            _ => Ok(()),
+            NoiseConfig::OrnsteinUhlenbeck { theta, sigma } => ensure(
+                sigma_ok(sigma) && theta.is_finite() && theta > 0.0 && theta <= 1.0,
+                &f("noise"),
+                "theta must be in (0, 1] and sigma non-negative",
+            ),
         }
     }
 }

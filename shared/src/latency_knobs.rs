@@ -350,47 +350,7 @@ impl Knobs {
 
     fn validate(&self, field: &str, cpu_count: usize) -> Result<(), ConfigError> {
         let bad = |key: &str, why: String| ConfigError::invalid(format!("{field}.{key}"), why);
-        let set = |v: &[bool]| v.iter().filter(|&&b| b).count();
-        let groups = [
-            (
-                "command_delay",
-                set(&[
-                    self.command_delay_steps.is_some(),
-                    self.command_delay_ms.is_some(),
-                    self.command_delay_random.is_some(),
-                ]),
-            ),
-            (
-                "observation_delay",
-                set(&[
-                    self.observation_delay_steps.is_some(),
-                    self.observation_delay_ms.is_some(),
-                    self.observation_delay_random.is_some(),
-                ]),
-            ),
-            (
-                "neighbour_delay",
-                set(&[
-                    self.neighbour_delay_steps.is_some(),
-                    self.neighbour_delay_ms.is_some(),
-                    self.neighbour_delay_random.is_some(),
-                ]),
-            ),
-        ];
-        for (key, n) in groups {
-            if n > 1 {
-                return Err(bad(key, "give one of _steps, _ms or _random".into()));
-            }
-        }
-        for (key, d) in [
-            ("command_delay", self.command_delay()),
-            ("observation_delay", self.observation_delay()),
-            ("neighbour_delay", self.neighbour_delay()),
-        ] {
-            if let Some(d) = d {
-                check_delay(d).map_err(|why| bad(key, why))?;
-            }
-        }
+        self.validate_delays(&bad)?;
         for (key, p) in [
             ("command_drop", self.command_drop),
             ("neighbour_drop", self.neighbour_drop),
@@ -418,6 +378,52 @@ impl Knobs {
                     "cpus",
                     format!("CPU {c} does not exist (this machine has CPUs 0..{cpu_count})"),
                 ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Each delay given at most one way (`_steps`, `_ms` or `_random`), and within bounds.
+    fn validate_delays(
+        &self,
+        bad: &dyn Fn(&str, String) -> ConfigError,
+    ) -> Result<(), ConfigError> {
+        let ways = |v: [bool; 3]| v.iter().filter(|&&b| b).count();
+        let groups = [
+            (
+                "command_delay",
+                ways([
+                    self.command_delay_steps.is_some(),
+                    self.command_delay_ms.is_some(),
+                    self.command_delay_random.is_some(),
+                ]),
+                self.command_delay(),
+            ),
+            (
+                "observation_delay",
+                ways([
+                    self.observation_delay_steps.is_some(),
+                    self.observation_delay_ms.is_some(),
+                    self.observation_delay_random.is_some(),
+                ]),
+                self.observation_delay(),
+            ),
+            (
+                "neighbour_delay",
+                ways([
+                    self.neighbour_delay_steps.is_some(),
+                    self.neighbour_delay_ms.is_some(),
+                    self.neighbour_delay_random.is_some(),
+                ]),
+                self.neighbour_delay(),
+            ),
+        ];
+        if let Some((key, _, _)) = groups.iter().find(|(_, n, _)| *n > 1) {
+            return Err(bad(key, "give one of _steps, _ms or _random".into()));
+        }
+        for (key, _, d) in groups {
+            if let Some(d) = d {
+                check_delay(d).map_err(|why| bad(key, why))?;
             }
         }
         Ok(())

@@ -2,6 +2,7 @@
 //! of a run, the message types and wire codes, the services of the bus, the run directory's
 //! layout, clocks and latency statistics. No learning library: the physics server and the
 //! experiment runner build this crate without burn (learning is the `learning` crate).
+#![cfg_attr(test, allow(clippy::too_many_lines))]
 
 pub mod bus;
 pub mod bus_log;

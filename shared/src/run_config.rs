@@ -2,7 +2,7 @@
 //! and handed, resolved, to every process. Unknown keys and bad values are refused with the
 //! field named, before any process starts.
 
-use crate::config::{ConfigError, InitialPose, SimConfig};
+use crate::config::{ConfigError, InitialPose, SimConfig, ensure};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -474,121 +474,112 @@ impl RunConfig {
 
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if self.name.is_empty()
-            || !self
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
-            return Err(ConfigError::invalid(
-                "name",
-                "use letters, digits, '-' and '_'",
-            ));
-        }
-        if self.episodes == 0 {
-            return Err(ConfigError::invalid("episodes", "must be at least 1"));
-        }
-        if self.first_episode >= self.episodes {
-            return Err(ConfigError::invalid(
-                "first_episode",
-                format!(
-                    "{} of {} episodes are done already: nothing to run",
-                    self.first_episode, self.episodes
-                ),
-            ));
-        }
-        if self.progress_every == 0 {
-            return Err(ConfigError::invalid("progress_every", "must be at least 1"));
-        }
-        if self.episode_steps == 0 {
-            return Err(ConfigError::invalid("episode_steps", "must be at least 1"));
-        }
+        self.validate_run()?;
         self.task.validate()?;
-        positive("controller.rise_time", self.controller.rise_time)?;
-        positive("controller.gait_period", self.controller.gait_period)?;
-        if !self.controller.stride.is_finite() || !self.controller.lift.is_finite() {
-            return Err(ConfigError::invalid(
-                "controller.stride",
-                "stride and lift must be finite",
-            ));
-        }
-        if self.controller.sync_every == 0 {
-            return Err(ConfigError::invalid(
-                "controller.sync_every",
-                "must be at least 1",
-            ));
-        }
-        if self.task.gait_weight > 0.0
-            && self.controller.kind == ControllerKind::Ddpg
-            && !self.controller.phase_clock
-        {
-            return Err(ConfigError::invalid(
-                "task.gait_weight",
-                "rewards feet for following their gait phase: it needs controller.phase_clock = true",
-            ));
-        }
-        let clock =
-            if self.controller.phase_clock { 2 } else { 0 } + usize::from(self.controller.heading);
-        self.controller.ddpg.validate("controller.ddpg.", clock)?;
-        if !self
-            .controller
-            .action_range
-            .iter()
-            .all(|r| r.is_finite() && *r > 0.0 && *r <= 3.0)
-        {
-            return Err(ConfigError::invalid(
-                "controller.action_range",
-                "each joint's range must be in (0, 3] rad",
-            ));
-        }
-        if !(self.controller.action_filter.is_finite()
-            && (0.0..1.0).contains(&self.controller.action_filter))
-        {
-            return Err(ConfigError::invalid(
-                "controller.action_filter",
-                "must be in [0, 1) (0: no filter)",
-            ));
-        }
-        if self.stepping.timeout_ms == 0 {
-            return Err(ConfigError::invalid(
-                "stepping.timeout_ms",
-                "must be at least 1",
-            ));
-        }
-        if !(self.wall_budget_s.is_finite() && self.wall_budget_s >= 0.0) {
-            return Err(ConfigError::invalid(
-                "wall_budget_s",
-                "must be 0 (no limit) or a positive number of seconds",
-            ));
-        }
-        for (key, value) in [
-            ("stepping.slow_warning_s", self.stepping.slow_warning_s),
-            ("stepping.hang_timeout_s", self.stepping.hang_timeout_s),
-        ] {
-            if !(value.is_finite() && value > 0.0 && value <= 86_400.0) {
-                return Err(ConfigError::invalid(
-                    key,
-                    "must be a positive number of seconds, at most 86400 (a day)",
-                ));
-            }
-        }
-        if self.stepping.spin_us > 1_000_000 {
-            return Err(ConfigError::invalid(
-                "stepping.spin_us",
-                "must be at most 1000000 (1 s)",
-            ));
-        }
-        if !(self.episode.perturbation.is_finite()
-            && (0.0..=1.0).contains(&self.episode.perturbation))
-        {
-            return Err(ConfigError::invalid(
-                "episode.perturbation",
-                "must be in 0..=1 rad",
-            ));
-        }
+        self.validate_controller()?;
+        self.validate_stepping()?;
+        ensure(
+            self.episode.perturbation.is_finite()
+                && (0.0..=1.0).contains(&self.episode.perturbation),
+            "episode.perturbation",
+            "must be in 0..=1 rad",
+        )?;
         self.sim.validate("sim.")?;
         self.latency.validate()?;
         self.validate_network()
+    }
+
+    /// The run's name, episodes and budgets.
+    fn validate_run(&self) -> Result<(), ConfigError> {
+        let name_ok = |c: char| c.is_ascii_alphanumeric() || c == '-' || c == '_';
+        ensure(
+            !self.name.is_empty() && self.name.chars().all(name_ok),
+            "name",
+            "use letters, digits, '-' and '_'",
+        )?;
+        ensure(self.episodes > 0, "episodes", "must be at least 1")?;
+        ensure(
+            self.first_episode < self.episodes,
+            "first_episode",
+            format!(
+                "{} of {} episodes are done already: nothing to run",
+                self.first_episode, self.episodes
+            ),
+        )?;
+        ensure(
+            self.progress_every > 0,
+            "progress_every",
+            "must be at least 1",
+        )?;
+        ensure(
+            self.episode_steps > 0,
+            "episode_steps",
+            "must be at least 1",
+        )?;
+        ensure(
+            self.wall_budget_s.is_finite() && self.wall_budget_s >= 0.0,
+            "wall_budget_s",
+            "must be 0 (no limit) or a positive number of seconds",
+        )
+    }
+
+    fn validate_controller(&self) -> Result<(), ConfigError> {
+        let c = &self.controller;
+        positive("controller.rise_time", c.rise_time)?;
+        positive("controller.gait_period", c.gait_period)?;
+        ensure(
+            c.stride.is_finite() && c.lift.is_finite(),
+            "controller.stride",
+            "stride and lift must be finite",
+        )?;
+        ensure(
+            c.sync_every > 0,
+            "controller.sync_every",
+            "must be at least 1",
+        )?;
+        ensure(
+            !(self.task.gait_weight > 0.0 && c.kind == ControllerKind::Ddpg && !c.phase_clock),
+            "task.gait_weight",
+            "rewards feet for following their gait phase: it needs controller.phase_clock = true",
+        )?;
+        let clock = if c.phase_clock { 2 } else { 0 } + usize::from(c.heading);
+        c.ddpg.validate("controller.ddpg.", clock)?;
+        ensure(
+            c.action_range
+                .iter()
+                .all(|r| r.is_finite() && *r > 0.0 && *r <= 3.0),
+            "controller.action_range",
+            "each joint's range must be in (0, 3] rad",
+        )?;
+        ensure(
+            c.action_filter.is_finite() && (0.0..1.0).contains(&c.action_filter),
+            "controller.action_filter",
+            "must be in [0, 1) (0: no filter)",
+        )
+    }
+
+    fn validate_stepping(&self) -> Result<(), ConfigError> {
+        let s = &self.stepping;
+        ensure(
+            s.timeout_ms > 0,
+            "stepping.timeout_ms",
+            "must be at least 1",
+        )?;
+        for (key, value) in [
+            ("stepping.slow_warning_s", s.slow_warning_s),
+            ("stepping.hang_timeout_s", s.hang_timeout_s),
+        ] {
+            ensure(
+                value.is_finite() && value > 0.0 && value <= 86_400.0,
+                key,
+                "must be a positive number of seconds, at most 86400 (a day)",
+            )?;
+        }
+        ensure(
+            s.spin_us <= 1_000_000,
+            "stepping.spin_us",
+            "must be at most 1000000 (1 s)",
+        )
     }
 
     fn validate_network(&self) -> Result<(), ConfigError> {

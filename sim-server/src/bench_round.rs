@@ -114,41 +114,13 @@ pub fn iceoryx2_rounds(
         "--spin-us".into(),
         spin_us.to_string(),
     ])?;
-    let result = (|| -> Result<LatencyStats> {
-        // Until every peer's subscriber exists, resend round 0.
-        let mut stats = LatencyStats::new();
-        let spin = Duration::from_micros(spin_us);
-        let mut state = BodyState::default();
-        let mut round = 0u64;
-        let start = Instant::now();
-        while round < warmup + rounds {
-            state.stamp = Stamp {
-                step: round,
-                sent_ns: 0,
-            };
-            let sent = Instant::now();
-            state_tx.send(state)?;
-            let mut have = [false; LEG_COUNT];
-            let collect =
-                || Ok::<_, anyhow::Error>(all_commands_in(&commands_rx, round, &mut have));
-            let limit = Duration::from_millis(20);
-            let wake = wait_until(&waitset, wait, spin, limit, collect, || drain(&listener))?;
-            match wake {
-                Wake::Ready => {
-                    if round >= warmup {
-                        stats.record(sent.elapsed().as_nanos() as u64);
-                    }
-                    round += 1;
-                }
-                Wake::Terminate => bail!("interrupted"),
-                Wake::Timeout if round == 0 && start.elapsed() < Duration::from_secs(10) => {}
-                Wake::Timeout => bail!("round {round}: a peer did not answer within 20 ms"),
-            }
-        }
-        state.stamp.step = STOP;
-        state_tx.send(state)?;
-        Ok(stats)
-    })();
+    let ends = RoundEnds {
+        state_tx: &state_tx,
+        commands_rx: &commands_rx,
+        listener: &listener,
+        waitset: &waitset,
+    };
+    let result = measure_rounds(&ends, wait, spin_us, rounds, warmup);
     reap(&mut peers);
     Ok(RoundResult {
         transport: Transport::Iceoryx2,
@@ -160,6 +132,62 @@ pub fn iceoryx2_rounds(
         },
         round: result?.summary(),
     })
+}
+
+/// The simulator's end of the iceoryx2 round.
+struct RoundEnds<'a> {
+    state_tx: &'a Sender<BodyState>,
+    commands_rx: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, LegCommand, ()>,
+    listener: &'a iceoryx2::port::listener::Listener<ipc::Service>,
+    waitset: &'a WaitSet<ipc::Service>,
+}
+
+/// Sends a state per round and waits for the six commands; the round trips after `warmup`.
+fn measure_rounds(
+    ends: &RoundEnds,
+    wait: WaitStrategy,
+    spin_us: u64,
+    rounds: u64,
+    warmup: u64,
+) -> Result<LatencyStats> {
+    let RoundEnds {
+        state_tx,
+        commands_rx,
+        listener,
+        waitset,
+    } = *ends;
+    // Until every peer's subscriber exists, resend round 0.
+    let mut stats = LatencyStats::new();
+    let spin = Duration::from_micros(spin_us);
+    let mut state = BodyState::default();
+    let mut round = 0u64;
+    let start = Instant::now();
+    while round < warmup + rounds {
+        state.stamp = Stamp {
+            step: round,
+            sent_ns: 0,
+        };
+        let sent = Instant::now();
+        state_tx.send(state)?;
+        let mut have = [false; LEG_COUNT];
+        let collect = || Ok::<_, anyhow::Error>(all_commands_in(commands_rx, round, &mut have));
+        let limit = Duration::from_millis(20);
+        let wake = wait_until(waitset, wait, spin, limit, collect, || drain(listener))?;
+        match wake {
+            Wake::Ready => {
+                if round >= warmup {
+                    stats.record(sent.elapsed().as_nanos() as u64);
+                }
+                round += 1;
+            }
+            Wake::Terminate => bail!("interrupted"),
+            Wake::Timeout if round == 0 && start.elapsed() < Duration::from_secs(10) => {}
+            Wake::Timeout => bail!("round {round}: a peer did not answer within 20 ms"),
+        }
+    }
+    state.stamp.step = STOP;
+    state_tx.send(state)?;
+    Ok(stats)
 }
 
 /// A peer of the iceoryx2 round: answers every body state with a command.

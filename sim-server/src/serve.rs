@@ -353,19 +353,24 @@ fn run_lockstep(
             }
             s.reset(episode);
         } else {
-            gather.send_commands(s.path, substeps);
-            let start = monotonic_ns();
-            for i in 0..substeps {
-                s.physics_step(step * substeps + i, 0);
-            }
-            s.latencies
-                .record_physics(monotonic_ns().saturating_sub(start));
-            s.path.end_control_step(step);
+            advance(s, &gather, step, substeps);
             step += 1;
         }
         gather = Gather::new(episode, step);
         published_ns = s.publish(episode, step)?;
     }
+}
+
+/// Lockstep: control step `step` of physics, on the commands `gather` collected.
+fn advance(s: &mut Stepper, gather: &Gather, step: u64, substeps: u64) {
+    gather.send_commands(s.path, substeps);
+    let start = monotonic_ns();
+    for i in 0..substeps {
+        s.physics_step(step * substeps + i, 0);
+    }
+    s.latencies
+        .record_physics(monotonic_ns().saturating_sub(start));
+    s.path.end_control_step(step);
 }
 
 /// A lockstep wait of the simulator: waited for while the run makes progress, said when slow,

@@ -1,5 +1,6 @@
 //! End-to-end tests of the latency knobs (`[latency.*]`): each launches the real launcher on an
 //! instance named for the test; a guard stops every process of the test when it ends.
+#![allow(clippy::too_many_lines)]
 
 use e2e_tests::*;
 use serde_json::Value;

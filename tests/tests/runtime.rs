@@ -1,6 +1,7 @@
 //! End-to-end tests of the multi-process runtime: each launches the real launcher, which starts
 //! sim-server, six leg-agents and the coordinator on a bus instance named for the test. A
 //! guard stops every process of the test when it ends, also when it fails.
+#![allow(clippy::too_many_lines)]
 
 use e2e_tests::*;
 use shared::run_dir;

@@ -1,6 +1,7 @@
 //! Learning to walk in the real processes: a short seeded training of `configs/walk-learn.toml`
 //! (tripod, phase clock, TD3) moves the torso forward where a random policy does not, in
 //! training and in its greedy evaluation, and the evaluation reports the walk's measures.
+#![allow(clippy::too_many_lines)]
 
 use e2e_tests::{
     bin_dir, build_binaries, config, csv, instance, only_run_dir, run_to_end, workspace,

@@ -521,13 +521,7 @@ impl Ddpg {
         let next_obs = self.tensor(&self.batch.next_obs, self.obs_dim);
         let reward = self.tensor(&self.batch.reward, 1);
         let not_terminal = self.tensor(&self.batch.terminal, 1).neg().add_scalar(1.0);
-        // μ(s') of the current actor, as data (no graph through the actor).
-        let plain_next = self.plain_tensor(&self.batch.next_obs, self.obs_dim);
-        let mut next_action = self.actor.valid().forward(plain_next);
-        if self.config.target_noise > 0.0 {
-            next_action = self.smoothed(next_action, b);
-        }
-        let next_action = Tensor::<2>::from_data(next_action.into_data(), &self.device);
+        let next_action = self.crossq_next_action(b);
         let crossq = self.crossq.as_mut().expect("a CrossQ agent");
         let renorm = self.updates >= self.config.renorm_warmup;
         let norm = Norm::Train { renorm };
@@ -562,7 +556,27 @@ impl Ddpg {
                 actor_loss: self.last_actor_loss,
             };
         }
-        let critics = &crossq.critics;
+        let actor_loss = self.crossq_actor_step(obs);
+        UpdateStats {
+            critic_loss,
+            actor_loss,
+        }
+    }
+
+    /// CrossQ: μ(s') of the current actor on the batch's next observations (smoothed with
+    /// target noise if configured), as data: no graph through the actor.
+    fn crossq_next_action(&mut self, b: usize) -> Tensor<2> {
+        let plain_next = self.plain_tensor(&self.batch.next_obs, self.obs_dim);
+        let mut next_action = self.actor.valid().forward(plain_next);
+        if self.config.target_noise > 0.0 {
+            next_action = self.smoothed(next_action, b);
+        }
+        Tensor::<2>::from_data(next_action.into_data(), &self.device)
+    }
+
+    /// CrossQ's actor step: ascend the smaller critic (evaluation mode) at `obs`; the loss.
+    fn crossq_actor_step(&mut self, obs: Tensor<2>) -> f32 {
+        let critics = &self.crossq.as_ref().expect("a CrossQ agent").critics;
         let pi = self.actor.forward(obs.clone());
         let actor_loss = critics
             .q1
@@ -577,10 +591,7 @@ impl Ddpg {
             .step(self.config.actor_lr, self.actor.clone(), grads);
         *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
         self.last_actor_loss = actor_loss_value;
-        UpdateStats {
-            critic_loss,
-            actor_loss: actor_loss_value,
-        }
+        actor_loss_value
     }
 
     /// CrossQ: the critics' values Q₁(s, a), Q₂(s, a) in `norm` mode (checking the
@@ -896,28 +907,6 @@ impl Ddpg {
     }
 
     fn read(&mut self, dir: &Path, with_state: bool) -> Result<(), CheckpointError> {
-        fn load_into<M: Module + ModuleSnapshot>(
-            module: &mut M,
-            path: &Path,
-        ) -> Result<(), CheckpointError> {
-            if !path.is_file() {
-                return Err(io(path, "missing"));
-            }
-            let mut store = SafetensorsStore::from_file(path);
-            let result = module
-                .load_from(&mut store)
-                .map_err(|e| CheckpointError::Mismatch {
-                    path: path.display().to_string(),
-                    message: e.to_string(),
-                })?;
-            if !result.errors.is_empty() || !result.missing.is_empty() {
-                return Err(CheckpointError::Mismatch {
-                    path: path.display().to_string(),
-                    message: format!("{result:?}"),
-                });
-            }
-            Ok(())
-        }
         load_into(&mut self.actor, &dir.join("actor.safetensors"))?;
         if let Some(crossq) = &mut self.crossq {
             load_into(&mut crossq.critics, &dir.join(CROSSQ_CRITICS))?;
@@ -937,9 +926,14 @@ impl Ddpg {
             load_into(&mut twin.target, &dir.join("critic2_target.safetensors"))?;
         }
         *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
-        if !with_state {
-            return Ok(());
+        if with_state {
+            self.read_optimizers(dir)?;
         }
+        Ok(())
+    }
+
+    /// The optimizers' states of a checkpoint in `dir`.
+    fn read_optimizers(&mut self, dir: &Path) -> Result<(), CheckpointError> {
         let adam = adam(&self.config);
         let actor_opt = dir.join("actor_optimizer.bin");
         self.actor_opt = adam
@@ -963,9 +957,32 @@ impl Ddpg {
                 .load(&path)
                 .map_err(|e| io(&path, format!("{e:?}")))?;
         }
-        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
         Ok(())
     }
+}
+
+/// Loads a module's tensors from the safetensors file `path`; every tensor must fit.
+fn load_into<M: Module + ModuleSnapshot>(
+    module: &mut M,
+    path: &Path,
+) -> Result<(), CheckpointError> {
+    if !path.is_file() {
+        return Err(io(path, "missing"));
+    }
+    let mut store = SafetensorsStore::from_file(path);
+    let result = module
+        .load_from(&mut store)
+        .map_err(|e| CheckpointError::Mismatch {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+    if !result.errors.is_empty() || !result.missing.is_empty() {
+        return Err(CheckpointError::Mismatch {
+            path: path.display().to_string(),
+            message: format!("{result:?}"),
+        });
+    }
+    Ok(())
 }
 
 impl Ddpg {

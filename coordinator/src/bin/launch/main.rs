@@ -107,27 +107,7 @@ fn main() {
             }
         }
     }
-    let config = match (&cli.eval, &cli.resume) {
-        (Some(run), _) => preflight::evaluation_config(run, cli.eval_episodes).and_then(|mut c| {
-            preflight::evaluate_under(&mut c, cli.eval_latency.as_deref(), cli.eval_real_time)?;
-            Ok(c)
-        }),
-        (None, Some(run)) => preflight::resume_config(run, cli.episodes),
-        (None, None) => RunConfig::load(&cli.config).map_err(|e| e.to_string()),
-    };
-    let config = config.and_then(|mut c| {
-        if let Some(mode) = cli.record {
-            c.record = mode;
-        }
-        if let Some(listen) = &cli.listen {
-            c.network.listen = listen.clone();
-        }
-        if !cli.connect.is_empty() {
-            c.network.connect = cli.connect.clone();
-        }
-        c.validate().map_err(|e| e.to_string())?;
-        Ok(c)
-    });
+    let config = run_config(&cli);
     // Everything the processes will load is checked before anything is written or started.
     let bin_dir = bin_dir(&cli);
     let config = config.and_then(|c| {
@@ -158,6 +138,31 @@ fn main() {
             std::process::exit(1);
         }
     }
+}
+
+/// The run's config: the config file's, or that of the run to evaluate or resume, with the
+/// command line's overrides; checked.
+fn run_config(cli: &Cli) -> Result<RunConfig, String> {
+    let mut c = match (&cli.eval, &cli.resume) {
+        (Some(run), _) => {
+            let mut c = preflight::evaluation_config(run, cli.eval_episodes)?;
+            preflight::evaluate_under(&mut c, cli.eval_latency.as_deref(), cli.eval_real_time)?;
+            c
+        }
+        (None, Some(run)) => preflight::resume_config(run, cli.episodes)?,
+        (None, None) => RunConfig::load(&cli.config).map_err(|e| e.to_string())?,
+    };
+    if let Some(mode) = cli.record {
+        c.record = mode;
+    }
+    if let Some(listen) = &cli.listen {
+        c.network.listen = listen.clone();
+    }
+    if !cli.connect.is_empty() {
+        c.network.connect = cli.connect.clone();
+    }
+    c.validate().map_err(|e| e.to_string())?;
+    Ok(c)
 }
 
 /// Removes the files of dead instances of this user (see `shared::instance::sweep`) and says

@@ -111,6 +111,34 @@ fn spawn(
     })
 }
 
+/// How a process is started: its name, program, arguments before the common ones, and the
+/// `[latency]` section of its knobs.
+type Start = (String, &'static str, Vec<String>, &'static str);
+
+fn start_of(role: Role) -> Start {
+    match role {
+        Role::Sim => (
+            "sim-server".into(),
+            "sim-server",
+            vec!["serve".into()],
+            "sim",
+        ),
+        Role::Leg(leg) => (
+            format!("leg-agent {leg}"),
+            "leg-agent",
+            vec!["--leg".into(), leg.name().into()],
+            leg.name(),
+        ),
+        Role::Recorder => ("recorder".into(), "recorder", vec![], "recorder"),
+        Role::Coordinator => (
+            "coordinator".into(),
+            "coordinator",
+            vec!["run".into()],
+            "coordinator",
+        ),
+    }
+}
+
 impl Supervisor {
     /// Starts the processes `roles` of `instance` (all eight, and the recorder if the run
     /// records; one host's share of a placed run), plus the bridge with `bridge` arguments
@@ -143,30 +171,7 @@ impl Supervisor {
             hung_after,
         };
         let hub = roles.contains(&Role::Coordinator);
-        let mut order: Vec<(String, &str, Vec<String>, &str)> = roles
-            .iter()
-            .map(|&role| match role {
-                Role::Sim => (
-                    "sim-server".into(),
-                    "sim-server",
-                    vec!["serve".into()],
-                    "sim",
-                ),
-                Role::Leg(leg) => (
-                    format!("leg-agent {leg}"),
-                    "leg-agent",
-                    vec!["--leg".into(), leg.name().into()],
-                    leg.name(),
-                ),
-                Role::Recorder => ("recorder".into(), "recorder", vec![], "recorder"),
-                Role::Coordinator => (
-                    "coordinator".into(),
-                    "coordinator",
-                    vec!["run".into()],
-                    "coordinator",
-                ),
-            })
-            .collect();
+        let mut order: Vec<Start> = roles.iter().map(|&role| start_of(role)).collect();
         if let Some(args) = bridge {
             // The coordinator's bridge starts first (it listens); another part's comes last.
             let at = if hub { 0 } else { order.len() };
