@@ -273,7 +273,10 @@ impl TrainingFile {
         if !valid_name(&self.name) {
             return Err("a name of letters, digits, - and _ is needed".into());
         }
-        let policy: PolicyKind = self.policy.parse()?;
+        let policy: PolicyKind = self
+            .policy
+            .parse()
+            .map_err(|e: shared::config::UnknownName| e.to_string())?;
         let mut config = base.clone();
         config.name = self.name.clone();
         config.seed = self.seed;

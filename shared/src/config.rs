@@ -27,6 +27,15 @@ impl ConfigError {
     }
 }
 
+/// A name (on the command line, in a config) that names nothing known.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {what} `{given}` (one of {choices})")]
+pub struct UnknownName {
+    pub what: &'static str,
+    pub given: String,
+    pub choices: String,
+}
+
 /// `Ok` if `ok`, else the [`ConfigError::Invalid`] of `field` for `reason`.
 pub fn ensure(ok: bool, field: &str, reason: impl Into<String>) -> Result<(), ConfigError> {
     if ok {

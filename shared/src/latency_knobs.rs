@@ -423,7 +423,7 @@ impl Knobs {
         }
         for (key, _, d) in groups {
             if let Some(d) = d {
-                check_delay(d).map_err(|why| bad(key, why))?;
+                check_delay(d).map_err(|why| bad(key, why.to_string()))?;
             }
         }
         Ok(())
@@ -437,20 +437,25 @@ fn delay_of(steps: Option<u32>, ms: Option<f32>, random: Option<RandomDelay>) ->
         .or(random.map(Delay::Random))
 }
 
-fn check_delay(d: Delay) -> Result<(), String> {
+/// What is wrong with a delay.
+#[derive(Debug, thiserror::Error)]
+enum BadDelay {
+    #[error("at most {MAX_DELAY_STEPS} steps, got {0}")]
+    Steps(u32),
+    #[error("must be in 0..=1000 ms, got {0}")]
+    Ms(f32),
+    #[error("uniform_steps needs low <= high <= {MAX_DELAY_STEPS}, got [{0}, {1}]")]
+    Uniform(u32, u32),
+}
+
+fn check_delay(d: Delay) -> Result<(), BadDelay> {
     match d {
-        Delay::Steps(s) if s > MAX_DELAY_STEPS => {
-            Err(format!("at most {MAX_DELAY_STEPS} steps, got {s}"))
-        }
-        Delay::Ms(ms) if !(ms.is_finite() && (0.0..=1000.0).contains(&ms)) => {
-            Err(format!("must be in 0..=1000 ms, got {ms}"))
-        }
+        Delay::Steps(s) if s > MAX_DELAY_STEPS => Err(BadDelay::Steps(s)),
+        Delay::Ms(ms) if !(ms.is_finite() && (0.0..=1000.0).contains(&ms)) => Err(BadDelay::Ms(ms)),
         Delay::Random(RandomDelay::UniformSteps([low, high]))
             if low > high || high > MAX_DELAY_STEPS =>
         {
-            Err(format!(
-                "uniform_steps needs low <= high <= {MAX_DELAY_STEPS}, got [{low}, {high}]"
-            ))
+            Err(BadDelay::Uniform(low, high))
         }
         _ => Ok(()),
     }

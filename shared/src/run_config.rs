@@ -352,11 +352,16 @@ impl std::fmt::Display for RecordMode {
 }
 
 impl std::str::FromStr for RecordMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<RecordMode, String> {
+    type Err = crate::config::UnknownName;
+    fn from_str(s: &str) -> Result<RecordMode, Self::Err> {
+        let unknown = || crate::config::UnknownName {
+            what: "record mode",
+            given: s.to_string(),
+            choices: "off, all, evaluation, every-N with a whole N >= 1".into(),
+        };
         let every = |n: &str| match n.parse::<u64>() {
             Ok(n) if n > 0 => Ok(RecordMode::Every(n)),
-            _ => Err(format!("every-N needs a whole number N >= 1, got `{s}`")),
+            _ => Err(unknown()),
         };
         match s {
             "off" => Ok(RecordMode::Off),
@@ -364,9 +369,7 @@ impl std::str::FromStr for RecordMode {
             "evaluation" => Ok(RecordMode::Evaluation),
             _ => match s.strip_prefix("every-") {
                 Some(n) => every(n),
-                None => Err(format!(
-                    "unknown record mode `{s}`: use off, all, evaluation or every-N"
-                )),
+                None => Err(unknown()),
             },
         }
     }

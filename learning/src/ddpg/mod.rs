@@ -995,7 +995,7 @@ impl Ddpg {
             .load(&replay)
             .map_err(|message| CheckpointError::Mismatch {
                 path: replay.display().to_string(),
-                message,
+                message: message.to_string(),
             })?;
         let counters = dir.join("counters.json");
         let text = std::fs::read_to_string(&counters).map_err(|e| io(&counters, e))?;

@@ -232,6 +232,14 @@ impl Dense {
     }
 }
 
+/// Weights that do not fit a policy: `given` values for `expected` parameters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{given} parameters for a policy of {expected}")]
+pub struct ParameterCount {
+    pub given: usize,
+    pub expected: usize,
+}
+
 /// The actor as plain arrays, for the control loop.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Policy {
@@ -303,13 +311,12 @@ impl Policy {
     }
 
     /// Overwrites the weights from `values` (as produced by [`Policy::parameters`]).
-    pub fn set_parameters(&mut self, values: &[f32]) -> Result<(), String> {
+    pub fn set_parameters(&mut self, values: &[f32]) -> Result<(), ParameterCount> {
         if values.len() != self.num_parameters() {
-            return Err(format!(
-                "{} parameters for a policy of {}",
-                values.len(),
-                self.num_parameters()
-            ));
+            return Err(ParameterCount {
+                given: values.len(),
+                expected: self.num_parameters(),
+            });
         }
         let mut k = 0;
         for l in &mut self.layers {

@@ -3,6 +3,25 @@
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+/// A replay buffer file that cannot be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayFileError {
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    #[error("not a replay buffer file")]
+    NotReplay,
+    #[error("not a replay buffer file: truncated or padded")]
+    Length,
+    #[error(
+        "buffer of {} × (obs {}, act {}), expected {} × (obs {}, act {})",
+        found[0], found[1], found[2], expected[0], expected[1], expected[2]
+    )]
+    Shape {
+        /// Capacity, observation and action dimensions.
+        found: [usize; 3],
+        expected: [usize; 3],
+    },
+}
 
 pub struct ReplayBuffer {
     obs_dim: usize,
@@ -171,9 +190,9 @@ impl ReplayBuffer {
 
     /// Reads what [`ReplayBuffer::save`] wrote into this buffer, which must have the same
     /// dimensions and capacity.
-    pub fn load(&mut self, path: &std::path::Path) -> Result<(), String> {
-        let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
-        let bad = || "not a replay buffer file".to_string();
+    pub fn load(&mut self, path: &std::path::Path) -> Result<(), ReplayFileError> {
+        let bytes = std::fs::read(path)?;
+        let bad = || ReplayFileError::NotReplay;
         if bytes.len() < 48 || &bytes[..8] != MAGIC {
             return Err(bad());
         }
@@ -182,10 +201,10 @@ impl ReplayBuffer {
         };
         let (obs_dim, act_dim, capacity, len, head) = (word(0), word(1), word(2), word(3), word(4));
         if (obs_dim, act_dim, capacity) != (self.obs_dim, self.act_dim, self.capacity) {
-            return Err(format!(
-                "buffer of {capacity} × (obs {obs_dim}, act {act_dim}), expected {} × (obs {}, act {})",
-                self.capacity, self.obs_dim, self.act_dim
-            ));
+            return Err(ReplayFileError::Shape {
+                found: [capacity, obs_dim, act_dim],
+                expected: [self.capacity, self.obs_dim, self.act_dim],
+            });
         }
         let row = 2 * obs_dim + act_dim + 2;
         if len > capacity || head >= capacity.max(1) {
@@ -195,7 +214,7 @@ impl ReplayBuffer {
         let rows = match bytes.len() - 48 {
             n if n == 4 * len * row => len,
             n if n == 4 * capacity * row => capacity,
-            _ => return Err(format!("{}: truncated or padded", bad())),
+            _ => return Err(ReplayFileError::Length),
         };
         let mut values = bytes[48..]
             .chunks_exact(4)
@@ -255,14 +274,12 @@ mod tests {
             c.iter().map(|t| t.2).collect::<Vec<_>>(),
             b.iter().map(|t| t.2).collect::<Vec<_>>()
         );
-        assert!(
-            ReplayBuffer::new(3, 1, 3)
-                .load(&path)
-                .unwrap_err()
-                .contains("expected")
-        );
+        assert!(matches!(
+            ReplayBuffer::new(3, 1, 3).load(&path),
+            Err(ReplayFileError::Shape { .. })
+        ));
         std::fs::write(&path, b"junk").unwrap();
-        assert!(c.load(&path).is_err());
+        assert!(matches!(c.load(&path), Err(ReplayFileError::NotReplay)));
 
         // A partly filled buffer is stored at its filled size and reads back the same.
         let mut big = ReplayBuffer::new(2, 1, 1000);
@@ -278,7 +295,7 @@ mod tests {
         // A truncated file is refused.
         let bytes = std::fs::read(&path).unwrap();
         std::fs::write(&path, &bytes[..bytes.len() - 4]).unwrap();
-        assert!(back.load(&path).unwrap_err().contains("truncated"));
+        assert!(matches!(back.load(&path), Err(ReplayFileError::Length)));
         std::fs::remove_file(&path).ok();
     }
 }

@@ -165,14 +165,18 @@ impl std::fmt::Display for PolicyKind {
 }
 
 impl std::str::FromStr for PolicyKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<PolicyKind, String> {
+    type Err = crate::config::UnknownName;
+    fn from_str(s: &str) -> Result<PolicyKind, Self::Err> {
         PolicyKind::ALL
             .into_iter()
             .find(|p| p.name() == s)
             .ok_or_else(|| {
                 let names: Vec<_> = PolicyKind::ALL.iter().map(|p| p.name()).collect();
-                format!("unknown policy `{s}` (one of {})", names.join(", "))
+                crate::config::UnknownName {
+                    what: "policy",
+                    given: s.to_string(),
+                    choices: names.join(", "),
+                }
             })
     }
 }
