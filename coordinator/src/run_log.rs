@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result};
 use shared::messages::BodyState;
-use shared::run_dir::{self, WalkMeasures};
+use shared::run_dir::{self, EpisodeRow, WalkMeasures};
 use shared::{LEG_COUNT, Leg, NUM_JOINTS};
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -41,7 +41,7 @@ impl StepRecord {
 
 pub struct RunLog {
     dir: PathBuf,
-    episodes: BufWriter<File>,
+    episodes: csv::Writer<File>,
     /// Every step's reward (mean over the legs), a row per episode: Fig. 3's heatmap.
     rewards: BufWriter<File>,
     /// The current episode's steps (capacity preallocated for a whole episode).
@@ -65,18 +65,18 @@ impl RunLog {
                 .with_context(|| format!("opening {}", path.display()))?;
             Ok(BufWriter::new(file))
         };
-        let mut episodes = open(run_dir::EPISODES)?;
+        let file = open(run_dir::EPISODES)?
+            .into_inner()
+            .map_err(|e| e.into_error())?;
+        let mut episodes = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(file);
         let mut rewards = open(run_dir::REWARDS)?;
         if !append {
             let steps: Vec<String> = (1..=episode_steps).map(|k| format!("r{k}")).collect();
             writeln!(rewards, "episode,{}", steps.join(","))?;
             rewards.flush()?;
-            let legs: Vec<String> = Leg::ALL.iter().map(|l| format!("return_{l}")).collect();
-            writeln!(
-                episodes,
-                "episode,steps,{},mean_return,final_torso_height",
-                legs.join(",")
-            )?;
+            episodes.write_record(EpisodeRow::FIELDS)?;
         }
         episodes.flush()?;
         let walk = match walk {
@@ -116,14 +116,9 @@ impl RunLog {
         returns: &[f32; LEG_COUNT],
         final_height: f32,
     ) -> Result<()> {
-        let mean = returns.iter().sum::<f32>() / LEG_COUNT as f32;
-        let cells: Vec<String> = returns.iter().map(|r| r.to_string()).collect();
-        writeln!(
-            self.episodes,
-            "{episode},{},{},{mean},{final_height}",
-            self.steps.len(),
-            cells.join(",")
-        )?;
+        let steps = self.steps.len() as u64;
+        let row = EpisodeRow::new(episode, steps, *returns, final_height);
+        self.episodes.serialize(row)?;
         self.episodes.flush()?;
         write!(self.rewards, "{episode}")?;
         for r in &self.steps {

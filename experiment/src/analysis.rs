@@ -85,17 +85,16 @@ impl RunLogs {
             .into_iter()
             .map(|r| r.into_iter().skip(1).collect())
             .collect();
-        let episodes_path = dir.join("episodes.csv");
-        let episodes = Table::read(&episodes_path)?;
-        let column = |name: &str| {
-            episodes
-                .values(name)
-                .ok_or_else(|| read_error(&episodes_path, format!("no column `{name}`")))
+        let episodes_path = dir.join(shared::run_dir::EPISODES);
+        let episodes = shared::run_dir::EpisodeRow::read_all(&episodes_path)
+            .map_err(|e| read_error(&episodes_path, e.message))?;
+        let column = |f: fn(&shared::run_dir::EpisodeRow) -> f32| {
+            episodes.iter().map(|r| f64::from(f(r))).collect()
         };
         Ok(RunLogs {
             dir: dir.to_path_buf(),
-            returns: column("mean_return")?,
-            final_height: column("final_torso_height")?,
+            returns: column(|r| r.mean_return),
+            final_height: column(|r| r.final_torso_height),
             rewards,
             config,
         })

@@ -4,7 +4,6 @@
 //! `study.md`, `study.json` and the figures `study-delay.png` (task performance against the
 //! delay, per scope) and `study-conditions.png` (every condition, per training).
 
-use crate::analysis::Table;
 use crate::latency_report::RunLatency;
 use crate::plots::{FONT, draw_legend, plot_error, register_font};
 use crate::report::{Manifest, find_run};
@@ -12,6 +11,7 @@ use crate::spec::{Condition, Study};
 use anyhow::{Context, Result};
 use plotters::prelude::*;
 use serde::Serialize;
+use shared::run_dir::EpisodeRow;
 use std::path::Path;
 
 /// One evaluation of the study.
@@ -33,25 +33,18 @@ pub struct StudyRow {
 }
 
 fn measure(run: &Path) -> Result<(f64, f64, f64, u64)> {
-    let table = Table::read(&run.join("episodes.csv"))?;
-    let values = |name: &str| {
-        table
-            .values(name)
-            .with_context(|| format!("{}: no column {name}", run.display()))
-    };
-    let (returns, steps, heights) = (
-        values("mean_return")?,
-        values("steps")?,
-        values("final_torso_height")?,
-    );
-    let n = returns.len().max(1) as f64;
-    let per_step = returns
+    let rows = EpisodeRow::read_all(&run.join(shared::run_dir::EPISODES))?;
+    let n = rows.len().max(1) as f64;
+    let per_step = rows
         .iter()
-        .zip(&steps)
-        .map(|(r, s)| r / s.max(1.0))
+        .map(|r| f64::from(r.mean_return) / (r.steps as f64).max(1.0))
         .sum::<f64>()
         / n;
-    let height = heights.iter().sum::<f64>() / n;
+    let height = rows
+        .iter()
+        .map(|r| f64::from(r.final_torso_height))
+        .sum::<f64>()
+        / n;
     let latency = RunLatency::read(run)?;
     let legs = latency.legs.len().max(1) as f64;
     let age = latency

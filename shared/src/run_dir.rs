@@ -6,7 +6,8 @@
 //! |---|---|---|
 //! | `config.toml`, `revision.txt` | launch | [`RunConfig`](crate::RunConfig), the git revision |
 //! | `processes.json` | launch | process name → pid |
-//! | `episodes.csv`, `steps.csv`, `rewards.csv`, `switches.csv` | coordinator | CSV with a header |
+//! | `episodes.csv` | coordinator, a row per episode | [`EpisodeRow`] |
+//! | `steps.csv`, `rewards.csv`, `switches.csv` | coordinator | CSV with a header |
 //! | `walk.csv` | coordinator, a row per episode of a walk | [`WalkMeasures`] |
 //! | `progress.json` | coordinator, after every episode | [`Progress`] |
 //! | `summary.json` | coordinator, at the end | [`Summary`] |
@@ -244,6 +245,100 @@ pub struct PolicyHash {
     pub fnv1a: String,
 }
 
+/// A row of `episodes.csv`: one finished episode.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRow {
+    pub episode: u64,
+    /// Control steps of the episode.
+    pub steps: u64,
+    /// Every leg's return (L1…R3).
+    #[serde(rename = "return_L1")]
+    pub return_l1: f32,
+    #[serde(rename = "return_L2")]
+    pub return_l2: f32,
+    #[serde(rename = "return_L3")]
+    pub return_l3: f32,
+    #[serde(rename = "return_R1")]
+    pub return_r1: f32,
+    #[serde(rename = "return_R2")]
+    pub return_r2: f32,
+    #[serde(rename = "return_R3")]
+    pub return_r3: f32,
+    /// The mean of the legs' returns.
+    pub mean_return: f32,
+    /// Torso height at the episode's last state, m.
+    pub final_torso_height: f32,
+}
+
+impl EpisodeRow {
+    /// The header: the field names, in order (a log with no row yet still says what it holds).
+    pub const FIELDS: [&str; 10] = [
+        "episode",
+        "steps",
+        "return_L1",
+        "return_L2",
+        "return_L3",
+        "return_R1",
+        "return_R2",
+        "return_R3",
+        "mean_return",
+        "final_torso_height",
+    ];
+
+    pub fn new(
+        episode: u64,
+        steps: u64,
+        returns: [f32; crate::LEG_COUNT],
+        final_torso_height: f32,
+    ) -> EpisodeRow {
+        let [
+            return_l1,
+            return_l2,
+            return_l3,
+            return_r1,
+            return_r2,
+            return_r3,
+        ] = returns;
+        EpisodeRow {
+            episode,
+            steps,
+            return_l1,
+            return_l2,
+            return_l3,
+            return_r1,
+            return_r2,
+            return_r3,
+            mean_return: returns.iter().sum::<f32>() / crate::LEG_COUNT as f32,
+            final_torso_height,
+        }
+    }
+
+    /// Every leg's return, L1…R3.
+    pub fn returns(&self) -> [f32; crate::LEG_COUNT] {
+        [
+            self.return_l1,
+            self.return_l2,
+            self.return_l3,
+            self.return_r1,
+            self.return_r2,
+            self.return_r3,
+        ]
+    }
+
+    /// Every row of the `episodes.csv` at `path`.
+    pub fn read_all(path: &Path) -> Result<Vec<EpisodeRow>, RunDirError> {
+        let error = |e: csv::Error| RunDirError {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        };
+        csv::Reader::from_path(path)
+            .map_err(error)?
+            .deserialize()
+            .collect::<Result<_, _>>()
+            .map_err(error)
+    }
+}
+
 /// A row of `learning-<g>.csv`: means over a window of updates.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LearningRow {
@@ -427,6 +522,23 @@ pub fn checkpoint_policy(run: &Path) -> Option<Result<String, RunDirError>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn episode_rows_round_trip_under_their_header() {
+        let row = EpisodeRow::new(3, 300, [1.0, 2.0, 3.0, 4.0, 5.0, 6.5], 0.11);
+        assert_eq!(row.mean_return, 21.5 / 6.0);
+        assert_eq!(row.returns(), [1.0, 2.0, 3.0, 4.0, 5.0, 6.5]);
+        let mut w = csv::Writer::from_writer(Vec::new());
+        w.serialize(row).unwrap();
+        let text = String::from_utf8(w.into_inner().unwrap()).unwrap();
+        assert_eq!(text.lines().next().unwrap(), EpisodeRow::FIELDS.join(","));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(EPISODES);
+        std::fs::write(&path, &text).unwrap();
+        assert_eq!(EpisodeRow::read_all(&path).unwrap(), [row]);
+        std::fs::write(&path, "episode,steps\n1,x\n").unwrap();
+        assert!(EpisodeRow::read_all(&path).is_err());
+    }
 
     #[test]
     fn the_walking_bar_names_each_measure_it_misses() {

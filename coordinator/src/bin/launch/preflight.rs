@@ -98,9 +98,8 @@ pub fn evaluate_under(
 pub fn resume_config(run: &Path, episodes: Option<u64>) -> Result<RunConfig, String> {
     let mut config = ddpg_run_config(run, "resume", "to resume from")?;
     let episodes_csv = run.join(run_dir::EPISODES);
-    let log = std::fs::read_to_string(&episodes_csv)
-        .map_err(|e| format!("{}: {e}", episodes_csv.display()))?;
-    config.first_episode = log.lines().skip(1).filter(|l| !l.trim().is_empty()).count() as u64;
+    let done = run_dir::EpisodeRow::read_all(&episodes_csv).map_err(|e| e.to_string())?;
+    config.first_episode = done.len() as u64;
     if let Some(n) = episodes {
         config.episodes = n;
     }
