@@ -58,11 +58,7 @@ fn main() -> Result<()> {
         decisions: task.counts.decisions,
         steps: task.counts.steps,
     };
-    run_dir::write_process_latency(
-        &cli.process.run_dir,
-        leg.name(),
-        &serde_json::to_value(report)?,
-    )?;
+    run_dir::write_process_latency(&cli.process.run_dir, leg.name(), &report)?;
     result.with_context(|| format!("leg-agent {leg}"))
 }
 

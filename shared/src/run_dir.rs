@@ -11,7 +11,7 @@
 //! | `walk.csv` | coordinator, a row per episode of a walk | [`WalkMeasures`] |
 //! | `progress.json` | coordinator, after every episode | [`Progress`] |
 //! | `summary.json` | coordinator, at the end | [`Summary`] |
-//! | `latency.json` | each process, merging every `latency-<process>.json` present (the launcher removes those at the end) | per process |
+//! | `latency.json` | each process, merging every `latency-<process>.json` present (the launcher removes those at the end) | [`RunLatencyReport`](crate::latency::RunLatencyReport) |
 //! | `checkpoints/group-<g>/` | each learner | networks, optimizers, replay, `policy.txt` |
 //! | `learning-<g>.csv` | each learner | [`LearningRow`] |
 //! | `policy-<leg>.json` | each leg | [`PolicyHash`] |
@@ -423,10 +423,10 @@ pub fn process_latency(run: &Path, process: &str) -> PathBuf {
 
 /// Writes `process`'s latency report and merges every report present into `latency.json`, so
 /// that the merged file is complete whatever ends the run, a killed launcher included.
-pub fn write_process_latency(
+pub fn write_process_latency<T: Serialize>(
     run: &Path,
     process: &str,
-    report: &serde_json::Value,
+    report: &T,
 ) -> Result<(), RunDirError> {
     let path = process_latency(run, process);
     let text = serde_json::to_string_pretty(report).map_err(|e| error(&path, e))?;
@@ -455,18 +455,21 @@ pub fn merge_latency(run: &Path, remove_reports: bool) -> Result<(), RunDirError
 }
 
 fn merge_locked(run: &Path, remove_reports: bool) -> Result<(), RunDirError> {
-    let names = std::iter::once("sim").chain(crate::Leg::ALL.iter().map(|l| l.name()));
-    let mut merged = serde_json::Map::new();
+    let mut merged = crate::latency::RunLatencyReport::default();
     let mut reports = Vec::new();
-    for name in names {
-        let path = process_latency(run, name);
-        if let Ok(text) = std::fs::read_to_string(&path) {
-            let value = serde_json::from_str(&text).map_err(|e| error(&path, e))?;
-            merged.insert(name.to_string(), value);
+    let sim = process_latency(run, "sim");
+    if let Some(report) = read_report(&sim)? {
+        merged.sim = report;
+        reports.push(sim);
+    }
+    for leg in crate::Leg::ALL {
+        let path = process_latency(run, leg.name());
+        if let Some(report) = read_report(&path)? {
+            merged.legs.insert(leg.name().to_string(), report);
             reports.push(path);
         }
     }
-    if !merged.is_empty() {
+    if !reports.is_empty() {
         write_json(run, LATENCY, &merged)?;
     }
     if remove_reports {
@@ -475,6 +478,16 @@ fn merge_locked(run: &Path, remove_reports: bool) -> Result<(), RunDirError> {
         }
     }
     Ok(())
+}
+
+/// A process's latency report at `path`, if it wrote one.
+fn read_report<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Option<T>, RunDirError> {
+    match std::fs::read_to_string(path) {
+        Ok(text) => serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| error(path, e)),
+        Err(_) => Ok(None),
+    }
 }
 
 /// `<run>/policy-<leg>.json`.
@@ -522,6 +535,40 @@ pub fn checkpoint_policy(run: &Path) -> Option<Result<String, RunDirError>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_processes_latency_reports_merge_into_one_typed_file() {
+        use crate::latency::{LegReport, RunLatencyReport, SimLatencyReport};
+        let dir = tempfile::tempdir().unwrap();
+        let sim = SimLatencyReport {
+            rejected_commands: 3,
+            ..SimLatencyReport::default()
+        };
+        write_process_latency(dir.path(), "sim", &sim).unwrap();
+        let leg = LegReport {
+            leg: "L2".into(),
+            decisions: 7,
+            ..LegReport::default()
+        };
+        write_process_latency(dir.path(), "L2", &leg).unwrap();
+        let merged: RunLatencyReport = read_json(dir.path(), LATENCY).unwrap();
+        assert_eq!(merged.sim, sim);
+        assert_eq!(merged.legs.len(), 1);
+        assert_eq!(merged.legs["L2"], leg);
+        merge_latency(dir.path(), true).unwrap();
+        assert!(
+            !process_latency(dir.path(), "sim").exists(),
+            "reports removed"
+        );
+        assert_eq!(
+            read_json::<RunLatencyReport>(dir.path(), LATENCY).unwrap(),
+            merged
+        );
+        // A report that is not one is an error naming its file.
+        std::fs::write(process_latency(dir.path(), "R1"), "[1, 2]").unwrap();
+        let e = merge_latency(dir.path(), false).unwrap_err();
+        assert!(e.path.ends_with("latency-R1.json"), "{e}");
+    }
 
     #[test]
     fn episode_rows_round_trip_under_their_header() {

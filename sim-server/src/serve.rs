@@ -586,6 +586,5 @@ fn write_latencies(dir: &Path, l: &Latencies, path: &CommandPath, rejected: u64)
         physics_per_control_step: l.physics.summary(),
         physics_us_per_control_step_by_episode: l.physics_by_episode.clone(),
     };
-    let value = serde_json::to_value(report)?;
-    Ok(shared::run_dir::write_process_latency(dir, "sim", &value)?)
+    Ok(shared::run_dir::write_process_latency(dir, "sim", &report)?)
 }
