@@ -1,6 +1,6 @@
-//! The coordinator's part of the run directory: `episodes.csv` (one row per episode, appended
-//! and flushed as each ends), `steps.csv` (every step of the last finished episode), `rewards.csv`,
-//! `switches.csv` and, walking, `walk.csv` (a [`WalkMeasures`] row per episode); file names
+//! The coordinator's part of the run directory: `episodes.csv` (an [`EpisodeRow`] per episode,
+//! appended and flushed as each ends), `steps.csv` (every step of the last finished episode),
+//! `rewards.csv`, `switches.csv` (a [`run_dir::Switch`] row per switch) and, walking, `walk.csv` (a [`WalkMeasures`] row per episode); file names
 //! from `shared::run_dir`.
 
 use anyhow::{Context, Result};
@@ -191,15 +191,14 @@ impl RunLog {
     ) -> Result<()> {
         let path = self.dir.join(run_dir::SWITCHES);
         let new = !path.exists();
-        let mut file = std::fs::OpenOptions::new()
+        let file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
-        if new {
-            writeln!(file, "episode,from,to")?;
-        }
-        writeln!(file, "{episode},{from},{to}")?;
+        let mut w = csv::WriterBuilder::new().has_headers(new).from_writer(file);
+        w.serialize(run_dir::Switch { episode, from, to })?;
+        w.flush()?;
         Ok(())
     }
 }

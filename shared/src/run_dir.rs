@@ -7,7 +7,8 @@
 //! | `config.toml`, `revision.txt` | launch | [`RunConfig`](crate::RunConfig), the git revision |
 //! | `processes.json` | launch | process name → pid |
 //! | `episodes.csv` | coordinator, a row per episode | [`EpisodeRow`] |
-//! | `steps.csv`, `rewards.csv`, `switches.csv` | coordinator | CSV with a header |
+//! | `switches.csv` | coordinator, a row per policy switch | [`Switch`] |
+//! | `steps.csv`, `rewards.csv` | coordinator | CSV with a header |
 //! | `walk.csv` | coordinator, a row per episode of a walk | [`WalkMeasures`] |
 //! | `progress.json` | coordinator, after every episode | [`Progress`] |
 //! | `summary.json` | coordinator, at the end | [`Summary`] |

@@ -136,6 +136,12 @@ impl BatchRenorm {
                     let old = running.value_sync().to_device(&device);
                     let batch = batch.detach().squeeze_dim::<1>(0);
                     running.update(old.mul_scalar(1.0 - m).add(batch.mul_scalar(m)).detach());
+                    // burn keeps an update per thread until the next read from the same
+                    // thread, and a read averages every thread's: with the updates run by the
+                    // learner thread or by the acting thread as timing has it (see
+                    // `worker.rs`), that mixed stale statistics in, differently run to run.
+                    // Reading back here, on the updating thread, makes this update the value.
+                    running.value_sync();
                 };
                 update(&self.running_mean, mean);
                 update(&self.running_var, var);

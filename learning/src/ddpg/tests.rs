@@ -544,3 +544,39 @@ fn crossq_has_no_target_networks_and_checkpoints_its_critics() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The running statistics are those of the last update, whichever thread ran each update:
+/// the learner's updates run on its thread or on the acting thread as timing has it.
+#[test]
+fn batch_renorm_statistics_do_not_depend_on_the_updating_thread() {
+    use networks::BatchRenorm;
+    let device = Device::flex();
+    let x = |k: f32| {
+        Tensor::<2>::from_data(
+            TensorData::new(vec![k, -2.0 * k, 1.0, k * k, 3.0, -1.0, 5.0, k], [4, 2]),
+            &device,
+        )
+    };
+    let stats = |l: &BatchRenorm| {
+        let v = |s: &burn::module::RunningState<Tensor<1>>| {
+            s.value().into_data().try_to_vec::<f32>().unwrap()
+        };
+        (v(&l.running_mean), v(&l.running_var))
+    };
+    let train = Norm::Train { renorm: true };
+    let one = BatchRenorm::new(2, 0.25, &device);
+    for k in 1..=4 {
+        one.forward(x(k as f32), train);
+    }
+    let two = BatchRenorm::new(2, 0.25, &device);
+    for k in 1..=4 {
+        if k % 2 == 0 {
+            std::thread::scope(|s| {
+                s.spawn(|| two.forward(x(k as f32), train));
+            });
+        } else {
+            two.forward(x(k as f32), train);
+        }
+    }
+    assert_eq!(stats(&one), stats(&two));
+}
