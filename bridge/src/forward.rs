@@ -20,7 +20,8 @@ use shared::messages::{
     BodyState, Control, ControlCommand, LegCommand, NeighbourMessage, PolicyWeights, Ready,
     StepInfo, Transition,
 };
-use shared::placement::{Part, Topic};
+use shared::placement::Part;
+use shared::topics::Topic;
 use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
@@ -72,7 +73,7 @@ struct Export<T: Payload> {
 }
 
 impl<T: Wire> Export<T> {
-    fn open(topic: bus::Topic<T>) -> Result<Export<T>> {
+    fn open(topic: bus::Channel<T>) -> Result<Export<T>> {
         Ok(Export {
             rx: topic.deep_subscriber()?,
             publishers: Box::new(move || topic.pubsub.dynamic_config().number_of_publishers()),
@@ -120,7 +121,7 @@ struct Exports {
 
 fn export<T: Wire>(
     part: &Part,
-    topic: Result<bus::Topic<T>, bus::BusError>,
+    topic: Result<bus::Channel<T>, bus::BusError>,
 ) -> Result<Option<Export<T>>> {
     if part.exports.contains(&T::TOPIC) {
         Ok(Some(Export::open(topic?)?))
@@ -170,15 +171,8 @@ impl Forwarder {
             export_control: part.exports.contains(&Topic::Control),
         };
         let mut listeners = vec![control.listener()?];
-        for t in &part.exports {
-            let l = match t {
-                Topic::BodyState => Some(bus.body_state()?.listener()?),
-                Topic::StepInfo => Some(bus.step_info()?.listener()?),
-                Topic::LegCommand => Some(bus.leg_command()?.listener()?),
-                Topic::Weights => Some(bus.weights()?.listener()?),
-                _ => None,
-            };
-            listeners.extend(l);
+        for &t in part.exports.iter().filter(|&&t| t != Topic::Control) {
+            listeners.extend(bus.listener_of(t)?);
         }
         let inbox = link.take_inbox().context("the inbox is taken")?;
         let done = Arc::new(AtomicBool::new(false));

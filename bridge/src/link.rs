@@ -12,7 +12,8 @@
 //! its subscriptions.
 
 use anyhow::{Context, Result, anyhow};
-use shared::placement::{NetworkConfig, Part, Topic};
+use shared::placement::{NetworkConfig, Part};
+use shared::topics::Topic;
 use std::collections::BTreeSet;
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError};
 use zenoh::Wait;

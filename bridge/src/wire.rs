@@ -3,12 +3,11 @@
 //! buffer the bridge keeps; decoding fills the payload type on the stack.
 
 use serde::{Deserialize, Serialize};
-use shared::bus::Payload;
 use shared::messages::{
     BodyState, Control, LegCommand, MAX_PARAMS, NeighbourMessage, PolicyWeights, Ready, Stamp,
     StepInfo, Transition,
 };
-use shared::placement::Topic;
+use shared::topics::{OnTopic, Topic};
 
 #[derive(Debug, thiserror::Error)]
 pub enum WireError {
@@ -26,9 +25,8 @@ fn codec(topic: Topic, e: impl std::fmt::Display) -> WireError {
     }
 }
 
-/// A payload the bridge forwards.
-pub trait Wire: Payload {
-    const TOPIC: Topic;
+/// A payload the bridge forwards (on its topic, `OnTopic::TOPIC`).
+pub trait Wire: OnTopic {
     /// Writes the message into `buf`; the number of bytes written.
     fn encode(&self, buf: &mut [u8]) -> Result<usize, WireError>;
     fn decode(bytes: &[u8]) -> Result<Self, WireError>;
@@ -49,9 +47,8 @@ pub trait Wire: Payload {
 }
 
 macro_rules! serde_wire {
-    ($($ty:ty => $topic:ident, $stamp:expr, $sent:expr;)*) => {$(
+    ($($ty:ty, $stamp:expr, $sent:expr;)*) => {$(
         impl Wire for $ty {
-            const TOPIC: Topic = Topic::$topic;
             fn encode(&self, buf: &mut [u8]) -> Result<usize, WireError> {
                 postcard::to_slice(self, buf)
                     .map(|b| b.len())
@@ -73,13 +70,13 @@ macro_rules! serde_wire {
 }
 
 serde_wire! {
-    BodyState => BodyState, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    StepInfo => StepInfo, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    LegCommand => LegCommand, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    NeighbourMessage => Neighbour, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    Control => Control, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    Ready => Ready, |_| None, |_| 0;
-    Transition => Transition, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    BodyState, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    StepInfo, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    LegCommand, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    NeighbourMessage, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    Control, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    Ready, |_| None, |_| 0;
+    Transition, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
 }
 
 /// The fields of [`PolicyWeights`] before its values.
@@ -92,8 +89,6 @@ struct WeightsHeader {
 }
 
 impl Wire for PolicyWeights {
-    const TOPIC: Topic = Topic::Weights;
-
     fn encode(&self, buf: &mut [u8]) -> Result<usize, WireError> {
         let len = (self.len as usize).min(MAX_PARAMS);
         let header = WeightsHeader {

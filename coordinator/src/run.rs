@@ -5,11 +5,10 @@
 
 use crate::run_log::RunLog;
 use crate::step::{Coordinator, EpisodeEnded};
-use anyhow::{Result, anyhow, bail};
-use iceoryx2::port::listener::Listener;
+use anyhow::{Result, bail};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shared::bus::{Bus, Sender, Wake, drain, wait_until};
+use shared::bus::{Bus, Receiver, Sender, Wake, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
 use shared::liveness::Peer;
@@ -33,8 +32,7 @@ type CtlServer = iceoryx2::port::server::Server<ipc::Service, CtlRequest, (), Ct
 
 /// Every port of the coordinator.
 struct Ports {
-    state_rx: Subscriber<ipc::Service, BodyState, ()>,
-    state_listener: Listener<ipc::Service>,
+    states: Receiver<BodyState>,
     info_tx: Sender<StepInfo>,
     control_tx: Sender<Control>,
     ready_rx: Subscriber<ipc::Service, shared::messages::Ready, ()>,
@@ -95,10 +93,8 @@ fn triple(s: shared::latency::LatencySummary) -> [f32; 3] {
 
 impl Ports {
     fn open(bus: &Bus, recording: bool, ready_timeout: Duration) -> Result<Ports> {
-        let state = bus.body_state()?;
         Ok(Ports {
-            state_rx: state.subscriber()?,
-            state_listener: state.listener()?,
+            states: Receiver::new(&bus.body_state()?)?,
             info_tx: Sender::new(&bus.step_info()?)?,
             control_tx: Sender::new(&bus.control()?)?,
             ready_rx: bus.ready()?.subscriber()?,
@@ -213,18 +209,14 @@ impl Ports {
             Duration::from_micros(config.stepping.spin_us),
             Duration::from_millis(100),
             || {
-                while let Some(s) = self
-                    .state_rx
-                    .receive()
-                    .map_err(|e| anyhow!("receiving body state: {e:?}"))?
-                {
-                    current = Some(*s);
+                while let Some(s) = self.states.receive()? {
+                    current = Some(s);
                 }
                 Ok::<_, anyhow::Error>(
                     current.is_some_and(|s: BodyState| Some((s.episode, s.stamp.step)) != handled),
                 )
             },
-            || drain(&self.state_listener),
+            || self.states.drain(),
         )?;
         Ok(match (wake, current) {
             (Wake::Terminate, _) => Event::Terminate,
@@ -243,7 +235,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     };
     let ports = Ports::open(&bus, config.records(), ready_timeout)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
-    let _state_guard = waitset.attach_notification(&ports.state_listener)?;
+    let _state_guard = ports.states.attach(&waitset)?;
     let mut coordinator = Coordinator::new(config, Some(run_dir))?;
     let mut log = RunLog::create(
         run_dir,

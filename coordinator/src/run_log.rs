@@ -1,51 +1,23 @@
-//! The coordinator's part of the run directory: `episodes.csv` (an [`EpisodeRow`] per episode,
-//! appended and flushed as each ends), `steps.csv` (every step of the last finished episode),
-//! `rewards.csv`, `switches.csv` (a [`run_dir::Switch`] row per switch) and, walking, `walk.csv` (a [`WalkMeasures`] row per episode); file names
-//! from `shared::run_dir`.
+//! The coordinator's part of the run directory, every file a serde row of `shared::run_dir`
+//! written with the csv crate: `episodes.csv` (an [`EpisodeRow`] per episode, appended and
+//! flushed as each ends), `steps.csv` (a [`StepRow`] per step of the last finished episode),
+//! `rewards.csv` (a [`RewardsRow`] per episode), `switches.csv` (a [`run_dir::Switch`] per
+//! switch) and, walking, `walk.csv` (a [`WalkMeasures`] per episode).
 
 use anyhow::{Context, Result};
-use shared::messages::BodyState;
-use shared::run_dir::{self, EpisodeRow, WalkMeasures};
-use shared::{LEG_COUNT, Leg, NUM_JOINTS};
+use shared::LEG_COUNT;
+use shared::run_dir::{self, EpisodeRow, RewardsRow, StepRow, WalkMeasures};
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-
-/// One control step of an episode.
-#[derive(Clone, Copy, Debug)]
-pub struct StepRecord {
-    pub step: u64,
-    pub reward: [f32; LEG_COUNT],
-    pub torso_height: f32,
-    pub torque: [f32; NUM_JOINTS],
-    /// The torso's position in the ground plane and its velocity along +X, m and m/s.
-    pub torso_xy: [f32; 2],
-    pub forward_velocity: f32,
-    /// 1 where a foot touches the ground (L1…R3): the footfall diagram.
-    pub contact: [u8; LEG_COUNT],
-}
-
-impl StepRecord {
-    pub fn new(step: u64, reward: [f32; LEG_COUNT], state: &BodyState) -> StepRecord {
-        StepRecord {
-            step,
-            reward,
-            torso_height: state.torso_position[2],
-            torque: state.joint_torque,
-            torso_xy: [state.torso_position[0], state.torso_position[1]],
-            forward_velocity: state.torso_linear_velocity[0],
-            contact: state.foot_contact,
-        }
-    }
-}
 
 pub struct RunLog {
     dir: PathBuf,
     episodes: csv::Writer<File>,
     /// Every step's reward (mean over the legs), a row per episode: Fig. 3's heatmap.
-    rewards: BufWriter<File>,
+    rewards: csv::Writer<File>,
     /// The current episode's steps (capacity preallocated for a whole episode).
-    steps: Vec<StepRecord>,
+    steps: Vec<StepRow>,
     /// `walk.csv`, in a walk.
     walk: Option<csv::Writer<File>>,
 }
@@ -71,10 +43,15 @@ impl RunLog {
         let mut episodes = csv::WriterBuilder::new()
             .has_headers(false)
             .from_writer(file);
-        let mut rewards = open(run_dir::REWARDS)?;
+        let file = open(run_dir::REWARDS)?
+            .into_inner()
+            .map_err(|e| e.into_error())?;
+        let mut rewards = csv::WriterBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .from_writer(file);
         if !append {
-            let steps: Vec<String> = (1..=episode_steps).map(|k| format!("r{k}")).collect();
-            writeln!(rewards, "episode,{}", steps.join(","))?;
+            rewards.write_record(RewardsRow::header(episode_steps))?;
             rewards.flush()?;
             episodes.write_record(EpisodeRow::FIELDS)?;
         }
@@ -105,7 +82,7 @@ impl RunLog {
         })
     }
 
-    pub fn record_step(&mut self, record: StepRecord) {
+    pub fn record_step(&mut self, record: StepRow) {
         self.steps.push(record);
     }
 
@@ -120,15 +97,10 @@ impl RunLog {
         let row = EpisodeRow::new(episode, steps, *returns, final_height);
         self.episodes.serialize(row)?;
         self.episodes.flush()?;
-        write!(self.rewards, "{episode}")?;
-        for r in &self.steps {
-            write!(
-                self.rewards,
-                ",{}",
-                r.reward.iter().sum::<f32>() / LEG_COUNT as f32
-            )?;
-        }
-        writeln!(self.rewards)?;
+        let reward = (self.steps.iter())
+            .map(|r| r.reward.iter().sum::<f32>() / LEG_COUNT as f32)
+            .collect();
+        self.rewards.serialize(RewardsRow { episode, reward })?;
         self.rewards.flush()?;
         self.write_steps()?;
         self.steps.clear();
@@ -136,41 +108,10 @@ impl RunLog {
     }
 
     fn write_steps(&self) -> Result<()> {
-        let path = self.dir.join(run_dir::STEPS);
-        let mut out = BufWriter::new(
-            File::create(&path).with_context(|| format!("creating {}", path.display()))?,
-        );
-        let rewards: Vec<String> = Leg::ALL.iter().map(|l| format!("reward_{l}")).collect();
-        let torques: Vec<String> = shared::topology::joint_names()
-            .map(|n| format!("torque_{n}"))
-            .collect();
-        let contacts: Vec<String> = Leg::ALL.iter().map(|l| format!("contact_{l}")).collect();
-        writeln!(
-            out,
-            "step,{},torso_height,{},torso_x,torso_y,forward_velocity,{}",
-            rewards.join(","),
-            torques.join(","),
-            contacts.join(",")
-        )?;
-        for r in &self.steps {
-            let rewards: Vec<String> = r.reward.iter().map(|v| v.to_string()).collect();
-            let torques: Vec<String> = r.torque.iter().map(|v| v.to_string()).collect();
-            let contacts: Vec<String> = r.contact.iter().map(|v| v.to_string()).collect();
-            writeln!(
-                out,
-                "{},{},{},{},{},{},{},{}",
-                r.step,
-                rewards.join(","),
-                r.torso_height,
-                torques.join(","),
-                r.torso_xy[0],
-                r.torso_xy[1],
-                r.forward_velocity,
-                contacts.join(",")
-            )?;
-        }
-        out.flush()?;
-        Ok(())
+        Ok(StepRow::write_all(
+            &self.dir.join(run_dir::STEPS),
+            &self.steps,
+        )?)
     }
 
     /// A walk's episode: its row of `walk.csv`, flushed.

@@ -5,12 +5,12 @@
 
 use crate::central::Central;
 use crate::gait::{WalkMeasures, WalkMeter};
-use crate::run_log::StepRecord;
 use crate::task::{self, Task};
 use anyhow::Result;
 use shared::messages::{BodyState, Stamp, StepEnd, StepInfo};
 use shared::policy::assignment;
 use shared::run_config::{ControllerKind, PolicyKind};
+use shared::run_dir::StepRow;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, RunConfig};
 use std::path::{Path, PathBuf};
 
@@ -33,7 +33,7 @@ pub struct EpisodeEnded {
 pub struct Stepped {
     pub info: StepInfo,
     /// The step's record for the logs (none at step 0, which ends no transition).
-    pub record: Option<StepRecord>,
+    pub record: Option<StepRow>,
     pub ended: Option<EpisodeEnded>,
 }
 
@@ -155,7 +155,7 @@ impl Coordinator {
             for (r, x) in self.returns.iter_mut().zip(reward) {
                 *r += x;
             }
-            record = Some(StepRecord::new(step, reward, state));
+            record = Some(StepRow::new(step, reward, state));
             self.steps += 1;
         }
         let end = self.end_of(state);

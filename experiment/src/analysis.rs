@@ -18,50 +18,6 @@ fn read_error(path: &Path, e: impl std::fmt::Display) -> LogError {
     }
 }
 
-/// A numeric CSV file: its header and rows (rows may be shorter than the header).
-pub struct Table {
-    pub header: Vec<String>,
-    pub rows: Vec<Vec<f64>>,
-}
-
-impl Table {
-    pub fn read(path: &Path) -> Result<Table, LogError> {
-        let mut reader = csv::ReaderBuilder::new()
-            .flexible(true)
-            .from_path(path)
-            .map_err(|e| read_error(path, e))?;
-        let header = reader
-            .headers()
-            .map_err(|e| read_error(path, e))?
-            .iter()
-            .map(str::to_string)
-            .collect();
-        let mut rows = Vec::new();
-        for (i, record) in reader.records().enumerate() {
-            let record = record.map_err(|e| read_error(path, e))?;
-            let row = record
-                .iter()
-                .map(|v| {
-                    v.parse::<f64>()
-                        .map_err(|e| read_error(path, format!("row {}: `{v}`: {e}", i + 1)))
-                })
-                .collect::<Result<Vec<f64>, _>>()?;
-            rows.push(row);
-        }
-        Ok(Table { header, rows })
-    }
-
-    pub fn column(&self, name: &str) -> Option<usize> {
-        self.header.iter().position(|h| h == name)
-    }
-
-    /// The values of column `name`.
-    pub fn values(&self, name: &str) -> Option<Vec<f64>> {
-        let c = self.column(name)?;
-        Some(self.rows.iter().filter_map(|r| r.get(c).copied()).collect())
-    }
-}
-
 /// What a run directory's coordinator logged.
 pub struct RunLogs {
     pub dir: PathBuf,
@@ -79,11 +35,11 @@ impl RunLogs {
         let config_path = dir.join("config.toml");
         let config =
             shared::RunConfig::load(&config_path).map_err(|e| read_error(&config_path, e))?;
-        let rewards_path = dir.join("rewards.csv");
-        let rewards = Table::read(&rewards_path)?
-            .rows
+        let rewards_path = dir.join(shared::run_dir::REWARDS);
+        let rewards = shared::run_dir::RewardsRow::read_all(&rewards_path)
+            .map_err(|e| read_error(&rewards_path, e.message))?
             .into_iter()
-            .map(|r| r.into_iter().skip(1).collect())
+            .map(|r| r.reward.into_iter().map(f64::from).collect())
             .collect();
         let episodes_path = dir.join(shared::run_dir::EPISODES);
         let episodes = shared::run_dir::EpisodeRow::read_all(&episodes_path)
@@ -147,21 +103,15 @@ pub struct Episode {
 
 impl Episode {
     pub fn read(dir: &Path, control_dt: f64) -> Result<Episode, LogError> {
-        let path = dir.join("steps.csv");
-        let t = Table::read(&path)?;
-        let col = |name: &str| {
-            t.values(name)
-                .ok_or_else(|| read_error(&path, format!("no column `{name}`")))
-        };
-        let torques = t
-            .header
-            .iter()
-            .filter_map(|h| h.strip_prefix("torque_"))
-            .map(|j| Ok((j.to_string(), col(&format!("torque_{j}"))?)))
-            .collect::<Result<Vec<_>, LogError>>()?;
+        let path = dir.join(shared::run_dir::STEPS);
+        let rows =
+            shared::run_dir::StepRow::read_all(&path).map_err(|e| read_error(&path, e.message))?;
+        let torques = (shared::topology::joint_names().enumerate())
+            .map(|(j, name)| (name, rows.iter().map(|r| f64::from(r.torque[j])).collect()))
+            .collect();
         Ok(Episode {
-            time: col("step")?.iter().map(|s| s * control_dt).collect(),
-            torso_height: col("torso_height")?,
+            time: rows.iter().map(|r| r.step as f64 * control_dt).collect(),
+            torso_height: rows.iter().map(|r| f64::from(r.torso_height)).collect(),
             torques,
         })
     }

@@ -2,7 +2,7 @@
 //! `scripts/latency-report --json` prints), a Markdown table, and PNG histograms of the command
 //! age and the per-hop latency percentiles.
 
-use crate::plots::{FONT, PlotError, draw_legend, plot_error, register_font};
+use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, plot_error, register_font};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Serialize;
@@ -179,22 +179,22 @@ impl RunLatency {
         register_font();
         let age = dir.join("latency-age.png");
         let root = BitMapBackend::new(&age, (1200, 700)).into_drawing_area();
-        let draw = || -> Result<(), String> {
+        let draw = || -> Drawn {
             root.fill(&WHITE).map_err(|e| e.to_string())?;
             let panels = root.split_evenly((2, 3));
             for (panel, leg) in panels.iter().zip(Leg::ALL) {
                 let counts = self.age_counts.get(leg.name()).cloned().unwrap_or_default();
                 age_panel(panel, leg.name(), &counts)?;
             }
-            root.present().map_err(|e| e.to_string())
+            root.present().map_err(|e| DrawError(e.to_string()))
         };
         draw().map_err(plot_error(&age))?;
         let hops = dir.join("latency-hops.png");
         let root = BitMapBackend::new(&hops, (1200, 500)).into_drawing_area();
-        let draw = || -> Result<(), String> {
+        let draw = || -> Drawn {
             root.fill(&WHITE).map_err(|e| e.to_string())?;
             hops_panel(&root, &self.legs)?;
-            root.present().map_err(|e| e.to_string())
+            root.present().map_err(|e| DrawError(e.to_string()))
         };
         draw().map_err(plot_error(&hops))
     }
@@ -204,7 +204,7 @@ fn age_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     leg: &str,
     counts: &[u64],
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let total: u64 = counts.iter().sum::<u64>().max(1);
     let bins = counts.len().max(2) as u32;
@@ -258,7 +258,7 @@ const HOPS: [(&str, Hop); 4] = [
 fn hops_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     legs: &BTreeMap<String, LegFigures>,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let hops = HOPS;
     let top = legs

@@ -29,6 +29,21 @@ impl PlotError {
     }
 }
 
+/// What went wrong while drawing a figure: plotters' error, as text (its type is the
+/// backend's).
+#[derive(Debug, Error)]
+#[error("{0}")]
+pub struct DrawError(pub String);
+
+impl From<String> for DrawError {
+    fn from(message: String) -> DrawError {
+        DrawError(message)
+    }
+}
+
+/// A drawing's result.
+pub(crate) type Drawn = Result<(), DrawError>;
+
 pub(crate) fn register_font() {
     static FONT: Once = Once::new();
     FONT.call_once(|| {
@@ -110,14 +125,14 @@ fn scale(image: &[u8], (w, h): (usize, usize), (width, height): (usize, usize)) 
 }
 
 /// The error of drawing into `path`.
-pub(crate) fn plot_error(path: &Path) -> impl Fn(String) -> PlotError + '_ {
+pub(crate) fn plot_error(path: &Path) -> impl Fn(DrawError) -> PlotError + '_ {
     error(path)
 }
 
-fn error(path: &Path) -> impl Fn(String) -> PlotError + '_ {
-    move |message| PlotError {
+fn error(path: &Path) -> impl Fn(DrawError) -> PlotError + '_ {
+    move |e| PlotError {
         path: path.display().to_string(),
-        message,
+        message: e.0,
     }
 }
 
@@ -155,7 +170,7 @@ fn draw_heatmap<DB: DrawingBackend>(
     cells: &Cells,
     range: (f64, f64),
     title: &str,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
     let (left, right) = root.split_horizontally(880);
@@ -235,7 +250,7 @@ fn draw_torques<DB: DrawingBackend>(
     goal_height: f64,
     locks: &str,
     title: &str,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
     let end = episode.time.last().copied().unwrap_or(1.0).max(1e-3);
@@ -292,7 +307,7 @@ fn draw_leg_torques<DB: DrawingBackend>(
     leg: &str,
     stall: f64,
     end: f64,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     // Where a torque counts as saturated.
     let limit = LOCK_TORQUE_FRACTION * stall;
@@ -327,7 +342,7 @@ fn draw_height<DB: DrawingBackend>(
     episode: &Episode,
     goal_height: f64,
     end: f64,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let green = RGBColor(44, 160, 44);
     let height = episode
@@ -356,7 +371,7 @@ fn draw_height<DB: DrawingBackend>(
 pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
     chart: &mut ChartContext<'a, DB, CT>,
     position: SeriesLabelPosition,
-) -> Result<(), String> {
+) -> Drawn {
     chart
         .configure_series_labels()
         .position(position)
@@ -364,7 +379,7 @@ pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()
-        .map_err(|e| e.to_string())
+        .map_err(|e| DrawError(e.to_string()))
 }
 
 /// Mean and SD across seeds of per-episode returns, smoothed by a moving average of `window`
@@ -407,7 +422,7 @@ fn draw_curves<DB: DrawingBackend>(
     curves: &[(String, Vec<Vec<f64>>)],
     window: usize,
     title: &str,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
     // Label, number of seeds, (mean, SD) per episode.
@@ -463,7 +478,7 @@ fn draw_band<DB: DrawingBackend>(
     points: &[(f64, f64)],
     colour: RGBAColor,
     label: &str,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let upper = points
         .iter()
@@ -509,14 +524,14 @@ pub fn learning_diagnostics(
 ) -> Result<(), PlotError> {
     register_font();
     let root = BitMapBackend::new(png, (1000, 700)).into_drawing_area();
-    let draw = || -> Result<(), String> {
+    let draw = || -> Drawn {
         root.fill(&WHITE).map_err(|e| e.to_string())?;
         let (top, bottom) = root.split_vertically(350);
         let loss: Vec<_> = series.iter().map(|s| (&s.label, &s.critic_loss)).collect();
         let q: Vec<_> = series.iter().map(|s| (&s.label, &s.mean_q)).collect();
         line_panel(&top, title, "critic loss", &loss)?;
         line_panel(&bottom, "", "mean Q(s, μ(s))", &q)?;
-        root.present().map_err(|e| e.to_string())
+        root.present().map_err(|e| DrawError(e.to_string()))
     };
     draw().map_err(error(png))
 }
@@ -526,7 +541,7 @@ fn line_panel<DB: DrawingBackend>(
     title: &str,
     y_desc: &str,
     lines: &[(&String, &Vec<(f64, f64)>)],
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let points = || lines.iter().flat_map(|(_, p)| p.iter());
     let x_max = points().map(|p| p.0).fold(1.0, f64::max);

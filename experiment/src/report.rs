@@ -212,9 +212,20 @@ fn cell(v: Option<f64>, digits: usize) -> String {
 }
 
 /// The Markdown table: ours beside the paper's, and what the paper lacks.
-/// A training's row: its measures, or why it has none (`not run`, `interrupted after 412
-/// episodes`).
-pub type Row = (ManifestTraining, Result<RunSummary, String>);
+/// Why a training has no measures.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Missing {
+    #[error("not run")]
+    NotRun,
+    #[error("did not finish")]
+    DidNotFinish,
+    /// `interrupted after 412 episodes`.
+    #[error("{outcome} after {episodes} episodes")]
+    Ended { outcome: Outcome, episodes: u64 },
+}
+
+/// A training's row: its measures, or why it has none.
+pub type Row = (ManifestTraining, Result<RunSummary, Missing>);
 
 pub fn table(rows: &[Row]) -> String {
     let mut out = String::from(
@@ -231,7 +242,13 @@ pub fn table(rows: &[Row]) -> String {
                 cell(s.final_height_error.map(|e| e * 1e3), 1),
                 s.locks.clone(),
             ),
-            Err(why) => (why.clone(), "–".into(), "–".into(), "–".into(), "–".into()),
+            Err(why) => (
+                why.to_string(),
+                "–".into(),
+                "–".into(),
+                "–".into(),
+                "–".into(),
+            ),
         };
         out.push_str(&format!(
             "| {} | {} | {} | {mean} | {sd} | {} | {} | {held} | {err} | {locks} |\n",
@@ -288,11 +305,12 @@ fn report_trainings(dir: &Path, manifest: &Manifest) -> Result<(Vec<Row>, Curves
         let training_dir = dir.join(&t.name);
         let found = find_run(&training_dir).map(|run| (run_dir::read_summary(&run).ok(), run));
         let summary = match found {
-            None => Err("not run".to_string()),
-            Some((None, _)) => Err("did not finish".to_string()),
-            Some((Some(s), _)) if s.outcome != Outcome::Finished => {
-                Err(format!("{} after {} episodes", s.outcome, s.episodes))
-            }
+            None => Err(Missing::NotRun),
+            Some((None, _)) => Err(Missing::DidNotFinish),
+            Some((Some(s), _)) if s.outcome != Outcome::Finished => Err(Missing::Ended {
+                outcome: s.outcome,
+                episodes: s.episodes,
+            }),
             Some((Some(_), run)) => {
                 let eval = find_run(&training_dir.join("eval"));
                 let s = report_run(&run, eval.as_deref())?;
@@ -349,7 +367,7 @@ fn write_results(dir: &Path, rows: &[Row]) -> Result<(), ReportError> {
         .iter()
         .map(|(t, s)| match s {
             Ok(s) => serde_json::json!({ "training": t, "result": s }),
-            Err(why) => serde_json::json!({ "training": t, "missing": why }),
+            Err(why) => serde_json::json!({ "training": t, "missing": why.to_string() }),
         })
         .collect();
     let path = dir.join("results.json");

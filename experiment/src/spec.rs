@@ -20,6 +20,24 @@ pub enum SpecError {
     },
 }
 
+/// What is wrong with one entry of an experiment file; [`Experiment::load`] names the entry and
+/// the file ([`SpecError::Invalid`]).
+#[derive(Debug, Error)]
+#[error("{0}")]
+pub struct Invalid(pub String);
+
+impl From<String> for Invalid {
+    fn from(message: String) -> Invalid {
+        Invalid(message)
+    }
+}
+
+impl From<&str> for Invalid {
+    fn from(message: &str) -> Invalid {
+        Invalid(message.to_string())
+    }
+}
+
 /// The paper's row for a training: mean and SD of the per-step reward over the training.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -87,7 +105,7 @@ pub struct Study {
 }
 
 /// The knobs of a named profile on every leg.
-fn profile_latency(profile: &str) -> Result<shared::latency_knobs::LatencyConfig, String> {
+fn profile_latency(profile: &str) -> Result<shared::latency_knobs::LatencyConfig, Invalid> {
     use shared::latency_knobs::{BusProfile, Knobs, LatencyConfig, RandomDelay};
     let bus = |bus| LatencyConfig {
         bus,
@@ -105,14 +123,14 @@ fn profile_latency(profile: &str) -> Result<shared::latency_knobs::LatencyConfig
         }
         "one-bus" => Ok(bus(BusProfile::OneBus)),
         "bus-per-leg" => Ok(bus(BusProfile::BusPerLeg)),
-        other => Err(format!(
+        other => Err(Invalid(format!(
             "unknown profile `{other}` (wifi, one-bus or bus-per-leg)"
-        )),
+        ))),
     }
 }
 
 impl StudyFile {
-    fn resolve(&self) -> Result<Study, String> {
+    fn resolve(&self) -> Result<Study, Invalid> {
         use shared::latency_knobs::LatencyConfig;
         if self.eval_episodes == 0 {
             return Err("eval_episodes must be at least 1".into());
@@ -180,7 +198,7 @@ impl StudyFile {
     }
 
     /// `rt-<name>`: the condition `name` of `conditions` again, stepped in real time.
-    fn real_time_conditions(&self, conditions: &[Condition]) -> Result<Vec<Condition>, String> {
+    fn real_time_conditions(&self, conditions: &[Condition]) -> Result<Vec<Condition>, Invalid> {
         self.real_time
             .iter()
             .map(|name| {
@@ -269,7 +287,7 @@ impl TrainingFile {
         base: &RunConfig,
         (episodes, steps, budget): (u64, u64, Option<u64>),
         wall_budget: Option<f64>,
-    ) -> Result<Training, String> {
+    ) -> Result<Training, Invalid> {
         if !valid_name(&self.name) {
             return Err("a name of letters, digits, - and _ is needed".into());
         }
@@ -344,10 +362,13 @@ impl ExperimentFile {
 }
 
 /// The base run config of the trainings: a DDPG one.
-fn load_base(path: &Path) -> Result<RunConfig, String> {
+fn load_base(path: &Path) -> Result<RunConfig, Invalid> {
     let base = RunConfig::load(path).map_err(|e| format!("{}: {e}", path.display()))?;
     if base.controller.kind != shared::run_config::ControllerKind::Ddpg {
-        return Err(format!("{} is not a DDPG configuration", path.display()));
+        return Err(Invalid(format!(
+            "{} is not a DDPG configuration",
+            path.display()
+        )));
     }
     Ok(base)
 }
@@ -378,7 +399,7 @@ impl Experiment {
         let (episodes, episode_steps, budget) =
             file.counts(quick).map_err(|(e, m)| invalid(e, m))?;
         let base_path = path.parent().unwrap_or(Path::new(".")).join(&file.base);
-        let base = load_base(&base_path).map_err(|m| invalid("base", m))?;
+        let base = load_base(&base_path).map_err(|m| invalid("base", m.0))?;
         let mut names = HashSet::new();
         let mut trainings = Vec::new();
         for (i, t) in file.training.iter().enumerate() {
@@ -388,7 +409,7 @@ impl Experiment {
             }
             let training = t
                 .resolve(&base, (episodes, episode_steps, budget), file.wall_budget_s)
-                .map_err(|message| invalid(&entry, message))?;
+                .map_err(|message| invalid(&entry, message.0))?;
             trainings.push(training);
         }
         let study = file
@@ -396,7 +417,7 @@ impl Experiment {
             .as_ref()
             .map(StudyFile::resolve)
             .transpose()
-            .map_err(|m| invalid("study", m))?;
+            .map_err(|m| invalid("study", m.0))?;
         Ok(Experiment {
             name: file.name,
             eval_episodes: file.eval_episodes,

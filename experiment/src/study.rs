@@ -5,7 +5,7 @@
 //! delay, per scope) and `study-conditions.png` (every condition, per training).
 
 use crate::latency_report::RunLatency;
-use crate::plots::{FONT, draw_legend, plot_error, register_font};
+use crate::plots::{Drawn, FONT, draw_legend, plot_error, register_font};
 use crate::report::{Manifest, find_run};
 use crate::spec::{Condition, Study};
 use anyhow::{Context, Result};
@@ -164,7 +164,7 @@ fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Resul
     let (lo, hi) = span(rows.iter().filter(lockstep).map(|r| r.reward_per_step));
     let pad = 0.05 * (hi - lo);
     let root = BitMapBackend::new(png, (1500, 520)).into_drawing_area();
-    let draw = || -> Result<(), String> {
+    let draw = || -> Drawn {
         let e = |e: DrawingAreaErrorKind<_>| format!("{e:?}");
         root.fill(&WHITE).map_err(e)?;
         for (panel, scope) in root
@@ -202,7 +202,8 @@ fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Resul
             }
             draw_legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
         }
-        root.present().map_err(e)
+        root.present().map_err(e)?;
+        Ok(())
     };
     draw().map_err(plot_error(png))?;
     Ok(())
@@ -230,7 +231,7 @@ fn plot_conditions(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> R
     let width = trainings.len() + 1;
     let slots = (names.len() * width) as f64;
     let root = BitMapBackend::new(png, (1400, 600)).into_drawing_area();
-    let draw = || -> Result<(), String> {
+    let draw = || -> Drawn {
         let e = |e: DrawingAreaErrorKind<_>| format!("{e:?}");
         root.fill(&WHITE).map_err(e)?;
         let mut chart = ChartBuilder::on(&root)
@@ -274,7 +275,8 @@ fn plot_conditions(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> R
                 });
         }
         draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
-        root.present().map_err(e)
+        root.present().map_err(e)?;
+        Ok(())
     };
     draw().map_err(plot_error(png))?;
     Ok(())

@@ -6,7 +6,7 @@
 //! each evaluation). Writes `walk-results.json` (a row per training), `walk-welch.json`,
 //! `walk-table.md` and the figures into the experiment directory.
 
-use crate::plots::{FONT, PlotError, draw_legend, register_font};
+use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, register_font};
 use crate::report::{Manifest, ReportError, find_run};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -24,8 +24,8 @@ fn io(path: &Path, e: impl std::fmt::Display) -> ReportError {
     }
 }
 
-fn plot_error(path: &Path) -> impl Fn(String) -> PlotError + '_ {
-    move |message| PlotError::new(path, message)
+fn plot_error(path: &Path) -> impl Fn(DrawError) -> PlotError + '_ {
+    move |e| PlotError::new(path, e.0)
 }
 
 /// One training of a walking experiment, measured (a row of `walk-results.json`).
@@ -136,34 +136,14 @@ pub struct EvalSteps {
 /// The last episode of a run's `steps.csv`.
 pub fn read_eval_steps(run: &Path, control_dt: f64) -> Result<EvalSteps, ReportError> {
     let path = run.join(run_dir::STEPS);
-    let mut reader = csv::Reader::from_path(&path).map_err(|e| io(&path, e))?;
-    let headers = reader.headers().map_err(|e| io(&path, e))?.clone();
-    let column = |name: &str| {
-        headers
-            .iter()
-            .position(|h| h == name)
-            .ok_or_else(|| io(&path, format!("no column `{name}`")))
-    };
-    let (step, height, velocity) = (
-        column("step")?,
-        column("torso_height")?,
-        column("forward_velocity")?,
-    );
-    let contacts: Vec<usize> = Leg::ALL
-        .iter()
-        .map(|l| column(&format!("contact_{l}")))
-        .collect::<Result<_, _>>()?;
+    let rows = run_dir::StepRow::read_all(&path).map_err(|e| io(&path, e.message))?;
     let mut out = EvalSteps::default();
-    for record in reader.records() {
-        let record = record.map_err(|e| io(&path, e))?;
-        let value = |i: usize| -> Result<f64, ReportError> {
-            record[i].parse::<f64>().map_err(|e| io(&path, e))
-        };
-        out.time.push(value(step)? * control_dt);
-        out.height.push(value(height)?);
-        out.forward_velocity.push(value(velocity)?);
-        for (leg, &c) in contacts.iter().enumerate() {
-            out.contact[leg].push(value(c)? != 0.0);
+    for r in &rows {
+        out.time.push(r.step as f64 * control_dt);
+        out.height.push(f64::from(r.torso_height));
+        out.forward_velocity.push(f64::from(r.forward_velocity));
+        for (leg, &c) in r.contact.iter().enumerate() {
+            out.contact[leg].push(c != 0);
         }
     }
     Ok(out)
@@ -417,7 +397,7 @@ fn draw_learning<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     curves: &[Curve],
     title: &str,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
     let root = root.titled(title, (FONT, 22)).map_err(e)?;
@@ -440,7 +420,7 @@ fn draw_learning_panel<DB: DrawingBackend>(
     panel: &DrawingArea<DB, Shift>,
     curves: &[Curve],
     (x, y, x_desc, y_desc): (usize, usize, &str, &str),
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let series: Vec<(&Curve, Vec<(f64, f64)>)> = curves
         .iter()
@@ -504,7 +484,7 @@ fn draw_footfall<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     steps: &EvalSteps,
     title: &str,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
     let shown = steps.time.iter().take_while(|&&t| t <= 4.0).count();
@@ -571,7 +551,7 @@ fn draw_height_and_speed<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     steps: &EvalSteps,
     title: &str,
-) -> Result<(), String> {
+) -> Drawn {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
     let root = root.titled(title, (FONT, 18)).map_err(e)?;

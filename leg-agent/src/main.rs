@@ -72,8 +72,7 @@ fn run(
     let bus = Bus::new(&cli.process.instance, &format!("leg-{leg}"))?;
     let (ports, mut inputs) = Ports::open(&bus, leg, config)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
-    let weights_waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
-    let _guards = ports.attach(&waitset, &weights_waitset)?;
+    let _guards = ports.attach(&waitset)?;
     if !ports.await_start(&waitset, &mut inputs)? {
         return Ok(());
     }
@@ -111,7 +110,7 @@ fn run(
                     version,
                 } = task.step(&input, &mut out)?
                 {
-                    ports.await_weights(&weights_waitset, (group, leader), version, task)?;
+                    ports.await_weights(&waitset, (group, leader), version, task)?;
                 }
                 ports.send(&out, task)?;
                 if out.command.is_some() {

@@ -10,7 +10,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetGuard;
-use shared::bus::{Bus, ControlInbox, Sender, Wake, await_start, drain, wait_until};
+use shared::bus::{Bus, ControlInbox, Receiver, Sender, Wake, await_start, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::liveness::Peer;
 use shared::messages::{
@@ -30,10 +30,8 @@ type Rx<T> = Subscriber<ipc::Service, T, ()>;
 /// Every port of a leg.
 pub struct Ports {
     leg: Leg,
-    state_rx: Rx<BodyState>,
-    state_listener: Listener<ipc::Service>,
-    info_rx: Rx<StepInfo>,
-    info_listener: Listener<ipc::Service>,
+    states: Receiver<BodyState>,
+    infos: Receiver<StepInfo>,
     control_listener: Listener<ipc::Service>,
     neighbour_rx: Rx<NeighbourMessage>,
     neighbour_tx: Sender<NeighbourMessage>,
@@ -148,10 +146,8 @@ impl Ports {
         let weights = bus.weights()?;
         let ports = Ports {
             leg,
-            state_rx: state.subscriber()?,
-            state_listener: state.listener()?,
-            info_rx: info.subscriber()?,
-            info_listener: info.listener()?,
+            states: Receiver::new(&state)?,
+            infos: Receiver::new(&info)?,
             control_listener: control.listener()?,
             neighbour_rx: neighbour.subscriber()?,
             neighbour_tx: Sender::new(&neighbour)?,
@@ -179,15 +175,16 @@ impl Ports {
         Ok((ports, inputs))
     }
 
-    /// Attaches the control listener to `main` and the weights' to `weights`.
+    /// Attaches the control and weights listeners to the leg's one WaitSet (what wakes it
+    /// each step is attached by [`Ports::attach_step`]). Weights wake a leader or a member of
+    /// another group too, once per sync step: a wait that does not want them looks and waits on.
     pub fn attach<'w, 'a>(
         &'a self,
-        main: &'w WaitSet<ipc::Service>,
-        weights: &'w WaitSet<ipc::Service>,
+        waitset: &'w WaitSet<ipc::Service>,
     ) -> Result<[Guard<'w, 'a>; 2]> {
         Ok([
-            main.attach_notification(&self.control_listener)?,
-            weights.attach_notification(&self.weights_listener)?,
+            waitset.attach_notification(&self.control_listener)?,
+            waitset.attach_notification(&self.weights_listener)?,
         ])
     }
 
@@ -200,18 +197,20 @@ impl Ports {
         main: &'w WaitSet<ipc::Service>,
         relaying: bool,
     ) -> Result<Guard<'w, 'a>> {
-        let listener = if relaying {
-            &self.info_listener
+        let rx = if relaying {
+            self.infos.attach(main)?
         } else {
-            &self.state_listener
+            self.states.attach(main)?
         };
-        Ok(main.attach_notification(listener)?)
+        rx.ok_or_else(|| anyhow!("the topic that wakes a leg has no event service"))
     }
 
-    fn drain_main(&self) {
-        drain(&self.state_listener);
-        drain(&self.info_listener);
+    /// Empties every listener attached to the WaitSet (one left full would wake every wait).
+    fn drain_all(&self) {
+        self.states.drain();
+        self.infos.drain();
         drain(&self.control_listener);
+        drain(&self.weights_listener);
     }
 
     /// The readiness barrier: `false` when the run was stopped before it started.
@@ -225,7 +224,7 @@ impl Ports {
             pid: std::process::id(),
         };
         let started = await_start(waitset, &self.ready_tx, ready, &mut inputs.control, || {
-            self.drain_main()
+            self.drain_all()
         })?;
         inputs.idle_since = Instant::now();
         Ok(started)
@@ -308,7 +307,7 @@ impl Ports {
                     }
                     Ok::<_, anyhow::Error>(held)
                 },
-                || drain(&self.weights_listener),
+                || self.drain_all(),
             )?;
             if wake == Wake::Ready {
                 return Ok(());
@@ -338,22 +337,22 @@ impl Inputs {
     /// infos before it are in the queue by now.
     fn poll(&mut self, ports: &Ports, latencies: &mut Latencies) -> Result<bool> {
         let mut take_infos = |infos: &mut VecDeque<StepInfo>| -> Result<()> {
-            while let Some(s) = ports.info_rx.receive()? {
+            while let Some(s) = ports.infos.receive()? {
                 latencies
                     .info_to_leg
                     .record(monotonic_ns().saturating_sub(s.stamp.sent_ns));
-                infos.push_back(*s);
+                infos.push_back(s);
             }
             Ok(())
         };
         take_infos(&mut self.infos)?;
         let mut fresh = false;
-        while let Some(s) = ports.state_rx.receive()? {
+        while let Some(s) = ports.states.receive()? {
             latencies
                 .state_to_leg
                 .record(monotonic_ns().saturating_sub(s.stamp.sent_ns));
             // In real time states can pile up behind a slow leg: act on the freshest.
-            self.state = Some(*s);
+            self.state = Some(s);
             fresh = true;
         }
         if fresh {
@@ -398,7 +397,7 @@ impl Inputs {
                 self.spin,
                 Duration::from_millis(100),
                 || self.poll(ports, latencies),
-                || ports.drain_main(),
+                || ports.drain_all(),
             )?;
             if wake == Wake::Terminate || self.control.stopped()? {
                 // The last episode's final step info may still be queued: handle it first.

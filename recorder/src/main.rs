@@ -12,7 +12,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use recorder::selection::{Continuity, RecordingSummary, Selection};
 use shared::RunConfig;
-use shared::bus::{Bus, ControlInbox, MAX_BLOCK, Sender, Topic, await_start, drain};
+use shared::bus::{Bus, Channel, ControlInbox, MAX_BLOCK, Sender, await_start, drain};
 use shared::bus_log::{LogWriter, Message, Record, Weights};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
@@ -57,7 +57,7 @@ struct Ports {
 }
 
 /// A closure counting the publishers of `topic` (the topic is kept alive by it).
-fn publishers<T: shared::bus::Payload>(topic: Topic<T>) -> Box<dyn Fn() -> usize> {
+fn publishers<T: shared::bus::Payload>(topic: Channel<T>) -> Box<dyn Fn() -> usize> {
     Box::new(move || topic.pubsub.dynamic_config().number_of_publishers())
 }
 

@@ -1,21 +1,10 @@
-//! Every service of the system, on one screen: its name under `hexapod/<instance>/`, payload,
-//! and limits. Processes open their ports through [`Bus`], never by spelling a name.
-//!
-//! | service | payload | publishers | subscribers | history | event (who waits on it) |
-//! |---|---|---|---|---|---|
-//! | `body-state` | [`BodyState`] | 1 sim-server | 6 legs, coordinator, spare | 0 | legs, coordinator |
-//! | `step-info` | [`StepInfo`] | 1 coordinator | 6 legs, sim-server, spare | 0 | sim-server, relaying legs |
-//! | `leg-command` | [`LegCommand`] | 6 legs | sim-server, spare | 0 | sim-server |
-//! | `neighbour` | [`NeighbourMessage`] | 6 legs | 6 legs, spare | 0 | none: read with the next step |
-//! | `control` | [`Control`] | 1 coordinator | all | 0 | all |
-//! | `ready` | [`Ready`] | all 8 processes and the recorder | coordinator, spare | 0 | none: polled at start-up |
-//! | `transition` | [`Transition`] | 6 legs | 6 legs (each leader keeps its group's), spare | 0 | none: drained each step |
-//! | `weights` | [`PolicyWeights`] | 6 legs (group leaders) | 6 legs, spare | 0 | members, at sync steps |
-//! | `ctl` | [`CtlRequest`] → [`CtlReply`] | request-response: coordinator serves, `coordinator ctl` asks | | | none: polled each step |
+//! The ports of the bus: processes open them through [`Bus`], never by spelling a name. What
+//! each topic is (name, payload, limits, who publishes and who reads) is one table,
+//! [`crate::topics::Topic::spec`].
 //!
 //! The "spare" subscribers of each topic are the recorder's (`record`) and the bridge's (a run
 //! split across hosts, `[placement]`), which open them with a deeper buffer
-//! ([`Topic::deep_subscriber`]: [`RECORDER_STEPS`] steps of messages) so that they can fall
+//! ([`Channel::deep_subscriber`]: [`RECORDER_STEPS`] steps of messages) so that they can fall
 //! behind by that much without losing anything; the others keep their own small buffers. On a
 //! host without the simulator (or the coordinator) the bridge publishes its messages, received
 //! from the other host, in its place, with their events.
@@ -30,9 +19,10 @@
 use crate::instance;
 use crate::messages::{
     BodyState, Control, ControlCommand, CtlReply, CtlRequest, LegCommand, NeighbourMessage,
-    PROCESSES, PolicyWeights, Ready, StepInfo, Transition,
+    PolicyWeights, Ready, StepInfo, Transition,
 };
 use crate::run_config::WaitStrategy;
+use crate::topics::{OnTopic, Topic};
 use crate::topology::LEG_COUNT;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -70,10 +60,7 @@ pub(crate) fn err(service: &str, e: impl std::fmt::Debug) -> BusError {
 /// Subscribers (and listeners) per topic: 6 legs, the coordinator or simulator, the recorder,
 /// and the bridge of a run split across hosts.
 pub const MAX_SUBSCRIBERS: usize = LEG_COUNT + 3;
-/// Samples a subscriber keeps before the oldest is dropped.
-pub const SUBSCRIBER_BUFFER: usize = 4;
-/// Control steps of messages the recorder's subscribers hold before the oldest is dropped.
-pub const RECORDER_STEPS: usize = 64;
+pub use crate::topics::{RECORDER_STEPS, SUBSCRIBER_BUFFER};
 
 /// Payloads that can travel on the bus.
 pub trait Payload: std::fmt::Debug + ZeroCopySend + Copy + 'static {}
@@ -85,8 +72,9 @@ pub struct Bus {
     node: Node<ipc::Service>,
 }
 
-/// A pub-sub topic and, where someone waits on it, the event service that announces samples.
-pub struct Topic<T: Payload> {
+/// A topic's services: the pub-sub service and, where someone waits on it, the event service
+/// that announces samples. Ports are made from it.
+pub struct Channel<T: Payload> {
     pub pubsub: PubSubFactory<ipc::Service, T, ()>,
     pub event: Option<EventFactory<ipc::Service>>,
     name: String,
@@ -169,96 +157,100 @@ impl Bus {
         format!("hexapod/{}/{topic}", self.instance)
     }
 
-    /// `buffer` samples per subscriber, `recorder_buffer` for the recorder's.
-    fn topic<T: Payload>(
-        &self,
-        topic: &str,
-        publishers: usize,
-        (buffer, recorder_buffer): (usize, usize),
-        waited_on: bool,
-    ) -> Result<Topic<T>, BusError> {
-        let name = self.service_name(topic);
+    /// The services of `T`'s topic, as [`crate::topics::Topic::spec`] says.
+    pub fn open<T: OnTopic>(&self) -> Result<Channel<T>, BusError> {
+        let spec = T::TOPIC.spec();
+        let name = self.service_name(spec.name);
         let service_name = ServiceName::new(&name).map_err(|e| err(&name, e))?;
         let pubsub = self
             .node
             .service_builder(&service_name)
             .publish_subscribe::<T>()
-            .max_publishers(publishers)
+            .max_publishers(spec.max_publishers)
             .max_subscribers(MAX_SUBSCRIBERS)
             .history_size(0)
-            .subscriber_max_buffer_size(buffer.max(recorder_buffer))
+            .subscriber_max_buffer_size(spec.buffer.max(spec.deep_buffer))
             .open_or_create()
             .map_err(|e| err(&name, e))?;
-        let event = if waited_on {
-            let event_name = format!("{name}/ready");
-            let event_service = ServiceName::new(&event_name).map_err(|e| err(&event_name, e))?;
-            Some(
-                self.node
-                    .service_builder(&event_service)
-                    .event()
-                    .max_notifiers(publishers)
-                    .max_listeners(MAX_SUBSCRIBERS)
-                    // Only event id 0 is sent. A listener's drain swaps one counter per
-                    // possible id: with the default 256 ids that was ~5 % of the CPU of a run.
-                    .event_id_max_value(0)
-                    .open_or_create()
-                    .map_err(|e| err(&event_name, e))?,
-            )
-        } else {
-            None
-        };
-        Ok(Topic {
+        let event = self.event_service(T::TOPIC)?;
+        Ok(Channel {
             pubsub,
             event,
             name,
-            buffer,
-            recorder_buffer,
+            buffer: spec.buffer,
+            recorder_buffer: spec.deep_buffer,
         })
     }
 
+    /// The event service beside `topic`, where its readers wait on it.
+    fn event_service(&self, topic: Topic) -> Result<Option<EventFactory<ipc::Service>>, BusError> {
+        let spec = topic.spec();
+        if !spec.waited_on {
+            return Ok(None);
+        }
+        let name = format!("{}/ready", self.service_name(spec.name));
+        let service = ServiceName::new(&name).map_err(|e| err(&name, e))?;
+        let event = self
+            .node
+            .service_builder(&service)
+            .event()
+            .max_notifiers(spec.max_publishers)
+            .max_listeners(MAX_SUBSCRIBERS)
+            // Only event id 0 is sent. A listener's drain swaps one counter per possible id:
+            // with the default 256 ids that was ~5 % of the CPU of a run.
+            .event_id_max_value(0)
+            .open_or_create()
+            .map_err(|e| err(&name, e))?;
+        Ok(Some(event))
+    }
+
+    /// A listener that wakes on `topic`'s samples, for a topic its readers wait on (whatever
+    /// its payload: the bridge waits on the topics it forwards).
+    pub fn listener_of(&self, topic: Topic) -> Result<Option<Listener<ipc::Service>>, BusError> {
+        let name = self.service_name(topic.name());
+        self.event_service(topic)?
+            .map(|e| e.listener_builder().create().map_err(|e| err(&name, e)))
+            .transpose()
+    }
+
     /// The simulator's state after each control step.
-    pub fn body_state(&self) -> Result<Topic<BodyState>, BusError> {
-        self.topic("body-state", 1, (SUBSCRIBER_BUFFER, RECORDER_STEPS), true)
+    pub fn body_state(&self) -> Result<Channel<BodyState>, BusError> {
+        self.open()
     }
 
     /// The coordinator's rewards and assignments for each step.
-    pub fn step_info(&self) -> Result<Topic<StepInfo>, BusError> {
-        self.topic("step-info", 1, (SUBSCRIBER_BUFFER, RECORDER_STEPS), true)
+    pub fn step_info(&self) -> Result<Channel<StepInfo>, BusError> {
+        self.open()
     }
 
     /// The six legs' commands.
-    pub fn leg_command(&self) -> Result<Topic<LegCommand>, BusError> {
-        let recorded = LEG_COUNT * RECORDER_STEPS;
-        self.topic("leg-command", LEG_COUNT, (2 * LEG_COUNT, recorded), true)
+    pub fn leg_command(&self) -> Result<Channel<LegCommand>, BusError> {
+        self.open()
     }
 
     /// Messages between neighbouring legs.
-    pub fn neighbour(&self) -> Result<Topic<NeighbourMessage>, BusError> {
-        let recorded = LEG_COUNT * RECORDER_STEPS;
-        self.topic("neighbour", LEG_COUNT, (2 * LEG_COUNT, recorded), false)
+    pub fn neighbour(&self) -> Result<Channel<NeighbourMessage>, BusError> {
+        self.open()
     }
 
     /// Start and stop, from the coordinator to all.
-    pub fn control(&self) -> Result<Topic<Control>, BusError> {
-        self.topic("control", 1, (SUBSCRIBER_BUFFER, SUBSCRIBER_BUFFER), true)
+    pub fn control(&self) -> Result<Channel<Control>, BusError> {
+        self.open()
     }
 
     /// The start-up readiness barrier.
-    pub fn ready(&self) -> Result<Topic<Ready>, BusError> {
-        let publishers = PROCESSES + 1;
-        self.topic("ready", publishers, (4 * publishers, 4 * publishers), false)
+    pub fn ready(&self) -> Result<Channel<Ready>, BusError> {
+        self.open()
     }
 
     /// Experience from every learning leg to its group's leader.
-    pub fn transition(&self) -> Result<Topic<Transition>, BusError> {
-        let recorded = LEG_COUNT * RECORDER_STEPS;
-        self.topic("transition", LEG_COUNT, (8 * LEG_COUNT, recorded), false)
+    pub fn transition(&self) -> Result<Channel<Transition>, BusError> {
+        self.open()
     }
 
     /// Actor weights from group leaders to their members.
-    pub fn weights(&self) -> Result<Topic<PolicyWeights>, BusError> {
-        // Weights are 32 KiB each and come at most once per sync step and group.
-        self.topic("weights", LEG_COUNT, (2 * LEG_COUNT, 4 * LEG_COUNT), true)
+    pub fn weights(&self) -> Result<Channel<PolicyWeights>, BusError> {
+        self.open()
     }
 
     /// The control client's service. `create` for the coordinator, open only for a client, so
@@ -284,7 +276,7 @@ impl Bus {
     }
 }
 
-impl<T: Payload> Topic<T> {
+impl<T: Payload> Channel<T> {
     pub fn name(&self) -> &str {
         &self.name
     }
@@ -343,7 +335,7 @@ pub struct Sender<T: Payload> {
 }
 
 impl<T: Payload> Sender<T> {
-    pub fn new(topic: &Topic<T>) -> Result<Sender<T>, BusError> {
+    pub fn new(topic: &Channel<T>) -> Result<Sender<T>, BusError> {
         Ok(Sender {
             publisher: topic.publisher()?,
             notifier: if topic.event.is_some() {
@@ -369,6 +361,53 @@ impl<T: Payload> Sender<T> {
             n.notify().map_err(|e| err(&self.name, e))?;
         }
         Ok(())
+    }
+}
+
+/// What a process that waits on a topic holds: the subscriber and, where the topic has an
+/// event service, the listener that wakes it. Attach it to the process's one WaitSet; drain it
+/// after a wake-up (the notifications only say "look at the subscriber").
+pub struct Receiver<T: Payload> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Option<Listener<ipc::Service>>,
+    name: String,
+}
+
+impl<T: Payload> Receiver<T> {
+    pub fn new(topic: &Channel<T>) -> Result<Receiver<T>, BusError> {
+        Ok(Receiver {
+            subscriber: topic.subscriber()?,
+            listener: match topic.event {
+                Some(_) => Some(topic.listener()?),
+                None => None,
+            },
+            name: topic.name.clone(),
+        })
+    }
+
+    /// The oldest sample not yet received, copied out of shared memory.
+    pub fn receive(&self) -> Result<Option<T>, BusError> {
+        let sample = self.subscriber.receive().map_err(|e| err(&self.name, e))?;
+        Ok(sample.map(|s| *s))
+    }
+
+    /// Wakes `waitset` when a sample arrives (nothing for a topic without events).
+    pub fn attach<'w, 'a>(
+        &'a self,
+        waitset: &'w WaitSet<ipc::Service>,
+    ) -> Result<Option<iceoryx2::waitset::WaitSetGuard<'w, 'a, ipc::Service>>, BusError> {
+        self.listener
+            .as_ref()
+            .map(|l| waitset.attach_notification(l))
+            .transpose()
+            .map_err(|e| err(&self.name, e))
+    }
+
+    /// Empties the listener's pending notifications.
+    pub fn drain(&self) {
+        if let Some(l) = &self.listener {
+            drain(l);
+        }
     }
 }
 
@@ -483,7 +522,7 @@ pub struct ControlInbox {
 }
 
 impl ControlInbox {
-    pub fn new(topic: &Topic<Control>) -> Result<ControlInbox, BusError> {
+    pub fn new(topic: &Channel<Control>) -> Result<ControlInbox, BusError> {
         Ok(ControlInbox {
             subscriber: topic.subscriber()?,
             latest: None,

@@ -10,6 +10,7 @@
 use crate::messages::{
     BodyState, LegCommand, NeighbourMessage, PolicyWeights, Stamp, StepInfo, Transition,
 };
+use crate::topics::Topic;
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
@@ -101,14 +102,14 @@ impl Kind {
     ];
 
     /// The bus topic the kind travels on.
-    pub fn topic(self) -> &'static str {
+    pub fn topic(self) -> Topic {
         match self {
-            Kind::State => "body-state",
-            Kind::Info => "step-info",
-            Kind::Command => "leg-command",
-            Kind::Neighbour => "neighbour",
-            Kind::Transition => "transition",
-            Kind::Weights => "weights",
+            Kind::State => Topic::BodyState,
+            Kind::Info => Topic::StepInfo,
+            Kind::Command => Topic::LegCommand,
+            Kind::Neighbour => Topic::Neighbour,
+            Kind::Transition => Topic::Transition,
+            Kind::Weights => Topic::Weights,
         }
     }
 }

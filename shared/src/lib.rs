@@ -23,6 +23,7 @@ pub mod process_args;
 pub mod provenance;
 pub mod run_config;
 pub mod run_dir;
+pub mod topics;
 pub mod topology;
 
 pub use config::{Actuation, ConfigError, Contact, InitialPose, ServoConfig, SimConfig};

@@ -170,8 +170,9 @@ pub struct StepInfo {
     pub command: [[f32; JOINTS_PER_LEG]; LEG_COUNT],
 }
 
-/// The processes of one instance, as they announce themselves at start-up (`Ready::process`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// The processes of one instance, as they announce themselves at start-up (`Ready::process`)
+/// and as a placement names them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Process {
     Sim,
     Leg(Leg),
@@ -192,6 +193,34 @@ impl Process {
             Process::Coordinator => 1 + LEG_COUNT as u8,
             Process::Recorder => 2 + LEG_COUNT as u8,
         }
+    }
+
+    /// Every process of an instance, the recorder when `records`.
+    pub fn all(records: bool) -> Vec<Process> {
+        let mut all = vec![Process::Sim];
+        all.extend(Leg::ALL.iter().map(|&l| Process::Leg(l)));
+        all.push(Process::Coordinator);
+        if records {
+            all.push(Process::Recorder);
+        }
+        all
+    }
+
+    /// Its name in `[placement]` and `part.json`: `sim`, `L1` … `R3`, `coordinator`, `recorder`.
+    pub fn short_name(self) -> &'static str {
+        match self {
+            Process::Sim => "sim",
+            Process::Leg(leg) => leg.name(),
+            Process::Coordinator => "coordinator",
+            Process::Recorder => "recorder",
+        }
+    }
+
+    /// The process of a [`Process::short_name`].
+    pub fn from_short_name(name: &str) -> Option<Process> {
+        Process::all(true)
+            .into_iter()
+            .find(|p| p.short_name() == name)
     }
 
     pub fn name(self) -> String {

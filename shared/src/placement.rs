@@ -1,5 +1,6 @@
 //! Which host runs which process (`[placement]`), how the hosts reach each other
-//! (`[network]`), and which topics must cross between them.
+//! (`[network]`), and which topics must cross between them (from the table of
+//! [`crate::topics`]).
 //!
 //! A run config without `[placement]` runs on one host. With it, the processes are split into
 //! *parts*: each part is started on its own host by `launch --part NAME`, with a `bridge`
@@ -16,7 +17,8 @@
 //! ```
 
 use crate::config::ConfigError;
-use crate::topology::Leg;
+use crate::messages::Process;
+use crate::topics::Topic;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -54,124 +56,12 @@ impl Default for NetworkConfig {
     }
 }
 
-/// A process of an instance, by its placement name.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Role {
-    Sim,
-    Leg(Leg),
-    Coordinator,
-    Recorder,
-}
-
-impl Role {
-    /// Every process of an instance, the recorder when `records`.
-    pub fn all(records: bool) -> Vec<Role> {
-        let mut all = vec![Role::Sim];
-        all.extend(Leg::ALL.iter().map(|&l| Role::Leg(l)));
-        all.push(Role::Coordinator);
-        if records {
-            all.push(Role::Recorder);
-        }
-        all
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Role::Sim => "sim",
-            Role::Leg(leg) => leg.name(),
-            Role::Coordinator => "coordinator",
-            Role::Recorder => "recorder",
-        }
-    }
-
-    pub fn parse(name: &str) -> Option<Role> {
-        match name {
-            "sim" => Some(Role::Sim),
-            "coordinator" => Some(Role::Coordinator),
-            "recorder" => Some(Role::Recorder),
-            n => Leg::ALL
-                .iter()
-                .find(|l| l.name() == n)
-                .map(|&l| Role::Leg(l)),
-        }
-    }
-}
-
-/// The bus's topics, as the bridge forwards them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Topic {
-    BodyState,
-    StepInfo,
-    LegCommand,
-    Neighbour,
-    Control,
-    Ready,
-    Transition,
-    Weights,
-}
-
-impl Topic {
-    pub const ALL: [Topic; 8] = [
-        Topic::BodyState,
-        Topic::StepInfo,
-        Topic::LegCommand,
-        Topic::Neighbour,
-        Topic::Control,
-        Topic::Ready,
-        Topic::Transition,
-        Topic::Weights,
-    ];
-
-    /// Its service name under `hexapod/<instance>/` (see [`crate::bus`]).
-    pub fn name(self) -> &'static str {
-        match self {
-            Topic::BodyState => "body-state",
-            Topic::StepInfo => "step-info",
-            Topic::LegCommand => "leg-command",
-            Topic::Neighbour => "neighbour",
-            Topic::Control => "control",
-            Topic::Ready => "ready",
-            Topic::Transition => "transition",
-            Topic::Weights => "weights",
-        }
-    }
-
-    pub fn from_name(name: &str) -> Option<Topic> {
-        Topic::ALL.into_iter().find(|t| t.name() == name)
-    }
-
-    /// Whether `role` publishes on this topic.
-    pub fn produced_by(self, role: Role) -> bool {
-        let leg = matches!(role, Role::Leg(_));
-        match self {
-            Topic::BodyState => role == Role::Sim,
-            Topic::StepInfo | Topic::Control => role == Role::Coordinator,
-            Topic::LegCommand | Topic::Neighbour | Topic::Transition | Topic::Weights => leg,
-            Topic::Ready => true,
-        }
-    }
-
-    /// Whether `role` subscribes to this topic.
-    pub fn consumed_by(self, role: Role) -> bool {
-        let leg = matches!(role, Role::Leg(_));
-        let recorder = role == Role::Recorder;
-        match self {
-            Topic::BodyState => leg || recorder || role == Role::Coordinator,
-            Topic::StepInfo => leg || recorder || role == Role::Sim,
-            Topic::LegCommand => recorder || role == Role::Sim,
-            Topic::Neighbour | Topic::Transition | Topic::Weights => leg || recorder,
-            Topic::Control => true,
-            Topic::Ready => role == Role::Coordinator,
-        }
-    }
-}
-
 /// One host's share of a placed run.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Part {
     pub name: String,
     /// The processes this part runs, in start order (the coordinator last).
-    pub roles: Vec<Role>,
+    pub roles: Vec<Process>,
     /// Every part of the run, this one included.
     pub parts: Vec<String>,
     /// Whether this part holds the coordinator: it listens, the others connect to it.
@@ -189,7 +79,7 @@ fn invalid(message: String) -> ConfigError {
 /// Checks a placement: known process names, each in one part at most, part names that can be
 /// Zenoh key chunks.
 pub fn validate(placement: &Placement) -> Result<(), ConfigError> {
-    let mut seen: BTreeMap<Role, &str> = BTreeMap::new();
+    let mut seen: BTreeMap<Process, &str> = BTreeMap::new();
     for (part, names) in placement {
         if part.is_empty()
             || part.len() > 32
@@ -202,7 +92,7 @@ pub fn validate(placement: &Placement) -> Result<(), ConfigError> {
             )));
         }
         for name in names {
-            let role = Role::parse(name).ok_or_else(|| {
+            let role = Process::from_short_name(name).ok_or_else(|| {
                 invalid(format!(
                     "part `{part}`: unknown process `{name}` (use sim, coordinator, recorder, \
                      L1, L2, L3, R1, R2, R3)"
@@ -219,18 +109,22 @@ pub fn validate(placement: &Placement) -> Result<(), ConfigError> {
 }
 
 /// The part that runs `role`.
-pub fn part_of(placement: &Placement, role: Role) -> &str {
+pub fn part_of(placement: &Placement, role: Process) -> &str {
     placement
         .iter()
-        .find(|(_, names)| names.iter().any(|n| Role::parse(n) == Some(role)))
+        .find(|(_, names)| {
+            names
+                .iter()
+                .any(|n| Process::from_short_name(n) == Some(role))
+        })
         .map_or(MAIN_PART, |(part, _)| part.as_str())
 }
 
 /// The share of part `name` of a (validated) placement; `records` says whether the recorder
 /// runs. An error names the parts there are when `name` runs nothing.
 pub fn part(placement: &Placement, name: &str, records: bool) -> Result<Part, ConfigError> {
-    let all = Role::all(records);
-    let roles: Vec<Role> = all
+    let all = Process::all(records);
+    let roles: Vec<Process> = all
         .iter()
         .copied()
         .filter(|&r| part_of(placement, r) == name)
@@ -247,13 +141,13 @@ pub fn part(placement: &Placement, name: &str, records: bool) -> Result<Part, Co
             parts.join(", ")
         )));
     }
-    let remote: Vec<Role> = all.iter().copied().filter(|r| !roles.contains(r)).collect();
-    let crosses = |from: &[Role], to: &[Role], t: Topic| {
+    let remote: Vec<Process> = all.iter().copied().filter(|r| !roles.contains(r)).collect();
+    let crosses = |from: &[Process], to: &[Process], t: Topic| {
         from.iter().any(|&r| t.produced_by(r)) && to.iter().any(|&r| t.consumed_by(r))
     };
     Ok(Part {
         name: name.to_string(),
-        hub: roles.contains(&Role::Coordinator),
+        hub: roles.contains(&Process::Coordinator),
         exports: Topic::ALL
             .into_iter()
             .filter(|&t| crosses(&roles, &remote, t))
@@ -270,6 +164,7 @@ pub fn part(placement: &Placement, name: &str, records: bool) -> Result<Part, Co
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::topology::Leg;
 
     fn placement(text: &str) -> Placement {
         toml::from_str(text).unwrap()
@@ -283,12 +178,16 @@ mod tests {
         assert!(main.hub);
         assert_eq!(main.parts, vec!["host-b", "main"]);
         assert_eq!(main.roles.len(), 5);
-        assert_eq!(*main.roles.last().unwrap(), Role::Coordinator);
+        assert_eq!(*main.roles.last().unwrap(), Process::Coordinator);
         let b = part(&p, "host-b", false).unwrap();
         assert!(!b.hub);
         assert_eq!(
             b.roles,
-            vec![Role::Leg(Leg::L1), Role::Leg(Leg::L2), Role::Leg(Leg::L3)]
+            vec![
+                Process::Leg(Leg::L1),
+                Process::Leg(Leg::L2),
+                Process::Leg(Leg::L3)
+            ]
         );
         // Legs send commands, messages, transitions, weights and readiness; they read states,
         // infos, control, and the other legs' messages, transitions and weights.

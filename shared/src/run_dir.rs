@@ -18,6 +18,7 @@
 //! | `policy-<leg>.json` | each leg | [`PolicyHash`] |
 //! | `bus.log`, `recording.json` | the recorder (`record`) | [`crate::bus_log`], its counts |
 
+use crate::messages::BodyState;
 use crate::run_config::PolicyKind;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -340,6 +341,113 @@ impl EpisodeRow {
     }
 }
 
+/// A row of `steps.csv`: one control step of the run's last finished episode. The csv crate
+/// writes each array as one column per value but names no columns of arrays:
+/// [`StepRow::header`] does (`reward_L1` … `reward_R3`, `torque_L1_coxa` … `torque_R3_tibia`,
+/// `contact_L1` … `contact_R3`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepRow {
+    pub step: u64,
+    /// Each leg's reward for the transition into this step.
+    pub reward: [f32; crate::LEG_COUNT],
+    pub torso_height: f32,
+    /// Joint torques, N·m, in the URDF's joint order.
+    pub torque: [f32; crate::NUM_JOINTS],
+    /// The torso's position in the ground plane, m, and its velocity along +X, m/s.
+    pub torso_x: f32,
+    pub torso_y: f32,
+    pub forward_velocity: f32,
+    /// 1 where a foot touches the ground (L1…R3): the footfall diagram.
+    pub contact: [u8; crate::LEG_COUNT],
+}
+
+impl StepRow {
+    pub fn new(step: u64, reward: [f32; crate::LEG_COUNT], state: &BodyState) -> StepRow {
+        StepRow {
+            step,
+            reward,
+            torso_height: state.torso_position[2],
+            torque: state.joint_torque,
+            torso_x: state.torso_position[0],
+            torso_y: state.torso_position[1],
+            forward_velocity: state.torso_linear_velocity[0],
+            contact: state.foot_contact,
+        }
+    }
+
+    /// The column names, in the order of the fields and their values.
+    pub fn header() -> Vec<String> {
+        let legs = |prefix: &str| crate::Leg::ALL.map(|l| format!("{prefix}_{l}"));
+        let mut h = vec!["step".to_string()];
+        h.extend(legs("reward"));
+        h.push("torso_height".into());
+        h.extend(crate::topology::joint_names().map(|n| format!("torque_{n}")));
+        h.extend(["torso_x", "torso_y", "forward_velocity"].map(String::from));
+        h.extend(legs("contact"));
+        h
+    }
+
+    /// Writes `rows` to a new `steps.csv` at `path`.
+    pub fn write_all(path: &Path, rows: &[StepRow]) -> Result<(), RunDirError> {
+        let e = |e: csv::Error| error(path, e);
+        let mut w = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_path(path)
+            .map_err(e)?;
+        w.write_record(StepRow::header()).map_err(e)?;
+        for row in rows {
+            w.serialize(row).map_err(e)?;
+        }
+        w.flush().map_err(|x| error(path, x))
+    }
+
+    /// Every row of the `steps.csv` at `path`, whose header must be [`StepRow::header`].
+    pub fn read_all(path: &Path) -> Result<Vec<StepRow>, RunDirError> {
+        let mut r = csv::Reader::from_path(path).map_err(|e| error(path, e))?;
+        let header = r.headers().map_err(|e| error(path, e))?;
+        if header
+            .iter()
+            .ne(StepRow::header().iter().map(String::as_str))
+        {
+            return Err(error(path, "not the header of a steps.csv (an older run?)"));
+        }
+        r.records()
+            .map(|record| record.and_then(|rec| rec.deserialize(None)))
+            .collect::<Result<_, _>>()
+            .map_err(|e| error(path, e))
+    }
+}
+
+/// A row of `rewards.csv`: an episode's reward at each step, the mean over the legs (Fig. 3's
+/// heatmap). The header names the steps `r1` … `r<episode_steps>`; an episode that ended early
+/// has a shorter row.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RewardsRow {
+    pub episode: u64,
+    pub reward: Vec<f32>,
+}
+
+impl RewardsRow {
+    pub fn header(episode_steps: usize) -> Vec<String> {
+        let steps = (1..=episode_steps).map(|k| format!("r{k}"));
+        std::iter::once("episode".to_string())
+            .chain(steps)
+            .collect()
+    }
+
+    /// Every row of the `rewards.csv` at `path`.
+    pub fn read_all(path: &Path) -> Result<Vec<RewardsRow>, RunDirError> {
+        csv::ReaderBuilder::new()
+            .flexible(true)
+            .from_path(path)
+            .map_err(|e| error(path, e))?
+            .records()
+            .map(|record| record.and_then(|rec| rec.deserialize(None)))
+            .collect::<Result<_, _>>()
+            .map_err(|e| error(path, e))
+    }
+}
+
 /// A row of `learning-<g>.csv`: means over a window of updates.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LearningRow {
@@ -536,6 +644,55 @@ pub fn checkpoint_policy(run: &Path) -> Option<Result<String, RunDirError>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn steps_and_rewards_rows_read_back_as_written_under_their_named_columns() {
+        let dir = tempfile::tempdir().unwrap();
+        let state = BodyState {
+            torso_position: [0.5, -0.25, 0.11],
+            joint_torque: std::array::from_fn(|i| i as f32 * 0.25 - 2.0),
+            foot_contact: [1, 0, 1, 0, 1, 0],
+            ..BodyState::default()
+        };
+        let rows = [
+            StepRow::new(0, [0.5; 6], &state),
+            StepRow::new(1, std::array::from_fn(|i| i as f32), &state),
+        ];
+        let path = dir.path().join(STEPS);
+        StepRow::write_all(&path, &rows).unwrap();
+        assert_eq!(StepRow::read_all(&path).unwrap(), rows);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+        let first: Vec<&str> = text.lines().nth(1).unwrap().split(',').collect();
+        assert_eq!(header.len(), first.len(), "a name per value");
+        let at = |name: &str| first[header.iter().position(|h| *h == name).unwrap()];
+        assert_eq!(at("torque_L1_femur"), "-1.75");
+        assert_eq!(at("contact_L2"), "0");
+        assert_eq!(at("torso_y"), "-0.25");
+
+        let path = dir.path().join(REWARDS);
+        let mut w = csv::WriterBuilder::new()
+            .flexible(true)
+            .has_headers(false)
+            .from_path(&path)
+            .unwrap();
+        w.write_record(RewardsRow::header(3)).unwrap();
+        let rewards = [
+            RewardsRow {
+                episode: 0,
+                reward: vec![0.1, 0.2, 0.3],
+            },
+            RewardsRow {
+                episode: 1,
+                reward: vec![0.4],
+            },
+        ];
+        for r in &rewards {
+            w.serialize(r).unwrap();
+        }
+        w.flush().unwrap();
+        assert_eq!(RewardsRow::read_all(&path).unwrap(), rewards);
+    }
 
     #[test]
     fn the_processes_latency_reports_merge_into_one_typed_file() {

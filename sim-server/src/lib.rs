@@ -8,6 +8,7 @@ pub mod command_path;
 pub mod fidelity;
 pub mod pose;
 pub mod sim;
+pub mod task;
 
 /// The robot model lives in the `robot` crate (no physics engine), for the tools that only draw it.
 pub use robot as model;

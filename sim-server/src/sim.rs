@@ -461,13 +461,6 @@ impl Simulation {
         }
     }
 
-    /// One control period: `substeps` physics steps with the commands held.
-    pub fn control_step(&mut self) {
-        for _ in 0..self.config.substeps() {
-            self.step();
-        }
-    }
-
     fn read_sensors(&mut self, time: f64) {
         let s = &mut self.sensors;
         s.time = time;

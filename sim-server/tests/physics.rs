@@ -72,6 +72,14 @@ fn gravity_torque(s: &Simulation, joint: usize) -> f32 {
         .sum()
 }
 
+/// One control period with the commands held (the simulator's task runs its physics steps one
+/// at a time, for the command delays).
+fn control_step(s: &mut Simulation) {
+    for _ in 0..s.config().substeps() {
+        s.step();
+    }
+}
+
 fn run_for(s: &mut Simulation, seconds: f64) {
     let steps = (seconds / s.config().dt).round() as usize;
     for _ in 0..steps {
@@ -205,7 +213,7 @@ fn random_stall_torques_for_ten_seconds_stay_finite() {
         let commands: [f32; NUM_JOINTS] =
             std::array::from_fn(|_| if rng.random_bool(0.5) { stall } else { -stall });
         s.set_commands(&commands);
-        s.control_step();
+        control_step(&mut s);
         let x = s.sensors();
         let values = x
             .joint_angle
@@ -323,7 +331,7 @@ fn non_finite_commands_become_zero_torque() {
     s.set_commands(&commands);
     assert_eq!(s.rejected_commands(), 3);
     assert!(s.commands().iter().all(|c| *c == 0.0));
-    s.control_step();
+    control_step(&mut s);
     assert!(s.sensors().joint_torque.iter().all(|t| t.is_finite()));
 }
 
@@ -346,7 +354,7 @@ fn same_commands_give_bit_identical_states() {
         for _ in 0..100 {
             let commands: [f32; NUM_JOINTS] = std::array::from_fn(|_| rng.random_range(-1.5..=1.5));
             s.set_commands(&commands);
-            s.control_step();
+            control_step(s);
             states.push(bits::State::from(s.sensors()));
         }
         states

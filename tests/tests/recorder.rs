@@ -45,6 +45,59 @@ fn replay(run: &Path, leg: &str, episode: Option<u64>) -> (i32, String, String) 
     )
 }
 
+/// The simulator's task, fed each step's recorded commands and info, publishes the recorded
+/// states bit for bit (all but the wall-clock fields: send stamps and transport latency).
+fn sim_states_follow_from_the_recorded_commands_and_infos(dir: &Path, log: &bus_log::BusLog) {
+    use sim_server::task::{SimInput, SimTask};
+    use std::collections::BTreeMap;
+    let config = shared::RunConfig::load(&dir.join(shared::run_dir::CONFIG)).unwrap();
+    let mut task = SimTask::new(&config, sim_server::RobotModel::load(None).unwrap());
+    let mut states = BTreeMap::new();
+    let mut inputs: BTreeMap<(u64, u64), Vec<SimInput>> = BTreeMap::new();
+    for r in &log.records {
+        let at_ns = r.received_ns;
+        match r.message {
+            Message::State(s) => {
+                states.insert((s.episode, s.stamp.step), s);
+            }
+            Message::Command(command) => {
+                let key = (command.episode, command.stamp.step);
+                inputs
+                    .entry(key)
+                    .or_default()
+                    .push(SimInput::Command { command, at_ns });
+            }
+            Message::Info(info) => {
+                let key = (info.episode, info.stamp.step);
+                inputs
+                    .entry(key)
+                    .or_default()
+                    .push(SimInput::StepInfo { info, at_ns });
+            }
+            _ => {}
+        }
+    }
+    let comparable = |mut s: shared::messages::BodyState| {
+        s.stamp.sent_ns = 0;
+        s.command_latency_us = [0.0; 6];
+        s
+    };
+    assert!(task.start(0).unwrap().publish);
+    let mut published = vec![comparable(task.publish(0))];
+    for step_inputs in inputs.values() {
+        for input in step_inputs {
+            if task.step(input).unwrap().publish {
+                published.push(comparable(task.publish(0)));
+            }
+        }
+    }
+    let recorded: Vec<_> = states.into_values().map(comparable).collect();
+    assert_eq!(published.len(), recorded.len());
+    for (p, r) in published.iter().zip(&recorded) {
+        assert_eq!(p, r, "episode {} step {}", r.episode, r.stamp.step);
+    }
+}
+
 fn counts(log: &bus_log::BusLog) -> [usize; 5] {
     [
         Kind::State,
@@ -88,6 +141,8 @@ fn a_recorded_run_holds_exactly_its_episodes_messages_and_its_legs_replay_bit_fo
             .unwrap();
     assert_eq!(summary["gaps"], serde_json::json!({}), "{summary}");
     assert_eq!(summary["records"]["command"], 6 * states, "{summary}");
+
+    sim_states_follow_from_the_recorded_commands_and_infos(&dir, &log);
 
     // A leader (L1 leads L1 R2 L3) and a member (R3, of L2's group).
     for leg in ["L1", "R3"] {

@@ -13,7 +13,8 @@ use clap::Parser;
 use shared::RunConfig;
 use shared::bus::validate_instance;
 use shared::instance::InstanceLock;
-use shared::placement::{self, Role};
+use shared::messages::Process;
+use shared::placement;
 use shared::run_dir;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -265,9 +266,9 @@ fn share(
     config: &RunConfig,
     instance: &str,
     run_dir: &Path,
-) -> Result<(Vec<Role>, Option<Vec<String>>)> {
+) -> Result<(Vec<Process>, Option<Vec<String>>)> {
     if !config.is_placed() {
-        return Ok((Role::all(config.records()), None));
+        return Ok((Process::all(config.records()), None));
     }
     let name = cli.part.as_deref().unwrap_or(placement::MAIN_PART);
     let part = placement::part(&config.placement, name, config.records())?;
@@ -280,7 +281,7 @@ fn share(
     let record = serde_json::json!({
         "part": part.name,
         "instance": instance,
-        "processes": part.roles.iter().map(|r| r.name()).collect::<Vec<_>>(),
+        "processes": part.roles.iter().map(|r| r.short_name()).collect::<Vec<_>>(),
         "parts": part.parts,
         "hub": part.hub,
         if part.hub { "listen" } else { "connect" }: endpoints,

@@ -4,7 +4,7 @@
 use anyhow::{Context, Result};
 use shared::instance::{ProcessState, process_state};
 use shared::latency_knobs::LatencyConfig;
-use shared::placement::Role;
+use shared::messages;
 use shared::run_dir;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -115,22 +115,22 @@ fn spawn(
 /// `[latency]` section of its knobs.
 type Start = (String, &'static str, Vec<String>, &'static str);
 
-fn start_of(role: Role) -> Start {
+fn start_of(role: messages::Process) -> Start {
     match role {
-        Role::Sim => (
+        messages::Process::Sim => (
             "sim-server".into(),
             "sim-server",
             vec!["serve".into()],
             "sim",
         ),
-        Role::Leg(leg) => (
+        messages::Process::Leg(leg) => (
             format!("leg-agent {leg}"),
             "leg-agent",
             vec!["--leg".into(), leg.name().into()],
             leg.name(),
         ),
-        Role::Recorder => ("recorder".into(), "recorder", vec![], "recorder"),
-        Role::Coordinator => (
+        messages::Process::Recorder => ("recorder".into(), "recorder", vec![], "recorder"),
+        messages::Process::Coordinator => (
             "coordinator".into(),
             "coordinator",
             vec!["run".into()],
@@ -149,7 +149,7 @@ impl Supervisor {
         (instance, run_dir): (&str, &Path),
         hung_after: Duration,
         latency: &LatencyConfig,
-        (roles, bridge): (&[Role], Option<Vec<String>>),
+        (roles, bridge): (&[messages::Process], Option<Vec<String>>),
     ) -> Result<Supervisor> {
         let config_path = run_dir.join(run_dir::CONFIG);
         let common = |extra: &[String]| -> Vec<String> {
@@ -170,7 +170,7 @@ impl Supervisor {
             launched: SystemTime::now(),
             hung_after,
         };
-        let hub = roles.contains(&Role::Coordinator);
+        let hub = roles.contains(&messages::Process::Coordinator);
         let mut order: Vec<Start> = roles.iter().map(|&role| start_of(role)).collect();
         if let Some(args) = bridge {
             // The coordinator's bridge starts first (it listens); another part's comes last.

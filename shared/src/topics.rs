@@ -1,0 +1,286 @@
+//! Every topic of the bus in one table ([`Topic::spec`]): its service name under
+//! `hexapod/<instance>/`, payload, limits, and which processes publish and read it. The bus
+//! opens its services from it ([`crate::bus::Bus::open`]), a placement derives from it which
+//! topics cross between hosts, the bus log names its kinds by it, and the bridge forwards by it.
+//!
+//! | service | payload | publishers | readers | waited on |
+//! |---|---|---|---|---|
+//! | `body-state` | `BodyState` | sim-server | 6 legs, coordinator, recorder | legs, coordinator |
+//! | `step-info` | `StepInfo` | coordinator | 6 legs, sim-server, recorder | sim-server, relaying legs |
+//! | `leg-command` | `LegCommand` | 6 legs | sim-server, recorder | sim-server |
+//! | `neighbour` | `NeighbourMessage` | 6 legs | 6 legs, recorder | no: read with the next step |
+//! | `control` | `Control` | coordinator | all | all |
+//! | `ready` | `Ready` | all | coordinator | no: polled at start-up |
+//! | `transition` | `Transition` | 6 legs | 6 legs (each leader its group's), recorder | no: drained each step |
+//! | `weights` | `PolicyWeights` | 6 legs (group leaders) | 6 legs, recorder | members, at sync steps |
+//!
+//! The `ctl` request-response service (the coordinator serves `coordinator ctl`) is not a topic:
+//! it never crosses hosts and is not recorded.
+
+use crate::bus::Payload;
+use crate::messages::{
+    BodyState, Control, LegCommand, NeighbourMessage, PROCESSES, PolicyWeights, Process, Ready,
+    StepInfo, Transition,
+};
+use crate::topology::LEG_COUNT;
+
+/// Samples a subscriber keeps before the oldest is dropped.
+pub const SUBSCRIBER_BUFFER: usize = 4;
+/// Control steps of messages the deep subscribers (the recorder's, the bridge's) hold before the
+/// oldest is dropped.
+pub const RECORDER_STEPS: usize = 64;
+
+/// The bus's topics.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Topic {
+    BodyState,
+    StepInfo,
+    LegCommand,
+    Neighbour,
+    Control,
+    Ready,
+    Transition,
+    Weights,
+}
+
+/// Kinds of process, as a set.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Roles {
+    pub sim: bool,
+    pub legs: bool,
+    pub coordinator: bool,
+    pub recorder: bool,
+}
+
+impl Roles {
+    const NONE: Roles = Roles {
+        sim: false,
+        legs: false,
+        coordinator: false,
+        recorder: false,
+    };
+    const ALL: Roles = Roles {
+        sim: true,
+        legs: true,
+        coordinator: true,
+        recorder: true,
+    };
+    const SIM: Roles = Roles {
+        sim: true,
+        ..Roles::NONE
+    };
+    const LEGS: Roles = Roles {
+        legs: true,
+        ..Roles::NONE
+    };
+    const COORDINATOR: Roles = Roles {
+        coordinator: true,
+        ..Roles::NONE
+    };
+    const NOT_SIM: Roles = Roles {
+        sim: false,
+        ..Roles::ALL
+    };
+    const NOT_COORDINATOR: Roles = Roles {
+        coordinator: false,
+        ..Roles::ALL
+    };
+    const SIM_RECORDER: Roles = Roles {
+        sim: true,
+        recorder: true,
+        ..Roles::NONE
+    };
+    const LEGS_RECORDER: Roles = Roles {
+        legs: true,
+        recorder: true,
+        ..Roles::NONE
+    };
+
+    pub fn contains(self, p: Process) -> bool {
+        match p {
+            Process::Sim => self.sim,
+            Process::Leg(_) => self.legs,
+            Process::Coordinator => self.coordinator,
+            Process::Recorder => self.recorder,
+        }
+    }
+}
+
+/// A topic's row of the table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TopicSpec {
+    /// The service name under `hexapod/<instance>/`.
+    pub name: &'static str,
+    /// The payload's type, in [`crate::messages`].
+    pub payload: &'static str,
+    pub max_publishers: usize,
+    /// Samples a subscriber keeps, and a deep subscriber (the recorder's, the bridge's).
+    pub buffer: usize,
+    pub deep_buffer: usize,
+    /// Whether readers wait on it: an event service `<name>/ready` wakes them.
+    pub waited_on: bool,
+    pub producers: Roles,
+    /// Readers; the recorder reads what it records.
+    pub consumers: Roles,
+}
+
+const STEP: usize = SUBSCRIBER_BUFFER;
+const DEEP: usize = RECORDER_STEPS;
+const LEGS_DEEP: usize = LEG_COUNT * RECORDER_STEPS;
+const READY: usize = PROCESSES + 1;
+
+/// The table: a row per topic, in the order of [`Topic::ALL`].
+#[rustfmt::skip]
+const TABLE: [TopicSpec; 8] = {
+    use Roles as R;
+    [
+        //   name           payload             publishers  (buffer, deep buffer)        waited on  (producers, readers)
+        row("body-state",  "BodyState",        1,          (STEP, DEEP),                true,  (R::SIM, R::NOT_SIM)),
+        row("step-info",   "StepInfo",         1,          (STEP, DEEP),                true,  (R::COORDINATOR, R::NOT_COORDINATOR)),
+        row("leg-command", "LegCommand",       LEG_COUNT,  (2 * LEG_COUNT, LEGS_DEEP),  true,  (R::LEGS, R::SIM_RECORDER)),
+        row("neighbour",   "NeighbourMessage", LEG_COUNT,  (2 * LEG_COUNT, LEGS_DEEP),  false, (R::LEGS, R::LEGS_RECORDER)),
+        row("control",     "Control",          1,          (STEP, STEP),                true,  (R::COORDINATOR, R::ALL)),
+        row("ready",       "Ready",            READY,      (4 * READY, 4 * READY),      false, (R::ALL, R::COORDINATOR)),
+        row("transition",  "Transition",       LEG_COUNT,  (8 * LEG_COUNT, LEGS_DEEP),  false, (R::LEGS, R::LEGS_RECORDER)),
+        // Weights are 32 KiB each and come at most once per sync step and group.
+        row("weights",     "PolicyWeights",    LEG_COUNT,  (2 * LEG_COUNT, 4 * LEG_COUNT), true, (R::LEGS, R::LEGS_RECORDER)),
+    ]
+};
+
+const fn row(
+    name: &'static str,
+    payload: &'static str,
+    max_publishers: usize,
+    (buffer, deep_buffer): (usize, usize),
+    waited_on: bool,
+    (producers, consumers): (Roles, Roles),
+) -> TopicSpec {
+    TopicSpec {
+        name,
+        payload,
+        max_publishers,
+        buffer,
+        deep_buffer,
+        waited_on,
+        producers,
+        consumers,
+    }
+}
+
+impl Topic {
+    pub const ALL: [Topic; 8] = [
+        Topic::BodyState,
+        Topic::StepInfo,
+        Topic::LegCommand,
+        Topic::Neighbour,
+        Topic::Control,
+        Topic::Ready,
+        Topic::Transition,
+        Topic::Weights,
+    ];
+
+    /// Its row of the table.
+    pub const fn spec(self) -> TopicSpec {
+        TABLE[self as usize]
+    }
+
+    /// Its service name under `hexapod/<instance>/`.
+    pub const fn name(self) -> &'static str {
+        self.spec().name
+    }
+
+    pub fn from_name(name: &str) -> Option<Topic> {
+        Topic::ALL.into_iter().find(|t| t.name() == name)
+    }
+
+    /// Whether `process` publishes on this topic.
+    pub fn produced_by(self, process: Process) -> bool {
+        self.spec().producers.contains(process)
+    }
+
+    /// Whether `process` reads this topic.
+    pub fn consumed_by(self, process: Process) -> bool {
+        self.spec().consumers.contains(process)
+    }
+}
+
+/// A payload and the topic it travels on.
+pub trait OnTopic: Payload {
+    const TOPIC: Topic;
+}
+
+macro_rules! on_topic {
+    ($($payload:ident => $topic:ident),* $(,)?) => {
+        $(impl OnTopic for $payload {
+            const TOPIC: Topic = Topic::$topic;
+        })*
+    };
+}
+
+on_topic! {
+    BodyState => BodyState,
+    StepInfo => StepInfo,
+    LegCommand => LegCommand,
+    NeighbourMessage => Neighbour,
+    Control => Control,
+    Ready => Ready,
+    Transition => Transition,
+    PolicyWeights => Weights,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::topology::Leg;
+
+    fn payload<T: OnTopic>() -> (&'static str, &'static str) {
+        let full = std::any::type_name::<T>();
+        (T::TOPIC.spec().payload, full.rsplit("::").next().unwrap())
+    }
+
+    #[test]
+    fn every_payload_is_named_by_its_row_and_every_row_has_one_payload() {
+        let rows = [
+            payload::<BodyState>(),
+            payload::<StepInfo>(),
+            payload::<LegCommand>(),
+            payload::<NeighbourMessage>(),
+            payload::<Control>(),
+            payload::<Ready>(),
+            payload::<Transition>(),
+            payload::<PolicyWeights>(),
+        ];
+        for (row, ty) in rows {
+            assert_eq!(row, ty);
+        }
+        let mut names: Vec<_> = Topic::ALL.iter().map(|t| t.name()).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), Topic::ALL.len());
+        assert!(
+            Topic::ALL
+                .iter()
+                .all(|&t| Topic::from_name(t.name()) == Some(t))
+        );
+    }
+
+    #[test]
+    fn the_recorder_reads_what_the_processes_say_to_each_other() {
+        let leg = Process::Leg(Leg::L2);
+        assert!(Topic::LegCommand.produced_by(leg));
+        assert!(!Topic::LegCommand.consumed_by(leg));
+        assert!(Topic::LegCommand.consumed_by(Process::Sim));
+        for t in [
+            Topic::BodyState,
+            Topic::StepInfo,
+            Topic::LegCommand,
+            Topic::Neighbour,
+            Topic::Transition,
+            Topic::Weights,
+        ] {
+            assert!(t.consumed_by(Process::Recorder), "{t:?}");
+            assert!(t.spec().deep_buffer >= t.spec().buffer, "{t:?}");
+        }
+        assert!(!Topic::Ready.consumed_by(Process::Recorder));
+    }
+}

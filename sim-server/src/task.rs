@@ -1,0 +1,705 @@
+//! The simulator's side of the run without I/O: [`SimTask::step`] takes one message (a leg's
+//! command, the coordinator's step info) or one tick of the wall clock, and says what follows
+//! from it (physics run, a state to publish, the run over). `sim-server serve` is the shell
+//! around it: it receives, calls `step`, and publishes; the tests drive it with constructed
+//! messages.
+//!
+//! Lockstep: from step k the simulator steps (or resets) only once it holds the six commands of
+//! step k and `StepInfo{k}`; the message that completes the set runs the physics. Real time: each
+//! [`SimInput::Tick`] is one physics step on the wall clock; every command acts from the first
+//! physics step after it arrives (plus its injected delay), and a state is due at the end of each
+//! control period.
+
+use crate::command_path::CommandPath;
+use crate::{RobotModel, SensorState, Simulation};
+use shared::latency::{LatencyStats, LatencySummary, SimLatencyReport};
+use shared::messages::{BodyState, LegCommand, Stamp, StepEnd, StepInfo, UnknownCode};
+use shared::run_config::SteppingMode;
+use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
+
+/// What the simulator is told.
+#[derive(Clone, Copy, Debug)]
+pub enum SimInput {
+    /// A leg's command, received at `at_ns` (the monotonic clock).
+    Command { command: LegCommand, at_ns: u64 },
+    /// The coordinator's word on a step.
+    StepInfo { info: StepInfo, at_ns: u64 },
+    /// Real time: the next physics step is due; `at_ns` is the wall clock.
+    Tick { at_ns: u64 },
+}
+
+/// What followed from an input.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SimOutput {
+    /// Physics steps run.
+    pub physics_steps: u64,
+    /// A new state is ready: [`SimTask::publish`] stamps and hands it out.
+    pub publish: bool,
+    /// The episode ended (the state to publish, if any, is the next episode's first).
+    pub episode_over: bool,
+    /// The run's last episode is over: no state follows.
+    pub run_over: bool,
+}
+
+/// Why the simulator cannot go on.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error(
+        "the physics blew up in episode {episode} at step {step}: {what} (check the sim, servo \
+         and controller settings of the run)"
+    )]
+    BlowUp {
+        episode: u64,
+        step: u64,
+        what: String,
+    },
+    #[error(transparent)]
+    BadMessage(#[from] UnknownCode),
+}
+
+/// A leg's command, with its send time and transport latency, ns.
+type Arrived = ([f32; JOINTS_PER_LEG], (u64, u64));
+
+/// Lockstep: what the simulator needs before it leaves step k of an episode, the six legs'
+/// commands and the coordinator's word on the step.
+#[derive(Clone, Debug)]
+struct Gather {
+    episode: u64,
+    step: u64,
+    have: [Option<Arrived>; LEG_COUNT],
+    end: Option<StepEnd>,
+}
+
+impl Gather {
+    fn new(episode: u64, step: u64) -> Gather {
+        Gather {
+            episode,
+            step,
+            have: [None; LEG_COUNT],
+            end: None,
+        }
+    }
+
+    fn complete(&self) -> bool {
+        self.end.is_some() && self.have.iter().all(Option::is_some)
+    }
+}
+
+/// Real time: physics steps since the start and since the episode began, and the wall clock
+/// the run keeps to.
+#[derive(Clone, Debug)]
+struct Clock {
+    /// Physics steps run since the start.
+    done: u64,
+    /// Physics step of the episode that is next.
+    now: u64,
+    /// The coordinator has ended the episode (acted on at the end of the control period).
+    ended: bool,
+    /// When the first state went out, ns.
+    start: u64,
+    dt_ns: u64,
+}
+
+// A new `Gather` every step: boxing it would allocate on the hot path.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug)]
+enum Mode {
+    Lockstep(Gather),
+    RealTime(Clock),
+}
+
+/// Latency measured by the simulator (the physics time is the shell's: the task reads no clock).
+struct Latencies {
+    /// Leg send → simulator receive, per leg.
+    command: [LatencyStats; LEG_COUNT],
+    /// State published → last command of the step received.
+    round: LatencyStats,
+    /// States published with a leg's command older than `late_after_steps`, per leg.
+    late: [u64; LEG_COUNT],
+    /// Real time: how late the state of a control period went out against the wall clock.
+    publish_lateness: LatencyStats,
+}
+
+/// The simulator of one run: physics, command path, episode bookkeeping and the state it
+/// publishes next.
+pub struct SimTask {
+    config: RunConfig,
+    sim: Simulation,
+    path: CommandPath,
+    latencies: Latencies,
+    state: BodyState,
+    episode: u64,
+    step: u64,
+    substeps: u64,
+    mode: Mode,
+    /// When the last state went out, ns.
+    published_ns: u64,
+}
+
+impl SimTask {
+    pub fn new(config: &RunConfig, model: RobotModel) -> SimTask {
+        let episode = config.first_episode;
+        let mode = match config.stepping.mode {
+            SteppingMode::Lockstep => Mode::Lockstep(Gather::new(episode, 0)),
+            SteppingMode::RealTime => Mode::RealTime(Clock {
+                done: 0,
+                now: 0,
+                ended: false,
+                start: 0,
+                dt_ns: (config.sim.dt * 1e9).round() as u64,
+            }),
+        };
+        SimTask {
+            config: config.clone(),
+            sim: Simulation::new(config.sim.clone(), model),
+            path: CommandPath::new(config),
+            latencies: Latencies {
+                command: std::array::from_fn(|_| LatencyStats::new()),
+                round: LatencyStats::new(),
+                late: [0; LEG_COUNT],
+                publish_lateness: LatencyStats::new(),
+            },
+            state: BodyState::default(),
+            episode,
+            step: 0,
+            substeps: config.sim.substeps() as u64,
+            mode,
+            published_ns: 0,
+        }
+    }
+
+    /// Starts the run at `at_ns` (real time: the wall clock's origin): the first episode's
+    /// initial state is ready to publish.
+    pub fn start(&mut self, at_ns: u64) -> Result<SimOutput, SimError> {
+        if let Mode::RealTime(clock) = &mut self.mode {
+            clock.start = at_ns;
+        }
+        self.reset();
+        self.prepare_state()?;
+        Ok(SimOutput {
+            publish: true,
+            ..SimOutput::default()
+        })
+    }
+
+    /// Takes one input.
+    pub fn step(&mut self, input: &SimInput) -> Result<SimOutput, SimError> {
+        match *input {
+            SimInput::Command { command, at_ns } => {
+                self.command(&command, at_ns);
+                self.advance_lockstep(at_ns)
+            }
+            SimInput::StepInfo { info, at_ns } => {
+                self.step_info(&info)?;
+                self.advance_lockstep(at_ns)
+            }
+            SimInput::Tick { at_ns } => self.tick(at_ns),
+        }
+    }
+
+    /// Real time: whether a physics step is due at `at_ns` (false in lockstep).
+    pub fn physics_due(&self, at_ns: u64) -> bool {
+        match &self.mode {
+            Mode::RealTime(c) => at_ns.saturating_sub(c.start) / c.dt_ns > c.done,
+            Mode::Lockstep(_) => false,
+        }
+    }
+
+    /// The state to publish, stamped as sent at `sent_ns`; the task counts it as published.
+    pub fn publish(&mut self, sent_ns: u64) -> BodyState {
+        self.state.stamp.sent_ns = sent_ns;
+        let out = self.state;
+        self.state.seq += 1;
+        self.published_ns = sent_ns;
+        if let Mode::RealTime(c) = &self.mode
+            && c.done > 0
+        {
+            let scheduled = c.start + c.done * c.dt_ns;
+            self.latencies
+                .publish_lateness
+                .record(sent_ns.saturating_sub(scheduled));
+        }
+        out
+    }
+
+    /// The state published last (or about to be).
+    pub fn state(&self) -> &BodyState {
+        &self.state
+    }
+
+    pub fn sensors(&self) -> &SensorState {
+        self.sim.sensors()
+    }
+
+    /// Lockstep: who has not sent what the current step needs.
+    pub fn missing(&self) -> String {
+        let Mode::Lockstep(g) = &self.mode else {
+            return String::new();
+        };
+        let mut missing: Vec<String> = Leg::ALL
+            .iter()
+            .zip(g.have)
+            .filter(|(_, h)| h.is_none())
+            .map(|(l, _)| format!("leg-agent {l} (command)"))
+            .collect();
+        if g.end.is_none() {
+            missing.push("coordinator (step info)".into());
+        }
+        format!(
+            "{} for episode {} step {}",
+            missing.join(", "),
+            g.episode,
+            g.step
+        )
+    }
+
+    /// The simulator's part of `latency.json`, with the physics time the shell measured.
+    pub fn latency_report(&self, physics: &PhysicsTime) -> SimLatencyReport {
+        let l = &self.latencies;
+        let per_leg = |f: &dyn Fn(usize) -> u64| {
+            Leg::ALL
+                .iter()
+                .map(|leg| (leg.name().to_string(), f(leg.index())))
+                .collect()
+        };
+        SimLatencyReport {
+            leg_send_to_sim_receive: Leg::ALL
+                .iter()
+                .map(|leg| (leg.name().to_string(), l.command[leg.index()].summary()))
+                .collect(),
+            round_state_published_to_last_command: l.round.summary(),
+            late_commands: per_leg(&|i| l.late[i]),
+            legs: (self.path.report().into_iter())
+                .map(|(leg, r)| (leg.name().to_string(), r))
+                .collect(),
+            real_time_publish_lateness: l.publish_lateness.summary(),
+            rejected_commands: self.sim.rejected_commands(),
+            physics_per_control_step: physics.summary(),
+            physics_us_per_control_step_by_episode: physics.by_episode.clone(),
+        }
+    }
+
+    /// Starts the current episode: the robot in its initial pose, every servo holding it.
+    fn reset(&mut self) {
+        let c = &self.config;
+        self.sim.reset(
+            c.episode.initial_pose,
+            c.episode.perturbation,
+            c.seed.wrapping_add(self.episode),
+        );
+        let held = match c.sim.actuation {
+            shared::Actuation::Position => self.sim.sensors().joint_angle,
+            shared::Actuation::Torque => [0.0; shared::NUM_JOINTS],
+        };
+        self.path.reset(&held);
+        self.sim.set_commands(self.path.applied());
+    }
+
+    /// A leg's command arrived at `at_ns`.
+    fn command(&mut self, c: &LegCommand, at_ns: u64) {
+        let leg = c.leg as usize;
+        let wanted = match &self.mode {
+            Mode::Lockstep(g) => (c.episode, c.stamp.step) == (g.episode, g.step),
+            Mode::RealTime(_) => c.episode == self.episode,
+        };
+        if !wanted || leg >= LEG_COUNT {
+            return; // a straggler of an earlier step, or no leg of this robot
+        }
+        let latency = at_ns.saturating_sub(c.stamp.sent_ns);
+        self.latencies.command[leg].record(latency);
+        self.state.command_latency_us[leg] = latency as f32 / 1000.0;
+        let sent = (c.stamp.sent_ns, latency);
+        match &mut self.mode {
+            Mode::Lockstep(g) => g.have[leg] = Some((c.command, sent)),
+            Mode::RealTime(clock) => {
+                let ids = (self.episode, c.stamp.step);
+                self.path.offer(leg, ids, clock.now, &c.command, sent);
+            }
+        }
+    }
+
+    fn step_info(&mut self, info: &StepInfo) -> Result<(), SimError> {
+        match &mut self.mode {
+            Mode::Lockstep(g) => {
+                if (info.episode, info.stamp.step) == (g.episode, g.step) {
+                    g.end = Some(StepEnd::try_from(info.end)?);
+                }
+            }
+            Mode::RealTime(clock) => {
+                clock.ended |=
+                    info.episode == self.episode && StepEnd::try_from(info.end)?.ends_episode();
+            }
+        }
+        Ok(())
+    }
+
+    /// Lockstep: once the step's commands and info are in, steps the physics (or resets).
+    fn advance_lockstep(&mut self, at_ns: u64) -> Result<SimOutput, SimError> {
+        let Mode::Lockstep(gather) = &self.mode else {
+            return Ok(SimOutput::default());
+        };
+        if !gather.complete() {
+            return Ok(SimOutput::default());
+        }
+        let gather = gather.clone();
+        (self.latencies.round).record(at_ns.saturating_sub(self.published_ns));
+        let mut out = SimOutput::default();
+        if gather.end.is_some_and(StepEnd::ends_episode) {
+            out.episode_over = true;
+            if !self.next_episode() {
+                out.run_over = true;
+                return Ok(out);
+            }
+        } else {
+            for (leg, have) in gather.have.iter().enumerate() {
+                if let Some((command, sent)) = have {
+                    let ids = (gather.episode, gather.step);
+                    (self.path).offer(leg, ids, self.step * self.substeps, command, *sent);
+                }
+            }
+            for i in 0..self.substeps {
+                self.physics_step(self.step * self.substeps + i, 0);
+            }
+            out.physics_steps = self.substeps;
+            self.path.end_control_step(self.step);
+            self.step += 1;
+        }
+        self.mode = Mode::Lockstep(Gather::new(self.episode, self.step));
+        self.prepare_state()?;
+        out.publish = true;
+        Ok(out)
+    }
+
+    /// Real time: one physics step; at the end of a control period, the state (or the next
+    /// episode's first).
+    fn tick(&mut self, at_ns: u64) -> Result<SimOutput, SimError> {
+        let Mode::RealTime(clock) = &mut self.mode else {
+            return Ok(SimOutput::default()); // lockstep keeps no clock
+        };
+        let now = clock.now;
+        (clock.done, clock.now) = (clock.done + 1, clock.now + 1);
+        let period_over = clock.now.is_multiple_of(self.substeps);
+        let ended = period_over && std::mem::take(&mut clock.ended);
+        if ended {
+            clock.now = 0;
+        }
+        self.physics_step(now, at_ns);
+        let mut out = SimOutput {
+            physics_steps: 1,
+            ..SimOutput::default()
+        };
+        if !period_over {
+            return Ok(out);
+        }
+        self.path.end_control_step(self.step);
+        if ended {
+            out.episode_over = true;
+            if !self.next_episode() {
+                out.run_over = true;
+                return Ok(out);
+            }
+        } else {
+            self.step += 1;
+        }
+        self.prepare_state()?;
+        out.publish = true;
+        Ok(out)
+    }
+
+    /// The next episode, reset; false when the run's last episode is over.
+    fn next_episode(&mut self) -> bool {
+        self.episode += 1;
+        self.step = 0;
+        if self.episode >= self.config.episodes {
+            return false;
+        }
+        self.reset();
+        true
+    }
+
+    /// Physics step `now` of the episode, with the commands due by then (`now_ns`: the wall
+    /// clock in real time, 0 in lockstep).
+    fn physics_step(&mut self, now: u64, now_ns: u64) {
+        if self.path.at_physics_step(now, now_ns) {
+            self.sim.set_commands(self.path.applied());
+        }
+        self.sim.step();
+    }
+
+    /// The state of the current step, from the sensors and the command path.
+    fn prepare_state(&mut self) -> Result<(), SimError> {
+        let (episode, step) = (self.episode, self.step);
+        let late_after = self.config.stepping.late_after_steps;
+        let s = &mut self.state;
+        s.command_age_steps = self.path.ages(step);
+        (s.command_drops, s.deadline_misses) = self.path.counters();
+        for (late, &age) in self.latencies.late.iter_mut().zip(&s.command_age_steps) {
+            if age != u32::MAX && u64::from(age) > late_after {
+                *late += 1;
+            }
+        }
+        let sensors = self.sim.sensors();
+        if let Some(what) = sensors.blow_up() {
+            let episode = episode + 1;
+            return Err(SimError::BlowUp {
+                episode,
+                step,
+                what,
+            });
+        }
+        fill_state(sensors, episode, step, s);
+        Ok(())
+    }
+}
+
+fn fill_state(s: &SensorState, episode: u64, step: u64, out: &mut BodyState) {
+    out.stamp = Stamp { step, sent_ns: 0 };
+    out.episode = episode;
+    out.sim_time = s.time;
+    out.joint_angle = s.joint_angle;
+    out.joint_velocity = s.joint_velocity;
+    out.joint_torque = s.joint_torque;
+    out.foot_contact = s.foot_contact.map(u8::from);
+    out.foot_force = s.foot_force;
+    out.torso_position = s.torso_position;
+    out.torso_quaternion = s.torso_quaternion;
+    out.torso_rpy = s.torso_rpy;
+    out.torso_linear_velocity = s.torso_linear_velocity;
+    out.torso_angular_velocity = s.torso_angular_velocity;
+}
+
+/// The physics time of the control steps, measured by the shell around [`SimTask::step`].
+pub struct PhysicsTime {
+    per_step: LatencyStats,
+    /// Per episode: mean physics time of a control step, µs (where a long run's time goes).
+    by_episode: Vec<f32>,
+    /// This control step's physics time so far, ns.
+    pending: u64,
+    /// This episode's physics time so far, ns, and its control steps.
+    episode: (u64, u64),
+}
+
+impl PhysicsTime {
+    pub fn new(episodes: u64) -> PhysicsTime {
+        PhysicsTime {
+            per_step: LatencyStats::new(),
+            by_episode: Vec::with_capacity(episodes as usize),
+            pending: 0,
+            episode: (0, 0),
+        }
+    }
+
+    /// An input that ran physics took `ns`, with this output.
+    pub fn record(&mut self, out: &SimOutput, ns: u64) {
+        if out.physics_steps > 0 {
+            self.pending += ns;
+        }
+        if (out.publish || out.episode_over) && self.pending > 0 {
+            let ns = std::mem::take(&mut self.pending);
+            self.per_step.record(ns);
+            self.episode.0 += ns;
+            self.episode.1 += 1;
+        }
+        if out.episode_over {
+            let (ns, n) = std::mem::take(&mut self.episode);
+            if n > 0 {
+                self.by_episode.push(ns as f32 / n as f32 / 1e3);
+            }
+        }
+    }
+
+    fn summary(&self) -> LatencySummary {
+        self.per_step.summary()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::messages::StepEnd;
+
+    fn config(mode: SteppingMode, episodes: u64) -> RunConfig {
+        let mut c = RunConfig {
+            episodes,
+            ..RunConfig::default()
+        };
+        c.stepping.mode = mode;
+        c
+    }
+
+    fn task(c: &RunConfig) -> SimTask {
+        SimTask::new(c, RobotModel::load(None).unwrap())
+    }
+
+    fn command(leg: usize, episode: u64, step: u64, torque: f32) -> SimInput {
+        SimInput::Command {
+            command: LegCommand {
+                stamp: Stamp { step, sent_ns: 100 },
+                episode,
+                leg: leg as u8,
+                command: [torque; JOINTS_PER_LEG],
+            },
+            at_ns: 1_100,
+        }
+    }
+
+    fn info(episode: u64, step: u64, end: StepEnd) -> SimInput {
+        SimInput::StepInfo {
+            info: StepInfo {
+                stamp: Stamp { step, sent_ns: 0 },
+                episode,
+                end: end.code(),
+                ..StepInfo::default()
+            },
+            at_ns: 2_000,
+        }
+    }
+
+    /// Feeds the six commands and the info of a step; the output of the last.
+    fn full_step(t: &mut SimTask, episode: u64, step: u64, end: StepEnd) -> SimOutput {
+        for leg in 0..LEG_COUNT {
+            let out = t.step(&command(leg, episode, step, 0.0)).unwrap();
+            assert_eq!(
+                out,
+                SimOutput::default(),
+                "leg {leg} alone completes nothing"
+            );
+        }
+        t.step(&info(episode, step, end)).unwrap()
+    }
+
+    #[test]
+    fn lockstep_steps_once_it_holds_the_six_commands_and_the_step_info() {
+        let c = config(SteppingMode::Lockstep, 2);
+        let mut t = task(&c);
+        assert!(t.start(0).unwrap().publish);
+        let first = t.publish(10);
+        assert_eq!((first.episode, first.stamp.step, first.seq), (0, 0, 0));
+        assert_eq!(first.stamp.sent_ns, 10);
+        // The info alone, then five legs: nothing moves; a straggler of another step neither.
+        assert!(!t.step(&info(0, 0, StepEnd::Running)).unwrap().publish);
+        for leg in 0..5 {
+            assert!(!t.step(&command(leg, 0, 0, 0.0)).unwrap().publish);
+        }
+        assert!(!t.step(&command(5, 0, 7, 0.0)).unwrap().publish);
+        assert!(
+            t.missing().contains("leg-agent R3 (command)"),
+            "{}",
+            t.missing()
+        );
+        let out = t.step(&command(5, 0, 0, 0.0)).unwrap();
+        assert_eq!(out.physics_steps, c.sim.substeps() as u64);
+        assert!(out.publish && !out.episode_over);
+        let next = t.publish(20);
+        assert_eq!((next.episode, next.stamp.step, next.seq), (0, 1, 1));
+        assert!((next.sim_time - c.control_dt()).abs() < 1e-9);
+        assert_eq!(next.command_latency_us, [1.0; LEG_COUNT]);
+    }
+
+    #[test]
+    fn an_ended_episode_resets_and_the_last_one_ends_the_run() {
+        let c = config(SteppingMode::Lockstep, 2);
+        let mut t = task(&c);
+        t.start(0).unwrap();
+        let start = t.publish(0);
+        full_step(&mut t, 0, 0, StepEnd::Running);
+        t.publish(0);
+        let out = full_step(&mut t, 0, 1, StepEnd::TimeUp);
+        assert!(out.publish && out.episode_over && !out.run_over);
+        assert_eq!(out.physics_steps, 0, "a reset runs no physics");
+        let reset = t.publish(0);
+        assert_eq!(
+            (reset.episode, reset.stamp.step, reset.sim_time),
+            (1, 0, 0.0)
+        );
+        assert_eq!(
+            reset.joint_angle, start.joint_angle,
+            "the same initial pose"
+        );
+        let out = full_step(&mut t, 1, 0, StepEnd::Terminal);
+        assert!(out.run_over && !out.publish);
+    }
+
+    #[test]
+    fn the_same_messages_give_the_same_states() {
+        let c = config(SteppingMode::Lockstep, 1);
+        let run = || {
+            let mut t = task(&c);
+            t.start(0).unwrap();
+            let mut states = vec![t.publish(0)];
+            for step in 0..20 {
+                for leg in 0..LEG_COUNT {
+                    let torque = ((leg + step as usize) % 3) as f32 * 0.3 - 0.3;
+                    t.step(&command(leg, 0, step, torque)).unwrap();
+                }
+                assert!(t.step(&info(0, step, StepEnd::Running)).unwrap().publish);
+                states.push(t.publish(0));
+            }
+            states
+        };
+        let (a, b) = (run(), run());
+        assert_eq!(a, b);
+        assert_ne!(
+            a[0].joint_angle, a[20].joint_angle,
+            "the torques moved the legs"
+        );
+    }
+
+    #[test]
+    fn real_time_publishes_a_state_every_control_period_of_ticks() {
+        let c = config(SteppingMode::RealTime, 2);
+        let substeps = c.sim.substeps() as u64;
+        let dt_ns = (c.sim.dt * 1e9).round() as u64;
+        let mut t = task(&c);
+        t.start(1_000).unwrap();
+        t.publish(1_000);
+        assert!(!t.physics_due(1_000 + dt_ns - 1));
+        assert!(t.physics_due(1_000 + dt_ns));
+        let mut published = 0;
+        for i in 1..=3 * substeps {
+            let at_ns = 1_000 + i * dt_ns;
+            assert!(t.physics_due(at_ns));
+            let out = t.step(&SimInput::Tick { at_ns }).unwrap();
+            assert_eq!(out.physics_steps, 1);
+            assert_eq!(out.publish, i.is_multiple_of(substeps), "tick {i}");
+            if out.publish {
+                published += 1;
+                let s = t.publish(at_ns + 5);
+                assert_eq!(s.stamp.step, published);
+            }
+            assert!(!t.physics_due(at_ns));
+        }
+        // An info ending the episode acts at the end of the control period.
+        t.step(&info(0, 3, StepEnd::TimeUp)).unwrap();
+        let outs: Vec<SimOutput> = (1..=substeps)
+            .map(|i| {
+                let at_ns = 1_000 + (3 * substeps + i) * dt_ns;
+                t.step(&SimInput::Tick { at_ns }).unwrap()
+            })
+            .collect();
+        assert!(outs[..outs.len() - 1].iter().all(|o| !o.publish));
+        let last = outs[outs.len() - 1];
+        assert!(last.publish && last.episode_over);
+        let s = t.publish(0);
+        assert_eq!((s.episode, s.stamp.step), (1, 0));
+    }
+
+    #[test]
+    fn physics_time_is_counted_per_control_step_and_episode() {
+        let mut p = PhysicsTime::new(1);
+        let tick = |publish| SimOutput {
+            physics_steps: 1,
+            publish,
+            ..SimOutput::default()
+        };
+        p.record(&tick(false), 400);
+        p.record(&tick(true), 600);
+        let over = SimOutput {
+            episode_over: true,
+            ..SimOutput::default()
+        };
+        p.record(&over, 0);
+        assert_eq!(p.per_step.summary().count, 1);
+        assert_eq!(p.by_episode, vec![1.0]);
+    }
+}
