@@ -12,7 +12,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use recorder::selection::{Continuity, RecordingSummary, Selection};
 use shared::RunConfig;
-use shared::bus::{Bus, Channel, ControlInbox, MAX_BLOCK, Sender, await_start, drain};
+use shared::bus::{Bus, Channel, ControlInbox, MAX_BLOCK, Payload, Sender, await_start, drain};
 use shared::bus_log::{LogWriter, Message, Record, Weights};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
@@ -21,6 +21,7 @@ use shared::messages::{
 };
 use shared::process_args::ProcessArgs;
 use shared::run_dir;
+use shared::topics::{OnTopic, Topic};
 use std::time::{Duration, Instant};
 
 /// After the stop, how long the recorder waits for the others to go (their last messages
@@ -42,52 +43,82 @@ struct Cli {
 
 type Rx<T> = Subscriber<ipc::Service, T, ()>;
 
+/// A deep subscriber of one recorded topic, its samples as the log's messages.
+trait Recorded {
+    /// Hands `keep` every sample the subscriber holds; whether there was any.
+    fn take(&self, keep: &mut dyn FnMut(Message) -> Result<()>) -> Result<bool>;
+    /// Publishers still on the topic.
+    fn publishers(&self) -> usize;
+}
+
+struct Deep<T: Payload> {
+    channel: Channel<T>,
+    rx: Rx<T>,
+    message: fn(&T) -> Message,
+}
+
+impl<T: Payload> Recorded for Deep<T> {
+    fn take(&self, keep: &mut dyn FnMut(Message) -> Result<()>) -> Result<bool> {
+        let mut any = false;
+        while let Some(sample) = self.rx.receive()? {
+            any = true;
+            keep((self.message)(&sample))?;
+        }
+        Ok(any)
+    }
+
+    fn publishers(&self) -> usize {
+        self.channel.pubsub.dynamic_config().number_of_publishers()
+    }
+}
+
+fn deep<T: OnTopic>(bus: &Bus, message: fn(&T) -> Message) -> Result<Box<dyn Recorded>> {
+    let channel = bus.open::<T>()?;
+    Ok(Box::new(Deep {
+        rx: channel.deep_subscriber()?,
+        channel,
+        message,
+    }))
+}
+
+/// A deep subscriber for every topic of the table that the recorder reads and the log holds,
+/// in the table's order.
+fn recorded(bus: &Bus) -> Result<Vec<Box<dyn Recorded>>> {
+    let mut out = Vec::new();
+    for topic in Topic::ALL
+        .into_iter()
+        .filter(|t| t.consumed_by(Process::Recorder))
+    {
+        out.push(match topic {
+            Topic::BodyState => deep::<BodyState>(bus, |s| Message::State(*s))?,
+            Topic::StepInfo => deep::<StepInfo>(bus, |s| Message::Info(*s))?,
+            Topic::LegCommand => deep::<LegCommand>(bus, |s| Message::Command(*s))?,
+            Topic::Neighbour => deep::<NeighbourMessage>(bus, |s| Message::Neighbour(*s))?,
+            Topic::Transition => deep::<Transition>(bus, |s| Message::Transition(*s))?,
+            Topic::Weights => deep::<PolicyWeights>(bus, |s| Message::Weights(Weights::of(s)))?,
+            // Read for the run's start and stop, not logged.
+            Topic::Control | Topic::Ready => continue,
+        });
+    }
+    Ok(out)
+}
+
 /// The recorder's ports: a deep subscriber per recorded topic, and what wakes it.
 struct Ports {
-    topics: [Box<dyn Fn() -> usize>; 6],
-    state: Rx<BodyState>,
-    info: Rx<StepInfo>,
-    command: Rx<LegCommand>,
-    neighbour: Rx<NeighbourMessage>,
-    transition: Rx<Transition>,
-    weights: Rx<PolicyWeights>,
+    recorded: Vec<Box<dyn Recorded>>,
     state_listener: Listener<ipc::Service>,
     control_listener: Listener<ipc::Service>,
     ready_tx: Sender<Ready>,
 }
 
-/// A closure counting the publishers of `topic` (the topic is kept alive by it).
-fn publishers<T: shared::bus::Payload>(topic: Channel<T>) -> Box<dyn Fn() -> usize> {
-    Box::new(move || topic.pubsub.dynamic_config().number_of_publishers())
-}
-
 impl Ports {
     fn open(bus: &Bus) -> Result<(Ports, ControlInbox)> {
-        let state = bus.body_state()?;
-        let info = bus.step_info()?;
-        let command = bus.leg_command()?;
-        let neighbour = bus.neighbour()?;
-        let transition = bus.transition()?;
-        let weights = bus.weights()?;
         let control = bus.control()?;
         let ports = Ports {
-            state: state.deep_subscriber()?,
-            info: info.deep_subscriber()?,
-            command: command.deep_subscriber()?,
-            neighbour: neighbour.deep_subscriber()?,
-            transition: transition.deep_subscriber()?,
-            weights: weights.deep_subscriber()?,
-            state_listener: state.listener()?,
+            recorded: recorded(bus)?,
+            state_listener: bus.body_state()?.listener()?,
             control_listener: control.listener()?,
             ready_tx: Sender::new(&bus.ready()?)?,
-            topics: [
-                publishers(state),
-                publishers(info),
-                publishers(command),
-                publishers(neighbour),
-                publishers(transition),
-                publishers(weights),
-            ],
         };
         Ok((ports, ControlInbox::new(&control)?))
     }
@@ -99,7 +130,7 @@ impl Ports {
 
     /// Whether every process that publishes what is recorded has gone.
     fn publishers_gone(&self) -> bool {
-        self.topics.iter().all(|count| count() == 0)
+        self.recorded.iter().all(|r| r.publishers() == 0)
     }
 }
 
@@ -133,29 +164,14 @@ impl Recorder {
         Ok(())
     }
 
-    /// Everything the subscribers hold, topic by topic: states and infos first, as they were
-    /// sent first.
+    /// Everything the subscribers hold, topic by topic in the table's order (states and infos
+    /// first, as they were sent first).
     fn take_all(&mut self, ports: &Ports) -> Result<()> {
         let start = monotonic_ns();
         let mut any = false;
-        macro_rules! take {
-            ($rx:expr, $wrap:expr) => {
-                while let Some(sample) = $rx.receive()? {
-                    any = true;
-                    self.keep($wrap(&*sample))?;
-                }
-            };
+        for port in &ports.recorded {
+            any |= port.take(&mut |m| self.keep(m))?;
         }
-        take!(ports.state, |s: &BodyState| Message::State(*s));
-        take!(ports.info, |s: &StepInfo| Message::Info(*s));
-        take!(ports.neighbour, |s: &NeighbourMessage| Message::Neighbour(
-            *s
-        ));
-        take!(ports.command, |s: &LegCommand| Message::Command(*s));
-        take!(ports.transition, |s: &Transition| Message::Transition(*s));
-        take!(ports.weights, |s: &PolicyWeights| Message::Weights(
-            Weights::of(s)
-        ));
         if any {
             self.work.record(monotonic_ns().saturating_sub(start));
         }
