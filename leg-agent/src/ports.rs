@@ -10,11 +10,11 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetGuard;
-use shared::bus::{Bus, ControlInbox, Receiver, Sender, Wake, await_start, drain, wait_until};
+use shared::bus::{Bus, Receiver, RunControl, Sender, Wake, drain, wait_until};
 use shared::clock::monotonic_ns;
 use shared::liveness::Peer;
 use shared::messages::{
-    BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, Ready, StepInfo, Transition,
+    BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, StepInfo, Transition,
 };
 use shared::run_config::{SteppingConfig, SteppingMode, WaitStrategy};
 use shared::{Leg, RunConfig};
@@ -29,14 +29,12 @@ type Rx<T> = Subscriber<ipc::Service, T, ()>;
 
 /// Every port of a leg.
 pub struct Ports {
-    leg: Leg,
     states: Receiver<BodyState>,
     infos: Receiver<StepInfo>,
-    control_listener: Listener<ipc::Service>,
+    control: RunControl,
     neighbour_rx: Rx<NeighbourMessage>,
     neighbour_tx: Sender<NeighbourMessage>,
     command_tx: Sender<LegCommand>,
-    ready_tx: Sender<Ready>,
     transition_tx: Sender<Transition>,
     transition_rx: Rx<Transition>,
     weights_tx: Sender<PolicyWeights>,
@@ -122,7 +120,6 @@ impl Order {
 
 /// Received and not yet handled, and how to wait for more.
 pub struct Inputs {
-    control: ControlInbox,
     /// The run is over: what is queued is handled, then [`Event::Stop`].
     stopping: bool,
     infos: VecDeque<StepInfo>,
@@ -141,18 +138,15 @@ impl Ports {
         let state = bus.body_state()?;
         let info = bus.step_info()?;
         let neighbour = bus.neighbour()?;
-        let control = bus.control()?;
         let transition = bus.transition()?;
         let weights = bus.weights()?;
         let ports = Ports {
-            leg,
             states: Receiver::new(&state)?,
             infos: Receiver::new(&info)?,
-            control_listener: control.listener()?,
+            control: RunControl::open(bus, Process::Leg(leg))?,
             neighbour_rx: neighbour.subscriber()?,
             neighbour_tx: Sender::new(&neighbour)?,
             command_tx: Sender::new(&bus.leg_command()?)?,
-            ready_tx: Sender::new(&bus.ready()?)?,
             transition_tx: Sender::new(&transition)?,
             transition_rx: transition.subscriber()?,
             weights_tx: Sender::new(&weights)?,
@@ -162,7 +156,6 @@ impl Ports {
             stepping: config.stepping.clone(),
         };
         let inputs = Inputs {
-            control: ControlInbox::new(&control)?,
             stopping: false,
             infos: VecDeque::with_capacity(4 * shared::bus::SUBSCRIBER_BUFFER),
             state: None,
@@ -181,10 +174,10 @@ impl Ports {
     pub fn attach<'w, 'a>(
         &'a self,
         waitset: &'w WaitSet<ipc::Service>,
-    ) -> Result<[Guard<'w, 'a>; 2]> {
+    ) -> Result<[Option<Guard<'w, 'a>>; 2]> {
         Ok([
-            waitset.attach_notification(&self.control_listener)?,
-            waitset.attach_notification(&self.weights_listener)?,
+            self.control.attach(waitset)?,
+            Some(waitset.attach_notification(&self.weights_listener)?),
         ])
     }
 
@@ -209,7 +202,7 @@ impl Ports {
     fn drain_all(&self) {
         self.states.drain();
         self.infos.drain();
-        drain(&self.control_listener);
+        self.control.drain();
         drain(&self.weights_listener);
     }
 
@@ -219,13 +212,7 @@ impl Ports {
         waitset: &WaitSet<ipc::Service>,
         inputs: &mut Inputs,
     ) -> Result<bool> {
-        let ready = Ready {
-            process: Process::Leg(self.leg).code(),
-            pid: std::process::id(),
-        };
-        let started = await_start(waitset, &self.ready_tx, ready, &mut inputs.control, || {
-            self.drain_all()
-        })?;
+        let started = self.control.await_start(waitset, || self.drain_all())?;
         inputs.idle_since = Instant::now();
         Ok(started)
     }
@@ -399,7 +386,7 @@ impl Inputs {
                 || self.poll(ports, latencies),
                 || ports.drain_all(),
             )?;
-            if wake == Wake::Terminate || self.control.stopped()? {
+            if wake == Wake::Terminate || ports.control.stopped()? {
                 // The last episode's final step info may still be queued: handle it first.
                 self.stopping = true;
                 self.poll(ports, latencies)?;

@@ -12,12 +12,12 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use recorder::selection::{Continuity, RecordingSummary, Selection};
 use shared::RunConfig;
-use shared::bus::{Bus, Channel, ControlInbox, MAX_BLOCK, Payload, Sender, await_start, drain};
+use shared::bus::{Bus, Channel, MAX_BLOCK, Payload, RunControl, drain};
 use shared::bus_log::{LogWriter, Message, Record, Weights};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
 use shared::messages::{
-    BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, Ready, StepInfo, Transition,
+    BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, StepInfo, Transition,
 };
 use shared::process_args::ProcessArgs;
 use shared::run_dir;
@@ -107,25 +107,21 @@ fn recorded(bus: &Bus) -> Result<Vec<Box<dyn Recorded>>> {
 struct Ports {
     recorded: Vec<Box<dyn Recorded>>,
     state_listener: Listener<ipc::Service>,
-    control_listener: Listener<ipc::Service>,
-    ready_tx: Sender<Ready>,
+    control: RunControl,
 }
 
 impl Ports {
-    fn open(bus: &Bus) -> Result<(Ports, ControlInbox)> {
-        let control = bus.control()?;
-        let ports = Ports {
+    fn open(bus: &Bus) -> Result<Ports> {
+        Ok(Ports {
             recorded: recorded(bus)?,
             state_listener: bus.body_state()?.listener()?,
-            control_listener: control.listener()?,
-            ready_tx: Sender::new(&bus.ready()?)?,
-        };
-        Ok((ports, ControlInbox::new(&control)?))
+            control: RunControl::open(bus, Process::Recorder)?,
+        })
     }
 
     fn drain_listeners(&self) {
         drain(&self.state_listener);
-        drain(&self.control_listener);
+        self.control.drain();
     }
 
     /// Whether every process that publishes what is recorded has gone.
@@ -212,12 +208,10 @@ fn main() -> Result<()> {
 
 fn run(cli: &Cli, config: &RunConfig) -> Result<()> {
     let bus = Bus::new(&cli.process.instance, "recorder")?;
-    let (ports, mut control) = Ports::open(&bus)?;
+    let ports = Ports::open(&bus)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
-    let _guards = [
-        waitset.attach_notification(&ports.state_listener)?,
-        waitset.attach_notification(&ports.control_listener)?,
-    ];
+    let _state = waitset.attach_notification(&ports.state_listener)?;
+    let _control = ports.control.attach(&waitset)?;
     let path = cli.process.run_dir.join(run_dir::BUS_LOG);
     let mut recorder = Recorder {
         log: LogWriter::create(&path)?,
@@ -229,18 +223,15 @@ fn run(cli: &Cli, config: &RunConfig) -> Result<()> {
         },
         work: LatencyStats::new(),
     };
-    let ready = Ready {
-        process: Process::Recorder.code(),
-        pid: std::process::id(),
-    };
-    if !await_start(&waitset, &ports.ready_tx, ready, &mut control, || {
-        ports.drain_listeners()
-    })? {
+    if !ports
+        .control
+        .await_start(&waitset, || drain(&ports.state_listener))?
+    {
         return recorder.finish(&cli.process.run_dir, true);
     }
     tracing::debug!(mode = %config.record, path = %path.display(), "recording");
     let mut interrupted = false;
-    while !control.stopped()? {
+    while !ports.control.stopped()? {
         if !wait(&waitset, &ports)? {
             interrupted = true;
             break;

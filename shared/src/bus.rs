@@ -19,7 +19,7 @@
 use crate::instance;
 use crate::messages::{
     BodyState, Control, ControlCommand, CtlReply, CtlRequest, LegCommand, NeighbourMessage,
-    PolicyWeights, Ready, StepInfo, Transition,
+    PolicyWeights, Process, Ready, StepInfo, Transition,
 };
 use crate::run_config::WaitStrategy;
 use crate::topics::{OnTopic, Topic};
@@ -514,64 +514,88 @@ pub fn terminated(result: WaitSetRunResult) -> bool {
     result == WaitSetRunResult::TerminationRequest
 }
 
-/// The latest command of the coordinator's `control` topic.
-pub struct ControlInbox {
-    subscriber: Subscriber<ipc::Service, Control, ()>,
-    latest: Option<ControlCommand>,
-    name: String,
+/// A process's side of the run's start and stop: the readiness barrier it announces itself on,
+/// and the coordinator's `control` topic with the listener that wakes it there. Every process
+/// but the coordinator holds one; it reads `&self` only, so the loop that waits can hold the
+/// WaitSet's guard on its listener while it asks whether the run has stopped.
+pub struct RunControl {
+    rx: Receiver<Control>,
+    /// The furthest command received so far (`Stop` comes after `Start`).
+    latest: std::cell::Cell<Option<ControlCommand>>,
+    ready_tx: Sender<Ready>,
+    ready: Ready,
 }
 
-impl ControlInbox {
-    pub fn new(topic: &Channel<Control>) -> Result<ControlInbox, BusError> {
-        Ok(ControlInbox {
-            subscriber: topic.subscriber()?,
-            latest: None,
-            name: topic.name.clone(),
+impl RunControl {
+    pub fn open(bus: &Bus, process: Process) -> Result<RunControl, BusError> {
+        Ok(RunControl {
+            rx: Receiver::new(&bus.control()?)?,
+            latest: std::cell::Cell::new(None),
+            ready_tx: Sender::new(&bus.ready()?)?,
+            ready: Ready {
+                process: process.code(),
+                pid: std::process::id(),
+            },
         })
     }
 
-    /// The furthest command received so far (`Stop` comes after `Start`).
-    pub fn poll(&mut self) -> Result<Option<ControlCommand>, BusError> {
-        while let Some(c) = self.subscriber.receive().map_err(|e| err(&self.name, e))? {
-            let command = ControlCommand::try_from(c.command).map_err(|e| err(&self.name, e))?;
-            self.latest = self.latest.max(Some(command));
+    /// Wakes `waitset` when the coordinator sends a command.
+    pub fn attach<'w, 'a>(
+        &'a self,
+        waitset: &'w WaitSet<ipc::Service>,
+    ) -> Result<Option<iceoryx2::waitset::WaitSetGuard<'w, 'a, ipc::Service>>, BusError> {
+        self.rx.attach(waitset)
+    }
+
+    /// Empties the control listener's pending notifications.
+    pub fn drain(&self) {
+        self.rx.drain();
+    }
+
+    /// The furthest command received so far.
+    pub fn poll(&self) -> Result<Option<ControlCommand>, BusError> {
+        while let Some(c) = self.rx.receive()? {
+            let command = ControlCommand::try_from(c.command).map_err(|e| err(&self.rx.name, e))?;
+            self.latest.set(self.latest.get().max(Some(command)));
         }
-        Ok(self.latest)
+        Ok(self.latest.get())
     }
 
     /// Whether the coordinator has stopped the run.
-    pub fn stopped(&mut self) -> Result<bool, BusError> {
+    pub fn stopped(&self) -> Result<bool, BusError> {
         Ok(self.poll()? == Some(ControlCommand::Stop))
     }
-}
 
-/// The waiting side of the readiness barrier: announces `ready` every 20 ms until the
-/// coordinator starts the run. Returns `false` when the run was stopped, or the process asked to
-/// terminate, before it started.
-pub fn await_start(
-    waitset: &WaitSet<ipc::Service>,
-    ready_tx: &Sender<Ready>,
-    ready: Ready,
-    control: &mut ControlInbox,
-    mut drain: impl FnMut(),
-) -> Result<bool, BusError> {
-    loop {
-        ready_tx.send(ready)?;
-        let wake = wait_until(
-            waitset,
-            WaitStrategy::Block,
-            Duration::ZERO,
-            Duration::from_millis(20),
-            || Ok::<_, BusError>(control.poll()?.is_some()),
-            &mut drain,
-        )?;
-        if wake == Wake::Terminate {
-            return Ok(false);
-        }
-        match control.poll()? {
-            Some(ControlCommand::Stop) => return Ok(false),
-            Some(ControlCommand::Start) => return Ok(true),
-            None => {}
+    /// The waiting side of the readiness barrier: announces the process every 20 ms until the
+    /// coordinator starts the run. `drain` empties the process's other listeners attached to
+    /// `waitset` (this one's are drained here). Returns `false` when the run was stopped, or
+    /// the process asked to terminate, before it started.
+    pub fn await_start(
+        &self,
+        waitset: &WaitSet<ipc::Service>,
+        mut drain: impl FnMut(),
+    ) -> Result<bool, BusError> {
+        loop {
+            self.ready_tx.send(self.ready)?;
+            let wake = wait_until(
+                waitset,
+                WaitStrategy::Block,
+                Duration::ZERO,
+                Duration::from_millis(20),
+                || Ok::<_, BusError>(self.poll()?.is_some()),
+                || {
+                    self.drain();
+                    drain();
+                },
+            )?;
+            if wake == Wake::Terminate {
+                return Ok(false);
+            }
+            match self.poll()? {
+                Some(ControlCommand::Stop) => return Ok(false),
+                Some(ControlCommand::Start) => return Ok(true),
+                None => {}
+            }
         }
     }
 }

@@ -9,13 +9,12 @@
 //! `stepping.hang_timeout_s` (`shared::liveness`), naming what is missing and the evidence.
 
 use anyhow::{Context, Result, bail};
-use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use shared::RunConfig;
-use shared::bus::{Bus, ControlInbox, Receiver, Sender, Wake, await_start, drain, wait_until};
+use shared::bus::{Bus, Receiver, RunControl, Sender, Wake, wait_until};
 use shared::clock::monotonic_ns;
 use shared::liveness::{Patience, Verdict};
-use shared::messages::{BodyState, LegCommand, Process, Ready, StepInfo};
+use shared::messages::{BodyState, LegCommand, Process, StepInfo};
 use shared::run_config::{SteppingMode, WaitStrategy};
 use sim_server::RobotModel;
 use sim_server::task::{PhysicsTime, SimInput, SimTask};
@@ -27,27 +26,23 @@ struct Ports {
     state_tx: Sender<BodyState>,
     commands: Receiver<LegCommand>,
     infos: Receiver<StepInfo>,
-    control_listener: Listener<ipc::Service>,
-    ready_tx: Sender<Ready>,
+    control: RunControl,
 }
 
 impl Ports {
-    fn open(bus: &Bus) -> Result<(Ports, ControlInbox)> {
-        let control = bus.control()?;
-        let ports = Ports {
+    fn open(bus: &Bus) -> Result<Ports> {
+        Ok(Ports {
             state_tx: Sender::new(&bus.body_state()?)?,
             commands: Receiver::new(&bus.leg_command()?)?,
             infos: Receiver::new(&bus.step_info()?)?,
-            control_listener: control.listener()?,
-            ready_tx: Sender::new(&bus.ready()?)?,
-        };
-        Ok((ports, ControlInbox::new(&control)?))
+            control: RunControl::open(bus, Process::Sim)?,
+        })
     }
 
     fn drain(&self) {
         self.commands.drain();
         self.infos.drain();
-        drain(&self.control_listener);
+        self.control.drain();
     }
 }
 
@@ -55,18 +50,12 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let model = RobotModel::load(config.sim.model.as_deref())?;
     let task = SimTask::new(config, model);
     let bus = Bus::new(instance, "sim")?;
-    let (ports, mut control) = Ports::open(&bus)?;
+    let ports = Ports::open(&bus)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let _commands = ports.commands.attach(&waitset)?;
     let _infos = ports.infos.attach(&waitset)?;
-    let _control = waitset.attach_notification(&ports.control_listener)?;
-    let ready = Ready {
-        process: Process::Sim.code(),
-        pid: std::process::id(),
-    };
-    if !await_start(&waitset, &ports.ready_tx, ready, &mut control, || {
-        ports.drain()
-    })? {
+    let _control = ports.control.attach(&waitset)?;
+    if !ports.control.await_start(&waitset, || ports.drain())? {
         return Ok(());
     }
     let mut shell = Shell {
@@ -76,7 +65,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         physics: PhysicsTime::new(config.episodes),
         over: false,
     };
-    let result = shell.run(&ports, &waitset, &mut control);
+    let result = shell.run(&ports, &waitset);
     let report = shell.task.latency_report(&shell.physics);
     shared::run_dir::write_process_latency(run_dir, "sim", &report)?;
     result
@@ -94,12 +83,7 @@ struct Shell<'a> {
 
 impl Shell<'_> {
     /// Starts the run, then hands the task what arrives until the run is over or stopped.
-    fn run(
-        &mut self,
-        ports: &Ports,
-        waitset: &WaitSet<ipc::Service>,
-        control: &mut ControlInbox,
-    ) -> Result<()> {
+    fn run(&mut self, ports: &Ports, waitset: &WaitSet<ipc::Service>) -> Result<()> {
         let config = self.config;
         let real_time = config.stepping.mode == SteppingMode::RealTime;
         let dt = Duration::from_secs_f64(config.sim.dt);
@@ -128,13 +112,13 @@ impl Shell<'_> {
                 },
                 || ports.drain(),
             )?;
-            if wake == Wake::Terminate || control.stopped()? {
+            if wake == Wake::Terminate || ports.control.stopped()? {
                 return Ok(());
             }
             if self.over {
                 // The run's last episode is over: no state of an episode that is not part of
                 // the run (legs would act and learn on it, or not, as timing has it).
-                return await_stop(config, self.instance, waitset, || ports.drain(), control);
+                return await_stop(config, self.instance, waitset, ports);
             }
             if wake == Wake::Ready {
                 patience = SlowWait::new(config, self.instance);
@@ -241,8 +225,7 @@ fn await_stop(
     config: &RunConfig,
     instance: &str,
     waitset: &WaitSet<ipc::Service>,
-    mut drain_all: impl FnMut(),
-    control: &mut ControlInbox,
+    ports: &Ports,
 ) -> Result<()> {
     let mut patience = SlowWait::new(config, instance);
     loop {
@@ -252,9 +235,9 @@ fn await_stop(
             Duration::ZERO,
             Duration::from_millis(100),
             || Ok::<_, anyhow::Error>(false),
-            &mut drain_all,
+            || ports.drain(),
         )?;
-        if wake == Wake::Terminate || control.stopped()? {
+        if wake == Wake::Terminate || ports.control.stopped()? {
             return Ok(());
         }
         patience.check(|| "the coordinator to stop the run after its last episode".into())?;
