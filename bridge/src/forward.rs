@@ -16,10 +16,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use shared::bus::{self, Bus, Payload, Sender};
-use shared::messages::{
-    BodyState, Control, ControlCommand, LegCommand, NeighbourMessage, PolicyWeights, Ready,
-    StepInfo, Transition,
-};
+use shared::messages::{Control, ControlCommand};
 use shared::placement::Part;
 use shared::topics::Topic;
 use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
@@ -69,14 +66,15 @@ impl Batch {
 /// A subscriber of an exported topic, and the count of local publishers on it.
 struct Export<T: Payload> {
     rx: Rx<T>,
-    publishers: Box<dyn Fn() -> usize>,
+    channel: bus::Channel<T>,
 }
 
 impl<T: Wire> Export<T> {
-    fn open(topic: bus::Channel<T>) -> Result<Export<T>> {
+    fn open(bus: &Bus) -> Result<Export<T>> {
+        let channel = bus.open::<T>()?;
         Ok(Export {
-            rx: topic.deep_subscriber()?,
-            publishers: Box::new(move || topic.pubsub.dynamic_config().number_of_publishers()),
+            rx: channel.deep_subscriber()?,
+            channel,
         })
     }
 
@@ -105,28 +103,50 @@ impl<T: Wire> Export<T> {
     }
 }
 
-/// The exported topics' subscribers (none for a topic this part does not export).
+/// An exported topic, whatever its payload.
+trait Exported {
+    fn topic(&self) -> Topic;
+    /// Moves what arrived from local processes into `batch`; the number of messages seen.
+    fn forward(&self, own: (&[PublisherId], i64), batch: &mut Batch) -> Result<usize>;
+    /// Local publishers on the topic (the bridge's own among them where it imports it).
+    fn publishers(&self) -> usize;
+}
+
+impl<T: Wire> Exported for Export<T> {
+    fn topic(&self) -> Topic {
+        T::TOPIC
+    }
+
+    fn forward(&self, own: (&[PublisherId], i64), batch: &mut Batch) -> Result<usize> {
+        self.collect(own, Some(batch), |_| {})
+    }
+
+    fn publishers(&self) -> usize {
+        self.channel.pubsub.dynamic_config().number_of_publishers()
+    }
+}
+
+/// The exported topics' subscribers, and control's, which is always read: the stop tells the
+/// bridge the run is over (forwarded when exported).
 struct Exports {
-    state: Option<Export<BodyState>>,
-    info: Option<Export<StepInfo>>,
-    command: Option<Export<LegCommand>>,
-    neighbour: Option<Export<NeighbourMessage>>,
-    ready: Option<Export<Ready>>,
-    transition: Option<Export<Transition>>,
-    weights: Option<Export<PolicyWeights>>,
-    /// Always read: the stop tells the bridge the run is over. Forwarded when exported.
+    topics: Vec<Box<dyn Exported>>,
     control: Export<Control>,
     export_control: bool,
 }
 
-fn export<T: Wire>(
-    part: &Part,
-    topic: Result<bus::Channel<T>, bus::BusError>,
-) -> Result<Option<Export<T>>> {
-    if part.exports.contains(&T::TOPIC) {
-        Ok(Some(Export::open(topic?)?))
-    } else {
-        Ok(None)
+impl Exports {
+    fn open(bus: &Bus, part: &Part) -> Result<Exports> {
+        let topics = (part.exports.iter())
+            .filter(|&&t| t != Topic::Control)
+            .map(|&t| {
+                shared::with_payload!(t, T => Ok(Box::new(Export::<T>::open(bus)?) as Box<dyn Exported>))
+            })
+            .collect::<Result<_>>()?;
+        Ok(Exports {
+            topics,
+            control: Export::open(bus)?,
+            export_control: part.exports.contains(&Topic::Control),
+        })
     }
 }
 
@@ -159,17 +179,7 @@ impl Forwarder {
     ) -> Result<Forwarder> {
         let bus = Bus::new(instance, "bridge-out")?;
         let control = bus.control()?;
-        let exports = Exports {
-            state: export(part, bus.body_state())?,
-            info: export(part, bus.step_info())?,
-            command: export(part, bus.leg_command())?,
-            neighbour: export(part, bus.neighbour())?,
-            ready: export(part, bus.ready())?,
-            transition: export(part, bus.transition())?,
-            weights: export(part, bus.weights())?,
-            control: Export::open(bus.control()?)?,
-            export_control: part.exports.contains(&Topic::Control),
-        };
+        let exports = Exports::open(&bus, part)?;
         let mut listeners = vec![control.listener()?];
         for &t in part.exports.iter().filter(|&&t| t != Topic::Control) {
             listeners.extend(bus.listener_of(t)?);
@@ -212,31 +222,12 @@ impl Forwarder {
         self.stopped
     }
 
-    /// Whether every local process has closed its ports on the exported topics.
+    /// Whether every local process has closed its ports on the exported topics (readiness
+    /// aside: the barrier is long over).
     pub fn local_publishers_gone(&self) -> bool {
-        let e = &self.exports;
-        let counts = [
-            e.state
-                .as_ref()
-                .map(|x| (Topic::BodyState, (x.publishers)())),
-            e.info.as_ref().map(|x| (Topic::StepInfo, (x.publishers)())),
-            e.command
-                .as_ref()
-                .map(|x| (Topic::LegCommand, (x.publishers)())),
-            e.neighbour
-                .as_ref()
-                .map(|x| (Topic::Neighbour, (x.publishers)())),
-            e.transition
-                .as_ref()
-                .map(|x| (Topic::Transition, (x.publishers)())),
-            e.weights
-                .as_ref()
-                .map(|x| (Topic::Weights, (x.publishers)())),
-        ];
-        counts.into_iter().flatten().all(|(topic, n)| {
-            let own = usize::from(self.imported.contains(&topic));
-            n <= own
-        })
+        (self.exports.topics.iter())
+            .filter(|x| x.topic() != Topic::Ready)
+            .all(|x| x.publishers() <= usize::from(self.imported.contains(&x.topic())))
     }
 
     /// The listeners to wait on (the exported topics' events and control's), for the caller's
@@ -274,14 +265,9 @@ impl Forwarder {
         let shift = self.clock_offset.load(Ordering::Relaxed);
         let (e, own, batch) = (&self.exports, (&self.own[..], shift), &mut self.batch);
         let mut n = 0;
-        macro_rules! take {
-            ($($field:ident),*) => {$(
-                if let Some(x) = &e.$field {
-                    n += x.collect(own, Some(&mut *batch), |_| {})?;
-                }
-            )*};
+        for x in &e.topics {
+            n += x.forward(own, batch)?;
         }
-        take!(state, info, command, neighbour, ready, transition, weights);
         let mut stop = false;
         let forward = e.export_control.then_some(batch);
         n += e.control.collect(own, forward, |c| {
@@ -313,68 +299,52 @@ impl Drop for Forwarder {
     }
 }
 
-/// The imported topics' senders (one publisher and notifier each).
-#[derive(Default)]
-struct Imports {
-    state: Option<Sender<BodyState>>,
-    info: Option<Sender<StepInfo>>,
-    command: Option<Sender<LegCommand>>,
-    neighbour: Option<Sender<NeighbourMessage>>,
-    control: Option<Sender<Control>>,
-    ready: Option<Sender<Ready>>,
-    transition: Option<Sender<Transition>>,
-    weights: Option<Sender<PolicyWeights>>,
+/// An imported topic, whatever its payload: a publisher and notifier of the bridge's.
+trait Imported {
+    /// Publishes a message from another part, its send time moved onto this host's clock
+    /// (`shift` ns later).
+    fn publish(&self, bytes: &[u8], shift: i64) -> Result<()>;
+    fn publisher_id(&self) -> PublisherId;
 }
+
+impl<T: Wire> Imported for Sender<T> {
+    fn publish(&self, bytes: &[u8], shift: i64) -> Result<()> {
+        let mut m = T::decode(bytes)?;
+        m.shift(shift);
+        self.send(m)?;
+        Ok(())
+    }
+
+    fn publisher_id(&self) -> PublisherId {
+        Sender::publisher_id(self)
+    }
+}
+
+/// The imported topics' senders, by [`Topic`] (none for a topic not imported).
+struct Imports([Option<Box<dyn Imported>>; Topic::ALL.len()]);
 
 fn open_imports(bus: &Bus, topics: &[Topic]) -> Result<(Imports, Vec<PublisherId>)> {
-    let mut i = Imports::default();
-    let mut ids = Vec::new();
-    for t in topics {
-        macro_rules! open {
-            ($field:ident, $topic:ident) => {{
-                let s = Sender::new(&bus.$topic()?)?;
-                ids.push(s.publisher_id());
-                i.$field = Some(s);
-            }};
-        }
-        match t {
-            Topic::BodyState => open!(state, body_state),
-            Topic::StepInfo => open!(info, step_info),
-            Topic::LegCommand => open!(command, leg_command),
-            Topic::Neighbour => open!(neighbour, neighbour),
-            Topic::Control => open!(control, control),
-            Topic::Ready => open!(ready, ready),
-            Topic::Transition => open!(transition, transition),
-            Topic::Weights => open!(weights, weights),
-        }
+    let mut imports = Imports(std::array::from_fn(|_| None));
+    for &t in topics {
+        let sender: Box<dyn Imported> =
+            shared::with_payload!(t, T => Box::new(Sender::new(&bus.open::<T>()?)?));
+        imports.0[t as usize] = Some(sender);
     }
-    Ok((i, ids))
-}
-
-/// Publishes a message from another part, its send time moved onto this host's clock
-/// (`shift` ns later).
-fn publish<T: Wire>(sender: &Option<Sender<T>>, bytes: &[u8], shift: i64) -> Result<()> {
-    let sender = sender
-        .as_ref()
-        .ok_or_else(|| anyhow!("{} arrived but is not imported", T::TOPIC.name()))?;
-    let mut m = T::decode(bytes)?;
-    m.shift(shift);
-    sender.send(m)?;
-    Ok(())
+    let ids = imports
+        .0
+        .iter()
+        .flatten()
+        .map(|s| s.publisher_id())
+        .collect();
+    Ok((imports, ids))
 }
 
 impl Imports {
     fn publish(&self, topic: Topic, bytes: &[u8], shift: i64) -> Result<()> {
-        match topic {
-            Topic::BodyState => publish(&self.state, bytes, shift),
-            Topic::StepInfo => publish(&self.info, bytes, shift),
-            Topic::LegCommand => publish(&self.command, bytes, shift),
-            Topic::Neighbour => publish(&self.neighbour, bytes, shift),
-            Topic::Control => publish(&self.control, bytes, shift),
-            Topic::Ready => publish(&self.ready, bytes, shift),
-            Topic::Transition => publish(&self.transition, bytes, shift),
-            Topic::Weights => publish(&self.weights, bytes, shift),
-        }
+        self.0[topic as usize]
+            .as_ref()
+            .ok_or_else(|| anyhow!("{} arrived but is not imported", topic.name()))?
+            .publish(bytes, shift)
     }
 }
 

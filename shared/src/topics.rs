@@ -204,6 +204,49 @@ impl Topic {
     }
 }
 
+/// Evaluates `$body` with `$T` the payload type of `$topic`, a [`Topic`]: the one place that
+/// turns the table's rows back into types, for code that handles every topic alike (the
+/// bridge forwards each topic it exports and imports by it).
+#[macro_export]
+macro_rules! with_payload {
+    ($topic:expr, $T:ident => $body:expr) => {
+        match $topic {
+            $crate::topics::Topic::BodyState => {
+                type $T = $crate::messages::BodyState;
+                $body
+            }
+            $crate::topics::Topic::StepInfo => {
+                type $T = $crate::messages::StepInfo;
+                $body
+            }
+            $crate::topics::Topic::LegCommand => {
+                type $T = $crate::messages::LegCommand;
+                $body
+            }
+            $crate::topics::Topic::Neighbour => {
+                type $T = $crate::messages::NeighbourMessage;
+                $body
+            }
+            $crate::topics::Topic::Control => {
+                type $T = $crate::messages::Control;
+                $body
+            }
+            $crate::topics::Topic::Ready => {
+                type $T = $crate::messages::Ready;
+                $body
+            }
+            $crate::topics::Topic::Transition => {
+                type $T = $crate::messages::Transition;
+                $body
+            }
+            $crate::topics::Topic::Weights => {
+                type $T = $crate::messages::PolicyWeights;
+                $body
+            }
+        }
+    };
+}
+
 /// A payload and the topic it travels on.
 pub trait OnTopic: Payload {
     const TOPIC: Topic;
@@ -262,6 +305,15 @@ mod tests {
                 .iter()
                 .all(|&t| Topic::from_name(t.name()) == Some(t))
         );
+    }
+
+    #[test]
+    fn with_payload_names_the_type_whose_topic_it_is() {
+        for t in Topic::ALL {
+            assert_eq!(crate::with_payload!(t, T => T::TOPIC), t);
+            let size = crate::with_payload!(t, T => std::mem::size_of::<T>());
+            assert!(size > 0, "{t:?}");
+        }
     }
 
     #[test]
