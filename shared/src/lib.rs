@@ -4,6 +4,9 @@
 //! experiment runner build this crate without burn (learning is the `learning` crate).
 #![cfg_attr(test, allow(clippy::too_many_lines))]
 
+/// The iceoryx2 bus: the `bus` feature, which every process turns on; the experiment runner
+/// and the robot model build `shared` without it, and without iceoryx2.
+#[cfg(feature = "bus")]
 pub mod bus;
 pub mod bus_log;
 pub mod clock;

@@ -7,6 +7,7 @@
 //! [`UnknownCode`] error naming the message and field.
 
 use crate::topology::{JOINTS_PER_LEG, LEG_COUNT, Leg, NUM_JOINTS};
+#[cfg(feature = "bus")]
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
@@ -50,8 +51,8 @@ macro_rules! wire_code {
 pub const NEIGHBOUR_MESSAGE_LEN: usize = 4;
 
 /// Who sent a message, when, for which control step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::Stamp")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hexapod::Stamp"))]
 #[repr(C)]
 pub struct Stamp {
     /// Control step the message belongs to.
@@ -61,8 +62,8 @@ pub struct Stamp {
 }
 
 /// The simulator's state after a control step: what legs and coordinator observe.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::BodyState")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hexapod::BodyState"))]
 #[repr(C)]
 pub struct BodyState {
     pub stamp: Stamp,
@@ -98,8 +99,12 @@ pub struct BodyState {
 }
 
 /// One leg's joint commands for a control step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::LegCommand")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(
+    feature = "bus",
+    derive(ZeroCopySend),
+    type_name("hexapod::LegCommand")
+)]
 #[repr(C)]
 pub struct LegCommand {
     pub stamp: Stamp,
@@ -111,8 +116,12 @@ pub struct LegCommand {
 }
 
 /// What a leg tells its neighbours after acting in a step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::NeighbourMessage")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(
+    feature = "bus",
+    derive(ZeroCopySend),
+    type_name("hexapod::NeighbourMessage")
+)]
 #[repr(C)]
 pub struct NeighbourMessage {
     pub stamp: Stamp,
@@ -147,8 +156,8 @@ impl StepEnd {
 /// The coordinator's word on step k, computed from `BodyState{k}` while the legs act on it:
 /// the reward of the transition into k, whether the episode ends at k, and what each leg is
 /// to do at step k+1.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::StepInfo")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hexapod::StepInfo"))]
 #[repr(C)]
 pub struct StepInfo {
     pub stamp: Stamp,
@@ -251,8 +260,8 @@ impl TryFrom<u8> for Process {
 }
 
 /// "My ports are open": the start-up readiness barrier.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::Ready")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hexapod::Ready"))]
 #[repr(C)]
 pub struct Ready {
     pub process: u8,
@@ -270,8 +279,8 @@ wire_code! {
 }
 
 /// The coordinator's commands to all processes.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::Control")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hexapod::Control"))]
 #[repr(C)]
 pub struct Control {
     pub stamp: Stamp,
@@ -292,8 +301,12 @@ wire_code! {
 }
 
 /// A request of the control client (`coordinator ctl`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::CtlRequest")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(
+    feature = "bus",
+    derive(ZeroCopySend),
+    type_name("hexapod::CtlRequest")
+)]
 #[repr(C)]
 pub struct CtlRequest {
     /// [`CtlKind`] code.
@@ -303,8 +316,8 @@ pub struct CtlRequest {
 }
 
 /// The coordinator's answer to the control client.
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::CtlReply")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hexapod::CtlReply"))]
 #[repr(C)]
 pub struct CtlReply {
     pub episode: u64,
@@ -354,8 +367,12 @@ pub const MAX_PARAMS: usize = 8192;
 
 /// One leg's experience of a step, sent to its group's leader, who learns from the pooled
 /// transitions of the group.
-#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("hexapod::Transition")]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(
+    feature = "bus",
+    derive(ZeroCopySend),
+    type_name("hexapod::Transition")
+)]
 #[repr(C)]
 pub struct Transition {
     /// The step the transition ends at (its reward came with that step).
@@ -394,8 +411,12 @@ impl Default for Transition {
 }
 
 /// A group leader's actor weights, valid from control step `valid_from` of the run on.
-#[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("hexapod::PolicyWeights")]
+#[derive(Clone, Copy, Debug)]
+#[cfg_attr(
+    feature = "bus",
+    derive(ZeroCopySend),
+    type_name("hexapod::PolicyWeights")
+)]
 #[repr(C)]
 pub struct PolicyWeights {
     pub stamp: Stamp,

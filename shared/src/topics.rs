@@ -17,11 +17,13 @@
 //! The `ctl` request-response service (the coordinator serves `coordinator ctl`) is not a topic:
 //! it never crosses hosts and is not recorded.
 
+#[cfg(feature = "bus")]
 use crate::bus::Payload;
+#[cfg(feature = "bus")]
 use crate::messages::{
-    BodyState, Control, LegCommand, NeighbourMessage, PROCESSES, PolicyWeights, Process, Ready,
-    StepInfo, Transition,
+    BodyState, Control, LegCommand, NeighbourMessage, PolicyWeights, Ready, StepInfo, Transition,
 };
+use crate::messages::{PROCESSES, Process};
 use crate::topology::LEG_COUNT;
 
 /// Samples a subscriber keeps before the oldest is dropped.
@@ -248,10 +250,12 @@ macro_rules! with_payload {
 }
 
 /// A payload and the topic it travels on.
+#[cfg(feature = "bus")]
 pub trait OnTopic: Payload {
     const TOPIC: Topic;
 }
 
+#[cfg(feature = "bus")]
 macro_rules! on_topic {
     ($($payload:ident => $topic:ident),* $(,)?) => {
         $(impl OnTopic for $payload {
@@ -260,6 +264,7 @@ macro_rules! on_topic {
     };
 }
 
+#[cfg(feature = "bus")]
 on_topic! {
     BodyState => BodyState,
     StepInfo => StepInfo,
@@ -276,11 +281,13 @@ mod tests {
     use super::*;
     use crate::topology::Leg;
 
+    #[cfg(feature = "bus")]
     fn payload<T: OnTopic>() -> (&'static str, &'static str) {
         let full = std::any::type_name::<T>();
         (T::TOPIC.spec().payload, full.rsplit("::").next().unwrap())
     }
 
+    #[cfg(feature = "bus")]
     #[test]
     fn every_payload_is_named_by_its_row_and_every_row_has_one_payload() {
         let rows = [
@@ -307,6 +314,7 @@ mod tests {
         );
     }
 
+    #[cfg(feature = "bus")]
     #[test]
     fn with_payload_names_the_type_whose_topic_it_is() {
         for t in Topic::ALL {

@@ -88,3 +88,13 @@ fn every_command_builds_the_crates_it_shares_with_the_tests_with_the_same_featur
         differences.join("\n")
     );
 }
+
+#[test]
+fn the_experiment_runner_alone_builds_no_physics_engine_and_no_bus() {
+    let built = features(&["-p", "experiment"], false);
+    assert!(built.keys().any(|p| p.starts_with("shared ")), "{built:?}");
+    for heavy in ["rapier3d ", "parry3d ", "iceoryx2 "] {
+        let found: Vec<&String> = built.keys().filter(|p| p.starts_with(heavy)).collect();
+        assert!(found.is_empty(), "cargo tree -p experiment has {found:?}");
+    }
+}
