@@ -106,10 +106,7 @@ impl Shell<'_> {
                 wait,
                 spin,
                 Duration::from_millis(100),
-                || {
-                    self.pump(ports)
-                        .context("receiving the step's commands and info")
-                },
+                || self.pump(ports),
                 || ports.drain(),
             )?;
             if wake == Wake::Terminate || ports.control.stopped()? {
