@@ -1,7 +1,9 @@
 //! An episode of a recorded run as an animated GIF, drawn by the project itself: every link's
 //! collision shapes posed by forward kinematics from the logged body states, projected by a
 //! camera that follows the torso, painted far to near, with shadows, a ground grid that shows
-//! the robot's motion, and the feet coloured by contact.
+//! the robot's motion, and the feet coloured by contact. On a `[terrain]` heightfield the grid
+//! follows the ground's heights; a faulty leg (`[faults.<leg>]`) is drawn in its fault's
+//! colour (a removed one not at all) and named in the caption.
 
 use crate::plots::{FONT, register_font};
 use plotters::coord::Shift;
@@ -10,6 +12,7 @@ use robot::RobotModel;
 use robot::{Pose, Shape, Vector};
 use shared::bus_log::{self, LogError};
 use shared::messages::BodyState;
+use shared::scenario::{FaultMode, HeightGrid};
 use shared::{RunConfig, run_dir};
 use std::path::{Path, PathBuf};
 
@@ -71,6 +74,8 @@ struct Camera {
     forward: Vector,
     scale: f32,
     centre: (f32, f32),
+    /// Height of the ground the shadows fall on, m.
+    ground_z: f32,
 }
 
 impl Camera {
@@ -86,6 +91,7 @@ impl Camera {
             forward,
             scale: o.scale * o.width as f32 / 480.0,
             centre: (o.width as f32 / 2.0, o.height as f32 * 0.62),
+            ground_z: 0.0,
         }
     }
 
@@ -130,11 +136,11 @@ fn box_items(
     cam: &Camera,
     pose: Pose,
     h: Vector,
-    torso: bool,
+    base: (u8, u8, u8),
     items: &mut Vec<(f32, Item)>,
     shadows: &mut Vec<Item>,
 ) {
-    let ground = |p: Vector| cam.project(Vector::new(p.x, p.y, 0.0)).0;
+    let ground = |p: Vector| cam.project(Vector::new(p.x, p.y, cam.ground_z)).0;
     let corner = |i: usize| {
         let s = |bit: usize| if i & bit != 0 { 1.0 } else { -1.0 };
         pose * Vector::new(s(1) * h.x, s(2) * h.y, s(4) * h.z)
@@ -148,7 +154,6 @@ fn box_items(
         ([0, 1, 3, 2], -Vector::Z),
         ([4, 5, 7, 6], Vector::Z),
     ];
-    let base = if torso { TORSO } else { LINK };
     for (corners, normal) in faces {
         let n = pose.rotation * normal;
         if n.dot(cam.forward) >= 0.0 {
@@ -168,14 +173,14 @@ fn shape_items(
     cam: &Camera,
     pose: Pose,
     shape: &Shape,
-    torso: bool,
+    base: (u8, u8, u8),
     items: &mut Vec<(f32, Item)>,
     shadows: &mut Vec<Item>,
 ) {
-    let ground = |p: Vector| cam.project(Vector::new(p.x, p.y, 0.0)).0;
+    let ground = |p: Vector| cam.project(Vector::new(p.x, p.y, cam.ground_z)).0;
     let px = |m: f32| ((m * cam.scale).round() as u32).max(1);
     match *shape {
-        Shape::Box { half_extents: h } => box_items(cam, pose, h, torso, items, shadows),
+        Shape::Box { half_extents: h } => box_items(cam, pose, h, base, items, shadows),
         Shape::Capsule {
             radius,
             half_length,
@@ -189,7 +194,7 @@ fn shape_items(
             let ((pa, da), (pb, db)) = (cam.project(a), cam.project(b));
             let axis = (b - a).normalize_or_zero();
             let light = 1.0 - axis.dot(LIGHT).abs();
-            let colour = shade(LINK, light);
+            let colour = shade(base, light);
             items.push((
                 0.5 * (da + db),
                 Item::Segment(pa, pb, px(2.0 * radius), colour),
@@ -204,7 +209,7 @@ fn shape_items(
         Shape::Sphere { radius } => {
             let c = pose.translation;
             let (p, d) = cam.project(c);
-            items.push((d, Item::Disc(p, px(radius) as i32, shade(LINK, 1.0))));
+            items.push((d, Item::Disc(p, px(radius) as i32, shade(base, 1.0))));
             shadows.push(Item::Disc(ground(c), px(radius) as i32, SHADOW));
         }
     }
@@ -253,10 +258,12 @@ fn clip(a: (f32, f32), b: (f32, f32), (w, h): (f32, f32)) -> Option<[(i32, i32);
     Some([at(t0), at(t1)])
 }
 
-/// Grid lines every 5 cm around the camera's target, on the ground.
+/// Grid lines every 5 cm around the camera's target, on the ground (following a heightfield's
+/// heights, drawn bilinear).
 fn grid<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     cam: &Camera,
+    terrain: Option<&HeightGrid>,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let step = 0.05;
     let reach = 0.6;
@@ -267,43 +274,80 @@ fn grid<DB: DrawingBackend>(
     let n = (reach / step) as i32;
     let line = RGBColor(215, 218, 208).stroke_width(1);
     let (w, h) = area.dim_in_pixel();
-    let p = |x: f32, y: f32| cam.point(Vector::new(x, y, 0.0));
+    let z = |x: f32, y: f32| terrain.map_or(0.0, |g| g.height_at(x, y));
+    let p = |x: f32, y: f32| cam.point(Vector::new(x, y, z(x, y)));
     for i in -n..=n {
         let o = i as f32 * step;
-        let lines = [
-            (p(cx + o, cy - reach), p(cx + o, cy + reach)),
-            (p(cx - reach, cy + o), p(cx + reach, cy + o)),
-        ];
-        for (a, b) in lines {
-            if let Some(ends) = clip(a, b, (w as f32, h as f32)) {
-                area.draw(&PathElement::new(ends.to_vec(), line))?;
+        // Each line in 5 cm pieces, so that it bends with the ground.
+        for k in -n..n {
+            let (t0, t1) = (k as f32 * step, (k + 1) as f32 * step);
+            let pieces = [
+                (p(cx + o, cy + t0), p(cx + o, cy + t1)),
+                (p(cx + t0, cy + o), p(cx + t1, cy + o)),
+            ];
+            for (a, b) in pieces {
+                if let Some(ends) = clip(a, b, (w as f32, h as f32)) {
+                    area.draw(&PathElement::new(ends.to_vec(), line))?;
+                }
             }
         }
     }
     Ok(())
 }
 
+/// What a frame draws besides the robot's state: the ground and each link's fault.
+struct Scene {
+    terrain: Option<HeightGrid>,
+    link_faults: Vec<Option<FaultMode>>,
+}
+
+impl Scene {
+    fn of(config: &RunConfig, model: &RobotModel) -> Result<Scene, shared::ConfigError> {
+        let faults = config.faults()?;
+        let mut link_faults = vec![None; model.links.len()];
+        for (j, joint) in model.joints.iter().enumerate() {
+            link_faults[joint.child] = faults[j / shared::JOINTS_PER_LEG].map(|f| f.mode);
+        }
+        Ok(Scene {
+            terrain: config.terrain.grid(),
+            link_faults,
+        })
+    }
+}
+
 /// One frame: the ground, the shadows, the robot far to near, the feet, a caption.
 fn frame<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    model: &RobotModel,
+    (model, scene): (&RobotModel, &Scene),
     s: &BodyState,
     (o, caption): (&Options, &str),
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     area.fill(&RGBColor(244, 245, 240))?;
-    let target = Vector::new(s.torso_position[0], s.torso_position[1], 0.05);
-    let cam = Camera::new(o, target);
-    grid(area, &cam)?;
+    let [tx, ty, _] = s.torso_position;
+    let ground_z = scene.terrain.as_ref().map_or(0.0, |g| g.height_at(tx, ty));
+    let target = Vector::new(tx, ty, ground_z + 0.05);
+    let mut cam = Camera::new(o, target);
+    cam.ground_z = ground_z;
+    grid(area, &cam, scene.terrain.as_ref())?;
     let poses = model.world_poses(s.torso_position, s.torso_quaternion, &s.joint_angle);
     let mut items = Vec::new();
     let mut shadows = Vec::new();
     for (i, (link, pose)) in model.links.iter().zip(&poses).enumerate() {
+        let base = match scene.link_faults[i] {
+            Some(FaultMode::Removed) => continue,
+            Some(mode) => mode.colour(),
+            None if i == 0 => TORSO,
+            None => LINK,
+        };
         for c in &link.collisions {
             let at = *pose * c.origin;
-            shape_items(&cam, at, &c.shape, i == 0, &mut items, &mut shadows);
+            shape_items(&cam, at, &c.shape, base, &mut items, &mut shadows);
         }
     }
     for (leg, (link, tip)) in model.feet().iter().enumerate() {
+        if scene.link_faults[*link] == Some(FaultMode::Removed) {
+            continue;
+        }
         let (p, d) = cam.project(poses[*link] * *tip);
         let colour = if s.foot_contact[leg] != 0 {
             RGBColor(40, 170, 70)
@@ -355,11 +399,17 @@ pub fn animate(
     let root = BitMapBackend::gif(out, (o.width, o.height), delay_ms)
         .map_err(|e| draw_error(&e))?
         .into_drawing_area();
-    let caption = format!("{} · episode {}", config.name, episode.number);
+    let scene = Scene::of(&config, &model)?;
+    let faults = shared::scenario::describe(&config.faults()?);
+    let caption = if faults.is_empty() {
+        format!("{} · episode {}", config.name, episode.number)
+    } else {
+        format!("{} · episode {} · {faults}", config.name, episode.number)
+    };
     let mut frames = 0;
     let shown = o.steps.unwrap_or(usize::MAX).saturating_add(1);
     for s in episode.states.iter().take(shown).step_by(every) {
-        frame(&root, &model, s, (o, &caption)).map_err(|e| draw_error(&e))?;
+        frame(&root, (&model, &scene), s, (o, &caption)).map_err(|e| draw_error(&e))?;
         root.present().map_err(|e| draw_error(&e))?;
         frames += 1;
     }

@@ -10,3 +10,4 @@ pub mod report;
 pub mod spec;
 pub mod study;
 pub mod walk;
+pub mod walking_study;

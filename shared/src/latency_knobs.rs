@@ -147,8 +147,18 @@ pub enum Stream {
 /// A uniform draw in [0, 1) that depends only on its arguments (SplitMix64 over them): the
 /// same run seed, knob, leg, episode and step always give the same value.
 pub fn draw(seed: u64, stream: Stream, leg: usize, sender: usize, episode: u64, step: u64) -> f64 {
+    unit_draw(
+        seed,
+        &[stream as u64, leg as u64, sender as u64, episode, step],
+    )
+}
+
+/// A uniform draw in [0, 1) that depends only on `seed` and `parts` (SplitMix64 over them):
+/// the random sources that must not depend on the order of draws (latency knobs, terrain
+/// cells, pushes) take theirs from here.
+pub fn unit_draw(seed: u64, parts: &[u64]) -> f64 {
     let mut h = seed ^ 0x9e37_79b9_7f4a_7c15;
-    for v in [stream as u64, leg as u64, sender as u64, episode, step] {
+    for &v in parts {
         h = splitmix(h ^ v);
     }
     (h >> 11) as f64 / (1u64 << 53) as f64

@@ -26,6 +26,7 @@ pub mod process_args;
 pub mod provenance;
 pub mod run_config;
 pub mod run_dir;
+pub mod scenario;
 pub mod topics;
 pub mod topology;
 

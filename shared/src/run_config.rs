@@ -430,6 +430,12 @@ pub struct RunConfig {
     pub placement: crate::placement::Placement,
     /// How the parts of a placed run reach each other.
     pub network: crate::placement::NetworkConfig,
+    /// The ground: flat (the default) or a heightfield (see [`crate::scenario`]).
+    pub terrain: crate::scenario::TerrainConfig,
+    /// Per leg (`[faults.L1]` …): a limp, locked, weak or removed leg.
+    pub faults: std::collections::BTreeMap<String, crate::scenario::FaultConfig>,
+    /// Sideways pushes on the torso.
+    pub perturbation: crate::scenario::PerturbationConfig,
 }
 
 impl Default for RunConfig {
@@ -452,6 +458,9 @@ impl Default for RunConfig {
             latency: crate::latency_knobs::LatencyConfig::default(),
             placement: crate::placement::Placement::new(),
             network: crate::placement::NetworkConfig::default(),
+            terrain: crate::scenario::TerrainConfig::default(),
+            faults: std::collections::BTreeMap::new(),
+            perturbation: crate::scenario::PerturbationConfig::default(),
         }
     }
 }
@@ -489,7 +498,17 @@ impl RunConfig {
         )?;
         self.sim.validate("sim.")?;
         self.latency.validate()?;
+        self.terrain.validate()?;
+        self.faults()?;
+        self.perturbation.validate()?;
         self.validate_network()
+    }
+
+    /// Each leg's fault (`[faults.<leg>]`), validated.
+    pub fn faults(
+        &self,
+    ) -> Result<[Option<crate::scenario::Fault>; crate::LEG_COUNT], ConfigError> {
+        crate::scenario::resolve_faults(&self.faults, self.episode_steps)
     }
 
     /// The run's name, episodes and budgets.

@@ -48,7 +48,7 @@ impl Ports {
 
 pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let model = RobotModel::load(config.sim.model.as_deref())?;
-    let task = SimTask::new(config, model);
+    let task = SimTask::new(config, model)?;
     let bus = Bus::new(instance, "sim")?;
     let ports = Ports::open(&bus)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;

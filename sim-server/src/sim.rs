@@ -37,6 +37,15 @@
 //! re-based to that angle and all six axes are locked), so the solver holds it rigid; a
 //! disabled joint gets no torque at all (limp).
 //!
+//! # Rough ground, faults and pushes
+//! With a `[terrain]` heightfield the ground is a rapier heightfield built once from
+//! [`shared::scenario::HeightGrid`] (parry's heightfields lie in their x–z plane, so it is turned
+//! a quarter about X for this Z-up world); without one it is the half-space, as before. A reset
+//! then places the robot's lowest point just above the highest ground under it. A weak leg's
+//! servos give less stall torque ([`Simulation::set_torque_scale`]); a removed leg's links
+//! leave the world ([`Simulation::remove_leg`]) and come back at the next reset; a push is a
+//! force on the torso held until changed ([`Simulation::set_push`]).
+
 //! # Determinism
 //! `reset` builds a fresh world, so an episode depends only on its initial state and the
 //! commands: the same sequence gives bit-identical states (no parallelism, no wall clock).
@@ -50,7 +59,8 @@ use rapier3d::glamx::EulerRot;
 use rapier3d::math::{Matrix, Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 use shared::config::Contact;
-use shared::{Actuation, InitialPose, LEG_COUNT, NUM_JOINTS, SimConfig};
+use shared::scenario::HeightGrid;
+use shared::{Actuation, InitialPose, JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS, SimConfig};
 
 /// How a joint is driven.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -154,7 +164,14 @@ const GROUND: Group = Group::GROUP_2;
 pub struct Simulation {
     config: SimConfig,
     model: RobotModel,
-    servo: Servo,
+    /// Each joint's servo (a weak leg's give less torque).
+    servos: [Servo; NUM_JOINTS],
+    /// The heightfield and its heights, if the ground is not flat.
+    terrain: Option<(SharedShape, HeightGrid)>,
+    /// Legs whose links are gone until the next reset.
+    removed: [bool; LEG_COUNT],
+    /// The force on the torso, N (world frame).
+    push: Vector,
     world: PhysicsWorld,
     bodies: Vec<RigidBodyHandle>,
     joints: Vec<ImpulseJointHandle>,
@@ -186,7 +203,10 @@ impl Simulation {
         let mut sim = Simulation {
             config,
             model,
-            servo,
+            servos: [servo; NUM_JOINTS],
+            terrain: None,
+            removed: [false; LEG_COUNT],
+            push: Vector::ZERO,
             world: PhysicsWorld::default(),
             bodies: Vec::new(),
             joints: Vec::new(),
@@ -203,6 +223,18 @@ impl Simulation {
         };
         sim.reset_to_angles(&pose::joint_angles(InitialPose::Standing));
         sim
+    }
+
+    /// The same simulation on the ground `grid` (None: flat), reset to `standing`.
+    pub fn with_terrain(mut self, grid: Option<HeightGrid>) -> Simulation {
+        self.terrain = grid.map(|g| (heightfield(&g), g));
+        self.reset_to_angles(&pose::joint_angles(InitialPose::Standing));
+        self
+    }
+
+    /// The ground's heights, if not flat.
+    pub fn terrain(&self) -> Option<&HeightGrid> {
+        self.terrain.as_ref().map(|(_, g)| g)
     }
 
     pub fn config(&self) -> &SimConfig {
@@ -248,8 +280,9 @@ impl Simulation {
         } else {
             DROP_CLEARANCE
         };
-        let lift = Pose::from_translation(Vector::new(0.0, 0.0, clearance - lowest));
-        let (mut world, ground) = new_world(&self.config);
+        let ground_top = self.ground_under(&link_poses);
+        let lift = Pose::from_translation(Vector::new(0.0, 0.0, ground_top + clearance - lowest));
+        let (mut world, ground) = new_world(&self.config, self.terrain.as_ref().map(|t| &t.0));
         let inertia = link_inertias(&self.model, self.config.servo.armature);
 
         // The foot is the (first) collision shape of each leg's last link.
@@ -289,6 +322,8 @@ impl Simulation {
         self.joints = joints;
         self.feet = feet;
         self.ground = ground;
+        self.removed = [false; LEG_COUNT];
+        self.push = Vector::ZERO;
         self.commands = [0.0; NUM_JOINTS];
         self.limit_active = [true; NUM_JOINTS];
         self.motors = [(0.0, 0.0); NUM_JOINTS];
@@ -364,9 +399,14 @@ impl Simulation {
     pub fn step(&mut self) {
         let dt = self.config.dt;
         for &b in &self.bodies {
-            self.world.bodies[b].reset_torques(false);
+            if let Some(body) = self.world.bodies.get_mut(b) {
+                body.reset_torques(false);
+            }
         }
         for i in 0..NUM_JOINTS {
+            if self.removed[i / JOINTS_PER_LEG] {
+                continue;
+            }
             let q = self.sensors.joint_angle[i];
             let omega = self.sensors.joint_velocity[i];
             let drive = match self.modes[i] {
@@ -375,15 +415,15 @@ impl Simulation {
                     let command = match self.config.actuation {
                         Actuation::Torque => self.commands[i],
                         Actuation::Position => {
-                            self.servo.position_command(self.commands[i], q, omega)
+                            self.servos[i].position_command(self.commands[i], q, omega)
                         }
                     };
-                    self.servo.drive(command, omega)
+                    self.servos[i].drive(command, omega)
                 }
             };
             // On the motor's torque-speed line the drive goes to the solver, evaluated at the
             // end-of-step speed; otherwise it is a torque at the last step's speed.
-            let on_line = drive.damping > self.servo.damping;
+            let on_line = drive.damping > self.servos[i].damping;
             self.set_joint_motor(i, if on_line { drive } else { Drive::default() });
             let explicit = if on_line { 0.0 } else { drive.torque(omega) };
             self.drives[i] = if on_line {
@@ -409,6 +449,7 @@ impl Simulation {
         self.read_sensors(self.sensors.time + dt);
         for i in 0..NUM_JOINTS {
             self.sensors.joint_torque[i] = match self.modes[i] {
+                _ if self.removed[i / JOINTS_PER_LEG] => 0.0,
                 JointMode::Active => self.drives[i].torque(self.sensors.joint_velocity[i]),
                 JointMode::Locked | JointMode::Disabled => 0.0,
             };
@@ -448,6 +489,9 @@ impl Simulation {
     fn update_limit_rows(&mut self) {
         let dt = self.config.dt as f32;
         for i in 0..NUM_JOINTS {
+            if self.removed[i / JOINTS_PER_LEG] {
+                continue;
+            }
             let j = &self.model.joints[i];
             let q = self.sensors.joint_angle[i];
             let reach = LIMIT_MARGIN + 2.0 * self.sensors.joint_velocity[i].abs() * dt;
@@ -465,6 +509,10 @@ impl Simulation {
         let s = &mut self.sensors;
         s.time = time;
         for (i, j) in self.model.joints.iter().enumerate() {
+            if self.removed[i / JOINTS_PER_LEG] {
+                (s.joint_angle[i], s.joint_velocity[i]) = (0.0, 0.0);
+                continue;
+            }
             let parent = &self.world.bodies[self.bodies[j.parent]];
             let child = &self.world.bodies[self.bodies[j.child]];
             let (frame, axis) = self.joint_frames[i];
@@ -480,6 +528,10 @@ impl Simulation {
             0.0
         };
         for (leg, &foot) in self.feet.iter().enumerate() {
+            if self.removed[leg] {
+                (s.foot_contact[leg], s.foot_force[leg]) = (false, 0.0);
+                continue;
+            }
             let pair = self.world.narrow_phase.contact_pair(self.ground, foot);
             s.foot_contact[leg] = pair.is_some_and(|p| p.has_any_active_contact());
             s.foot_force[leg] = pair.map_or(0.0, |p| p.total_impulse_magnitude() * inv_dt);
@@ -532,13 +584,111 @@ impl Simulation {
     pub fn kinetic_energy(&self) -> f32 {
         self.bodies
             .iter()
-            .map(|&b| self.world.bodies[b].kinetic_energy())
+            .filter_map(|&b| self.world.bodies.get(b))
+            .map(|b| b.kinetic_energy())
             .sum()
+    }
+
+    /// The robot's mass and linear momentum (what is left of it), kg and kg·m/s.
+    pub fn momentum(&self) -> (f32, Vector) {
+        (self.bodies.iter())
+            .filter_map(|&b| self.world.bodies.get(b))
+            .fold((0.0, Vector::ZERO), |(m, p), b| {
+                (m + b.mass(), p + b.linvel() * b.mass())
+            })
+    }
+
+    /// Makes joint `joint`'s servo give `scale` of its stall torque (1: the configured servo).
+    pub fn set_torque_scale(&mut self, joint: usize, scale: f32) {
+        let mut servo = Servo::from(&self.config.servo);
+        servo.stall_torque *= scale;
+        self.servos[joint] = servo;
+    }
+
+    /// Takes leg `leg`'s links (coxa, femur, tibia) and their joints out of the world until the
+    /// next reset. Its joints then read 0, its foot never touches.
+    pub fn remove_leg(&mut self, leg: usize) {
+        if std::mem::replace(&mut self.removed[leg], true) {
+            return;
+        }
+        for joint in leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG {
+            let link = self.model.joints[joint].child;
+            self.world.remove_body(self.bodies[link]);
+        }
+        self.read_sensors(self.sensors.time);
+    }
+
+    /// Whether leg `leg`'s links are gone.
+    pub fn leg_removed(&self, leg: usize) -> bool {
+        self.removed[leg]
+    }
+
+    /// Holds a force of `left_n` N on the torso's centre of mass, horizontal and across the
+    /// torso's heading (positive: to its left), until changed or the next reset.
+    pub fn set_push(&mut self, left_n: f32) {
+        let torso = &mut self.world.bodies[self.bodies[0]];
+        let side = *torso.rotation() * Vector::Y;
+        let across = Vector::new(side.x, side.y, 0.0).normalize_or_zero();
+        let force = across * left_n;
+        if force == self.push {
+            return;
+        }
+        torso.reset_forces(true);
+        torso.add_force(force, true);
+        self.push = force;
+    }
+
+    /// The highest ground under the robot's links at `link_poses` (torso frame at the origin),
+    /// m; 0 on flat ground.
+    fn ground_under(&self, link_poses: &[Pose]) -> f32 {
+        let Some((_, grid)) = &self.terrain else {
+            return 0.0;
+        };
+        // Every link's origin, and a margin for the shapes around it.
+        const MARGIN: f32 = 0.06;
+        let (lo, hi) = link_poses.iter().fold(
+            ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]),
+            |(lo, hi), p| {
+                let t = p.translation;
+                (
+                    [lo[0].min(t.x), lo[1].min(t.y)],
+                    [hi[0].max(t.x), hi[1].max(t.y)],
+                )
+            },
+        );
+        grid.highest_in(
+            [lo[0] - MARGIN, lo[1] - MARGIN],
+            [hi[0] + MARGIN, hi[1] + MARGIN],
+        )
     }
 }
 
-/// An empty world with the solver settings of `config` and the ground.
-fn new_world(config: &SimConfig) -> (PhysicsWorld, ColliderHandle) {
+/// The rapier heightfield of `grid`, in parry's x–z convention: local x is world X, local z is
+/// world −Y, and heights are along local y (world Z, once the collider is turned a quarter
+/// about X). Row `i` of parry's array is at world `y = −z_at(i)`, so it takes grid row
+/// `n − 1 − i`.
+fn heightfield(grid: &HeightGrid) -> SharedShape {
+    use rapier3d::parry::shape::HeightFieldFlags;
+    use rapier3d::parry::utils::Array2;
+    let n = grid.n;
+    let mut data = Vec::with_capacity(n * n);
+    // Column-major: column j (world x index) holds rows i = 0..n.
+    for ix in 0..n {
+        for i in 0..n {
+            data.push(grid.height(ix, n - 1 - i));
+        }
+    }
+    let size = grid.size();
+    SharedShape::heightfield_with_flags(
+        Array2::new(n, n, data),
+        Vector::new(size, 1.0, size),
+        HeightFieldFlags::FIX_INTERNAL_EDGES,
+    )
+}
+
+/// An empty world with the solver settings of `config` and the ground: `terrain`'s heightfield
+/// or, without one, the half-space below z = 0.
+fn new_world(config: &SimConfig, terrain: Option<&SharedShape>) -> (PhysicsWorld, ColliderHandle) {
     let mut world = PhysicsWorld {
         gravity: Vector::new(0.0, 0.0, -config.gravity),
         ..PhysicsWorld::default()
@@ -554,15 +704,23 @@ fn new_world(config: &SimConfig) -> (PhysicsWorld, ColliderHandle) {
     // The ground is the only fixed body the robot touches.
     params.static_contact_softness =
         SpringCoefficients::new(config.contact_frequency, config.contact_damping_ratio);
-    let ground = world.colliders.insert(
-        ColliderBuilder::new(SharedShape::halfspace(Vector::Z))
-            .friction(config.friction)
-            .collision_groups(InteractionGroups::new(
-                GROUND,
-                ROBOT,
-                InteractionTestMode::And,
-            )),
-    );
+    let shape = match terrain {
+        Some(field) => {
+            ColliderBuilder::new(field.clone()).rotation(Vector::X * std::f32::consts::FRAC_PI_2)
+        }
+        None => ColliderBuilder::new(SharedShape::halfspace(Vector::Z)),
+    };
+    let ground = world
+        .colliders
+        .insert(
+            shape
+                .friction(config.friction)
+                .collision_groups(InteractionGroups::new(
+                    GROUND,
+                    ROBOT,
+                    InteractionTestMode::And,
+                )),
+        );
     (world, ground)
 }
 

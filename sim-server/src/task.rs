@@ -11,11 +11,13 @@
 //! control period.
 
 use crate::command_path::CommandPath;
+use crate::sim::JointMode;
 use crate::{RobotModel, SensorState, Simulation};
 use shared::latency::{LatencyStats, LatencySummary, SimLatencyReport};
 use shared::messages::{BodyState, LegCommand, Stamp, StepEnd, StepInfo, UnknownCode};
 use shared::run_config::SteppingMode;
-use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
+use shared::scenario::{Fault, FaultMode};
+use shared::{ConfigError, JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
 
 /// What the simulator is told.
 #[derive(Clone, Copy, Debug)]
@@ -134,10 +136,19 @@ pub struct SimTask {
     mode: Mode,
     /// When the last state went out, ns.
     published_ns: u64,
+    /// Each leg's fault (`[faults.<leg>]`).
+    faults: [Option<Fault>; LEG_COUNT],
 }
 
 impl SimTask {
-    pub fn new(config: &RunConfig, model: RobotModel) -> SimTask {
+    /// The simulator of the run `config` (its `[terrain]` and `[faults]` refused if bad).
+    pub fn new(config: &RunConfig, model: RobotModel) -> Result<SimTask, ConfigError> {
+        config.terrain.validate()?;
+        let faults = config.faults()?;
+        let mut sim = Simulation::new(config.sim.clone(), model);
+        if let Some(grid) = config.terrain.grid() {
+            sim = sim.with_terrain(Some(grid));
+        }
         let episode = config.first_episode;
         let mode = match config.stepping.mode {
             SteppingMode::Lockstep => Mode::Lockstep(Gather::new(episode, 0)),
@@ -149,9 +160,9 @@ impl SimTask {
                 dt_ns: (config.sim.dt * 1e9).round() as u64,
             }),
         };
-        SimTask {
+        Ok(SimTask {
             config: config.clone(),
-            sim: Simulation::new(config.sim.clone(), model),
+            sim,
             path: CommandPath::new(config),
             latencies: Latencies {
                 command: std::array::from_fn(|_| LatencyStats::new()),
@@ -165,7 +176,8 @@ impl SimTask {
             substeps: config.sim.substeps() as u64,
             mode,
             published_ns: 0,
-        }
+            faults,
+        })
     }
 
     /// Starts the run at `at_ns` (real time: the wall clock's origin): the first episode's
@@ -293,6 +305,36 @@ impl SimTask {
         };
         self.path.reset(&held);
         self.sim.set_commands(self.path.applied());
+        self.start_faults(0);
+    }
+
+    /// The faults that start at control step `step` of the episode; at step 0 (just after a
+    /// reset) the legs whose fault starts later are sound again.
+    fn start_faults(&mut self, step: u64) {
+        for (leg, fault) in self.faults.iter().enumerate() {
+            let Some(f) = fault else { continue };
+            let joints = leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG;
+            if step == 0 && f.at_step > 0 {
+                for j in joints.clone() {
+                    self.sim.set_joint_mode(j, JointMode::Active);
+                    self.sim.set_torque_scale(j, 1.0);
+                }
+            }
+            if f.at_step != step {
+                continue;
+            }
+            for j in joints {
+                match f.mode {
+                    FaultMode::Limp => self.sim.set_joint_mode(j, JointMode::Disabled),
+                    FaultMode::Locked => self.sim.set_joint_mode(j, JointMode::Locked),
+                    FaultMode::Weak => self.sim.set_torque_scale(j, f.torque_scale),
+                    FaultMode::Removed => {}
+                }
+            }
+            if f.mode == FaultMode::Removed {
+                self.sim.remove_leg(leg);
+            }
+        }
     }
 
     /// A leg's command arrived at `at_ns`.
@@ -357,6 +399,9 @@ impl SimTask {
                     (self.path).offer(leg, ids, self.step * self.substeps, command, *sent);
                 }
             }
+            if self.step > 0 {
+                self.start_faults(self.step);
+            }
             for i in 0..self.substeps {
                 self.physics_step(self.step * self.substeps + i, 0);
             }
@@ -377,11 +422,15 @@ impl SimTask {
             return Ok(SimOutput::default()); // lockstep keeps no clock
         };
         let now = clock.now;
+        let period_starts = now.is_multiple_of(self.substeps);
         (clock.done, clock.now) = (clock.done + 1, clock.now + 1);
         let period_over = clock.now.is_multiple_of(self.substeps);
         let ended = period_over && std::mem::take(&mut clock.ended);
         if ended {
             clock.now = 0;
+        }
+        if period_starts && self.step > 0 {
+            self.start_faults(self.step);
         }
         self.physics_step(now, at_ns);
         let mut out = SimOutput {
@@ -422,6 +471,12 @@ impl SimTask {
     fn physics_step(&mut self, now: u64, now_ns: u64) {
         if self.path.at_physics_step(now, now_ns) {
             self.sim.set_commands(self.path.applied());
+        }
+        let p = &self.config.perturbation;
+        if p.active() {
+            let time = now as f64 * self.config.sim.dt;
+            self.sim
+                .set_push(p.force_at(self.config.seed, self.episode, time));
         }
         self.sim.step();
     }
@@ -528,7 +583,7 @@ mod tests {
     }
 
     fn task(c: &RunConfig) -> SimTask {
-        SimTask::new(c, RobotModel::load(None).unwrap())
+        SimTask::new(c, RobotModel::load(None).unwrap()).unwrap()
     }
 
     fn command(leg: usize, episode: u64, step: u64, torque: f32) -> SimInput {

@@ -51,7 +51,7 @@ fn sim_states_follow_from_the_recorded_commands_and_infos(dir: &Path, log: &bus_
     use sim_server::task::{SimInput, SimTask};
     use std::collections::BTreeMap;
     let config = shared::RunConfig::load(&dir.join(shared::run_dir::CONFIG)).unwrap();
-    let mut task = SimTask::new(&config, sim_server::RobotModel::load(None).unwrap());
+    let mut task = SimTask::new(&config, sim_server::RobotModel::load(None).unwrap()).unwrap();
     let mut states = BTreeMap::new();
     let mut inputs: BTreeMap<(u64, u64), Vec<SimInput>> = BTreeMap::new();
     for r in &log.records {

@@ -3,14 +3,17 @@
 //! kinematics; the feet, coloured by contact, with their ground forces; the torso's path; and
 //! time series of height, forward speed, per-leg reward and command latency, per-joint angle
 //! and torque. Two timelines: `step` (the run's state count, across episodes) and `sim_time`.
+//! A `[terrain]` heightfield is drawn as the mesh the simulator stood on (`world/ground`);
+//! a faulty leg (`[faults.<leg>]`) in its fault's colour, a removed one not at all, and the
+//! faults in words at `faults`.
 //!
 //! This crate is the only one that builds rerun (its SDK, `re_sdk`): the runtime's processes
 //! never link it.
 
 use re_sdk::RecordingStream;
 use re_sdk_types::archetypes::{
-    Arrows3D, Boxes3D, Capsules3D, Cylinders3D, Ellipsoids3D, LineStrips3D, Points3D, Scalars,
-    Transform3D,
+    Arrows3D, Boxes3D, Capsules3D, Cylinders3D, Ellipsoids3D, LineStrips3D, Mesh3D, Points3D,
+    Scalars, TextDocument, Transform3D,
 };
 use re_sdk_types::components::Color;
 use re_sdk_types::datatypes::Quaternion;
@@ -18,6 +21,7 @@ use robot::RobotModel;
 use robot::Shape;
 use shared::bus_log;
 use shared::messages::{BodyState, StepInfo};
+use shared::scenario::{self, Fault, FaultMode};
 use shared::topology::joint_names;
 use shared::{Leg, RunConfig, run_dir};
 use std::path::{Path, PathBuf};
@@ -62,10 +66,36 @@ fn quaternion(q: robot::Rotation) -> Quaternion {
     Quaternion::from_xyzw(q.to_array())
 }
 
-/// Logs each link's collision shapes once, in the link's frame.
-fn log_shapes(rec: &RecordingStream, model: &RobotModel) -> Result<(), ViewError> {
-    let grey = Color::from_rgb(150, 160, 175);
-    for link in &model.links {
+/// Each link's fault (by link index): the fault of the leg it belongs to.
+fn link_faults(
+    model: &RobotModel,
+    faults: &[Option<Fault>; shared::LEG_COUNT],
+) -> Vec<Option<FaultMode>> {
+    let mut out = vec![None; model.links.len()];
+    for (j, joint) in model.joints.iter().enumerate() {
+        out[joint.child] = faults[j / shared::JOINTS_PER_LEG].map(|f| f.mode);
+    }
+    out
+}
+
+/// Logs each link's collision shapes once, in the link's frame (a faulty leg's in its fault's
+/// colour, a removed leg's not at all), then the ground.
+fn log_shapes(
+    rec: &RecordingStream,
+    model: &RobotModel,
+    config: &RunConfig,
+) -> Result<(), ViewError> {
+    let faults = config.faults()?;
+    let by_link = link_faults(model, &faults);
+    for (link, fault) in model.links.iter().zip(by_link) {
+        let grey = match fault {
+            Some(FaultMode::Removed) => continue,
+            Some(mode) => {
+                let (r, g, b) = mode.colour();
+                Color::from_rgb(r, g, b)
+            }
+            None => Color::from_rgb(150, 160, 175),
+        };
         for (i, c) in link.collisions.iter().enumerate() {
             let path = format!("robot/{}/shape_{i}", link.name);
             let at = c.origin.translation.to_array();
@@ -109,10 +139,62 @@ fn log_shapes(rec: &RecordingStream, model: &RobotModel) -> Result<(), ViewError
             logged.map_err(rerun_error)?;
         }
     }
+    let described = scenario::describe(&faults);
+    if !described.is_empty() {
+        rec.log_static("faults", &TextDocument::new(format!("faults: {described}")))
+            .map_err(rerun_error)?;
+    }
+    log_ground(rec, config)
+}
+
+/// At most this many grid vertices per side of the terrain are drawn (a coarser grid beyond).
+const MAX_DRAWN_VERTICES: usize = 400;
+
+/// The ground: a flat plate, or the heightfield's mesh, coloured by height.
+fn log_ground(rec: &RecordingStream, config: &RunConfig) -> Result<(), ViewError> {
+    let Some(grid) = config.terrain.grid() else {
+        return rec
+            .log_static(
+                "world/ground",
+                &Boxes3D::from_centers_and_half_sizes([[0.0, 0.0, -0.001]], [[1.0, 1.0, 0.001]])
+                    .with_colors([Color::from_rgb(90, 100, 90)]),
+            )
+            .map_err(rerun_error);
+    };
+    let stride = grid.n.div_ceil(MAX_DRAWN_VERTICES).max(1);
+    let picked: Vec<usize> = (0..grid.n).step_by(stride).collect();
+    let m = picked.len();
+    let (lo, hi) = grid
+        .heights
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+            (l.min(v), h.max(v))
+        });
+    let span = (hi - lo).max(1e-6);
+    let mut positions = Vec::with_capacity(m * m);
+    let mut colours = Vec::with_capacity(m * m);
+    for &iy in &picked {
+        for &ix in &picked {
+            let v = grid.vertex(ix, iy);
+            let shade = (60.0 + 120.0 * (v[2] - lo) / span) as u8;
+            positions.push(v);
+            colours.push(Color::from_rgb(shade / 2 + 30, shade, shade / 2 + 20));
+        }
+    }
+    let mut triangles = Vec::with_capacity(2 * (m - 1) * (m - 1));
+    for y in 0..m - 1 {
+        for x in 0..m - 1 {
+            let i = (y * m + x) as u32;
+            let (right, up) = (i + 1, i + m as u32);
+            triangles.push([i, right, up]);
+            triangles.push([right, up + 1, up]);
+        }
+    }
     rec.log_static(
         "world/ground",
-        &Boxes3D::from_centers_and_half_sizes([[0.0, 0.0, -0.001]], [[1.0, 1.0, 0.001]])
-            .with_colors([Color::from_rgb(90, 100, 90)]),
+        &Mesh3D::new(positions)
+            .with_triangle_indices(triangles)
+            .with_vertex_colors(colours),
     )
     .map_err(rerun_error)
 }
@@ -204,7 +286,8 @@ pub fn write_rrd(
     out: Option<&Path>,
 ) -> Result<Written, ViewError> {
     let episode = bus_log::read_episode(&run.join(run_dir::BUS_LOG), wanted)?;
-    let model = model_of(run)?;
+    let config = RunConfig::load(&run.join(run_dir::CONFIG))?;
+    let model = RobotModel::load(config.sim.model.as_deref())?;
     let path = out.map_or_else(
         || run.join(format!("episode-{}.rrd", episode.number)),
         Path::to_path_buf,
@@ -212,7 +295,7 @@ pub fn write_rrd(
     let rec = re_sdk::RecordingStreamBuilder::new("hexapod")
         .save(&path)
         .map_err(rerun_error)?;
-    log_shapes(&rec, &model)?;
+    log_shapes(&rec, &model, &config)?;
     let names: Vec<String> = joint_names().collect();
     let mut torso_path = Vec::with_capacity(episode.states.len());
     for s in &episode.states {

@@ -62,10 +62,12 @@ struct Cli {
     /// Episodes of an evaluation.
     #[arg(long, default_value_t = 1, requires = "eval")]
     eval_episodes: u64,
-    /// Evaluate under other latency knobs: a TOML file whose `[latency]` tables (see the
-    /// docs/latency.md, "Latency per leg") replace the evaluated run's.
-    #[arg(long, value_name = "FILE", requires = "eval")]
-    eval_latency: Option<PathBuf>,
+    /// Evaluate under other conditions: a TOML file whose `[latency]` (docs/latency.md,
+    /// "Latency per leg"), `[terrain]`, `[faults.<leg>]` and `[perturbation]` tables
+    /// (docs/walking-study.md) replace the evaluated run's; the tables it leaves out stay as the
+    /// run had them. `--eval-latency` is its former name.
+    #[arg(long, value_name = "FILE", requires = "eval", alias = "eval-latency")]
+    eval_with: Option<PathBuf>,
     /// Evaluate in real time (`stepping.mode = "real-time"`) instead of the run's stepping.
     #[arg(long, requires = "eval")]
     eval_real_time: bool,
@@ -147,7 +149,7 @@ fn run_config(cli: &Cli) -> Result<RunConfig, String> {
     let mut c = match (&cli.eval, &cli.resume) {
         (Some(run), _) => {
             let mut c = preflight::evaluation_config(run, cli.eval_episodes)?;
-            preflight::evaluate_under(&mut c, cli.eval_latency.as_deref(), cli.eval_real_time)?;
+            preflight::evaluate_under(&mut c, cli.eval_with.as_deref(), cli.eval_real_time)?;
             c
         }
         (None, Some(run)) => preflight::resume_config(run, cli.episodes)?,

@@ -73,25 +73,39 @@ pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String>
 /// and, with `real_time`, on the wall clock.
 pub fn evaluate_under(
     config: &mut RunConfig,
-    latency: Option<&Path>,
+    conditions: Option<&Path>,
     real_time: bool,
 ) -> Result<(), String> {
+    /// The tables an evaluation may replace; those a file leaves out stay as the run had them.
     #[derive(serde::Deserialize)]
     #[serde(deny_unknown_fields)]
-    struct Knobs {
-        #[serde(default)]
-        latency: shared::latency_knobs::LatencyConfig,
+    struct Conditions {
+        latency: Option<shared::latency_knobs::LatencyConfig>,
+        terrain: Option<shared::scenario::TerrainConfig>,
+        faults: Option<std::collections::BTreeMap<String, shared::scenario::FaultConfig>>,
+        perturbation: Option<shared::scenario::PerturbationConfig>,
     }
-    if let Some(path) = latency {
-        let knobs: Knobs = shared::config::load_toml(path).map_err(|e| e.to_string())?;
-        config.latency = knobs.latency;
+    if let Some(path) = conditions {
+        let c: Conditions = shared::config::load_toml(path).map_err(|e| e.to_string())?;
+        if let Some(latency) = c.latency {
+            config.latency = latency;
+        }
+        if let Some(terrain) = c.terrain {
+            config.terrain = terrain;
+        }
+        if let Some(faults) = c.faults {
+            config.faults = faults;
+        }
+        if let Some(perturbation) = c.perturbation {
+            config.perturbation = perturbation;
+        }
     }
     if real_time {
         config.stepping.mode = shared::run_config::SteppingMode::RealTime;
     }
     config
         .validate()
-        .map_err(|e| format!("{}: {e}", latency.unwrap_or(Path::new("")).display()))
+        .map_err(|e| format!("{}: {e}", conditions.unwrap_or(Path::new("")).display()))
 }
 
 /// The configuration that continues `run` from its checkpoints up to `episodes` in all.

@@ -1,7 +1,10 @@
 //! `experiment FILE [--quick]`: runs every training of an experiment file, as many at once as
 //! `--jobs` allows (each a full set of processes under its own instance name), evaluates each
 //! trained controller greedily, then writes the table (ours beside the paper's) and the figures
-//! into the experiment directory.
+//! into the experiment directory. A walking study file (`from = "walk"`, no trainings) instead
+//! evaluates an experiment's trained controllers under its conditions (see `study.rs`).
+
+mod study;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
@@ -22,12 +25,14 @@ use std::time::{Duration, Instant};
 #[command(
     name = "experiment",
     version,
-    about = "Run a set of trainings (e.g. the paper's Table I) and report them with figures"
+    about = "Run a set of trainings (e.g. the paper's Table I) and report them with figures; or \
+             evaluate trained ones under a study's conditions (experiments/walking-study.toml)"
 )]
-struct Cli {
+pub struct Cli {
     /// Experiment file (TOML), e.g. experiments/table1.toml; or an experiment directory to
     /// continue: its trainings that did not finish (interrupted, failed) run again from the
-    /// start, the finished ones are kept, and the report is redone.
+    /// start, the finished ones are kept, and the report is redone. A walking study file
+    /// (experiments/walking-study.toml) or directory: its evaluations, likewise.
     file: PathBuf,
     /// Use the file's [quick] preset (fewer, shorter episodes) to try the experiment in minutes.
     #[arg(long)]
@@ -54,6 +59,11 @@ struct Cli {
     /// seeds one sitting did not reach; the report covers these alone.
     #[arg(long, value_delimiter = ',', value_name = "NAME")]
     only: Vec<String>,
+    /// A walking study: the experiment directories whose trained controllers it evaluates
+    /// (repeatable; where a training is in several, the newest directory's). Default: every
+    /// `<from>-<time>` directory in --out (`<from>-quick-<time>` with --quick).
+    #[arg(long, value_name = "DIR")]
+    trained: Vec<PathBuf>,
 }
 
 /// What a worker reports.
@@ -67,6 +77,19 @@ enum Event {
 
 fn main() {
     let cli = Cli::parse();
+    let is_study = cli.file.join(experiment::walking_study::PLAN).is_file()
+        || experiment::walking_study::is_study_file(&cli.file);
+    if is_study {
+        let result = launch_path(&cli).and_then(|launch| {
+            let plan = if cli.file.is_dir() {
+                study::continue_study(&cli.file)?
+            } else {
+                study::new_study(&cli)?
+            };
+            study::run(&cli, &launch, plan)
+        });
+        exit_with(result);
+    }
     let plan = if cli.file.join("manifest.json").is_file() {
         continue_plan(&cli.file)
     } else {
@@ -100,14 +123,35 @@ fn main() {
             }
         }
     };
-    match plan.and_then(|plan| run(&cli, plan)) {
-        Ok(true) => {}
+    exit_with(plan.and_then(|plan| run(&cli, plan)));
+}
+
+/// Exits 0 when done, 130 when interrupted, 1 with the error.
+fn exit_with(result: Result<bool>) -> ! {
+    match result {
+        Ok(true) => std::process::exit(0),
         Ok(false) => std::process::exit(130),
         Err(e) => {
             eprintln!("experiment: {e:#}");
             std::process::exit(1);
         }
     }
+}
+
+/// The launcher: in --bin-dir, or beside this binary.
+fn launch_path(cli: &Cli) -> Result<PathBuf> {
+    let bin_dir = match &cli.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()?
+            .parent()
+            .context("the binary's directory")?
+            .to_path_buf(),
+    };
+    let launch = bin_dir.join("launch");
+    if !launch.is_file() {
+        bail!("no launch binary in {}", bin_dir.display());
+    }
+    Ok(launch)
 }
 
 /// Keeps the trainings named in `only` (all of them when it is empty); the first name that
@@ -241,17 +285,7 @@ fn continue_plan(dir: &Path) -> Result<Plan> {
 }
 
 fn run(cli: &Cli, plan: Plan) -> Result<bool> {
-    let bin_dir = match &cli.bin_dir {
-        Some(d) => d.clone(),
-        None => std::env::current_exe()?
-            .parent()
-            .context("the binary's directory")?
-            .to_path_buf(),
-    };
-    let launch = bin_dir.join("launch");
-    if !launch.is_file() {
-        bail!("no launch binary in {}", bin_dir.display());
-    }
+    let launch = launch_path(cli)?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = cli
         .jobs
@@ -479,14 +513,14 @@ fn finish(plan: &Plan, jobs: usize, board: &Board, interrupted: bool) -> Result<
     Ok(true)
 }
 
-fn clock(d: Duration) -> String {
+pub fn clock(d: Duration) -> String {
     let s = d.as_secs();
     format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
 }
 
 /// Runs `launch` to its end with its output in `log` (and `<log>.stderr.log`), calling `tick`
 /// every 50 ms; stops it on interruption.
-fn launch_and_follow(
+pub fn launch_and_follow(
     mut command: Command,
     log: &Path,
     mut tick: impl FnMut(),
@@ -608,7 +642,7 @@ fn run_study(
         eval.arg("--eval")
             .arg(run)
             .args(["--eval-episodes", &study.eval_episodes.to_string()])
-            .arg("--eval-latency")
+            .arg("--eval-with")
             .arg(&knobs)
             .args([
                 "--instance",

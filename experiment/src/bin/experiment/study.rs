@@ -1,0 +1,252 @@
+//! `experiment experiments/walking-study.toml`: the walking study's evaluations, as many at
+//! once as `--jobs` allows, into `<out>/<name>-<time>/<training>/<condition>/`; then its report
+//! (`experiment::walking_study`). `experiment DIR` on a study directory runs what is missing.
+
+use crate::{Cli, clock, launch_and_follow};
+use anyhow::{Context, Result, bail};
+use experiment::walking_study::{self, PLAN, Plan, WalkingStudy};
+use shared::run_dir::{self, Outcome};
+use std::collections::VecDeque;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// A new study directory for the study file `cli.file`.
+pub fn new_study(cli: &Cli) -> Result<(PathBuf, Plan)> {
+    let study = WalkingStudy::load(&cli.file, cli.quick)?;
+    let dirs = if cli.trained.is_empty() {
+        walking_study::experiment_dirs(&cli.out, &study.from, cli.quick)
+    } else {
+        cli.trained.clone()
+    };
+    let mut trained = walking_study::find_trained(&dirs, &study.policies);
+    if !cli.only.is_empty() {
+        if let Some(unknown) = (cli.only.iter()).find(|n| !trained.iter().any(|t| &t.name == *n)) {
+            bail!("--only {unknown}: no finished training of that name");
+        }
+        trained.retain(|t| cli.only.contains(&t.name));
+    }
+    if trained.is_empty() {
+        let quick = if cli.quick { " --quick" } else { "" };
+        bail!(
+            "no finished training of `{}` in {} (train them first: scripts/experiment \
+             experiments/{}.toml{quick}; or name their experiment directories with --trained DIR)",
+            study.from,
+            if cli.trained.is_empty() {
+                cli.out.display().to_string()
+            } else {
+                "the --trained directories".into()
+            },
+            study.from
+        );
+    }
+    let name = if cli.quick {
+        format!("{}-quick", study.name)
+    } else {
+        study.name.clone()
+    };
+    let dir = shared::provenance::create_timestamped_dir(&cli.out, &name)
+        .with_context(|| format!("creating the study directory in {}", cli.out.display()))?;
+    std::fs::write(
+        dir.join("revision.txt"),
+        shared::provenance::git_revision() + "\n",
+    )?;
+    std::fs::copy(&cli.file, dir.join("experiment.toml"))?;
+    let plan = Plan { study, trained };
+    std::fs::write(dir.join(PLAN), serde_json::to_string_pretty(&plan)?)?;
+    Ok((dir, plan))
+}
+
+/// A study directory to continue.
+pub fn continue_study(dir: &Path) -> Result<(PathBuf, Plan)> {
+    let path = dir.join(PLAN);
+    let text = std::fs::read_to_string(&path).with_context(|| path.display().to_string())?;
+    let plan = serde_json::from_str(&text).with_context(|| path.display().to_string())?;
+    Ok((dir.to_path_buf(), plan))
+}
+
+/// One evaluation: a trained controller under a condition.
+#[derive(Clone)]
+struct Job {
+    trained: usize,
+    condition: usize,
+}
+
+fn finished(eval_dir: &Path) -> bool {
+    experiment::report::find_run(eval_dir)
+        .and_then(|r| run_dir::read_summary(&r).ok())
+        .is_some_and(|s| s.outcome == Outcome::Finished)
+}
+
+/// Runs every evaluation of `plan` not finished yet, then the report; false when interrupted.
+pub fn run(cli: &Cli, launch: &Path, (dir, plan): (PathBuf, Plan)) -> Result<bool> {
+    let jobs: Vec<Job> = (0..plan.trained.len())
+        .flat_map(|t| {
+            (0..plan.study.conditions.len()).map(move |c| Job {
+                trained: t,
+                condition: c,
+            })
+        })
+        .filter(|j| {
+            let (t, c) = (
+                &plan.trained[j.trained],
+                &plan.study.conditions[j.condition],
+            );
+            !finished(&Plan::eval_dir(&dir, &t.name, &c.name))
+        })
+        .collect();
+    let total = plan.trained.len() * plan.study.conditions.len();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let workers = cli.jobs.unwrap_or(cores / 2).clamp(1, jobs.len().max(1));
+    println!(
+        "study {}: {} controllers × {} conditions, {} evaluations to run, {workers} at once; \
+         directory {}",
+        plan.study.name,
+        plan.trained.len(),
+        plan.study.conditions.len(),
+        jobs.len(),
+        dir.display()
+    );
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
+    }
+    let start = Instant::now();
+    let todo = jobs.len();
+    let failures = evaluate_all(cli, launch, &dir, &plan, jobs, workers, &interrupted)?;
+    let wall = start.elapsed();
+    let mut clock_file =
+        (std::fs::OpenOptions::new().create(true).append(true)).open(dir.join("wall-clock.txt"))?;
+    writeln!(
+        clock_file,
+        "{:.0} s ({}) for {todo} of {total} evaluations, {workers} at once",
+        wall.as_secs_f64(),
+        clock(wall)
+    )?;
+    drop(clock_file);
+    let table = walking_study::report(&dir).context("writing the study's report")?;
+    println!(
+        "\n{table}\nevaluations in {}; report, figures and logs in {}",
+        clock(wall),
+        dir.display()
+    );
+    if interrupted.load(Ordering::Relaxed) {
+        println!("interrupted: `experiment {}` runs the rest", dir.display());
+        return Ok(false);
+    }
+    if !failures.is_empty() {
+        bail!(
+            "{} evaluation(s) failed: {}",
+            failures.len(),
+            failures.join(", ")
+        );
+    }
+    Ok(true)
+}
+
+/// `workers` threads taking the next job until none is left; returns the failed ones' names.
+fn evaluate_all(
+    cli: &Cli,
+    launch: &Path,
+    dir: &Path,
+    plan: &Plan,
+    jobs: Vec<Job>,
+    workers: usize,
+    interrupted: &Arc<AtomicBool>,
+) -> Result<Vec<String>> {
+    let count = jobs.len();
+    let queue = Mutex::new(jobs.into_iter().collect::<VecDeque<_>>());
+    let done = Mutex::new((0usize, Vec::<String>::new()));
+    let start = Instant::now();
+    let progress_every = Duration::from_secs(cli.progress_every.max(1));
+    std::thread::scope(|s| {
+        for _ in 0..workers {
+            s.spawn(|| {
+                while !interrupted.load(Ordering::Relaxed) {
+                    let Some(job) = queue.lock().expect("queue").pop_front() else {
+                        break;
+                    };
+                    let name = format!(
+                        "{}/{}",
+                        plan.trained[job.trained].name, plan.study.conditions[job.condition].name
+                    );
+                    let result = evaluate(launch, dir, plan, &job, interrupted);
+                    let mut d = done.lock().expect("progress");
+                    d.0 += 1;
+                    if let Err(e) = result {
+                        println!("{name} FAILED: {e:#}");
+                        d.1.push(name);
+                    }
+                }
+            });
+        }
+        let mut last = Instant::now();
+        while done.lock().expect("progress").0 < count && !interrupted.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(200));
+            if last.elapsed() >= progress_every {
+                last = Instant::now();
+                let k = done.lock().expect("progress").0;
+                let elapsed = start.elapsed().as_secs_f64();
+                let eta = if k > 0 {
+                    clock(Duration::from_secs_f64(
+                        elapsed * (count - k) as f64 / k as f64,
+                    ))
+                } else {
+                    "?".into()
+                };
+                println!(
+                    "evaluations done {k}/{count}  elapsed {}  ETA {eta}",
+                    clock(start.elapsed())
+                );
+            }
+        }
+    });
+    Ok(done.into_inner().expect("progress").1)
+}
+
+/// `launch --eval RUN --eval-with CONDITION.toml` into the job's directory.
+fn evaluate(
+    launch: &Path,
+    dir: &Path,
+    plan: &Plan,
+    job: &Job,
+    interrupted: &AtomicBool,
+) -> Result<()> {
+    let t = &plan.trained[job.trained];
+    let c = &plan.study.conditions[job.condition];
+    let out = Plan::eval_dir(dir, &t.name, &c.name);
+    if out.exists() {
+        std::fs::remove_dir_all(&out)?; // what an interrupted evaluation left
+    }
+    std::fs::create_dir_all(&out)?;
+    let tdir = dir.join(&t.name);
+    let overrides = tdir.join(format!("{}.toml", c.name));
+    std::fs::write(&overrides, c.overrides_toml()?)?;
+    let instance: String = format!("ws{}-{}-{}", std::process::id(), t.name, c.name)
+        .chars()
+        .map(|ch| {
+            if ch.is_ascii_alphanumeric() || ch == '-' {
+                ch
+            } else {
+                '-'
+            }
+        })
+        .collect();
+    let mut eval = Command::new(launch);
+    eval.arg("--eval")
+        .arg(&t.run)
+        .args(["--eval-episodes", &plan.study.eval_episodes.to_string()])
+        .arg("--eval-with")
+        .arg(&overrides)
+        .args(["--instance", &instance, "--runs-dir"])
+        .arg(&out);
+    launch_and_follow(
+        eval,
+        &tdir.join(format!("{}.log", c.name)),
+        || {},
+        interrupted,
+    )
+}

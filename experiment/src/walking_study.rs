@@ -1,0 +1,949 @@
+//! The walking study (`experiments/walking-study.toml`): the controllers a walking experiment
+//! trained (`from = "walk"`), evaluated again, greedily, under each condition of the file: a
+//! command delay on one leg, a tripod or every leg; observation and neighbour delays; a slower
+//! leg; the servo bus profiles; rough ground; a limp, locked or removed leg; pushes. Nothing is
+//! trained again: each condition is one `launch --eval RUN --eval-with CONDITION.toml`.
+//!
+//! Measures of each (policy, seed, condition): the speed kept (the evaluation's speed over the
+//! same controller's speed under `none`, flat ground and no delay), falls per minute, the
+//! sideways drift, the share of steps with the torso up, the feet's swing shares. Per policy and
+//! delay scope, the *breaking delay*: the command delay, interpolated between the delays run,
+//! at which the speed kept falls below 50 %, with a 95 % confidence interval over seeds.
+//! Written into the study directory: `study.json`, `study.csv`, `study.md` and the figures
+//! `speed-kept-delay.png`, `heatmap.png` and `footfall-<condition>-<training>.png`.
+
+use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, register_font};
+use crate::report::{Manifest, find_run, training_finished};
+use crate::spec::{Invalid, SpecError};
+use crate::walk::{EvalSteps, footfall, read_eval_steps, read_walk};
+use plotters::prelude::*;
+use serde::{Deserialize, Serialize};
+use shared::RunConfig;
+use shared::latency_knobs::{Knobs, LatencyConfig};
+use shared::run_config::PolicyKind;
+use shared::run_dir;
+use shared::scenario::{FaultConfig, PerturbationConfig, TerrainConfig};
+use statrs::distribution::{ContinuousCDF, StudentsT};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The name of the reference condition: flat ground, no delay, no fault.
+pub const NONE: &str = "none";
+
+/// The study's plan in its directory: what it evaluates under which conditions.
+pub const PLAN: &str = "plan.json";
+
+/// One evaluation condition: the tables that replace the trained run's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Condition {
+    pub name: String,
+    /// What it varies, for the table and the heatmap (e.g. `command-delay`, `terrain`, `fault`).
+    #[serde(default)]
+    pub family: String,
+    /// A command delay's `[latency.<scope>]` and its steps (the delay figure's points).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scope: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delay_steps: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency: Option<LatencyConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub terrain: Option<TerrainConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub faults: Option<BTreeMap<String, FaultConfig>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturbation: Option<PerturbationConfig>,
+}
+
+/// What `launch --eval-with` reads: the tables a condition replaces.
+#[derive(Serialize)]
+struct Overrides<'a> {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    latency: Option<&'a LatencyConfig>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    terrain: Option<&'a TerrainConfig>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    faults: Option<&'a BTreeMap<String, FaultConfig>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    perturbation: Option<&'a PerturbationConfig>,
+}
+
+impl Condition {
+    fn none() -> Condition {
+        Condition {
+            name: NONE.into(),
+            family: NONE.into(),
+            scope: None,
+            delay_steps: Some(0),
+            latency: None,
+            terrain: None,
+            faults: None,
+            perturbation: None,
+        }
+    }
+
+    /// The file `launch --eval-with` takes for this condition.
+    pub fn overrides_toml(&self) -> Result<String, toml::ser::Error> {
+        toml::to_string(&Overrides {
+            latency: self.latency.as_ref(),
+            terrain: self.terrain.as_ref(),
+            faults: self.faults.as_ref(),
+            perturbation: self.perturbation.as_ref(),
+        })
+    }
+
+    /// `config` under this condition, checked.
+    pub fn apply(&self, config: &RunConfig) -> Result<RunConfig, shared::ConfigError> {
+        let mut c = config.clone();
+        if let Some(l) = &self.latency {
+            c.latency = l.clone();
+        }
+        if let Some(t) = &self.terrain {
+            c.terrain = t.clone();
+        }
+        if let Some(f) = &self.faults {
+            c.faults = f.clone();
+        }
+        if let Some(p) = &self.perturbation {
+            c.perturbation = p.clone();
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct QuickFile {
+    eval_episodes: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StudyFile {
+    name: String,
+    /// The experiment whose trained controllers are evaluated.
+    from: String,
+    /// The policies to evaluate (empty: all the experiment trained).
+    #[serde(default)]
+    policies: Vec<String>,
+    eval_episodes: u64,
+    quick: Option<QuickFile>,
+    /// Command delays (control steps) put on each of `delay_scopes` in turn.
+    #[serde(default)]
+    delays: Vec<u32>,
+    #[serde(default)]
+    delay_scopes: Vec<String>,
+    #[serde(default)]
+    condition: Vec<Condition>,
+}
+
+/// A walking study, resolved.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WalkingStudy {
+    pub name: String,
+    pub from: String,
+    pub quick: bool,
+    pub policies: Vec<PolicyKind>,
+    pub eval_episodes: u64,
+    /// `none` first, then the command delays, then the file's conditions.
+    pub conditions: Vec<Condition>,
+}
+
+/// Whether the TOML file at `path` is a walking study (it names the experiment it takes its
+/// controllers `from`) rather than an experiment of trainings.
+pub fn is_study_file(path: &Path) -> bool {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .is_some_and(|t| t.contains_key("from") && !t.contains_key("training"))
+}
+
+impl StudyFile {
+    fn delay_conditions(&self) -> Vec<Condition> {
+        let mut out = Vec::new();
+        for scope in &self.delay_scopes {
+            for &d in self.delays.iter().filter(|&&d| d > 0) {
+                let mut latency = LatencyConfig::default();
+                let knobs = Knobs {
+                    command_delay_steps: Some(d),
+                    ..Knobs::default()
+                };
+                latency.sections.insert(scope.clone(), knobs);
+                out.push(Condition {
+                    name: format!("{scope}-d{d}"),
+                    family: "command-delay".into(),
+                    scope: Some(scope.clone()),
+                    delay_steps: Some(d),
+                    latency: Some(latency),
+                    ..Condition::none()
+                });
+            }
+        }
+        out
+    }
+
+    fn resolve(self, quick: bool) -> Result<WalkingStudy, (&'static str, String)> {
+        let eval_episodes = match (quick, self.quick) {
+            (false, _) => self.eval_episodes,
+            (true, Some(q)) => q.eval_episodes,
+            (true, None) => return Err(("quick", "no [quick] preset in this file".into())),
+        };
+        if eval_episodes == 0 {
+            return Err(("eval_episodes", "must be at least 1".into()));
+        }
+        let policies = (self.policies.iter())
+            .map(|p| {
+                p.parse::<PolicyKind>()
+                    .map_err(|e| ("policies", e.to_string()))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut conditions = vec![Condition::none()];
+        conditions.extend(self.delay_conditions());
+        for mut c in self.condition {
+            if c.family.is_empty() {
+                c.family = c.name.clone();
+            }
+            conditions.push(c);
+        }
+        check_conditions(&conditions).map_err(|m| ("condition", m.0))?;
+        Ok(WalkingStudy {
+            name: self.name,
+            from: self.from,
+            quick,
+            policies,
+            eval_episodes,
+            conditions,
+        })
+    }
+}
+
+/// Names unique and usable as directories; each condition valid on a default walk config.
+fn check_conditions(conditions: &[Condition]) -> Result<(), Invalid> {
+    let mut names = std::collections::HashSet::new();
+    let probe = RunConfig {
+        episode_steps: u64::MAX,
+        ..RunConfig::default()
+    };
+    for c in conditions {
+        let ok = |ch: char| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_';
+        if c.name.is_empty() || !c.name.chars().all(ok) {
+            return Err(format!("`{}`: a name of letters, digits, - and _", c.name).into());
+        }
+        if !names.insert(c.name.as_str()) {
+            return Err(format!("`{}`: a second condition of that name", c.name).into());
+        }
+        c.apply(&probe).map_err(|e| format!("`{}`: {e}", c.name))?;
+    }
+    Ok(())
+}
+
+impl WalkingStudy {
+    /// Reads and checks a walking study file; with `quick`, its `[quick]` preset.
+    pub fn load(path: &Path, quick: bool) -> Result<WalkingStudy, SpecError> {
+        let p = path.display().to_string();
+        let read = |message: String| SpecError::Read {
+            path: p.clone(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| read(e.to_string()))?;
+        let file: StudyFile = toml::from_str(&text).map_err(|e| read(e.to_string()))?;
+        file.resolve(quick)
+            .map_err(|(entry, message)| SpecError::Invalid {
+                path: p.clone(),
+                entry: entry.into(),
+                message,
+            })
+    }
+}
+
+/// A trained controller the study evaluates.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Trained {
+    pub name: String,
+    pub policy: PolicyKind,
+    pub seed: u64,
+    /// Its training's run directory (with `checkpoints/`).
+    pub run: PathBuf,
+}
+
+/// The experiment directories `<from>-<time>` (`<from>-quick-<time>` with `quick`) in `out`,
+/// oldest first.
+pub fn experiment_dirs(out: &Path, from: &str, quick: bool) -> Vec<PathBuf> {
+    let prefix = if quick {
+        format!("{from}-quick-")
+    } else {
+        format!("{from}-")
+    };
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(out)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            name.strip_prefix(&prefix)
+                .is_some_and(|rest| rest.starts_with(|c: char| c.is_ascii_digit()))
+        })
+        .map(|e| e.path())
+        .collect();
+    dirs.sort();
+    dirs
+}
+
+/// Every finished training of the experiment directories `dirs` of `policies` (all when
+/// empty), the newest directory's where a name is in several; in the experiments' order.
+pub fn find_trained(dirs: &[PathBuf], policies: &[PolicyKind]) -> Vec<Trained> {
+    let mut found: Vec<Trained> = Vec::new();
+    for dir in dirs {
+        let Ok(text) = std::fs::read_to_string(dir.join("manifest.json")) else {
+            continue;
+        };
+        let Ok(manifest) = serde_json::from_str::<Manifest>(&text) else {
+            continue;
+        };
+        for t in &manifest.trainings {
+            let tdir = dir.join(&t.name);
+            let wanted = policies.is_empty() || policies.contains(&t.policy);
+            let Some(run) = find_run(&tdir).filter(|_| wanted && training_finished(&tdir)) else {
+                continue;
+            };
+            let trained = Trained {
+                name: t.name.clone(),
+                policy: t.policy,
+                seed: t.seed,
+                run: std::path::absolute(&run).unwrap_or(run),
+            };
+            match found.iter_mut().find(|f| f.name == t.name) {
+                Some(f) => *f = trained,
+                None => found.push(trained),
+            }
+        }
+    }
+    found
+}
+
+/// The study directory's plan (`plan.json`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Plan {
+    pub study: WalkingStudy,
+    pub trained: Vec<Trained>,
+}
+
+impl Plan {
+    /// Where the evaluation of `trained` under `condition` goes.
+    pub fn eval_dir(dir: &Path, trained: &str, condition: &str) -> PathBuf {
+        dir.join(trained).join(condition)
+    }
+}
+
+/// One evaluation of the study: a row of `study.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StudyRow {
+    pub policy: PolicyKind,
+    pub seed: u64,
+    pub training: String,
+    pub condition: String,
+    pub family: String,
+    pub scope: Option<String>,
+    pub delay_steps: Option<u32>,
+    /// Distance over the episodes' full length (an episode that a fall ended walks no further).
+    pub speed_m_s: f64,
+    /// Distance over the seconds walked (until the falls).
+    pub walked_speed_m_s: f64,
+    /// `speed_m_s` over the same controller's under `none`.
+    pub speed_kept: f64,
+    pub falls: u64,
+    /// Falls per minute walked.
+    pub falls_per_min: f64,
+    pub lateral_drift_fraction: f64,
+    pub height_ok_fraction: f64,
+    pub swing_fraction_min: f64,
+    pub swing_fraction_max: f64,
+    pub seconds: f64,
+}
+
+/// An evaluation run's walk, all its episodes together.
+struct Measured {
+    /// Distance over the episodes' full length: an episode a fall ended walks no further.
+    speed_m_s: f64,
+    /// Distance over the seconds walked.
+    walked_speed_m_s: f64,
+    falls: u64,
+    drift: f64,
+    height: f64,
+    swing: (f64, f64),
+    seconds: f64,
+}
+
+fn measure(run: &Path) -> Option<Measured> {
+    let walk = run_dir::read_summary(run).ok()?.walk?;
+    let episodes = read_walk(run).ok()?;
+    let config = RunConfig::load(&run.join(run_dir::CONFIG)).ok()?;
+    let full = episodes.len() as f64 * config.episode_steps as f64 / config.sim.control_hz;
+    Some(Measured {
+        speed_m_s: walk.distance_m / full.max(1e-9),
+        walked_speed_m_s: walk.speed_m_s,
+        falls: episodes.iter().filter(|m| m.fell).count() as u64,
+        drift: walk.lateral_drift_fraction,
+        height: walk.height_ok_fraction,
+        swing: (walk.swing_fraction_min, walk.swing_fraction_max),
+        seconds: walk.seconds,
+    })
+}
+
+/// Every finished evaluation of the study in `dir`.
+pub fn rows(dir: &Path, plan: &Plan) -> Vec<StudyRow> {
+    let mut rows = Vec::new();
+    for t in &plan.trained {
+        let reference = find_run(&Plan::eval_dir(dir, &t.name, NONE))
+            .and_then(|r| measure(&r))
+            .map(|m| m.speed_m_s);
+        for c in &plan.study.conditions {
+            let Some(run) = find_run(&Plan::eval_dir(dir, &t.name, &c.name)) else {
+                continue;
+            };
+            let Some(m) = measure(&run) else {
+                continue;
+            };
+            let kept = (reference.filter(|r| r.abs() > 1e-9)).map_or(f64::NAN, |r| m.speed_m_s / r);
+            rows.push(StudyRow {
+                policy: t.policy,
+                seed: t.seed,
+                training: t.name.clone(),
+                condition: c.name.clone(),
+                family: c.family.clone(),
+                scope: c.scope.clone(),
+                delay_steps: c.delay_steps,
+                speed_m_s: m.speed_m_s,
+                walked_speed_m_s: m.walked_speed_m_s,
+                speed_kept: kept,
+                falls: m.falls,
+                falls_per_min: m.falls as f64 / (m.seconds / 60.0).max(1e-9),
+                lateral_drift_fraction: m.drift,
+                height_ok_fraction: m.height,
+                swing_fraction_min: m.swing.0,
+                swing_fraction_max: m.swing.1,
+                seconds: m.seconds,
+            });
+        }
+    }
+    rows
+}
+
+/// Mean and half-width of the 95 % confidence interval of `x` (Student's t; 0 for one value).
+pub fn mean_ci95(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    if x.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = x.iter().sum::<f64>() / n;
+    if x.len() < 2 {
+        return (mean, 0.0);
+    }
+    let sd = (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    let t = StudentsT::new(0.0, 1.0, n - 1.0).map_or(f64::NAN, |d| d.inverse_cdf(0.975));
+    (mean, t * sd / n.sqrt())
+}
+
+/// The delay at which `points` (delay, speed kept), sorted by delay, first fall below `bar`,
+/// interpolated linearly; None if they never do.
+pub fn breaking_delay(points: &[(f64, f64)], bar: f64) -> Option<f64> {
+    let first = points.first()?;
+    if first.1 < bar {
+        return Some(first.0);
+    }
+    points.windows(2).find_map(|w| {
+        let ((d0, k0), (d1, k1)) = (w[0], w[1]);
+        (k1 < bar).then(|| d0 + (d1 - d0) * (k0 - bar) / (k0 - k1))
+    })
+}
+
+/// The breaking delay of one policy on one delay scope, over its seeds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BreakingDelay {
+    pub policy: PolicyKind,
+    pub scope: String,
+    /// Mean over seeds, control steps; a seed whose speed never fell below 50 % counts as the
+    /// largest delay run (then the mean is a lower bound, and `censored_seeds` says how many).
+    pub breaking_delay_steps: f64,
+    pub ci95: f64,
+    pub per_seed: Vec<Option<f64>>,
+    pub censored_seeds: usize,
+    pub max_delay_steps: u32,
+}
+
+/// Every policy's breaking delay on every delay scope of `study`.
+pub fn breaking_delays(rows: &[StudyRow], study: &WalkingStudy) -> Vec<BreakingDelay> {
+    let mut scopes: Vec<&str> = (study.conditions.iter())
+        .filter_map(|c| c.scope.as_deref())
+        .collect();
+    scopes.dedup();
+    let max_delay = (study.conditions.iter())
+        .filter_map(|c| c.delay_steps)
+        .max()
+        .unwrap_or(0);
+    let mut out = Vec::new();
+    for policy in policies_of(rows) {
+        for scope in &scopes {
+            let mut seeds: Vec<u64> = rows
+                .iter()
+                .filter(|r| r.policy == policy)
+                .map(|r| r.seed)
+                .collect();
+            seeds.sort_unstable();
+            seeds.dedup();
+            let per_seed: Vec<Option<f64>> = seeds
+                .iter()
+                .map(|&s| breaking_delay(&delay_points(rows, policy, s, scope), 0.5))
+                .collect();
+            let values: Vec<f64> = (per_seed.iter())
+                .map(|d| d.unwrap_or(f64::from(max_delay)))
+                .collect();
+            let (mean, ci) = mean_ci95(&values);
+            out.push(BreakingDelay {
+                policy,
+                scope: scope.to_string(),
+                breaking_delay_steps: mean,
+                ci95: ci,
+                censored_seeds: per_seed.iter().filter(|d| d.is_none()).count(),
+                per_seed,
+                max_delay_steps: max_delay,
+            });
+        }
+    }
+    out
+}
+
+/// (delay, speed kept) of one controller on `scope`, from `none` (delay 0) on.
+fn delay_points(rows: &[StudyRow], policy: PolicyKind, seed: u64, scope: &str) -> Vec<(f64, f64)> {
+    let mut points: Vec<(f64, f64)> = (rows.iter())
+        .filter(|r| r.policy == policy && r.seed == seed)
+        .filter(|r| r.condition == NONE || r.scope.as_deref() == Some(scope))
+        .filter_map(|r| Some((f64::from(r.delay_steps?), r.speed_kept)))
+        .collect();
+    points.sort_by(|a, b| a.0.total_cmp(&b.0));
+    points
+}
+
+/// The policies of `rows`, in `PolicyKind::ALL` order.
+fn policies_of(rows: &[StudyRow]) -> Vec<PolicyKind> {
+    (PolicyKind::ALL.into_iter())
+        .filter(|p| rows.iter().any(|r| r.policy == *p))
+        .collect()
+}
+
+/// `study.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StudyReport {
+    pub name: String,
+    pub eval_episodes: u64,
+    pub conditions: Vec<Condition>,
+    pub trained: Vec<Trained>,
+    /// One per (policy, seed, condition).
+    pub rows: Vec<StudyRow>,
+    /// Per policy and delay scope; `breaking_delay_steps` of the scope `all` is the headline.
+    pub breaking_delay: Vec<BreakingDelay>,
+    /// The evaluations' wall clock, from `wall-clock.txt`.
+    pub wall_clock: Vec<String>,
+}
+
+/// The table: per condition, each policy's mean speed kept ± CI and falls per minute.
+pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]) -> String {
+    let policies = policies_of(rows);
+    let names: Vec<String> = policies.iter().map(|p| p.to_string()).collect();
+    let mut t = format!(
+        "Speed kept (mean ± 95 % CI over seeds) and falls per minute (mean).\n\n| condition | {} |\n|---|{}\n",
+        names.join(" | "),
+        "---|".repeat(names.len())
+    );
+    for c in &study.conditions {
+        let cells: Vec<String> = policies
+            .iter()
+            .map(|&p| {
+                let of: Vec<&StudyRow> = (rows.iter())
+                    .filter(|r| r.policy == p && r.condition == c.name)
+                    .collect();
+                if of.is_empty() {
+                    return "–".into();
+                }
+                let kept: Vec<f64> = of.iter().map(|r| r.speed_kept).collect();
+                let falls = of.iter().map(|r| r.falls_per_min).sum::<f64>() / of.len() as f64;
+                let (m, ci) = mean_ci95(&kept);
+                format!("{:.0} ± {:.0} % · {falls:.1}/min", 100.0 * m, 100.0 * ci)
+            })
+            .collect();
+        t.push_str(&format!("| {} | {} |\n", c.name, cells.join(" | ")));
+    }
+    t.push_str("\nBreaking delay (speed kept below 50 %), control steps of 20 ms, mean ± 95 % CI over seeds:\n\n| policy | scope | breaking delay | seeds that never broke |\n|---|---|---|---|\n");
+    for b in breaking {
+        let bound = if b.censored_seeds > 0 { "≥ " } else { "" };
+        t.push_str(&format!(
+            "| {} | {} | {bound}{:.2} ± {:.2} | {} of {} (counted as {}) |\n",
+            b.policy,
+            b.scope,
+            b.breaking_delay_steps,
+            b.ci95,
+            b.censored_seeds,
+            b.per_seed.len(),
+            b.max_delay_steps
+        ));
+    }
+    t
+}
+
+/// Writes the study's report into `dir`; returns the table.
+pub fn report(dir: &Path) -> Result<String, crate::report::ReportError> {
+    let io = |p: &Path, e: &dyn std::fmt::Display| crate::report::ReportError::Io {
+        path: p.display().to_string(),
+        message: e.to_string(),
+    };
+    let plan_path = dir.join(PLAN);
+    let text = std::fs::read_to_string(&plan_path).map_err(|e| io(&plan_path, &e))?;
+    let plan: Plan = serde_json::from_str(&text).map_err(|e| io(&plan_path, &e))?;
+    let rows = rows(dir, &plan);
+    let breaking = breaking_delays(&rows, &plan.study);
+    let wall_clock = std::fs::read_to_string(dir.join("wall-clock.txt"))
+        .map(|t| t.lines().map(str::to_string).collect())
+        .unwrap_or_default();
+    let out = StudyReport {
+        name: plan.study.name.clone(),
+        eval_episodes: plan.study.eval_episodes,
+        conditions: plan.study.conditions.clone(),
+        trained: plan.trained.clone(),
+        rows: rows.clone(),
+        breaking_delay: breaking.clone(),
+        wall_clock,
+    };
+    let json = dir.join("study.json");
+    let text = serde_json::to_string_pretty(&out).map_err(|e| io(&json, &e))?;
+    std::fs::write(&json, text).map_err(|e| io(&json, &e))?;
+    write_csv(&dir.join("study.csv"), &rows).map_err(|e| io(&dir.join("study.csv"), &e))?;
+    let table = table(&rows, &plan.study, &breaking);
+    std::fs::write(dir.join("study.md"), &table).map_err(|e| io(&dir.join("study.md"), &e))?;
+    if !rows.is_empty() {
+        plot_delays(&rows, &plan.study, &dir.join("speed-kept-delay.png"))?;
+        heatmap(&rows, &plan.study, &dir.join("heatmap.png"))?;
+        footfalls(dir, &plan)?;
+    }
+    Ok(table)
+}
+
+fn write_csv(path: &Path, rows: &[StudyRow]) -> Result<(), csv::Error> {
+    let mut w = csv::Writer::from_path(path)?;
+    for r in rows {
+        w.serialize(r)?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+fn plot_error(path: &Path) -> impl Fn(DrawError) -> PlotError + '_ {
+    move |e| PlotError::new(path, e.0)
+}
+
+/// Speed kept against the command delay: a panel per scope, a line per policy (mean over
+/// seeds) in a band of its 95 % confidence interval.
+fn plot_delays(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), PlotError> {
+    register_font();
+    let mut scopes: Vec<&str> = (study.conditions.iter())
+        .filter_map(|c| c.scope.as_deref())
+        .collect();
+    scopes.dedup();
+    let max_delay = f64::from(
+        (study.conditions.iter())
+            .filter_map(|c| c.delay_steps)
+            .max()
+            .unwrap_or(1),
+    );
+    let root = BitMapBackend::new(png, (1500, 520)).into_drawing_area();
+    let draw = || -> Drawn {
+        let e = |e: DrawingAreaErrorKind<_>| format!("{e:?}");
+        root.fill(&WHITE).map_err(e)?;
+        let panels = root.split_evenly((1, scopes.len().max(1)));
+        for (panel, scope) in panels.iter().zip(&scopes) {
+            let mut chart = ChartBuilder::on(panel)
+                .caption(format!("command delay on {scope}"), (FONT, 18))
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(60)
+                .build_cartesian_2d(-0.2..max_delay + 0.2, 0.0..1.4)
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .x_desc("delay, control steps of 20 ms")
+                .y_desc("speed kept (of the same controller's, no delay)")
+                .label_style((FONT, 13))
+                .draw()
+                .map_err(e)?;
+            chart
+                .draw_series(LineSeries::new(
+                    [(-0.2, 0.5), (max_delay + 0.2, 0.5)],
+                    BLACK.mix(0.4).stroke_width(1),
+                ))
+                .map_err(e)?;
+            for (pi, policy) in policies_of(rows).into_iter().enumerate() {
+                let band = delay_band(rows, policy, scope);
+                let colour = Palette99::pick(pi).to_rgba();
+                let mut outline: Vec<(f64, f64)> =
+                    band.iter().map(|&(d, m, c)| (d, m + c)).collect();
+                outline.extend(band.iter().rev().map(|&(d, m, c)| (d, m - c)));
+                chart
+                    .draw_series([Polygon::new(outline, colour.mix(0.2).filled())])
+                    .map_err(e)?;
+                let line: Vec<(f64, f64)> = band.iter().map(|&(d, m, _)| (d, m)).collect();
+                chart
+                    .draw_series(LineSeries::new(line.clone(), colour.stroke_width(2)))
+                    .map_err(e)?
+                    .label(policy.to_string())
+                    .legend(move |(x, y)| {
+                        PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(3))
+                    });
+                chart
+                    .draw_series(line.iter().map(|&p| Circle::new(p, 4, colour.filled())))
+                    .map_err(e)?;
+            }
+            draw_legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
+        }
+        root.present().map_err(e)?;
+        Ok(())
+    };
+    draw().map_err(plot_error(png))
+}
+
+/// (delay, mean speed kept, CI half-width) of `policy` on `scope`, over its seeds.
+fn delay_band(rows: &[StudyRow], policy: PolicyKind, scope: &str) -> Vec<(f64, f64, f64)> {
+    let mut delays: Vec<u32> = (rows.iter())
+        .filter(|r| r.policy == policy)
+        .filter(|r| r.condition == NONE || r.scope.as_deref() == Some(scope))
+        .filter_map(|r| r.delay_steps)
+        .collect();
+    delays.sort_unstable();
+    delays.dedup();
+    delays
+        .into_iter()
+        .map(|d| {
+            let kept: Vec<f64> = (rows.iter())
+                .filter(|r| r.policy == policy && r.delay_steps == Some(d))
+                .filter(|r| r.condition == NONE || r.scope.as_deref() == Some(scope))
+                .map(|r| r.speed_kept)
+                .collect();
+            let (m, ci) = mean_ci95(&kept);
+            (f64::from(d), m, ci)
+        })
+        .collect()
+}
+
+/// A cell per (condition, policy), coloured by the mean speed kept over seeds.
+fn heatmap(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), PlotError> {
+    register_font();
+    let policies = policies_of(rows);
+    let names: Vec<&str> = study.conditions.iter().map(|c| c.name.as_str()).collect();
+    let height = 120 + 24 * names.len() as u32;
+    let root =
+        BitMapBackend::new(png, (260 + 170 * policies.len() as u32, height)).into_drawing_area();
+    let draw = || -> Drawn {
+        let e = |e: DrawingAreaErrorKind<_>| format!("{e:?}");
+        root.fill(&WHITE).map_err(e)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption("speed kept, mean over seeds", (FONT, 20))
+            .margin(12)
+            .x_label_area_size(30)
+            .y_label_area_size(160)
+            .build_cartesian_2d(0.0..policies.len() as f64, 0.0..names.len() as f64)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_labels(policies.len() * 2 + 1)
+            .y_labels(names.len() * 2 + 1)
+            .x_label_formatter(&|x| {
+                label_at(*x, &policies.iter().map(|p| p.name()).collect::<Vec<_>>())
+            })
+            .y_label_formatter(&|y| label_at(names.len() as f64 - *y, &names))
+            .label_style((FONT, 13))
+            .draw()
+            .map_err(e)?;
+        for (pi, &policy) in policies.iter().enumerate() {
+            for (ci, name) in names.iter().enumerate() {
+                let kept: Vec<f64> = (rows.iter())
+                    .filter(|r| r.policy == policy && r.condition == *name)
+                    .map(|r| r.speed_kept)
+                    .collect();
+                let (m, _) = mean_ci95(&kept);
+                let y = (names.len() - 1 - ci) as f64;
+                let colour = kept_colour(m);
+                let (x0, x1) = (pi as f64 + 0.02, pi as f64 + 0.98);
+                chart
+                    .draw_series([Rectangle::new(
+                        [(x0, y + 0.04), (x1, y + 0.96)],
+                        colour.filled(),
+                    )])
+                    .map_err(e)?;
+                let text = if m.is_finite() {
+                    format!("{:.0} %", 100.0 * m)
+                } else {
+                    "–".into()
+                };
+                chart
+                    .draw_series([Text::new(text, (pi as f64 + 0.42, y + 0.7), (FONT, 13))])
+                    .map_err(e)?;
+            }
+        }
+        root.present().map_err(e)?;
+        Ok(())
+    };
+    draw().map_err(plot_error(png))
+}
+
+/// The label of the cell that `x` (an axis position) falls in, at cell centres only.
+fn label_at(x: f64, labels: &[&str]) -> String {
+    let i = x.floor();
+    if (x - i - 0.5).abs() > 0.26 || i < 0.0 {
+        return String::new();
+    }
+    labels
+        .get(i as usize)
+        .map_or(String::new(), |l| l.to_string())
+}
+
+/// Red (0) through yellow (0.5) to green (1 and more); grey for no value.
+fn kept_colour(k: f64) -> RGBColor {
+    if !k.is_finite() {
+        return RGBColor(200, 200, 200);
+    }
+    let k = k.clamp(0.0, 1.0);
+    let (r, g) = if k < 0.5 {
+        (230.0, 80.0 + 300.0 * k)
+    } else {
+        (230.0 - 360.0 * (k - 0.5), 230.0)
+    };
+    RGBColor(r as u8, g as u8, 90)
+}
+
+/// The footfall diagram of each controller's first seed under each condition that makes a leg
+/// limp (`footfall-<condition>-<training>.png`), beside its own under `none`.
+fn footfalls(dir: &Path, plan: &Plan) -> Result<(), PlotError> {
+    let limp: Vec<&Condition> = (plan.study.conditions.iter())
+        .filter(|c| c.name == NONE || c.family == "limp")
+        .collect();
+    for policy in PolicyKind::ALL {
+        let Some(t) = plan
+            .trained
+            .iter()
+            .filter(|t| t.policy == policy)
+            .min_by_key(|t| t.seed)
+        else {
+            continue;
+        };
+        let dt =
+            RunConfig::load(&t.run.join(run_dir::CONFIG)).map_or(0.02, |c| 1.0 / c.sim.control_hz);
+        for c in &limp {
+            let Some(run) = find_run(&Plan::eval_dir(dir, &t.name, &c.name)) else {
+                continue;
+            };
+            let Ok(steps): Result<EvalSteps, _> = read_eval_steps(&run, dt) else {
+                continue;
+            };
+            let title = format!("{} under {}: feet on the ground (black)", t.name, c.name);
+            let png = dir.join(format!("footfall-{}-{}.png", c.name, t.name));
+            footfall(&steps, &title, &png)?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FILE: &str = r#"
+name = "ws"
+from = "walk"
+eval_episodes = 3
+delays = [0, 1, 2]
+delay_scopes = ["L1", "all"]
+[quick]
+eval_episodes = 1
+[[condition]]
+name = "limp-L1"
+family = "limp"
+faults = { L1 = { mode = "limp" } }
+[[condition]]
+name = "rough-2cm"
+terrain = { kind = "heightfield", amplitude_m = 0.02 }
+"#;
+
+    fn load(text: &str, quick: bool) -> Result<WalkingStudy, String> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.toml");
+        std::fs::write(&path, text).unwrap();
+        assert!(is_study_file(&path));
+        WalkingStudy::load(&path, quick).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn a_study_file_resolves_into_none_the_delays_and_its_conditions() {
+        let s = load(FILE, false).unwrap();
+        let names: Vec<&str> = s.conditions.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "none",
+                "L1-d1",
+                "L1-d2",
+                "all-d1",
+                "all-d2",
+                "limp-L1",
+                "rough-2cm"
+            ]
+        );
+        assert_eq!(s.eval_episodes, 3);
+        assert_eq!(load(FILE, true).unwrap().eval_episodes, 1);
+        assert_eq!(s.conditions[6].family, "rough-2cm");
+        let toml = s.conditions[5].overrides_toml().unwrap();
+        assert!(
+            toml.contains("[faults.L1]") && toml.contains("mode = \"limp\""),
+            "{toml}"
+        );
+        assert!(!toml.contains("latency"), "{toml}");
+        let applied = s.conditions[1].apply(&RunConfig::default()).unwrap();
+        let l1 = applied.latency.leg(shared::Leg::L1);
+        assert_eq!(l1.command_delay, shared::latency_knobs::Delay::Steps(1));
+    }
+
+    #[test]
+    fn bad_conditions_are_refused_with_their_name() {
+        for (extra, wanted) in [
+            (
+                "[[condition]]\nname = \"x\"\nfaults = { L7 = { mode = \"limp\" } }\n",
+                "faults.L7",
+            ),
+            (
+                "[[condition]]\nname = \"x\"\nfaults = { L1 = { mode = \"wobbly\" } }\n",
+                "wobbly",
+            ),
+            (
+                "[[condition]]\nname = \"x\"\nterrain = { kind = \"heightfield\", amplitude_m = -0.01 }\n",
+                "terrain.amplitude_m",
+            ),
+            ("[[condition]]\nname = \"none\"\n", "second condition"),
+        ] {
+            let err = load(&format!("{FILE}{extra}"), false).unwrap_err();
+            assert!(err.contains(wanted), "{err}");
+        }
+    }
+
+    #[test]
+    fn the_breaking_delay_is_interpolated_and_none_when_the_speed_holds() {
+        let points = [(0.0, 1.0), (1.0, 0.9), (2.0, 0.7), (4.0, 0.3)];
+        let d = breaking_delay(&points, 0.5).unwrap();
+        assert!((d - 3.0).abs() < 1e-9, "{d}");
+        assert_eq!(breaking_delay(&[(0.0, 1.0), (4.0, 0.6)], 0.5), None);
+        assert_eq!(breaking_delay(&[(0.0, 0.4)], 0.5), Some(0.0));
+        let (m, ci) = mean_ci95(&[1.0, 2.0, 3.0]);
+        assert!((m - 2.0).abs() < 1e-12);
+        // t(0.975, 2) = 4.303: 4.303 · 1 / √3.
+        assert!((ci - 4.302_65 / 3f64.sqrt()).abs() < 1e-3, "{ci}");
+    }
+}
