@@ -444,6 +444,56 @@ mod tests {
         assert_eq!(clip((-10.0, -10.0), (-1.0, 60.0), size), None);
     }
 
+    /// The RGB pixels of one frame of the standing robot under `config`.
+    fn drawn(config: &RunConfig) -> Vec<u8> {
+        register_font();
+        let model = RobotModel::phantomx().unwrap();
+        let scene = Scene::of(config, &model).unwrap();
+        let s = BodyState {
+            torso_position: [0.0, 0.0, 0.11],
+            torso_quaternion: [0.0, 0.0, 0.0, 1.0],
+            ..BodyState::default()
+        };
+        let o = Options::default();
+        let mut buf = vec![0u8; (o.width * o.height * 3) as usize];
+        {
+            let area =
+                BitMapBackend::with_buffer(&mut buf, (o.width, o.height)).into_drawing_area();
+            frame(&area, (&model, &scene), &s, (&o, "test")).unwrap();
+            area.present().unwrap();
+        }
+        buf
+    }
+
+    /// Pixels in a limp leg's orange (shaded).
+    fn orange(buf: &[u8]) -> usize {
+        (buf.chunks(3))
+            .filter(|p| {
+                let (r, g, b) = (f32::from(p[0]), f32::from(p[1]), f32::from(p[2]));
+                r > 1.4 * g && g > 2.0 * b
+            })
+            .count()
+    }
+
+    #[test]
+    fn a_limp_leg_is_drawn_in_its_colour_and_rough_ground_bends_the_grid() {
+        use shared::scenario::{FaultConfig, FaultMode, TerrainKind};
+        let sound = RunConfig::default();
+        let mut limp = sound.clone();
+        let fault = FaultConfig {
+            mode: FaultMode::Limp,
+            torque_scale: None,
+            at_step: 0,
+        };
+        limp.faults.insert("L1".into(), fault);
+        assert_eq!(orange(&drawn(&sound)), 0);
+        assert!(orange(&drawn(&limp)) > 20, "the limp leg is orange");
+        let mut rough = sound.clone();
+        rough.terrain.kind = TerrainKind::Heightfield;
+        rough.terrain.amplitude_m = 0.03;
+        assert_ne!(drawn(&rough), drawn(&sound), "the grid follows the heights");
+    }
+
     #[test]
     fn the_camera_puts_the_target_at_the_centre_and_height_up() {
         let o = Options::default();

@@ -738,6 +738,19 @@ mod tests {
                 "1..=77",
             ),
             ("record = \"some\"", "unknown record mode"),
+            ("[faults.L1]\nmode = \"broken\"", "broken"),
+            ("[faults.L9]\nmode = \"limp\"", "faults.L9"),
+            ("[faults.R2]\nmode = \"weak\"", "faults.R2.torque_scale"),
+            (
+                "[faults.L1]\nmode = \"limp\"\nat_step = 150",
+                "faults.L1.at_step",
+            ),
+            (
+                "[terrain]\nkind = \"heightfield\"\namplitude_m = -0.01",
+                "terrain.amplitude_m",
+            ),
+            ("[terrain]\nkind = \"hills\"", "hills"),
+            ("[perturbation]\npush_n = -2", "perturbation.push_n"),
         ];
         for (text, field) in cases {
             let e = parse_toml::<RunConfig>(text, Path::new("bad.toml"))

@@ -12,7 +12,11 @@ const STEPS: u64 = 12;
 
 /// A run directory holding a config and a log of two episodes (the second has `STEPS` states).
 fn recorded_run(dir: &Path) {
-    std::fs::write(dir.join(run_dir::CONFIG), RunConfig::default().to_toml()).unwrap();
+    recorded_run_of(dir, &RunConfig::default());
+}
+
+fn recorded_run_of(dir: &Path, config: &RunConfig) {
+    std::fs::write(dir.join(run_dir::CONFIG), config.to_toml()).unwrap();
     let mut log = LogWriter::create(&dir.join(run_dir::BUS_LOG)).unwrap();
     let mut seq = 0;
     for (episode, steps) in [(0, 3), (1, STEPS)] {
@@ -117,4 +121,46 @@ fn a_recorded_run_converts_with_a_frame_per_state() {
         Some(&(states - 1))
     );
     assert!(rows.len() > 19 + 6 + 2 * 18, "{} entities", rows.len());
+}
+
+#[test]
+fn rough_ground_and_faulty_legs_are_in_the_recording() {
+    use shared::scenario::{FaultConfig, FaultMode, TerrainKind};
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = RunConfig::default();
+    config.terrain.kind = TerrainKind::Heightfield;
+    config.terrain.amplitude_m = 0.02;
+    for (leg, mode) in [("L1", FaultMode::Limp), ("R2", FaultMode::Removed)] {
+        let fault = FaultConfig {
+            mode,
+            torque_scale: None,
+            at_step: 0,
+        };
+        config.faults.insert(leg.into(), fault);
+    }
+    recorded_run_of(dir.path(), &config);
+    let written = viewer::write_rrd(dir.path(), None, None).unwrap();
+    let rows = rows_per_entity(&written.path);
+    assert_eq!(
+        rows.get("/faults"),
+        Some(&0),
+        "the faults, in words: {rows:?}"
+    );
+    assert_eq!(rows.get("/world/ground"), Some(&0));
+    let model = robot::RobotModel::phantomx().unwrap();
+    let link_of = |joint: usize| &model.links[model.joints[joint].child].name;
+    let (l1_tibia, r2_tibia) = (link_of(2), link_of(shared::Leg::R2.index() * 3 + 2));
+    assert!(
+        rows.contains_key(&format!("/robot/{l1_tibia}/shape_0")),
+        "a limp leg is drawn"
+    );
+    assert!(
+        !rows.contains_key(&format!("/robot/{r2_tibia}/shape_0")),
+        "a removed leg is not: {rows:?}"
+    );
+    // Without a fault there are no words for one.
+    let flat = tempfile::tempdir().unwrap();
+    recorded_run(flat.path());
+    let rows = rows_per_entity(&viewer::write_rrd(flat.path(), None, None).unwrap().path);
+    assert!(!rows.contains_key("/faults"));
 }
