@@ -323,14 +323,53 @@ pub fn find_trained(dirs: &[PathBuf], policies: &[PolicyKind]) -> Vec<Trained> {
     found
 }
 
+/// Where a study finds its trained controllers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Sources {
+    /// Every `<from>-<time>` experiment directory in this directory, as it is when the study
+    /// runs (or continues: trainings finished since then join the study).
+    Newest(PathBuf),
+    /// These experiment directories.
+    Dirs(Vec<PathBuf>),
+}
+
 /// The study directory's plan (`plan.json`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Plan {
     pub study: WalkingStudy,
+    pub sources: Sources,
     pub trained: Vec<Trained>,
 }
 
 impl Plan {
+    /// The plan of `study`, with every finished training its sources hold.
+    pub fn new(study: WalkingStudy, sources: Sources) -> Plan {
+        let mut plan = Plan {
+            study,
+            sources,
+            trained: Vec::new(),
+        };
+        plan.refresh();
+        plan
+    }
+
+    /// Adds the trainings of its sources that finished since (those it has stay as they are);
+    /// returns their names.
+    pub fn refresh(&mut self) -> Vec<String> {
+        let dirs = match &self.sources {
+            Sources::Newest(out) => experiment_dirs(out, &self.study.from, self.study.quick),
+            Sources::Dirs(dirs) => dirs.clone(),
+        };
+        let mut added = Vec::new();
+        for t in find_trained(&dirs, &self.study.policies) {
+            if !self.trained.iter().any(|have| have.name == t.name) {
+                added.push(t.name.clone());
+                self.trained.push(t);
+            }
+        }
+        added
+    }
+
     /// Where the evaluation of `trained` under `condition` goes.
     pub fn eval_dir(dir: &Path, trained: &str, condition: &str) -> PathBuf {
         dir.join(trained).join(condition)

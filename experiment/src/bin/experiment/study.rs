@@ -4,7 +4,7 @@
 
 use crate::{Cli, clock, launch_and_follow};
 use anyhow::{Context, Result, bail};
-use experiment::walking_study::{self, PLAN, Plan, WalkingStudy};
+use experiment::walking_study::{self, PLAN, Plan, Sources, WalkingStudy};
 use shared::run_dir::{self, Outcome};
 use std::collections::VecDeque;
 use std::io::Write;
@@ -17,19 +17,23 @@ use std::time::{Duration, Instant};
 /// A new study directory for the study file `cli.file`.
 pub fn new_study(cli: &Cli) -> Result<(PathBuf, Plan)> {
     let study = WalkingStudy::load(&cli.file, cli.quick)?;
-    let dirs = if cli.trained.is_empty() {
-        walking_study::experiment_dirs(&cli.out, &study.from, cli.quick)
+    let sources = if cli.trained.is_empty() {
+        Sources::Newest(std::path::absolute(&cli.out)?)
     } else {
-        cli.trained.clone()
+        let dirs = cli.trained.iter().map(std::path::absolute);
+        Sources::Dirs(dirs.collect::<Result<_, _>>()?)
     };
-    let mut trained = walking_study::find_trained(&dirs, &study.policies);
+    let mut plan = Plan::new(study, sources);
     if !cli.only.is_empty() {
+        let trained = &plan.trained;
         if let Some(unknown) = (cli.only.iter()).find(|n| !trained.iter().any(|t| &t.name == *n)) {
             bail!("--only {unknown}: no finished training of that name");
         }
-        trained.retain(|t| cli.only.contains(&t.name));
+        plan.trained.retain(|t| cli.only.contains(&t.name));
+        plan.sources = Sources::Dirs(Vec::new()); // no others join later
     }
-    if trained.is_empty() {
+    let study = &plan.study;
+    if plan.trained.is_empty() {
         let quick = if cli.quick { " --quick" } else { "" };
         bail!(
             "no finished training of `{}` in {} (train them first: scripts/experiment \
@@ -55,16 +59,20 @@ pub fn new_study(cli: &Cli) -> Result<(PathBuf, Plan)> {
         shared::provenance::git_revision() + "\n",
     )?;
     std::fs::copy(&cli.file, dir.join("experiment.toml"))?;
-    let plan = Plan { study, trained };
     std::fs::write(dir.join(PLAN), serde_json::to_string_pretty(&plan)?)?;
     Ok((dir, plan))
 }
 
-/// A study directory to continue.
+/// A study directory to continue, with the trainings of its sources that finished since.
 pub fn continue_study(dir: &Path) -> Result<(PathBuf, Plan)> {
     let path = dir.join(PLAN);
     let text = std::fs::read_to_string(&path).with_context(|| path.display().to_string())?;
-    let plan = serde_json::from_str(&text).with_context(|| path.display().to_string())?;
+    let mut plan: Plan = serde_json::from_str(&text).with_context(|| path.display().to_string())?;
+    let added = plan.refresh();
+    if !added.is_empty() {
+        println!("joining the study, trained since: {}", added.join(", "));
+        std::fs::write(&path, serde_json::to_string_pretty(&plan)?)?;
+    }
     Ok((dir.to_path_buf(), plan))
 }
 
