@@ -302,14 +302,18 @@ struct Scene {
 }
 
 impl Scene {
-    fn of(config: &RunConfig, model: &RobotModel) -> Result<Scene, shared::ConfigError> {
+    fn of(
+        config: &RunConfig,
+        model: &RobotModel,
+        episode: u64,
+    ) -> Result<Scene, shared::ConfigError> {
         let faults = config.faults()?;
         let mut link_faults = vec![None; model.links.len()];
         for (j, joint) in model.joints.iter().enumerate() {
             link_faults[joint.child] = faults[j / shared::JOINTS_PER_LEG].map(|f| f.mode);
         }
         Ok(Scene {
-            terrain: config.terrain.grid(),
+            terrain: config.terrain.grid_of_episode(episode),
             link_faults,
         })
     }
@@ -399,7 +403,7 @@ pub fn animate(
     let root = BitMapBackend::gif(out, (o.width, o.height), delay_ms)
         .map_err(|e| draw_error(&e))?
         .into_drawing_area();
-    let scene = Scene::of(&config, &model)?;
+    let scene = Scene::of(&config, &model, episode.number)?;
     let faults = shared::scenario::describe(&config.faults()?);
     let caption = if faults.is_empty() {
         format!("{} · episode {}", config.name, episode.number)
@@ -448,7 +452,7 @@ mod tests {
     fn drawn(config: &RunConfig) -> Vec<u8> {
         register_font();
         let model = RobotModel::phantomx().unwrap();
-        let scene = Scene::of(config, &model).unwrap();
+        let scene = Scene::of(config, &model, 0).unwrap();
         let s = BodyState {
             torso_position: [0.0, 0.0, 0.11],
             torso_quaternion: [0.0, 0.0, 0.0, 1.0],

@@ -56,6 +56,11 @@ struct TrainingFile {
     /// Latency knobs of this training (replacing the base's), e.g. a randomised delay to train
     /// robust controllers: `latency = { all = { command_delay_random = { uniform_steps = [0, 4] } } }`.
     latency: Option<shared::latency_knobs::LatencyConfig>,
+    /// The ground of this training (replacing the base's), e.g. a new heightfield every episode:
+    /// `terrain = { kind = "heightfield", amplitude_m = 0.02, per_episode = true }`.
+    terrain: Option<shared::scenario::TerrainConfig>,
+    /// Pushes on the torso during this training (replacing the base's).
+    perturbation: Option<shared::scenario::PerturbationConfig>,
     /// The learner of this training (replacing the base's `controller.ddpg.algorithm`): `ddpg`,
     /// `td3` or `crossq` (an ablation of learners on one policy).
     algorithm: Option<shared::ddpg_config::Algorithm>,
@@ -319,6 +324,12 @@ impl TrainingFile {
         }
         if let Some(latency) = &self.latency {
             config.latency = latency.clone();
+        }
+        if let Some(terrain) = &self.terrain {
+            config.terrain = terrain.clone();
+        }
+        if let Some(perturbation) = &self.perturbation {
+            config.perturbation = perturbation.clone();
         }
         config.validate().map_err(|e| e.to_string())?;
         Ok(Training {

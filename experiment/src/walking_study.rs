@@ -380,6 +380,9 @@ impl Plan {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StudyRow {
     pub policy: PolicyKind,
+    /// The training's name without its seed (`tripod-2`: `tripod`; `tripod-rand-2`:
+    /// `tripod-rand`): what the report groups seeds by.
+    pub controller: String,
     pub seed: u64,
     pub training: String,
     pub condition: String,
@@ -448,6 +451,7 @@ pub fn rows(dir: &Path, plan: &Plan) -> Vec<StudyRow> {
             let kept = (reference.filter(|r| r.abs() > 1e-9)).map_or(f64::NAN, |r| m.speed_m_s / r);
             rows.push(StudyRow {
                 policy: t.policy,
+                controller: controller_of(&t.name),
                 seed: t.seed,
                 training: t.name.clone(),
                 condition: c.name.clone(),
@@ -468,6 +472,16 @@ pub fn rows(dir: &Path, plan: &Plan) -> Vec<StudyRow> {
         }
     }
     rows
+}
+
+/// A training's name without its trailing `-<seed>`.
+pub fn controller_of(training: &str) -> String {
+    match training.rsplit_once('-') {
+        Some((head, seed)) if !seed.is_empty() && seed.chars().all(|c| c.is_ascii_digit()) => {
+            head.to_string()
+        }
+        _ => training.to_string(),
+    }
 }
 
 /// Mean and half-width of the 95 % confidence interval of `x` (Student's t; 0 for one value).
@@ -502,6 +516,7 @@ pub fn breaking_delay(points: &[(f64, f64)], bar: f64) -> Option<f64> {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BreakingDelay {
     pub policy: PolicyKind,
+    pub controller: String,
     pub scope: String,
     /// Mean over seeds, control steps; a seed whose speed never fell below 50 % counts as the
     /// largest delay run (then the mean is a lower bound, and `censored_seeds` says how many).
@@ -523,18 +538,18 @@ pub fn breaking_delays(rows: &[StudyRow], study: &WalkingStudy) -> Vec<BreakingD
         .max()
         .unwrap_or(0);
     let mut out = Vec::new();
-    for policy in policies_of(rows) {
+    for (policy, controller) in controllers_of(rows) {
         for scope in &scopes {
             let mut seeds: Vec<u64> = rows
                 .iter()
-                .filter(|r| r.policy == policy)
+                .filter(|r| r.controller == controller)
                 .map(|r| r.seed)
                 .collect();
             seeds.sort_unstable();
             seeds.dedup();
             let per_seed: Vec<Option<f64>> = seeds
                 .iter()
-                .map(|&s| breaking_delay(&delay_points(rows, policy, s, scope), 0.5))
+                .map(|&s| breaking_delay(&delay_points(rows, &controller, s, scope), 0.5))
                 .collect();
             let values: Vec<f64> = (per_seed.iter())
                 .map(|d| d.unwrap_or(f64::from(max_delay)))
@@ -542,6 +557,7 @@ pub fn breaking_delays(rows: &[StudyRow], study: &WalkingStudy) -> Vec<BreakingD
             let (mean, ci) = mean_ci95(&values);
             out.push(BreakingDelay {
                 policy,
+                controller: controller.clone(),
                 scope: scope.to_string(),
                 breaking_delay_steps: mean,
                 ci95: ci,
@@ -555,9 +571,9 @@ pub fn breaking_delays(rows: &[StudyRow], study: &WalkingStudy) -> Vec<BreakingD
 }
 
 /// (delay, speed kept) of one controller on `scope`, from `none` (delay 0) on.
-fn delay_points(rows: &[StudyRow], policy: PolicyKind, seed: u64, scope: &str) -> Vec<(f64, f64)> {
+fn delay_points(rows: &[StudyRow], controller: &str, seed: u64, scope: &str) -> Vec<(f64, f64)> {
     let mut points: Vec<(f64, f64)> = (rows.iter())
-        .filter(|r| r.policy == policy && r.seed == seed)
+        .filter(|r| r.controller == controller && r.seed == seed)
         .filter(|r| r.condition == NONE || r.scope.as_deref() == Some(scope))
         .filter_map(|r| Some((f64::from(r.delay_steps?), r.speed_kept)))
         .collect();
@@ -565,11 +581,17 @@ fn delay_points(rows: &[StudyRow], policy: PolicyKind, seed: u64, scope: &str) -
     points
 }
 
-/// The policies of `rows`, in `PolicyKind::ALL` order.
-fn policies_of(rows: &[StudyRow]) -> Vec<PolicyKind> {
-    (PolicyKind::ALL.into_iter())
-        .filter(|p| rows.iter().any(|r| r.policy == *p))
-        .collect()
+/// The controllers of `rows` with their policy, in `PolicyKind::ALL` order, then by name.
+fn controllers_of(rows: &[StudyRow]) -> Vec<(PolicyKind, String)> {
+    let mut out: Vec<(PolicyKind, String)> = Vec::new();
+    for r in rows {
+        if !out.iter().any(|(_, c)| *c == r.controller) {
+            out.push((r.policy, r.controller.clone()));
+        }
+    }
+    let rank = |p: PolicyKind| PolicyKind::ALL.iter().position(|&q| q == p);
+    out.sort_by(|a, b| rank(a.0).cmp(&rank(b.0)).then(a.1.cmp(&b.1)));
+    out
 }
 
 /// `study.json`.
@@ -589,19 +611,19 @@ pub struct StudyReport {
 
 /// The table: per condition, each policy's mean speed kept ± CI and falls per minute.
 pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]) -> String {
-    let policies = policies_of(rows);
-    let names: Vec<String> = policies.iter().map(|p| p.to_string()).collect();
+    let controllers = controllers_of(rows);
+    let names: Vec<&str> = controllers.iter().map(|(_, c)| c.as_str()).collect();
     let mut t = format!(
         "Speed kept (mean ± 95 % CI over seeds) and falls per minute (mean).\n\n| condition | {} |\n|---|{}\n",
         names.join(" | "),
         "---|".repeat(names.len())
     );
     for c in &study.conditions {
-        let cells: Vec<String> = policies
+        let cells: Vec<String> = names
             .iter()
-            .map(|&p| {
+            .map(|&controller| {
                 let of: Vec<&StudyRow> = (rows.iter())
-                    .filter(|r| r.policy == p && r.condition == c.name)
+                    .filter(|r| r.controller == controller && r.condition == c.name)
                     .collect();
                 if of.is_empty() {
                     return "–".into();
@@ -614,12 +636,12 @@ pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]
             .collect();
         t.push_str(&format!("| {} | {} |\n", c.name, cells.join(" | ")));
     }
-    t.push_str("\nBreaking delay (speed kept below 50 %), control steps of 20 ms, mean ± 95 % CI over seeds:\n\n| policy | scope | breaking delay | seeds that never broke |\n|---|---|---|---|\n");
+    t.push_str("\nBreaking delay (speed kept below 50 %), control steps of 20 ms, mean ± 95 % CI over seeds:\n\n| controller | scope | breaking delay | seeds that never broke |\n|---|---|---|---|\n");
     for b in breaking {
         let bound = if b.censored_seeds > 0 { "≥ " } else { "" };
         t.push_str(&format!(
             "| {} | {} | {bound}{:.2} ± {:.2} | {} of {} (counted as {}) |\n",
-            b.policy,
+            b.controller,
             b.scope,
             b.breaking_delay_steps,
             b.ci95,
@@ -721,8 +743,8 @@ fn plot_delays(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<()
                     BLACK.mix(0.4).stroke_width(1),
                 ))
                 .map_err(e)?;
-            for (pi, policy) in policies_of(rows).into_iter().enumerate() {
-                let band = delay_band(rows, policy, scope);
+            for (pi, (_, controller)) in controllers_of(rows).into_iter().enumerate() {
+                let band = delay_band(rows, &controller, scope);
                 let colour = Palette99::pick(pi).to_rgba();
                 let mut outline: Vec<(f64, f64)> =
                     band.iter().map(|&(d, m, c)| (d, m + c)).collect();
@@ -734,7 +756,7 @@ fn plot_delays(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<()
                 chart
                     .draw_series(LineSeries::new(line.clone(), colour.stroke_width(2)))
                     .map_err(e)?
-                    .label(policy.to_string())
+                    .label(controller.clone())
                     .legend(move |(x, y)| {
                         PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(3))
                     });
@@ -751,9 +773,9 @@ fn plot_delays(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<()
 }
 
 /// (delay, mean speed kept, CI half-width) of `policy` on `scope`, over its seeds.
-fn delay_band(rows: &[StudyRow], policy: PolicyKind, scope: &str) -> Vec<(f64, f64, f64)> {
+fn delay_band(rows: &[StudyRow], controller: &str, scope: &str) -> Vec<(f64, f64, f64)> {
     let mut delays: Vec<u32> = (rows.iter())
-        .filter(|r| r.policy == policy)
+        .filter(|r| r.controller == controller)
         .filter(|r| r.condition == NONE || r.scope.as_deref() == Some(scope))
         .filter_map(|r| r.delay_steps)
         .collect();
@@ -763,7 +785,7 @@ fn delay_band(rows: &[StudyRow], policy: PolicyKind, scope: &str) -> Vec<(f64, f
         .into_iter()
         .map(|d| {
             let kept: Vec<f64> = (rows.iter())
-                .filter(|r| r.policy == policy && r.delay_steps == Some(d))
+                .filter(|r| r.controller == controller && r.delay_steps == Some(d))
                 .filter(|r| r.condition == NONE || r.scope.as_deref() == Some(scope))
                 .map(|r| r.speed_kept)
                 .collect();
@@ -776,7 +798,8 @@ fn delay_band(rows: &[StudyRow], policy: PolicyKind, scope: &str) -> Vec<(f64, f
 /// A cell per (condition, policy), coloured by the mean speed kept over seeds.
 fn heatmap(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), PlotError> {
     register_font();
-    let policies = policies_of(rows);
+    let controllers = controllers_of(rows);
+    let policies: Vec<&str> = controllers.iter().map(|(_, c)| c.as_str()).collect();
     let names: Vec<&str> = study.conditions.iter().map(|c| c.name.as_str()).collect();
     let height = 120 + 24 * names.len() as u32;
     let root =
@@ -796,17 +819,15 @@ fn heatmap(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), Pl
             .disable_mesh()
             .x_labels(policies.len() * 2 + 1)
             .y_labels(names.len() * 2 + 1)
-            .x_label_formatter(&|x| {
-                label_at(*x, &policies.iter().map(|p| p.name()).collect::<Vec<_>>())
-            })
+            .x_label_formatter(&|x| label_at(*x, &policies))
             .y_label_formatter(&|y| label_at(names.len() as f64 - *y, &names))
             .label_style((FONT, 13))
             .draw()
             .map_err(e)?;
-        for (pi, &policy) in policies.iter().enumerate() {
+        for (pi, &controller) in policies.iter().enumerate() {
             for (ci, name) in names.iter().enumerate() {
                 let kept: Vec<f64> = (rows.iter())
-                    .filter(|r| r.policy == policy && r.condition == *name)
+                    .filter(|r| r.controller == controller && r.condition == *name)
                     .map(|r| r.speed_kept)
                     .collect();
                 let (m, _) = mean_ci95(&kept);
@@ -866,13 +887,15 @@ fn footfalls(dir: &Path, plan: &Plan) -> Result<(), PlotError> {
     let limp: Vec<&Condition> = (plan.study.conditions.iter())
         .filter(|c| c.name == NONE || c.family == "limp")
         .collect();
-    for policy in PolicyKind::ALL {
-        let Some(t) = plan
-            .trained
-            .iter()
-            .filter(|t| t.policy == policy)
-            .min_by_key(|t| t.seed)
-        else {
+    let mut controllers: Vec<String> = plan
+        .trained
+        .iter()
+        .map(|t| controller_of(&t.name))
+        .collect();
+    controllers.dedup();
+    for controller in controllers {
+        let of = |t: &&Trained| controller_of(&t.name) == controller;
+        let Some(t) = plan.trained.iter().filter(of).min_by_key(|t| t.seed) else {
             continue;
         };
         let dt =
@@ -971,6 +994,14 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
             let err = load(&format!("{FILE}{extra}"), false).unwrap_err();
             assert!(err.contains(wanted), "{err}");
         }
+    }
+
+    #[test]
+    fn seeds_of_one_controller_are_grouped_by_its_name() {
+        assert_eq!(controller_of("tripod-2"), "tripod");
+        assert_eq!(controller_of("tripod-rand-12"), "tripod-rand");
+        assert_eq!(controller_of("baseline"), "baseline");
+        assert_eq!(controller_of("l-"), "l-");
     }
 
     #[test]

@@ -61,6 +61,10 @@ pub struct TerrainConfig {
     pub size_m: f32,
     /// Heightfield: the seed of the heights.
     pub seed: u64,
+    /// Heightfield: a new ground every episode (for training under randomisation): episode e's
+    /// heights from seed + e, its amplitude and steps scaled by a factor uniform in [0, 1]
+    /// drawn from the seed and e. false: the same ground in every episode.
+    pub per_episode: bool,
 }
 
 impl Default for TerrainConfig {
@@ -73,6 +77,7 @@ impl Default for TerrainConfig {
             step_size_m: 0.3,
             size_m: 24.0,
             seed: 1,
+            per_episode: false,
         }
     }
 }
@@ -121,9 +126,26 @@ impl TerrainConfig {
         )
     }
 
-    /// The heights of a heightfield (None: flat ground).
+    /// The heights of a heightfield (None: flat ground); with `per_episode`, episode 0's.
     pub fn grid(&self) -> Option<HeightGrid> {
-        (self.kind == TerrainKind::Heightfield).then(|| HeightGrid::generate(self))
+        self.grid_of_episode(0)
+    }
+
+    /// The heights of episode `episode` (None: flat ground).
+    pub fn grid_of_episode(&self, episode: u64) -> Option<HeightGrid> {
+        if self.kind != TerrainKind::Heightfield {
+            return None;
+        }
+        if !self.per_episode {
+            return Some(HeightGrid::generate(self));
+        }
+        let scale = unit_draw(self.seed, &[4, episode]) as f32;
+        Some(HeightGrid::generate(&TerrainConfig {
+            seed: self.seed.wrapping_add(episode),
+            amplitude_m: self.amplitude_m * scale,
+            steps_m: self.steps_m * scale,
+            ..self.clone()
+        }))
     }
 }
 
@@ -466,6 +488,18 @@ mod tests {
         };
         assert_ne!(g, other.grid().unwrap());
         assert_eq!(TerrainConfig::default().grid(), None);
+        assert_eq!(heightfield().grid_of_episode(5), heightfield().grid());
+        let varied = TerrainConfig {
+            per_episode: true,
+            ..heightfield()
+        };
+        let (a, b) = (
+            varied.grid_of_episode(1).unwrap(),
+            varied.grid_of_episode(2).unwrap(),
+        );
+        assert_ne!(a, b, "a new ground every episode");
+        assert_eq!(a, varied.grid_of_episode(1).unwrap());
+        assert!(a.heights.iter().chain(&b.heights).all(|h| h.abs() <= 0.02));
     }
 
     #[test]

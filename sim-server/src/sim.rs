@@ -227,9 +227,14 @@ impl Simulation {
 
     /// The same simulation on the ground `grid` (None: flat), reset to `standing`.
     pub fn with_terrain(mut self, grid: Option<HeightGrid>) -> Simulation {
-        self.terrain = grid.map(|g| (heightfield(&g), g));
+        self.set_terrain(grid);
         self.reset_to_angles(&pose::joint_angles(InitialPose::Standing));
         self
+    }
+
+    /// The ground from the next reset on: `grid` (None: flat).
+    pub fn set_terrain(&mut self, grid: Option<HeightGrid>) {
+        self.terrain = grid.map(|g| (heightfield(&g), g));
     }
 
     /// The ground's heights, if not flat.

@@ -294,6 +294,10 @@ impl SimTask {
     /// Starts the current episode: the robot in its initial pose, every servo holding it.
     fn reset(&mut self) {
         let c = &self.config;
+        if c.terrain.per_episode {
+            self.sim
+                .set_terrain(c.terrain.grid_of_episode(self.episode));
+        }
         self.sim.reset(
             c.episode.initial_pose,
             c.episode.perturbation,

@@ -83,7 +83,7 @@ fn link_faults(
 fn log_shapes(
     rec: &RecordingStream,
     model: &RobotModel,
-    config: &RunConfig,
+    (config, episode): (&RunConfig, u64),
 ) -> Result<(), ViewError> {
     let faults = config.faults()?;
     let by_link = link_faults(model, &faults);
@@ -144,15 +144,15 @@ fn log_shapes(
         rec.log_static("faults", &TextDocument::new(format!("faults: {described}")))
             .map_err(rerun_error)?;
     }
-    log_ground(rec, config)
+    log_ground(rec, config.terrain.grid_of_episode(episode))
 }
 
 /// At most this many grid vertices per side of the terrain are drawn (a coarser grid beyond).
 const MAX_DRAWN_VERTICES: usize = 400;
 
 /// The ground: a flat plate, or the heightfield's mesh, coloured by height.
-fn log_ground(rec: &RecordingStream, config: &RunConfig) -> Result<(), ViewError> {
-    let Some(grid) = config.terrain.grid() else {
+fn log_ground(rec: &RecordingStream, grid: Option<scenario::HeightGrid>) -> Result<(), ViewError> {
+    let Some(grid) = grid else {
         return rec
             .log_static(
                 "world/ground",
@@ -295,7 +295,7 @@ pub fn write_rrd(
     let rec = re_sdk::RecordingStreamBuilder::new("hexapod")
         .save(&path)
         .map_err(rerun_error)?;
-    log_shapes(&rec, &model, &config)?;
+    log_shapes(&rec, &model, (&config, episode.number))?;
     let names: Vec<String> = joint_names().collect();
     let mut torso_path = Vec::with_capacity(episode.states.len());
     for s in &episode.states {
