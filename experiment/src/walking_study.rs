@@ -527,8 +527,8 @@ pub struct BreakingDelay {
     pub max_delay_steps: u32,
 }
 
-/// Every policy's breaking delay on every delay scope of `study`.
-pub fn breaking_delays(rows: &[StudyRow], study: &WalkingStudy) -> Vec<BreakingDelay> {
+/// The command delays' scopes of `study`, in order, and its largest delay.
+fn delay_axes(study: &WalkingStudy) -> (Vec<&str>, u32) {
     let mut scopes: Vec<&str> = (study.conditions.iter())
         .filter_map(|c| c.scope.as_deref())
         .collect();
@@ -537,6 +537,12 @@ pub fn breaking_delays(rows: &[StudyRow], study: &WalkingStudy) -> Vec<BreakingD
         .filter_map(|c| c.delay_steps)
         .max()
         .unwrap_or(0);
+    (scopes, max_delay)
+}
+
+/// Every controller's breaking delay on every delay scope of `study`.
+pub fn breaking_delays(rows: &[StudyRow], study: &WalkingStudy) -> Vec<BreakingDelay> {
+    let (scopes, max_delay) = delay_axes(study);
     let mut out = Vec::new();
     for (policy, controller) in controllers_of(rows) {
         for scope in &scopes {
@@ -707,16 +713,8 @@ fn plot_error(path: &Path) -> impl Fn(DrawError) -> PlotError + '_ {
 /// seeds) in a band of its 95 % confidence interval.
 fn plot_delays(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), PlotError> {
     register_font();
-    let mut scopes: Vec<&str> = (study.conditions.iter())
-        .filter_map(|c| c.scope.as_deref())
-        .collect();
-    scopes.dedup();
-    let max_delay = f64::from(
-        (study.conditions.iter())
-            .filter_map(|c| c.delay_steps)
-            .max()
-            .unwrap_or(1),
-    );
+    let (scopes, max_delay) = delay_axes(study);
+    let max_delay = f64::from(max_delay.max(1));
     let root = BitMapBackend::new(png, (1500, 520)).into_drawing_area();
     let draw = || -> Drawn {
         let e = |e: DrawingAreaErrorKind<_>| format!("{e:?}");

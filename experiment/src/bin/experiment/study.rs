@@ -89,23 +89,27 @@ fn finished(eval_dir: &Path) -> bool {
         .is_some_and(|s| s.outcome == Outcome::Finished)
 }
 
+/// The evaluations of `plan` in `dir` without a finished run.
+fn unfinished(dir: &Path, plan: &Plan) -> Vec<Job> {
+    let all = (0..plan.trained.len()).flat_map(|t| {
+        (0..plan.study.conditions.len()).map(move |c| Job {
+            trained: t,
+            condition: c,
+        })
+    });
+    all.filter(|j| {
+        let (t, c) = (
+            &plan.trained[j.trained],
+            &plan.study.conditions[j.condition],
+        );
+        !finished(&Plan::eval_dir(dir, &t.name, &c.name))
+    })
+    .collect()
+}
+
 /// Runs every evaluation of `plan` not finished yet, then the report; false when interrupted.
 pub fn run(cli: &Cli, launch: &Path, (dir, plan): (PathBuf, Plan)) -> Result<bool> {
-    let jobs: Vec<Job> = (0..plan.trained.len())
-        .flat_map(|t| {
-            (0..plan.study.conditions.len()).map(move |c| Job {
-                trained: t,
-                condition: c,
-            })
-        })
-        .filter(|j| {
-            let (t, c) = (
-                &plan.trained[j.trained],
-                &plan.study.conditions[j.condition],
-            );
-            !finished(&Plan::eval_dir(&dir, &t.name, &c.name))
-        })
-        .collect();
+    let jobs = unfinished(&dir, &plan);
     let total = plan.trained.len() * plan.study.conditions.len();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let workers = cli.jobs.unwrap_or(cores / 2).clamp(1, jobs.len().max(1));
