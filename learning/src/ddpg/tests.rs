@@ -68,7 +68,10 @@ fn critic_gradient_matches_finite_differences() {
     let batch = random_batch(9);
     let (_, grad) = agent.critic_loss_and_gradient(&batch);
     let params = agent.critic_parameters();
-    let mut probe = Ddpg::new(tiny(), 3, 2, 5);
+    // The loss's TD targets come from the target networks: the probe is the agent itself, so
+    // they are its own whatever burn's global seed did meanwhile (tests run in parallel
+    // threads; a second agent of the same seed could get other targets).
+    let mut probe = agent;
     check_gradient(&params, &grad, |p| {
         probe.set_critic_parameters(p);
         probe.critic_loss_and_gradient(&batch).0
