@@ -93,6 +93,33 @@ impl Condition {
         })
     }
 
+    /// Whether a controller of `policy` can feel this condition at all. Observation delays
+    /// and rate dividers act in the legs' own controllers, which the centralized policy does not
+    /// have (its legs relay the coordinator's commands); neighbour delays and drops act only on
+    /// controllers that hear their neighbours (`independent`). Command delays, the bus, the
+    /// ground, faults and pushes reach every policy.
+    pub fn felt_by(&self, policy: PolicyKind) -> bool {
+        let Some(latency) = &self.latency else {
+            return true;
+        };
+        let knobs = latency.sections.values();
+        let in_legs = knobs.clone().any(|k| {
+            k.observation_delay_steps.is_some()
+                || k.observation_delay_ms.is_some()
+                || k.observation_delay_random.is_some()
+                || k.rate_divider.is_some_and(|n| n > 1)
+        });
+        let heard = knobs.clone().any(|k| {
+            k.neighbour_delay_steps.is_some()
+                || k.neighbour_delay_ms.is_some()
+                || k.neighbour_delay_random.is_some()
+                || k.neighbour_drop.is_some_and(|p| p > 0.0)
+        });
+        let p = policy.policy();
+        (!in_legs || p.decider() == shared::policy::Decider::Legs)
+            && (!heard || p.hears_neighbours())
+    }
+
     /// `config` under this condition, checked.
     pub fn apply(&self, config: &RunConfig) -> Result<RunConfig, shared::ConfigError> {
         let mut c = config.clone();
@@ -395,6 +422,9 @@ pub struct StudyRow {
     pub walked_speed_m_s: f64,
     /// `speed_m_s` over the same controller's under `none`.
     pub speed_kept: f64,
+    /// Whether the policy can feel the condition ([`Condition::felt_by`]); where it cannot, the
+    /// evaluation still ran (and should match `none`) but the table says n/a.
+    pub felt: bool,
     pub falls: u64,
     /// Falls per minute walked.
     pub falls_per_min: f64,
@@ -461,6 +491,7 @@ pub fn rows(dir: &Path, plan: &Plan) -> Vec<StudyRow> {
                 speed_m_s: m.speed_m_s,
                 walked_speed_m_s: m.walked_speed_m_s,
                 speed_kept: kept,
+                felt: c.felt_by(t.policy),
                 falls: m.falls,
                 falls_per_min: m.falls as f64 / (m.seconds / 60.0).max(1e-9),
                 lateral_drift_fraction: m.drift,
@@ -620,7 +651,10 @@ pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]
     let controllers = controllers_of(rows);
     let names: Vec<&str> = controllers.iter().map(|(_, c)| c.as_str()).collect();
     let mut t = format!(
-        "Speed kept (mean ± 95 % CI over seeds) and falls per minute (mean).\n\n| condition | {} |\n|---|{}\n",
+        "Speed kept (mean ± 95 % CI over seeds) and falls per minute walked (mean); n/a: a \
+         condition the policy cannot feel (observation delays and rate dividers act in the legs' \
+         own controllers, neighbour knobs only on controllers that hear their neighbours).\n\n\
+         | condition | {} |\n|---|{}\n",
         names.join(" | "),
         "---|".repeat(names.len())
     );
@@ -633,6 +667,9 @@ pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]
                     .collect();
                 if of.is_empty() {
                     return "–".into();
+                }
+                if of.iter().all(|r| !r.felt) {
+                    return "n/a (not felt)".into();
                 }
                 let kept: Vec<f64> = of.iter().map(|r| r.speed_kept).collect();
                 let falls = of.iter().map(|r| r.falls_per_min).sum::<f64>() / of.len() as f64;
@@ -825,7 +862,7 @@ fn heatmap(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), Pl
         for (pi, &controller) in policies.iter().enumerate() {
             for (ci, name) in names.iter().enumerate() {
                 let kept: Vec<f64> = (rows.iter())
-                    .filter(|r| r.controller == controller && r.condition == *name)
+                    .filter(|r| r.controller == controller && r.condition == *name && r.felt)
                     .map(|r| r.speed_kept)
                     .collect();
                 let (m, _) = mean_ci95(&kept);
@@ -841,7 +878,7 @@ fn heatmap(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), Pl
                 let text = if m.is_finite() {
                     format!("{:.0} %", 100.0 * m)
                 } else {
-                    "–".into()
+                    "n/a".into()
                 };
                 chart
                     .draw_series([Text::new(text, (pi as f64 + 0.42, y + 0.7), (FONT, 13))])
@@ -991,6 +1028,30 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         ] {
             let err = load(&format!("{FILE}{extra}"), false).unwrap_err();
             assert!(err.contains(wanted), "{err}");
+        }
+    }
+
+    #[test]
+    fn a_condition_is_felt_only_by_the_policies_it_can_reach() {
+        let s = load(
+            &format!(
+                "{FILE}[[condition]]\nname = \"obs\"\nlatency = {{ all = {{ observation_delay_steps = 2 }} }}\n\
+                 [[condition]]\nname = \"nbr\"\nlatency = {{ all = {{ neighbour_drop = 0.5 }} }}\n"
+            ),
+            false,
+        )
+        .unwrap();
+        let felt = |name: &str, p: PolicyKind| {
+            s.conditions
+                .iter()
+                .find(|c| c.name == name)
+                .unwrap()
+                .felt_by(p)
+        };
+        assert!(felt("obs", PolicyKind::Tripod) && !felt("obs", PolicyKind::Centralized));
+        assert!(felt("nbr", PolicyKind::Independent) && !felt("nbr", PolicyKind::Tripod));
+        for p in PolicyKind::ALL {
+            assert!(felt("L1-d2", p) && felt("limp-L1", p) && felt("rough-2cm", p));
         }
     }
 
