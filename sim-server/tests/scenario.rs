@@ -268,3 +268,19 @@ fn a_task_starts_a_fault_at_its_step_and_pushes_on_schedule() {
         "sideways speed {speed} m/s after one push, F·t/m = {expected}"
     );
 }
+
+#[test]
+fn a_robot_standing_with_one_limp_leg_holds_its_height_on_the_other_five() {
+    let mut s = standing(None);
+    run_for(&mut s, 0.5);
+    let sound = s.sensors().torso_position[2];
+    for j in 0..JOINTS_PER_LEG {
+        s.set_joint_mode(Leg::L2.index() * JOINTS_PER_LEG + j, JointMode::Disabled);
+    }
+    run_for(&mut s, 1.0);
+    let limp = s.sensors().torso_position[2];
+    assert!(
+        (limp - sound).abs() < 2e-3,
+        "the torso stands at {limp} m with L2 limp, {sound} m with all six"
+    );
+}
