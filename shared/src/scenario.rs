@@ -193,8 +193,10 @@ impl HeightGrid {
         }
     }
 
-    /// A grid of `n` × `n` vertices with the given heights (`iy * n + ix`).
+    /// A grid of `n` × `n` vertices (n ≥ 2) with the given heights (`iy * n + ix`); panics
+    /// otherwise (for tests and tools that build a ground by hand).
     pub fn from_heights(n: usize, cell_m: f32, heights: Vec<f32>) -> HeightGrid {
+        assert!(n >= 2, "a grid needs two vertices a side, got {n}");
         assert_eq!(heights.len(), n * n, "a grid of {n} × {n} heights");
         HeightGrid { cell_m, n, heights }
     }
