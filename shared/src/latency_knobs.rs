@@ -5,7 +5,7 @@
 //! ```toml
 //! [latency]
 //! bus = "one-bus"            # none | one-bus | bus-per-leg: the servo bus's own delays
-//! bus_return_delay_us = 250  # the AX-12A's return delay (0..=508 µs)
+//! bus_return_delay_us = 500  # the AX-12A's return delay (0..=510 µs; 500 as shipped)
 //!
 //! [latency.all]              # every leg; then tripod-a/tripod-b/left/right; then L1..R3
 //! command_delay_steps = 1
@@ -187,10 +187,11 @@ pub enum BusProfile {
 }
 
 /// One AX-12A read transaction (request, return delay, status packet) at 1 Mbps, ms: fitted to
-/// reading all 18 positions in ~12 ms with the default return delay of 250 µs and in ~3.5 ms
-/// with none.
+/// reading all 18 positions in ~12 ms with the factory return delay and in ~3.5 ms with none.
+/// The factory setting is the register value 250, which the AX-12A counts in 2 µs: 500 µs
+/// (`servo-bus`'s emulator measures 0.70 ms a read of 6 bytes at 500 µs, see docs/hardware.md).
 pub fn bus_read_ms(return_delay_us: f32) -> f32 {
-    3.5 / 18.0 + (12.0 - 3.5) / 18.0 * return_delay_us / 250.0
+    3.5 / 18.0 + (12.0 - 3.5) / 18.0 * return_delay_us / 500.0
 }
 
 /// Writing one leg's three targets with one SYNC_WRITE (17 bytes at 1 Mbps, 10 bits a byte), ms.
@@ -260,7 +261,8 @@ pub struct Knobs {
 #[serde(default)]
 pub struct LatencyConfig {
     pub bus: BusProfile,
-    /// The servos' return delay, µs (the AX-12A's default is 250; 0..=508).
+    /// The servos' return delay, µs (0..=510; the AX-12A's factory setting, register value
+    /// 250 in units of 2 µs, is 500).
     pub bus_return_delay_us: f32,
     /// `all`, `tripod-a` (L1 R2 L3), `tripod-b` (R1 L2 R3), `left`, `right`, `L1`…`R3`,
     /// `sim`, `coordinator`.
@@ -272,7 +274,7 @@ impl Default for LatencyConfig {
     fn default() -> Self {
         LatencyConfig {
             bus: BusProfile::None,
-            bus_return_delay_us: 250.0,
+            bus_return_delay_us: 500.0,
             sections: BTreeMap::new(),
         }
     }
@@ -479,12 +481,12 @@ impl LatencyConfig {
         // SAFETY: sysconf has no preconditions.
         let cpus = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) }.max(1) as usize;
         if !(self.bus_return_delay_us.is_finite()
-            && (0.0..=508.0).contains(&self.bus_return_delay_us))
+            && (0.0..=510.0).contains(&self.bus_return_delay_us))
         {
             return Err(ConfigError::invalid(
                 "latency.bus_return_delay_us",
                 format!(
-                    "must be in 0..=508 µs (the AX-12A's range), got {}",
+                    "must be in 0..=510 µs (the AX-12A's range), got {}",
                     self.bus_return_delay_us
                 ),
             ));
@@ -684,8 +686,8 @@ mod tests {
 
     #[test]
     fn the_bus_profiles_delay_the_legs_in_turn_or_at_once() {
-        let one = BusProfile::OneBus.command_delay_ms(250.0);
-        let per_leg = BusProfile::BusPerLeg.command_delay_ms(250.0);
+        let one = BusProfile::OneBus.command_delay_ms(500.0);
+        let per_leg = BusProfile::BusPerLeg.command_delay_ms(500.0);
         // 18 reads with the default return delay: ~12 ms, as measured on the robot.
         assert!(
             (one[5] - 12.0 - 6.0 * BUS_LEG_WRITE_MS).abs() < 0.01,

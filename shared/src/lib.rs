@@ -13,6 +13,7 @@ pub mod clock;
 pub mod config;
 pub mod ddpg_config;
 pub mod delay_line;
+pub mod hardware;
 pub mod instance;
 pub mod latency;
 pub mod latency_knobs;

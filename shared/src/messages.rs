@@ -96,6 +96,56 @@ pub struct BodyState {
     /// that ended before the command answering them had acted.
     pub command_drops: [u32; LEG_COUNT],
     pub deadline_misses: [u32; LEG_COUNT],
+    /// Which values are estimated rather than measured ([`estimated`] bits; 0: all measured,
+    /// as in the simulator, which knows every value).
+    pub estimated: u32,
+}
+
+/// Bits of [`BodyState::estimated`]. On the robot (`servo-bus`) the joint angles, speeds and
+/// loads come from the servos; everything of the torso and the feet is estimated from them.
+pub mod estimated {
+    /// `joint_torque`: the servos' present load (a share of their maximum torque, from the
+    /// motor's drive), not a torque sensor.
+    pub const JOINT_TORQUE: u32 = 1 << 0;
+    /// `foot_contact`, `foot_force`: from the tibia servo's load.
+    pub const FOOT_CONTACT: u32 = 1 << 1;
+    /// `torso_position[2]`, roll and pitch: from the stance feet's forward kinematics, on
+    /// flat ground.
+    pub const TORSO_HEIGHT_TILT: u32 = 1 << 2;
+    /// `torso_position[0..2]`, `torso_linear_velocity`: leg odometry of the stance feet.
+    pub const TORSO_TRAVEL: u32 = 1 << 3;
+    /// `torso_angular_velocity`: differences of the estimated roll and pitch (no yaw rate).
+    pub const TORSO_ANGULAR_VELOCITY: u32 = 1 << 4;
+    /// Yaw: not observed without an IMU (reported as 0).
+    pub const YAW_UNKNOWN: u32 = 1 << 5;
+    /// Everything `servo-bus` estimates.
+    pub const ROBOT: u32 = JOINT_TORQUE
+        | FOOT_CONTACT
+        | TORSO_HEIGHT_TILT
+        | TORSO_TRAVEL
+        | TORSO_ANGULAR_VELOCITY
+        | YAW_UNKNOWN;
+    /// The names of the bits set in `bits`.
+    pub fn names(bits: u32) -> Vec<&'static str> {
+        [
+            (JOINT_TORQUE, "joint torque (servo load)"),
+            (FOOT_CONTACT, "foot contact (tibia load)"),
+            (
+                TORSO_HEIGHT_TILT,
+                "torso height, roll, pitch (stance kinematics)",
+            ),
+            (TORSO_TRAVEL, "torso travel and velocity (leg odometry)"),
+            (
+                TORSO_ANGULAR_VELOCITY,
+                "torso angular velocity (tilt differences)",
+            ),
+            (YAW_UNKNOWN, "yaw (unobserved)"),
+        ]
+        .into_iter()
+        .filter(|(bit, _)| bits & bit != 0)
+        .map(|(_, name)| name)
+        .collect()
+    }
 }
 
 /// One leg's joint commands for a control step.

@@ -436,6 +436,10 @@ pub struct RunConfig {
     pub faults: std::collections::BTreeMap<String, crate::scenario::FaultConfig>,
     /// Sideways pushes on the torso.
     pub perturbation: crate::scenario::PerturbationConfig,
+    /// The real robot (see [`crate::hardware`]): with it, `servo-bus` drives the servos in
+    /// `sim-server`'s place.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hardware: Option<crate::hardware::HardwareConfig>,
 }
 
 impl Default for RunConfig {
@@ -461,6 +465,7 @@ impl Default for RunConfig {
             terrain: crate::scenario::TerrainConfig::default(),
             faults: std::collections::BTreeMap::new(),
             perturbation: crate::scenario::PerturbationConfig::default(),
+            hardware: None,
         }
     }
 }
@@ -501,7 +506,38 @@ impl RunConfig {
         self.terrain.validate()?;
         self.faults()?;
         self.perturbation.validate()?;
+        self.validate_hardware()?;
         self.validate_network()
+    }
+
+    /// `[hardware]`: its keys, and nothing of the run that only the simulator can do.
+    fn validate_hardware(&self) -> Result<(), ConfigError> {
+        let Some(h) = &self.hardware else {
+            return Ok(());
+        };
+        h.validate()?;
+        ensure(
+            self.sim.actuation == crate::Actuation::Position,
+            "sim.actuation",
+            "the AX-12A takes goal positions: a run on [hardware] needs actuation = \"position\"",
+        )?;
+        let sim_only = [
+            (
+                "terrain",
+                self.terrain != crate::scenario::TerrainConfig::default(),
+            ),
+            ("faults", !self.faults.is_empty()),
+            ("perturbation", self.perturbation != Default::default()),
+            ("sim.fixed_torso", self.sim.fixed_torso),
+        ];
+        for (key, given) in sim_only {
+            ensure(
+                !given,
+                key,
+                "is the simulator's: a run on [hardware] meets the real ground, legs and pushes",
+            )?;
+        }
+        Ok(())
     }
 
     /// Each leg's fault (`[faults.<leg>]`), validated.

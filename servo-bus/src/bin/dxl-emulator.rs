@@ -1,0 +1,136 @@
+//! `dxl-emulator`: 18 AX-12A servos on a pseudo-terminal, moving the simulated PhantomX, with
+//! faults to inject. It prints the terminal's path, links it at `--link`, and runs until
+//! SIGINT or SIGTERM, then writes `--report`.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use servo_bus::emulator::{Emulator, Faults, Pty};
+use shared::RunConfig;
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "dxl-emulator",
+    version,
+    about = "18 AX-12A servos (Dynamixel protocol 1.0) on a pseudo-terminal, moving the simulated PhantomX"
+)]
+struct Cli {
+    /// A run config: its `[hardware]` (ids, offsets, signs, baud) and `[sim]` (the physics
+    /// and servo model) are the emulated robot's (default: the defaults of both).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Make a symbolic link to the pseudo-terminal here (the config's `hardware.port`).
+    #[arg(long)]
+    link: Option<PathBuf>,
+    /// The pose the robot starts in, torque off: lying or standing.
+    #[arg(long, default_value = "lying")]
+    pose: String,
+    /// A servo id that never answers (repeatable).
+    #[arg(long)]
+    missing: Vec<u8>,
+    /// Share of status packets sent with a corrupt checksum, 0..=1.
+    #[arg(long, default_value_t = 0.0)]
+    bad_checksum_rate: f64,
+    /// `ID:US`: that servo answers US µs late (repeatable).
+    #[arg(long, value_parser = pair::<u64>)]
+    late: Vec<(u8, u64)>,
+    /// `ID:S`: that servo overheats S seconds after the start (repeatable).
+    #[arg(long, value_parser = pair::<f64>)]
+    overheat: Vec<(u8, f64)>,
+    /// `ID:S`: that servo is overloaded S seconds after the start (repeatable).
+    #[arg(long, value_parser = pair::<f64>)]
+    overload: Vec<(u8, f64)>,
+    /// Seed of the corrupt checksums.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write a JSON report of every servo here when stopped.
+    #[arg(long)]
+    report: Option<PathBuf>,
+}
+
+fn pair<T: std::str::FromStr>(s: &str) -> Result<(u8, T), String> {
+    let (id, v) = s
+        .split_once(':')
+        .ok_or_else(|| format!("`{s}`: give ID:VALUE"))?;
+    let id = id.parse().map_err(|_| format!("`{id}`: not a servo id"))?;
+    let v = v.parse().map_err(|_| format!("`{v}`: not a number"))?;
+    Ok((id, v))
+}
+
+fn main() -> Result<()> {
+    shared::logging::init();
+    let cli = Cli::parse();
+    if !(0.0..=1.0).contains(&cli.bad_checksum_rate) {
+        bail!("--bad-checksum-rate must be in 0..=1");
+    }
+    let pose = match cli.pose.as_str() {
+        "lying" => shared::InitialPose::Lying,
+        "standing" => shared::InitialPose::Standing,
+        other => bail!("--pose {other}: use lying or standing"),
+    };
+    let config = match &cli.config {
+        Some(path) => RunConfig::load(path)?,
+        None => RunConfig::default(),
+    };
+    let hardware = config.hardware.clone().unwrap_or_default();
+    let model = robot::RobotModel::load(config.sim.model.as_deref())?;
+    let faults = Faults {
+        missing: cli.missing.clone(),
+        bad_checksum_rate: cli.bad_checksum_rate,
+        late: cli.late.clone(),
+        overheat: cli.overheat.clone(),
+        overload: cli.overload.clone(),
+    };
+    // SIGINT and SIGTERM are taken by this thread alone (sigwait), blocked before any other
+    // thread exists so that every thread inherits the mask.
+    let signals = block_termination();
+    let mut pty = Pty::open().context("opening a pseudo-terminal")?;
+    if let Some(link) = &cli.link {
+        let _ = std::fs::remove_file(link);
+        std::os::unix::fs::symlink(&pty.path, link)
+            .with_context(|| format!("linking {}", link.display()))?;
+    }
+    println!("dxl-emulator: 18 AX-12A servos on {}", pty.path.display());
+    let emulator = std::sync::Arc::new(Emulator::new(&hardware, faults, &model));
+    let physics = emulator.spawn_physics(config.sim.clone(), model, pose);
+    let serial = {
+        let (emulator, seed) = (emulator.clone(), cli.seed);
+        std::thread::spawn(move || emulator.serve(&mut pty.master, seed))
+    };
+    wait_for(&signals);
+    emulator
+        .stop_flag()
+        .store(true, std::sync::atomic::Ordering::Relaxed);
+    let _ = physics.join();
+    let served = serial.join();
+    if let Some(path) = &cli.report {
+        let text = serde_json::to_string_pretty(&emulator.report())?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(link) = &cli.link {
+        let _ = std::fs::remove_file(link);
+    }
+    match served {
+        Ok(result) => result.context("serving the pseudo-terminal"),
+        Err(_) => bail!("the serial thread panicked"),
+    }
+}
+
+fn block_termination() -> libc::sigset_t {
+    // SAFETY: a signal set we own, and the calling thread's mask.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+        set
+    }
+}
+
+fn wait_for(set: &libc::sigset_t) {
+    let mut signal = 0;
+    // SAFETY: sigwait on a set of blocked signals, into a local.
+    unsafe { libc::sigwait(set, &mut signal) };
+    eprintln!("dxl-emulator: stopping (signal {signal})");
+}

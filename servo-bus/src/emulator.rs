@@ -1,0 +1,570 @@
+//! `dxl-emulator`: 18 AX-12A servos on a pseudo-terminal, for testing the servo bus without a
+//! robot. They answer PING, READ_DATA, WRITE_DATA and SYNC_WRITE with status packets (error
+//! bits, checksums) from a control table of the addresses used; the replies take the wire
+//! time of their bytes at the configured baud plus each servo's return delay time; and the
+//! servos move the simulated robot: the goals drive `sim-server`'s physics in position mode,
+//! with the same AX-12A model, and the present position, speed and load are read from it.
+//!
+//! Faults: a missing id (never answers), corrupt checksums at a rate, a late reply, and an
+//! overheated or overloaded servo (its error bit in every status, torque off, as the AX-12A's
+//! alarm shutdown does).
+
+use crate::ax12::{self, JointMap, address};
+use crate::protocol::{BROADCAST, CodecError, Decoder, ErrorBits, Packet, instruction, wire_us};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shared::hardware::HardwareConfig;
+use shared::{InitialPose, NUM_JOINTS, SimConfig};
+use sim_server::{JointMode, RobotModel, Simulation};
+use std::io::{Read, Write};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The faults to inject.
+#[derive(Clone, Debug, Default)]
+pub struct Faults {
+    /// Ids that never answer.
+    pub missing: Vec<u8>,
+    /// Share of status packets sent with a corrupt checksum.
+    pub bad_checksum_rate: f64,
+    /// (id, µs): that servo answers this much later.
+    pub late: Vec<(u8, u64)>,
+    /// (id, s): that servo overheats this long after the emulator starts.
+    pub overheat: Vec<(u8, f64)>,
+    /// (id, s): that servo is overloaded this long after the emulator starts.
+    pub overload: Vec<(u8, f64)>,
+}
+
+/// One servo: its control table and what it has been through.
+#[derive(Clone, Debug)]
+struct Servo {
+    joint: usize,
+    map: JointMap,
+    table: [u8; address::END],
+    /// The goal the position loop tracks now (moves towards the goal at the moving speed).
+    target: f32,
+    /// Each change of torque enable: (seconds since start, on).
+    torque_changes: Vec<(f64, bool)>,
+}
+
+impl Servo {
+    fn new(joint: usize, map: JointMap) -> Servo {
+        let mut table = [0u8; address::END];
+        table[0..2].copy_from_slice(&ax12::MODEL_AX12A.to_le_bytes());
+        table[address::FIRMWARE as usize] = 24;
+        table[address::ID as usize] = map.id;
+        table[4] = 1; // baud register: 1 Mbps
+        table[address::RETURN_DELAY as usize] = 250;
+        table[6..8].copy_from_slice(&0u16.to_le_bytes());
+        table[8..10].copy_from_slice(&1023u16.to_le_bytes());
+        table[11] = 70; // temperature limit
+        table[14..16].copy_from_slice(&1023u16.to_le_bytes());
+        table[16] = 2; // status return level: answer everything
+        table[address::ALARM_SHUTDOWN as usize] = 0x24; // overheating, overload
+        table[address::TORQUE_LIMIT as usize..][..2].copy_from_slice(&1023u16.to_le_bytes());
+        table[address::PRESENT_VOLTAGE as usize] = 120;
+        table[address::PRESENT_TEMPERATURE as usize] = 35;
+        Servo {
+            joint,
+            map,
+            table,
+            target: 0.0,
+            torque_changes: Vec::new(),
+        }
+    }
+
+    fn get16(&self, at: u8) -> u16 {
+        ax12::u16_at(&self.table, usize::from(at))
+    }
+
+    fn torque_on(&self) -> bool {
+        self.table[address::TORQUE_ENABLE as usize] != 0
+    }
+
+    /// Writes `data` at `at` (the status error if it runs past the table).
+    fn write(&mut self, at: u8, data: &[u8], since_start: f64) -> ErrorBits {
+        let at = usize::from(at);
+        if at + data.len() > address::END {
+            return ErrorBits(ErrorBits::RANGE);
+        }
+        let was = self.torque_on();
+        self.table[at..at + data.len()].copy_from_slice(data);
+        if self.torque_on() != was {
+            self.torque_changes.push((since_start, self.torque_on()));
+            eprintln!(
+                "dxl-emulator: {} torque {}",
+                shared::hardware::servo_name(self.map.id, self.joint),
+                if self.torque_on() { "on" } else { "off" }
+            );
+        }
+        ErrorBits(0)
+    }
+}
+
+/// What the emulator has of each servo, shared by the serial and the physics threads.
+struct State {
+    servos: Vec<Servo>,
+    /// Overheat and overload errors in force (by servo index).
+    alarms: Vec<u8>,
+    start: Instant,
+    /// The physics' torso height, m (the truth the servo bus estimates).
+    torso_height: f32,
+    torso_rpy: [f32; 3],
+    instructions: std::collections::BTreeMap<&'static str, u64>,
+    corrupted: u64,
+}
+
+/// The emulator's report (`--report FILE`), written when it stops.
+#[derive(Debug, serde::Serialize)]
+pub struct Report {
+    pub servos: Vec<ServoReport>,
+    pub instructions: std::collections::BTreeMap<&'static str, u64>,
+    pub corrupted_replies: u64,
+    /// The simulated torso at the end: height (m), roll, pitch, yaw (rad).
+    pub torso_height_m: f32,
+    pub torso_rpy: [f32; 3],
+}
+
+#[derive(Debug, serde::Serialize)]
+pub struct ServoReport {
+    pub id: u8,
+    pub joint: String,
+    pub torque_enabled: bool,
+    pub torque_changes: Vec<(f64, bool)>,
+    pub goal_position: u16,
+    pub present_position: u16,
+    pub torque_limit: u16,
+    pub return_delay_us: u32,
+}
+
+/// The emulated servos.
+pub struct Emulator {
+    state: Arc<Mutex<State>>,
+    faults: Faults,
+    baud: u32,
+    stop: Arc<AtomicBool>,
+}
+
+impl Emulator {
+    /// 18 servos of `hardware` (ids, offsets, signs, baud) on the robot of `sim`, which lies
+    /// in `pose` with torque off.
+    pub fn new(hardware: &HardwareConfig, faults: Faults, model: &RobotModel) -> Emulator {
+        let maps = JointMap::all(hardware, model);
+        let servos = (0..NUM_JOINTS)
+            .filter(|j| !faults.missing.contains(&maps[*j].id))
+            .map(|j| Servo::new(j, maps[j]))
+            .collect();
+        Emulator {
+            state: Arc::new(Mutex::new(State {
+                servos,
+                alarms: Vec::new(),
+                start: Instant::now(),
+                torso_height: 0.0,
+                torso_rpy: [0.0; 3],
+                instructions: Default::default(),
+                corrupted: 0,
+            })),
+            faults,
+            baud: hardware.baud,
+            stop: Arc::new(AtomicBool::new(false)),
+        }
+    }
+
+    /// The flag that stops both threads.
+    pub fn stop_flag(&self) -> Arc<AtomicBool> {
+        self.stop.clone()
+    }
+
+    /// Runs the physics on its own thread, 1 ms steps on the wall clock, until stopped.
+    pub fn spawn_physics(
+        &self,
+        sim: SimConfig,
+        model: RobotModel,
+        pose: InitialPose,
+    ) -> std::thread::JoinHandle<()> {
+        let (state, stop, faults) = (self.state.clone(), self.stop.clone(), self.faults.clone());
+        std::thread::spawn(move || {
+            let mut sim = Simulation::new(
+                SimConfig {
+                    actuation: shared::Actuation::Position,
+                    ..sim
+                },
+                model,
+            );
+            sim.reset(pose, 0.0, 0);
+            physics(&mut sim, &state, &stop, &faults);
+        })
+    }
+
+    /// Answers the packets that come on `port` until stopped (or the port closes).
+    pub fn serve(&self, port: &mut std::fs::File, seed: u64) -> std::io::Result<()> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut decoder = Decoder::default();
+        let mut buf = [0u8; 512];
+        let mut wire_free = Instant::now();
+        while !self.stop.load(Ordering::Relaxed) {
+            if !readable(port, 50)? {
+                continue;
+            }
+            let n = match port.read(&mut buf[..decoder.room().min(512)]) {
+                Ok(0) => continue,
+                Ok(n) => n,
+                Err(e) if e.raw_os_error() == Some(libc::EIO) => {
+                    // The other side closed: wait for the next to open it.
+                    std::thread::sleep(Duration::from_millis(20));
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            let arrived = Instant::now();
+            decoder.push(&buf[..n]);
+            while let Some(p) = decoder.next() {
+                let start = wire_free.max(arrived);
+                let (reply, bytes) = match p {
+                    Ok(p) => (self.answer(&p, &mut rng), p.bytes().len()),
+                    Err(e) => (self.corrupt_instruction(e), 6),
+                };
+                let done = start + micros(wire_us(bytes, self.baud));
+                wire_free = done;
+                if let Some((packet, delay_us)) = reply {
+                    let at = done
+                        + Duration::from_micros(delay_us)
+                        + micros(wire_us(packet.bytes().len(), self.baud));
+                    sleep_until(at);
+                    port.write_all(packet.bytes())?;
+                    wire_free = at;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A packet with a bad checksum: the servo it names answers with the checksum error bit.
+    fn corrupt_instruction(&self, e: CodecError) -> Option<(Packet, u64)> {
+        let CodecError::Checksum { id, .. } = e else {
+            return None;
+        };
+        let state = self.state.lock().expect("emulator state");
+        let servo = state.servos.iter().find(|s| s.map.id == id)?;
+        let delay = u64::from(servo.table[address::RETURN_DELAY as usize]) * 2;
+        Some((
+            Packet::status(id, ErrorBits(ErrorBits::CHECKSUM), &[]).expect("empty"),
+            delay,
+        ))
+    }
+
+    /// The status packet answering `p`, and the return delay before it, µs.
+    fn answer(&self, p: &Packet, rng: &mut ChaCha8Rng) -> Option<(Packet, u64)> {
+        let mut state = self.state.lock().expect("emulator state");
+        let since = state.start.elapsed().as_secs_f64();
+        *state
+            .instructions
+            .entry(instruction::name(p.code()))
+            .or_default() += 1;
+        if p.code() == instruction::SYNC_WRITE {
+            sync_write(&mut state, p.params(), since);
+            return None;
+        }
+        let id = p.id();
+        let targets: Vec<usize> = (0..state.servos.len())
+            .filter(|&i| id == BROADCAST || state.servos[i].map.id == id)
+            .collect();
+        let mut reply = None;
+        for i in targets {
+            let alarm = state.alarms.get(i).copied().unwrap_or(0);
+            let servo = &mut state.servos[i];
+            let (error, params) = execute(servo, p, since);
+            let error = ErrorBits(error.0 | alarm);
+            if id != BROADCAST {
+                let mut packet = Packet::status(id, error, params.as_slice()).expect("short");
+                if rng.random_bool(self.faults.bad_checksum_rate.clamp(0.0, 1.0)) {
+                    packet.corrupt_checksum();
+                    state.corrupted += 1;
+                }
+                let servo = &state.servos[i];
+                let late = (self.faults.late.iter())
+                    .find(|(lid, _)| *lid == id)
+                    .map_or(0, |(_, us)| *us);
+                let delay = u64::from(servo.table[address::RETURN_DELAY as usize]) * 2 + late;
+                reply = Some((packet, delay));
+            }
+        }
+        reply
+    }
+
+    /// The report of every servo now.
+    pub fn report(&self) -> Report {
+        let state = self.state.lock().expect("emulator state");
+        Report {
+            servos: (state.servos.iter())
+                .map(|s| ServoReport {
+                    id: s.map.id,
+                    joint: shared::hardware::servo_name(s.map.id, s.joint),
+                    torque_enabled: s.torque_on(),
+                    torque_changes: s.torque_changes.clone(),
+                    goal_position: s.get16(address::GOAL_POSITION),
+                    present_position: s.get16(address::PRESENT_POSITION),
+                    torque_limit: s.get16(address::TORQUE_LIMIT),
+                    return_delay_us: u32::from(s.table[address::RETURN_DELAY as usize]) * 2,
+                })
+                .collect(),
+            instructions: state.instructions.clone(),
+            corrupted_replies: state.corrupted,
+            torso_height_m: state.torso_height,
+            torso_rpy: state.torso_rpy,
+        }
+    }
+}
+
+/// What a servo does with an instruction addressed to it: the error bits and parameters of
+/// its answer.
+fn execute(servo: &mut Servo, p: &Packet, since: f64) -> (ErrorBits, Vec<u8>) {
+    let params = p.params();
+    match p.code() {
+        instruction::PING => (ErrorBits(0), Vec::new()),
+        instruction::READ_DATA if params.len() == 2 => {
+            let (at, len) = (usize::from(params[0]), usize::from(params[1]));
+            if at + len > address::END {
+                (ErrorBits(ErrorBits::RANGE), Vec::new())
+            } else {
+                (ErrorBits(0), servo.table[at..at + len].to_vec())
+            }
+        }
+        instruction::WRITE_DATA if !params.is_empty() => {
+            (servo.write(params[0], &params[1..], since), Vec::new())
+        }
+        _ => (ErrorBits(ErrorBits::INSTRUCTION), Vec::new()),
+    }
+}
+
+fn sync_write(state: &mut State, params: &[u8], since: f64) {
+    let [at, len, rest @ ..] = params else {
+        return;
+    };
+    let n = 1 + usize::from(*len);
+    for entry in rest.chunks_exact(n) {
+        if let Some(servo) = state.servos.iter_mut().find(|s| s.map.id == entry[0]) {
+            servo.write(*at, &entry[1..], since);
+        }
+    }
+}
+
+/// The physics loop: every ms, each servo's goal (at its moving speed, its torque limit, torque
+/// on or off) into the simulation, a step, and the present values back into the tables.
+fn physics(sim: &mut Simulation, state: &Mutex<State>, stop: &AtomicBool, faults: &Faults) {
+    let dt = sim.config().dt;
+    let stall = sim.config().servo.stall_torque;
+    let mut commands = sim.sensors().joint_angle;
+    let start = Instant::now();
+    let mut steps: u64 = 0;
+    {
+        let mut s = state.lock().expect("emulator state");
+        for servo in &mut s.servos {
+            // At power-on a servo's goal is where it stands.
+            let q = sim.sensors().joint_angle[servo.joint];
+            servo.target = q;
+            let units = servo.map.units(q).to_le_bytes();
+            servo.table[address::GOAL_POSITION as usize..][..2].copy_from_slice(&units);
+        }
+    }
+    while !stop.load(Ordering::Relaxed) {
+        {
+            let mut s = state.lock().expect("emulator state");
+            let since = s.start.elapsed().as_secs_f64();
+            alarms(&mut s, faults, since);
+            let present = sim.sensors().clone();
+            for servo in &mut s.servos {
+                let j = servo.joint;
+                let goal = servo.map.angle(servo.get16(address::GOAL_POSITION));
+                let speed = servo.get16(address::MOVING_SPEED) & 0x3FF;
+                let max_step = if speed == 0 {
+                    f32::INFINITY
+                } else {
+                    f32::from(speed) * ax12::RAD_S_PER_SPEED_UNIT * dt as f32
+                };
+                servo.target += (goal - servo.target).clamp(-max_step, max_step);
+                commands[j] = servo.target;
+                let on = servo.torque_on();
+                sim.set_joint_mode(
+                    j,
+                    if on {
+                        JointMode::Active
+                    } else {
+                        JointMode::Disabled
+                    },
+                );
+                if !on {
+                    servo.target = present.joint_angle[j];
+                }
+                let limit = f32::from(servo.get16(address::TORQUE_LIMIT).min(1023)) / 1023.0;
+                sim.set_torque_scale(j, limit);
+                write_present(servo, &present, stall);
+            }
+            s.torso_height = present.torso_position[2];
+            s.torso_rpy = present.torso_rpy;
+        }
+        sim.set_commands(&commands);
+        sim.step();
+        steps += 1;
+        let due = start + Duration::from_secs_f64(steps as f64 * dt);
+        if due > Instant::now() {
+            sleep_until(due);
+        } else if Instant::now() - due > Duration::from_millis(50) {
+            // Far behind (a busy machine): the emulated time slips rather than races.
+            steps = (start.elapsed().as_secs_f64() / dt) as u64;
+        }
+    }
+}
+
+fn write_present(servo: &mut Servo, present: &sim_server::SensorState, stall: f32) {
+    let j = servo.joint;
+    let m = servo.map;
+    let put = |table: &mut [u8; address::END], at: u8, v: u16| {
+        table[usize::from(at)..][..2].copy_from_slice(&v.to_le_bytes());
+    };
+    let speed = m.sign * present.joint_velocity[j] / ax12::RAD_S_PER_SPEED_UNIT;
+    let load = m.sign * present.joint_torque[j] / stall * 1023.0;
+    put(
+        &mut servo.table,
+        address::PRESENT_POSITION,
+        m.units(present.joint_angle[j]),
+    );
+    put(
+        &mut servo.table,
+        address::PRESENT_SPEED,
+        ax12::to_signed_10bit(speed),
+    );
+    put(
+        &mut servo.table,
+        address::PRESENT_LOAD,
+        ax12::to_signed_10bit(load),
+    );
+    servo.table[address::MOVING as usize] = u8::from(present.joint_velocity[j].abs() > 0.05);
+}
+
+/// Starts the overheat and overload faults due by `since`: the error bit, the temperature,
+/// and torque off (the alarm shutdown).
+fn alarms(s: &mut State, faults: &Faults, since: f64) {
+    if s.alarms.len() != s.servos.len() {
+        s.alarms = vec![0; s.servos.len()];
+    }
+    let due = |list: &[(u8, f64)], id: u8| list.iter().any(|(f, at)| *f == id && since >= *at);
+    for i in 0..s.servos.len() {
+        let id = s.servos[i].map.id;
+        let mut bits = 0;
+        if due(&faults.overheat, id) {
+            bits |= ErrorBits::OVERHEATING;
+            s.servos[i].table[address::PRESENT_TEMPERATURE as usize] = 78;
+        }
+        if due(&faults.overload, id) {
+            bits |= ErrorBits::OVERLOAD;
+        }
+        if bits != 0 && s.alarms[i] == 0 && s.servos[i].torque_on() {
+            s.servos[i].write(address::TORQUE_ENABLE, &[0], since);
+        }
+        s.alarms[i] = bits;
+    }
+}
+
+fn micros(us: f64) -> Duration {
+    Duration::from_nanos((us * 1e3) as u64)
+}
+
+fn sleep_until(at: Instant) {
+    let now = Instant::now();
+    if at > now {
+        std::thread::sleep(at - now);
+    }
+}
+
+/// Whether `port` has bytes within `ms`.
+fn readable(port: &std::fs::File, ms: i32) -> std::io::Result<bool> {
+    use std::os::fd::AsRawFd;
+    let mut fd = libc::pollfd {
+        fd: port.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    // SAFETY: one pollfd we own, for the call's duration.
+    let n = unsafe { libc::poll(&mut fd, 1, ms) };
+    if n < 0 {
+        let e = std::io::Error::last_os_error();
+        return if e.kind() == std::io::ErrorKind::Interrupted {
+            Ok(false)
+        } else {
+            Err(e)
+        };
+    }
+    if n > 0 && fd.revents & libc::POLLHUP != 0 && fd.revents & libc::POLLIN == 0 {
+        std::thread::sleep(Duration::from_millis(20));
+        return Ok(false);
+    }
+    Ok(n > 0)
+}
+
+/// A pseudo-terminal: the master side the emulator serves and the slave's path, which the
+/// servo bus opens as its serial port. The emulator keeps the slave open too, so that the
+/// servo bus may close and open it again.
+pub struct Pty {
+    pub master: std::fs::File,
+    _slave: std::fs::File,
+    pub path: std::path::PathBuf,
+}
+
+impl Pty {
+    pub fn open() -> std::io::Result<Pty> {
+        use std::os::fd::FromRawFd;
+        let last = std::io::Error::last_os_error;
+        // SAFETY: plain libc calls on a descriptor this function owns; ptsname_r writes into
+        // the buffer it is given.
+        unsafe {
+            let fd = libc::posix_openpt(libc::O_RDWR | libc::O_NOCTTY);
+            if fd < 0 {
+                return Err(last());
+            }
+            let master = std::fs::File::from_raw_fd(fd);
+            if libc::grantpt(fd) != 0 || libc::unlockpt(fd) != 0 {
+                return Err(last());
+            }
+            let mut name = [0 as libc::c_char; 128];
+            if libc::ptsname_r(fd, name.as_mut_ptr(), name.len()) != 0 {
+                return Err(last());
+            }
+            let path = std::ffi::CStr::from_ptr(name.as_ptr())
+                .to_string_lossy()
+                .into_owned();
+            let slave = std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .custom_flags(libc::O_NOCTTY)
+                .open(&path)?;
+            raw(&slave)?;
+            raw(&master)?;
+            Ok(Pty {
+                master,
+                _slave: slave,
+                path: path.into(),
+            })
+        }
+    }
+}
+
+use std::os::unix::fs::OpenOptionsExt;
+
+/// Raw mode: no echo, no line discipline, bytes as they are.
+fn raw(file: &std::fs::File) -> std::io::Result<()> {
+    use std::os::fd::AsRawFd;
+    // SAFETY: termios calls on a descriptor we own, with a termios struct we own.
+    unsafe {
+        let mut t: libc::termios = std::mem::zeroed();
+        if libc::tcgetattr(file.as_raw_fd(), &mut t) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        libc::cfmakeraw(&mut t);
+        if libc::tcsetattr(file.as_raw_fd(), libc::TCSANOW, &t) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,352 @@
+//! `servo-bus serve`: the robot in `sim-server`'s place on the bus of a run. Before the run
+//! starts it checks every servo, sets the return delay and the torque limit, and moves to the
+//! first episode's pose at `hardware.pose_speed`. Then, every control period on the wall clock
+//! (lockstep or real time alike: the robot does not wait), it sends the newest command of each
+//! leg in one SYNC_WRITE, reads the 18 servos, and publishes the `BodyState` that follows. At
+//! an episode's end it moves to the next one's first pose. Whatever ends the run (its end, the
+//! coordinator's stop, SIGINT/SIGTERM, an error, the dead-man) ends in torque off.
+
+use crate::chain::ChainStats;
+use crate::deadman::{DeadMan, Verdict};
+use crate::estimate::{Estimate, Estimator};
+use crate::servos::{Readings, ServoSet};
+use anyhow::{Context, Result, bail};
+use iceoryx2::prelude::*;
+use shared::RunConfig;
+use shared::bus::{Bus, Receiver, RunControl, Sender, Wake, wait_until};
+use shared::clock::monotonic_ns;
+use shared::latency::LatencyStats;
+use shared::messages::{BodyState, LegCommand, Process, StepEnd, StepInfo, estimated};
+use shared::run_config::WaitStrategy;
+use shared::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS};
+use std::path::Path;
+use std::time::Duration;
+
+/// The report `servo-bus.json` in the run directory.
+pub const REPORT: &str = "servo-bus.json";
+
+struct Ports {
+    state_tx: Sender<BodyState>,
+    commands: Receiver<LegCommand>,
+    infos: Receiver<StepInfo>,
+    control: RunControl,
+}
+
+impl Ports {
+    fn open(bus: &Bus) -> Result<Ports> {
+        Ok(Ports {
+            state_tx: Sender::new(&bus.body_state()?)?,
+            commands: Receiver::new(&bus.leg_command()?)?,
+            infos: Receiver::new(&bus.step_info()?)?,
+            control: RunControl::open(bus, Process::Sim)?,
+        })
+    }
+
+    fn drain(&self) {
+        self.commands.drain();
+        self.infos.drain();
+        self.control.drain();
+    }
+}
+
+/// What the servo bus measured of a run.
+#[derive(Debug, Default, serde::Serialize)]
+pub struct Report {
+    /// One control step's bus time: the SYNC_WRITE of the goals and the 18 reads, µs.
+    pub bus_us_per_step: shared::latency::LatencySummary,
+    pub steps: u64,
+    /// Steps at which the dead-man held the servos.
+    pub held_steps: u64,
+    /// Per leg: steps whose state's command had not come when the goals went out.
+    pub late_commands: [u64; LEG_COUNT],
+    pub chains: Vec<(String, ChainStats)>,
+    pub max_temperature_c: u8,
+    pub min_voltage_v: f32,
+    /// How the run ended.
+    pub end: String,
+}
+
+pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
+    let h = config
+        .hardware
+        .as_ref()
+        .context("servo-bus serves a run with a [hardware] table")?;
+    let model = robot::RobotModel::load(config.sim.model.as_deref())?;
+    let mut servos = ServoSet::open(h, &model)?;
+    for s in servos.check()? {
+        tracing::info!(
+            "{}: model {} firmware {} at {:.1} V, {} °C",
+            s.joint,
+            s.model,
+            s.firmware,
+            s.voltage,
+            s.temperature
+        );
+    }
+    servos.prepare()?;
+    let first = sim_server::pose::joint_angles(config.episode.initial_pose);
+    servos.move_to(&first, h.pose_speed)?;
+    let bus = Bus::new(instance, "sim")?;
+    let ports = Ports::open(&bus)?;
+    let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
+    let _commands = ports.commands.attach(&waitset)?;
+    let _infos = ports.infos.attach(&waitset)?;
+    let _control = ports.control.attach(&waitset)?;
+    if !ports.control.await_start(&waitset, || ports.drain())? {
+        servos.torque_off()?;
+        return Ok(());
+    }
+    let dt = 1.0 / config.sim.control_hz;
+    let estimator = Estimator::new(
+        &model,
+        config.sim.servo.stall_torque,
+        h.contact_load,
+        dt as f32,
+    );
+    let mut run = Run::new(config, estimator);
+    let result = run.run(&ports, &waitset, &mut servos);
+    let off = servos.torque_off();
+    run.report.end = match &result {
+        Ok(()) => "the run ended: torque off".into(),
+        Err(e) => format!("{e:#}: torque off"),
+    };
+    run.report.bus_us_per_step = run.bus_time.summary();
+    run.report.chains = servos.stats();
+    let text = serde_json::to_string_pretty(&run.report)?;
+    std::fs::write(run_dir.join(REPORT), text).context("writing servo-bus.json")?;
+    tracing::info!("{}", run.report.end);
+    result.and(off.map_err(Into::into))
+}
+
+/// A run on the robot: the episode, the step, the newest commands and what was measured.
+struct Run<'a> {
+    config: &'a RunConfig,
+    estimator: Estimator,
+    deadman: DeadMan,
+    state: BodyState,
+    episode: u64,
+    step: u64,
+    /// Each leg's newest command of this episode: its step and targets.
+    newest: [Option<(u64, [f32; JOINTS_PER_LEG])>; LEG_COUNT],
+    goals: [f32; NUM_JOINTS],
+    /// The coordinator has ended the episode.
+    ended: bool,
+    stopped: bool,
+    held: bool,
+    episode_start_ns: u64,
+    bus_time: LatencyStats,
+    report: Report,
+}
+
+impl<'a> Run<'a> {
+    fn new(config: &'a RunConfig, estimator: Estimator) -> Run<'a> {
+        let h = config.hardware.as_ref().expect("checked by serve");
+        Run {
+            config,
+            estimator,
+            deadman: DeadMan::new(h.command_timeout_ms),
+            state: BodyState::default(),
+            episode: config.first_episode,
+            step: 0,
+            newest: [None; LEG_COUNT],
+            goals: sim_server::pose::joint_angles(config.episode.initial_pose),
+            ended: false,
+            stopped: false,
+            held: false,
+            episode_start_ns: 0,
+            bus_time: LatencyStats::new(),
+            report: Report {
+                min_voltage_v: f32::INFINITY,
+                ..Report::default()
+            },
+        }
+    }
+
+    fn run(
+        &mut self,
+        ports: &Ports,
+        waitset: &WaitSet<ipc::Service>,
+        servos: &mut ServoSet,
+    ) -> Result<()> {
+        let period = Duration::from_secs_f64(1.0 / self.config.sim.control_hz);
+        let period_ns = period.as_nanos() as u64;
+        self.begin_episode(ports, servos)?;
+        let mut next = monotonic_ns() + period_ns;
+        loop {
+            let wake = wait_until(
+                waitset,
+                WaitStrategy::Block,
+                Duration::ZERO,
+                Duration::from_nanos(next.saturating_sub(monotonic_ns())),
+                || {
+                    self.pump(ports)?;
+                    Ok::<_, anyhow::Error>(monotonic_ns() >= next)
+                },
+                || ports.drain(),
+            )?;
+            if wake == Wake::Terminate || self.stopped || ports.control.stopped()? {
+                return Ok(());
+            }
+            if monotonic_ns() < next {
+                continue;
+            }
+            next += period_ns;
+            if self.ended {
+                self.episode += 1;
+                if self.episode >= self.config.episodes {
+                    servos.torque_off()?;
+                    return await_stop(waitset, ports);
+                }
+                let h = self.config.hardware.as_ref().expect("checked");
+                let pose = sim_server::pose::joint_angles(self.config.episode.initial_pose);
+                servos.move_to(&pose, h.pose_speed)?;
+                self.begin_episode(ports, servos)?;
+                next = monotonic_ns() + period_ns;
+                continue;
+            }
+            self.control_step(ports, servos)?;
+        }
+    }
+
+    /// The episode's first state, after the move to its pose.
+    fn begin_episode(&mut self, ports: &Ports, servos: &mut ServoSet) -> Result<()> {
+        self.step = 0;
+        self.ended = false;
+        self.newest = [None; LEG_COUNT];
+        self.goals = sim_server::pose::joint_angles(self.config.episode.initial_pose);
+        self.estimator.reset();
+        let now = monotonic_ns();
+        self.episode_start_ns = now;
+        self.deadman.start(now);
+        let readings = *servos.read()?;
+        self.publish(ports, &readings)
+    }
+
+    /// Takes every message that has come.
+    fn pump(&mut self, ports: &Ports) -> Result<()> {
+        while let Some(c) = ports.commands.receive()? {
+            let leg = usize::from(c.leg);
+            if c.episode != self.episode || leg >= LEG_COUNT {
+                continue;
+            }
+            let now = monotonic_ns();
+            if self.newest[leg].is_none_or(|(s, _)| c.stamp.step >= s) {
+                self.newest[leg] = Some((c.stamp.step, c.command));
+            }
+            self.deadman.command(leg, c.stamp.step, now);
+            self.state.command_latency_us[leg] = now.saturating_sub(c.stamp.sent_ns) as f32 / 1e3;
+        }
+        while let Some(info) = ports.infos.receive()? {
+            if info.episode != self.episode {
+                continue;
+            }
+            let end = StepEnd::try_from(info.end)?;
+            self.ended |= end.ends_episode();
+            self.stopped |= end == StepEnd::Stopped;
+        }
+        Ok(())
+    }
+
+    /// One control period: the dead-man's word, the goals out, the servos read, the state out.
+    fn control_step(&mut self, ports: &Ports, servos: &mut ServoSet) -> Result<()> {
+        let now = monotonic_ns();
+        match self.deadman.check(now) {
+            Verdict::TorqueOff => {
+                servos.torque_off()?;
+                bail!(
+                    "dead-man: no complete set of commands for {:.0} ms (nothing new from {}): \
+                     torque off",
+                    self.deadman.quiet_ms(now),
+                    self.deadman.silent().join(", ")
+                );
+            }
+            Verdict::Hold => {
+                if !self.held {
+                    tracing::warn!(
+                        "dead-man: no complete set of commands for {:.0} ms (nothing new from \
+                         {}): holding the present position",
+                        self.deadman.quiet_ms(now),
+                        self.deadman.silent().join(", ")
+                    );
+                    servos.hold()?;
+                }
+                self.held = true;
+                self.report.held_steps += 1;
+            }
+            Verdict::Follow => self.held = false,
+        }
+        let start = monotonic_ns();
+        if !self.held {
+            for (leg, newest) in self.newest.iter().enumerate() {
+                match newest {
+                    Some((step, targets)) => {
+                        let at = leg * JOINTS_PER_LEG;
+                        self.goals[at..at + JOINTS_PER_LEG].copy_from_slice(targets);
+                        self.report.late_commands[leg] += u64::from(*step < self.step);
+                        self.state.command_age_steps[leg] =
+                            (self.step - step.min(&self.step)) as u32;
+                    }
+                    None => self.state.command_age_steps[leg] = u32::MAX,
+                }
+            }
+            servos.write_goals(&self.goals)?;
+        }
+        let readings = *servos.read()?;
+        self.bus_time.record(monotonic_ns().saturating_sub(start));
+        self.report.steps += 1;
+        self.step += 1;
+        self.publish(ports, &readings)
+    }
+
+    fn publish(&mut self, ports: &Ports, r: &Readings) -> Result<()> {
+        let e = self.estimator.update(r);
+        self.fill(r, &e);
+        let now = monotonic_ns();
+        self.state.stamp.sent_ns = now;
+        ports.state_tx.send(self.state)?;
+        self.state.seq += 1;
+        Ok(())
+    }
+
+    fn fill(&mut self, r: &Readings, e: &Estimate) {
+        let s = &mut self.state;
+        s.stamp.step = self.step;
+        s.episode = self.episode;
+        s.sim_time = monotonic_ns().saturating_sub(self.episode_start_ns) as f64 / 1e9;
+        s.joint_angle = r.angle;
+        s.joint_velocity = r.speed;
+        let stall = self.config.sim.servo.stall_torque;
+        s.joint_torque = std::array::from_fn(|j| r.load[j] * stall);
+        s.foot_contact = e.contact.map(u8::from);
+        s.foot_force = e.foot_force;
+        s.torso_position = e.position;
+        s.torso_quaternion = e.quaternion;
+        s.torso_rpy = [e.roll, e.pitch, 0.0];
+        s.torso_linear_velocity = e.velocity;
+        s.torso_angular_velocity = e.angular_velocity;
+        s.deadline_misses = std::array::from_fn(|l| self.report.late_commands[l] as u32);
+        s.estimated = estimated::ROBOT;
+        let rep = &mut self.report;
+        rep.max_temperature_c = rep
+            .max_temperature_c
+            .max(*r.temperature.iter().max().unwrap_or(&0));
+        rep.min_voltage_v = r.voltage.iter().fold(rep.min_voltage_v, |m, v| m.min(*v));
+    }
+}
+
+/// After the last episode (torque off): waits for the coordinator's stop or a signal.
+fn await_stop(waitset: &WaitSet<ipc::Service>, ports: &Ports) -> Result<()> {
+    loop {
+        let wake = wait_until(
+            waitset,
+            WaitStrategy::Block,
+            Duration::ZERO,
+            Duration::from_millis(100),
+            || Ok::<_, anyhow::Error>(false),
+            || ports.drain(),
+        )?;
+        if wake == Wake::Terminate || ports.control.stopped()? {
+            return Ok(());
+        }
+    }
+}

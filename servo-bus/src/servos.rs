@@ -1,0 +1,253 @@
+//! The robot's 18 servos on their chains: check, prepare, read the state, write the goals,
+//! move to a pose at a bounded speed, hold, and torque off.
+
+use crate::ax12::{self, JointMap, address, u16_at};
+use crate::chain::{BusError, Chain, ChainStats};
+use crate::protocol::{BROADCAST, Packet};
+use shared::NUM_JOINTS;
+use shared::hardware::HardwareConfig;
+use std::time::{Duration, Instant};
+
+/// What the servos said in one read of all 18.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Readings {
+    pub angle: [f32; NUM_JOINTS],
+    pub speed: [f32; NUM_JOINTS],
+    /// Signed share of the maximum torque.
+    pub load: [f32; NUM_JOINTS],
+    pub voltage: [f32; NUM_JOINTS],
+    pub temperature: [u8; NUM_JOINTS],
+}
+
+/// One servo's answer to the dry run.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ServoInfo {
+    pub id: u8,
+    pub joint: String,
+    pub model: u16,
+    pub firmware: u8,
+    pub voltage: f32,
+    pub temperature: u8,
+    pub position: u16,
+}
+
+/// The chains and the joints on each.
+pub struct ServoSet {
+    chains: Vec<(Chain, Vec<usize>)>,
+    pub maps: [JointMap; NUM_JOINTS],
+    config: HardwareConfig,
+    /// The last read.
+    pub last: Readings,
+    /// Whether torque may be on (false after `torque_off`).
+    powered: bool,
+}
+
+impl ServoSet {
+    /// Opens every port of the config.
+    pub fn open(h: &HardwareConfig, model: &robot::RobotModel) -> Result<ServoSet, BusError> {
+        let mut chains = Vec::new();
+        for (port, joints) in h.chains() {
+            let chain = Chain::open(
+                &port,
+                h.baud,
+                h.return_delay_us,
+                h.reply_timeout_ms,
+                h.tries,
+            )?;
+            chains.push((chain, joints));
+        }
+        Ok(ServoSet {
+            chains,
+            maps: JointMap::all(h, model),
+            config: h.clone(),
+            last: Readings::default(),
+            powered: false,
+        })
+    }
+
+    /// Every chain's counts, by port.
+    pub fn stats(&self) -> Vec<(String, ChainStats)> {
+        (self.chains.iter())
+            .map(|(c, _)| (c.name().to_string(), c.stats))
+            .collect()
+    }
+
+    /// The dry run: pings every servo and reads its model, firmware, voltage and temperature.
+    /// Torque stays off.
+    pub fn check(&mut self) -> Result<Vec<ServoInfo>, BusError> {
+        let mut out = Vec::new();
+        for (chain, joints) in &mut self.chains {
+            for &j in joints.iter() {
+                let id = self.maps[j].id;
+                chain.request(&Packet::ping(id), (id, j), 0)?;
+                let head =
+                    chain.request(&Packet::read(id, address::MODEL_NUMBER, 3), (id, j), 3)?;
+                let tail =
+                    chain.request(&Packet::read(id, address::PRESENT_POSITION, 8), (id, j), 8)?;
+                let (head, tail) = (head.params(), tail.params());
+                out.push(ServoInfo {
+                    id,
+                    joint: shared::hardware::servo_name(id, j),
+                    model: u16_at(head, 0),
+                    firmware: head[2],
+                    voltage: f32::from(tail[6]) / 10.0,
+                    temperature: tail[7],
+                    position: u16_at(tail, 0),
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    /// Before torque goes on: every servo is an AX-12A; the return delay, the torque limit
+    /// and the moving speed are set. Torque stays off.
+    pub fn prepare(&mut self) -> Result<(), BusError> {
+        let delay = (self.config.return_delay_us / 2) as u8;
+        let limit = (self.config.torque_limit * 1023.0).round() as u16;
+        for (chain, joints) in &mut self.chains {
+            for &j in joints.iter() {
+                let id = self.maps[j].id;
+                let model =
+                    chain.request(&Packet::read(id, address::MODEL_NUMBER, 2), (id, j), 2)?;
+                let model = u16_at(model.params(), 0);
+                if model != ax12::MODEL_AX12A {
+                    return Err(BusError::Model {
+                        servo: shared::hardware::servo_name(id, j),
+                        model,
+                    });
+                }
+                let write = |a: u8, d: &[u8]| Packet::write(id, a, d).expect("short");
+                chain.request(&write(address::RETURN_DELAY, &[delay]), (id, j), 0)?;
+                chain.set_return_delay(self.config.return_delay_us);
+                chain.request(
+                    &write(address::TORQUE_LIMIT, &limit.to_le_bytes()),
+                    (id, j),
+                    0,
+                )?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads every servo's position, speed, load, voltage and temperature.
+    pub fn read(&mut self) -> Result<&Readings, BusError> {
+        let r = &mut self.last;
+        for (chain, joints) in &mut self.chains {
+            for &j in joints.iter() {
+                let m = &self.maps[j];
+                let read = Packet::read(m.id, address::PRESENT_POSITION, ax12::STATE_LEN);
+                let reply = chain.request(&read, (m.id, j), usize::from(ax12::STATE_LEN))?;
+                let p = reply.params();
+                r.angle[j] = m.angle(u16_at(p, 0));
+                r.speed[j] = m.speed(u16_at(p, 2));
+                r.load[j] = m.load(u16_at(p, 4));
+                r.voltage[j] = f32::from(p[6]) / 10.0;
+                r.temperature[j] = p[7];
+            }
+        }
+        Ok(&self.last)
+    }
+
+    /// One SYNC_WRITE per chain of a two-byte register of every servo on it.
+    fn sync_write(&mut self, at: u8, value: impl Fn(usize) -> u16) -> Result<(), BusError> {
+        for (chain, joints) in &mut self.chains {
+            let data: [[u8; 2]; NUM_JOINTS] = std::array::from_fn(|j| value(j).to_le_bytes());
+            let entries = joints.iter().map(|&j| (self.maps[j].id, &data[j][..]));
+            let packet = Packet::sync_write(at, 2, entries).expect("18 servos fit");
+            chain.send(&packet)?;
+        }
+        Ok(())
+    }
+
+    /// Sends the 18 goals (rad), clamped to the URDF's limits.
+    pub fn write_goals(&mut self, goals: &[f32; NUM_JOINTS]) -> Result<(), BusError> {
+        let maps = self.maps;
+        self.sync_write(address::GOAL_POSITION, |j| maps[j].goal(goals[j]))
+    }
+
+    /// Every servo holds the position it read last.
+    pub fn hold(&mut self) -> Result<(), BusError> {
+        let here = self.last.angle;
+        self.write_goals(&here)
+    }
+
+    fn torque(&mut self, on: bool) -> Result<(), BusError> {
+        let packet =
+            Packet::write(BROADCAST, address::TORQUE_ENABLE, &[u8::from(on)]).expect("short");
+        for (chain, _) in &mut self.chains {
+            chain.send(&packet)?;
+        }
+        Ok(())
+    }
+
+    /// Torque off on every servo (a broadcast on each chain, sent twice).
+    pub fn torque_off(&mut self) -> Result<(), BusError> {
+        self.powered = false;
+        let first = self.torque(false);
+        std::thread::sleep(Duration::from_millis(2));
+        first.and(self.torque(false))
+    }
+
+    pub fn powered(&self) -> bool {
+        self.powered
+    }
+
+    /// From wherever the robot is, to `pose` at `speed` rad/s at most: goals at the present
+    /// position, torque on, a bounded moving speed, the pose, then wait until every joint is
+    /// within 0.05 rad (or the move's time and 2 s more have passed). The moving speed is
+    /// unlimited again afterwards (the legs' goals are tracked at the servo's own speed).
+    pub fn move_to(&mut self, pose: &[f32; NUM_JOINTS], speed: f32) -> Result<(), BusError> {
+        self.read()?;
+        self.hold()?;
+        self.torque(true)?;
+        self.powered = true;
+        let units = ax12::moving_speed(speed);
+        self.sync_write(address::MOVING_SPEED, |_| units)?;
+        self.write_goals(pose)?;
+        let far = (self.last.angle.iter().zip(pose))
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        let until = Instant::now() + Duration::from_secs_f32(far / speed + 2.0);
+        loop {
+            std::thread::sleep(Duration::from_millis(20));
+            if crate::signals::terminated() {
+                self.torque_off()?;
+                return Err(BusError::Other(
+                    "SIGINT/SIGTERM during a move between poses: torque off".into(),
+                ));
+            }
+            let angle = self.read()?.angle;
+            let off = (angle.iter().zip(pose).zip(&self.maps))
+                .map(|((a, b), m)| (a - b.clamp(m.lower, m.upper)).abs())
+                .fold(0f32, f32::max);
+            if off < 0.05 || Instant::now() > until {
+                break;
+            }
+        }
+        self.sync_write(address::MOVING_SPEED, |_| 0)
+    }
+
+    /// Calibration: the offsets that make the present positions read as `reference` (rad).
+    pub fn offsets_for(
+        &mut self,
+        reference: &[f32; NUM_JOINTS],
+    ) -> Result<[f32; NUM_JOINTS], BusError> {
+        self.read()?;
+        let mut offsets = [0.0; NUM_JOINTS];
+        for j in 0..NUM_JOINTS {
+            let m = self.maps[j];
+            // angle = offset + sign·(units − 512)·unit, so with the present units fixed:
+            offsets[j] = reference[j] - (self.last.angle[j] - m.offset);
+        }
+        Ok(offsets)
+    }
+}
+
+impl Drop for ServoSet {
+    /// Whatever ends the process short of SIGKILL, torque goes off.
+    fn drop(&mut self) {
+        if self.powered {
+            let _ = self.torque_off();
+        }
+    }
+}
