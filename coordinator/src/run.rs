@@ -275,7 +275,15 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         waitset: &waitset,
         config,
         run_dir,
-        sim: Peer::new(instance, "sim-server", &config.stepping),
+        sim: Peer::new(
+            instance,
+            if config.hardware.is_some() {
+                "servo-bus"
+            } else {
+                "sim-server"
+            },
+            &config.stepping,
+        ),
     };
     let result = shell.run_steps(&mut coordinator, &mut status, &mut log, &mut episodes);
     ports.control(ControlCommand::Stop)?;

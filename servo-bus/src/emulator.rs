@@ -46,6 +46,8 @@ struct Servo {
     target: f32,
     /// Each change of torque enable: (seconds since start, on).
     torque_changes: Vec<(f64, bool)>,
+    /// The torque limit register when torque first went on.
+    limit_at_enable: Option<u16>,
 }
 
 impl Servo {
@@ -71,6 +73,7 @@ impl Servo {
             table,
             target: 0.0,
             torque_changes: Vec::new(),
+            limit_at_enable: None,
         }
     }
 
@@ -92,6 +95,9 @@ impl Servo {
         self.table[at..at + data.len()].copy_from_slice(data);
         if self.torque_on() != was {
             self.torque_changes.push((since_start, self.torque_on()));
+            if self.torque_on() && self.limit_at_enable.is_none() {
+                self.limit_at_enable = Some(self.get16(address::TORQUE_LIMIT));
+            }
             eprintln!(
                 "dxl-emulator: {} torque {}",
                 shared::hardware::servo_name(self.map.id, self.joint),
@@ -111,6 +117,8 @@ struct State {
     /// The physics' torso height, m (the truth the servo bus estimates).
     torso_height: f32,
     torso_rpy: [f32; 3],
+    /// The torso height at the last step every servo had torque on.
+    powered_height: Option<f32>,
     instructions: std::collections::BTreeMap<&'static str, u64>,
     corrupted: u64,
 }
@@ -124,6 +132,8 @@ pub struct Report {
     /// The simulated torso at the end: height (m), roll, pitch, yaw (rad).
     pub torso_height_m: f32,
     pub torso_rpy: [f32; 3],
+    /// The torso height at the last step every servo had torque on, m.
+    pub torso_height_powered_m: Option<f32>,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -135,6 +145,8 @@ pub struct ServoReport {
     pub goal_position: u16,
     pub present_position: u16,
     pub torque_limit: u16,
+    /// The torque limit when torque first went on (None: it never did).
+    pub torque_limit_at_enable: Option<u16>,
     pub return_delay_us: u32,
 }
 
@@ -162,6 +174,7 @@ impl Emulator {
                 start: Instant::now(),
                 torso_height: 0.0,
                 torso_rpy: [0.0; 3],
+                powered_height: None,
                 instructions: Default::default(),
                 corrupted: 0,
             })),
@@ -306,6 +319,7 @@ impl Emulator {
                     goal_position: s.get16(address::GOAL_POSITION),
                     present_position: s.get16(address::PRESENT_POSITION),
                     torque_limit: s.get16(address::TORQUE_LIMIT),
+                    torque_limit_at_enable: s.limit_at_enable,
                     return_delay_us: u32::from(s.table[address::RETURN_DELAY as usize]) * 2,
                 })
                 .collect(),
@@ -313,6 +327,7 @@ impl Emulator {
             corrupted_replies: state.corrupted,
             torso_height_m: state.torso_height,
             torso_rpy: state.torso_rpy,
+            torso_height_powered_m: state.powered_height,
         }
     }
 }
@@ -403,6 +418,9 @@ fn physics(sim: &mut Simulation, state: &Mutex<State>, stop: &AtomicBool, faults
             }
             s.torso_height = present.torso_position[2];
             s.torso_rpy = present.torso_rpy;
+            if s.servos.len() == NUM_JOINTS && s.servos.iter().all(Servo::torque_on) {
+                s.powered_height = Some(present.torso_position[2]);
+            }
         }
         sim.set_commands(&commands);
         sim.step();

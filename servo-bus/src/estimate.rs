@@ -1,5 +1,5 @@
 //! What the servos do not measure, estimated from what they do: which feet stand (the femur
-//! servo's load), the torso's height, roll and pitch (a plane through the standing feet, by
+//! and tibia servos' loads), the torso's height, roll and pitch (a plane through the standing feet, by
 //! forward kinematics of the URDF model, on flat ground), and its travel (leg odometry: the
 //! standing feet move backwards under a torso that moves forwards). Yaw is not observed
 //! without an IMU. Nothing here allocates.
@@ -42,8 +42,9 @@ pub struct Estimator {
 }
 
 impl Estimator {
-    /// For `model`, servos of `stall_torque` N·m, a foot standing above `contact_load` (share
-    /// of the maximum torque on its femur), one estimate every `dt` s.
+    /// For `model`, servos of `stall_torque` N·m, a foot standing when its femur's and tibia's
+    /// loads add up to more than `contact_load` (shares of the maximum torque), one estimate
+    /// every `dt` s.
     pub fn new(model: &RobotModel, stall_torque: f32, contact_load: f32, dt: f32) -> Estimator {
         let feet = model.feet();
         Estimator {
@@ -87,8 +88,12 @@ impl Estimator {
         let (feet, femurs) = self.feet(&r.angle);
         let mut e = Estimate::default();
         for leg in 0..LEG_COUNT {
-            let load = r.load[leg * JOINTS_PER_LEG + 1].abs();
-            e.contact[leg] = load > self.contact_load;
+            let (femur, tibia) = (
+                r.load[leg * JOINTS_PER_LEG + 1],
+                r.load[leg * JOINTS_PER_LEG + 2],
+            );
+            e.contact[leg] = femur.abs() + tibia.abs() > self.contact_load;
+            let load = femur.abs();
             if e.contact[leg] {
                 let d = feet[leg] - femurs[leg];
                 let lever = d.x.hypot(d.y).max(0.02);

@@ -15,3 +15,10 @@ pub mod protocol;
 pub mod serve;
 pub mod servos;
 pub mod signals;
+
+/// Sleeps of this process end within a µs of their time rather than Linux's default 50 µs
+/// timer slack: the bus's transactions are a few hundred µs each.
+pub fn fine_timers() {
+    // SAFETY: prctl(PR_SET_TIMERSLACK) sets this thread's slack (inherited by later threads).
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1000u64) };
+}

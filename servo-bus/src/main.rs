@@ -78,6 +78,7 @@ impl Target {
 fn main() -> Result<()> {
     shared::logging::init();
     servo_bus::signals::install();
+    servo_bus::fine_timers();
     match Cli::parse().command {
         Command::Serve(process) => {
             let config = RunConfig::load(&process.config)?;

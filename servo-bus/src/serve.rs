@@ -1,8 +1,9 @@
 //! `servo-bus serve`: the robot in `sim-server`'s place on the bus of a run. Before the run
 //! starts it checks every servo, sets the return delay and the torque limit, and moves to the
 //! first episode's pose at `hardware.pose_speed`. Then, every control period on the wall clock
-//! (lockstep or real time alike: the robot does not wait), it sends the newest command of each
-//! leg in one SYNC_WRITE, reads the 18 servos, and publishes the `BodyState` that follows. At
+//! (lockstep or real time alike: the robot does not wait), it reads the 18 servos and
+//! publishes the `BodyState` that follows; the goals go out in one SYNC_WRITE as soon as all
+//! six legs have answered it, or at the next period with each leg's newest command. At
 //! an episode's end it moves to the next one's first pose. Whatever ends the run (its end, the
 //! coordinator's stop, SIGINT/SIGTERM, an error, the dead-man) ends in torque off.
 
@@ -133,6 +134,10 @@ struct Run<'a> {
     ended: bool,
     stopped: bool,
     held: bool,
+    /// The goals of the state published last have gone out.
+    written: bool,
+    /// How long their SYNC_WRITE took, ns.
+    write_ns: u64,
     episode_start_ns: u64,
     bus_time: LatencyStats,
     report: Report,
@@ -153,6 +158,8 @@ impl<'a> Run<'a> {
             ended: false,
             stopped: false,
             held: false,
+            written: false,
+            write_ns: 0,
             episode_start_ns: 0,
             bus_time: LatencyStats::new(),
             report: Report {
@@ -180,14 +187,22 @@ impl<'a> Run<'a> {
                 Duration::from_nanos(next.saturating_sub(monotonic_ns())),
                 || {
                     self.pump(ports)?;
-                    Ok::<_, anyhow::Error>(monotonic_ns() >= next)
+                    Ok::<_, anyhow::Error>(monotonic_ns() >= next || self.answered())
                 },
                 || ports.drain(),
             )?;
-            if wake == Wake::Terminate || self.stopped || ports.control.stopped()? {
+            if wake == Wake::Terminate
+                || crate::signals::terminated()
+                || self.stopped
+                || ports.control.stopped()?
+            {
                 return Ok(());
             }
             if monotonic_ns() < next {
+                // Every leg has answered the state: its commands go out now.
+                if self.answered() && !self.ended {
+                    self.write(servos)?;
+                }
                 continue;
             }
             next += period_ns;
@@ -208,10 +223,20 @@ impl<'a> Run<'a> {
         }
     }
 
+    /// Every leg has sent its command for the state published last, which has not gone out.
+    fn answered(&self) -> bool {
+        !self.written
+            && self
+                .newest
+                .iter()
+                .all(|n| n.is_some_and(|(s, _)| s >= self.step))
+    }
+
     /// The episode's first state, after the move to its pose.
     fn begin_episode(&mut self, ports: &Ports, servos: &mut ServoSet) -> Result<()> {
         self.step = 0;
         self.ended = false;
+        self.written = false;
         self.newest = [None; LEG_COUNT];
         self.goals = sim_server::pose::joint_angles(self.config.episode.initial_pose);
         self.estimator.reset();
@@ -247,7 +272,8 @@ impl<'a> Run<'a> {
         Ok(())
     }
 
-    /// One control period: the dead-man's word, the goals out, the servos read, the state out.
+    /// One control period: the dead-man's word, the goals out (if they have not gone out as
+    /// soon as the last leg answered), the servos read, the state out.
     fn control_step(&mut self, ports: &Ports, servos: &mut ServoSet) -> Result<()> {
         let now = monotonic_ns();
         match self.deadman.check(now) {
@@ -275,27 +301,38 @@ impl<'a> Run<'a> {
             }
             Verdict::Follow => self.held = false,
         }
-        let start = monotonic_ns();
-        if !self.held {
-            for (leg, newest) in self.newest.iter().enumerate() {
-                match newest {
-                    Some((step, targets)) => {
-                        let at = leg * JOINTS_PER_LEG;
-                        self.goals[at..at + JOINTS_PER_LEG].copy_from_slice(targets);
-                        self.report.late_commands[leg] += u64::from(*step < self.step);
-                        self.state.command_age_steps[leg] =
-                            (self.step - step.min(&self.step)) as u32;
-                    }
-                    None => self.state.command_age_steps[leg] = u32::MAX,
-                }
-            }
-            servos.write_goals(&self.goals)?;
+        if !self.written && !self.held {
+            self.write(servos)?;
         }
+        let start = monotonic_ns();
         let readings = *servos.read()?;
-        self.bus_time.record(monotonic_ns().saturating_sub(start));
+        let read_ns = monotonic_ns().saturating_sub(start);
+        self.bus_time.record(read_ns + self.write_ns);
         self.report.steps += 1;
         self.step += 1;
+        self.written = false;
+        self.write_ns = 0;
         self.publish(ports, &readings)
+    }
+
+    /// The newest command of each leg in one SYNC_WRITE.
+    fn write(&mut self, servos: &mut ServoSet) -> Result<()> {
+        for (leg, newest) in self.newest.iter().enumerate() {
+            match newest {
+                Some((step, targets)) => {
+                    let at = leg * JOINTS_PER_LEG;
+                    self.goals[at..at + JOINTS_PER_LEG].copy_from_slice(targets);
+                    self.report.late_commands[leg] += u64::from(*step < self.step);
+                    self.state.command_age_steps[leg] = (self.step - (*step).min(self.step)) as u32;
+                }
+                None => self.state.command_age_steps[leg] = u32::MAX,
+            }
+        }
+        let start = monotonic_ns();
+        servos.write_goals(&self.goals)?;
+        self.write_ns = monotonic_ns().saturating_sub(start);
+        self.written = true;
+        Ok(())
     }
 
     fn publish(&mut self, ports: &Ports, r: &Readings) -> Result<()> {

@@ -74,8 +74,9 @@ pub struct HardwareConfig {
     /// Joint speed of the moves to an episode's first pose (start-up and between episodes),
     /// rad/s.
     pub pose_speed: f32,
-    /// A foot touches the ground when its tibia servo's load exceeds this fraction of the
-    /// maximum torque.
+    /// A foot touches the ground when its femur's and tibia's loads add up to more than this
+    /// share of the maximum torque (standing on six feet they add up to 0.15, a lifted leg's
+    /// to 0.03).
     pub contact_load: f32,
 }
 
@@ -112,7 +113,7 @@ impl Default for HardwareConfig {
             command_timeout_ms: 100,
             torque_limit: 1.0,
             pose_speed: 1.0,
-            contact_load: 0.08,
+            contact_load: 0.07,
         }
     }
 }

@@ -6,6 +6,7 @@
 //! [latency]
 //! bus = "one-bus"            # none | one-bus | bus-per-leg: the servo bus's own delays
 //! bus_return_delay_us = 500  # the AX-12A's return delay (0..=510 µs; 500 as shipped)
+//! bus_read_bytes = 2         # bytes read per servo: 2 (positions, the fit) or 8 (servo-bus)
 //!
 //! [latency.all]              # every leg; then tripod-a/tripod-b/left/right; then L1..R3
 //! command_delay_steps = 1
@@ -190,8 +191,12 @@ pub enum BusProfile {
 /// reading all 18 positions in ~12 ms with the factory return delay and in ~3.5 ms with none.
 /// The factory setting is the register value 250, which the AX-12A counts in 2 µs: 500 µs
 /// (`servo-bus`'s emulator measures 0.70 ms a read of 6 bytes at 500 µs, see docs/hardware.md).
-pub fn bus_read_ms(return_delay_us: f32) -> f32 {
-    3.5 / 18.0 + (12.0 - 3.5) / 18.0 * return_delay_us / 500.0
+/// Each byte read beyond the 2 of a position adds its wire time, 10 bits at 1 Mbps: `servo-bus`
+/// reads 8 (position, speed, load, voltage, temperature), and with `bus_read_bytes = 8` this
+/// matches its measured step within 4 % at both return delays (docs/hardware.md).
+pub fn bus_read_ms(return_delay_us: f32, read_bytes: u32) -> f32 {
+    let extra = read_bytes.saturating_sub(2) as f32 * 0.01;
+    3.5 / 18.0 + (12.0 - 3.5) / 18.0 * return_delay_us / 500.0 + extra
 }
 
 /// Writing one leg's three targets with one SYNC_WRITE (17 bytes at 1 Mbps, 10 bits a byte), ms.
@@ -199,8 +204,8 @@ pub const BUS_LEG_WRITE_MS: f32 = 0.17;
 
 impl BusProfile {
     /// How long after the step's state each leg's command reaches its servos, ms.
-    pub fn command_delay_ms(self, return_delay_us: f32) -> [f32; LEG_COUNT] {
-        let leg_ms = 3.0 * bus_read_ms(return_delay_us) + BUS_LEG_WRITE_MS;
+    pub fn command_delay_ms(self, return_delay_us: f32, read_bytes: u32) -> [f32; LEG_COUNT] {
+        let leg_ms = 3.0 * bus_read_ms(return_delay_us, read_bytes) + BUS_LEG_WRITE_MS;
         match self {
             BusProfile::None => [0.0; LEG_COUNT],
             BusProfile::OneBus => std::array::from_fn(|i| leg_ms * (i + 1) as f32),
@@ -256,6 +261,10 @@ pub struct Knobs {
     pub wait: Option<WaitStrategy>,
 }
 
+fn is_two(v: &u32) -> bool {
+    *v == 2
+}
+
 /// The `[latency]` table.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -264,6 +273,10 @@ pub struct LatencyConfig {
     /// The servos' return delay, µs (0..=510; the AX-12A's factory setting, register value
     /// 250 in units of 2 µs, is 500).
     pub bus_return_delay_us: f32,
+    /// Bytes read from each servo per step: 2 (positions alone, what the profile was fitted
+    /// to) or what `servo-bus` reads, 8 (2..=8).
+    #[serde(skip_serializing_if = "is_two")]
+    pub bus_read_bytes: u32,
     /// `all`, `tripod-a` (L1 R2 L3), `tripod-b` (R1 L2 R3), `left`, `right`, `L1`…`R3`,
     /// `sim`, `coordinator`.
     #[serde(flatten)]
@@ -275,6 +288,7 @@ impl Default for LatencyConfig {
         LatencyConfig {
             bus: BusProfile::None,
             bus_return_delay_us: 500.0,
+            bus_read_bytes: 2,
             sections: BTreeMap::new(),
         }
     }
@@ -491,6 +505,12 @@ impl LatencyConfig {
                 ),
             ));
         }
+        if !(2..=8).contains(&self.bus_read_bytes) {
+            return Err(ConfigError::invalid(
+                "latency.bus_read_bytes",
+                "must be in 2..=8 (a position alone, up to what servo-bus reads)",
+            ));
+        }
         for (name, knobs) in &self.sections {
             let field = format!("latency.{name}");
             let process = matches!(name.as_str(), "sim" | "coordinator" | "recorder");
@@ -519,7 +539,8 @@ impl LatencyConfig {
     pub fn leg(&self, leg: Leg) -> LegKnobs {
         let mut k = LegKnobs {
             rate_divider: 1,
-            bus_ms: self.bus.command_delay_ms(self.bus_return_delay_us)[leg.index()],
+            bus_ms: (self.bus).command_delay_ms(self.bus_return_delay_us, self.bus_read_bytes)
+                [leg.index()],
             ..LegKnobs::default()
         };
         for s in leg_sections(leg)
@@ -686,8 +707,8 @@ mod tests {
 
     #[test]
     fn the_bus_profiles_delay_the_legs_in_turn_or_at_once() {
-        let one = BusProfile::OneBus.command_delay_ms(500.0);
-        let per_leg = BusProfile::BusPerLeg.command_delay_ms(500.0);
+        let one = BusProfile::OneBus.command_delay_ms(500.0, 2);
+        let per_leg = BusProfile::BusPerLeg.command_delay_ms(500.0, 2);
         // 18 reads with the default return delay: ~12 ms, as measured on the robot.
         assert!(
             (one[5] - 12.0 - 6.0 * BUS_LEG_WRITE_MS).abs() < 0.01,
@@ -695,7 +716,7 @@ mod tests {
         );
         assert!(one.windows(2).all(|w| w[1] > w[0]));
         assert!(per_leg.iter().all(|&d| (d - one[0]).abs() < 1e-6));
-        let fast = BusProfile::BusPerLeg.command_delay_ms(0.0);
+        let fast = BusProfile::BusPerLeg.command_delay_ms(0.0, 2);
         assert!(
             (fast[0] - (3.5 / 6.0 + BUS_LEG_WRITE_MS)).abs() < 0.01,
             "{fast:?}"

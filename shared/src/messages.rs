@@ -107,7 +107,7 @@ pub mod estimated {
     /// `joint_torque`: the servos' present load (a share of their maximum torque, from the
     /// motor's drive), not a torque sensor.
     pub const JOINT_TORQUE: u32 = 1 << 0;
-    /// `foot_contact`, `foot_force`: from the tibia servo's load.
+    /// `foot_contact`, `foot_force`: from the femur and tibia servos' loads.
     pub const FOOT_CONTACT: u32 = 1 << 1;
     /// `torso_position[2]`, roll and pitch: from the stance feet's forward kinematics, on
     /// flat ground.
@@ -129,7 +129,7 @@ pub mod estimated {
     pub fn names(bits: u32) -> Vec<&'static str> {
         [
             (JOINT_TORQUE, "joint torque (servo load)"),
-            (FOOT_CONTACT, "foot contact (tibia load)"),
+            (FOOT_CONTACT, "foot contact (leg loads)"),
             (
                 TORSO_HEIGHT_TILT,
                 "torso height, roll, pitch (stance kinematics)",

@@ -60,6 +60,7 @@ fn pair<T: std::str::FromStr>(s: &str) -> Result<(u8, T), String> {
 fn main() -> Result<()> {
     shared::logging::init();
     let cli = Cli::parse();
+    servo_bus::fine_timers();
     if !(0.0..=1.0).contains(&cli.bad_checksum_rate) {
         bail!("--bad-checksum-rate must be in 0..=1");
     }

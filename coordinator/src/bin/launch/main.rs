@@ -64,8 +64,9 @@ struct Cli {
     eval_episodes: u64,
     /// Evaluate under other conditions: a TOML file whose `[latency]` (docs/latency.md,
     /// "Latency per leg"), `[terrain]`, `[faults.<leg>]` and `[perturbation]` tables
-    /// (docs/walking-study.md) replace the evaluated run's; the tables it leaves out stay as the
-    /// run had them. `--eval-latency` is its former name.
+    /// (docs/walking-study.md) and `[hardware]` (the real robot, docs/hardware.md) replace the
+    /// evaluated run's; the tables it leaves out stay as the run had them. `--eval-latency` is
+    /// its former name.
     #[arg(long, value_name = "FILE", requires = "eval", alias = "eval-latency")]
     eval_with: Option<PathBuf>,
     /// Evaluate in real time (`stepping.mode = "real-time"`) instead of the run's stepping.
@@ -235,7 +236,7 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
         bin_dir,
         (&instance, &run_dir),
         hung_after,
-        &config.latency,
+        (&config.latency, config.hardware.is_some()),
         (&roles, bridge),
     )?;
     let pids = processes.pids();

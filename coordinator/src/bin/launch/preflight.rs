@@ -84,6 +84,8 @@ pub fn evaluate_under(
         terrain: Option<shared::scenario::TerrainConfig>,
         faults: Option<std::collections::BTreeMap<String, shared::scenario::FaultConfig>>,
         perturbation: Option<shared::scenario::PerturbationConfig>,
+        /// The real robot: a trained controller evaluated on it.
+        hardware: Option<shared::hardware::HardwareConfig>,
     }
     if let Some(path) = conditions {
         let c: Conditions = shared::config::load_toml(path).map_err(|e| e.to_string())?;
@@ -98,6 +100,9 @@ pub fn evaluate_under(
         }
         if let Some(perturbation) = c.perturbation {
             config.perturbation = perturbation;
+        }
+        if let Some(hardware) = c.hardware {
+            config.hardware = Some(hardware);
         }
     }
     if real_time {

@@ -115,8 +115,12 @@ fn spawn(
 /// `[latency]` section of its knobs.
 type Start = (String, &'static str, Vec<String>, &'static str);
 
-fn start_of(role: messages::Process) -> Start {
+fn start_of(role: messages::Process, robot: bool) -> Start {
     match role {
+        // On the robot (`[hardware]`), the servo bus takes the simulator's place.
+        messages::Process::Sim if robot => {
+            ("servo-bus".into(), "servo-bus", vec!["serve".into()], "sim")
+        }
         messages::Process::Sim => (
             "sim-server".into(),
             "sim-server",
@@ -148,7 +152,7 @@ impl Supervisor {
         bin_dir: &Path,
         (instance, run_dir): (&str, &Path),
         hung_after: Duration,
-        latency: &LatencyConfig,
+        (latency, robot): (&LatencyConfig, bool),
         (roles, bridge): (&[messages::Process], Option<Vec<String>>),
     ) -> Result<Supervisor> {
         let config_path = run_dir.join(run_dir::CONFIG);
@@ -171,7 +175,7 @@ impl Supervisor {
             hung_after,
         };
         let hub = roles.contains(&messages::Process::Coordinator);
-        let mut order: Vec<Start> = roles.iter().map(|&role| start_of(role)).collect();
+        let mut order: Vec<Start> = roles.iter().map(|&role| start_of(role, robot)).collect();
         if let Some(args) = bridge {
             // The coordinator's bridge starts first (it listens); another part's comes last.
             let at = if hub { 0 } else { order.len() };

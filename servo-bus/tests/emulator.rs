@@ -1,0 +1,263 @@
+//! The servo bus against `dxl-emulator` on a pseudo-terminal: the dry run, the bus time per
+//! step against the `one-bus` model, and every injected fault ending in an error that names
+//! the servo and what it said, with torque off.
+
+use servo_bus::servos::ServoSet;
+use shared::hardware::HardwareConfig;
+use shared::latency_knobs::BusProfile;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+/// A running emulator; stopped (SIGTERM, then SIGKILL) when dropped, also when a test fails.
+struct Emulator {
+    child: Child,
+    link: PathBuf,
+    report: PathBuf,
+}
+
+impl Emulator {
+    fn start(dir: &Path, args: &[&str]) -> Emulator {
+        let link = dir.join("dxl");
+        let report = dir.join("emulator.json");
+        let child = Command::new(env!("CARGO_BIN_EXE_dxl-emulator"))
+            .arg("--link")
+            .arg(&link)
+            .arg("--report")
+            .arg(&report)
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .expect("start dxl-emulator");
+        let start = Instant::now();
+        while !link.exists() {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "no pseudo-terminal"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Emulator {
+            child,
+            link,
+            report,
+        }
+    }
+
+    fn hardware(&self) -> HardwareConfig {
+        HardwareConfig {
+            port: self.link.display().to_string(),
+            reply_timeout_ms: 2.0,
+            pose_speed: 3.0,
+            ..HardwareConfig::default()
+        }
+    }
+
+    /// Stops it and returns its report.
+    fn stop(mut self) -> serde_json::Value {
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let status = self.child.wait().unwrap();
+        assert!(status.success(), "dxl-emulator: {status:?}");
+        serde_json::from_str(&std::fs::read_to_string(&self.report).unwrap()).unwrap()
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn all_torque_off(report: &serde_json::Value) -> bool {
+    (report["servos"].as_array().unwrap().iter()).all(|s| s["torque_enabled"] == false)
+}
+
+fn model() -> robot::RobotModel {
+    robot::RobotModel::phantomx().unwrap()
+}
+
+#[test]
+fn the_dry_run_finds_eighteen_ax12a_and_leaves_torque_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &[]);
+    let mut servos = ServoSet::open(&emulator.hardware(), &model()).unwrap();
+    let infos = servos.check().unwrap();
+    assert_eq!(infos.len(), 18);
+    assert!(
+        infos
+            .iter()
+            .all(|s| s.model == 12 && s.voltage == 12.0 && s.temperature == 35)
+    );
+    assert_eq!(infos[0].joint, "servo 2 (L1_coxa)");
+    drop(servos);
+    let report = emulator.stop();
+    assert!(all_torque_off(&report));
+    assert_eq!(report["instructions"]["PING"], 18);
+    assert!(
+        report["instructions"].get("WRITE_DATA").is_none(),
+        "{report}"
+    );
+}
+
+/// The control step's bus time (one SYNC_WRITE of 18 goals, 18 reads of 8 bytes) against the
+/// latency study's `one-bus` profile, which models it as the last leg's command delay, with the
+/// bytes servo-bus reads (`bus_read_bytes = 8`).
+#[test]
+fn the_bus_time_per_step_is_what_the_one_bus_profile_models() {
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &[]);
+    let mut h = emulator.hardware();
+    for return_delay_us in [500, 0] {
+        h.return_delay_us = return_delay_us;
+        let mut servos = ServoSet::open(&h, &model()).unwrap();
+        servos.prepare().unwrap();
+        let goals = servos.read().unwrap().angle;
+        let mut times = Vec::new();
+        for _ in 0..60 {
+            let start = Instant::now();
+            servos.write_goals(&goals).unwrap();
+            servos.read().unwrap();
+            times.push(start.elapsed().as_secs_f64() * 1e3);
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        times.sort_by(f64::total_cmp);
+        let measured = times[times.len() / 2];
+        let modelled = BusProfile::OneBus.command_delay_ms(return_delay_us as f32, 8)[5] as f64;
+        let ratio = measured / modelled;
+        eprintln!(
+            "return delay {return_delay_us} µs: {measured:.2} ms a step, modelled {modelled:.2}"
+        );
+        assert!(
+            (0.8..1.2).contains(&ratio),
+            "return delay {return_delay_us} µs: {measured:.2} ms a step, one-bus models {modelled:.2}"
+        );
+    }
+    let report = emulator.stop();
+    assert!(
+        report["servos"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s["return_delay_us"] == 0)
+    );
+}
+
+/// Torque on at a pose, then reads until the servo set fails; its error, and the report.
+fn fail_with(args: &[&str], h: impl Fn(&mut HardwareConfig)) -> (String, serde_json::Value) {
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), args);
+    let mut hardware = emulator.hardware();
+    h(&mut hardware);
+    let error = {
+        let mut servos = ServoSet::open(&hardware, &model()).unwrap();
+        let mut run = || -> Result<(), servo_bus::chain::BusError> {
+            servos.prepare()?;
+            let pose = sim_server::pose::joint_angles(shared::InitialPose::Lying);
+            servos.move_to(&pose, 3.0)?;
+            let start = Instant::now();
+            while start.elapsed() < Duration::from_secs(5) {
+                servos.read()?;
+            }
+            Ok(())
+        };
+        let e = run().expect_err("the fault stops the servo bus");
+        e.to_string()
+        // The servo set is dropped here: torque off.
+    };
+    (error, emulator.stop())
+}
+
+#[test]
+fn a_missing_servo_is_named() {
+    let (e, report) = fail_with(&["--missing", "9"], |_| {});
+    assert!(e.contains("servo 9 (R2_femur) gave no answer to"), "{e}");
+    assert!(e.contains("3 tries"), "{e}");
+    assert!(report["servos"].as_array().unwrap().len() == 17);
+}
+
+#[test]
+fn corrupt_replies_are_retried_and_then_named() {
+    let (e, report) = fail_with(&["--bad-checksum-rate", "1"], |_| {});
+    assert!(
+        e.contains("servo 2 (L1_coxa) answered PING")
+            || e.contains("servo 2 (L1_coxa) answered READ_DATA"),
+        "{e}"
+    );
+    assert!(
+        e.contains("corrupt packet") && e.contains("checksum"),
+        "{e}"
+    );
+    assert!(all_torque_off(&report));
+    // A few corrupt replies cost a retry each, not the run.
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &["--bad-checksum-rate", "0.05", "--seed", "3"]);
+    let mut servos = ServoSet::open(&emulator.hardware(), &model()).unwrap();
+    for _ in 0..20 {
+        servos.read().unwrap();
+    }
+    let retries = servos.stats()[0].1.retries;
+    assert!(retries > 0, "no retry in 360 reads at 5 %");
+    drop(servos);
+    emulator.stop();
+}
+
+#[test]
+fn a_late_servo_is_named_and_torque_goes_off() {
+    let (e, report) = fail_with(&["--late", "14:5000"], |h| h.tries = 2);
+    assert!(
+        e.contains("servo 14 (L3_coxa) gave no answer") && e.contains("2 tries"),
+        "{e}"
+    );
+    assert!(all_torque_off(&report), "{report}");
+}
+
+#[test]
+fn an_overheated_or_overloaded_servo_says_so_and_everything_stops() {
+    let (e, report) = fail_with(&["--overheat", "5:1.0"], |_| {});
+    assert!(
+        e.contains("servo 5 (R1_tibia) said overheating (status error 0x04)"),
+        "{e}"
+    );
+    assert!(all_torque_off(&report), "{report}");
+    let on = report["servos"][0]["torque_changes"].as_array().unwrap();
+    assert!(on.len() >= 2, "torque went on, then off: {on:?}");
+    let (e, report) = fail_with(&["--overload", "16:1.0"], |_| {});
+    assert!(
+        e.contains("servo 16 (L3_femur) said overload (status error 0x20)"),
+        "{e}"
+    );
+    assert!(all_torque_off(&report));
+}
+
+#[test]
+fn the_torque_limit_is_set_before_torque_goes_on_and_goals_stay_in_the_limits() {
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &[]);
+    let mut h = emulator.hardware();
+    h.torque_limit = 0.5;
+    let model = model();
+    let mut servos = ServoSet::open(&h, &model).unwrap();
+    servos.prepare().unwrap();
+    servos
+        .move_to(
+            &sim_server::pose::joint_angles(shared::InitialPose::Standing),
+            3.0,
+        )
+        .unwrap();
+    servos.write_goals(&[10.0; 18]).unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    servos.read().unwrap();
+    drop(servos);
+    let report = emulator.stop();
+    for (j, s) in report["servos"].as_array().unwrap().iter().enumerate() {
+        assert_eq!(s["torque_limit_at_enable"], 512, "{s}");
+        let upper = servo_bus::ax12::JointMap::all(&h, &model)[j].goal(model.joints[j].upper);
+        assert_eq!(
+            s["goal_position"], upper,
+            "joint {j}: the goal clamped to the URDF limit"
+        );
+    }
+    assert!(all_torque_off(&report));
+}
