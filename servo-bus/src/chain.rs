@@ -9,17 +9,15 @@ use std::time::{Duration, Instant};
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
     #[error(
-        "cannot open the serial port {port}: {source} (is the adapter plugged in, and may you use it? see docs/hardware.md)"
+        "cannot open the serial port {port}: {cause} (is the adapter plugged in, and may you \
+         use it? see docs/hardware.md)"
     )]
     Open {
         port: String,
-        source: serialport::Error,
+        cause: serialport::Error,
     },
-    #[error("serial port {port}: {source}")]
-    Io {
-        port: String,
-        source: std::io::Error,
-    },
+    #[error("serial port {port}: {cause}")]
+    Io { port: String, cause: std::io::Error },
     #[error(
         "{servo} gave no answer to {instruction} within {waited_ms:.1} ms ({tries} tries): \
          check its cable, id and baud rate"
@@ -113,9 +111,9 @@ impl Chain {
         let opened = serialport::new(port, baud)
             .timeout(Duration::from_millis(10))
             .open()
-            .map_err(|source| BusError::Open {
+            .map_err(|cause| BusError::Open {
                 port: port.to_string(),
-                source,
+                cause,
             })?;
         Ok(Chain {
             name: port.to_string(),
@@ -138,10 +136,10 @@ impl Chain {
         self.return_delay = Duration::from_micros(u64::from(us));
     }
 
-    fn io(&self, source: std::io::Error) -> BusError {
+    fn io(&self, cause: std::io::Error) -> BusError {
         BusError::Io {
             port: self.name.clone(),
-            source,
+            cause,
         }
     }
 

@@ -40,7 +40,9 @@ struct Cli {
     /// Default: the config's name and this process's id.
     #[arg(long)]
     instance: Option<String>,
-    /// Validate the configuration, print it resolved, and exit without starting anything.
+    /// Validate the configuration, print it resolved, and exit without starting anything. On
+    /// the robot (`[hardware]`) also the dry run: every servo pinged and its model, firmware,
+    /// voltage and temperature printed, torque off.
     #[arg(long)]
     check: bool,
     /// Only remove what dead launches left (every launch does this first): the shared memory,
@@ -130,6 +132,19 @@ fn main() {
     };
     if cli.check {
         shared::say!("{}: valid\n\n{}", cli.config.display(), config.to_toml());
+        if config.hardware.is_some() {
+            let dry = bin_dir
+                .as_ref()
+                .map_err(|e| e.to_string())
+                .and_then(|d| preflight::check_robot(&config, d));
+            match dry {
+                Ok(table) => print!("{table}"),
+                Err(e) => {
+                    eprintln!("launch: {e}");
+                    std::process::exit(2);
+                }
+            }
+        }
         return;
     }
     let outcome = bin_dir.and_then(|bin_dir| launch(&cli, &config, &bin_dir));

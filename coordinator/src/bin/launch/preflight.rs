@@ -153,6 +153,31 @@ pub fn check_model(config: &RunConfig, bin_dir: &Path) -> Result<(), String> {
     Err(format!("sim.model = {}: {err}", model.display()))
 }
 
+/// `launch --check` of a run on the robot: the dry run of `servo-bus check` (every servo
+/// pinged, its model, firmware, voltage and temperature printed; torque stays off).
+pub fn check_robot(config: &RunConfig, bin_dir: &Path) -> Result<String, String> {
+    let program = bin_dir.join("servo-bus");
+    let path = std::env::temp_dir().join(format!("launch-check-{}.toml", std::process::id()));
+    std::fs::write(&path, config.to_toml()).map_err(|e| format!("{}: {e}", path.display()))?;
+    let out = std::process::Command::new(&program)
+        .arg("check")
+        .arg("--config")
+        .arg(&path)
+        .env("RUST_LOG", "error")
+        .env("RUST_BACKTRACE", "0")
+        .output();
+    let _ = std::fs::remove_file(&path);
+    let out = out.map_err(|e| format!("starting {}: {e}", program.display()))?;
+    if out.status.success() {
+        return Ok(String::from_utf8_lossy(&out.stdout).into_owned());
+    }
+    let err = String::from_utf8_lossy(&out.stderr);
+    Err(format!(
+        "the dry run on the robot: {}",
+        err.trim().trim_start_matches("Error: ")
+    ))
+}
+
 /// Checks `launch --part` against the config's placement, and that the bridge is built.
 pub fn check_part(config: &RunConfig, part: Option<&str>, bin_dir: &Path) -> Result<(), String> {
     if !config.is_placed() {

@@ -1,0 +1,267 @@
+//! The robot path end to end, against `dxl-emulator`: `launch` starts `servo-bus` in
+//! sim-server's place when the config has `[hardware]`, and the six leg processes and the
+//! coordinator run unchanged, scripted and learned; every way a run ends (its end, `ctl stop`,
+//! Ctrl-C, a killed leg, a hung leg) ends with torque off on all 18 servos.
+
+use e2e_tests::*;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A running emulator: stopped when dropped, also when the test fails.
+struct Emulator {
+    child: Child,
+    link: PathBuf,
+    report: PathBuf,
+}
+
+impl Emulator {
+    fn start(dir: &Path, args: &[&str]) -> Emulator {
+        build_binaries();
+        let link = dir.join("dxl");
+        let report = dir.join("emulator.json");
+        let child = Command::new(bin_dir().join("dxl-emulator"))
+            .arg("--link")
+            .arg(&link)
+            .arg("--report")
+            .arg(&report)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start dxl-emulator");
+        let start = Instant::now();
+        while !link.exists() {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "no pseudo-terminal"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Emulator {
+            child,
+            link,
+            report,
+        }
+    }
+
+    /// The `[hardware]` lines of a config for this emulator.
+    fn hardware(&self) -> Vec<(&'static str, String)> {
+        vec![
+            ("hardware", "kind = \"dynamixel\"".into()),
+            ("hardware", format!("port = \"{}\"", self.link.display())),
+            ("hardware", "pose_speed = 3.0".into()),
+            ("hardware", "torque_limit = 0.9".into()),
+        ]
+    }
+
+    fn stop(mut self) -> serde_json::Value {
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        assert!(self.child.wait().unwrap().success());
+        serde_json::from_str(&std::fs::read_to_string(&self.report).unwrap()).unwrap()
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn robot_config(dir: &Path, emulator: &Emulator, base: &str, extra: &[(&str, &str)]) -> PathBuf {
+    let hardware = emulator.hardware();
+    let mut changes: Vec<(&str, &str)> = hardware.iter().map(|(t, l)| (*t, l.as_str())).collect();
+    changes.push(("stepping", "mode = \"real-time\""));
+    changes.extend_from_slice(extra);
+    config(dir, "robot.toml", base, &changes)
+}
+
+fn torque_off_everywhere(report: &serde_json::Value) {
+    let servos = report["servos"].as_array().unwrap();
+    assert_eq!(servos.len(), 18);
+    for s in servos {
+        assert_eq!(s["torque_enabled"], false, "{s}");
+        let changes = s["torque_changes"].as_array().unwrap();
+        assert!(changes.len() >= 2, "torque went on and off: {s}");
+    }
+}
+
+#[test]
+fn a_scripted_stand_up_runs_on_the_emulated_robot_and_ends_in_torque_off() {
+    let tmp = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(tmp.path(), &[]);
+    let cfg = robot_config(
+        tmp.path(),
+        &emulator,
+        "stand-up-scripted.toml",
+        &[("", "episodes = 2"), ("", "episode_steps = 100")],
+    );
+    let check = Command::new(bin_dir().join("launch"))
+        .arg(&cfg)
+        .arg("--check")
+        .current_dir(workspace())
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert!(check.status.success(), "{text}");
+    assert!(
+        text.contains("18 servos answered; torque was not enabled"),
+        "{text}"
+    );
+
+    let runs = tmp.path().join("runs");
+    let run = run_to_end(
+        &cfg,
+        &instance("robot-scripted"),
+        &runs,
+        Duration::from_secs(90),
+    );
+    let report = emulator.stop();
+    torque_off_everywhere(&report);
+    for s in report["servos"].as_array().unwrap() {
+        assert_eq!(
+            s["torque_limit_at_enable"], 921,
+            "set before torque on: {s}"
+        );
+    }
+    // The robot stood, and the servo bus's estimate of its height is the simulated truth.
+    let truth = report["torso_height_powered_m"].as_f64().unwrap();
+    let (header, rows) = csv(&run.join("episodes.csv"));
+    let at = header
+        .iter()
+        .position(|h| h == "final_torso_height")
+        .unwrap();
+    let estimate = rows.last().unwrap()[at];
+    assert!(truth > 0.09, "the emulated robot stood up: {truth} m");
+    assert!(
+        (estimate - truth).abs() < 0.005,
+        "estimated {estimate} m, truly {truth} m"
+    );
+    let bus: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("servo-bus.json")).unwrap())
+            .unwrap();
+    assert_eq!(bus["steps"], 200, "{bus}");
+    assert_eq!(bus["held_steps"], 0, "{bus}");
+    assert!(bus["end"].as_str().unwrap().contains("torque off"), "{bus}");
+    let p50 = bus["bus_us_per_step"]["p50_us"].as_f64().unwrap();
+    assert!(
+        (10_000.0..20_000.0).contains(&p50),
+        "a step's bus time {p50} µs"
+    );
+}
+
+#[test]
+fn a_learned_stand_up_trained_in_simulation_runs_on_the_emulated_robot() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "learn.toml",
+        "stand-up.toml",
+        &[
+            ("", "episodes = 3"),
+            ("", "episode_steps = 100"),
+            ("controller.ddpg", "warmup_steps = 100"),
+        ],
+    );
+    let trained = run_to_end(
+        &cfg,
+        &instance("robot-train"),
+        &tmp.path().join("train"),
+        Duration::from_secs(90),
+    );
+    let emulator = Emulator::start(tmp.path(), &[]);
+    let lines: Vec<String> = std::iter::once("[hardware]".to_string())
+        .chain(emulator.hardware().into_iter().map(|(_, l)| l))
+        .collect();
+    let with = tmp.path().join("robot.toml");
+    std::fs::write(&with, lines.join("\n") + "\n").unwrap();
+    let runs = tmp.path().join("eval");
+    let name = instance("robot-eval");
+    let mut eval = Launch::start_with(
+        &[
+            "--eval".as_ref(),
+            trained.as_os_str(),
+            "--eval-with".as_ref(),
+            with.as_os_str(),
+        ],
+        &name,
+        &runs,
+    );
+    let (status, out, err) = eval.wait(Duration::from_secs(90));
+    assert!(status.success(), "{out}\n{err}");
+    let run = only_run_dir(&runs);
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("[hardware]"), "{config}");
+    let (_, rows) = csv(&run.join("episodes.csv"));
+    assert_eq!(rows.len(), 1);
+    let report = emulator.stop();
+    torque_off_everywhere(&report);
+    assert!(
+        report["instructions"]["SYNC_WRITE"].as_u64().unwrap() > 90,
+        "{report}"
+    );
+}
+
+/// The pid of `who` (as the launcher names it) in the only run of `runs`, once it is running.
+fn pid_of(runs: &Path, who: &str) -> i32 {
+    let dir = only_run_dir(runs);
+    let text = std::fs::read_to_string(dir.join("processes.json")).unwrap();
+    let pids: serde_json::Value = serde_json::from_str(&text).unwrap();
+    pids[who]
+        .as_i64()
+        .unwrap_or_else(|| panic!("no {who} in {pids}")) as i32
+}
+
+#[test]
+fn every_way_a_run_on_the_robot_ends_turns_torque_off() {
+    let tmp = tempfile::tempdir().unwrap();
+    let endings: [(&str, &dyn Fn(&Launch, &Path)); 4] = [
+        ("ctl-stop", &|run, _| {
+            assert!(ctl(&run.instance, &["stop"]).status.success());
+        }),
+        ("sigint", &|run, _| {
+            // SAFETY: signalling the test's own launcher.
+            unsafe { libc::kill(run.child.id() as i32, libc::SIGINT) };
+        }),
+        ("killed-leg", &|_, runs| {
+            // SAFETY: a process of this test's instance.
+            unsafe { libc::kill(pid_of(runs, "leg-agent L2"), libc::SIGKILL) };
+        }),
+        ("hung-leg", &|_, runs| {
+            // A stopped leg is not dead: the dead-man holds, then turns torque off.
+            // SAFETY: a process of this test's instance.
+            unsafe { libc::kill(pid_of(runs, "leg-agent R3"), libc::SIGSTOP) };
+        }),
+    ];
+    for (ending, end) in endings {
+        let dir = tmp.path().join(ending);
+        std::fs::create_dir_all(&dir).unwrap();
+        let emulator = Emulator::start(&dir, &[]);
+        let cfg = robot_config(
+            &dir,
+            &emulator,
+            "stand-up-scripted.toml",
+            &[("", "episodes = 10000")],
+        );
+        let runs = dir.join("runs");
+        let mut run = Launch::start(&cfg, &instance(&format!("robot-{ending}")), &runs);
+        run.wait_for_line("running 10000 episodes", Duration::from_secs(30));
+        std::thread::sleep(Duration::from_millis(500));
+        end(&run, &runs);
+        let (status, out, err) = run.wait(Duration::from_secs(30));
+        if ending == "hung-leg" {
+            assert!(
+                err.contains("dead-man") && err.contains("R3"),
+                "{ending}: {out}\n{err}"
+            );
+        }
+        if ending == "ctl-stop" {
+            assert!(status.success(), "{ending}: {out}\n{err}");
+        }
+        drop(run);
+        let report = emulator.stop();
+        torque_off_everywhere(&report);
+    }
+}
