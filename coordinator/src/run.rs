@@ -226,6 +226,15 @@ impl Ports {
     }
 }
 
+/// The process in the simulator's place: `servo-bus` on the robot.
+fn sim_process(config: &RunConfig) -> &'static str {
+    if config.hardware.is_some() {
+        "servo-bus"
+    } else {
+        "sim-server"
+    }
+}
+
 pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let bus = Bus::new(instance, "coordinator")?;
     let ready_timeout = if config.is_placed() {
@@ -275,15 +284,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         waitset: &waitset,
         config,
         run_dir,
-        sim: Peer::new(
-            instance,
-            if config.hardware.is_some() {
-                "servo-bus"
-            } else {
-                "sim-server"
-            },
-            &config.stepping,
-        ),
+        sim: Peer::new(instance, sim_process(config), &config.stepping),
     };
     let result = shell.run_steps(&mut coordinator, &mut status, &mut log, &mut episodes);
     ports.control(ControlCommand::Stop)?;

@@ -208,7 +208,7 @@ impl Chain {
     ) -> Result<Result<Reply, Option<CodecError>>, BusError> {
         let mut buf = [0u8; 64];
         loop {
-            while let Some(p) = self.decoder.next() {
+            while let Some(p) = self.decoder.packet() {
                 match p {
                     Ok(p) if p.id() == id && p.params().len() <= 16 => {
                         let mut reply = Reply {

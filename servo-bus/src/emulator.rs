@@ -119,6 +119,10 @@ struct State {
     torso_rpy: [f32; 3],
     /// The torso height at the last step every servo had torque on.
     powered_height: Option<f32>,
+    /// The fastest joint while its moving speed was limited, rad/s, averaged over 0.1 s.
+    max_limited_speed: f32,
+    /// Each joint's angle 0.1 s ago, if its moving speed was limited then.
+    limited_since: [Option<f32>; NUM_JOINTS],
     instructions: std::collections::BTreeMap<&'static str, u64>,
     corrupted: u64,
 }
@@ -134,6 +138,9 @@ pub struct Report {
     pub torso_rpy: [f32; 3],
     /// The torso height at the last step every servo had torque on, m.
     pub torso_height_powered_m: Option<f32>,
+    /// The fastest any joint turned while its servo's moving speed was limited, rad/s, over
+    /// 0.1 s windows (impacts and the catch of the torso's weight are faster, and brief).
+    pub max_speed_while_limited_rad_s: f32,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -175,6 +182,8 @@ impl Emulator {
                 torso_height: 0.0,
                 torso_rpy: [0.0; 3],
                 powered_height: None,
+                max_limited_speed: 0.0,
+                limited_since: [None; NUM_JOINTS],
                 instructions: Default::default(),
                 corrupted: 0,
             })),
@@ -232,7 +241,7 @@ impl Emulator {
             };
             let arrived = Instant::now();
             decoder.push(&buf[..n]);
-            while let Some(p) = decoder.next() {
+            while let Some(p) = decoder.packet() {
                 let start = wire_free.max(arrived);
                 let (reply, bytes) = match p {
                     Ok(p) => (self.answer(&p, &mut rng), p.bytes().len()),
@@ -328,6 +337,7 @@ impl Emulator {
             torso_height_m: state.torso_height,
             torso_rpy: state.torso_rpy,
             torso_height_powered_m: state.powered_height,
+            max_speed_while_limited_rad_s: state.max_limited_speed,
         }
     }
 }
@@ -389,32 +399,20 @@ fn physics(sim: &mut Simulation, state: &Mutex<State>, stop: &AtomicBool, faults
             let since = s.start.elapsed().as_secs_f64();
             alarms(&mut s, faults, since);
             let present = sim.sensors().clone();
+            let window = steps.is_multiple_of((0.1 / dt).round() as u64);
+            let mut limited = [false; NUM_JOINTS];
             for servo in &mut s.servos {
-                let j = servo.joint;
-                let goal = servo.map.angle(servo.get16(address::GOAL_POSITION));
-                let speed = servo.get16(address::MOVING_SPEED) & 0x3FF;
-                let max_step = if speed == 0 {
-                    f32::INFINITY
-                } else {
-                    f32::from(speed) * ax12::RAD_S_PER_SPEED_UNIT * dt as f32
-                };
-                servo.target += (goal - servo.target).clamp(-max_step, max_step);
-                commands[j] = servo.target;
-                let on = servo.torque_on();
-                sim.set_joint_mode(
-                    j,
-                    if on {
-                        JointMode::Active
-                    } else {
-                        JointMode::Disabled
-                    },
-                );
-                if !on {
-                    servo.target = present.joint_angle[j];
-                }
-                let limit = f32::from(servo.get16(address::TORQUE_LIMIT).min(1023)) / 1023.0;
-                sim.set_torque_scale(j, limit);
+                commands[servo.joint] = drive(servo, sim, &present, dt as f32, &mut limited);
                 write_present(servo, &present, stall);
+            }
+            if window {
+                for j in 0..NUM_JOINTS {
+                    let now = present.joint_angle[j];
+                    if let (Some(then), true) = (s.limited_since[j], limited[j]) {
+                        s.max_limited_speed = s.max_limited_speed.max((now - then).abs() / 0.1);
+                    }
+                    s.limited_since[j] = limited[j].then_some(now);
+                }
             }
             s.torso_height = present.torso_position[2];
             s.torso_rpy = present.torso_rpy;
@@ -433,6 +431,40 @@ fn physics(sim: &mut Simulation, state: &Mutex<State>, stop: &AtomicBool, faults
             steps = (start.elapsed().as_secs_f64() / dt) as u64;
         }
     }
+}
+
+/// One servo's part of a physics step: its target moves towards the goal at the moving speed,
+/// torque on or off, its torque limit; returns the target.
+fn drive(
+    servo: &mut Servo,
+    sim: &mut Simulation,
+    present: &sim_server::SensorState,
+    dt: f32,
+    limited: &mut [bool; NUM_JOINTS],
+) -> f32 {
+    let j = servo.joint;
+    let goal = servo.map.angle(servo.get16(address::GOAL_POSITION));
+    let speed = servo.get16(address::MOVING_SPEED) & 0x3FF;
+    let max_step = if speed == 0 {
+        f32::INFINITY
+    } else {
+        f32::from(speed) * ax12::RAD_S_PER_SPEED_UNIT * dt
+    };
+    servo.target += (goal - servo.target).clamp(-max_step, max_step);
+    let on = servo.torque_on();
+    let mode = if on {
+        JointMode::Active
+    } else {
+        JointMode::Disabled
+    };
+    sim.set_joint_mode(j, mode);
+    if !on {
+        servo.target = present.joint_angle[j];
+    }
+    limited[j] = on && speed != 0;
+    let limit = f32::from(servo.get16(address::TORQUE_LIMIT).min(1023)) / 1023.0;
+    sim.set_torque_scale(j, limit);
+    servo.target
 }
 
 fn write_present(servo: &mut Servo, present: &sim_server::SensorState, stall: f32) {

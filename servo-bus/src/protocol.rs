@@ -216,7 +216,7 @@ impl Packet {
 }
 
 /// Finds packets in a stream of bytes: [`Decoder::push`] the bytes read, then take
-/// [`Decoder::next`] until `None`. Bytes before a header are skipped; a packet with a bad
+/// [`Decoder::packet`] until `None`. Bytes before a header are skipped; a packet with a bad
 /// checksum or length is reported and skipped.
 pub struct Decoder {
     buf: [u8; 2 * MAX_PACKET],
@@ -238,7 +238,7 @@ impl Decoder {
         self.buf.len() - self.len
     }
 
-    /// Appends bytes (at most [`Decoder::room`]; the rest is dropped: call `next` first).
+    /// Appends bytes (at most [`Decoder::room`]; the rest is dropped: call `packet` first).
     pub fn push(&mut self, bytes: &[u8]) {
         let n = bytes.len().min(self.room());
         self.buf[self.len..self.len + n].copy_from_slice(&bytes[..n]);
@@ -256,7 +256,7 @@ impl Decoder {
     }
 
     /// The next whole packet, or the error of the next bad one; `None` until more bytes come.
-    pub fn next(&mut self) -> Option<Result<Packet, CodecError>> {
+    pub fn packet(&mut self) -> Option<Result<Packet, CodecError>> {
         // A header is FF FF then an id other than FF (ids are 0..=253, broadcast 254).
         let start = (0..self.len.saturating_sub(2))
             .find(|&i| self.buf[i] == 0xFF && self.buf[i + 1] == 0xFF && self.buf[i + 2] != 0xFF);
@@ -362,7 +362,7 @@ mod tests {
             let mut got = Vec::new();
             for part in [&stream[..split], &stream[split..]] {
                 d.push(part);
-                while let Some(p) = d.next() {
+                while let Some(p) = d.packet() {
                     got.push(p.unwrap());
                 }
             }
@@ -381,13 +381,16 @@ mod tests {
         d.push(bad.bytes());
         d.push(good.bytes());
         assert!(matches!(
-            d.next(),
+            d.packet(),
             Some(Err(CodecError::Checksum { id: 3, .. }))
         ));
-        assert_eq!(d.next(), Some(Ok(good)));
-        assert_eq!(d.next(), None);
+        assert_eq!(d.packet(), Some(Ok(good)));
+        assert_eq!(d.packet(), None);
         d.push(&[0xFF, 0xFF, 9, 1, 0]);
-        assert_eq!(d.next(), Some(Err(CodecError::Length { id: 9, length: 1 })));
+        assert_eq!(
+            d.packet(),
+            Some(Err(CodecError::Length { id: 9, length: 1 }))
+        );
     }
 
     #[test]

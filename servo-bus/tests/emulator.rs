@@ -261,3 +261,50 @@ fn the_torque_limit_is_set_before_torque_goes_on_and_goals_stay_in_the_limits() 
     }
     assert!(all_torque_off(&report));
 }
+
+#[test]
+fn the_move_to_the_first_pose_is_slow_and_calibration_finds_the_offsets() {
+    let dir = tempfile::tempdir().unwrap();
+    // The emulated robot's servos are mounted off by these angles.
+    let mut mounted = HardwareConfig::default();
+    for (j, o) in mounted.offsets.iter_mut().enumerate() {
+        *o = 0.02 * (j as f32 - 9.0);
+    }
+    let config = dir.path().join("robot.toml");
+    let table = toml::to_string(&mounted).unwrap();
+    let text = format!("[sim]\nactuation = \"position\"\n[hardware]\n{table}");
+    std::fs::write(&config, text).unwrap();
+    let emulator = Emulator::start(dir.path(), &["--config", config.to_str().unwrap()]);
+    // Held at the reference pose by a servo bus that knows the mounting...
+    let mut known = emulator.hardware();
+    known.offsets = mounted.offsets;
+    known.pose_speed = 0.5;
+    let mut holding = ServoSet::open(&known, &model()).unwrap();
+    holding.prepare().unwrap();
+    let reference = sim_server::pose::joint_angles(shared::InitialPose::Standing);
+    holding.move_to(&reference, 0.5).unwrap();
+    // ... a calibration that does not know it finds it (one port, one opener: the same set,
+    // its offsets forgotten).
+    let angles = holding.read().unwrap().angle;
+    holding.maps = servo_bus::ax12::JointMap::all(&emulator.hardware(), &model());
+    let offsets = holding.offsets_for(&reference).unwrap();
+    for j in 0..18 {
+        // Calibrated where the joint truly stands (`here` off the reference, sagging under the
+        // load), the offset makes that pose read as the reference.
+        let here = angles[j] - reference[j];
+        assert!(
+            (offsets[j] - (mounted.offsets[j] - here)).abs() < 0.01,
+            "joint {j}: {} for {} (the joint stands {here} off its goal)",
+            offsets[j],
+            mounted.offsets[j]
+        );
+    }
+    drop(holding);
+    let report = emulator.stop();
+    let fastest = report["max_speed_while_limited_rad_s"].as_f64().unwrap();
+    assert!(
+        fastest < 0.5 * 1.5,
+        "moved at {fastest} rad/s with pose_speed 0.5"
+    );
+    assert!(fastest > 0.1, "it moved: {fastest}");
+}

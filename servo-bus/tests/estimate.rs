@@ -62,10 +62,8 @@ fn height_tilt_and_stance_match_the_simulated_truth() {
 
     // The left legs straighter than the right: the torso rolls.
     let mut tilted = standing;
-    for j in 0..9 {
-        if j % 3 == 1 {
-            tilted[j] -= 0.4;
-        }
+    for femur in tilted[..9].iter_mut().skip(1).step_by(3) {
+        *femur -= 0.4;
     }
     settle(&mut sim, &tilted, 1500);
     let e = estimator.update(&readings(&sim));

@@ -214,10 +214,13 @@ fn pid_of(runs: &Path, who: &str) -> i32 {
         .unwrap_or_else(|| panic!("no {who} in {pids}")) as i32
 }
 
+/// How a test ends a run: with the launcher, the run's directory.
+type Ending = dyn Fn(&Launch, &Path);
+
 #[test]
 fn every_way_a_run_on_the_robot_ends_turns_torque_off() {
     let tmp = tempfile::tempdir().unwrap();
-    let endings: [(&str, &dyn Fn(&Launch, &Path)); 4] = [
+    let endings: [(&str, &Ending); 4] = [
         ("ctl-stop", &|run, _| {
             assert!(ctl(&run.instance, &["stop"]).status.success());
         }),
