@@ -268,3 +268,28 @@ fn every_way_a_run_on_the_robot_ends_turns_torque_off() {
         torque_off_everywhere(&report);
     }
 }
+
+#[test]
+fn a_servo_that_overheats_during_a_run_stops_it_named_with_torque_off() {
+    let tmp = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(tmp.path(), &["--overheat", "5:4"]);
+    let cfg = robot_config(
+        tmp.path(),
+        &emulator,
+        "stand-up-scripted.toml",
+        &[("", "episodes = 10000")],
+    );
+    let mut run = Launch::start(&cfg, &instance("robot-overheat"), &tmp.path().join("runs"));
+    let (status, out, err) = run.wait(Duration::from_secs(60));
+    assert!(!status.success(), "{out}\n{err}");
+    assert!(
+        err.contains("servo 5 (R1_tibia) said overheating (status error 0x04) to READ_DATA"),
+        "{out}\n{err}"
+    );
+    assert!(
+        err.contains("servo-bus") && err.contains("stopping the others"),
+        "{err}"
+    );
+    drop(run);
+    torque_off_everywhere(&emulator.stop());
+}
