@@ -221,9 +221,10 @@ impl HardwareConfig {
             "must be in (0, 1]: a fraction of the servo's maximum torque",
         )?;
         ensure(
-            self.pose_speed.is_finite() && (0.05..=6.0).contains(&self.pose_speed),
+            self.pose_speed.is_finite() && (0.2..=6.0).contains(&self.pose_speed),
             "hardware.pose_speed",
-            "must be in 0.05..=6 rad/s (the AX-12A turns at most 6.2)",
+            "must be in 0.2..=6 rad/s (the AX-12A turns at most 6.2; slower, a move across a \
+             joint's range outlasts the run's start-up wait)",
         )?;
         ensure(
             self.contact_load.is_finite() && (0.0..1.0).contains(&self.contact_load),
