@@ -177,7 +177,7 @@ impl Chain {
             self.port
                 .write_all(packet.bytes())
                 .map_err(|e| self.io(e))?;
-            match self.await_reply(who.0, Instant::now() + patience)? {
+            match self.await_reply(who.0, reply_len, Instant::now() + patience)? {
                 Ok(reply) => return check(reply, who, what, reply_len),
                 Err(e) => last = Some(e),
             }
@@ -198,19 +198,26 @@ impl Chain {
         })
     }
 
-    /// The status packet of `id` arriving before `deadline`; `Err(None)` when none came in
-    /// time, `Err(Some(e))` when a corrupt one did.
+    /// The status packet of `id` with `len` parameters (or an error) arriving before
+    /// `deadline`; `Err(None)` when none came in time, `Err(Some(e))` when a corrupt one did.
+    /// A status of another servo, or of `id` with another length (the late answer to an
+    /// earlier instruction), is skipped.
     #[allow(clippy::type_complexity)]
     fn await_reply(
         &mut self,
         id: u8,
+        len: usize,
         deadline: Instant,
     ) -> Result<Result<Reply, Option<CodecError>>, BusError> {
         let mut buf = [0u8; 64];
         loop {
             while let Some(p) = self.decoder.packet() {
                 match p {
-                    Ok(p) if p.id() == id && p.params().len() <= 16 => {
+                    Ok(p)
+                        if p.id() == id
+                            && (p.params().len() == len
+                                || (p.code() != 0 && p.params().is_empty())) =>
+                    {
                         let mut reply = Reply {
                             error: ErrorBits(p.code()),
                             params: [0; 16],

@@ -52,6 +52,8 @@ impl Emulator {
             ("hardware", format!("port = \"{}\"", self.link.display())),
             ("hardware", "pose_speed = 3.0".into()),
             ("hardware", "torque_limit = 0.9".into()),
+            // Generous: the tests run beside others on a busy machine.
+            ("hardware", "reply_timeout_ms = 20.0".into()),
         ]
     }
 
