@@ -59,8 +59,15 @@ fn a_process_killed_during_start_up_never_wedges_the_next_launch() {
         let mut run = Launch::start(&short, &name, &runs);
         let delay = Duration::from_millis(20 + rng.below(181));
         std::thread::sleep(delay);
-        // The launcher or any process it has started by now.
+        // The launcher or any process it has started by now (on a busy machine the launcher
+        // itself may not have been exec'd yet: wait for it).
         let mut candidates = processes_of(&name);
+        let asked = std::time::Instant::now();
+        while candidates.is_empty() && asked.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(5));
+            candidates = processes_of(&name);
+        }
+        assert!(!candidates.is_empty(), "trial {trial}: the launcher never started");
         candidates.sort_unstable();
         let victim = candidates[rng.below(candidates.len() as u64) as usize];
         // SAFETY: a process of this test's instance.
