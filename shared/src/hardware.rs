@@ -280,6 +280,6 @@ mod tests {
         bad(&|c| c.bus = BusLayout::PerLeg, "hardware.leg_ports");
         bad(&|c| c.command_timeout_ms = 0, "hardware.command_timeout_ms");
         bad(&|c| c.torque_limit = 1.5, "hardware.torque_limit");
-        assert_eq!(servo_name(7, 12), "servo 7 (R2 coxa)");
+        assert_eq!(servo_name(7, 12), "servo 7 (R2_coxa)");
     }
 }
