@@ -219,8 +219,14 @@ impl Emulator {
         })
     }
 
-    /// Answers the packets that come on `port` until stopped (or the port closes).
-    pub fn serve(&self, port: &mut std::fs::File, seed: u64) -> std::io::Result<()> {
+    /// Answers the packets that come on `port` until stopped, as the servos of `joints` (a
+    /// leg's chain) or all of them.
+    pub fn serve(
+        &self,
+        port: &mut std::fs::File,
+        seed: u64,
+        joints: std::ops::Range<usize>,
+    ) -> std::io::Result<()> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut decoder = Decoder::default();
         let mut buf = [0u8; 512];
@@ -244,8 +250,8 @@ impl Emulator {
             while let Some(p) = decoder.packet() {
                 let start = wire_free.max(arrived);
                 let (reply, bytes) = match p {
-                    Ok(p) => (self.answer(&p, &mut rng), p.bytes().len()),
-                    Err(e) => (self.corrupt_instruction(e), 6),
+                    Ok(p) => (self.answer(&p, &mut rng, &joints), p.bytes().len()),
+                    Err(e) => (self.corrupt_instruction(e, &joints), 6),
                 };
                 let done = start + micros(wire_us(bytes, self.baud));
                 wire_free = done;
@@ -263,12 +269,16 @@ impl Emulator {
     }
 
     /// A packet with a bad checksum: the servo it names answers with the checksum error bit.
-    fn corrupt_instruction(&self, e: CodecError) -> Option<(Packet, u64)> {
+    fn corrupt_instruction(
+        &self,
+        e: CodecError,
+        joints: &std::ops::Range<usize>,
+    ) -> Option<(Packet, u64)> {
         let CodecError::Checksum { id, .. } = e else {
             return None;
         };
         let state = self.state.lock().expect("emulator state");
-        let servo = state.servos.iter().find(|s| s.map.id == id)?;
+        let servo = (state.servos.iter()).find(|s| s.map.id == id && joints.contains(&s.joint))?;
         let delay = u64::from(servo.table[address::RETURN_DELAY as usize]) * 2;
         Some((
             Packet::status(id, ErrorBits(ErrorBits::CHECKSUM), &[]).expect("empty"),
@@ -277,7 +287,12 @@ impl Emulator {
     }
 
     /// The status packet answering `p`, and the return delay before it, µs.
-    fn answer(&self, p: &Packet, rng: &mut ChaCha8Rng) -> Option<(Packet, u64)> {
+    fn answer(
+        &self,
+        p: &Packet,
+        rng: &mut ChaCha8Rng,
+        joints: &std::ops::Range<usize>,
+    ) -> Option<(Packet, u64)> {
         let mut state = self.state.lock().expect("emulator state");
         let since = state.start.elapsed().as_secs_f64();
         *state
@@ -285,11 +300,12 @@ impl Emulator {
             .entry(instruction::name(p.code()))
             .or_default() += 1;
         if p.code() == instruction::SYNC_WRITE {
-            sync_write(&mut state, p.params(), since);
+            sync_write(&mut state, p.params(), since, joints);
             return None;
         }
         let id = p.id();
         let targets: Vec<usize> = (0..state.servos.len())
+            .filter(|&i| joints.contains(&state.servos[i].joint))
             .filter(|&i| id == BROADCAST || state.servos[i].map.id == id)
             .collect();
         let mut reply = None;
@@ -363,13 +379,14 @@ fn execute(servo: &mut Servo, p: &Packet, since: f64) -> (ErrorBits, Vec<u8>) {
     }
 }
 
-fn sync_write(state: &mut State, params: &[u8], since: f64) {
+fn sync_write(state: &mut State, params: &[u8], since: f64, joints: &std::ops::Range<usize>) {
     let [at, len, rest @ ..] = params else {
         return;
     };
     let n = 1 + usize::from(*len);
     for entry in rest.chunks_exact(n) {
-        if let Some(servo) = state.servos.iter_mut().find(|s| s.map.id == entry[0]) {
+        let mine = |s: &&mut Servo| s.map.id == entry[0] && joints.contains(&s.joint);
+        if let Some(servo) = state.servos.iter_mut().find(mine) {
             servo.write(*at, &entry[1..], since);
         }
     }
@@ -406,13 +423,17 @@ fn physics(sim: &mut Simulation, state: &Mutex<State>, stop: &AtomicBool, faults
                 write_present(servo, &present, stall);
             }
             if window {
-                for j in 0..NUM_JOINTS {
-                    let now = present.joint_angle[j];
-                    if let (Some(then), true) = (s.limited_since[j], limited[j]) {
-                        s.max_limited_speed = s.max_limited_speed.max((now - then).abs() / 0.1);
+                let mut fastest = s.max_limited_speed;
+                for ((since, &on), &now) in (s.limited_since.iter_mut())
+                    .zip(&limited)
+                    .zip(&present.joint_angle)
+                {
+                    if let (Some(then), true) = (*since, on) {
+                        fastest = fastest.max((now - then).abs() / 0.1);
                     }
-                    s.limited_since[j] = limited[j].then_some(now);
+                    *since = on.then_some(now);
                 }
+                s.max_limited_speed = fastest;
             }
             s.torso_height = present.torso_position[2];
             s.torso_rpy = present.torso_rpy;

@@ -129,20 +129,33 @@ impl ServoSet {
         Ok(())
     }
 
-    /// Reads every servo's position, speed, load, voltage and temperature.
+    /// Reads every servo's position, speed, load, voltage and temperature. Chains of their own
+    /// (`bus = "per-leg"`) are read at once, each on a thread of its own for the read.
     pub fn read(&mut self) -> Result<&Readings, BusError> {
-        let r = &mut self.last;
-        for (chain, joints) in &mut self.chains {
-            for &j in joints.iter() {
-                let m = &self.maps[j];
-                let read = Packet::read(m.id, address::PRESENT_POSITION, ax12::STATE_LEN);
-                let reply = chain.request(&read, (m.id, j), usize::from(ax12::STATE_LEN))?;
-                let p = reply.params();
-                r.angle[j] = m.angle(u16_at(p, 0));
-                r.speed[j] = m.speed(u16_at(p, 2));
-                r.load[j] = m.load(u16_at(p, 4));
-                r.voltage[j] = f32::from(p[6]) / 10.0;
-                r.temperature[j] = p[7];
+        let maps = &self.maps;
+        if let [(chain, joints)] = self.chains.as_mut_slice() {
+            read_chain(chain, joints, maps, &mut self.last)?;
+            return Ok(&self.last);
+        }
+        let mut parts = [self.last; shared::LEG_COUNT];
+        let mut results: [Result<(), BusError>; shared::LEG_COUNT] =
+            std::array::from_fn(|_| Ok(()));
+        std::thread::scope(|scope| {
+            let chains = self.chains.iter_mut().zip(&mut parts).zip(&mut results);
+            for (((chain, joints), part), result) in chains {
+                scope.spawn(move || *result = read_chain(chain, joints, maps, part));
+            }
+        });
+        for result in results {
+            result?;
+        }
+        for ((_, joints), part) in self.chains.iter().zip(&parts) {
+            for &j in joints {
+                self.last.angle[j] = part.angle[j];
+                self.last.speed[j] = part.speed[j];
+                self.last.load[j] = part.load[j];
+                self.last.voltage[j] = part.voltage[j];
+                self.last.temperature[j] = part.temperature[j];
             }
         }
         Ok(&self.last)
@@ -241,6 +254,27 @@ impl ServoSet {
         }
         Ok(offsets)
     }
+}
+
+/// Reads the servos of one chain into `r`.
+fn read_chain(
+    chain: &mut Chain,
+    joints: &[usize],
+    maps: &[JointMap; NUM_JOINTS],
+    r: &mut Readings,
+) -> Result<(), BusError> {
+    for &j in joints {
+        let m = &maps[j];
+        let read = Packet::read(m.id, address::PRESENT_POSITION, ax12::STATE_LEN);
+        let reply = chain.request(&read, (m.id, j), usize::from(ax12::STATE_LEN))?;
+        let p = reply.params();
+        r.angle[j] = m.angle(u16_at(p, 0));
+        r.speed[j] = m.speed(u16_at(p, 2));
+        r.load[j] = m.load(u16_at(p, 4));
+        r.voltage[j] = f32::from(p[6]) / 10.0;
+        r.temperature[j] = p[7];
+    }
+    Ok(())
 }
 
 impl Drop for ServoSet {

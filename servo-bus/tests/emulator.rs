@@ -18,6 +18,11 @@ struct Emulator {
 
 impl Emulator {
     fn start(dir: &Path, args: &[&str]) -> Emulator {
+        Emulator::start_as(dir, args, "dxl")
+    }
+
+    /// Started with `args`, once `dir/ready` (the link, or one of the links) exists.
+    fn start_as(dir: &Path, args: &[&str], ready: &str) -> Emulator {
         let link = dir.join("dxl");
         let report = dir.join("emulator.json");
         let child = Command::new(env!("CARGO_BIN_EXE_dxl-emulator"))
@@ -29,19 +34,21 @@ impl Emulator {
             .stdout(std::process::Stdio::null())
             .spawn()
             .expect("start dxl-emulator");
+        // Stopped when dropped, also if it never comes up.
+        let emulator = Emulator {
+            child,
+            link,
+            report,
+        };
         let start = Instant::now();
-        while !link.exists() {
+        while !dir.join(ready).exists() {
             assert!(
                 start.elapsed() < Duration::from_secs(10),
                 "no pseudo-terminal"
             );
             std::thread::sleep(Duration::from_millis(10));
         }
-        Emulator {
-            child,
-            link,
-            report,
-        }
+        emulator
     }
 
     fn hardware(&self) -> HardwareConfig {
@@ -155,6 +162,45 @@ fn quartile_step_ms(servos: &mut ServoSet, steps: usize) -> f64 {
     }
     times.sort_by(f64::total_cmp);
     times[times.len() / 4]
+}
+
+/// Six chains, one per leg, served at once: a step costs one leg's chain, what the
+/// `bus-per-leg` profile models.
+#[test]
+fn a_chain_per_leg_is_read_in_parallel_in_the_time_bus_per_leg_models() {
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start_as(dir.path(), &["--per-leg"], "dxl-R3");
+    let mut h = emulator.hardware();
+    h.bus = shared::hardware::BusLayout::PerLeg;
+    h.leg_ports = (shared::Leg::ALL.iter())
+        .map(|l| format!("{}-{l}", emulator.link.display()))
+        .collect();
+    let mut servos = ServoSet::open(&h, &model()).unwrap();
+    assert_eq!(servos.check().unwrap().len(), 18);
+    servos.prepare().unwrap();
+    servos
+        .move_to(
+            &sim_server::pose::joint_angles(shared::InitialPose::Lying),
+            3.0,
+        )
+        .unwrap();
+    let modelled = BusProfile::BusPerLeg.command_delay_ms(500.0, 8)[0] as f64;
+    let mut measured = f64::INFINITY;
+    for _round in 0..3 {
+        measured = measured.min(quartile_step_ms(&mut servos, 80));
+        if measured / modelled < 1.2 {
+            break;
+        }
+    }
+    eprintln!("per leg: {measured:.2} ms a step, bus-per-leg models {modelled:.2}");
+    assert!(
+        (0.8..1.2).contains(&(measured / modelled)),
+        "per leg: {measured:.2} ms a step, bus-per-leg models {modelled:.2}"
+    );
+    drop(servos);
+    let report = emulator.stop();
+    assert!(all_torque_off(&report));
+    assert_eq!(report["servos"].as_array().unwrap().len(), 18);
 }
 
 /// Torque on at a pose, then reads until the servo set fails; its error, and the report.

@@ -36,7 +36,7 @@ pub enum BusLayout {
     /// One half-duplex chain for all 18 servos on `port` (the PhantomX as built).
     #[default]
     One,
-    /// One port per leg (`leg_ports`), each with that leg's three servos, served in parallel.
+    /// One port per leg (`leg_ports`), each with that leg's three servos, read in parallel.
     PerLeg,
 }
 

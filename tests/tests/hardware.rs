@@ -30,19 +30,21 @@ impl Emulator {
             .stderr(Stdio::null())
             .spawn()
             .expect("start dxl-emulator");
+        // Stopped when dropped, also if it never comes up.
+        let emulator = Emulator {
+            child,
+            link,
+            report,
+        };
         let start = Instant::now();
-        while !link.exists() {
+        while !emulator.link.exists() {
             assert!(
                 start.elapsed() < Duration::from_secs(10),
                 "no pseudo-terminal"
             );
             std::thread::sleep(Duration::from_millis(10));
         }
-        Emulator {
-            child,
-            link,
-            report,
-        }
+        emulator
     }
 
     /// The `[hardware]` lines of a config for this emulator.

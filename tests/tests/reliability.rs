@@ -67,7 +67,10 @@ fn a_process_killed_during_start_up_never_wedges_the_next_launch() {
             std::thread::sleep(Duration::from_millis(5));
             candidates = processes_of(&name);
         }
-        assert!(!candidates.is_empty(), "trial {trial}: the launcher never started");
+        assert!(
+            !candidates.is_empty(),
+            "trial {trial}: the launcher never started"
+        );
         candidates.sort_unstable();
         let victim = candidates[rng.below(candidates.len() as u64) as usize];
         // SAFETY: a process of this test's instance.

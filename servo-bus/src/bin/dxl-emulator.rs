@@ -22,6 +22,10 @@ struct Cli {
     /// Make a symbolic link to the pseudo-terminal here (the config's `hardware.port`).
     #[arg(long)]
     link: Option<PathBuf>,
+    /// A chain per leg, as `hardware.bus = "per-leg"` has it: six terminals, linked at
+    /// `LINK-L1` … `LINK-R3`, each with its leg's three servos.
+    #[arg(long, requires = "link")]
+    per_leg: bool,
     /// The pose the robot starts in, torque off: lying or standing.
     #[arg(long, default_value = "lying")]
     pose: String,
@@ -85,36 +89,67 @@ fn main() -> Result<()> {
     // SIGINT and SIGTERM are taken by this thread alone (sigwait), blocked before any other
     // thread exists so that every thread inherits the mask.
     let signals = block_termination();
-    let mut pty = Pty::open().context("opening a pseudo-terminal")?;
-    if let Some(link) = &cli.link {
-        let _ = std::fs::remove_file(link);
-        std::os::unix::fs::symlink(&pty.path, link)
-            .with_context(|| format!("linking {}", link.display()))?;
-    }
-    println!("dxl-emulator: 18 AX-12A servos on {}", pty.path.display());
+    let (ptys, links) = terminals(&cli)?;
     let emulator = std::sync::Arc::new(Emulator::new(&hardware, faults, &model));
     let physics = emulator.spawn_physics(config.sim.clone(), model, pose);
-    let serial = {
-        let (emulator, seed) = (emulator.clone(), cli.seed);
-        std::thread::spawn(move || emulator.serve(&mut pty.master, seed))
-    };
+    let serial: Vec<_> = (ptys.into_iter())
+        .map(|(mut pty, joints)| {
+            let (emulator, seed) = (emulator.clone(), cli.seed);
+            std::thread::spawn(move || emulator.serve(&mut pty.master, seed, joints))
+        })
+        .collect();
     wait_for(&signals);
     emulator
         .stop_flag()
         .store(true, std::sync::atomic::Ordering::Relaxed);
     let _ = physics.join();
-    let served = serial.join();
+    let served: Vec<_> = serial.into_iter().map(|t| t.join()).collect();
     if let Some(path) = &cli.report {
         let text = serde_json::to_string_pretty(&emulator.report())?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
-    if let Some(link) = &cli.link {
+    for link in &links {
         let _ = std::fs::remove_file(link);
     }
-    match served {
-        Ok(result) => result.context("serving the pseudo-terminal"),
-        Err(_) => bail!("the serial thread panicked"),
+    for result in served {
+        match result {
+            Ok(result) => result.context("serving the pseudo-terminal")?,
+            Err(_) => bail!("a serial thread panicked"),
+        }
     }
+    Ok(())
+}
+
+/// One terminal for the chain of 18, or one per leg (`--per-leg`: links `LINK-L1` …), each
+/// with the joints it serves; and the links made.
+#[allow(clippy::type_complexity)]
+fn terminals(cli: &Cli) -> Result<(Vec<(Pty, std::ops::Range<usize>)>, Vec<PathBuf>)> {
+    let chains: Vec<(String, std::ops::Range<usize>)> = if cli.per_leg {
+        (shared::Leg::ALL.iter())
+            .map(|l| (format!("-{l}"), l.index() * 3..l.index() * 3 + 3))
+            .collect()
+    } else {
+        vec![(String::new(), 0..shared::NUM_JOINTS)]
+    };
+    let mut links = Vec::new();
+    let mut ptys = Vec::new();
+    for (suffix, joints) in chains {
+        let pty = Pty::open().context("opening a pseudo-terminal")?;
+        if let Some(link) = &cli.link {
+            let link = PathBuf::from(format!("{}{suffix}", link.display()));
+            let _ = std::fs::remove_file(&link);
+            std::os::unix::fs::symlink(&pty.path, &link)
+                .with_context(|| format!("linking {}", link.display()))?;
+            links.push(link);
+        }
+        println!(
+            "dxl-emulator: {} AX-12A servos on {}",
+            joints.len(),
+            pty.path.display()
+        );
+        ptys.push((pty, joints));
+    }
+    Ok((ptys, links))
 }
 
 fn block_termination() -> libc::sigset_t {
