@@ -111,3 +111,36 @@ fn a_lifted_foot_is_seen_as_off_the_ground() {
         readings(&sim).load
     );
 }
+
+#[test]
+fn leg_odometry_follows_the_torso_over_planted_feet() {
+    let mut sim = simulation();
+    let model = sim.model().clone();
+    let standing = sim_server::pose::joint_angles(InitialPose::Standing);
+    settle(&mut sim, &standing, 800);
+    // Every coxa turned by 0.25 rad over 1 s, the left side against the right: the planted
+    // feet sweep one way under the torso, which moves the other (whichever way that is).
+    let mut estimator = Estimator::new(&model, 1.5, 0.07, 0.02);
+    let start = sim.sensors().torso_position;
+    let mut e = estimator.update(&readings(&sim));
+    for step in 1..=50 {
+        let mut pose = standing;
+        for leg in 0..6 {
+            let side = if leg < 3 { 1.0 } else { -1.0 };
+            pose[leg * 3] = side * 0.25 * step as f32 / 50.0;
+        }
+        settle(&mut sim, &pose, 20);
+        e = estimator.update(&readings(&sim));
+    }
+    let truth = sim.sensors().torso_position;
+    let moved = [truth[0] - start[0], truth[1] - start[1]];
+    let distance = moved[0].hypot(moved[1]);
+    assert!(distance > 0.01, "the torso moved {moved:?}");
+    let error = (e.position[0] - moved[0]).hypot(e.position[1] - moved[1]);
+    eprintln!("odometry {:?} m, truth {moved:?} m", &e.position[..2]);
+    assert!(
+        error < 0.3 * distance,
+        "odometry {:?} for a true travel of {moved:?}",
+        &e.position[..2]
+    );
+}
