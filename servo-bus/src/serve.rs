@@ -14,10 +14,10 @@ use crate::servos::{Readings, ServoSet};
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use shared::RunConfig;
-use shared::bus::{Bus, Receiver, RunControl, Sender, Wake, wait_until};
+use shared::bus::{Bus, SimPorts, Wake, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
-use shared::messages::{BodyState, LegCommand, Process, StepEnd, StepInfo, estimated};
+use shared::messages::{BodyState, StepEnd, estimated};
 use shared::run_config::WaitStrategy;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS};
 use std::path::Path;
@@ -25,30 +25,6 @@ use std::time::Duration;
 
 /// The report `servo-bus.json` in the run directory.
 pub const REPORT: &str = "servo-bus.json";
-
-struct Ports {
-    state_tx: Sender<BodyState>,
-    commands: Receiver<LegCommand>,
-    infos: Receiver<StepInfo>,
-    control: RunControl,
-}
-
-impl Ports {
-    fn open(bus: &Bus) -> Result<Ports> {
-        Ok(Ports {
-            state_tx: Sender::new(&bus.body_state()?)?,
-            commands: Receiver::new(&bus.leg_command()?)?,
-            infos: Receiver::new(&bus.step_info()?)?,
-            control: RunControl::open(bus, Process::Sim)?,
-        })
-    }
-
-    fn drain(&self) {
-        self.commands.drain();
-        self.infos.drain();
-        self.control.drain();
-    }
-}
 
 /// What the servo bus measured of a run.
 #[derive(Debug, Default, serde::Serialize)]
@@ -88,11 +64,9 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let first = sim_server::pose::joint_angles(config.episode.initial_pose);
     servos.move_to(&first, h.pose_speed)?;
     let bus = Bus::new(instance, "sim")?;
-    let ports = Ports::open(&bus)?;
+    let ports = SimPorts::open(&bus)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
-    let _commands = ports.commands.attach(&waitset)?;
-    let _infos = ports.infos.attach(&waitset)?;
-    let _control = ports.control.attach(&waitset)?;
+    let _attached = ports.attach(&waitset)?;
     if !ports.control.await_start(&waitset, || ports.drain())? {
         servos.torque_off()?;
         return Ok(());
@@ -171,7 +145,7 @@ impl<'a> Run<'a> {
 
     fn run(
         &mut self,
-        ports: &Ports,
+        ports: &SimPorts,
         waitset: &WaitSet<ipc::Service>,
         servos: &mut ServoSet,
     ) -> Result<()> {
@@ -233,7 +207,7 @@ impl<'a> Run<'a> {
     }
 
     /// The episode's first state, after the move to its pose.
-    fn begin_episode(&mut self, ports: &Ports, servos: &mut ServoSet) -> Result<()> {
+    fn begin_episode(&mut self, ports: &SimPorts, servos: &mut ServoSet) -> Result<()> {
         self.step = 0;
         self.ended = false;
         self.written = false;
@@ -248,7 +222,7 @@ impl<'a> Run<'a> {
     }
 
     /// Takes every message that has come.
-    fn pump(&mut self, ports: &Ports) -> Result<()> {
+    fn pump(&mut self, ports: &SimPorts) -> Result<()> {
         while let Some(c) = ports.commands.receive()? {
             let leg = usize::from(c.leg);
             if c.episode != self.episode || leg >= LEG_COUNT {
@@ -274,7 +248,7 @@ impl<'a> Run<'a> {
 
     /// One control period: the dead-man's word, the goals out (if they have not gone out as
     /// soon as the last leg answered), the servos read, the state out.
-    fn control_step(&mut self, ports: &Ports, servos: &mut ServoSet) -> Result<()> {
+    fn control_step(&mut self, ports: &SimPorts, servos: &mut ServoSet) -> Result<()> {
         let now = monotonic_ns();
         match self.deadman.check(now) {
             Verdict::TorqueOff => {
@@ -335,7 +309,7 @@ impl<'a> Run<'a> {
         Ok(())
     }
 
-    fn publish(&mut self, ports: &Ports, r: &Readings) -> Result<()> {
+    fn publish(&mut self, ports: &SimPorts, r: &Readings) -> Result<()> {
         let e = self.estimator.update(r);
         self.fill(r, &e);
         let now = monotonic_ns();
@@ -372,7 +346,7 @@ impl<'a> Run<'a> {
 }
 
 /// After the last episode (torque off): waits for the coordinator's stop or a signal.
-fn await_stop(waitset: &WaitSet<ipc::Service>, ports: &Ports) -> Result<()> {
+fn await_stop(waitset: &WaitSet<ipc::Service>, ports: &SimPorts) -> Result<()> {
     loop {
         let wake = wait_until(
             waitset,

@@ -514,6 +514,49 @@ pub fn terminated(result: WaitSetRunResult) -> bool {
     result == WaitSetRunResult::TerminationRequest
 }
 
+/// The ports of the process in the simulator's place (`sim-server`, or `servo-bus` on the
+/// robot): the body state it publishes, the legs' commands and the coordinator's step info it
+/// takes, and its side of the run's start and stop.
+pub struct SimPorts {
+    pub state_tx: Sender<BodyState>,
+    pub commands: Receiver<LegCommand>,
+    pub infos: Receiver<StepInfo>,
+    pub control: RunControl,
+}
+
+/// What keeps a process's listeners attached to its WaitSet.
+pub type Attached<'w, 'a> = [Option<iceoryx2::waitset::WaitSetGuard<'w, 'a, ipc::Service>>; 3];
+
+impl SimPorts {
+    pub fn open(bus: &Bus) -> Result<SimPorts, BusError> {
+        Ok(SimPorts {
+            state_tx: Sender::new(&bus.body_state()?)?,
+            commands: Receiver::new(&bus.leg_command()?)?,
+            infos: Receiver::new(&bus.step_info()?)?,
+            control: RunControl::open(bus, Process::Sim)?,
+        })
+    }
+
+    /// Wakes `waitset` on a command, a step info or a control command.
+    pub fn attach<'w, 'a>(
+        &'a self,
+        waitset: &'w WaitSet<ipc::Service>,
+    ) -> Result<Attached<'w, 'a>, BusError> {
+        Ok([
+            self.commands.attach(waitset)?,
+            self.infos.attach(waitset)?,
+            self.control.attach(waitset)?,
+        ])
+    }
+
+    /// Empties every listener's pending notifications.
+    pub fn drain(&self) {
+        self.commands.drain();
+        self.infos.drain();
+        self.control.drain();
+    }
+}
+
 /// A process's side of the run's start and stop: the readiness barrier it announces itself on,
 /// and the coordinator's `control` topic with the listener that wakes it there. Every process
 /// but the coordinator holds one; it reads `&self` only, so the loop that waits can hold the

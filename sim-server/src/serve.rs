@@ -11,50 +11,22 @@
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use shared::RunConfig;
-use shared::bus::{Bus, Receiver, RunControl, Sender, Wake, wait_until};
+use shared::bus::{Bus, SimPorts, Wake, wait_until};
 use shared::clock::monotonic_ns;
 use shared::liveness::{Patience, Verdict};
-use shared::messages::{BodyState, LegCommand, Process, StepInfo};
 use shared::run_config::{SteppingMode, WaitStrategy};
 use sim_server::RobotModel;
 use sim_server::task::{PhysicsTime, SimInput, SimTask};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// The simulator's ports.
-struct Ports {
-    state_tx: Sender<BodyState>,
-    commands: Receiver<LegCommand>,
-    infos: Receiver<StepInfo>,
-    control: RunControl,
-}
-
-impl Ports {
-    fn open(bus: &Bus) -> Result<Ports> {
-        Ok(Ports {
-            state_tx: Sender::new(&bus.body_state()?)?,
-            commands: Receiver::new(&bus.leg_command()?)?,
-            infos: Receiver::new(&bus.step_info()?)?,
-            control: RunControl::open(bus, Process::Sim)?,
-        })
-    }
-
-    fn drain(&self) {
-        self.commands.drain();
-        self.infos.drain();
-        self.control.drain();
-    }
-}
-
 pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let model = RobotModel::load(config.sim.model.as_deref())?;
     let task = SimTask::new(config, model)?;
     let bus = Bus::new(instance, "sim")?;
-    let ports = Ports::open(&bus)?;
+    let ports = SimPorts::open(&bus)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
-    let _commands = ports.commands.attach(&waitset)?;
-    let _infos = ports.infos.attach(&waitset)?;
-    let _control = ports.control.attach(&waitset)?;
+    let _attached = ports.attach(&waitset)?;
     if !ports.control.await_start(&waitset, || ports.drain())? {
         return Ok(());
     }
@@ -83,7 +55,7 @@ struct Shell<'a> {
 
 impl Shell<'_> {
     /// Starts the run, then hands the task what arrives until the run is over or stopped.
-    fn run(&mut self, ports: &Ports, waitset: &WaitSet<ipc::Service>) -> Result<()> {
+    fn run(&mut self, ports: &SimPorts, waitset: &WaitSet<ipc::Service>) -> Result<()> {
         let config = self.config;
         let real_time = config.stepping.mode == SteppingMode::RealTime;
         let dt = Duration::from_secs_f64(config.sim.dt);
@@ -127,7 +99,7 @@ impl Shell<'_> {
 
     /// Hands the task every message that has arrived and, in real time, every physics step due
     /// by now; publishes what follows. True when a state went out or the run is over.
-    fn pump(&mut self, ports: &Ports) -> Result<bool> {
+    fn pump(&mut self, ports: &SimPorts) -> Result<bool> {
         let due_by = monotonic_ns();
         let mut went_on = false;
         while !self.over {
@@ -159,7 +131,7 @@ impl Shell<'_> {
         Ok(went_on)
     }
 
-    fn publish(&mut self, ports: &Ports, publish: bool) -> Result<()> {
+    fn publish(&mut self, ports: &SimPorts, publish: bool) -> Result<()> {
         if publish {
             ports.state_tx.send(self.task.publish(monotonic_ns()))?;
         }
@@ -222,7 +194,7 @@ fn await_stop(
     config: &RunConfig,
     instance: &str,
     waitset: &WaitSet<ipc::Service>,
-    ports: &Ports,
+    ports: &SimPorts,
 ) -> Result<()> {
     let mut patience = SlowWait::new(config, instance);
     loop {
