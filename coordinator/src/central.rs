@@ -18,6 +18,8 @@ pub struct Central {
     filter: LowPass<NUM_JOINTS>,
     /// The previous step's features and action, while an episode runs.
     previous: Option<([f32; MAX_CENTRAL_OBS], [f32; NUM_JOINTS])>,
+    /// `controller.observe = "robot"`: the state as the robot measures it.
+    senses: Option<robot::estimate::Senses>,
 }
 
 impl Central {
@@ -39,6 +41,7 @@ impl Central {
             posing: Posing::new(config, policy),
             filter: LowPass::new(config.controller.action_filter),
             previous: None,
+            senses: robot::estimate::Senses::for_run(config)?,
         }))
     }
 
@@ -51,6 +54,11 @@ impl Central {
         end: StepEnd,
         out: &mut [[f32; JOINTS_PER_LEG]; LEG_COUNT],
     ) {
+        let mut seen = *state;
+        if let Some(senses) = &self.senses {
+            senses.measure(&mut seen);
+        }
+        let state = &seen;
         let mut x = [0.0f32; MAX_CENTRAL_OBS];
         let n = self.posing.central_features(state, &mut x);
         if let Some((obs, action)) = &self.previous {

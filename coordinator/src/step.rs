@@ -51,6 +51,9 @@ pub struct Coordinator {
     out_of_time: bool,
     central: Option<Central>,
     episode: Option<u64>,
+    /// The last episode ended, and how: a state of it that comes after its end (the robot's
+    /// next period, when the end was late) is told the same end and counts for nothing.
+    ended: Option<(u64, StepEnd)>,
     previous: BodyState,
     returns: [f32; LEG_COUNT],
     /// The measures of the episode under way, for a task measured as a walk.
@@ -83,6 +86,7 @@ impl Coordinator {
             out_of_time: false,
             central,
             episode: None,
+            ended: None,
             previous: BodyState::default(),
             returns: [0.0; LEG_COUNT],
             meter: None,
@@ -138,6 +142,11 @@ impl Coordinator {
 
     /// The step of one state.
     pub fn step(&mut self, state: &BodyState) -> Result<Stepped> {
+        if let Some((episode, end)) = self.ended
+            && episode == state.episode
+        {
+            return Ok(self.after_end(state, end));
+        }
         if self.episode != Some(state.episode) {
             self.episode = Some(state.episode);
             self.returns = [0.0; LEG_COUNT];
@@ -187,6 +196,7 @@ impl Coordinator {
         };
         self.previous = *state;
         let ended = if end.ends_episode() {
+            self.ended = Some((state.episode, end));
             Some(self.end_episode(state, policy, next_policy, end.is_terminal())?)
         } else {
             None
@@ -196,6 +206,29 @@ impl Coordinator {
             record,
             ended,
         })
+    }
+
+    /// A state of an episode already ended: its end again, no reward, no record.
+    fn after_end(&self, state: &BodyState, end: StepEnd) -> Stepped {
+        let policy = self.policy.unwrap_or_default();
+        Stepped {
+            info: StepInfo {
+                stamp: Stamp {
+                    step: state.stamp.step,
+                    sent_ns: 0,
+                },
+                episode: state.episode,
+                reward: [0.0; LEG_COUNT],
+                end: end.code(),
+                group: self.group,
+                phase: self.phase,
+                policy: policy.code(),
+                next_policy: policy.code(),
+                command: [[0.0; JOINTS_PER_LEG]; LEG_COUNT],
+            },
+            record: None,
+            ended: None,
+        }
     }
 
     fn end_of(&self, state: &BodyState) -> StepEnd {
@@ -309,6 +342,30 @@ mod tests {
         let end = c.step(&state(1, 3, 0.11)).unwrap().ended.unwrap();
         assert_eq!(end.returns, [-1.5; LEG_COUNT]);
         assert!(end.run_over);
+    }
+
+    /// The robot's next period can bring a state of an episode whose end was on its way: it
+    /// is told the end again and ends nothing (no second end of the same episode, which would
+    /// count it twice and end a two-episode run after one).
+    #[test]
+    fn a_state_after_its_episode_ended_ends_nothing_more() {
+        let mut c = Coordinator::new(&config(2, 2), None).unwrap();
+        for step in 0..2 {
+            assert!(c.step(&state(0, step, 0.05)).unwrap().ended.is_none());
+        }
+        let end = c.step(&state(0, 2, 0.05)).unwrap();
+        assert!(end.ended.is_some_and(|e| !e.run_over));
+        let late = c.step(&state(0, 3, 0.05)).unwrap();
+        assert_eq!(StepEnd::try_from(late.info.end).unwrap(), StepEnd::TimeUp);
+        assert!(late.ended.is_none() && late.record.is_none(), "{late:?}");
+        assert_eq!((c.episodes_done, c.steps), (1, 2));
+        // The next episode runs as usual.
+        for step in 0..2 {
+            assert!(c.step(&state(1, step, 0.05)).unwrap().ended.is_none());
+        }
+        let last = c.step(&state(1, 2, 0.05)).unwrap();
+        assert!(last.ended.is_some_and(|e| e.run_over));
+        assert_eq!(c.episodes_done, 2);
     }
 
     #[test]

@@ -104,12 +104,15 @@ pub fn observe(
     let j = leg.index() * JOINTS_PER_LEG;
     let mut angle = [0.0; JOINTS_PER_LEG];
     let mut velocity = [0.0; JOINTS_PER_LEG];
+    let mut torque = [0.0; JOINTS_PER_LEG];
     angle.copy_from_slice(&state.joint_angle[j..j + JOINTS_PER_LEG]);
     velocity.copy_from_slice(&state.joint_velocity[j..j + JOINTS_PER_LEG]);
+    torque.copy_from_slice(&state.joint_torque[j..j + JOINTS_PER_LEG]);
     Observation {
         time: state.sim_time as f32,
         joint_angle: angle,
         joint_velocity: velocity,
+        joint_torque: torque,
         torso_height: state.torso_position[2],
         roll: state.torso_rpy[0],
         pitch: state.torso_rpy[1],

@@ -96,6 +96,8 @@ pub struct LegTask {
     delayed: DelayedStates,
     /// Under a rate divider: the command, message and action repeated until the next decision.
     held: Option<Held>,
+    /// `controller.observe = "robot"`: the state as the robot measures it.
+    senses: Option<robot::estimate::Senses>,
     pub counts: LegCounts,
 }
 
@@ -190,6 +192,7 @@ impl LegTask {
             knobs: config.latency.leg(leg),
             delayed: DelayedStates::new(&config.latency.leg(leg), config.control_dt()),
             held: None,
+            senses: robot::estimate::Senses::for_run(config)?,
             counts: LegCounts::default(),
         })
     }
@@ -311,10 +314,13 @@ impl LegTask {
     /// What the leg sees of `state` (through its observation delay) and of its neighbours.
     fn observation(&mut self, state: &BodyState, inbox: &NeighbourInbox) -> Observation {
         let delayed = self.see(state);
-        let seen = delayed.as_ref().unwrap_or(state);
+        let mut seen = *delayed.as_ref().unwrap_or(state);
+        if let Some(senses) = &self.senses {
+            senses.measure(&mut seen);
+        }
         observe(
             self.leg,
-            seen,
+            &seen,
             (state.episode, state.stamp.step),
             (self.group, self.phase),
             inbox,
@@ -514,7 +520,7 @@ mod tests {
         }
     }
 
-    /// Steps `task` on `state`, handing it `weights` if it waits for them.
+    /// Steps `task` on `state`; given `weights`, it must wait for them, and takes them.
     fn act(task: &mut LegTask, state: &BodyState, weights: Option<&PolicyWeights>) -> LegOutput {
         let inbox = NeighbourInbox::new(task.leg, &task.knobs, 1, 0.02);
         let input = LegInput::State {
@@ -522,11 +528,15 @@ mod tests {
             inbox: &inbox,
         };
         let mut out = LegOutput::default();
-        if let Stepped::AwaitWeights { version, .. } = task.step(&input, &mut out).unwrap() {
-            let w = weights.expect("the member waits for its leader's weights");
-            assert_eq!(w.valid_from, version);
-            task.offer_weights(w);
-            assert_eq!(task.step(&input, &mut out).unwrap(), Stepped::Done);
+        match (task.step(&input, &mut out).unwrap(), weights) {
+            (Stepped::AwaitWeights { version, .. }, Some(w)) => {
+                assert_eq!(w.valid_from, version);
+                task.offer_weights(w);
+                assert_eq!(task.step(&input, &mut out).unwrap(), Stepped::Done);
+            }
+            (Stepped::AwaitWeights { .. }, None) => panic!("a member waits for weights"),
+            (stepped, Some(_)) => panic!("the member took no weights: {stepped:?}"),
+            (_, None) => {}
         }
         out
     }
@@ -633,7 +643,8 @@ mod tests {
                 *published = *leader.weights().unwrap();
                 assert_eq!(published.valid_from, step);
             }
-            let out = act(&mut member, &s, Some(&published));
+            // The member waits for the weights at the steps they go out, and only then.
+            let out = act(&mut member, &s, lead.weights.then_some(&*published));
             assert!(out.command.is_some());
             let (_, lw) = leader.acting_weights().unwrap();
             let (is_leader, mw) = member.acting_weights().unwrap();

@@ -4,6 +4,8 @@
 //! file and the element named, before any body is created. No physics engine and no bus: the
 //! tools that only draw the robot build this alone.
 
+pub mod estimate;
+
 use glamx::EulerRot;
 /// rapier3d's own `math::{Pose, Rotation, Vector}` (f32).
 pub use glamx::{Pose3 as Pose, Rot3 as Rotation, Vec3 as Vector};

@@ -78,6 +78,10 @@ pub struct ChainStats {
     pub strays: u64,
     pub corrupt: u64,
     pub timeouts: u64,
+    /// Bytes written to the port (every instruction packet, retries included).
+    pub bytes_sent: u64,
+    /// Bytes read from the port (status packets, and whatever else came).
+    pub bytes_received: u64,
 }
 
 /// A serial port with its servos.
@@ -146,6 +150,7 @@ impl Chain {
     /// Sends a packet no servo answers (a broadcast, a SYNC_WRITE).
     pub fn send(&mut self, packet: &Packet) -> Result<(), BusError> {
         self.stats.transactions += 1;
+        self.stats.bytes_sent += packet.bytes().len() as u64;
         self.port
             .write_all(packet.bytes())
             .map_err(|e| self.io(e))?;
@@ -174,6 +179,7 @@ impl Chain {
             self.port
                 .clear(ClearBuffer::Input)
                 .map_err(|e| self.io(e.into()))?;
+            self.stats.bytes_sent += packet.bytes().len() as u64;
             self.port
                 .write_all(packet.bytes())
                 .map_err(|e| self.io(e))?;
@@ -242,7 +248,10 @@ impl Chain {
                 .set_timeout(deadline - now)
                 .map_err(|e| self.io(e.into()))?;
             match self.port.read(&mut buf[..self.decoder.room().min(64)]) {
-                Ok(n) => self.decoder.push(&buf[..n]),
+                Ok(n) => {
+                    self.stats.bytes_received += n as u64;
+                    self.decoder.push(&buf[..n]);
+                }
                 Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                 Err(e) => return Err(self.io(e)),

@@ -119,12 +119,35 @@ struct State {
     torso_rpy: [f32; 3],
     /// The torso height at the last step every servo had torque on.
     powered_height: Option<f32>,
+    /// While every servo had torque on: the torso's (x, y) at the first such step and at the
+    /// last, the emulated seconds, the lowest torso and the largest tilt.
+    powered: Option<Powered>,
     /// The fastest joint while its moving speed was limited, rad/s, averaged over 0.1 s.
     max_limited_speed: f32,
     /// Each joint's angle 0.1 s ago, if its moving speed was limited then.
     limited_since: [Option<f32>; NUM_JOINTS],
     instructions: std::collections::BTreeMap<&'static str, u64>,
     corrupted: u64,
+}
+
+/// The simulated truth while every servo had torque on.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Powered {
+    /// The torso's (x, y) when torque first went on everywhere, and now, m.
+    pub from_m: [f32; 2],
+    pub to_m: [f32; 2],
+    /// Emulated seconds with every servo's torque on.
+    pub seconds: f64,
+    /// The torso's lowest height, m, and largest tilt (roll or pitch), rad, over them.
+    pub min_height_m: f32,
+    pub max_tilt_rad: f32,
+}
+
+impl Powered {
+    /// The torso's travel while powered, (x, y) m.
+    pub fn travel_m(&self) -> [f32; 2] {
+        [self.to_m[0] - self.from_m[0], self.to_m[1] - self.from_m[1]]
+    }
 }
 
 /// The emulator's report (`--report FILE`), written when it stops.
@@ -138,6 +161,11 @@ pub struct Report {
     pub torso_rpy: [f32; 3],
     /// The torso height at the last step every servo had torque on, m.
     pub torso_height_powered_m: Option<f32>,
+    /// The simulated truth while every servo had torque on (None: never).
+    pub powered: Option<Powered>,
+    /// Its travel, (x, y) m, and its mean speed over the powered time, m/s.
+    pub powered_travel_m: Option<[f32; 2]>,
+    pub powered_speed_m_s: Option<f64>,
     /// The fastest any joint turned while its servo's moving speed was limited, rad/s, over
     /// 0.1 s windows (impacts and the catch of the torso's weight are faster, and brief).
     pub max_speed_while_limited_rad_s: f32,
@@ -182,6 +210,7 @@ impl Emulator {
                 torso_height: 0.0,
                 torso_rpy: [0.0; 3],
                 powered_height: None,
+                powered: None,
                 max_limited_speed: 0.0,
                 limited_since: [None; NUM_JOINTS],
                 instructions: Default::default(),
@@ -353,6 +382,12 @@ impl Emulator {
             torso_height_m: state.torso_height,
             torso_rpy: state.torso_rpy,
             torso_height_powered_m: state.powered_height,
+            powered: state.powered,
+            powered_travel_m: state.powered.map(|p| p.travel_m()),
+            powered_speed_m_s: state.powered.filter(|p| p.seconds > 0.0).map(|p| {
+                let [x, y] = p.travel_m();
+                f64::from(x.hypot(y)) / p.seconds
+            }),
             max_speed_while_limited_rad_s: state.max_limited_speed,
         }
     }
@@ -439,6 +474,19 @@ fn physics(sim: &mut Simulation, state: &Mutex<State>, stop: &AtomicBool, faults
             s.torso_rpy = present.torso_rpy;
             if s.servos.len() == NUM_JOINTS && s.servos.iter().all(Servo::torque_on) {
                 s.powered_height = Some(present.torso_position[2]);
+                let [x, y, z] = present.torso_position;
+                let tilt = present.torso_rpy[0].abs().max(present.torso_rpy[1].abs());
+                let p = s.powered.get_or_insert(Powered {
+                    from_m: [x, y],
+                    to_m: [x, y],
+                    seconds: 0.0,
+                    min_height_m: z,
+                    max_tilt_rad: tilt,
+                });
+                p.to_m = [x, y];
+                p.seconds += dt;
+                p.min_height_m = p.min_height_m.min(z);
+                p.max_tilt_rad = p.max_tilt_rad.max(tilt);
             }
         }
         sim.set_commands(&commands);

@@ -7,6 +7,7 @@
 #![cfg_attr(test, allow(clippy::too_many_lines))]
 
 pub mod ax12;
+pub mod bench;
 pub mod chain;
 pub mod deadman;
 pub mod emulator;

@@ -38,6 +38,22 @@ enum Command {
         #[arg(long, default_value = "zero")]
         pose: String,
     },
+    /// Time the bus on this machine against `dxl-emulator` (started beside this binary): the
+    /// control step on one bus of 18 and on a chain per leg, at return delays 500 and 0 µs,
+    /// against the latency study's `one-bus` and `bus-per-leg` models; writes a JSON report.
+    /// `scripts/bench-robot` runs it with a run on the emulated robot for `--run`.
+    Bench {
+        /// Control steps timed per layout and return delay.
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        /// A run's directory on the emulated robot: its state-to-command latency (from its
+        /// `servo-bus.json`) goes in the report.
+        #[arg(long, value_name = "RUN_DIR")]
+        run: Option<PathBuf>,
+        /// Where the report goes.
+        #[arg(long, default_value = "target/robot-bench.json")]
+        out: PathBuf,
+    },
 }
 
 #[derive(clap::Args)]
@@ -86,6 +102,14 @@ fn main() -> Result<()> {
         }
         Command::Check(target) => check(&target),
         Command::Calibrate { target, pose } => calibrate(&target, &pose),
+        Command::Bench { steps, run, out } => {
+            let report = servo_bus::bench::bench(steps, run.as_deref())?;
+            let text = serde_json::to_string_pretty(&report)?;
+            std::fs::write(&out, text + "\n")
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!("servo-bus bench: report in {}", out.display());
+            Ok(())
+        }
     }
 }
 

@@ -31,6 +31,9 @@ pub const REPORT: &str = "servo-bus.json";
 pub struct Report {
     /// One control step's bus time: the SYNC_WRITE of the goals and the 18 reads, µs.
     pub bus_us_per_step: shared::latency::LatencySummary,
+    /// From a state's publication to the end of the SYNC_WRITE of the goals answering it
+    /// (every leg's command for that state in), µs: the legs' part of the control delay.
+    pub state_to_command_us: shared::latency::LatencySummary,
     pub steps: u64,
     /// Steps at which the dead-man held the servos.
     pub held_steps: u64,
@@ -86,6 +89,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         Err(e) => format!("{e:#}: torque off"),
     };
     run.report.bus_us_per_step = run.bus_time.summary();
+    run.report.state_to_command_us = run.state_to_command.summary();
     run.report.chains = servos.stats();
     let text = serde_json::to_string_pretty(&run.report)?;
     std::fs::write(run_dir.join(REPORT), text).context("writing servo-bus.json")?;
@@ -113,7 +117,10 @@ struct Run<'a> {
     /// How long their SYNC_WRITE took, ns.
     write_ns: u64,
     episode_start_ns: u64,
+    /// When the state of `step` went out, ns.
+    published_ns: u64,
     bus_time: LatencyStats,
+    state_to_command: LatencyStats,
     report: Report,
 }
 
@@ -135,7 +142,9 @@ impl<'a> Run<'a> {
             written: false,
             write_ns: 0,
             episode_start_ns: 0,
+            published_ns: 0,
             bus_time: LatencyStats::new(),
+            state_to_command: LatencyStats::new(),
             report: Report {
                 min_voltage_v: f32::INFINITY,
                 ..Report::default()
@@ -180,7 +189,10 @@ impl<'a> Run<'a> {
                 continue;
             }
             next += period_ns;
-            if self.ended {
+            // The state of step `episode_steps` is the episode's last (the coordinator ends it
+            // at time-up): the robot does not step past it while that word is on its way, or a
+            // late word would make an episode one step longer and a second end of it.
+            if self.ended || self.step >= self.config.episode_steps {
                 self.episode += 1;
                 if self.episode >= self.config.episodes {
                     servos.torque_off()?;
@@ -302,18 +314,24 @@ impl<'a> Run<'a> {
                 None => self.state.command_age_steps[leg] = u32::MAX,
             }
         }
+        let answered = self.answered();
         let start = monotonic_ns();
         servos.write_goals(&self.goals)?;
-        self.write_ns = monotonic_ns().saturating_sub(start);
+        let end = monotonic_ns();
+        self.write_ns = end.saturating_sub(start);
+        if answered {
+            (self.state_to_command).record(end.saturating_sub(self.published_ns));
+        }
         self.written = true;
         Ok(())
     }
 
     fn publish(&mut self, ports: &SimPorts, r: &Readings) -> Result<()> {
-        let e = self.estimator.update(r);
+        let e = self.estimator.update(&r.angle, &r.load);
         self.fill(r, &e);
         let now = monotonic_ns();
         self.state.stamp.sent_ns = now;
+        self.published_ns = now;
         ports.state_tx.send(self.state)?;
         self.state.seq += 1;
         Ok(())

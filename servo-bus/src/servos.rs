@@ -38,6 +38,9 @@ pub struct ServoSet {
     config: HardwareConfig,
     /// The last read.
     pub last: Readings,
+    /// When each chain's part of the last read began and ended (chains of their own are read
+    /// at once: these spans overlap).
+    pub last_read_spans: Vec<(Instant, Instant)>,
     /// Whether torque may be on (false after `torque_off`).
     powered: bool,
 }
@@ -61,6 +64,7 @@ impl ServoSet {
             maps: JointMap::all(h, model),
             config: h.clone(),
             last: Readings::default(),
+            last_read_spans: Vec::new(),
             powered: false,
         })
     }
@@ -133,22 +137,35 @@ impl ServoSet {
     /// (`bus = "per-leg"`) are read at once, each on a thread of its own for the read.
     pub fn read(&mut self) -> Result<&Readings, BusError> {
         let maps = &self.maps;
+        self.last_read_spans.clear();
         if let [(chain, joints)] = self.chains.as_mut_slice() {
+            let start = Instant::now();
             read_chain(chain, joints, maps, &mut self.last)?;
+            self.last_read_spans.push((start, Instant::now()));
             return Ok(&self.last);
         }
+        let now = Instant::now();
         let mut parts = [self.last; shared::LEG_COUNT];
+        let mut spans = [(now, now); shared::LEG_COUNT];
         let mut results: [Result<(), BusError>; shared::LEG_COUNT] =
             std::array::from_fn(|_| Ok(()));
         std::thread::scope(|scope| {
-            let chains = self.chains.iter_mut().zip(&mut parts).zip(&mut results);
-            for (((chain, joints), part), result) in chains {
-                scope.spawn(move || *result = read_chain(chain, joints, maps, part));
+            let chains = (self.chains.iter_mut().zip(&mut parts))
+                .zip(&mut results)
+                .zip(&mut spans);
+            for ((((chain, joints), part), result), span) in chains {
+                scope.spawn(move || {
+                    let start = Instant::now();
+                    *result = read_chain(chain, joints, maps, part);
+                    *span = (start, Instant::now());
+                });
             }
         });
         for result in results {
             result?;
         }
+        self.last_read_spans
+            .extend_from_slice(&spans[..self.chains.len()]);
         for ((_, joints), part) in self.chains.iter().zip(&parts) {
             for &j in joints {
                 self.last.angle[j] = part.angle[j];

@@ -2,6 +2,9 @@
 //! step against the `one-bus` model, and every injected fault ending in an error that names
 //! the servo and what it said, with torque off.
 
+use servo_bus::ax12;
+use servo_bus::chain::ChainStats;
+use servo_bus::protocol::wire_us;
 use servo_bus::servos::ServoSet;
 use shared::hardware::HardwareConfig;
 use shared::latency_knobs::BusProfile;
@@ -109,11 +112,70 @@ fn the_dry_run_finds_eighteen_ax12a_and_leaves_torque_off() {
     );
 }
 
-/// The control step's bus time (one SYNC_WRITE of 18 goals, 18 reads of 8 bytes) against the
-/// latency study's `one-bus` profile, which models it as the last leg's command delay, with the
-/// bytes servo-bus reads (`bus_read_bytes = 8`).
+/// A control step's bus traffic: its transactions (one SYNC_WRITE of the 18 goals, one
+/// READ_DATA of 8 bytes per servo) and its bytes, counted per chain, over `steps` steps.
+fn traffic(servos: &mut ServoSet, steps: u64) -> Vec<ChainStats> {
+    let goals = servos.read().unwrap().angle;
+    let before: Vec<_> = servos.stats().into_iter().map(|(_, s)| s).collect();
+    for _ in 0..steps {
+        servos.write_goals(&goals).unwrap();
+        servos.read().unwrap();
+    }
+    (servos.stats().into_iter().zip(before))
+        .map(|((_, after), before)| ChainStats {
+            transactions: after.transactions - before.transactions,
+            retries: after.retries - before.retries,
+            strays: after.strays - before.strays,
+            corrupt: after.corrupt - before.corrupt,
+            timeouts: after.timeouts - before.timeouts,
+            bytes_sent: after.bytes_sent - before.bytes_sent,
+            bytes_received: after.bytes_received - before.bytes_received,
+        })
+        .collect()
+}
+
+/// A READ_DATA instruction (8 bytes) and its status of 8 parameters (14 bytes).
+const READ_BYTES: u64 = 8;
+const STATUS_BYTES: u64 = 6 + ax12::STATE_LEN as u64;
+/// A SYNC_WRITE of `n` two-byte goals: 6 bytes of frame, address, length, 3 bytes a servo.
+fn sync_write_bytes(n: u64) -> u64 {
+    6 + 2 + 3 * n
+}
+
+/// The step's traffic on one chain of `servos` servos is what servo-bus is built to send, and
+/// the latency study's bus model for it is the wire time of those bytes (10 bits a byte at
+/// 1 Mbps) plus one return delay a read, within the 20 % the model's fit to a real bus adds
+/// (the host's turnaround between transactions).
+fn check_step_traffic(
+    c: &ChainStats,
+    servos: u64,
+    steps: u64,
+    return_delay_us: u32,
+    modelled_ms: f64,
+) {
+    // A retry is a read sent again (a reply later than the reply timeout on a busy machine).
+    assert_eq!(c.transactions - c.retries, steps * (1 + servos), "{c:?}");
+    let step_bytes = sync_write_bytes(servos) + servos * READ_BYTES;
+    assert_eq!(
+        c.bytes_sent,
+        steps * step_bytes + c.retries * READ_BYTES,
+        "{c:?}"
+    );
+    assert!(c.bytes_received >= steps * servos * STATUS_BYTES, "{c:?}");
+    let wire_ms = wire_us((step_bytes + servos * STATUS_BYTES) as usize, 1_000_000) / 1e3;
+    let counted_ms = wire_ms + servos as f64 * f64::from(return_delay_us) / 1e3;
+    assert!(
+        (0.8..1.2).contains(&(counted_ms / modelled_ms)),
+        "return delay {return_delay_us} µs: the counted bytes take {counted_ms:.2} ms a step, \
+         the bus model says {modelled_ms:.2}"
+    );
+}
+
+/// The control step on one bus of 18 against the latency study's `one-bus` profile, which
+/// models it as the last leg's command delay, with the bytes servo-bus reads
+/// (`bus_read_bytes = 8`). How long it takes here is `servo-bus bench`'s to say.
 #[test]
-fn the_bus_time_per_step_is_what_the_one_bus_profile_models() {
+fn a_step_on_one_bus_is_a_sync_write_and_eighteen_reads_and_the_one_bus_model_is_their_wire_time() {
     let dir = tempfile::tempdir().unwrap();
     let emulator = Emulator::start(dir.path(), &[]);
     let mut h = emulator.hardware();
@@ -122,22 +184,9 @@ fn the_bus_time_per_step_is_what_the_one_bus_profile_models() {
         let mut servos = ServoSet::open(&h, &model()).unwrap();
         servos.prepare().unwrap();
         let modelled = BusProfile::OneBus.command_delay_ms(return_delay_us as f32, 8)[5] as f64;
-        // The first quartile of 80 steps: what the bus costs when the machine gives the two
-        // processes their time (the tests run beside others); a busy round is measured again.
-        let mut measured = f64::INFINITY;
-        for _round in 0..3 {
-            measured = measured.min(quartile_step_ms(&mut servos, 80));
-            if (0.8..1.2).contains(&(measured / modelled)) {
-                break;
-            }
-        }
-        eprintln!(
-            "return delay {return_delay_us} µs: {measured:.2} ms a step, modelled {modelled:.2}"
-        );
-        assert!(
-            (0.8..1.2).contains(&(measured / modelled)),
-            "return delay {return_delay_us} µs: {measured:.2} ms a step, one-bus models {modelled:.2}"
-        );
+        let counted = traffic(&mut servos, 20);
+        assert_eq!(counted.len(), 1);
+        check_step_traffic(&counted[0], 18, 20, return_delay_us, modelled);
     }
     let report = emulator.stop();
     assert!(
@@ -147,27 +196,18 @@ fn the_bus_time_per_step_is_what_the_one_bus_profile_models() {
             .iter()
             .all(|s| s["return_delay_us"] == 0)
     );
+    // The emulator executed them in order: the 20 SYNC_WRITEs and their reads all came.
+    assert!(
+        report["instructions"]["SYNC_WRITE"].as_u64().unwrap() >= 40,
+        "{report}"
+    );
 }
 
-/// The first quartile of `steps` steps' bus time (the goals written, every servo read), ms.
-fn quartile_step_ms(servos: &mut ServoSet, steps: usize) -> f64 {
-    let goals = servos.read().unwrap().angle;
-    let mut times = Vec::new();
-    for _ in 0..steps {
-        let start = Instant::now();
-        servos.write_goals(&goals).unwrap();
-        servos.read().unwrap();
-        times.push(start.elapsed().as_secs_f64() * 1e3);
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    times.sort_by(f64::total_cmp);
-    times[times.len() / 4]
-}
-
-/// Six chains, one per leg, served at once: a step costs one leg's chain, what the
-/// `bus-per-leg` profile models.
+/// Six chains, one per leg, served at once: each carries its leg's step (what the
+/// `bus-per-leg` profile models), and the six are read at the same time: their reads' spans
+/// overlap.
 #[test]
-fn a_chain_per_leg_is_read_in_parallel_in_the_time_bus_per_leg_models() {
+fn a_chain_per_leg_carries_its_legs_step_and_the_six_are_read_at_once() {
     let dir = tempfile::tempdir().unwrap();
     let emulator = Emulator::start_as(dir.path(), &["--per-leg"], "dxl-R3");
     let mut h = emulator.hardware();
@@ -185,17 +225,25 @@ fn a_chain_per_leg_is_read_in_parallel_in_the_time_bus_per_leg_models() {
         )
         .unwrap();
     let modelled = BusProfile::BusPerLeg.command_delay_ms(500.0, 8)[0] as f64;
-    let mut measured = f64::INFINITY;
-    for _round in 0..3 {
-        measured = measured.min(quartile_step_ms(&mut servos, 80));
-        if measured / modelled < 1.2 {
-            break;
-        }
+    let counted = traffic(&mut servos, 20);
+    assert_eq!(counted.len(), 6);
+    for c in &counted {
+        check_step_traffic(c, 3, 20, 500, modelled);
     }
-    eprintln!("per leg: {measured:.2} ms a step, bus-per-leg models {modelled:.2}");
+    // At once: in some read, every chain started before any had finished. (A read is six
+    // threads, each waiting on its port most of its time; one read in 40 suffices, so that a
+    // machine busy elsewhere does not decide it.)
+    let overlapped = (0..40).any(|_| {
+        servos.read().unwrap();
+        let spans = &servos.last_read_spans;
+        assert_eq!(spans.len(), 6);
+        let last_start = spans.iter().map(|s| s.0).max().unwrap();
+        let first_end = spans.iter().map(|s| s.1).min().unwrap();
+        last_start < first_end
+    });
     assert!(
-        (0.8..1.2).contains(&(measured / modelled)),
-        "per leg: {measured:.2} ms a step, bus-per-leg models {modelled:.2}"
+        overlapped,
+        "no read of the six chains overlapped: they were read in turn"
     );
     drop(servos);
     let report = emulator.stop();
@@ -306,7 +354,7 @@ fn the_torque_limit_is_set_before_torque_goes_on_and_goals_stay_in_the_limits() 
         )
         .unwrap();
     servos.write_goals(&[10.0; 18]).unwrap();
-    std::thread::sleep(Duration::from_millis(50));
+    // A read on the same port comes after the SYNC_WRITE: the emulator has executed it.
     servos.read().unwrap();
     drop(servos);
     let report = emulator.stop();

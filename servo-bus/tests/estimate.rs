@@ -42,7 +42,10 @@ fn height_tilt_and_stance_match_the_simulated_truth() {
     let mut estimator = Estimator::new(&model, 1.5, 0.07, 0.02);
     let standing = sim_server::pose::joint_angles(InitialPose::Standing);
     settle(&mut sim, &standing, 1000);
-    let e = estimator.update(&readings(&sim));
+    let e = {
+        let r = readings(&sim);
+        estimator.update(&r.angle, &r.load)
+    };
     let truth = sim.sensors().clone();
     assert_eq!(
         e.contact,
@@ -66,7 +69,10 @@ fn height_tilt_and_stance_match_the_simulated_truth() {
         *femur -= 0.4;
     }
     settle(&mut sim, &tilted, 1500);
-    let e = estimator.update(&readings(&sim));
+    let e = {
+        let r = readings(&sim);
+        estimator.update(&r.angle, &r.load)
+    };
     let truth = sim.sensors().clone();
     assert!(
         truth.torso_rpy[0].abs() > 0.05,
@@ -103,7 +109,10 @@ fn a_lifted_foot_is_seen_as_off_the_ground() {
     pose[4] += 0.6; // L2's femur up: its foot leaves the ground
     settle(&mut sim, &pose, 800);
     assert!(!sim.sensors().foot_contact[1], "L2's foot is lifted");
-    let e = estimator.update(&readings(&sim));
+    let e = {
+        let r = readings(&sim);
+        estimator.update(&r.angle, &r.load)
+    };
     assert_eq!(
         e.contact,
         sim.sensors().foot_contact,
@@ -122,7 +131,10 @@ fn leg_odometry_follows_the_torso_over_planted_feet() {
     // feet sweep one way under the torso, which moves the other (whichever way that is).
     let mut estimator = Estimator::new(&model, 1.5, 0.07, 0.02);
     let start = sim.sensors().torso_position;
-    let mut e = estimator.update(&readings(&sim));
+    let mut e = {
+        let r = readings(&sim);
+        estimator.update(&r.angle, &r.load)
+    };
     for step in 1..=50 {
         let mut pose = standing;
         for leg in 0..6 {
@@ -130,7 +142,10 @@ fn leg_odometry_follows_the_torso_over_planted_feet() {
             pose[leg * 3] = side * 0.25 * step as f32 / 50.0;
         }
         settle(&mut sim, &pose, 20);
-        e = estimator.update(&readings(&sim));
+        e = {
+            let r = readings(&sim);
+            estimator.update(&r.angle, &r.load)
+        };
     }
     let truth = sim.sensors().torso_position;
     let moved = [truth[0] - start[0], truth[1] - start[1]];

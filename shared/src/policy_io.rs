@@ -31,6 +31,8 @@ pub struct Observation {
     pub time: f32,
     pub joint_angle: [f32; JOINTS_PER_LEG],
     pub joint_velocity: [f32; JOINTS_PER_LEG],
+    /// Each joint's torque, N·m (on the robot: its servo's load times the stall torque).
+    pub joint_torque: [f32; JOINTS_PER_LEG],
     pub torso_height: f32,
     pub roll: f32,
     pub pitch: f32,
@@ -46,8 +48,9 @@ pub struct Observation {
     pub phase: f32,
 }
 
-/// Size of the centralized observation with the yaw and a phase clock.
-pub const MAX_CENTRAL_OBS: usize = CENTRAL_OBS + 3;
+/// Size of the centralized observation with the yaw and a phase clock, or with the robot's
+/// senses (18 loads, 6 contacts) and a phase clock.
+pub const MAX_CENTRAL_OBS: usize = CENTRAL_OBS + NUM_JOINTS + LEG_COUNT + 2;
 
 /// How a policy's controller is posed: the features it sees, in order and by name, and what
 /// its actions in [-1, 1] mean. Built from the run config ([`Posing::new`]); the paper's
@@ -62,6 +65,10 @@ pub struct Posing {
     pub mirror: bool,
     /// The controllers see the torso's yaw (feature `yaw`).
     pub heading: bool,
+    /// The controllers act on the robot's senses (`controller.observe = "robot"`): they also
+    /// see their joints' loads and their feet's contact, and the state they are given is the
+    /// one the robot measures (`robot::estimate::Senses`).
+    pub robot: bool,
     /// Position actuation: an action of ±1 moves each joint's target this far, rad.
     pub range: [f32; JOINTS_PER_LEG],
     pub actuation: Actuation,
@@ -85,6 +92,7 @@ impl Posing {
             clock: c.phase_clock.then_some(c.gait_period),
             mirror: c.mirror && policy.decider() == Decider::Legs,
             heading: c.heading,
+            robot: c.observe == crate::run_config::Observe::Robot,
             range: c.action_range,
             actuation: config.sim.actuation,
             stall: config.sim.servo.stall_torque,
@@ -100,7 +108,14 @@ impl Posing {
     pub fn dims(&self) -> (usize, usize) {
         let clock = if self.clock.is_some() { 2 } else { 0 } + usize::from(self.heading);
         let (obs, act) = match self.policy.decider() {
-            Decider::Coordinator => (CENTRAL_OBS, NUM_JOINTS),
+            Decider::Coordinator => {
+                let senses = if self.robot {
+                    NUM_JOINTS + LEG_COUNT
+                } else {
+                    0
+                };
+                (CENTRAL_OBS + senses, NUM_JOINTS)
+            }
             Decider::Legs => {
                 let joints = self.policy.joints().len();
                 let heard = if self.policy.hears_neighbours() {
@@ -108,7 +123,8 @@ impl Posing {
                 } else {
                     0
                 };
-                (2 * joints + 3 + heard, joints)
+                let senses = if self.robot { joints + 1 } else { 0 };
+                (2 * joints + 3 + senses + heard, joints)
             }
         };
         (obs + clock, act)
@@ -137,29 +153,36 @@ impl Posing {
     pub fn feature_names(&self) -> Vec<String> {
         let policy = self.policy;
         let torso = ["height", "roll", "pitch"].map(String::from);
+        let robot = self.robot;
         let joints = |legs: &[Option<Leg>], kinds: &[JointKind]| -> Vec<String> {
             let prefix = |l: &Option<Leg>| l.map(|l| format!("{l}.")).unwrap_or_default();
-            let q = legs.iter().flat_map(|l| {
-                kinds
-                    .iter()
-                    .map(move |k| format!("{}{}.q", prefix(l), k.name()))
-            });
-            let v = legs.iter().flat_map(|l| {
-                kinds
-                    .iter()
-                    .map(move |k| format!("{}{}.v", prefix(l), k.name()))
-            });
-            q.chain(v).collect()
+            let of = |what: &'static str| {
+                legs.iter().flat_map(move |l| {
+                    kinds
+                        .iter()
+                        .map(move |k| format!("{}{}.{what}", prefix(l), k.name()))
+                })
+            };
+            let loads = of("load").filter(|_| robot);
+            of("q").chain(of("v")).chain(loads).collect()
         };
         let mut names = match policy.decider() {
             Decider::Coordinator => {
-                // All angles, then all velocities, leg-major like `BodyState`.
+                // All angles, then all velocities (then all loads), leg-major like `BodyState`.
                 let legs: Vec<_> = Leg::ALL.into_iter().map(Some).collect();
                 joints(&legs, &JointKind::ALL)
             }
             Decider::Legs => joints(&[None], policy.joints()),
         };
         names.extend(torso);
+        if robot {
+            match policy.decider() {
+                Decider::Coordinator => {
+                    names.extend(Leg::ALL.map(|l| format!("{l}.contact")));
+                }
+                Decider::Legs => names.push("contact".into()),
+            }
+        }
         if self.heading {
             names.push("yaw".into());
         }
@@ -206,9 +229,17 @@ impl Posing {
         kinds
             .iter()
             .for_each(|k| put(sign(k) * obs.joint_velocity[k.index()] / SPEED_SCALE));
+        if self.robot {
+            kinds
+                .iter()
+                .for_each(|k| put(sign(k) * obs.joint_torque[k.index()] / self.stall));
+        }
         put(obs.torso_height / self.goal_height);
         put(side * obs.roll);
         put(obs.pitch);
+        if self.robot {
+            put(f32::from(u8::from(obs.foot_contact)));
+        }
         if self.heading {
             put(side * obs.yaw);
         }
@@ -231,10 +262,23 @@ impl Posing {
         {
             *o = v / SPEED_SCALE;
         }
-        out[2 * NUM_JOINTS] = state.torso_position[2] / self.goal_height;
-        out[2 * NUM_JOINTS + 1] = state.torso_rpy[0];
-        out[2 * NUM_JOINTS + 2] = state.torso_rpy[1];
-        let mut n = CENTRAL_OBS;
+        let mut n = 2 * NUM_JOINTS;
+        if self.robot {
+            for (o, t) in out[n..n + NUM_JOINTS].iter_mut().zip(&state.joint_torque) {
+                *o = t / self.stall;
+            }
+            n += NUM_JOINTS;
+        }
+        out[n] = state.torso_position[2] / self.goal_height;
+        out[n + 1] = state.torso_rpy[0];
+        out[n + 2] = state.torso_rpy[1];
+        n += 3;
+        if self.robot {
+            for (o, c) in out[n..n + LEG_COUNT].iter_mut().zip(&state.foot_contact) {
+                *o = f32::from(*c);
+            }
+            n += LEG_COUNT;
+        }
         if self.heading {
             out[n] = state.torso_rpy[2];
             n += 1;
@@ -399,13 +443,80 @@ mod tests {
         state.torso_rpy[2] = 0.3;
         assert_eq!(
             walking(PolicyKind::Centralized).central_features(&state, &mut c),
-            MAX_CENTRAL_OBS
+            CENTRAL_OBS + 3
         );
         assert_eq!(
-            c[CENTRAL_OBS..],
+            c[CENTRAL_OBS..CENTRAL_OBS + 3],
             [0.3, 0.0, 1.0],
             "yaw, then phase 0 at t = 0"
         );
+    }
+
+    /// `policy` with the phase clock and mirroring, acting on the robot's senses.
+    fn on_the_robot(policy: PolicyKind) -> Posing {
+        let mut c = RunConfig::default();
+        c.controller.phase_clock = true;
+        c.controller.mirror = true;
+        c.controller.observe = crate::run_config::Observe::Robot;
+        c.sim.actuation = Actuation::Position;
+        Posing::new(&c, policy)
+    }
+
+    #[test]
+    fn on_the_robot_a_controller_sees_its_loads_and_contact_and_no_yaw() {
+        for p in PolicyKind::ALL {
+            let posing = on_the_robot(p);
+            let names = posing.feature_names();
+            assert_eq!(names.len(), posing.dims().0, "{p}");
+            assert!(!names.iter().any(|n| n.contains("yaw")), "{p}: {names:?}");
+            assert!(
+                names.iter().any(|n| n.contains("contact")),
+                "{p}: {names:?}"
+            );
+        }
+        let tripod = on_the_robot(PolicyKind::Tripod);
+        assert_eq!(
+            tripod.feature_names(),
+            [
+                "coxa.q",
+                "femur.q",
+                "tibia.q",
+                "coxa.v",
+                "femur.v",
+                "tibia.v",
+                "coxa.load",
+                "femur.load",
+                "tibia.load",
+                "height",
+                "roll",
+                "pitch",
+                "contact",
+                "phase.sin",
+                "phase.cos"
+            ]
+        );
+        let obs = Observation {
+            joint_torque: [0.15, -0.3, 0.75],
+            torso_height: 0.11,
+            foot_contact: true,
+            ..Observation::default()
+        };
+        let mut x = [0.0; 32];
+        assert_eq!(tripod.features(Leg::R2, &obs, &mut x), 15);
+        // Loads as shares of the 1.5 N·m stall torque, the right coxa's mirrored.
+        assert_eq!(&x[6..9], &[-0.1, -0.2, 0.5]);
+        assert_eq!(x[12], 1.0, "the foot stands");
+        let central = on_the_robot(PolicyKind::Centralized);
+        let mut state = BodyState::default();
+        state.joint_torque[17] = 0.75;
+        state.foot_contact[5] = 1;
+        let mut c = [0.0; MAX_CENTRAL_OBS];
+        assert_eq!(central.central_features(&state, &mut c), MAX_CENTRAL_OBS);
+        let names = central.feature_names();
+        let at = |name: &str| names.iter().position(|n| n == name).unwrap();
+        assert_eq!(c[at("R3.tibia.load")], 0.5);
+        assert_eq!(c[at("R3.contact")], 1.0);
+        assert_eq!(c[at("L1.contact")], 0.0);
     }
 
     #[test]

@@ -206,6 +206,27 @@ pub struct ControllerConfig {
     /// DDPG: first-order low-pass on the joint commands, `c ← a·c + (1 − a)·command` at each
     /// control step (0: none; each episode starts from its first command).
     pub action_filter: f32,
+    /// DDPG: what the controllers act on: `sim`, the simulator's exact state, or `robot`, what
+    /// the real robot measures (`servo-bus`): the joints in the servos' units with their loads,
+    /// and foot contact, torso height, roll and pitch estimated from them by the same code
+    /// (`robot::estimate`); no yaw. The rewards and the critics' targets stay the simulator's.
+    pub observe: Observe,
+}
+
+/// What the controllers act on (`controller.observe`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Observe {
+    /// The simulator's exact state.
+    #[default]
+    Sim,
+    /// What the robot's servos measure and what `servo-bus` estimates from them.
+    Robot,
+}
+
+impl Observe {
+    /// Features a per-leg observation gains: the three joints' loads and the foot's contact.
+    pub const ROBOT_LEG_FEATURES: usize = crate::JOINTS_PER_LEG + 1;
 }
 
 impl Default for ControllerConfig {
@@ -228,6 +249,7 @@ impl Default for ControllerConfig {
             heading: false,
             action_range: [crate::policy_io::POSITION_RANGE; crate::JOINTS_PER_LEG],
             action_filter: 0.0,
+            observe: Observe::Sim,
         }
     }
 }
@@ -600,7 +622,18 @@ impl RunConfig {
             "task.gait_weight",
             "rewards feet for following their gait phase: it needs controller.phase_clock = true",
         )?;
-        let clock = if c.phase_clock { 2 } else { 0 } + usize::from(c.heading);
+        ensure(
+            !(c.observe == Observe::Robot && c.heading),
+            "controller.heading",
+            "the robot has no heading source (servo-bus does not observe yaw): with \
+             controller.observe = \"robot\" set heading = false",
+        )?;
+        let robot = if c.observe == Observe::Robot {
+            Observe::ROBOT_LEG_FEATURES
+        } else {
+            0
+        };
+        let clock = if c.phase_clock { 2 } else { 0 } + usize::from(c.heading) + robot;
         c.ddpg.validate("controller.ddpg.", clock)?;
         ensure(
             c.action_range

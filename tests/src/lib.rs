@@ -194,9 +194,10 @@ impl Launch {
         let start = Instant::now();
         loop {
             if let Some(status) = self.child.try_wait().unwrap() {
-                std::thread::sleep(Duration::from_millis(50)); // let the readers drain
-                let out: Vec<String> = self.stdout.try_iter().collect();
-                let err: Vec<String> = self.stderr.try_iter().collect();
+                // Every line the launcher wrote: its readers end at the pipes' end (a process
+                // left behind could hold a pipe open: then what came within 5 s).
+                let out = drain(&self.stdout, Duration::from_secs(5));
+                let err = drain(&self.stderr, Duration::from_secs(5));
                 return (status, out.join("\n"), err.join("\n"));
             }
             assert!(
@@ -223,6 +224,61 @@ impl Launch {
             self.instance
         );
     }
+}
+
+/// The lines of `lines` until its writer ends (its pipe closed), or those that came by `limit`.
+fn drain(lines: &Receiver<String>, limit: Duration) -> Vec<String> {
+    let deadline = Instant::now() + limit;
+    let mut out = Vec::new();
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match lines.recv_timeout(left) {
+            Ok(line) => out.push(line),
+            Err(_) => return out,
+        }
+    }
+}
+
+/// Waits until `done()` holds, checking every 10 ms; panics after `limit`, naming `what` it
+/// waited for.
+pub fn poll_until(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < limit, "waited {limit:?} for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Waits until no process of `instance` is left.
+pub fn wait_until_gone(instance: &str, limit: Duration) {
+    poll_until(
+        &format!("every process of {instance} to end"),
+        limit,
+        || processes_of(instance).is_empty(),
+    );
+}
+
+/// Waits until `path` exists.
+pub fn wait_for_file(path: &Path, limit: Duration) {
+    poll_until(&path.display().to_string(), limit, || path.exists());
+}
+
+/// Waits until `ctl status` of `instance` reports its run `steps` steps into the first
+/// episode, or past it.
+pub fn wait_for_step(instance: &str, steps: u64, limit: Duration) {
+    poll_until(
+        &format!("{instance} to run {steps} steps (ctl status)"),
+        limit,
+        || {
+            let out = ctl(instance, &["status"]);
+            let text = String::from_utf8_lossy(&out.stdout);
+            // "episode E/N  step S  …"
+            let mut words = text.split_whitespace();
+            let episode = (words.nth(1)).and_then(|w| w.split('/').next()?.parse::<u64>().ok());
+            let step = words.nth(1).and_then(|w| w.parse::<u64>().ok());
+            matches!((episode, step), (Some(e), Some(s)) if e > 1 || s >= steps)
+        },
+    );
 }
 
 /// Pids of live processes whose command line names `instance`.

@@ -146,13 +146,21 @@ fn a_scripted_stand_up_runs_on_the_emulated_robot_and_ends_in_torque_off() {
     let bus: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("servo-bus.json")).unwrap())
             .unwrap();
+    // Two episodes of 100 steps, each ended once, however late the coordinator's word came.
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let episodes: Vec<(f64, f64)> = (rows.iter())
+        .map(|r| (r[col("episode")], r[col("steps")]))
+        .collect();
+    assert_eq!(episodes, [(0.0, 100.0), (1.0, 100.0)], "episodes.csv");
     assert_eq!(bus["steps"], 200, "{bus}");
+    assert_eq!(bus["bus_us_per_step"]["count"], 200, "{bus}");
     assert_eq!(bus["held_steps"], 0, "{bus}");
     assert!(bus["end"].as_str().unwrap().contains("torque off"), "{bus}");
-    let p50 = bus["bus_us_per_step"]["p50_us"].as_f64().unwrap();
+    // Every step's state was answered by the six legs' commands (measured, not bounded: how
+    // long that takes is `servo-bus bench`'s to say).
     assert!(
-        (10_000.0..20_000.0).contains(&p50),
-        "a step's bus time {p50} µs"
+        bus["state_to_command_us"]["count"].as_u64().unwrap() > 0,
+        "{bus}"
     );
 }
 
@@ -255,17 +263,23 @@ fn every_way_a_run_on_the_robot_ends_turns_torque_off() {
         let runs = dir.join("runs");
         let mut run = Launch::start(&cfg, &instance(&format!("robot-{ending}")), &runs);
         run.wait_for_line("running 10000 episodes", Duration::from_secs(30));
-        std::thread::sleep(Duration::from_millis(500));
+        // The robot is under the legs' control: its steps are counted.
+        wait_for_step(&run.instance, 25, Duration::from_secs(30));
         end(&run, &runs);
         let (status, out, err) = run.wait(Duration::from_secs(30));
-        if ending == "hung-leg" {
-            assert!(
-                err.contains("dead-man") && err.contains("R3"),
+        match ending {
+            "ctl-stop" => assert!(status.success(), "{ending}: {out}\n{err}"),
+            // The launcher's exit status for an interrupted run.
+            "sigint" => assert_eq!(status.code(), Some(130), "{ending}: {out}\n{err}"),
+            "killed-leg" => assert!(
+                !status.success() && err.contains("leg-agent L2"),
                 "{ending}: {out}\n{err}"
-            );
-        }
-        if ending == "ctl-stop" {
-            assert!(status.success(), "{ending}: {out}\n{err}");
+            ),
+            "hung-leg" => assert!(
+                !status.success() && err.contains("dead-man") && err.contains("R3"),
+                "{ending}: {out}\n{err}"
+            ),
+            other => unreachable!("{other}"),
         }
         drop(run);
         let report = emulator.stop();

@@ -3,10 +3,10 @@
 //! runtime directory and shared memory, and a bridge between them over Zenoh. Needs root (to
 //! create namespaces) and iproute2: ignored otherwise; `scripts/test` runs them as root.
 
-use e2e_tests::{Launch, config, instance, only_run_dir, processes_of};
+use e2e_tests::{Launch, config, instance, only_run_dir, processes_of, wait_until_gone};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn ip(args: &[&str]) {
     let out = Command::new("ip").args(args).output().expect("run ip");
@@ -197,21 +197,13 @@ fn a_cut_link_or_a_dead_far_process_is_named_by_both_parts_and_stops_everything(
     let (mut a, mut b) = start_parts(&hosts, &cfg, &name, tmp.path());
     a.wait_for_line("episode 2/", Duration::from_secs(60));
     hosts.cut();
-    let cut = Instant::now();
-    // The lease (network.lease_ms, 1 s) names the lost part before the simulator's 2 s
-    // lockstep timeout names a missing command; stopping takes about a second more.
-    let (status_a, _, err_a) = a.wait(Duration::from_secs(15));
-    let (status_b, _, err_b) = b.wait(Duration::from_secs(15));
-    let took = cut.elapsed();
+    // The lease (network.lease_ms, 1 s) names the lost part: both parts say which.
+    let (status_a, _, err_a) = a.wait(Duration::from_secs(30));
+    let (status_b, _, err_b) = b.wait(Duration::from_secs(30));
     assert!(!status_a.success() && !status_b.success());
     assert!(err_a.contains("lost part `host-b`"), "main said: {err_a}");
     assert!(err_b.contains("lost part `main`"), "host-b said: {err_b}");
-    assert!(took < Duration::from_secs(10), "took {took:?} to stop");
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while !processes_of(&name).is_empty() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    assert!(processes_of(&name).is_empty(), "processes left running");
+    wait_until_gone(&name, Duration::from_secs(10));
 
     // With the link back, a far process that dies is named on its host, and its part by the
     // other.

@@ -299,13 +299,11 @@ fn a_killed_recorder_is_named_and_what_it_wrote_reads_back() {
             .count()
     };
     assert_eq!((steps(0), steps(1)), (151, 151));
-    if let Some((offset, len)) = log.truncated {
-        assert!(len > 0 && offset > 0);
+    match log.truncated {
+        // Killed mid-record: the partial tail is named, after the whole records.
+        Some((offset, len)) => assert!(len > 0 && offset > 0, "{:?}", log.truncated),
+        // Killed between records: the file read to its end as whole records.
+        None => assert!(log.records.len() >= 2 * 151),
     }
-    assert!(
-        processes_of(&name).is_empty() || {
-            std::thread::sleep(Duration::from_secs(2));
-            processes_of(&name).is_empty()
-        }
-    );
+    wait_until_gone(&name, Duration::from_secs(10));
 }

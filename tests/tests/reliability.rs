@@ -7,25 +7,13 @@ use shared::instance::{self, ProcessState};
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The pids named in a run directory's `processes.json`, once the launcher has written it.
 fn pids_of_run(runs: &Path) -> Option<serde_json::Map<String, serde_json::Value>> {
     let dir = std::fs::read_dir(runs).ok()?.flatten().next()?.path();
     let text = std::fs::read_to_string(dir.join("processes.json")).ok()?;
     serde_json::from_str(&text).ok()
-}
-
-fn wait_until_gone(instance: &str, limit: Duration) {
-    let start = Instant::now();
-    while !processes_of(instance).is_empty() {
-        assert!(
-            start.elapsed() < limit,
-            "processes of {instance} left after {limit:?}: {:?}",
-            processes_of(instance)
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
 }
 
 /// A small deterministic generator for the trials' kill times and victims.
@@ -119,12 +107,10 @@ fn a_stopped_process_is_named_as_the_one_that_hung_whichever_it_is() {
         let pid = pids_of_run(&runs).unwrap()[who].as_u64().unwrap() as u32;
         // SAFETY: a process of this test's instance.
         unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
-        assert_eq!(
-            {
-                std::thread::sleep(Duration::from_millis(50));
-                instance::process_state(pid)
-            },
-            ProcessState::Stopped
+        poll_until(
+            &format!("{who} to be stopped"),
+            Duration::from_secs(10),
+            || instance::process_state(pid) == ProcessState::Stopped,
         );
         let (status, _, err) = run.wait(Duration::from_secs(10));
         assert_eq!(status.code(), Some(1), "{who}: {err}");
@@ -132,7 +118,7 @@ fn a_stopped_process_is_named_as_the_one_that_hung_whichever_it_is() {
             err.contains(&format!("{who} (pid {pid}) hung")),
             "{who} stopped, but the launcher said:\n{err}"
         );
-        wait_until_gone(&name, Duration::from_secs(2));
+        wait_until_gone(&name, Duration::from_secs(10));
     }
 }
 

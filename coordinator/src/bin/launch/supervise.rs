@@ -428,20 +428,26 @@ mod tests {
             launched: SystemTime::now() - Duration::from_secs(1),
             hung_after: Duration::from_secs(2),
         };
-        std::thread::sleep(Duration::from_millis(200));
-        let start = Instant::now();
-        // The writing outlasts the grace by far; the grace is left for exiting after it.
+        // The checkpoint is being written (its marker exists, after the trap is set).
+        let partial = run.path().join("checkpoints/group-0.partial");
+        wait_for(&partial);
+        // The writing outlasts the grace by far; the grace is left for exiting after it. A
+        // writer killed at the grace would not have exited 0, nor removed its marker.
         s.stop(Duration::from_millis(300));
         let status = s.processes[0].status.expect("ended");
         assert_eq!(status.code(), Some(0), "killed while writing: {status:?}");
-        assert!(start.elapsed() >= Duration::from_millis(1500));
+        assert!(!partial.exists(), "the checkpoint was written to its end");
 
         // Without a checkpoint being written, the grace is all it gets.
+        let ready = run.path().join("ignoring-term");
         let mut s = Supervisor {
             processes: vec![Process {
                 name: "sim-server".into(),
                 child: Command::new("sh")
-                    .args(["-c", "trap '' TERM; sleep 5"])
+                    .args([
+                        "-c",
+                        &format!("trap '' TERM; touch {}; sleep 5", ready.display()),
+                    ])
                     .spawn()
                     .unwrap(),
                 status: None,
@@ -451,10 +457,22 @@ mod tests {
             launched: SystemTime::now(),
             hung_after: Duration::from_secs(2),
         };
-        std::thread::sleep(Duration::from_millis(100));
-        let start = Instant::now();
+        wait_for(&ready);
+        // SIGTERM is ignored: only the SIGKILL after the grace ends it (before its `sleep 5`).
         s.stop(Duration::from_millis(100));
         assert_eq!(s.processes[0].status.unwrap().signal(), Some(libc::SIGKILL));
-        assert!(start.elapsed() < Duration::from_secs(2));
+    }
+
+    /// Waits for a file a test's child makes, under a deadline.
+    fn wait_for(path: &Path) {
+        let start = Instant::now();
+        while !path.exists() {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "no {}",
+                path.display()
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
     }
 }

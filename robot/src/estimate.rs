@@ -1,0 +1,312 @@
+//! What the servos do not measure, estimated from what they do: which feet stand (the femur
+//! and tibia servos' loads), the torso's height, roll and pitch (a plane through the standing feet, by
+//! forward kinematics of the URDF model, on flat ground), and its travel (leg odometry: the
+//! standing feet move backwards under a torso that moves forwards). Yaw is not observed
+//! without an IMU. Nothing here allocates.
+//!
+//! `servo-bus` runs it on the robot's servo readings; a controller that acts on what the robot
+//! measures (`controller.observe = "robot"`) runs the same code on the simulated servos'
+//! angles and loads, so that it trains on the estimate's own errors.
+
+use crate::{Pose, RobotModel, Rotation, Vector};
+use shared::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS};
+
+/// The estimate of one step.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Estimate {
+    /// Height of the torso frame above the ground plane, m.
+    pub height: f32,
+    pub roll: f32,
+    pub pitch: f32,
+    pub contact: [bool; LEG_COUNT],
+    /// Normal force on each standing foot, N: the femur's load over its lever.
+    pub foot_force: [f32; LEG_COUNT],
+    /// Travel since the episode began, m (x, y; z is the height).
+    pub position: [f32; 3],
+    /// Torso velocity in its own heading frame, m/s.
+    pub velocity: [f32; 3],
+    /// Roll and pitch rates, rad/s (yaw rate 0: unobserved).
+    pub angular_velocity: [f32; 3],
+    /// `[x, y, z, w]` of roll and pitch (yaw 0).
+    pub quaternion: [f32; 4],
+}
+
+/// The estimator: the legs' kinematics and the last step's feet.
+pub struct Estimator {
+    /// Each leg's three joints: origin in the parent link and axis.
+    joints: [(Pose, Vector); NUM_JOINTS],
+    /// Each foot's tip in its tibia's frame.
+    tips: [Vector; LEG_COUNT],
+    stall_torque: f32,
+    contact_load: f32,
+    dt: f32,
+    last: Option<([Vector; LEG_COUNT], [bool; LEG_COUNT], f32, f32)>,
+    position: [f32; 2],
+}
+
+impl Estimator {
+    /// For `model`, servos of `stall_torque` N·m, a foot standing when its femur's and tibia's
+    /// loads add up to more than `contact_load` (shares of the maximum torque), one estimate
+    /// every `dt` s.
+    pub fn new(model: &RobotModel, stall_torque: f32, contact_load: f32, dt: f32) -> Estimator {
+        let feet = model.feet();
+        Estimator {
+            joints: std::array::from_fn(|j| (model.joints[j].origin, model.joints[j].axis)),
+            tips: std::array::from_fn(|l| feet[l].1),
+            stall_torque,
+            contact_load,
+            dt,
+            last: None,
+            position: [0.0; 2],
+        }
+    }
+
+    /// A new episode: travel from zero.
+    pub fn reset(&mut self) {
+        self.last = None;
+        self.position = [0.0; 2];
+    }
+
+    /// Each foot in the torso frame, and each femur joint's position.
+    pub fn feet(&self, angles: &[f32; NUM_JOINTS]) -> ([Vector; LEG_COUNT], [Vector; LEG_COUNT]) {
+        let mut hips = [Vector::ZERO; LEG_COUNT];
+        let feet = std::array::from_fn(|leg| {
+            let mut pose = Pose::IDENTITY;
+            for k in 0..JOINTS_PER_LEG {
+                let j = leg * JOINTS_PER_LEG + k;
+                let (origin, axis) = self.joints[j];
+                pose =
+                    pose * origin * Pose::from_rotation(Rotation::from_axis_angle(axis, angles[j]));
+                if k == 1 {
+                    hips[leg] = pose * Vector::ZERO;
+                }
+            }
+            pose * self.tips[leg]
+        });
+        (feet, hips)
+    }
+
+    /// The estimate from one read of the servos: their angles (rad) and loads (signed shares
+    /// of the stall torque), with the travel since the episode began.
+    pub fn update(&mut self, angle: &[f32; NUM_JOINTS], load: &[f32; NUM_JOINTS]) -> Estimate {
+        let (feet, mut e) = self.standing(angle, load);
+        if let Some((before, was, roll, pitch)) = self.last {
+            let mut sum = Vector::ZERO;
+            let mut n = 0;
+            for leg in (0..LEG_COUNT).filter(|&l| was[l] && e.contact[l]) {
+                sum += feet[leg] - before[leg];
+                n += 1;
+            }
+            if n > 0 {
+                let v = -sum / (n as f32 * self.dt);
+                e.velocity = [v.x, v.y, 0.0];
+            }
+            e.angular_velocity = [(e.roll - roll) / self.dt, (e.pitch - pitch) / self.dt, 0.0];
+        }
+        self.position[0] += e.velocity[0] * self.dt;
+        self.position[1] += e.velocity[1] * self.dt;
+        e.position = [self.position[0], self.position[1], e.height];
+        self.last = Some((feet, e.contact, e.roll, e.pitch));
+        e
+    }
+
+    /// What one read gives by itself (no travel, no rates): which feet stand, their forces,
+    /// and the torso's height, roll and pitch over them; with the feet in the torso frame.
+    pub fn standing(
+        &self,
+        angle: &[f32; NUM_JOINTS],
+        load: &[f32; NUM_JOINTS],
+    ) -> ([Vector; LEG_COUNT], Estimate) {
+        let (feet, femurs) = self.feet(angle);
+        let mut e = Estimate::default();
+        for leg in 0..LEG_COUNT {
+            let (femur, tibia) = (
+                load[leg * JOINTS_PER_LEG + 1],
+                load[leg * JOINTS_PER_LEG + 2],
+            );
+            e.contact[leg] = femur.abs() + tibia.abs() > self.contact_load;
+            let load = femur.abs();
+            if e.contact[leg] {
+                let d = feet[leg] - femurs[leg];
+                let lever = d.x.hypot(d.y).max(0.02);
+                e.foot_force[leg] = load * self.stall_torque / lever;
+            }
+        }
+        let normal = ground_normal(&feet, &e.contact);
+        // The plane through the standing feet: n·x = d, with n pointing up; the torso's origin
+        // is at 0 in its own frame, so it is −d above the plane.
+        let standing = stance(&feet, &e.contact);
+        let d = standing
+            .iter()
+            .flatten()
+            .map(|&l| normal.dot(feet[l]))
+            .sum::<f32>()
+            / standing.iter().flatten().count().max(1) as f32;
+        e.height = -d;
+        e.pitch = (-normal.x).clamp(-1.0, 1.0).asin();
+        e.roll = normal.y.atan2(normal.z);
+        let q = Rotation::from_euler(glamx::EulerRot::ZYX, 0.0, e.pitch, e.roll);
+        e.quaternion = [q.x, q.y, q.z, q.w];
+        e.position = [0.0, 0.0, e.height];
+        (feet, e)
+    }
+}
+
+/// The legs the ground plane goes through: the standing ones if three or more stand, else the
+/// three lowest feet (along the torso's down).
+fn stance(feet: &[Vector; LEG_COUNT], contact: &[bool; LEG_COUNT]) -> [Option<usize>; LEG_COUNT] {
+    let mut out = [None; LEG_COUNT];
+    if contact.iter().filter(|c| **c).count() >= 3 {
+        for (leg, slot) in out.iter_mut().enumerate() {
+            *slot = contact[leg].then_some(leg);
+        }
+        return out;
+    }
+    let mut order: [usize; LEG_COUNT] = std::array::from_fn(|l| l);
+    order.sort_by(|&a, &b| feet[a].z.total_cmp(&feet[b].z));
+    for (slot, &leg) in out.iter_mut().zip(&order[..3]) {
+        *slot = Some(leg);
+    }
+    out
+}
+
+/// The up direction of the ground in the torso frame: the normal of the least-squares plane
+/// `z = a x + b y + c` through the stance feet.
+fn ground_normal(feet: &[Vector; LEG_COUNT], contact: &[bool; LEG_COUNT]) -> Vector {
+    let legs = stance(feet, contact);
+    let (mut m, mut rhs) = (glamx::Mat3::ZERO, glamx::Vec3::ZERO);
+    for &leg in legs.iter().flatten() {
+        let p = feet[leg];
+        let row = glamx::Vec3::new(p.x, p.y, 1.0);
+        m += glamx::Mat3::from_cols(row * row.x, row * row.y, row * row.z);
+        rhs += row * p.z;
+    }
+    if m.determinant().abs() < 1e-9 {
+        return Vector::Z;
+    }
+    let [a, b, _] = (m.inverse() * rhs).to_array();
+    Vector::new(-a, -b, 1.0).normalize()
+}
+
+/// An AX-12A position unit: its 0..=1023 span 300°, rad.
+pub const RAD_PER_UNIT: f32 = 300.0 / 1024.0 * std::f32::consts::PI / 180.0;
+/// An AX-12A speed unit: 0.111 rpm, rad/s.
+pub const RAD_S_PER_SPEED_UNIT: f32 = 0.111 * std::f32::consts::TAU / 60.0;
+/// An AX-12A load unit: 1/1023 of the maximum torque.
+pub const LOAD_PER_UNIT: f32 = 1.0 / 1023.0;
+
+/// The robot's senses in the simulator: a simulated body state turned into the one `servo-bus`
+/// publishes on the robot. The joints as the servos report them (angle, speed and load in the
+/// AX-12A's units), which feet stand and the torso's height, roll and pitch from this
+/// estimator, and no yaw (no heading source). A state already measured on the robot
+/// (`BodyState::estimated`) is left as it is.
+pub struct Senses {
+    estimator: Estimator,
+    stall_torque: f32,
+}
+
+impl Senses {
+    /// For `model`, servos of `stall_torque` N·m, a foot standing when its femur's and tibia's
+    /// loads add up to more than `contact_load`.
+    pub fn new(model: &RobotModel, stall_torque: f32, contact_load: f32) -> Senses {
+        Senses {
+            estimator: Estimator::new(model, stall_torque, contact_load, 1.0),
+            stall_torque,
+        }
+    }
+
+    /// The senses of a run whose controllers act on them (`controller.observe = "robot"`):
+    /// its model, its servos' stall torque and `hardware.contact_load` (or its default).
+    pub fn for_run(config: &shared::RunConfig) -> Result<Option<Senses>, crate::ModelError> {
+        if config.controller.observe != shared::run_config::Observe::Robot {
+            return Ok(None);
+        }
+        let model = RobotModel::load(config.sim.model.as_deref())?;
+        let contact_load = (config.hardware.as_ref()).map_or(
+            shared::hardware::HardwareConfig::default().contact_load,
+            |h| h.contact_load,
+        );
+        Ok(Some(Senses::new(
+            &model,
+            config.sim.servo.stall_torque,
+            contact_load,
+        )))
+    }
+
+    /// `state` as the robot would have measured it (in place).
+    pub fn measure(&self, state: &mut shared::messages::BodyState) {
+        if state.estimated != 0 {
+            return;
+        }
+        let quantise = |v: f32, unit: f32| (v / unit).round() * unit;
+        let stall = self.stall_torque;
+        let mut load = [0.0; NUM_JOINTS];
+        for j in 0..NUM_JOINTS {
+            state.joint_angle[j] = quantise(state.joint_angle[j], RAD_PER_UNIT);
+            state.joint_velocity[j] = quantise(state.joint_velocity[j], RAD_S_PER_SPEED_UNIT);
+            load[j] = quantise(
+                (state.joint_torque[j] / stall).clamp(-1.0, 1.0),
+                LOAD_PER_UNIT,
+            );
+            state.joint_torque[j] = load[j] * stall;
+        }
+        let (_, e) = self.estimator.standing(&state.joint_angle, &load);
+        state.foot_contact = e.contact.map(u8::from);
+        state.foot_force = e.foot_force;
+        state.torso_position[2] = e.height;
+        state.torso_rpy = [e.roll, e.pitch, 0.0];
+        state.torso_quaternion = e.quaternion;
+        use shared::messages::estimated;
+        state.estimated = estimated::JOINT_TORQUE
+            | estimated::FOOT_CONTACT
+            | estimated::TORSO_HEIGHT_TILT
+            | estimated::YAW_UNKNOWN;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::messages::BodyState;
+
+    #[test]
+    fn the_robots_senses_are_the_servos_units_the_estimate_and_no_yaw() {
+        let model = RobotModel::phantomx().unwrap();
+        let senses = Senses::new(&model, 1.5, 0.07);
+        let mut state = BodyState {
+            torso_position: [0.3, 0.1, 0.2],
+            torso_rpy: [0.05, -0.02, 0.7],
+            ..BodyState::default()
+        };
+        state.joint_angle[0] = 0.4 * RAD_PER_UNIT;
+        state.joint_velocity[1] = 2.6 * RAD_S_PER_SPEED_UNIT;
+        // Every femur and tibia loaded but L2's: five feet stand.
+        for leg in 0..LEG_COUNT {
+            if leg != 1 {
+                state.joint_torque[leg * 3 + 1] = 0.3;
+                state.joint_torque[leg * 3 + 2] = 0.1;
+            }
+        }
+        let exact = state;
+        senses.measure(&mut state);
+        assert_eq!(state.joint_angle[0], 0.0, "below half a position unit");
+        assert!((state.joint_velocity[1] - 3.0 * RAD_S_PER_SPEED_UNIT).abs() < 1e-6);
+        assert!((state.joint_torque[1] - (0.2f32 * 1023.0).round() / 1023.0 * 1.5).abs() < 1e-6);
+        assert_eq!(state.foot_contact, [1, 0, 1, 1, 1, 1]);
+        assert_eq!(state.torso_rpy[2], 0.0, "no heading source");
+        let (_, e) = senses.estimator.standing(&state.joint_angle, &{
+            let mut load = [0.0; NUM_JOINTS];
+            for j in 0..NUM_JOINTS {
+                load[j] = state.joint_torque[j] / 1.5;
+            }
+            load
+        });
+        assert_eq!(state.torso_position[2], e.height);
+        assert_eq!(state.torso_position[..2], exact.torso_position[..2]);
+        assert_ne!(state.estimated, 0);
+        // A state the robot measured is left as it is.
+        let measured = state;
+        senses.measure(&mut state);
+        assert_eq!(state, measured);
+    }
+}
