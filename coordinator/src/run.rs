@@ -472,11 +472,22 @@ impl Episodes {
         };
         run_dir::write_json(run_dir, run_dir::PROGRESS, &progress)?;
         if done.is_multiple_of(config.progress_every.max(1)) || done == config.episodes {
-            shared::say!(
-                "episode {done}/{}  return {mean:.2}  final torso height {:.3} m{walked}  {speed:.0} steps/s",
-                config.episodes,
+            let episode = format!(
+                "return {mean:.2}  final torso height {:.3} m{walked}",
                 ended.final_height
             );
+            match config.total_steps {
+                // A step budget: how far along it, how fast, and how long is left.
+                total if total > 0 => shared::say!(
+                    "steps {}/{total}  {speed:.0} steps/s  {} left  episode {done}  {episode}",
+                    coordinator.steps,
+                    time_left(total.saturating_sub(coordinator.steps), speed)
+                ),
+                _ => shared::say!(
+                    "episode {done}/{}  {episode}  {speed:.0} steps/s",
+                    config.episodes
+                ),
+            }
         }
         Ok(())
     }
@@ -521,5 +532,24 @@ impl Episodes {
             walk: crate::gait::combine(&self.walks),
         };
         Ok(run_dir::write_json(run_dir, run_dir::SUMMARY, &summary)?)
+    }
+}
+
+/// `steps` more at `per_second` as minutes and seconds ("4 min 05 s"; "?" before any step).
+fn time_left(steps: u64, per_second: f64) -> String {
+    if per_second <= 0.0 {
+        return "?".into();
+    }
+    let s = (steps as f64 / per_second).round() as u64;
+    format!("{} min {:02} s", s / 60, s % 60)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_time_left_is_the_steps_left_at_the_rate_so_far() {
+        assert_eq!(super::time_left(245_000, 1000.0), "4 min 05 s");
+        assert_eq!(super::time_left(0, 700.0), "0 min 00 s");
+        assert_eq!(super::time_left(10, 0.0), "?");
     }
 }

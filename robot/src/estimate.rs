@@ -240,16 +240,15 @@ impl Senses {
         }
         let quantise = |v: f32, unit: f32| (v / unit).round() * unit;
         let stall = self.stall_torque;
-        let mut load = [0.0; NUM_JOINTS];
-        for j in 0..NUM_JOINTS {
-            state.joint_angle[j] = quantise(state.joint_angle[j], RAD_PER_UNIT);
-            state.joint_velocity[j] = quantise(state.joint_velocity[j], RAD_S_PER_SPEED_UNIT);
-            load[j] = quantise(
-                (state.joint_torque[j] / stall).clamp(-1.0, 1.0),
-                LOAD_PER_UNIT,
-            );
-            state.joint_torque[j] = load[j] * stall;
+        for q in &mut state.joint_angle {
+            *q = quantise(*q, RAD_PER_UNIT);
         }
+        for v in &mut state.joint_velocity {
+            *v = quantise(*v, RAD_S_PER_SPEED_UNIT);
+        }
+        let load =
+            (state.joint_torque).map(|t| quantise((t / stall).clamp(-1.0, 1.0), LOAD_PER_UNIT));
+        state.joint_torque = load.map(|l| l * stall);
         let (_, e) = self.estimator.standing(&state.joint_angle, &load);
         state.foot_contact = e.contact.map(u8::from);
         state.foot_force = e.foot_force;
@@ -294,13 +293,8 @@ mod tests {
         assert!((state.joint_torque[1] - (0.2f32 * 1023.0).round() / 1023.0 * 1.5).abs() < 1e-6);
         assert_eq!(state.foot_contact, [1, 0, 1, 1, 1, 1]);
         assert_eq!(state.torso_rpy[2], 0.0, "no heading source");
-        let (_, e) = senses.estimator.standing(&state.joint_angle, &{
-            let mut load = [0.0; NUM_JOINTS];
-            for j in 0..NUM_JOINTS {
-                load[j] = state.joint_torque[j] / 1.5;
-            }
-            load
-        });
+        let load = state.joint_torque.map(|t| t / 1.5);
+        let (_, e) = senses.estimator.standing(&state.joint_angle, &load);
         assert_eq!(state.torso_position[2], e.height);
         assert_eq!(state.torso_position[..2], exact.torso_position[..2]);
         assert_ne!(state.estimated, 0);

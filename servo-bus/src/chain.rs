@@ -20,7 +20,9 @@ pub enum BusError {
     Io { port: String, cause: std::io::Error },
     #[error(
         "{servo} gave no answer to {instruction} within {waited_ms:.1} ms ({tries} tries): \
-         check its cable, id and baud rate"
+         check its cable, id and baud rate; if the port itself is slow (a USB adapter's \
+         latency timer at its 16 ms default: the udev rule in docs/hardware.md), raise \
+         hardware.reply_timeout_ms"
     )]
     NoReply {
         servo: String,

@@ -128,6 +128,10 @@ struct State {
     limited_since: [Option<f32>; NUM_JOINTS],
     instructions: std::collections::BTreeMap<&'static str, u64>,
     corrupted: u64,
+    /// From an instruction's arrival to its status packet written, and how much later than
+    /// the AX-12A's timing (wire time and return delay) that write was.
+    reply: shared::latency::LatencyStats,
+    reply_late: shared::latency::LatencyStats,
 }
 
 /// The simulated truth while every servo had torque on.
@@ -156,6 +160,11 @@ pub struct Report {
     pub servos: Vec<ServoReport>,
     pub instructions: std::collections::BTreeMap<&'static str, u64>,
     pub corrupted_replies: u64,
+    /// From an instruction's last byte read to its status packet written, µs: the return
+    /// delay and the wire time of both packets, and whatever the machine added.
+    pub reply_us: shared::latency::LatencySummary,
+    /// How much later than the AX-12A's own timing each status packet was written, µs.
+    pub reply_late_us: shared::latency::LatencySummary,
     /// The simulated torso at the end: height (m), roll, pitch, yaw (rad).
     pub torso_height_m: f32,
     pub torso_rpy: [f32; 3],
@@ -215,6 +224,8 @@ impl Emulator {
                 limited_since: [None; NUM_JOINTS],
                 instructions: Default::default(),
                 corrupted: 0,
+                reply: shared::latency::LatencyStats::new(),
+                reply_late: shared::latency::LatencyStats::new(),
             })),
             faults,
             baud: hardware.baud,
@@ -290,6 +301,16 @@ impl Emulator {
                         + micros(wire_us(packet.bytes().len(), self.baud));
                     sleep_until(at);
                     port.write_all(packet.bytes())?;
+                    let written = Instant::now();
+                    let mut state = self.state.lock().expect("emulator state");
+                    let ns = |d: Duration| d.as_nanos() as u64;
+                    state
+                        .reply
+                        .record(ns(written.saturating_duration_since(arrived)));
+                    state
+                        .reply_late
+                        .record(ns(written.saturating_duration_since(at)));
+                    drop(state);
                     wire_free = at;
                 }
             }
@@ -379,6 +400,8 @@ impl Emulator {
                 .collect(),
             instructions: state.instructions.clone(),
             corrupted_replies: state.corrupted,
+            reply_us: state.reply.summary(),
+            reply_late_us: state.reply_late.summary(),
             torso_height_m: state.torso_height,
             torso_rpy: state.torso_rpy,
             torso_height_powered_m: state.powered_height,
@@ -616,7 +639,10 @@ fn readable(port: &std::fs::File, ms: i32) -> std::io::Result<bool> {
         };
     }
     if n > 0 && fd.revents & libc::POLLHUP != 0 && fd.revents & libc::POLLIN == 0 {
-        std::thread::sleep(Duration::from_millis(20));
+        // No slave end open at all (the emulator holds one, so this should not be): poll
+        // returns at once in this state; a short back-off keeps it from spinning, short enough
+        // not to delay a servo bus that opens the port now beyond its reply timeout.
+        std::thread::sleep(Duration::from_millis(1));
         return Ok(false);
     }
     Ok(n > 0)

@@ -17,11 +17,12 @@ use shared::RunConfig;
 use shared::bus::{Bus, SimPorts, Wake, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
+use shared::liveness::{Patience, Verdict as Liveness};
 use shared::messages::{BodyState, StepEnd, estimated};
 use shared::run_config::WaitStrategy;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS};
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The report `servo-bus.json` in the run directory.
 pub const REPORT: &str = "servo-bus.json";
@@ -82,7 +83,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         dt as f32,
     );
     let mut run = Run::new(config, estimator);
-    let result = run.run(&ports, &waitset, &mut servos);
+    let result = run.run(instance, &ports, &waitset, &mut servos);
     let off = servos.torque_off();
     run.report.end = match &result {
         Ok(()) => "the run ended: torque off".into(),
@@ -154,6 +155,7 @@ impl<'a> Run<'a> {
 
     fn run(
         &mut self,
+        instance: &str,
         ports: &SimPorts,
         waitset: &WaitSet<ipc::Service>,
         servos: &mut ServoSet,
@@ -196,7 +198,7 @@ impl<'a> Run<'a> {
                 self.episode += 1;
                 if self.episode >= self.config.episodes {
                     servos.torque_off()?;
-                    return await_stop(waitset, ports);
+                    return await_stop(self.config, instance, waitset, ports);
                 }
                 let h = self.config.hardware.as_ref().expect("checked");
                 let pose = sim_server::pose::joint_angles(self.config.episode.initial_pose);
@@ -363,8 +365,16 @@ impl<'a> Run<'a> {
     }
 }
 
-/// After the last episode (torque off): waits for the coordinator's stop or a signal.
-fn await_stop(waitset: &WaitSet<ipc::Service>, ports: &SimPorts) -> Result<()> {
+/// After the last episode (torque off): waits for the coordinator's stop or a signal, and
+/// names the process it waits for if that one hangs (as sim-server's own wait does).
+fn await_stop(
+    config: &RunConfig,
+    instance: &str,
+    waitset: &WaitSet<ipc::Service>,
+    ports: &SimPorts,
+) -> Result<()> {
+    let mut patience = Patience::new(&config.stepping, Instant::now());
+    let mut sample = shared::liveness::sample;
     loop {
         let wake = wait_until(
             waitset,
@@ -376,6 +386,16 @@ fn await_stop(waitset: &WaitSet<ipc::Service>, ports: &SimPorts) -> Result<()> {
         )?;
         if wake == Wake::Terminate || ports.control.stopped()? {
             return Ok(());
+        }
+        if !patience.watching() {
+            let processes = shared::liveness::run_processes(instance, "servo-bus");
+            patience.watch(&processes, &mut sample);
+        }
+        let waiting_for = || "the coordinator to stop the run after its last episode".into();
+        match patience.check(Instant::now(), waiting_for, &mut sample) {
+            Liveness::Wait => {}
+            Liveness::Slow(line) => eprintln!("servo-bus: {line}"),
+            Liveness::Hung(e) => bail!("after the last episode, hung: {e}"),
         }
     }
 }

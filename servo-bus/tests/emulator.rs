@@ -17,7 +17,13 @@ struct Emulator {
     child: Child,
     link: PathBuf,
     report: PathBuf,
+    /// One emulator at a time: the bus runs with the shipped reply timeout (3 ms), which a
+    /// real AX-12A meets by far, and so must the emulator; nine of them with their physics
+    /// beside each other on two cores would test the machine's scheduler instead.
+    _turn: std::sync::MutexGuard<'static, ()>,
 }
+
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 impl Emulator {
     fn start(dir: &Path, args: &[&str]) -> Emulator {
@@ -26,6 +32,10 @@ impl Emulator {
 
     /// Started with `args`, once `dir/ready` (the link, or one of the links) exists.
     fn start_as(dir: &Path, args: &[&str], ready: &str) -> Emulator {
+        // A test that failed holding the turn poisons it; the next test still takes it.
+        let turn = ONE_AT_A_TIME
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let link = dir.join("dxl");
         let report = dir.join("emulator.json");
         let child = Command::new(env!("CARGO_BIN_EXE_dxl-emulator"))
@@ -42,6 +52,7 @@ impl Emulator {
             child,
             link,
             report,
+            _turn: turn,
         };
         let start = Instant::now();
         while !dir.join(ready).exists() {
@@ -55,10 +66,10 @@ impl Emulator {
     }
 
     fn hardware(&self) -> HardwareConfig {
+        // The shipped timings (reply timeout, tries, return delay); only the moves between
+        // poses are faster than a robot's.
         HardwareConfig {
             port: self.link.display().to_string(),
-            // Generous: the tests run beside others on a busy machine.
-            reply_timeout_ms: 20.0,
             pose_speed: 3.0,
             ..HardwareConfig::default()
         }

@@ -159,3 +159,76 @@ fn leg_odometry_follows_the_torso_over_planted_feet() {
         &e.position[..2]
     );
 }
+
+/// While a tripod gait walks, the robot's senses (`robot::estimate::Senses`, what a controller
+/// with `controller.observe = "robot"` acts on) follow the simulated truth: the torso's height
+/// and tilt within a centimetre and a few degrees on average, and which feet stand.
+#[test]
+fn while_walking_the_robots_senses_follow_the_truth() {
+    let mut sim = simulation();
+    let model = sim.model().clone();
+    let senses = robot::estimate::Senses::new(&model, sim.config().servo.stall_torque, 0.07);
+    let standing = sim_server::pose::joint_angles(InitialPose::Standing);
+    settle(&mut sim, &standing, 500);
+    let (mut height, mut tilt, mut contact, mut n) = (0.0f64, 0.0f64, 0usize, 0usize);
+    let mut worst = 0.0f32;
+    for step in 0..200 {
+        let t = step as f32 * 0.02;
+        let mut pose = standing;
+        for leg in shared::Leg::ALL {
+            // The scripted tripod gait (gait period 1 s, stride 0.3, lift 0.4).
+            let offset = if matches!(leg, shared::Leg::L1 | shared::Leg::R2 | shared::Leg::L3) {
+                0.0
+            } else {
+                0.5
+            };
+            let s = (t + offset).rem_euclid(1.0);
+            let a = std::f32::consts::TAU * s;
+            let side = if leg.is_left() { 1.0 } else { -1.0 };
+            let j = leg.index() * 3;
+            pose[j] = side * 0.3 * a.cos();
+            pose[j + 1] = 0.3 + if s < 0.5 { 0.4 * a.sin() } else { 0.0 };
+            pose[j + 2] = -0.2;
+        }
+        settle(&mut sim, &pose, 20);
+        let truth = sim.sensors().clone();
+        let mut state = shared::messages::BodyState {
+            joint_angle: truth.joint_angle,
+            joint_velocity: truth.joint_velocity,
+            joint_torque: truth.joint_torque,
+            ..Default::default()
+        };
+        senses.measure(&mut state);
+        if step < 50 {
+            continue; // the gait's first second: from the stand into the walk
+        }
+        let dh = (state.torso_position[2] - truth.torso_position[2]).abs();
+        worst = worst.max(dh);
+        height += f64::from(dh);
+        tilt += f64::from(
+            (state.torso_rpy[0] - truth.torso_rpy[0])
+                .abs()
+                .max((state.torso_rpy[1] - truth.torso_rpy[1]).abs()),
+        );
+        contact += (0..6)
+            .filter(|&l| (state.foot_contact[l] != 0) == truth.foot_contact[l])
+            .count();
+        n += 1;
+    }
+    let (height, tilt) = (height / n as f64, tilt / n as f64);
+    let agree = contact as f64 / (6 * n) as f64;
+    eprintln!(
+        "while walking: height off by {:.1} mm on average ({:.1} mm at worst), tilt by {:.2}°, \
+         contact agrees {:.0} %",
+        height * 1e3,
+        worst * 1e3,
+        tilt.to_degrees(),
+        agree * 100.0
+    );
+    assert!(height < 0.01, "height off by {height} m on average");
+    assert!(
+        tilt < 4f64.to_radians(),
+        "tilt off by {tilt} rad on average"
+    );
+    assert!(agree > 0.8, "contact agrees {agree}");
+}

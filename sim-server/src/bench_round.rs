@@ -235,11 +235,6 @@ pub fn iceoryx2_peer(instance: &str, leg: Leg, wait: WaitStrategy, spin_us: u64)
     }
 }
 
-fn as_bytes<T: Copy>(value: &T) -> &[u8] {
-    // SAFETY: the messages are `#[repr(C)]` plain data; the bytes are only sent and discarded.
-    unsafe { std::slice::from_raw_parts((value as *const T).cast::<u8>(), size_of::<T>()) }
-}
-
 /// The same round over Unix domain sockets, every side blocking in `read`.
 pub fn socket_rounds(rounds: u64, warmup: u64) -> Result<RoundResult> {
     let path =
@@ -256,13 +251,15 @@ pub fn socket_rounds(rounds: u64, warmup: u64) -> Result<RoundResult> {
             streams.push(s);
         }
         let mut stats = LatencyStats::new();
-        let mut state = BodyState::default();
+        // A frame of a body state's size (its bytes are not read: only their count matters,
+        // so a frame of zeros with the round in front stands for it, padding and all).
+        let mut state = [0u8; size_of::<BodyState>()];
         let mut reply = [0u8; size_of::<LegCommand>()];
         for round in 0..warmup + rounds {
-            state.stamp.step = round;
+            state[..8].copy_from_slice(&round.to_le_bytes());
             let sent = Instant::now();
             for s in &mut streams {
-                s.write_all(as_bytes(&state))?;
+                s.write_all(&state)?;
             }
             for s in &mut streams {
                 s.read_exact(&mut reply)?;
@@ -290,9 +287,10 @@ pub fn socket_peer(path: &std::path::Path) -> Result<()> {
         UnixStream::connect(path).with_context(|| format!("connecting to {}", path.display()))?;
     stream.set_read_timeout(Some(PEER_IDLE))?;
     let mut state = [0u8; size_of::<BodyState>()];
-    let reply = LegCommand::default();
+    // A leg command's worth of bytes (not its padding read as bytes).
+    let reply = [0u8; size_of::<LegCommand>()];
     while stream.read_exact(&mut state).is_ok() {
-        stream.write_all(as_bytes(&reply))?;
+        stream.write_all(&reply)?;
     }
     Ok(())
 }

@@ -54,7 +54,10 @@ impl Emulator {
             ("hardware", format!("port = \"{}\"", self.link.display())),
             ("hardware", "pose_speed = 3.0".into()),
             ("hardware", "torque_limit = 0.9".into()),
-            // Generous: the tests run beside others on a busy machine.
+            // Generous: these tests run four launches of nine processes at once on a machine
+            // of two cores, and what they test is how a run ends, not the bus's timing. The
+            // shipped timings are tested by servo-bus/tests/emulator.rs, one emulator at a
+            // time, and by `scripts/reliability --robot`.
             ("hardware", "reply_timeout_ms = 20.0".into()),
         ]
     }
@@ -310,4 +313,44 @@ fn a_servo_that_overheats_during_a_run_stops_it_named_with_torque_off() {
     );
     drop(run);
     torque_off_everywhere(&emulator.stop());
+}
+
+/// A walk on the emulated robot, judged by the emulator's simulated truth, not by the servo
+/// bus's estimate: the scripted tripod gait (configs/walk.toml) carries the torso forward
+/// and it never falls.
+#[test]
+fn a_walk_on_the_emulated_robot_carries_it_forward_without_a_fall() {
+    let tmp = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(tmp.path(), &["--pose", "standing"]);
+    let cfg = robot_config(
+        tmp.path(),
+        &emulator,
+        "walk.toml",
+        &[("", "episodes = 1"), ("", "episode_steps = 250")],
+    );
+    let run = run_to_end(
+        &cfg,
+        &instance("robot-walk"),
+        &tmp.path().join("runs"),
+        Duration::from_secs(90),
+    );
+    let report = emulator.stop();
+    torque_off_everywhere(&report);
+    let (header, rows) = csv(&run.join("episodes.csv"));
+    let steps = header.iter().position(|h| h == "steps").unwrap();
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0][steps], 250.0, "no fall ended the episode");
+    let powered = &report["powered"];
+    let [x, y] = [0, 1].map(|i| report["powered_travel_m"][i].as_f64().unwrap());
+    assert!(x > 0.1, "the torso travelled ({x}, {y}) m: {powered}");
+    assert!(y.abs() < x, "mostly forward: ({x}, {y}) m");
+    let goal = 0.11;
+    assert!(
+        powered["min_height_m"].as_f64().unwrap() > 0.5 * goal,
+        "the torso never fell: {powered}"
+    );
+    assert!(
+        powered["max_tilt_rad"].as_f64().unwrap() < 30f64.to_radians(),
+        "{powered}"
+    );
 }

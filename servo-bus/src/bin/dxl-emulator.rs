@@ -93,9 +93,17 @@ fn main() -> Result<()> {
     let emulator = std::sync::Arc::new(Emulator::new(&hardware, faults, &model));
     let physics = emulator.spawn_physics(config.sim.clone(), model, pose);
     let serial: Vec<_> = (ptys.into_iter())
-        .map(|(mut pty, joints)| {
+        .map(|(pty, joints)| {
             let (emulator, seed) = (emulator.clone(), cli.seed);
-            std::thread::spawn(move || emulator.serve(&mut pty.master, seed, joints))
+            std::thread::spawn(move || {
+                // The whole terminal moves to the thread: a closure that named only
+                // `pty.master` would capture that field alone and drop the rest here, the
+                // emulator's own end of the slave with it. The master then reads as hung up
+                // (POLLHUP) whenever no servo bus has the port open, and a servo bus's first
+                // instruction waited out the emulator's back-off for that state.
+                let mut pty = pty;
+                emulator.serve(&mut pty.master, seed, joints)
+            })
         })
         .collect();
     wait_for(&signals);
