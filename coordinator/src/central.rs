@@ -55,7 +55,7 @@ impl Central {
         out: &mut [[f32; JOINTS_PER_LEG]; LEG_COUNT],
     ) {
         let mut seen = *state;
-        if let Some(senses) = &self.senses {
+        if let Some(senses) = &mut self.senses {
             senses.measure(&mut seen);
         }
         let state = &seen;

@@ -28,6 +28,10 @@ pub struct EpisodeEnded {
     pub walk: Option<WalkMeasures>,
 }
 
+/// On the robot, a fall is one that the estimated height or tilt shows this many control steps
+/// in a row (60 ms at 50 Hz): a real fall lasts, an estimate's dip does not.
+pub const FALL_CONFIRM_STEPS: u32 = 3;
+
 /// What one state gives.
 #[derive(Clone, Copy, Debug)]
 pub struct Stepped {
@@ -54,6 +58,8 @@ pub struct Coordinator {
     /// The last episode ended, and how: a state of it that comes after its end (the robot's
     /// next period, when the end was late) is told the same end and counts for nothing.
     ended: Option<(u64, StepEnd)>,
+    /// Consecutive states that looked fallen (on the robot, a fall is confirmed by a few).
+    falling: u32,
     previous: BodyState,
     returns: [f32; LEG_COUNT],
     /// The measures of the episode under way, for a task measured as a walk.
@@ -87,6 +93,7 @@ impl Coordinator {
             central,
             episode: None,
             ended: None,
+            falling: 0,
             previous: BodyState::default(),
             returns: [0.0; LEG_COUNT],
             meter: None,
@@ -149,6 +156,7 @@ impl Coordinator {
         }
         if self.episode != Some(state.episode) {
             self.episode = Some(state.episode);
+            self.falling = 0;
             self.returns = [0.0; LEG_COUNT];
             self.previous = *state;
             self.meter = self.task.meter();
@@ -172,16 +180,7 @@ impl Coordinator {
             Some(p) if end.ends_episode() && !self.stop_requested => p,
             _ => self.policy.unwrap_or_default(),
         };
-        let mut command = [[0.0f32; JOINTS_PER_LEG]; LEG_COUNT];
-        if let Some(c) = &mut self.central {
-            // Its reward is the legs' mean (all equal without a gait term).
-            let mean = if self.config.task.gait_weight == 0.0 {
-                reward[0]
-            } else {
-                reward.iter().sum::<f32>() / LEG_COUNT as f32
-            };
-            c.step(state, mean, end, &mut command);
-        }
+        let command = self.central_commands(state, &reward, end);
         let policy = self.policy.unwrap_or_default();
         let info = StepInfo {
             stamp: Stamp { step, sent_ns: 0 },
@@ -208,6 +207,40 @@ impl Coordinator {
         })
     }
 
+    /// The centralized controller's commands for every leg (zero when the legs decide).
+    fn central_commands(
+        &mut self,
+        state: &BodyState,
+        reward: &[f32; LEG_COUNT],
+        end: StepEnd,
+    ) -> [[f32; JOINTS_PER_LEG]; LEG_COUNT] {
+        let mut command = [[0.0f32; JOINTS_PER_LEG]; LEG_COUNT];
+        if let Some(c) = &mut self.central {
+            // Its reward is the legs' mean (all equal without a gait term).
+            let mean = if self.config.task.gait_weight == 0.0 {
+                reward[0]
+            } else {
+                reward.iter().sum::<f32>() / LEG_COUNT as f32
+            };
+            c.step(state, mean, end, &mut command);
+        }
+        command
+    }
+
+    /// Whether the torso has fallen (the task's termination). On the robot its height and
+    /// tilt are estimates from the servos (`BodyState::estimated`), whose error can dip below
+    /// the bar for a step while the robot walks on: there a fall is one that lasts
+    /// [`FALL_CONFIRM_STEPS`] steps. The simulator's exact state ends the episode at once.
+    fn fallen(&mut self, state: &BodyState) -> bool {
+        if !self.task.terminated(state) {
+            self.falling = 0;
+            return false;
+        }
+        self.falling += 1;
+        let estimated = state.estimated & shared::messages::estimated::TORSO_HEIGHT_TILT != 0;
+        !estimated || self.falling >= FALL_CONFIRM_STEPS
+    }
+
     /// A state of an episode already ended: its end again, no reward, no record.
     fn after_end(&self, state: &BodyState, end: StepEnd) -> Stepped {
         let policy = self.policy.unwrap_or_default();
@@ -231,8 +264,8 @@ impl Coordinator {
         }
     }
 
-    fn end_of(&self, state: &BodyState) -> StepEnd {
-        if self.task.terminated(state) {
+    fn end_of(&mut self, state: &BodyState) -> StepEnd {
+        if self.fallen(state) {
             StepEnd::Terminal
         } else if state.stamp.step >= self.config.episode_steps {
             StepEnd::TimeUp
@@ -342,6 +375,36 @@ mod tests {
         let end = c.step(&state(1, 3, 0.11)).unwrap().ended.unwrap();
         assert_eq!(end.returns, [-1.5; LEG_COUNT]);
         assert!(end.run_over);
+    }
+
+    /// On the robot (an estimated height), a dip below the fall height ends nothing until it
+    /// lasts; in the simulator the first fallen state ends the episode.
+    #[test]
+    fn an_estimated_fall_must_last_to_end_the_episode() {
+        let mut cfg = config(2, 100);
+        cfg.task.kind = TaskKind::Walk;
+        cfg.task.fall_height = 0.7;
+        let mut c = Coordinator::new(&cfg, None).unwrap();
+        let robot = |step, height| BodyState {
+            estimated: shared::messages::estimated::ROBOT,
+            ..state(0, step, height)
+        };
+        c.step(&robot(0, 0.11)).unwrap();
+        let end = |s: &Stepped| StepEnd::try_from(s.info.end).unwrap();
+        assert_eq!(end(&c.step(&robot(1, 0.05)).unwrap()), StepEnd::Running);
+        assert_eq!(
+            end(&c.step(&robot(2, 0.11)).unwrap()),
+            StepEnd::Running,
+            "a dip"
+        );
+        for step in 3..3 + FALL_CONFIRM_STEPS as u64 - 1 {
+            assert_eq!(end(&c.step(&robot(step, 0.05)).unwrap()), StepEnd::Running);
+        }
+        let fell = c.step(&robot(2 + FALL_CONFIRM_STEPS as u64, 0.05)).unwrap();
+        assert_eq!(end(&fell), StepEnd::Terminal, "a fall that lasts");
+        // The simulator's exact state: at once.
+        c.step(&state(1, 0, 0.11)).unwrap();
+        assert_eq!(end(&c.step(&state(1, 1, 0.05)).unwrap()), StepEnd::Terminal);
     }
 
     /// The robot's next period can bring a state of an episode whose end was on its way: it

@@ -65,7 +65,7 @@ pub struct WalkRow {
 }
 
 /// Welch's t-test of two groups' evaluation speeds (one value per training).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Welch {
     pub a: String,
     pub b: String,

@@ -642,8 +642,76 @@ pub struct StudyReport {
     pub rows: Vec<StudyRow>,
     /// Per policy and delay scope; `breaking_delay_steps` of the scope `all` is the headline.
     pub breaking_delay: Vec<BreakingDelay>,
+    /// Per trained controller: the mean speed kept over the conditions it can feel.
+    pub robustness: Vec<Robustness>,
+    /// The most robust decentralized controller against the centralized one, over seeds.
+    pub robustness_welch: Option<crate::walk::Welch>,
     /// The evaluations' wall clock, from `wall-clock.txt`.
     pub wall_clock: Vec<String>,
+}
+
+/// One trained controller's robustness score: its mean speed kept over every condition of the
+/// study that it can feel (`felt`), the flat ground without delay (`none`) aside.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Robustness {
+    pub policy: PolicyKind,
+    pub controller: String,
+    pub seed: u64,
+    pub training: String,
+    pub robustness_score: f64,
+    /// How many conditions it is the mean of.
+    pub conditions: usize,
+}
+
+/// Every trained controller's robustness score.
+pub fn robustness(rows: &[StudyRow]) -> Vec<Robustness> {
+    let mut out: Vec<Robustness> = Vec::new();
+    for r in rows.iter().filter(|r| r.felt && r.condition != "none") {
+        match out.iter_mut().find(|o| o.training == r.training) {
+            Some(o) => {
+                o.robustness_score += r.speed_kept;
+                o.conditions += 1;
+            }
+            None => out.push(Robustness {
+                policy: r.policy,
+                controller: r.controller.clone(),
+                seed: r.seed,
+                training: r.training.clone(),
+                robustness_score: r.speed_kept,
+                conditions: 1,
+            }),
+        }
+    }
+    for o in &mut out {
+        o.robustness_score /= o.conditions.max(1) as f64;
+    }
+    out
+}
+
+/// Welch's test of the robustness scores of the most robust decentralized controller (by its
+/// mean over seeds) against the centralized one's (None: either is missing, or has one seed).
+pub fn robustness_welch(scores: &[Robustness]) -> Option<crate::walk::Welch> {
+    let of = |controller: &str| -> Vec<f64> {
+        (scores.iter())
+            .filter(|s| s.controller == controller)
+            .map(|s| s.robustness_score)
+            .collect()
+    };
+    let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len().max(1) as f64;
+    let mut controllers: Vec<(PolicyKind, &str)> = scores
+        .iter()
+        .map(|s| (s.policy, s.controller.as_str()))
+        .collect();
+    controllers.dedup();
+    let central = controllers
+        .iter()
+        .find(|(p, _)| *p == PolicyKind::Centralized)?
+        .1;
+    let best = (controllers.iter())
+        .filter(|(p, _)| *p != PolicyKind::Centralized)
+        .max_by(|a, b| mean(&of(a.1)).total_cmp(&mean(&of(b.1))))?
+        .1;
+    crate::walk::welch(best, &of(best), central, &of(central))
 }
 
 /// The table: per condition, each policy's mean speed kept ± CI and falls per minute.
@@ -696,6 +764,72 @@ pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]
     t
 }
 
+/// The robustness scores per seed and the Welch test, as a section of `study.md`.
+fn robustness_table(scores: &[Robustness], welch: Option<&crate::walk::Welch>) -> String {
+    let mut t = String::from(
+        "\nRobustness score (mean speed kept over the conditions each controller can feel):\n\n\
+         | controller | seed | score | conditions |\n|---|---|---|---|\n",
+    );
+    for s in scores {
+        t.push_str(&format!(
+            "| {} | {} | {:.0} % | {} |\n",
+            s.controller,
+            s.seed,
+            100.0 * s.robustness_score,
+            s.conditions
+        ));
+    }
+    match welch {
+        Some(w) => t.push_str(&format!(
+            "\nWelch's test, {} against {}: {:.0} % against {:.0} %, t = {:.2}, df = {:.1}, p = {:.3}\n",
+            w.a,
+            w.b,
+            100.0 * w.mean_a,
+            100.0 * w.mean_b,
+            w.t,
+            w.df,
+            w.p
+        )),
+        None => t.push_str(
+            "\nWelch's test: needs a decentralized and the centralized controller, two seeds each\n",
+        ),
+    }
+    t
+}
+
+/// One row per (policy, seed, condition) of `results.json`: what the study measured and the
+/// controller's robustness score.
+#[derive(Debug, Serialize)]
+struct ResultRow<'a> {
+    policy: PolicyKind,
+    controller: &'a str,
+    seed: u64,
+    condition: &'a str,
+    speed_kept: f64,
+    falls_per_min: f64,
+    speed_m_s: f64,
+    felt: bool,
+    robustness_score: Option<f64>,
+}
+
+fn result_rows<'a>(rows: &'a [StudyRow], scores: &[Robustness]) -> Vec<ResultRow<'a>> {
+    (rows.iter())
+        .map(|r| ResultRow {
+            policy: r.policy,
+            controller: &r.controller,
+            seed: r.seed,
+            condition: &r.condition,
+            speed_kept: r.speed_kept,
+            falls_per_min: r.falls_per_min,
+            speed_m_s: r.speed_m_s,
+            felt: r.felt,
+            robustness_score: (scores.iter())
+                .find(|s| s.training == r.training)
+                .map(|s| s.robustness_score),
+        })
+        .collect()
+}
+
 /// Writes the study's report into `dir`; returns the table.
 pub fn report(dir: &Path) -> Result<String, crate::report::ReportError> {
     let io = |p: &Path, e: &dyn std::fmt::Display| crate::report::ReportError::Io {
@@ -707,6 +841,8 @@ pub fn report(dir: &Path) -> Result<String, crate::report::ReportError> {
     let plan: Plan = serde_json::from_str(&text).map_err(|e| io(&plan_path, &e))?;
     let rows = rows(dir, &plan);
     let breaking = breaking_delays(&rows, &plan.study);
+    let scores = robustness(&rows);
+    let welch = robustness_welch(&scores);
     let wall_clock = std::fs::read_to_string(dir.join("wall-clock.txt"))
         .map(|t| t.lines().map(str::to_string).collect())
         .unwrap_or_default();
@@ -717,14 +853,21 @@ pub fn report(dir: &Path) -> Result<String, crate::report::ReportError> {
         trained: plan.trained.clone(),
         rows: rows.clone(),
         breaking_delay: breaking.clone(),
+        robustness: scores.clone(),
+        robustness_welch: welch.clone(),
         wall_clock,
     };
     let json = dir.join("study.json");
     let text = serde_json::to_string_pretty(&out).map_err(|e| io(&json, &e))?;
     std::fs::write(&json, text).map_err(|e| io(&json, &e))?;
     write_csv(&dir.join("study.csv"), &rows).map_err(|e| io(&dir.join("study.csv"), &e))?;
-    let table = table(&rows, &plan.study, &breaking);
+    let mut table = table(&rows, &plan.study, &breaking);
+    table.push_str(&robustness_table(&scores, welch.as_ref()));
     std::fs::write(dir.join("study.md"), &table).map_err(|e| io(&dir.join("study.md"), &e))?;
+    let results = dir.join("results.json");
+    let text =
+        serde_json::to_string_pretty(&result_rows(&rows, &scores)).map_err(|e| io(&results, &e))?;
+    std::fs::write(&results, text).map_err(|e| io(&results, &e))?;
     if !rows.is_empty() {
         plot_delays(&rows, &plan.study, &dir.join("speed-kept-delay.png"))?;
         heatmap(&rows, &plan.study, &dir.join("heatmap.png"))?;
@@ -1074,5 +1217,56 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         assert!((m - 2.0).abs() < 1e-12);
         // t(0.975, 2) = 4.303: 4.303 · 1 / √3.
         assert!((ci - 4.302_65 / 3f64.sqrt()).abs() < 1e-3, "{ci}");
+    }
+
+    fn row(policy: PolicyKind, seed: u64, condition: &str, kept: f64, felt: bool) -> StudyRow {
+        StudyRow {
+            policy,
+            controller: policy.to_string(),
+            seed,
+            training: format!("{policy}-{seed}"),
+            condition: condition.into(),
+            family: "latency".into(),
+            scope: None,
+            delay_steps: None,
+            speed_m_s: 0.3 * kept,
+            walked_speed_m_s: 0.3 * kept,
+            speed_kept: kept,
+            felt,
+            falls: 0,
+            falls_per_min: 0.0,
+            lateral_drift_fraction: 0.0,
+            height_ok_fraction: 1.0,
+            swing_fraction_min: 0.3,
+            swing_fraction_max: 0.4,
+            seconds: 60.0,
+        }
+    }
+
+    #[test]
+    fn the_robustness_score_is_the_mean_kept_over_the_felt_conditions() {
+        let (t, c) = (PolicyKind::Tripod, PolicyKind::Centralized);
+        let mut rows = Vec::new();
+        for seed in 1..=3 {
+            rows.push(row(t, seed, "none", 1.0, true));
+            rows.push(row(t, seed, "all-d2", 0.8 + 0.01 * seed as f64, true));
+            rows.push(row(t, seed, "rough-2cm", 0.6, true));
+            rows.push(row(c, seed, "none", 1.0, true));
+            rows.push(row(c, seed, "all-d2", 0.4 + 0.01 * seed as f64, true));
+            rows.push(row(c, seed, "obs-d2", 1.0, false)); // not felt: not counted
+        }
+        let scores = robustness(&rows);
+        assert_eq!(scores.len(), 6);
+        let tripod1 = scores.iter().find(|s| s.training == "tripod-1").unwrap();
+        assert!((tripod1.robustness_score - 0.705).abs() < 1e-12);
+        assert_eq!(tripod1.conditions, 2);
+        let central2 = scores
+            .iter()
+            .find(|s| s.training == "centralized-2")
+            .unwrap();
+        assert!((central2.robustness_score - 0.42).abs() < 1e-12);
+        let w = robustness_welch(&scores).unwrap();
+        assert_eq!((w.a.as_str(), w.b.as_str()), ("tripod", "centralized"));
+        assert!(w.mean_a > w.mean_b && w.p < 0.001, "{w:?}");
     }
 }

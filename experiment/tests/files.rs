@@ -29,6 +29,6 @@ fn every_shipped_experiment_file_loads() {
     }
     assert!(seen >= 10, "{seen} experiment files");
     let study = WalkingStudy::load(&dir.join("walking-study.toml"), false).unwrap();
-    assert_eq!(study.conditions.len(), 30);
+    assert_eq!(study.conditions.len(), 39);
     assert_eq!(study.eval_episodes, 3);
 }

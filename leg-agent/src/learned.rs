@@ -60,6 +60,9 @@ pub struct Learned {
     /// The version the explorer acts with.
     applied: Option<u64>,
     previous: Option<Acted>,
+    /// The last episode ended here: a second end of it (the info of a late state of an
+    /// episode the coordinator has already ended) ends nothing more.
+    ended: Option<u64>,
     current: Option<Acted>,
     /// Control steps acted at which this policy took over (the weight-sync schedule).
     since_step: u64,
@@ -196,6 +199,7 @@ impl Learned {
             }),
             applied: None,
             previous: None,
+            ended: None,
             current: None,
             since_step: acted,
             since_episode: episode,
@@ -383,7 +387,8 @@ impl Learned {
             }
         }
         self.previous = current;
-        if end.ends_episode() {
+        if end.ends_episode() && self.ended != Some(info.episode) {
+            self.ended = Some(info.episode);
             self.end_episode(info)?;
         }
         Ok(sent)

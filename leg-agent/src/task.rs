@@ -315,7 +315,7 @@ impl LegTask {
     fn observation(&mut self, state: &BodyState, inbox: &NeighbourInbox) -> Observation {
         let delayed = self.see(state);
         let mut seen = *delayed.as_ref().unwrap_or(state);
-        if let Some(senses) = &self.senses {
+        if let Some(senses) = &mut self.senses {
             senses.measure(&mut seen);
         }
         observe(

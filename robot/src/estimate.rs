@@ -1,8 +1,9 @@
 //! What the servos do not measure, estimated from what they do: which feet stand (the femur
 //! and tibia servos' loads), the torso's height, roll and pitch (a plane through the standing feet, by
-//! forward kinematics of the URDF model, on flat ground), and its travel (leg odometry: the
-//! standing feet move backwards under a torso that moves forwards). Yaw is not observed
-//! without an IMU. Nothing here allocates.
+//! forward kinematics of the URDF model, on flat ground), and its travel and heading (leg
+//! odometry: the standing feet move backwards under a torso that moves forwards, and turn
+//! the other way under a torso that turns; the heading drifts with the feet's slip, as
+//! odometry does, so it is the heading since the episode began). Nothing here allocates.
 //!
 //! `servo-bus` runs it on the robot's servo readings; a controller that acts on what the robot
 //! measures (`controller.observe = "robot"`) runs the same code on the simulated servos'
@@ -25,9 +26,11 @@ pub struct Estimate {
     pub position: [f32; 3],
     /// Torso velocity in its own heading frame, m/s.
     pub velocity: [f32; 3],
-    /// Roll and pitch rates, rad/s (yaw rate 0: unobserved).
+    /// Heading since the episode began, rad (leg odometry).
+    pub yaw: f32,
+    /// Roll, pitch and yaw rates, rad/s.
     pub angular_velocity: [f32; 3],
-    /// `[x, y, z, w]` of roll and pitch (yaw 0).
+    /// `[x, y, z, w]` of roll, pitch and yaw.
     pub quaternion: [f32; 4],
 }
 
@@ -42,6 +45,7 @@ pub struct Estimator {
     dt: f32,
     last: Option<([Vector; LEG_COUNT], [bool; LEG_COUNT], f32, f32)>,
     position: [f32; 2],
+    yaw: f32,
 }
 
 impl Estimator {
@@ -58,13 +62,15 @@ impl Estimator {
             dt,
             last: None,
             position: [0.0; 2],
+            yaw: 0.0,
         }
     }
 
-    /// A new episode: travel from zero.
+    /// A new episode: travel and heading from zero.
     pub fn reset(&mut self) {
         self.last = None;
         self.position = [0.0; 2];
+        self.yaw = 0.0;
     }
 
     /// Each foot in the torso frame, and each femur joint's position.
@@ -90,21 +96,30 @@ impl Estimator {
     /// of the stall torque), with the travel since the episode began.
     pub fn update(&mut self, angle: &[f32; NUM_JOINTS], load: &[f32; NUM_JOINTS]) -> Estimate {
         let (feet, mut e) = self.standing(angle, load);
+        let mut turn = 0.0;
         if let Some((before, was, roll, pitch)) = self.last {
-            let mut sum = Vector::ZERO;
-            let mut n = 0;
-            for leg in (0..LEG_COUNT).filter(|&l| was[l] && e.contact[l]) {
-                sum += feet[leg] - before[leg];
-                n += 1;
-            }
-            if n > 0 {
-                let v = -sum / (n as f32 * self.dt);
+            let planted: [bool; LEG_COUNT] = std::array::from_fn(|l| was[l] && e.contact[l]);
+            let (shift, turned) = planted_motion(&before, &feet, &planted);
+            if let Some(shift) = shift {
+                let v = -shift / self.dt;
                 e.velocity = [v.x, v.y, 0.0];
             }
-            e.angular_velocity = [(e.roll - roll) / self.dt, (e.pitch - pitch) / self.dt, 0.0];
+            // The planted feet turn one way in the torso's frame as the torso turns the other.
+            turn = -turned.unwrap_or(0.0);
+            e.angular_velocity = [
+                (e.roll - roll) / self.dt,
+                (e.pitch - pitch) / self.dt,
+                turn / self.dt,
+            ];
         }
-        self.position[0] += e.velocity[0] * self.dt;
-        self.position[1] += e.velocity[1] * self.dt;
+        // Travel in the frame of the episode's first heading.
+        let (sin, cos) = (self.yaw + 0.5 * turn).sin_cos();
+        self.position[0] += (cos * e.velocity[0] - sin * e.velocity[1]) * self.dt;
+        self.position[1] += (sin * e.velocity[0] + cos * e.velocity[1]) * self.dt;
+        self.yaw = wrap(self.yaw + turn);
+        e.yaw = self.yaw;
+        let q = Rotation::from_euler(glamx::EulerRot::ZYX, e.yaw, e.pitch, e.roll);
+        e.quaternion = [q.x, q.y, q.z, q.w];
         e.position = [self.position[0], self.position[1], e.height];
         self.last = Some((feet, e.contact, e.roll, e.pitch));
         e
@@ -132,16 +147,21 @@ impl Estimator {
                 e.foot_force[leg] = load * self.stall_torque / lever;
             }
         }
-        let normal = ground_normal(&feet, &e.contact);
-        // The plane through the standing feet: n·x = d, with n pointing up; the torso's origin
-        // is at 0 in its own frame, so it is −d above the plane.
-        let standing = stance(&feet, &e.contact);
-        let d = standing
-            .iter()
-            .flatten()
-            .map(|&l| normal.dot(feet[l]))
-            .sum::<f32>()
-            / standing.iter().flatten().count().max(1) as f32;
+        let (mut normal, mut d) = plane(&feet, &e.contact);
+        // A loaded foot well above that plane is a swinging one (its servos carry its own
+        // swing, not the body): off the ground, and out of the plane, if three others stand.
+        let above = |l: usize, n: Vector, d: f32| e.contact[l] && n.dot(feet[l]) - d > LIFTED;
+        let lifted: [bool; LEG_COUNT] = std::array::from_fn(|l| above(l, normal, d));
+        let standing = (0..LEG_COUNT)
+            .filter(|&l| e.contact[l] && !lifted[l])
+            .count();
+        if lifted.contains(&true) && standing >= 3 {
+            for leg in (0..LEG_COUNT).filter(|&l| lifted[l]) {
+                e.contact[leg] = false;
+                e.foot_force[leg] = 0.0;
+            }
+            (normal, d) = plane(&feet, &e.contact);
+        }
         e.height = -d;
         e.pitch = (-normal.x).clamp(-1.0, 1.0).asin();
         e.roll = normal.y.atan2(normal.z);
@@ -150,6 +170,58 @@ impl Estimator {
         e.position = [0.0, 0.0, e.height];
         (feet, e)
     }
+}
+
+/// A loaded foot this far above the ground plane of the others is taken to be in the air, m.
+const LIFTED: f32 = 0.012;
+
+/// The ground plane through the standing feet (or the three lowest): its upward normal `n`
+/// and `d` of `n·x = d` in the torso frame. The torso's origin is at 0 in its own frame, so it
+/// is −d above the plane.
+fn plane(feet: &[Vector; LEG_COUNT], contact: &[bool; LEG_COUNT]) -> (Vector, f32) {
+    let normal = ground_normal(feet, contact);
+    let standing = stance(feet, contact);
+    let n = standing.iter().flatten().count().max(1) as f32;
+    let d = standing
+        .iter()
+        .flatten()
+        .map(|&l| normal.dot(feet[l]))
+        .sum::<f32>()
+        / n;
+    (normal, d)
+}
+
+/// How the planted feet moved in the torso's frame between two reads: their mean shift, and
+/// their turn about the vertical (rad, counter-clockwise), the rotation that best carries the
+/// ones before onto the ones now (two or more planted feet for a turn).
+fn planted_motion(
+    before: &[Vector; LEG_COUNT],
+    now: &[Vector; LEG_COUNT],
+    planted: &[bool; LEG_COUNT],
+) -> (Option<Vector>, Option<f32>) {
+    let legs = || (0..LEG_COUNT).filter(|&l| planted[l]);
+    let n = legs().count();
+    if n == 0 {
+        return (None, None);
+    }
+    let mean = |p: &[Vector; LEG_COUNT]| legs().map(|l| p[l]).sum::<Vector>() / n as f32;
+    let (c0, c1) = (mean(before), mean(now));
+    if n < 2 {
+        return (Some(c1 - c0), None);
+    }
+    let (mut cross, mut dot) = (0.0, 0.0);
+    for l in legs() {
+        let (a, b) = (before[l] - c0, now[l] - c1);
+        cross += a.x * b.y - a.y * b.x;
+        dot += a.x * b.x + a.y * b.y;
+    }
+    (Some(c1 - c0), Some(cross.atan2(dot)))
+}
+
+/// An angle in (−π, π].
+fn wrap(a: f32) -> f32 {
+    let tau = std::f32::consts::TAU;
+    a - tau * ((a + std::f32::consts::PI) / tau).floor()
 }
 
 /// The legs the ground plane goes through: the standing ones if three or more stand, else the
@@ -198,20 +270,25 @@ pub const LOAD_PER_UNIT: f32 = 1.0 / 1023.0;
 /// The robot's senses in the simulator: a simulated body state turned into the one `servo-bus`
 /// publishes on the robot. The joints as the servos report them (angle, speed and load in the
 /// AX-12A's units), which feet stand and the torso's height, roll and pitch from this
-/// estimator, and no yaw (no heading source). A state already measured on the robot
-/// (`BodyState::estimated`) is left as it is.
+/// estimator, and its heading by leg odometry since the episode began. The torso's travel and
+/// velocities stay the simulator's: no controller sees them, and the rewards need them. A state
+/// already measured on the robot (`BodyState::estimated`) is left as it is.
 pub struct Senses {
     estimator: Estimator,
     stall_torque: f32,
+    /// The state measured last (its episode, step and what it became), for the odometry's
+    /// continuity and for a state seen twice.
+    last: Option<(u64, u64, shared::messages::BodyState)>,
 }
 
 impl Senses {
     /// For `model`, servos of `stall_torque` N·m, a foot standing when its femur's and tibia's
-    /// loads add up to more than `contact_load`.
-    pub fn new(model: &RobotModel, stall_torque: f32, contact_load: f32) -> Senses {
+    /// loads add up to more than `contact_load`, a state every `dt` s.
+    pub fn new(model: &RobotModel, stall_torque: f32, contact_load: f32, dt: f32) -> Senses {
         Senses {
-            estimator: Estimator::new(model, stall_torque, contact_load, 1.0),
+            estimator: Estimator::new(model, stall_torque, contact_load, dt),
             stall_torque,
+            last: None,
         }
     }
 
@@ -230,13 +307,23 @@ impl Senses {
             &model,
             config.sim.servo.stall_torque,
             contact_load,
+            config.control_dt() as f32,
         )))
     }
 
     /// `state` as the robot would have measured it (in place).
-    pub fn measure(&self, state: &mut shared::messages::BodyState) {
+    pub fn measure(&mut self, state: &mut shared::messages::BodyState) {
         if state.estimated != 0 {
             return;
+        }
+        let (episode, step) = (state.episode, state.stamp.step);
+        match self.last {
+            Some((e, s, measured)) if (e, s) == (episode, step) => {
+                *state = measured;
+                return;
+            }
+            Some((e, _, _)) if e == episode && step > 0 => {}
+            _ => self.estimator.reset(),
         }
         let quantise = |v: f32, unit: f32| (v / unit).round() * unit;
         let stall = self.stall_torque;
@@ -249,17 +336,18 @@ impl Senses {
         let load =
             (state.joint_torque).map(|t| quantise((t / stall).clamp(-1.0, 1.0), LOAD_PER_UNIT));
         state.joint_torque = load.map(|l| l * stall);
-        let (_, e) = self.estimator.standing(&state.joint_angle, &load);
+        let e = self.estimator.update(&state.joint_angle, &load);
         state.foot_contact = e.contact.map(u8::from);
         state.foot_force = e.foot_force;
         state.torso_position[2] = e.height;
-        state.torso_rpy = [e.roll, e.pitch, 0.0];
+        state.torso_rpy = [e.roll, e.pitch, e.yaw];
         state.torso_quaternion = e.quaternion;
         use shared::messages::estimated;
         state.estimated = estimated::JOINT_TORQUE
             | estimated::FOOT_CONTACT
             | estimated::TORSO_HEIGHT_TILT
-            | estimated::YAW_UNKNOWN;
+            | estimated::YAW_ODOMETRY;
+        self.last = Some((episode, step, *state));
     }
 }
 
@@ -269,9 +357,9 @@ mod tests {
     use shared::messages::BodyState;
 
     #[test]
-    fn the_robots_senses_are_the_servos_units_the_estimate_and_no_yaw() {
+    fn the_robots_senses_are_the_servos_units_the_estimate_and_the_odometrys_heading() {
         let model = RobotModel::phantomx().unwrap();
-        let senses = Senses::new(&model, 1.5, 0.07);
+        let mut senses = Senses::new(&model, 1.5, 0.07, 0.02);
         let mut state = BodyState {
             torso_position: [0.3, 0.1, 0.2],
             torso_rpy: [0.05, -0.02, 0.7],
@@ -292,15 +380,22 @@ mod tests {
         assert!((state.joint_velocity[1] - 3.0 * RAD_S_PER_SPEED_UNIT).abs() < 1e-6);
         assert!((state.joint_torque[1] - (0.2f32 * 1023.0).round() / 1023.0 * 1.5).abs() < 1e-6);
         assert_eq!(state.foot_contact, [1, 0, 1, 1, 1, 1]);
-        assert_eq!(state.torso_rpy[2], 0.0, "no heading source");
+        assert_eq!(
+            state.torso_rpy[2], 0.0,
+            "the heading since the episode began"
+        );
         let load = state.joint_torque.map(|t| t / 1.5);
         let (_, e) = senses.estimator.standing(&state.joint_angle, &load);
         assert_eq!(state.torso_position[2], e.height);
         assert_eq!(state.torso_position[..2], exact.torso_position[..2]);
         assert_ne!(state.estimated, 0);
-        // A state the robot measured is left as it is.
+        // A state the robot measured is left as it is; the same state seen again (an
+        // observation delay) reads the same.
         let measured = state;
         senses.measure(&mut state);
         assert_eq!(state, measured);
+        let mut again = exact;
+        senses.measure(&mut again);
+        assert_eq!(again, measured);
     }
 }

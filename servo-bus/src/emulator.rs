@@ -134,7 +134,11 @@ struct State {
     reply_late: shared::latency::LatencyStats,
 }
 
-/// The simulated truth while every servo had torque on.
+/// The torso height above which the robot has stood up, m (it lies at 0.02 m and stands at
+/// 0.09–0.12 m): the powered truth is counted from then, so that getting up is no fall.
+const STOOD_M: f32 = 0.07;
+
+/// The simulated truth while every servo had torque on, from when the robot first stood.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct Powered {
     /// The torso's (x, y) when torque first went on everywhere, and now, m.
@@ -170,7 +174,8 @@ pub struct Report {
     pub torso_rpy: [f32; 3],
     /// The torso height at the last step every servo had torque on, m.
     pub torso_height_powered_m: Option<f32>,
-    /// The simulated truth while every servo had torque on (None: never).
+    /// The simulated truth while every servo had torque on, from when the torso first stood
+    /// above 0.07 m (None: never).
     pub powered: Option<Powered>,
     /// Its travel, (x, y) m, and its mean speed over the powered time, m/s.
     pub powered_travel_m: Option<[f32; 2]>,
@@ -481,36 +486,9 @@ fn physics(sim: &mut Simulation, state: &Mutex<State>, stop: &AtomicBool, faults
                 write_present(servo, &present, stall);
             }
             if window {
-                let mut fastest = s.max_limited_speed;
-                for ((since, &on), &now) in (s.limited_since.iter_mut())
-                    .zip(&limited)
-                    .zip(&present.joint_angle)
-                {
-                    if let (Some(then), true) = (*since, on) {
-                        fastest = fastest.max((now - then).abs() / 0.1);
-                    }
-                    *since = on.then_some(now);
-                }
-                s.max_limited_speed = fastest;
+                limited_speed(&mut s, &limited, &present.joint_angle);
             }
-            s.torso_height = present.torso_position[2];
-            s.torso_rpy = present.torso_rpy;
-            if s.servos.len() == NUM_JOINTS && s.servos.iter().all(Servo::torque_on) {
-                s.powered_height = Some(present.torso_position[2]);
-                let [x, y, z] = present.torso_position;
-                let tilt = present.torso_rpy[0].abs().max(present.torso_rpy[1].abs());
-                let p = s.powered.get_or_insert(Powered {
-                    from_m: [x, y],
-                    to_m: [x, y],
-                    seconds: 0.0,
-                    min_height_m: z,
-                    max_tilt_rad: tilt,
-                });
-                p.to_m = [x, y];
-                p.seconds += dt;
-                p.min_height_m = p.min_height_m.min(z);
-                p.max_tilt_rad = p.max_tilt_rad.max(tilt);
-            }
+            observe_truth(&mut s, &present, dt);
         }
         sim.set_commands(&commands);
         sim.step();
@@ -522,6 +500,44 @@ fn physics(sim: &mut Simulation, state: &Mutex<State>, stop: &AtomicBool, faults
             // Far behind (a busy machine): the emulated time slips rather than races.
             steps = (start.elapsed().as_secs_f64() / dt) as u64;
         }
+    }
+}
+
+/// Every 0.1 s: the fastest any joint turned over the window while its moving speed was limited.
+fn limited_speed(s: &mut State, limited: &[bool; NUM_JOINTS], angles: &[f32; NUM_JOINTS]) {
+    let mut fastest = s.max_limited_speed;
+    for ((since, &on), &now) in (s.limited_since.iter_mut()).zip(limited).zip(angles) {
+        if let (Some(then), true) = (*since, on) {
+            fastest = fastest.max((now - then).abs() / 0.1);
+        }
+        *since = on.then_some(now);
+    }
+    s.max_limited_speed = fastest;
+}
+
+/// The simulated truth of a physics step: the torso now, and while every servo has torque on,
+/// its travel, time, lowest height and largest tilt.
+fn observe_truth(s: &mut State, present: &sim_server::SensorState, dt: f64) {
+    s.torso_height = present.torso_position[2];
+    s.torso_rpy = present.torso_rpy;
+    if s.servos.len() == NUM_JOINTS && s.servos.iter().all(Servo::torque_on) {
+        s.powered_height = Some(present.torso_position[2]);
+        let [x, y, z] = present.torso_position;
+        if s.powered.is_none() && z < STOOD_M {
+            return; // still getting up from lying
+        }
+        let tilt = present.torso_rpy[0].abs().max(present.torso_rpy[1].abs());
+        let p = s.powered.get_or_insert(Powered {
+            from_m: [x, y],
+            to_m: [x, y],
+            seconds: 0.0,
+            min_height_m: z,
+            max_tilt_rad: tilt,
+        });
+        p.to_m = [x, y];
+        p.seconds += dt;
+        p.min_height_m = p.min_height_m.min(z);
+        p.max_tilt_rad = p.max_tilt_rad.max(tilt);
     }
 }
 

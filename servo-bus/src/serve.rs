@@ -191,10 +191,15 @@ impl<'a> Run<'a> {
                 continue;
             }
             next += period_ns;
-            // The state of step `episode_steps` is the episode's last (the coordinator ends it
-            // at time-up): the robot does not step past it while that word is on its way, or a
-            // late word would make an episode one step longer and a second end of it.
-            if self.ended || self.step >= self.config.episode_steps {
+            if self.step >= self.config.episode_steps && !self.ended {
+                // The state of step `episode_steps` is the episode's last (the coordinator
+                // ends it at time-up): the robot holds its goals and publishes nothing past it
+                // while that word is on its way, so that the coordinator, which takes the
+                // newest state, never misses the last one, and a late word never makes the
+                // episode a step longer.
+                continue;
+            }
+            if self.ended {
                 self.episode += 1;
                 if self.episode >= self.config.episodes {
                     servos.torque_off()?;
@@ -352,7 +357,7 @@ impl<'a> Run<'a> {
         s.foot_force = e.foot_force;
         s.torso_position = e.position;
         s.torso_quaternion = e.quaternion;
-        s.torso_rpy = [e.roll, e.pitch, 0.0];
+        s.torso_rpy = [e.roll, e.pitch, e.yaw];
         s.torso_linear_velocity = e.velocity;
         s.torso_angular_velocity = e.angular_velocity;
         s.deadline_misses = std::array::from_fn(|l| self.report.late_commands[l] as u32);

@@ -1,5 +1,7 @@
 //! The estimator against the simulator's truth: from joint angles, speeds and loads alone (what
 //! the servos report), the torso's height, roll and pitch, which feet stand, and its travel.
+// Test code may be longer than the 60 lines of the workspace's limit (docs/development.md).
+#![allow(clippy::too_many_lines)]
 
 use servo_bus::estimate::Estimator;
 use servo_bus::servos::Readings;
@@ -162,15 +164,18 @@ fn leg_odometry_follows_the_torso_over_planted_feet() {
 
 /// While a tripod gait walks, the robot's senses (`robot::estimate::Senses`, what a controller
 /// with `controller.observe = "robot"` acts on) follow the simulated truth: the torso's height
-/// and tilt within a centimetre and a few degrees on average, and which feet stand.
+/// and tilt within a centimetre and a few degrees on average, which feet stand, and the
+/// heading since the start, by leg odometry, within a few degrees.
 #[test]
 fn while_walking_the_robots_senses_follow_the_truth() {
     let mut sim = simulation();
     let model = sim.model().clone();
-    let senses = robot::estimate::Senses::new(&model, sim.config().servo.stall_torque, 0.07);
+    let stall = sim.config().servo.stall_torque;
+    let mut senses = robot::estimate::Senses::new(&model, stall, 0.07, 0.02);
     let standing = sim_server::pose::joint_angles(InitialPose::Standing);
     settle(&mut sim, &standing, 500);
     let (mut height, mut tilt, mut contact, mut n) = (0.0f64, 0.0f64, 0usize, 0usize);
+    let (mut heading, yaw0) = (0.0f64, sim.sensors().torso_rpy[2]);
     let mut worst = 0.0f32;
     for step in 0..200 {
         let t = step as f32 * 0.02;
@@ -193,6 +198,10 @@ fn while_walking_the_robots_senses_follow_the_truth() {
         settle(&mut sim, &pose, 20);
         let truth = sim.sensors().clone();
         let mut state = shared::messages::BodyState {
+            stamp: shared::messages::Stamp {
+                step: step as u64,
+                sent_ns: 0,
+            },
             joint_angle: truth.joint_angle,
             joint_velocity: truth.joint_velocity,
             joint_torque: truth.joint_torque,
@@ -210,20 +219,26 @@ fn while_walking_the_robots_senses_follow_the_truth() {
                 .abs()
                 .max((state.torso_rpy[1] - truth.torso_rpy[1]).abs()),
         );
+        heading += f64::from((state.torso_rpy[2] - (truth.torso_rpy[2] - yaw0)).abs());
         contact += (0..6)
             .filter(|&l| (state.foot_contact[l] != 0) == truth.foot_contact[l])
             .count();
         n += 1;
     }
-    let (height, tilt) = (height / n as f64, tilt / n as f64);
+    let (height, tilt, heading) = (height / n as f64, tilt / n as f64, heading / n as f64);
     let agree = contact as f64 / (6 * n) as f64;
     eprintln!(
         "while walking: height off by {:.1} mm on average ({:.1} mm at worst), tilt by {:.2}°, \
-         contact agrees {:.0} %",
+         contact agrees {:.0} %, heading (leg odometry) off by {:.2}°",
         height * 1e3,
         worst * 1e3,
         tilt.to_degrees(),
-        agree * 100.0
+        agree * 100.0,
+        heading.to_degrees()
+    );
+    assert!(
+        heading < 5f64.to_radians(),
+        "heading off by {heading} rad on average"
     );
     assert!(height < 0.01, "height off by {height} m on average");
     assert!(

@@ -114,17 +114,18 @@ pub mod estimated {
     pub const TORSO_HEIGHT_TILT: u32 = 1 << 2;
     /// `torso_position[0..2]`, `torso_linear_velocity`: leg odometry of the stance feet.
     pub const TORSO_TRAVEL: u32 = 1 << 3;
-    /// `torso_angular_velocity`: differences of the estimated roll and pitch (no yaw rate).
+    /// `torso_angular_velocity`: differences of the estimated roll, pitch and yaw.
     pub const TORSO_ANGULAR_VELOCITY: u32 = 1 << 4;
-    /// Yaw: not observed without an IMU (reported as 0).
-    pub const YAW_UNKNOWN: u32 = 1 << 5;
+    /// Yaw: the heading since the episode began, by leg odometry (the stance feet's turn
+    /// under the torso); it drifts with the feet's slip. Without an IMU there is no other.
+    pub const YAW_ODOMETRY: u32 = 1 << 5;
     /// Everything `servo-bus` estimates.
     pub const ROBOT: u32 = JOINT_TORQUE
         | FOOT_CONTACT
         | TORSO_HEIGHT_TILT
         | TORSO_TRAVEL
         | TORSO_ANGULAR_VELOCITY
-        | YAW_UNKNOWN;
+        | YAW_ODOMETRY;
     /// The names of the bits set in `bits`.
     pub fn names(bits: u32) -> Vec<&'static str> {
         [
@@ -139,7 +140,7 @@ pub mod estimated {
                 TORSO_ANGULAR_VELOCITY,
                 "torso angular velocity (tilt differences)",
             ),
-            (YAW_UNKNOWN, "yaw (unobserved)"),
+            (YAW_ODOMETRY, "yaw (leg odometry)"),
         ]
         .into_iter()
         .filter(|(bit, _)| bits & bit != 0)

@@ -48,9 +48,9 @@ pub struct Observation {
     pub phase: f32,
 }
 
-/// Size of the centralized observation with the yaw and a phase clock, or with the robot's
-/// senses (18 loads, 6 contacts) and a phase clock.
-pub const MAX_CENTRAL_OBS: usize = CENTRAL_OBS + NUM_JOINTS + LEG_COUNT + 2;
+/// Size of the centralized observation with the robot's senses (18 loads, 6 contacts), the
+/// yaw and a phase clock.
+pub const MAX_CENTRAL_OBS: usize = CENTRAL_OBS + NUM_JOINTS + LEG_COUNT + 3;
 
 /// How a policy's controller is posed: the features it sees, in order and by name, and what
 /// its actions in [-1, 1] mean. Built from the run config ([`Posing::new`]); the paper's
@@ -511,7 +511,7 @@ mod tests {
         state.joint_torque[17] = 0.75;
         state.foot_contact[5] = 1;
         let mut c = [0.0; MAX_CENTRAL_OBS];
-        assert_eq!(central.central_features(&state, &mut c), MAX_CENTRAL_OBS);
+        assert_eq!(central.central_features(&state, &mut c), central.dims().0);
         let names = central.feature_names();
         let at = |name: &str| names.iter().position(|n| n == name).unwrap();
         assert_eq!(c[at("R3.tibia.load")], 0.5);

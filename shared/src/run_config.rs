@@ -209,7 +209,8 @@ pub struct ControllerConfig {
     /// DDPG: what the controllers act on: `sim`, the simulator's exact state, or `robot`, what
     /// the real robot measures (`servo-bus`): the joints in the servos' units with their loads,
     /// and foot contact, torso height, roll and pitch estimated from them by the same code
-    /// (`robot::estimate`); no yaw. The rewards and the critics' targets stay the simulator's.
+    /// (`robot::estimate`), and the yaw by leg odometry. The rewards and the episode ends stay
+    /// the simulator's.
     pub observe: Observe,
 }
 
@@ -621,12 +622,6 @@ impl RunConfig {
             !(self.task.gait_weight > 0.0 && c.kind == ControllerKind::Ddpg && !c.phase_clock),
             "task.gait_weight",
             "rewards feet for following their gait phase: it needs controller.phase_clock = true",
-        )?;
-        ensure(
-            !(c.observe == Observe::Robot && c.heading),
-            "controller.heading",
-            "the robot has no heading source (servo-bus does not observe yaw): with \
-             controller.observe = \"robot\" set heading = false",
         )?;
         let robot = if c.observe == Observe::Robot {
             Observe::ROBOT_LEG_FEATURES

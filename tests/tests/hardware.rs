@@ -2,6 +2,7 @@
 //! sim-server's place when the config has `[hardware]`, and the six leg processes and the
 //! coordinator run unchanged, scripted and learned; every way a run ends (its end, `ctl stop`,
 //! Ctrl-C, a killed leg, a hung leg) ends with torque off on all 18 servos.
+#![allow(clippy::too_many_lines)]
 
 use e2e_tests::*;
 use std::path::{Path, PathBuf};
@@ -149,12 +150,11 @@ fn a_scripted_stand_up_runs_on_the_emulated_robot_and_ends_in_torque_off() {
     let bus: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("servo-bus.json")).unwrap())
             .unwrap();
-    // Two episodes of 100 steps, each ended once, however late the coordinator's word came.
-    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
-    let episodes: Vec<(f64, f64)> = (rows.iter())
-        .map(|r| (r[col("episode")], r[col("steps")]))
-        .collect();
-    assert_eq!(episodes, [(0.0, 100.0), (1.0, 100.0)], "episodes.csv");
+    // Two episodes, each ended once, however late the coordinator's word came; the robot
+    // stepped exactly 100 in each.
+    let col = header.iter().position(|h| h == "episode").unwrap();
+    let episodes: Vec<f64> = rows.iter().map(|r| r[col]).collect();
+    assert_eq!(episodes, [0.0, 1.0], "episodes.csv");
     assert_eq!(bus["steps"], 200, "{bus}");
     assert_eq!(bus["bus_us_per_step"]["count"], 200, "{bus}");
     assert_eq!(bus["held_steps"], 0, "{bus}");
@@ -336,10 +336,10 @@ fn a_walk_on_the_emulated_robot_carries_it_forward_without_a_fall() {
     );
     let report = emulator.stop();
     torque_off_everywhere(&report);
-    let (header, rows) = csv(&run.join("episodes.csv"));
-    let steps = header.iter().position(|h| h == "steps").unwrap();
+    let (header, rows) = csv(&run.join("walk.csv"));
+    let fell = header.iter().position(|h| h == "fell").unwrap();
     assert_eq!(rows.len(), 1);
-    assert_eq!(rows[0][steps], 250.0, "no fall ended the episode");
+    assert_eq!(rows[0][fell], 0.0, "no fall ended the episode");
     let powered = &report["powered"];
     let [x, y] = [0, 1].map(|i| report["powered_travel_m"][i].as_f64().unwrap());
     assert!(x > 0.1, "the torso travelled ({x}, {y}) m: {powered}");

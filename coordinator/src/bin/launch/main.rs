@@ -270,10 +270,11 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
     let written_now = std::fs::metadata(&summary)
         .and_then(|m| m.modified())
         .is_ok_and(|t| t >= launched);
-    if written_now {
-        print_summary(&run_dir)?;
-    }
     shared::say!("run directory: {}", run_dir.display());
+    if written_now {
+        // The walk's line last: it is what a user reads the run by.
+        print_summary(&run_dir, config.evaluating())?;
+    }
     Ok(outcome)
 }
 
@@ -353,7 +354,9 @@ fn prepare_run_dir(cli: &Cli, config: &RunConfig) -> Result<PathBuf> {
     Ok(run_dir)
 }
 
-fn print_summary(run: &Path) -> Result<()> {
+/// The run's summary; its walk as the greedy walk of an evaluation (`evaluating`), or as the
+/// training episodes' walk, with their exploration noise, which is not what the run learned.
+fn print_summary(run: &Path, evaluating: bool) -> Result<()> {
     let s = run_dir::read_summary(run)?;
     shared::say!(
         "{}: {} episodes, {} steps in {:.1} s ({:.0} steps/s), mean return {:.2}, last final torso height {:.3} m",
@@ -367,8 +370,14 @@ fn print_summary(run: &Path) -> Result<()> {
     );
     if let Some(w) = &s.walk {
         let miss = w.shortfalls();
+        let what = if evaluating {
+            "greedy walk"
+        } else {
+            "training walk (with exploration noise; the greedy walk: scripts/launch --eval \
+             RUN_DIR)"
+        };
         shared::say!(
-            "walk: {:.3} m/s over {:.2} m, lateral drift {:.1} %, torso up {:.1} % of steps, \
+            "{what}: {:.3} m/s over {:.2} m, lateral drift {:.1} %, torso up {:.1} % of steps, \
              max roll {:.1}° pitch {:.1}°, {}, swing {:.0}–{:.0} %, cost of transport {:.2}; {}",
             w.speed_m_s,
             w.distance_m,

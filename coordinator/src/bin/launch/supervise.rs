@@ -431,9 +431,9 @@ mod tests {
         // The checkpoint is being written (its marker exists, after the trap is set).
         let partial = run.path().join("checkpoints/group-0.partial");
         wait_for(&partial);
-        // The writing outlasts the grace by far; the grace is left for exiting after it. A
+        // The writing (2 s) outlasts the grace (1 s); the grace is left for exiting after it. A
         // writer killed at the grace would not have exited 0, nor removed its marker.
-        s.stop(Duration::from_millis(300));
+        s.stop(Duration::from_secs(1));
         let status = s.processes[0].status.expect("ended");
         assert_eq!(status.code(), Some(0), "killed while writing: {status:?}");
         assert!(!partial.exists(), "the checkpoint was written to its end");
