@@ -65,12 +65,25 @@ impl Emulator {
         emulator
     }
 
+    /// The shipped timings but for a generous reply timeout: these tests run beside other
+    /// work, and a machine that leaves the emulator's thread unscheduled for more than the 3 ×
+    /// 3.6 ms of the shipped timeout fails a bus that is not at fault (seen beside a training).
+    /// The shipped timeout has a test of its own
+    /// (`with_the_shipped_timings_every_servo_answers_or_the_emulator_says_it_was_late`) and
+    /// `scripts/reliability --robot`. The moves between poses are faster than a robot's.
     fn hardware(&self) -> HardwareConfig {
-        // The shipped timings (reply timeout, tries, return delay); only the moves between
-        // poses are faster than a robot's.
         HardwareConfig {
             port: self.link.display().to_string(),
+            reply_timeout_ms: 20.0,
             pose_speed: 3.0,
+            ..HardwareConfig::default()
+        }
+    }
+
+    /// The shipped timings as they are.
+    fn shipped(&self) -> HardwareConfig {
+        HardwareConfig {
+            port: self.link.display().to_string(),
             ..HardwareConfig::default()
         }
     }
@@ -113,14 +126,53 @@ fn the_dry_run_finds_eighteen_ax12a_and_leaves_torque_off() {
             .all(|s| s.model == 12 && s.voltage == 12.0 && s.temperature == 35)
     );
     assert_eq!(infos[0].joint, "servo 2 (L1_coxa)");
+    let retries = servos.stats()[0].1.retries;
     drop(servos);
     let report = emulator.stop();
     assert!(all_torque_off(&report));
-    assert_eq!(report["instructions"]["PING"], 18);
+    // A PING each, and one more for each retry (a reply later than the timeout).
+    let pings = report["instructions"]["PING"].as_u64().unwrap();
+    assert!(
+        (18..=18 + retries).contains(&pings),
+        "{pings} PINGs, {retries} retries"
+    );
     assert!(
         report["instructions"].get("WRITE_DATA").is_none(),
         "{report}"
     );
+}
+
+/// With the shipped timings (3 ms reply timeout, 3 tries) the dry run and a second of control
+/// steps get every servo's answer, unless the machine starved the emulator beyond that timeout,
+/// which the emulator's own report then shows (its latest status was written later than the
+/// servo bus waited): a busy machine's doing, which this test tells from the bus's.
+#[test]
+fn with_the_shipped_timings_every_servo_answers_or_the_emulator_says_it_was_late() {
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &[]);
+    let h = emulator.shipped();
+    let waited_us = 1e3 * f64::from(h.reply_timeout_ms);
+    let result = (|| -> Result<usize, servo_bus::chain::BusError> {
+        let mut servos = ServoSet::open(&h, &model())?;
+        let found = servos.check()?.len();
+        let goals = servos.read()?.angle;
+        for _ in 0..50 {
+            servos.write_goals(&goals)?;
+            servos.read()?;
+        }
+        Ok(found)
+    })();
+    let report = emulator.stop();
+    let late = report["reply_late_us"]["max_us"].as_f64().unwrap();
+    match result {
+        Ok(found) => assert_eq!(found, 18),
+        Err(e @ servo_bus::chain::BusError::NoReply { .. }) => assert!(
+            late > waited_us,
+            "{e}, though the emulator was at most {late:.0} µs late: the bus's fault"
+        ),
+        Err(e) => panic!("{e}"),
+    }
+    assert!(report["reply_us"]["count"].as_u64().unwrap() >= 18 * 3);
 }
 
 /// A control step's bus traffic: its transactions (one SYNC_WRITE of the 18 goals, one
