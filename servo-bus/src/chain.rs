@@ -218,6 +218,7 @@ impl Chain {
         deadline: Instant,
     ) -> Result<Result<Reply, Option<CodecError>>, BusError> {
         let mut buf = [0u8; 64];
+        let mut late = false;
         loop {
             while let Some(p) = self.decoder.packet() {
                 match p {
@@ -243,6 +244,12 @@ impl Chain {
             }
             let now = Instant::now();
             if now >= deadline {
+                // This process may have woken after its deadline with the status already in
+                // the port's buffer (a busy machine): what came in time is not a timeout.
+                if !late && self.read_now(&mut buf)? {
+                    late = true;
+                    continue;
+                }
                 self.stats.timeouts += 1;
                 return Ok(Err(None));
             }
@@ -258,6 +265,35 @@ impl Chain {
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                 Err(e) => return Err(self.io(e)),
             }
+        }
+    }
+}
+
+impl Chain {
+    /// Whatever bytes the port holds now, without waiting; whether there were any.
+    fn read_now(&mut self, buf: &mut [u8; 64]) -> Result<bool, BusError> {
+        self.port
+            .set_timeout(Duration::ZERO)
+            .map_err(|e| self.io(e.into()))?;
+        let room = self.decoder.room().min(buf.len());
+        match self.port.read(&mut buf[..room]) {
+            Ok(n) if n > 0 => {
+                self.stats.bytes_received += n as u64;
+                self.decoder.push(&buf[..n]);
+                Ok(true)
+            }
+            Ok(_) => Ok(false),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
+                        | std::io::ErrorKind::WouldBlock
+                ) =>
+            {
+                Ok(false)
+            }
+            Err(e) => Err(self.io(e)),
         }
     }
 }

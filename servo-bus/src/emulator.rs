@@ -260,6 +260,9 @@ impl Emulator {
                 model,
             );
             sim.reset(pose, 0.0, 0);
+            // The serial threads wait on the state this thread locks at every step: it must
+            // not be preempted while it holds it (a priority inversion).
+            servo_time();
             physics(&mut sim, &state, &stop, &faults);
         })
     }
@@ -272,6 +275,7 @@ impl Emulator {
         seed: u64,
         joints: std::ops::Range<usize>,
     ) -> std::io::Result<()> {
+        servo_time();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut decoder = Decoder::default();
         let mut buf = [0u8; 512];
@@ -633,6 +637,28 @@ fn sleep_until(at: Instant) {
     let now = Instant::now();
     if at > now {
         std::thread::sleep(at - now);
+    }
+}
+
+/// The servos answer on their own microcontrollers, which nothing else delays; the emulator's
+/// serial threads share the machine with the run they serve (nine processes on two cores
+/// here, which left a reply up to 15 ms late, past the shipped 3 ms timeout). So each serial
+/// thread asks for a real-time priority (SCHED_FIFO 10; it sleeps between packets, so it takes
+/// little), and so does the physics thread, whose lock they take. Where that is not permitted (no CAP_SYS_NICE or RLIMIT_RTPRIO), it says so once
+/// and runs at the normal priority.
+fn servo_time() {
+    let param = libc::sched_param { sched_priority: 10 };
+    // SAFETY: the calling thread's own scheduling policy, with a parameter we own.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if rc != 0 {
+        static SAID: std::sync::Once = std::sync::Once::new();
+        SAID.call_once(|| {
+            eprintln!(
+                "dxl-emulator: no real-time priority for the serial thread ({}): on a busy \
+                 machine a reply can come later than a real servo's",
+                std::io::Error::from_raw_os_error(rc)
+            );
+        });
     }
 }
 
