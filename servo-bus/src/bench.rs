@@ -86,9 +86,12 @@ fn time_layout(
     return_delay_us: u32,
     steps: usize,
 ) -> Result<LayoutTiming> {
+    // A generous reply timeout: a late reply is measured as late, not retried (which would
+    // count its timeout and the retry as bus time).
     let mut h = HardwareConfig {
         port: emulator.link.display().to_string(),
         return_delay_us,
+        reply_timeout_ms: 20.0,
         pose_speed: 3.0,
         ..HardwareConfig::default()
     };

@@ -14,6 +14,7 @@ use crate::protocol::{BROADCAST, CodecError, Decoder, ErrorBits, Packet, instruc
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shared::hardware::HardwareConfig;
+use shared::latency::LatencyStats;
 use shared::{InitialPose, NUM_JOINTS, SimConfig};
 use sim_server::{JointMode, RobotModel, Simulation};
 use std::io::{Read, Write};
@@ -260,9 +261,6 @@ impl Emulator {
                 model,
             );
             sim.reset(pose, 0.0, 0);
-            // The serial threads wait on the state this thread locks at every step: it must
-            // not be preempted while it holds it (a priority inversion).
-            servo_time();
             physics(&mut sim, &state, &stop, &faults);
         })
     }
@@ -275,11 +273,11 @@ impl Emulator {
         seed: u64,
         joints: std::ops::Range<usize>,
     ) -> std::io::Result<()> {
-        servo_time();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut decoder = Decoder::default();
         let mut buf = [0u8; 512];
         let mut wire_free = Instant::now();
+        let (mut replies, mut late) = (LatencyStats::new(), LatencyStats::new());
         while !self.stop.load(Ordering::Relaxed) {
             if !readable(port, 50)? {
                 continue;
@@ -311,19 +309,18 @@ impl Emulator {
                     sleep_until(at);
                     port.write_all(packet.bytes())?;
                     let written = Instant::now();
-                    let mut state = self.state.lock().expect("emulator state");
                     let ns = |d: Duration| d.as_nanos() as u64;
-                    state
-                        .reply
-                        .record(ns(written.saturating_duration_since(arrived)));
-                    state
-                        .reply_late
-                        .record(ns(written.saturating_duration_since(at)));
-                    drop(state);
+                    replies.record(ns(written.saturating_duration_since(arrived)));
+                    late.record(ns(written.saturating_duration_since(at)));
                     wire_free = at;
                 }
             }
         }
+        // This thread's reply timing goes into the report as it stops: not under the lock that
+        // the physics takes at every step.
+        let mut state = self.state.lock().expect("emulator state");
+        state.reply.merge(&replies);
+        state.reply_late.merge(&late);
         Ok(())
     }
 
@@ -637,28 +634,6 @@ fn sleep_until(at: Instant) {
     let now = Instant::now();
     if at > now {
         std::thread::sleep(at - now);
-    }
-}
-
-/// The servos answer on their own microcontrollers, which nothing else delays; the emulator's
-/// serial threads share the machine with the run they serve (nine processes on two cores
-/// here, which left a reply up to 15 ms late, past the shipped 3 ms timeout). So each serial
-/// thread asks for a real-time priority (SCHED_FIFO 10; it sleeps between packets, so it takes
-/// little), and so does the physics thread, whose lock they take. Where that is not permitted (no CAP_SYS_NICE or RLIMIT_RTPRIO), it says so once
-/// and runs at the normal priority.
-fn servo_time() {
-    let param = libc::sched_param { sched_priority: 10 };
-    // SAFETY: the calling thread's own scheduling policy, with a parameter we own.
-    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-    if rc != 0 {
-        static SAID: std::sync::Once = std::sync::Once::new();
-        SAID.call_once(|| {
-            eprintln!(
-                "dxl-emulator: no real-time priority for the serial thread ({}): on a busy \
-                 machine a reply can come later than a real servo's",
-                std::io::Error::from_raw_os_error(rc)
-            );
-        });
     }
 }
 

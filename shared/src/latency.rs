@@ -56,6 +56,12 @@ impl LatencyStats {
         }
     }
 
+    /// Adds every sample of `other`.
+    pub fn merge(&mut self, other: &LatencyStats) {
+        // Both have the same bounds (`new`), so the add cannot fail.
+        let _ = self.histogram.add(&other.histogram);
+    }
+
     pub fn reset(&mut self) {
         self.histogram.reset();
     }
