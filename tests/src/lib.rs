@@ -244,7 +244,10 @@ fn drain(lines: &Receiver<String>, limit: Duration) -> Vec<String> {
 pub fn poll_until(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
     let start = Instant::now();
     while !done() {
-        assert!(start.elapsed() < limit, "waited {limit:?} for {what}");
+        // A deadline for a hang, not a measure: only a wait that never ends reaches it.
+        if start.elapsed() >= limit {
+            panic!("waited {limit:?} for {what}");
+        }
         std::thread::sleep(Duration::from_millis(10));
     }
 }
