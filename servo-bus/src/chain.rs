@@ -80,6 +80,9 @@ pub struct ChainStats {
     pub strays: u64,
     pub corrupt: u64,
     pub timeouts: u64,
+    /// State reads of a step that got no usable reply in every try: the servo's last reading
+    /// stood in (`hardware.missed_reads` in a row of one servo stop the run).
+    pub missed_reads: u64,
     /// Bytes written to the port (every instruction packet, retries included).
     pub bytes_sent: u64,
     /// Bytes read from the port (status packets, and whatever else came).
@@ -266,6 +269,14 @@ impl Chain {
                 Err(e) => return Err(self.io(e)),
             }
         }
+    }
+}
+
+impl BusError {
+    /// A missing or corrupt reply: what a noisy or busy bus does now and then, unlike a
+    /// servo's own error bits or a port that is gone.
+    pub fn is_transient(&self) -> bool {
+        matches!(self, BusError::NoReply { .. } | BusError::Corrupt { .. })
     }
 }
 

@@ -133,6 +133,8 @@ struct State {
     /// the AX-12A's timing (wire time and return delay) that write was.
     reply: shared::latency::LatencyStats,
     reply_late: shared::latency::LatencyStats,
+    /// Status packets not sent because the master had sent its next instruction before them.
+    superseded: u64,
 }
 
 /// The torso height above which the robot has stood up, m (it lies at 0.02 m and stands at
@@ -170,6 +172,11 @@ pub struct Report {
     pub reply_us: shared::latency::LatencySummary,
     /// How much later than the AX-12A's own timing each status packet was written, µs.
     pub reply_late_us: shared::latency::LatencySummary,
+    /// Status packets the emulator did not send because, by the time it came to them (a busy
+    /// machine had kept it waiting), the master had given up and sent its next instruction:
+    /// on a real half-duplex bus they would have collided with it. Their instructions took
+    /// effect all the same.
+    pub superseded_replies: u64,
     /// The simulated torso at the end: height (m), roll, pitch, yaw (rad).
     pub torso_height_m: f32,
     pub torso_rpy: [f32; 3],
@@ -232,6 +239,7 @@ impl Emulator {
                 corrupted: 0,
                 reply: shared::latency::LatencyStats::new(),
                 reply_late: shared::latency::LatencyStats::new(),
+                superseded: 0,
             })),
             faults,
             baud: hardware.baud,
@@ -278,6 +286,7 @@ impl Emulator {
         let mut buf = [0u8; 512];
         let mut wire_free = Instant::now();
         let (mut replies, mut late) = (LatencyStats::new(), LatencyStats::new());
+        let mut superseded = 0;
         while !self.stop.load(Ordering::Relaxed) {
             if !readable(port, 50)? {
                 continue;
@@ -307,6 +316,14 @@ impl Emulator {
                         + Duration::from_micros(delay_us)
                         + micros(wire_us(packet.bytes().len(), self.baud));
                     sleep_until(at);
+                    // The master sends its next instruction only after this status or after
+                    // giving up on it: if one is here already, this status is too late to be
+                    // of use, and answering every such one would put the emulator ever
+                    // further behind.
+                    if decoder.held() > 0 || readable(port, 0)? {
+                        superseded += 1;
+                        continue;
+                    }
                     port.write_all(packet.bytes())?;
                     let written = Instant::now();
                     let ns = |d: Duration| d.as_nanos() as u64;
@@ -321,6 +338,7 @@ impl Emulator {
         let mut state = self.state.lock().expect("emulator state");
         state.reply.merge(&replies);
         state.reply_late.merge(&late);
+        state.superseded += superseded;
         Ok(())
     }
 
@@ -408,6 +426,7 @@ impl Emulator {
             corrupted_replies: state.corrupted,
             reply_us: state.reply.summary(),
             reply_late_us: state.reply_late.summary(),
+            superseded_replies: state.superseded,
             torso_height_m: state.torso_height,
             torso_rpy: state.torso_rpy,
             torso_height_powered_m: state.powered_height,

@@ -245,6 +245,11 @@ impl Decoder {
         self.len += n;
     }
 
+    /// Bytes held that are not yet a packet (or the packets not yet taken).
+    pub fn held(&self) -> usize {
+        self.len
+    }
+
     /// Drops every byte held.
     pub fn clear(&mut self) {
         self.len = 0;

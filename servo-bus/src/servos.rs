@@ -43,6 +43,10 @@ pub struct ServoSet {
     pub last_read_spans: Vec<(Instant, Instant)>,
     /// Whether torque may be on (false after `torque_off`).
     powered: bool,
+    /// Each servo's missed state reads in a row (see `hardware.missed_reads`).
+    missed: [u32; NUM_JOINTS],
+    /// Whether a missed read may stand in for a step (set by `lenient`).
+    lenient: bool,
 }
 
 impl ServoSet {
@@ -66,6 +70,8 @@ impl ServoSet {
             last: Readings::default(),
             last_read_spans: Vec::new(),
             powered: false,
+            missed: [0; NUM_JOINTS],
+            lenient: false,
         })
     }
 
@@ -133,30 +139,55 @@ impl ServoSet {
         Ok(())
     }
 
+    /// From now on (the stepping loop), a servo's missed state read is tolerated for
+    /// `hardware.missed_reads` steps in a row, its last reading standing in.
+    pub fn lenient(&mut self) {
+        self.lenient = true;
+    }
+
     /// Reads every servo's position, speed, load, voltage and temperature. Chains of their own
     /// (`bus = "per-leg"`) are read at once, each on a thread of its own for the read.
     pub fn read(&mut self) -> Result<&Readings, BusError> {
         let maps = &self.maps;
+        let allowed = if self.lenient {
+            self.config.missed_reads
+        } else {
+            0
+        };
         self.last_read_spans.clear();
         if let [(chain, joints)] = self.chains.as_mut_slice() {
             let start = Instant::now();
-            read_chain(chain, joints, maps, &mut self.last)?;
+            let mut servos = Servos {
+                maps,
+                readings: &mut self.last,
+                missed: &mut self.missed,
+                allowed,
+            };
+            servos.read_chain(chain, joints)?;
             self.last_read_spans.push((start, Instant::now()));
             return Ok(&self.last);
         }
         let now = Instant::now();
         let mut parts = [self.last; shared::LEG_COUNT];
+        let mut missed = [self.missed; shared::LEG_COUNT];
         let mut spans = [(now, now); shared::LEG_COUNT];
         let mut results: [Result<(), BusError>; shared::LEG_COUNT] =
             std::array::from_fn(|_| Ok(()));
         std::thread::scope(|scope| {
             let chains = (self.chains.iter_mut().zip(&mut parts))
+                .zip(&mut missed)
                 .zip(&mut results)
                 .zip(&mut spans);
-            for ((((chain, joints), part), result), span) in chains {
+            for (((((chain, joints), part), missed), result), span) in chains {
                 scope.spawn(move || {
                     let start = Instant::now();
-                    *result = read_chain(chain, joints, maps, part);
+                    let mut servos = Servos {
+                        maps,
+                        readings: part,
+                        missed,
+                        allowed,
+                    };
+                    *result = servos.read_chain(chain, joints);
                     *span = (start, Instant::now());
                 });
             }
@@ -166,8 +197,9 @@ impl ServoSet {
         }
         self.last_read_spans
             .extend_from_slice(&spans[..self.chains.len()]);
-        for ((_, joints), part) in self.chains.iter().zip(&parts) {
+        for (((_, joints), part), missed) in self.chains.iter().zip(&parts).zip(&missed) {
             for &j in joints {
+                self.missed[j] = missed[j];
                 self.last.angle[j] = part.angle[j];
                 self.last.speed[j] = part.speed[j];
                 self.last.load[j] = part.load[j];
@@ -273,25 +305,41 @@ impl ServoSet {
     }
 }
 
-/// Reads the servos of one chain into `r`.
-fn read_chain(
-    chain: &mut Chain,
-    joints: &[usize],
-    maps: &[JointMap; NUM_JOINTS],
-    r: &mut Readings,
-) -> Result<(), BusError> {
-    for &j in joints {
-        let m = &maps[j];
-        let read = Packet::read(m.id, address::PRESENT_POSITION, ax12::STATE_LEN);
-        let reply = chain.request(&read, (m.id, j), usize::from(ax12::STATE_LEN))?;
-        let p = reply.params();
-        r.angle[j] = m.angle(u16_at(p, 0));
-        r.speed[j] = m.speed(u16_at(p, 2));
-        r.load[j] = m.load(u16_at(p, 4));
-        r.voltage[j] = f32::from(p[6]) / 10.0;
-        r.temperature[j] = p[7];
+/// The readings a chain's read fills, and its servos' missed reads in a row.
+struct Servos<'a> {
+    maps: &'a [JointMap; NUM_JOINTS],
+    readings: &'a mut Readings,
+    missed: &'a mut [u32; NUM_JOINTS],
+    /// Missed reads in a row a servo may have before its error stops the read.
+    allowed: u32,
+}
+
+impl Servos<'_> {
+    /// Reads the servos of one chain. A servo whose reply is missing or corrupt in every try
+    /// keeps its last reading, up to `allowed` reads in a row.
+    fn read_chain(&mut self, chain: &mut Chain, joints: &[usize]) -> Result<(), BusError> {
+        for &j in joints {
+            let m = &self.maps[j];
+            let read = Packet::read(m.id, address::PRESENT_POSITION, ax12::STATE_LEN);
+            let reply = match chain.request(&read, (m.id, j), usize::from(ax12::STATE_LEN)) {
+                Ok(reply) => reply,
+                Err(e) if e.is_transient() && self.missed[j] < self.allowed => {
+                    self.missed[j] += 1;
+                    chain.stats.missed_reads += 1;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            self.missed[j] = 0;
+            let (p, r) = (reply.params(), &mut *self.readings);
+            r.angle[j] = m.angle(u16_at(p, 0));
+            r.speed[j] = m.speed(u16_at(p, 2));
+            r.load[j] = m.load(u16_at(p, 4));
+            r.voltage[j] = f32::from(p[6]) / 10.0;
+            r.temperature[j] = p[7];
+        }
+        Ok(())
     }
-    Ok(())
 }
 
 impl Drop for ServoSet {

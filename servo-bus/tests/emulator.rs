@@ -6,6 +6,7 @@ use servo_bus::ax12;
 use servo_bus::chain::ChainStats;
 use servo_bus::protocol::wire_us;
 use servo_bus::servos::ServoSet;
+use shared::NUM_JOINTS;
 use shared::hardware::HardwareConfig;
 use shared::latency_knobs::BusProfile;
 use std::path::{Path, PathBuf};
@@ -193,6 +194,7 @@ fn traffic(servos: &mut ServoSet, steps: u64) -> Vec<ChainStats> {
             timeouts: after.timeouts - before.timeouts,
             bytes_sent: after.bytes_sent - before.bytes_sent,
             bytes_received: after.bytes_received - before.bytes_received,
+            missed_reads: after.missed_reads - before.missed_reads,
         })
         .collect()
 }
@@ -381,6 +383,63 @@ fn a_late_servo_is_named_and_torque_goes_off() {
         "{e}"
     );
     assert!(all_torque_off(&report), "{report}");
+}
+
+#[test]
+fn while_stepping_a_missed_read_stands_in_for_a_few_steps_and_then_stops_the_run_named() {
+    // Servo 14 never answers: every read of it misses.
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &["--missing", "14"]);
+    let mut h = emulator.hardware();
+    h.tries = 1;
+    h.missed_reads = 3;
+    let joint = h.ids.iter().position(|&id| id == 14).unwrap();
+    let mut servos = ServoSet::open(&h, &model()).unwrap();
+    // Not yet stepping: the first miss is an error.
+    let e = servos
+        .read()
+        .expect_err("strict before the start")
+        .to_string();
+    assert!(e.contains("servo 14 (L3_coxa) gave no answer"), "{e}");
+    servos.lenient();
+    for read in 0..3 {
+        let r = servos.read().unwrap_or_else(|e| panic!("read {read}: {e}"));
+        assert_eq!(
+            r.angle[joint], 0.0,
+            "servo 14 never answered: nothing to keep"
+        );
+        let others = (0..NUM_JOINTS).filter(|&j| j != joint);
+        assert!(
+            others.clone().all(|j| r.voltage[j] > 0.0),
+            "the other 17 were read: {r:?}"
+        );
+    }
+    assert_eq!(servos.stats()[0].1.missed_reads, 3);
+    let e = servos
+        .read()
+        .expect_err("a fourth miss in a row")
+        .to_string();
+    assert!(e.contains("servo 14 (L3_coxa) gave no answer"), "{e}");
+    drop(servos);
+    emulator.stop();
+    // Misses apart from each other never add up: a corrupt reply now and then, one try each.
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &["--bad-checksum-rate", "0.05", "--seed", "5"]);
+    let mut h = emulator.hardware();
+    h.tries = 1;
+    h.missed_reads = 2;
+    let mut servos = ServoSet::open(&h, &model()).unwrap();
+    servos.lenient();
+    for read in 0..40 {
+        servos.read().unwrap_or_else(|e| panic!("read {read}: {e}"));
+    }
+    let stats = servos.stats()[0].1;
+    assert!(
+        stats.missed_reads > 0 && stats.missed_reads == stats.corrupt,
+        "{stats:?}"
+    );
+    drop(servos);
+    emulator.stop();
 }
 
 #[test]

@@ -64,8 +64,13 @@ pub struct HardwareConfig {
     pub return_delay_us: u32,
     /// How long the servo bus waits for a status packet beyond its wire time, ms.
     pub reply_timeout_ms: f32,
-    /// Tries of a transaction that got no reply or a corrupt one, before the run stops.
+    /// Tries of a transaction that got no reply or a corrupt one.
     pub tries: u32,
+    /// While stepping, a servo whose state read got no usable reply in `tries` tries keeps its
+    /// last reading for that step (counted as a missed read); this many missed steps in a row
+    /// of one servo stop the run, named. 0: the first missed read stops it. The dry run and
+    /// the start-up are never lenient.
+    pub missed_reads: u32,
     /// The dead-man: when no complete set of the six legs' commands has arrived for this
     /// long, the servos hold their present position; after as long again torque goes off.
     pub command_timeout_ms: u64,
@@ -110,6 +115,7 @@ impl Default for HardwareConfig {
             return_delay_us: 500,
             reply_timeout_ms: 3.0,
             tries: 3,
+            missed_reads: 3,
             command_timeout_ms: 100,
             torque_limit: 1.0,
             pose_speed: 1.0,
@@ -209,6 +215,12 @@ impl HardwareConfig {
             (1..=10).contains(&self.tries),
             "hardware.tries",
             "must be in 1..=10",
+        )?;
+        ensure(
+            self.missed_reads <= 50,
+            "hardware.missed_reads",
+            "must be in 0..=50 (steps in a row a servo may go unread, its last reading standing \
+             in)",
         )?;
         ensure(
             (10..=10_000).contains(&self.command_timeout_ms),

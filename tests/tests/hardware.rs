@@ -7,18 +7,29 @@
 use e2e_tests::*;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A running emulator: stopped when dropped, also when the test fails.
 struct Emulator {
     child: Child,
     link: PathBuf,
     report: PathBuf,
+    /// One robot run at a time: the bus runs with the shipped reply timeout (3 ms), which a
+    /// real AX-12A meets by far and so must the emulator; five launches of nine processes
+    /// with their emulators beside each other on two cores would test the machine's
+    /// scheduler instead. Declared last, so the turn passes on after the emulator is gone.
+    _turn: std::sync::MutexGuard<'static, ()>,
 }
+
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 impl Emulator {
     fn start(dir: &Path, args: &[&str]) -> Emulator {
         build_binaries();
+        // A test that failed holding the turn poisons it; the next test still takes it.
+        let turn = ONE_AT_A_TIME
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let link = dir.join("dxl");
         let report = dir.join("emulator.json");
         let child = Command::new(bin_dir().join("dxl-emulator"))
@@ -36,15 +47,9 @@ impl Emulator {
             child,
             link,
             report,
+            _turn: turn,
         };
-        let start = Instant::now();
-        while !emulator.link.exists() {
-            assert!(
-                start.elapsed() < Duration::from_secs(10),
-                "no pseudo-terminal"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        wait_for_file(&emulator.link, Duration::from_secs(10));
         emulator
     }
 
@@ -55,11 +60,14 @@ impl Emulator {
             ("hardware", format!("port = \"{}\"", self.link.display())),
             ("hardware", "pose_speed = 3.0".into()),
             ("hardware", "torque_limit = 0.9".into()),
-            // Generous: these tests run four launches of nine processes at once on a machine
-            // of two cores, and what they test is how a run ends, not the bus's timing. The
-            // shipped timings are tested by servo-bus/tests/emulator.rs, one emulator at a
-            // time, and by `scripts/reliability --robot`.
-            ("hardware", "reply_timeout_ms = 20.0".into()),
+            // Generous where the shipped values (3 ms, 100 ms) are about the machine: these
+            // tests are about how a run on the robot ends, and a busy machine of two cores can
+            // leave the emulator or the nine processes unscheduled for longer than that (seen
+            // beside two busy loops: no reply for 60 ms, no command for 450 ms). The shipped
+            // timings have tests of their own, one emulator at a time and nothing beside it
+            // (servo-bus/tests/emulator.rs), and `scripts/reliability --robot`.
+            ("hardware", "reply_timeout_ms = 50.0".into()),
+            ("hardware", "command_timeout_ms = 1000".into()),
         ]
     }
 
