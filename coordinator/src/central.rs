@@ -95,4 +95,9 @@ impl Central {
     pub fn save(&mut self) -> Result<()> {
         Ok(self.learner.save()?)
     }
+
+    /// A greedy evaluation's snapshot of the controller (`[training]`).
+    pub fn snapshot(&self, checkpoints: &Path) -> Result<()> {
+        Ok(self.learner.snapshot(checkpoints)?)
+    }
 }

@@ -316,6 +316,12 @@ impl Shell<'_> {
         let wall_budget = (self.config.wall_budget_s > 0.0)
             .then(|| Duration::from_secs_f64(self.config.wall_budget_s));
         let mut first_state: Option<Instant> = None;
+        // `training.stop_at = "walking-bar"`: the launcher writes bar.json when a greedy
+        // evaluation met the bar; looked for every 50 states (a stat, no allocation).
+        let bar = (self.config.evaluates_while_training()
+            && self.config.training.stop_at == shared::run_config::StopAt::WalkingBar)
+            .then(|| self.run_dir.join(run_dir::BAR));
+        let mut states: u64 = 0;
         loop {
             let event = self.ports.next_event(self.waitset, self.config, handled)?;
             self.ports.serve_ctl(status, coordinator)?;
@@ -335,6 +341,13 @@ impl Shell<'_> {
                 && first_state.get_or_insert(idle_since).elapsed() >= budget
             {
                 coordinator.out_of_time();
+            }
+            states += 1;
+            if let Some(bar) = &bar
+                && states.is_multiple_of(50)
+                && bar.exists()
+            {
+                coordinator.bar_met();
             }
             handled = Some((state.episode, state.stamp.step));
             let received = monotonic_ns();
@@ -450,6 +463,9 @@ impl Episodes {
             log.record_switch(episode, from, to)?;
             self.switches.push(Switch { episode, from, to });
         }
+        if ended.snapshot > 0 {
+            self.snapshot_taken(ended, run_dir)?;
+        }
         let mean = ended.returns.iter().sum::<f32>() / LEG_COUNT as f32;
         self.return_sum += f64::from(mean);
         let walked = match ended.walk {
@@ -476,10 +492,15 @@ impl Episodes {
                 "return {mean:.2}  final torso height {:.3} m{walked}",
                 ended.final_height
             );
+            let greedy = if config.evaluates_while_training() {
+                greedy_so_far(run_dir)
+            } else {
+                String::new()
+            };
             match config.total_steps {
                 // A step budget: how far along it, how fast, and how long is left.
                 total if total > 0 => shared::say!(
-                    "steps {}/{total}  {speed:.0} steps/s  {} left  episode {done}  {episode}",
+                    "steps {}/{total}  {speed:.0} steps/s  {} left{greedy}  episode {done}  {episode}",
                     coordinator.steps,
                     time_left(total.saturating_sub(coordinator.steps), speed)
                 ),
@@ -490,6 +511,19 @@ impl Episodes {
             }
         }
         Ok(())
+    }
+
+    /// A greedy evaluation's snapshot at this episode's end: the networks are the leaders' to
+    /// write (each with its `complete` marker); this says when it was taken.
+    fn snapshot_taken(&self, ended: &EpisodeEnded, run: &Path) -> Result<()> {
+        let dir = run_dir::snapshot_dir(run, u64::from(ended.snapshot));
+        std::fs::create_dir_all(&dir)?;
+        let snapshot = run_dir::Snapshot {
+            steps: u64::from(ended.snapshot),
+            wall_s: self.started.elapsed().as_secs_f64(),
+            episode: ended.episode,
+        };
+        Ok(run_dir::write_json(&dir, run_dir::SNAPSHOT, &snapshot)?)
     }
 
     fn write_summary(
@@ -530,8 +564,27 @@ impl Episodes {
             policy: coordinator.policy().map(|p| p.name().to_string()),
             switches,
             walk: crate::gait::combine(&self.walks),
+            // The launcher's to fill in, after its last greedy evaluation.
+            steps_to_bar: None,
+            time_to_bar_s: None,
+            greedy: None,
         };
         Ok(run_dir::write_json(run_dir, run_dir::SUMMARY, &summary)?)
+    }
+}
+
+/// The last greedy evaluation's walk against the bar, for the progress line ("" before the
+/// first).
+fn greedy_so_far(run: &Path) -> String {
+    match run_dir::read_json::<run_dir::Greedy>(run, run_dir::GREEDY) {
+        Ok(g) => format!(
+            "  greedy {:.3} m/s at {} steps ({} the bar {:.2})",
+            g.speed_m_s,
+            g.steps,
+            if g.meets_bar { "meets" } else { "below" },
+            run_dir::WALK_BAR_SPEED
+        ),
+        Err(_) => String::new(),
     }
 }
 

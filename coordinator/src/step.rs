@@ -26,6 +26,8 @@ pub struct EpisodeEnded {
     pub run_over: bool,
     /// A walk: what the episode achieved.
     pub walk: Option<WalkMeasures>,
+    /// The steps of the greedy evaluation's snapshot taken at this end (0: none).
+    pub snapshot: u32,
 }
 
 /// On the robot, a fall is one that the estimated height or tilt shows this many control steps
@@ -68,6 +70,11 @@ pub struct Coordinator {
     pub episodes_done: u64,
     /// Control steps of this launch.
     pub steps: u64,
+    /// `[training]`: the control steps from which the next greedy evaluation's snapshot is
+    /// due (at an episode's end), or None.
+    next_snapshot: Option<u64>,
+    /// A greedy evaluation met the walking bar and the run stops there (`stop_at`).
+    bar_met: bool,
 }
 
 impl Coordinator {
@@ -99,6 +106,10 @@ impl Coordinator {
             meter: None,
             episodes_done: config.first_episode,
             steps: 0,
+            next_snapshot: config
+                .evaluates_while_training()
+                .then_some(config.training.evaluate_every_steps),
+            bar_met: false,
         })
     }
 
@@ -131,6 +142,34 @@ impl Coordinator {
     /// The `wall_budget_s` is spent: the run ends at the next step, as at `total_steps`.
     pub fn out_of_time(&mut self) {
         self.out_of_time = true;
+    }
+
+    /// A greedy evaluation met the walking bar (`training.stop_at = "walking-bar"`): the run
+    /// ends with the episode under way.
+    pub fn bar_met(&mut self) {
+        self.bar_met = true;
+    }
+
+    /// At an episode's end (`end`): the steps of a greedy evaluation's snapshot if one is due
+    /// (and when the next one is), else 0. None at the run's last episode: the launcher
+    /// evaluates the checkpoint it saves.
+    fn snapshot_at(&mut self, end: StepEnd) -> u32 {
+        let every = self.config.training.evaluate_every_steps;
+        match self.next_snapshot {
+            Some(due) if end.ends_episode() && !self.last_episode() && self.steps >= due => {
+                self.next_snapshot = Some((self.steps / every + 1) * every);
+                u32::try_from(self.steps).unwrap_or(u32::MAX)
+            }
+            _ => 0,
+        }
+    }
+
+    /// Whether the episode ending now is the run's last.
+    fn last_episode(&self) -> bool {
+        self.episodes_done + 1 >= self.config.episodes
+            || self.stop_requested
+            || self.budget_spent()
+            || self.bar_met
     }
 
     /// Whether this launch has run its `total_steps` or `wall_budget_s` budget.
@@ -182,6 +221,7 @@ impl Coordinator {
         };
         let command = self.central_commands(state, &reward, end);
         let policy = self.policy.unwrap_or_default();
+        let snapshot = self.snapshot_at(end);
         let info = StepInfo {
             stamp: Stamp { step, sent_ns: 0 },
             episode: state.episode,
@@ -192,11 +232,12 @@ impl Coordinator {
             policy: policy.code(),
             next_policy: next_policy.code(),
             command,
+            snapshot,
         };
         self.previous = *state;
         let ended = if end.ends_episode() {
             self.ended = Some((state.episode, end));
-            Some(self.end_episode(state, policy, next_policy, end.is_terminal())?)
+            Some(self.end_episode(state, (policy, next_policy), end.is_terminal(), snapshot)?)
         } else {
             None
         };
@@ -258,6 +299,7 @@ impl Coordinator {
                 policy: policy.code(),
                 next_policy: policy.code(),
                 command: [[0.0; JOINTS_PER_LEG]; LEG_COUNT],
+                snapshot: 0,
             },
             record: None,
             ended: None,
@@ -279,12 +321,19 @@ impl Coordinator {
     fn end_episode(
         &mut self,
         state: &BodyState,
-        policy: PolicyKind,
-        next: PolicyKind,
+        (policy, next): (PolicyKind, PolicyKind),
         terminal: bool,
+        snapshot: u32,
     ) -> Result<EpisodeEnded> {
         let episode = state.episode;
         if let Some(c) = &mut self.central {
+            if let Some(run) = &self.run_dir
+                && snapshot > 0
+            {
+                c.snapshot(
+                    &shared::run_dir::snapshot_dir(run, u64::from(snapshot)).join("checkpoints"),
+                )?;
+            }
             c.end_episode(episode)?;
         }
         self.pending = None;
@@ -297,16 +346,16 @@ impl Coordinator {
             self.policy = Some(next);
             self.group = next.groups();
         }
+        let run_over = self.last_episode();
         self.episodes_done += 1;
         Ok(EpisodeEnded {
             episode,
             returns: self.returns,
             final_height: state.torso_position[2],
             switch,
-            run_over: self.episodes_done >= self.config.episodes
-                || self.stop_requested
-                || self.budget_spent(),
+            run_over,
             walk: self.meter.as_ref().map(|m| m.finish(episode, terminal)),
+            snapshot,
         })
     }
 
@@ -375,6 +424,45 @@ mod tests {
         let end = c.step(&state(1, 3, 0.11)).unwrap().ended.unwrap();
         assert_eq!(end.returns, [-1.5; LEG_COUNT]);
         assert!(end.run_over);
+    }
+
+    /// `[training]`: a snapshot at the first episode's end from every `evaluate_every_steps`
+    /// on (none at the run's last, which the launcher evaluates as saved), and a met bar ends
+    /// the run with the episode under way.
+    #[test]
+    fn greedy_snapshots_come_at_episode_ends_on_schedule_and_the_bar_ends_the_run() {
+        let mut cfg = config(100, 4);
+        cfg.controller.kind = ControllerKind::Ddpg;
+        cfg.training.evaluate_every_steps = 6;
+        let mut c = Coordinator::new(&cfg, None).unwrap();
+        let mut snapshots = Vec::new();
+        let episode = |c: &mut Coordinator, e: u64| {
+            let mut last = None;
+            for step in 0..=4 {
+                last = Some(c.step(&state(e, step, 0.11)).unwrap());
+            }
+            let last = last.unwrap();
+            assert_eq!(last.ended.unwrap().snapshot, last.info.snapshot);
+            last
+        };
+        for e in 0..5 {
+            let s = episode(&mut c, e).info.snapshot;
+            if s > 0 {
+                snapshots.push(s);
+            }
+        }
+        // Episodes end at 4, 8, 12, 16, 20 steps: due from 6, then from 12, 18.
+        assert_eq!(snapshots, [8, 12, 20]);
+        c.bar_met();
+        let last = episode(&mut c, 5);
+        let ended = last.ended.unwrap();
+        assert!(ended.run_over, "the bar ends the run at the episode's end");
+        assert_eq!(last.info.snapshot, 0, "none at the run's last episode");
+        // Without [training], never a snapshot.
+        let mut c = Coordinator::new(&config(3, 4), None).unwrap();
+        for e in 0..3 {
+            assert_eq!(episode(&mut c, e).info.snapshot, 0);
+        }
     }
 
     /// On the robot (an estimated height), a dip below the fall height ends nothing until it

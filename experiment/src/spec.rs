@@ -248,6 +248,12 @@ struct ExperimentFile {
     /// Greedy evaluation episodes after each training (Fig. 4, final height error).
     #[serde(default = "one")]
     eval_episodes: u64,
+    /// Keep the base's `[training]` (greedy evaluations while training, and its `stop_at`):
+    /// a training may then end at the walking bar. False (the default): the base's
+    /// `[training]` is set aside and every training runs its whole budget, as the figures
+    /// made before it existed did.
+    #[serde(default)]
+    stop_at_bar: bool,
     quick: Option<Quick>,
     #[serde(default)]
     training: Vec<TrainingFile>,
@@ -410,7 +416,10 @@ impl Experiment {
         let (episodes, episode_steps, budget) =
             file.counts(quick).map_err(|(e, m)| invalid(e, m))?;
         let base_path = path.parent().unwrap_or(Path::new(".")).join(&file.base);
-        let base = load_base(&base_path).map_err(|m| invalid("base", m.0))?;
+        let mut base = load_base(&base_path).map_err(|m| invalid("base", m.0))?;
+        if !file.stop_at_bar {
+            base.training = shared::run_config::TrainingConfig::default();
+        }
         let mut names = HashSet::new();
         let mut trainings = Vec::new();
         for (i, t) in file.training.iter().enumerate() {

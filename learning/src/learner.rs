@@ -88,7 +88,9 @@ impl Learner {
             ddpg.resume(&verified(&run_dir::complete_checkpoint_dir(source, group))?)?;
         }
         if let Some(source) = &config.controller.evaluate {
-            ddpg.load(&verified(&run_dir::complete_checkpoint_dir(source, group))?)?;
+            // The networks alone: an evaluation neither learns nor needs the optimizers (a
+            // greedy evaluation's snapshot, `[training]`, holds nothing else).
+            ddpg.load_networks(&verified(&run_dir::complete_checkpoint_dir(source, group))?)?;
         }
         let evaluating = config.controller.evaluate.is_some();
         let log = match run_dir {
@@ -217,6 +219,17 @@ impl Learner {
     pub fn hand_on(&self, switch_dir: &Path) -> Result<(), LearnerError> {
         let dir = switch_dir.join(format!("group-{}", self.group));
         self.ddpg.save_networks(&dir)?;
+        let marker = dir.join("complete");
+        std::fs::write(&marker, self.policy.name()).map_err(io("writing", &marker))
+    }
+
+    /// A greedy evaluation's snapshot (`[training]`): the four networks and `policy.txt` in
+    /// `<checkpoints>/group-<g>/`, with a `complete` marker written last.
+    pub fn snapshot(&self, checkpoints: &Path) -> Result<(), LearnerError> {
+        let dir = checkpoints.join(format!("group-{}", self.group));
+        self.ddpg.save_networks(&dir)?;
+        let path = dir.join(run_dir::POLICY_FILE);
+        std::fs::write(&path, self.policy.name()).map_err(io("writing", &path))?;
         let marker = dir.join("complete");
         std::fs::write(&marker, self.policy.name()).map_err(io("writing", &marker))
     }

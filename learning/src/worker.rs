@@ -199,6 +199,11 @@ impl LearnerThread {
         self.caught_up(|learner| Ok(learner.hand_on(dir)?))
     }
 
+    /// A greedy evaluation's snapshot once every job before it has run.
+    pub fn write_snapshot(&mut self, checkpoints: &Path) -> Result<(), WorkerError> {
+        self.caught_up(|learner| Ok(learner.snapshot(checkpoints)?))
+    }
+
     /// The actor's parameters after every job queued so far, into `out`; how many.
     pub fn snapshot(&mut self, out: &mut [f32]) -> Result<usize, WorkerError> {
         self.caught_up(|learner| {

@@ -115,6 +115,13 @@ impl Leader {
         })
     }
 
+    fn snapshot(&mut self, checkpoints: &Path) -> Result<()> {
+        match self {
+            Leader::Inline(l) => l.snapshot(checkpoints).map_err(learner_error),
+            Leader::Thread(w) => Ok(w.write_snapshot(checkpoints)?),
+        }
+    }
+
     fn end_episode(&mut self, episode: u64, hand_on: Option<PathBuf>) -> Result<()> {
         match self {
             Leader::Inline(l) => {
@@ -409,6 +416,14 @@ impl Learned {
             }
             _ => None,
         };
+        // A greedy evaluation is due (`[training]`): the actor as it is at this episode's end.
+        if let Some(run) = &self.run_dir
+            && info.snapshot > 0
+            && !self.evaluating
+        {
+            let dir = run_dir::snapshot_dir(run, u64::from(info.snapshot)).join("checkpoints");
+            learner.snapshot(&dir)?;
+        }
         learner.end_episode(info.episode, hand_on)
     }
 

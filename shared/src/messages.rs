@@ -228,6 +228,10 @@ pub struct StepInfo {
     pub next_policy: u8,
     /// Centralized policy: the coordinator's joint commands of each leg, which the legs relay.
     pub command: [[f32; JOINTS_PER_LEG]; LEG_COUNT],
+    /// On an episode's last step, when a greedy evaluation is due (`[training]`): the run's
+    /// control steps so far, and the leaders write their actors to `<run>/evals/steps-<S>/`
+    /// (0: none). In the struct's tail padding: the layout, and the bus log's, are unchanged.
+    pub snapshot: u32,
 }
 
 /// The processes of one instance, as they announce themselves at start-up (`Ready::process`)
@@ -481,6 +485,13 @@ pub struct PolicyWeights {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `StepInfo::snapshot` went into the struct's tail padding: its size, and so the bus
+    /// log's records, are what they were.
+    #[test]
+    fn the_step_info_keeps_its_size() {
+        assert_eq!(std::mem::size_of::<StepInfo>(), 160);
+    }
 
     #[test]
     fn codes_round_trip_and_unknown_ones_name_the_field() {

@@ -411,6 +411,46 @@ impl<'de> Deserialize<'de> for RecordMode {
     }
 }
 
+/// When a training ends before its budget.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum StopAt {
+    /// Only at its budget (`episodes`, `total_steps`, `wall_budget_s`).
+    #[default]
+    Budget,
+    /// At the first episode's end after a greedy evaluation met the walking bar
+    /// (`WalkMeasures::shortfalls` empty).
+    WalkingBar,
+}
+
+/// `[training]`: greedy evaluations during a DDPG training, and where it may stop.
+///
+/// Every `evaluate_every_steps` control steps, at the next episode's end, the leaders (and the
+/// centralized controller) write their actors' networks to `<run>/evals/steps-<S>/`; the
+/// launcher evaluates each such snapshot greedily in an instance of its own (`launch --eval`,
+/// no exploration, no learning) while the training goes on. The training itself is the same
+/// with or without them: a lockstep run with the same seed takes the same steps.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainingConfig {
+    /// Control steps between greedy evaluations (0: none).
+    pub evaluate_every_steps: u64,
+    /// Episodes of each greedy evaluation.
+    pub evaluate_episodes: u64,
+    /// `budget` or `walking-bar` (needs `evaluate_every_steps` and the walk task).
+    pub stop_at: StopAt,
+}
+
+impl Default for TrainingConfig {
+    fn default() -> Self {
+        TrainingConfig {
+            evaluate_every_steps: 0,
+            evaluate_episodes: 1,
+            stop_at: StopAt::Budget,
+        }
+    }
+}
+
 /// Everything a run needs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -442,6 +482,8 @@ pub struct RunConfig {
     pub record: RecordMode,
     pub task: TaskConfig,
     pub controller: ControllerConfig,
+    /// Greedy evaluations during the training, and stopping at the walking bar.
+    pub training: TrainingConfig,
     pub stepping: SteppingConfig,
     pub episode: EpisodeConfig,
     pub sim: SimConfig,
@@ -479,6 +521,7 @@ impl Default for RunConfig {
             record: RecordMode::Off,
             task: TaskConfig::default(),
             controller: ControllerConfig::default(),
+            training: TrainingConfig::default(),
             stepping: SteppingConfig::default(),
             episode: EpisodeConfig::default(),
             sim: SimConfig::default(),
@@ -552,6 +595,10 @@ impl RunConfig {
             ("faults", !self.faults.is_empty()),
             ("perturbation", self.perturbation != Default::default()),
             ("sim.fixed_torso", self.sim.fixed_torso),
+            (
+                "training.evaluate_every_steps",
+                self.training.evaluate_every_steps > 0,
+            ),
         ];
         for (key, given) in sim_only {
             ensure(
@@ -601,7 +648,48 @@ impl RunConfig {
             self.wall_budget_s.is_finite() && self.wall_budget_s >= 0.0,
             "wall_budget_s",
             "must be 0 (no limit) or a positive number of seconds",
-        )
+        )?;
+        self.validate_training()
+    }
+
+    fn validate_training(&self) -> Result<(), ConfigError> {
+        let t = &self.training;
+        ensure(
+            (1..=100).contains(&t.evaluate_episodes),
+            "training.evaluate_episodes",
+            "must be in 1..=100",
+        )?;
+        if t.evaluate_every_steps > 0 {
+            ensure(
+                self.controller.kind == ControllerKind::Ddpg,
+                "training.evaluate_every_steps",
+                "evaluates a learned controller: needs controller.kind = \"ddpg\"",
+            )?;
+            ensure(
+                self.placement.is_empty(),
+                "training.evaluate_every_steps",
+                "the greedy evaluations run on the launching host: not in a run with [placement]",
+            )?;
+        }
+        if t.stop_at == StopAt::WalkingBar {
+            ensure(
+                t.evaluate_every_steps > 0,
+                "training.stop_at",
+                "\"walking-bar\" is judged by the greedy evaluations: set \
+                 training.evaluate_every_steps too",
+            )?;
+            ensure(
+                self.task.kind == TaskKind::Walk,
+                "training.stop_at",
+                "\"walking-bar\" needs task.kind = \"walk\"",
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Whether this run is a training that takes greedy evaluations as it goes.
+    pub fn evaluates_while_training(&self) -> bool {
+        self.training.evaluate_every_steps > 0 && !self.evaluating()
     }
 
     fn validate_controller(&self) -> Result<(), ConfigError> {

@@ -42,6 +42,17 @@ pub const RECORDING: &str = "recording.json";
 pub const PART: &str = "part.json";
 /// The policy a checkpoint holds, in its folder.
 pub const POLICY_FILE: &str = "policy.txt";
+/// `<run>/evals/`: the snapshots of a training's greedy evaluations (`[training]`).
+pub const EVALS: &str = "evals";
+/// In a snapshot: when it was taken ([`Snapshot`]), written once every network is in.
+pub const SNAPSHOT: &str = "snapshot.json";
+/// `<run>/greedy.csv`: a row per greedy evaluation of the training ([`Greedy`]), and
+/// `greedy.json`, the last one.
+pub const GREEDY_CSV: &str = "greedy.csv";
+pub const GREEDY: &str = "greedy.json";
+/// `<run>/bar.json`: the first greedy evaluation that met the walking bar ([`Greedy`]); with
+/// `training.stop_at = "walking-bar"` the coordinator ends the run when it appears.
+pub const BAR: &str = "bar.json";
 
 /// How a run ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -102,6 +113,46 @@ pub struct Summary {
     /// A walk: the measures of this launch's episodes together.
     #[serde(default)]
     pub walk: Option<WalkMeasures>,
+    /// A training with greedy evaluations (`[training]`): the control steps of the first
+    /// snapshot whose greedy walk met the walking bar, and the run's wall clock when its
+    /// evaluation had said so (None: none did).
+    #[serde(default)]
+    pub steps_to_bar: Option<u64>,
+    #[serde(default)]
+    pub time_to_bar_s: Option<f64>,
+    /// The last greedy evaluation of the training.
+    #[serde(default)]
+    pub greedy: Option<Greedy>,
+}
+
+/// A snapshot of a training's actors for a greedy evaluation (`<run>/evals/steps-<S>/`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    /// The run's control steps and wall-clock seconds when it was taken (at an episode's end).
+    pub steps: u64,
+    pub wall_s: f64,
+    pub episode: u64,
+}
+
+/// One greedy evaluation of a training's snapshot.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Greedy {
+    /// The snapshot's control steps and wall clock.
+    pub steps: u64,
+    pub snapshot_wall_s: f64,
+    /// The training's wall clock when the evaluation had finished.
+    pub evaluated_wall_s: f64,
+    pub speed_m_s: f64,
+    pub meets_bar: bool,
+    /// Where it missed the bar ("; "-joined `WalkMeasures::shortfalls`, empty when met).
+    pub shortfalls: String,
+    /// The evaluation's run directory.
+    pub run: String,
+}
+
+/// Where the snapshot of the training's step `steps` goes.
+pub fn snapshot_dir(run: &Path, steps: u64) -> PathBuf {
+    run.join(EVALS).join(format!("steps-{steps}"))
 }
 
 /// A walking torso counts as up at or above this fraction of the goal height.
@@ -798,6 +849,17 @@ mod tests {
                 speed_m_s: 0.3,
                 swing_l1: 0.25,
                 ..WalkMeasures::default()
+            }),
+            steps_to_bar: Some(400),
+            time_to_bar_s: Some(1.25),
+            greedy: Some(Greedy {
+                steps: 400,
+                snapshot_wall_s: 1.0,
+                evaluated_wall_s: 1.25,
+                speed_m_s: 0.31,
+                meets_bar: true,
+                shortfalls: String::new(),
+                run: "evals/steps-400/x-eval".into(),
             }),
         };
         write_json(dir.path(), SUMMARY, &s).unwrap();

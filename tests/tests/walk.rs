@@ -4,7 +4,7 @@
 #![allow(clippy::too_many_lines)]
 
 use e2e_tests::{
-    bin_dir, build_binaries, config, csv, instance, only_run_dir, run_to_end, workspace,
+    Launch, bin_dir, build_binaries, config, csv, instance, only_run_dir, run_to_end, workspace,
 };
 use std::path::Path;
 use std::process::Command;
@@ -102,3 +102,84 @@ fn a_short_seeded_walking_training_beats_a_random_policy_on_forward_progress() {
 /// Forward speed by which the trained controller must beat the random one, m/s: half of the
 /// smaller measured difference (see above).
 const MARGIN: f64 = 0.1;
+
+/// `[training] evaluate_every_steps`: greedy evaluations of snapshots while a training runs,
+/// in launches of their own; the training is the same step for step with them or without, and
+/// the last line reports the greedy walk of the checkpoint it saved.
+#[test]
+fn greedy_evaluations_during_a_training_leave_it_unchanged_and_report_its_greedy_walk() {
+    let tmp = tempfile::tempdir().unwrap();
+    let short = |every: &'static str| {
+        vec![
+            ("", "total_steps = 3000"),
+            ("", "episode_steps = 200"),
+            ("", "progress_every = 5"),
+            ("training", every),
+            ("training", "stop_at = \"budget\""),
+        ]
+    };
+    let with = config(
+        tmp.path(),
+        "with.toml",
+        "walk-learn.toml",
+        &short("evaluate_every_steps = 1000"),
+    );
+    let without = config(
+        tmp.path(),
+        "without.toml",
+        "walk-learn.toml",
+        &short("evaluate_every_steps = 0"),
+    );
+    let mut dirs = Vec::new();
+    let mut outputs = Vec::new();
+    for (i, cfg) in [with, without].iter().enumerate() {
+        let runs = tmp.path().join(format!("runs{i}"));
+        let mut run = Launch::start(cfg, &instance(&format!("greedy{i}")), &runs);
+        let (status, out, err) = run.wait(Duration::from_secs(300));
+        assert!(status.success(), "{out}\n{err}");
+        outputs.push(out);
+        dirs.push(only_run_dir(&runs));
+    }
+    let read = |run: &Path, file: &str| std::fs::read_to_string(run.join(file)).unwrap();
+    assert_eq!(
+        read(&dirs[0], "episodes.csv"),
+        read(&dirs[1], "episodes.csv"),
+        "the training's episodes, with and without greedy evaluations"
+    );
+    for leg in ["L1", "R1"] {
+        let file = format!("policy-{leg}.json");
+        assert_eq!(read(&dirs[0], &file), read(&dirs[1], &file), "{file}");
+    }
+    // Snapshots at the first episode ends from 1000 and from 2000 steps (none at the last: the
+    // saved checkpoint is evaluated), each evaluated, then the saved checkpoint.
+    let text = read(&dirs[0], "greedy.csv");
+    let steps: Vec<u64> = (text.lines().skip(1))
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(steps.len(), 3, "{text}");
+    assert!((1000..2000).contains(&steps[0]), "{text}");
+    assert!((2000..3000).contains(&steps[1]), "{text}");
+    assert_eq!(steps[2], 3000, "{text}");
+    for s in &steps[..2] {
+        assert!(
+            dirs[0]
+                .join(format!("evals/steps-{s}/checkpoints/group-1/complete"))
+                .exists(),
+            "both tripods' networks in the snapshot"
+        );
+    }
+    let summary: serde_json::Value = serde_json::from_str(&read(&dirs[0], "summary.json")).unwrap();
+    assert_eq!(summary["greedy"]["steps"], 3000, "{summary}");
+    assert!(summary["greedy"]["speed_m_s"].is_f64(), "{summary}");
+    let last = outputs[0].lines().last().unwrap_or_default();
+    assert!(
+        last.starts_with("greedy walk (3000 steps") && last.contains("walking bar"),
+        "{}",
+        outputs[0]
+    );
+    assert!(
+        !outputs[1].contains("greedy evaluation"),
+        "no evaluation without [training]: {}",
+        outputs[1]
+    );
+}

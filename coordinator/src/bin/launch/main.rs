@@ -5,6 +5,7 @@
 //! or on Ctrl-C. Exit status: 0 when the run finished, 1 when a process failed, 2 for a bad
 //! config, 130 when interrupted (the logs are written all the same).
 
+mod greedy;
 mod preflight;
 mod supervise;
 
@@ -18,7 +19,7 @@ use shared::placement;
 use shared::run_dir;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use supervise::{Outcome, Supervisor};
 
@@ -262,7 +263,11 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
         .map(|(name, pid)| (name, serde_json::Value::from(pid)))
         .collect();
     run_dir::write_json(&run_dir, run_dir::PROCESSES, &pids)?;
-    let outcome = processes.watch(&terminate)?;
+    let mut greedy = greedy::GreedyEvaluations::for_run(config, &run_dir, &instance)?;
+    let outcome = processes.watch(&terminate, &mut || match &mut greedy {
+        Some(g) => g.poll(),
+        None => Ok(()),
+    })?;
     drop(lock);
     run_dir::merge_latency(&run_dir, true)?;
     // Only this launch's summary: a resumed run's directory holds the one of the run before.
@@ -270,10 +275,17 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
     let written_now = std::fs::metadata(&summary)
         .and_then(|m| m.modified())
         .is_ok_and(|t| t >= launched);
+    if let Some(g) = &mut greedy
+        && written_now
+        && outcome != Outcome::Failed
+    {
+        g.finish(outcome == Outcome::Interrupted || terminate.load(Ordering::Relaxed))?;
+    }
     shared::say!("run directory: {}", run_dir.display());
     if written_now {
         // The walk's line last: it is what a user reads the run by.
-        print_summary(&run_dir, config.evaluating())?;
+        let greedy_walk = greedy.as_ref().and_then(|g| g.last.as_ref());
+        print_summary(&run_dir, config.evaluating(), greedy_walk)?;
     }
     Ok(outcome)
 }
@@ -354,9 +366,14 @@ fn prepare_run_dir(cli: &Cli, config: &RunConfig) -> Result<PathBuf> {
     Ok(run_dir)
 }
 
-/// The run's summary; its walk as the greedy walk of an evaluation (`evaluating`), or as the
-/// training episodes' walk, with their exploration noise, which is not what the run learned.
-fn print_summary(run: &Path, evaluating: bool) -> Result<()> {
+/// The run's summary; its walk as the greedy walk of an evaluation (`evaluating`) or of the
+/// training's last greedy evaluation (`greedy`), or else as the training episodes' walk, with
+/// their exploration noise, which is not what the run learned.
+fn print_summary(
+    run: &Path,
+    evaluating: bool,
+    greedy: Option<&(run_dir::Greedy, run_dir::Summary)>,
+) -> Result<()> {
     let s = run_dir::read_summary(run)?;
     shared::say!(
         "{}: {} episodes, {} steps in {:.1} s ({:.0} steps/s), mean return {:.2}, last final torso height {:.3} m",
@@ -368,14 +385,29 @@ fn print_summary(run: &Path, evaluating: bool) -> Result<()> {
         s.mean_return,
         s.last_final_torso_height,
     );
-    if let Some(w) = &s.walk {
-        let miss = w.shortfalls();
-        let what = if evaluating {
-            "greedy walk"
-        } else {
+    match (s.steps_to_bar, s.time_to_bar_s) {
+        (Some(steps), Some(t)) => shared::say!(
+            "walking bar: met by the greedy walk of the snapshot at {steps} steps, known after \
+             {t:.0} s"
+        ),
+        _ if greedy.is_some() => shared::say!("walking bar: no greedy evaluation met it"),
+        _ => {}
+    }
+    let (walk, what) = match greedy {
+        Some((g, eval)) => (
+            eval.walk,
+            format!("greedy walk ({} steps, {})", g.steps, g.run),
+        ),
+        None if evaluating => (s.walk, "greedy walk".to_string()),
+        None => (
+            s.walk,
             "training walk (with exploration noise; the greedy walk: scripts/launch --eval \
              RUN_DIR)"
-        };
+                .to_string(),
+        ),
+    };
+    if let Some(w) = &walk {
+        let miss = w.shortfalls();
         shared::say!(
             "{what}: {:.3} m/s over {:.2} m, lateral drift {:.1} %, torso up {:.1} % of steps, \
              max roll {:.1}° pitch {:.1}°, {}, swing {:.0}–{:.0} %, cost of transport {:.2}; {}",

@@ -315,10 +315,17 @@ impl Supervisor {
 
     /// Watches the processes until the run ends: the coordinator finished and the others
     /// followed, one of them failed or hung (the others are stopped), or the user interrupted.
-    pub fn watch(&mut self, terminate: &AtomicBool) -> Result<Outcome> {
+    /// Watches the processes until the run ends; `tick` runs between looks (the greedy
+    /// evaluations of a training).
+    pub fn watch(
+        &mut self,
+        terminate: &AtomicBool,
+        tick: &mut dyn FnMut() -> Result<()>,
+    ) -> Result<Outcome> {
         let coordinator = self.processes.len() - 1;
         let mut finishing_since: Option<Instant> = None;
         loop {
+            tick()?;
             if terminate.load(Ordering::Relaxed) {
                 eprintln!("launch: interrupted, stopping all processes");
                 self.stop(INTERRUPT_GRACE);
