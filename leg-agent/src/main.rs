@@ -62,6 +62,28 @@ fn main() -> Result<()> {
     result.with_context(|| format!("leg-agent {leg}"))
 }
 
+/// The leg's step on a state, waiting for its group's weights where a sync step needs them;
+/// false when the run stopped during that wait.
+fn act(
+    task: &mut LegTask,
+    ports: &Ports,
+    waitset: &WaitSet<ipc::Service>,
+    input: &LegInput,
+    out: &mut LegOutput,
+) -> Result<bool> {
+    while let Stepped::AwaitWeights {
+        group,
+        leader,
+        version,
+    } = task.step(input, out)?
+    {
+        if !ports.await_weights(waitset, (group, leader), version, task)? {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
+
 fn run(
     cli: &Cli,
     config: &RunConfig,
@@ -104,13 +126,8 @@ fn run(
                     state: &state,
                     inbox,
                 };
-                while let Stepped::AwaitWeights {
-                    group,
-                    leader,
-                    version,
-                } = task.step(&input, &mut out)?
-                {
-                    ports.await_weights(&waitset, (group, leader), version, task)?;
+                if !act(task, &ports, &waitset, &input, &mut out)? {
+                    break;
                 }
                 ports.send(&out, task)?;
                 if out.command.is_some() {

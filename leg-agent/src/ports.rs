@@ -258,14 +258,15 @@ impl Ports {
 
     /// A member at a sync step: waits until it holds version `version` of `group`, as long as
     /// its leader (`leader`) runs; a leader that cannot be seen gets twice
-    /// `stepping.hang_timeout_s`.
+    /// `stepping.hang_timeout_s`. False when the run stopped meanwhile (on the robot a state
+    /// can come after the run's last step: its leader, stopped, never sends its weights).
     pub fn await_weights(
         &self,
         waitset: &WaitSet<ipc::Service>,
         (group, leader): (u8, Leg),
         version: u64,
         task: &mut LegTask,
-    ) -> Result<()> {
+    ) -> Result<bool> {
         let mut newest = None;
         let mut held = false;
         let peer = Peer::new(
@@ -297,7 +298,10 @@ impl Ports {
                 || self.drain_all(),
             )?;
             if wake == Wake::Ready {
-                return Ok(());
+                return Ok(true);
+            }
+            if wake == Wake::Terminate || self.control.stopped()? {
+                return Ok(false);
             }
             if let Some(why) = peer.gone(start.elapsed()) {
                 let seen = newest.map_or("none".into(), |v: u64| v.to_string());

@@ -140,6 +140,11 @@ impl Chain {
         &self.name
     }
 
+    /// How long a reply may be late beyond its wire time and return delay.
+    pub fn set_reply_timeout(&mut self, timeout: Duration) {
+        self.timeout = timeout;
+    }
+
     /// The servos' return delay this chain waits for (from the config, or 500 µs until set).
     pub fn set_return_delay(&mut self, us: u32) {
         self.return_delay = Duration::from_micros(u64::from(us));

@@ -5,9 +5,9 @@
 //! servos move the simulated robot: the goals drive `sim-server`'s physics in position mode,
 //! with the same AX-12A model, and the present position, speed and load are read from it.
 //!
-//! Faults: a missing id (never answers), corrupt checksums at a rate, a late reply, and an
-//! overheated or overloaded servo (its error bit in every status, torque off, as the AX-12A's
-//! alarm shutdown does).
+//! Faults: a missing id (never answers), one that falls silent, corrupt checksums at a rate, a
+//! late reply, and an overheated or overloaded servo (its error bit in every status, torque
+//! off, as the AX-12A's alarm shutdown does).
 
 use crate::ax12::{self, JointMap, address};
 use crate::protocol::{BROADCAST, CodecError, Decoder, ErrorBits, Packet, instruction, wire_us};
@@ -31,6 +31,9 @@ pub struct Faults {
     pub bad_checksum_rate: f64,
     /// (id, µs): that servo answers this much later.
     pub late: Vec<(u8, u64)>,
+    /// (id, s): that servo stops answering this long after the emulator starts (it still
+    /// obeys: a broken return line).
+    pub silent: Vec<(u8, f64)>,
     /// (id, s): that servo overheats this long after the emulator starts.
     pub overheat: Vec<(u8, f64)>,
     /// (id, s): that servo is overloaded this long after the emulator starts.
@@ -388,7 +391,8 @@ impl Emulator {
             let servo = &mut state.servos[i];
             let (error, params) = execute(servo, p, since);
             let error = ErrorBits(error.0 | alarm);
-            if id != BROADCAST {
+            let silent = (self.faults.silent.iter()).any(|&(sid, at)| sid == id && since >= at);
+            if id != BROADCAST && !silent {
                 let mut packet = Packet::status(id, error, params.as_slice()).expect("short");
                 if rng.random_bool(self.faults.bad_checksum_rate.clamp(0.0, 1.0)) {
                     packet.corrupt_checksum();

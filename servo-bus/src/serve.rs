@@ -65,11 +65,11 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         );
     }
     servos.prepare()?;
+    // Checked and prepared: from here a missed state read stands in for a step or a few
+    // (`hardware.missed_reads`) instead of stopping the robot at once.
+    servos.start_stepping();
     let first = sim_server::pose::joint_angles(config.episode.initial_pose);
     servos.move_to(&first, h.pose_speed)?;
-    // Started: from here a missed state read stands in for a step or a few
-    // (`hardware.missed_reads`) instead of stopping the robot at once.
-    servos.lenient();
     let bus = Bus::new(instance, "sim")?;
     let ports = SimPorts::open(&bus)?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;

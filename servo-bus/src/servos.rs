@@ -8,6 +8,10 @@ use shared::NUM_JOINTS;
 use shared::hardware::HardwareConfig;
 use std::time::{Duration, Instant};
 
+/// How long a reply may be late during the start-up (the dry run, the preparation), ms, when
+/// `hardware.reply_timeout_ms` is shorter.
+pub const START_UP_TIMEOUT_MS: f32 = 20.0;
+
 /// What the servos said in one read of all 18.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Readings {
@@ -43,14 +47,18 @@ pub struct ServoSet {
     pub last_read_spans: Vec<(Instant, Instant)>,
     /// Whether torque may be on (false after `torque_off`).
     powered: bool,
-    /// Each servo's missed state reads in a row (see `hardware.missed_reads`).
+    /// Each servo's missed state reads in a row (see `hardware.missed_reads`), and whether it
+    /// has been read at all (a missed read keeps the last reading only if there is one).
     missed: [u32; NUM_JOINTS],
+    read_once: [bool; NUM_JOINTS],
     /// Whether a missed read may stand in for a step (set by `lenient`).
     lenient: bool,
 }
 
 impl ServoSet {
-    /// Opens every port of the config.
+    /// Opens every port of the config. Until [`ServoSet::start_stepping`] a reply may be
+    /// [`START_UP_TIMEOUT_MS`] late: the start-up is not timed, and the run's other processes
+    /// load their networks on the same cores meanwhile.
     pub fn open(h: &HardwareConfig, model: &robot::RobotModel) -> Result<ServoSet, BusError> {
         let mut chains = Vec::new();
         for (port, joints) in h.chains() {
@@ -58,7 +66,7 @@ impl ServoSet {
                 &port,
                 h.baud,
                 h.return_delay_us,
-                h.reply_timeout_ms,
+                h.reply_timeout_ms.max(START_UP_TIMEOUT_MS),
                 h.tries,
             )?;
             chains.push((chain, joints));
@@ -71,6 +79,7 @@ impl ServoSet {
             last_read_spans: Vec::new(),
             powered: false,
             missed: [0; NUM_JOINTS],
+            read_once: [false; NUM_JOINTS],
             lenient: false,
         })
     }
@@ -95,6 +104,9 @@ impl ServoSet {
                 let tail =
                     chain.request(&Packet::read(id, address::PRESENT_POSITION, 8), (id, j), 8)?;
                 let (head, tail) = (head.params(), tail.params());
+                // The dry run's reading is each servo's first: a missed read later keeps it.
+                store(&self.maps[j], j, tail, &mut self.last);
+                self.read_once[j] = true;
                 out.push(ServoInfo {
                     id,
                     joint: shared::hardware::servo_name(id, j),
@@ -139,9 +151,14 @@ impl ServoSet {
         Ok(())
     }
 
-    /// From now on (the stepping loop), a servo's missed state read is tolerated for
-    /// `hardware.missed_reads` steps in a row, its last reading standing in.
-    pub fn lenient(&mut self) {
+    /// From now on (after the start-up's checks): replies within `hardware.reply_timeout_ms`,
+    /// and a servo's missed state read tolerated for `hardware.missed_reads` reads in a row,
+    /// its last reading standing in (never before its first reading).
+    pub fn start_stepping(&mut self) {
+        let timeout = Duration::from_secs_f32(self.config.reply_timeout_ms / 1000.0);
+        for (chain, _) in &mut self.chains {
+            chain.set_reply_timeout(timeout);
+        }
         self.lenient = true;
     }
 
@@ -161,6 +178,7 @@ impl ServoSet {
                 maps,
                 readings: &mut self.last,
                 missed: &mut self.missed,
+                read_once: &mut self.read_once,
                 allowed,
             };
             servos.read_chain(chain, joints)?;
@@ -170,21 +188,23 @@ impl ServoSet {
         let now = Instant::now();
         let mut parts = [self.last; shared::LEG_COUNT];
         let mut missed = [self.missed; shared::LEG_COUNT];
+        let mut read_once = [self.read_once; shared::LEG_COUNT];
         let mut spans = [(now, now); shared::LEG_COUNT];
         let mut results: [Result<(), BusError>; shared::LEG_COUNT] =
             std::array::from_fn(|_| Ok(()));
         std::thread::scope(|scope| {
             let chains = (self.chains.iter_mut().zip(&mut parts))
-                .zip(&mut missed)
+                .zip(missed.iter_mut().zip(&mut read_once))
                 .zip(&mut results)
                 .zip(&mut spans);
-            for (((((chain, joints), part), missed), result), span) in chains {
+            for (((((chain, joints), part), (missed, read_once)), result), span) in chains {
                 scope.spawn(move || {
                     let start = Instant::now();
                     let mut servos = Servos {
                         maps,
                         readings: part,
                         missed,
+                        read_once,
                         allowed,
                     };
                     *result = servos.read_chain(chain, joints);
@@ -197,9 +217,26 @@ impl ServoSet {
         }
         self.last_read_spans
             .extend_from_slice(&spans[..self.chains.len()]);
-        for (((_, joints), part), missed) in self.chains.iter().zip(&parts).zip(&missed) {
+        self.merge(&parts, &missed, &read_once);
+        Ok(&self.last)
+    }
+
+    /// Each chain's part of a parallel read, for the joints on it.
+    fn merge(
+        &mut self,
+        parts: &[Readings],
+        missed: &[[u32; NUM_JOINTS]],
+        read_once: &[[bool; NUM_JOINTS]],
+    ) {
+        let chains = self
+            .chains
+            .iter()
+            .zip(parts)
+            .zip(missed.iter().zip(read_once));
+        for (((_, joints), part), (missed, read_once)) in chains {
             for &j in joints {
                 self.missed[j] = missed[j];
+                self.read_once[j] = read_once[j];
                 self.last.angle[j] = part.angle[j];
                 self.last.speed[j] = part.speed[j];
                 self.last.load[j] = part.load[j];
@@ -207,7 +244,6 @@ impl ServoSet {
                 self.last.temperature[j] = part.temperature[j];
             }
         }
-        Ok(&self.last)
     }
 
     /// One SYNC_WRITE per chain of a two-byte register of every servo on it.
@@ -310,6 +346,7 @@ struct Servos<'a> {
     maps: &'a [JointMap; NUM_JOINTS],
     readings: &'a mut Readings,
     missed: &'a mut [u32; NUM_JOINTS],
+    read_once: &'a mut [bool; NUM_JOINTS],
     /// Missed reads in a row a servo may have before its error stops the read.
     allowed: u32,
 }
@@ -323,7 +360,9 @@ impl Servos<'_> {
             let read = Packet::read(m.id, address::PRESENT_POSITION, ax12::STATE_LEN);
             let reply = match chain.request(&read, (m.id, j), usize::from(ax12::STATE_LEN)) {
                 Ok(reply) => reply,
-                Err(e) if e.is_transient() && self.missed[j] < self.allowed => {
+                Err(e)
+                    if e.is_transient() && self.read_once[j] && self.missed[j] < self.allowed =>
+                {
                     self.missed[j] += 1;
                     chain.stats.missed_reads += 1;
                     continue;
@@ -331,15 +370,20 @@ impl Servos<'_> {
                 Err(e) => return Err(e),
             };
             self.missed[j] = 0;
-            let (p, r) = (reply.params(), &mut *self.readings);
-            r.angle[j] = m.angle(u16_at(p, 0));
-            r.speed[j] = m.speed(u16_at(p, 2));
-            r.load[j] = m.load(u16_at(p, 4));
-            r.voltage[j] = f32::from(p[6]) / 10.0;
-            r.temperature[j] = p[7];
+            self.read_once[j] = true;
+            store(m, j, reply.params(), self.readings);
         }
         Ok(())
     }
+}
+
+/// Joint `j`'s reading from the 8 bytes from its present position on (`p`).
+fn store(m: &JointMap, j: usize, p: &[u8], r: &mut Readings) {
+    r.angle[j] = m.angle(u16_at(p, 0));
+    r.speed[j] = m.speed(u16_at(p, 2));
+    r.load[j] = m.load(u16_at(p, 4));
+    r.voltage[j] = f32::from(p[6]) / 10.0;
+    r.temperature[j] = p[7];
 }
 
 impl Drop for ServoSet {

@@ -6,7 +6,6 @@ use servo_bus::ax12;
 use servo_bus::chain::ChainStats;
 use servo_bus::protocol::wire_us;
 use servo_bus::servos::ServoSet;
-use shared::NUM_JOINTS;
 use shared::hardware::HardwareConfig;
 use shared::latency_knobs::BusProfile;
 use std::path::{Path, PathBuf};
@@ -151,11 +150,15 @@ fn the_dry_run_finds_eighteen_ax12a_and_leaves_torque_off() {
 fn with_the_shipped_timings_every_servo_answers_or_the_emulator_says_it_was_late() {
     let dir = tempfile::tempdir().unwrap();
     let emulator = Emulator::start(dir.path(), &[]);
-    let h = emulator.shipped();
-    let waited_us = 1e3 * f64::from(h.reply_timeout_ms);
+    // Strict: no missed read may stand in, so that every late reply shows.
+    let h = HardwareConfig {
+        missed_reads: 0,
+        ..emulator.shipped()
+    };
     let result = (|| -> Result<usize, servo_bus::chain::BusError> {
         let mut servos = ServoSet::open(&h, &model())?;
         let found = servos.check()?.len();
+        servos.start_stepping();
         let goals = servos.read()?.angle;
         for _ in 0..50 {
             servos.write_goals(&goals)?;
@@ -167,8 +170,10 @@ fn with_the_shipped_timings_every_servo_answers_or_the_emulator_says_it_was_late
     let late = report["reply_late_us"]["max_us"].as_f64().unwrap();
     match result {
         Ok(found) => assert_eq!(found, 18),
-        Err(e @ servo_bus::chain::BusError::NoReply { .. }) => assert!(
-            late > waited_us,
+        // What it waited for is the wire time and the return delay (under 1 ms for these
+        // packets) and the reply timeout: the emulator was later than the timeout.
+        Err(e @ servo_bus::chain::BusError::NoReply { waited_ms, .. }) => assert!(
+            late > 1e3 * waited_ms - 1e3,
             "{e}, though the emulator was at most {late:.0} µs late: the bus's fault"
         ),
         Err(e) => panic!("{e}"),
@@ -387,32 +392,32 @@ fn a_late_servo_is_named_and_torque_goes_off() {
 
 #[test]
 fn while_stepping_a_missed_read_stands_in_for_a_few_steps_and_then_stops_the_run_named() {
-    // Servo 14 never answers: every read of it misses.
+    // Servo 14 falls silent 1.5 s in (its return line broken): every read of it misses then.
     let dir = tempfile::tempdir().unwrap();
-    let emulator = Emulator::start(dir.path(), &["--missing", "14"]);
+    let emulator = Emulator::start(dir.path(), &["--silent", "14:1.5"]);
     let mut h = emulator.hardware();
-    h.tries = 1;
+    h.tries = 2;
     h.missed_reads = 3;
     let joint = h.ids.iter().position(|&id| id == 14).unwrap();
     let mut servos = ServoSet::open(&h, &model()).unwrap();
-    // Not yet stepping: the first miss is an error.
-    let e = servos
-        .read()
-        .expect_err("strict before the start")
-        .to_string();
-    assert!(e.contains("servo 14 (L3_coxa) gave no answer"), "{e}");
-    servos.lenient();
-    for read in 0..3 {
+    servos.start_stepping();
+    let first = *servos.read().expect("every servo answers at first");
+    // Each read of the 18 takes their wire time at least (~14 ms): 2 000 outlast 1.5 s.
+    for _ in 0..2000 {
+        if servos.stats()[0].1.missed_reads > 0 {
+            break;
+        }
+        servos.read().expect("lenient: the first miss stands in");
+    }
+    // Its first miss is behind; the next two stand in for it too, with its last reading.
+    assert_eq!(servos.stats()[0].1.missed_reads, 1);
+    for read in 0..2 {
         let r = servos.read().unwrap_or_else(|e| panic!("read {read}: {e}"));
-        assert_eq!(
-            r.angle[joint], 0.0,
-            "servo 14 never answered: nothing to keep"
-        );
-        let others = (0..NUM_JOINTS).filter(|&j| j != joint);
         assert!(
-            others.clone().all(|j| r.voltage[j] > 0.0),
-            "the other 17 were read: {r:?}"
+            r.voltage[joint] > 0.0,
+            "servo 14's last reading stands in: {r:?}"
         );
+        assert_eq!(r.temperature[joint], first.temperature[joint]);
     }
     assert_eq!(servos.stats()[0].1.missed_reads, 3);
     let e = servos
@@ -429,15 +434,32 @@ fn while_stepping_a_missed_read_stands_in_for_a_few_steps_and_then_stops_the_run
     h.tries = 1;
     h.missed_reads = 2;
     let mut servos = ServoSet::open(&h, &model()).unwrap();
-    servos.lenient();
+    servos.start_stepping();
     for read in 0..40 {
         servos.read().unwrap_or_else(|e| panic!("read {read}: {e}"));
     }
     let stats = servos.stats()[0].1;
+    // With one try, each corrupt (or late) reply is a missed read, and none stopped the run.
     assert!(
-        stats.missed_reads > 0 && stats.missed_reads == stats.corrupt,
+        stats.missed_reads > 0 && stats.missed_reads == stats.corrupt + stats.timeouts,
         "{stats:?}"
     );
+    drop(servos);
+    emulator.stop();
+}
+
+#[test]
+fn a_servo_never_read_has_no_reading_to_keep_and_its_first_miss_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &["--missing", "14"]);
+    let h = HardwareConfig {
+        tries: 2,
+        ..emulator.hardware()
+    };
+    let mut servos = ServoSet::open(&h, &model()).unwrap();
+    servos.start_stepping();
+    let e = servos.read().expect_err("nothing to stand in").to_string();
+    assert!(e.contains("servo 14 (L3_coxa) gave no answer"), "{e}");
     drop(servos);
     emulator.stop();
 }

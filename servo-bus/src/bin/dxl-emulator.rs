@@ -38,6 +38,10 @@ struct Cli {
     /// `ID:US`: that servo answers US µs late (repeatable).
     #[arg(long, value_parser = pair::<u64>)]
     late: Vec<(u8, u64)>,
+    /// `ID:S`: that servo stops answering S seconds after the start, and still obeys
+    /// (repeatable).
+    #[arg(long, value_parser = pair::<f64>)]
+    silent: Vec<(u8, f64)>,
     /// `ID:S`: that servo overheats S seconds after the start (repeatable).
     #[arg(long, value_parser = pair::<f64>)]
     overheat: Vec<(u8, f64)>,
@@ -83,6 +87,7 @@ fn main() -> Result<()> {
         missing: cli.missing.clone(),
         bad_checksum_rate: cli.bad_checksum_rate,
         late: cli.late.clone(),
+        silent: cli.silent.clone(),
         overheat: cli.overheat.clone(),
         overload: cli.overload.clone(),
     };
