@@ -28,6 +28,9 @@ fn a_short_seeded_walking_training_beats_a_random_policy_on_forward_progress() {
         ("", "total_steps = 24000"),
         ("", "episode_steps = 500"),
         ("", "progress_every = 1"),
+        // The whole budget, without greedy evaluations on the way (the test below has them).
+        ("training", "evaluate_every_steps = 0"),
+        ("training", "stop_at = \"budget\""),
     ];
     let trained = config(tmp.path(), "trained.toml", "walk-learn.toml", &short);
     let mut random_changes = short.to_vec();
