@@ -60,6 +60,11 @@ pub struct WalkRow {
     /// and wall-clock seconds into the training.
     pub steps_to_bar: Option<u64>,
     pub time_to_bar_s: Option<f64>,
+    /// With the base's `[training]` greedy evaluations (`stop_at_bar = true`): the snapshot
+    /// whose greedy walk first met the bar, and the training's wall clock when its evaluation
+    /// had said so (`summary.json`'s `steps_to_bar`, `time_to_bar_s`).
+    pub greedy_steps_to_bar: Option<u64>,
+    pub greedy_time_to_bar_s: Option<f64>,
     /// Mean evaluation speed of each evaluation episode (Welch's test takes one per training).
     pub eval_episode_speeds: Vec<f64>,
 }
@@ -203,6 +208,8 @@ fn measure(
         shortfalls,
         steps_to_bar: to_bar.map(|(s, _)| s),
         time_to_bar_s: to_bar.map(|(_, t)| t),
+        greedy_steps_to_bar: summary.steps_to_bar,
+        greedy_time_to_bar_s: summary.time_to_bar_s,
         eval_episode_speeds: eval_episodes.iter().map(|m| m.speed_m_s).collect(),
     };
     let curve = Curve {

@@ -176,7 +176,7 @@ fn greedy_evaluations_during_a_training_leave_it_unchanged_and_report_its_greedy
     assert!(summary["greedy"]["speed_m_s"].is_f64(), "{summary}");
     let last = outputs[0].lines().last().unwrap_or_default();
     assert!(
-        last.starts_with("greedy walk (3000 steps") && last.contains("walking bar"),
+        last.starts_with("greedy walk of the actors at 3000 steps") && last.contains("walking bar"),
         "{}",
         outputs[0]
     );

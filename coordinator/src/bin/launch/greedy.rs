@@ -38,7 +38,9 @@ pub struct GreedyEvaluations {
     polled: Instant,
     /// The newest evaluation, and the first to meet the bar.
     pub last: Option<(Greedy, Summary)>,
-    pub bar: Option<Greedy>,
+    pub bar: Option<(Greedy, Summary)>,
+    /// `stop_at = "walking-bar"`: the training ends after the first evaluation at the bar.
+    stops_at_bar: bool,
 }
 
 impl GreedyEvaluations {
@@ -60,6 +62,7 @@ impl GreedyEvaluations {
             polled: Instant::now(),
             last: None,
             bar: None,
+            stops_at_bar: config.training.stop_at == shared::run_config::StopAt::WalkingBar,
         }))
     }
 
@@ -206,7 +209,7 @@ impl GreedyEvaluations {
         self.record(&greedy)?;
         if greedy.meets_bar && self.bar.is_none() {
             run_dir::write_json(&self.run, run_dir::BAR, &greedy)?;
-            self.bar = Some(greedy.clone());
+            self.bar = Some((greedy.clone(), summary.clone()));
         }
         self.last = Some((greedy, summary));
         Ok(())
@@ -262,10 +265,23 @@ impl GreedyEvaluations {
             let what = " (the checkpoint the training saved)";
             self.collect_from(snapshot, &dir, seen, status.success(), what)?;
         }
-        summary.steps_to_bar = self.bar.as_ref().map(|b| b.steps);
-        summary.time_to_bar_s = self.bar.as_ref().map(|b| b.evaluated_wall_s);
+        summary.steps_to_bar = self.bar.as_ref().map(|(b, _)| b.steps);
+        summary.time_to_bar_s = self.bar.as_ref().map(|(b, _)| b.evaluated_wall_s);
         summary.greedy = self.last.as_ref().map(|(g, _)| g.clone());
         Ok(run_dir::write_json(&self.run, run_dir::SUMMARY, &summary)?)
+    }
+
+    /// The walk the run's last line reports: the one that met the bar when the training
+    /// stopped there (the saved checkpoint is an episode or so later, and need not meet it),
+    /// else the saved checkpoint's; with where its networks are.
+    pub fn walk_to_report(&self) -> Option<(&Greedy, &Summary, PathBuf)> {
+        match (&self.bar, &self.last) {
+            (Some((g, s)), _) if self.stops_at_bar => {
+                Some((g, s, run_dir::snapshot_dir(&self.run, g.steps)))
+            }
+            (_, Some((g, s))) => Some((g, s, self.run.clone())),
+            _ => None,
+        }
     }
 }
 

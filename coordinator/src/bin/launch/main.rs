@@ -284,7 +284,7 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
     shared::say!("run directory: {}", run_dir.display());
     if written_now {
         // The walk's line last: it is what a user reads the run by.
-        let greedy_walk = greedy.as_ref().and_then(|g| g.last.as_ref());
+        let greedy_walk = greedy.as_ref().and_then(|g| g.walk_to_report());
         print_summary(&run_dir, config.evaluating(), greedy_walk)?;
     }
     Ok(outcome)
@@ -372,7 +372,7 @@ fn prepare_run_dir(cli: &Cli, config: &RunConfig) -> Result<PathBuf> {
 fn print_summary(
     run: &Path,
     evaluating: bool,
-    greedy: Option<&(run_dir::Greedy, run_dir::Summary)>,
+    greedy: Option<(&run_dir::Greedy, &run_dir::Summary, PathBuf)>,
 ) -> Result<()> {
     let s = run_dir::read_summary(run)?;
     shared::say!(
@@ -393,10 +393,14 @@ fn print_summary(
         _ if greedy.is_some() => shared::say!("walking bar: no greedy evaluation met it"),
         _ => {}
     }
-    let (walk, what) = match greedy {
-        Some((g, eval)) => (
+    let (walk, what) = match &greedy {
+        Some((g, eval, networks)) => (
             eval.walk,
-            format!("greedy walk ({} steps, {})", g.steps, g.run),
+            format!(
+                "greedy walk of the actors at {} steps (scripts/launch --eval {})",
+                g.steps,
+                networks.display()
+            ),
         ),
         None if evaluating => (s.walk, "greedy walk".to_string()),
         None => (
