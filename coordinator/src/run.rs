@@ -578,11 +578,10 @@ impl Episodes {
 fn greedy_so_far(run: &Path) -> String {
     match run_dir::read_json::<run_dir::Greedy>(run, run_dir::GREEDY) {
         Ok(g) => format!(
-            "  greedy {:.3} m/s at {} steps ({} the bar {:.2})",
+            "  greedy {:.3} m/s at {} steps ({} the walking bar)",
             g.speed_m_s,
             g.steps,
-            if g.meets_bar { "meets" } else { "below" },
-            run_dir::WALK_BAR_SPEED
+            if g.meets_bar { "meets" } else { "misses" },
         ),
         Err(_) => String::new(),
     }

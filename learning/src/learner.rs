@@ -269,6 +269,33 @@ struct ManifestEntry {
     crc32: u32,
 }
 
+/// Puts the networks in `networks` (what [`Learner::snapshot`] wrote for a greedy evaluation)
+/// into the complete checkpoint `dir` in place of its own, keeping the rest of it (replay
+/// buffer, optimizers, counters): a training that stopped at the walking bar saves the actors
+/// that met it. Written whole beside `dir`, which it replaces only when complete.
+pub fn adopt_networks(dir: &Path, networks: &Path) -> Result<(), LearnerError> {
+    let partial = run_dir::checkpoint_sibling(dir, ".partial");
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial).map_err(io("removing", &partial))?;
+    }
+    std::fs::create_dir_all(&partial).map_err(io("creating", &partial))?;
+    let copy = |from: &Path, keep: &dyn Fn(&str) -> bool| -> Result<(), LearnerError> {
+        for entry in std::fs::read_dir(from).map_err(io("listing", from))? {
+            let path = entry.map_err(io("listing", from))?.path();
+            let name = path.file_name().unwrap_or_default().to_string_lossy();
+            if path.is_file() && keep(&name) {
+                let to = partial.join(&*name);
+                std::fs::copy(&path, &to).map_err(io("copying", &path))?;
+            }
+        }
+        Ok(())
+    };
+    copy(dir, &|name| name != MANIFEST)?;
+    copy(networks, &|name| name.ends_with(".safetensors"))?;
+    write_manifest(&partial)?;
+    replace_dir(&partial, dir)
+}
+
 /// Lists every file of `dir` with its size and checksum in `manifest.json`, after making the
 /// files durable; the manifest is written (and synced) last.
 fn write_manifest(dir: &Path) -> Result<(), LearnerError> {
@@ -464,6 +491,32 @@ mod tests {
             l.learn();
         }
         l
+    }
+
+    /// A training stopped at the walking bar keeps its replay buffer but saves the actors of
+    /// the snapshot that met the bar: the checkpoint then loads (verified) with those.
+    #[test]
+    fn a_checkpoint_adopts_a_snapshot_s_networks_and_still_verifies() {
+        let run = tempfile::tempdir().unwrap();
+        let mut early = trained(run.path());
+        let snapshot = run.path().join("snap");
+        early.snapshot(&snapshot).unwrap();
+        let wanted: Vec<f32> = early.actor().parameters().collect();
+        let mut later = early;
+        for k in 0..10 {
+            let x = [0.05 * k as f32; 7];
+            later.store(&x, &[-0.5, 0.5], 1.0, &x, false);
+            later.learn();
+        }
+        later.save().unwrap();
+        assert_ne!(later.actor().parameters().collect::<Vec<_>>(), wanted);
+        let dir = run_dir::checkpoint_dir(run.path(), 0);
+        adopt_networks(&dir, &snapshot.join("group-0")).unwrap();
+        assert!(dir.join("replay.bin").is_file() && dir.join(MANIFEST).is_file());
+        let mut resume = config();
+        resume.controller.resume = Some(run.path().to_path_buf());
+        let mut loaded = Learner::new(&resume, PolicyKind::SingleLeg, 0, None, 0).unwrap();
+        assert_eq!(loaded.actor().parameters().collect::<Vec<_>>(), wanted);
     }
 
     #[test]

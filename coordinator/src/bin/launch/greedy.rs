@@ -248,11 +248,19 @@ impl GreedyEvaluations {
         let Ok(mut summary) = run_dir::read_summary(&self.run) else {
             return Ok(());
         };
+        let adopted = match &self.bar {
+            Some((bar, _)) if self.stops_at_bar => {
+                self.adopt(bar.steps)?;
+                Some(bar.steps)
+            }
+            _ => None,
+        };
         if self.run.join("checkpoints").is_dir() {
             let dir = self.run.join(run_dir::EVALS).join("final");
             std::fs::create_dir_all(&dir)?;
             let snapshot = Snapshot {
-                steps: summary.steps,
+                // The steps of the actors it holds.
+                steps: adopted.unwrap_or(summary.steps),
                 wall_s: summary.wall_seconds,
                 episode: summary.episodes,
             };
@@ -271,17 +279,31 @@ impl GreedyEvaluations {
         Ok(run_dir::write_json(&self.run, run_dir::SUMMARY, &summary)?)
     }
 
-    /// The walk the run's last line reports: the one that met the bar when the training
-    /// stopped there (the saved checkpoint is an episode or so later, and need not meet it),
-    /// else the saved checkpoint's; with where its networks are.
-    pub fn walk_to_report(&self) -> Option<(&Greedy, &Summary, PathBuf)> {
-        match (&self.bar, &self.last) {
-            (Some((g, s)), _) if self.stops_at_bar => {
-                Some((g, s, run_dir::snapshot_dir(&self.run, g.steps)))
+    /// The training stopped at the bar, an episode or so after the snapshot that met it: the
+    /// checkpoint it saved takes that snapshot's networks (its replay buffer and optimizers
+    /// stay), so that what the run saved is the walk that met the bar.
+    fn adopt(&self, steps: u64) -> Result<()> {
+        let snapshot = run_dir::snapshot_dir(&self.run, steps).join("checkpoints");
+        let entries = std::fs::read_dir(&snapshot)
+            .with_context(|| format!("reading {}", snapshot.display()))?;
+        for entry in entries.flatten() {
+            let name = entry.file_name();
+            let saved = self.run.join("checkpoints").join(&name);
+            if saved.is_dir() {
+                learning::learner::adopt_networks(&saved, &entry.path()).with_context(|| {
+                    format!("putting the walk at the bar into {}", saved.display())
+                })?;
             }
-            (_, Some((g, s))) => Some((g, s, self.run.clone())),
-            _ => None,
         }
+        shared::say!(
+            "the checkpoint holds the actors that met the bar (the snapshot at {steps} steps)"
+        );
+        Ok(())
+    }
+
+    /// The walk the run's last line reports (the saved checkpoint's), and where it is.
+    pub fn walk_to_report(&self) -> Option<(&Greedy, &Summary, PathBuf)> {
+        self.last.as_ref().map(|(g, s)| (g, s, self.run.clone()))
     }
 }
 
