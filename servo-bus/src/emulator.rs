@@ -136,6 +136,8 @@ struct State {
     /// the AX-12A's timing (wire time and return delay) that write was.
     reply: shared::latency::LatencyStats,
     reply_late: shared::latency::LatencyStats,
+    /// How long working out an instruction's status took (the servo state's lock included).
+    answer: shared::latency::LatencyStats,
     /// Status packets not sent because the master had sent its next instruction before them.
     superseded: u64,
 }
@@ -180,6 +182,10 @@ pub struct Report {
     /// on a real half-duplex bus they would have collided with it. Their instructions took
     /// effect all the same.
     pub superseded_replies: u64,
+    /// How long the emulator took to work out each status (its lock, shared with the physics
+    /// thread, included), µs: the part of `reply_late_us` that is not the wake-up after the
+    /// return delay's sleep nor the write.
+    pub answer_us: shared::latency::LatencySummary,
     /// The simulated torso at the end: height (m), roll, pitch, yaw (rad).
     pub torso_height_m: f32,
     pub torso_rpy: [f32; 3],
@@ -242,6 +248,7 @@ impl Emulator {
                 corrupted: 0,
                 reply: shared::latency::LatencyStats::new(),
                 reply_late: shared::latency::LatencyStats::new(),
+                answer: shared::latency::LatencyStats::new(),
                 superseded: 0,
             })),
             faults,
@@ -289,6 +296,7 @@ impl Emulator {
         let mut buf = [0u8; 512];
         let mut wire_free = Instant::now();
         let (mut replies, mut late) = (LatencyStats::new(), LatencyStats::new());
+        let mut answering = LatencyStats::new();
         let mut superseded = 0;
         while !self.stop.load(Ordering::Relaxed) {
             if !readable(port, 50)? {
@@ -308,10 +316,12 @@ impl Emulator {
             decoder.push(&buf[..n]);
             while let Some(p) = decoder.packet() {
                 let start = wire_free.max(arrived);
+                let answered = Instant::now();
                 let (reply, bytes) = match p {
                     Ok(p) => (self.answer(&p, &mut rng, &joints), p.bytes().len()),
                     Err(e) => (self.corrupt_instruction(e, &joints), 6),
                 };
+                answering.record(answered.elapsed().as_nanos() as u64);
                 let done = start + micros(wire_us(bytes, self.baud));
                 wire_free = done;
                 if let Some((packet, delay_us)) = reply {
@@ -341,6 +351,7 @@ impl Emulator {
         let mut state = self.state.lock().expect("emulator state");
         state.reply.merge(&replies);
         state.reply_late.merge(&late);
+        state.answer.merge(&answering);
         state.superseded += superseded;
         Ok(())
     }
@@ -431,6 +442,7 @@ impl Emulator {
             reply_us: state.reply.summary(),
             reply_late_us: state.reply_late.summary(),
             superseded_replies: state.superseded,
+            answer_us: state.answer.summary(),
             torso_height_m: state.torso_height,
             torso_rpy: state.torso_rpy,
             torso_height_powered_m: state.powered_height,
