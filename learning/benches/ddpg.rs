@@ -1,9 +1,12 @@
 //! `cargo bench -p learning --bench ddpg`: µs per DDPG update (batch 64 and 256, hidden 64; and
-//! the centralized controller's shape) and per actor forward of the control loop's policy, one thread. Prints a table and writes
+//! the centralized controller's shape), per update of DDPG, TD3 and CrossQ at the same width
+//! in the walk's shape (a tripod leg: 19 features, 3 actions, batch 128, hidden 64), and per
+//! actor forward of the control loop's policy, one thread. Prints a table and writes
 //! `target/ddpg-bench.json`.
 #![allow(clippy::too_many_lines)]
 
 use learning::ddpg::{Ddpg, DdpgConfig};
+use shared::ddpg_config::Algorithm;
 use std::time::Instant;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -44,6 +47,42 @@ fn main() {
             .collect();
         results.push((
             format!("update, obs {obs_dim}, act {act_dim}, batch {batch}"),
+            median(reps),
+        ));
+    }
+    // The learners side by side at one width: what an update costs each (TD3 and CrossQ update
+    // the actor every other critic update, so theirs is an average).
+    for algorithm in [Algorithm::Ddpg, Algorithm::Td3, Algorithm::CrossQ] {
+        let config = DdpgConfig {
+            algorithm,
+            hidden: 64,
+            batch_size: 128,
+            buffer_capacity: 10_000,
+            warmup_steps: 0,
+            ..DdpgConfig::default()
+        };
+        let (obs_dim, act_dim) = (19, 3);
+        let mut agent = Ddpg::new(config, obs_dim, act_dim, 1);
+        let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 / obs_dim as f32).collect();
+        for k in 0..2000 {
+            let a: Vec<f32> = (0..act_dim).map(|j| ((k + j) % 7) as f32 / 7.0).collect();
+            agent.replay.push(&obs, &a, 0.1, &obs, false);
+        }
+        for _ in 0..20 {
+            agent.update();
+        }
+        let reps: Vec<f64> = (0..5)
+            .map(|_| {
+                let n = 100;
+                let start = Instant::now();
+                for _ in 0..n {
+                    agent.update();
+                }
+                start.elapsed().as_secs_f64() * 1e6 / n as f64
+            })
+            .collect();
+        results.push((
+            format!("update, {algorithm:?}, obs 19, act 3, batch 128, hidden 64"),
             median(reps),
         ));
     }
