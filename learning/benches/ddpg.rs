@@ -14,6 +14,31 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Median µs of one update of an agent of `config` with `obs_dim` features and `act_dim`
+/// actions, on a buffer of 2 000 transitions, after 20 updates of warm-up (7 runs of 100).
+fn update_us(config: DdpgConfig, obs_dim: usize, act_dim: usize) -> f64 {
+    let mut agent = Ddpg::new(config, obs_dim, act_dim, 1);
+    let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 / obs_dim as f32).collect();
+    for k in 0..2000 {
+        let a: Vec<f32> = (0..act_dim).map(|j| ((k + j) % 7) as f32 / 7.0).collect();
+        agent.replay.push(&obs, &a, 0.1, &obs, false);
+    }
+    for _ in 0..20 {
+        agent.update();
+    }
+    let reps: Vec<f64> = (0..7)
+        .map(|_| {
+            let n = 100;
+            let start = Instant::now();
+            for _ in 0..n {
+                agent.update();
+            }
+            start.elapsed().as_secs_f64() * 1e6 / n as f64
+        })
+        .collect();
+    median(reps)
+}
+
 fn main() {
     let (obs_dim, act_dim) = (16, 3);
     let mut results = Vec::new();
@@ -26,28 +51,9 @@ fn main() {
             warmup_steps: 0,
             ..DdpgConfig::default()
         };
-        let mut agent = Ddpg::new(config, obs_dim, act_dim, 1);
-        let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 / obs_dim as f32).collect();
-        for k in 0..2000 {
-            let a: Vec<f32> = (0..act_dim).map(|j| ((k + j) % 7) as f32 / 7.0).collect();
-            agent.replay.push(&obs, &a, 0.1, &obs, false);
-        }
-        for _ in 0..20 {
-            agent.update();
-        }
-        let reps: Vec<f64> = (0..7)
-            .map(|_| {
-                let n = 100;
-                let start = Instant::now();
-                for _ in 0..n {
-                    agent.update();
-                }
-                start.elapsed().as_secs_f64() * 1e6 / n as f64
-            })
-            .collect();
         results.push((
             format!("update, obs {obs_dim}, act {act_dim}, batch {batch}"),
-            median(reps),
+            update_us(config, obs_dim, act_dim),
         ));
     }
     // The learners side by side at one width: what an update costs each (TD3 and CrossQ update
@@ -61,29 +67,9 @@ fn main() {
             warmup_steps: 0,
             ..DdpgConfig::default()
         };
-        let (obs_dim, act_dim) = (19, 3);
-        let mut agent = Ddpg::new(config, obs_dim, act_dim, 1);
-        let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 / obs_dim as f32).collect();
-        for k in 0..2000 {
-            let a: Vec<f32> = (0..act_dim).map(|j| ((k + j) % 7) as f32 / 7.0).collect();
-            agent.replay.push(&obs, &a, 0.1, &obs, false);
-        }
-        for _ in 0..20 {
-            agent.update();
-        }
-        let reps: Vec<f64> = (0..5)
-            .map(|_| {
-                let n = 100;
-                let start = Instant::now();
-                for _ in 0..n {
-                    agent.update();
-                }
-                start.elapsed().as_secs_f64() * 1e6 / n as f64
-            })
-            .collect();
         results.push((
             format!("update, {algorithm:?}, obs 19, act 3, batch 128, hidden 64"),
-            median(reps),
+            update_us(config, 19, 3),
         ));
     }
     let mut agent = Ddpg::new(DdpgConfig::default(), obs_dim, act_dim, 1);
