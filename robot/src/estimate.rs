@@ -3,7 +3,10 @@
 //! forward kinematics of the URDF model, on flat ground), and its travel and heading (leg
 //! odometry: the standing feet move backwards under a torso that moves forwards, and turn
 //! the other way under a torso that turns; the heading drifts with the feet's slip, as
-//! odometry does, so it is the heading since the episode began). Nothing here allocates.
+//! odometry does, so it is the heading since the episode began). A robot that carries an IMU
+//! (`controller.imu`, `hardware.imu_id`) gives its roll, pitch and heading instead: the ground
+//! plane is then the one across the IMU's up through the standing feet, and [`ImuError`] is
+//! what such an IMU gets wrong. Nothing here allocates.
 //!
 //! `servo-bus` runs it on the robot's servo readings; a controller that acts on what the robot
 //! measures (`controller.observe = "robot"`) runs the same code on the simulated servos'
@@ -46,6 +49,8 @@ pub struct Estimator {
     last: Option<([Vector; LEG_COUNT], [bool; LEG_COUNT], f32, f32)>,
     position: [f32; 2],
     yaw: f32,
+    /// The IMU's heading at the episode's first read (its heading is since it powered on).
+    imu_yaw0: Option<f32>,
 }
 
 impl Estimator {
@@ -63,6 +68,7 @@ impl Estimator {
             last: None,
             position: [0.0; 2],
             yaw: 0.0,
+            imu_yaw0: None,
         }
     }
 
@@ -71,6 +77,7 @@ impl Estimator {
         self.last = None;
         self.position = [0.0; 2];
         self.yaw = 0.0;
+        self.imu_yaw0 = None;
     }
 
     /// Each foot in the torso frame, and each femur joint's position.
@@ -95,7 +102,18 @@ impl Estimator {
     /// The estimate from one read of the servos: their angles (rad) and loads (signed shares
     /// of the stall torque), with the travel since the episode began.
     pub fn update(&mut self, angle: &[f32; NUM_JOINTS], load: &[f32; NUM_JOINTS]) -> Estimate {
-        let (feet, mut e) = self.standing(angle, load);
+        self.update_with(angle, load, None)
+    }
+
+    /// [`Estimator::update`] on a robot with an IMU: its roll, pitch and heading (rad, the
+    /// heading since it powered on) replace the feet's tilt and the odometry's turn.
+    pub fn update_with(
+        &mut self,
+        angle: &[f32; NUM_JOINTS],
+        load: &[f32; NUM_JOINTS],
+        imu: Option<[f32; 3]>,
+    ) -> Estimate {
+        let (feet, mut e) = self.standing_with(angle, load, imu.map(|[r, p, _]| [r, p]));
         let mut turn = 0.0;
         if let Some((before, was, roll, pitch)) = self.last {
             let planted: [bool; LEG_COUNT] = std::array::from_fn(|l| was[l] && e.contact[l]);
@@ -106,6 +124,9 @@ impl Estimator {
             }
             // The planted feet turn one way in the torso's frame as the torso turns the other.
             turn = -turned.unwrap_or(0.0);
+            if let (Some([_, _, yaw]), Some(yaw0)) = (imu, self.imu_yaw0) {
+                turn = wrap(wrap(yaw - yaw0) - self.yaw);
+            }
             e.angular_velocity = [
                 (e.roll - roll) / self.dt,
                 (e.pitch - pitch) / self.dt,
@@ -113,6 +134,9 @@ impl Estimator {
             ];
         }
         // Travel in the frame of the episode's first heading.
+        if let Some([_, _, yaw]) = imu {
+            self.imu_yaw0.get_or_insert(yaw);
+        }
         let (sin, cos) = (self.yaw + 0.5 * turn).sin_cos();
         self.position[0] += (cos * e.velocity[0] - sin * e.velocity[1]) * self.dt;
         self.position[1] += (sin * e.velocity[0] + cos * e.velocity[1]) * self.dt;
@@ -132,6 +156,17 @@ impl Estimator {
         angle: &[f32; NUM_JOINTS],
         load: &[f32; NUM_JOINTS],
     ) -> ([Vector; LEG_COUNT], Estimate) {
+        self.standing_with(angle, load, None)
+    }
+
+    /// [`Estimator::standing`] with an IMU's roll and pitch (rad): the ground is the plane
+    /// across its up through the standing feet, and the tilt is the IMU's.
+    pub fn standing_with(
+        &self,
+        angle: &[f32; NUM_JOINTS],
+        load: &[f32; NUM_JOINTS],
+        tilt: Option<[f32; 2]>,
+    ) -> ([Vector; LEG_COUNT], Estimate) {
         let (feet, femurs) = self.feet(angle);
         let mut e = Estimate::default();
         for leg in 0..LEG_COUNT {
@@ -147,7 +182,13 @@ impl Estimator {
                 e.foot_force[leg] = load * self.stall_torque / lever;
             }
         }
-        let (mut normal, mut d) = plane(&feet, &e.contact);
+        // The world's up in the torso frame, for a torso at this roll and pitch.
+        let up = tilt.map(|[roll, pitch]| {
+            let (sr, cr) = roll.sin_cos();
+            let (sp, cp) = pitch.sin_cos();
+            Vector::new(-sp, cp * sr, cp * cr)
+        });
+        let (mut normal, mut d) = plane(&feet, &e.contact, up);
         // A loaded foot well above that plane is a swinging one (its servos carry its own
         // swing, not the body): off the ground, and out of the plane, if three others stand.
         let above = |l: usize, n: Vector, d: f32| e.contact[l] && n.dot(feet[l]) - d > LIFTED;
@@ -160,11 +201,14 @@ impl Estimator {
                 e.contact[leg] = false;
                 e.foot_force[leg] = 0.0;
             }
-            (normal, d) = plane(&feet, &e.contact);
+            (normal, d) = plane(&feet, &e.contact, up);
         }
         e.height = -d;
         e.pitch = (-normal.x).clamp(-1.0, 1.0).asin();
         e.roll = normal.y.atan2(normal.z);
+        if let Some([roll, pitch]) = tilt {
+            (e.roll, e.pitch) = (roll, pitch);
+        }
         let q = Rotation::from_euler(glamx::EulerRot::ZYX, 0.0, e.pitch, e.roll);
         e.quaternion = [q.x, q.y, q.z, q.w];
         e.position = [0.0, 0.0, e.height];
@@ -176,10 +220,14 @@ impl Estimator {
 const LIFTED: f32 = 0.012;
 
 /// The ground plane through the standing feet (or the three lowest): its upward normal `n`
-/// and `d` of `n·x = d` in the torso frame. The torso's origin is at 0 in its own frame, so it
-/// is −d above the plane.
-fn plane(feet: &[Vector; LEG_COUNT], contact: &[bool; LEG_COUNT]) -> (Vector, f32) {
-    let normal = ground_normal(feet, contact);
+/// (`up` if an IMU gives it, else the feet's least-squares plane's) and `d` of `n·x = d` in
+/// the torso frame. The torso's origin is at 0 in its own frame, so it is −d above the plane.
+fn plane(
+    feet: &[Vector; LEG_COUNT],
+    contact: &[bool; LEG_COUNT],
+    up: Option<Vector>,
+) -> (Vector, f32) {
+    let normal = up.unwrap_or_else(|| ground_normal(feet, contact));
     let standing = stance(feet, contact);
     let n = standing.iter().flatten().count().max(1) as f32;
     let d = standing
@@ -260,6 +308,55 @@ fn ground_normal(feet: &[Vector; LEG_COUNT], contact: &[bool; LEG_COUNT]) -> Vec
     Vector::new(-a, -b, 1.0).normalize()
 }
 
+/// What an IMU gets wrong, as a 9-axis fusion IMU of the BNO055's class has it in its mode
+/// without the magnetometer (the heading is since it powered on): its roll and pitch off by a
+/// bias of up to [`ImuError::TILT_BIAS_RAD`] and a white noise of σ [`ImuError::NOISE_RAD`],
+/// its heading drifting at up to [`ImuError::YAW_DRIFT_RAD_S`]. Biases and drift are drawn
+/// anew for every episode (a robot powered on again, or warmed up), the noise for every read;
+/// both from `seed`, the episode and the read's index alone, so that every process that
+/// reads the same state reads the same values.
+#[derive(Clone, Copy, Debug)]
+pub struct ImuError {
+    seed: u64,
+}
+
+impl ImuError {
+    /// Largest bias of roll and pitch, rad (1°).
+    pub const TILT_BIAS_RAD: f32 = 1.0 * std::f32::consts::PI / 180.0;
+    /// Noise of each angle, rad (σ 0.3°).
+    pub const NOISE_RAD: f32 = 0.3 * std::f32::consts::PI / 180.0;
+    /// Largest drift of the heading, rad/s (0.1°/s: 6° a minute).
+    pub const YAW_DRIFT_RAD_S: f32 = 0.1 * std::f32::consts::PI / 180.0;
+
+    pub fn new(seed: u64) -> ImuError {
+        ImuError { seed }
+    }
+
+    /// What the IMU reads of a torso at the true roll, pitch and yaw `rpy` (rad), at read
+    /// `index` of `episode`, `seconds` after the episode (or the IMU) began.
+    pub fn read(&self, episode: u64, index: u64, seconds: f32, rpy: [f32; 3]) -> [f32; 3] {
+        use rand::{Rng, SeedableRng};
+        use rand_distr::{Distribution, StandardNormal};
+        let mixed = self.seed ^ episode.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mixed);
+        let bias = Self::TILT_BIAS_RAD;
+        let roll_bias = rng.random_range(-bias..=bias);
+        let pitch_bias = rng.random_range(-bias..=bias);
+        let drift = rng.random_range(-Self::YAW_DRIFT_RAD_S..=Self::YAW_DRIFT_RAD_S);
+        // Each read's noise from its own place in the stream (16 words a read).
+        rng.set_word_pos(16 * (u128::from(index) + 1));
+        let mut noise = || {
+            let n: f32 = StandardNormal.sample(&mut rng);
+            Self::NOISE_RAD * n
+        };
+        [
+            rpy[0] + roll_bias + noise(),
+            rpy[1] + pitch_bias + noise(),
+            wrap(rpy[2] + drift * seconds + noise()),
+        ]
+    }
+}
+
 /// An AX-12A position unit: its 0..=1023 span 300°, rad.
 pub const RAD_PER_UNIT: f32 = 300.0 / 1024.0 * std::f32::consts::PI / 180.0;
 /// An AX-12A speed unit: 0.111 rpm, rad/s.
@@ -276,6 +373,9 @@ pub const LOAD_PER_UNIT: f32 = 1.0 / 1023.0;
 pub struct Senses {
     estimator: Estimator,
     stall_torque: f32,
+    /// The robot carries an IMU (`controller.imu`): what it gets wrong.
+    imu: Option<ImuError>,
+    dt: f32,
     /// The state measured last (its episode, step and what it became), for the odometry's
     /// continuity and for a state seen twice.
     last: Option<(u64, u64, shared::messages::BodyState)>,
@@ -288,8 +388,17 @@ impl Senses {
         Senses {
             estimator: Estimator::new(model, stall_torque, contact_load, dt),
             stall_torque,
+            imu: None,
+            dt,
             last: None,
         }
+    }
+
+    /// The robot carries an IMU whose errors are drawn from `seed`: roll, pitch and heading
+    /// are its readings (the torso's true ones with [`ImuError`]'s), not the feet's.
+    pub fn with_imu(mut self, seed: u64) -> Senses {
+        self.imu = Some(ImuError::new(seed));
+        self
     }
 
     /// The senses of a run whose controllers act on them (`controller.observe = "robot"`):
@@ -303,12 +412,17 @@ impl Senses {
             shared::hardware::HardwareConfig::default().contact_load,
             |h| h.contact_load,
         );
-        Ok(Some(Senses::new(
+        let senses = Senses::new(
             &model,
             config.sim.servo.stall_torque,
             contact_load,
             config.control_dt() as f32,
-        )))
+        );
+        Ok(Some(if config.controller.imu {
+            senses.with_imu(config.seed)
+        } else {
+            senses
+        }))
     }
 
     /// `state` as the robot would have measured it (in place).
@@ -336,17 +450,21 @@ impl Senses {
         let load =
             (state.joint_torque).map(|t| quantise((t / stall).clamp(-1.0, 1.0), LOAD_PER_UNIT));
         state.joint_torque = load.map(|l| l * stall);
-        let e = self.estimator.update(&state.joint_angle, &load);
+        let imu = (self.imu).map(|i| i.read(episode, step, step as f32 * self.dt, state.torso_rpy));
+        let e = self.estimator.update_with(&state.joint_angle, &load, imu);
         state.foot_contact = e.contact.map(u8::from);
         state.foot_force = e.foot_force;
         state.torso_position[2] = e.height;
         state.torso_rpy = [e.roll, e.pitch, e.yaw];
         state.torso_quaternion = e.quaternion;
         use shared::messages::estimated;
-        state.estimated = estimated::JOINT_TORQUE
-            | estimated::FOOT_CONTACT
-            | estimated::TORSO_HEIGHT_TILT
-            | estimated::YAW_ODOMETRY;
+        let heading = if imu.is_some() {
+            estimated::IMU
+        } else {
+            estimated::YAW_ODOMETRY
+        };
+        state.estimated =
+            estimated::JOINT_TORQUE | estimated::FOOT_CONTACT | estimated::TORSO_HEIGHT_TILT | heading;
         self.last = Some((episode, step, *state));
     }
 }

@@ -52,6 +52,12 @@ pub enum BusError {
     },
     #[error("{servo} is model {model}, not an AX-12A (12)")]
     Model { servo: String, model: u16 },
+    #[error(
+        "id {id} (hardware.imu_id) is model {model}, not the IMU this bus reads ({}: \
+         docs/hardware.md, An IMU)",
+        crate::imu::MODEL
+    )]
+    ImuModel { id: u8, model: u16 },
     #[error("{0}")]
     Other(String),
 }
@@ -105,6 +111,9 @@ pub struct Chain {
 pub type Who = (u8, usize);
 
 fn name(who: Who) -> String {
+    if who.1 == crate::imu::WHO {
+        return format!("the IMU (id {})", who.0);
+    }
     shared::hardware::servo_name(who.0, who.1)
 }
 

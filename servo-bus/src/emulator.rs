@@ -220,6 +220,8 @@ pub struct ServoReport {
 pub struct Emulator {
     state: Arc<Mutex<State>>,
     faults: Faults,
+    /// An IMU on the first chain (`--imu ID`): its id and what it gets wrong.
+    imu: Option<(u8, robot::estimate::ImuError)>,
     baud: u32,
     stop: Arc<AtomicBool>,
 }
@@ -252,9 +254,17 @@ impl Emulator {
                 superseded: 0,
             })),
             faults,
+            imu: None,
             baud: hardware.baud,
             stop: Arc::new(AtomicBool::new(false)),
         }
+    }
+
+    /// An IMU answers as `id` on the first chain (servo_bus::imu's table): the simulated
+    /// torso's roll, pitch and heading, with an IMU's errors drawn from `seed`.
+    pub fn with_imu(mut self, id: u8, seed: u64) -> Emulator {
+        self.imu = Some((id, robot::estimate::ImuError::new(seed)));
+        self
     }
 
     /// The flag that stops both threads.
@@ -392,6 +402,24 @@ impl Emulator {
             return None;
         }
         let id = p.id();
+        if let Some((imu, error)) = self.imu.filter(|(imu, _)| *imu == id && joints.start == 0) {
+            // Read when asked: the truth of the last physics step, as the IMU measures it.
+            let rpy = error.read(0, (since * 1e3) as u64, since as f32, state.torso_rpy);
+            let table = crate::imu::table(rpy);
+            let (error, params) = match p.code() {
+                instruction::PING => (ErrorBits(0), Vec::new()),
+                instruction::READ_DATA if p.params().len() == 2 => {
+                    let (at, len) = (usize::from(p.params()[0]), usize::from(p.params()[1]));
+                    match table.get(at..at + len) {
+                        Some(bytes) => (ErrorBits(0), bytes.to_vec()),
+                        None => (ErrorBits(ErrorBits::RANGE), Vec::new()),
+                    }
+                }
+                _ => (ErrorBits(ErrorBits::INSTRUCTION), Vec::new()),
+            };
+            let packet = Packet::status(imu, error, &params).expect("short");
+            return Some((packet, 0));
+        }
         let targets: Vec<usize> = (0..state.servos.len())
             .filter(|&i| joints.contains(&state.servos[i].joint))
             .filter(|&i| id == BROADCAST || state.servos[i].map.id == id)

@@ -12,6 +12,7 @@ pub mod chain;
 pub mod deadman;
 pub mod emulator;
 pub mod estimate;
+pub mod imu;
 pub mod protocol;
 pub mod serve;
 pub mod servos;

@@ -337,7 +337,7 @@ impl<'a> Run<'a> {
     }
 
     fn publish(&mut self, ports: &SimPorts, r: &Readings) -> Result<()> {
-        let e = self.estimator.update(&r.angle, &r.load);
+        let e = self.estimator.update_with(&r.angle, &r.load, r.imu);
         self.fill(r, &e);
         let now = monotonic_ns();
         self.state.stamp.sent_ns = now;
@@ -364,7 +364,11 @@ impl<'a> Run<'a> {
         s.torso_linear_velocity = e.velocity;
         s.torso_angular_velocity = e.angular_velocity;
         s.deadline_misses = std::array::from_fn(|l| self.report.late_commands[l] as u32);
-        s.estimated = estimated::ROBOT;
+        s.estimated = if r.imu.is_some() {
+            estimated::ROBOT & !estimated::YAW_ODOMETRY | estimated::IMU
+        } else {
+            estimated::ROBOT
+        };
         let rep = &mut self.report;
         rep.max_temperature_c = rep
             .max_temperature_c

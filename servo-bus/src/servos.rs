@@ -3,6 +3,7 @@
 
 use crate::ax12::{self, JointMap, address, u16_at};
 use crate::chain::{BusError, Chain, ChainStats};
+use crate::imu;
 use crate::protocol::{BROADCAST, Packet};
 use shared::NUM_JOINTS;
 use shared::hardware::HardwareConfig;
@@ -21,6 +22,8 @@ pub struct Readings {
     pub load: [f32; NUM_JOINTS],
     pub voltage: [f32; NUM_JOINTS],
     pub temperature: [u8; NUM_JOINTS],
+    /// The IMU's roll, pitch and heading since it powered on, rad (`hardware.imu_id`).
+    pub imu: Option<[f32; 3]>,
 }
 
 /// One servo's answer to the dry run.
@@ -53,6 +56,8 @@ pub struct ServoSet {
     read_once: [bool; NUM_JOINTS],
     /// Whether a missed read may stand in for a step (set by `lenient`).
     lenient: bool,
+    /// The IMU's missed reads in a row (it is read on the first chain, after the servos).
+    imu_missed: u32,
 }
 
 impl ServoSet {
@@ -81,6 +86,7 @@ impl ServoSet {
             missed: [0; NUM_JOINTS],
             read_once: [false; NUM_JOINTS],
             lenient: false,
+            imu_missed: 0,
         })
     }
 
@@ -117,6 +123,17 @@ impl ServoSet {
                     position: u16_at(tail, 0),
                 });
             }
+        }
+        if let (Some(id), Some((chain, _))) = (self.config.imu_id, self.chains.first_mut()) {
+            let who = (id, imu::WHO);
+            chain.request(&Packet::ping(id), who, 0)?;
+            let head = chain.request(&Packet::read(id, address::MODEL_NUMBER, 2), who, 2)?;
+            let model = u16_at(head.params(), 0);
+            if model != imu::MODEL {
+                return Err(BusError::ImuModel { id, model });
+            }
+            let reply = chain.request(&imu_read(id), who, imu::ATTITUDE_LEN.into())?;
+            self.last.imu = Some(imu::decode(reply.params()));
         }
         Ok(out)
     }
@@ -162,9 +179,40 @@ impl ServoSet {
         self.lenient = true;
     }
 
-    /// Reads every servo's position, speed, load, voltage and temperature. Chains of their own
-    /// (`bus = "per-leg"`) are read at once, each on a thread of its own for the read.
+    /// Reads every servo's position, speed, load, voltage and temperature, and the IMU's
+    /// attitude if there is one. Chains of their own (`bus = "per-leg"`) are read at once,
+    /// each on a thread of its own for the read; the IMU after them, on the first.
     pub fn read(&mut self) -> Result<&Readings, BusError> {
+        self.read_servos()?;
+        self.read_imu()?;
+        Ok(&self.last)
+    }
+
+    /// The IMU's part of a read: a missed one keeps its last reading as a servo's does.
+    fn read_imu(&mut self) -> Result<(), BusError> {
+        let (Some(id), Some((chain, _))) = (self.config.imu_id, self.chains.first_mut()) else {
+            return Ok(());
+        };
+        let allowed = if self.lenient {
+            self.config.missed_reads
+        } else {
+            0
+        };
+        match chain.request(&imu_read(id), (id, imu::WHO), imu::ATTITUDE_LEN.into()) {
+            Ok(reply) => {
+                self.imu_missed = 0;
+                self.last.imu = Some(imu::decode(reply.params()));
+            }
+            Err(e) if e.is_transient() && self.last.imu.is_some() && self.imu_missed < allowed => {
+                self.imu_missed += 1;
+                chain.stats.missed_reads += 1;
+            }
+            Err(e) => return Err(e),
+        }
+        Ok(())
+    }
+
+    fn read_servos(&mut self) -> Result<(), BusError> {
         let maps = &self.maps;
         let allowed = if self.lenient {
             self.config.missed_reads
@@ -183,7 +231,7 @@ impl ServoSet {
             };
             servos.read_chain(chain, joints)?;
             self.last_read_spans.push((start, Instant::now()));
-            return Ok(&self.last);
+            return Ok(());
         }
         let now = Instant::now();
         let mut parts = [self.last; shared::LEG_COUNT];
@@ -218,7 +266,7 @@ impl ServoSet {
         self.last_read_spans
             .extend_from_slice(&spans[..self.chains.len()]);
         self.merge(&parts, &missed, &read_once);
-        Ok(&self.last)
+        Ok(())
     }
 
     /// Each chain's part of a parallel read, for the joints on it.
@@ -375,6 +423,11 @@ impl Servos<'_> {
         }
         Ok(())
     }
+}
+
+/// The IMU's attitude read.
+fn imu_read(id: u8) -> Packet {
+    Packet::read(id, imu::ATTITUDE, imu::ATTITUDE_LEN)
 }
 
 /// Joint `j`'s reading from the 8 bytes from its present position on (`p`).

@@ -17,6 +17,7 @@ fn readings(sim: &Simulation) -> Readings {
         load: s.joint_torque.map(|t| t / stall),
         voltage: [12.0; NUM_JOINTS],
         temperature: [35; NUM_JOINTS],
+        imu: None,
     }
 }
 
@@ -162,20 +163,22 @@ fn leg_odometry_follows_the_torso_over_planted_feet() {
     );
 }
 
-/// While a tripod gait walks, the robot's senses (`robot::estimate::Senses`, what a controller
-/// with `controller.observe = "robot"` acts on) follow the simulated truth: the torso's height
-/// and tilt within a centimetre and a few degrees on average, which feet stand, and the
-/// heading since the start, by leg odometry, within a few degrees.
-#[test]
-fn while_walking_the_robots_senses_follow_the_truth() {
-    let mut sim = simulation();
-    let model = sim.model().clone();
-    let stall = sim.config().servo.stall_torque;
-    let mut senses = robot::estimate::Senses::new(&model, stall, 0.07, 0.02);
+/// How far the robot's senses were from the simulated truth over 3 s of the scripted tripod
+/// gait: the height's mean and worst error (m), the tilt's and the heading's mean error (rad),
+/// and the share of feet whose contact agrees.
+struct SensesError {
+    height: f64,
+    worst_height: f32,
+    tilt: f64,
+    heading: f64,
+    contact: f64,
+}
+
+fn senses_while_walking(mut senses: robot::estimate::Senses, sim: &mut Simulation) -> SensesError {
     let standing = sim_server::pose::joint_angles(InitialPose::Standing);
-    settle(&mut sim, &standing, 500);
+    settle(sim, &standing, 500);
     let (mut height, mut tilt, mut contact, mut n) = (0.0f64, 0.0f64, 0usize, 0usize);
-    let (mut heading, yaw0) = (0.0f64, sim.sensors().torso_rpy[2]);
+    let (mut heading, mut yaw0) = (0.0f64, 0.0);
     let mut worst = 0.0f32;
     for step in 0..200 {
         let t = step as f32 * 0.02;
@@ -195,7 +198,7 @@ fn while_walking_the_robots_senses_follow_the_truth() {
             pose[j + 1] = 0.3 + if s < 0.5 { 0.4 * a.sin() } else { 0.0 };
             pose[j + 2] = -0.2;
         }
-        settle(&mut sim, &pose, 20);
+        settle(sim, &pose, 20);
         let truth = sim.sensors().clone();
         let mut state = shared::messages::BodyState {
             stamp: shared::messages::Stamp {
@@ -205,9 +208,14 @@ fn while_walking_the_robots_senses_follow_the_truth() {
             joint_angle: truth.joint_angle,
             joint_velocity: truth.joint_velocity,
             joint_torque: truth.joint_torque,
+            // What an IMU would measure (the odometry's senses do not look).
+            torso_rpy: truth.torso_rpy,
             ..Default::default()
         };
         senses.measure(&mut state);
+        if step == 0 {
+            yaw0 = truth.torso_rpy[2]; // the heading is since the first read
+        }
         if step < 50 {
             continue; // the gait's first second: from the stand into the walk
         }
@@ -225,25 +233,64 @@ fn while_walking_the_robots_senses_follow_the_truth() {
             .count();
         n += 1;
     }
-    let (height, tilt, heading) = (height / n as f64, tilt / n as f64, heading / n as f64);
-    let agree = contact as f64 / (6 * n) as f64;
+    let e = SensesError {
+        height: height / n as f64,
+        worst_height: worst,
+        tilt: tilt / n as f64,
+        heading: heading / n as f64,
+        contact: contact as f64 / (6 * n) as f64,
+    };
     eprintln!(
         "while walking: height off by {:.1} mm on average ({:.1} mm at worst), tilt by {:.2}°, \
-         contact agrees {:.0} %, heading (leg odometry) off by {:.2}°",
-        height * 1e3,
-        worst * 1e3,
-        tilt.to_degrees(),
-        agree * 100.0,
-        heading.to_degrees()
+         contact agrees {:.0} %, heading off by {:.2}°",
+        e.height * 1e3,
+        e.worst_height * 1e3,
+        e.tilt.to_degrees(),
+        e.contact * 100.0,
+        e.heading.to_degrees()
     );
+    e
+}
+
+/// While a tripod gait walks, the robot's senses (`robot::estimate::Senses`, what a controller
+/// with `controller.observe = "robot"` acts on) follow the simulated truth: the torso's height
+/// and tilt within a centimetre and a few degrees on average, which feet stand, and the
+/// heading since the start, by leg odometry, within a few degrees.
+#[test]
+fn while_walking_the_robots_senses_follow_the_truth() {
+    let mut sim = simulation();
+    let (model, stall) = (sim.model().clone(), sim.config().servo.stall_torque);
+    let senses = robot::estimate::Senses::new(&model, stall, 0.07, 0.02);
+    let e = senses_while_walking(senses, &mut sim);
     assert!(
-        heading < 5f64.to_radians(),
-        "heading off by {heading} rad on average"
+        e.heading < 5f64.to_radians(),
+        "heading off by {} rad on average",
+        e.heading
     );
-    assert!(height < 0.01, "height off by {height} m on average");
+    assert!(e.height < 0.01, "height off by {} m on average", e.height);
     assert!(
-        tilt < 4f64.to_radians(),
-        "tilt off by {tilt} rad on average"
+        e.tilt < 4f64.to_radians(),
+        "tilt off by {} rad on average",
+        e.tilt
     );
-    assert!(agree > 0.8, "contact agrees {agree}");
+    assert!(e.contact > 0.8, "contact agrees {}", e.contact);
+}
+
+/// With an IMU (`controller.imu`), the tilt and the heading are the IMU's: within its bias of
+/// 1° and its drift, and the height over its up as close as the feet's own plane gives it.
+#[test]
+fn while_walking_with_an_imu_the_tilt_and_heading_are_the_imus() {
+    let mut sim = simulation();
+    let (model, stall) = (sim.model().clone(), sim.config().servo.stall_torque);
+    let senses = robot::estimate::Senses::new(&model, stall, 0.07, 0.02).with_imu(7);
+    let e = senses_while_walking(senses, &mut sim);
+    let imu = robot::estimate::ImuError::TILT_BIAS_RAD + 3.0 * robot::estimate::ImuError::NOISE_RAD;
+    assert!(e.tilt < f64::from(imu), "tilt off by {} rad on average", e.tilt);
+    assert!(
+        e.heading < 1f64.to_radians(),
+        "heading off by {} rad on average",
+        e.heading
+    );
+    assert!(e.height < 0.01, "height off by {} m on average", e.height);
+    assert!(e.contact > 0.8, "contact agrees {}", e.contact);
 }

@@ -83,6 +83,11 @@ pub struct HardwareConfig {
     /// share of the maximum torque (standing on six feet they add up to 0.15, a lifted leg's
     /// to 0.03).
     pub contact_load: f32,
+    /// The id of an IMU on the (first) chain, which answers protocol 1.0 reads of its roll,
+    /// pitch and heading (docs/hardware.md, *An IMU*; `dxl-emulator --imu ID` emulates one).
+    /// Unset: the robot has none, and roll, pitch and heading are the feet's estimate. A walk
+    /// trained with `controller.imu = true` needs one.
+    pub imu_id: Option<u8>,
 }
 
 /// The PhantomX MK-II's servo ids: front, middle, rear rows of 6 (1–6, 7–12, 13–18), in each
@@ -120,6 +125,7 @@ impl Default for HardwareConfig {
             torque_limit: 1.0,
             pose_speed: 1.0,
             contact_load: 0.07,
+            imu_id: None,
         }
     }
 }
@@ -145,6 +151,11 @@ impl HardwareConfig {
                  1000000)",
                 self.baud
             ),
+        )?;
+        ensure(
+            self.imu_id.is_none_or(|id| id <= 253),
+            "hardware.imu_id",
+            "protocol 1.0 ids are 0..=253",
         )?;
         self.validate_ids()?;
         self.validate_ports()?;
@@ -177,6 +188,12 @@ impl HardwareConfig {
                 "hardware.ids",
                 format!("joint {j} has id {id}: protocol 1.0 ids are 0..=253"),
             )?;
+            if self.imu_id == Some(id) {
+                return Err(ConfigError::invalid(
+                    "hardware.imu_id",
+                    format!("id {id} is joint {j}'s servo's"),
+                ));
+            }
             if let Some(k) = self.ids[..j].iter().position(|&other| other == id) {
                 return Err(ConfigError::invalid(
                     "hardware.ids",

@@ -119,6 +119,9 @@ pub mod estimated {
     /// Yaw: the heading since the episode began, by leg odometry (the stance feet's turn
     /// under the torso); it drifts with the feet's slip. Without an IMU there is no other.
     pub const YAW_ODOMETRY: u32 = 1 << 5;
+    /// Roll, pitch and yaw: an IMU's (`hardware.imu_id`): its tilt replaces the stance feet's
+    /// and its heading since the episode began the odometry's (`YAW_ODOMETRY` is then clear).
+    pub const IMU: u32 = 1 << 6;
     /// Everything `servo-bus` estimates.
     pub const ROBOT: u32 = JOINT_TORQUE
         | FOOT_CONTACT
@@ -141,6 +144,7 @@ pub mod estimated {
                 "torso angular velocity (tilt differences)",
             ),
             (YAW_ODOMETRY, "yaw (leg odometry)"),
+            (IMU, "roll, pitch, yaw (IMU)"),
         ]
         .into_iter()
         .filter(|(bit, _)| bits & bit != 0)

@@ -212,6 +212,11 @@ pub struct ControllerConfig {
     /// (`robot::estimate`), and the yaw by leg odometry. The rewards and the episode ends stay
     /// the simulator's.
     pub observe: Observe,
+    /// DDPG, `observe = "robot"`: the robot carries an IMU, and the controllers' roll, pitch
+    /// and (with `heading`) heading are its readings, with an IMU's bias, noise and drift
+    /// (`robot::estimate::ImuError`), not the feet's tilt and the odometry's turn. On the
+    /// robot, `hardware.imu_id` says where it is.
+    pub imu: bool,
 }
 
 /// What the controllers act on (`controller.observe`).
@@ -251,6 +256,7 @@ impl Default for ControllerConfig {
             action_range: [crate::policy_io::POSITION_RANGE; crate::JOINTS_PER_LEG],
             action_filter: 0.0,
             observe: Observe::Sim,
+            imu: false,
         }
     }
 }
@@ -607,7 +613,11 @@ impl RunConfig {
                 "is the simulator's: a run on [hardware] meets the real ground, legs and pushes",
             )?;
         }
-        Ok(())
+        ensure(
+            !self.controller.imu || h.imu_id.is_some(),
+            "hardware.imu_id",
+            "the controllers act on an IMU (controller.imu = true): say its id on the bus",
+        )
     }
 
     /// Each leg's fault (`[faults.<leg>]`), validated.
@@ -710,6 +720,11 @@ impl RunConfig {
             !(self.task.gait_weight > 0.0 && c.kind == ControllerKind::Ddpg && !c.phase_clock),
             "task.gait_weight",
             "rewards feet for following their gait phase: it needs controller.phase_clock = true",
+        )?;
+        ensure(
+            !c.imu || c.observe == Observe::Robot,
+            "controller.imu",
+            "is an IMU among the robot's senses: it needs controller.observe = \"robot\"",
         )?;
         let robot = if c.observe == Observe::Robot {
             Observe::ROBOT_LEG_FEATURES
@@ -888,6 +903,15 @@ mod tests {
             (
                 "[controller]\nphase_clock = true\nheading = true\n[controller.ddpg]\nhidden = 78",
                 "1..=77",
+            ),
+            ("[controller]\nimu = true", "controller.imu"),
+            (
+                "[controller]\nkind = \"ddpg\"\nobserve = \"robot\"\nimu = true\n[sim]\nactuation = \"position\"\n[hardware]\nport = \"/dev/null\"",
+                "hardware.imu_id",
+            ),
+            (
+                "[hardware]\nport = \"/dev/null\"\nimu_id = 7",
+                "hardware.imu_id",
             ),
             ("record = \"some\"", "unknown record mode"),
             ("[faults.L1]\nmode = \"broken\"", "broken"),

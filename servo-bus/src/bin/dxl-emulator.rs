@@ -48,7 +48,12 @@ struct Cli {
     /// `ID:S`: that servo is overloaded S seconds after the start (repeatable).
     #[arg(long, value_parser = pair::<f64>)]
     overload: Vec<(u8, f64)>,
-    /// Seed of the corrupt checksums.
+    /// An IMU answers as this id on the (first) terminal: the simulated torso's roll, pitch
+    /// and heading in servo_bus::imu's table, with an IMU's bias, noise and drift (the
+    /// robot's `hardware.imu_id`; docs/hardware.md, An IMU).
+    #[arg(long)]
+    imu: Option<u8>,
+    /// Seed of the corrupt checksums and of the IMU's errors.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Write a JSON report of every servo here when stopped.
@@ -83,6 +88,11 @@ fn main() -> Result<()> {
     };
     let hardware = config.hardware.clone().unwrap_or_default();
     let model = robot::RobotModel::load(config.sim.model.as_deref())?;
+    if let Some(id) = cli.imu
+        && let Some(j) = hardware.ids.iter().position(|&s| s == id)
+    {
+        bail!("--imu {id}: that id is joint {j}'s servo's (hardware.ids)");
+    }
     let faults = Faults {
         missing: cli.missing.clone(),
         bad_checksum_rate: cli.bad_checksum_rate,
@@ -95,7 +105,11 @@ fn main() -> Result<()> {
     // thread exists so that every thread inherits the mask.
     let signals = block_termination();
     let (ptys, links) = terminals(&cli)?;
-    let emulator = std::sync::Arc::new(Emulator::new(&hardware, faults, &model));
+    let mut emulator = Emulator::new(&hardware, faults, &model);
+    if let Some(id) = cli.imu {
+        emulator = emulator.with_imu(id, cli.seed);
+    }
+    let emulator = std::sync::Arc::new(emulator);
     let physics = emulator.spawn_physics(config.sim.clone(), model, pose);
     let serial: Vec<_> = (ptys.into_iter())
         .map(|(pty, joints)| {
