@@ -61,6 +61,10 @@ struct TrainingFile {
     terrain: Option<shared::scenario::TerrainConfig>,
     /// Pushes on the torso during this training (replacing the base's).
     perturbation: Option<shared::scenario::PerturbationConfig>,
+    /// Faults at random during this training (replacing the base's), e.g. a leg limp in a
+    /// quarter of the episodes from a step in the first half:
+    /// `random_faults = { share = 0.25, modes = ["limp"], from_step = [0, 500] }`.
+    random_faults: Option<shared::scenario::RandomFaults>,
     /// The learner of this training (replacing the base's `controller.ddpg.algorithm`): `ddpg`,
     /// `td3` or `crossq` (an ablation of learners on one policy).
     algorithm: Option<shared::ddpg_config::Algorithm>,
@@ -336,6 +340,9 @@ impl TrainingFile {
         }
         if let Some(perturbation) = &self.perturbation {
             config.perturbation = perturbation.clone();
+        }
+        if let Some(random) = &self.random_faults {
+            config.random_faults = Some(random.clone());
         }
         config.validate().map_err(|e| e.to_string())?;
         Ok(Training {

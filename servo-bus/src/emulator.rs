@@ -140,6 +140,8 @@ struct State {
     answer: shared::latency::LatencyStats,
     /// Status packets not sent because the master had sent its next instruction before them.
     superseded: u64,
+    /// Instructions the IMU answered (`--imu`).
+    imu_reads: u64,
 }
 
 /// The torso height above which the robot has stood up, m (it lies at 0.02 m and stands at
@@ -186,6 +188,8 @@ pub struct Report {
     /// thread, included), µs: the part of `reply_late_us` that is not the wake-up after the
     /// return delay's sleep nor the write.
     pub answer_us: shared::latency::LatencySummary,
+    /// Instructions the emulated IMU answered (`--imu ID`; 0 without one).
+    pub imu_reads: u64,
     /// The simulated torso at the end: height (m), roll, pitch, yaw (rad).
     pub torso_height_m: f32,
     pub torso_rpy: [f32; 3],
@@ -252,6 +256,7 @@ impl Emulator {
                 reply_late: shared::latency::LatencyStats::new(),
                 answer: shared::latency::LatencyStats::new(),
                 superseded: 0,
+                imu_reads: 0,
             })),
             faults,
             imu: None,
@@ -417,6 +422,7 @@ impl Emulator {
                 }
                 _ => (ErrorBits(ErrorBits::INSTRUCTION), Vec::new()),
             };
+            state.imu_reads += 1;
             let packet = Packet::status(imu, error, &params).expect("short");
             return Some((packet, 0));
         }
@@ -471,6 +477,7 @@ impl Emulator {
             reply_late_us: state.reply_late.summary(),
             superseded_replies: state.superseded,
             answer_us: state.answer.summary(),
+            imu_reads: state.imu_reads,
             torso_height_m: state.torso_height,
             torso_rpy: state.torso_rpy,
             torso_height_powered_m: state.powered_height,

@@ -142,6 +142,50 @@ fn the_dry_run_finds_eighteen_ax12a_and_leaves_torque_off() {
     );
 }
 
+/// An IMU on the bus (`hardware.imu_id`, `dxl-emulator --imu`): the dry run finds it and
+/// every read has its attitude, the simulated torso's within the IMU's error (the robot lies
+/// flat); an IMU the config names but the bus lacks is named at the dry run.
+#[test]
+fn an_imu_on_the_bus_is_found_and_read_and_a_missing_one_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &["--imu", "200"]);
+    let hardware = HardwareConfig {
+        imu_id: Some(200),
+        ..emulator.hardware()
+    };
+    let mut servos = ServoSet::open(&hardware, &model()).unwrap();
+    servos.check().unwrap();
+    let first = servos.last.imu.expect("the dry run read the IMU");
+    let read = servos.read().unwrap().imu.expect("a read has the IMU's attitude");
+    let report = {
+        drop(servos);
+        emulator.stop()
+    };
+    let truth: Vec<f64> = (0..3)
+        .map(|i| report["torso_rpy"][i].as_f64().unwrap())
+        .collect();
+    let error = f64::from(robot::estimate::ImuError::TILT_BIAS_RAD) + 0.02;
+    for (axis, name) in ["roll", "pitch"].iter().enumerate() {
+        for a in [first, read] {
+            let off = (f64::from(a[axis]) - truth[axis]).abs();
+            assert!(off < error, "{name} {} against the truth's {}", a[axis], truth[axis]);
+        }
+    }
+    assert!(report["imu_reads"].as_u64().unwrap() >= 4, "{}", report["imu_reads"]);
+
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &[]);
+    let hardware = HardwareConfig {
+        imu_id: Some(200),
+        ..emulator.hardware()
+    };
+    let mut servos = ServoSet::open(&hardware, &model()).unwrap();
+    let e = servos.check().expect_err("no IMU answers").to_string();
+    assert!(e.contains("the IMU (id 200) gave no answer to PING"), "{e}");
+    drop(servos);
+    emulator.stop();
+}
+
 /// With the shipped timings (3 ms reply timeout, 3 tries) the dry run and a second of control
 /// steps get every servo's answer, unless the machine starved the emulator beyond that timeout,
 /// which the emulator's own report then shows (its latest status was written later than the

@@ -505,6 +505,8 @@ pub struct RunConfig {
     pub terrain: crate::scenario::TerrainConfig,
     /// Per leg (`[faults.L1]` …): a limp, locked, weak or removed leg.
     pub faults: std::collections::BTreeMap<String, crate::scenario::FaultConfig>,
+    /// Training with faults at random (`[random_faults]`): one leg in a share of the episodes.
+    pub random_faults: Option<crate::scenario::RandomFaults>,
     /// Sideways pushes on the torso.
     pub perturbation: crate::scenario::PerturbationConfig,
     /// The real robot (see [`crate::hardware`]): with it, `servo-bus` drives the servos in
@@ -536,6 +538,7 @@ impl Default for RunConfig {
             network: crate::placement::NetworkConfig::default(),
             terrain: crate::scenario::TerrainConfig::default(),
             faults: std::collections::BTreeMap::new(),
+            random_faults: None,
             perturbation: crate::scenario::PerturbationConfig::default(),
             hardware: None,
         }
@@ -577,6 +580,14 @@ impl RunConfig {
         self.latency.validate()?;
         self.terrain.validate()?;
         self.faults()?;
+        if let Some(r) = &self.random_faults {
+            r.validate(self.episode_steps)?;
+            ensure(
+                self.faults.is_empty(),
+                "random_faults",
+                "a run has [faults.<leg>] or [random_faults], not both",
+            )?;
+        }
         self.perturbation.validate()?;
         self.validate_hardware()?;
         self.validate_network()
@@ -599,6 +610,7 @@ impl RunConfig {
                 self.terrain != crate::scenario::TerrainConfig::default(),
             ),
             ("faults", !self.faults.is_empty()),
+            ("random_faults", self.random_faults.is_some()),
             ("perturbation", self.perturbation != Default::default()),
             ("sim.fixed_torso", self.sim.fixed_torso),
             (
@@ -905,6 +917,13 @@ mod tests {
                 "1..=77",
             ),
             ("[controller]\nimu = true", "controller.imu"),
+            ("[random_faults]\nshare = 0", "random_faults.share"),
+            ("[random_faults]\nmodes = [\"weak\"]", "random_faults.modes"),
+            ("[random_faults]\nfrom_step = [9, 3]", "random_faults.from_step"),
+            (
+                "[random_faults]\n[faults.L1]\nmode = \"limp\"",
+                "not both",
+            ),
             (
                 "[controller]\nkind = \"ddpg\"\nobserve = \"robot\"\nimu = true\n[sim]\nactuation = \"position\"\n[hardware]\nport = \"/dev/null\"",
                 "hardware.imu_id",

@@ -373,6 +373,71 @@ pub fn resolve_faults(
     Ok(out)
 }
 
+/// `[random_faults]`: training with faults that come at random, so that a controller meets a
+/// lost leg: in a share of the episodes one leg, drawn at random, fails in one of `modes` at a
+/// control step drawn from `from_step`. Drawn from the run's seed and the episode alone (a
+/// lockstep run stays deterministic). Training only: an evaluation is of the faults it names.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomFaults {
+    /// Share of the episodes with a fault, in (0, 1].
+    pub share: f64,
+    /// The modes drawn among (`limp`, `locked`, `removed`; not `weak`).
+    pub modes: Vec<FaultMode>,
+    /// The control step the fault starts at: uniform in `[first, last]`.
+    pub from_step: [u64; 2],
+}
+
+impl Default for RandomFaults {
+    fn default() -> Self {
+        RandomFaults {
+            share: 0.25,
+            modes: vec![FaultMode::Limp],
+            from_step: [0, 0],
+        }
+    }
+}
+
+impl RandomFaults {
+    /// Checks every key; the error names the first bad one.
+    pub fn validate(&self, episode_steps: u64) -> Result<(), ConfigError> {
+        ensure(
+            self.share.is_finite() && self.share > 0.0 && self.share <= 1.0,
+            "random_faults.share",
+            "must be in (0, 1]",
+        )?;
+        ensure(
+            !self.modes.is_empty() && !self.modes.contains(&FaultMode::Weak),
+            "random_faults.modes",
+            "give one or more of limp, locked, removed (a weak leg needs its own torque_scale: \
+             use [faults.<leg>])",
+        )?;
+        let [first, last] = self.from_step;
+        ensure(
+            first <= last && last < episode_steps,
+            "random_faults.from_step",
+            format!("must be [first, last] with first <= last < episode_steps ({episode_steps})"),
+        )
+    }
+
+    /// The faults of `episode` of a run seeded `seed`: none, or one leg's.
+    pub fn of_episode(&self, seed: u64, episode: u64) -> [Option<Fault>; LEG_COUNT] {
+        use rand::{Rng, SeedableRng};
+        let mixed = seed ^ episode.wrapping_add(1).wrapping_mul(0xD1B5_4A32_D192_ED03);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mixed);
+        let mut out = [None; LEG_COUNT];
+        if rng.random_bool(self.share) {
+            let leg = rng.random_range(0..LEG_COUNT);
+            out[leg] = Some(Fault {
+                mode: self.modes[rng.random_range(0..self.modes.len())],
+                torque_scale: 1.0,
+                at_step: rng.random_range(self.from_step[0]..=self.from_step[1]),
+            });
+        }
+        out
+    }
+}
+
 /// The faults in words, e.g. `L1 limp, R2 weak (40 %) from step 100`; empty for none.
 pub fn describe(faults: &[Option<Fault>; LEG_COUNT]) -> String {
     let words: Vec<String> = (Leg::ALL.iter().zip(faults))

@@ -309,6 +309,14 @@ impl SimTask {
         };
         self.path.reset(&held);
         self.sim.set_commands(self.path.applied());
+        if let Some(random) = &c.random_faults {
+            // Every leg sound again, then this episode's draw.
+            for j in 0..shared::NUM_JOINTS {
+                self.sim.set_joint_mode(j, JointMode::Active);
+                self.sim.set_torque_scale(j, 1.0);
+            }
+            self.faults = random.of_episode(c.seed, self.episode);
+        }
         self.start_faults(0);
     }
 
@@ -677,6 +685,39 @@ mod tests {
         );
         let out = full_step(&mut t, 1, 0, StepEnd::Terminal);
         assert!(out.run_over && !out.publish);
+    }
+
+    /// `[random_faults]`: every episode draws its own faulty leg (share 1: always one), limp
+    /// from its start, and every other leg is sound again: the last episode's leg recovers.
+    #[test]
+    fn random_faults_limp_a_drawn_leg_in_each_episode_and_only_that_one() {
+        let mut c = config(SteppingMode::Lockstep, 40);
+        c.random_faults = Some(shared::scenario::RandomFaults {
+            share: 1.0,
+            ..Default::default()
+        });
+        c.validate().unwrap();
+        let mut t = task(&c);
+        t.start(0).unwrap();
+        let mut legs = std::collections::BTreeSet::new();
+        for episode in 0..c.episodes {
+            let drawn = c.random_faults.as_ref().unwrap().of_episode(c.seed, episode);
+            let faulty: Vec<usize> = (0..LEG_COUNT).filter(|&l| drawn[l].is_some()).collect();
+            assert_eq!(faulty.len(), 1, "one leg in episode {episode}");
+            legs.insert(faulty[0]);
+            for j in 0..shared::NUM_JOINTS {
+                let limp = j / JOINTS_PER_LEG == faulty[0];
+                let mode = t.sim.joint_mode(j);
+                assert_eq!(
+                    mode == JointMode::Disabled,
+                    limp,
+                    "joint {j} in episode {episode}: {mode:?}"
+                );
+            }
+            t.publish(0);
+            full_step(&mut t, episode, 0, StepEnd::TimeUp);
+        }
+        assert!(legs.len() >= 4, "the draws reach most legs: {legs:?}");
     }
 
     #[test]

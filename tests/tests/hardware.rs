@@ -329,19 +329,50 @@ fn a_servo_that_overheats_during_a_run_stops_it_named_with_torque_off() {
 #[test]
 fn a_walk_on_the_emulated_robot_carries_it_forward_without_a_fall() {
     let tmp = tempfile::tempdir().unwrap();
-    let emulator = Emulator::start(tmp.path(), &["--pose", "standing"]);
-    let cfg = robot_config(
-        tmp.path(),
-        &emulator,
-        "walk.toml",
-        &[("", "episodes = 1"), ("", "episode_steps = 250")],
+    let (report, _) = scripted_walk_on_the_robot(tmp.path(), &[], &[], "robot-walk");
+    assert_eq!(report["imu_reads"], 0, "no IMU on this robot");
+}
+
+/// The same walk on a robot with an IMU on its bus (`hardware.imu_id`, `dxl-emulator --imu`):
+/// the servo bus reads it at every step, and the tilt the run measured is the IMU's, within
+/// its error of the simulated truth's.
+#[test]
+fn on_a_robot_with_an_imu_the_walk_measures_the_tilt_it_had() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (report, run) =
+        scripted_walk_on_the_robot(tmp.path(), &["--imu", "200"], &[("hardware", "imu_id = 200")], "robot-imu");
+    let steps = 250;
+    assert!(
+        report["imu_reads"].as_u64().unwrap() >= steps,
+        "the IMU was read at every step: {}",
+        report["imu_reads"]
     );
-    let run = run_to_end(
-        &cfg,
-        &instance("robot-walk"),
-        &tmp.path().join("runs"),
-        Duration::from_secs(90),
+    let (header, rows) = csv(&run.join("walk.csv"));
+    let col = |name: &str| rows[0][header.iter().position(|h| h == name).unwrap()];
+    let measured = col("max_roll_deg").max(col("max_pitch_deg"));
+    let truth = report["powered"]["max_tilt_rad"].as_f64().unwrap().to_degrees();
+    assert!(
+        measured <= truth + 2.0,
+        "the run measured a tilt of {measured}° where the torso's largest was {truth}°"
     );
+}
+
+/// The scripted tripod walk for 5 s on an emulator started with `args`, its config with
+/// `extra`: checks that it went forward with no fall, returns the emulator's report and the
+/// run directory.
+fn scripted_walk_on_the_robot(
+    dir: &Path,
+    args: &[&str],
+    extra: &[(&str, &str)],
+    name: &str,
+) -> (serde_json::Value, PathBuf) {
+    let mut emulator_args = vec!["--pose", "standing"];
+    emulator_args.extend_from_slice(args);
+    let emulator = Emulator::start(dir, &emulator_args);
+    let mut changes = vec![("", "episodes = 1"), ("", "episode_steps = 250")];
+    changes.extend_from_slice(extra);
+    let cfg = robot_config(dir, &emulator, "walk.toml", &changes);
+    let run = run_to_end(&cfg, &instance(name), &dir.join("runs"), Duration::from_secs(90));
     let report = emulator.stop();
     torque_off_everywhere(&report);
     let (header, rows) = csv(&run.join("walk.csv"));
@@ -361,4 +392,5 @@ fn a_walk_on_the_emulated_robot_carries_it_forward_without_a_fall() {
         powered["max_tilt_rad"].as_f64().unwrap() < 30f64.to_radians(),
         "{powered}"
     );
+    (report, run)
 }
