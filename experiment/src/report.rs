@@ -53,6 +53,9 @@ pub struct ManifestTraining {
     pub policy: PolicyKind,
     pub seed: u64,
     pub paper: Option<(f64, f64)>,
+    /// The earlier training it starts from (`from`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<String>,
 }
 
 impl ManifestTraining {

@@ -71,6 +71,13 @@ struct TrainingFile {
     /// `[controller.ddpg]` keys of this training, replacing the base's one by one, e.g.
     /// `ddpg = { adam_beta1 = 0.5, critic_hidden = 128 }`.
     ddpg: Option<toml::Table>,
+    /// A curriculum's next stage: this training starts from the networks, optimizers and
+    /// replay buffer that an earlier training of the file (of the same policy) ended with
+    /// (`controller.resume`), and runs once that one has finished.
+    from: Option<String>,
+    /// This training's step budget (replacing the file's `total_steps`), e.g. a shorter
+    /// stage of a curriculum.
+    total_steps: Option<u64>,
 }
 
 /// `[study]`: every trained controller is evaluated again under each of these conditions.
@@ -285,6 +292,8 @@ pub struct Training {
     pub paper: Option<PaperRow>,
     /// The configuration it runs: the base with this training's policy, seed and episodes.
     pub config: RunConfig,
+    /// The earlier training of the experiment it starts from (a curriculum's stage).
+    pub from: Option<String>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -344,6 +353,9 @@ impl TrainingFile {
         if let Some(random) = &self.random_faults {
             config.random_faults = Some(random.clone());
         }
+        if let Some(steps) = self.total_steps {
+            config.total_steps = steps;
+        }
         config.validate().map_err(|e| e.to_string())?;
         Ok(Training {
             name: self.name.clone(),
@@ -351,6 +363,7 @@ impl TrainingFile {
             seed: self.seed,
             paper: self.paper,
             config,
+            from: self.from.clone(),
         })
     }
 }
@@ -437,6 +450,25 @@ impl Experiment {
             let training = t
                 .resolve(&base, (episodes, episode_steps, budget), file.wall_budget_s)
                 .map_err(|message| invalid(&entry, message.0))?;
+            if let Some(from) = &training.from {
+                let earlier = trainings.iter().find(|e: &&Training| &e.name == from);
+                match earlier {
+                    None => {
+                        let m = format!("from = \"{from}\": no earlier training of that name");
+                        return Err(invalid(&entry, m));
+                    }
+                    Some(e) if e.policy != training.policy => {
+                        let m = format!(
+                            "from = \"{from}\": that one trains {}, this one {} (its networks \
+                             would not fit)",
+                            e.policy.name(),
+                            training.policy.name()
+                        );
+                        return Err(invalid(&entry, m));
+                    }
+                    Some(_) => {}
+                }
+            }
             trainings.push(training);
         }
         let study = file
@@ -517,6 +549,34 @@ mod tests {
         );
         let err = Experiment::load(&bad, false).unwrap_err().to_string();
         assert!(err.contains("hidden_units"), "{err}");
+    }
+
+    /// A curriculum: a stage names the earlier training it starts from, of its own policy,
+    /// and may have a budget of its own and faults at random.
+    #[test]
+    fn a_stage_starts_from_an_earlier_training_of_its_policy() {
+        let dir = tempfile::tempdir().unwrap();
+        let stage = |from: &str, policy: &str| {
+            format!(
+                "[[training]]\nname = \"a\"\npolicy = \"tripod\"\nseed = 1\n\
+                 [[training]]\nname = \"b\"\npolicy = \"{policy}\"\nseed = 1\nfrom = \"{from}\"\n\
+                 total_steps = 77\nrandom_faults = {{ share = 0.5, modes = [\"limp\"], from_step = [0, 9] }}\n"
+            )
+        };
+        let e = Experiment::load(&write(dir.path(), &stage("a", "tripod")), false).unwrap();
+        let b = &e.trainings[1];
+        assert_eq!(b.from.as_deref(), Some("a"));
+        assert_eq!(b.config.total_steps, 77);
+        assert_eq!(b.config.random_faults.as_ref().unwrap().share, 0.5);
+        assert_eq!(e.trainings[0].from, None);
+        let err = Experiment::load(&write(dir.path(), &stage("c", "tripod")), false)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("no earlier training"), "{err}");
+        let err = Experiment::load(&write(dir.path(), &stage("a", "centralized")), false)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("would not fit"), "{err}");
     }
 
     #[test]

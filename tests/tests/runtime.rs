@@ -907,7 +907,8 @@ fn the_experiment_runner_reports_the_paper_measures_from_the_logs_with_figures()
     let file = tmp.path().join("tiny.toml");
     let trainings = "[[training]]\nname = \"one\"\npolicy = \"single-leg\"\nseed = 1\n\
                      paper = { mean = 0.323, sd = 0.271 }\n\
-                     [[training]]\nname = \"two\"\npolicy = \"tripod\"\nseed = 2\n";
+                     [[training]]\nname = \"two\"\npolicy = \"tripod\"\nseed = 2\n\
+                     [[training]]\nname = \"three\"\npolicy = \"tripod\"\nseed = 2\nfrom = \"two\"\n";
     std::fs::write(
         &file,
         format!(
@@ -983,6 +984,18 @@ fn the_experiment_runner_reports_the_paper_measures_from_the_logs_with_figures()
         assert!(training.join("eval").read_dir().unwrap().count() == 1);
     }
     assert!(table.contains("| 0.323 | 0.2710 |"), "{table}");
+    // A curriculum's stage waited for the training it starts from (two jobs at once) and
+    // resumed from that one's run.
+    let run_of = |name: &str| {
+        (std::fs::read_dir(dir.join(name)).unwrap().flatten())
+            .map(|e| e.path())
+            .find(|p| p.join("episodes.csv").is_file())
+            .unwrap()
+    };
+    let config = shared::RunConfig::load(&run_of("three").join("config.toml")).unwrap();
+    let two = std::fs::canonicalize(run_of("two")).unwrap();
+    assert_eq!(config.controller.resume.as_deref(), Some(two.as_path()));
+    assert!(table.lines().any(|l| l.starts_with("| three |")), "{table}");
     for fig in [
         "curves-single-leg.png",
         "curves-tripod.png",

@@ -11,7 +11,7 @@ use clap::Parser;
 use experiment::report::{self, Manifest, ManifestTraining};
 use experiment::spec::{Experiment, Study, Training};
 use shared::run_dir;
-use std::collections::VecDeque;
+use std::collections::{HashSet, VecDeque};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
@@ -211,6 +211,7 @@ fn new_plan(cli: &Cli, experiment: Experiment) -> Result<Plan> {
                 policy: t.policy,
                 seed: t.seed,
                 paper: t.paper.map(|p| (p.mean, p.sd)),
+                from: t.from.clone(),
             })
             .collect(),
         eval_episodes: experiment.eval_episodes,
@@ -271,6 +272,7 @@ fn continue_plan(dir: &Path) -> Result<Plan> {
             seed: t.seed,
             paper: t.paper(),
             config,
+            from: t.from.clone(),
         });
     }
     let quick = if manifest.quick { "-quick" } else { "" };
@@ -334,13 +336,19 @@ fn start_workers(
     ));
     let (tx, rx) = channel();
     let trainings = Arc::new(plan.trainings.clone());
+    let stages = Arc::new(Stages {
+        names: plan.trainings.iter().map(|t| t.name.clone()).collect(),
+        todo: plan.todo.iter().copied().collect(),
+        done: Mutex::new(HashSet::new()),
+    });
     let workers = (0..jobs)
         .map(|_| {
-            let (queue, tx, trainings, interrupted) = (
+            let (queue, tx, trainings, interrupted, stages) = (
                 Arc::clone(&queue),
                 tx.clone(),
                 Arc::clone(&trainings),
                 Arc::clone(interrupted),
+                Arc::clone(&stages),
             );
             let evaluations = Evaluations {
                 episodes: plan.eval_episodes,
@@ -353,21 +361,69 @@ fn start_workers(
                         break;
                     };
                     let training = &trainings[i];
-                    let result = train_and_evaluate(
-                        i,
-                        training,
-                        &launch,
-                        &dir,
-                        &evaluations,
-                        &tx,
-                        &interrupted,
-                    );
+                    let result = stages
+                        .start_from(training, &dir, &interrupted)
+                        .and_then(|()| {
+                            train_and_evaluate(
+                                i,
+                                training,
+                                &launch,
+                                &dir,
+                                &evaluations,
+                                &tx,
+                                &interrupted,
+                            )
+                        });
+                    stages.done.lock().expect("stages").insert(i);
                     let _ = tx.send(Event::Finished(i, result.map_err(|e| format!("{e:#}"))));
                 }
             })
         })
         .collect();
     (rx, workers)
+}
+
+/// The trainings of a sitting, for a curriculum's stages (`from`): which are still to run
+/// and which have ended (finished or failed).
+struct Stages {
+    names: Vec<String>,
+    todo: HashSet<usize>,
+    done: Mutex<HashSet<usize>>,
+}
+
+impl Stages {
+    /// A stage of a curriculum waits for the training it starts `from` to end (if this
+    /// sitting runs it), then its config resumes from that one's run.
+    fn start_from(&self, training: &Training, dir: &Path, interrupted: &AtomicBool) -> Result<()> {
+        let Some(from) = &training.from else {
+            return Ok(());
+        };
+        if let Some(source) = self.names.iter().position(|n| n == from) {
+            while self.todo.contains(&source) && !self.done.lock().expect("stages").contains(&source)
+            {
+                if interrupted.load(Ordering::Relaxed) {
+                    bail!("interrupted");
+                }
+                std::thread::sleep(Duration::from_millis(500));
+            }
+        }
+        let source_dir = dir.join(from);
+        let run = report::find_run(&source_dir)
+            .filter(|_| report::training_finished(&source_dir))
+            .with_context(|| {
+                format!(
+                    "`{}` starts from `{from}`, which has no finished training in {} (run it \
+                     first: --only {from})",
+                    training.name,
+                    dir.display()
+                )
+            })?;
+        let path = dir.join(&training.name).join("config.toml");
+        let mut config = shared::RunConfig::load(&path)?;
+        config.controller.resume = Some(run.canonicalize()?);
+        std::fs::write(&path, toml::to_string(&config)?)?;
+        Ok(())
+    }
 }
 
 /// What the progress line shows: each training's state and control steps done (of its step
@@ -670,6 +726,7 @@ mod tests {
             seed: 1,
             paper: None,
             config: shared::RunConfig::default(),
+            from: None,
         }
     }
 
