@@ -61,7 +61,8 @@ pub struct Cli {
     only: Vec<String>,
     /// A walking study: the experiment directories whose trained controllers it evaluates
     /// (repeatable; where a training is in several, the newest directory's). Default: every
-    /// `<from>-<time>` directory in --out (`<from>-quick-<time>` with --quick).
+    /// `<from>-<time>` directory in --out (`<from>-quick-<time>` with --quick). An experiment:
+    /// where to find the earlier training a stage starts `from` if this one does not run it.
     #[arg(long, value_name = "DIR")]
     trained: Vec<PathBuf>,
 }
@@ -304,7 +305,7 @@ fn run(cli: &Cli, plan: Plan) -> Result<bool> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
     }
-    let (rx, workers) = start_workers(&plan, jobs, &launch, &interrupted);
+    let (rx, workers) = start_workers(&plan, jobs, (&launch, &cli.trained), &interrupted);
     let mut board = Board::new(&plan.trainings, &plan.todo);
     let mut last_print = Instant::now();
     loop {
@@ -328,7 +329,7 @@ fn run(cli: &Cli, plan: Plan) -> Result<bool> {
 fn start_workers(
     plan: &Plan,
     jobs: usize,
-    launch: &Path,
+    (launch, trained): (&Path, &[PathBuf]),
     interrupted: &Arc<AtomicBool>,
 ) -> (Receiver<Event>, Vec<JoinHandle<()>>) {
     let queue = Arc::new(Mutex::new(
@@ -340,6 +341,7 @@ fn start_workers(
         names: plan.trainings.iter().map(|t| t.name.clone()).collect(),
         todo: plan.todo.iter().copied().collect(),
         done: Mutex::new(HashSet::new()),
+        elsewhere: trained.to_vec(),
     });
     let workers = (0..jobs)
         .map(|_| {
@@ -389,6 +391,9 @@ struct Stages {
     names: Vec<String>,
     todo: HashSet<usize>,
     done: Mutex<HashSet<usize>>,
+    /// Experiment directories to find an earlier training in when this one has not run it
+    /// (`--trained`), the last given first.
+    elsewhere: Vec<PathBuf>,
 }
 
 impl Stages {
@@ -407,13 +412,18 @@ impl Stages {
                 std::thread::sleep(Duration::from_millis(500));
             }
         }
-        let source_dir = dir.join(from);
-        let run = report::find_run(&source_dir)
-            .filter(|_| report::training_finished(&source_dir))
+        let finished = |d: &Path| {
+            let source = d.join(from);
+            report::find_run(&source).filter(|_| report::training_finished(&source))
+        };
+        let run = std::iter::once(dir)
+            .chain(self.elsewhere.iter().rev().map(PathBuf::as_path))
+            .find_map(finished)
             .with_context(|| {
                 format!(
                     "`{}` starts from `{from}`, which has no finished training in {} (run it \
-                     first: --only {from})",
+                     first: --only {from}, or name the experiment directory that has it: \
+                     --trained DIR)",
                     training.name,
                     dir.display()
                 )
