@@ -76,7 +76,7 @@ struct TrainingFile {
     /// (`controller.resume`), and runs once that one has finished.
     from: Option<String>,
     /// This training's step budget (replacing the file's `total_steps`), e.g. a shorter
-    /// stage of a curriculum.
+    /// stage of a curriculum; under `--quick` the `[quick]` budget holds where it is smaller.
     total_steps: Option<u64>,
 }
 
@@ -311,6 +311,7 @@ impl TrainingFile {
         base: &RunConfig,
         (episodes, steps, budget): (u64, u64, Option<u64>),
         wall_budget: Option<f64>,
+        quick: bool,
     ) -> Result<Training, Invalid> {
         if !valid_name(&self.name) {
             return Err("a name of letters, digits, - and _ is needed".into());
@@ -354,7 +355,11 @@ impl TrainingFile {
             config.random_faults = Some(random.clone());
         }
         if let Some(steps) = self.total_steps {
-            config.total_steps = steps;
+            // Under --quick the [quick] budget holds where it is the smaller.
+            config.total_steps = match budget {
+                Some(quick_budget) if quick => steps.min(quick_budget),
+                _ => steps,
+            };
         }
         config.validate().map_err(|e| e.to_string())?;
         Ok(Training {
@@ -448,7 +453,7 @@ impl Experiment {
                 return Err(invalid(&entry, "duplicate name".into()));
             }
             let training = t
-                .resolve(&base, (episodes, episode_steps, budget), file.wall_budget_s)
+                .resolve(&base, (episodes, episode_steps, budget), file.wall_budget_s, quick)
                 .map_err(|message| invalid(&entry, message.0))?;
             if let Some(from) = &training.from {
                 let earlier = trainings.iter().find(|e: &&Training| &e.name == from);
