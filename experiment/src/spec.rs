@@ -275,6 +275,23 @@ fn one() -> u64 {
     1
 }
 
+/// A curriculum's stage (`from`) starts from an earlier training of its own policy.
+fn check_stage(training: &Training, earlier: &[Training]) -> Result<(), Invalid> {
+    let Some(from) = &training.from else {
+        return Ok(());
+    };
+    match earlier.iter().find(|e| &e.name == from) {
+        None => Err(format!("from = \"{from}\": no earlier training of that name").into()),
+        Some(e) if e.policy != training.policy => Err(format!(
+            "from = \"{from}\": that one trains {}, this one {} (its networks would not fit)",
+            e.policy.name(),
+            training.policy.name()
+        )
+        .into()),
+        Some(_) => Ok(()),
+    }
+}
+
 /// Names become directory and instance names: letters, digits, `-` and `_`.
 fn valid_name(name: &str) -> bool {
     !name.is_empty()
@@ -453,27 +470,14 @@ impl Experiment {
                 return Err(invalid(&entry, "duplicate name".into()));
             }
             let training = t
-                .resolve(&base, (episodes, episode_steps, budget), file.wall_budget_s, quick)
+                .resolve(
+                    &base,
+                    (episodes, episode_steps, budget),
+                    file.wall_budget_s,
+                    quick,
+                )
                 .map_err(|message| invalid(&entry, message.0))?;
-            if let Some(from) = &training.from {
-                let earlier = trainings.iter().find(|e: &&Training| &e.name == from);
-                match earlier {
-                    None => {
-                        let m = format!("from = \"{from}\": no earlier training of that name");
-                        return Err(invalid(&entry, m));
-                    }
-                    Some(e) if e.policy != training.policy => {
-                        let m = format!(
-                            "from = \"{from}\": that one trains {}, this one {} (its networks \
-                             would not fit)",
-                            e.policy.name(),
-                            training.policy.name()
-                        );
-                        return Err(invalid(&entry, m));
-                    }
-                    Some(_) => {}
-                }
-            }
+            check_stage(&training, &trainings).map_err(|m| invalid(&entry, m.0))?;
             trainings.push(training);
         }
         let study = file

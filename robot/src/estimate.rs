@@ -463,8 +463,10 @@ impl Senses {
         } else {
             estimated::YAW_ODOMETRY
         };
-        state.estimated =
-            estimated::JOINT_TORQUE | estimated::FOOT_CONTACT | estimated::TORSO_HEIGHT_TILT | heading;
+        state.estimated = estimated::JOINT_TORQUE
+            | estimated::FOOT_CONTACT
+            | estimated::TORSO_HEIGHT_TILT
+            | heading;
         self.last = Some((episode, step, *state));
     }
 }

@@ -156,7 +156,11 @@ fn an_imu_on_the_bus_is_found_and_read_and_a_missing_one_is_named() {
     let mut servos = ServoSet::open(&hardware, &model()).unwrap();
     servos.check().unwrap();
     let first = servos.last.imu.expect("the dry run read the IMU");
-    let read = servos.read().unwrap().imu.expect("a read has the IMU's attitude");
+    let read = servos
+        .read()
+        .unwrap()
+        .imu
+        .expect("a read has the IMU's attitude");
     let report = {
         drop(servos);
         emulator.stop()
@@ -168,10 +172,19 @@ fn an_imu_on_the_bus_is_found_and_read_and_a_missing_one_is_named() {
     for (axis, name) in ["roll", "pitch"].iter().enumerate() {
         for a in [first, read] {
             let off = (f64::from(a[axis]) - truth[axis]).abs();
-            assert!(off < error, "{name} {} against the truth's {}", a[axis], truth[axis]);
+            assert!(
+                off < error,
+                "{name} {} against the truth's {}",
+                a[axis],
+                truth[axis]
+            );
         }
     }
-    assert!(report["imu_reads"].as_u64().unwrap() >= 4, "{}", report["imu_reads"]);
+    assert!(
+        report["imu_reads"].as_u64().unwrap() >= 4,
+        "{}",
+        report["imu_reads"]
+    );
 
     let dir = tempfile::tempdir().unwrap();
     let emulator = Emulator::start(dir.path(), &[]);

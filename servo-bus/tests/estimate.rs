@@ -285,7 +285,11 @@ fn while_walking_with_an_imu_the_tilt_and_heading_are_the_imus() {
     let senses = robot::estimate::Senses::new(&model, stall, 0.07, 0.02).with_imu(7);
     let e = senses_while_walking(senses, &mut sim);
     let imu = robot::estimate::ImuError::TILT_BIAS_RAD + 3.0 * robot::estimate::ImuError::NOISE_RAD;
-    assert!(e.tilt < f64::from(imu), "tilt off by {} rad on average", e.tilt);
+    assert!(
+        e.tilt < f64::from(imu),
+        "tilt off by {} rad on average",
+        e.tilt
+    );
     assert!(
         e.heading < 1f64.to_radians(),
         "heading off by {} rad on average",

@@ -919,11 +919,11 @@ mod tests {
             ("[controller]\nimu = true", "controller.imu"),
             ("[random_faults]\nshare = 0", "random_faults.share"),
             ("[random_faults]\nmodes = [\"weak\"]", "random_faults.modes"),
-            ("[random_faults]\nfrom_step = [9, 3]", "random_faults.from_step"),
             (
-                "[random_faults]\n[faults.L1]\nmode = \"limp\"",
-                "not both",
+                "[random_faults]\nfrom_step = [9, 3]",
+                "random_faults.from_step",
             ),
+            ("[random_faults]\n[faults.L1]\nmode = \"limp\"", "not both"),
             (
                 "[controller]\nkind = \"ddpg\"\nobserve = \"robot\"\nimu = true\n[sim]\nactuation = \"position\"\n[hardware]\nport = \"/dev/null\"",
                 "hardware.imu_id",

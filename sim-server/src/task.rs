@@ -701,7 +701,11 @@ mod tests {
         t.start(0).unwrap();
         let mut legs = std::collections::BTreeSet::new();
         for episode in 0..c.episodes {
-            let drawn = c.random_faults.as_ref().unwrap().of_episode(c.seed, episode);
+            let drawn = c
+                .random_faults
+                .as_ref()
+                .unwrap()
+                .of_episode(c.seed, episode);
             let faulty: Vec<usize> = (0..LEG_COUNT).filter(|&l| drawn[l].is_some()).collect();
             assert_eq!(faulty.len(), 1, "one leg in episode {episode}");
             legs.insert(faulty[0]);

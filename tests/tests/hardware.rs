@@ -339,8 +339,12 @@ fn a_walk_on_the_emulated_robot_carries_it_forward_without_a_fall() {
 #[test]
 fn on_a_robot_with_an_imu_the_walk_measures_the_tilt_it_had() {
     let tmp = tempfile::tempdir().unwrap();
-    let (report, run) =
-        scripted_walk_on_the_robot(tmp.path(), &["--imu", "200"], &[("hardware", "imu_id = 200")], "robot-imu");
+    let (report, run) = scripted_walk_on_the_robot(
+        tmp.path(),
+        &["--imu", "200"],
+        &[("hardware", "imu_id = 200")],
+        "robot-imu",
+    );
     let steps = 250;
     assert!(
         report["imu_reads"].as_u64().unwrap() >= steps,
@@ -350,7 +354,10 @@ fn on_a_robot_with_an_imu_the_walk_measures_the_tilt_it_had() {
     let (header, rows) = csv(&run.join("walk.csv"));
     let col = |name: &str| rows[0][header.iter().position(|h| h == name).unwrap()];
     let measured = col("max_roll_deg").max(col("max_pitch_deg"));
-    let truth = report["powered"]["max_tilt_rad"].as_f64().unwrap().to_degrees();
+    let truth = report["powered"]["max_tilt_rad"]
+        .as_f64()
+        .unwrap()
+        .to_degrees();
     assert!(
         measured <= truth + 2.0,
         "the run measured a tilt of {measured}° where the torso's largest was {truth}°"
@@ -372,7 +379,12 @@ fn scripted_walk_on_the_robot(
     let mut changes = vec![("", "episodes = 1"), ("", "episode_steps = 250")];
     changes.extend_from_slice(extra);
     let cfg = robot_config(dir, &emulator, "walk.toml", &changes);
-    let run = run_to_end(&cfg, &instance(name), &dir.join("runs"), Duration::from_secs(90));
+    let run = run_to_end(
+        &cfg,
+        &instance(name),
+        &dir.join("runs"),
+        Duration::from_secs(90),
+    );
     let report = emulator.stop();
     torque_off_everywhere(&report);
     let (header, rows) = csv(&run.join("walk.csv"));

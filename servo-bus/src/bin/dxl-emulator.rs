@@ -74,41 +74,11 @@ fn main() -> Result<()> {
     shared::logging::init();
     let cli = Cli::parse();
     servo_bus::fine_timers();
-    if !(0.0..=1.0).contains(&cli.bad_checksum_rate) {
-        bail!("--bad-checksum-rate must be in 0..=1");
-    }
-    let pose = match cli.pose.as_str() {
-        "lying" => shared::InitialPose::Lying,
-        "standing" => shared::InitialPose::Standing,
-        other => bail!("--pose {other}: use lying or standing"),
-    };
-    let config = match &cli.config {
-        Some(path) => RunConfig::load(path)?,
-        None => RunConfig::default(),
-    };
-    let hardware = config.hardware.clone().unwrap_or_default();
-    let model = robot::RobotModel::load(config.sim.model.as_deref())?;
-    if let Some(id) = cli.imu
-        && let Some(j) = hardware.ids.iter().position(|&s| s == id)
-    {
-        bail!("--imu {id}: that id is joint {j}'s servo's (hardware.ids)");
-    }
-    let faults = Faults {
-        missing: cli.missing.clone(),
-        bad_checksum_rate: cli.bad_checksum_rate,
-        late: cli.late.clone(),
-        silent: cli.silent.clone(),
-        overheat: cli.overheat.clone(),
-        overload: cli.overload.clone(),
-    };
+    let (emulator, config, model, pose) = emulator_of(&cli)?;
     // SIGINT and SIGTERM are taken by this thread alone (sigwait), blocked before any other
     // thread exists so that every thread inherits the mask.
     let signals = block_termination();
     let (ptys, links) = terminals(&cli)?;
-    let mut emulator = Emulator::new(&hardware, faults, &model);
-    if let Some(id) = cli.imu {
-        emulator = emulator.with_imu(id, cli.seed);
-    }
     let emulator = std::sync::Arc::new(emulator);
     let physics = emulator.spawn_physics(config.sim.clone(), model, pose);
     let serial: Vec<_> = (ptys.into_iter())
@@ -145,6 +115,43 @@ fn main() -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The emulated robot the command line and its config describe, checked (no thread yet):
+/// its servos with their faults and IMU, its config and model, and the pose it starts in.
+fn emulator_of(cli: &Cli) -> Result<(Emulator, RunConfig, robot::RobotModel, shared::InitialPose)> {
+    if !(0.0..=1.0).contains(&cli.bad_checksum_rate) {
+        bail!("--bad-checksum-rate must be in 0..=1");
+    }
+    let pose = match cli.pose.as_str() {
+        "lying" => shared::InitialPose::Lying,
+        "standing" => shared::InitialPose::Standing,
+        other => bail!("--pose {other}: use lying or standing"),
+    };
+    let config = match &cli.config {
+        Some(path) => RunConfig::load(path)?,
+        None => RunConfig::default(),
+    };
+    let hardware = config.hardware.clone().unwrap_or_default();
+    let model = robot::RobotModel::load(config.sim.model.as_deref())?;
+    if let Some(id) = cli.imu
+        && let Some(j) = hardware.ids.iter().position(|&s| s == id)
+    {
+        bail!("--imu {id}: that id is joint {j}'s servo's (hardware.ids)");
+    }
+    let faults = Faults {
+        missing: cli.missing.clone(),
+        bad_checksum_rate: cli.bad_checksum_rate,
+        late: cli.late.clone(),
+        silent: cli.silent.clone(),
+        overheat: cli.overheat.clone(),
+        overload: cli.overload.clone(),
+    };
+    let mut emulator = Emulator::new(&hardware, faults, &model);
+    if let Some(id) = cli.imu {
+        emulator = emulator.with_imu(id, cli.seed);
+    }
+    Ok((emulator, config, model, pose))
 }
 
 /// One terminal for the chain of 18, or one per leg (`--per-leg`: links `LINK-L1` …), each

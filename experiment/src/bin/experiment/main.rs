@@ -404,7 +404,8 @@ impl Stages {
             return Ok(());
         };
         if let Some(source) = self.names.iter().position(|n| n == from) {
-            while self.todo.contains(&source) && !self.done.lock().expect("stages").contains(&source)
+            while self.todo.contains(&source)
+                && !self.done.lock().expect("stages").contains(&source)
             {
                 if interrupted.load(Ordering::Relaxed) {
                     bail!("interrupted");
