@@ -38,6 +38,9 @@ pub struct Manifest {
     /// Greedy evaluation episodes after each training.
     #[serde(default = "one")]
     pub eval_episodes: u64,
+    /// Those evaluations are in the nominal world (`eval_nominal`).
+    #[serde(default)]
+    pub eval_nominal: bool,
     /// The latency study every trained controller is evaluated in (`[study]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub study: Option<crate::spec::Study>,

@@ -265,6 +265,11 @@ struct ExperimentFile {
     /// made before it existed did.
     #[serde(default)]
     stop_at_bar: bool,
+    /// The greedy evaluation after each training in the nominal world (flat ground, no delay,
+    /// no fault, no push), not under the training's own latency, ground and pushes: for
+    /// trainings under randomisation. False (the default): under the training's own.
+    #[serde(default)]
+    eval_nominal: bool,
     quick: Option<Quick>,
     #[serde(default)]
     training: Vec<TrainingFile>,
@@ -317,6 +322,8 @@ pub struct Training {
 pub struct Experiment {
     pub name: String,
     pub eval_episodes: u64,
+    /// The evaluations after the trainings are in the nominal world (`eval_nominal`).
+    pub eval_nominal: bool,
     pub trainings: Vec<Training>,
     pub study: Option<Study>,
 }
@@ -489,6 +496,7 @@ impl Experiment {
         Ok(Experiment {
             name: file.name,
             eval_episodes: file.eval_episodes,
+            eval_nominal: file.eval_nominal,
             trainings,
             study,
         })

@@ -56,17 +56,16 @@ pub struct Condition {
     pub perturbation: Option<PerturbationConfig>,
 }
 
-/// What `launch --eval-with` reads: the tables a condition replaces.
+/// What `launch --eval-with` reads: every table a condition may replace, the ones it does not
+/// name at their nominal values (flat ground, no delay, no fault, no push), so that each
+/// condition is measured in the same world but for itself, whatever randomisation the
+/// controller was trained under.
 #[derive(Serialize)]
 struct Overrides<'a> {
-    #[serde(skip_serializing_if = "Option::is_none")]
-    latency: Option<&'a LatencyConfig>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    terrain: Option<&'a TerrainConfig>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    faults: Option<&'a BTreeMap<String, FaultConfig>>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    perturbation: Option<&'a PerturbationConfig>,
+    latency: &'a LatencyConfig,
+    terrain: &'a TerrainConfig,
+    faults: &'a BTreeMap<String, FaultConfig>,
+    perturbation: &'a PerturbationConfig,
 }
 
 impl Condition {
@@ -85,12 +84,19 @@ impl Condition {
 
     /// The file `launch --eval-with` takes for this condition.
     pub fn overrides_toml(&self) -> Result<String, toml::ser::Error> {
+        let (latency, terrain) = (LatencyConfig::default(), TerrainConfig::default());
+        let (faults, perturbation) = (BTreeMap::new(), PerturbationConfig::default());
         toml::to_string(&Overrides {
-            latency: self.latency.as_ref(),
-            terrain: self.terrain.as_ref(),
-            faults: self.faults.as_ref(),
-            perturbation: self.perturbation.as_ref(),
+            latency: self.latency.as_ref().unwrap_or(&latency),
+            terrain: self.terrain.as_ref().unwrap_or(&terrain),
+            faults: self.faults.as_ref().unwrap_or(&faults),
+            perturbation: self.perturbation.as_ref().unwrap_or(&perturbation),
         })
+    }
+
+    /// The nominal world: flat ground, no delay, no fault, no push (the `none` condition).
+    pub fn nominal_toml() -> Result<String, toml::ser::Error> {
+        Condition::none().overrides_toml()
     }
 
     /// Whether a controller of `policy` can feel this condition at all. Observation delays
@@ -123,18 +129,11 @@ impl Condition {
     /// `config` under this condition, checked.
     pub fn apply(&self, config: &RunConfig) -> Result<RunConfig, shared::ConfigError> {
         let mut c = config.clone();
-        if let Some(l) = &self.latency {
-            c.latency = l.clone();
-        }
-        if let Some(t) = &self.terrain {
-            c.terrain = t.clone();
-        }
-        if let Some(f) = &self.faults {
-            c.faults = f.clone();
-        }
-        if let Some(p) = &self.perturbation {
-            c.perturbation = p.clone();
-        }
+        c.latency = self.latency.clone().unwrap_or_default();
+        c.terrain = self.terrain.clone().unwrap_or_default();
+        c.faults = self.faults.clone().unwrap_or_default();
+        c.perturbation = self.perturbation.clone().unwrap_or_default();
+        c.random_faults = None;
         c.validate()?;
         Ok(c)
     }
@@ -1146,7 +1145,19 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
             toml.contains("[faults.L1]") && toml.contains("mode = \"limp\""),
             "{toml}"
         );
-        assert!(!toml.contains("latency"), "{toml}");
+        // The tables the condition does not name are nominal, not the trained run's.
+        #[derive(serde::Deserialize)]
+        struct Read {
+            latency: LatencyConfig,
+            terrain: TerrainConfig,
+        }
+        let read: Read = toml::from_str(&toml).unwrap();
+        assert_eq!(read.latency, LatencyConfig::default(), "{toml}");
+        assert_eq!(read.terrain, TerrainConfig::default(), "{toml}");
+        let mut trained = RunConfig::default();
+        trained.latency = s.conditions[1].latency.clone().unwrap();
+        let limp = s.conditions[5].apply(&trained).unwrap();
+        assert_eq!(limp.latency, LatencyConfig::default());
         let applied = s.conditions[1].apply(&RunConfig::default()).unwrap();
         let l1 = applied.latency.leg(shared::Leg::L1);
         assert_eq!(l1.command_delay, shared::latency_knobs::Delay::Steps(1));

@@ -175,6 +175,7 @@ struct Plan {
     dir: PathBuf,
     name: String,
     eval_episodes: u64,
+    eval_nominal: bool,
     trainings: Vec<Training>,
     todo: Vec<usize>,
     study: Option<Study>,
@@ -184,6 +185,8 @@ struct Plan {
 #[derive(Clone)]
 struct Evaluations {
     episodes: u64,
+    /// In the nominal world (`eval_nominal`).
+    nominal: bool,
     study: Option<Study>,
 }
 
@@ -216,6 +219,7 @@ fn new_plan(cli: &Cli, experiment: Experiment) -> Result<Plan> {
             })
             .collect(),
         eval_episodes: experiment.eval_episodes,
+        eval_nominal: experiment.eval_nominal,
         study: experiment.study.clone(),
     };
     std::fs::write(
@@ -231,6 +235,7 @@ fn new_plan(cli: &Cli, experiment: Experiment) -> Result<Plan> {
         dir,
         name,
         eval_episodes: experiment.eval_episodes,
+        eval_nominal: experiment.eval_nominal,
         todo: (0..experiment.trainings.len()).collect(),
         trainings: experiment.trainings,
         study: experiment.study,
@@ -281,6 +286,7 @@ fn continue_plan(dir: &Path) -> Result<Plan> {
         dir: dir.to_path_buf(),
         name: format!("{}{quick}", manifest.name),
         eval_episodes: manifest.eval_episodes,
+        eval_nominal: manifest.eval_nominal,
         trainings,
         todo,
         study: manifest.study,
@@ -354,6 +360,7 @@ fn start_workers(
             );
             let evaluations = Evaluations {
                 episodes: plan.eval_episodes,
+                nominal: plan.eval_nominal,
                 study: plan.study.clone(),
             };
             let (launch, dir) = (launch.to_path_buf(), plan.dir.clone());
@@ -680,6 +687,11 @@ fn train_and_evaluate(
         .args(["--eval-episodes", &evaluations.episodes.to_string()])
         .args(["--instance", &instance("eval"), "--runs-dir"])
         .arg(tdir.join("eval"));
+    if evaluations.nominal {
+        let nominal = tdir.join("nominal.toml");
+        std::fs::write(&nominal, experiment::walking_study::Condition::nominal_toml()?)?;
+        eval.arg("--eval-with").arg(&nominal);
+    }
     launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)?;
     match &evaluations.study {
         Some(study) => run_study(study, &run, (launch, &tdir), &instance, interrupted),
