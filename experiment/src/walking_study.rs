@@ -20,7 +20,7 @@ use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use shared::RunConfig;
 use shared::latency_knobs::{Knobs, LatencyConfig};
-use shared::run_config::PolicyKind;
+use shared::run_config::{Overrides, PolicyKind};
 use shared::run_dir;
 use shared::scenario::{FaultConfig, PerturbationConfig, TerrainConfig};
 use statrs::distribution::{ContinuousCDF, StudentsT};
@@ -56,18 +56,6 @@ pub struct Condition {
     pub perturbation: Option<PerturbationConfig>,
 }
 
-/// What `launch --eval-with` reads: every table a condition may replace, the ones it does not
-/// name at their nominal values (flat ground, no delay, no fault, no push), so that each
-/// condition is measured in the same world but for itself, whatever randomisation the
-/// controller was trained under.
-#[derive(Serialize)]
-struct Overrides<'a> {
-    latency: &'a LatencyConfig,
-    terrain: &'a TerrainConfig,
-    faults: &'a BTreeMap<String, FaultConfig>,
-    perturbation: &'a PerturbationConfig,
-}
-
 impl Condition {
     fn none() -> Condition {
         Condition {
@@ -82,16 +70,22 @@ impl Condition {
         }
     }
 
+    /// Every table a condition may replace: the ones it does not name at their nominal
+    /// values, so that each condition is measured in the same world but for itself.
+    pub fn overrides(&self) -> Overrides {
+        Overrides {
+            latency: self.latency.clone(),
+            terrain: self.terrain.clone(),
+            faults: self.faults.clone(),
+            perturbation: self.perturbation.clone(),
+            hardware: None,
+        }
+        .nominal()
+    }
+
     /// The file `launch --eval-with` takes for this condition.
     pub fn overrides_toml(&self) -> Result<String, toml::ser::Error> {
-        let (latency, terrain) = (LatencyConfig::default(), TerrainConfig::default());
-        let (faults, perturbation) = (BTreeMap::new(), PerturbationConfig::default());
-        toml::to_string(&Overrides {
-            latency: self.latency.as_ref().unwrap_or(&latency),
-            terrain: self.terrain.as_ref().unwrap_or(&terrain),
-            faults: self.faults.as_ref().unwrap_or(&faults),
-            perturbation: self.perturbation.as_ref().unwrap_or(&perturbation),
-        })
+        toml::to_string(&self.overrides())
     }
 
     /// The nominal world: flat ground, no delay, no fault, no push (the `none` condition).
@@ -129,10 +123,7 @@ impl Condition {
     /// `config` under this condition, checked.
     pub fn apply(&self, config: &RunConfig) -> Result<RunConfig, shared::ConfigError> {
         let mut c = config.clone();
-        c.latency = self.latency.clone().unwrap_or_default();
-        c.terrain = self.terrain.clone().unwrap_or_default();
-        c.faults = self.faults.clone().unwrap_or_default();
-        c.perturbation = self.perturbation.clone().unwrap_or_default();
+        self.overrides().apply(&mut c);
         c.random_faults = None;
         c.validate()?;
         Ok(c)

@@ -219,6 +219,59 @@ pub struct ControllerConfig {
     pub imu: bool,
 }
 
+/// The tables an evaluation replaces in a trained run's config: a `launch --eval-with FILE`
+/// and each condition of a study. Those it leaves out stay as the run had them;
+/// [`Overrides::nominal`] gives every table, the ones left out at their nominal values.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Overrides {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency: Option<crate::latency_knobs::LatencyConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub terrain: Option<crate::scenario::TerrainConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub faults: Option<std::collections::BTreeMap<String, crate::scenario::FaultConfig>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturbation: Option<crate::scenario::PerturbationConfig>,
+    /// The real robot: a trained controller evaluated on it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hardware: Option<crate::hardware::HardwareConfig>,
+}
+
+impl Overrides {
+    /// These tables, and the simulated ones left out at their nominal values: flat ground, no
+    /// delay, no fault, no push (the world every condition of a study is measured in but for
+    /// what it names, whatever the controller was trained under).
+    pub fn nominal(self) -> Overrides {
+        Overrides {
+            latency: Some(self.latency.unwrap_or_default()),
+            terrain: Some(self.terrain.unwrap_or_default()),
+            faults: Some(self.faults.unwrap_or_default()),
+            perturbation: Some(self.perturbation.unwrap_or_default()),
+            hardware: self.hardware,
+        }
+    }
+
+    /// Replaces `config`'s tables with those given (not checked: validate after).
+    pub fn apply(&self, config: &mut RunConfig) {
+        if let Some(latency) = &self.latency {
+            config.latency = latency.clone();
+        }
+        if let Some(terrain) = &self.terrain {
+            config.terrain = terrain.clone();
+        }
+        if let Some(faults) = &self.faults {
+            config.faults = faults.clone();
+        }
+        if let Some(perturbation) = &self.perturbation {
+            config.perturbation = perturbation.clone();
+        }
+        if let Some(hardware) = &self.hardware {
+            config.hardware = Some(hardware.clone());
+        }
+    }
+}
+
 /// What the controllers act on (`controller.observe`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -843,6 +896,33 @@ impl RunConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `--eval-with`'s tables replace the run's, the rest stay; a study's are all given, the
+    /// ones a condition leaves out at their nominal values.
+    #[test]
+    fn overrides_replace_what_they_give_and_nominal_gives_the_rest_as_nominal() {
+        let mut trained = RunConfig::default();
+        trained.terrain.amplitude_m = 0.02;
+        trained.perturbation.push_n = 5.0;
+        let faults: std::collections::BTreeMap<String, crate::scenario::FaultConfig> =
+            toml::from_str("[L1]\nmode = \"limp\"").unwrap();
+        let limp = Overrides {
+            faults: Some(faults.clone()),
+            ..Overrides::default()
+        };
+        let mut c = trained.clone();
+        limp.apply(&mut c);
+        assert_eq!(c.faults, faults);
+        assert_eq!(c.terrain, trained.terrain, "left as the run had it");
+        let mut c = trained.clone();
+        limp.nominal().apply(&mut c);
+        assert_eq!(c.faults, faults);
+        assert_eq!(c.terrain, crate::scenario::TerrainConfig::default());
+        assert_eq!(
+            c.perturbation,
+            crate::scenario::PerturbationConfig::default()
+        );
+    }
     use crate::config::parse_toml;
 
     #[test]

@@ -78,34 +78,10 @@ pub fn evaluate_under(
     conditions: Option<&Path>,
     real_time: bool,
 ) -> Result<(), String> {
-    /// The tables an evaluation may replace; those a file leaves out stay as the run had them.
-    #[derive(serde::Deserialize)]
-    #[serde(deny_unknown_fields)]
-    struct Conditions {
-        latency: Option<shared::latency_knobs::LatencyConfig>,
-        terrain: Option<shared::scenario::TerrainConfig>,
-        faults: Option<std::collections::BTreeMap<String, shared::scenario::FaultConfig>>,
-        perturbation: Option<shared::scenario::PerturbationConfig>,
-        /// The real robot: a trained controller evaluated on it.
-        hardware: Option<shared::hardware::HardwareConfig>,
-    }
     if let Some(path) = conditions {
-        let c: Conditions = shared::config::load_toml(path).map_err(|e| e.to_string())?;
-        if let Some(latency) = c.latency {
-            config.latency = latency;
-        }
-        if let Some(terrain) = c.terrain {
-            config.terrain = terrain;
-        }
-        if let Some(faults) = c.faults {
-            config.faults = faults;
-        }
-        if let Some(perturbation) = c.perturbation {
-            config.perturbation = perturbation;
-        }
-        if let Some(hardware) = c.hardware {
-            config.hardware = Some(hardware);
-        }
+        let c: shared::run_config::Overrides =
+            shared::config::load_toml(path).map_err(|e| e.to_string())?;
+        c.apply(config);
     }
     if real_time {
         config.stepping.mode = shared::run_config::SteppingMode::RealTime;

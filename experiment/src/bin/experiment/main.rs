@@ -689,7 +689,10 @@ fn train_and_evaluate(
         .arg(tdir.join("eval"));
     if evaluations.nominal {
         let nominal = tdir.join("nominal.toml");
-        std::fs::write(&nominal, experiment::walking_study::Condition::nominal_toml()?)?;
+        std::fs::write(
+            &nominal,
+            experiment::walking_study::Condition::nominal_toml()?,
+        )?;
         eval.arg("--eval-with").arg(&nominal);
     }
     launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)?;
