@@ -142,6 +142,8 @@ struct State {
     superseded: u64,
     /// Instructions the IMU answered (`--imu`).
     imu_reads: u64,
+    /// A serving thread asked for a real-time priority and the kernel refused it.
+    realtime_refused: bool,
 }
 
 /// The torso height above which the robot has stood up, m (it lies at 0.02 m and stands at
@@ -190,6 +192,9 @@ pub struct Report {
     pub answer_us: shared::latency::LatencySummary,
     /// Instructions the emulated IMU answered (`--imu ID`; 0 without one).
     pub imu_reads: u64,
+    /// Whether the serving threads ran at a real-time priority (`--no-realtime`: no; or the
+    /// kernel refused it).
+    pub realtime: bool,
     /// The simulated torso at the end: height (m), roll, pitch, yaw (rad).
     pub torso_height_m: f32,
     pub torso_rpy: [f32; 3],
@@ -226,6 +231,9 @@ pub struct Emulator {
     faults: Faults,
     /// An IMU on the first chain (`--imu ID`): its id and what it gets wrong.
     imu: Option<(u8, robot::estimate::ImuError)>,
+    /// Serve at a real-time priority (`SCHED_FIFO`), as hardware keeps its timing whatever
+    /// else the machine runs.
+    realtime: bool,
     baud: u32,
     stop: Arc<AtomicBool>,
 }
@@ -257,9 +265,11 @@ impl Emulator {
                 answer: shared::latency::LatencyStats::new(),
                 superseded: 0,
                 imu_reads: 0,
+                realtime_refused: false,
             })),
             faults,
             imu: None,
+            realtime: false,
             baud: hardware.baud,
             stop: Arc::new(AtomicBool::new(false)),
         }
@@ -269,6 +279,15 @@ impl Emulator {
     /// torso's roll, pitch and heading, with an IMU's errors drawn from `seed`.
     pub fn with_imu(mut self, id: u8, seed: u64) -> Emulator {
         self.imu = Some((id, robot::estimate::ImuError::new(seed)));
+        self
+    }
+
+    /// The serving threads ask for a real-time priority (`SCHED_FIFO` 20): a status packet is
+    /// then written on time although the machine is busy (where the kernel refuses it, they
+    /// serve at the normal priority and the report says so). They block between packets and
+    /// sleep through each reply's delay, so they take no more CPU than at the normal one.
+    pub fn realtime(mut self, on: bool) -> Emulator {
+        self.realtime = on;
         self
     }
 
@@ -306,6 +325,12 @@ impl Emulator {
         seed: u64,
         joints: std::ops::Range<usize>,
     ) -> std::io::Result<()> {
+        if self.realtime {
+            let param = libc::sched_param { sched_priority: 20 };
+            // SAFETY: sets this thread's (0) policy from a sched_param we own.
+            let ok = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
+            self.state.lock().expect("emulator state").realtime_refused |= !ok;
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut decoder = Decoder::default();
         let mut buf = [0u8; 512];
@@ -478,6 +503,7 @@ impl Emulator {
             superseded_replies: state.superseded,
             answer_us: state.answer.summary(),
             imu_reads: state.imu_reads,
+            realtime: self.realtime && !state.realtime_refused,
             torso_height_m: state.torso_height,
             torso_rpy: state.torso_rpy,
             torso_height_powered_m: state.powered_height,

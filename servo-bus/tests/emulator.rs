@@ -140,6 +140,30 @@ fn the_dry_run_finds_eighteen_ax12a_and_leaves_torque_off() {
         report["instructions"].get("WRITE_DATA").is_none(),
         "{report}"
     );
+    // It served at a real-time priority wherever this machine grants one.
+    assert_eq!(report["realtime"], realtime_allowed(), "{}", report["realtime"]);
+}
+
+/// Whether the kernel grants this process a real-time priority (tried on a thread of its own).
+fn realtime_allowed() -> bool {
+    std::thread::spawn(|| {
+        let param = libc::sched_param { sched_priority: 20 };
+        // SAFETY: sets this short-lived thread's policy from a sched_param we own.
+        unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
+    })
+    .join()
+    .unwrap()
+}
+
+/// `--no-realtime`: the normal priority, as the report says.
+#[test]
+fn without_realtime_the_emulator_serves_at_the_normal_priority() {
+    let dir = tempfile::tempdir().unwrap();
+    let emulator = Emulator::start(dir.path(), &["--no-realtime"]);
+    let mut servos = ServoSet::open(&emulator.hardware(), &model()).unwrap();
+    servos.check().unwrap();
+    drop(servos);
+    assert_eq!(emulator.stop()["realtime"], false);
 }
 
 /// An IMU on the bus (`hardware.imu_id`, `dxl-emulator --imu`): the dry run finds it and

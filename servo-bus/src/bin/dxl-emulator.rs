@@ -53,6 +53,10 @@ struct Cli {
     /// robot's `hardware.imu_id`; docs/hardware.md, An IMU).
     #[arg(long)]
     imu: Option<u8>,
+    /// Serve at the normal priority: by default the serving threads ask for a real-time one
+    /// (SCHED_FIFO), so that a busy machine does not make the servos late.
+    #[arg(long)]
+    no_realtime: bool,
     /// Seed of the corrupt checksums and of the IMU's errors.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -147,7 +151,7 @@ fn emulator_of(cli: &Cli) -> Result<(Emulator, RunConfig, robot::RobotModel, sha
         overheat: cli.overheat.clone(),
         overload: cli.overload.clone(),
     };
-    let mut emulator = Emulator::new(&hardware, faults, &model);
+    let mut emulator = Emulator::new(&hardware, faults, &model).realtime(!cli.no_realtime);
     if let Some(id) = cli.imu {
         emulator = emulator.with_imu(id, cli.seed);
     }
