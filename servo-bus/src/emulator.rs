@@ -282,10 +282,11 @@ impl Emulator {
         self
     }
 
-    /// The serving threads ask for a real-time priority (`SCHED_FIFO` 20): a status packet is
-    /// then written on time although the machine is busy (where the kernel refuses it, they
-    /// serve at the normal priority and the report says so). They block between packets and
-    /// sleep through each reply's delay, so they take no more CPU than at the normal one.
+    /// The serving threads ask for a real-time priority (`SCHED_FIFO` 20), and the physics
+    /// thread for one below it (10): a status packet is then written on time although the
+    /// machine is busy (where the kernel refuses it, they run at the normal priority and the
+    /// report says so). They block between packets, sleep through each reply's delay and
+    /// between physics steps, so they take no more CPU than at the normal one.
     pub fn realtime(mut self, on: bool) -> Emulator {
         self.realtime = on;
         self
@@ -304,7 +305,13 @@ impl Emulator {
         pose: InitialPose,
     ) -> std::thread::JoinHandle<()> {
         let (state, stop, faults) = (self.state.clone(), self.stop.clone(), self.faults.clone());
+        let realtime = self.realtime;
         std::thread::spawn(move || {
+            // Below the serving threads: a status never waits behind a physics step that a
+            // busy machine has preempted while it holds the servos' state.
+            if realtime && !fifo(10) {
+                state.lock().expect("emulator state").realtime_refused = true;
+            }
             let mut sim = Simulation::new(
                 SimConfig {
                     actuation: shared::Actuation::Position,
@@ -325,11 +332,8 @@ impl Emulator {
         seed: u64,
         joints: std::ops::Range<usize>,
     ) -> std::io::Result<()> {
-        if self.realtime {
-            let param = libc::sched_param { sched_priority: 20 };
-            // SAFETY: sets this thread's (0) policy from a sched_param we own.
-            let ok = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
-            self.state.lock().expect("emulator state").realtime_refused |= !ok;
+        if self.realtime && !fifo(20) {
+            self.state.lock().expect("emulator state").realtime_refused = true;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut decoder = Decoder::default();
@@ -720,6 +724,15 @@ fn alarms(s: &mut State, faults: &Faults, since: f64) {
         }
         s.alarms[i] = bits;
     }
+}
+
+/// This thread at real-time priority `priority` (`SCHED_FIFO`); false where the kernel refuses.
+fn fifo(priority: i32) -> bool {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: sets this thread's (0) policy from a sched_param we own.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
 }
 
 fn micros(us: f64) -> Duration {
