@@ -185,4 +185,22 @@ fn greedy_evaluations_during_a_training_leave_it_unchanged_and_report_its_greedy
         "no evaluation without [training]: {}",
         outputs[1]
     );
+    // An evaluation of that run is itself the greedy walk: none of its own along the way.
+    let eval_runs = tmp.path().join("eval");
+    let mut eval = Launch::start_with(
+        &[
+            std::ffi::OsStr::new("--eval"),
+            dirs[0].as_os_str(),
+            std::ffi::OsStr::new("--eval-episodes"),
+            std::ffi::OsStr::new("1"),
+        ],
+        &instance("greedy-eval"),
+        &eval_runs,
+    );
+    let (status, out, err) = eval.wait(Duration::from_secs(60));
+    assert!(status.success(), "{out}\n{err}");
+    let eval_dir = only_run_dir(&eval_runs);
+    let config = shared::RunConfig::load(&eval_dir.join("config.toml")).unwrap();
+    assert_eq!(config.training, shared::run_config::TrainingConfig::default());
+    assert!(!eval_dir.join("evals").exists(), "{out}");
 }

@@ -57,8 +57,10 @@ fn ddpg_run_config(run: &Path, verb: &str, from: &str) -> Result<RunConfig, Stri
 pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String> {
     let mut config = ddpg_run_config(run, "evaluate", "to evaluate")?;
     config.name = format!("{}-eval", config.name);
-    // Faults at random are the training's: an evaluation is of the faults it names.
+    // Faults at random and greedy evaluations along the way are the training's: an
+    // evaluation is of the faults it names, and is itself the greedy walk.
     config.random_faults = None;
+    config.training = shared::run_config::TrainingConfig::default();
     config.episodes = episodes;
     config.total_steps = 0;
     config.wall_budget_s = 0.0;
