@@ -144,11 +144,20 @@ struct State {
     imu_reads: u64,
     /// A serving thread asked for a real-time priority and the kernel refused it.
     realtime_refused: bool,
+    /// Below this torso height the truth counts a fall, m.
+    fall_height_m: f32,
 }
 
 /// The torso height above which the robot has stood up, m (it lies at 0.02 m and stands at
 /// 0.09–0.12 m): the powered truth is counted from then, so that getting up is no fall.
 const STOOD_M: f32 = 0.07;
+
+/// How long the torso must stay below the fall height to count as a fall, s (3 control steps
+/// of 20 ms, as a run on the robot confirms a fall).
+const FALL_CONFIRM_S: f64 = 0.06;
+
+/// The walk task's fall height: 0.7 of its 0.11 m goal (configs/walk-learn.toml), m.
+pub const DEFAULT_FALL_HEIGHT_M: f32 = 0.077;
 
 /// The simulated truth while every servo had torque on, from when the robot first stood.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
@@ -161,6 +170,14 @@ pub struct Powered {
     /// The torso's lowest height, m, and largest tilt (roll or pitch), rad, over them.
     pub min_height_m: f32,
     pub max_tilt_rad: f32,
+    /// Falls in the simulated truth: the torso below the fall height (`--fall-height`) for
+    /// 60 ms or more in a row (a walk task's confirmation on the robot), counted once each;
+    /// and the seconds it spent below it.
+    pub falls: u32,
+    pub below_fall_s: f64,
+    /// How long it has been below the fall height now, s.
+    #[serde(skip)]
+    below_now_s: f64,
 }
 
 impl Powered {
@@ -266,6 +283,7 @@ impl Emulator {
                 superseded: 0,
                 imu_reads: 0,
                 realtime_refused: false,
+                fall_height_m: DEFAULT_FALL_HEIGHT_M,
             })),
             faults,
             imu: None,
@@ -289,6 +307,12 @@ impl Emulator {
     /// between physics steps, so they take no more CPU than at the normal one.
     pub fn realtime(mut self, on: bool) -> Emulator {
         self.realtime = on;
+        self
+    }
+
+    /// Below `m` the simulated torso counts as fallen (`Powered::falls`).
+    pub fn fall_height(self, m: f32) -> Emulator {
+        self.state.lock().expect("emulator state").fall_height_m = m;
         self
     }
 
@@ -628,17 +652,29 @@ fn observe_truth(s: &mut State, present: &sim_server::SensorState, dt: f64) {
             return; // still getting up from lying
         }
         let tilt = present.torso_rpy[0].abs().max(present.torso_rpy[1].abs());
+        let fall_height = s.fall_height_m;
         let p = s.powered.get_or_insert(Powered {
             from_m: [x, y],
             to_m: [x, y],
             seconds: 0.0,
             min_height_m: z,
             max_tilt_rad: tilt,
+            falls: 0,
+            below_fall_s: 0.0,
+            below_now_s: 0.0,
         });
         p.to_m = [x, y];
         p.seconds += dt;
         p.min_height_m = p.min_height_m.min(z);
         p.max_tilt_rad = p.max_tilt_rad.max(tilt);
+        if z < fall_height {
+            let before = p.below_now_s;
+            p.below_now_s += dt;
+            p.below_fall_s += dt;
+            p.falls += u32::from(before < FALL_CONFIRM_S && p.below_now_s >= FALL_CONFIRM_S);
+        } else {
+            p.below_now_s = 0.0;
+        }
     }
 }
 

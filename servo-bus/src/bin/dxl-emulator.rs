@@ -57,6 +57,10 @@ struct Cli {
     /// (SCHED_FIFO), so that a busy machine does not make the servos late.
     #[arg(long)]
     no_realtime: bool,
+    /// The torso height below which the simulated truth counts a fall (60 ms or more in a
+    /// row), m: the report's `powered.falls` (default: the walk task's, 0.7 × 0.11 m).
+    #[arg(long, default_value_t = servo_bus::emulator::DEFAULT_FALL_HEIGHT_M)]
+    fall_height: f32,
     /// Seed of the corrupt checksums and of the IMU's errors.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -151,7 +155,12 @@ fn emulator_of(cli: &Cli) -> Result<(Emulator, RunConfig, robot::RobotModel, sha
         overheat: cli.overheat.clone(),
         overload: cli.overload.clone(),
     };
-    let mut emulator = Emulator::new(&hardware, faults, &model).realtime(!cli.no_realtime);
+    if !(cli.fall_height.is_finite() && (0.0..1.0).contains(&cli.fall_height)) {
+        bail!("--fall-height {}: give a height in metres, in 0..1", cli.fall_height);
+    }
+    let mut emulator = Emulator::new(&hardware, faults, &model)
+        .realtime(!cli.no_realtime)
+        .fall_height(cli.fall_height);
     if let Some(id) = cli.imu {
         emulator = emulator.with_imu(id, cli.seed);
     }
