@@ -495,13 +495,20 @@ pub fn rows(dir: &Path, plan: &Plan) -> Vec<StudyRow> {
     rows
 }
 
-/// A training's name without its trailing `-<seed>`.
+/// A training's name without its `-<seed>` (the last part of digits alone): `tripod-2` and
+/// `tripod-1-faults` are seeds of `tripod` and of `tripod-faults`.
 pub fn controller_of(training: &str) -> String {
-    match training.rsplit_once('-') {
-        Some((head, seed)) if !seed.is_empty() && seed.chars().all(|c| c.is_ascii_digit()) => {
-            head.to_string()
-        }
-        _ => training.to_string(),
+    let parts: Vec<&str> = training.split('-').collect();
+    let seed = (parts.iter().enumerate().skip(1))
+        .rev()
+        .find(|(_, p)| !p.is_empty() && p.chars().all(|c| c.is_ascii_digit()));
+    match seed {
+        Some((i, _)) => (parts.iter().enumerate())
+            .filter(|(j, _)| *j != i)
+            .map(|(_, p)| *p)
+            .collect::<Vec<_>>()
+            .join("-"),
+        None => training.to_string(),
     }
 }
 
@@ -693,15 +700,18 @@ pub fn robustness_welch(scores: &[Robustness]) -> Option<crate::walk::Welch> {
         .map(|s| (s.policy, s.controller.as_str()))
         .collect();
     controllers.dedup();
-    let central = controllers
-        .iter()
-        .find(|(p, _)| *p == PolicyKind::Centralized)?
-        .1;
     let best = (controllers.iter())
         .filter(|(p, _)| *p != PolicyKind::Centralized)
-        .max_by(|a, b| mean(&of(a.1)).total_cmp(&mean(&of(b.1))))?
+        .max_by(|a, b| mean(&of(a.1)).total_cmp(&mean(&of(b.1))))?;
+    // The centralized controller of the same recipe (`tripod-faults` against
+    // `centralized-faults`), else the first.
+    let recipe = best.1.strip_prefix(best.0.name()).unwrap_or("");
+    let centrals = || (controllers.iter()).filter(|(p, _)| *p == PolicyKind::Centralized);
+    let central = centrals()
+        .find(|(p, c)| c.strip_prefix(p.name()) == Some(recipe))
+        .or_else(|| centrals().next())?
         .1;
-    crate::walk::welch(best, &of(best), central, &of(central))
+    crate::walk::welch(best.1, &of(best.1), central, &of(central))
 }
 
 /// The table: per condition, each policy's mean speed kept ± CI and falls per minute.
@@ -1206,6 +1216,7 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         assert_eq!(controller_of("tripod-rand-12"), "tripod-rand");
         assert_eq!(controller_of("baseline"), "baseline");
         assert_eq!(controller_of("l-"), "l-");
+        assert_eq!(controller_of("tripod-1-faults"), "tripod-faults");
     }
 
     #[test]

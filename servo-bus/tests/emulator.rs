@@ -141,7 +141,12 @@ fn the_dry_run_finds_eighteen_ax12a_and_leaves_torque_off() {
         "{report}"
     );
     // It served at a real-time priority wherever this machine grants one.
-    assert_eq!(report["realtime"], realtime_allowed(), "{}", report["realtime"]);
+    assert_eq!(
+        report["realtime"],
+        realtime_allowed(),
+        "{}",
+        report["realtime"]
+    );
 }
 
 /// Whether the kernel grants this process a real-time priority (tried on a thread of its own).

@@ -400,7 +400,10 @@ fn scripted_walk_on_the_robot(
         powered["min_height_m"].as_f64().unwrap() > 0.5 * goal,
         "the torso never fell: {powered}"
     );
-    assert_eq!(powered["falls"], 0, "no fall in the simulated truth: {powered}");
+    assert_eq!(
+        powered["falls"], 0,
+        "no fall in the simulated truth: {powered}"
+    );
     assert!(
         powered["max_tilt_rad"].as_f64().unwrap() < 30f64.to_radians(),
         "{powered}"

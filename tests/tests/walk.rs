@@ -201,6 +201,9 @@ fn greedy_evaluations_during_a_training_leave_it_unchanged_and_report_its_greedy
     assert!(status.success(), "{out}\n{err}");
     let eval_dir = only_run_dir(&eval_runs);
     let config = shared::RunConfig::load(&eval_dir.join("config.toml")).unwrap();
-    assert_eq!(config.training, shared::run_config::TrainingConfig::default());
+    assert_eq!(
+        config.training,
+        shared::run_config::TrainingConfig::default()
+    );
     assert!(!eval_dir.join("evals").exists(), "{out}");
 }

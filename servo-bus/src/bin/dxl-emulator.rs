@@ -156,7 +156,10 @@ fn emulator_of(cli: &Cli) -> Result<(Emulator, RunConfig, robot::RobotModel, sha
         overload: cli.overload.clone(),
     };
     if !(cli.fall_height.is_finite() && (0.0..1.0).contains(&cli.fall_height)) {
-        bail!("--fall-height {}: give a height in metres, in 0..1", cli.fall_height);
+        bail!(
+            "--fall-height {}: give a height in metres, in 0..1",
+            cli.fall_height
+        );
     }
     let mut emulator = Emulator::new(&hardware, faults, &model)
         .realtime(!cli.no_realtime)
