@@ -700,13 +700,15 @@ pub fn robustness_welch(scores: &[Robustness]) -> Option<crate::walk::Welch> {
         .map(|s| (s.policy, s.controller.as_str()))
         .collect();
     controllers.dedup();
+    // Of those with two seeds or more (a test needs them).
     let best = (controllers.iter())
-        .filter(|(p, _)| *p != PolicyKind::Centralized)
+        .filter(|(p, c)| *p != PolicyKind::Centralized && of(c).len() >= 2)
         .max_by(|a, b| mean(&of(a.1)).total_cmp(&mean(&of(b.1))))?;
     // The centralized controller of the same recipe (`tripod-faults` against
     // `centralized-faults`), else the first.
     let recipe = best.1.strip_prefix(best.0.name()).unwrap_or("");
-    let centrals = || (controllers.iter()).filter(|(p, _)| *p == PolicyKind::Centralized);
+    let centrals =
+        || (controllers.iter()).filter(|(p, c)| *p == PolicyKind::Centralized && of(c).len() >= 2);
     let central = centrals()
         .find(|(p, c)| c.strip_prefix(p.name()) == Some(recipe))
         .or_else(|| centrals().next())?
