@@ -167,17 +167,22 @@ pub struct Powered {
     pub to_m: [f32; 2],
     /// Emulated seconds with every servo's torque on.
     pub seconds: f64,
-    /// The torso's lowest height, m, and largest tilt (roll or pitch), rad, over them.
+    /// The torso's lowest height, m, from when it first stood above the fall height (the rise
+    /// to it from lying is not counted), and its largest tilt (roll or pitch), rad.
     pub min_height_m: f32,
     pub max_tilt_rad: f32,
-    /// Falls in the simulated truth: the torso below the fall height (`--fall-height`) for
-    /// 60 ms or more in a row (a walk task's confirmation on the robot), counted once each;
-    /// and the seconds it spent below it.
+    /// Falls in the simulated truth: once the torso has stood above the fall height
+    /// (`--fall-height`), each time it stays below it for 60 ms or more in a row (a walk
+    /// task's confirmation on the robot); and the seconds it spent below it.
     pub falls: u32,
     pub below_fall_s: f64,
     /// How long it has been below the fall height now, s.
     #[serde(skip)]
     below_now_s: f64,
+    /// Whether the torso has stood above the fall height yet (the rise from lying to it is no
+    /// fall, and the lowest height is counted from then).
+    #[serde(skip)]
+    armed: bool,
 }
 
 impl Powered {
@@ -662,17 +667,22 @@ fn observe_truth(s: &mut State, present: &sim_server::SensorState, dt: f64) {
             falls: 0,
             below_fall_s: 0.0,
             below_now_s: 0.0,
+            armed: false,
         });
         p.to_m = [x, y];
         p.seconds += dt;
-        p.min_height_m = p.min_height_m.min(z);
         p.max_tilt_rad = p.max_tilt_rad.max(tilt);
-        if z < fall_height {
+        if !p.armed {
+            p.armed = z >= fall_height;
+            p.min_height_m = z;
+        } else if z < fall_height {
+            p.min_height_m = p.min_height_m.min(z);
             let before = p.below_now_s;
             p.below_now_s += dt;
             p.below_fall_s += dt;
             p.falls += u32::from(before < FALL_CONFIRM_S && p.below_now_s >= FALL_CONFIRM_S);
         } else {
+            p.min_height_m = p.min_height_m.min(z);
             p.below_now_s = 0.0;
         }
     }
