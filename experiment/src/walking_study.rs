@@ -1157,8 +1157,10 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         let read: Read = toml::from_str(&toml).unwrap();
         assert_eq!(read.latency, LatencyConfig::default(), "{toml}");
         assert_eq!(read.terrain, TerrainConfig::default(), "{toml}");
-        let mut trained = RunConfig::default();
-        trained.latency = s.conditions[1].latency.clone().unwrap();
+        let trained = RunConfig {
+            latency: s.conditions[1].latency.clone().unwrap(),
+            ..RunConfig::default()
+        };
         let limp = s.conditions[5].apply(&trained).unwrap();
         assert_eq!(limp.latency, LatencyConfig::default());
         let applied = s.conditions[1].apply(&RunConfig::default()).unwrap();

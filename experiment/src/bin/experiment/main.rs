@@ -681,11 +681,28 @@ fn train_and_evaluate(
     }
     let run = report::find_run(&tdir).context("the training left no run directory")?;
     let _ = tx.send(Event::Evaluating(i));
+    let eval = evaluation(launch, &run, &tdir, evaluations, &instance("eval"))?;
+    launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)?;
+    match &evaluations.study {
+        Some(study) => run_study(study, &run, (launch, &tdir), &instance, interrupted),
+        None => Ok(()),
+    }
+}
+
+/// The greedy evaluation of the training in `run` into `tdir/eval` (in the nominal world with
+/// `eval_nominal`: its tables written to `tdir/nominal.toml`).
+fn evaluation(
+    launch: &Path,
+    run: &Path,
+    tdir: &Path,
+    evaluations: &Evaluations,
+    instance: &str,
+) -> Result<Command> {
     let mut eval = Command::new(launch);
     eval.arg("--eval")
-        .arg(&run)
+        .arg(run)
         .args(["--eval-episodes", &evaluations.episodes.to_string()])
-        .args(["--instance", &instance("eval"), "--runs-dir"])
+        .args(["--instance", instance, "--runs-dir"])
         .arg(tdir.join("eval"));
     if evaluations.nominal {
         let nominal = tdir.join("nominal.toml");
@@ -695,11 +712,7 @@ fn train_and_evaluate(
         )?;
         eval.arg("--eval-with").arg(&nominal);
     }
-    launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)?;
-    match &evaluations.study {
-        Some(study) => run_study(study, &run, (launch, &tdir), &instance, interrupted),
-        None => Ok(()),
-    }
+    Ok(eval)
 }
 
 /// The study: the controller trained in `run` evaluated again under each condition's knobs,
