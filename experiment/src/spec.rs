@@ -366,15 +366,14 @@ impl TrainingFile {
             table.extend(keys.clone());
             config.controller.ddpg = table.try_into().map_err(|e| format!("ddpg: {e}"))?;
         }
-        if let Some(latency) = &self.latency {
-            config.latency = latency.clone();
+        // The tables this training replaces, by the rule an evaluation's do.
+        shared::run_config::Overrides {
+            latency: self.latency.clone(),
+            terrain: self.terrain.clone(),
+            perturbation: self.perturbation.clone(),
+            ..Default::default()
         }
-        if let Some(terrain) = &self.terrain {
-            config.terrain = terrain.clone();
-        }
-        if let Some(perturbation) = &self.perturbation {
-            config.perturbation = perturbation.clone();
-        }
+        .apply(&mut config);
         if let Some(random) = &self.random_faults {
             config.random_faults = Some(random.clone());
         }
