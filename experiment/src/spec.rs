@@ -78,6 +78,10 @@ struct TrainingFile {
     /// This training's step budget (replacing the file's `total_steps`), e.g. a shorter
     /// stage of a curriculum; under `--quick` the `[quick]` budget holds where it is smaller.
     total_steps: Option<u64>,
+    /// When this training ends (replacing the base's `training.stop_at`, which the file's
+    /// `stop_at_bar` keeps): `budget`, e.g. a curriculum's stage that starts from a walk
+    /// already at the bar and must run its whole budget, or `walking-bar`.
+    stop_at: Option<shared::run_config::StopAt>,
 }
 
 /// `[study]`: every trained controller is evaluated again under each of these conditions.
@@ -377,6 +381,9 @@ impl TrainingFile {
         if let Some(random) = &self.random_faults {
             config.random_faults = Some(random.clone());
         }
+        if let Some(stop_at) = self.stop_at {
+            config.training.stop_at = stop_at;
+        }
         if let Some(steps) = self.total_steps {
             // Under --quick the [quick] budget holds where it is the smaller.
             config.total_steps = match budget {
@@ -576,7 +583,8 @@ mod tests {
             format!(
                 "[[training]]\nname = \"a\"\npolicy = \"tripod\"\nseed = 1\n\
                  [[training]]\nname = \"b\"\npolicy = \"{policy}\"\nseed = 1\nfrom = \"{from}\"\n\
-                 total_steps = 77\nrandom_faults = {{ share = 0.5, modes = [\"limp\"], from_step = [0, 9] }}\n"
+                 total_steps = 77\nstop_at = \"budget\"\n\
+                 random_faults = {{ share = 0.5, modes = [\"limp\"], from_step = [0, 9] }}\n"
             )
         };
         let e = Experiment::load(&write(dir.path(), &stage("a", "tripod")), false).unwrap();
@@ -585,6 +593,17 @@ mod tests {
         assert_eq!(b.config.total_steps, 77);
         assert_eq!(b.config.random_faults.as_ref().unwrap().share, 0.5);
         assert_eq!(e.trainings[0].from, None);
+        // The stage runs its budget where the file's base would stop at the bar.
+        use shared::run_config::StopAt;
+        assert_eq!(b.config.training.stop_at, StopAt::Budget);
+        let robust = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/walk-robust.toml");
+        let robust = Experiment::load(&robust, false).unwrap();
+        let stop = |name: &str| {
+            let t = robust.trainings.iter().find(|t| t.name == name).unwrap();
+            t.config.training.stop_at
+        };
+        assert_eq!(stop("tripod-3"), StopAt::WalkingBar);
+        assert_eq!(stop("tripod-3-faults-slow"), StopAt::Budget);
         let err = Experiment::load(&write(dir.path(), &stage("c", "tripod")), false)
             .unwrap_err()
             .to_string();
