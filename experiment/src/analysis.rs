@@ -57,20 +57,11 @@ impl RunLogs {
     }
 }
 
-/// Mean and (population) standard deviation of every step reward of a training: the paper's
-/// Table I measure.
+/// Mean and standard deviation ([`crate::stats`]) of every step reward of a training: the
+/// paper's Table I measure.
 pub fn reward_mean_sd(rewards: &[Vec<f64>]) -> (f64, f64) {
-    let (n, sum, sum_sq) = rewards
-        .iter()
-        .flatten()
-        .fold((0usize, 0.0, 0.0), |(n, s, q), &r| {
-            (n + 1, s + r, q + r * r)
-        });
-    if n == 0 {
-        return (f64::NAN, f64::NAN);
-    }
-    let mean = sum / n as f64;
-    (mean, (sum_sq / n as f64 - mean * mean).max(0.0).sqrt())
+    let all: Vec<f64> = rewards.iter().flatten().copied().collect();
+    crate::stats::mean_sd(&all)
 }
 
 /// The stand-up reward at a height error of 10 % of the goal height.
@@ -177,7 +168,8 @@ mod tests {
     #[test]
     fn mean_and_sd_are_over_every_step() {
         let (m, sd) = reward_mean_sd(&[vec![0.5, -0.5], vec![0.5, -0.5, 0.5, -0.5]]);
-        assert!((m - 0.0).abs() < 1e-12 && (sd - 0.5).abs() < 1e-12);
+        // Six steps of ±0.5: the sample SD is √(6 · 0.25 / 5).
+        assert!((m - 0.0).abs() < 1e-12 && (sd - 0.3f64.sqrt()).abs() < 1e-12);
     }
 
     #[test]

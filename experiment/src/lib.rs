@@ -8,6 +8,7 @@ pub mod latency_report;
 pub mod plots;
 pub mod report;
 pub mod spec;
+pub mod stats;
 pub mod study;
 pub mod walk;
 pub mod walking_study;

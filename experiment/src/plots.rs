@@ -382,25 +382,17 @@ pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
         .map_err(|e| DrawError(e.to_string()))
 }
 
-/// Mean and SD across seeds of per-episode returns, smoothed by a moving average of `window`
+/// Mean and SD ([`crate::stats`]) across seeds of per-episode returns, smoothed by a moving average of `window`
 /// episodes, over the episodes every seed has.
 pub fn band(seeds: &[Vec<f64>], window: usize) -> Vec<(f64, f64)> {
     let n = seeds.iter().map(Vec::len).min().unwrap_or(0);
-    let smooth = |v: &[f64]| -> Vec<f64> {
-        (0..n)
-            .map(|i| {
-                let from = (i + 1).saturating_sub(window.max(1));
-                v[from..=i].iter().sum::<f64>() / (i + 1 - from) as f64
-            })
-            .collect()
-    };
-    let smoothed: Vec<Vec<f64>> = seeds.iter().map(|s| smooth(s)).collect();
+    let smoothed: Vec<Vec<f64>> = (seeds.iter())
+        .map(|s| crate::stats::moving_average(&s[..n], window))
+        .collect();
     (0..n)
         .map(|i| {
-            let k = smoothed.len() as f64;
-            let mean = smoothed.iter().map(|s| s[i]).sum::<f64>() / k;
-            let var = smoothed.iter().map(|s| (s[i] - mean).powi(2)).sum::<f64>() / k;
-            (mean, var.sqrt())
+            let at: Vec<f64> = smoothed.iter().map(|s| s[i]).collect();
+            crate::stats::mean_sd(&at)
         })
         .collect()
 }
@@ -629,7 +621,7 @@ mod tests {
         assert!(curves.is_file());
         assert_eq!(
             band(&[vec![1.0, 3.0], vec![3.0, 5.0]], 1),
-            [(2.0, 1.0), (4.0, 1.0)]
+            [(2.0, 2f64.sqrt()), (4.0, 2f64.sqrt())]
         );
     }
 }

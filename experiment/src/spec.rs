@@ -269,9 +269,10 @@ struct ExperimentFile {
     /// made before it existed did.
     #[serde(default)]
     stop_at_bar: bool,
-    /// The greedy evaluation after each training in the nominal world (flat ground, no delay,
-    /// no fault, no push), not under the training's own latency, ground and pushes: for
-    /// trainings under randomisation. False (the default): under the training's own.
+    /// The greedy evaluation after each training, and those along it (`stop_at_bar`), in the
+    /// nominal world (flat ground, no delay, no fault, no push), not under the training's own
+    /// latency, ground and pushes: for trainings under randomisation. False (the default):
+    /// under the training's own.
     #[serde(default)]
     eval_nominal: bool,
     quick: Option<Quick>,
@@ -475,6 +476,8 @@ impl Experiment {
         if !file.stop_at_bar {
             base.training = shared::run_config::TrainingConfig::default();
         }
+        // The greedy evaluations along a training are where the one after it is.
+        base.training.evaluate_nominal = file.eval_nominal;
         let mut names = HashSet::new();
         let mut trainings = Vec::new();
         for (i, t) in file.training.iter().enumerate() {
@@ -603,6 +606,12 @@ mod tests {
             t.config.training.stop_at
         };
         assert_eq!(stop("tripod-3"), StopAt::WalkingBar);
+        assert!(
+            robust
+                .trainings
+                .iter()
+                .all(|t| t.config.training.evaluate_nominal)
+        );
         assert_eq!(stop("tripod-3-faults-slow"), StopAt::Budget);
         let err = Experiment::load(&write(dir.path(), &stage("c", "tripod")), false)
             .unwrap_err()

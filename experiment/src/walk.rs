@@ -8,13 +8,13 @@
 
 use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, register_font};
 use crate::report::{Manifest, ReportError, find_run};
+use crate::stats::{mean, welch};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Serialize;
 use shared::run_config::PolicyKind;
 use shared::run_dir::{self, WalkMeasures};
 use shared::{LEG_COUNT, Leg, RunConfig};
-use statrs::distribution::{ContinuousCDF, StudentsT};
 use std::path::Path;
 
 fn io(path: &Path, e: impl std::fmt::Display) -> ReportError {
@@ -67,56 +67,6 @@ pub struct WalkRow {
     pub greedy_time_to_bar_s: Option<f64>,
     /// Mean evaluation speed of each evaluation episode (Welch's test takes one per training).
     pub eval_episode_speeds: Vec<f64>,
-}
-
-/// Welch's t-test of two groups' evaluation speeds (one value per training).
-#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
-pub struct Welch {
-    pub a: String,
-    pub b: String,
-    pub mean_a: f64,
-    pub mean_b: f64,
-    pub sd_a: f64,
-    pub sd_b: f64,
-    pub t: f64,
-    pub df: f64,
-    /// Two-sided.
-    pub p: f64,
-}
-
-fn mean_sd(x: &[f64]) -> (f64, f64) {
-    let n = x.len() as f64;
-    let mean = x.iter().sum::<f64>() / n;
-    let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, var.sqrt())
-}
-
-/// Welch's unequal-variance t-test of `a` against `b` (at least two values each).
-pub fn welch(a_name: &str, a: &[f64], b_name: &str, b: &[f64]) -> Option<Welch> {
-    if a.len() < 2 || b.len() < 2 {
-        return None;
-    }
-    let ((ma, sa), (mb, sb)) = (mean_sd(a), mean_sd(b));
-    let (va, vb) = (sa * sa / a.len() as f64, sb * sb / b.len() as f64);
-    let se = (va + vb).sqrt();
-    if se == 0.0 {
-        return None;
-    }
-    let t = (ma - mb) / se;
-    let df =
-        (va + vb).powi(2) / (va * va / (a.len() as f64 - 1.0) + vb * vb / (b.len() as f64 - 1.0));
-    let dist = StudentsT::new(0.0, 1.0, df).ok()?;
-    Some(Welch {
-        a: a_name.into(),
-        b: b_name.into(),
-        mean_a: ma,
-        mean_b: mb,
-        sd_a: sa,
-        sd_b: sb,
-        t,
-        df,
-        p: 2.0 * (1.0 - dist.cdf(t.abs())),
-    })
 }
 
 /// Every row of a run's `walk.csv`.
@@ -335,7 +285,7 @@ pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
     let best = PolicyKind::ALL
         .into_iter()
         .filter(|&p| p.legs_decide() && !speeds(p).is_empty())
-        .max_by(|&a, &b| mean_sd(&speeds(a)).0.total_cmp(&mean_sd(&speeds(b)).0));
+        .max_by(|&a, &b| mean(&speeds(a)).total_cmp(&mean(&speeds(b))));
     let central = PolicyKind::ALL.into_iter().find(|p| !p.legs_decide());
     let test = best
         .zip(central)
@@ -383,16 +333,6 @@ fn policy_colour(p: PolicyKind) -> RGBColor {
     POLICY_COLOURS[usize::from(p.code()) % POLICY_COLOURS.len()]
 }
 
-/// Moving average over `w` points.
-fn smooth(v: &[f64], w: usize) -> Vec<f64> {
-    (0..v.len())
-        .map(|i| {
-            let from = (i + 1).saturating_sub(w.max(1));
-            v[from..=i].iter().sum::<f64>() / (i + 1 - from) as f64
-        })
-        .collect()
-}
-
 /// Speed and return per training episode against control steps and against wall clock.
 pub fn learning_curves(curves: &[Curve], title: &str, png: &Path) -> Result<(), PlotError> {
     register_font();
@@ -432,7 +372,8 @@ fn draw_learning_panel<DB: DrawingBackend>(
     let series: Vec<(&Curve, Vec<(f64, f64)>)> = curves
         .iter()
         .map(|c| {
-            let ys = smooth(&c.points.iter().map(|p| p[y]).collect::<Vec<_>>(), 5);
+            let ys =
+                crate::stats::moving_average(&c.points.iter().map(|p| p[y]).collect::<Vec<_>>(), 5);
             (c, c.points.iter().map(|p| p[x]).zip(ys).collect())
         })
         .collect();
@@ -569,7 +510,7 @@ fn draw_height_and_speed<DB: DrawingBackend>(
         (
             &lower,
             "forward speed (m/s), 0.5 s average",
-            smooth(&steps.forward_velocity, 25),
+            crate::stats::moving_average(&steps.forward_velocity, 25),
             run_dir::WALK_BAR_SPEED,
         ),
     ];
@@ -614,26 +555,4 @@ fn draw_height_and_speed<DB: DrawingBackend>(
     }
     root.present().map_err(e)?;
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn welch_matches_a_worked_example() {
-        // Two samples with a known Welch result (computed by hand):
-        // a = 1, 2, 3, 4 (mean 2.5, var 5/3), b = 3, 5, 7 (mean 5, var 4).
-        let w = welch("a", &[1.0, 2.0, 3.0, 4.0], "b", &[3.0, 5.0, 7.0]).unwrap();
-        let (va, vb) = (5.0 / 3.0 / 4.0, 4.0 / 3.0);
-        let t = -2.5 / f64::sqrt(va + vb);
-        assert!((w.t - t).abs() < 1e-12);
-        let df = (va + vb) * (va + vb) / (va * va / 3.0 + vb * vb / 2.0);
-        assert!((w.df - df).abs() < 1e-9);
-        assert!(w.p > 0.05 && w.p < 0.2, "p = {}", w.p);
-        // Far apart with little spread: significant.
-        let w = welch("a", &[0.30, 0.31, 0.29], "b", &[0.10, 0.12, 0.11]).unwrap();
-        assert!(w.p < 0.001, "p = {}", w.p);
-        assert!(welch("a", &[1.0], "b", &[1.0, 2.0]).is_none());
-    }
 }

@@ -15,6 +15,7 @@
 use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, register_font};
 use crate::report::{Manifest, find_run, training_finished};
 use crate::spec::{Invalid, SpecError};
+use crate::stats::mean_ci95;
 use crate::walk::{EvalSteps, footfall, read_eval_steps, read_walk};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -23,7 +24,6 @@ use shared::latency_knobs::{Knobs, LatencyConfig};
 use shared::run_config::{Overrides, PolicyKind};
 use shared::run_dir;
 use shared::scenario::{FaultConfig, PerturbationConfig, TerrainConfig};
-use statrs::distribution::{ContinuousCDF, StudentsT};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -423,6 +423,16 @@ pub struct StudyRow {
     pub swing_fraction_min: f64,
     pub swing_fraction_max: f64,
     pub seconds: f64,
+    /// Why this evaluation has no measures (then they are NaN): it failed, or has not run.
+    /// Its row stays in the study's files and the report lists it; the tables, scores and
+    /// figures are of the measured rows.
+    pub error: Option<String>,
+}
+
+impl StudyRow {
+    pub fn measured(&self) -> bool {
+        self.error.is_none()
+    }
 }
 
 /// An evaluation run's walk, all its episodes together.
@@ -438,12 +448,13 @@ struct Measured {
     seconds: f64,
 }
 
-fn measure(run: &Path) -> Option<Measured> {
-    let walk = run_dir::read_summary(run).ok()?.walk?;
-    let episodes = read_walk(run).ok()?;
-    let config = RunConfig::load(&run.join(run_dir::CONFIG)).ok()?;
+fn measure(run: &Path) -> Result<Measured, String> {
+    let walk = (run_dir::read_summary(run).map_err(|e| e.to_string())?.walk)
+        .ok_or_else(|| format!("{}: its summary has no walk", run.display()))?;
+    let episodes = read_walk(run).map_err(|e| e.to_string())?;
+    let config = RunConfig::load(&run.join(run_dir::CONFIG)).map_err(|e| e.to_string())?;
     let full = episodes.len() as f64 * config.episode_steps as f64 / config.sim.control_hz;
-    Some(Measured {
+    Ok(Measured {
         speed_m_s: walk.distance_m / full.max(1e-9),
         walked_speed_m_s: walk.speed_m_s,
         falls: episodes.iter().filter(|m| m.fell).count() as u64,
@@ -454,21 +465,35 @@ fn measure(run: &Path) -> Option<Measured> {
     })
 }
 
-/// Every finished evaluation of the study in `dir`.
+/// The measures of the evaluation of `training` under `condition` in `dir`, or why there are
+/// none.
+fn evaluation(dir: &Path, training: &str, condition: &str) -> Result<Measured, String> {
+    let eval = Plan::eval_dir(dir, training, condition);
+    if !eval.is_dir() {
+        return Err("not run (`experiment <study dir>` runs what is left)".into());
+    }
+    let run = find_run(&eval).ok_or_else(|| {
+        format!(
+            "no run in {}: the evaluation failed before it began (see {}.log)",
+            eval.display(),
+            dir.join(training).join(condition).display()
+        )
+    })?;
+    measure(&run)
+}
+
+/// Every evaluation of the study in `dir`: a row each, with its error where it failed or has
+/// not run.
 pub fn rows(dir: &Path, plan: &Plan) -> Vec<StudyRow> {
     let mut rows = Vec::new();
     for t in &plan.trained {
-        let reference = find_run(&Plan::eval_dir(dir, &t.name, NONE))
-            .and_then(|r| measure(&r))
-            .map(|m| m.speed_m_s);
+        let reference = evaluation(dir, &t.name, NONE).ok().map(|m| m.speed_m_s);
         for c in &plan.study.conditions {
-            let Some(run) = find_run(&Plan::eval_dir(dir, &t.name, &c.name)) else {
-                continue;
-            };
-            let Some(m) = measure(&run) else {
-                continue;
-            };
-            let kept = (reference.filter(|r| r.abs() > 1e-9)).map_or(f64::NAN, |r| m.speed_m_s / r);
+            let measured = evaluation(dir, &t.name, &c.name);
+            let m = measured.as_ref().ok();
+            let of = |f: fn(&Measured) -> f64| m.map_or(f64::NAN, f);
+            let speed = of(|m| m.speed_m_s);
+            let kept = (reference.filter(|r| r.abs() > 1e-9)).map_or(f64::NAN, |r| speed / r);
             rows.push(StudyRow {
                 policy: t.policy,
                 controller: controller_of(&t.name),
@@ -478,21 +503,41 @@ pub fn rows(dir: &Path, plan: &Plan) -> Vec<StudyRow> {
                 family: c.family.clone(),
                 scope: c.scope.clone(),
                 delay_steps: c.delay_steps,
-                speed_m_s: m.speed_m_s,
-                walked_speed_m_s: m.walked_speed_m_s,
+                speed_m_s: speed,
+                walked_speed_m_s: of(|m| m.walked_speed_m_s),
                 speed_kept: kept,
                 felt: c.felt_by(t.policy),
-                falls: m.falls,
-                falls_per_min: m.falls as f64 / (m.seconds / 60.0).max(1e-9),
-                lateral_drift_fraction: m.drift,
-                height_ok_fraction: m.height,
-                swing_fraction_min: m.swing.0,
-                swing_fraction_max: m.swing.1,
-                seconds: m.seconds,
+                falls: m.map_or(0, |m| m.falls),
+                falls_per_min: of(|m| m.falls as f64 / (m.seconds / 60.0).max(1e-9)),
+                lateral_drift_fraction: of(|m| m.drift),
+                height_ok_fraction: of(|m| m.height),
+                swing_fraction_min: of(|m| m.swing.0),
+                swing_fraction_max: of(|m| m.swing.1),
+                seconds: of(|m| m.seconds),
+                error: measured.err(),
             });
         }
     }
     rows
+}
+
+/// The rows without measures, as a section of `study.md` (empty when every evaluation has
+/// them).
+fn unmeasured_section(rows: &[StudyRow]) -> String {
+    let missing: Vec<String> = (rows.iter())
+        .filter_map(|r| {
+            (r.error.as_ref()).map(|e| format!("- {} under {}: {e}\n", r.training, r.condition))
+        })
+        .collect();
+    if missing.is_empty() {
+        return String::new();
+    }
+    format!(
+        "\n## Evaluations without measures ({} of {})\n\n{}",
+        missing.len(),
+        rows.len(),
+        missing.concat()
+    )
 }
 
 /// A training's name without its `-<seed>` (the last part of digits alone): `tripod-2` and
@@ -510,21 +555,6 @@ pub fn controller_of(training: &str) -> String {
             .join("-"),
         None => training.to_string(),
     }
-}
-
-/// Mean and half-width of the 95 % confidence interval of `x` (Student's t; 0 for one value).
-pub fn mean_ci95(x: &[f64]) -> (f64, f64) {
-    let n = x.len() as f64;
-    if x.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let mean = x.iter().sum::<f64>() / n;
-    if x.len() < 2 {
-        return (mean, 0.0);
-    }
-    let sd = (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
-    let t = StudentsT::new(0.0, 1.0, n - 1.0).map_or(f64::NAN, |d| d.inverse_cdf(0.975));
-    (mean, t * sd / n.sqrt())
 }
 
 /// The delay at which `points` (delay, speed kept), sorted by delay, first fall below `bar`,
@@ -642,7 +672,7 @@ pub struct StudyReport {
     /// Per trained controller: the mean speed kept over the conditions it can feel.
     pub robustness: Vec<Robustness>,
     /// The most robust decentralized controller against the centralized one, over seeds.
-    pub robustness_welch: Option<crate::walk::Welch>,
+    pub robustness_welch: Option<crate::stats::Welch>,
     /// The evaluations' wall clock, from `wall-clock.txt`.
     pub wall_clock: Vec<String>,
 }
@@ -687,14 +717,14 @@ pub fn robustness(rows: &[StudyRow]) -> Vec<Robustness> {
 
 /// Welch's test of the robustness scores of the most robust decentralized controller (by its
 /// mean over seeds) against the centralized one's (None: either is missing, or has one seed).
-pub fn robustness_welch(scores: &[Robustness]) -> Option<crate::walk::Welch> {
+pub fn robustness_welch(scores: &[Robustness]) -> Option<crate::stats::Welch> {
     let of = |controller: &str| -> Vec<f64> {
         (scores.iter())
             .filter(|s| s.controller == controller)
             .map(|s| s.robustness_score)
             .collect()
     };
-    let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len().max(1) as f64;
+    let mean = crate::stats::mean;
     let mut controllers: Vec<(PolicyKind, &str)> = scores
         .iter()
         .map(|s| (s.policy, s.controller.as_str()))
@@ -713,7 +743,7 @@ pub fn robustness_welch(scores: &[Robustness]) -> Option<crate::walk::Welch> {
         .find(|(p, c)| c.strip_prefix(p.name()) == Some(recipe))
         .or_else(|| centrals().next())?
         .1;
-    crate::walk::welch(best.1, &of(best.1), central, &of(central))
+    crate::stats::welch(best.1, &of(best.1), central, &of(central))
 }
 
 /// The table: per condition, each policy's mean speed kept ± CI and falls per minute.
@@ -742,7 +772,8 @@ pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]
                     return "n/a (not felt)".into();
                 }
                 let kept: Vec<f64> = of.iter().map(|r| r.speed_kept).collect();
-                let falls = of.iter().map(|r| r.falls_per_min).sum::<f64>() / of.len() as f64;
+                let falls: Vec<f64> = of.iter().map(|r| r.falls_per_min).collect();
+                let falls = crate::stats::mean(&falls);
                 let (m, ci) = mean_ci95(&kept);
                 format!("{:.0} ± {:.0} % · {falls:.1}/min", 100.0 * m, 100.0 * ci)
             })
@@ -767,7 +798,7 @@ pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]
 }
 
 /// The robustness scores per seed and the Welch test, as a section of `study.md`.
-fn robustness_table(scores: &[Robustness], welch: Option<&crate::walk::Welch>) -> String {
+fn robustness_table(scores: &[Robustness], welch: Option<&crate::stats::Welch>) -> String {
     let mut t = String::from(
         "\nRobustness score (mean speed kept over the conditions each controller can feel):\n\n\
          | controller | seed | score | conditions |\n|---|---|---|---|\n",
@@ -812,6 +843,8 @@ struct ResultRow<'a> {
     speed_m_s: f64,
     felt: bool,
     robustness_score: Option<f64>,
+    /// Why the row has no measures (null where it has them).
+    error: Option<&'a str>,
 }
 
 fn result_rows<'a>(rows: &'a [StudyRow], scores: &[Robustness]) -> Vec<ResultRow<'a>> {
@@ -828,6 +861,7 @@ fn result_rows<'a>(rows: &'a [StudyRow], scores: &[Robustness]) -> Vec<ResultRow
             robustness_score: (scores.iter())
                 .find(|s| s.training == r.training)
                 .map(|s| s.robustness_score),
+            error: r.error.as_deref(),
         })
         .collect()
 }
@@ -841,7 +875,8 @@ pub fn report(dir: &Path) -> Result<String, crate::report::ReportError> {
     let plan_path = dir.join(PLAN);
     let text = std::fs::read_to_string(&plan_path).map_err(|e| io(&plan_path, &e))?;
     let plan: Plan = serde_json::from_str(&text).map_err(|e| io(&plan_path, &e))?;
-    let rows = rows(dir, &plan);
+    let all = rows(dir, &plan);
+    let rows: Vec<StudyRow> = all.iter().filter(|r| r.measured()).cloned().collect();
     let breaking = breaking_delays(&rows, &plan.study);
     let scores = robustness(&rows);
     let welch = robustness_welch(&scores);
@@ -853,7 +888,7 @@ pub fn report(dir: &Path) -> Result<String, crate::report::ReportError> {
         eval_episodes: plan.study.eval_episodes,
         conditions: plan.study.conditions.clone(),
         trained: plan.trained.clone(),
-        rows: rows.clone(),
+        rows: all.clone(),
         breaking_delay: breaking.clone(),
         robustness: scores.clone(),
         robustness_welch: welch.clone(),
@@ -862,13 +897,14 @@ pub fn report(dir: &Path) -> Result<String, crate::report::ReportError> {
     let json = dir.join("study.json");
     let text = serde_json::to_string_pretty(&out).map_err(|e| io(&json, &e))?;
     std::fs::write(&json, text).map_err(|e| io(&json, &e))?;
-    write_csv(&dir.join("study.csv"), &rows).map_err(|e| io(&dir.join("study.csv"), &e))?;
+    write_csv(&dir.join("study.csv"), &all).map_err(|e| io(&dir.join("study.csv"), &e))?;
     let mut table = table(&rows, &plan.study, &breaking);
     table.push_str(&robustness_table(&scores, welch.as_ref()));
+    table.push_str(&unmeasured_section(&all));
     std::fs::write(dir.join("study.md"), &table).map_err(|e| io(&dir.join("study.md"), &e))?;
     let results = dir.join("results.json");
     let text =
-        serde_json::to_string_pretty(&result_rows(&rows, &scores)).map_err(|e| io(&results, &e))?;
+        serde_json::to_string_pretty(&result_rows(&all, &scores)).map_err(|e| io(&results, &e))?;
     std::fs::write(&results, text).map_err(|e| io(&results, &e))?;
     if !rows.is_empty() {
         plot_delays(&rows, &plan.study, &dir.join("speed-kept-delay.png"))?;
@@ -1124,6 +1160,35 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         WalkingStudy::load(&path, quick).map_err(|e| e.to_string())
     }
 
+    /// An evaluation that failed, or has not run, is a row with its error and a line of the
+    /// report, not a gap.
+    #[test]
+    fn an_evaluation_without_measures_is_a_row_with_its_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let plan = Plan {
+            study: load(FILE, false).unwrap(),
+            sources: Sources::Dirs(Vec::new()),
+            trained: vec![Trained {
+                name: "tripod-1".into(),
+                policy: PolicyKind::Tripod,
+                seed: 1,
+                run: dir.path().join("trained"),
+            }],
+        };
+        // `all-d2` began (its directory exists) and left no run; the others never began.
+        std::fs::create_dir_all(Plan::eval_dir(dir.path(), "tripod-1", "all-d2")).unwrap();
+        let rows = rows(dir.path(), &plan);
+        assert_eq!(rows.len(), plan.study.conditions.len());
+        assert!(rows.iter().all(|r| !r.measured() && r.speed_m_s.is_nan()));
+        let failed = rows.iter().find(|r| r.condition == "all-d2").unwrap();
+        let error = failed.error.as_deref().unwrap();
+        assert!(error.contains("failed before it began") && error.contains("all-d2.log"));
+        assert!(rows[0].error.as_deref().unwrap().starts_with("not run"));
+        let section = unmeasured_section(&rows);
+        assert!(section.contains("(7 of 7)") && section.contains("tripod-1 under all-d2: no run"));
+        assert_eq!(unmeasured_section(&[]), "");
+    }
+
     #[test]
     fn a_study_file_resolves_into_none_the_delays_and_its_conditions() {
         let s = load(FILE, false).unwrap();
@@ -1230,10 +1295,6 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         assert!((d - 3.0).abs() < 1e-9, "{d}");
         assert_eq!(breaking_delay(&[(0.0, 1.0), (4.0, 0.6)], 0.5), None);
         assert_eq!(breaking_delay(&[(0.0, 0.4)], 0.5), Some(0.0));
-        let (m, ci) = mean_ci95(&[1.0, 2.0, 3.0]);
-        assert!((m - 2.0).abs() < 1e-12);
-        // t(0.975, 2) = 4.303: 4.303 · 1 / √3.
-        assert!((ci - 4.302_65 / 3f64.sqrt()).abs() < 1e-3, "{ci}");
     }
 
     fn row(policy: PolicyKind, seed: u64, condition: &str, kept: f64, felt: bool) -> StudyRow {
@@ -1257,6 +1318,7 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
             swing_fraction_min: 0.3,
             swing_fraction_max: 0.4,
             seconds: 60.0,
+            error: None,
         }
     }
 

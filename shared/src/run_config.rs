@@ -498,6 +498,10 @@ pub struct TrainingConfig {
     pub evaluate_episodes: u64,
     /// `budget` or `walking-bar` (needs `evaluate_every_steps` and the walk task).
     pub stop_at: StopAt,
+    /// The greedy evaluations in the nominal world (flat ground, no delay, no fault, no push:
+    /// [`Overrides::nominal`]) where the walking bar is defined, not under the training's own
+    /// latency, ground and pushes: for trainings under randomisation.
+    pub evaluate_nominal: bool,
 }
 
 impl Default for TrainingConfig {
@@ -506,6 +510,7 @@ impl Default for TrainingConfig {
             evaluate_every_steps: 0,
             evaluate_episodes: 1,
             stop_at: StopAt::Budget,
+            evaluate_nominal: false,
         }
     }
 }

@@ -119,6 +119,10 @@ fn greedy_evaluations_during_a_training_leave_it_unchanged_and_report_its_greedy
             ("", "progress_every = 5"),
             ("training", every),
             ("training", "stop_at = \"budget\""),
+            // Trained on rough ground, evaluated on the flat where the bar is defined.
+            ("training", "evaluate_nominal = true"),
+            ("terrain", "kind = \"heightfield\""),
+            ("terrain", "amplitude_m = 0.01"),
         ]
     };
     let with = config(
@@ -171,6 +175,22 @@ fn greedy_evaluations_during_a_training_leave_it_unchanged_and_report_its_greedy
             "both tripods' networks in the snapshot"
         );
     }
+    // `evaluate_nominal`: the evaluations ran on flat ground.
+    let snapshot = dirs[0].join(format!("evals/steps-{}", steps[0]));
+    let eval_run = (std::fs::read_dir(&snapshot).unwrap().flatten())
+        .map(|e| e.path())
+        .find(|p| p.join("summary.json").is_file())
+        .expect("the snapshot's evaluation run");
+    let load = |run: &Path| shared::RunConfig::load(&run.join("config.toml")).unwrap();
+    assert_eq!(
+        load(&eval_run).terrain,
+        shared::scenario::TerrainConfig::default(),
+        "flat"
+    );
+    assert_ne!(
+        load(&dirs[0]).terrain,
+        shared::scenario::TerrainConfig::default()
+    );
     let summary: serde_json::Value = serde_json::from_str(&read(&dirs[0], "summary.json")).unwrap();
     assert_eq!(summary["greedy"]["steps"], 3000, "{summary}");
     assert!(summary["greedy"]["speed_m_s"].is_f64(), "{summary}");

@@ -4,7 +4,8 @@
 //! of `greedy.csv` and the newest is `greedy.json`. The first that meets the walking bar is also
 //! `bar.json`, which ends the run when `training.stop_at = "walking-bar"`. After the training,
 //! the checkpoint it saved is evaluated the same way, so that the run's last line is its greedy
-//! walk.
+//! walk. They run under the training's own latency, ground and pushes, or, with
+//! `training.evaluate_nominal`, in the nominal world where the walking bar is defined.
 
 use anyhow::{Context, Result};
 use shared::RunConfig;
@@ -41,6 +42,8 @@ pub struct GreedyEvaluations {
     pub bar: Option<(Greedy, Summary)>,
     /// `stop_at = "walking-bar"`: the training ends after the first evaluation at the bar.
     stops_at_bar: bool,
+    /// `evaluate_nominal`: the tables of the nominal world, for `--eval-with`.
+    nominal: Option<PathBuf>,
 }
 
 impl GreedyEvaluations {
@@ -52,6 +55,16 @@ impl GreedyEvaluations {
         // A launch of its own per evaluation, on a bus of its own.
         let mut instance = format!("{instance}-greedy");
         instance.truncate(64);
+        let nominal = if config.training.evaluate_nominal {
+            let path = run.join("evals").join("nominal.toml");
+            let tables = shared::run_config::Overrides::default().nominal();
+            std::fs::create_dir_all(run.join("evals"))?;
+            std::fs::write(&path, toml::to_string(&tables)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+            Some(path)
+        } else {
+            None
+        };
         Ok(Some(GreedyEvaluations {
             run: run.to_path_buf(),
             launcher: std::env::current_exe().context("locating the launcher")?,
@@ -63,6 +76,7 @@ impl GreedyEvaluations {
             last: None,
             bar: None,
             stops_at_bar: config.training.stop_at == shared::run_config::StopAt::WalkingBar,
+            nominal,
         }))
     }
 
@@ -157,6 +171,9 @@ impl GreedyEvaluations {
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log);
+        if let Some(nominal) = &self.nominal {
+            command.arg("--eval-with").arg(nominal);
+        }
         Ok(command)
     }
 
