@@ -18,6 +18,20 @@ pub struct ProcessArgs {
     pub run_dir: PathBuf,
 }
 
+impl ProcessArgs {
+    /// The command-line arguments that parse back into these (what the launcher passes on).
+    pub fn to_args(&self) -> Vec<String> {
+        vec![
+            "--instance".into(),
+            self.instance.clone(),
+            "--config".into(),
+            self.config.display().to_string(),
+            "--run-dir".into(),
+            self.run_dir.display().to_string(),
+        ]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -53,6 +67,15 @@ mod tests {
                 config: "r/config.toml".into(),
                 run_dir: "r".into(),
             }
+        );
+        // What the launcher passes on parses back into the same.
+        let args = [
+            vec!["leg-agent".to_string(), "--leg".into(), "L2".into()],
+            cli.process.to_args(),
+        ];
+        assert_eq!(
+            Cli::try_parse_from(args.concat()).unwrap().process,
+            cli.process
         );
         for missing in ["--instance", "--config", "--run-dir"] {
             let mut args = vec![

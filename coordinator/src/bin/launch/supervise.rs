@@ -155,19 +155,13 @@ impl Supervisor {
         (latency, robot): (&LatencyConfig, bool),
         (roles, bridge): (&[messages::Process], Option<Vec<String>>),
     ) -> Result<Supervisor> {
-        let config_path = run_dir.join(run_dir::CONFIG);
-        let common = |extra: &[String]| -> Vec<String> {
-            let mut args: Vec<String> = extra.to_vec();
-            args.extend([
-                "--instance".into(),
-                instance.to_string(),
-                "--config".into(),
-                config_path.display().to_string(),
-                "--run-dir".into(),
-                run_dir.display().to_string(),
-            ]);
-            args
+        let process = shared::process_args::ProcessArgs {
+            instance: instance.to_string(),
+            config: run_dir.join(run_dir::CONFIG),
+            run_dir: run_dir.to_path_buf(),
         };
+        let common =
+            |extra: &[String]| -> Vec<String> { [extra.to_vec(), process.to_args()].concat() };
         let mut s = Supervisor {
             processes: Vec::new(),
             run_dir: run_dir.to_path_buf(),
