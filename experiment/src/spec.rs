@@ -117,6 +117,39 @@ pub struct Condition {
     pub latency: shared::latency_knobs::LatencyConfig,
 }
 
+/// A fixed command delay of `steps` control steps on the legs of `scope`: a condition of both
+/// studies, named `<scope>-d<steps>`.
+pub struct CommandDelay {
+    pub name: String,
+    pub scope: String,
+    pub steps: u32,
+    pub latency: shared::latency_knobs::LatencyConfig,
+}
+
+/// Each delay of `delays` above 0 on each scope of `scopes`, scope by scope.
+pub fn command_delays<'a>(
+    scopes: &'a [String],
+    delays: &'a [u32],
+) -> impl Iterator<Item = CommandDelay> + 'a {
+    use shared::latency_knobs::{Knobs, LatencyConfig};
+    scopes.iter().flat_map(move |scope| {
+        delays.iter().filter(|&&d| d > 0).map(move |&steps| {
+            let mut latency = LatencyConfig::default();
+            let knobs = Knobs {
+                command_delay_steps: Some(steps),
+                ..Knobs::default()
+            };
+            latency.sections.insert(scope.clone(), knobs);
+            CommandDelay {
+                name: format!("{scope}-d{steps}"),
+                scope: scope.clone(),
+                steps,
+                latency,
+            }
+        })
+    })
+}
+
 /// A study, resolved.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, Deserialize)]
 pub struct Study {
@@ -194,27 +227,16 @@ impl StudyFile {
 
     /// A command delay of each of `delays` (above 0) on each of `scopes`.
     fn delay_conditions(&self) -> Vec<Condition> {
-        use shared::latency_knobs::{Knobs, LatencyConfig};
-        let mut conditions = Vec::new();
-        for scope in &self.scopes {
-            for &d in self.delays.iter().filter(|&&d| d > 0) {
-                let knobs = Knobs {
-                    command_delay_steps: Some(d),
-                    ..Knobs::default()
-                };
-                let mut latency = LatencyConfig::default();
-                latency.sections.insert(scope.to_string(), knobs);
-                conditions.push(Condition {
-                    name: format!("{scope}-d{d}"),
-                    scope: scope.clone(),
-                    delay_steps: Some(d),
-                    profile: None,
-                    real_time: false,
-                    latency,
-                });
-            }
-        }
-        conditions
+        command_delays(&self.scopes, &self.delays)
+            .map(|d| Condition {
+                name: d.name,
+                scope: d.scope,
+                delay_steps: Some(d.steps),
+                profile: None,
+                real_time: false,
+                latency: d.latency,
+            })
+            .collect()
     }
 
     /// `rt-<name>`: the condition `name` of `conditions` again, stepped in real time.

@@ -20,7 +20,7 @@ use crate::walk::{EvalSteps, footfall, read_eval_steps, read_walk};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use shared::RunConfig;
-use shared::latency_knobs::{Knobs, LatencyConfig};
+use shared::latency_knobs::LatencyConfig;
 use shared::run_config::{Overrides, PolicyKind};
 use shared::run_dir;
 use shared::scenario::{FaultConfig, PerturbationConfig, TerrainConfig};
@@ -179,26 +179,16 @@ pub fn is_study_file(path: &Path) -> bool {
 
 impl StudyFile {
     fn delay_conditions(&self) -> Vec<Condition> {
-        let mut out = Vec::new();
-        for scope in &self.delay_scopes {
-            for &d in self.delays.iter().filter(|&&d| d > 0) {
-                let mut latency = LatencyConfig::default();
-                let knobs = Knobs {
-                    command_delay_steps: Some(d),
-                    ..Knobs::default()
-                };
-                latency.sections.insert(scope.clone(), knobs);
-                out.push(Condition {
-                    name: format!("{scope}-d{d}"),
-                    family: "command-delay".into(),
-                    scope: Some(scope.clone()),
-                    delay_steps: Some(d),
-                    latency: Some(latency),
-                    ..Condition::none()
-                });
-            }
-        }
-        out
+        crate::spec::command_delays(&self.delay_scopes, &self.delays)
+            .map(|d| Condition {
+                name: d.name,
+                family: "command-delay".into(),
+                scope: Some(d.scope),
+                delay_steps: Some(d.steps),
+                latency: Some(d.latency),
+                ..Condition::none()
+            })
+            .collect()
     }
 
     fn resolve(self, quick: bool) -> Result<WalkingStudy, (&'static str, String)> {
