@@ -27,8 +27,9 @@ use std::time::Duration;
 type Rx<T> = Subscriber<ipc::Service, T, ()>;
 type PublisherId = iceoryx2::identifiers::UniquePublisherId;
 
+/// How a forwarding step ended: what came was sent, or a signal asks the bridge to stop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Wake {
+pub enum Forwarded {
     Ready,
     /// SIGINT or SIGTERM.
     Terminate,
@@ -241,7 +242,7 @@ impl Forwarder {
         &mut self,
         (waitset, listeners): (&WaitSet<ipc::Service>, &[Listener<ipc::Service>]),
         link: &Link,
-    ) -> Result<Wake> {
+    ) -> Result<Forwarded> {
         if let Some(e) = self.inbound_error.lock().expect("not poisoned").take() {
             bail!("publishing what the other parts sent: {e}");
         }
@@ -253,11 +254,11 @@ impl Forwarder {
             bus::drain(l);
         }
         if bus::terminated(result) {
-            return Ok(Wake::Terminate);
+            return Ok(Forwarded::Terminate);
         }
         while self.collect()? > 0 {}
         self.send(link)?;
-        Ok(Wake::Ready)
+        Ok(Forwarded::Ready)
     }
 
     /// One pass over every subscriber; the number of messages seen.

@@ -165,7 +165,7 @@ fn watch(
                 link.describe()
             );
         }
-        if wake == forward::Wake::Terminate {
+        if wake == forward::Forwarded::Terminate {
             return Ok(());
         }
         if forward.stopped() {

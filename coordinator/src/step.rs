@@ -36,7 +36,7 @@ pub const FALL_CONFIRM_STEPS: u32 = 3;
 
 /// What one state gives.
 #[derive(Clone, Copy, Debug)]
-pub struct Stepped {
+pub struct CoordinatorStepped {
     pub info: StepInfo,
     /// The step's record for the logs (none at step 0, which ends no transition).
     pub record: Option<StepRow>,
@@ -187,7 +187,7 @@ impl Coordinator {
     }
 
     /// The step of one state.
-    pub fn step(&mut self, state: &BodyState) -> Result<Stepped> {
+    pub fn step(&mut self, state: &BodyState) -> Result<CoordinatorStepped> {
         if let Some((episode, end)) = self.ended
             && episode == state.episode
         {
@@ -241,7 +241,7 @@ impl Coordinator {
         } else {
             None
         };
-        Ok(Stepped {
+        Ok(CoordinatorStepped {
             info,
             record,
             ended,
@@ -283,9 +283,9 @@ impl Coordinator {
     }
 
     /// A state of an episode already ended: its end again, no reward, no record.
-    fn after_end(&self, state: &BodyState, end: StepEnd) -> Stepped {
+    fn after_end(&self, state: &BodyState, end: StepEnd) -> CoordinatorStepped {
         let policy = self.policy.unwrap_or_default();
-        Stepped {
+        CoordinatorStepped {
             info: StepInfo {
                 stamp: Stamp {
                     step: state.stamp.step,
@@ -478,7 +478,7 @@ mod tests {
             ..state(0, step, height)
         };
         c.step(&robot(0, 0.11)).unwrap();
-        let end = |s: &Stepped| StepEnd::try_from(s.info.end).unwrap();
+        let end = |s: &CoordinatorStepped| StepEnd::try_from(s.info.end).unwrap();
         assert_eq!(end(&c.step(&robot(1, 0.05)).unwrap()), StepEnd::Running);
         assert_eq!(
             end(&c.step(&robot(2, 0.11)).unwrap()),

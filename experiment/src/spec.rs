@@ -87,7 +87,7 @@ struct TrainingFile {
 /// `[study]`: every trained controller is evaluated again under each of these conditions.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct StudyFile {
+struct LatencyStudyFile {
     #[serde(default = "one")]
     eval_episodes: u64,
     /// Command delays, control steps, applied to each scope in turn (0: one condition, `none`).
@@ -107,7 +107,7 @@ struct StudyFile {
 
 /// One evaluation condition of a study.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, Deserialize)]
-pub struct Condition {
+pub struct LatencyCondition {
     pub name: String,
     /// The latency section the delay goes to (`all` for profiles and `none`).
     pub scope: String,
@@ -154,7 +154,7 @@ pub fn command_delays<'a>(
 #[derive(Clone, Debug, PartialEq, serde::Serialize, Deserialize)]
 pub struct Study {
     pub eval_episodes: u64,
-    pub conditions: Vec<Condition>,
+    pub conditions: Vec<LatencyCondition>,
 }
 
 /// The knobs of a named profile on every leg.
@@ -182,13 +182,13 @@ fn profile_latency(profile: &str) -> Result<shared::latency_knobs::LatencyConfig
     }
 }
 
-impl StudyFile {
+impl LatencyStudyFile {
     fn resolve(&self) -> Result<Study, Invalid> {
         use shared::latency_knobs::LatencyConfig;
         if self.eval_episodes == 0 {
             return Err("eval_episodes must be at least 1".into());
         }
-        let mut conditions = vec![Condition {
+        let mut conditions = vec![LatencyCondition {
             name: "none".into(),
             scope: "all".into(),
             delay_steps: Some(0),
@@ -199,7 +199,7 @@ impl StudyFile {
         conditions.extend(self.delay_conditions());
         for profile in &self.profiles {
             let latency = profile_latency(profile)?;
-            conditions.push(Condition {
+            conditions.push(LatencyCondition {
                 name: profile.clone(),
                 scope: "all".into(),
                 delay_steps: None,
@@ -226,9 +226,9 @@ impl StudyFile {
     }
 
     /// A command delay of each of `delays` (above 0) on each of `scopes`.
-    fn delay_conditions(&self) -> Vec<Condition> {
+    fn delay_conditions(&self) -> Vec<LatencyCondition> {
         command_delays(&self.scopes, &self.delays)
-            .map(|d| Condition {
+            .map(|d| LatencyCondition {
                 name: d.name,
                 scope: d.scope,
                 delay_steps: Some(d.steps),
@@ -240,7 +240,10 @@ impl StudyFile {
     }
 
     /// `rt-<name>`: the condition `name` of `conditions` again, stepped in real time.
-    fn real_time_conditions(&self, conditions: &[Condition]) -> Result<Vec<Condition>, Invalid> {
+    fn real_time_conditions(
+        &self,
+        conditions: &[LatencyCondition],
+    ) -> Result<Vec<LatencyCondition>, Invalid> {
         self.real_time
             .iter()
             .map(|name| {
@@ -248,7 +251,7 @@ impl StudyFile {
                     .iter()
                     .find(|c| &c.name == name)
                     .ok_or_else(|| format!("real_time: no condition `{name}`"))?;
-                Ok(Condition {
+                Ok(LatencyCondition {
                     name: format!("rt-{name}"),
                     real_time: true,
                     ..c.clone()
@@ -300,7 +303,7 @@ struct ExperimentFile {
     quick: Option<Quick>,
     #[serde(default)]
     training: Vec<TrainingFile>,
-    study: Option<StudyFile>,
+    study: Option<LatencyStudyFile>,
 }
 
 fn one() -> u64 {
@@ -521,7 +524,7 @@ impl Experiment {
         let study = file
             .study
             .as_ref()
-            .map(StudyFile::resolve)
+            .map(LatencyStudyFile::resolve)
             .transpose()
             .map_err(|m| invalid("study", m.0))?;
         Ok(Experiment {

@@ -7,7 +7,7 @@
 use crate::latency_report::RunLatency;
 use crate::plots::{Drawn, FONT, draw_legend, plot_error, register_font};
 use crate::report::{Manifest, find_run};
-use crate::spec::{Condition, Study};
+use crate::spec::{LatencyCondition, Study};
 use anyhow::{Context, Result};
 use plotters::prelude::*;
 use serde::Serialize;
@@ -16,7 +16,7 @@ use std::path::Path;
 
 /// One evaluation of the study.
 #[derive(Clone, Debug, Serialize)]
-pub struct StudyRow {
+pub struct LatencyRow {
     pub training: String,
     pub policy: String,
     pub seed: u64,
@@ -58,7 +58,7 @@ fn measure(run: &Path) -> Result<(f64, f64, f64, u64)> {
 }
 
 /// Every evaluation of the study that finished.
-pub fn rows(dir: &Path, manifest: &Manifest, study: &Study) -> Vec<StudyRow> {
+pub fn rows(dir: &Path, manifest: &Manifest, study: &Study) -> Vec<LatencyRow> {
     let mut rows = Vec::new();
     for t in &manifest.trainings {
         for c in &study.conditions {
@@ -68,7 +68,7 @@ pub fn rows(dir: &Path, manifest: &Manifest, study: &Study) -> Vec<StudyRow> {
             let Ok((reward_per_step, final_height_m, age, misses)) = measure(&run) else {
                 continue;
             };
-            rows.push(StudyRow {
+            rows.push(LatencyRow {
                 training: t.name.clone(),
                 policy: t.policy.to_string(),
                 seed: t.seed,
@@ -87,7 +87,7 @@ pub fn rows(dir: &Path, manifest: &Manifest, study: &Study) -> Vec<StudyRow> {
 }
 
 /// The study's table: a row per condition, a column per training.
-pub fn table(rows: &[StudyRow], study: &Study) -> String {
+pub fn table(rows: &[LatencyRow], study: &Study) -> String {
     let mut trainings: Vec<&str> = rows.iter().map(|r| r.training.as_str()).collect();
     trainings.dedup();
     let mut t = format!("| condition | {} |\n|---|", trainings.join(" | "));
@@ -149,9 +149,9 @@ fn span(values: impl Iterator<Item = f64>) -> (f64, f64) {
 }
 
 /// Task performance against the command delay: a panel per scope, a line per training.
-fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Result<()> {
+fn plot_delays(rows: &[LatencyRow], conditions: &[LatencyCondition], png: &Path) -> Result<()> {
     register_font();
-    let lockstep = |r: &&StudyRow| !r.real_time && r.delay_steps.is_some();
+    let lockstep = |r: &&LatencyRow| !r.real_time && r.delay_steps.is_some();
     let mut scopes: Vec<&str> = conditions
         .iter()
         .filter(|c| c.delay_steps.is_some_and(|d| d > 0))
@@ -210,7 +210,7 @@ fn plot_delays(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Resul
 }
 
 /// (delay, reward per step) of `training`'s lockstep conditions on `scope`, from no delay on.
-fn delay_points(rows: &[StudyRow], training: &str, scope: &str) -> Vec<(f64, f64)> {
+fn delay_points(rows: &[LatencyRow], training: &str, scope: &str) -> Vec<(f64, f64)> {
     rows.iter()
         .filter(|r| !r.real_time && r.delay_steps.is_some())
         .filter(|r| r.training == training)
@@ -220,7 +220,7 @@ fn delay_points(rows: &[StudyRow], training: &str, scope: &str) -> Vec<(f64, f64
 }
 
 /// Every condition (bars), per training.
-fn plot_conditions(rows: &[StudyRow], conditions: &[Condition], png: &Path) -> Result<()> {
+fn plot_conditions(rows: &[LatencyRow], conditions: &[LatencyCondition], png: &Path) -> Result<()> {
     register_font();
     let mut trainings: Vec<&str> = rows.iter().map(|r| r.training.as_str()).collect();
     trainings.dedup();

@@ -4,7 +4,7 @@
 //! checkpoints with their `policy.txt`, the networks handed on at a policy switch, and the
 //! training diagnostics in `learning-<group>.csv`.
 
-use crate::ddpg::{CheckpointError, Ddpg, Policy};
+use crate::ddpg::{CheckpointError, Ddpg, PlainActor};
 use shared::run_config::PolicyKind;
 use shared::run_dir::{self, LearningRow};
 use shared::{RunConfig, policy_io};
@@ -120,7 +120,7 @@ impl Learner {
     }
 
     /// The control loop's copy of the actor.
-    pub fn actor(&mut self) -> &mut Policy {
+    pub fn actor(&mut self) -> &mut PlainActor {
         self.ddpg.policy()
     }
 

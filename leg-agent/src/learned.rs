@@ -18,7 +18,7 @@
 
 use crate::observation::Observation;
 use anyhow::{Context, Result, bail};
-use learning::ddpg::{Explorer, Policy};
+use learning::ddpg::{Explorer, PlainActor};
 use learning::{Learner, LearnerError, LearnerThread};
 use shared::latency::LatencySummary;
 use shared::messages::{MAX_ACT, MAX_OBS, MAX_PARAMS, PolicyWeights, Stamp, StepInfo, Transition};
@@ -175,7 +175,7 @@ impl Learned {
         let group = groups[leg.index()];
         let leg_seed = leg_seed(config, leg, episode);
         let mut explorer =
-            Explorer::new(ddpg, Policy::zeros(obs_dim, ddpg.hidden, act_dim), leg_seed);
+            Explorer::new(ddpg, PlainActor::zeros(obs_dim, ddpg.hidden, act_dim), leg_seed);
         let carried = carry.filter(|(_, old)| old.legs_decide());
         let learner = if leader_of(group, &groups) == leg {
             Some(leader(leg, config, policy, episode, run_dir, carried)?)

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 /// Why the servo bus cannot go on.
 #[derive(Debug, thiserror::Error)]
-pub enum BusError {
+pub enum ChainError {
     #[error(
         "cannot open the serial port {port}: {cause} (is the adapter plugged in, and may you \
          use it? see docs/hardware.md)"
@@ -125,11 +125,11 @@ impl Chain {
         return_delay_us: u32,
         reply_timeout_ms: f32,
         tries: u32,
-    ) -> Result<Chain, BusError> {
+    ) -> Result<Chain, ChainError> {
         let opened = serialport::new(port, baud)
             .timeout(Duration::from_millis(10))
             .open()
-            .map_err(|cause| BusError::Open {
+            .map_err(|cause| ChainError::Open {
                 port: port.to_string(),
                 cause,
             })?;
@@ -159,15 +159,15 @@ impl Chain {
         self.return_delay = Duration::from_micros(u64::from(us));
     }
 
-    fn io(&self, cause: std::io::Error) -> BusError {
-        BusError::Io {
+    fn io(&self, cause: std::io::Error) -> ChainError {
+        ChainError::Io {
             port: self.name.clone(),
             cause,
         }
     }
 
     /// Sends a packet no servo answers (a broadcast, a SYNC_WRITE).
-    pub fn send(&mut self, packet: &Packet) -> Result<(), BusError> {
+    pub fn send(&mut self, packet: &Packet) -> Result<(), ChainError> {
         self.stats.transactions += 1;
         self.stats.bytes_sent += packet.bytes().len() as u64;
         self.port
@@ -184,7 +184,7 @@ impl Chain {
         packet: &Packet,
         who: Who,
         reply_len: usize,
-    ) -> Result<Reply, BusError> {
+    ) -> Result<Reply, ChainError> {
         let what = instruction::name(packet.code());
         let wire = wire_us(packet.bytes().len() + 6 + reply_len, self.baud);
         let patience = Duration::from_secs_f64(wire * 1e-6) + self.return_delay + self.timeout;
@@ -208,13 +208,13 @@ impl Chain {
             }
         }
         Err(match last {
-            Some(Some(detail)) => BusError::Corrupt {
+            Some(Some(detail)) => ChainError::Corrupt {
                 servo: name(who),
                 instruction: what,
                 detail,
                 tries: self.tries,
             },
-            _ => BusError::NoReply {
+            _ => ChainError::NoReply {
                 servo: name(who),
                 instruction: what,
                 waited_ms: patience.as_secs_f64() * 1e3,
@@ -233,7 +233,7 @@ impl Chain {
         id: u8,
         len: usize,
         deadline: Instant,
-    ) -> Result<Result<Reply, Option<CodecError>>, BusError> {
+    ) -> Result<Result<Reply, Option<CodecError>>, ChainError> {
         let mut buf = [0u8; 64];
         let mut late = false;
         loop {
@@ -286,17 +286,20 @@ impl Chain {
     }
 }
 
-impl BusError {
+impl ChainError {
     /// A missing or corrupt reply: what a noisy or busy bus does now and then, unlike a
     /// servo's own error bits or a port that is gone.
     pub fn is_transient(&self) -> bool {
-        matches!(self, BusError::NoReply { .. } | BusError::Corrupt { .. })
+        matches!(
+            self,
+            ChainError::NoReply { .. } | ChainError::Corrupt { .. }
+        )
     }
 }
 
 impl Chain {
     /// Whatever bytes the port holds now, without waiting; whether there were any.
-    fn read_now(&mut self, buf: &mut [u8; 64]) -> Result<bool, BusError> {
+    fn read_now(&mut self, buf: &mut [u8; 64]) -> Result<bool, ChainError> {
         self.port
             .set_timeout(Duration::ZERO)
             .map_err(|e| self.io(e.into()))?;
@@ -323,16 +326,16 @@ impl Chain {
     }
 }
 
-fn check(reply: Reply, who: Who, what: &'static str, len: usize) -> Result<Reply, BusError> {
+fn check(reply: Reply, who: Who, what: &'static str, len: usize) -> Result<Reply, ChainError> {
     if !reply.error.is_empty() {
-        return Err(BusError::Servo {
+        return Err(ChainError::Servo {
             servo: name(who),
             instruction: what,
             error: reply.error,
         });
     }
     if reply.len != len {
-        return Err(BusError::Short {
+        return Err(ChainError::Short {
             servo: name(who),
             instruction: what,
             got: reply.len,

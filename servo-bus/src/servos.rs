@@ -2,7 +2,7 @@
 //! move to a pose at a bounded speed, hold, and torque off.
 
 use crate::ax12::{self, JointMap, address, u16_at};
-use crate::chain::{BusError, Chain, ChainStats};
+use crate::chain::{Chain, ChainError, ChainStats};
 use crate::imu;
 use crate::protocol::{BROADCAST, Packet};
 use shared::NUM_JOINTS;
@@ -64,7 +64,7 @@ impl ServoSet {
     /// Opens every port of the config. Until [`ServoSet::start_stepping`] a reply may be
     /// [`START_UP_TIMEOUT_MS`] late: the start-up is not timed, and the run's other processes
     /// load their networks on the same cores meanwhile.
-    pub fn open(h: &HardwareConfig, model: &robot::RobotModel) -> Result<ServoSet, BusError> {
+    pub fn open(h: &HardwareConfig, model: &robot::RobotModel) -> Result<ServoSet, ChainError> {
         let mut chains = Vec::new();
         for (port, joints) in h.chains() {
             let chain = Chain::open(
@@ -99,7 +99,7 @@ impl ServoSet {
 
     /// The dry run: pings every servo and reads its model, firmware, voltage and temperature.
     /// Torque stays off.
-    pub fn check(&mut self) -> Result<Vec<ServoInfo>, BusError> {
+    pub fn check(&mut self) -> Result<Vec<ServoInfo>, ChainError> {
         let mut out = Vec::new();
         for (chain, joints) in &mut self.chains {
             for &j in joints.iter() {
@@ -130,7 +130,7 @@ impl ServoSet {
             let head = chain.request(&Packet::read(id, address::MODEL_NUMBER, 2), who, 2)?;
             let model = u16_at(head.params(), 0);
             if model != imu::MODEL {
-                return Err(BusError::ImuModel { id, model });
+                return Err(ChainError::ImuModel { id, model });
             }
             let reply = chain.request(&imu_read(id), who, imu::ATTITUDE_LEN.into())?;
             self.last.imu = Some(imu::decode(reply.params()));
@@ -140,7 +140,7 @@ impl ServoSet {
 
     /// Before torque goes on: every servo is an AX-12A; the return delay, the torque limit
     /// and the moving speed are set. Torque stays off.
-    pub fn prepare(&mut self) -> Result<(), BusError> {
+    pub fn prepare(&mut self) -> Result<(), ChainError> {
         let delay = (self.config.return_delay_us / 2) as u8;
         let limit = (self.config.torque_limit * 1023.0).round() as u16;
         for (chain, joints) in &mut self.chains {
@@ -150,7 +150,7 @@ impl ServoSet {
                     chain.request(&Packet::read(id, address::MODEL_NUMBER, 2), (id, j), 2)?;
                 let model = u16_at(model.params(), 0);
                 if model != ax12::MODEL_AX12A {
-                    return Err(BusError::Model {
+                    return Err(ChainError::Model {
                         servo: shared::hardware::servo_name(id, j),
                         model,
                     });
@@ -182,14 +182,14 @@ impl ServoSet {
     /// Reads every servo's position, speed, load, voltage and temperature, and the IMU's
     /// attitude if there is one. Chains of their own (`bus = "per-leg"`) are read at once,
     /// each on a thread of its own for the read; the IMU after them, on the first.
-    pub fn read(&mut self) -> Result<&Readings, BusError> {
+    pub fn read(&mut self) -> Result<&Readings, ChainError> {
         self.read_servos()?;
         self.read_imu()?;
         Ok(&self.last)
     }
 
     /// The IMU's part of a read: a missed one keeps its last reading as a servo's does.
-    fn read_imu(&mut self) -> Result<(), BusError> {
+    fn read_imu(&mut self) -> Result<(), ChainError> {
         let (Some(id), Some((chain, _))) = (self.config.imu_id, self.chains.first_mut()) else {
             return Ok(());
         };
@@ -212,7 +212,7 @@ impl ServoSet {
         Ok(())
     }
 
-    fn read_servos(&mut self) -> Result<(), BusError> {
+    fn read_servos(&mut self) -> Result<(), ChainError> {
         let maps = &self.maps;
         let allowed = if self.lenient {
             self.config.missed_reads
@@ -238,7 +238,7 @@ impl ServoSet {
         let mut missed = [self.missed; shared::LEG_COUNT];
         let mut read_once = [self.read_once; shared::LEG_COUNT];
         let mut spans = [(now, now); shared::LEG_COUNT];
-        let mut results: [Result<(), BusError>; shared::LEG_COUNT] =
+        let mut results: [Result<(), ChainError>; shared::LEG_COUNT] =
             std::array::from_fn(|_| Ok(()));
         std::thread::scope(|scope| {
             let chains = (self.chains.iter_mut().zip(&mut parts))
@@ -295,7 +295,7 @@ impl ServoSet {
     }
 
     /// One SYNC_WRITE per chain of a two-byte register of every servo on it.
-    fn sync_write(&mut self, at: u8, value: impl Fn(usize) -> u16) -> Result<(), BusError> {
+    fn sync_write(&mut self, at: u8, value: impl Fn(usize) -> u16) -> Result<(), ChainError> {
         for (chain, joints) in &mut self.chains {
             let data: [[u8; 2]; NUM_JOINTS] = std::array::from_fn(|j| value(j).to_le_bytes());
             let entries = joints.iter().map(|&j| (self.maps[j].id, &data[j][..]));
@@ -306,18 +306,18 @@ impl ServoSet {
     }
 
     /// Sends the 18 goals (rad), clamped to the URDF's limits.
-    pub fn write_goals(&mut self, goals: &[f32; NUM_JOINTS]) -> Result<(), BusError> {
+    pub fn write_goals(&mut self, goals: &[f32; NUM_JOINTS]) -> Result<(), ChainError> {
         let maps = self.maps;
         self.sync_write(address::GOAL_POSITION, |j| maps[j].goal(goals[j]))
     }
 
     /// Every servo holds the position it read last.
-    pub fn hold(&mut self) -> Result<(), BusError> {
+    pub fn hold(&mut self) -> Result<(), ChainError> {
         let here = self.last.angle;
         self.write_goals(&here)
     }
 
-    fn torque(&mut self, on: bool) -> Result<(), BusError> {
+    fn torque(&mut self, on: bool) -> Result<(), ChainError> {
         let packet =
             Packet::write(BROADCAST, address::TORQUE_ENABLE, &[u8::from(on)]).expect("short");
         for (chain, _) in &mut self.chains {
@@ -327,7 +327,7 @@ impl ServoSet {
     }
 
     /// Torque off on every servo (a broadcast on each chain, sent twice).
-    pub fn torque_off(&mut self) -> Result<(), BusError> {
+    pub fn torque_off(&mut self) -> Result<(), ChainError> {
         self.powered = false;
         let first = self.torque(false);
         std::thread::sleep(Duration::from_millis(2));
@@ -342,7 +342,7 @@ impl ServoSet {
     /// position, torque on, a bounded moving speed, the pose, then wait until every joint is
     /// within 0.05 rad (or the move's time and 2 s more have passed). The moving speed is
     /// unlimited again afterwards (the legs' goals are tracked at the servo's own speed).
-    pub fn move_to(&mut self, pose: &[f32; NUM_JOINTS], speed: f32) -> Result<(), BusError> {
+    pub fn move_to(&mut self, pose: &[f32; NUM_JOINTS], speed: f32) -> Result<(), ChainError> {
         self.read()?;
         self.hold()?;
         self.torque(true)?;
@@ -358,7 +358,7 @@ impl ServoSet {
             std::thread::sleep(Duration::from_millis(20));
             if crate::signals::terminated() {
                 self.torque_off()?;
-                return Err(BusError::Other(
+                return Err(ChainError::Other(
                     "SIGINT/SIGTERM during a move between poses: torque off".into(),
                 ));
             }
@@ -377,7 +377,7 @@ impl ServoSet {
     pub fn offsets_for(
         &mut self,
         reference: &[f32; NUM_JOINTS],
-    ) -> Result<[f32; NUM_JOINTS], BusError> {
+    ) -> Result<[f32; NUM_JOINTS], ChainError> {
         self.read()?;
         let mut offsets = [0.0; NUM_JOINTS];
         for j in 0..NUM_JOINTS {
@@ -402,7 +402,7 @@ struct Servos<'a> {
 impl Servos<'_> {
     /// Reads the servos of one chain. A servo whose reply is missing or corrupt in every try
     /// keeps its last reading, up to `allowed` reads in a row.
-    fn read_chain(&mut self, chain: &mut Chain, joints: &[usize]) -> Result<(), BusError> {
+    fn read_chain(&mut self, chain: &mut Chain, joints: &[usize]) -> Result<(), ChainError> {
         for &j in joints {
             let m = &self.maps[j];
             let read = Packet::read(m.id, address::PRESENT_POSITION, ax12::STATE_LEN);

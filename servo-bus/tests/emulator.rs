@@ -241,7 +241,7 @@ fn with_the_shipped_timings_every_servo_answers_or_the_emulator_says_it_was_late
         missed_reads: 0,
         ..emulator.shipped()
     };
-    let result = (|| -> Result<usize, servo_bus::chain::BusError> {
+    let result = (|| -> Result<usize, servo_bus::chain::ChainError> {
         let mut servos = ServoSet::open(&h, &model())?;
         let found = servos.check()?.len();
         servos.start_stepping();
@@ -258,7 +258,7 @@ fn with_the_shipped_timings_every_servo_answers_or_the_emulator_says_it_was_late
         Ok(found) => assert_eq!(found, 18),
         // What it waited for is the wire time and the return delay (under 1 ms for these
         // packets) and the reply timeout: the emulator was later than the timeout.
-        Err(e @ servo_bus::chain::BusError::NoReply { waited_ms, .. }) => assert!(
+        Err(e @ servo_bus::chain::ChainError::NoReply { waited_ms, .. }) => assert!(
             late > 1e3 * waited_ms - 1e3,
             "{e}, though the emulator was at most {late:.0} µs late: the bus's fault"
         ),
@@ -415,7 +415,7 @@ fn fail_with(args: &[&str], h: impl Fn(&mut HardwareConfig)) -> (String, serde_j
     h(&mut hardware);
     let error = {
         let mut servos = ServoSet::open(&hardware, &model()).unwrap();
-        let mut run = || -> Result<(), servo_bus::chain::BusError> {
+        let mut run = || -> Result<(), servo_bus::chain::ChainError> {
             servos.prepare()?;
             let pose = sim_server::pose::joint_angles(shared::InitialPose::Lying);
             servos.move_to(&pose, 3.0)?;

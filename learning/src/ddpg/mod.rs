@@ -3,14 +3,14 @@
 //!
 //! Reading order: [`DdpgConfig`] (every hyperparameter, in `shared::ddpg_config`), [`replay`], [`noise`], [`networks`], then
 //! [`Ddpg::update`] below, which is the whole algorithm (TD3 is three changes to it, each
-//! marked). The control loop never touches burn: it runs [`Policy`], a plain-array copy of the
+//! marked). The control loop never touches burn: it runs [`PlainActor`], a plain-array copy of the
 //! actor refreshed after each update.
 
 pub mod networks;
 pub mod noise;
 pub mod replay;
 
-pub use networks::{Actor, Critic, Norm, NormCritic, Policy, TwinNormCritic};
+pub use networks::{Actor, Critic, Norm, NormCritic, PlainActor, TwinNormCritic};
 pub use shared::ddpg_config::{Algorithm, DdpgConfig, NoiseConfig};
 
 use burn::module::{ModuleMapper, ModuleVisitor, Param};
@@ -61,14 +61,14 @@ pub struct UpdateStats {
 /// The acting side of a DDPG controller, which every leg of a group runs: the actor's plain
 /// copy, the exploration noise, and the warm-up of uniformly random actions.
 pub struct Explorer {
-    policy: Policy,
+    policy: PlainActor,
     noise: Noise,
     rng: ChaCha8Rng,
     warmup_left: usize,
 }
 
 impl Explorer {
-    pub fn new(config: &DdpgConfig, policy: Policy, seed: u64) -> Explorer {
+    pub fn new(config: &DdpgConfig, policy: PlainActor, seed: u64) -> Explorer {
         Explorer {
             noise: Noise::new(config.noise, policy.act_dim(), seed ^ 0x006e_6f69_7365),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0061_6374),
@@ -77,7 +77,7 @@ impl Explorer {
         }
     }
 
-    pub fn policy(&mut self) -> &mut Policy {
+    pub fn policy(&mut self) -> &mut PlainActor {
         &mut self.policy
     }
 
@@ -356,7 +356,7 @@ impl Ddpg {
             actor_target: actor.valid(),
             critic_target: critic.valid(),
             plain: Device::flex(),
-            explorer: Explorer::new(&config, Policy::from_actor(&actor.valid()), seed),
+            explorer: Explorer::new(&config, PlainActor::from_actor(&actor.valid()), seed),
             actor_opt: adam.init(),
             critic_opt: adam.init(),
             replay: ReplayBuffer::new(obs_dim, act_dim, config.buffer_capacity),
@@ -389,7 +389,7 @@ impl Ddpg {
     }
 
     /// The control loop's copy of the actor.
-    pub fn policy(&mut self) -> &mut Policy {
+    pub fn policy(&mut self) -> &mut PlainActor {
         self.explorer.policy()
     }
 
@@ -501,7 +501,7 @@ impl Ddpg {
             twin.target = soft_update(twin.target.clone(), &twin.critic, tau);
         }
 
-        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
+        *self.explorer.policy() = PlainActor::from_actor(&self.actor.valid());
         self.last_actor_loss = actor_loss_value;
         UpdateStats {
             critic_loss: critic_loss_value,
@@ -589,7 +589,7 @@ impl Ddpg {
         self.actor = self
             .actor_opt
             .step(self.config.actor_lr, self.actor.clone(), grads);
-        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
+        *self.explorer.policy() = PlainActor::from_actor(&self.actor.valid());
         self.last_actor_loss = actor_loss_value;
         actor_loss_value
     }
@@ -732,7 +732,7 @@ impl Ddpg {
     /// Replaces the actor's parameters (flattened in visiting order).
     pub fn set_actor_parameters(&mut self, values: &[f32]) {
         self.actor = set_parameters(self.actor.clone(), values);
-        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
+        *self.explorer.policy() = PlainActor::from_actor(&self.actor.valid());
     }
 
     /// Replaces the critic's parameters (flattened in visiting order).
@@ -925,7 +925,7 @@ impl Ddpg {
             load_into(&mut twin.critic, &dir.join("critic2.safetensors"))?;
             load_into(&mut twin.target, &dir.join("critic2_target.safetensors"))?;
         }
-        *self.explorer.policy() = Policy::from_actor(&self.actor.valid());
+        *self.explorer.policy() = PlainActor::from_actor(&self.actor.valid());
         if with_state {
             self.read_optimizers(dir)?;
         }

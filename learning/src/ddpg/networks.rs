@@ -248,22 +248,22 @@ pub struct ParameterCount {
 
 /// The actor as plain arrays, for the control loop.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Policy {
+pub struct PlainActor {
     layers: [Dense; 3],
     h1: Vec<f32>,
     h2: Vec<f32>,
 }
 
-impl Policy {
+impl PlainActor {
     /// A policy of the given shape with all weights zero (until a leader's weights arrive).
-    pub fn zeros(obs_dim: usize, hidden: usize, act_dim: usize) -> Policy {
+    pub fn zeros(obs_dim: usize, hidden: usize, act_dim: usize) -> PlainActor {
         let layer = |input: usize, output: usize| Dense {
             input,
             output,
             weight: vec![0.0; input * output],
             bias: vec![0.0; output],
         };
-        Policy {
+        PlainActor {
             layers: [
                 layer(obs_dim, hidden),
                 layer(hidden, hidden),
@@ -274,9 +274,9 @@ impl Policy {
         }
     }
 
-    pub fn from_actor(actor: &Actor) -> Policy {
+    pub fn from_actor(actor: &Actor) -> PlainActor {
         let layers = [dense(&actor.l1), dense(&actor.l2), dense(&actor.out)];
-        Policy {
+        PlainActor {
             h1: vec![0.0; layers[0].output],
             h2: vec![0.0; layers[1].output],
             layers,
@@ -316,7 +316,7 @@ impl Policy {
             .sum()
     }
 
-    /// Overwrites the weights from `values` (as produced by [`Policy::parameters`]).
+    /// Overwrites the weights from `values` (as produced by [`PlainActor::parameters`]).
     pub fn set_parameters(&mut self, values: &[f32]) -> Result<(), ParameterCount> {
         if values.len() != self.num_parameters() {
             return Err(ParameterCount {

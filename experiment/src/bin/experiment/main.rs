@@ -171,7 +171,7 @@ fn keep_only(trainings: &mut Vec<Training>, only: &[String]) -> Result<(), Strin
 }
 
 /// What to run: the experiment directory, its trainings, and which of them still need a run.
-struct Plan {
+struct TrainingPlan {
     dir: PathBuf,
     name: String,
     eval_episodes: u64,
@@ -191,7 +191,7 @@ struct Evaluations {
 }
 
 /// A new experiment directory for `experiment`, with every training to run.
-fn new_plan(cli: &Cli, experiment: Experiment) -> Result<Plan> {
+fn new_plan(cli: &Cli, experiment: Experiment) -> Result<TrainingPlan> {
     let name = if cli.quick {
         format!("{}-quick", experiment.name)
     } else {
@@ -231,7 +231,7 @@ fn new_plan(cli: &Cli, experiment: Experiment) -> Result<Plan> {
         std::fs::create_dir_all(&tdir)?;
         std::fs::write(tdir.join("config.toml"), toml::to_string(&t.config)?)?;
     }
-    Ok(Plan {
+    Ok(TrainingPlan {
         dir,
         name,
         eval_episodes: experiment.eval_episodes,
@@ -244,7 +244,7 @@ fn new_plan(cli: &Cli, experiment: Experiment) -> Result<Plan> {
 
 /// An existing experiment directory: the trainings without a finished run (and evaluation)
 /// run again; what an unfinished one left is moved to `<training>.unfinished-<n>/`.
-fn continue_plan(dir: &Path) -> Result<Plan> {
+fn continue_plan(dir: &Path) -> Result<TrainingPlan> {
     let path = dir.join("manifest.json");
     let manifest: Manifest = serde_json::from_str(
         &std::fs::read_to_string(&path).with_context(|| path.display().to_string())?,
@@ -282,7 +282,7 @@ fn continue_plan(dir: &Path) -> Result<Plan> {
         });
     }
     let quick = if manifest.quick { "-quick" } else { "" };
-    Ok(Plan {
+    Ok(TrainingPlan {
         dir: dir.to_path_buf(),
         name: format!("{}{quick}", manifest.name),
         eval_episodes: manifest.eval_episodes,
@@ -293,7 +293,7 @@ fn continue_plan(dir: &Path) -> Result<Plan> {
     })
 }
 
-fn run(cli: &Cli, plan: Plan) -> Result<bool> {
+fn run(cli: &Cli, plan: TrainingPlan) -> Result<bool> {
     let launch = launch_path(cli)?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = cli
@@ -333,7 +333,7 @@ fn run(cli: &Cli, plan: Plan) -> Result<bool> {
 
 /// `jobs` threads, each taking the next training of the plan and running it to its end.
 fn start_workers(
-    plan: &Plan,
+    plan: &TrainingPlan,
     jobs: usize,
     (launch, trained): (&Path, &[PathBuf]),
     interrupted: &Arc<AtomicBool>,
@@ -547,7 +547,7 @@ impl<'a> Board<'a> {
 }
 
 /// The report, the wall clock, and the exit: false when interrupted, an error on failures.
-fn finish(plan: &Plan, jobs: usize, board: &Board, interrupted: bool) -> Result<bool> {
+fn finish(plan: &TrainingPlan, jobs: usize, board: &Board, interrupted: bool) -> Result<bool> {
     let wall = board.start.elapsed();
     let mut table = report::report_experiment(&plan.dir).context("writing the report")?;
     if let Some(study) = experiment::study::report_if_any(&plan.dir).context("the study")? {
