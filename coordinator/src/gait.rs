@@ -51,7 +51,7 @@ impl WalkMeter {
         for (s, &c) in self.swing.iter_mut().zip(&state.foot_contact) {
             *s += u64::from(c == 0);
         }
-        self.energy += f64::from(crate::task::mechanical_power(state) * dt);
+        self.energy += f64::from(mechanical_power(state) * dt);
     }
 
     /// The episode's measures; `fell`: it ended in a terminal state.
@@ -130,6 +130,16 @@ pub fn combine(episodes: &[WalkMeasures]) -> Option<WalkMeasures> {
     };
     m.set_swing_fraction(swing);
     Some(m)
+}
+
+/// The servos' mechanical power Σ|τ·ω| over the 18 joints, W.
+pub fn mechanical_power(state: &BodyState) -> f32 {
+    state
+        .joint_torque
+        .iter()
+        .zip(&state.joint_velocity)
+        .map(|(t, w)| (t * w).abs())
+        .sum()
 }
 
 #[cfg(test)]

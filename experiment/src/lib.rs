@@ -5,6 +5,7 @@
 pub mod analysis;
 pub mod animation;
 pub mod latency_report;
+pub mod manifest;
 pub mod plots;
 pub mod report;
 pub mod spec;

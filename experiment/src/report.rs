@@ -2,70 +2,15 @@
 //! the Markdown table with the paper's row beside ours.
 
 use crate::analysis::{
-    Episode, LogError, RunLogs, describe_locks, first_held, locked_joints, reward_mean_sd,
+    Episode, RunLogs, describe_locks, first_held, locked_joints, reward_mean_sd,
 };
-use crate::plots::{self, Cells, PlotError};
-use crate::spec::PaperRow;
-use serde::{Deserialize, Serialize};
+use crate::manifest::io;
+pub use crate::manifest::{Manifest, ManifestTraining, ReportError, find_run};
+use crate::plots::{self, Cells};
+use serde::Serialize;
 use shared::run_config::{PolicyKind, TaskKind};
 use shared::run_dir::{self, Outcome};
 use std::path::{Path, PathBuf};
-use thiserror::Error;
-
-#[derive(Debug, Error)]
-pub enum ReportError {
-    #[error(transparent)]
-    Log(#[from] LogError),
-    #[error(transparent)]
-    Plot(#[from] PlotError),
-    #[error("{path}: {message}")]
-    Io { path: String, message: String },
-}
-
-fn io(path: &Path, e: impl std::fmt::Display) -> ReportError {
-    ReportError::Io {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    }
-}
-
-/// What an experiment directory holds about its trainings (`manifest.json`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Manifest {
-    pub name: String,
-    pub quick: bool,
-    pub trainings: Vec<ManifestTraining>,
-    /// Greedy evaluation episodes after each training.
-    #[serde(default = "one")]
-    pub eval_episodes: u64,
-    /// Those evaluations are in the nominal world (`eval_nominal`).
-    #[serde(default)]
-    pub eval_nominal: bool,
-    /// The latency study every trained controller is evaluated in (`[study]`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub study: Option<crate::spec::Study>,
-}
-
-fn one() -> u64 {
-    1
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ManifestTraining {
-    pub name: String,
-    pub policy: PolicyKind,
-    pub seed: u64,
-    pub paper: Option<(f64, f64)>,
-    /// The earlier training it starts from (`from`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub from: Option<String>,
-}
-
-impl ManifestTraining {
-    pub fn paper(&self) -> Option<PaperRow> {
-        self.paper.map(|(mean, sd)| PaperRow { mean, sd })
-    }
-}
 
 /// One training's measures.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -85,18 +30,6 @@ pub struct RunSummary {
     pub locks: String,
     pub evaluated: bool,
     pub figures: Vec<PathBuf>,
-}
-
-/// The run directory under `dir` (the one subdirectory with an `episodes.csv`), if any.
-pub fn find_run(dir: &Path) -> Option<PathBuf> {
-    let mut runs: Vec<PathBuf> = std::fs::read_dir(dir)
-        .ok()?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.join("episodes.csv").is_file())
-        .collect();
-    runs.sort();
-    runs.pop()
 }
 
 /// Measures a run and draws its figures into it: Fig. 3 from its rewards, Fig. 4 from

@@ -6,8 +6,8 @@
 //! each evaluation). Writes `walk-results.json` (a row per training), `walk-welch.json`,
 //! `walk-table.md` and the figures into the experiment directory.
 
+use crate::manifest::{Manifest, ReportError, find_run};
 use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, register_font};
-use crate::report::{Manifest, ReportError, find_run};
 use crate::stats::{mean, welch};
 use plotters::coord::Shift;
 use plotters::prelude::*;

@@ -174,8 +174,11 @@ impl Learned {
         let groups = policy.groups();
         let group = groups[leg.index()];
         let leg_seed = leg_seed(config, leg, episode);
-        let mut explorer =
-            Explorer::new(ddpg, PlainActor::zeros(obs_dim, ddpg.hidden, act_dim), leg_seed);
+        let mut explorer = Explorer::new(
+            ddpg,
+            PlainActor::zeros(obs_dim, ddpg.hidden, act_dim),
+            leg_seed,
+        );
         let carried = carry.filter(|(_, old)| old.legs_decide());
         let learner = if leader_of(group, &groups) == leg {
             Some(leader(leg, config, policy, episode, run_dir, carried)?)

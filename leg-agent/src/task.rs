@@ -11,6 +11,7 @@ use crate::controller::{self, Controller};
 use crate::learned::Learned;
 use crate::observation::{NeighbourInbox, Observation, observe};
 use anyhow::{Context, Result};
+use shared::controller_config::assignment;
 use shared::delay_line::DelayLine;
 use shared::latency::StepHistogram;
 use shared::latency_knobs::{Delay, LegKnobs, Stream, draw};
@@ -19,7 +20,6 @@ use shared::messages::{
     BodyState, LegCommand, NEIGHBOUR_MESSAGE_LEN, NeighbourMessage, PolicyWeights, Stamp, StepEnd,
     StepInfo, Transition,
 };
-use shared::policy::assignment;
 use shared::run_config::{ControllerKind, PolicyKind, SteppingMode};
 use shared::{JOINTS_PER_LEG, Leg, RunConfig};
 use std::path::{Path, PathBuf};

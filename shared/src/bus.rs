@@ -21,9 +21,9 @@ use crate::messages::{
     BodyState, Control, ControlCommand, CtlReply, CtlRequest, LegCommand, NeighbourMessage,
     PolicyWeights, Process, Ready, StepInfo, Transition,
 };
-use crate::run_config::WaitStrategy;
 use crate::topics::{OnTopic, Topic};
 use crate::topology::LEG_COUNT;
+use crate::wait::WaitStrategy;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -62,9 +62,7 @@ pub(crate) fn err(service: &str, e: impl std::fmt::Debug) -> BusError {
 pub const MAX_SUBSCRIBERS: usize = LEG_COUNT + 3;
 pub use crate::topics::{RECORDER_STEPS, SUBSCRIBER_BUFFER};
 
-/// Payloads that can travel on the bus.
-pub trait Payload: std::fmt::Debug + ZeroCopySend + Copy + 'static {}
-impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Payload for T {}
+pub use crate::topics::Payload;
 
 /// The ipc node of one process of one instance.
 pub struct Bus {

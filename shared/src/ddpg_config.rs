@@ -2,7 +2,7 @@
 
 use crate::config::{ConfigError, ensure};
 use crate::messages::MAX_PARAMS;
-use crate::run_config::PolicyKind;
+use crate::policy::PolicyKind;
 use serde::{Deserialize, Serialize};
 
 /// Exploration noise added to the actor's action while training.
@@ -228,7 +228,7 @@ impl DdpgConfig {
 /// Parameters of a per-leg actor under `policy` (two hidden layers of `hidden`), with `clock`
 /// extra features (phase clock, yaw).
 fn actor_parameters(policy: PolicyKind, hidden: usize, clock: usize) -> usize {
-    let (obs, act) = crate::policy_io::Posing::plain(policy).dims();
+    let (obs, act) = policy.policy().dims(false);
     let obs = obs + clock;
     obs * hidden + hidden + hidden * hidden + hidden + hidden * act + act
 }

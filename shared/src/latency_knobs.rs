@@ -42,8 +42,8 @@
 //! the timing of the processes.
 
 use crate::config::ConfigError;
-use crate::run_config::WaitStrategy;
 use crate::topology::{LEG_COUNT, Leg};
+use crate::wait::WaitStrategy;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 

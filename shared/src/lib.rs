@@ -11,6 +11,7 @@ pub mod bus;
 pub mod bus_log;
 pub mod clock;
 pub mod config;
+pub mod controller_config;
 pub mod ddpg_config;
 pub mod delay_line;
 pub mod hardware;
@@ -30,6 +31,7 @@ pub mod run_dir;
 pub mod scenario;
 pub mod topics;
 pub mod topology;
+pub mod wait;
 
 pub use config::{Actuation, ConfigError, Contact, InitialPose, ServoConfig, SimConfig};
 pub use run_config::RunConfig;

@@ -3,25 +3,21 @@
 //! Legs (decentralized policies) and the coordinator (centralized) share these definitions,
 //! and a policy switch uses the names to carry weights from one policy's network to another's.
 
+pub use crate::controller_config::POSITION_RANGE;
 use crate::messages::{BodyState, NEIGHBOUR_MESSAGE_LEN};
+pub use crate::policy::{CENTRAL_OBS, MAX_NEIGHBOURS};
 use crate::policy::{Decider, Policy, PolicyKind};
 use crate::run_config::RunConfig;
 use crate::{Actuation, JOINTS_PER_LEG, JointKind, LEG_COUNT, Leg, NUM_JOINTS};
 
-/// Up to three neighbours (front, rear, opposite).
-pub const MAX_NEIGHBOURS: usize = 3;
 /// Servo targets of the standing pose (coxa, femur, tibia), around which position actions
 /// move the joints.
 pub const STANDING: [f32; JOINTS_PER_LEG] = [0.0, 0.3, -0.2];
-/// Position actuation: an action of ±1 moves the target this far from the standing pose, rad.
-pub const POSITION_RANGE: f32 = 1.2;
 /// Velocities are observed in units of the servo's no-load speed, rad/s.
 pub const SPEED_SCALE: f32 = 6.2;
 /// Torque on a held joint (single-leg's coxa, torque actuation): a soft PD at the control rate.
 const HOLD_KP: f32 = 1.0;
 const HOLD_KD: f32 = 0.05;
-/// Size of the centralized observation: 18 angles, 18 velocities, torso height, roll, pitch.
-pub const CENTRAL_OBS: usize = 2 * NUM_JOINTS + 3;
 
 /// What one leg may see at a step: its own joints, the torso values it is allowed, its
 /// neighbours' messages of the previous step, and its group and phase.
@@ -92,7 +88,7 @@ impl Posing {
             clock: c.phase_clock.then_some(c.gait_period),
             mirror: c.mirror && policy.decider() == Decider::Legs,
             heading: c.heading,
-            robot: c.observe == crate::run_config::Observe::Robot,
+            robot: c.observe == crate::controller_config::Observe::Robot,
             range: c.action_range,
             actuation: config.sim.actuation,
             stall: config.sim.servo.stall_torque,
@@ -107,26 +103,7 @@ impl Posing {
     /// Size of the observation and of the action.
     pub fn dims(&self) -> (usize, usize) {
         let clock = if self.clock.is_some() { 2 } else { 0 } + usize::from(self.heading);
-        let (obs, act) = match self.policy.decider() {
-            Decider::Coordinator => {
-                let senses = if self.robot {
-                    NUM_JOINTS + LEG_COUNT
-                } else {
-                    0
-                };
-                (CENTRAL_OBS + senses, NUM_JOINTS)
-            }
-            Decider::Legs => {
-                let joints = self.policy.joints().len();
-                let heard = if self.policy.hears_neighbours() {
-                    MAX_NEIGHBOURS * NEIGHBOUR_MESSAGE_LEN
-                } else {
-                    0
-                };
-                let senses = if self.robot { joints + 1 } else { 0 };
-                (2 * joints + 3 + senses + heard, joints)
-            }
-        };
+        let (obs, act) = self.policy.dims(self.robot);
         (obs + clock, act)
     }
 
@@ -457,7 +434,7 @@ mod tests {
         let mut c = RunConfig::default();
         c.controller.phase_clock = true;
         c.controller.mirror = true;
-        c.controller.observe = crate::run_config::Observe::Robot;
+        c.controller.observe = crate::controller_config::Observe::Robot;
         c.sim.actuation = Actuation::Position;
         Posing::new(&c, policy)
     }

@@ -19,7 +19,7 @@
 //! | `bus.log`, `recording.json` | the recorder (`record`) | [`crate::bus_log`], its counts |
 
 use crate::messages::BodyState;
-use crate::run_config::PolicyKind;
+use crate::policy::PolicyKind;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 

@@ -18,13 +18,17 @@
 //! it never crosses hosts and is not recorded.
 
 #[cfg(feature = "bus")]
-use crate::bus::Payload;
-#[cfg(feature = "bus")]
 use crate::messages::{
     BodyState, Control, LegCommand, NeighbourMessage, PolicyWeights, Ready, StepInfo, Transition,
 };
 use crate::messages::{PROCESSES, Process};
 use crate::topology::LEG_COUNT;
+
+/// Payloads that can travel on the bus.
+#[cfg(feature = "bus")]
+pub trait Payload: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static {}
+#[cfg(feature = "bus")]
+impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy + 'static> Payload for T {}
 
 /// Samples a subscriber keeps before the oldest is dropped.
 pub const SUBSCRIBER_BUFFER: usize = 4;

@@ -41,16 +41,6 @@ pub fn for_run(config: &RunConfig) -> Box<dyn Task> {
     }
 }
 
-/// The servos' mechanical power Σ|τ·ω| over the 18 joints, W.
-pub fn mechanical_power(state: &BodyState) -> f32 {
-    state
-        .joint_torque
-        .iter()
-        .zip(&state.joint_velocity)
-        .map(|(t, w)| (t * w).abs())
-        .sum()
-}
-
 /// Angle between the torso's up axis and the vertical, degrees.
 pub fn tilt_degrees(state: &BodyState) -> f32 {
     let [x, y, _, _] = state.torso_quaternion;

@@ -1,7 +1,8 @@
 //! `walk`: walk along +X, the initial heading.
 
-use super::{Task, mechanical_power, tilt_degrees, tipped};
+use super::{Task, tilt_degrees, tipped};
 use crate::gait::WalkMeter;
+use crate::gait::mechanical_power;
 use shared::messages::BodyState;
 use shared::run_config::TaskConfig;
 use shared::{LEG_COUNT, RunConfig};

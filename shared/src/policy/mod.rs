@@ -4,11 +4,7 @@
 //! [`PolicyKind`] is only the tag that names one in configs, on the bus and in logs.
 //! Adding a policy is a file with its type and a line in the `policies!` table below.
 //!
-//! Also here: how the legs are grouped and the groups phased at the start of a run (the
-//! coordinator announces it from then on, in each `StepInfo`, for the next step). Scripted
-//! controllers: one group when standing up, the two tripods half a cycle apart when walking.
-//! DDPG: the groups of the configured policy (legs of a group share a controller), with the
-//! tripods' phases when `controller.phase_clock` is on, else no phase.
+//! How a run's controller groups and phases the legs is `crate::controller_config::assignment`.
 
 mod centralized;
 mod independent;
@@ -20,9 +16,9 @@ pub use independent::Independent;
 pub use single_leg::SingleLeg;
 pub use tripod::Tripod;
 
+use crate::messages::NEIGHBOUR_MESSAGE_LEN;
 use crate::messages::UnknownCode;
-use crate::run_config::{ControllerConfig, ControllerKind};
-use crate::{JointKind, LEG_COUNT, Leg};
+use crate::{JointKind, LEG_COUNT, Leg, NUM_JOINTS};
 use serde::{Deserialize, Serialize};
 
 /// Who runs a policy's controllers.
@@ -57,7 +53,33 @@ pub trait Policy: Send + Sync + std::fmt::Debug {
     fn hears_neighbours(&self) -> bool {
         false
     }
+    /// Size of a controller's observation and action, before the features the walk's posing
+    /// adds to every observation (phase clock, heading); `robot`: with the robot's own senses
+    /// (loads and contact, `controller.observe = "robot"`).
+    fn dims(&self, robot: bool) -> (usize, usize) {
+        match self.decider() {
+            Decider::Coordinator => {
+                let senses = if robot { NUM_JOINTS + LEG_COUNT } else { 0 };
+                (CENTRAL_OBS + senses, NUM_JOINTS)
+            }
+            Decider::Legs => {
+                let joints = self.joints().len();
+                let heard = if self.hears_neighbours() {
+                    MAX_NEIGHBOURS * NEIGHBOUR_MESSAGE_LEN
+                } else {
+                    0
+                };
+                let senses = if robot { joints + 1 } else { 0 };
+                (2 * joints + 3 + senses + heard, joints)
+            }
+        }
+    }
 }
+
+/// Up to three neighbours (front, rear, opposite).
+pub const MAX_NEIGHBOURS: usize = 3;
+/// Size of the centralized observation: 18 angles, 18 velocities, torso height, roll, pitch.
+pub const CENTRAL_OBS: usize = 2 * NUM_JOINTS + 3;
 
 /// The table of policies: variant of [`PolicyKind`] (its kebab-case is the policy's name) and
 /// the type that implements it. Codes on the bus are the positions in this table.
@@ -186,40 +208,9 @@ pub fn phase_offsets() -> [f32; LEG_COUNT] {
     Leg::ALL.map(|l| 0.5 * l.tripod() as f32)
 }
 
-/// Group and phase offset (cycles) of every leg.
-pub fn assignment(controller: &ControllerConfig) -> ([u8; LEG_COUNT], [f32; LEG_COUNT]) {
-    match controller.kind {
-        ControllerKind::Ddpg if controller.phase_clock => {
-            (controller.policy.groups(), phase_offsets())
-        }
-        ControllerKind::Ddpg => (controller.policy.groups(), [0.0; LEG_COUNT]),
-        ControllerKind::ScriptedStand => ([0; LEG_COUNT], [0.0; LEG_COUNT]),
-        ControllerKind::ScriptedTripod => (Leg::ALL.map(|l| l.tripod() as u8), phase_offsets()),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn tripods_are_half_a_cycle_apart() {
-        let tripod = ControllerConfig {
-            kind: ControllerKind::ScriptedTripod,
-            ..ControllerConfig::default()
-        };
-        let (group, phase) = assignment(&tripod);
-        assert_eq!(group[Leg::L1.index()], group[Leg::R2.index()]);
-        assert_ne!(group[Leg::L1.index()], group[Leg::R1.index()]);
-        assert_eq!((phase[Leg::R1.index()] - phase[Leg::L1.index()]).abs(), 0.5);
-        assert_eq!(assignment(&ControllerConfig::default()).0, [0; LEG_COUNT]);
-        let ddpg = ControllerConfig {
-            kind: ControllerKind::Ddpg,
-            policy: PolicyKind::Tripod,
-            ..ControllerConfig::default()
-        };
-        assert_eq!(assignment(&ddpg).0, Leg::ALL.map(|l| l.tripod() as u8));
-    }
 
     /// A fifth policy as a user would add one: the front, middle and rear pair of legs each
     /// share a controller, mirrored, acting on femur and tibia. Defining the type is all it

@@ -1,0 +1,77 @@
+//! What an experiment directory holds about its trainings (`manifest.json`), where a
+//! training's run is in it, and the error of every report.
+
+use crate::analysis::LogError;
+use crate::plots::PlotError;
+use crate::spec::PaperRow;
+use serde::{Deserialize, Serialize};
+use shared::run_config::PolicyKind;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ReportError {
+    #[error(transparent)]
+    Log(#[from] LogError),
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+}
+
+pub(crate) fn io(path: &Path, e: impl std::fmt::Display) -> ReportError {
+    ReportError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// What an experiment directory holds about its trainings (`manifest.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub name: String,
+    pub quick: bool,
+    pub trainings: Vec<ManifestTraining>,
+    /// Greedy evaluation episodes after each training.
+    #[serde(default = "one")]
+    pub eval_episodes: u64,
+    /// Those evaluations are in the nominal world (`eval_nominal`).
+    #[serde(default)]
+    pub eval_nominal: bool,
+    /// The latency study every trained controller is evaluated in (`[study]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub study: Option<crate::spec::Study>,
+}
+
+fn one() -> u64 {
+    1
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ManifestTraining {
+    pub name: String,
+    pub policy: PolicyKind,
+    pub seed: u64,
+    pub paper: Option<(f64, f64)>,
+    /// The earlier training it starts from (`from`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<String>,
+}
+
+impl ManifestTraining {
+    pub fn paper(&self) -> Option<PaperRow> {
+        self.paper.map(|(mean, sd)| PaperRow { mean, sd })
+    }
+}
+
+/// The run directory under `dir` (the one subdirectory with an `episodes.csv`), if any.
+pub fn find_run(dir: &Path) -> Option<PathBuf> {
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("episodes.csv").is_file())
+        .collect();
+    runs.sort();
+    runs.pop()
+}
