@@ -82,6 +82,9 @@ struct TrainingFile {
     /// `stop_at_bar` keeps): `budget`, e.g. a curriculum's stage that starts from a walk
     /// already at the bar and must run its whole budget, or `walking-bar`.
     stop_at: Option<shared::run_config::StopAt>,
+    /// The steps this training runs before the walking bar may end it (replacing the base's
+    /// `training.stop_after_steps`): a stage from a walk already at the bar.
+    stop_after_steps: Option<u64>,
 }
 
 /// `[study]`: every trained controller is evaluated again under each of these conditions.
@@ -410,6 +413,9 @@ impl TrainingFile {
         if let Some(stop_at) = self.stop_at {
             config.training.stop_at = stop_at;
         }
+        if let Some(steps) = self.stop_after_steps {
+            config.training.stop_after_steps = steps;
+        }
         if let Some(steps) = self.total_steps {
             // Under --quick the [quick] budget holds where it is the smaller.
             config.total_steps = match budget {
@@ -638,6 +644,11 @@ mod tests {
                 .all(|t| t.config.training.evaluate_nominal)
         );
         assert_eq!(stop("tripod-3-faults-slow"), StopAt::Budget);
+        let t = robust.trainings.iter().find(|t| t.name == "tripod-2-faults-slow").unwrap();
+        assert_eq!(
+            (t.config.training.stop_at, t.config.training.stop_after_steps),
+            (StopAt::WalkingBar, 100_000)
+        );
         let err = Experiment::load(&write(dir.path(), &stage("c", "tripod")), false)
             .unwrap_err()
             .to_string();

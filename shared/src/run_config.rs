@@ -362,6 +362,11 @@ pub struct TrainingConfig {
     /// [`Overrides::nominal`]) where the walking bar is defined, not under the training's own
     /// latency, ground and pushes: for trainings under randomisation.
     pub evaluate_nominal: bool,
+    /// `walking-bar`: only a snapshot of at least this many control steps of this run ends
+    /// it (earlier ones that meet the bar are reported, and the training goes on): a
+    /// curriculum's stage that starts from a walk at the bar trains this long under its
+    /// conditions before the bar may end it.
+    pub stop_after_steps: u64,
 }
 
 impl Default for TrainingConfig {
@@ -371,6 +376,7 @@ impl Default for TrainingConfig {
             evaluate_episodes: 1,
             stop_at: StopAt::Budget,
             evaluate_nominal: false,
+            stop_after_steps: 0,
         }
     }
 }
@@ -611,6 +617,11 @@ impl RunConfig {
                 "the greedy evaluations run on the launching host: not in a run with [placement]",
             )?;
         }
+        ensure(
+            t.stop_after_steps == 0 || t.stop_at == StopAt::WalkingBar,
+            "training.stop_after_steps",
+            "delays the walking bar's stop: only with training.stop_at = \"walking-bar\"",
+        )?;
         if t.stop_at == StopAt::WalkingBar {
             ensure(
                 t.evaluate_every_steps > 0,
@@ -811,6 +822,10 @@ mod tests {
             ("progress_every = 0", "progress_every"),
             // What used to pass the check and fail (or simulate nonsense) later.
             ("[controller.ddpg]\nhidden = 86", "controller.ddpg.hidden"),
+            (
+                "[training]\nstop_after_steps = 5000",
+                "training.stop_after_steps",
+            ),
             (
                 "[controller.ddpg]\nactor_lr = 1e30",
                 "controller.ddpg.actor_lr",

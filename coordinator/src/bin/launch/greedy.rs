@@ -1,8 +1,9 @@
 //! A training's greedy evaluations (`[training]`): each snapshot the leaders write to
 //! `<run>/evals/steps-<S>/` is evaluated by a launch of its own (`launch --eval`, no
 //! exploration, no learning, its own instance) while the training goes on; each result is a row
-//! of `greedy.csv` and the newest is `greedy.json`. The first that meets the walking bar is also
-//! `bar.json`, which ends the run when `training.stop_at = "walking-bar"`. After the training,
+//! of `greedy.csv` and the newest is `greedy.json`. The first that meets the walking bar (from
+//! `training.stop_after_steps`) is also `bar.json`, which ends the run when `training.stop_at =
+//! "walking-bar"`. After the training,
 //! the checkpoint it saved is evaluated the same way, so that the run's last line is its greedy
 //! walk. They run under the training's own latency, ground and pushes, or, with
 //! `training.evaluate_nominal`, in the nominal world where the walking bar is defined.
@@ -40,8 +41,10 @@ pub struct GreedyEvaluations {
     /// The newest evaluation, and the first to meet the bar.
     pub last: Option<(Greedy, Summary)>,
     pub bar: Option<(Greedy, Summary)>,
-    /// `stop_at = "walking-bar"`: the training ends after the first evaluation at the bar.
+    /// `stop_at = "walking-bar"`: the training ends after the first evaluation at the bar
+    /// (of a snapshot of `stop_after_steps` or more).
     stops_at_bar: bool,
+    stop_after_steps: u64,
     /// `evaluate_nominal`: the tables of the nominal world, for `--eval-with`.
     nominal: Option<PathBuf>,
 }
@@ -76,6 +79,7 @@ impl GreedyEvaluations {
             last: None,
             bar: None,
             stops_at_bar: config.training.stop_at == shared::run_config::StopAt::WalkingBar,
+            stop_after_steps: config.training.stop_after_steps,
             nominal,
         }))
     }
@@ -224,7 +228,7 @@ impl GreedyEvaluations {
             }
         );
         self.record(&greedy)?;
-        if greedy.meets_bar && self.bar.is_none() {
+        if greedy.meets_bar && self.bar.is_none() && greedy.steps >= self.stop_after_steps {
             run_dir::write_json(&self.run, run_dir::BAR, &greedy)?;
             self.bar = Some((greedy.clone(), summary.clone()));
         }
