@@ -1,5 +1,4 @@
-//! The flight recorder's logic: which messages it keeps ([`selection`]), and the replay of a
-//! leg from the log it writes ([`replay`]). The `recorder` and `replay` binaries are their I/O.
+//! The flight recorder's logic: which messages it keeps ([`selection`]). The `recorder` binary
+//! is its I/O; `replay` (its own crate, which links the learner) re-drives a leg from the log.
 
-pub mod replay;
 pub mod selection;

@@ -1,6 +1,6 @@
 //! `replay leg RUN_DIR --leg L2 [--episode N] [--json]`: re-drives one leg's task from the run's
 //! bus log and checks that it gives the recorded commands bit for bit (see
-//! [`recorder::replay`]). Exit status: 0 identical, 1 a difference (the first one is named),
+//! [`replay`]). Exit status: 0 identical, 1 a difference (the first one is named),
 //! 2 the run cannot be replayed (no log, real time, an episode missing).
 
 use clap::{Parser, Subcommand};
@@ -117,7 +117,7 @@ fn dump(
 }
 
 fn replay_leg(run_dir: PathBuf, leg: Leg, episode: Option<u64>, json: bool) {
-    let report = match recorder::replay::replay_leg(&run_dir, leg, episode) {
+    let report = match replay::replay_leg(&run_dir, leg, episode) {
         Ok(r) => r,
         Err(e) => {
             eprintln!("replay: {}: {e}", run_dir.display());
