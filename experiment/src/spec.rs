@@ -644,9 +644,16 @@ mod tests {
                 .all(|t| t.config.training.evaluate_nominal)
         );
         assert_eq!(stop("tripod-3-faults-slow"), StopAt::Budget);
-        let t = robust.trainings.iter().find(|t| t.name == "tripod-2-faults-slow").unwrap();
+        let t = robust
+            .trainings
+            .iter()
+            .find(|t| t.name == "tripod-2-faults-slow")
+            .unwrap();
         assert_eq!(
-            (t.config.training.stop_at, t.config.training.stop_after_steps),
+            (
+                t.config.training.stop_at,
+                t.config.training.stop_after_steps
+            ),
             (StopAt::WalkingBar, 100_000)
         );
         let err = Experiment::load(&write(dir.path(), &stage("c", "tripod")), false)

@@ -18,8 +18,7 @@
 
 use crate::instance;
 use crate::messages::{
-    BodyState, Control, ControlCommand, CtlReply, CtlRequest, LegCommand, NeighbourMessage,
-    PolicyWeights, Process, Ready, StepInfo, Transition,
+    BodyState, Control, ControlCommand, CtlReply, CtlRequest, LegCommand, Process, Ready, StepInfo,
 };
 use crate::topics::{OnTopic, Topic};
 use crate::topology::LEG_COUNT;
@@ -209,46 +208,6 @@ impl Bus {
         self.event_service(topic)?
             .map(|e| e.listener_builder().create().map_err(|e| err(&name, e)))
             .transpose()
-    }
-
-    /// The simulator's state after each control step.
-    pub fn body_state(&self) -> Result<Channel<BodyState>, BusError> {
-        self.open()
-    }
-
-    /// The coordinator's rewards and assignments for each step.
-    pub fn step_info(&self) -> Result<Channel<StepInfo>, BusError> {
-        self.open()
-    }
-
-    /// The six legs' commands.
-    pub fn leg_command(&self) -> Result<Channel<LegCommand>, BusError> {
-        self.open()
-    }
-
-    /// Messages between neighbouring legs.
-    pub fn neighbour(&self) -> Result<Channel<NeighbourMessage>, BusError> {
-        self.open()
-    }
-
-    /// Start and stop, from the coordinator to all.
-    pub fn control(&self) -> Result<Channel<Control>, BusError> {
-        self.open()
-    }
-
-    /// The start-up readiness barrier.
-    pub fn ready(&self) -> Result<Channel<Ready>, BusError> {
-        self.open()
-    }
-
-    /// Experience from every learning leg to its group's leader.
-    pub fn transition(&self) -> Result<Channel<Transition>, BusError> {
-        self.open()
-    }
-
-    /// Actor weights from group leaders to their members.
-    pub fn weights(&self) -> Result<Channel<PolicyWeights>, BusError> {
-        self.open()
     }
 
     /// The control client's service. `create` for the coordinator, open only for a client, so

@@ -17,10 +17,6 @@
 //! The `ctl` request-response service (the coordinator serves `coordinator ctl`) is not a topic:
 //! it never crosses hosts and is not recorded.
 
-#[cfg(feature = "bus")]
-use crate::messages::{
-    BodyState, Control, LegCommand, NeighbourMessage, PolicyWeights, Ready, StepInfo, Transition,
-};
 use crate::messages::{PROCESSES, Process};
 use crate::topology::LEG_COUNT;
 
@@ -35,19 +31,6 @@ pub const SUBSCRIBER_BUFFER: usize = 4;
 /// Control steps of messages the deep subscribers (the recorder's, the bridge's) hold before the
 /// oldest is dropped.
 pub const RECORDER_STEPS: usize = 64;
-
-/// The bus's topics.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Topic {
-    BodyState,
-    StepInfo,
-    LegCommand,
-    Neighbour,
-    Control,
-    Ready,
-    Transition,
-    Weights,
-}
 
 /// Kinds of process, as a set.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -135,23 +118,97 @@ const DEEP: usize = RECORDER_STEPS;
 const LEGS_DEEP: usize = LEG_COUNT * RECORDER_STEPS;
 const READY: usize = PROCESSES + 1;
 
-/// The table: a row per topic, in the order of [`Topic::ALL`].
-#[rustfmt::skip]
-const TABLE: [TopicSpec; 8] = {
-    use Roles as R;
-    [
-        //   name           payload             publishers  (buffer, deep buffer)        waited on  (producers, readers)
-        row("body-state",  "BodyState",        1,          (STEP, DEEP),                true,  (R::SIM, R::NOT_SIM)),
-        row("step-info",   "StepInfo",         1,          (STEP, DEEP),                true,  (R::COORDINATOR, R::NOT_COORDINATOR)),
-        row("leg-command", "LegCommand",       LEG_COUNT,  (2 * LEG_COUNT, LEGS_DEEP),  true,  (R::LEGS, R::SIM_RECORDER)),
-        row("neighbour",   "NeighbourMessage", LEG_COUNT,  (2 * LEG_COUNT, LEGS_DEEP),  false, (R::LEGS, R::LEGS_RECORDER)),
-        row("control",     "Control",          1,          (STEP, STEP),                true,  (R::COORDINATOR, R::ALL)),
-        row("ready",       "Ready",            READY,      (4 * READY, 4 * READY),      false, (R::ALL, R::COORDINATOR)),
-        row("transition",  "Transition",       LEG_COUNT,  (8 * LEG_COUNT, LEGS_DEEP),  false, (R::LEGS, R::LEGS_RECORDER)),
-        // Weights are 32 KiB each and come at most once per sync step and group.
-        row("weights",     "PolicyWeights",    LEG_COUNT,  (2 * LEG_COUNT, 4 * LEG_COUNT), true, (R::LEGS, R::LEGS_RECORDER)),
-    ]
-};
+/// The topics, written once: each row gives the variant, its payload (a type of
+/// [`crate::messages`]), the `Bus` method that opens it, the service name, and its limits,
+/// producers and readers. From it come [`Topic`] and [`Topic::ALL`], the table behind
+/// [`Topic::spec`], each payload's [`OnTopic`], the `Bus` methods, and `with_payload!`.
+macro_rules! topics {
+    ($d:tt $(
+        $(#[$doc:meta])*
+        $variant:ident($payload:ident) $accessor:ident $name:literal, publishers $publishers:expr,
+        buffers ($buffer:expr, $deep:expr), waited $waited:literal, $producers:ident => $readers:ident;
+    )*) => {
+        /// The bus's topics.
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+        pub enum Topic {
+            $($(#[$doc])* $variant,)*
+        }
+
+        const TOPICS: usize = [$(stringify!($variant)),*].len();
+
+        impl Topic {
+            pub const ALL: [Topic; TOPICS] = [$(Topic::$variant),*];
+        }
+
+        /// The table: a row per topic, in the order of [`Topic::ALL`].
+        const TABLE: [TopicSpec; TOPICS] = [$(
+            row($name, stringify!($payload), $publishers, ($buffer, $deep), $waited,
+                (Roles::$producers, Roles::$readers)),
+        )*];
+
+        $(
+            #[cfg(feature = "bus")]
+            impl OnTopic for crate::messages::$payload {
+                const TOPIC: Topic = Topic::$variant;
+            }
+        )*
+
+        #[cfg(feature = "bus")]
+        impl crate::bus::Bus {
+            $(
+                $(#[$doc])*
+                pub fn $accessor(
+                    &self,
+                ) -> Result<crate::bus::Channel<crate::messages::$payload>, crate::bus::BusError> {
+                    self.open()
+                }
+            )*
+        }
+
+        /// Evaluates `$body` with `$T` the payload type of `$topic`, a [`Topic`]: the one
+        /// place that turns the table's rows back into types, for code that handles every
+        /// topic alike (the bridge forwards each topic it exports and imports by it).
+        #[macro_export]
+        macro_rules! with_payload {
+            ($d topic:expr, $d T:ident => $d body:expr) => {
+                match $d topic {
+                    $($crate::topics::Topic::$variant => {
+                        type $d T = $crate::messages::$payload;
+                        $d body
+                    })*
+                }
+            };
+        }
+    };
+}
+
+topics! { $
+    /// The simulator's state after each control step.
+    BodyState(BodyState) body_state "body-state", publishers 1,
+        buffers (STEP, DEEP), waited true, SIM => NOT_SIM;
+    /// The coordinator's rewards and assignments for each step.
+    StepInfo(StepInfo) step_info "step-info", publishers 1,
+        buffers (STEP, DEEP), waited true, COORDINATOR => NOT_COORDINATOR;
+    /// The six legs' commands.
+    LegCommand(LegCommand) leg_command "leg-command", publishers LEG_COUNT,
+        buffers (2 * LEG_COUNT, LEGS_DEEP), waited true, LEGS => SIM_RECORDER;
+    /// Messages between neighbouring legs.
+    Neighbour(NeighbourMessage) neighbour "neighbour", publishers LEG_COUNT,
+        buffers (2 * LEG_COUNT, LEGS_DEEP), waited false, LEGS => LEGS_RECORDER;
+    /// Start and stop, from the coordinator to all.
+    Control(Control) control "control", publishers 1,
+        buffers (STEP, STEP), waited true, COORDINATOR => ALL;
+    /// The start-up readiness barrier.
+    Ready(Ready) ready "ready", publishers READY,
+        buffers (4 * READY, 4 * READY), waited false, ALL => COORDINATOR;
+    /// Experience from every learning leg to its group's leader.
+    Transition(Transition) transition "transition", publishers LEG_COUNT,
+        buffers (8 * LEG_COUNT, LEGS_DEEP), waited false, LEGS => LEGS_RECORDER;
+    /// Actor weights from group leaders to their members: 32 KiB each, at most once per sync
+    /// step and group.
+    Weights(PolicyWeights) weights "weights", publishers LEG_COUNT,
+        buffers (2 * LEG_COUNT, 4 * LEG_COUNT), waited true, LEGS => LEGS_RECORDER;
+}
 
 const fn row(
     name: &'static str,
@@ -174,17 +231,6 @@ const fn row(
 }
 
 impl Topic {
-    pub const ALL: [Topic; 8] = [
-        Topic::BodyState,
-        Topic::StepInfo,
-        Topic::LegCommand,
-        Topic::Neighbour,
-        Topic::Control,
-        Topic::Ready,
-        Topic::Transition,
-        Topic::Weights,
-    ];
-
     /// Its row of the table.
     pub const fn spec(self) -> TopicSpec {
         TABLE[self as usize]
@@ -210,79 +256,20 @@ impl Topic {
     }
 }
 
-/// Evaluates `$body` with `$T` the payload type of `$topic`, a [`Topic`]: the one place that
-/// turns the table's rows back into types, for code that handles every topic alike (the
-/// bridge forwards each topic it exports and imports by it).
-#[macro_export]
-macro_rules! with_payload {
-    ($topic:expr, $T:ident => $body:expr) => {
-        match $topic {
-            $crate::topics::Topic::BodyState => {
-                type $T = $crate::messages::BodyState;
-                $body
-            }
-            $crate::topics::Topic::StepInfo => {
-                type $T = $crate::messages::StepInfo;
-                $body
-            }
-            $crate::topics::Topic::LegCommand => {
-                type $T = $crate::messages::LegCommand;
-                $body
-            }
-            $crate::topics::Topic::Neighbour => {
-                type $T = $crate::messages::NeighbourMessage;
-                $body
-            }
-            $crate::topics::Topic::Control => {
-                type $T = $crate::messages::Control;
-                $body
-            }
-            $crate::topics::Topic::Ready => {
-                type $T = $crate::messages::Ready;
-                $body
-            }
-            $crate::topics::Topic::Transition => {
-                type $T = $crate::messages::Transition;
-                $body
-            }
-            $crate::topics::Topic::Weights => {
-                type $T = $crate::messages::PolicyWeights;
-                $body
-            }
-        }
-    };
-}
-
 /// A payload and the topic it travels on.
 #[cfg(feature = "bus")]
 pub trait OnTopic: Payload {
     const TOPIC: Topic;
 }
 
-#[cfg(feature = "bus")]
-macro_rules! on_topic {
-    ($($payload:ident => $topic:ident),* $(,)?) => {
-        $(impl OnTopic for $payload {
-            const TOPIC: Topic = Topic::$topic;
-        })*
-    };
-}
-
-#[cfg(feature = "bus")]
-on_topic! {
-    BodyState => BodyState,
-    StepInfo => StepInfo,
-    LegCommand => LegCommand,
-    NeighbourMessage => Neighbour,
-    Control => Control,
-    Ready => Ready,
-    Transition => Transition,
-    PolicyWeights => Weights,
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    #[cfg(feature = "bus")]
+    use crate::messages::{
+        BodyState, Control, LegCommand, NeighbourMessage, PolicyWeights, Ready, StepInfo,
+        Transition,
+    };
     use crate::topology::Leg;
 
     #[cfg(feature = "bus")]
@@ -322,8 +309,8 @@ mod tests {
     #[test]
     fn with_payload_names_the_type_whose_topic_it_is() {
         for t in Topic::ALL {
-            assert_eq!(crate::with_payload!(t, T => T::TOPIC), t);
-            let size = crate::with_payload!(t, T => std::mem::size_of::<T>());
+            assert_eq!(with_payload!(t, T => T::TOPIC), t);
+            let size = with_payload!(t, T => std::mem::size_of::<T>());
             assert!(size > 0, "{t:?}");
         }
     }
