@@ -964,8 +964,10 @@ fn the_experiment_runner_reports_the_paper_measures_from_the_logs_with_figures()
             .collect();
         assert_eq!(values.len(), 3 * 20);
         let mean = values.iter().sum::<f64>() / values.len() as f64;
-        let sd =
-            (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt();
+        // The sample SD (n − 1), the one denominator of every report (experiment::stats).
+        let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>()
+            / (values.len() - 1) as f64)
+            .sqrt();
         let row = table
             .lines()
             .find(|l| l.starts_with(&format!("| {name} |")))
