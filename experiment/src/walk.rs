@@ -8,7 +8,6 @@
 
 use crate::manifest::{Manifest, ReportError, find_run};
 use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, register_font};
-use crate::stats::{mean, welch};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Serialize;
@@ -275,21 +274,15 @@ pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
             None => missing.push((t.name.clone(), "not finished".to_string())),
         }
     }
-    // Best decentralized policy (highest mean evaluation speed) against centralized.
-    let speeds = |p: PolicyKind| -> Vec<f64> {
-        rows.iter()
-            .filter(|r| r.policy == p)
-            .map(|r| r.speed_m_s)
-            .collect()
-    };
-    let best = PolicyKind::ALL
-        .into_iter()
-        .filter(|&p| p.legs_decide() && !speeds(p).is_empty())
-        .max_by(|&a, &b| mean(&speeds(a)).total_cmp(&mean(&speeds(b))));
-    let central = PolicyKind::ALL.into_iter().find(|p| !p.legs_decide());
-    let test = best
-        .zip(central)
-        .and_then(|(p, c)| welch(p.name(), &speeds(p), c.name(), &speeds(c)));
+    // The best decentralized controller (highest mean evaluation speed) against the centralized
+    // one of its recipe, seeds of a controller grouped by its name (`tripod-2`: `tripod`).
+    let controllers: Vec<String> = (rows.iter())
+        .map(|r| crate::walking_study::controller_of(&r.training))
+        .collect();
+    let samples: Vec<(PolicyKind, &str, f64)> = (rows.iter().zip(&controllers))
+        .map(|(r, c)| (r.policy, c.as_str(), r.speed_m_s))
+        .collect();
+    let test = crate::walking_study::best_against_centralized(&samples);
     let mut table = table(&rows, &missing);
     if let Some(w) = &test {
         table += &format!(

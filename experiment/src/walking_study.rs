@@ -708,24 +708,35 @@ pub fn robustness(rows: &[StudyRow]) -> Vec<Robustness> {
 /// Welch's test of the robustness scores of the most robust decentralized controller (by its
 /// mean over seeds) against the centralized one's (None: either is missing, or has one seed).
 pub fn robustness_welch(scores: &[Robustness]) -> Option<crate::stats::Welch> {
+    let samples: Vec<(PolicyKind, &str, f64)> = (scores.iter())
+        .map(|s| (s.policy, s.controller.as_str(), s.robustness_score))
+        .collect();
+    best_against_centralized(&samples)
+}
+
+/// Welch's test of the decentralized controller with the highest mean against the
+/// centralized one of the same recipe (`tripod-faults` against `centralized-faults`; else the
+/// first centralized one), over `samples` of (policy, controller, value), one per seed. Only
+/// controllers with two values or more take part (a test needs them).
+pub fn best_against_centralized(
+    samples: &[(PolicyKind, &str, f64)],
+) -> Option<crate::stats::Welch> {
     let of = |controller: &str| -> Vec<f64> {
-        (scores.iter())
-            .filter(|s| s.controller == controller)
-            .map(|s| s.robustness_score)
+        (samples.iter())
+            .filter(|s| s.1 == controller)
+            .map(|s| s.2)
             .collect()
     };
     let mean = crate::stats::mean;
-    let mut controllers: Vec<(PolicyKind, &str)> = scores
-        .iter()
-        .map(|s| (s.policy, s.controller.as_str()))
-        .collect();
-    controllers.dedup();
-    // Of those with two seeds or more (a test needs them).
+    let mut controllers: Vec<(PolicyKind, &str)> = Vec::new();
+    for s in samples {
+        if !controllers.contains(&(s.0, s.1)) {
+            controllers.push((s.0, s.1));
+        }
+    }
     let best = (controllers.iter())
         .filter(|(p, c)| *p != PolicyKind::Centralized && of(c).len() >= 2)
         .max_by(|a, b| mean(&of(a.1)).total_cmp(&mean(&of(b.1))))?;
-    // The centralized controller of the same recipe (`tripod-faults` against
-    // `centralized-faults`), else the first.
     let recipe = best.1.strip_prefix(best.0.name()).unwrap_or("");
     let centrals =
         || (controllers.iter()).filter(|(p, c)| *p == PolicyKind::Centralized && of(c).len() >= 2);
@@ -1148,6 +1159,34 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         std::fs::write(&path, text).unwrap();
         assert!(is_study_file(&path));
         WalkingStudy::load(&path, quick).map_err(|e| e.to_string())
+    }
+
+    /// The most robust decentralized recipe is tested against the centralized one of the same
+    /// recipe, and a controller of one seed takes no part.
+    #[test]
+    fn the_best_decentralized_recipe_meets_its_centralized_twin() {
+        use PolicyKind::{Centralized, Independent, Tripod};
+        let samples = [
+            (Tripod, "tripod", 0.30),
+            (Tripod, "tripod", 0.32),
+            (Tripod, "tripod-faults", 0.50),
+            (Tripod, "tripod-faults", 0.54),
+            (Independent, "independent-faults", 0.90),
+            (Centralized, "centralized", 0.60),
+            (Centralized, "centralized", 0.62),
+            (Centralized, "centralized-faults", 0.40),
+            (Centralized, "centralized-faults", 0.44),
+        ];
+        let w = best_against_centralized(&samples).unwrap();
+        assert_eq!(
+            (w.a.as_str(), w.b.as_str()),
+            ("tripod-faults", "centralized-faults")
+        );
+        assert!((w.mean_a - 0.52).abs() < 1e-12 && (w.mean_b - 0.42).abs() < 1e-12);
+        // Without its twin, the first centralized controller.
+        let w = best_against_centralized(&samples[..7]).unwrap();
+        assert_eq!(w.b, "centralized");
+        assert!(best_against_centralized(&samples[..5]).is_none());
     }
 
     /// An evaluation that failed, or has not run, is a row with its error and a line of the

@@ -60,7 +60,7 @@ use rapier3d::math::{Matrix, Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 use shared::config::Contact;
 use shared::scenario::HeightGrid;
-use shared::{Actuation, InitialPose, JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS, SimConfig};
+use shared::{Actuation, InitialPose, JOINTS_PER_LEG, LEG_COUNT, Leg, NUM_JOINTS, SimConfig};
 
 /// How a joint is driven.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -610,22 +610,23 @@ impl Simulation {
         self.servos[joint] = servo;
     }
 
-    /// Takes leg `leg`'s links (coxa, femur, tibia) and their joints out of the world until the
+    /// Takes `leg`'s links (coxa, femur, tibia) and their joints out of the world until the
     /// next reset. Its joints then read 0, its foot never touches.
-    pub fn remove_leg(&mut self, leg: usize) {
-        if std::mem::replace(&mut self.removed[leg], true) {
+    pub fn remove_leg(&mut self, leg: Leg) {
+        let at = leg.index();
+        if std::mem::replace(&mut self.removed[at], true) {
             return;
         }
-        for joint in leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG {
+        for joint in at * JOINTS_PER_LEG..(at + 1) * JOINTS_PER_LEG {
             let link = self.model.joints[joint].child;
             self.world.remove_body(self.bodies[link]);
         }
         self.read_sensors(self.sensors.time);
     }
 
-    /// Whether leg `leg`'s links are gone.
-    pub fn leg_removed(&self, leg: usize) -> bool {
-        self.removed[leg]
+    /// Whether `leg`'s links are gone.
+    pub fn leg_removed(&self, leg: Leg) -> bool {
+        self.removed[leg.index()]
     }
 
     /// Holds a force of `left_n` N on the torso's centre of mass, horizontal and across the

@@ -323,9 +323,9 @@ impl SimTask {
     /// The faults that start at control step `step` of the episode; at step 0 (just after a
     /// reset) the legs whose fault starts later are sound again.
     fn start_faults(&mut self, step: u64) {
-        for (leg, fault) in self.faults.iter().enumerate() {
+        for (leg, fault) in Leg::ALL.into_iter().zip(&self.faults) {
             let Some(f) = fault else { continue };
-            let joints = leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG;
+            let joints = leg.index() * JOINTS_PER_LEG..(leg.index() + 1) * JOINTS_PER_LEG;
             if step == 0 && f.at_step > 0 {
                 for j in joints.clone() {
                     self.sim.set_joint_mode(j, JointMode::Active);

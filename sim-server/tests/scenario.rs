@@ -143,7 +143,7 @@ fn a_removed_leg_leaves_the_world_and_comes_back_at_the_reset() {
     let mut s = standing(None);
     run_for(&mut s, 0.5);
     let (mass, _) = s.momentum();
-    s.remove_leg(Leg::R2.index());
+    s.remove_leg(Leg::R2);
     let (left, _) = s.momentum();
     let leg_mass: f32 = (0..JOINTS_PER_LEG)
         .map(|j| {
@@ -161,7 +161,7 @@ fn a_removed_leg_leaves_the_world_and_comes_back_at_the_reset() {
     assert!(!s.sensors().foot_contact[Leg::R2.index()]);
     assert!(s.sensors().blow_up().is_none());
     s.reset(InitialPose::Standing, 0.0, 0);
-    assert!(!s.leg_removed(Leg::R2.index()));
+    assert!(!s.leg_removed(Leg::R2));
     assert!((s.momentum().0 - mass).abs() < 1e-6);
 }
 
