@@ -248,13 +248,16 @@ fn launch(cli: &Cli, config: &RunConfig, bin_dir: &Path) -> Result<Outcome> {
     lock.inherit()?;
     let hung_after = Duration::from_millis(config.stepping.timeout_ms);
     let (roles, bridge) = share(cli, config, &instance, &run_dir)?;
-    let mut processes = Supervisor::start(
+    let mut processes = Supervisor::start(supervise::Launch {
         bin_dir,
-        (&instance, &run_dir),
+        instance: &instance,
+        run_dir: &run_dir,
         hung_after,
-        (&config.latency, config.hardware.is_some()),
-        (&roles, bridge),
-    )?;
+        latency: &config.latency,
+        robot: config.hardware.is_some(),
+        roles: &roles,
+        bridge,
+    })?;
     let pids = processes.pids();
     let launcher = ("launch".to_string(), std::process::id());
     lock.record_holders(&[&[launcher][..], &pids].concat())?;

@@ -143,18 +143,40 @@ fn start_of(role: messages::Process, robot: bool) -> Start {
     }
 }
 
+/// What [`Supervisor::start`] starts.
+pub struct Launch<'a> {
+    /// Where the binaries are.
+    pub bin_dir: &'a Path,
+    pub instance: &'a str,
+    pub run_dir: &'a Path,
+    /// A process stopped this long has hung the run.
+    pub hung_after: Duration,
+    /// The run's latency knobs (their `cpus` pin each process).
+    pub latency: &'a LatencyConfig,
+    /// The run is on the robot: servo-bus takes the simulator's place.
+    pub robot: bool,
+    /// The processes of this host: all eight (and the recorder if the run records), or one
+    /// host's share of a placed run.
+    pub roles: &'a [messages::Process],
+    /// The bridge's arguments when the run is placed.
+    pub bridge: Option<Vec<String>>,
+}
+
 impl Supervisor {
-    /// Starts the processes `roles` of `instance` (all eight, and the recorder if the run
-    /// records; one host's share of a placed run), plus the bridge with `bridge` arguments
-    /// when the run is placed. Those started are stopped if one cannot be. The last process is
-    /// the one whose exit is the run's: the coordinator, or the bridge of a part without it.
-    pub fn start(
-        bin_dir: &Path,
-        (instance, run_dir): (&str, &Path),
-        hung_after: Duration,
-        (latency, robot): (&LatencyConfig, bool),
-        (roles, bridge): (&[messages::Process], Option<Vec<String>>),
-    ) -> Result<Supervisor> {
+    /// Starts the processes of `launch`, plus the bridge when the run is placed. Those started
+    /// are stopped if one cannot be. The last process is the one whose exit is the run's: the
+    /// coordinator, or the bridge of a part without it.
+    pub fn start(launch: Launch<'_>) -> Result<Supervisor> {
+        let Launch {
+            bin_dir,
+            instance,
+            run_dir,
+            hung_after,
+            latency,
+            robot,
+            roles,
+            bridge,
+        } = launch;
         let process = shared::process_args::ProcessArgs {
             instance: instance.to_string(),
             config: run_dir.join(run_dir::CONFIG),
