@@ -5,6 +5,7 @@
 //! tools that only draw the robot build this alone.
 
 pub mod estimate;
+pub mod pose;
 
 use glamx::EulerRot;
 /// rapier3d's own `math::{Pose, Rotation, Vector}` (f32).

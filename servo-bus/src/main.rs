@@ -139,7 +139,7 @@ fn check(target: &Target) -> Result<()> {
 fn calibrate(target: &Target, pose: &str) -> Result<()> {
     let reference = match pose {
         "zero" => [0.0; shared::NUM_JOINTS],
-        "standing" => sim_server::pose::joint_angles(shared::InitialPose::Standing),
+        "standing" => robot::pose::joint_angles(shared::InitialPose::Standing),
         other => anyhow::bail!("--pose {other}: use zero or standing"),
     };
     let h = target.hardware()?;

@@ -68,7 +68,7 @@ pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     // Checked and prepared: from here a missed state read stands in for a step or a few
     // (`hardware.missed_reads`) instead of stopping the robot at once.
     servos.start_stepping();
-    let first = sim_server::pose::joint_angles(config.episode.initial_pose);
+    let first = robot::pose::joint_angles(config.episode.initial_pose);
     servos.move_to(&first, h.pose_speed)?;
     let bus = Bus::new(instance, "sim")?;
     let ports = SimPorts::open(&bus)?;
@@ -139,7 +139,7 @@ impl<'a> Run<'a> {
             episode: config.first_episode,
             step: 0,
             newest: [None; LEG_COUNT],
-            goals: sim_server::pose::joint_angles(config.episode.initial_pose),
+            goals: robot::pose::joint_angles(config.episode.initial_pose),
             ended: false,
             stopped: false,
             held: false,
@@ -209,7 +209,7 @@ impl<'a> Run<'a> {
                     return await_stop(self.config, instance, waitset, ports);
                 }
                 let h = self.config.hardware.as_ref().expect("checked");
-                let pose = sim_server::pose::joint_angles(self.config.episode.initial_pose);
+                let pose = robot::pose::joint_angles(self.config.episode.initial_pose);
                 servos.move_to(&pose, h.pose_speed)?;
                 self.begin_episode(ports, servos)?;
                 next = monotonic_ns() + period_ns;
@@ -234,7 +234,7 @@ impl<'a> Run<'a> {
         self.ended = false;
         self.written = false;
         self.newest = [None; LEG_COUNT];
-        self.goals = sim_server::pose::joint_angles(self.config.episode.initial_pose);
+        self.goals = robot::pose::joint_angles(self.config.episode.initial_pose);
         self.estimator.reset();
         let now = monotonic_ns();
         self.episode_start_ns = now;

@@ -6,7 +6,7 @@ pub mod actuator;
 pub mod bench;
 pub mod command_path;
 pub mod fidelity;
-pub mod pose;
+pub use robot::pose;
 pub mod sim;
 pub mod task;
 
