@@ -1,8 +1,8 @@
 //! The robot model: a URDF read with `urdf-rs` and checked into plain structs that the
 //! physics (sim-server), the viewer and the animations build from, with its forward
 //! kinematics and its named poses ([`pose`]). Everything the physics needs is validated here,
-//! so a bad model fails with the file and the element named, before any body is created. No physics engine and no bus: the
-//! tools that only draw the robot build this alone.
+//! so a bad model fails with the file and the element named, before any body is created. No
+//! physics engine and no bus: the tools that only draw the robot build this alone.
 
 pub mod estimate;
 pub mod pose;
