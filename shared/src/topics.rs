@@ -182,6 +182,8 @@ macro_rules! topics {
     };
 }
 
+// The leading `$` is handed to the macro so that the `with_payload!` it defines can have
+// metavariables of its own. A row: variant(payload) accessor "name", limits, producers => readers.
 topics! { $
     /// The simulator's state after each control step.
     BodyState(BodyState) body_state "body-state", publishers 1,
