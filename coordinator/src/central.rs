@@ -4,7 +4,7 @@
 //! policies and only who decides differs. It learns after the step's info is out.
 
 use anyhow::{Context, Result};
-use learning::Learner;
+use learning::{Learner, TransitionRef};
 use shared::messages::{BodyState, StepEnd};
 use shared::policy_io::{LowPass, MAX_CENTRAL_OBS, Posing};
 use shared::run_config::PolicyKind;
@@ -62,18 +62,23 @@ impl Central {
         let mut x = [0.0f32; MAX_CENTRAL_OBS];
         let n = self.posing.central_features(state, &mut x);
         if let Some((obs, action)) = &self.previous {
-            self.learner
-                .store(&obs[..n], action, reward, &x[..n], end.is_terminal());
+            self.learner.store(TransitionRef {
+                obs: &obs[..n],
+                action,
+                reward,
+                next_obs: &x[..n],
+                terminal: end.is_terminal(),
+            });
         }
         if end.ends_episode() {
             self.previous = None;
-            self.learner.ddpg().start_episode();
+            self.learner.agent().start_episode();
             self.filter.reset();
             return;
         }
         let mut action = [0.0f32; NUM_JOINTS];
         let explore = !self.learner.evaluating();
-        self.learner.ddpg().act(&x[..n], &mut action, explore);
+        self.learner.agent().act(&x[..n], &mut action, explore);
         self.posing.central_commands(state, &action, out);
         let mut flat = [0.0f32; NUM_JOINTS];
         flat.copy_from_slice(out.as_flattened());

@@ -5,7 +5,7 @@
 //! `target/ddpg-bench.json`.
 #![allow(clippy::too_many_lines)]
 
-use learning::ddpg::{Ddpg, DdpgConfig};
+use learning::{Agent, DdpgConfig, TransitionRef};
 use shared::ddpg_config::Algorithm;
 use std::time::Instant;
 
@@ -17,11 +17,17 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Median µs of one update of an agent of `config` with `obs_dim` features and `act_dim`
 /// actions, on a buffer of 2 000 transitions, after 20 updates of warm-up (7 runs of 100).
 fn update_us(config: DdpgConfig, obs_dim: usize, act_dim: usize) -> f64 {
-    let mut agent = Ddpg::new(config, obs_dim, act_dim, 1);
+    let mut agent = Agent::new(config, obs_dim, act_dim, 1);
     let obs: Vec<f32> = (0..obs_dim).map(|i| i as f32 / obs_dim as f32).collect();
     for k in 0..2000 {
         let a: Vec<f32> = (0..act_dim).map(|j| ((k + j) % 7) as f32 / 7.0).collect();
-        agent.replay.push(&obs, &a, 0.1, &obs, false);
+        agent.replay.push(TransitionRef {
+            obs: &obs,
+            action: &a,
+            reward: 0.1,
+            next_obs: &obs,
+            terminal: false,
+        });
     }
     for _ in 0..20 {
         agent.update();
@@ -72,7 +78,7 @@ fn main() {
             update_us(config, 19, 3),
         ));
     }
-    let mut agent = Ddpg::new(DdpgConfig::default(), obs_dim, act_dim, 1);
+    let mut agent = Agent::new(DdpgConfig::default(), obs_dim, act_dim, 1);
     let obs = vec![0.1f32; obs_dim];
     let mut action = [0.0f32; 3];
     let reps: Vec<f64> = (0..7)

@@ -4,7 +4,10 @@
 //! checkpoints with their `policy.txt`, the networks handed on at a policy switch, and the
 //! training diagnostics in `learning-<group>.csv`.
 
-use crate::ddpg::{CheckpointError, Ddpg, PlainActor};
+use crate::agent::Agent;
+use crate::checkpoint::CheckpointError;
+use crate::networks::PlainActor;
+use crate::replay::TransitionRef;
 use shared::run_config::PolicyKind;
 use shared::run_dir::{self, LearningRow};
 use shared::{RunConfig, policy_io};
@@ -44,7 +47,7 @@ const LOG_EVERY: u64 = 200;
 
 /// The DDPG learner of one group of a policy.
 pub struct Learner {
-    ddpg: Ddpg,
+    agent: Agent,
     policy: PolicyKind,
     /// Its features and actions (a switch embeds the old policy's networks by their names).
     posing: policy_io::Posing,
@@ -82,15 +85,15 @@ impl Learner {
             .wrapping_add(1000 * u64::from(group))
             .wrapping_add(salt);
         let ddpg_config = config.controller.ddpg.clone();
-        let mut ddpg = Ddpg::new(ddpg_config, obs_dim, act_dim, seed);
+        let mut agent = Agent::new(ddpg_config, obs_dim, act_dim, seed);
         let group_dir = |run: &Path| run_dir::checkpoint_dir(run, group);
         if let Some(source) = &config.controller.resume {
-            ddpg.resume(&verified(&run_dir::complete_checkpoint_dir(source, group))?)?;
+            agent.resume(&verified(&run_dir::complete_checkpoint_dir(source, group))?)?;
         }
         if let Some(source) = &config.controller.evaluate {
             // The networks alone: an evaluation neither learns nor needs the optimizers (a
             // greedy evaluation's snapshot, `[training]`, holds nothing else).
-            ddpg.load_networks(&verified(&run_dir::complete_checkpoint_dir(source, group))?)?;
+            agent.load_networks(&verified(&run_dir::complete_checkpoint_dir(source, group))?)?;
         }
         let evaluating = config.controller.evaluate.is_some();
         let log = match run_dir {
@@ -98,7 +101,7 @@ impl Learner {
             _ => None,
         };
         Ok(Learner {
-            ddpg,
+            agent,
             policy,
             posing,
             group,
@@ -121,49 +124,34 @@ impl Learner {
 
     /// The control loop's copy of the actor.
     pub fn actor(&mut self) -> &mut PlainActor {
-        self.ddpg.policy()
+        self.agent.policy()
     }
 
-    pub fn ddpg(&mut self) -> &mut Ddpg {
-        &mut self.ddpg
+    pub fn agent(&mut self) -> &mut Agent {
+        &mut self.agent
     }
 
     /// Stores one transition of the group (nothing while evaluating).
-    pub fn store(
-        &mut self,
-        obs: &[f32],
-        action: &[f32],
-        reward: f32,
-        next_obs: &[f32],
-        terminal: bool,
-    ) {
+    pub fn store(&mut self, t: TransitionRef<'_>) {
         if !self.evaluating {
-            self.ddpg.store(obs, action, reward, next_obs, terminal);
+            self.agent.store(t);
         }
     }
 
     /// Stores a transition as it travels on the bus.
     pub fn store_transition(&mut self, t: &shared::messages::Transition) {
-        let (o, a) = (usize::from(t.obs_dim), usize::from(t.act_dim));
-        let terminal = t.terminal != 0;
-        self.store(
-            &t.obs[..o],
-            &t.action[..a],
-            t.reward,
-            &t.next_obs[..o],
-            terminal,
-        );
+        self.store(t.into());
     }
 
     /// The updates of one control step, once warm; a diagnostics row every `LOG_EVERY`.
     pub fn learn(&mut self) {
         self.control_steps += 1;
-        if self.evaluating || !self.ddpg.warm() {
+        if self.evaluating || !self.agent.warm() {
             return;
         }
         for _ in 0..self.updates_per_step {
-            let stats = self.ddpg.update();
-            let (_, updates) = self.ddpg.counters();
+            let stats = self.agent.update();
+            let (_, updates) = self.agent.counters();
             if let Some(log) = &mut self.log {
                 let steps = self.control_steps;
                 log.add(
@@ -205,7 +193,7 @@ impl Learner {
         if partial.exists() {
             std::fs::remove_dir_all(&partial).map_err(io("removing", &partial))?;
         }
-        self.ddpg.save(&partial)?;
+        self.agent.save(&partial)?;
         let path = partial.join(run_dir::POLICY_FILE);
         std::fs::write(&path, self.policy.name()).map_err(io("writing", &path))?;
         write_manifest(&partial)?;
@@ -218,7 +206,7 @@ impl Learner {
     /// policy's leaders, with a `complete` marker written last.
     pub fn hand_on(&self, switch_dir: &Path) -> Result<(), LearnerError> {
         let dir = switch_dir.join(format!("group-{}", self.group));
-        self.ddpg.save_networks(&dir)?;
+        self.agent.save_networks(&dir)?;
         let marker = dir.join("complete");
         std::fs::write(&marker, self.policy.name()).map_err(io("writing", &marker))
     }
@@ -227,7 +215,7 @@ impl Learner {
     /// `<checkpoints>/group-<g>/`, with a `complete` marker written last.
     pub fn snapshot(&self, checkpoints: &Path) -> Result<(), LearnerError> {
         let dir = checkpoints.join(format!("group-{}", self.group));
-        self.ddpg.save_networks(&dir)?;
+        self.agent.save_networks(&dir)?;
         let path = dir.join(run_dir::POLICY_FILE);
         std::fs::write(&path, self.policy.name()).map_err(io("writing", &path))?;
         let marker = dir.join("complete");
@@ -235,7 +223,7 @@ impl Learner {
     }
 
     /// Starts from the networks that `old_policy`'s group `old_group` handed on in
-    /// `switch_dir`, embedded by feature and action name (see [`Ddpg::embed_from`]). Waits
+    /// `switch_dir`, embedded by feature and action name (see [`Agent::embed_from`]). Waits
     /// (bounded) for them: in real time the old leader may still be writing.
     pub fn take_over(
         &mut self,
@@ -250,11 +238,11 @@ impl Learner {
             ..self.posing
         };
         let (o, a) = before.dims();
-        let mut old = Ddpg::new(self.ddpg.config().clone(), o, a, 0);
+        let mut old = Agent::new(self.agent.config().clone(), o, a, 0);
         old.load_networks(&from)?;
         let inputs = policy_io::name_map(&before.feature_names(), &self.posing.feature_names());
         let actions = policy_io::name_map(&before.action_names(), &self.posing.action_names());
-        self.ddpg.embed_from(&old, &inputs, &actions);
+        self.agent.embed_from(&old, &inputs, &actions);
         Ok(())
     }
 }
@@ -487,7 +475,13 @@ mod tests {
         let mut l = Learner::new(&config(), PolicyKind::SingleLeg, 0, Some(run), 0).unwrap();
         for k in 0..10 {
             let x = [0.1 * k as f32; 7];
-            l.store(&x, &[0.5, -0.5], 0.25, &x, false);
+            l.store(TransitionRef {
+                obs: &x,
+                action: &[0.5, -0.5],
+                reward: 0.25,
+                next_obs: &x,
+                terminal: false,
+            });
             l.learn();
         }
         l
@@ -505,7 +499,13 @@ mod tests {
         let mut later = early;
         for k in 0..10 {
             let x = [0.05 * k as f32; 7];
-            later.store(&x, &[-0.5, 0.5], 1.0, &x, false);
+            later.store(TransitionRef {
+                obs: &x,
+                action: &[-0.5, 0.5],
+                reward: 1.0,
+                next_obs: &x,
+                terminal: false,
+            });
             later.learn();
         }
         later.save().unwrap();

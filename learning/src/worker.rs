@@ -97,7 +97,7 @@ impl LearnerThread {
     /// Moves `learner` to a new worker thread. Called on the acting thread, which (like the
     /// worker) flushes subnormals to zero, so that the jobs it runs itself compute the same.
     pub fn spawn(learner: Learner) -> LearnerThread {
-        crate::ddpg::flush_subnormals_to_zero();
+        crate::agent::flush_subnormals_to_zero();
         let shared = Arc::new(Shared {
             queue: Mutex::new(Queue {
                 // A preallocated ring: queueing a job allocates nothing.
@@ -113,7 +113,7 @@ impl LearnerThread {
         let handle = std::thread::Builder::new()
             .name("learner".into())
             .spawn(move || {
-                crate::ddpg::flush_subnormals_to_zero();
+                crate::agent::flush_subnormals_to_zero();
                 // Lowest priority for this thread only (Linux: a thread id is a process id).
                 // SAFETY: plain system calls on the calling thread.
                 unsafe {

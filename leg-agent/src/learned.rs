@@ -18,7 +18,7 @@
 
 use crate::observation::Observation;
 use anyhow::{Context, Result, bail};
-use learning::ddpg::{Explorer, PlainActor};
+use learning::{Explorer, PlainActor};
 use learning::{Learner, LearnerError, LearnerThread};
 use shared::latency::LatencySummary;
 use shared::messages::{MAX_ACT, MAX_OBS, MAX_PARAMS, PolicyWeights, Stamp, StepInfo, Transition};

@@ -1,4 +1,131 @@
-use super::*;
+//! The learners' tests: gradients against finite differences, targets, delays, checkpoints,
+//! embedding, and each algorithm learning a toy task.
+
+use crate::agent::{Agent, Critics};
+use crate::ddpg::Ddpg;
+use crate::networks::{self, Norm};
+use crate::params::{gradient_of, parameters_of, set_parameters, soft_update};
+use crate::replay::{Batch, TransitionRef};
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shared::ddpg_config::{Algorithm, DdpgConfig, NoiseConfig};
+
+/// Probes of an agent's critics, for checking them (DDPG's critic, or TD3's first).
+impl Agent {
+    fn ddpg(&self) -> &Ddpg {
+        match &self.critics {
+            Critics::Ddpg(d) => d,
+            _ => panic!("a DDPG agent"),
+        }
+    }
+
+    /// The critic's loss on a batch (regressed on the batch's rewards) and its gradient with
+    /// respect to every critic parameter, flattened in visiting order.
+    fn critic_loss_and_gradient(&self, batch: &Batch) -> (f32, Vec<f32>) {
+        let critic = &self.ddpg().critic;
+        let obs = self.core.tensor(&batch.obs, self.core.obs_dim);
+        let action = self.core.tensor(&batch.action, self.core.act_dim);
+        let target = self.core.tensor(&batch.reward, 1);
+        let loss = critic
+            .forward(obs, action)
+            .sub(target)
+            .powf_scalar(2.0)
+            .mean();
+        let value = loss.clone().into_scalar::<f32>();
+        (value, gradient_of(critic, &loss.backward()))
+    }
+
+    /// The actor's loss −Q(s, μ(s)) on a batch and its gradient with respect to every actor
+    /// parameter, flattened in visiting order.
+    fn actor_loss_and_gradient(&self, batch: &Batch) -> (f32, Vec<f32>) {
+        let obs = self.core.tensor(&batch.obs, self.core.obs_dim);
+        let loss = self
+            .ddpg()
+            .critic
+            .forward(obs.clone(), self.core.actor.forward(obs))
+            .mean()
+            .neg();
+        let value = loss.clone().into_scalar::<f32>();
+        (value, gradient_of(&self.core.actor, &loss.backward()))
+    }
+
+    fn critic_parameters(&self) -> Vec<f32> {
+        match &self.critics {
+            Critics::Ddpg(d) => parameters_of(&d.critic),
+            Critics::Td3(t) => parameters_of(&t.q1),
+            Critics::CrossQ(c) => parameters_of(&c.critics),
+        }
+    }
+
+    fn set_critic_parameters(&mut self, values: &[f32]) {
+        let Critics::Ddpg(d) = &mut self.critics else {
+            panic!("a DDPG agent")
+        };
+        d.critic = set_parameters(d.critic.clone(), values);
+    }
+
+    /// The TD targets of `batch`, as an update computes them.
+    fn critic_targets(&mut self, batch: &Batch) -> Vec<f32> {
+        let t = match &self.critics {
+            Critics::Ddpg(d) => d.td_target(&self.core, batch),
+            Critics::Td3(t) => t.td_target(&mut self.core, batch),
+            Critics::CrossQ(_) => panic!("CrossQ has no target networks"),
+        };
+        t.into_data().try_to_vec::<f32>().expect("f32 targets")
+    }
+
+    /// Q′₁(s, a) and, under TD3, Q′₂(s, a) of the target critics.
+    fn target_critic_values(&self, obs: &[f32], action: &[f32]) -> (Vec<f32>, Option<Vec<f32>>) {
+        let s = self.core.plain_tensor(obs, self.core.obs_dim);
+        let a = self.core.plain_tensor(action, self.core.act_dim);
+        let values = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().expect("f32 values");
+        match &self.critics {
+            Critics::Ddpg(d) => (values(d.critic_target.forward(s, a)), None),
+            Critics::Td3(t) => (
+                values(t.q1_target.forward(s.clone(), a.clone())),
+                Some(values(t.q2_target.forward(s, a))),
+            ),
+            Critics::CrossQ(_) => panic!("CrossQ has no target networks"),
+        }
+    }
+
+    /// The target actor's action μ′(s) (no smoothing noise).
+    fn target_actions(&self, obs: &[f32]) -> Vec<f32> {
+        let target = match &self.critics {
+            Critics::Ddpg(d) => &d.actor_target,
+            Critics::Td3(t) => &t.actor_target,
+            Critics::CrossQ(_) => panic!("CrossQ has no target networks"),
+        };
+        let a = target.forward(self.core.plain_tensor(obs, self.core.obs_dim));
+        a.into_data().try_to_vec::<f32>().expect("f32 actions")
+    }
+
+    /// CrossQ's Q₁(s, a), Q₂(s, a) in `norm` mode; `None` for the others.
+    fn crossq_values(&self, obs: &[f32], action: &[f32], norm: Norm) -> Option<[Vec<f32>; 2]> {
+        match &self.critics {
+            Critics::CrossQ(c) => Some(c.values(&self.core, obs, action, norm)),
+            _ => None,
+        }
+    }
+}
+
+/// A transition of slices.
+fn t<'a>(
+    obs: &'a [f32],
+    action: &'a [f32],
+    reward: f32,
+    next_obs: &'a [f32],
+    terminal: bool,
+) -> TransitionRef<'a> {
+    TransitionRef {
+        obs,
+        action,
+        reward,
+        next_obs,
+        terminal,
+    }
+}
 
 fn tiny() -> DdpgConfig {
     DdpgConfig {
@@ -48,13 +175,13 @@ fn random_batch(seed: u64) -> Batch {
 
 #[test]
 fn actor_gradient_matches_finite_differences() {
-    let agent = Ddpg::new(tiny(), 3, 2, 6);
+    let agent = Agent::new(tiny(), 3, 2, 6);
     let batch = random_batch(10);
     let (_, grad) = agent.actor_loss_and_gradient(&batch);
     let params = agent.actor_parameters();
     // The loss goes through the critic: the probe gets the agent's, whatever burn's global
     // seed did meanwhile (tests run in parallel threads).
-    let mut probe = Ddpg::new(tiny(), 3, 2, 6);
+    let mut probe = Agent::new(tiny(), 3, 2, 6);
     probe.set_critic_parameters(&agent.critic_parameters());
     check_gradient(&params, &grad, |p| {
         probe.set_actor_parameters(p);
@@ -64,7 +191,7 @@ fn actor_gradient_matches_finite_differences() {
 
 #[test]
 fn critic_gradient_matches_finite_differences() {
-    let agent = Ddpg::new(tiny(), 3, 2, 5);
+    let agent = Agent::new(tiny(), 3, 2, 5);
     let batch = random_batch(9);
     let (_, grad) = agent.critic_loss_and_gradient(&batch);
     let params = agent.critic_parameters();
@@ -80,18 +207,15 @@ fn critic_gradient_matches_finite_differences() {
 
 #[test]
 fn soft_update_moves_targets_by_tau() {
-    let mut agent = Ddpg::new(tiny(), 2, 1, 1);
-    let before = {
-        let mut c = Collect(Vec::new());
-        agent.critic_target.visit(&mut c);
-        flatten(c.0)
-    };
+    let mut agent = Agent::new(tiny(), 2, 1, 1);
+    let before = parameters_of(&agent.ddpg().critic_target);
     let online: Vec<f32> = before.iter().map(|v| v + 1.0).collect();
     agent.set_critic_parameters(&online);
-    agent.critic_target = soft_update(agent.critic_target.clone(), &agent.critic, 0.25);
-    let mut c = Collect(Vec::new());
-    agent.critic_target.visit(&mut c);
-    let after = flatten(c.0);
+    let Critics::Ddpg(d) = &mut agent.critics else {
+        unreachable!()
+    };
+    d.critic_target = soft_update(d.critic_target.clone(), &d.critic, 0.25);
+    let after = parameters_of(&agent.ddpg().critic_target);
     for (b, a) in before.iter().zip(&after) {
         assert!((a - (b + 0.25)).abs() < 1e-5, "{b} -> {a}");
     }
@@ -99,11 +223,11 @@ fn soft_update_moves_targets_by_tau() {
 
 #[test]
 fn policy_copy_computes_what_the_actor_computes() {
-    let mut agent = Ddpg::new(tiny(), 3, 2, 4);
+    let mut agent = Agent::new(tiny(), 3, 2, 4);
     let obs = [0.3f32, -0.7, 0.1];
     let mut plain = [0.0; 2];
     agent.policy().forward(&obs, &mut plain);
-    let t = agent.actor.valid().forward(Tensor::from_data(
+    let t = agent.core.actor.valid().forward(Tensor::from_data(
         TensorData::new(obs.to_vec(), [1, 3]),
         &Device::flex(),
     ));
@@ -115,7 +239,7 @@ fn policy_copy_computes_what_the_actor_computes() {
 
 /// A point on a line must reach the target: obs = (position − target), action moves it by
 /// 0.1 · a per step, reward −|distance|.
-fn point_episode(agent: &mut Ddpg, start: f32, target: f32, learn: bool) -> f32 {
+fn point_episode(agent: &mut Agent, start: f32, target: f32, learn: bool) -> f32 {
     let mut x = start;
     let mut ret = 0.0;
     agent.start_episode();
@@ -127,7 +251,7 @@ fn point_episode(agent: &mut Ddpg, start: f32, target: f32, learn: bool) -> f32 
         let reward = -(next - target).abs();
         ret += reward;
         if learn {
-            agent.observe(&obs, &a, reward, &[next - target], false);
+            agent.observe(t(&obs, &a, reward, &[next - target], false));
         }
         x = next;
         let _ = step;
@@ -158,9 +282,9 @@ fn td3_learns_to_move_a_point_to_its_target() {
 }
 
 fn learns_to_move_a_point(config: DdpgConfig) {
-    let mut agent = Ddpg::new(config, 1, 1, 11);
+    let mut agent = Agent::new(config, 1, 1, 11);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let evaluate = |agent: &mut Ddpg| -> f32 {
+    let evaluate = |agent: &mut Agent| -> f32 {
         [(-1.0, 0.5), (1.0, -0.5), (0.0, 1.0), (0.8, 0.0)]
             .iter()
             .map(|&(s, t)| point_episode(agent, s, t, false))
@@ -196,7 +320,7 @@ fn td3_targets_take_the_smaller_twin_critic_and_ddpg_its_only_one() {
         ..tiny()
     };
     for algorithm in [Algorithm::Ddpg, Algorithm::Td3] {
-        let mut agent = Ddpg::new(no_noise(algorithm), 3, 2, 21);
+        let mut agent = Agent::new(no_noise(algorithm), 3, 2, 21);
         let next_action = agent.target_actions(&batch.next_obs);
         let (q1, q2) = agent.target_critic_values(&batch.next_obs, &next_action);
         assert_eq!(q2.is_some(), algorithm == Algorithm::Td3);
@@ -221,8 +345,8 @@ fn td3_targets_take_the_smaller_twin_critic_and_ddpg_its_only_one() {
         }
     }
     // With smoothing the target action moves, within the clip.
-    let mut smoothed = Ddpg::new(tiny_td3(), 3, 2, 21);
-    let plain = Ddpg::new(no_noise(Algorithm::Td3), 3, 2, 21).critic_targets(&batch);
+    let mut smoothed = Agent::new(tiny_td3(), 3, 2, 21);
+    let plain = Agent::new(no_noise(Algorithm::Td3), 3, 2, 21).critic_targets(&batch);
     assert_ne!(smoothed.critic_targets(&batch), plain);
 }
 
@@ -239,10 +363,10 @@ fn td3_updates_its_actor_every_policy_delay_updates_and_checkpoints_both_critics
         policy_delay: 3,
         ..tiny_td3()
     };
-    let mut agent = Ddpg::new(config.clone(), 3, 2, 4);
+    let mut agent = Agent::new(config.clone(), 3, 2, 4);
     for k in 0..8 {
         let v = k as f32 / 8.0;
-        agent.store(&[v, -v, 0.5], &[v, 0.0], v, &[v, v, v], false);
+        agent.store(t(&[v, -v, 0.5], &[v, 0.0], v, &[v, v, v], false));
     }
     let mut actor = agent.actor_parameters();
     for update in 1..=6 {
@@ -260,7 +384,7 @@ fn td3_updates_its_actor_every_policy_delay_updates_and_checkpoints_both_critics
     ] {
         assert!(dir.join(f).is_file(), "{f}");
     }
-    let mut restored = Ddpg::new(config, 3, 2, 99);
+    let mut restored = Agent::new(config, 3, 2, 99);
     restored.load(&dir).unwrap();
     let next = [0.1, 0.2, 0.3, -0.3, 0.0, 0.9];
     let a = agent.target_actions(&next);
@@ -268,7 +392,7 @@ fn td3_updates_its_actor_every_policy_delay_updates_and_checkpoints_both_critics
         agent.target_critic_values(&next, &a),
         restored.target_critic_values(&next, &a)
     );
-    let e = Ddpg::new(tiny(), 3, 2, 1).load(&dir).map(|_| ());
+    let e = Agent::new(tiny(), 3, 2, 1).load(&dir).map(|_| ());
     assert!(
         e.is_ok(),
         "a DDPG agent reads a TD3 checkpoint's actor and first critic"
@@ -279,15 +403,15 @@ fn td3_updates_its_actor_every_policy_delay_updates_and_checkpoints_both_critics
 #[test]
 fn checkpoint_round_trip_gives_the_same_actions_and_refuses_a_mismatch() {
     let dir = tempfile_dir("ddpg-ckpt");
-    let mut agent = Ddpg::new(tiny(), 3, 2, 8);
+    let mut agent = Agent::new(tiny(), 3, 2, 8);
     for k in 0..20 {
         let v = k as f32 / 20.0;
-        agent.observe(&[v, -v, 0.5], &[v, 0.0], v, &[v, v, v], false);
+        agent.observe(t(&[v, -v, 0.5], &[v, 0.0], v, &[v, v, v], false));
     }
     agent.save(&dir).unwrap();
     // Saving again over a checkpoint replaces it.
     agent.save(&dir).unwrap();
-    let mut restored = Ddpg::new(tiny(), 3, 2, 99);
+    let mut restored = Agent::new(tiny(), 3, 2, 99);
     restored.load(&dir).unwrap();
     let obs = [0.2, 0.4, -0.1];
     let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
@@ -298,16 +422,16 @@ fn checkpoint_round_trip_gives_the_same_actions_and_refuses_a_mismatch() {
     assert_eq!(agent.critic_parameters(), restored.critic_parameters());
 
     // Resuming brings back the replay buffer and the counters as well.
-    let mut resumed = Ddpg::new(tiny(), 3, 2, 99);
+    let mut resumed = Agent::new(tiny(), 3, 2, 99);
     resumed.resume(&dir).unwrap();
     assert_eq!(resumed.replay.len(), agent.replay.len());
     assert_eq!(resumed.counters(), agent.counters());
 
-    let mut wrong = Ddpg::new(tiny(), 4, 2, 1);
+    let mut wrong = Agent::new(tiny(), 4, 2, 1);
     let e = wrong.load(&dir).unwrap_err().to_string();
     assert!(e.contains("actor.safetensors"), "{e}");
     std::fs::write(dir.join("critic.safetensors"), b"not a safetensors file").unwrap();
-    let e = Ddpg::new(tiny(), 3, 2, 1)
+    let e = Agent::new(tiny(), 3, 2, 1)
         .load(&dir)
         .unwrap_err()
         .to_string();
@@ -331,15 +455,15 @@ fn an_embedded_agent_acts_as_the_old_one_on_the_actions_they_share() {
         hidden: 16,
         ..tiny()
     };
-    let mut old = Ddpg::new(config.clone(), 3, 2, 5);
+    let mut old = Agent::new(config.clone(), 3, 2, 5);
     // Train a little so that biases are not zero.
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     for _ in 0..40 {
         let o: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-        old.observe(&o, &[0.3, -0.2], rng.random_range(-1.0..1.0), &o, false);
+        old.observe(t(&o, &[0.3, -0.2], rng.random_range(-1.0..1.0), &o, false));
     }
     // New inputs: [new, old 0, old 1, new, old 2]; new actions: [new, old 1, old 0].
-    let mut new = Ddpg::new(config, 5, 3, 6);
+    let mut new = Agent::new(config, 5, 3, 6);
     new.embed_from(
         &old,
         &[None, Some(0), Some(1), None, Some(2)],
@@ -355,11 +479,13 @@ fn an_embedded_agent_acts_as_the_old_one_on_the_actions_they_share() {
     }
     assert_eq!(
         new.actor_parameters().len(),
-        Ddpg::new(tiny_hidden(16), 5, 3, 1).actor_parameters().len()
+        Agent::new(tiny_hidden(16), 5, 3, 1)
+            .actor_parameters()
+            .len()
     );
     assert!(!new.warm(), "no update before a batch of new experience");
     for _ in 0..8 {
-        new.store(&[0.0; 5], &[0.0; 3], 0.0, &[0.0; 5], false);
+        new.store(t(&[0.0; 5], &[0.0; 3], 0.0, &[0.0; 5], false));
     }
     assert!(new.warm(), "no random warm-up after an embedding");
 }
@@ -370,7 +496,7 @@ fn tiny_hidden(hidden: usize) -> DdpgConfig {
 
 #[test]
 fn subnormals_are_flushed_to_zero_once_an_agent_exists() {
-    let _agent = Ddpg::new(tiny(), 3, 2, 1);
+    let _agent = Agent::new(tiny(), 3, 2, 1);
     let tiny_normal = std::hint::black_box(f32::MIN_POSITIVE);
     let halved = std::hint::black_box(tiny_normal) / std::hint::black_box(2.0f32);
     if cfg!(target_arch = "x86_64") {
@@ -412,9 +538,9 @@ fn crossq_learns_to_move_a_point_about_as_fast_as_td3() {
 
 /// The greedy return on the point problem after 15, 30 and 60 training episodes.
 fn point_learning_curve(config: DdpgConfig) -> [f32; 3] {
-    let mut agent = Ddpg::new(config, 1, 1, 11);
+    let mut agent = Agent::new(config, 1, 1, 11);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let evaluate = |agent: &mut Ddpg| -> f32 {
+    let evaluate = |agent: &mut Agent| -> f32 {
         [(-1.0, 0.5), (1.0, -0.5), (0.0, 1.0), (0.8, 0.0)]
             .iter()
             .map(|&(s, t)| point_episode(agent, s, t, false))
@@ -512,10 +638,10 @@ fn close(a: &[f32], b: &[f32]) -> bool {
 
 #[test]
 fn crossq_has_no_target_networks_and_checkpoints_its_critics() {
-    let mut agent = Ddpg::new(tiny_crossq(), 3, 2, 4);
+    let mut agent = Agent::new(tiny_crossq(), 3, 2, 4);
     for k in 0..8 {
         let v = k as f32 / 8.0;
-        agent.store(&[v, -v, 0.5], &[v, 0.0], v, &[v, v, v], v > 0.8);
+        agent.store(t(&[v, -v, 0.5], &[v, 0.0], v, &[v, v, v], v > 0.8));
     }
     let mut actor = agent.actor_parameters();
     for update in 1..=6 {
@@ -532,7 +658,7 @@ fn crossq_has_no_target_networks_and_checkpoints_its_critics() {
         !dir.join("critic_target.safetensors").exists(),
         "no targets"
     );
-    let mut restored = Ddpg::new(tiny_crossq(), 3, 2, 99);
+    let mut restored = Agent::new(tiny_crossq(), 3, 2, 99);
     restored.load(&dir).unwrap();
     let (obs, action) = ([0.1, 0.2, 0.3, -0.3, 0.0, 0.9], [0.5, -0.5, 0.0, 1.0]);
     // The running statistics came back with the weights.
@@ -541,7 +667,7 @@ fn crossq_has_no_target_networks_and_checkpoints_its_critics() {
         restored.crossq_values(&obs, &action, Norm::Eval)
     );
     assert!(
-        Ddpg::new(tiny(), 3, 2, 1)
+        Agent::new(tiny(), 3, 2, 1)
             .crossq_values(&obs, &action, Norm::Eval)
             .is_none()
     );

@@ -23,6 +23,31 @@ pub enum ReplayFileError {
     },
 }
 
+/// One transition, borrowed: what a learner stores, whether it came over the bus (a leg's
+/// `shared::messages::Transition`) or from the centralized controller's own step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TransitionRef<'a> {
+    pub obs: &'a [f32],
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub next_obs: &'a [f32],
+    /// The episode ended in a terminal state (no bootstrap); a time-out is not terminal.
+    pub terminal: bool,
+}
+
+impl<'a> From<&'a shared::messages::Transition> for TransitionRef<'a> {
+    fn from(t: &'a shared::messages::Transition) -> Self {
+        let (o, a) = (usize::from(t.obs_dim), usize::from(t.act_dim));
+        TransitionRef {
+            obs: &t.obs[..o],
+            action: &t.action[..a],
+            reward: t.reward,
+            next_obs: &t.next_obs[..o],
+            terminal: t.terminal != 0,
+        }
+    }
+}
+
 pub struct ReplayBuffer {
     obs_dim: usize,
     act_dim: usize,
@@ -81,22 +106,16 @@ impl ReplayBuffer {
         (self.obs_dim, self.act_dim)
     }
 
-    pub fn push(
-        &mut self,
-        obs: &[f32],
-        action: &[f32],
-        reward: f32,
-        next_obs: &[f32],
-        terminal: bool,
-    ) {
-        debug_assert_eq!(obs.len(), self.obs_dim);
-        debug_assert_eq!(action.len(), self.act_dim);
+    /// Stores `t`, overwriting the oldest transition when full. Allocates nothing.
+    pub fn push(&mut self, t: TransitionRef<'_>) {
+        debug_assert_eq!(t.obs.len(), self.obs_dim);
+        debug_assert_eq!(t.action.len(), self.act_dim);
         let i = self.head;
-        self.obs[i * self.obs_dim..(i + 1) * self.obs_dim].copy_from_slice(obs);
-        self.action[i * self.act_dim..(i + 1) * self.act_dim].copy_from_slice(action);
-        self.reward[i] = reward;
-        self.next_obs[i * self.obs_dim..(i + 1) * self.obs_dim].copy_from_slice(next_obs);
-        self.terminal[i] = f32::from(u8::from(terminal));
+        self.obs[i * self.obs_dim..(i + 1) * self.obs_dim].copy_from_slice(t.obs);
+        self.action[i * self.act_dim..(i + 1) * self.act_dim].copy_from_slice(t.action);
+        self.reward[i] = t.reward;
+        self.next_obs[i * self.obs_dim..(i + 1) * self.obs_dim].copy_from_slice(t.next_obs);
+        self.terminal[i] = f32::from(u8::from(t.terminal));
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -131,7 +150,7 @@ impl ReplayBuffer {
     }
 
     /// The stored transitions in insertion order, oldest first (for checkpoints).
-    pub fn iter(&self) -> impl Iterator<Item = (&[f32], &[f32], f32, &[f32], bool)> {
+    pub fn iter(&self) -> impl Iterator<Item = TransitionRef<'_>> {
         let start = if self.len < self.capacity {
             0
         } else {
@@ -139,13 +158,13 @@ impl ReplayBuffer {
         };
         (0..self.len).map(move |k| {
             let i = (start + k) % self.capacity;
-            (
-                &self.obs[i * self.obs_dim..(i + 1) * self.obs_dim],
-                &self.action[i * self.act_dim..(i + 1) * self.act_dim],
-                self.reward[i],
-                &self.next_obs[i * self.obs_dim..(i + 1) * self.obs_dim],
-                self.terminal[i] != 0.0,
-            )
+            TransitionRef {
+                obs: &self.obs[i * self.obs_dim..(i + 1) * self.obs_dim],
+                action: &self.action[i * self.act_dim..(i + 1) * self.act_dim],
+                reward: self.reward[i],
+                next_obs: &self.next_obs[i * self.obs_dim..(i + 1) * self.obs_dim],
+                terminal: self.terminal[i] != 0.0,
+            }
         })
     }
 }
@@ -243,15 +262,31 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    fn t<'a>(
+        obs: &'a [f32],
+        action: &'a [f32],
+        reward: f32,
+        next_obs: &'a [f32],
+        terminal: bool,
+    ) -> TransitionRef<'a> {
+        TransitionRef {
+            obs,
+            action,
+            reward,
+            next_obs,
+            terminal,
+        }
+    }
+
     #[test]
     fn overwrites_the_oldest_when_full_and_samples_what_it_holds() {
         let mut b = ReplayBuffer::new(2, 1, 3);
         for k in 0..5 {
             let v = k as f32;
-            b.push(&[v, v], &[v], v, &[v + 1.0, v + 1.0], k == 4);
+            b.push(t(&[v, v], &[v], v, &[v + 1.0, v + 1.0], k == 4));
         }
         assert_eq!(b.len(), 3);
-        let rewards: Vec<f32> = b.iter().map(|t| t.2).collect();
+        let rewards: Vec<f32> = b.iter().map(|t| t.reward).collect();
         assert_eq!(rewards, vec![2.0, 3.0, 4.0]);
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut batch = Batch::default();
@@ -267,12 +302,12 @@ mod tests {
         b.save(&path).unwrap();
         let mut c = ReplayBuffer::new(2, 1, 3);
         c.load(&path).unwrap();
-        assert_eq!(c.iter().map(|t| t.2).collect::<Vec<_>>(), rewards);
-        c.push(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false);
-        b.push(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false);
+        assert_eq!(c.iter().map(|t| t.reward).collect::<Vec<_>>(), rewards);
+        c.push(t(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false));
+        b.push(t(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false));
         assert_eq!(
-            c.iter().map(|t| t.2).collect::<Vec<_>>(),
-            b.iter().map(|t| t.2).collect::<Vec<_>>()
+            c.iter().map(|t| t.reward).collect::<Vec<_>>(),
+            b.iter().map(|t| t.reward).collect::<Vec<_>>()
         );
         assert!(matches!(
             ReplayBuffer::new(3, 1, 3).load(&path),
@@ -283,14 +318,18 @@ mod tests {
 
         // A partly filled buffer is stored at its filled size and reads back the same.
         let mut big = ReplayBuffer::new(2, 1, 1000);
-        big.push(&[1.0, 2.0], &[3.0], 4.0, &[5.0, 6.0], true);
-        big.push(&[7.0, 8.0], &[9.0], 10.0, &[11.0, 12.0], false);
+        big.push(t(&[1.0, 2.0], &[3.0], 4.0, &[5.0, 6.0], true));
+        big.push(t(&[7.0, 8.0], &[9.0], 10.0, &[11.0, 12.0], false));
         big.save(&path).unwrap();
         assert_eq!(std::fs::metadata(&path).unwrap().len(), 48 + 4 * 2 * 7);
         let mut back = ReplayBuffer::new(2, 1, 1000);
         back.load(&path).unwrap();
         assert_eq!(back.len(), 2);
-        let rows = |b: &ReplayBuffer| b.iter().map(|t| (t.0.to_vec(), t.2)).collect::<Vec<_>>();
+        let rows = |b: &ReplayBuffer| {
+            b.iter()
+                .map(|t| (t.obs.to_vec(), t.reward))
+                .collect::<Vec<_>>()
+        };
         assert_eq!(rows(&back), rows(&big));
         // A truncated file is refused.
         let bytes = std::fs::read(&path).unwrap();
