@@ -4,7 +4,7 @@
 //! coordinator's bridge answers by asking the coordinator.
 
 use anyhow::{Result, anyhow};
-use shared::bus::Bus;
+use bus::Bus;
 use shared::messages::{CtlReply, CtlRequest};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

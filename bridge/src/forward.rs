@@ -12,10 +12,10 @@
 use crate::link::{Incoming, Link};
 use crate::wire::{MAX_ENCODED, Wire};
 use anyhow::{Context, Result, anyhow, bail};
+use bus::{self, Bus, Payload, Sender};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shared::bus::{self, Bus, Payload, Sender};
 use shared::messages::{Control, ControlCommand};
 use shared::placement::Part;
 use shared::topics::Topic;

@@ -1,6 +1,10 @@
-//! The ports of the bus: processes open them through [`Bus`], never by spelling a name. What
-//! each topic is (name, payload, limits, who publishes and who reads) is one table,
-//! [`crate::topics::Topic::spec`].
+//! The hexapod's iceoryx2 bus. Processes open their ports through [`Bus`], never by spelling a
+//! name. What each topic is (name, payload, limits, who publishes and who reads) is one table,
+//! `shared::topics::Topic::spec`, which also gives [`Bus`] its accessor per topic
+//! (`bus.body_state()`, …). [`instance`] keeps one run's services apart from another's and
+//! removes what a dead run left; [`liveness`] tells the processes of a run that one of them
+//! died or hangs.
+#![cfg_attr(test, allow(clippy::too_many_lines))]
 //!
 //! The "spare" subscribers of each topic are the recorder's (`record`) and the bridge's (a run
 //! split across hosts, `[placement]`), which open them with a deeper buffer
@@ -16,13 +20,9 @@
 //! coordinator, having heard from all, sends [`Control`] `START`. Whatever the start order, no
 //! message of an episode is sent before every port that should receive it exists.
 
-use crate::instance;
-use crate::messages::{
-    BodyState, Control, ControlCommand, CtlReply, CtlRequest, LegCommand, Process, Ready, StepInfo,
-};
-use crate::topics::{OnTopic, Topic};
-use crate::topology::LEG_COUNT;
-use crate::wait::WaitStrategy;
+pub mod instance;
+pub mod liveness;
+
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -32,6 +32,12 @@ use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use iceoryx2::service::port_factory::request_response::PortFactory as RequestResponseFactory;
 use iceoryx2::waitset::WaitSetRunResult;
+use shared::messages::{
+    BodyState, Control, ControlCommand, CtlReply, CtlRequest, LegCommand, Process, Ready, StepInfo,
+};
+use shared::topics::{OnTopic, Topic};
+use shared::topology::LEG_COUNT;
+use shared::wait::WaitStrategy;
 use std::time::{Duration, Instant};
 
 /// Failure to open a service or a port, with the service named.
@@ -59,9 +65,10 @@ pub(crate) fn err(service: &str, e: impl std::fmt::Debug) -> BusError {
 /// Subscribers (and listeners) per topic: 6 legs, the coordinator or simulator, the recorder,
 /// and the bridge of a run split across hosts.
 pub const MAX_SUBSCRIBERS: usize = LEG_COUNT + 3;
-pub use crate::topics::{RECORDER_STEPS, SUBSCRIBER_BUFFER};
+pub use shared::topics::{Payload, RECORDER_STEPS, SUBSCRIBER_BUFFER};
 
-pub use crate::topics::Payload;
+// `bus.body_state()` and the rest: one accessor per row of the topic table.
+shared::topic_accessors!();
 
 /// The ipc node of one process of one instance.
 pub struct Bus {
@@ -154,7 +161,7 @@ impl Bus {
         format!("hexapod/{}/{topic}", self.instance)
     }
 
-    /// The services of `T`'s topic, as [`crate::topics::Topic::spec`] says.
+    /// The services of `T`'s topic, as `shared::topics::Topic::spec` says.
     pub fn open<T: OnTopic>(&self) -> Result<Channel<T>, BusError> {
         let spec = T::TOPIC.spec();
         let name = self.service_name(spec.name);
@@ -609,7 +616,7 @@ pub fn drain(listener: &Listener<ipc::Service>) {
 mod tests {
     use super::*;
     use crate::instance::InstanceLock;
-    use crate::messages::Stamp;
+    use shared::messages::Stamp;
     use std::os::unix::fs::PermissionsExt;
 
     /// A unique instance name, held for the test (its files go when the test ends).

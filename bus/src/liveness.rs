@@ -25,7 +25,7 @@
 //! the simulator names the cause first.
 
 use crate::instance::{self, ProcessState};
-use crate::run_config::SteppingConfig;
+use shared::run_config::SteppingConfig;
 use std::time::{Duration, Instant};
 
 /// Share of a core a process must use over a sample to count as making progress.

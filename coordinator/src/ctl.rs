@@ -2,7 +2,7 @@
 //! to finish gracefully after the current step.
 
 use anyhow::{Context, Result, bail};
-use shared::bus::Bus;
+use bus::Bus;
 use shared::messages::{CtlKind, CtlReply, CtlRequest};
 use shared::run_config::PolicyKind;
 use shared::{LEG_COUNT, Leg};
@@ -17,7 +17,7 @@ pub enum Request {
 }
 
 pub fn request(instance: &str, request: Request) -> Result<CtlReply> {
-    if !shared::instance::is_running(instance)? {
+    if !bus::instance::is_running(instance)? {
         bail!("no running instance `{instance}`");
     }
     let bus = Bus::new(instance, &format!("ctl-{}", std::process::id()))?;

@@ -6,12 +6,12 @@
 use crate::run_log::RunLog;
 use crate::step::{Coordinator, EpisodeEnded};
 use anyhow::{Result, bail};
+use bus::liveness::Peer;
+use bus::{Bus, Receiver, Sender, Wake, wait_until};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shared::bus::{Bus, Receiver, Sender, Wake, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
-use shared::liveness::Peer;
 use shared::messages::{
     BodyState, Control, ControlCommand, CtlKind, CtlReply, CtlRequest, Process, Stamp, StepInfo,
 };
@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 /// across hosts gives the others `network.join_timeout_s` to join).
 const READY_TIMEOUT: Duration = Duration::from_secs(30);
 /// With no body state for this long, the coordinator looks whether the simulator still runs
-/// (`shared::liveness::Peer`): a slow step is waited for, a dead simulator is not.
+/// (`bus::liveness::Peer`): a slow step is waited for, a dead simulator is not.
 const IDLE_LIMIT: Duration = Duration::from_secs(5);
 
 type CtlServer = iceoryx2::port::server::Server<ipc::Service, CtlRequest, (), CtlReply, ()>;
@@ -183,7 +183,7 @@ impl Ports {
                 |_| CallbackProgression::Continue,
                 Duration::from_millis(20),
             )?;
-            if shared::bus::terminated(wake) {
+            if bus::terminated(wake) {
                 return Ok(false);
             }
         }

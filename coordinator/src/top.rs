@@ -5,8 +5,8 @@
 
 use crate::ctl::{self, Request};
 use anyhow::{Result, bail};
+use bus::instance::{clock_ticks_per_second, holders, process_usage};
 use serde::Serialize;
-use shared::instance::{clock_ticks_per_second, holders, process_usage};
 use shared::messages::CtlReply;
 use shared::{LEG_COUNT, Leg};
 use std::time::{Duration, Instant};
@@ -200,7 +200,7 @@ pub fn top(instance: &str, interval: Duration, once: bool, json: bool) -> Result
     loop {
         let s = match snapshot(instance, interval) {
             Ok(s) => s,
-            Err(e) if !shared::instance::is_running(instance)? => {
+            Err(e) if !bus::instance::is_running(instance)? => {
                 println!("instance `{instance}` has ended");
                 tracing::debug!("last snapshot: {e:#}");
                 return Ok(());

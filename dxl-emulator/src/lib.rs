@@ -9,10 +9,12 @@
 //! late reply, and an overheated or overloaded servo (its error bit in every status, torque
 //! off, as the AX-12A's alarm shutdown does).
 
-use crate::ax12::{self, JointMap, address};
-use crate::protocol::{BROADCAST, CodecError, Decoder, ErrorBits, Packet, instruction, wire_us};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use servo_bus::ax12::{self, JointMap, address};
+use servo_bus::protocol::{
+    BROADCAST, CodecError, Decoder, ErrorBits, Packet, instruction, wire_us,
+};
 use shared::hardware::HardwareConfig;
 use shared::latency::LatencyStats;
 use shared::{InitialPose, NUM_JOINTS, SimConfig};
@@ -468,7 +470,7 @@ impl Emulator {
         if let Some((imu, error)) = self.imu.filter(|(imu, _)| *imu == id && joints.start == 0) {
             // Read when asked: the truth of the last physics step, as the IMU measures it.
             let rpy = error.read(0, (since * 1e3) as u64, since as f32, state.torso_rpy);
-            let table = crate::imu::table(rpy);
+            let table = servo_bus::imu::table(rpy);
             let (error, params) = match p.code() {
                 instruction::PING => (ErrorBits(0), Vec::new()),
                 instruction::READ_DATA if p.params().len() == 2 => {
@@ -712,13 +714,14 @@ fn drive(
     } else {
         JointMode::Disabled
     };
-    sim.set_joint_mode(j, mode);
+    let joint = shared::Joint::from_index(j).expect("one of the 18 joints");
+    sim.set_joint_mode(joint, mode);
     if !on {
         servo.target = present.joint_angle[j];
     }
     limited[j] = on && speed != 0;
     let limit = f32::from(servo.get16(address::TORQUE_LIMIT).min(1023)) / 1023.0;
-    sim.set_torque_scale(j, limit);
+    sim.set_torque_scale(joint, limit);
     servo.target
 }
 

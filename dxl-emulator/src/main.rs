@@ -4,7 +4,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use servo_bus::emulator::{Emulator, Faults, Pty};
+use dxl_emulator::{Emulator, Faults, Pty};
 use shared::RunConfig;
 use std::path::PathBuf;
 
@@ -59,7 +59,7 @@ struct Cli {
     no_realtime: bool,
     /// The torso height below which the simulated truth counts a fall (60 ms or more in a
     /// row), m: the report's `powered.falls` (default: the walk task's, 0.7 × 0.11 m).
-    #[arg(long, default_value_t = servo_bus::emulator::DEFAULT_FALL_HEIGHT_M)]
+    #[arg(long, default_value_t = dxl_emulator::DEFAULT_FALL_HEIGHT_M)]
     fall_height: f32,
     /// Seed of the corrupt checksums and of the IMU's errors.
     #[arg(long, default_value_t = 1)]

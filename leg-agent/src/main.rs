@@ -6,13 +6,13 @@
 //! parallel, completes the leg's transition. A group leader learns after its command.
 
 use anyhow::{Context, Result};
+use bus::Bus;
 use clap::Parser;
 use iceoryx2::prelude::*;
 use leg_agent::Latencies;
 use leg_agent::observation::NeighbourInbox;
 use leg_agent::ports::{Event, Ports};
 use leg_agent::task::{LegInput, LegOutput, LegTask, Stepped};
-use shared::bus::Bus;
 use shared::clock::monotonic_ns;
 use shared::latency::LegReport;
 use shared::process_args::ProcessArgs;

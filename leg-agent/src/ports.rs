@@ -1,4 +1,4 @@
-//! The bus side of a leg: the ports it opens (all from [`shared::bus`]), and the waits. The
+//! The bus side of a leg: the ports it opens (all from [`bus`]), and the waits. The
 //! event loop asks [`Inputs::next_event`] for the next thing to handle, and sends a step's
 //! output with [`Ports::send`].
 
@@ -6,13 +6,13 @@ use crate::Latencies;
 use crate::observation::NeighbourInbox;
 use crate::task::{LegOutput, LegTask};
 use anyhow::{Result, anyhow, bail};
+use bus::liveness::Peer;
+use bus::{Bus, Receiver, RunControl, Sender, Wake, drain, wait_until};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetGuard;
-use shared::bus::{Bus, Receiver, RunControl, Sender, Wake, drain, wait_until};
 use shared::clock::monotonic_ns;
-use shared::liveness::Peer;
 use shared::messages::{
     BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, StepInfo, Transition,
 };
@@ -22,7 +22,7 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 /// With no message at all for this long, a leg looks whether the simulator still runs
-/// (`shared::liveness::Peer`): a slow step is waited for, a dead simulator is not.
+/// (`bus::liveness::Peer`): a slow step is waited for, a dead simulator is not.
 const IDLE_LIMIT: Duration = Duration::from_secs(5);
 
 type Rx<T> = Subscriber<ipc::Service, T, ()>;
@@ -40,7 +40,7 @@ pub struct Ports {
     weights_tx: Sender<PolicyWeights>,
     weights_rx: Rx<PolicyWeights>,
     weights_listener: Listener<ipc::Service>,
-    /// Who a member waits for at a sync step, and how patiently (`shared::liveness`).
+    /// Who a member waits for at a sync step, and how patiently (`bus::liveness`).
     instance: String,
     stepping: SteppingConfig,
 }
@@ -157,7 +157,7 @@ impl Ports {
         };
         let inputs = Inputs {
             stopping: false,
-            infos: VecDeque::with_capacity(4 * shared::bus::SUBSCRIBER_BUFFER),
+            infos: VecDeque::with_capacity(4 * bus::SUBSCRIBER_BUFFER),
             state: None,
             order: Order::new(config.stepping.mode == SteppingMode::Lockstep),
             wait: config.wait_of(leg.name()),

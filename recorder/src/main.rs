@@ -3,16 +3,16 @@
 //! and weights message of the chosen episodes off the bus with its receive time and appends
 //! it to `bus.log` in the run directory (format: [`shared::bus_log`]); `recording.json` says
 //! what it wrote. It wakes once per body state and drains all its subscribers, which hold
-//! [`shared::bus::RECORDER_STEPS`] steps of messages: nobody waits for it.
+//! [`bus::RECORDER_STEPS`] steps of messages: nobody waits for it.
 
 use anyhow::{Context, Result};
+use bus::{Bus, Channel, MAX_BLOCK, Payload, RunControl, drain};
 use clap::Parser;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use recorder::selection::{Continuity, RecordingSummary, Selection};
 use shared::RunConfig;
-use shared::bus::{Bus, Channel, MAX_BLOCK, Payload, RunControl, drain};
 use shared::bus_log::{LogWriter, Message, Record, Weights};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
@@ -196,7 +196,7 @@ fn wait(waitset: &WaitSet<ipc::Service>, ports: &Ports) -> Result<bool> {
     let result =
         waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, MAX_BLOCK)?;
     ports.drain_listeners();
-    Ok(!shared::bus::terminated(result))
+    Ok(!bus::terminated(result))
 }
 
 fn main() -> Result<()> {

@@ -48,7 +48,7 @@ impl Selection {
 }
 
 /// Messages that should have come and did not: per stream (a kind from one leg), a step of an
-/// episode skipped. The recorder's buffers hold [`shared::bus::RECORDER_STEPS`] steps; if it
+/// episode skipped. The recorder's buffers hold [`bus::RECORDER_STEPS`] steps; if it
 /// falls further behind, the oldest messages are lost, and this says how many. (In real time
 /// a leg that acts on the freshest state also skips steps: gaps there are not losses.)
 #[derive(Default)]

@@ -1,16 +1,15 @@
 //! The real PhantomX on the bus of a run: `servo-bus serve` takes `sim-server`'s place when the
 //! run config has `[hardware] kind = "dynamixel"`, drives the 18 AX-12A servos over Dynamixel
 //! protocol 1.0 and publishes the `BodyState` the six leg processes and the coordinator
-//! already consume, so that they run unchanged. `dxl-emulator` answers as those 18 servos on
-//! a pseudo-terminal, their motion from the simulator's physics, so that all of it is tested
-//! without a robot. See docs/hardware.md.
+//! already consume, so that they run unchanged. The `dxl-emulator` crate answers as those 18
+//! servos on a pseudo-terminal, their motion from the simulator's physics, so that all of it
+//! is tested without a robot; this crate builds without the physics. See docs/hardware.md.
 #![cfg_attr(test, allow(clippy::too_many_lines))]
 
 pub mod ax12;
 pub mod bench;
 pub mod chain;
 pub mod deadman;
-pub mod emulator;
 pub mod estimate;
 pub mod imu;
 pub mod protocol;

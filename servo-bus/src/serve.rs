@@ -12,12 +12,12 @@ use crate::deadman::{DeadMan, Verdict};
 use crate::estimate::{Estimate, Estimator};
 use crate::servos::{Readings, ServoSet};
 use anyhow::{Context, Result, bail};
+use bus::liveness::{Patience, Verdict as Liveness};
+use bus::{Bus, SimPorts, Wake, wait_until};
 use iceoryx2::prelude::*;
 use shared::RunConfig;
-use shared::bus::{Bus, SimPorts, Wake, wait_until};
 use shared::clock::monotonic_ns;
 use shared::latency::LatencyStats;
-use shared::liveness::{Patience, Verdict as Liveness};
 use shared::messages::{BodyState, StepEnd, estimated};
 use shared::run_config::WaitStrategy;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS};
@@ -386,7 +386,7 @@ fn await_stop(
     ports: &SimPorts,
 ) -> Result<()> {
     let mut patience = Patience::new(&config.stepping, Instant::now());
-    let mut sample = shared::liveness::sample;
+    let mut sample = bus::liveness::sample;
     loop {
         let wake = wait_until(
             waitset,
@@ -400,7 +400,7 @@ fn await_stop(
             return Ok(());
         }
         if !patience.watching() {
-            let processes = shared::liveness::run_processes(instance, "servo-bus");
+            let processes = bus::liveness::run_processes(instance, "servo-bus");
             patience.watch(&processes, &mut sample);
         }
         let waiting_for = || "the coordinator to stop the run after its last episode".into();

@@ -1,13 +1,9 @@
 //! What every hexapod process agrees on: the legs and their neighbours, the configuration
-//! of a run, the message types and wire codes, the services of the bus, the run directory's
+//! of a run, the message types and wire codes, the bus's topics, the run directory's
 //! layout, clocks and latency statistics. No learning library: the physics server and the
 //! experiment runner build this crate without burn (learning is the `learning` crate).
 #![cfg_attr(test, allow(clippy::too_many_lines))]
 
-/// The iceoryx2 bus: the `bus` feature, which every process turns on; the experiment runner
-/// and the robot model build `shared` without it, and without iceoryx2.
-#[cfg(feature = "bus")]
-pub mod bus;
 pub mod bus_log;
 pub mod clock;
 pub mod config;
@@ -15,10 +11,8 @@ pub mod controller_config;
 pub mod ddpg_config;
 pub mod delay_line;
 pub mod hardware;
-pub mod instance;
 pub mod latency;
 pub mod latency_knobs;
-pub mod liveness;
 pub mod logging;
 pub mod messages;
 pub mod placement;
@@ -35,7 +29,7 @@ pub mod wait;
 
 pub use config::{Actuation, ConfigError, Contact, InitialPose, ServoConfig, SimConfig};
 pub use run_config::RunConfig;
-pub use topology::{JOINTS_PER_LEG, JointKind, LEG_COUNT, Leg, NUM_JOINTS};
+pub use topology::{JOINTS_PER_LEG, Joint, JointKind, LEG_COUNT, Leg, NUM_JOINTS};
 
 /// The robot's mass, kg: the sum of `robot/model/phantomx.urdf`'s links (checked by the
 /// model's tests). The walk's cost of transport divides by this weight.

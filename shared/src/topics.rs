@@ -1,6 +1,6 @@
 //! Every topic of the bus in one table ([`Topic::spec`]): its service name under
 //! `hexapod/<instance>/`, payload, limits, and which processes publish and read it. The bus
-//! opens its services from it ([`crate::bus::Bus::open`]), a placement derives from it which
+//! (the `bus` crate) opens its services from it, a placement derives from it which
 //! topics cross between hosts, the bus log names its kinds by it, and the bridge forwards by it.
 //!
 //! | service | payload | publishers | readers | waited on |
@@ -153,21 +153,25 @@ macro_rules! topics {
             }
         )*
 
-        #[cfg(feature = "bus")]
-        impl crate::bus::Bus {
-            $(
-                $(#[$doc])*
-                pub fn $accessor(
-                    &self,
-                ) -> Result<crate::bus::Channel<crate::messages::$payload>, crate::bus::BusError> {
-                    self.open()
+        /// `impl Bus` with an accessor per topic (`bus.body_state()`, …), each opening its
+        /// topic's channel: expanded by the `bus` crate beside its `Bus`, `Channel` and
+        /// `BusError`.
+        #[macro_export]
+        macro_rules! topic_accessors {
+            () => {
+                impl Bus {
+                    $(
+                        $(#[$doc])*
+                        pub fn $accessor(
+                            &self,
+                        ) -> Result<Channel<$crate::messages::$payload>, BusError> {
+                            self.open()
+                        }
+                    )*
                 }
-            )*
+            };
         }
 
-        /// Evaluates `$body` with `$T` the payload type of `$topic`, a [`Topic`]: the one
-        /// place that turns the table's rows back into types, for code that handles every
-        /// topic alike (the bridge forwards each topic it exports and imports by it).
         #[macro_export]
         macro_rules! with_payload {
             ($d topic:expr, $d T:ident => $d body:expr) => {

@@ -140,6 +140,52 @@ impl JointKind {
     }
 }
 
+/// One of the robot's 18 joints: a leg's coxa, femur or tibia. The simulator's API names joints
+/// by it; joint arrays are indexed by [`Joint::index`] (`leg · 3 + kind`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Joint {
+    pub leg: Leg,
+    pub kind: JointKind,
+}
+
+impl Joint {
+    pub const fn new(leg: Leg, kind: JointKind) -> Joint {
+        Joint { leg, kind }
+    }
+
+    /// Its index in an 18-joint array.
+    pub const fn index(self) -> usize {
+        self.leg.joint(self.kind)
+    }
+
+    /// The joint at `index` of an 18-joint array.
+    pub fn from_index(index: usize) -> Option<Joint> {
+        let leg = Leg::from_index(index / JOINTS_PER_LEG)?;
+        let kind = JointKind::ALL[index % JOINTS_PER_LEG];
+        Some(Joint { leg, kind })
+    }
+
+    /// All 18, in joint-array order.
+    pub fn all() -> impl Iterator<Item = Joint> {
+        Leg::ALL.into_iter().flat_map(|leg| {
+            JointKind::ALL
+                .into_iter()
+                .map(move |kind| Joint { leg, kind })
+        })
+    }
+
+    /// The leg's three, from the body outward.
+    pub fn of_leg(leg: Leg) -> [Joint; JOINTS_PER_LEG] {
+        JointKind::ALL.map(|kind| Joint { leg, kind })
+    }
+}
+
+impl fmt::Display for Joint {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}_{}", self.leg.name(), self.kind.name())
+    }
+}
+
 /// URDF name of a joint: `"{leg}_{kind}"`, e.g. `"L1_femur"`.
 pub fn joint_name(leg: Leg, kind: JointKind) -> String {
     format!("{}_{}", leg.name(), kind.name())
@@ -188,5 +234,17 @@ mod tests {
         assert_eq!(names[11], "R1_tibia");
         assert_eq!("r3".parse::<Leg>().unwrap(), Leg::R3);
         assert!("L4".parse::<Leg>().is_err());
+        let all: Vec<Joint> = Joint::all().collect();
+        assert_eq!(all.len(), NUM_JOINTS);
+        for (i, j) in all.iter().enumerate() {
+            assert_eq!(j.index(), i);
+            assert_eq!(Joint::from_index(i), Some(*j));
+            assert_eq!(j.to_string(), names[i]);
+        }
+        assert_eq!(Joint::from_index(NUM_JOINTS), None);
+        assert_eq!(
+            Joint::of_leg(Leg::R1)[2],
+            Joint::new(Leg::R1, JointKind::Tibia)
+        );
     }
 }

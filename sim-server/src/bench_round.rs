@@ -4,9 +4,9 @@
 //! Run over iceoryx2 with each wait strategy and, as the baseline, over Unix domain sockets.
 
 use anyhow::{Context, Result, bail};
+use bus::{Bus, Sender, Wake, drain, wait_until};
 use iceoryx2::prelude::*;
 use serde::Serialize;
-use shared::bus::{Bus, Sender, Wake, drain, wait_until};
 use shared::latency::{LatencyStats, LatencySummary};
 use shared::messages::{BodyState, LegCommand, Stamp};
 use shared::run_config::WaitStrategy;
@@ -98,7 +98,7 @@ pub fn iceoryx2_rounds(
     warmup: u64,
 ) -> Result<RoundResult> {
     let instance = format!("bench-round-{}-{}", std::process::id(), strategy_name(wait));
-    let _held = shared::instance::InstanceLock::acquire(&instance, Duration::ZERO)?;
+    let _held = bus::instance::InstanceLock::acquire(&instance, Duration::ZERO)?;
     let bus = Bus::new(&instance, "sim")?;
     let state_tx = Sender::new(&bus.body_state()?)?;
     let commands = bus.leg_command()?;

@@ -14,7 +14,7 @@
 use crate::{JointMode, RobotModel, Simulation, pose};
 use rapier3d::math::{Matrix, Vector};
 use serde::Serialize;
-use shared::{Actuation, InitialPose, JointKind, Leg, NUM_JOINTS, SimConfig};
+use shared::{Actuation, InitialPose, Joint, JointKind, Leg, NUM_JOINTS, SimConfig};
 
 /// Size of the servo step of the chatter measurement, rad.
 const SERVO_STEP: f32 = 0.5;
@@ -33,6 +33,45 @@ pub struct Fidelity {
     pub foot_penetration_mm: f32,
     /// The torso lying on the ground (legs limp): how deep it sinks, mm.
     pub torso_penetration_mm: f32,
+}
+
+impl Fidelity {
+    /// The targets `tests/physics.rs` holds the default physics to, and `sim-server bench
+    /// --levers` reports for each setting: the servo at its speed limit runs smoothly (chatter
+    /// ≤ 0.1 rad/s, peak ≤ 1.02 × no-load speed, plateau > 4.5 rad/s, at most 10 % below the
+    /// load line) and feet and torso rest on the ground (≤ 0.3 mm deep). What misses, named.
+    pub fn shortfalls(&self) -> Vec<String> {
+        let mut missed = Vec::new();
+        let mut check = |ok: bool, what: String| {
+            if !ok {
+                missed.push(what);
+            }
+        };
+        check(
+            self.velocity_chatter_rad_s <= 0.1,
+            format!("chatter {:.3} rad/s (≤ 0.1)", self.velocity_chatter_rad_s),
+        );
+        check(
+            self.velocity_peak_over_no_load <= 1.02,
+            format!(
+                "peak {:.3} × no-load speed (≤ 1.02)",
+                self.velocity_peak_over_no_load
+            ),
+        );
+        check(
+            self.velocity_plateau_rad_s > 4.5,
+            format!("plateau {:.2} rad/s (> 4.5)", self.velocity_plateau_rad_s),
+        );
+        check(
+            self.foot_penetration_mm <= 0.3,
+            format!("foot {:.3} mm deep (≤ 0.3)", self.foot_penetration_mm),
+        );
+        check(
+            self.torso_penetration_mm <= 0.3,
+            format!("torso {:.3} mm deep (≤ 0.3)", self.torso_penetration_mm),
+        );
+        missed
+    }
 }
 
 pub fn measure(config: &SimConfig, model: &RobotModel) -> Fidelity {
@@ -104,9 +143,10 @@ fn servo_step_chatter(config: &SimConfig, model: &RobotModel) -> (f32, f32, f32)
 /// simulation's current pose, torso pinned: `M_ij = Σ_b m_b v_ib·v_jb + a_iᵀ I_b a_j` over the
 /// links b moved by both joints, with `v_ib = a_i × (c_b − p_i)`, plus the servo's rotor inertia
 /// `armature` on the diagonal (it turns with the joint's own coordinate only).
-pub fn joint_space_inertia(s: &Simulation, joints: &[usize], armature: f32) -> Vec<Vec<f32>> {
+pub fn joint_space_inertia(s: &Simulation, joints: &[Joint], armature: f32) -> Vec<Vec<f32>> {
     let model = s.model();
     let axes: Vec<(Vector, Vector)> = joints.iter().map(|&j| s.joint_axis(j)).collect();
+    let joints: Vec<usize> = joints.iter().map(|j| j.index()).collect();
     // The links each joint moves: its child and the rest of the leg beyond it.
     let moved = |j: usize| -> Vec<usize> {
         let last = j - j % 3 + 2;
@@ -150,21 +190,17 @@ fn armature_transient(config: &SimConfig, model: &RobotModel) -> ([f32; 2], [f32
     );
     let angles = pose::joint_angles(InitialPose::Standing);
     s.reset_to_angles(&angles);
-    let (coxa, femur, tibia) = (
-        Leg::L1.joint(JointKind::Coxa),
-        Leg::L1.joint(JointKind::Femur),
-        Leg::L1.joint(JointKind::Tibia),
-    );
+    let [coxa, femur, tibia] = Joint::of_leg(Leg::L1);
     s.set_joint_mode(coxa, JointMode::Locked);
     let servo = &config.servo;
     let m = joint_space_inertia(&s, &[femur, tibia], servo.armature);
     let mut commands = [0.0; NUM_JOINTS];
-    commands[tibia] = servo.stall_torque;
+    commands[tibia.index()] = servo.stall_torque;
     s.set_commands(&commands);
     s.step();
     let simulated = [
-        s.sensors().joint_velocity[tibia],
-        s.sensors().joint_velocity[femur],
+        s.sensors().joint_velocity[tibia.index()],
+        s.sensors().joint_velocity[femur.index()],
     ];
     // (M + dt·D) Δq̇ = τ dt with the gearbox damping D implicit: 2×2 solve.
     let dt = config.dt as f32;
@@ -205,7 +241,7 @@ fn foot_penetration(config: &SimConfig, model: &RobotModel) -> f32 {
 fn torso_penetration(config: &SimConfig, model: &RobotModel) -> f32 {
     let mut s = Simulation::new(config.clone(), model.clone());
     s.reset(InitialPose::Lying, 0.0, 1);
-    for j in 0..NUM_JOINTS {
+    for j in Joint::all() {
         s.set_joint_mode(j, JointMode::Disabled);
     }
     for _ in 0..2000 {

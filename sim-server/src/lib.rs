@@ -3,6 +3,7 @@
 //! The `sim-server` binary serves it; tests and benchmarks use it directly.
 
 pub mod actuator;
+pub mod alloc_count;
 pub mod bench;
 pub mod command_path;
 pub mod fidelity;

@@ -11,6 +11,10 @@ use shared::{JointKind, SimConfig};
 use sim_server::{RobotModel, Simulation, bench};
 use std::path::PathBuf;
 
+/// Counted, so that `bench` can report the allocations of a physics step.
+#[global_allocator]
+static ALLOCATOR: sim_server::alloc_count::Counting = sim_server::alloc_count::Counting;
+
 #[derive(Parser)]
 #[command(
     name = "sim-server",
@@ -99,6 +103,11 @@ struct BenchArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
+    /// Measure every lever of the step's cost instead (time step, substeps, Gauss-Seidel
+    /// passes, stabilization, contacts: `sim_server::bench::LEVERS`), each with the fidelity
+    /// targets it misses; the other settings are the base they change.
+    #[arg(long)]
+    levers: bool,
 }
 
 fn main() -> Result<()> {
@@ -184,6 +193,15 @@ fn bench(a: BenchArgs) -> Result<()> {
         "--steps and --repetitions must be positive"
     );
     let model = RobotModel::load(a.model.as_deref())?;
+    if a.levers {
+        let results = bench::levers(&config, &model, a.steps, a.repetitions, a.seed);
+        if a.json {
+            println!("{}", serde_json::to_string(&results)?);
+        } else {
+            print!("{}", bench::levers_table(&results));
+        }
+        return Ok(());
+    }
     let report = bench::run(&config, &model, a.steps, a.repetitions, a.seed);
     if a.json {
         println!("{}", serde_json::to_string(&report)?);

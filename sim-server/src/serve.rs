@@ -6,14 +6,14 @@
 //!
 //! Lockstep: a slow step is waited for: every `stepping.slow_warning_s` the simulator says what
 //! is missing; it fails only when no process of the run made progress for
-//! `stepping.hang_timeout_s` (`shared::liveness`), naming what is missing and the evidence.
+//! `stepping.hang_timeout_s` (`bus::liveness`), naming what is missing and the evidence.
 
 use anyhow::{Context, Result, bail};
+use bus::liveness::{Patience, Verdict};
+use bus::{Bus, SimPorts, Wake, wait_until};
 use iceoryx2::prelude::*;
 use shared::RunConfig;
-use shared::bus::{Bus, SimPorts, Wake, wait_until};
 use shared::clock::monotonic_ns;
-use shared::liveness::{Patience, Verdict};
 use shared::run_config::{SteppingMode, WaitStrategy};
 use sim_server::RobotModel;
 use sim_server::task::{PhysicsTime, SimInput, SimTask};
@@ -173,9 +173,9 @@ impl SlowWait<'_> {
 
     fn check(&mut self, waiting_for: impl FnOnce() -> String) -> Result<()> {
         let now = Instant::now();
-        let mut sample = shared::liveness::sample;
+        let mut sample = bus::liveness::sample;
         if !self.patience.watching() {
-            let processes = shared::liveness::run_processes(self.instance, "sim-server");
+            let processes = bus::liveness::run_processes(self.instance, "sim-server");
             self.patience.watch(&processes, &mut sample);
         }
         match self.patience.check(now, waiting_for, &mut sample) {

@@ -60,7 +60,9 @@ use rapier3d::math::{Matrix, Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 use shared::config::Contact;
 use shared::scenario::HeightGrid;
-use shared::{Actuation, InitialPose, JOINTS_PER_LEG, LEG_COUNT, Leg, NUM_JOINTS, SimConfig};
+use shared::{
+    Actuation, InitialPose, JOINTS_PER_LEG, Joint, LEG_COUNT, Leg, NUM_JOINTS, SimConfig,
+};
 
 /// How a joint is driven.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -369,14 +371,14 @@ impl Simulation {
         &self.commands
     }
 
-    /// Sets how joint `joint` is driven. Locking holds the joint at its current angle.
-    pub fn set_joint_mode(&mut self, joint: usize, mode: JointMode) {
-        self.modes[joint] = mode;
-        self.apply_mode(joint, mode);
+    /// Sets how `joint` is driven. Locking holds the joint at its current angle.
+    pub fn set_joint_mode(&mut self, joint: Joint, mode: JointMode) {
+        self.modes[joint.index()] = mode;
+        self.apply_mode(joint.index(), mode);
     }
 
-    pub fn joint_mode(&self, joint: usize) -> JointMode {
-        self.modes[joint]
+    pub fn joint_mode(&self, joint: Joint) -> JointMode {
+        self.modes[joint.index()]
     }
 
     fn apply_mode(&mut self, joint: usize, mode: JointMode) {
@@ -574,8 +576,9 @@ impl Simulation {
             .fold(f32::INFINITY, f32::min)
     }
 
-    /// World position and unit axis of joint `joint`.
-    pub fn joint_axis(&self, joint: usize) -> (Vector, Vector) {
+    /// World position and unit axis of `joint`.
+    pub fn joint_axis(&self, joint: Joint) -> (Vector, Vector) {
+        let joint = joint.index();
         let j = &self.model.joints[joint];
         let parent = self.link_pose(j.parent);
         let (frame, axis) = self.joint_frames[joint];
@@ -603,11 +606,11 @@ impl Simulation {
             })
     }
 
-    /// Makes joint `joint`'s servo give `scale` of its stall torque (1: the configured servo).
-    pub fn set_torque_scale(&mut self, joint: usize, scale: f32) {
+    /// Makes `joint`'s servo give `scale` of its stall torque (1: the configured servo).
+    pub fn set_torque_scale(&mut self, joint: Joint, scale: f32) {
         let mut servo = Servo::from(&self.config.servo);
         servo.stall_torque *= scale;
-        self.servos[joint] = servo;
+        self.servos[joint.index()] = servo;
     }
 
     /// Takes `leg`'s links (coxa, femur, tibia) and their joints out of the world until the

@@ -311,7 +311,7 @@ impl SimTask {
         self.sim.set_commands(self.path.applied());
         if let Some(random) = &c.random_faults {
             // Every leg sound again, then this episode's draw.
-            for j in 0..shared::NUM_JOINTS {
+            for j in shared::Joint::all() {
                 self.sim.set_joint_mode(j, JointMode::Active);
                 self.sim.set_torque_scale(j, 1.0);
             }
@@ -325,9 +325,9 @@ impl SimTask {
     fn start_faults(&mut self, step: u64) {
         for (leg, fault) in Leg::ALL.into_iter().zip(&self.faults) {
             let Some(f) = fault else { continue };
-            let joints = leg.index() * JOINTS_PER_LEG..(leg.index() + 1) * JOINTS_PER_LEG;
+            let joints = shared::Joint::of_leg(leg);
             if step == 0 && f.at_step > 0 {
-                for j in joints.clone() {
+                for j in joints {
                     self.sim.set_joint_mode(j, JointMode::Active);
                     self.sim.set_torque_scale(j, 1.0);
                 }
@@ -709,8 +709,8 @@ mod tests {
             let faulty: Vec<usize> = (0..LEG_COUNT).filter(|&l| drawn[l].is_some()).collect();
             assert_eq!(faulty.len(), 1, "one leg in episode {episode}");
             legs.insert(faulty[0]);
-            for j in 0..shared::NUM_JOINTS {
-                let limp = j / JOINTS_PER_LEG == faulty[0];
+            for j in shared::Joint::all() {
+                let limp = j.leg.index() == faulty[0];
                 let mode = t.sim.joint_mode(j);
                 assert_eq!(
                     mode == JointMode::Disabled,

@@ -4,7 +4,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::math::Vector;
-use shared::{Actuation, InitialPose, JointKind, Leg, NUM_JOINTS, SimConfig};
+use shared::{Actuation, InitialPose, Joint, JointKind, Leg, NUM_JOINTS, SimConfig};
 use sim_server::{JointMode, ModelError, RobotModel, Simulation, pose};
 use std::path::Path;
 
@@ -14,30 +14,31 @@ fn sim(config: SimConfig) -> Simulation {
 
 /// Torso pinned in space and the other two joints of `leg` locked: joint `kind` of that leg
 /// then drives a single rigid link (or rigid sub-chain) about its axis.
-fn pendulum(config: SimConfig, leg: Leg, kind: JointKind, angle: f32) -> (Simulation, usize) {
+fn pendulum(config: SimConfig, leg: Leg, kind: JointKind, angle: f32) -> (Simulation, Joint) {
     let mut s = sim(SimConfig {
         fixed_torso: true,
         ..config
     });
     let mut angles = pose::joint_angles(InitialPose::Standing);
-    let joint = leg.joint(kind);
-    angles[joint] = angle;
+    let joint = Joint::new(leg, kind);
+    angles[joint.index()] = angle;
     for other in JointKind::ALL.into_iter().filter(|k| *k != kind) {
-        s.set_joint_mode(leg.joint(other), JointMode::Locked);
+        s.set_joint_mode(Joint::new(leg, other), JointMode::Locked);
     }
     s.reset_to_angles(&angles);
     (s, joint)
 }
 
 /// The links driven by `joint` (its child and everything beyond it on the leg).
-fn distal_links(s: &Simulation, joint: usize) -> Vec<usize> {
+fn distal_links(s: &Simulation, joint: Joint) -> Vec<usize> {
+    let joint = joint.index();
     let last = joint - joint % 3 + 2;
     (joint..=last).map(|j| s.model().joints[j].child).collect()
 }
 
 /// Moment of inertia of the links beyond `joint` about its axis (rigid, as locked), plus the
 /// servo armature that turns with it.
-fn inertia_about_axis(s: &Simulation, joint: usize) -> f32 {
+fn inertia_about_axis(s: &Simulation, joint: Joint) -> f32 {
     let (origin, axis) = s.joint_axis(joint);
     let mut total = s.config().servo.armature;
     for link in distal_links(s, joint) {
@@ -49,9 +50,10 @@ fn inertia_about_axis(s: &Simulation, joint: usize) -> f32 {
         let r_perp = r - axis * r.dot(axis);
         total += a_local.dot(i * a_local) + l.mass * r_perp.length_squared();
         // The armature of a locked joint beyond this one turns with it about its own axis.
-        for j in (joint + 1)..=(joint - joint % 3 + 2) {
+        let i = joint.index();
+        for j in (i + 1)..=(i - i % 3 + 2) {
             if s.model().joints[j].child == link {
-                let (_, a_j) = s.joint_axis(j);
+                let (_, a_j) = s.joint_axis(Joint::from_index(j).unwrap());
                 total += s.config().servo.armature * a_j.dot(axis).powi(2);
             }
         }
@@ -60,7 +62,7 @@ fn inertia_about_axis(s: &Simulation, joint: usize) -> f32 {
 }
 
 /// Gravity torque about `joint`'s axis of the links beyond it.
-fn gravity_torque(s: &Simulation, joint: usize) -> f32 {
+fn gravity_torque(s: &Simulation, joint: Joint) -> f32 {
     let (origin, axis) = s.joint_axis(joint);
     distal_links(s, joint)
         .into_iter()
@@ -109,13 +111,13 @@ fn gravity_compensation_torque_holds_a_static_load() {
     );
 
     let mut commands = [0.0; NUM_JOINTS];
-    commands[femur] = -load;
+    commands[femur.index()] = -load;
     s.set_commands(&commands);
-    let start = s.sensors().joint_angle[femur];
+    let start = s.sensors().joint_angle[femur.index()];
     let mut worst = 0.0f32;
     for _ in 0..2000 {
         s.step();
-        worst = worst.max((s.sensors().joint_angle[femur] - start).abs());
+        worst = worst.max((s.sensors().joint_angle[femur.index()] - start).abs());
     }
     assert!(
         worst < 1e-3,
@@ -125,7 +127,7 @@ fn gravity_compensation_torque_holds_a_static_load() {
     // Without the torque the same joint swings down: the load is real.
     s.set_commands(&[0.0; NUM_JOINTS]);
     run_for(&mut s, 0.5);
-    assert!((s.sensors().joint_angle[femur] - start).abs() > 0.05);
+    assert!((s.sensors().joint_angle[femur.index()] - start).abs() > 0.05);
 }
 
 #[test]
@@ -147,11 +149,11 @@ fn free_link_accelerates_at_torque_over_inertia() {
         let inertia = inertia_about_axis(&s, joint);
         let tau = 0.1;
         let mut commands = [0.0; NUM_JOINTS];
-        commands[joint] = tau;
+        commands[joint.index()] = tau;
         s.set_commands(&commands);
         let t = 0.02;
         run_for(&mut s, t);
-        let alpha = s.sensors().joint_velocity[joint] / t as f32;
+        let alpha = s.sensors().joint_velocity[joint.index()] / t as f32;
         let expected = tau / inertia;
         assert!(
             (alpha - expected).abs() < tolerance * expected,
@@ -255,11 +257,11 @@ fn no_torque_at_no_load_speed() {
     let stall = config.servo.stall_torque;
     let (mut s, coxa) = pendulum(config, Leg::L3, JointKind::Coxa, -1.2);
     let mut commands = [0.0; NUM_JOINTS];
-    commands[coxa] = stall;
+    commands[coxa.index()] = stall;
     s.set_commands(&commands);
     run_for(&mut s, 0.1);
-    let omega = s.sensors().joint_velocity[coxa];
-    let tau = s.sensors().joint_torque[coxa];
+    let omega = s.sensors().joint_velocity[coxa.index()];
+    let tau = s.sensors().joint_torque[coxa.index()];
     assert!(
         (omega - no_load).abs() < 0.02 * no_load,
         "ω = {omega}, no-load speed {no_load}"
@@ -273,21 +275,21 @@ fn dof_lock_holds_under_load_and_releases() {
     let (mut s, tibia) = pendulum(SimConfig::default(), Leg::R2, JointKind::Tibia, 1.0);
     s.set_joint_mode(tibia, JointMode::Locked);
     let mut commands = [0.0; NUM_JOINTS];
-    commands[tibia] = 1.5;
+    commands[tibia.index()] = 1.5;
     s.set_commands(&commands);
-    let start = s.sensors().joint_angle[tibia];
+    let start = s.sensors().joint_angle[tibia.index()];
     run_for(&mut s, 2.0);
-    let moved = (s.sensors().joint_angle[tibia] - start).abs();
+    let moved = (s.sensors().joint_angle[tibia.index()] - start).abs();
     assert!(moved < 1e-3, "locked joint moved {moved} rad");
-    assert_eq!(s.sensors().joint_torque[tibia], 0.0);
+    assert_eq!(s.sensors().joint_torque[tibia.index()], 0.0);
     // Unlocked while running, the commanded torque moves it.
     s.set_joint_mode(tibia, JointMode::Active);
     run_for(&mut s, 0.05);
-    assert!(s.sensors().joint_angle[tibia] > start + 0.05);
+    assert!(s.sensors().joint_angle[tibia.index()] > start + 0.05);
 
     // The whole robot with every joint locked stands as a statue on its feet.
     let mut s = sim(SimConfig::default());
-    for j in 0..NUM_JOINTS {
+    for j in Joint::all() {
         s.set_joint_mode(j, JointMode::Locked);
     }
     s.reset(InitialPose::Standing, 0.0, 0);
@@ -306,18 +308,18 @@ fn disabled_joint_gives_no_torque() {
     let (mut s, tibia) = pendulum(SimConfig::default(), Leg::L1, JointKind::Tibia, 1.0);
     s.set_joint_mode(tibia, JointMode::Disabled);
     let mut commands = [0.0; NUM_JOINTS];
-    commands[tibia] = 1.5;
+    commands[tibia.index()] = 1.5;
     s.set_commands(&commands);
-    let start = s.sensors().joint_angle[tibia];
+    let start = s.sensors().joint_angle[tibia.index()];
     for _ in 0..300 {
         s.step();
-        assert_eq!(s.sensors().joint_torque[tibia], 0.0);
+        assert_eq!(s.sensors().joint_torque[tibia.index()], 0.0);
     }
     // Limp, it swings down under gravity despite the +1.5 N·m command.
     assert!(
-        s.sensors().joint_angle[tibia] < start - 0.3,
+        s.sensors().joint_angle[tibia.index()] < start - 0.3,
         "{}",
-        s.sensors().joint_angle[tibia]
+        s.sensors().joint_angle[tibia.index()]
     );
 }
 
@@ -486,29 +488,14 @@ fn a_blown_up_state_is_named_and_a_sound_one_is_not() {
 
 #[test]
 fn a_servo_at_its_speed_limit_runs_smoothly_and_feet_rest_on_the_ground() {
+    // The targets are `Fidelity::shortfalls`' (which `sim-server bench --levers` reports for
+    // other settings): chatter ≤ 0.1 rad/s, peak ≤ 1.02 × no-load speed, plateau > 4.5 rad/s
+    // (at its limit the femur runs at most 10 % below the load line), feet and torso ≤ 0.3 mm
+    // deep.
     let f = sim_server::fidelity::measure(&SimConfig::default(), &RobotModel::phantomx().unwrap());
-    assert!(
-        f.velocity_chatter_rad_s <= 0.1,
-        "chatter {} rad/s",
-        f.velocity_chatter_rad_s
-    );
-    assert!(
-        f.velocity_peak_over_no_load <= 1.02,
-        "peak speed {} × no-load",
-        f.velocity_peak_over_no_load
-    );
-    // At its limit the femur runs at most 10 % below the no-load speed's load line.
-    assert!(
-        f.velocity_plateau_rad_s > 4.5,
-        "plateau {} rad/s",
-        f.velocity_plateau_rad_s
-    );
-    assert!(
-        f.foot_penetration_mm <= 0.3,
-        "foot {} mm deep",
-        f.foot_penetration_mm
-    );
-    assert!(f.torso_penetration_mm <= 0.3);
+    let missed = f.shortfalls();
+    assert!(missed.is_empty(), "{missed:?}");
+    assert!(f.velocity_plateau_rad_s > 4.5 && f.velocity_chatter_rad_s <= 0.1);
 }
 
 #[test]

@@ -3,7 +3,7 @@
 
 use shared::messages::{LegCommand, StepEnd, StepInfo};
 use shared::scenario::{FaultConfig, FaultMode, HeightGrid, PerturbationConfig};
-use shared::{Actuation, InitialPose, JOINTS_PER_LEG, Leg, RunConfig, SimConfig};
+use shared::{Actuation, InitialPose, JOINTS_PER_LEG, Joint, Leg, RunConfig, SimConfig};
 use sim_server::task::{SimInput, SimTask};
 use sim_server::{JointMode, RobotModel, Simulation, pose};
 
@@ -100,9 +100,12 @@ fn a_limp_joint_falls_under_gravity_and_a_locked_one_does_not_move() {
     s.set_commands(&angles);
     let femur = Leg::L1.index() * JOINTS_PER_LEG + 1;
     let other = Leg::R1.index() * JOINTS_PER_LEG + 1;
-    for j in 0..JOINTS_PER_LEG {
-        s.set_joint_mode(Leg::L1.index() * JOINTS_PER_LEG + j, JointMode::Disabled);
-        s.set_joint_mode(Leg::R1.index() * JOINTS_PER_LEG + j, JointMode::Locked);
+    for (limp, locked) in Joint::of_leg(Leg::L1)
+        .into_iter()
+        .zip(Joint::of_leg(Leg::R1))
+    {
+        s.set_joint_mode(limp, JointMode::Disabled);
+        s.set_joint_mode(locked, JointMode::Locked);
     }
     let before = s.sensors().joint_angle;
     run_for(&mut s, 0.5);
@@ -123,7 +126,7 @@ fn a_limp_joint_falls_under_gravity_and_a_locked_one_does_not_move() {
 fn a_weak_servo_cannot_hold_what_a_sound_one_holds() {
     let mut sound = standing(None);
     let mut weak = standing(None);
-    for j in 0..shared::NUM_JOINTS {
+    for j in Joint::all() {
         weak.set_torque_scale(j, 0.05);
     }
     run_for(&mut sound, 2.0);
@@ -274,8 +277,8 @@ fn a_robot_standing_with_one_limp_leg_holds_its_height_on_the_other_five() {
     let mut s = standing(None);
     run_for(&mut s, 0.5);
     let sound = s.sensors().torso_position[2];
-    for j in 0..JOINTS_PER_LEG {
-        s.set_joint_mode(Leg::L2.index() * JOINTS_PER_LEG + j, JointMode::Disabled);
+    for j in Joint::of_leg(Leg::L2) {
+        s.set_joint_mode(j, JointMode::Disabled);
     }
     run_for(&mut s, 1.0);
     let limp = s.sensors().torso_position[2];

@@ -65,7 +65,7 @@ impl Emulator {
             // leave the emulator or the nine processes unscheduled for longer than that (seen
             // beside two busy loops: no reply for 60 ms, no command for 450 ms). The shipped
             // timings have tests of their own, one emulator at a time and nothing beside it
-            // (servo-bus/tests/emulator.rs), and `scripts/reliability --robot`.
+            // (dxl-emulator/tests/emulator.rs), and `scripts/reliability --robot`.
             ("hardware", "reply_timeout_ms = 50.0".into()),
             ("hardware", "command_timeout_ms = 1000".into()),
         ]

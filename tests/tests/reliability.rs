@@ -2,8 +2,8 @@
 //! processes, a killed launcher, and a second local user. Each test launches the real
 //! processes under its own instance names and stops all of them when it ends.
 
+use bus::instance::{self, ProcessState};
 use e2e_tests::*;
-use shared::instance::{self, ProcessState};
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::Command;

@@ -10,10 +10,10 @@ mod preflight;
 mod supervise;
 
 use anyhow::{Context, Result, anyhow};
+use bus::instance::InstanceLock;
+use bus::validate_instance;
 use clap::Parser;
 use shared::RunConfig;
-use shared::bus::validate_instance;
-use shared::instance::InstanceLock;
 use shared::messages::Process;
 use shared::placement;
 use shared::run_dir;
@@ -185,11 +185,11 @@ fn run_config(cli: &Cli) -> Result<RunConfig, String> {
     Ok(c)
 }
 
-/// Removes the files of dead instances of this user (see `shared::instance::sweep`) and says
+/// Removes the files of dead instances of this user (see `bus::instance::sweep`) and says
 /// what went (`always`: also when nothing did).
 fn sweep(always: bool) -> Result<()> {
-    let swept = shared::instance::sweep().context("removing what dead launches left")?;
-    let dir = shared::instance::runtime_dir()?;
+    let swept = bus::instance::sweep().context("removing what dead launches left")?;
+    let dir = bus::instance::runtime_dir()?;
     if swept.instances.is_empty() {
         if always {
             shared::say!("clean: no dead instance in {}", dir.display());
@@ -201,7 +201,7 @@ fn sweep(always: bool) -> Result<()> {
             swept.instances.len(),
             swept.instances.join(", "),
             dir.display(),
-            shared::instance::SHM_DIR,
+            bus::instance::SHM_DIR,
         );
     }
     Ok(())

@@ -2,7 +2,7 @@
 //! and stopping all of them.
 
 use anyhow::{Context, Result};
-use shared::instance::{ProcessState, process_state};
+use bus::instance::{ProcessState, process_state};
 use shared::latency_knobs::LatencyConfig;
 use shared::messages;
 use shared::run_dir;
