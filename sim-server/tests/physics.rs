@@ -8,6 +8,31 @@ use shared::{Actuation, InitialPose, Joint, JointKind, Leg, NUM_JOINTS, SimConfi
 use sim_server::{JointMode, ModelError, RobotModel, Simulation, pose};
 use std::path::Path;
 
+/// The physics every test here holds to its targets: the default, or a lever of its cost under
+/// study (`sim-server bench --levers`) named by the environment: `SIM_TEST_DT_MS`,
+/// `SIM_TEST_SUBSTEPS`, `SIM_TEST_PGS`, e.g. `SIM_TEST_SUBSTEPS=1 SIM_TEST_PGS=4 cargo test
+/// --release -p sim-server --test physics`.
+fn physics() -> SimConfig {
+    fn var<T: std::str::FromStr>(name: &str) -> Option<T> {
+        let v = std::env::var(name).ok()?;
+        Some(
+            v.parse()
+                .unwrap_or_else(|_| panic!("{name}={v:?} is not a number")),
+        )
+    }
+    let mut c = SimConfig::default();
+    if let Some(ms) = var::<f64>("SIM_TEST_DT_MS") {
+        c.dt = ms * 1e-3;
+    }
+    if let Some(n) = var("SIM_TEST_SUBSTEPS") {
+        c.solver_iterations = n;
+    }
+    if let Some(n) = var("SIM_TEST_PGS") {
+        c.pgs_iterations = n;
+    }
+    c
+}
+
 fn sim(config: SimConfig) -> Simulation {
     Simulation::new(config, RobotModel::phantomx().expect("built-in model"))
 }
@@ -103,7 +128,7 @@ fn tilt_degrees(s: &Simulation) -> f32 {
 #[test]
 fn gravity_compensation_torque_holds_a_static_load() {
     // The femur with the tibia locked straight out: the whole outer leg hangs on one joint.
-    let (mut s, femur) = pendulum(SimConfig::default(), Leg::L2, JointKind::Femur, 0.0);
+    let (mut s, femur) = pendulum(physics(), Leg::L2, JointKind::Femur, 0.0);
     let load = gravity_torque(&s, femur);
     assert!(
         load.abs() > 0.02,
@@ -134,7 +159,7 @@ fn gravity_compensation_torque_holds_a_static_load() {
 fn free_link_accelerates_at_torque_over_inertia() {
     let mut config = SimConfig {
         gravity: 0.0,
-        ..SimConfig::default()
+        ..physics()
     };
     config.servo.damping = 0.0;
     // The coxa turns the whole (locked) leg against the pinned torso, the femur the outer leg.
@@ -166,7 +191,7 @@ fn free_link_accelerates_at_torque_over_inertia() {
 fn pd_at_physics_rate_keeps_the_robot_standing() {
     let mut s = sim(SimConfig {
         actuation: Actuation::Position,
-        ..SimConfig::default()
+        ..physics()
     });
     s.reset(InitialPose::Standing, 0.0, 0);
     s.set_commands(&pose::joint_angles(InitialPose::Standing));
@@ -193,7 +218,7 @@ fn pd_at_physics_rate_keeps_the_robot_standing() {
 
 #[test]
 fn zero_torque_lets_the_robot_sink_to_the_ground() {
-    let mut s = sim(SimConfig::default());
+    let mut s = sim(physics());
     s.reset(InitialPose::Standing, 0.0, 0);
     let start = torso_height(&s);
     run_for(&mut s, 3.0);
@@ -207,7 +232,7 @@ fn zero_torque_lets_the_robot_sink_to_the_ground() {
 
 #[test]
 fn random_stall_torques_for_ten_seconds_stay_finite() {
-    let mut s = sim(SimConfig::default());
+    let mut s = sim(physics());
     s.reset(InitialPose::Standing, 0.0, 0);
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let stall = s.config().servo.stall_torque;
@@ -250,7 +275,7 @@ fn random_stall_torques_for_ten_seconds_stay_finite() {
 fn no_torque_at_no_load_speed() {
     let mut config = SimConfig {
         gravity: 0.0,
-        ..SimConfig::default()
+        ..physics()
     };
     config.servo.damping = 0.0;
     let no_load = config.servo.no_load_speed;
@@ -272,7 +297,7 @@ fn no_torque_at_no_load_speed() {
 #[test]
 fn dof_lock_holds_under_load_and_releases() {
     // A locked tibia sticking out sideways carries its own weight and ignores its command.
-    let (mut s, tibia) = pendulum(SimConfig::default(), Leg::R2, JointKind::Tibia, 1.0);
+    let (mut s, tibia) = pendulum(physics(), Leg::R2, JointKind::Tibia, 1.0);
     s.set_joint_mode(tibia, JointMode::Locked);
     let mut commands = [0.0; NUM_JOINTS];
     commands[tibia.index()] = 1.5;
@@ -288,7 +313,7 @@ fn dof_lock_holds_under_load_and_releases() {
     assert!(s.sensors().joint_angle[tibia.index()] > start + 0.05);
 
     // The whole robot with every joint locked stands as a statue on its feet.
-    let mut s = sim(SimConfig::default());
+    let mut s = sim(physics());
     for j in Joint::all() {
         s.set_joint_mode(j, JointMode::Locked);
     }
@@ -305,7 +330,7 @@ fn dof_lock_holds_under_load_and_releases() {
 
 #[test]
 fn disabled_joint_gives_no_torque() {
-    let (mut s, tibia) = pendulum(SimConfig::default(), Leg::L1, JointKind::Tibia, 1.0);
+    let (mut s, tibia) = pendulum(physics(), Leg::L1, JointKind::Tibia, 1.0);
     s.set_joint_mode(tibia, JointMode::Disabled);
     let mut commands = [0.0; NUM_JOINTS];
     commands[tibia.index()] = 1.5;
@@ -325,7 +350,7 @@ fn disabled_joint_gives_no_torque() {
 
 #[test]
 fn non_finite_commands_become_zero_torque() {
-    let mut s = sim(SimConfig::default());
+    let mut s = sim(physics());
     let mut commands = [0.0; NUM_JOINTS];
     commands[3] = f32::NAN;
     commands[7] = f32::INFINITY;
@@ -339,7 +364,7 @@ fn non_finite_commands_become_zero_torque() {
 
 #[test]
 fn lying_pose_rests_on_the_torso() {
-    let mut s = sim(SimConfig::default());
+    let mut s = sim(physics());
     s.reset(InitialPose::Lying, 0.0, 0);
     run_for(&mut s, 0.5);
     let h = torso_height(&s);
@@ -361,8 +386,8 @@ fn same_commands_give_bit_identical_states() {
         }
         states
     }
-    let mut a = sim(SimConfig::default());
-    let mut b = sim(SimConfig::default());
+    let mut a = sim(physics());
+    let mut b = sim(physics());
     let first = episode(&mut a, 42);
     assert_eq!(first, episode(&mut b, 42), "two simulations diverged");
     assert_eq!(
@@ -464,7 +489,7 @@ fn check_model_command_reports_and_fails_on_bad_files() {
 
 #[test]
 fn a_blown_up_state_is_named_and_a_sound_one_is_not() {
-    let mut s = sim(SimConfig::default());
+    let mut s = sim(physics());
     s.reset(InitialPose::Lying, 0.0, 1);
     for _ in 0..500 {
         s.step();
@@ -492,7 +517,7 @@ fn a_servo_at_its_speed_limit_runs_smoothly_and_feet_rest_on_the_ground() {
     // other settings): chatter ≤ 0.1 rad/s, peak ≤ 1.02 × no-load speed, plateau > 4.5 rad/s
     // (at its limit the femur runs at most 10 % below the load line), feet and torso ≤ 0.3 mm
     // deep.
-    let f = sim_server::fidelity::measure(&SimConfig::default(), &RobotModel::phantomx().unwrap());
+    let f = sim_server::fidelity::measure(&physics(), &RobotModel::phantomx().unwrap());
     let missed = f.shortfalls();
     assert!(missed.is_empty(), "{missed:?}");
     assert!(f.velocity_plateau_rad_s > 4.5 && f.velocity_chatter_rad_s <= 0.1);
@@ -504,7 +529,7 @@ fn the_joint_space_prediction_matches_the_simulation_without_rotor_inertia() {
     // damping neither does how damping is integrated: the first-step velocities of a tibia
     // torque step must follow M Δq̇ = τ dt from the model's inertias. With the rotor,
     // `armature_transient_error` reports how far the link-based rotor is from it.
-    let mut config = SimConfig::default();
+    let mut config = physics();
     config.servo.armature = 0.0;
     config.servo.damping = 0.0;
     let f = sim_server::fidelity::measure(&config, &RobotModel::phantomx().unwrap());
