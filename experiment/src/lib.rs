@@ -4,6 +4,7 @@
 
 pub mod analysis;
 pub mod animation;
+pub mod controllers;
 pub mod latency_report;
 pub mod manifest;
 pub mod plots;

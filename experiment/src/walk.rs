@@ -277,12 +277,12 @@ pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
     // The best decentralized controller (highest mean evaluation speed) against the centralized
     // one of its recipe, seeds of a controller grouped by its name (`tripod-2`: `tripod`).
     let controllers: Vec<String> = (rows.iter())
-        .map(|r| crate::walking_study::controller_of(&r.training))
+        .map(|r| crate::controllers::controller_of(&r.training))
         .collect();
     let samples: Vec<(PolicyKind, &str, f64)> = (rows.iter().zip(&controllers))
         .map(|(r, c)| (r.policy, c.as_str(), r.speed_m_s))
         .collect();
-    let test = crate::walking_study::best_against_centralized(&samples);
+    let test = crate::controllers::best_against_centralized(&samples);
     let mut table = table(&rows, &missing);
     if let Some(w) = &test {
         table += &format!(

@@ -12,6 +12,7 @@
 //! Written into the study directory: `study.json`, `study.csv`, `study.md` and the figures
 //! `speed-kept-delay.png`, `heatmap.png` and `footfall-<condition>-<training>.png`.
 
+use crate::controllers::{best_against_centralized, controller_of};
 use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, register_font};
 use crate::report::{Manifest, find_run, training_finished};
 use crate::spec::{Invalid, SpecError};
@@ -530,23 +531,6 @@ fn unmeasured_section(rows: &[StudyRow]) -> String {
     )
 }
 
-/// A training's name without its `-<seed>` (the last part of digits alone): `tripod-2` and
-/// `tripod-1-faults` are seeds of `tripod` and of `tripod-faults`.
-pub fn controller_of(training: &str) -> String {
-    let parts: Vec<&str> = training.split('-').collect();
-    let seed = (parts.iter().enumerate().skip(1))
-        .rev()
-        .find(|(_, p)| !p.is_empty() && p.chars().all(|c| c.is_ascii_digit()));
-    match seed {
-        Some((i, _)) => (parts.iter().enumerate())
-            .filter(|(j, _)| *j != i)
-            .map(|(_, p)| *p)
-            .collect::<Vec<_>>()
-            .join("-"),
-        None => training.to_string(),
-    }
-}
-
 /// The delay at which `points` (delay, speed kept), sorted by delay, first fall below `bar`,
 /// interpolated linearly; None if they never do.
 pub fn breaking_delay(points: &[(f64, f64)], bar: f64) -> Option<f64> {
@@ -712,39 +696,6 @@ pub fn robustness_welch(scores: &[Robustness]) -> Option<crate::stats::Welch> {
         .map(|s| (s.policy, s.controller.as_str(), s.robustness_score))
         .collect();
     best_against_centralized(&samples)
-}
-
-/// Welch's test of the decentralized controller with the highest mean against the
-/// centralized one of the same recipe (`tripod-faults` against `centralized-faults`; else the
-/// first centralized one), over `samples` of (policy, controller, value), one per seed. Only
-/// controllers with two values or more take part (a test needs them).
-pub fn best_against_centralized(
-    samples: &[(PolicyKind, &str, f64)],
-) -> Option<crate::stats::Welch> {
-    let of = |controller: &str| -> Vec<f64> {
-        (samples.iter())
-            .filter(|s| s.1 == controller)
-            .map(|s| s.2)
-            .collect()
-    };
-    let mean = crate::stats::mean;
-    let mut controllers: Vec<(PolicyKind, &str)> = Vec::new();
-    for s in samples {
-        if !controllers.contains(&(s.0, s.1)) {
-            controllers.push((s.0, s.1));
-        }
-    }
-    let best = (controllers.iter())
-        .filter(|(p, c)| *p != PolicyKind::Centralized && of(c).len() >= 2)
-        .max_by(|a, b| mean(&of(a.1)).total_cmp(&mean(&of(b.1))))?;
-    let recipe = best.1.strip_prefix(best.0.name()).unwrap_or("");
-    let centrals =
-        || (controllers.iter()).filter(|(p, c)| *p == PolicyKind::Centralized && of(c).len() >= 2);
-    let central = centrals()
-        .find(|(p, c)| c.strip_prefix(p.name()) == Some(recipe))
-        .or_else(|| centrals().next())?
-        .1;
-    crate::stats::welch(best.1, &of(best.1), central, &of(central))
 }
 
 /// The table: per condition, each policy's mean speed kept ± CI and falls per minute.
@@ -1161,34 +1112,6 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         WalkingStudy::load(&path, quick).map_err(|e| e.to_string())
     }
 
-    /// The most robust decentralized recipe is tested against the centralized one of the same
-    /// recipe, and a controller of one seed takes no part.
-    #[test]
-    fn the_best_decentralized_recipe_meets_its_centralized_twin() {
-        use PolicyKind::{Centralized, Independent, Tripod};
-        let samples = [
-            (Tripod, "tripod", 0.30),
-            (Tripod, "tripod", 0.32),
-            (Tripod, "tripod-faults", 0.50),
-            (Tripod, "tripod-faults", 0.54),
-            (Independent, "independent-faults", 0.90),
-            (Centralized, "centralized", 0.60),
-            (Centralized, "centralized", 0.62),
-            (Centralized, "centralized-faults", 0.40),
-            (Centralized, "centralized-faults", 0.44),
-        ];
-        let w = best_against_centralized(&samples).unwrap();
-        assert_eq!(
-            (w.a.as_str(), w.b.as_str()),
-            ("tripod-faults", "centralized-faults")
-        );
-        assert!((w.mean_a - 0.52).abs() < 1e-12 && (w.mean_b - 0.42).abs() < 1e-12);
-        // Without its twin, the first centralized controller.
-        let w = best_against_centralized(&samples[..7]).unwrap();
-        assert_eq!(w.b, "centralized");
-        assert!(best_against_centralized(&samples[..5]).is_none());
-    }
-
     /// An evaluation that failed, or has not run, is a row with its error and a line of the
     /// report, not a gap.
     #[test]
@@ -1306,15 +1229,6 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         for p in PolicyKind::ALL {
             assert!(felt("L1-d2", p) && felt("limp-L1", p) && felt("rough-2cm", p));
         }
-    }
-
-    #[test]
-    fn seeds_of_one_controller_are_grouped_by_its_name() {
-        assert_eq!(controller_of("tripod-2"), "tripod");
-        assert_eq!(controller_of("tripod-rand-12"), "tripod-rand");
-        assert_eq!(controller_of("baseline"), "baseline");
-        assert_eq!(controller_of("l-"), "l-");
-        assert_eq!(controller_of("tripod-1-faults"), "tripod-faults");
     }
 
     #[test]

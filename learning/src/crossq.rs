@@ -2,12 +2,12 @@
 //! (s, a) and (s′, μ(s′)) pass the critics as one batch in training mode, so that the same batch
 //! statistics normalise both; the next values are held constant. Every `policy_delay` updates
 //! the actor ascends the smaller critic in evaluation mode (running statistics). The actor, its
-//! optimizer and the batch come from [`Core`](crate::agent::Core).
+//! optimizer and the batch come from `update::Core`.
 
-use crate::agent::{Core, Step};
 use crate::networks::{Norm, NormCritic, TwinNormCritic};
 use crate::params::adam;
 use crate::replay::Batch;
+use crate::update::{Core, Step};
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use shared::ddpg_config::DdpgConfig;

@@ -1,11 +1,11 @@
 //! DDPG (Lillicrap et al. 2016): one critic Q(s, a) regressed on r + γ Q′(s′, μ′(s′)), the
 //! actor ascending Q(s, μ(s)), and target networks μ′, Q′ trailing the online ones by τ. The
-//! actor, its optimizer and the batch come from [`Core`](crate::agent::Core).
+//! actor, its optimizer and the batch come from `update::Core`.
 
-use crate::agent::{Core, Embedded, Step, critic_step};
 use crate::networks::{Actor, Critic};
 use crate::params::{adam, set_parameters, set_plain_parameters, soft_update};
 use crate::replay::Batch;
+use crate::update::{Core, Embedded, Step, critic_step};
 use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 use shared::ddpg_config::DdpgConfig;

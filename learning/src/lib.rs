@@ -5,7 +5,8 @@
 //!
 //! | file | what it holds |
 //! |---|---|
-//! | `agent.rs` | what the algorithms share: the actor, its optimizer, the batches, the updates' dispatch, a policy switch's embedding |
+//! | `agent.rs` | the agent: acting, storing, the updates' dispatch to its algorithm, a policy switch's embedding |
+//! | `update.rs` | what the algorithms' updates share: the actor and its optimizer (`Core`), a critic's step, what an update did |
 //! | `ddpg.rs`, `td3.rs`, `crossq.rs` | each algorithm's critics and its `update`, top to bottom |
 //! | `networks.rs` | the actor and critics in burn, CrossQ's batch renormalisation, the plain-array actor of the control loop |
 //! | `explorer.rs`, `noise.rs` | acting: warm-up, exploration noise |
@@ -26,6 +27,7 @@ pub mod noise;
 mod params;
 pub mod replay;
 pub mod td3;
+mod update;
 pub mod worker;
 
 pub use agent::{Agent, UpdateStats, flush_subnormals_to_zero};

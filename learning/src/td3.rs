@@ -1,12 +1,12 @@
 //! TD3 (Fujimoto et al. 2018): DDPG with three changes, each marked below: twin critics whose
 //! smaller target value is the TD target, target policy smoothing, and the actor and the
 //! targets updated every `policy_delay` critic updates. The actor, its optimizer and the batch
-//! come from [`Core`](crate::agent::Core).
+//! come from `update::Core`.
 
-use crate::agent::{Core, Embedded, Step, critic_step};
 use crate::networks::{Actor, Critic};
 use crate::params::{adam, set_parameters, set_plain_parameters, soft_update};
 use crate::replay::Batch;
+use crate::update::{Core, Embedded, Step, critic_step};
 use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 use shared::ddpg_config::DdpgConfig;
