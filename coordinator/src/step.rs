@@ -237,7 +237,7 @@ impl Coordinator {
         self.previous = *state;
         let ended = if end.ends_episode() {
             self.ended = Some((state.episode, end));
-            Some(self.end_episode(state, (policy, next_policy), end.is_terminal(), snapshot)?)
+            Some(self.end_episode(state, policy, next_policy, end.is_terminal(), snapshot)?)
         } else {
             None
         };
@@ -321,7 +321,8 @@ impl Coordinator {
     fn end_episode(
         &mut self,
         state: &BodyState,
-        (policy, next): (PolicyKind, PolicyKind),
+        policy: PolicyKind,
+        next: PolicyKind,
         terminal: bool,
         snapshot: u32,
     ) -> Result<EpisodeEnded> {

@@ -83,7 +83,8 @@ fn link_faults(
 fn log_shapes(
     rec: &RecordingStream,
     model: &RobotModel,
-    (config, episode): (&RunConfig, u64),
+    config: &RunConfig,
+    episode: u64,
 ) -> Result<(), ViewError> {
     let faults = config.faults()?;
     let by_link = link_faults(model, &faults);
@@ -295,7 +296,7 @@ pub fn write_rrd(
     let rec = re_sdk::RecordingStreamBuilder::new("hexapod")
         .save(&path)
         .map_err(rerun_error)?;
-    log_shapes(&rec, &model, (&config, episode.number))?;
+    log_shapes(&rec, &model, &config, episode.number)?;
     let names: Vec<String> = joint_names().collect();
     let mut torso_path = Vec::with_capacity(episode.states.len());
     for s in &episode.states {

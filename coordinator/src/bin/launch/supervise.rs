@@ -67,7 +67,8 @@ fn signal_name(signal: i32) -> &'static str {
 /// Starts `program` as the process `name`, on the CPUs `cpus` if given.
 fn spawn(
     bin_dir: &Path,
-    (name, program): (&str, &str),
+    name: &str,
+    program: &str,
     args: &[String],
     cpus: Option<&[usize]>,
 ) -> Result<Process> {
@@ -200,7 +201,7 @@ impl Supervisor {
         let started = (|| -> Result<()> {
             for (name, program, extra, knobs) in &order {
                 let at = latency.process(knobs).cpus;
-                let p = spawn(bin_dir, (name, program), &common(extra), at.as_deref())?;
+                let p = spawn(bin_dir, name, program, &common(extra), at.as_deref())?;
                 s.processes.push(p);
             }
             Ok(())
