@@ -258,11 +258,12 @@ impl ReplayBuffer {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use rand::SeedableRng;
 
-    fn t<'a>(
+    /// A transition of slices (the learners' tests use it too).
+    pub(crate) fn t<'a>(
         obs: &'a [f32],
         action: &'a [f32],
         reward: f32,

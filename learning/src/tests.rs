@@ -5,7 +5,9 @@ use crate::agent::{Agent, Critics};
 use crate::ddpg::Ddpg;
 use crate::networks::{self, Norm};
 use crate::params::{gradient_of, parameters_of, set_parameters, soft_update};
-use crate::replay::{Batch, TransitionRef};
+use crate::replay::Batch;
+use crate::replay::tests::t;
+use crate::update::critic_loss;
 use burn::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,11 +29,7 @@ impl Agent {
         let obs = self.core.tensor(&batch.obs, self.core.obs_dim);
         let action = self.core.tensor(&batch.action, self.core.act_dim);
         let target = self.core.tensor(&batch.reward, 1);
-        let loss = critic
-            .forward(obs, action)
-            .sub(target)
-            .powf_scalar(2.0)
-            .mean();
+        let loss = critic_loss(critic, obs, action, target);
         let value = loss.clone().into_scalar::<f32>();
         (value, gradient_of(critic, &loss.backward()))
     }
@@ -107,23 +105,6 @@ impl Agent {
             Critics::CrossQ(c) => Some(c.values(&self.core, obs, action, norm)),
             _ => None,
         }
-    }
-}
-
-/// A transition of slices.
-fn t<'a>(
-    obs: &'a [f32],
-    action: &'a [f32],
-    reward: f32,
-    next_obs: &'a [f32],
-    terminal: bool,
-) -> TransitionRef<'a> {
-    TransitionRef {
-        obs,
-        action,
-        reward,
-        next_obs,
-        terminal,
     }
 }
 

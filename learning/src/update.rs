@@ -83,6 +83,20 @@ impl Core {
     }
 }
 
+/// The mean squared error of `critic`'s Q(obs, action) against `target`.
+pub(crate) fn critic_loss(
+    critic: &Critic,
+    obs: Tensor<2>,
+    action: Tensor<2>,
+    target: Tensor<2>,
+) -> Tensor<1> {
+    critic
+        .forward(obs, action)
+        .sub(target)
+        .powf_scalar(2.0)
+        .mean()
+}
+
 /// One Adam step at `lr` of `critic` regressing Q(obs, action) on `target`; the new critic
 /// and the loss.
 pub(crate) fn critic_step(
@@ -93,11 +107,7 @@ pub(crate) fn critic_step(
     action: Tensor<2>,
     target: Tensor<2>,
 ) -> (Critic, f32) {
-    let loss = critic
-        .forward(obs, action)
-        .sub(target)
-        .powf_scalar(2.0)
-        .mean();
+    let loss = critic_loss(&critic, obs, action, target);
     let value = loss.clone().into_scalar::<f32>();
     let grads = GradientsParams::from_grads(loss.backward(), &critic);
     (opt.step(lr, critic, grads), value)
