@@ -2,7 +2,9 @@
 //! under each condition (delays on one leg, a tripod, all legs; the Wi-Fi distribution; the
 //! servo bus profiles; real time). Reads each evaluation's logs and writes `study.csv`,
 //! `study.md`, `study.json` and the figures `study-delay.png` (task performance against the
-//! delay, per scope) and `study-conditions.png` (every condition, per training).
+//! delay, per scope) and `study-conditions.png` (every condition, per training). An evaluation
+//! that failed or has not run is a row with its error, and a line of `study.md`
+//! ([`unmeasured_section`], which the walking study shares).
 
 use crate::latency_report::RunLatency;
 use crate::plots::{Drawn, FONT, draw_legend, plot_error, register_font};
@@ -30,6 +32,48 @@ pub struct LatencyRow {
     /// Mean over the legs of the mean command age, steps; and all legs' deadline misses.
     pub command_age_steps_mean: f64,
     pub deadline_misses: u64,
+    /// Why this evaluation has no measures (then they are NaN): it failed, or has not run.
+    pub error: Option<String>,
+}
+
+/// A row of a study: one trained controller's evaluation under one condition.
+pub trait Evaluation {
+    fn training(&self) -> &str;
+    fn condition(&self) -> &str;
+    /// Why it has no measures; None when it has them.
+    fn error(&self) -> Option<&str>;
+}
+
+impl Evaluation for LatencyRow {
+    fn training(&self) -> &str {
+        &self.training
+    }
+    fn condition(&self) -> &str {
+        &self.condition
+    }
+    fn error(&self) -> Option<&str> {
+        self.error.as_deref()
+    }
+}
+
+/// The rows without measures, as a section of a study's report (empty when every evaluation
+/// has them).
+pub fn unmeasured_section<R: Evaluation>(rows: &[R]) -> String {
+    let missing: Vec<String> = (rows.iter())
+        .filter_map(|r| {
+            let line = |e| format!("- {} under {}: {e}\n", r.training(), r.condition());
+            r.error().map(line)
+        })
+        .collect();
+    if missing.is_empty() {
+        return String::new();
+    }
+    format!(
+        "\n## Evaluations without measures ({} of {})\n\n{}",
+        missing.len(),
+        rows.len(),
+        missing.concat()
+    )
 }
 
 fn measure(run: &Path) -> Result<(f64, f64, f64, u64)> {
@@ -57,17 +101,29 @@ fn measure(run: &Path) -> Result<(f64, f64, f64, u64)> {
     Ok((per_step, height, age, misses))
 }
 
-/// Every evaluation of the study that finished.
+/// The measures of `training`'s evaluation under `condition` in `dir`, or why there are none.
+fn evaluation(dir: &Path, training: &str, condition: &str) -> Result<(f64, f64, f64, u64), String> {
+    let eval = dir.join(training).join("study").join(condition);
+    if !eval.is_dir() {
+        return Err("not run (`experiment <experiment dir>` runs what is left)".into());
+    }
+    let run = find_run(&eval).ok_or_else(|| {
+        format!(
+            "no run in {}: the evaluation failed before it began",
+            eval.display()
+        )
+    })?;
+    measure(&run).map_err(|e| format!("{}: {e:#}", run.display()))
+}
+
+/// Every evaluation of the study: a row each, with its error where it failed or has not run.
 pub fn rows(dir: &Path, manifest: &Manifest, study: &Study) -> Vec<LatencyRow> {
     let mut rows = Vec::new();
     for t in &manifest.trainings {
         for c in &study.conditions {
-            let Some(run) = find_run(&dir.join(&t.name).join("study").join(&c.name)) else {
-                continue;
-            };
-            let Ok((reward_per_step, final_height_m, age, misses)) = measure(&run) else {
-                continue;
-            };
+            let measured = evaluation(dir, &t.name, &c.name);
+            let nan = (f64::NAN, f64::NAN, f64::NAN, 0);
+            let (reward_per_step, final_height_m, age, misses) = *measured.as_ref().unwrap_or(&nan);
             rows.push(LatencyRow {
                 training: t.name.clone(),
                 policy: t.policy.to_string(),
@@ -80,6 +136,7 @@ pub fn rows(dir: &Path, manifest: &Manifest, study: &Study) -> Vec<LatencyRow> {
                 final_height_m,
                 command_age_steps_mean: age,
                 deadline_misses: misses,
+                error: measured.err(),
             });
         }
     }
@@ -98,7 +155,7 @@ pub fn table(rows: &[LatencyRow], study: &Study) -> String {
             .iter()
             .map(|tr| {
                 rows.iter()
-                    .find(|r| r.training == *tr && r.condition == c.name)
+                    .find(|r| r.training == *tr && r.condition == c.name && r.error.is_none())
                     .map_or("–".into(), |r| {
                         format!("{:.3} ({:.3} m)", r.reward_per_step, r.final_height_m)
                     })
@@ -127,11 +184,17 @@ pub fn report_if_any(dir: &Path) -> Result<Option<String>> {
     }
     csv.flush()?;
     std::fs::write(dir.join("study.json"), serde_json::to_string_pretty(&rows)?)?;
-    let table = table(&rows, study);
+    let table = table(&rows, study) + &unmeasured_section(&rows);
     std::fs::write(dir.join("study.md"), &table)?;
-    if !rows.is_empty() {
-        plot_delays(&rows, &study.conditions, &dir.join("study-delay.png"))?;
-        plot_conditions(&rows, &study.conditions, &dir.join("study-conditions.png"))?;
+    // The figures are of the measured rows.
+    let measured: Vec<LatencyRow> = rows.into_iter().filter(|r| r.error.is_none()).collect();
+    if !measured.is_empty() {
+        plot_delays(&measured, &study.conditions, &dir.join("study-delay.png"))?;
+        plot_conditions(
+            &measured,
+            &study.conditions,
+            &dir.join("study-conditions.png"),
+        )?;
     }
     Ok(Some(table))
 }
@@ -280,4 +343,63 @@ fn plot_conditions(rows: &[LatencyRow], conditions: &[LatencyCondition], png: &P
     };
     draw().map_err(plot_error(png))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::manifest::ManifestTraining;
+    use shared::run_config::PolicyKind;
+
+    fn condition(name: &str, delay_steps: Option<u32>) -> LatencyCondition {
+        LatencyCondition {
+            name: name.into(),
+            scope: "all".into(),
+            delay_steps,
+            profile: None,
+            real_time: false,
+            latency: shared::latency_knobs::LatencyConfig::default(),
+        }
+    }
+
+    /// An evaluation that failed, or has not run, is a row with its error and a line of
+    /// `study.md`, not a gap.
+    #[test]
+    fn an_evaluation_without_measures_is_a_row_with_its_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let study = Study {
+            eval_episodes: 1,
+            conditions: vec![condition("none", Some(0)), condition("all-d2", Some(2))],
+        };
+        let manifest = Manifest {
+            name: "latency".into(),
+            quick: true,
+            trainings: vec![ManifestTraining {
+                name: "tripod-1".into(),
+                policy: PolicyKind::Tripod,
+                seed: 1,
+                paper: None,
+                from: None,
+            }],
+            eval_episodes: 1,
+            eval_nominal: false,
+            study: Some(study.clone()),
+        };
+        // `all-d2` began (its directory exists) and left no run; `none` never began.
+        std::fs::create_dir_all(dir.path().join("tripod-1/study/all-d2")).unwrap();
+        let rows = rows(dir.path(), &manifest, &study);
+        assert_eq!(rows.len(), 2);
+        assert!(rows.iter().all(|r| r.reward_per_step.is_nan()));
+        assert!(rows[0].error.as_deref().unwrap().starts_with("not run"));
+        assert!(
+            rows[1]
+                .error
+                .as_deref()
+                .unwrap()
+                .contains("failed before it began")
+        );
+        let section = unmeasured_section(&rows);
+        assert!(section.contains("(2 of 2)") && section.contains("tripod-1 under all-d2: no run"));
+        assert!(table(&rows, &study).contains("| all-d2 | – |"));
+    }
 }

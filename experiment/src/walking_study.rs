@@ -17,6 +17,7 @@ use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, register_font
 use crate::report::{Manifest, find_run, training_finished};
 use crate::spec::{Invalid, SpecError};
 use crate::stats::mean_ci95;
+use crate::study::unmeasured_section;
 use crate::walk::{EvalSteps, footfall, read_eval_steps, read_walk};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -512,23 +513,16 @@ pub fn rows(dir: &Path, plan: &Plan) -> Vec<StudyRow> {
     rows
 }
 
-/// The rows without measures, as a section of `study.md` (empty when every evaluation has
-/// them).
-fn unmeasured_section(rows: &[StudyRow]) -> String {
-    let missing: Vec<String> = (rows.iter())
-        .filter_map(|r| {
-            (r.error.as_ref()).map(|e| format!("- {} under {}: {e}\n", r.training, r.condition))
-        })
-        .collect();
-    if missing.is_empty() {
-        return String::new();
+impl crate::study::Evaluation for StudyRow {
+    fn training(&self) -> &str {
+        &self.training
     }
-    format!(
-        "\n## Evaluations without measures ({} of {})\n\n{}",
-        missing.len(),
-        rows.len(),
-        missing.concat()
-    )
+    fn condition(&self) -> &str {
+        &self.condition
+    }
+    fn error(&self) -> Option<&str> {
+        self.error.as_deref()
+    }
 }
 
 /// The delay at which `points` (delay, speed kept), sorted by delay, first fall below `bar`,
@@ -1138,7 +1132,7 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         assert!(rows[0].error.as_deref().unwrap().starts_with("not run"));
         let section = unmeasured_section(&rows);
         assert!(section.contains("(7 of 7)") && section.contains("tripod-1 under all-d2: no run"));
-        assert_eq!(unmeasured_section(&[]), "");
+        assert_eq!(unmeasured_section::<StudyRow>(&[]), "");
     }
 
     #[test]
