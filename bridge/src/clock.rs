@@ -1,10 +1,10 @@
-//! One clock for the latency figures of a run split across hosts. Every stamp's `sent_ns` is
+//! One clock for the latency figures of a run split across hosts. Every stamp's `sent` is
 //! its sender's `CLOCK_MONOTONIC`, and machines' monotonic clocks are unrelated (each counts
 //! from its own boot). The coordinator's part answers clock queries with its clock; every other
 //! part estimates the offset between the two (the reply with the shortest round trip, its
 //! time taken as the middle of that round trip) every few seconds, and its bridge moves the
-//! `sent_ns` of what it exports onto the coordinator host's clock and of what it imports onto
-//! its own. Only `sent_ns` moves: steps, and everything a run decides, are untouched.
+//! `sent` of what it exports onto the coordinator host's clock and of what it imports onto
+//! its own. Only `sent` moves: steps, and everything a run decides, are untouched.
 
 use anyhow::{Result, anyhow};
 use shared::clock::monotonic_ns;

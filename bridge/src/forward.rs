@@ -16,6 +16,7 @@ use bus::{self, Bus, Payload, Sender};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use shared::clock::Monotonic;
 use shared::messages::{Control, ControlCommand};
 use shared::placement::Part;
 use shared::topics::Topic;
@@ -41,7 +42,7 @@ pub enum Forwarded {
 struct Batch {
     bytes: Vec<u8>,
     used: usize,
-    entries: Vec<(u64, usize, Topic, usize, usize)>,
+    entries: Vec<(Monotonic, usize, Topic, usize, usize)>,
 }
 
 impl Batch {
@@ -54,7 +55,7 @@ impl Batch {
         self.used = start + n;
         let order = self.entries.len();
         self.entries
-            .push((m.sent_ns(), order, T::TOPIC, start, start + n));
+            .push((m.sent(), order, T::TOPIC, start, start + n));
         Ok(())
     }
 

@@ -3,6 +3,7 @@
 //! buffer the bridge keeps; decoding fills the payload type on the stack.
 
 use serde::{Deserialize, Serialize};
+use shared::clock::Monotonic;
 use shared::messages::{
     BodyState, Control, LegCommand, MAX_PARAMS, NeighbourMessage, PolicyWeights, Ready, Stamp,
     StepInfo, Transition,
@@ -32,16 +33,15 @@ pub trait Wire: OnTopic {
     fn decode(bytes: &[u8]) -> Result<Self, WireError>;
     /// Its stamp; `None` for readiness, which has none.
     fn stamp_mut(&mut self) -> Option<&mut Stamp>;
-    /// The sender's `CLOCK_MONOTONIC` at sending (0 where the message has no stamp): the
-    /// bridge sends what it collected in this order, which is the order the messages were sent
-    /// in on its host.
-    fn sent_ns(&self) -> u64;
+    /// When the sender sent it (zero where the message has no stamp): the bridge sends what it
+    /// collected in this order, which is the order the messages were sent in on its host.
+    fn sent(&self) -> Monotonic;
     /// Moves the send time onto another host's clock, `by` ns later.
     fn shift(&mut self, by: i64) {
         if let Some(s) = self.stamp_mut()
-            && s.sent_ns != 0
+            && !s.sent.is_zero()
         {
-            s.sent_ns = s.sent_ns.saturating_add_signed(by);
+            s.sent = s.sent.shifted(by);
         }
     }
 }
@@ -61,8 +61,8 @@ macro_rules! serde_wire {
                 let stamp: fn(&mut $ty) -> Option<&mut Stamp> = $stamp;
                 stamp(self)
             }
-            fn sent_ns(&self) -> u64 {
-                let sent: fn(&$ty) -> u64 = $sent;
+            fn sent(&self) -> Monotonic {
+                let sent: fn(&$ty) -> Monotonic = $sent;
                 sent(self)
             }
         }
@@ -70,13 +70,13 @@ macro_rules! serde_wire {
 }
 
 serde_wire! {
-    BodyState, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    StepInfo, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    LegCommand, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    NeighbourMessage, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    Control, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
-    Ready, |_| None, |_| 0;
-    Transition, |m| Some(&mut m.stamp), |m| m.stamp.sent_ns;
+    BodyState, |m| Some(&mut m.stamp), |m| m.stamp.sent;
+    StepInfo, |m| Some(&mut m.stamp), |m| m.stamp.sent;
+    LegCommand, |m| Some(&mut m.stamp), |m| m.stamp.sent;
+    NeighbourMessage, |m| Some(&mut m.stamp), |m| m.stamp.sent;
+    Control, |m| Some(&mut m.stamp), |m| m.stamp.sent;
+    Ready, |_| None, |_| Monotonic::ZERO;
+    Transition, |m| Some(&mut m.stamp), |m| m.stamp.sent;
 }
 
 /// The fields of [`PolicyWeights`] before its values.
@@ -137,8 +137,8 @@ impl Wire for PolicyWeights {
         Some(&mut self.stamp)
     }
 
-    fn sent_ns(&self) -> u64 {
-        self.stamp.sent_ns
+    fn sent(&self) -> Monotonic {
+        self.stamp.sent
     }
 }
 
@@ -160,7 +160,7 @@ mod tests {
     fn every_payload_arrives_as_it_was_sent() {
         let stamp = Stamp {
             step: 17,
-            sent_ns: 123_456_789,
+            sent: Monotonic::from_ns(123_456_789),
         };
         round_trip(BodyState {
             stamp,
@@ -194,7 +194,7 @@ mod tests {
         let mut w = PolicyWeights {
             stamp: Stamp {
                 step: 300,
-                sent_ns: 5,
+                sent: Monotonic::from_ns(5),
             },
             valid_from: 300,
             group: 1,

@@ -519,6 +519,43 @@ impl SimPorts {
         self.infos.drain();
         self.control.drain();
     }
+
+    /// After the last episode: waits for the coordinator's stop or a signal. `watch` judges
+    /// the wait; a wait it finds hung ends with its error, naming who was waited for.
+    pub fn await_stop(
+        &self,
+        waitset: &WaitSet<ipc::Service>,
+        watch: &mut liveness::Watch,
+    ) -> Result<(), StopError> {
+        loop {
+            let wake = wait_until(
+                waitset,
+                WaitStrategy::Block,
+                Duration::ZERO,
+                Duration::from_millis(100),
+                || Ok::<_, BusError>(false),
+                || self.drain(),
+            )?;
+            if wake == Wake::Terminate || self.control.stopped()? {
+                return Ok(());
+            }
+            let waiting_for = || "the coordinator to stop the run after its last episode".into();
+            match watch.check(waiting_for) {
+                liveness::Verdict::Wait => {}
+                liveness::Verdict::Slow(line) => tracing::warn!("{line}"),
+                liveness::Verdict::Hung(why) => return Err(StopError::Hung(why)),
+            }
+        }
+    }
+}
+
+/// How a wait for the run's stop failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StopError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("after the last episode, hung: {0}")]
+    Hung(String),
 }
 
 /// A process's side of the run's start and stop: the readiness barrier it announces itself on,
@@ -641,7 +678,7 @@ mod tests {
         let state = BodyState {
             stamp: Stamp {
                 step: 42,
-                sent_ns: 7,
+                sent: shared::clock::Monotonic::from_ns(7),
             },
             episode: 3,
             torso_position: [0.0, 0.0, 0.11],

@@ -183,6 +183,36 @@ impl Patience {
     }
 }
 
+/// One process's wait, judged over the processes of its launch: a [`Patience`] that watches
+/// them as soon as the launcher has named them (it may do so after the wait began).
+pub struct Watch<'a> {
+    instance: &'a str,
+    /// The process that waits, left out of the watched ones.
+    me: &'a str,
+    patience: Patience,
+}
+
+impl<'a> Watch<'a> {
+    pub fn new(stepping: &SteppingConfig, instance: &'a str, me: &'a str) -> Watch<'a> {
+        Watch {
+            instance,
+            me,
+            patience: Patience::new(stepping, Instant::now()),
+        }
+    }
+
+    /// After a wake with the wait not over: `waiting_for` names what is missing.
+    pub fn check(&mut self, waiting_for: impl FnOnce() -> String) -> Verdict {
+        let mut sample = sample;
+        if !self.patience.watching() {
+            let processes = run_processes(self.instance, self.me);
+            self.patience.watch(&processes, &mut sample);
+        }
+        self.patience
+            .check(Instant::now(), waiting_for, &mut sample)
+    }
+}
+
 /// The processes of `instance` other than the launcher and `except` (name, pid), as its
 /// launcher recorded them; empty when none is recorded (yet), or on another host.
 pub fn run_processes(instance: &str, except: &str) -> Vec<(String, u32)> {

@@ -4,20 +4,20 @@
 //! client, and stops everyone at the end.
 
 use crate::run_log::RunLog;
-use crate::step::{Coordinator, EpisodeEnded};
+use crate::step::{Coordinator, CoordinatorStepped, EpisodeEnded};
 use anyhow::{Result, bail};
 use bus::liveness::Peer;
 use bus::{Bus, Receiver, Sender, Wake, wait_until};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shared::clock::monotonic_ns;
+use shared::clock::Monotonic;
 use shared::latency::LatencyStats;
 use shared::messages::{
     BodyState, Control, ControlCommand, CtlKind, CtlReply, CtlRequest, Process, Stamp, StepInfo,
 };
 use shared::run_config::PolicyKind;
 use shared::run_dir::{self, Outcome, Progress, Summary, Switch, WalkMeasures};
-use shared::{LEG_COUNT, Leg, RunConfig};
+use shared::{LEG_COUNT, Leg, RunConfig, Step};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -107,7 +107,7 @@ impl Ports {
     fn control(&self, command: ControlCommand) -> Result<()> {
         let stamp = Stamp {
             step: 0,
-            sent_ns: monotonic_ns(),
+            sent: Monotonic::now(),
         };
         let command = command.code();
         Ok(self.control_tx.send(Control { stamp, command })?)
@@ -303,6 +303,29 @@ struct Shell<'a> {
 }
 
 impl Shell<'_> {
+    /// The coordinator's step on `state`: its info published, then what an episode's end
+    /// writes, then the centralized controller's updates.
+    fn step(
+        &self,
+        coordinator: &mut Coordinator,
+        state: &BodyState,
+        stepped: &mut CoordinatorStepped,
+        status: &mut Status,
+    ) -> Result<()> {
+        let received = Monotonic::now();
+        status.record_state(state, received);
+        coordinator.step(received, state, stepped)?;
+        stepped.info.stamp.sent = Monotonic::now();
+        self.ports.info_tx.send(stepped.info)?;
+        status.record_step(stepped.info.stamp.sent.since(received));
+        if let Some(ended) = &stepped.ended {
+            coordinator.persist(ended)?;
+        }
+        coordinator.learn();
+        status.show(&stepped.info, coordinator);
+        Ok(())
+    }
+
     /// The loop over body states: publishes each step's info, then learns and logs.
     fn run_steps(
         &self,
@@ -322,6 +345,7 @@ impl Shell<'_> {
             && self.config.training.stop_at == shared::run_config::StopAt::WalkingBar)
             .then(|| self.run_dir.join(run_dir::BAR));
         let mut states: u64 = 0;
+        let mut stepped = CoordinatorStepped::default();
         loop {
             let event = self.ports.next_event(self.waitset, self.config, handled)?;
             self.ports.serve_ctl(status, coordinator)?;
@@ -350,14 +374,7 @@ impl Shell<'_> {
                 coordinator.bar_met();
             }
             handled = Some((state.episode, state.stamp.step));
-            let received = monotonic_ns();
-            status.record_state(&state, received);
-            let mut stepped = coordinator.step(&state)?;
-            stepped.info.stamp.sent_ns = monotonic_ns();
-            self.ports.info_tx.send(stepped.info)?;
-            status.record_step(stepped.info.stamp.sent_ns.saturating_sub(received));
-            coordinator.learn();
-            status.show(&stepped.info, coordinator);
+            self.step(coordinator, &state, &mut stepped, status)?;
             if let Some(record) = stepped.record {
                 log.record_step(record);
             }
@@ -378,14 +395,14 @@ impl Shell<'_> {
 
 impl Status {
     /// A state arrived at `received` (ns): its latencies and the sim's per-leg counters.
-    fn record_state(&mut self, state: &BodyState, received: u64) {
+    fn record_state(&mut self, state: &BodyState, received: Monotonic) {
         let w = &mut self.window;
         for (stats, &us) in w.command.iter_mut().zip(&state.command_latency_us) {
             if us > 0.0 {
                 stats.record((us * 1000.0) as u64);
             }
         }
-        w.state.record(received.saturating_sub(state.stamp.sent_ns));
+        w.state.record(received.since(state.stamp.sent));
         w.steps += 1;
         let r = &mut self.reply;
         for leg in 0..LEG_COUNT {

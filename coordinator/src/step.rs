@@ -1,17 +1,20 @@
-//! The coordinator's step, free of I/O: for each `BodyState{k}` the reward of the transition
-//! into k, whether the episode ends at k (time, tilt, a stop request), the group, phase and
-//! policy of step k+1, and, under the centralized policy, the commands of step k. The process
-//! (`run.rs`) receives the states, publishes what this returns and writes the logs.
+//! The coordinator's step, free of I/O and of clocks: for each `BodyState{k}` the reward of
+//! the transition into k, whether the episode ends at k (time, tilt, a stop request), the
+//! group, phase and policy of step k+1, and, under the centralized policy, the commands of step
+//! k. The process (`run.rs`) receives the states, publishes what this returns, writes the logs,
+//! and after an episode's end lets the centralized controller write what is due
+//! ([`Coordinator::persist`]).
 
 use crate::central::Central;
 use crate::gait::{WalkMeasures, WalkMeter};
 use crate::task::{self, Task};
 use anyhow::Result;
+use shared::clock::Monotonic;
 use shared::controller_config::assignment;
 use shared::messages::{BodyState, Stamp, StepEnd, StepInfo};
 use shared::run_config::{ControllerKind, PolicyKind};
 use shared::run_dir::StepRow;
-use shared::{JOINTS_PER_LEG, LEG_COUNT, RunConfig};
+use shared::{JOINTS_PER_LEG, LEG_COUNT, RunConfig, Step};
 use std::path::{Path, PathBuf};
 
 /// An episode that ended at this step.
@@ -35,12 +38,29 @@ pub struct EpisodeEnded {
 pub const FALL_CONFIRM_STEPS: u32 = 3;
 
 /// What one state gives.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub struct CoordinatorStepped {
     pub info: StepInfo,
     /// The step's record for the logs (none at step 0, which ends no transition).
     pub record: Option<StepRow>,
     pub ended: Option<EpisodeEnded>,
+}
+
+/// The coordinator's step on one body state (the time it was received is not needed).
+impl Step for Coordinator {
+    type Input<'a> = BodyState;
+    type Output = CoordinatorStepped;
+    type Error = std::convert::Infallible;
+
+    fn step(
+        &mut self,
+        _at: Monotonic,
+        state: &BodyState,
+        out: &mut CoordinatorStepped,
+    ) -> Result<(), Self::Error> {
+        *out = self.on_state(state);
+        Ok(())
+    }
 }
 
 pub struct Coordinator {
@@ -187,11 +207,11 @@ impl Coordinator {
     }
 
     /// The step of one state.
-    pub fn step(&mut self, state: &BodyState) -> Result<CoordinatorStepped> {
+    fn on_state(&mut self, state: &BodyState) -> CoordinatorStepped {
         if let Some((episode, end)) = self.ended
             && episode == state.episode
         {
-            return Ok(self.after_end(state, end));
+            return self.after_end(state, end);
         }
         if self.episode != Some(state.episode) {
             self.episode = Some(state.episode);
@@ -223,7 +243,7 @@ impl Coordinator {
         let policy = self.policy.unwrap_or_default();
         let snapshot = self.snapshot_at(end);
         let info = StepInfo {
-            stamp: Stamp { step, sent_ns: 0 },
+            stamp: Stamp::unsent(step),
             episode: state.episode,
             reward,
             end: end.code(),
@@ -237,15 +257,15 @@ impl Coordinator {
         self.previous = *state;
         let ended = if end.ends_episode() {
             self.ended = Some((state.episode, end));
-            Some(self.end_episode(state, policy, next_policy, end.is_terminal(), snapshot)?)
+            Some(self.end_episode(state, policy, next_policy, end.is_terminal(), snapshot))
         } else {
             None
         };
-        Ok(CoordinatorStepped {
+        CoordinatorStepped {
             info,
             record,
             ended,
-        })
+        }
     }
 
     /// The centralized controller's commands for every leg (zero when the legs decide).
@@ -287,10 +307,7 @@ impl Coordinator {
         let policy = self.policy.unwrap_or_default();
         CoordinatorStepped {
             info: StepInfo {
-                stamp: Stamp {
-                    step: state.stamp.step,
-                    sent_ns: 0,
-                },
+                stamp: Stamp::unsent(state.stamp.step),
                 episode: state.episode,
                 reward: [0.0; LEG_COUNT],
                 end: end.code(),
@@ -325,31 +342,17 @@ impl Coordinator {
         next: PolicyKind,
         terminal: bool,
         snapshot: u32,
-    ) -> Result<EpisodeEnded> {
+    ) -> EpisodeEnded {
         let episode = state.episode;
-        if let Some(c) = &mut self.central {
-            if let Some(run) = &self.run_dir
-                && snapshot > 0
-            {
-                c.snapshot(
-                    &shared::run_dir::snapshot_dir(run, u64::from(snapshot)).join("checkpoints"),
-                )?;
-            }
-            c.end_episode(episode)?;
-        }
         self.pending = None;
         let switch = (self.policy.is_some() && next != policy).then_some((policy, next));
         if switch.is_some() {
-            let mut fresh = self.config.clone();
-            fresh.controller.resume = None;
-            fresh.controller.evaluate = None;
-            self.central = Central::for_policy(&fresh, next, self.run_dir.as_deref(), episode + 1)?;
             self.policy = Some(next);
             self.group = next.groups();
         }
         let run_over = self.last_episode();
         self.episodes_done += 1;
-        Ok(EpisodeEnded {
+        EpisodeEnded {
             episode,
             returns: self.returns,
             final_height: state.torso_position[2],
@@ -357,7 +360,31 @@ impl Coordinator {
             run_over,
             walk: self.meter.as_ref().map(|m| m.finish(episode, terminal)),
             snapshot,
-        })
+        }
+    }
+
+    /// After the step that ended an episode, before the controller learns again (the loop's
+    /// I/O, between steps): the centralized controller writes the greedy evaluation's
+    /// snapshot that is due and its checkpoint when one is due, and a switch's new centralized
+    /// controller is made.
+    pub fn persist(&mut self, ended: &EpisodeEnded) -> Result<()> {
+        if let Some(c) = &mut self.central {
+            if let Some(run) = &self.run_dir
+                && ended.snapshot > 0
+            {
+                let snapshot = shared::run_dir::snapshot_dir(run, u64::from(ended.snapshot));
+                c.snapshot(&snapshot.join("checkpoints"))?;
+            }
+            c.end_episode(ended.episode)?;
+        }
+        if let Some((_, next)) = ended.switch {
+            let mut fresh = self.config.clone();
+            fresh.controller.resume = None;
+            fresh.controller.evaluate = None;
+            let run_dir = self.run_dir.as_deref();
+            self.central = Central::for_policy(&fresh, next, run_dir, ended.episode + 1)?;
+        }
+        Ok(())
     }
 
     /// After the step's info is out: the centralized controller learns.
@@ -383,7 +410,7 @@ mod tests {
 
     fn state(episode: u64, step: u64, height: f32) -> BodyState {
         BodyState {
-            stamp: Stamp { step, sent_ns: 0 },
+            stamp: Stamp::unsent(step),
             episode,
             torso_position: [0.0, 0.0, height],
             torso_quaternion: [0.0, 0.0, 0.0, 1.0],
@@ -399,30 +426,52 @@ mod tests {
         }
     }
 
+    /// The centralized controller's greedy-evaluation snapshot is due at an episode's end:
+    /// the step says so, and the loop's `persist` writes it.
+    #[test]
+    fn a_centralized_snapshot_is_written_after_the_step_not_in_it() {
+        let run = tempfile::tempdir().unwrap();
+        let mut config = config(3, 2);
+        config.controller.kind = ControllerKind::Ddpg;
+        config.controller.policy = PolicyKind::Centralized;
+        config.controller.ddpg.warmup_steps = 0;
+        config.training.evaluate_every_steps = 2;
+        let mut c = Coordinator::new(&config, Some(run.path())).unwrap();
+        for step in 0..2 {
+            assert!(c.on_state(&state(0, step, 0.11)).ended.is_none());
+        }
+        let end = c.on_state(&state(0, 2, 0.11)).ended.expect("time is up");
+        assert_eq!(end.snapshot, 2);
+        let group = shared::run_dir::snapshot_dir(run.path(), 2).join("checkpoints/group-0");
+        assert!(!group.exists(), "the step writes nothing");
+        c.persist(&end).unwrap();
+        assert!(group.join("complete").is_file());
+    }
+
     #[test]
     fn rewards_the_transition_into_each_step_and_ends_the_episode_on_time() {
         let mut c = Coordinator::new(&config(2, 3), None).unwrap();
-        let first = c.step(&state(0, 0, 0.02)).unwrap();
+        let first = c.on_state(&state(0, 0, 0.02));
         assert_eq!(first.info.reward, [0.0; LEG_COUNT]);
         assert!(first.record.is_none() && first.ended.is_none());
-        let at_goal = c.step(&state(0, 1, 0.11)).unwrap();
+        let at_goal = c.on_state(&state(0, 1, 0.11));
         assert_eq!(at_goal.info.reward, [0.5; LEG_COUNT]);
         assert_eq!(
             StepEnd::try_from(at_goal.info.end).unwrap(),
             StepEnd::Running
         );
-        c.step(&state(0, 2, 0.11)).unwrap();
-        let last = c.step(&state(0, 3, 0.0)).unwrap();
+        c.on_state(&state(0, 2, 0.11));
+        let last = c.on_state(&state(0, 3, 0.0));
         assert_eq!(StepEnd::try_from(last.info.end).unwrap(), StepEnd::TimeUp);
         let ended = last.ended.expect("the episode ends at its last step");
         assert_eq!(ended.returns, [0.0; LEG_COUNT]); // 0.5 + 0.5 - 1
         assert!(!ended.run_over);
         assert_eq!(c.steps, 3);
         // The next episode starts afresh; its end is the end of the run.
-        c.step(&state(1, 0, 0.0)).unwrap();
-        c.step(&state(1, 1, 0.0)).unwrap();
-        c.step(&state(1, 2, 0.0)).unwrap();
-        let end = c.step(&state(1, 3, 0.11)).unwrap().ended.unwrap();
+        c.on_state(&state(1, 0, 0.0));
+        c.on_state(&state(1, 1, 0.0));
+        c.on_state(&state(1, 2, 0.0));
+        let end = c.on_state(&state(1, 3, 0.11)).ended.unwrap();
         assert_eq!(end.returns, [-1.5; LEG_COUNT]);
         assert!(end.run_over);
     }
@@ -440,7 +489,7 @@ mod tests {
         let episode = |c: &mut Coordinator, e: u64| {
             let mut last = None;
             for step in 0..=4 {
-                last = Some(c.step(&state(e, step, 0.11)).unwrap());
+                last = Some(c.on_state(&state(e, step, 0.11)));
             }
             let last = last.unwrap();
             assert_eq!(last.ended.unwrap().snapshot, last.info.snapshot);
@@ -478,22 +527,18 @@ mod tests {
             estimated: shared::messages::estimated::ROBOT,
             ..state(0, step, height)
         };
-        c.step(&robot(0, 0.11)).unwrap();
+        c.on_state(&robot(0, 0.11));
         let end = |s: &CoordinatorStepped| StepEnd::try_from(s.info.end).unwrap();
-        assert_eq!(end(&c.step(&robot(1, 0.05)).unwrap()), StepEnd::Running);
-        assert_eq!(
-            end(&c.step(&robot(2, 0.11)).unwrap()),
-            StepEnd::Running,
-            "a dip"
-        );
+        assert_eq!(end(&c.on_state(&robot(1, 0.05))), StepEnd::Running);
+        assert_eq!(end(&c.on_state(&robot(2, 0.11))), StepEnd::Running, "a dip");
         for step in 3..3 + FALL_CONFIRM_STEPS as u64 - 1 {
-            assert_eq!(end(&c.step(&robot(step, 0.05)).unwrap()), StepEnd::Running);
+            assert_eq!(end(&c.on_state(&robot(step, 0.05))), StepEnd::Running);
         }
-        let fell = c.step(&robot(2 + FALL_CONFIRM_STEPS as u64, 0.05)).unwrap();
+        let fell = c.on_state(&robot(2 + FALL_CONFIRM_STEPS as u64, 0.05));
         assert_eq!(end(&fell), StepEnd::Terminal, "a fall that lasts");
         // The simulator's exact state: at once.
-        c.step(&state(1, 0, 0.11)).unwrap();
-        assert_eq!(end(&c.step(&state(1, 1, 0.05)).unwrap()), StepEnd::Terminal);
+        c.on_state(&state(1, 0, 0.11));
+        assert_eq!(end(&c.on_state(&state(1, 1, 0.05))), StepEnd::Terminal);
     }
 
     /// The robot's next period can bring a state of an episode whose end was on its way: it
@@ -503,19 +548,19 @@ mod tests {
     fn a_state_after_its_episode_ended_ends_nothing_more() {
         let mut c = Coordinator::new(&config(2, 2), None).unwrap();
         for step in 0..2 {
-            assert!(c.step(&state(0, step, 0.05)).unwrap().ended.is_none());
+            assert!(c.on_state(&state(0, step, 0.05)).ended.is_none());
         }
-        let end = c.step(&state(0, 2, 0.05)).unwrap();
+        let end = c.on_state(&state(0, 2, 0.05));
         assert!(end.ended.is_some_and(|e| !e.run_over));
-        let late = c.step(&state(0, 3, 0.05)).unwrap();
+        let late = c.on_state(&state(0, 3, 0.05));
         assert_eq!(StepEnd::try_from(late.info.end).unwrap(), StepEnd::TimeUp);
         assert!(late.ended.is_none() && late.record.is_none(), "{late:?}");
         assert_eq!((c.episodes_done, c.steps), (1, 2));
         // The next episode runs as usual.
         for step in 0..2 {
-            assert!(c.step(&state(1, step, 0.05)).unwrap().ended.is_none());
+            assert!(c.on_state(&state(1, step, 0.05)).ended.is_none());
         }
-        let last = c.step(&state(1, 2, 0.05)).unwrap();
+        let last = c.on_state(&state(1, 2, 0.05));
         assert!(last.ended.is_some_and(|e| e.run_over));
         assert_eq!(c.episodes_done, 2);
     }
@@ -526,16 +571,16 @@ mod tests {
         cfg.task.max_tilt_deg = 45.0;
         cfg.task.kind = TaskKind::StandUp;
         let mut c = Coordinator::new(&cfg, None).unwrap();
-        c.step(&state(0, 0, 0.05)).unwrap();
+        c.on_state(&state(0, 0, 0.05));
         let mut tipped = state(0, 1, 0.05);
         let h = std::f32::consts::FRAC_1_SQRT_2;
         tipped.torso_quaternion = [h, 0.0, 0.0, h];
-        let s = c.step(&tipped).unwrap();
+        let s = c.on_state(&tipped);
         assert_eq!(StepEnd::try_from(s.info.end).unwrap(), StepEnd::Terminal);
         assert!(!s.ended.unwrap().run_over);
-        c.step(&state(1, 0, 0.05)).unwrap();
+        c.on_state(&state(1, 0, 0.05));
         c.request_stop();
-        let s = c.step(&state(1, 1, 0.05)).unwrap();
+        let s = c.on_state(&state(1, 1, 0.05));
         assert_eq!(StepEnd::try_from(s.info.end).unwrap(), StepEnd::Stopped);
         assert!(s.ended.unwrap().run_over);
     }
@@ -545,22 +590,22 @@ mod tests {
         let mut cfg = config(3, 2);
         cfg.controller.kind = ControllerKind::Ddpg;
         let mut c = Coordinator::new(&cfg, None).unwrap();
-        c.step(&state(0, 0, 0.05)).unwrap();
+        c.on_state(&state(0, 0, 0.05));
         assert!(c.request_switch(PolicyKind::Tripod));
-        let mid = c.step(&state(0, 1, 0.05)).unwrap();
+        let mid = c.on_state(&state(0, 1, 0.05));
         assert_eq!(
             mid.info.next_policy,
             PolicyKind::SingleLeg.code(),
             "not before the end"
         );
-        let last = c.step(&state(0, 2, 0.05)).unwrap();
+        let last = c.on_state(&state(0, 2, 0.05));
         assert_eq!(last.info.policy, PolicyKind::SingleLeg.code());
         assert_eq!(last.info.next_policy, PolicyKind::Tripod.code());
         assert_eq!(
             last.ended.unwrap().switch,
             Some((PolicyKind::SingleLeg, PolicyKind::Tripod))
         );
-        let next = c.step(&state(1, 0, 0.05)).unwrap();
+        let next = c.on_state(&state(1, 0, 0.05));
         assert_eq!(next.info.policy, PolicyKind::Tripod.code());
         assert_eq!(next.info.group, PolicyKind::Tripod.groups());
         assert_eq!(c.pending(), None);

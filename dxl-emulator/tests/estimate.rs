@@ -201,10 +201,7 @@ fn senses_while_walking(mut senses: robot::estimate::Senses, sim: &mut Simulatio
         settle(sim, &pose, 20);
         let truth = sim.sensors().clone();
         let mut state = shared::messages::BodyState {
-            stamp: shared::messages::Stamp {
-                step: step as u64,
-                sent_ns: 0,
-            },
+            stamp: shared::messages::Stamp::unsent(step as u64),
             joint_angle: truth.joint_angle,
             joint_velocity: truth.joint_velocity,
             joint_torque: truth.joint_torque,

@@ -1,5 +1,6 @@
-//! A leg's DDPG controller, and how the legs of a group share one (no I/O: the process's
-//! event loop carries transitions and weights between the legs).
+//! A leg's DDPG controller, and how the legs of a group share one (no I/O in its steps: the
+//! process's event loop carries transitions and weights between the legs, and calls
+//! [`Learned::persist`] for what an episode's end writes).
 //!
 //! Sharing: the legs of a group act with the same actor weights and learn from their pooled
 //! experience. The group's *leader* (its first leg in L1…R3 order) owns the [`Learner`]; every
@@ -16,10 +17,10 @@
 //! and it stores exactly those, sorted by (sequence, leg): the replay buffer's contents and the
 //! updates do not depend on timing.
 
+use crate::LegError;
 use crate::observation::Observation;
-use anyhow::{Context, Result, bail};
 use learning::{Explorer, PlainActor};
-use learning::{Learner, LearnerError, LearnerThread};
+use learning::{Learner, LearnerThread};
 use shared::latency::LatencySummary;
 use shared::messages::{MAX_ACT, MAX_OBS, MAX_PARAMS, PolicyWeights, Stamp, StepInfo, Transition};
 use shared::policy_io::{LowPass, Posing};
@@ -36,6 +37,27 @@ struct Acted {
     seq: u64,
     features: [f32; MAX_OBS],
     action: [f32; MAX_ACT],
+}
+
+/// What the coordinator's word on a step gives a learning leg.
+#[derive(Debug, Default)]
+pub struct Told {
+    /// A member's completed transition, for its leader.
+    pub transition: Option<Transition>,
+    /// A leader's episode ended: what it writes ([`Learned::persist`]).
+    pub persist: Option<Persist>,
+}
+
+/// What a group's leader writes after an episode's end, in this order: the greedy
+/// evaluation's snapshot of its actor, the networks handed on to the next policy's leaders,
+/// its learning log, and its checkpoint when `controller.checkpoint_every` makes one due.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Persist {
+    pub episode: u64,
+    /// The greedy evaluation's number (its snapshot's steps, `[training]`), 0 for none.
+    pub snapshot: u32,
+    /// The next episode runs another policy: hand the networks on.
+    pub hand_on: bool,
 }
 
 /// One leg's share of a DDPG policy.
@@ -72,9 +94,7 @@ pub struct Learned {
     evaluating: bool,
 }
 
-fn learner_error(e: LearnerError) -> anyhow::Error {
-    anyhow::Error::new(e)
-}
+type Result<T> = std::result::Result<T, LegError>;
 
 /// A leader's learner, inline or on its own thread (`controller.learner`): the same jobs in
 /// the same order either way.
@@ -117,7 +137,7 @@ impl Leader {
 
     fn snapshot(&mut self, checkpoints: &Path) -> Result<()> {
         match self {
-            Leader::Inline(l) => l.snapshot(checkpoints).map_err(learner_error),
+            Leader::Inline(l) => Ok(l.snapshot(checkpoints)?),
             Leader::Thread(w) => Ok(w.write_snapshot(checkpoints)?),
         }
     }
@@ -126,9 +146,9 @@ impl Leader {
         match self {
             Leader::Inline(l) => {
                 if let Some(dir) = hand_on {
-                    l.hand_on(&dir).map_err(learner_error)?;
+                    l.hand_on(&dir)?;
                 }
-                l.end_episode(episode).map_err(learner_error)
+                Ok(l.end_episode(episode)?)
             }
             Leader::Thread(w) => {
                 if let Some(dir) = hand_on {
@@ -141,7 +161,7 @@ impl Leader {
 
     fn save(&mut self) -> Result<()> {
         match self {
-            Leader::Inline(l) => l.save().map_err(learner_error),
+            Leader::Inline(l) => Ok(l.save()?),
             Leader::Thread(w) => Ok(w.save()?),
         }
     }
@@ -285,10 +305,7 @@ impl Learned {
             w.valid_from = acted;
             w.group = self.group;
             // Stamped with the clock when it is sent (`ports.rs`): the step reads no clock.
-            w.stamp = Stamp {
-                step: acted,
-                sent_ns: 0,
-            };
+            w.stamp = Stamp::unsent(acted);
             publish = true;
             self.applied = None;
         }
@@ -297,8 +314,7 @@ impl Learned {
             self.explorer
                 .policy()
                 .set_parameters(&w.values[..w.len as usize])
-                .map_err(anyhow::Error::msg)
-                .context("weights from the leader")?;
+                .map_err(|e| LegError::Weights(e.to_string()))?;
             self.applied = Some(w.valid_from);
         }
         Ok(publish)
@@ -359,23 +375,16 @@ impl Learned {
 
     /// The coordinator's word on a step: completes the transition that ended there (returned
     /// for a member to send to its leader; a leader keeps it) and ends the episode when it says
-    /// so.
-    pub fn on_step_info(
-        &mut self,
-        info: &StepInfo,
-        end: shared::messages::StepEnd,
-    ) -> Result<Option<Transition>> {
-        let mut sent = None;
+    /// so (a leader then has something to write).
+    pub fn on_step_info(&mut self, info: &StepInfo, end: shared::messages::StepEnd) -> Told {
+        let mut told = Told::default();
         let current = self
             .current
             .take()
             .filter(|c| c.episode == info.episode && c.step == info.stamp.step);
         if let (Some(cur), Some(prev)) = (current, self.previous) {
             let t = Transition {
-                stamp: Stamp {
-                    step: cur.step,
-                    sent_ns: 0, // stamped when sent (`ports.rs`)
-                },
+                stamp: Stamp::unsent(cur.step), // stamped when sent (`ports.rs`)
                 seq: cur.seq,
                 episode: cur.episode,
                 leg: self.leg.index() as u8,
@@ -393,41 +402,50 @@ impl Learned {
                     self.pending.push(t);
                 }
             } else {
-                sent = Some(t);
+                told.transition = Some(t);
             }
         }
         self.previous = current;
         if end.ends_episode() && self.ended != Some(info.episode) {
             self.ended = Some(info.episode);
-            self.end_episode(info)?;
+            told.persist = self.end_episode(info);
         }
-        Ok(sent)
+        told
     }
 
-    fn end_episode(&mut self, info: &StepInfo) -> Result<()> {
+    /// The episode of `info` ended: a new one starts from scratch; a leader has to write.
+    fn end_episode(&mut self, info: &StepInfo) -> Option<Persist> {
         self.previous = None;
         self.current = None;
         self.explorer.start_episode();
         self.filter.reset();
+        self.learner.as_ref()?;
+        let writes = self.run_dir.is_some() && !self.evaluating;
+        Some(Persist {
+            episode: info.episode,
+            snapshot: if writes { info.snapshot } else { 0 },
+            // Before a switch the networks are handed on to the next policy's leaders.
+            hand_on: writes && info.next_policy != info.policy,
+        })
+    }
+
+    /// Leader, after the step that ended an episode: writes what [`Persist`] says is due.
+    pub fn persist(&mut self, persist: &Persist) -> Result<()> {
         let Some(learner) = &mut self.learner else {
             return Ok(());
         };
-        // Before a switch the networks are handed on to the next policy's leaders.
-        let hand_on = match &self.run_dir {
-            Some(run) if info.next_policy != info.policy && !self.evaluating => {
-                Some(run_dir::switch_dir(run, info.episode + 1))
-            }
-            _ => None,
-        };
+        let run = self.run_dir.as_deref();
+        let hand_on = run
+            .filter(|_| persist.hand_on)
+            .map(|run| run_dir::switch_dir(run, persist.episode + 1));
         // A greedy evaluation is due (`[training]`): the actor as it is at this episode's end.
-        if let Some(run) = &self.run_dir
-            && info.snapshot > 0
-            && !self.evaluating
+        if let Some(run) = run
+            && persist.snapshot > 0
         {
-            let dir = run_dir::snapshot_dir(run, u64::from(info.snapshot)).join("checkpoints");
+            let dir = run_dir::snapshot_dir(run, u64::from(persist.snapshot)).join("checkpoints");
             learner.snapshot(&dir)?;
         }
-        learner.end_episode(info.episode, hand_on)
+        learner.end_episode(persist.episode, hand_on)
     }
 
     /// Leader, after its command at the state numbered `seq`: stores the group's transitions
@@ -501,16 +519,16 @@ fn leader(
     carried: Option<(&Path, PolicyKind)>,
 ) -> Result<Leader> {
     let group = policy.groups()[leg.index()];
-    let mut learner = Learner::new(config, policy, group, run_dir, episode)
-        .with_context(|| format!("the learner of group {group}"))?;
+    let new = |source| LegError::NewLearner { group, source };
+    let mut learner = Learner::new(config, policy, group, run_dir, episode).map_err(new)?;
     let n = learner.actor().num_parameters();
     if n > MAX_PARAMS {
-        bail!("the actor has {n} parameters; the bus carries at most {MAX_PARAMS}");
+        return Err(LegError::TooManyParameters(n));
     }
     if let Some((dir, old)) = carried {
         learner
             .take_over(dir, old, old.groups()[leg.index()])
-            .map_err(learner_error)?;
+            .map_err(new)?;
     }
     Ok(match config.controller.learner {
         LearnerMode::Inline => Leader::Inline(Box::new(learner)),

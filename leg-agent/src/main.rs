@@ -9,11 +9,13 @@ use anyhow::{Context, Result};
 use bus::Bus;
 use clap::Parser;
 use iceoryx2::prelude::*;
-use leg_agent::Latencies;
+mod ports;
+
 use leg_agent::observation::NeighbourInbox;
-use leg_agent::ports::{Event, Ports};
-use leg_agent::task::{LegInput, LegOutput, LegTask, Stepped};
-use shared::clock::monotonic_ns;
+use leg_agent::task::{Await, LegInput, LegOutput, LegTask};
+use ports::{Event, Latencies, Ports};
+use shared::Step;
+use shared::clock::Monotonic;
 use shared::latency::LegReport;
 use shared::process_args::ProcessArgs;
 use shared::run_config::SteppingMode;
@@ -62,26 +64,36 @@ fn main() -> Result<()> {
     result.with_context(|| format!("leg-agent {leg}"))
 }
 
-/// The leg's step on a state, waiting for its group's weights where a sync step needs them;
-/// false when the run stopped during that wait.
+/// The leg's step on a state received at `at`, first preparing a switch's new controller, or
+/// waiting for its group's weights where a sync step needs them; false when the run stopped
+/// during that wait.
 fn act(
     task: &mut LegTask,
     ports: &Ports,
     waitset: &WaitSet<ipc::Service>,
+    at: Monotonic,
     input: &LegInput,
     out: &mut LegOutput,
 ) -> Result<bool> {
-    while let Stepped::AwaitWeights {
-        group,
-        leader,
-        version,
-    } = task.step(input, out)?
-    {
-        if !ports.await_weights(waitset, (group, leader), version, task)? {
-            return Ok(false);
+    loop {
+        task.step(at, input, out)?;
+        match out.awaits {
+            None => return Ok(true),
+            Some(Await::Switch(switch)) => {
+                let brain = task.prepare(&switch)?;
+                task.offer_switch(&switch, brain);
+            }
+            Some(Await::Weights {
+                group,
+                leader,
+                version,
+            }) => {
+                if !ports.await_weights(waitset, (group, leader), version, task)? {
+                    return Ok(false);
+                }
+            }
         }
     }
-    Ok(true)
 }
 
 fn run(
@@ -113,11 +125,14 @@ fn run(
         }
         match inputs.next_event(&ports, &waitset, latencies)? {
             Event::Info(info) => {
-                task.step(&LegInput::Info(&info), &mut out)?;
+                task.step(Monotonic::now(), &LegInput::Info(&info), &mut out)?;
                 ports.send(&out, task)?;
+                if let Some(persist) = &out.persist {
+                    task.persist(persist)?;
+                }
             }
             Event::State(state) => {
-                let start = monotonic_ns();
+                let start = Monotonic::now();
                 ports.read_neighbours(inbox)?;
                 if !lockstep {
                     ports.take_weights(task)?;
@@ -126,14 +141,12 @@ fn run(
                     state: &state,
                     inbox,
                 };
-                if !act(task, &ports, &waitset, &input, &mut out)? {
+                if !act(task, &ports, &waitset, start, &input, &mut out)? {
                     break;
                 }
                 ports.send(&out, task)?;
                 if out.command.is_some() {
-                    latencies
-                        .compute
-                        .record(monotonic_ns().saturating_sub(start));
+                    latencies.compute.record(Monotonic::now().since(start));
                 }
                 // Learning comes after the command, overlapping the physics step.
                 ports.take_transitions(task)?;

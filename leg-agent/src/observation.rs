@@ -140,7 +140,7 @@ mod tests {
         state.stamp.step = 5;
         let mut inbox = NeighbourInbox::new(Leg::R1, &LegKnobs::default(), 1, 0.02);
         let msg = |leg: Leg, step: u64, v: f32| NeighbourMessage {
-            stamp: Stamp { step, sent_ns: 0 },
+            stamp: Stamp::unsent(step),
             episode: 2,
             leg: leg.index() as u8,
             values: [v; NEIGHBOUR_MESSAGE_LEN],
@@ -165,7 +165,7 @@ mod tests {
 
     fn message(leg: Leg, episode: u64, step: u64) -> NeighbourMessage {
         NeighbourMessage {
-            stamp: Stamp { step, sent_ns: 0 },
+            stamp: Stamp::unsent(step),
             episode,
             leg: leg.index() as u8,
             values: [step as f32 + 1.0; NEIGHBOUR_MESSAGE_LEN],

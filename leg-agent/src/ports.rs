@@ -2,9 +2,6 @@
 //! event loop asks [`Inputs::next_event`] for the next thing to handle, and sends a step's
 //! output with [`Ports::send`].
 
-use crate::Latencies;
-use crate::observation::NeighbourInbox;
-use crate::task::{LegOutput, LegTask};
 use anyhow::{Result, anyhow, bail};
 use bus::liveness::Peer;
 use bus::{Bus, Receiver, RunControl, Sender, Wake, drain, wait_until};
@@ -12,7 +9,10 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetGuard;
-use shared::clock::monotonic_ns;
+use leg_agent::observation::NeighbourInbox;
+use leg_agent::task::{LegOutput, LegTask};
+use shared::clock::Monotonic;
+use shared::latency::LatencyStats;
 use shared::messages::{
     BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, StepInfo, Transition,
 };
@@ -20,6 +20,17 @@ use shared::run_config::{SteppingConfig, SteppingMode, WaitStrategy};
 use shared::{Leg, RunConfig};
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
+
+/// Latency as this leg sees it, written to `latency-<leg>.json`.
+#[derive(Default)]
+pub struct Latencies {
+    /// Body state published → read by this leg.
+    pub state_to_leg: LatencyStats,
+    /// Step info published → read by this leg.
+    pub info_to_leg: LatencyStats,
+    /// State read → command published.
+    pub compute: LatencyStats,
+}
 
 /// With no message at all for this long, a leg looks whether the simulator still runs
 /// (`bus::liveness::Peer`): a slow step is waited for, a dead simulator is not.
@@ -220,22 +231,22 @@ impl Ports {
     /// Sends what a step gave: the neighbour message before the command.
     pub fn send(&self, out: &LegOutput, task: &LegTask) -> Result<()> {
         if let Some(mut m) = out.message {
-            m.stamp.sent_ns = monotonic_ns();
+            m.stamp.sent = Monotonic::now();
             self.neighbour_tx.send(m)?;
         }
         if let Some(mut c) = out.command {
-            c.stamp.sent_ns = monotonic_ns();
+            c.stamp.sent = Monotonic::now();
             self.command_tx.send(c)?;
         }
         if let Some(mut t) = out.transition {
-            t.stamp.sent_ns = monotonic_ns();
+            t.stamp.sent = Monotonic::now();
             self.transition_tx.send(t)?;
         }
         if out.weights
             && let Some(w) = task.weights()
         {
             let mut w = *w;
-            w.stamp.sent_ns = monotonic_ns();
+            w.stamp.sent = Monotonic::now();
             self.weights_tx.send(w)?;
         }
         Ok(())
@@ -331,7 +342,7 @@ impl Inputs {
             while let Some(s) = ports.infos.receive()? {
                 latencies
                     .info_to_leg
-                    .record(monotonic_ns().saturating_sub(s.stamp.sent_ns));
+                    .record(Monotonic::now().since(s.stamp.sent));
                 infos.push_back(s);
             }
             Ok(())
@@ -341,7 +352,7 @@ impl Inputs {
         while let Some(s) = ports.states.receive()? {
             latencies
                 .state_to_leg
-                .record(monotonic_ns().saturating_sub(s.stamp.sent_ns));
+                .record(Monotonic::now().since(s.stamp.sent));
             // In real time states can pile up behind a slow leg: act on the freshest.
             self.state = Some(s);
             fresh = true;

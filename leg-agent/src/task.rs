@@ -1,5 +1,9 @@
-//! A leg's control step, free of I/O, so that it can be driven from recorded messages in a
-//! test. The process (`main.rs`) is an event loop around it that receives, waits and sends.
+//! A leg's control step (its [`Step`]), free of I/O and of clocks, so that it can be driven
+//! from recorded messages in a test. The process (`main.rs`) is an event loop around it that
+//! receives, waits, sends, and does what the step asks of the disk: before a policy switch it
+//! prepares the new controller from the old one's hand-on ([`Await::Switch`],
+//! [`LegTask::prepare`]), and after an episode's end a leader writes what is due
+//! ([`LegOutput::persist`], [`LegTask::persist`]).
 //!
 //! Per step k a leg sees two inputs, in this order: the body state `BodyState{k}`, on which it
 //! acts at once, and the coordinator's `StepInfo{k}` (reward of the transition into k, whether
@@ -7,10 +11,12 @@
 //! transition. Under the centralized policy the coordinator decides and the leg relays its
 //! commands from `StepInfo{k}`.
 
+use crate::LegError;
 use crate::controller::{self, Controller};
-use crate::learned::Learned;
+pub use crate::learned::Persist;
+use crate::learned::{Learned, Told};
 use crate::observation::{NeighbourInbox, Observation, observe};
-use anyhow::{Context, Result};
+use shared::clock::Monotonic;
 use shared::controller_config::assignment;
 use shared::delay_line::DelayLine;
 use shared::latency::StepHistogram;
@@ -21,7 +27,8 @@ use shared::messages::{
     StepInfo, Transition,
 };
 use shared::run_config::{ControllerKind, PolicyKind, SteppingMode};
-use shared::{JOINTS_PER_LEG, Leg, RunConfig};
+use shared::run_dir::Switch;
+use shared::{JOINTS_PER_LEG, Leg, RunConfig, Step};
 use std::path::{Path, PathBuf};
 
 /// One input of a leg's step.
@@ -44,6 +51,12 @@ pub struct LegOutput {
     pub transition: Option<Transition>,
     /// A leader published new weights: send [`LegTask::weights`].
     pub weights: bool,
+    /// A leader's episode ended: what it writes now ([`LegTask::persist`]), before it learns
+    /// again.
+    pub persist: Option<Persist>,
+    /// The state could not be acted on yet: what the loop provides before it steps the same
+    /// state again.
+    pub awaits: Option<Await>,
 }
 
 impl LegOutput {
@@ -52,19 +65,25 @@ impl LegOutput {
     }
 }
 
-/// How a step went.
+/// What a step on a state waits for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Stepped {
-    Done,
+pub enum Await {
     /// A member must hold its group's weights of this version before it can act: offer them
     /// ([`LegTask::offer_weights`]) and step the same state again.
-    AwaitWeights {
+    Weights {
         group: u8,
         /// The group's leader, who sends them.
         leader: Leg,
         version: u64,
     },
+    /// This state begins an episode under another policy: the leg needs that policy's
+    /// controller, which the loop prepares ([`LegTask::prepare`], reading what the old
+    /// policy's leaders handed on) and offers ([`LegTask::offer_switch`]) before stepping the
+    /// same state again.
+    Switch(Switch),
 }
+
+type Result<T> = std::result::Result<T, LegError>;
 
 /// Who decides a leg's commands.
 pub enum Brain {
@@ -72,6 +91,21 @@ pub enum Brain {
     Learned(Box<Learned>),
     /// A policy the coordinator decides (centralized): its commands are relayed.
     Relay(PolicyKind),
+}
+
+/// A leg's step on one input (the time it was received is not needed).
+impl Step for LegTask {
+    type Input<'a> = LegInput<'a>;
+    type Output = LegOutput;
+    type Error = LegError;
+
+    fn step(&mut self, _at: Monotonic, input: &LegInput, out: &mut LegOutput) -> Result<()> {
+        out.clear();
+        match *input {
+            LegInput::State { state, inbox } => self.on_state(state, inbox, out),
+            LegInput::Info(info) => self.on_info(info, out),
+        }
+    }
 }
 
 pub struct LegTask {
@@ -211,43 +245,48 @@ impl LegTask {
         matches!(self.brain, Brain::Relay(_))
     }
 
-    /// One input, its output into `out` (cleared first).
-    pub fn step(&mut self, input: &LegInput, out: &mut LegOutput) -> Result<Stepped> {
-        out.clear();
-        match *input {
-            LegInput::State { state, inbox } => self.on_state(state, inbox, out),
-            LegInput::Info(info) => self.on_info(info, out).map(|()| Stepped::Done),
-        }
+    /// The switch the first state of `episode` waits for: the coordinator named another
+    /// policy for it.
+    fn switch_at(&self, episode: u64) -> Option<Switch> {
+        let (to, from) = (self.next_policy?, self.policy()?);
+        (to != from).then_some(Switch { episode, from, to })
     }
 
-    fn begin_episode(&mut self, episode: u64) -> Result<()> {
-        let next = self.next_policy;
-        if let (Some(policy), Some(old)) = (next, self.policy())
-            && policy != old
-        {
-            // A switch takes effect here, at the first step of an episode, for all legs.
-            let dir = self
-                .run_dir
-                .as_deref()
-                .map(|d| shared::run_dir::switch_dir(d, episode));
-            let carry = dir.as_deref().map(|d| (d, old));
-            let run_dir = self.run_dir.as_deref();
-            self.brain = brain_for(
-                self.leg,
-                &self.config,
-                policy,
-                episode,
-                self.acted,
-                run_dir,
-                carry,
-            )?;
-            tracing::info!(leg = %self.leg, from = %old, to = %policy, episode, "policy switched");
-        }
+    /// The controller of `switch`'s new policy, this leg's share of it: a new group's leader
+    /// starts from the networks the old group of its leg handed on (read from the run's
+    /// switch directory, waiting for them to be complete). The loop's I/O, between steps.
+    pub fn prepare(&self, switch: &Switch) -> Result<Brain> {
+        let run_dir = self.run_dir.as_deref();
+        let dir = run_dir.map(|d| shared::run_dir::switch_dir(d, switch.episode));
+        let carry = dir.as_deref().map(|d| (d, switch.from));
+        brain_for(
+            self.leg,
+            &self.config,
+            switch.to,
+            switch.episode,
+            self.acted,
+            run_dir,
+            carry,
+        )
+    }
+
+    /// The controller [`LegTask::prepare`] made for `switch` takes over.
+    pub fn offer_switch(&mut self, switch: &Switch, brain: Brain) {
+        self.brain = brain;
+        tracing::info!(
+            leg = %self.leg,
+            from = %switch.from,
+            to = %switch.to,
+            episode = switch.episode,
+            "policy switched"
+        );
+    }
+
+    fn begin_episode(&mut self, episode: u64) {
         if let Brain::Scripted(c) = &mut self.brain {
             c.reset();
         }
         self.episode = Some(episode);
-        Ok(())
     }
 
     fn on_state(
@@ -255,18 +294,23 @@ impl LegTask {
         state: &BodyState,
         inbox: &NeighbourInbox,
         out: &mut LegOutput,
-    ) -> Result<Stepped> {
+    ) -> Result<()> {
         if self.episode != Some(state.episode) {
-            self.begin_episode(state.episode)?;
+            if let Some(switch) = self.switch_at(state.episode) {
+                out.awaits = Some(Await::Switch(switch));
+                return Ok(());
+            }
+            self.begin_episode(state.episode);
         }
         if let Brain::Learned(l) = &self.brain
             && let Some((group, version)) = l.awaits_weights(self.acted, self.lockstep)
         {
-            return Ok(Stepped::AwaitWeights {
+            out.awaits = Some(Await::Weights {
                 group,
                 leader: l.leader(),
                 version,
             });
+            return Ok(());
         }
         let (episode, step) = (state.episode, state.stamp.step);
         let obs = self.observation(state, inbox);
@@ -295,7 +339,7 @@ impl LegTask {
             Brain::Relay(_) => {
                 self.relayed = Some((episode, step, obs.foot_contact));
                 self.acted += 1;
-                return Ok(Stepped::Done);
+                return Ok(());
             }
         }
         self.acted += 1;
@@ -308,7 +352,7 @@ impl LegTask {
             });
         }
         self.emit(episode, step, command, message, out);
-        Ok(Stepped::Done)
+        Ok(())
     }
 
     /// What the leg sees of `state` (through its observation delay) and of its neighbours.
@@ -373,7 +417,7 @@ impl LegTask {
         values: [f32; NEIGHBOUR_MESSAGE_LEN],
         out: &mut LegOutput,
     ) {
-        let stamp = Stamp { step, sent_ns: 0 };
+        let stamp = Stamp::unsent(step);
         let leg = self.leg.index() as u8;
         out.message = Some(NeighbourMessage {
             stamp,
@@ -390,16 +434,22 @@ impl LegTask {
     }
 
     fn on_info(&mut self, info: &StepInfo, out: &mut LegOutput) -> Result<()> {
-        let end = StepEnd::try_from(info.end).context("step info")?;
+        let end = StepEnd::try_from(info.end)?;
         if self.next_policy.is_some() {
-            self.next_policy =
-                Some(PolicyKind::try_from(info.next_policy).context("step info: next policy")?);
+            self.next_policy = Some(PolicyKind::try_from(info.next_policy)?);
         }
         self.group = info.group[self.leg.index()];
         self.phase = info.phase[self.leg.index()];
         match &mut self.brain {
             Brain::Scripted(_) => {}
-            Brain::Learned(l) => out.transition = l.on_step_info(info, end)?,
+            Brain::Learned(l) => {
+                let Told {
+                    transition,
+                    persist,
+                } = l.on_step_info(info, end);
+                out.transition = transition;
+                out.persist = persist;
+            }
             Brain::Relay(_) => {
                 let acted = self.relayed.take();
                 if let Some((episode, step, foot)) = acted
@@ -442,6 +492,16 @@ impl LegTask {
         match &self.brain {
             Brain::Learned(l) => Some(l.weights()),
             _ => None,
+        }
+    }
+
+    /// After a step that ended an episode ([`LegOutput::persist`]): a leader writes the
+    /// greedy evaluation's snapshot and the switch's hand-on that are due, and its checkpoint
+    /// when one is due. The loop's I/O, between steps.
+    pub fn persist(&mut self, persist: &Persist) -> Result<()> {
+        match &mut self.brain {
+            Brain::Learned(l) => l.persist(persist),
+            _ => Ok(()),
         }
     }
 
@@ -496,7 +556,7 @@ mod tests {
 
     fn state(episode: u64, step: u64, seq: u64) -> BodyState {
         let mut s = BodyState {
-            stamp: Stamp { step, sent_ns: 0 },
+            stamp: Stamp::unsent(step),
             seq,
             episode,
             torso_position: [0.0, 0.0, 0.05 + 0.001 * step as f32],
@@ -510,7 +570,7 @@ mod tests {
 
     fn info(episode: u64, step: u64, reward: f32, end: StepEnd, next: PolicyKind) -> StepInfo {
         StepInfo {
-            stamp: Stamp { step, sent_ns: 0 },
+            stamp: Stamp::unsent(step),
             episode,
             reward: [reward; shared::LEG_COUNT],
             end: end.code(),
@@ -520,7 +580,8 @@ mod tests {
         }
     }
 
-    /// Steps `task` on `state`; given `weights`, it must wait for them, and takes them.
+    /// Steps `task` on `state` as the process does (a switch's controller prepared first);
+    /// given `weights`, it must wait for them, and takes them.
     fn act(task: &mut LegTask, state: &BodyState, weights: Option<&PolicyWeights>) -> LegOutput {
         let inbox = NeighbourInbox::new(task.leg, &task.knobs, 1, 0.02);
         let input = LegInput::State {
@@ -528,22 +589,36 @@ mod tests {
             inbox: &inbox,
         };
         let mut out = LegOutput::default();
-        match (task.step(&input, &mut out).unwrap(), weights) {
-            (Stepped::AwaitWeights { version, .. }, Some(w)) => {
+        let at = Monotonic::ZERO;
+        task.step(at, &input, &mut out).unwrap();
+        if let Some(Await::Switch(switch)) = out.awaits {
+            let brain = task.prepare(&switch).unwrap();
+            task.offer_switch(&switch, brain);
+            task.step(at, &input, &mut out).unwrap();
+        }
+        match (out.awaits, weights) {
+            (Some(Await::Weights { version, .. }), Some(w)) => {
                 assert_eq!(w.valid_from, version);
                 task.offer_weights(w);
-                assert_eq!(task.step(&input, &mut out).unwrap(), Stepped::Done);
+                task.step(at, &input, &mut out).unwrap();
+                assert_eq!(out.awaits, None);
             }
-            (Stepped::AwaitWeights { .. }, None) => panic!("a member waits for weights"),
-            (stepped, Some(_)) => panic!("the member took no weights: {stepped:?}"),
+            (Some(Await::Weights { .. }), None) => panic!("a member waits for weights"),
+            (awaits, Some(_)) => panic!("the member took no weights: {awaits:?}"),
             (_, None) => {}
         }
         out
     }
 
+    /// Tells `task` the coordinator's word on a step, and writes what that makes due, as the
+    /// process does.
     fn tell(task: &mut LegTask, info: &StepInfo) -> LegOutput {
         let mut out = LegOutput::default();
-        task.step(&LegInput::Info(info), &mut out).unwrap();
+        task.step(Monotonic::ZERO, &LegInput::Info(info), &mut out)
+            .unwrap();
+        if let Some(persist) = &out.persist {
+            task.persist(persist).unwrap();
+        }
         out
     }
 
@@ -718,21 +793,49 @@ mod tests {
             .unwrap()
             .command;
         assert_eq!(leg.policy(), Some(PolicyKind::SingleLeg));
-        tell(
-            &mut leg,
-            &info(0, 1, 0.5, StepEnd::TimeUp, PolicyKind::Tripod),
-        );
-        // The old leader handed its networks on for the next policy's leaders.
+        // The step that ends the episode writes nothing: it says what is due.
+        let last = info(0, 1, 0.5, StepEnd::TimeUp, PolicyKind::Tripod);
+        let mut out = LegOutput::default();
+        leg.step(Monotonic::ZERO, &LegInput::Info(&last), &mut out)
+            .unwrap();
         let handed = run.path().join("switches/episode-1/group-0");
+        assert!(!handed.exists());
+        let persist = out.persist.expect("a leader writes at an episode's end");
+        assert_eq!(
+            persist,
+            Persist {
+                episode: 0,
+                snapshot: 0,
+                hand_on: true
+            }
+        );
+        leg.persist(&persist).unwrap();
+        // The old leader handed its networks on for the next policy's leaders.
         assert!(handed.join("complete").is_file());
         assert_eq!(
             leg.policy(),
             Some(PolicyKind::SingleLeg),
             "not before the boundary"
         );
-        // The next episode's first state, with the same joints and torso as the last one.
+        // The next episode's first state, with the same joints and torso as the last one: the
+        // step asks for the new policy's controller, which the loop prepares.
         let mut first = state(0, 1, 2);
         (first.episode, first.stamp.step) = (1, 0);
+        let inbox = NeighbourInbox::new(Leg::L1, &leg.knobs, 1, 0.02);
+        let input = LegInput::State {
+            state: &first,
+            inbox: &inbox,
+        };
+        leg.step(Monotonic::ZERO, &input, &mut out).unwrap();
+        assert_eq!(
+            out.awaits,
+            Some(Await::Switch(Switch {
+                episode: 1,
+                from: PolicyKind::SingleLeg,
+                to: PolicyKind::Tripod
+            }))
+        );
+        assert!(out.command.is_none(), "no command before the switch");
         let after = act(&mut leg, &first, None).command.unwrap().command;
         assert_eq!(leg.policy(), Some(PolicyKind::Tripod));
         // The tripod controller starts from the single-leg one: femur and tibia act as before,

@@ -120,7 +120,7 @@ mod tests {
         Message::State(BodyState {
             episode,
             seq,
-            stamp: Stamp { step, sent_ns: 0 },
+            stamp: Stamp::unsent(step),
             ..BodyState::default()
         })
     }
@@ -129,7 +129,7 @@ mod tests {
         Message::Command(LegCommand {
             episode,
             leg,
-            stamp: Stamp { step, sent_ns: 0 },
+            stamp: Stamp::unsent(step),
             ..LegCommand::default()
         })
     }

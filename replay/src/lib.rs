@@ -11,10 +11,13 @@
 //! first episode and needs all of them in the log (`record = "all"`); a leg that does not learn
 //! (scripted, evaluated, relaying) replays any recorded episode on its own.
 
+use leg_agent::LegError;
 use leg_agent::observation::NeighbourInbox;
-use leg_agent::task::{LegInput, LegOutput, LegTask, Stepped};
+use leg_agent::task::{Await, LegInput, LegOutput, LegTask};
 use serde::Serialize;
+use shared::Step;
 use shared::bus_log::{self, BusLog, Message, Weights};
+use shared::clock::Monotonic;
 use shared::messages::{
     BodyState, LegCommand, MAX_PARAMS, NeighbourMessage, PolicyWeights, StepInfo, Transition,
 };
@@ -36,7 +39,7 @@ pub enum ReplayError {
     Task {
         episode: u64,
         step: u64,
-        source: anyhow::Error,
+        source: LegError,
     },
 }
 
@@ -248,7 +251,7 @@ impl Replayer {
         Ok(true)
     }
 
-    fn task_error(key: (u64, u64), source: anyhow::Error) -> ReplayError {
+    fn task_error(key: (u64, u64), source: LegError) -> ReplayError {
         ReplayError::Task {
             episode: key.0,
             step: key.1,
@@ -263,12 +266,21 @@ impl Replayer {
                 state,
                 inbox: &self.inbox,
             };
-            let stepped = self
-                .task
-                .step(&input, &mut self.out)
+            self.task
+                .step(Monotonic::ZERO, &input, &mut self.out)
                 .map_err(|e| Self::task_error(key, e))?;
-            let Stepped::AwaitWeights { group, version, .. } = stepped else {
-                break;
+            let (group, version) = match self.out.awaits {
+                None => break,
+                Some(Await::Switch(switch)) => {
+                    // As the process does: the new policy's controller, from the hand-on.
+                    let brain = self
+                        .task
+                        .prepare(&switch)
+                        .map_err(|e| Self::task_error(key, e))?;
+                    self.task.offer_switch(&switch, brain);
+                    continue;
+                }
+                Some(Await::Weights { group, version, .. }) => (group, version),
             };
             let what = format!("weights of group {group} from step {version}");
             let Some(w) = self.index.weights.get(&(group, version)) else {
@@ -317,8 +329,13 @@ impl Replayer {
             return Err(self.missing(key, "step info"));
         };
         self.task
-            .step(&LegInput::Info(&info), &mut self.out)
+            .step(Monotonic::ZERO, &LegInput::Info(&info), &mut self.out)
             .map_err(|e| Self::task_error(key, e))?;
+        if let Some(persist) = self.out.persist {
+            self.task
+                .persist(&persist)
+                .map_err(|e| Self::task_error(key, e))?;
+        }
         self.report.steps += 1;
         self.check(key)
     }

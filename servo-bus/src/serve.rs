@@ -12,7 +12,7 @@ use crate::deadman::{DeadMan, Verdict};
 use crate::estimate::{Estimate, Estimator};
 use crate::servos::{Readings, ServoSet};
 use anyhow::{Context, Result, bail};
-use bus::liveness::{Patience, Verdict as Liveness};
+use bus::liveness::Watch;
 use bus::{Bus, SimPorts, Wake, wait_until};
 use iceoryx2::prelude::*;
 use shared::RunConfig;
@@ -22,7 +22,7 @@ use shared::messages::{BodyState, StepEnd, estimated};
 use shared::run_config::WaitStrategy;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The report `servo-bus.json` in the run directory.
 pub const REPORT: &str = "servo-bus.json";
@@ -206,7 +206,11 @@ impl<'a> Run<'a> {
                 self.episode += 1;
                 if self.episode >= self.config.episodes {
                     servos.torque_off()?;
-                    return await_stop(self.config, instance, waitset, ports);
+                    // After the last episode: the coordinator's stop or a signal, with the
+                    // process waited for named if it hangs (as sim-server's own wait does).
+                    let stepping = &self.config.stepping;
+                    let mut watch = Watch::new(stepping, instance, "servo-bus");
+                    return Ok(ports.await_stop(waitset, &mut watch)?);
                 }
                 let h = self.config.hardware.as_ref().expect("checked");
                 let pose = robot::pose::joint_angles(self.config.episode.initial_pose);
@@ -255,7 +259,7 @@ impl<'a> Run<'a> {
                 self.newest[leg] = Some((c.stamp.step, c.command));
             }
             self.deadman.command(leg, c.stamp.step, now);
-            self.state.command_latency_us[leg] = now.saturating_sub(c.stamp.sent_ns) as f32 / 1e3;
+            self.state.command_latency_us[leg] = now.saturating_sub(c.stamp.sent.ns()) as f32 / 1e3;
         }
         while let Some(info) = ports.infos.receive()? {
             if info.episode != self.episode {
@@ -340,7 +344,7 @@ impl<'a> Run<'a> {
         let e = self.estimator.update_with(&r.angle, &r.load, r.imu);
         self.fill(r, &e);
         let now = monotonic_ns();
-        self.state.stamp.sent_ns = now;
+        self.state.stamp.sent = shared::clock::Monotonic::from_ns(now);
         self.published_ns = now;
         ports.state_tx.send(self.state)?;
         self.state.seq += 1;
@@ -374,40 +378,5 @@ impl<'a> Run<'a> {
             .max_temperature_c
             .max(*r.temperature.iter().max().unwrap_or(&0));
         rep.min_voltage_v = r.voltage.iter().fold(rep.min_voltage_v, |m, v| m.min(*v));
-    }
-}
-
-/// After the last episode (torque off): waits for the coordinator's stop or a signal, and
-/// names the process it waits for if that one hangs (as sim-server's own wait does).
-fn await_stop(
-    config: &RunConfig,
-    instance: &str,
-    waitset: &WaitSet<ipc::Service>,
-    ports: &SimPorts,
-) -> Result<()> {
-    let mut patience = Patience::new(&config.stepping, Instant::now());
-    let mut sample = bus::liveness::sample;
-    loop {
-        let wake = wait_until(
-            waitset,
-            WaitStrategy::Block,
-            Duration::ZERO,
-            Duration::from_millis(100),
-            || Ok::<_, anyhow::Error>(false),
-            || ports.drain(),
-        )?;
-        if wake == Wake::Terminate || ports.control.stopped()? {
-            return Ok(());
-        }
-        if !patience.watching() {
-            let processes = bus::liveness::run_processes(instance, "servo-bus");
-            patience.watch(&processes, &mut sample);
-        }
-        let waiting_for = || "the coordinator to stop the run after its last episode".into();
-        match patience.check(Instant::now(), waiting_for, &mut sample) {
-            Liveness::Wait => {}
-            Liveness::Slow(line) => eprintln!("servo-bus: {line}"),
-            Liveness::Hung(e) => bail!("after the last episode, hung: {e}"),
-        }
     }
 }

@@ -23,12 +23,14 @@ pub mod provenance;
 pub mod run_config;
 pub mod run_dir;
 pub mod scenario;
+pub mod step;
 pub mod topics;
 pub mod topology;
 pub mod wait;
 
 pub use config::{Actuation, ConfigError, Contact, InitialPose, ServoConfig, SimConfig};
 pub use run_config::RunConfig;
+pub use step::Step;
 pub use topology::{JOINTS_PER_LEG, Joint, JointKind, LEG_COUNT, Leg, NUM_JOINTS};
 
 /// The robot's mass, kg: the sum of `robot/model/phantomx.urdf`'s links (checked by the

@@ -6,6 +6,7 @@
 //! behaviour); each has an enum here with `code()` and `TryFrom<u8>`, and an unknown code is an
 //! [`UnknownCode`] error naming the message and field.
 
+use crate::clock::Monotonic;
 use crate::topology::{JOINTS_PER_LEG, LEG_COUNT, Leg, NUM_JOINTS};
 #[cfg(feature = "bus")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -57,8 +58,19 @@ pub const NEIGHBOUR_MESSAGE_LEN: usize = 4;
 pub struct Stamp {
     /// Control step the message belongs to.
     pub step: u64,
-    /// Sender's `CLOCK_MONOTONIC` when the message was sent, ns.
-    pub sent_ns: u64,
+    /// When the sender sent the message (zero until it does).
+    #[serde(rename = "sent_ns")]
+    pub sent: Monotonic,
+}
+
+impl Stamp {
+    /// The stamp of control step `step`, not sent yet (the sender's loop stamps the time).
+    pub const fn unsent(step: u64) -> Stamp {
+        Stamp {
+            step,
+            sent: Monotonic::ZERO,
+        }
+    }
 }
 
 /// The simulator's state after a control step: what legs and coordinator observe.

@@ -83,7 +83,7 @@ impl std::fmt::Display for Outcome {
 }
 
 /// A policy switch: from episode `episode` (0-based) on, `to` instead of `from`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Switch {
     pub episode: u64,
     pub from: PolicyKind,

@@ -163,10 +163,7 @@ fn measure_rounds(
     let mut round = 0u64;
     let start = Instant::now();
     while round < warmup + rounds {
-        state.stamp = Stamp {
-            step: round,
-            sent_ns: 0,
-        };
+        state.stamp = Stamp::unsent(round);
         let sent = Instant::now();
         state_tx.send(state)?;
         let mut have = [false; LEG_COUNT];
@@ -228,7 +225,7 @@ pub fn iceoryx2_peer(instance: &str, leg: Leg, wait: WaitStrategy, spin_us: u64)
             return Ok(());
         }
         command_tx.send(LegCommand {
-            stamp: Stamp { step, sent_ns: 0 },
+            stamp: Stamp::unsent(step),
             leg: leg.index() as u8,
             ..LegCommand::default()
         })?;

@@ -9,16 +9,17 @@
 //! `stepping.hang_timeout_s` (`bus::liveness`), naming what is missing and the evidence.
 
 use anyhow::{Context, Result, bail};
-use bus::liveness::{Patience, Verdict};
+use bus::liveness::{Verdict, Watch};
 use bus::{Bus, SimPorts, Wake, wait_until};
 use iceoryx2::prelude::*;
 use shared::RunConfig;
-use shared::clock::monotonic_ns;
-use shared::run_config::{SteppingMode, WaitStrategy};
+use shared::Step;
+use shared::clock::Monotonic;
+use shared::run_config::SteppingMode;
 use sim_server::RobotModel;
-use sim_server::task::{PhysicsTime, SimInput, SimTask};
+use sim_server::task::{PhysicsTime, SimInput, SimOutput, SimTask};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 pub fn serve(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
     let model = RobotModel::load(config.sim.model.as_deref())?;
@@ -65,13 +66,13 @@ impl Shell<'_> {
             // on the physics steps' times and the lateness measured is the timer's jitter.
             first_tick(waitset, dt)?;
         }
-        let out = self.task.start(monotonic_ns())?;
+        let out = self.task.start(Monotonic::now())?;
         self.publish(ports, out.publish)?;
         let (wait, spin) = (
             config.wait_of("sim"),
             Duration::from_micros(config.stepping.spin_us),
         );
-        let mut patience = SlowWait::new(config, self.instance);
+        let mut patience = Watch::new(&config.stepping, self.instance, "sim-server");
         loop {
             let wake = wait_until(
                 waitset,
@@ -87,12 +88,13 @@ impl Shell<'_> {
             if self.over {
                 // The run's last episode is over: no state of an episode that is not part of
                 // the run (legs would act and learn on it, or not, as timing has it).
-                return await_stop(config, self.instance, waitset, ports);
+                let mut watch = Watch::new(&config.stepping, self.instance, "sim-server");
+                return Ok(ports.await_stop(waitset, &mut watch)?);
             }
             if wake == Wake::Ready {
-                patience = SlowWait::new(config, self.instance);
+                patience = Watch::new(&config.stepping, self.instance, "sim-server");
             } else if !real_time {
-                patience.check(|| self.task.missing())?;
+                check(&mut patience, || self.task.missing())?;
             }
         }
     }
@@ -100,30 +102,22 @@ impl Shell<'_> {
     /// Hands the task every message that has arrived and, in real time, every physics step due
     /// by now; publishes what follows. True when a state went out or the run is over.
     fn pump(&mut self, ports: &SimPorts) -> Result<bool> {
-        let due_by = monotonic_ns();
+        let due_by = Monotonic::now();
         let mut went_on = false;
+        let mut out = SimOutput::default();
         while !self.over {
             let input = if let Some(command) = ports.commands.receive()? {
-                SimInput::Command {
-                    command,
-                    at_ns: monotonic_ns(),
-                }
+                SimInput::Command(command)
             } else if let Some(info) = ports.infos.receive()? {
-                SimInput::StepInfo {
-                    info,
-                    at_ns: monotonic_ns(),
-                }
+                SimInput::StepInfo(info)
             } else if self.task.physics_due(due_by) {
-                SimInput::Tick {
-                    at_ns: monotonic_ns(),
-                }
+                SimInput::Tick
             } else {
                 break;
             };
-            let start = monotonic_ns();
-            let out = self.task.step(&input)?;
-            self.physics
-                .record(&out, monotonic_ns().saturating_sub(start));
+            let at = Monotonic::now();
+            self.task.step(at, &input, &mut out)?;
+            self.physics.record(&out, Monotonic::now().since(at));
             self.publish(ports, out.publish)?;
             self.over |= out.run_over;
             went_on |= out.publish || out.run_over;
@@ -133,7 +127,7 @@ impl Shell<'_> {
 
     fn publish(&mut self, ports: &SimPorts, publish: bool) -> Result<()> {
         if publish {
-            ports.state_tx.send(self.task.publish(monotonic_ns()))?;
+            ports.state_tx.send(self.task.publish(Monotonic::now()))?;
         }
         Ok(())
     }
@@ -156,59 +150,14 @@ fn first_tick(waitset: &WaitSet<ipc::Service>, dt: Duration) -> Result<()> {
     Ok(())
 }
 
-/// A lockstep wait of the simulator: waited for while the run makes progress, said when slow,
-/// an error once nothing made progress for `stepping.hang_timeout_s`.
-struct SlowWait<'a> {
-    instance: &'a str,
-    patience: Patience,
-}
-
-impl SlowWait<'_> {
-    fn new<'a>(config: &RunConfig, instance: &'a str) -> SlowWait<'a> {
-        SlowWait {
-            instance,
-            patience: Patience::new(&config.stepping, Instant::now()),
+/// A lockstep wait's patience: a slow wait says who it waits for, a hung one ends the run.
+fn check(watch: &mut Watch, waiting_for: impl FnOnce() -> String) -> Result<()> {
+    match watch.check(waiting_for) {
+        Verdict::Wait => Ok(()),
+        Verdict::Slow(line) => {
+            eprintln!("sim-server: lockstep {line}");
+            Ok(())
         }
-    }
-
-    fn check(&mut self, waiting_for: impl FnOnce() -> String) -> Result<()> {
-        let now = Instant::now();
-        let mut sample = bus::liveness::sample;
-        if !self.patience.watching() {
-            let processes = bus::liveness::run_processes(self.instance, "sim-server");
-            self.patience.watch(&processes, &mut sample);
-        }
-        match self.patience.check(now, waiting_for, &mut sample) {
-            Verdict::Wait => Ok(()),
-            Verdict::Slow(line) => {
-                eprintln!("sim-server: lockstep {line}");
-                Ok(())
-            }
-            Verdict::Hung(e) => bail!("lockstep hung: {e}"),
-        }
-    }
-}
-
-/// After the last episode: waits for the coordinator's stop (or SIGINT/SIGTERM).
-fn await_stop(
-    config: &RunConfig,
-    instance: &str,
-    waitset: &WaitSet<ipc::Service>,
-    ports: &SimPorts,
-) -> Result<()> {
-    let mut patience = SlowWait::new(config, instance);
-    loop {
-        let wake = wait_until(
-            waitset,
-            WaitStrategy::Block,
-            Duration::ZERO,
-            Duration::from_millis(100),
-            || Ok::<_, anyhow::Error>(false),
-            || ports.drain(),
-        )?;
-        if wake == Wake::Terminate || ports.control.stopped()? {
-            return Ok(());
-        }
-        patience.check(|| "the coordinator to stop the run after its last episode".into())?;
+        Verdict::Hung(e) => bail!("lockstep hung: {e}"),
     }
 }

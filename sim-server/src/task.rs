@@ -1,8 +1,8 @@
-//! The simulator's side of the run without I/O: [`SimTask::step`] takes one message (a leg's
-//! command, the coordinator's step info) or one tick of the wall clock, and says what follows
-//! from it (physics run, a state to publish, the run over). `sim-server serve` is the shell
-//! around it: it receives, calls `step`, and publishes; the tests drive it with constructed
-//! messages.
+//! The simulator's side of the run without I/O: its [`Step`] takes one message (a leg's
+//! command, the coordinator's step info) or one tick of the wall clock, at the time the shell
+//! received it, and says what follows from it (physics run, a state to publish, the run over).
+//! `sim-server serve` is the shell around it: it receives, calls `step`, and publishes; the
+//! tests drive it with constructed messages.
 //!
 //! Lockstep: from step k the simulator steps (or resets) only once it holds the six commands of
 //! step k and `StepInfo{k}`; the message that completes the set runs the physics. Real time: each
@@ -13,21 +13,23 @@
 use crate::command_path::CommandPath;
 use crate::sim::JointMode;
 use crate::{RobotModel, SensorState, Simulation};
+use shared::clock::Monotonic;
 use shared::latency::{LatencyStats, LatencySummary, SimLatencyReport};
 use shared::messages::{BodyState, LegCommand, Stamp, StepEnd, StepInfo, UnknownCode};
 use shared::run_config::SteppingMode;
 use shared::scenario::{Fault, FaultMode};
-use shared::{ConfigError, JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
+use shared::{ConfigError, JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig, Step};
 
-/// What the simulator is told.
+/// What the simulator is told (the step's `at` is when it was received, or for a tick when it
+/// fell due).
 #[derive(Clone, Copy, Debug)]
 pub enum SimInput {
-    /// A leg's command, received at `at_ns` (the monotonic clock).
-    Command { command: LegCommand, at_ns: u64 },
+    /// A leg's command.
+    Command(LegCommand),
     /// The coordinator's word on a step.
-    StepInfo { info: StepInfo, at_ns: u64 },
-    /// Real time: the next physics step is due; `at_ns` is the wall clock.
-    Tick { at_ns: u64 },
+    StepInfo(StepInfo),
+    /// Real time: the next physics step is due.
+    Tick,
 }
 
 /// What followed from an input.
@@ -122,6 +124,34 @@ struct Latencies {
     publish_lateness: LatencyStats,
 }
 
+/// The simulator's step on one input.
+impl Step for SimTask {
+    type Input<'a> = SimInput;
+    type Output = SimOutput;
+    type Error = SimError;
+
+    fn step(
+        &mut self,
+        at: Monotonic,
+        input: &SimInput,
+        out: &mut SimOutput,
+    ) -> Result<(), SimError> {
+        let at_ns = at.ns();
+        *out = match *input {
+            SimInput::Command(command) => {
+                self.command(&command, at_ns);
+                self.advance_lockstep(at_ns)?
+            }
+            SimInput::StepInfo(info) => {
+                self.step_info(&info)?;
+                self.advance_lockstep(at_ns)?
+            }
+            SimInput::Tick => self.tick(at_ns)?,
+        };
+        Ok(())
+    }
+}
+
 /// The simulator of one run: physics, command path, episode bookkeeping and the state it
 /// publishes next.
 pub struct SimTask {
@@ -180,11 +210,11 @@ impl SimTask {
         })
     }
 
-    /// Starts the run at `at_ns` (real time: the wall clock's origin): the first episode's
+    /// Starts the run at `at` (real time: the wall clock's origin): the first episode's
     /// initial state is ready to publish.
-    pub fn start(&mut self, at_ns: u64) -> Result<SimOutput, SimError> {
+    pub fn start(&mut self, at: Monotonic) -> Result<SimOutput, SimError> {
         if let Mode::RealTime(clock) = &mut self.mode {
-            clock.start = at_ns;
+            clock.start = at.ns();
         }
         self.reset();
         self.prepare_state()?;
@@ -194,34 +224,20 @@ impl SimTask {
         })
     }
 
-    /// Takes one input.
-    pub fn step(&mut self, input: &SimInput) -> Result<SimOutput, SimError> {
-        match *input {
-            SimInput::Command { command, at_ns } => {
-                self.command(&command, at_ns);
-                self.advance_lockstep(at_ns)
-            }
-            SimInput::StepInfo { info, at_ns } => {
-                self.step_info(&info)?;
-                self.advance_lockstep(at_ns)
-            }
-            SimInput::Tick { at_ns } => self.tick(at_ns),
-        }
-    }
-
-    /// Real time: whether a physics step is due at `at_ns` (false in lockstep).
-    pub fn physics_due(&self, at_ns: u64) -> bool {
+    /// Real time: whether a physics step is due at `at` (false in lockstep).
+    pub fn physics_due(&self, at: Monotonic) -> bool {
         match &self.mode {
-            Mode::RealTime(c) => at_ns.saturating_sub(c.start) / c.dt_ns > c.done,
+            Mode::RealTime(c) => at.ns().saturating_sub(c.start) / c.dt_ns > c.done,
             Mode::Lockstep(_) => false,
         }
     }
 
-    /// The state to publish, stamped as sent at `sent_ns`; the task counts it as published.
-    pub fn publish(&mut self, sent_ns: u64) -> BodyState {
-        self.state.stamp.sent_ns = sent_ns;
+    /// The state to publish, stamped as sent at `sent`; the task counts it as published.
+    pub fn publish(&mut self, sent: Monotonic) -> BodyState {
+        self.state.stamp.sent = sent;
         let out = self.state;
         self.state.seq += 1;
+        let sent_ns = sent.ns();
         self.published_ns = sent_ns;
         if let Mode::RealTime(c) = &self.mode
             && c.done > 0
@@ -359,10 +375,10 @@ impl SimTask {
         if !wanted || leg >= LEG_COUNT {
             return; // a straggler of an earlier step, or no leg of this robot
         }
-        let latency = at_ns.saturating_sub(c.stamp.sent_ns);
+        let latency = at_ns.saturating_sub(c.stamp.sent.ns());
         self.latencies.command[leg].record(latency);
         self.state.command_latency_us[leg] = latency as f32 / 1000.0;
-        let sent = (c.stamp.sent_ns, latency);
+        let sent = (c.stamp.sent.ns(), latency);
         match &mut self.mode {
             Mode::Lockstep(g) => g.have[leg] = Some((c.command, sent)),
             Mode::RealTime(clock) => {
@@ -520,7 +536,7 @@ impl SimTask {
 }
 
 fn fill_state(s: &SensorState, episode: u64, step: u64, out: &mut BodyState) {
-    out.stamp = Stamp { step, sent_ns: 0 };
+    out.stamp = Stamp::unsent(step);
     out.episode = episode;
     out.sim_time = s.time;
     out.joint_angle = s.joint_angle;
@@ -599,65 +615,69 @@ mod tests {
     }
 
     fn command(leg: usize, episode: u64, step: u64, torque: f32) -> SimInput {
-        SimInput::Command {
-            command: LegCommand {
-                stamp: Stamp { step, sent_ns: 100 },
-                episode,
-                leg: leg as u8,
-                command: [torque; JOINTS_PER_LEG],
+        SimInput::Command(LegCommand {
+            stamp: Stamp {
+                step,
+                sent: Monotonic::from_ns(100),
             },
-            at_ns: 1_100,
-        }
+            episode,
+            leg: leg as u8,
+            command: [torque; JOINTS_PER_LEG],
+        })
     }
 
     fn info(episode: u64, step: u64, end: StepEnd) -> SimInput {
-        SimInput::StepInfo {
-            info: StepInfo {
-                stamp: Stamp { step, sent_ns: 0 },
-                episode,
-                end: end.code(),
-                ..StepInfo::default()
-            },
-            at_ns: 2_000,
-        }
+        SimInput::StepInfo(StepInfo {
+            stamp: Stamp::unsent(step),
+            episode,
+            end: end.code(),
+            ..StepInfo::default()
+        })
+    }
+
+    /// `t`'s step on `input`, received at `at_ns`.
+    fn step_at(t: &mut SimTask, at_ns: u64, input: SimInput) -> SimOutput {
+        let mut out = SimOutput::default();
+        t.step(Monotonic::from_ns(at_ns), &input, &mut out).unwrap();
+        out
     }
 
     /// Feeds the six commands and the info of a step; the output of the last.
     fn full_step(t: &mut SimTask, episode: u64, step: u64, end: StepEnd) -> SimOutput {
         for leg in 0..LEG_COUNT {
-            let out = t.step(&command(leg, episode, step, 0.0)).unwrap();
+            let out = step_at(t, 1_100, command(leg, episode, step, 0.0));
             assert_eq!(
                 out,
                 SimOutput::default(),
                 "leg {leg} alone completes nothing"
             );
         }
-        t.step(&info(episode, step, end)).unwrap()
+        step_at(t, 2_000, info(episode, step, end))
     }
 
     #[test]
     fn lockstep_steps_once_it_holds_the_six_commands_and_the_step_info() {
         let c = config(SteppingMode::Lockstep, 2);
         let mut t = task(&c);
-        assert!(t.start(0).unwrap().publish);
-        let first = t.publish(10);
+        assert!(t.start(Monotonic::ZERO).unwrap().publish);
+        let first = t.publish(Monotonic::from_ns(10));
         assert_eq!((first.episode, first.stamp.step, first.seq), (0, 0, 0));
-        assert_eq!(first.stamp.sent_ns, 10);
+        assert_eq!(first.stamp.sent, Monotonic::from_ns(10));
         // The info alone, then five legs: nothing moves; a straggler of another step neither.
-        assert!(!t.step(&info(0, 0, StepEnd::Running)).unwrap().publish);
+        assert!(!step_at(&mut t, 2_000, info(0, 0, StepEnd::Running)).publish);
         for leg in 0..5 {
-            assert!(!t.step(&command(leg, 0, 0, 0.0)).unwrap().publish);
+            assert!(!step_at(&mut t, 1_100, command(leg, 0, 0, 0.0)).publish);
         }
-        assert!(!t.step(&command(5, 0, 7, 0.0)).unwrap().publish);
+        assert!(!step_at(&mut t, 1_100, command(5, 0, 7, 0.0)).publish);
         assert!(
             t.missing().contains("leg-agent R3 (command)"),
             "{}",
             t.missing()
         );
-        let out = t.step(&command(5, 0, 0, 0.0)).unwrap();
+        let out = step_at(&mut t, 1_100, command(5, 0, 0, 0.0));
         assert_eq!(out.physics_steps, c.sim.substeps() as u64);
         assert!(out.publish && !out.episode_over);
-        let next = t.publish(20);
+        let next = t.publish(Monotonic::from_ns(20));
         assert_eq!((next.episode, next.stamp.step, next.seq), (0, 1, 1));
         assert!((next.sim_time - c.control_dt()).abs() < 1e-9);
         assert_eq!(next.command_latency_us, [1.0; LEG_COUNT]);
@@ -667,14 +687,14 @@ mod tests {
     fn an_ended_episode_resets_and_the_last_one_ends_the_run() {
         let c = config(SteppingMode::Lockstep, 2);
         let mut t = task(&c);
-        t.start(0).unwrap();
-        let start = t.publish(0);
+        t.start(Monotonic::ZERO).unwrap();
+        let start = t.publish(Monotonic::ZERO);
         full_step(&mut t, 0, 0, StepEnd::Running);
-        t.publish(0);
+        t.publish(Monotonic::ZERO);
         let out = full_step(&mut t, 0, 1, StepEnd::TimeUp);
         assert!(out.publish && out.episode_over && !out.run_over);
         assert_eq!(out.physics_steps, 0, "a reset runs no physics");
-        let reset = t.publish(0);
+        let reset = t.publish(Monotonic::ZERO);
         assert_eq!(
             (reset.episode, reset.stamp.step, reset.sim_time),
             (1, 0, 0.0)
@@ -698,7 +718,7 @@ mod tests {
         });
         c.validate().unwrap();
         let mut t = task(&c);
-        t.start(0).unwrap();
+        t.start(Monotonic::ZERO).unwrap();
         let mut legs = std::collections::BTreeSet::new();
         for episode in 0..c.episodes {
             let drawn = c
@@ -718,7 +738,7 @@ mod tests {
                     "joint {j} in episode {episode}: {mode:?}"
                 );
             }
-            t.publish(0);
+            t.publish(Monotonic::ZERO);
             full_step(&mut t, episode, 0, StepEnd::TimeUp);
         }
         assert!(legs.len() >= 4, "the draws reach most legs: {legs:?}");
@@ -729,15 +749,15 @@ mod tests {
         let c = config(SteppingMode::Lockstep, 1);
         let run = || {
             let mut t = task(&c);
-            t.start(0).unwrap();
-            let mut states = vec![t.publish(0)];
+            t.start(Monotonic::ZERO).unwrap();
+            let mut states = vec![t.publish(Monotonic::ZERO)];
             for step in 0..20 {
                 for leg in 0..LEG_COUNT {
                     let torque = ((leg + step as usize) % 3) as f32 * 0.3 - 0.3;
-                    t.step(&command(leg, 0, step, torque)).unwrap();
+                    step_at(&mut t, 1_100, command(leg, 0, step, torque));
                 }
-                assert!(t.step(&info(0, step, StepEnd::Running)).unwrap().publish);
-                states.push(t.publish(0));
+                assert!(step_at(&mut t, 2_000, info(0, step, StepEnd::Running)).publish);
+                states.push(t.publish(Monotonic::ZERO));
             }
             states
         };
@@ -755,36 +775,36 @@ mod tests {
         let substeps = c.sim.substeps() as u64;
         let dt_ns = (c.sim.dt * 1e9).round() as u64;
         let mut t = task(&c);
-        t.start(1_000).unwrap();
-        t.publish(1_000);
-        assert!(!t.physics_due(1_000 + dt_ns - 1));
-        assert!(t.physics_due(1_000 + dt_ns));
+        t.start(Monotonic::from_ns(1_000)).unwrap();
+        t.publish(Monotonic::from_ns(1_000));
+        assert!(!t.physics_due(Monotonic::from_ns(1_000 + dt_ns - 1)));
+        assert!(t.physics_due(Monotonic::from_ns(1_000 + dt_ns)));
         let mut published = 0;
         for i in 1..=3 * substeps {
             let at_ns = 1_000 + i * dt_ns;
-            assert!(t.physics_due(at_ns));
-            let out = t.step(&SimInput::Tick { at_ns }).unwrap();
+            assert!(t.physics_due(Monotonic::from_ns(at_ns)));
+            let out = step_at(&mut t, at_ns, SimInput::Tick);
             assert_eq!(out.physics_steps, 1);
             assert_eq!(out.publish, i.is_multiple_of(substeps), "tick {i}");
             if out.publish {
                 published += 1;
-                let s = t.publish(at_ns + 5);
+                let s = t.publish(Monotonic::from_ns(at_ns + 5));
                 assert_eq!(s.stamp.step, published);
             }
-            assert!(!t.physics_due(at_ns));
+            assert!(!t.physics_due(Monotonic::from_ns(at_ns)));
         }
         // An info ending the episode acts at the end of the control period.
-        t.step(&info(0, 3, StepEnd::TimeUp)).unwrap();
+        step_at(&mut t, 2_000, info(0, 3, StepEnd::TimeUp));
         let outs: Vec<SimOutput> = (1..=substeps)
             .map(|i| {
                 let at_ns = 1_000 + (3 * substeps + i) * dt_ns;
-                t.step(&SimInput::Tick { at_ns }).unwrap()
+                step_at(&mut t, at_ns, SimInput::Tick)
             })
             .collect();
         assert!(outs[..outs.len() - 1].iter().all(|o| !o.publish));
         let last = outs[outs.len() - 1];
         assert!(last.publish && last.episode_over);
-        let s = t.publish(0);
+        let s = t.publish(Monotonic::ZERO);
         assert_eq!((s.episode, s.stamp.step), (1, 0));
     }
 

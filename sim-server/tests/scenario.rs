@@ -1,10 +1,12 @@
 //! Rough ground, faults and pushes in the simulator (`[terrain]`, `[faults.<leg>]`,
 //! `[perturbation]`): each built on a `Simulation` or a `SimTask` directly (no IPC).
 
+use shared::Step;
+use shared::clock::Monotonic;
 use shared::messages::{LegCommand, StepEnd, StepInfo};
 use shared::scenario::{FaultConfig, FaultMode, HeightGrid, PerturbationConfig};
 use shared::{Actuation, InitialPose, JOINTS_PER_LEG, Joint, Leg, RunConfig, SimConfig};
-use sim_server::task::{SimInput, SimTask};
+use sim_server::task::{SimInput, SimOutput, SimTask};
 use sim_server::{JointMode, RobotModel, Simulation, pose};
 
 fn standing(grid: Option<HeightGrid>) -> Simulation {
@@ -195,13 +197,14 @@ fn a_push_changes_the_robots_velocity_by_force_times_time_over_mass() {
 /// A lockstep task on `config`, its first episode started.
 fn task(config: &RunConfig) -> SimTask {
     let mut t = SimTask::new(config, RobotModel::phantomx().unwrap()).unwrap();
-    t.start(0).unwrap();
+    t.start(Monotonic::ZERO).unwrap();
     t
 }
 
 /// One lockstep control step of `t`, every leg holding the standing pose (position actuation).
 fn step(t: &mut SimTask, episode: u64, step: u64) {
     let angles = pose::joint_angles(InitialPose::Standing);
+    let mut out = SimOutput::default();
     for leg in Leg::ALL {
         let first = leg.index() * JOINTS_PER_LEG;
         let mut command = LegCommand {
@@ -211,7 +214,8 @@ fn step(t: &mut SimTask, episode: u64, step: u64) {
             ..LegCommand::default()
         };
         command.stamp.step = step;
-        t.step(&SimInput::Command { command, at_ns: 0 }).unwrap();
+        t.step(Monotonic::ZERO, &SimInput::Command(command), &mut out)
+            .unwrap();
     }
     let mut info = StepInfo {
         episode,
@@ -219,7 +223,8 @@ fn step(t: &mut SimTask, episode: u64, step: u64) {
         ..StepInfo::default()
     };
     info.stamp.step = step;
-    t.step(&SimInput::StepInfo { info, at_ns: 0 }).unwrap();
+    t.step(Monotonic::ZERO, &SimInput::StepInfo(info), &mut out)
+        .unwrap();
 }
 
 #[test]

@@ -48,14 +48,16 @@ fn replay(run: &Path, leg: &str, episode: Option<u64>) -> (i32, String, String) 
 /// The simulator's task, fed each step's recorded commands and info, publishes the recorded
 /// states bit for bit (all but the wall-clock fields: send stamps and transport latency).
 fn sim_states_follow_from_the_recorded_commands_and_infos(dir: &Path, log: &bus_log::BusLog) {
-    use sim_server::task::{SimInput, SimTask};
+    use shared::Step;
+    use shared::clock::Monotonic;
+    use sim_server::task::{SimInput, SimOutput, SimTask};
     use std::collections::BTreeMap;
     let config = shared::RunConfig::load(&dir.join(shared::run_dir::CONFIG)).unwrap();
     let mut task = SimTask::new(&config, sim_server::RobotModel::load(None).unwrap()).unwrap();
     let mut states = BTreeMap::new();
-    let mut inputs: BTreeMap<(u64, u64), Vec<SimInput>> = BTreeMap::new();
+    let mut inputs: BTreeMap<(u64, u64), Vec<(Monotonic, SimInput)>> = BTreeMap::new();
     for r in &log.records {
-        let at_ns = r.received_ns;
+        let at = Monotonic::from_ns(r.received_ns);
         match r.message {
             Message::State(s) => {
                 states.insert((s.episode, s.stamp.step), s);
@@ -65,29 +67,31 @@ fn sim_states_follow_from_the_recorded_commands_and_infos(dir: &Path, log: &bus_
                 inputs
                     .entry(key)
                     .or_default()
-                    .push(SimInput::Command { command, at_ns });
+                    .push((at, SimInput::Command(command)));
             }
             Message::Info(info) => {
                 let key = (info.episode, info.stamp.step);
                 inputs
                     .entry(key)
                     .or_default()
-                    .push(SimInput::StepInfo { info, at_ns });
+                    .push((at, SimInput::StepInfo(info)));
             }
             _ => {}
         }
     }
     let comparable = |mut s: shared::messages::BodyState| {
-        s.stamp.sent_ns = 0;
+        s.stamp.sent = shared::clock::Monotonic::ZERO;
         s.command_latency_us = [0.0; 6];
         s
     };
-    assert!(task.start(0).unwrap().publish);
-    let mut published = vec![comparable(task.publish(0))];
+    assert!(task.start(Monotonic::ZERO).unwrap().publish);
+    let mut published = vec![comparable(task.publish(Monotonic::ZERO))];
+    let mut out = SimOutput::default();
     for step_inputs in inputs.values() {
-        for input in step_inputs {
-            if task.step(input).unwrap().publish {
-                published.push(comparable(task.publish(0)));
+        for (at, input) in step_inputs {
+            task.step(*at, input, &mut out).unwrap();
+            if out.publish {
+                published.push(comparable(task.publish(Monotonic::ZERO)));
             }
         }
     }

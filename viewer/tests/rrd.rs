@@ -22,7 +22,7 @@ fn recorded_run_of(dir: &Path, config: &RunConfig) {
     for (episode, steps) in [(0, 3), (1, STEPS)] {
         for step in 0..steps {
             let mut s = BodyState {
-                stamp: Stamp { step, sent_ns: 0 },
+                stamp: Stamp::unsent(step),
                 seq,
                 episode,
                 sim_time: step as f64 * 0.02,
