@@ -242,6 +242,7 @@ impl Coordinator {
         let command = self.central_commands(state, &reward, end);
         let policy = self.policy.unwrap_or_default();
         let snapshot = self.snapshot_at(end);
+        let run_over = end.ends_episode() && self.last_episode();
         let info = StepInfo {
             stamp: Stamp::unsent(step),
             episode: state.episode,
@@ -251,6 +252,7 @@ impl Coordinator {
             phase: self.phase,
             policy: policy.code(),
             next_policy: next_policy.code(),
+            run_over: u8::from(run_over),
             command,
             snapshot,
         };
@@ -315,6 +317,8 @@ impl Coordinator {
                 phase: self.phase,
                 policy: policy.code(),
                 next_policy: policy.code(),
+                // Said with the end itself; a late state changes nothing.
+                run_over: 0,
                 command: [[0.0; JOINTS_PER_LEG]; LEG_COUNT],
                 snapshot: 0,
             },
@@ -466,14 +470,20 @@ mod tests {
         let ended = last.ended.expect("the episode ends at its last step");
         assert_eq!(ended.returns, [0.0; LEG_COUNT]); // 0.5 + 0.5 - 1
         assert!(!ended.run_over);
+        assert_eq!(last.info.run_over, 0, "an episode follows");
         assert_eq!(c.steps, 3);
         // The next episode starts afresh; its end is the end of the run.
         c.on_state(&state(1, 0, 0.0));
         c.on_state(&state(1, 1, 0.0));
         c.on_state(&state(1, 2, 0.0));
-        let end = c.on_state(&state(1, 3, 0.11)).ended.unwrap();
+        let last = c.on_state(&state(1, 3, 0.11));
+        let end = last.ended.unwrap();
         assert_eq!(end.returns, [-1.5; LEG_COUNT]);
         assert!(end.run_over);
+        assert_eq!(
+            last.info.run_over, 1,
+            "the simulator is told: no state follows"
+        );
     }
 
     /// `[training]`: a snapshot at the first episode's end from every `evaluate_every_steps`

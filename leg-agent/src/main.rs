@@ -48,7 +48,7 @@ fn main() -> Result<()> {
         .with_context(|| format!("leg-agent {leg}"))?;
     let knobs = config.latency.leg(leg);
     let mut inbox = NeighbourInbox::new(leg, &knobs, config.seed, config.control_dt());
-    let result = run(&cli, &config, (&mut task, &mut inbox), &mut latencies);
+    let result = run(&cli, &config, &mut task, &mut inbox, &mut latencies);
     let report = LegReport {
         leg: leg.name().to_string(),
         state_publish_to_leg_receive: latencies.state_to_leg.summary(),
@@ -99,7 +99,8 @@ fn act(
 fn run(
     cli: &Cli,
     config: &RunConfig,
-    (task, inbox): (&mut LegTask, &mut NeighbourInbox),
+    task: &mut LegTask,
+    inbox: &mut NeighbourInbox,
     latencies: &mut Latencies,
 ) -> Result<()> {
     let leg = cli.leg;

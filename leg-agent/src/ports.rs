@@ -127,12 +127,26 @@ impl Order {
     pub fn acted_on(&mut self, key: (u64, u64)) {
         self.acted = Some(key);
     }
+
+    /// In lockstep, whether the first queued info (`info`) waits for a state not acted on yet:
+    /// the simulator has published that state (the coordinator had it) and is still
+    /// delivering it to this leg.
+    pub fn awaits_state(&self, info: Option<(u64, u64)>, state: Option<(u64, u64)>) -> bool {
+        let waiting = info.is_some_and(|i| self.acted.is_none_or(|a| i > a));
+        self.lockstep && state.is_none() && waiting
+    }
 }
+
+/// After the run's stop, how long a leg waits at most for the state of the last step info it
+/// holds (see [`Inputs::next_event`]).
+const STOP_GRACE: Duration = Duration::from_secs(10);
 
 /// Received and not yet handled, and how to wait for more.
 pub struct Inputs {
     /// The run is over: what is queued is handled, then [`Event::Stop`].
     stopping: bool,
+    /// When the stop was seen.
+    stopped_at: Option<Instant>,
     infos: VecDeque<StepInfo>,
     state: Option<BodyState>,
     order: Order,
@@ -168,6 +182,7 @@ impl Ports {
         };
         let inputs = Inputs {
             stopping: false,
+            stopped_at: None,
             infos: VecDeque::with_capacity(4 * bus::SUBSCRIBER_BUFFER),
             state: None,
             order: Order::new(config.stepping.mode == SteppingMode::Lockstep),
@@ -369,6 +384,29 @@ impl Inputs {
         self.order.next(info, state)
     }
 
+    /// After the stop, in lockstep: whether the state of the last step info this leg holds is
+    /// still on its way. The coordinator stops the run right after its last state, which the
+    /// simulator may not have delivered to every leg yet; acting on it first keeps a leader's
+    /// last update, and with it the checkpoint, the same from run to run. Waited for while the
+    /// simulator runs, at most [`STOP_GRACE`].
+    fn last_state_due(&mut self, ports: &Ports, latencies: &mut Latencies) -> Result<bool> {
+        let pending = |inputs: &Inputs| {
+            let info = inputs.infos.front().map(|i| (i.episode, i.stamp.step));
+            let state = inputs.state.map(|s| (s.episode, s.stamp.step));
+            inputs.order.awaits_state(info, state)
+        };
+        if !pending(self) {
+            return Ok(false);
+        }
+        let since = *self.stopped_at.get_or_insert_with(Instant::now);
+        if since.elapsed() < STOP_GRACE && self.sim.gone(since.elapsed()).is_none() {
+            return Ok(true);
+        }
+        // The simulator is gone (or slow past the grace): what it published is queued by now.
+        self.poll(ports, latencies)?;
+        Ok(self.next() != Next::Wait)
+    }
+
     /// The next event: queued inputs first, in [`Order`], else a wait.
     pub fn next_event(
         &mut self,
@@ -390,7 +428,7 @@ impl Inputs {
                 }
                 Next::Wait => {}
             }
-            if self.stopping {
+            if self.stopping && !self.last_state_due(ports, latencies)? {
                 return Ok(Event::Stop);
             }
             let wake = wait_until(
@@ -446,6 +484,31 @@ mod tests {
         // A new episode's first state after the last one's final info.
         assert_eq!(o.next(None, Some((1, 0))), Next::State);
         assert_eq!(o.next(None, None), Next::Wait);
+    }
+
+    /// After the stop, a leg still acts on the state of the last info it holds (the run's
+    /// last state, on its way from the simulator), and on nothing else.
+    #[test]
+    fn after_the_stop_only_the_state_of_a_held_info_is_awaited() {
+        let mut o = Order::new(true);
+        o.acted_on((0, 6));
+        o.handled_info((0, 6));
+        // The coordinator's info of step 7 came before the simulator delivered state 7.
+        assert!(o.awaits_state(Some((0, 7)), None));
+        assert!(
+            !o.awaits_state(Some((0, 7)), Some((0, 7))),
+            "the state is here"
+        );
+        assert!(!o.awaits_state(None, None), "nothing held: stop");
+        o.acted_on((0, 7));
+        assert!(
+            !o.awaits_state(Some((0, 7)), None),
+            "acted on: the info goes next"
+        );
+        assert!(
+            !Order::new(false).awaits_state(Some((0, 7)), None),
+            "real time waits for none"
+        );
     }
 
     #[test]

@@ -267,7 +267,7 @@ impl<'a> Run<'a> {
             }
             let end = StepEnd::try_from(info.end)?;
             self.ended |= end.ends_episode();
-            self.stopped |= end == StepEnd::Stopped;
+            self.stopped |= end == StepEnd::Stopped || info.run_over != 0;
         }
         Ok(())
     }

@@ -242,6 +242,9 @@ pub struct StepInfo {
     /// On the last step of an episode: the policy of the next episode (a switch when it
     /// differs from `policy`).
     pub next_policy: u8,
+    /// 1 on the run's last step (its episodes done, its budget spent, a stop asked for, the
+    /// walking bar met): no episode follows, and the simulator publishes no further state.
+    pub run_over: u8,
     /// Centralized policy: the coordinator's joint commands of each leg, which the legs relay.
     pub command: [[f32; JOINTS_PER_LEG]; LEG_COUNT],
     /// On an episode's last step, when a greedy evaluation is due (`[training]`): the run's

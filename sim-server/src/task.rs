@@ -168,6 +168,8 @@ pub struct SimTask {
     published_ns: u64,
     /// Each leg's fault (`[faults.<leg>]`).
     faults: [Option<Fault>; LEG_COUNT],
+    /// The coordinator said the episode under way is the run's last (`StepInfo::run_over`).
+    run_ends: bool,
 }
 
 impl SimTask {
@@ -207,6 +209,7 @@ impl SimTask {
             mode,
             published_ns: 0,
             faults,
+            run_ends: false,
         })
     }
 
@@ -389,6 +392,8 @@ impl SimTask {
     }
 
     fn step_info(&mut self, info: &StepInfo) -> Result<(), SimError> {
+        // The run's last step: no next episode, whatever is left of `episodes`.
+        self.run_ends |= info.episode == self.episode && info.run_over != 0;
         match &mut self.mode {
             Mode::Lockstep(g) => {
                 if (info.episode, info.stamp.step) == (g.episode, g.step) {
@@ -487,7 +492,7 @@ impl SimTask {
     fn next_episode(&mut self) -> bool {
         self.episode += 1;
         self.step = 0;
-        if self.episode >= self.config.episodes {
+        if self.episode >= self.config.episodes || self.run_ends {
             return false;
         }
         self.reset();
@@ -705,6 +710,26 @@ mod tests {
         );
         let out = full_step(&mut t, 1, 0, StepEnd::Terminal);
         assert!(out.run_over && !out.publish);
+    }
+
+    /// The coordinator's word that the run is over (a budget spent, a stop asked for, the bar
+    /// met) ends it with episodes left: no state of an episode outside the run goes out, for
+    /// the legs to act and learn on or not as timing has it.
+    #[test]
+    fn the_coordinators_last_step_ends_the_run_with_episodes_left() {
+        let c = config(SteppingMode::Lockstep, 5);
+        let mut t = task(&c);
+        t.start(Monotonic::ZERO).unwrap();
+        t.publish(Monotonic::ZERO);
+        for leg in 0..LEG_COUNT {
+            step_at(&mut t, 1_100, command(leg, 0, 0, 0.0));
+        }
+        let SimInput::StepInfo(mut last) = info(0, 0, StepEnd::Stopped) else {
+            unreachable!()
+        };
+        last.run_over = 1;
+        let out = step_at(&mut t, 2_000, SimInput::StepInfo(last));
+        assert!(out.episode_over && out.run_over && !out.publish);
     }
 
     /// `[random_faults]`: every episode draws its own faulty leg (share 1: always one), limp

@@ -652,7 +652,10 @@ fn tree_contents(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
 #[test]
 fn lockstep_learning_is_deterministic_whatever_the_wait_strategy() {
     // Independent legs read their neighbours' messages: the messages of the current step may
-    // or may not have arrived when a leg acts, and must not change what it does.
+    // or may not have arrived when a leg acts, and must not change what it does. The step
+    // budget ends the run inside its third episode (a stop the simulator hears from the
+    // coordinator, not from the episode count), and the checkpoints' counters say that every
+    // leader made the same updates on the same transitions up to the end.
     let tmp = tempfile::tempdir().unwrap();
     let mut logs = Vec::new();
     for (i, wait) in ["block", "yield"].iter().enumerate() {
@@ -662,6 +665,7 @@ fn lockstep_learning_is_deterministic_whatever_the_wait_strategy() {
             "stand-up.toml",
             &[
                 ("", "episodes = 3"),
+                ("", "total_steps = 400"),
                 ("controller", "policy = \"independent\""),
                 ("controller.ddpg", "warmup_steps = 100"),
                 ("stepping", &format!("wait = \"{wait}\"")),
@@ -674,10 +678,17 @@ fn lockstep_learning_is_deterministic_whatever_the_wait_strategy() {
             &runs,
             Duration::from_secs(120),
         );
+        let counters: Vec<String> = (0..6)
+            .map(|g| {
+                let path = dir.join(format!("checkpoints/group-{g}/counters.json"));
+                std::fs::read_to_string(path).unwrap()
+            })
+            .collect();
         logs.push((
             std::fs::read(dir.join("episodes.csv")).unwrap(),
             std::fs::read(dir.join("steps.csv")).unwrap(),
             policy_hashes(&dir),
+            counters,
         ));
     }
     assert!(

@@ -82,12 +82,12 @@ fn main() {
         || experiment::walking_study::is_study_file(&cli.file);
     if is_study {
         let result = launch_path(&cli).and_then(|launch| {
-            let plan = if cli.file.is_dir() {
+            let (dir, plan) = if cli.file.is_dir() {
                 study::continue_study(&cli.file)?
             } else {
                 study::new_study(&cli)?
             };
-            study::run(&cli, &launch, plan)
+            study::run(&cli, &launch, &dir, &plan)
         });
         exit_with(result);
     }
@@ -311,7 +311,7 @@ fn run(cli: &Cli, plan: TrainingPlan) -> Result<bool> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
     }
-    let (rx, workers) = start_workers(&plan, jobs, (&launch, &cli.trained), &interrupted);
+    let (rx, workers) = start_workers(&plan, jobs, &launch, &cli.trained, &interrupted);
     let mut board = Board::new(&plan.trainings, &plan.todo);
     let mut last_print = Instant::now();
     loop {
@@ -335,7 +335,8 @@ fn run(cli: &Cli, plan: TrainingPlan) -> Result<bool> {
 fn start_workers(
     plan: &TrainingPlan,
     jobs: usize,
-    (launch, trained): (&Path, &[PathBuf]),
+    launch: &Path,
+    trained: &[PathBuf],
     interrupted: &Arc<AtomicBool>,
 ) -> (Receiver<Event>, Vec<JoinHandle<()>>) {
     let queue = Arc::new(Mutex::new(
@@ -684,9 +685,28 @@ fn train_and_evaluate(
     let eval = evaluation(launch, &run, &tdir, evaluations, &instance("eval"))?;
     launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)?;
     match &evaluations.study {
-        Some(study) => run_study(study, &run, (launch, &tdir), &instance, interrupted),
+        Some(study) => run_study(study, &run, launch, &tdir, &instance, interrupted),
         None => Ok(()),
     }
+}
+
+/// `launch --eval RUN`: the greedy evaluation, `episodes` long, of the training in `run` into
+/// `runs_dir`, on bus instance `instance`; the one command of every evaluation an experiment or
+/// a study runs (a condition adds `--eval-with`).
+pub fn eval_command(
+    launch: &Path,
+    run: &Path,
+    episodes: u64,
+    instance: &str,
+    runs_dir: &Path,
+) -> Command {
+    let mut eval = Command::new(launch);
+    eval.arg("--eval")
+        .arg(run)
+        .args(["--eval-episodes", &episodes.to_string()])
+        .args(["--instance", instance, "--runs-dir"])
+        .arg(runs_dir);
+    eval
 }
 
 /// The greedy evaluation of the training in `run` into `tdir/eval` (in the nominal world with
@@ -698,12 +718,13 @@ fn evaluation(
     evaluations: &Evaluations,
     instance: &str,
 ) -> Result<Command> {
-    let mut eval = Command::new(launch);
-    eval.arg("--eval")
-        .arg(run)
-        .args(["--eval-episodes", &evaluations.episodes.to_string()])
-        .args(["--instance", instance, "--runs-dir"])
-        .arg(tdir.join("eval"));
+    let mut eval = eval_command(
+        launch,
+        run,
+        evaluations.episodes,
+        instance,
+        &tdir.join("eval"),
+    );
     if evaluations.nominal {
         let nominal = tdir.join("nominal.toml");
         std::fs::write(
@@ -720,7 +741,8 @@ fn evaluation(
 fn run_study(
     study: &Study,
     run: &Path,
-    (launch, tdir): (&Path, &Path),
+    launch: &Path,
+    tdir: &Path,
     instance: &dyn Fn(&str) -> String,
     interrupted: &AtomicBool,
 ) -> Result<()> {
@@ -733,18 +755,10 @@ fn run_study(
         let knobs = study_dir.join(format!("{}.toml", c.name));
         let table = toml::to_string(&serde_json::json!({ "latency": c.latency }))?;
         std::fs::write(&knobs, table)?;
-        let mut eval = Command::new(launch);
-        eval.arg("--eval")
-            .arg(run)
-            .args(["--eval-episodes", &study.eval_episodes.to_string()])
-            .arg("--eval-with")
-            .arg(&knobs)
-            .args([
-                "--instance",
-                &instance(&format!("s-{}", c.name)),
-                "--runs-dir",
-            ])
-            .arg(study_dir.join(&c.name));
+        let instance = instance(&format!("s-{}", c.name));
+        let out = study_dir.join(&c.name);
+        let mut eval = eval_command(launch, run, study.eval_episodes, &instance, &out);
+        eval.arg("--eval-with").arg(&knobs);
         if c.real_time {
             eval.arg("--eval-real-time");
         }

@@ -2,14 +2,13 @@
 //! once as `--jobs` allows, into `<out>/<name>-<time>/<training>/<condition>/`; then its report
 //! (`experiment::walking_study`). `experiment DIR` on a study directory runs what is missing.
 
-use crate::{Cli, clock, launch_and_follow};
+use crate::{Cli, clock, eval_command, launch_and_follow};
 use anyhow::{Context, Result, bail};
 use experiment::walking_study::{self, PLAN, Plan, Sources, WalkingStudy};
 use shared::run_dir::{self, Outcome};
 use std::collections::VecDeque;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -108,8 +107,8 @@ fn unfinished(dir: &Path, plan: &Plan) -> Vec<Job> {
 }
 
 /// Runs every evaluation of `plan` not finished yet, then the report; false when interrupted.
-pub fn run(cli: &Cli, launch: &Path, (dir, plan): (PathBuf, Plan)) -> Result<bool> {
-    let jobs = unfinished(&dir, &plan);
+pub fn run(cli: &Cli, launch: &Path, dir: &Path, plan: &Plan) -> Result<bool> {
+    let jobs = unfinished(dir, plan);
     let total = plan.trained.len() * plan.study.conditions.len();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let workers = cli.jobs.unwrap_or(cores / 2).clamp(1, jobs.len().max(1));
@@ -128,7 +127,7 @@ pub fn run(cli: &Cli, launch: &Path, (dir, plan): (PathBuf, Plan)) -> Result<boo
     }
     let start = Instant::now();
     let todo = jobs.len();
-    let failures = evaluate_all(cli, launch, &dir, &plan, jobs, workers, &interrupted)?;
+    let failures = evaluate_all(cli, launch, dir, plan, jobs, workers, &interrupted)?;
     let wall = start.elapsed();
     let mut clock_file =
         (std::fs::OpenOptions::new().create(true).append(true)).open(dir.join("wall-clock.txt"))?;
@@ -139,7 +138,7 @@ pub fn run(cli: &Cli, launch: &Path, (dir, plan): (PathBuf, Plan)) -> Result<boo
         clock(wall)
     )?;
     drop(clock_file);
-    let table = walking_study::report(&dir).context("writing the study's report")?;
+    let table = walking_study::report(dir).context("writing the study's report")?;
     println!(
         "\n{table}\nevaluations in {}; report, figures and logs in {}",
         clock(wall),
@@ -247,14 +246,8 @@ fn evaluate(
             }
         })
         .collect();
-    let mut eval = Command::new(launch);
-    eval.arg("--eval")
-        .arg(&t.run)
-        .args(["--eval-episodes", &plan.study.eval_episodes.to_string()])
-        .arg("--eval-with")
-        .arg(&overrides)
-        .args(["--instance", &instance, "--runs-dir"])
-        .arg(&out);
+    let mut eval = eval_command(launch, &t.run, plan.study.eval_episodes, &instance, &out);
+    eval.arg("--eval-with").arg(&overrides);
     launch_and_follow(
         eval,
         &tdir.join(format!("{}.log", c.name)),
