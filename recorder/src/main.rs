@@ -14,7 +14,7 @@ use iceoryx2::prelude::*;
 use recorder::selection::{Continuity, RecordingSummary, Selection};
 use shared::RunConfig;
 use shared::bus_log::{LogWriter, Message, Record, Weights};
-use shared::clock::monotonic_ns;
+use shared::clock::Monotonic;
 use shared::latency::LatencyStats;
 use shared::messages::{
     BodyState, LegCommand, NeighbourMessage, PolicyWeights, Process, StepInfo, Transition,
@@ -148,7 +148,7 @@ impl Recorder {
         let kind = message.kind();
         let end_of_episode = matches!(&message, Message::Info(i) if i.end != 0);
         let record = Record {
-            received_ns: monotonic_ns(),
+            received: Monotonic::now(),
             message,
         };
         let bytes = self.log.write(&record)?;
@@ -163,13 +163,13 @@ impl Recorder {
     /// Everything the subscribers hold, topic by topic in the table's order (states and infos
     /// first, as they were sent first).
     fn take_all(&mut self, ports: &Ports) -> Result<()> {
-        let start = monotonic_ns();
+        let start = Monotonic::now();
         let mut any = false;
         for port in &ports.recorded {
             any |= port.take(&mut |m| self.keep(m))?;
         }
         if any {
-            self.work.record(monotonic_ns().saturating_sub(start));
+            self.work.record(Monotonic::now().since(start));
         }
         Ok(())
     }

@@ -110,7 +110,7 @@ fn dump(
         let in_steps = steps.as_ref().is_none_or(|s| s.contains(&step));
         let of_kind = wanted.is_empty() || wanted.contains(&m.kind());
         if in_episode && in_steps && of_kind {
-            println!("{} {m:?}", r.received_ns);
+            println!("{} {m:?}", r.received.ns());
         }
     }
     Ok(())

@@ -150,10 +150,11 @@ impl Message {
     }
 }
 
-/// A message and when the recorder took it off the bus (`CLOCK_MONOTONIC`, ns).
+/// A message and when the recorder took it off the bus.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Record {
-    pub received_ns: u64,
+    /// Written as its nanoseconds (a varint).
+    pub received: crate::clock::Monotonic,
     pub message: Message,
 }
 
@@ -395,7 +396,7 @@ mod tests {
         .into_iter()
         .enumerate()
         .map(|(i, message)| Record {
-            received_ns: 1_000 + i as u64,
+            received: crate::clock::Monotonic::from_ns(1_000 + i as u64),
             message,
         })
         .collect()

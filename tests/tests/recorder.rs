@@ -57,7 +57,7 @@ fn sim_states_follow_from_the_recorded_commands_and_infos(dir: &Path, log: &bus_
     let mut states = BTreeMap::new();
     let mut inputs: BTreeMap<(u64, u64), Vec<(Monotonic, SimInput)>> = BTreeMap::new();
     for r in &log.records {
-        let at = Monotonic::from_ns(r.received_ns);
+        let at = r.received;
         match r.message {
             Message::State(s) => {
                 states.insert((s.episode, s.stamp.step), s);

@@ -43,7 +43,7 @@ fn recorded_run_of(dir: &Path, config: &RunConfig) {
             };
             for message in [Message::State(s), Message::Info(info)] {
                 log.write(&Record {
-                    received_ns: seq,
+                    received: shared::clock::Monotonic::from_ns(seq),
                     message,
                 })
                 .unwrap();
