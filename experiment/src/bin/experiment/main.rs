@@ -753,7 +753,12 @@ fn run_study(
             bail!("interrupted");
         }
         let knobs = study_dir.join(format!("{}.toml", c.name));
-        let table = toml::to_string(&serde_json::json!({ "latency": c.latency }))?;
+        // The condition's latency replaces the run's; its other tables stay as trained.
+        let overrides = shared::run_config::Overrides {
+            latency: Some(c.latency.clone()),
+            ..Default::default()
+        };
+        let table = toml::to_string(&overrides)?;
         std::fs::write(&knobs, table)?;
         let instance = instance(&format!("s-{}", c.name));
         let out = study_dir.join(&c.name);
