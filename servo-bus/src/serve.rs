@@ -114,6 +114,7 @@ struct Run<'a> {
     goals: [f32; NUM_JOINTS],
     /// The coordinator has ended the episode.
     ended: bool,
+    /// The coordinator said the run ends with this episode (`StepInfo::run_over`).
     stopped: bool,
     held: bool,
     /// The goals of the state published last have gone out.
@@ -267,7 +268,8 @@ impl<'a> Run<'a> {
             }
             let end = StepEnd::try_from(info.end)?;
             self.ended |= end.ends_episode();
-            self.stopped |= end == StepEnd::Stopped || info.run_over != 0;
+            // The coordinator's word that no episode follows (a stop, the budget, the bar).
+            self.stopped |= info.run_over != 0;
         }
         Ok(())
     }

@@ -59,12 +59,6 @@ impl Monotonic {
     }
 }
 
-impl std::fmt::Display for Monotonic {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} ns", self.ns)
-    }
-}
-
 /// `CLOCK_MONOTONIC` in nanoseconds.
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
