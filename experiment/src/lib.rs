@@ -13,4 +13,3 @@ pub mod spec;
 pub mod stats;
 pub mod study;
 pub mod walk;
-pub mod walking_study;

@@ -40,7 +40,7 @@ pub struct Manifest {
     pub eval_nominal: bool,
     /// The latency study every trained controller is evaluated in (`[study]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub study: Option<crate::spec::Study>,
+    pub study: Option<crate::study::latency::LatencyStudy>,
 }
 
 fn one() -> u64 {

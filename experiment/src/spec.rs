@@ -87,183 +87,6 @@ struct TrainingFile {
     stop_after_steps: Option<u64>,
 }
 
-/// `[study]`: every trained controller is evaluated again under each of these conditions.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct LatencyStudyFile {
-    #[serde(default = "one")]
-    eval_episodes: u64,
-    /// Command delays, control steps, applied to each scope in turn (0: one condition, `none`).
-    #[serde(default)]
-    delays: Vec<u32>,
-    /// `[latency.<scope>]` sections the delays go to: a leg, `tripod-a`, `all`, …
-    #[serde(default)]
-    scopes: Vec<String>,
-    /// Named conditions on every leg: `wifi` (the Wi-Fi delay distribution), `one-bus`,
-    /// `bus-per-leg` (the servo bus profiles).
-    #[serde(default)]
-    profiles: Vec<String>,
-    /// Conditions (by name) also evaluated in real time, as `rt-<name>`.
-    #[serde(default)]
-    real_time: Vec<String>,
-}
-
-/// One evaluation condition of a study.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, Deserialize)]
-pub struct LatencyCondition {
-    pub name: String,
-    /// The latency section the delay goes to (`all` for profiles and `none`).
-    pub scope: String,
-    pub delay_steps: Option<u32>,
-    pub profile: Option<String>,
-    pub real_time: bool,
-    pub latency: shared::latency_knobs::LatencyConfig,
-}
-
-/// A fixed command delay of `steps` control steps on the legs of `scope`: a condition of both
-/// studies, named `<scope>-d<steps>`.
-pub struct CommandDelay {
-    pub name: String,
-    pub scope: String,
-    pub steps: u32,
-    pub latency: shared::latency_knobs::LatencyConfig,
-}
-
-/// Each delay of `delays` above 0 on each scope of `scopes`, scope by scope.
-pub fn command_delays<'a>(
-    scopes: &'a [String],
-    delays: &'a [u32],
-) -> impl Iterator<Item = CommandDelay> + 'a {
-    use shared::latency_knobs::{Knobs, LatencyConfig};
-    scopes.iter().flat_map(move |scope| {
-        delays.iter().filter(|&&d| d > 0).map(move |&steps| {
-            let mut latency = LatencyConfig::default();
-            let knobs = Knobs {
-                command_delay_steps: Some(steps),
-                ..Knobs::default()
-            };
-            latency.sections.insert(scope.clone(), knobs);
-            CommandDelay {
-                name: format!("{scope}-d{steps}"),
-                scope: scope.clone(),
-                steps,
-                latency,
-            }
-        })
-    })
-}
-
-/// A study, resolved.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, Deserialize)]
-pub struct Study {
-    pub eval_episodes: u64,
-    pub conditions: Vec<LatencyCondition>,
-}
-
-/// The knobs of a named profile on every leg.
-fn profile_latency(profile: &str) -> Result<shared::latency_knobs::LatencyConfig, Invalid> {
-    use shared::latency_knobs::{BusProfile, Knobs, LatencyConfig, RandomDelay};
-    let bus = |bus| LatencyConfig {
-        bus,
-        ..LatencyConfig::default()
-    };
-    match profile {
-        "wifi" => {
-            let mut l = LatencyConfig::default();
-            let knobs = Knobs {
-                command_delay_random: Some(RandomDelay::Wifi),
-                ..Knobs::default()
-            };
-            l.sections.insert("all".into(), knobs);
-            Ok(l)
-        }
-        "one-bus" => Ok(bus(BusProfile::OneBus)),
-        "bus-per-leg" => Ok(bus(BusProfile::BusPerLeg)),
-        other => Err(Invalid(format!(
-            "unknown profile `{other}` (wifi, one-bus or bus-per-leg)"
-        ))),
-    }
-}
-
-impl LatencyStudyFile {
-    fn resolve(&self) -> Result<Study, Invalid> {
-        use shared::latency_knobs::LatencyConfig;
-        if self.eval_episodes == 0 {
-            return Err("eval_episodes must be at least 1".into());
-        }
-        let mut conditions = vec![LatencyCondition {
-            name: "none".into(),
-            scope: "all".into(),
-            delay_steps: Some(0),
-            profile: None,
-            real_time: false,
-            latency: LatencyConfig::default(),
-        }];
-        conditions.extend(self.delay_conditions());
-        for profile in &self.profiles {
-            let latency = profile_latency(profile)?;
-            conditions.push(LatencyCondition {
-                name: profile.clone(),
-                scope: "all".into(),
-                delay_steps: None,
-                profile: Some(profile.clone()),
-                real_time: false,
-                latency,
-            });
-        }
-        let real_time = self.real_time_conditions(&conditions)?;
-        conditions.extend(real_time);
-        for c in &conditions {
-            let config = RunConfig {
-                latency: c.latency.clone(),
-                ..RunConfig::default()
-            };
-            config
-                .validate()
-                .map_err(|e| format!("condition `{}`: {e}", c.name))?;
-        }
-        Ok(Study {
-            eval_episodes: self.eval_episodes,
-            conditions,
-        })
-    }
-
-    /// A command delay of each of `delays` (above 0) on each of `scopes`.
-    fn delay_conditions(&self) -> Vec<LatencyCondition> {
-        command_delays(&self.scopes, &self.delays)
-            .map(|d| LatencyCondition {
-                name: d.name,
-                scope: d.scope,
-                delay_steps: Some(d.steps),
-                profile: None,
-                real_time: false,
-                latency: d.latency,
-            })
-            .collect()
-    }
-
-    /// `rt-<name>`: the condition `name` of `conditions` again, stepped in real time.
-    fn real_time_conditions(
-        &self,
-        conditions: &[LatencyCondition],
-    ) -> Result<Vec<LatencyCondition>, Invalid> {
-        self.real_time
-            .iter()
-            .map(|name| {
-                let c = conditions
-                    .iter()
-                    .find(|c| &c.name == name)
-                    .ok_or_else(|| format!("real_time: no condition `{name}`"))?;
-                Ok(LatencyCondition {
-                    name: format!("rt-{name}"),
-                    real_time: true,
-                    ..c.clone()
-                })
-            })
-            .collect()
-    }
-}
-
 /// Episode counts of the `--quick` preset.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -306,7 +129,7 @@ struct ExperimentFile {
     quick: Option<Quick>,
     #[serde(default)]
     training: Vec<TrainingFile>,
-    study: Option<LatencyStudyFile>,
+    study: Option<crate::study::latency::LatencyStudyFile>,
 }
 
 fn one() -> u64 {
@@ -358,7 +181,7 @@ pub struct Experiment {
     /// The evaluations after the trainings are in the nominal world (`eval_nominal`).
     pub eval_nominal: bool,
     pub trainings: Vec<Training>,
-    pub study: Option<Study>,
+    pub study: Option<crate::study::latency::LatencyStudy>,
 }
 
 impl TrainingFile {
@@ -530,7 +353,7 @@ impl Experiment {
         let study = file
             .study
             .as_ref()
-            .map(LatencyStudyFile::resolve)
+            .map(crate::study::latency::LatencyStudyFile::resolve)
             .transpose()
             .map_err(|m| invalid("study", m.0))?;
         Ok(Experiment {

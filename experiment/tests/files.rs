@@ -2,7 +2,7 @@
 //! with its `[quick]` preset too where it has one.
 
 use experiment::spec::Experiment;
-use experiment::walking_study::{WalkingStudy, is_study_file};
+use experiment::study::walking::{WalkingStudy, is_study_file};
 use std::path::Path;
 
 #[test]

@@ -9,7 +9,9 @@ mod study;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use experiment::report::{self, Manifest, ManifestTraining};
-use experiment::spec::{Experiment, Study, Training};
+use experiment::spec::{Experiment, Training};
+use experiment::study::latency::{self, LatencyStudy};
+use experiment::study::{Layout, Trained};
 use shared::run_dir;
 use std::collections::{HashSet, VecDeque};
 use std::io::Write;
@@ -78,8 +80,8 @@ enum Event {
 
 fn main() {
     let cli = Cli::parse();
-    let is_study = cli.file.join(experiment::walking_study::PLAN).is_file()
-        || experiment::walking_study::is_study_file(&cli.file);
+    let is_study = cli.file.join(experiment::study::walking::PLAN).is_file()
+        || experiment::study::walking::is_study_file(&cli.file);
     if is_study {
         let result = launch_path(&cli).and_then(|launch| {
             let (dir, plan) = if cli.file.is_dir() {
@@ -178,7 +180,7 @@ struct TrainingPlan {
     eval_nominal: bool,
     trainings: Vec<Training>,
     todo: Vec<usize>,
-    study: Option<Study>,
+    study: Option<LatencyStudy>,
 }
 
 /// What follows each training: its greedy evaluation, and the study's conditions.
@@ -187,7 +189,7 @@ struct Evaluations {
     episodes: u64,
     /// In the nominal world (`eval_nominal`).
     nominal: bool,
-    study: Option<Study>,
+    study: Option<LatencyStudy>,
 }
 
 /// A new experiment directory for `experiment`, with every training to run.
@@ -551,7 +553,9 @@ impl<'a> Board<'a> {
 fn finish(plan: &TrainingPlan, jobs: usize, board: &Board, interrupted: bool) -> Result<bool> {
     let wall = board.start.elapsed();
     let mut table = report::report_experiment(&plan.dir).context("writing the report")?;
-    if let Some(study) = experiment::study::report_if_any(&plan.dir).context("the study")? {
+    if let Some(study) =
+        experiment::study::latency::report_if_any(&plan.dir).context("the study")?
+    {
         table = format!("{table}\n\nLatency study (mean reward per step):\n\n{study}");
     }
     let mut clock_file = std::fs::OpenOptions::new()
@@ -684,10 +688,16 @@ fn train_and_evaluate(
     let _ = tx.send(Event::Evaluating(i));
     let eval = evaluation(launch, &run, &tdir, evaluations, &instance("eval"))?;
     launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)?;
-    match &evaluations.study {
-        Some(study) => run_study(study, &run, launch, &tdir, &instance, interrupted),
-        None => Ok(()),
-    }
+    let Some(study) = &evaluations.study else {
+        return Ok(());
+    };
+    let trained = Trained {
+        name: training.name.clone(),
+        policy: training.policy,
+        seed: training.seed,
+        run,
+    };
+    run_study(study, &trained, launch, dir, &instance, interrupted)
 }
 
 /// `launch --eval RUN`: the greedy evaluation, `episodes` long, of the training in `run` into
@@ -727,48 +737,30 @@ fn evaluation(
     );
     if evaluations.nominal {
         let nominal = tdir.join("nominal.toml");
-        std::fs::write(
-            &nominal,
-            experiment::walking_study::Condition::nominal_toml()?,
-        )?;
+        std::fs::write(&nominal, experiment::study::nominal_toml()?)?;
         eval.arg("--eval-with").arg(&nominal);
     }
     Ok(eval)
 }
 
-/// The study: the controller trained in `run` evaluated again under each condition's knobs,
+/// The latency study: the controller trained in `run` evaluated again under each condition,
 /// into `<training>/study/<condition>/`.
 fn run_study(
-    study: &Study,
-    run: &Path,
+    study: &LatencyStudy,
+    trained: &Trained,
     launch: &Path,
-    tdir: &Path,
+    dir: &Path,
     instance: &dyn Fn(&str) -> String,
     interrupted: &AtomicBool,
 ) -> Result<()> {
-    let study_dir = tdir.join("study");
-    std::fs::create_dir_all(&study_dir)?;
+    let layout = Layout::latency(dir);
     for c in &study.conditions {
         if interrupted.load(Ordering::Relaxed) {
             bail!("interrupted");
         }
-        let knobs = study_dir.join(format!("{}.toml", c.name));
-        // The condition's latency replaces the run's; its other tables stay as trained.
-        let overrides = shared::run_config::Overrides {
-            latency: Some(c.latency.clone()),
-            ..Default::default()
-        };
-        let table = toml::to_string(&overrides)?;
-        std::fs::write(&knobs, table)?;
+        let eval = layout.prepare(trained, c, latency::WORLD)?;
         let instance = instance(&format!("s-{}", c.name));
-        let out = study_dir.join(&c.name);
-        let mut eval = eval_command(launch, run, study.eval_episodes, &instance, &out);
-        eval.arg("--eval-with").arg(&knobs);
-        if c.real_time {
-            eval.arg("--eval-real-time");
-        }
-        let log = study_dir.join(format!("{}.log", c.name));
-        launch_and_follow(eval, &log, || {}, interrupted)?;
+        study::run_evaluation(launch, &eval, study.eval_episodes, &instance, interrupted)?;
     }
     Ok(())
 }

@@ -1,10 +1,12 @@
 //! `experiment experiments/walking-study.toml`: the walking study's evaluations, as many at
 //! once as `--jobs` allows, into `<out>/<name>-<time>/<training>/<condition>/`; then its report
-//! (`experiment::walking_study`). `experiment DIR` on a study directory runs what is missing.
+//! (`experiment::study::walking`). `experiment DIR` on a study directory runs what is missing.
+//! [`run_evaluation`] runs every evaluation of both studies, the latency study's too.
 
 use crate::{Cli, clock, eval_command, launch_and_follow};
 use anyhow::{Context, Result, bail};
-use experiment::walking_study::{self, PLAN, Plan, Sources, WalkingStudy};
+use experiment::study::walking::{self, PLAN, Plan, Sources, WalkingStudy};
+use experiment::study::{Evaluation, Layout, instance_name};
 use shared::run_dir::{self, Outcome};
 use std::collections::VecDeque;
 use std::io::Write;
@@ -101,7 +103,7 @@ fn unfinished(dir: &Path, plan: &Plan) -> Vec<Job> {
             &plan.trained[j.trained],
             &plan.study.conditions[j.condition],
         );
-        !finished(&Plan::eval_dir(dir, &t.name, &c.name))
+        !finished(&Layout::walking(dir).eval_dir(&t.name, &c.name))
     })
     .collect()
 }
@@ -138,7 +140,7 @@ pub fn run(cli: &Cli, launch: &Path, dir: &Path, plan: &Plan) -> Result<bool> {
         clock(wall)
     )?;
     drop(clock_file);
-    let table = walking_study::report(dir).context("writing the study's report")?;
+    let table = walking::report(dir).context("writing the study's report")?;
     println!(
         "\n{table}\nevaluations in {}; report, figures and logs in {}",
         clock(wall),
@@ -218,7 +220,7 @@ fn evaluate_all(
     Ok(done.into_inner().expect("progress").1)
 }
 
-/// `launch --eval RUN --eval-with CONDITION.toml` into the job's directory.
+/// The walking study's evaluation `job`, on a bus instance of its own.
 fn evaluate(
     launch: &Path,
     dir: &Path,
@@ -228,30 +230,31 @@ fn evaluate(
 ) -> Result<()> {
     let t = &plan.trained[job.trained];
     let c = &plan.study.conditions[job.condition];
-    let out = Plan::eval_dir(dir, &t.name, &c.name);
-    if out.exists() {
-        std::fs::remove_dir_all(&out)?; // what an interrupted evaluation left
-    }
-    std::fs::create_dir_all(&out)?;
-    let tdir = dir.join(&t.name);
-    let overrides = tdir.join(format!("{}.toml", c.name));
-    std::fs::write(&overrides, c.overrides_toml()?)?;
-    let instance: String = format!("ws{}-{}-{}", std::process::id(), t.name, c.name)
-        .chars()
-        .map(|ch| {
-            if ch.is_ascii_alphanumeric() || ch == '-' {
-                ch
-            } else {
-                '-'
-            }
-        })
-        .collect();
-    let mut eval = eval_command(launch, &t.run, plan.study.eval_episodes, &instance, &out);
-    eval.arg("--eval-with").arg(&overrides);
-    launch_and_follow(
-        eval,
-        &tdir.join(format!("{}.log", c.name)),
-        || {},
+    let eval = Layout::walking(dir).prepare(t, c, walking::WORLD)?;
+    let instance = instance_name(&format!("ws{}-{}-{}", std::process::id(), t.name, c.name));
+    run_evaluation(
+        launch,
+        &eval,
+        plan.study.eval_episodes,
+        &instance,
         interrupted,
     )
+}
+
+/// `launch --eval RUN --eval-with CONDITION.toml` (and `--eval-real-time` where the condition
+/// is stepped in real time), `episodes` long, into the evaluation's directory: every
+/// evaluation of a study, the latency study's and the walking study's.
+pub fn run_evaluation(
+    launch: &Path,
+    eval: &Evaluation,
+    episodes: u64,
+    instance: &str,
+    interrupted: &AtomicBool,
+) -> Result<()> {
+    let mut command = eval_command(launch, &eval.run, episodes, instance, &eval.out);
+    command.arg("--eval-with").arg(&eval.overrides);
+    if eval.real_time {
+        command.arg("--eval-real-time");
+    }
+    launch_and_follow(command, &eval.log, || {}, interrupted)
 }

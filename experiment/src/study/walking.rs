@@ -12,125 +12,29 @@
 //! Written into the study directory: `study.json`, `study.csv`, `study.md` and the figures
 //! `speed-kept-delay.png`, `heatmap.png` and `footfall-<condition>-<training>.png`.
 
+use super::{
+    Condition, DelayAxes, Layout, Measures, NONE, Row, Series, Trained, World, check_conditions,
+    delay_points, delay_scopes, plot_delays, unmeasured_section, write_csv,
+};
 use crate::controllers::{best_against_centralized, controller_of};
-use crate::plots::{DrawError, Drawn, FONT, PlotError, draw_legend, register_font};
+use crate::plots::{Drawn, FONT, PlotError, plot_error, register_font};
 use crate::report::{Manifest, find_run, training_finished};
-use crate::spec::{Invalid, SpecError};
+use crate::spec::SpecError;
 use crate::stats::mean_ci95;
-use crate::study::unmeasured_section;
 use crate::walk::{EvalSteps, footfall, read_eval_steps, read_walk};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use shared::RunConfig;
-use shared::latency_knobs::LatencyConfig;
-use shared::run_config::{Overrides, PolicyKind};
+use shared::run_config::PolicyKind;
 use shared::run_dir;
-use shared::scenario::{FaultConfig, PerturbationConfig, TerrainConfig};
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// The name of the reference condition: flat ground, no delay, no fault.
-pub const NONE: &str = "none";
+/// What is left of the trained run's world under a condition of this study: nothing, each
+/// condition is measured in the nominal world but for itself.
+pub const WORLD: World = World::Nominal;
 
 /// The study's plan in its directory: what it evaluates under which conditions.
 pub const PLAN: &str = "plan.json";
-
-/// One evaluation condition: the tables that replace the trained run's.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Condition {
-    pub name: String,
-    /// What it varies, for the table and the heatmap (e.g. `command-delay`, `terrain`, `fault`).
-    #[serde(default)]
-    pub family: String,
-    /// A command delay's `[latency.<scope>]` and its steps (the delay figure's points).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub scope: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub delay_steps: Option<u32>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub latency: Option<LatencyConfig>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub terrain: Option<TerrainConfig>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub faults: Option<BTreeMap<String, FaultConfig>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub perturbation: Option<PerturbationConfig>,
-}
-
-impl Condition {
-    fn none() -> Condition {
-        Condition {
-            name: NONE.into(),
-            family: NONE.into(),
-            scope: None,
-            delay_steps: Some(0),
-            latency: None,
-            terrain: None,
-            faults: None,
-            perturbation: None,
-        }
-    }
-
-    /// Every table a condition may replace: the ones it does not name at their nominal
-    /// values, so that each condition is measured in the same world but for itself.
-    pub fn overrides(&self) -> Overrides {
-        Overrides {
-            latency: self.latency.clone(),
-            terrain: self.terrain.clone(),
-            faults: self.faults.clone(),
-            perturbation: self.perturbation.clone(),
-            hardware: None,
-        }
-        .nominal()
-    }
-
-    /// The file `launch --eval-with` takes for this condition.
-    pub fn overrides_toml(&self) -> Result<String, toml::ser::Error> {
-        toml::to_string(&self.overrides())
-    }
-
-    /// The nominal world: flat ground, no delay, no fault, no push (the `none` condition).
-    pub fn nominal_toml() -> Result<String, toml::ser::Error> {
-        Condition::none().overrides_toml()
-    }
-
-    /// Whether a controller of `policy` can feel this condition at all. Observation delays
-    /// and rate dividers act in the legs' own controllers, which the centralized policy does not
-    /// have (its legs relay the coordinator's commands); neighbour delays and drops act only on
-    /// controllers that hear their neighbours (`independent`). Command delays, the bus, the
-    /// ground, faults and pushes reach every policy.
-    pub fn felt_by(&self, policy: PolicyKind) -> bool {
-        let Some(latency) = &self.latency else {
-            return true;
-        };
-        let knobs = latency.sections.values();
-        let in_legs = knobs.clone().any(|k| {
-            k.observation_delay_steps.is_some()
-                || k.observation_delay_ms.is_some()
-                || k.observation_delay_random.is_some()
-                || k.rate_divider.is_some_and(|n| n > 1)
-        });
-        let heard = knobs.clone().any(|k| {
-            k.neighbour_delay_steps.is_some()
-                || k.neighbour_delay_ms.is_some()
-                || k.neighbour_delay_random.is_some()
-                || k.neighbour_drop.is_some_and(|p| p > 0.0)
-        });
-        let p = policy.policy();
-        (!in_legs || p.decider() == shared::policy::Decider::Legs)
-            && (!heard || p.hears_neighbours())
-    }
-
-    /// `config` under this condition, checked.
-    pub fn apply(&self, config: &RunConfig) -> Result<RunConfig, shared::ConfigError> {
-        let mut c = config.clone();
-        self.overrides().apply(&mut c);
-        c.random_faults = None;
-        c.validate()?;
-        Ok(c)
-    }
-}
 
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -180,19 +84,6 @@ pub fn is_study_file(path: &Path) -> bool {
 }
 
 impl StudyFile {
-    fn delay_conditions(&self) -> Vec<Condition> {
-        crate::spec::command_delays(&self.delay_scopes, &self.delays)
-            .map(|d| Condition {
-                name: d.name,
-                family: "command-delay".into(),
-                scope: Some(d.scope),
-                delay_steps: Some(d.steps),
-                latency: Some(d.latency),
-                ..Condition::none()
-            })
-            .collect()
-    }
-
     fn resolve(self, quick: bool) -> Result<WalkingStudy, (&'static str, String)> {
         let eval_episodes = match (quick, self.quick) {
             (false, _) => self.eval_episodes,
@@ -209,14 +100,14 @@ impl StudyFile {
             })
             .collect::<Result<Vec<_>, _>>()?;
         let mut conditions = vec![Condition::none()];
-        conditions.extend(self.delay_conditions());
+        conditions.extend(super::command_delays(&self.delay_scopes, &self.delays));
         for mut c in self.condition {
             if c.family.is_empty() {
                 c.family = c.name.clone();
             }
             conditions.push(c);
         }
-        check_conditions(&conditions).map_err(|m| ("condition", m.0))?;
+        check_conditions(&conditions, WORLD).map_err(|m| ("condition", m.0))?;
         Ok(WalkingStudy {
             name: self.name,
             from: self.from,
@@ -226,26 +117,6 @@ impl StudyFile {
             conditions,
         })
     }
-}
-
-/// Names unique and usable as directories; each condition valid on a default walk config.
-fn check_conditions(conditions: &[Condition]) -> Result<(), Invalid> {
-    let mut names = std::collections::HashSet::new();
-    let probe = RunConfig {
-        episode_steps: u64::MAX,
-        ..RunConfig::default()
-    };
-    for c in conditions {
-        let ok = |ch: char| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_';
-        if c.name.is_empty() || !c.name.chars().all(ok) {
-            return Err(format!("`{}`: a name of letters, digits, - and _", c.name).into());
-        }
-        if !names.insert(c.name.as_str()) {
-            return Err(format!("`{}`: a second condition of that name", c.name).into());
-        }
-        c.apply(&probe).map_err(|e| format!("`{}`: {e}", c.name))?;
-    }
-    Ok(())
 }
 
 impl WalkingStudy {
@@ -265,16 +136,6 @@ impl WalkingStudy {
                 message,
             })
     }
-}
-
-/// A trained controller the study evaluates.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Trained {
-    pub name: String,
-    pub policy: PolicyKind,
-    pub seed: u64,
-    /// Its training's run directory (with `checkpoints/`).
-    pub run: PathBuf,
 }
 
 /// The experiment directories `<from>-<time>` (`<from>-quick-<time>` with `quick`) in `out`,
@@ -378,35 +239,17 @@ impl Plan {
         }
         added
     }
-
-    /// Where the evaluation of `trained` under `condition` goes.
-    pub fn eval_dir(dir: &Path, trained: &str, condition: &str) -> PathBuf {
-        dir.join(trained).join(condition)
-    }
 }
 
-/// One evaluation of the study: a row of `study.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct StudyRow {
-    pub policy: PolicyKind,
-    /// The training's name without its seed (`tripod-2`: `tripod`; `tripod-rand-2`:
-    /// `tripod-rand`): what the report groups seeds by.
-    pub controller: String,
-    pub seed: u64,
-    pub training: String,
-    pub condition: String,
-    pub family: String,
-    pub scope: Option<String>,
-    pub delay_steps: Option<u32>,
+/// What the walking study measures of one evaluation, all its episodes together.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Walk {
     /// Distance over the episodes' full length (an episode that a fall ended walks no further).
     pub speed_m_s: f64,
     /// Distance over the seconds walked (until the falls).
     pub walked_speed_m_s: f64,
-    /// `speed_m_s` over the same controller's under `none`.
+    /// `speed_m_s` over the same controller's under `none` (set by [`rows`]).
     pub speed_kept: f64,
-    /// Whether the policy can feel the condition ([`Condition::felt_by`]); where it cannot, the
-    /// evaluation still ran (and should match `none`) but the table says n/a.
-    pub felt: bool,
     pub falls: u64,
     /// Falls per minute walked.
     pub falls_per_min: f64,
@@ -415,114 +258,64 @@ pub struct StudyRow {
     pub swing_fraction_min: f64,
     pub swing_fraction_max: f64,
     pub seconds: f64,
-    /// Why this evaluation has no measures (then they are NaN): it failed, or has not run.
-    /// Its row stays in the study's files and the report lists it; the tables, scores and
-    /// figures are of the measured rows.
-    pub error: Option<String>,
 }
 
-impl StudyRow {
-    pub fn measured(&self) -> bool {
-        self.error.is_none()
+impl Measures for Walk {
+    fn measure(run: &Path) -> Result<Walk, String> {
+        let walk = (run_dir::read_summary(run).map_err(|e| e.to_string())?.walk)
+            .ok_or("its summary has no walk")?;
+        let episodes = read_walk(run).map_err(|e| e.to_string())?;
+        let config = RunConfig::load(&run.join(run_dir::CONFIG)).map_err(|e| e.to_string())?;
+        let full = episodes.len() as f64 * config.episode_steps as f64 / config.sim.control_hz;
+        let falls = episodes.iter().filter(|m| m.fell).count() as u64;
+        Ok(Walk {
+            speed_m_s: walk.distance_m / full.max(1e-9),
+            walked_speed_m_s: walk.speed_m_s,
+            speed_kept: f64::NAN,
+            falls,
+            falls_per_min: falls as f64 / (walk.seconds / 60.0).max(1e-9),
+            lateral_drift_fraction: walk.lateral_drift_fraction,
+            height_ok_fraction: walk.height_ok_fraction,
+            swing_fraction_min: walk.swing_fraction_min,
+            swing_fraction_max: walk.swing_fraction_max,
+            seconds: walk.seconds,
+        })
     }
-}
 
-/// An evaluation run's walk, all its episodes together.
-struct Measured {
-    /// Distance over the episodes' full length: an episode a fall ended walks no further.
-    speed_m_s: f64,
-    /// Distance over the seconds walked.
-    walked_speed_m_s: f64,
-    falls: u64,
-    drift: f64,
-    height: f64,
-    swing: (f64, f64),
-    seconds: f64,
-}
-
-fn measure(run: &Path) -> Result<Measured, String> {
-    let walk = (run_dir::read_summary(run).map_err(|e| e.to_string())?.walk)
-        .ok_or_else(|| format!("{}: its summary has no walk", run.display()))?;
-    let episodes = read_walk(run).map_err(|e| e.to_string())?;
-    let config = RunConfig::load(&run.join(run_dir::CONFIG)).map_err(|e| e.to_string())?;
-    let full = episodes.len() as f64 * config.episode_steps as f64 / config.sim.control_hz;
-    Ok(Measured {
-        speed_m_s: walk.distance_m / full.max(1e-9),
-        walked_speed_m_s: walk.speed_m_s,
-        falls: episodes.iter().filter(|m| m.fell).count() as u64,
-        drift: walk.lateral_drift_fraction,
-        height: walk.height_ok_fraction,
-        swing: (walk.swing_fraction_min, walk.swing_fraction_max),
-        seconds: walk.seconds,
-    })
-}
-
-/// The measures of the evaluation of `training` under `condition` in `dir`, or why there are
-/// none.
-fn evaluation(dir: &Path, training: &str, condition: &str) -> Result<Measured, String> {
-    let eval = Plan::eval_dir(dir, training, condition);
-    if !eval.is_dir() {
-        return Err("not run (`experiment <study dir>` runs what is left)".into());
-    }
-    let run = find_run(&eval).ok_or_else(|| {
-        format!(
-            "no run in {}: the evaluation failed before it began (see {}.log)",
-            eval.display(),
-            dir.join(training).join(condition).display()
-        )
-    })?;
-    measure(&run)
-}
-
-/// Every evaluation of the study in `dir`: a row each, with its error where it failed or has
-/// not run.
-pub fn rows(dir: &Path, plan: &Plan) -> Vec<StudyRow> {
-    let mut rows = Vec::new();
-    for t in &plan.trained {
-        let reference = evaluation(dir, &t.name, NONE).ok().map(|m| m.speed_m_s);
-        for c in &plan.study.conditions {
-            let measured = evaluation(dir, &t.name, &c.name);
-            let m = measured.as_ref().ok();
-            let of = |f: fn(&Measured) -> f64| m.map_or(f64::NAN, f);
-            let speed = of(|m| m.speed_m_s);
-            let kept = (reference.filter(|r| r.abs() > 1e-9)).map_or(f64::NAN, |r| speed / r);
-            rows.push(StudyRow {
-                policy: t.policy,
-                controller: controller_of(&t.name),
-                seed: t.seed,
-                training: t.name.clone(),
-                condition: c.name.clone(),
-                family: c.family.clone(),
-                scope: c.scope.clone(),
-                delay_steps: c.delay_steps,
-                speed_m_s: speed,
-                walked_speed_m_s: of(|m| m.walked_speed_m_s),
-                speed_kept: kept,
-                felt: c.felt_by(t.policy),
-                falls: m.map_or(0, |m| m.falls),
-                falls_per_min: of(|m| m.falls as f64 / (m.seconds / 60.0).max(1e-9)),
-                lateral_drift_fraction: of(|m| m.drift),
-                height_ok_fraction: of(|m| m.height),
-                swing_fraction_min: of(|m| m.swing.0),
-                swing_fraction_max: of(|m| m.swing.1),
-                seconds: of(|m| m.seconds),
-                error: measured.err(),
-            });
+    fn unmeasured() -> Walk {
+        Walk {
+            speed_m_s: f64::NAN,
+            walked_speed_m_s: f64::NAN,
+            speed_kept: f64::NAN,
+            falls: 0,
+            falls_per_min: f64::NAN,
+            lateral_drift_fraction: f64::NAN,
+            height_ok_fraction: f64::NAN,
+            swing_fraction_min: f64::NAN,
+            swing_fraction_max: f64::NAN,
+            seconds: f64::NAN,
         }
     }
-    rows
 }
 
-impl crate::study::Evaluation for StudyRow {
-    fn training(&self) -> &str {
-        &self.training
+/// A row of the walking study (of `study.json` and `study.csv`).
+pub type WalkRow = Row<Walk>;
+
+/// Every evaluation of the study in `dir`: a row each, with its error where it failed or has
+/// not run; the speed kept is of the same controller's speed under `none`.
+pub fn rows(dir: &Path, plan: &Plan) -> Vec<WalkRow> {
+    let mut rows: Vec<WalkRow> =
+        super::rows(&Layout::walking(dir), &plan.trained, &plan.study.conditions);
+    let reference: Vec<(String, f64)> = (rows.iter())
+        .filter(|r| r.key.condition == NONE && r.measured())
+        .map(|r| (r.key.training.clone(), r.measures.speed_m_s))
+        .collect();
+    for r in &mut rows {
+        let none = reference.iter().find(|(t, _)| *t == r.key.training);
+        let kept = (none.filter(|(_, s)| s.abs() > 1e-9)).map(|(_, s)| r.measures.speed_m_s / s);
+        r.measures.speed_kept = kept.unwrap_or(f64::NAN);
     }
-    fn condition(&self) -> &str {
-        &self.condition
-    }
-    fn error(&self) -> Option<&str> {
-        self.error.as_deref()
-    }
+    rows
 }
 
 /// The delay at which `points` (delay, speed kept), sorted by delay, first fall below `bar`,
@@ -553,35 +346,15 @@ pub struct BreakingDelay {
     pub max_delay_steps: u32,
 }
 
-/// The command delays' scopes of `study`, in order, and its largest delay.
-fn delay_axes(study: &WalkingStudy) -> (Vec<&str>, u32) {
-    let mut scopes: Vec<&str> = (study.conditions.iter())
-        .filter_map(|c| c.scope.as_deref())
-        .collect();
-    scopes.dedup();
-    let max_delay = (study.conditions.iter())
-        .filter_map(|c| c.delay_steps)
-        .max()
-        .unwrap_or(0);
-    (scopes, max_delay)
-}
-
 /// Every controller's breaking delay on every delay scope of `study`.
-pub fn breaking_delays(rows: &[StudyRow], study: &WalkingStudy) -> Vec<BreakingDelay> {
-    let (scopes, max_delay) = delay_axes(study);
+pub fn breaking_delays(rows: &[WalkRow], study: &WalkingStudy) -> Vec<BreakingDelay> {
+    let (scopes, max_delay) = delay_scopes(&study.conditions);
     let mut out = Vec::new();
     for (policy, controller) in controllers_of(rows) {
+        let trainings = trainings_of(rows, &controller);
         for scope in &scopes {
-            let mut seeds: Vec<u64> = rows
-                .iter()
-                .filter(|r| r.controller == controller)
-                .map(|r| r.seed)
-                .collect();
-            seeds.sort_unstable();
-            seeds.dedup();
-            let per_seed: Vec<Option<f64>> = seeds
-                .iter()
-                .map(|&s| breaking_delay(&delay_points(rows, &controller, s, scope), 0.5))
+            let per_seed: Vec<Option<f64>> = (trainings.iter())
+                .map(|t| breaking_delay(&delay_points(rows, t, scope, |m| m.speed_kept), 0.5))
                 .collect();
             let values: Vec<f64> = (per_seed.iter())
                 .map(|d| d.unwrap_or(f64::from(max_delay)))
@@ -602,23 +375,23 @@ pub fn breaking_delays(rows: &[StudyRow], study: &WalkingStudy) -> Vec<BreakingD
     out
 }
 
-/// (delay, speed kept) of one controller on `scope`, from `none` (delay 0) on.
-fn delay_points(rows: &[StudyRow], controller: &str, seed: u64, scope: &str) -> Vec<(f64, f64)> {
-    let mut points: Vec<(f64, f64)> = (rows.iter())
-        .filter(|r| r.controller == controller && r.seed == seed)
-        .filter(|r| r.condition == NONE || r.scope.as_deref() == Some(scope))
-        .filter_map(|r| Some((f64::from(r.delay_steps?), r.speed_kept)))
+/// The trainings of `controller` in `rows`, by seed.
+fn trainings_of<'a>(rows: &'a [WalkRow], controller: &str) -> Vec<&'a str> {
+    let mut of: Vec<(u64, &str)> = (rows.iter())
+        .filter(|r| r.key.controller == controller)
+        .map(|r| (r.key.seed, r.key.training.as_str()))
         .collect();
-    points.sort_by(|a, b| a.0.total_cmp(&b.0));
-    points
+    of.sort_unstable();
+    of.dedup();
+    of.into_iter().map(|(_, t)| t).collect()
 }
 
 /// The controllers of `rows` with their policy, in `PolicyKind::ALL` order, then by name.
-fn controllers_of(rows: &[StudyRow]) -> Vec<(PolicyKind, String)> {
+fn controllers_of(rows: &[WalkRow]) -> Vec<(PolicyKind, String)> {
     let mut out: Vec<(PolicyKind, String)> = Vec::new();
     for r in rows {
-        if !out.iter().any(|(_, c)| *c == r.controller) {
-            out.push((r.policy, r.controller.clone()));
+        if !out.iter().any(|(_, c)| *c == r.key.controller) {
+            out.push((r.key.policy, r.key.controller.clone()));
         }
     }
     let rank = |p: PolicyKind| PolicyKind::ALL.iter().position(|&q| q == p);
@@ -627,14 +400,14 @@ fn controllers_of(rows: &[StudyRow]) -> Vec<(PolicyKind, String)> {
 }
 
 /// `study.json`.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize)]
 pub struct StudyReport {
     pub name: String,
     pub eval_episodes: u64,
     pub conditions: Vec<Condition>,
     pub trained: Vec<Trained>,
     /// One per (policy, seed, condition).
-    pub rows: Vec<StudyRow>,
+    pub rows: Vec<WalkRow>,
     /// Per policy and delay scope; `breaking_delay_steps` of the scope `all` is the headline.
     pub breaking_delay: Vec<BreakingDelay>,
     /// Per trained controller: the mean speed kept over the conditions it can feel.
@@ -659,20 +432,23 @@ pub struct Robustness {
 }
 
 /// Every trained controller's robustness score.
-pub fn robustness(rows: &[StudyRow]) -> Vec<Robustness> {
+pub fn robustness(rows: &[WalkRow]) -> Vec<Robustness> {
     let mut out: Vec<Robustness> = Vec::new();
-    for r in rows.iter().filter(|r| r.felt && r.condition != "none") {
-        match out.iter_mut().find(|o| o.training == r.training) {
+    for r in rows
+        .iter()
+        .filter(|r| r.key.felt && r.key.condition != "none")
+    {
+        match out.iter_mut().find(|o| o.training == r.key.training) {
             Some(o) => {
-                o.robustness_score += r.speed_kept;
+                o.robustness_score += r.measures.speed_kept;
                 o.conditions += 1;
             }
             None => out.push(Robustness {
-                policy: r.policy,
-                controller: r.controller.clone(),
-                seed: r.seed,
-                training: r.training.clone(),
-                robustness_score: r.speed_kept,
+                policy: r.key.policy,
+                controller: r.key.controller.clone(),
+                seed: r.key.seed,
+                training: r.key.training.clone(),
+                robustness_score: r.measures.speed_kept,
                 conditions: 1,
             }),
         }
@@ -693,7 +469,7 @@ pub fn robustness_welch(scores: &[Robustness]) -> Option<crate::stats::Welch> {
 }
 
 /// The table: per condition, each policy's mean speed kept ± CI and falls per minute.
-pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]) -> String {
+pub fn table(rows: &[WalkRow], study: &WalkingStudy, breaking: &[BreakingDelay]) -> String {
     let controllers = controllers_of(rows);
     let names: Vec<&str> = controllers.iter().map(|(_, c)| c.as_str()).collect();
     let mut t = format!(
@@ -708,17 +484,17 @@ pub fn table(rows: &[StudyRow], study: &WalkingStudy, breaking: &[BreakingDelay]
         let cells: Vec<String> = names
             .iter()
             .map(|&controller| {
-                let of: Vec<&StudyRow> = (rows.iter())
-                    .filter(|r| r.controller == controller && r.condition == c.name)
+                let of: Vec<&WalkRow> = (rows.iter())
+                    .filter(|r| r.key.controller == controller && r.key.condition == c.name)
                     .collect();
                 if of.is_empty() {
                     return "–".into();
                 }
-                if of.iter().all(|r| !r.felt) {
+                if of.iter().all(|r| !r.key.felt) {
                     return "n/a (not felt)".into();
                 }
-                let kept: Vec<f64> = of.iter().map(|r| r.speed_kept).collect();
-                let falls: Vec<f64> = of.iter().map(|r| r.falls_per_min).collect();
+                let kept: Vec<f64> = of.iter().map(|r| r.measures.speed_kept).collect();
+                let falls: Vec<f64> = of.iter().map(|r| r.measures.falls_per_min).collect();
                 let falls = crate::stats::mean(&falls);
                 let (m, ci) = mean_ci95(&kept);
                 format!("{:.0} ± {:.0} % · {falls:.1}/min", 100.0 * m, 100.0 * ci)
@@ -793,19 +569,19 @@ struct ResultRow<'a> {
     error: Option<&'a str>,
 }
 
-fn result_rows<'a>(rows: &'a [StudyRow], scores: &[Robustness]) -> Vec<ResultRow<'a>> {
+fn result_rows<'a>(rows: &'a [WalkRow], scores: &[Robustness]) -> Vec<ResultRow<'a>> {
     (rows.iter())
         .map(|r| ResultRow {
-            policy: r.policy,
-            controller: &r.controller,
-            seed: r.seed,
-            condition: &r.condition,
-            speed_kept: r.speed_kept,
-            falls_per_min: r.falls_per_min,
-            speed_m_s: r.speed_m_s,
-            felt: r.felt,
+            policy: r.key.policy,
+            controller: &r.key.controller,
+            seed: r.key.seed,
+            condition: &r.key.condition,
+            speed_kept: r.measures.speed_kept,
+            falls_per_min: r.measures.falls_per_min,
+            speed_m_s: r.measures.speed_m_s,
+            felt: r.key.felt,
             robustness_score: (scores.iter())
-                .find(|s| s.training == r.training)
+                .find(|s| s.training == r.key.training)
                 .map(|s| s.robustness_score),
             error: r.error.as_deref(),
         })
@@ -822,7 +598,7 @@ pub fn report(dir: &Path) -> Result<String, crate::report::ReportError> {
     let text = std::fs::read_to_string(&plan_path).map_err(|e| io(&plan_path, &e))?;
     let plan: Plan = serde_json::from_str(&text).map_err(|e| io(&plan_path, &e))?;
     let all = rows(dir, &plan);
-    let rows: Vec<StudyRow> = all.iter().filter(|r| r.measured()).cloned().collect();
+    let rows: Vec<WalkRow> = all.iter().filter(|r| r.measured()).cloned().collect();
     let breaking = breaking_delays(&rows, &plan.study);
     let scores = robustness(&rows);
     let welch = robustness_welch(&scores);
@@ -853,112 +629,58 @@ pub fn report(dir: &Path) -> Result<String, crate::report::ReportError> {
         serde_json::to_string_pretty(&result_rows(&all, &scores)).map_err(|e| io(&results, &e))?;
     std::fs::write(&results, text).map_err(|e| io(&results, &e))?;
     if !rows.is_empty() {
-        plot_delays(&rows, &plan.study, &dir.join("speed-kept-delay.png"))?;
+        plot_delay(&rows, &plan.study, &dir.join("speed-kept-delay.png"))?;
         heatmap(&rows, &plan.study, &dir.join("heatmap.png"))?;
         footfalls(dir, &plan)?;
     }
     Ok(table)
 }
 
-fn write_csv(path: &Path, rows: &[StudyRow]) -> Result<(), csv::Error> {
-    let mut w = csv::Writer::from_path(path)?;
-    for r in rows {
-        w.serialize(r)?;
-    }
-    w.flush()?;
-    Ok(())
-}
-
-fn plot_error(path: &Path) -> impl Fn(DrawError) -> PlotError + '_ {
-    move |e| PlotError::new(path, e.0)
-}
-
-/// Speed kept against the command delay: a panel per scope, a line per policy (mean over
+/// Speed kept against the command delay: a panel per scope, a line per controller (mean over
 /// seeds) in a band of its 95 % confidence interval.
-fn plot_delays(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), PlotError> {
-    register_font();
-    let (scopes, max_delay) = delay_axes(study);
-    let max_delay = f64::from(max_delay.max(1));
-    let root = BitMapBackend::new(png, (1500, 520)).into_drawing_area();
-    let draw = || -> Drawn {
-        let e = |e: DrawingAreaErrorKind<_>| format!("{e:?}");
-        root.fill(&WHITE).map_err(e)?;
-        let panels = root.split_evenly((1, scopes.len().max(1)));
-        for (panel, scope) in panels.iter().zip(&scopes) {
-            let mut chart = ChartBuilder::on(panel)
-                .caption(format!("command delay on {scope}"), (FONT, 18))
-                .margin(12)
-                .x_label_area_size(40)
-                .y_label_area_size(60)
-                .build_cartesian_2d(-0.2..max_delay + 0.2, 0.0..1.4)
-                .map_err(e)?;
-            chart
-                .configure_mesh()
-                .x_desc("delay, control steps of 20 ms")
-                .y_desc("speed kept (of the same controller's, no delay)")
-                .label_style((FONT, 13))
-                .draw()
-                .map_err(e)?;
-            chart
-                .draw_series(LineSeries::new(
-                    [(-0.2, 0.5), (max_delay + 0.2, 0.5)],
-                    BLACK.mix(0.4).stroke_width(1),
-                ))
-                .map_err(e)?;
-            for (pi, (_, controller)) in controllers_of(rows).into_iter().enumerate() {
-                let band = delay_band(rows, &controller, scope);
-                let colour = Palette99::pick(pi).to_rgba();
-                let mut outline: Vec<(f64, f64)> =
-                    band.iter().map(|&(d, m, c)| (d, m + c)).collect();
-                outline.extend(band.iter().rev().map(|&(d, m, c)| (d, m - c)));
-                chart
-                    .draw_series([Polygon::new(outline, colour.mix(0.2).filled())])
-                    .map_err(e)?;
-                let line: Vec<(f64, f64)> = band.iter().map(|&(d, m, _)| (d, m)).collect();
-                chart
-                    .draw_series(LineSeries::new(line.clone(), colour.stroke_width(2)))
-                    .map_err(e)?
-                    .label(controller.clone())
-                    .legend(move |(x, y)| {
-                        PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(3))
-                    });
-                chart
-                    .draw_series(line.iter().map(|&p| Circle::new(p, 4, colour.filled())))
-                    .map_err(e)?;
-            }
-            draw_legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
-        }
-        root.present().map_err(e)?;
-        Ok(())
+fn plot_delay(rows: &[WalkRow], study: &WalkingStudy, png: &Path) -> Result<(), PlotError> {
+    let (scopes, max_delay) = delay_scopes(&study.conditions);
+    let axes = DelayAxes {
+        scopes,
+        max_delay,
+        x_desc: "delay, control steps of 20 ms",
+        y_desc: "speed kept (of the same controller's, no delay)",
+        y: 0.0..1.4,
+        bar: Some(0.5),
     };
-    draw().map_err(plot_error(png))
+    let series = |scope: &str| {
+        (controllers_of(rows).into_iter())
+            .map(|(_, controller)| Series {
+                points: delay_band(rows, &controller, scope),
+                label: controller,
+            })
+            .collect()
+    };
+    plot_delays(png, &axes, series)
 }
 
-/// (delay, mean speed kept, CI half-width) of `policy` on `scope`, over its seeds.
-fn delay_band(rows: &[StudyRow], controller: &str, scope: &str) -> Vec<(f64, f64, f64)> {
-    let mut delays: Vec<u32> = (rows.iter())
-        .filter(|r| r.controller == controller)
-        .filter(|r| r.condition == NONE || r.scope.as_deref() == Some(scope))
-        .filter_map(|r| r.delay_steps)
+/// (delay, mean speed kept, CI half-width) of `controller` on `scope`, over its seeds.
+fn delay_band(rows: &[WalkRow], controller: &str, scope: &str) -> Vec<(f64, f64, f64)> {
+    let per_seed: Vec<Vec<(f64, f64)>> = (trainings_of(rows, controller).into_iter())
+        .map(|t| delay_points(rows, t, scope, |m| m.speed_kept))
         .collect();
-    delays.sort_unstable();
+    let mut delays: Vec<f64> = per_seed.iter().flatten().map(|p| p.0).collect();
+    delays.sort_by(f64::total_cmp);
     delays.dedup();
-    delays
-        .into_iter()
+    (delays.into_iter())
         .map(|d| {
-            let kept: Vec<f64> = (rows.iter())
-                .filter(|r| r.controller == controller && r.delay_steps == Some(d))
-                .filter(|r| r.condition == NONE || r.scope.as_deref() == Some(scope))
-                .map(|r| r.speed_kept)
+            let kept: Vec<f64> = (per_seed.iter().flatten())
+                .filter(|p| p.0 == d)
+                .map(|p| p.1)
                 .collect();
             let (m, ci) = mean_ci95(&kept);
-            (f64::from(d), m, ci)
+            (d, m, ci)
         })
         .collect()
 }
 
 /// A cell per (condition, policy), coloured by the mean speed kept over seeds.
-fn heatmap(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), PlotError> {
+fn heatmap(rows: &[WalkRow], study: &WalkingStudy, png: &Path) -> Result<(), PlotError> {
     register_font();
     let controllers = controllers_of(rows);
     let policies: Vec<&str> = controllers.iter().map(|(_, c)| c.as_str()).collect();
@@ -989,8 +711,10 @@ fn heatmap(rows: &[StudyRow], study: &WalkingStudy, png: &Path) -> Result<(), Pl
         for (pi, &controller) in policies.iter().enumerate() {
             for (ci, name) in names.iter().enumerate() {
                 let kept: Vec<f64> = (rows.iter())
-                    .filter(|r| r.controller == controller && r.condition == *name && r.felt)
-                    .map(|r| r.speed_kept)
+                    .filter(|r| {
+                        r.key.controller == controller && r.key.condition == *name && r.key.felt
+                    })
+                    .map(|r| r.measures.speed_kept)
                     .collect();
                 let (m, _) = mean_ci95(&kept);
                 let y = (names.len() - 1 - ci) as f64;
@@ -1063,7 +787,7 @@ fn footfalls(dir: &Path, plan: &Plan) -> Result<(), PlotError> {
         let dt =
             RunConfig::load(&t.run.join(run_dir::CONFIG)).map_or(0.02, |c| 1.0 / c.sim.control_hz);
         for c in &limp {
-            let Some(run) = find_run(&Plan::eval_dir(dir, &t.name, &c.name)) else {
+            let Some(run) = find_run(&Layout::walking(dir).eval_dir(&t.name, &c.name)) else {
                 continue;
             };
             let Ok(steps): Result<EvalSteps, _> = read_eval_steps(&run, dt) else {
@@ -1080,6 +804,8 @@ fn footfalls(dir: &Path, plan: &Plan) -> Result<(), PlotError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shared::latency_knobs::LatencyConfig;
+    use shared::scenario::TerrainConfig;
 
     const FILE: &str = r#"
 name = "ws"
@@ -1122,17 +848,21 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
             }],
         };
         // `all-d2` began (its directory exists) and left no run; the others never began.
-        std::fs::create_dir_all(Plan::eval_dir(dir.path(), "tripod-1", "all-d2")).unwrap();
+        std::fs::create_dir_all(Layout::walking(dir.path()).eval_dir("tripod-1", "all-d2"))
+            .unwrap();
         let rows = rows(dir.path(), &plan);
         assert_eq!(rows.len(), plan.study.conditions.len());
-        assert!(rows.iter().all(|r| !r.measured() && r.speed_m_s.is_nan()));
-        let failed = rows.iter().find(|r| r.condition == "all-d2").unwrap();
+        assert!(
+            rows.iter()
+                .all(|r| !r.measured() && r.measures.speed_m_s.is_nan())
+        );
+        let failed = rows.iter().find(|r| r.key.condition == "all-d2").unwrap();
         let error = failed.error.as_deref().unwrap();
         assert!(error.contains("failed before it began") && error.contains("all-d2.log"));
         assert!(rows[0].error.as_deref().unwrap().starts_with("not run"));
         let section = unmeasured_section(&rows);
         assert!(section.contains("(7 of 7)") && section.contains("tripod-1 under all-d2: no run"));
-        assert_eq!(unmeasured_section::<StudyRow>(&[]), "");
+        assert_eq!(unmeasured_section::<Walk>(&[]), "");
     }
 
     #[test]
@@ -1154,7 +884,7 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         assert_eq!(s.eval_episodes, 3);
         assert_eq!(load(FILE, true).unwrap().eval_episodes, 1);
         assert_eq!(s.conditions[6].family, "rough-2cm");
-        let toml = s.conditions[5].overrides_toml().unwrap();
+        let toml = s.conditions[5].overrides_toml(WORLD).unwrap();
         assert!(
             toml.contains("[faults.L1]") && toml.contains("mode = \"limp\""),
             "{toml}"
@@ -1172,9 +902,9 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
             latency: s.conditions[1].latency.clone().unwrap(),
             ..RunConfig::default()
         };
-        let limp = s.conditions[5].apply(&trained).unwrap();
+        let limp = s.conditions[5].apply(&trained, WORLD).unwrap();
         assert_eq!(limp.latency, LatencyConfig::default());
-        let applied = s.conditions[1].apply(&RunConfig::default()).unwrap();
+        let applied = s.conditions[1].apply(&RunConfig::default(), WORLD).unwrap();
         let l1 = applied.latency.leg(shared::Leg::L1);
         assert_eq!(l1.command_delay, shared::latency_knobs::Delay::Steps(1));
     }
@@ -1234,27 +964,32 @@ terrain = { kind = "heightfield", amplitude_m = 0.02 }
         assert_eq!(breaking_delay(&[(0.0, 0.4)], 0.5), Some(0.0));
     }
 
-    fn row(policy: PolicyKind, seed: u64, condition: &str, kept: f64, felt: bool) -> StudyRow {
-        StudyRow {
-            policy,
-            controller: policy.to_string(),
-            seed,
-            training: format!("{policy}-{seed}"),
-            condition: condition.into(),
-            family: "latency".into(),
-            scope: None,
-            delay_steps: None,
-            speed_m_s: 0.3 * kept,
-            walked_speed_m_s: 0.3 * kept,
-            speed_kept: kept,
-            felt,
-            falls: 0,
-            falls_per_min: 0.0,
-            lateral_drift_fraction: 0.0,
-            height_ok_fraction: 1.0,
-            swing_fraction_min: 0.3,
-            swing_fraction_max: 0.4,
-            seconds: 60.0,
+    fn row(policy: PolicyKind, seed: u64, condition: &str, kept: f64, felt: bool) -> WalkRow {
+        WalkRow {
+            key: super::super::Key {
+                policy,
+                controller: policy.to_string(),
+                seed,
+                training: format!("{policy}-{seed}"),
+                condition: condition.into(),
+                family: "latency".into(),
+                scope: None,
+                delay_steps: None,
+                real_time: false,
+                felt,
+            },
+            measures: Walk {
+                speed_m_s: 0.3 * kept,
+                walked_speed_m_s: 0.3 * kept,
+                speed_kept: kept,
+                falls: 0,
+                falls_per_min: 0.0,
+                lateral_drift_fraction: 0.0,
+                height_ok_fraction: 1.0,
+                swing_fraction_min: 0.3,
+                swing_fraction_max: 0.4,
+                seconds: 60.0,
+            },
             error: None,
         }
     }
