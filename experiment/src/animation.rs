@@ -369,7 +369,9 @@ fn frame<DB: DrawingBackend>(
     }
     let text = format!(
         "{caption}  t {:.2} s  height {:.3} m  vx {:+.2} m/s",
-        s.sim_time, s.torso_position[2], s.torso_linear_velocity[0]
+        s.sim_time.secs(),
+        s.torso_position[2],
+        s.torso_linear_velocity[0]
     );
     area.draw(&Text::new(
         text,

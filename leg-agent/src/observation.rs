@@ -109,7 +109,7 @@ pub fn observe(
     velocity.copy_from_slice(&state.joint_velocity[j..j + JOINTS_PER_LEG]);
     torque.copy_from_slice(&state.joint_torque[j..j + JOINTS_PER_LEG]);
     Observation {
-        time: state.sim_time as f32,
+        time: state.sim_time.secs() as f32,
         joint_angle: angle,
         joint_velocity: velocity,
         joint_torque: torque,

@@ -1,8 +1,9 @@
 //! The dead-man: when no complete set of the six legs' commands has come for
 //! `hardware.command_timeout_ms`, the servos hold where they are; after as long again, torque
-//! goes off. Pure logic on a clock given to it (ns), so that the rule is tested without time
+//! goes off. Pure logic on a clock given to it, so that the rule is tested without time
 //! passing.
 
+use shared::clock::Monotonic;
 use shared::{LEG_COUNT, Leg};
 
 /// What the servos are to do now.
@@ -24,7 +25,7 @@ pub struct DeadMan {
     /// The newest step every leg has sent a command for.
     complete: Option<u64>,
     /// When the last set became complete (or the watch began).
-    since_ns: u64,
+    since: Monotonic,
 }
 
 impl DeadMan {
@@ -33,19 +34,19 @@ impl DeadMan {
             timeout_ns: timeout_ms * 1_000_000,
             newest: [None; LEG_COUNT],
             complete: None,
-            since_ns: 0,
+            since: Monotonic::ZERO,
         }
     }
 
-    /// An episode begins at `now_ns`: the legs have a timeout to send their first commands.
-    pub fn start(&mut self, now_ns: u64) {
+    /// An episode begins at `now`: the legs have a timeout to send their first commands.
+    pub fn start(&mut self, now: Monotonic) {
         self.newest = [None; LEG_COUNT];
         self.complete = None;
-        self.since_ns = now_ns;
+        self.since = now;
     }
 
-    /// Leg `leg` sent its command of `step` at `now_ns`.
-    pub fn command(&mut self, leg: usize, step: u64, now_ns: u64) {
+    /// Leg `leg`'s command of `step` came at `now`.
+    pub fn command(&mut self, leg: usize, step: u64, now: Monotonic) {
         let Some(slot) = self.newest.get_mut(leg) else {
             return;
         };
@@ -58,12 +59,12 @@ impl DeadMan {
             && self.complete.is_none_or(|done| c > done)
         {
             self.complete = Some(c);
-            self.since_ns = now_ns;
+            self.since = now;
         }
     }
 
-    pub fn check(&self, now_ns: u64) -> Verdict {
-        let quiet = now_ns.saturating_sub(self.since_ns);
+    pub fn check(&self, now: Monotonic) -> Verdict {
+        let quiet = now.since(self.since);
         if quiet > 2 * self.timeout_ns {
             Verdict::TorqueOff
         } else if quiet > self.timeout_ns {
@@ -86,8 +87,8 @@ impl DeadMan {
     }
 
     /// How long no complete set has come, ms.
-    pub fn quiet_ms(&self, now_ns: u64) -> f64 {
-        now_ns.saturating_sub(self.since_ns) as f64 / 1e6
+    pub fn quiet_ms(&self, now: Monotonic) -> f64 {
+        now.since(self.since) as f64 / 1e6
     }
 }
 
@@ -95,31 +96,34 @@ impl DeadMan {
 mod tests {
     use super::*;
 
-    const MS: u64 = 1_000_000;
+    /// `ms` milliseconds on the clock.
+    fn ms(ms: u64) -> Monotonic {
+        Monotonic::from_ns(ms * 1_000_000)
+    }
 
     #[test]
     fn a_silent_leg_holds_the_robot_then_turns_torque_off() {
         let mut d = DeadMan::new(100);
-        d.start(0);
-        assert_eq!(d.check(90 * MS), Verdict::Follow);
+        d.start(Monotonic::ZERO);
+        assert_eq!(d.check(ms(90)), Verdict::Follow);
         for leg in 0..LEG_COUNT {
-            d.command(leg, 0, 50 * MS);
+            d.command(leg, 0, ms(50));
         }
         assert_eq!(
-            d.check(140 * MS),
+            d.check(ms(140)),
             Verdict::Follow,
             "the set of step 0 came at 50 ms"
         );
         // Step 1 from five legs only: L3 is silent.
         for leg in [0, 1, 3, 4, 5] {
-            d.command(leg, 1, 60 * MS);
+            d.command(leg, 1, ms(60));
         }
-        assert_eq!(d.check(151 * MS), Verdict::Hold);
+        assert_eq!(d.check(ms(151)), Verdict::Hold);
         assert_eq!(d.silent(), vec!["L3"]);
-        assert_eq!(d.check(251 * MS), Verdict::TorqueOff);
-        d.command(2, 1, 252 * MS);
+        assert_eq!(d.check(ms(251)), Verdict::TorqueOff);
+        d.command(2, 1, ms(252));
         assert_eq!(
-            d.check(253 * MS),
+            d.check(ms(253)),
             Verdict::Follow,
             "the set is complete again"
         );
@@ -129,10 +133,10 @@ mod tests {
     #[test]
     fn nothing_at_all_after_the_start_is_caught_too() {
         let mut d = DeadMan::new(10);
-        d.start(5 * MS);
-        assert_eq!(d.check(16 * MS), Verdict::Hold);
-        assert_eq!(d.check(26 * MS), Verdict::TorqueOff);
+        d.start(ms(5));
+        assert_eq!(d.check(ms(16)), Verdict::Hold);
+        assert_eq!(d.check(ms(26)), Verdict::TorqueOff);
         assert_eq!(d.silent().len(), 6);
-        d.command(9, 0, 0); // no such leg: ignored
+        d.command(9, 0, Monotonic::ZERO); // no such leg: ignored
     }
 }

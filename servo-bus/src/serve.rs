@@ -16,7 +16,7 @@ use bus::liveness::Watch;
 use bus::{Bus, SimPorts, Wake, wait_until};
 use iceoryx2::prelude::*;
 use shared::RunConfig;
-use shared::clock::monotonic_ns;
+use shared::clock::{Monotonic, SimTime};
 use shared::latency::LatencyStats;
 use shared::messages::{BodyState, StepEnd, estimated};
 use shared::run_config::WaitStrategy;
@@ -121,9 +121,9 @@ struct Run<'a> {
     written: bool,
     /// How long their SYNC_WRITE took, ns.
     write_ns: u64,
-    episode_start_ns: u64,
-    /// When the state of `step` went out, ns.
-    published_ns: u64,
+    episode_start: Monotonic,
+    /// When the state of `step` went out.
+    published: Monotonic,
     bus_time: LatencyStats,
     state_to_command: LatencyStats,
     report: Report,
@@ -146,8 +146,8 @@ impl<'a> Run<'a> {
             held: false,
             written: false,
             write_ns: 0,
-            episode_start_ns: 0,
-            published_ns: 0,
+            episode_start: Monotonic::ZERO,
+            published: Monotonic::ZERO,
             bus_time: LatencyStats::new(),
             state_to_command: LatencyStats::new(),
             report: Report {
@@ -167,16 +167,16 @@ impl<'a> Run<'a> {
         let period = Duration::from_secs_f64(1.0 / self.config.sim.control_hz);
         let period_ns = period.as_nanos() as u64;
         self.begin_episode(ports, servos)?;
-        let mut next = monotonic_ns() + period_ns;
+        let mut next = Monotonic::now().plus_ns(period_ns);
         loop {
             let wake = wait_until(
                 waitset,
                 WaitStrategy::Block,
                 Duration::ZERO,
-                Duration::from_nanos(next.saturating_sub(monotonic_ns())),
+                Duration::from_nanos(next.since(Monotonic::now())),
                 || {
                     self.pump(ports)?;
-                    Ok::<_, anyhow::Error>(monotonic_ns() >= next || self.answered())
+                    Ok::<_, anyhow::Error>(Monotonic::now() >= next || self.answered())
                 },
                 || ports.drain(),
             )?;
@@ -187,14 +187,14 @@ impl<'a> Run<'a> {
             {
                 return Ok(());
             }
-            if monotonic_ns() < next {
+            if Monotonic::now() < next {
                 // Every leg has answered the state: its commands go out now.
                 if self.answered() && !self.ended {
                     self.write(servos)?;
                 }
                 continue;
             }
-            next += period_ns;
+            next = next.plus_ns(period_ns);
             if self.step >= self.config.episode_steps && !self.ended {
                 // The state of step `episode_steps` is the episode's last (the coordinator
                 // ends it at time-up): the robot holds its goals and publishes nothing past it
@@ -217,7 +217,7 @@ impl<'a> Run<'a> {
                 let pose = robot::pose::joint_angles(self.config.episode.initial_pose);
                 servos.move_to(&pose, h.pose_speed)?;
                 self.begin_episode(ports, servos)?;
-                next = monotonic_ns() + period_ns;
+                next = Monotonic::now().plus_ns(period_ns);
                 continue;
             }
             self.control_step(ports, servos)?;
@@ -241,8 +241,8 @@ impl<'a> Run<'a> {
         self.newest = [None; LEG_COUNT];
         self.goals = robot::pose::joint_angles(self.config.episode.initial_pose);
         self.estimator.reset();
-        let now = monotonic_ns();
-        self.episode_start_ns = now;
+        let now = Monotonic::now();
+        self.episode_start = now;
         self.deadman.start(now);
         let readings = *servos.read()?;
         self.publish(ports, &readings)
@@ -255,12 +255,12 @@ impl<'a> Run<'a> {
             if c.episode != self.episode || leg >= LEG_COUNT {
                 continue;
             }
-            let now = monotonic_ns();
+            let now = Monotonic::now();
             if self.newest[leg].is_none_or(|(s, _)| c.stamp.step >= s) {
                 self.newest[leg] = Some((c.stamp.step, c.command));
             }
             self.deadman.command(leg, c.stamp.step, now);
-            self.state.command_latency_us[leg] = now.saturating_sub(c.stamp.sent.ns()) as f32 / 1e3;
+            self.state.command_latency_us[leg] = now.since(c.stamp.sent) as f32 / 1e3;
         }
         while let Some(info) = ports.infos.receive()? {
             if info.episode != self.episode {
@@ -277,7 +277,7 @@ impl<'a> Run<'a> {
     /// One control period: the dead-man's word, the goals out (if they have not gone out as
     /// soon as the last leg answered), the servos read, the state out.
     fn control_step(&mut self, ports: &SimPorts, servos: &mut ServoSet) -> Result<()> {
-        let now = monotonic_ns();
+        let now = Monotonic::now();
         match self.deadman.check(now) {
             Verdict::TorqueOff => {
                 servos.torque_off()?;
@@ -306,9 +306,9 @@ impl<'a> Run<'a> {
         if !self.written && !self.held {
             self.write(servos)?;
         }
-        let start = monotonic_ns();
+        let start = Monotonic::now();
         let readings = *servos.read()?;
-        let read_ns = monotonic_ns().saturating_sub(start);
+        let read_ns = Monotonic::now().since(start);
         self.bus_time.record(read_ns + self.write_ns);
         self.report.steps += 1;
         self.step += 1;
@@ -331,12 +331,12 @@ impl<'a> Run<'a> {
             }
         }
         let answered = self.answered();
-        let start = monotonic_ns();
+        let start = Monotonic::now();
         servos.write_goals(&self.goals)?;
-        let end = monotonic_ns();
-        self.write_ns = end.saturating_sub(start);
+        let end = Monotonic::now();
+        self.write_ns = end.since(start);
         if answered {
-            (self.state_to_command).record(end.saturating_sub(self.published_ns));
+            (self.state_to_command).record(end.since(self.published));
         }
         self.written = true;
         Ok(())
@@ -345,9 +345,9 @@ impl<'a> Run<'a> {
     fn publish(&mut self, ports: &SimPorts, r: &Readings) -> Result<()> {
         let e = self.estimator.update_with(&r.angle, &r.load, r.imu);
         self.fill(r, &e);
-        let now = monotonic_ns();
-        self.state.stamp.sent = shared::clock::Monotonic::from_ns(now);
-        self.published_ns = now;
+        let now = Monotonic::now();
+        self.state.stamp.sent = now;
+        self.published = now;
         ports.state_tx.send(self.state)?;
         self.state.seq += 1;
         Ok(())
@@ -357,7 +357,8 @@ impl<'a> Run<'a> {
         let s = &mut self.state;
         s.stamp.step = self.step;
         s.episode = self.episode;
-        s.sim_time = monotonic_ns().saturating_sub(self.episode_start_ns) as f64 / 1e9;
+        // The robot's own clock since its episode began.
+        s.sim_time = SimTime::from_secs(Monotonic::now().since(self.episode_start) as f64 / 1e9);
         s.joint_angle = r.angle;
         s.joint_velocity = r.speed;
         let stall = self.config.sim.servo.stall_torque;

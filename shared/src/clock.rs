@@ -1,6 +1,6 @@
 //! The system-wide monotonic clock, so that a timestamp taken in one process can be compared
 //! with one taken in another (`std::time::Instant` cannot be sent between processes), and the
-//! one type its times have: [`Monotonic`].
+//! one type its times have: [`Monotonic`]. The simulated clock's time is a [`SimTime`].
 
 #[cfg(feature = "bus")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -59,6 +59,34 @@ impl Monotonic {
     }
 }
 
+/// A time on the simulated clock: seconds since the episode's reset (the robot's own clock
+/// since its episode began, on the real robot). Never compared with a [`Monotonic`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, PartialOrd, Serialize, Deserialize)]
+#[cfg_attr(feature = "bus", derive(ZeroCopySend), type_name("hexapod::SimTime"))]
+#[serde(transparent)]
+#[repr(C)]
+pub struct SimTime {
+    s: f64,
+}
+
+impl SimTime {
+    /// The episode's reset.
+    pub const ZERO: SimTime = SimTime { s: 0.0 };
+
+    pub const fn from_secs(s: f64) -> SimTime {
+        SimTime { s }
+    }
+
+    pub const fn secs(self) -> f64 {
+        self.s
+    }
+
+    /// This time `dt` seconds later.
+    pub fn plus_secs(self, dt: f64) -> SimTime {
+        SimTime { s: self.s + dt }
+    }
+}
+
 /// `CLOCK_MONOTONIC` in nanoseconds.
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
@@ -72,7 +100,7 @@ pub fn monotonic_ns() -> u64 {
 
 #[cfg(test)]
 mod tests {
-    use super::Monotonic;
+    use super::{Monotonic, SimTime};
 
     #[test]
     fn monotonic_time_does_not_go_back() {
@@ -92,11 +120,18 @@ mod tests {
     }
 
     #[test]
-    fn a_time_is_written_as_its_nanoseconds() {
+    fn a_time_is_written_as_its_nanoseconds_or_its_seconds() {
         let t = Monotonic::from_ns(42);
         assert_eq!(
             postcard::to_stdvec(&t).unwrap(),
             postcard::to_stdvec(&42u64).unwrap()
         );
+        let s = SimTime::from_secs(0.25).plus_secs(0.5);
+        assert_eq!(s.secs(), 0.75);
+        assert_eq!(
+            postcard::to_stdvec(&s).unwrap(),
+            postcard::to_stdvec(&0.75f64).unwrap()
+        );
+        assert_eq!(serde_json::to_string(&s).unwrap(), "0.75");
     }
 }

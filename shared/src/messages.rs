@@ -6,7 +6,7 @@
 //! behaviour); each has an enum here with `code()` and `TryFrom<u8>`, and an unknown code is an
 //! [`UnknownCode`] error naming the message and field.
 
-use crate::clock::Monotonic;
+use crate::clock::{Monotonic, SimTime};
 use crate::topology::{JOINTS_PER_LEG, LEG_COUNT, Leg, NUM_JOINTS};
 #[cfg(feature = "bus")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -85,7 +85,7 @@ pub struct BodyState {
     /// Episode number since the simulator started.
     pub episode: u64,
     /// Simulated seconds since the episode's reset.
-    pub sim_time: f64,
+    pub sim_time: SimTime,
     pub joint_angle: [f32; NUM_JOINTS],
     pub joint_velocity: [f32; NUM_JOINTS],
     pub joint_torque: [f32; NUM_JOINTS],

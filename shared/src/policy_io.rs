@@ -260,7 +260,7 @@ impl Posing {
             out[n] = state.torso_rpy[2];
             n += 1;
         }
-        if let Some(clock) = self.clock_features(state.sim_time as f32, 0.0) {
+        if let Some(clock) = self.clock_features(state.sim_time.secs() as f32, 0.0) {
             out[n..n + 2].copy_from_slice(&clock);
             n += 2;
         }

@@ -8,6 +8,7 @@
 //! and in time, deadline misses (the command answering step k had not acted when step k ended),
 //! drops, commands overtaken by newer ones, and the rate of new commands.
 
+use shared::clock::Monotonic;
 use shared::delay_line::DelayLine;
 use shared::latency::{LatencyStats, LegCommandReport, StepHistogram};
 use shared::latency_knobs::{Delay, LegKnobs, Stream, draw};
@@ -46,11 +47,23 @@ impl LegStats {
     }
 }
 
+/// A leg's command as it arrived: the step it answers, its values, when its leg sent it and
+/// how long it took to arrive.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Arrival {
+    pub episode: u64,
+    pub step: u64,
+    pub command: [f32; JOINTS_PER_LEG],
+    pub sent: Monotonic,
+    /// Send → receive, ns.
+    pub latency_ns: u64,
+}
+
 /// A command on its way: the values and when its leg sent it.
 #[derive(Clone, Copy)]
 struct InFlight {
     command: [f32; JOINTS_PER_LEG],
-    sent_ns: u64,
+    sent: Monotonic,
 }
 
 pub struct CommandPath {
@@ -96,17 +109,15 @@ impl CommandPath {
         self.applied_origin = [None; LEG_COUNT];
     }
 
-    /// A leg's command answering step `step` of `episode` arrived when the episode's physics
-    /// step `now` was next: dropped, or queued until its delay has passed. `latency_ns` is
-    /// its transport time (send → receive).
-    pub fn offer(
-        &mut self,
-        leg: usize,
-        (episode, step): (u64, u64),
-        now: u64,
-        command: &[f32; JOINTS_PER_LEG],
-        (sent_ns, latency_ns): (u64, u64),
-    ) {
+    /// `leg`'s command arrived when the episode's physics step `now` was next: dropped, or
+    /// queued until its delay has passed.
+    pub fn offer(&mut self, leg: usize, arrival: &Arrival, now: u64) {
+        let Arrival {
+            episode,
+            step,
+            latency_ns,
+            ..
+        } = *arrival;
         let knobs = self.knobs[leg];
         let stats = &mut self.stats[leg];
         stats.received += 1;
@@ -129,16 +140,16 @@ impl CommandPath {
         let delay = u64::from(knobs.command_delay.physics_steps(u, substeps, self.dt))
             + u64::from(Delay::Ms(knobs.bus_ms).physics_steps(0.0, substeps, self.dt));
         let value = InFlight {
-            command: *command,
-            sent_ns,
+            command: arrival.command,
+            sent: arrival.sent,
         };
         self.lines[leg].push(step, now + delay, value);
     }
 
     /// Physics step `now` of the episode is next: every leg whose newest due command is new
-    /// switches to it. `now_ns` is the wall clock (real time), or 0 in lockstep, where a
+    /// switches to it. `wall` is the wall clock (real time), or none in lockstep, where a
     /// command's age is counted in simulated time. True when any joint's command changed.
-    pub fn at_physics_step(&mut self, now: u64, now_ns: u64) -> bool {
+    pub fn at_physics_step(&mut self, now: u64, wall: Option<Monotonic>) -> bool {
         let mut changed = false;
         let step = now / self.substeps;
         for leg in 0..LEG_COUNT {
@@ -149,11 +160,12 @@ impl CommandPath {
             stats.superseded += u64::from(due.superseded);
             stats.applied += 1;
             stats.age_steps.record(step.saturating_sub(due.origin));
-            let age_ns = if now_ns == 0 {
-                let physics = now.saturating_sub(due.origin * self.substeps);
-                (physics as f64 * self.dt * 1e9) as u64
-            } else {
-                now_ns.saturating_sub(due.value.sent_ns)
+            let age_ns = match wall {
+                None => {
+                    let physics = now.saturating_sub(due.origin * self.substeps);
+                    (physics as f64 * self.dt * 1e9) as u64
+                }
+                Some(wall) => wall.since(due.value.sent),
             };
             stats.age.record(age_ns);
             let joints = &mut self.applied[leg * JOINTS_PER_LEG..(leg + 1) * JOINTS_PER_LEG];
@@ -230,6 +242,17 @@ impl CommandPath {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A command answering step `step` of episode 0, all joints at `value`, sent at 0.
+    fn arrival(step: u64, value: f32, latency_ns: u64) -> Arrival {
+        Arrival {
+            episode: 0,
+            step,
+            command: [value; JOINTS_PER_LEG],
+            sent: Monotonic::ZERO,
+            latency_ns,
+        }
+    }
     use shared::config::parse_toml;
     use std::path::Path;
 
@@ -247,10 +270,10 @@ mod tests {
         (0..steps)
             .map(|k| {
                 for leg in 0..LEG_COUNT {
-                    p.offer(leg, (0, k), k * s, &[k as f32; 3], (0, 1000));
+                    p.offer(leg, &arrival(k, k as f32, 1000), k * s);
                 }
                 for i in 0..s {
-                    p.at_physics_step(k * s + i, 0);
+                    p.at_physics_step(k * s + i, None);
                 }
                 p.end_control_step(k);
                 p.applied()[0]
@@ -276,19 +299,19 @@ mod tests {
     fn a_delay_in_ms_acts_within_the_step_and_the_bus_adds_its_own() {
         let mut p = path("[latency]\nbus = \"one-bus\"\n[latency.L1]\ncommand_delay_ms = 3.0\n");
         p.reset(&[0.0; NUM_JOINTS]);
-        p.offer(0, (0, 0), 0, &[1.0; 3], (0, 0));
-        p.offer(5, (0, 0), 0, &[1.0; 3], (0, 0));
+        p.offer(0, &arrival(0, 1.0, 0), 0);
+        p.offer(5, &arrival(0, 1.0, 0), 0);
         // L1: 3 ms injected + 2.17 ms of bus: from physics step 6; R3, last on the bus, at
         // 6 × 2.17 = 13.02 ms: from step 14.
         let first = |p: &mut CommandPath, j: usize| {
             (0..20).find(|&i| {
-                p.at_physics_step(i, 0);
+                p.at_physics_step(i, None);
                 p.applied()[j] == 1.0
             })
         };
         assert_eq!(first(&mut p, 0), Some(6));
         p.reset(&[0.0; NUM_JOINTS]);
-        p.offer(5, (0, 0), 0, &[1.0; 3], (0, 0));
+        p.offer(5, &arrival(0, 1.0, 0), 0);
         assert_eq!(first(&mut p, 15), Some(14));
     }
 
@@ -299,9 +322,9 @@ mod tests {
         let mut last = -1.0;
         for k in 0..200u64 {
             for leg in 0..LEG_COUNT {
-                p.offer(leg, (0, k), k * 20, &[k as f32; 3], (0, 0));
+                p.offer(leg, &arrival(k, k as f32, 0), k * 20);
             }
-            p.at_physics_step(k * 20, 0);
+            p.at_physics_step(k * 20, None);
             let r1 = p.applied()[9];
             assert!(r1 == k as f32 || r1 == last, "R1 holds {r1} at step {k}");
             last = r1;

@@ -58,6 +58,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::glamx::EulerRot;
 use rapier3d::math::{Matrix, Pose, Rotation, Vector};
 use rapier3d::prelude::*;
+use shared::clock::SimTime;
 use shared::config::Contact;
 use shared::scenario::HeightGrid;
 use shared::{
@@ -83,7 +84,7 @@ pub struct SensorState {
     /// Physics steps since the last reset.
     pub step: u64,
     /// Simulated seconds since the last reset.
-    pub time: f64,
+    pub time: SimTime,
     pub joint_angle: [f32; NUM_JOINTS],
     pub joint_velocity: [f32; NUM_JOINTS],
     /// Torque applied to each joint during the last step (motor plus gearbox damping), N·m.
@@ -339,7 +340,7 @@ impl Simulation {
         self.world.integration_parameters.dt = 0.0;
         self.world.step();
         self.world.integration_parameters.dt = self.config.dt as f32;
-        self.read_sensors(0.0);
+        self.read_sensors(SimTime::ZERO);
         let modes = self.modes;
         for (i, mode) in modes.into_iter().enumerate() {
             self.apply_mode(i, mode);
@@ -453,7 +454,7 @@ impl Simulation {
         self.update_limit_rows();
         self.world.step();
         self.sensors.step += 1;
-        self.read_sensors(self.sensors.time + dt);
+        self.read_sensors(self.sensors.time.plus_secs(dt));
         for i in 0..NUM_JOINTS {
             self.sensors.joint_torque[i] = match self.modes[i] {
                 _ if self.removed[i / JOINTS_PER_LEG] => 0.0,
@@ -512,7 +513,7 @@ impl Simulation {
         }
     }
 
-    fn read_sensors(&mut self, time: f64) {
+    fn read_sensors(&mut self, time: SimTime) {
         let s = &mut self.sensors;
         s.time = time;
         for (i, j) in self.model.joints.iter().enumerate() {

@@ -10,7 +10,7 @@
 //! physics step after it arrives (plus its injected delay), and a state is due at the end of each
 //! control period.
 
-use crate::command_path::CommandPath;
+use crate::command_path::{Arrival, CommandPath};
 use crate::sim::JointMode;
 use crate::{RobotModel, SensorState, Simulation};
 use shared::clock::Monotonic;
@@ -18,7 +18,7 @@ use shared::latency::{LatencyStats, LatencySummary, SimLatencyReport};
 use shared::messages::{BodyState, LegCommand, Stamp, StepEnd, StepInfo, UnknownCode};
 use shared::run_config::SteppingMode;
 use shared::scenario::{Fault, FaultMode};
-use shared::{ConfigError, JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig, Step};
+use shared::{ConfigError, LEG_COUNT, Leg, RunConfig, Step};
 
 /// What the simulator is told (the step's `at` is when it was received, or for a tick when it
 /// fell due).
@@ -61,16 +61,13 @@ pub enum SimError {
     BadMessage(#[from] UnknownCode),
 }
 
-/// A leg's command, with its send time and transport latency, ns.
-type Arrived = ([f32; JOINTS_PER_LEG], (u64, u64));
-
 /// Lockstep: what the simulator needs before it leaves step k of an episode, the six legs'
 /// commands and the coordinator's word on the step.
 #[derive(Clone, Debug)]
 struct Gather {
     episode: u64,
     step: u64,
-    have: [Option<Arrived>; LEG_COUNT],
+    have: [Option<Arrival>; LEG_COUNT],
     end: Option<StepEnd>,
 }
 
@@ -99,8 +96,8 @@ struct Clock {
     now: u64,
     /// The coordinator has ended the episode (acted on at the end of the control period).
     ended: bool,
-    /// When the first state went out, ns.
-    start: u64,
+    /// When the first state went out.
+    start: Monotonic,
     dt_ns: u64,
 }
 
@@ -136,17 +133,16 @@ impl Step for SimTask {
         input: &SimInput,
         out: &mut SimOutput,
     ) -> Result<(), SimError> {
-        let at_ns = at.ns();
         *out = match *input {
             SimInput::Command(command) => {
-                self.command(&command, at_ns);
-                self.advance_lockstep(at_ns)?
+                self.command(&command, at);
+                self.advance_lockstep(at)?
             }
             SimInput::StepInfo(info) => {
                 self.step_info(&info)?;
-                self.advance_lockstep(at_ns)?
+                self.advance_lockstep(at)?
             }
-            SimInput::Tick => self.tick(at_ns)?,
+            SimInput::Tick => self.tick(at)?,
         };
         Ok(())
     }
@@ -164,8 +160,8 @@ pub struct SimTask {
     step: u64,
     substeps: u64,
     mode: Mode,
-    /// When the last state went out, ns.
-    published_ns: u64,
+    /// When the last state went out.
+    published: Monotonic,
     /// Each leg's fault (`[faults.<leg>]`).
     faults: [Option<Fault>; LEG_COUNT],
     /// The coordinator said the episode under way is the run's last (`StepInfo::run_over`).
@@ -188,7 +184,7 @@ impl SimTask {
                 done: 0,
                 now: 0,
                 ended: false,
-                start: 0,
+                start: Monotonic::ZERO,
                 dt_ns: (config.sim.dt * 1e9).round() as u64,
             }),
         };
@@ -207,7 +203,7 @@ impl SimTask {
             step: 0,
             substeps: config.sim.substeps() as u64,
             mode,
-            published_ns: 0,
+            published: Monotonic::ZERO,
             faults,
             run_ends: false,
         })
@@ -217,7 +213,7 @@ impl SimTask {
     /// initial state is ready to publish.
     pub fn start(&mut self, at: Monotonic) -> Result<SimOutput, SimError> {
         if let Mode::RealTime(clock) = &mut self.mode {
-            clock.start = at.ns();
+            clock.start = at;
         }
         self.reset();
         self.prepare_state()?;
@@ -230,7 +226,7 @@ impl SimTask {
     /// Real time: whether a physics step is due at `at` (false in lockstep).
     pub fn physics_due(&self, at: Monotonic) -> bool {
         match &self.mode {
-            Mode::RealTime(c) => at.ns().saturating_sub(c.start) / c.dt_ns > c.done,
+            Mode::RealTime(c) => at.since(c.start) / c.dt_ns > c.done,
             Mode::Lockstep(_) => false,
         }
     }
@@ -240,15 +236,14 @@ impl SimTask {
         self.state.stamp.sent = sent;
         let out = self.state;
         self.state.seq += 1;
-        let sent_ns = sent.ns();
-        self.published_ns = sent_ns;
+        self.published = sent;
         if let Mode::RealTime(c) = &self.mode
             && c.done > 0
         {
-            let scheduled = c.start + c.done * c.dt_ns;
+            let scheduled = c.start.plus_ns(c.done * c.dt_ns);
             self.latencies
                 .publish_lateness
-                .record(sent_ns.saturating_sub(scheduled));
+                .record(sent.since(scheduled));
         }
         out
     }
@@ -368,8 +363,8 @@ impl SimTask {
         }
     }
 
-    /// A leg's command arrived at `at_ns`.
-    fn command(&mut self, c: &LegCommand, at_ns: u64) {
+    /// A leg's command arrived at `at`.
+    fn command(&mut self, c: &LegCommand, at: Monotonic) {
         let leg = c.leg as usize;
         let wanted = match &self.mode {
             Mode::Lockstep(g) => (c.episode, c.stamp.step) == (g.episode, g.step),
@@ -378,16 +373,19 @@ impl SimTask {
         if !wanted || leg >= LEG_COUNT {
             return; // a straggler of an earlier step, or no leg of this robot
         }
-        let latency = at_ns.saturating_sub(c.stamp.sent.ns());
-        self.latencies.command[leg].record(latency);
-        self.state.command_latency_us[leg] = latency as f32 / 1000.0;
-        let sent = (c.stamp.sent.ns(), latency);
+        let latency_ns = at.since(c.stamp.sent);
+        self.latencies.command[leg].record(latency_ns);
+        self.state.command_latency_us[leg] = latency_ns as f32 / 1000.0;
+        let arrival = Arrival {
+            episode: c.episode,
+            step: c.stamp.step,
+            command: c.command,
+            sent: c.stamp.sent,
+            latency_ns,
+        };
         match &mut self.mode {
-            Mode::Lockstep(g) => g.have[leg] = Some((c.command, sent)),
-            Mode::RealTime(clock) => {
-                let ids = (self.episode, c.stamp.step);
-                self.path.offer(leg, ids, clock.now, &c.command, sent);
-            }
+            Mode::Lockstep(g) => g.have[leg] = Some(arrival),
+            Mode::RealTime(clock) => self.path.offer(leg, &arrival, clock.now),
         }
     }
 
@@ -409,7 +407,7 @@ impl SimTask {
     }
 
     /// Lockstep: once the step's commands and info are in, steps the physics (or resets).
-    fn advance_lockstep(&mut self, at_ns: u64) -> Result<SimOutput, SimError> {
+    fn advance_lockstep(&mut self, at: Monotonic) -> Result<SimOutput, SimError> {
         let Mode::Lockstep(gather) = &self.mode else {
             return Ok(SimOutput::default());
         };
@@ -417,7 +415,7 @@ impl SimTask {
             return Ok(SimOutput::default());
         }
         let gather = gather.clone();
-        (self.latencies.round).record(at_ns.saturating_sub(self.published_ns));
+        (self.latencies.round).record(at.since(self.published));
         let mut out = SimOutput::default();
         if gather.end.is_some_and(StepEnd::ends_episode) {
             out.episode_over = true;
@@ -427,16 +425,15 @@ impl SimTask {
             }
         } else {
             for (leg, have) in gather.have.iter().enumerate() {
-                if let Some((command, sent)) = have {
-                    let ids = (gather.episode, gather.step);
-                    (self.path).offer(leg, ids, self.step * self.substeps, command, *sent);
+                if let Some(arrival) = have {
+                    (self.path).offer(leg, arrival, self.step * self.substeps);
                 }
             }
             if self.step > 0 {
                 self.start_faults(self.step);
             }
             for i in 0..self.substeps {
-                self.physics_step(self.step * self.substeps + i, 0);
+                self.physics_step(self.step * self.substeps + i, None);
             }
             out.physics_steps = self.substeps;
             self.path.end_control_step(self.step);
@@ -450,7 +447,7 @@ impl SimTask {
 
     /// Real time: one physics step; at the end of a control period, the state (or the next
     /// episode's first).
-    fn tick(&mut self, at_ns: u64) -> Result<SimOutput, SimError> {
+    fn tick(&mut self, at: Monotonic) -> Result<SimOutput, SimError> {
         let Mode::RealTime(clock) = &mut self.mode else {
             return Ok(SimOutput::default()); // lockstep keeps no clock
         };
@@ -465,7 +462,7 @@ impl SimTask {
         if period_starts && self.step > 0 {
             self.start_faults(self.step);
         }
-        self.physics_step(now, at_ns);
+        self.physics_step(now, Some(at));
         let mut out = SimOutput {
             physics_steps: 1,
             ..SimOutput::default()
@@ -499,10 +496,10 @@ impl SimTask {
         true
     }
 
-    /// Physics step `now` of the episode, with the commands due by then (`now_ns`: the wall
-    /// clock in real time, 0 in lockstep).
-    fn physics_step(&mut self, now: u64, now_ns: u64) {
-        if self.path.at_physics_step(now, now_ns) {
+    /// Physics step `now` of the episode, with the commands due by then (`wall`: the wall
+    /// clock in real time, none in lockstep).
+    fn physics_step(&mut self, now: u64, wall: Option<Monotonic>) {
+        if self.path.at_physics_step(now, wall) {
             self.sim.set_commands(self.path.applied());
         }
         let p = &self.config.perturbation;
@@ -604,6 +601,7 @@ impl PhysicsTime {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shared::JOINTS_PER_LEG;
     use shared::messages::StepEnd;
 
     fn config(mode: SteppingMode, episodes: u64) -> RunConfig {
@@ -684,7 +682,7 @@ mod tests {
         assert!(out.publish && !out.episode_over);
         let next = t.publish(Monotonic::from_ns(20));
         assert_eq!((next.episode, next.stamp.step, next.seq), (0, 1, 1));
-        assert!((next.sim_time - c.control_dt()).abs() < 1e-9);
+        assert!((next.sim_time.secs() - c.control_dt()).abs() < 1e-9);
         assert_eq!(next.command_latency_us, [1.0; LEG_COUNT]);
     }
 
@@ -701,7 +699,7 @@ mod tests {
         assert_eq!(out.physics_steps, 0, "a reset runs no physics");
         let reset = t.publish(Monotonic::ZERO);
         assert_eq!(
-            (reset.episode, reset.stamp.step, reset.sim_time),
+            (reset.episode, reset.stamp.step, reset.sim_time.secs()),
             (1, 0, 0.0)
         );
         assert_eq!(

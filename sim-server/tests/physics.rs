@@ -253,7 +253,11 @@ fn random_stall_torques_for_ten_seconds_stay_finite() {
             .chain(&x.torso_linear_velocity)
             .chain(&x.torso_angular_velocity);
         for v in values {
-            assert!(v.is_finite(), "non-finite sensor value at t = {}", x.time);
+            assert!(
+                v.is_finite(),
+                "non-finite sensor value at t = {}",
+                x.time.secs()
+            );
         }
         assert!(
             x.torso_position.iter().all(|v| v.abs() < 10.0),
@@ -268,7 +272,7 @@ fn random_stall_torques_for_ten_seconds_stay_finite() {
             );
         }
     }
-    assert!((s.sensors().time - 10.0).abs() < 1e-6);
+    assert!((s.sensors().time.secs() - 10.0).abs() < 1e-6);
 }
 
 #[test]

@@ -301,7 +301,7 @@ pub fn write_rrd(
     let mut torso_path = Vec::with_capacity(episode.states.len());
     for s in &episode.states {
         rec.set_time_sequence("step", s.seq as i64);
-        rec.set_duration_secs("sim_time", s.sim_time);
+        rec.set_duration_secs("sim_time", s.sim_time.secs());
         log_scene(&rec, &model, s, &mut torso_path)?;
         log_series(&rec, s, episode.infos.get(&s.stamp.step), &names)?;
     }

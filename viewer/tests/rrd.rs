@@ -25,7 +25,7 @@ fn recorded_run_of(dir: &Path, config: &RunConfig) {
                 stamp: Stamp::unsent(step),
                 seq,
                 episode,
-                sim_time: step as f64 * 0.02,
+                sim_time: shared::clock::SimTime::from_secs(step as f64 * 0.02),
                 torso_position: [0.001 * step as f32, 0.0, 0.1],
                 torso_quaternion: [0.0, 0.0, 0.0, 1.0],
                 // No command has acted yet in any of these states.

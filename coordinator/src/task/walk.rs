@@ -144,7 +144,7 @@ pub fn gait_terms(
     if config.gait_weight == 0.0 {
         return [0.0; LEG_COUNT];
     }
-    let t = state.sim_time as f32 / period;
+    let t = state.sim_time.secs() as f32 / period;
     std::array::from_fn(|leg| {
         let swing = (t + phase[leg]).rem_euclid(1.0) < config.swing_share;
         let lifted = state.foot_contact[leg] == 0;
@@ -159,6 +159,7 @@ pub fn gait_terms(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shared::clock::SimTime;
     use shared::run_config::TaskKind;
 
     /// The walk of `config` at 50 Hz, with AX-12A servos and a 1 s gait period.
@@ -353,7 +354,7 @@ mod tests {
         let phase = shared::policy::phase_offsets();
         // 0.1 s into a 0.5 s cycle: the first tripod (offset 0) swings, the second stands.
         let mut state = BodyState {
-            sim_time: 0.1,
+            sim_time: SimTime::from_secs(0.1),
             foot_contact: [0, 1, 0, 1, 0, 1], // L1, L3, R2 lifted (L2, R1, R3 down)
             ..BodyState::default()
         };
@@ -365,7 +366,7 @@ mod tests {
             [0.0, 0.2, 0.0, 0.2, 0.0, 0.2]
         );
         // Half a cycle later the roles swap.
-        state.sim_time = 0.35;
+        state.sim_time = SimTime::from_secs(0.35);
         assert_eq!(
             gait_terms(&c, 0.5, &phase, &state),
             [0.2, 0.0, 0.2, 0.0, 0.2, 0.0]
