@@ -81,14 +81,14 @@ impl<T: Wire> Export<T> {
     }
 
     /// Moves what arrived from local processes into `batch` (if any: a topic only watched
-    /// is not forwarded); the number of messages seen. `shift`: ns to add to send times,
-    /// onto the coordinator host's clock.
+    /// is not forwarded); the number of messages seen.
     fn collect(
         &self,
-        (own, shift): (&[PublisherId], i64),
+        origin: Origin,
         mut batch: Option<&mut Batch>,
         mut seen: impl FnMut(&T),
     ) -> Result<usize> {
+        let Origin { own, shift } = origin;
         let mut n = 0;
         while let Some(s) = self.rx.receive()? {
             n += 1;
@@ -105,11 +105,20 @@ impl<T: Wire> Export<T> {
     }
 }
 
+/// Which samples go out and how their times move: those of local processes, not the bridge's
+/// own publishers (`own`, which republish what came in), their send times `shift` ns onto the
+/// coordinator host's clock.
+#[derive(Clone, Copy)]
+struct Origin<'a> {
+    own: &'a [PublisherId],
+    shift: i64,
+}
+
 /// An exported topic, whatever its payload.
 trait Exported {
     fn topic(&self) -> Topic;
     /// Moves what arrived from local processes into `batch`; the number of messages seen.
-    fn forward(&self, own: (&[PublisherId], i64), batch: &mut Batch) -> Result<usize>;
+    fn forward(&self, origin: Origin, batch: &mut Batch) -> Result<usize>;
     /// Local publishers on the topic (the bridge's own among them where it imports it).
     fn publishers(&self) -> usize;
 }
@@ -119,8 +128,8 @@ impl<T: Wire> Exported for Export<T> {
         T::TOPIC
     }
 
-    fn forward(&self, own: (&[PublisherId], i64), batch: &mut Batch) -> Result<usize> {
-        self.collect(own, Some(batch), |_| {})
+    fn forward(&self, origin: Origin, batch: &mut Batch) -> Result<usize> {
+        self.collect(origin, Some(batch), |_| {})
     }
 
     fn publishers(&self) -> usize {
@@ -150,6 +159,14 @@ impl Exports {
             export_control: part.exports.contains(&Topic::Control),
         })
     }
+}
+
+/// What the bridge waits on: a waitset with the listeners attached to it (drained after each
+/// wake-up).
+#[derive(Clone, Copy)]
+pub struct Wait<'a> {
+    pub waitset: &'a WaitSet<ipc::Service>,
+    pub listeners: &'a [Listener<ipc::Service>],
 }
 
 /// The bridge's two halves on the local bus.
@@ -197,7 +214,7 @@ impl Forwarder {
             std::thread::Builder::new()
                 .name("inbound".into())
                 .spawn(move || {
-                    inbound(&instance, &imports, inbox, ids_tx, (&done, &error, &offset))
+                    inbound(&instance, &imports, inbox, ids_tx, &done, &error, &offset)
                 })?
         };
         let own = ids_rx
@@ -238,12 +255,9 @@ impl Forwarder {
         std::mem::take(&mut self.listeners)
     }
 
-    /// Waits in `waitset` (at most [`bus::MAX_BLOCK`]), then sends what came, in order.
-    pub fn step(
-        &mut self,
-        (waitset, listeners): (&WaitSet<ipc::Service>, &[Listener<ipc::Service>]),
-        link: &Link,
-    ) -> Result<Forwarded> {
+    /// Waits (at most [`bus::MAX_BLOCK`]), then sends what came, in order.
+    pub fn step(&mut self, wait: Wait, link: &Link) -> Result<Forwarded> {
+        let Wait { waitset, listeners } = wait;
         if let Some(e) = self.inbound_error.lock().expect("not poisoned").take() {
             bail!("publishing what the other parts sent: {e}");
         }
@@ -265,14 +279,18 @@ impl Forwarder {
     /// One pass over every subscriber; the number of messages seen.
     fn collect(&mut self) -> Result<usize> {
         let shift = self.clock_offset.load(Ordering::Relaxed);
-        let (e, own, batch) = (&self.exports, (&self.own[..], shift), &mut self.batch);
+        let (e, batch) = (&self.exports, &mut self.batch);
+        let origin = Origin {
+            own: &self.own,
+            shift,
+        };
         let mut n = 0;
         for x in &e.topics {
-            n += x.forward(own, batch)?;
+            n += x.forward(origin, batch)?;
         }
         let mut stop = false;
         let forward = e.export_control.then_some(batch);
-        n += e.control.collect(own, forward, |c| {
+        n += e.control.collect(origin, forward, |c| {
             stop |= ControlCommand::try_from(c.command) == Ok(ControlCommand::Stop);
         })?;
         self.stopped |= stop;
@@ -358,7 +376,9 @@ fn inbound(
     topics: &[Topic],
     inbox: Receiver<Incoming>,
     ids: IdsTx,
-    (done, error, offset): (&AtomicBool, &Mutex<Option<String>>, &AtomicI64),
+    done: &AtomicBool,
+    error: &Mutex<Option<String>>,
+    offset: &AtomicI64,
 ) {
     let bus = Bus::new(instance, "bridge-in").map_err(anyhow::Error::from);
     let imports = bus.and_then(|bus| Ok((open_imports(&bus, topics)?, bus)));

@@ -108,27 +108,23 @@ fn run(cli: &Cli) -> Result<()> {
         .iter()
         .map(|l| waitset.attach_notification(l))
         .collect::<Result<Vec<_>, _>>()?;
-    let watched = watch(
-        &part,
-        &config,
-        (&link, &mut forward, &mut handovers),
-        (&waitset, &listeners),
-    );
+    let wait = forward::Wait {
+        waitset: &waitset,
+        listeners: &listeners,
+    };
+    let watched = watch(&part, &config, &link, &mut forward, &mut handovers, wait);
     ctl_done.store(true, std::sync::atomic::Ordering::Relaxed);
     watched
 }
-
-type Wait<'a> = (
-    &'a WaitSet<ipc::Service>,
-    &'a [iceoryx2::port::listener::Listener<ipc::Service>],
-);
 
 /// Forwards until the run is over, watching the other parts.
 fn watch(
     part: &Part,
     config: &RunConfig,
-    (link, forward, handovers): (&Link, &mut forward::Forwarder, &mut handover::Handovers),
-    wait: Wait,
+    link: &Link,
+    forward: &mut forward::Forwarder,
+    handovers: &mut handover::Handovers,
+    wait: forward::Wait,
 ) -> Result<()> {
     let join_timeout = std::time::Duration::from_secs_f64(config.network.join_timeout_s);
     let started = std::time::Instant::now();

@@ -322,9 +322,11 @@ impl Scene {
 /// One frame: the ground, the shadows, the robot far to near, the feet, a caption.
 fn frame<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    (model, scene): (&RobotModel, &Scene),
+    model: &RobotModel,
+    scene: &Scene,
     s: &BodyState,
-    (o, caption): (&Options, &str),
+    o: &Options,
+    caption: &str,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     area.fill(&RGBColor(244, 245, 240))?;
     let [tx, ty, _] = s.torso_position;
@@ -415,7 +417,7 @@ pub fn animate(
     let mut frames = 0;
     let shown = o.steps.unwrap_or(usize::MAX).saturating_add(1);
     for s in episode.states.iter().take(shown).step_by(every) {
-        frame(&root, (&model, &scene), s, (o, &caption)).map_err(|e| draw_error(&e))?;
+        frame(&root, &model, &scene, s, o, &caption).map_err(|e| draw_error(&e))?;
         root.present().map_err(|e| draw_error(&e))?;
         frames += 1;
     }
@@ -465,7 +467,7 @@ mod tests {
         {
             let area =
                 BitMapBackend::with_buffer(&mut buf, (o.width, o.height)).into_drawing_area();
-            frame(&area, (&model, &scene), &s, (&o, "test")).unwrap();
+            frame(&area, &model, &scene, &s, &o, "test").unwrap();
             area.present().unwrap();
         }
         buf

@@ -184,15 +184,21 @@ pub struct Experiment {
     pub study: Option<crate::study::latency::LatencyStudy>,
 }
 
+/// What every training of an experiment runs for: the file's counts, or its `[quick]` ones.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Counts {
+    episodes: u64,
+    episode_steps: u64,
+    /// A step budget replacing the base's.
+    total_steps: Option<u64>,
+    /// A wall-clock budget replacing the base's.
+    wall_budget_s: Option<f64>,
+    quick: bool,
+}
+
 impl TrainingFile {
     /// The training's run configuration: the base with this entry's name, seed and policy.
-    fn resolve(
-        &self,
-        base: &RunConfig,
-        (episodes, steps, budget): (u64, u64, Option<u64>),
-        wall_budget: Option<f64>,
-        quick: bool,
-    ) -> Result<Training, Invalid> {
+    fn resolve(&self, base: &RunConfig, counts: Counts) -> Result<Training, Invalid> {
         if !valid_name(&self.name) {
             return Err("a name of letters, digits, - and _ is needed".into());
         }
@@ -203,14 +209,14 @@ impl TrainingFile {
         let mut config = base.clone();
         config.name = self.name.clone();
         config.seed = self.seed;
-        config.episodes = episodes;
-        config.episode_steps = steps;
+        config.episodes = counts.episodes;
+        config.episode_steps = counts.episode_steps;
         config.progress_every = 1;
         config.controller.policy = policy;
-        if let Some(budget) = budget {
+        if let Some(budget) = counts.total_steps {
             config.total_steps = budget;
         }
-        if let Some(seconds) = wall_budget {
+        if let Some(seconds) = counts.wall_budget_s {
             config.wall_budget_s = seconds;
         }
         if let Some(algorithm) = self.algorithm {
@@ -241,8 +247,8 @@ impl TrainingFile {
         }
         if let Some(steps) = self.total_steps {
             // Under --quick the [quick] budget holds where it is the smaller.
-            config.total_steps = match budget {
-                Some(quick_budget) if quick => steps.min(quick_budget),
+            config.total_steps = match counts.total_steps {
+                Some(quick_budget) if counts.quick => steps.min(quick_budget),
                 _ => steps,
             };
         }
@@ -259,9 +265,9 @@ impl TrainingFile {
 }
 
 impl ExperimentFile {
-    /// Episodes, steps per episode and step budget of every training (with `quick`, the
+    /// Episodes, steps per episode and budgets of every training (with `quick`, the
     /// `[quick]` preset's), checked; an error names the entry.
-    fn counts(&self, quick: bool) -> Result<(u64, u64, Option<u64>), (&'static str, String)> {
+    fn counts(&self, quick: bool) -> Result<Counts, (&'static str, String)> {
         let (episodes, episode_steps, budget) = match (quick, self.quick) {
             (false, _) => (self.episodes, self.episode_steps, self.total_steps),
             (true, Some(q)) => (
@@ -284,7 +290,13 @@ impl ExperimentFile {
         if self.training.is_empty() {
             return Err(("training", "no [[training]] entries".into()));
         }
-        Ok((episodes, episode_steps, budget))
+        Ok(Counts {
+            episodes,
+            episode_steps,
+            total_steps: budget,
+            wall_budget_s: self.wall_budget_s,
+            quick,
+        })
     }
 }
 
@@ -323,8 +335,7 @@ impl Experiment {
                 format!("`{}`: use letters, digits, - and _", file.name),
             ));
         }
-        let (episodes, episode_steps, budget) =
-            file.counts(quick).map_err(|(e, m)| invalid(e, m))?;
+        let counts = file.counts(quick).map_err(|(e, m)| invalid(e, m))?;
         let base_path = path.parent().unwrap_or(Path::new(".")).join(&file.base);
         let mut base = load_base(&base_path).map_err(|m| invalid("base", m.0))?;
         if !file.stop_at_bar {
@@ -339,14 +350,8 @@ impl Experiment {
             if !names.insert(t.name.clone()) {
                 return Err(invalid(&entry, "duplicate name".into()));
             }
-            let training = t
-                .resolve(
-                    &base,
-                    (episodes, episode_steps, budget),
-                    file.wall_budget_s,
-                    quick,
-                )
-                .map_err(|message| invalid(&entry, message.0))?;
+            let training =
+                (t.resolve(&base, counts)).map_err(|message| invalid(&entry, message.0))?;
             check_stage(&training, &trainings).map_err(|m| invalid(&entry, m.0))?;
             trainings.push(training);
         }

@@ -342,11 +342,17 @@ fn draw_learning<DB: DrawingBackend>(
     root.fill(&WHITE).map_err(e)?;
     let root = root.titled(title, (FONT, 22)).map_err(e)?;
     let panels = root.split_evenly((2, 2));
+    let panel = |x, y, x_desc, y_desc| Panel {
+        x,
+        y,
+        x_desc,
+        y_desc,
+    };
     let specs = [
-        (0, 2, "control steps", "speed (m/s), moving average of 5"),
-        (1, 2, "wall clock (s)", "speed (m/s), moving average of 5"),
-        (0, 3, "control steps", "return, moving average of 5"),
-        (1, 3, "wall clock (s)", "return, moving average of 5"),
+        panel(0, 2, "control steps", "speed (m/s), moving average of 5"),
+        panel(1, 2, "wall clock (s)", "speed (m/s), moving average of 5"),
+        panel(0, 3, "control steps", "return, moving average of 5"),
+        panel(1, 3, "wall clock (s)", "return, moving average of 5"),
     ];
     for (panel, spec) in panels.iter().zip(specs) {
         draw_learning_panel(panel, curves, spec)?;
@@ -355,12 +361,26 @@ fn draw_learning<DB: DrawingBackend>(
     Ok(())
 }
 
-/// One panel of the learning curves: column `x` of every curve's points against column `y`.
+/// A panel of the learning curves: column `x` of every curve's points against column `y`.
+struct Panel {
+    x: usize,
+    y: usize,
+    x_desc: &'static str,
+    y_desc: &'static str,
+}
+
+/// One panel of the learning curves.
 fn draw_learning_panel<DB: DrawingBackend>(
     panel: &DrawingArea<DB, Shift>,
     curves: &[Curve],
-    (x, y, x_desc, y_desc): (usize, usize, &str, &str),
+    spec: Panel,
 ) -> Drawn {
+    let Panel {
+        x,
+        y,
+        x_desc,
+        y_desc,
+    } = spec;
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let series: Vec<(&Curve, Vec<(f64, f64)>)> = curves
         .iter()

@@ -29,6 +29,24 @@ use shared::run_dir;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, Leg, RunConfig};
 use std::path::{Path, PathBuf};
 
+/// Which state a leg acts on: its episode, its step, and its place in the run (`seq`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StateId {
+    pub episode: u64,
+    pub step: u64,
+    pub seq: u64,
+}
+
+impl StateId {
+    pub fn of(state: &shared::messages::BodyState) -> StateId {
+        StateId {
+            episode: state.episode,
+            step: state.stamp.step,
+            seq: state.seq,
+        }
+    }
+}
+
 /// What a learning leg acted with at a step, until the step's reward arrives.
 #[derive(Clone, Copy, Debug)]
 struct Acted {
@@ -320,12 +338,12 @@ impl Learned {
         Ok(publish)
     }
 
-    /// Acts on the observation of state (`episode`, `step`, `seq`). Returns whether the leader
-    /// published new weights.
+    /// Acts on the observation of the state `id`. Returns whether the leader published new
+    /// weights.
     pub fn act(
         &mut self,
         obs: &Observation,
-        (episode, step, seq): (u64, u64, u64),
+        id: StateId,
         acted: u64,
         command: &mut [f32; JOINTS_PER_LEG],
         repeat: Option<[f32; MAX_ACT]>,
@@ -343,6 +361,7 @@ impl Learned {
         if let Some(unrewarded) = self.current.take() {
             self.previous = Some(unrewarded);
         }
+        let StateId { episode, step, seq } = id;
         self.current = Some(Acted {
             episode,
             step,

@@ -88,7 +88,7 @@ fn act(
                 leader,
                 version,
             }) => {
-                if !ports.await_weights(waitset, (group, leader), version, task)? {
+                if !ports.await_weights(waitset, group, leader, version, task)? {
                     return Ok(false);
                 }
             }

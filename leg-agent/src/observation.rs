@@ -98,7 +98,8 @@ pub fn observe(
     leg: Leg,
     state: &BodyState,
     now: (u64, u64),
-    (group, phase): (u8, f32),
+    group: u8,
+    phase: f32,
     inbox: &NeighbourInbox,
 ) -> Observation {
     let j = leg.index() * JOINTS_PER_LEG;
@@ -149,7 +150,7 @@ mod tests {
         inbox.offer(&msg(Leg::R2, 5, 9.0)); // …and its message of this step, arrived early
         inbox.offer(&msg(Leg::L1, 5, 2.0)); // opposite, but only of this step: not yet
         inbox.offer(&msg(Leg::L3, 4, 3.0)); // not a neighbour
-        let o = observe(Leg::R1, &state, (2, 5), (1, 0.5), &inbox);
+        let o = observe(Leg::R1, &state, (2, 5), 1, 0.5, &inbox);
         assert_eq!(o.joint_angle, [9.0, 10.0, 11.0]);
         assert_eq!(o.torso_height, 0.1);
         assert_eq!(

@@ -289,7 +289,8 @@ impl Ports {
     pub fn await_weights(
         &self,
         waitset: &WaitSet<ipc::Service>,
-        (group, leader): (u8, Leg),
+        group: u8,
+        leader: Leg,
         version: u64,
         task: &mut LegTask,
     ) -> Result<bool> {

@@ -14,7 +14,7 @@
 use crate::LegError;
 use crate::controller::{self, Controller};
 pub use crate::learned::Persist;
-use crate::learned::{Learned, Told};
+use crate::learned::{Learned, StateId, Told};
 use crate::observation::{NeighbourInbox, Observation, observe};
 use shared::clock::Monotonic;
 use shared::controller_config::assignment;
@@ -329,10 +329,10 @@ impl LegTask {
                 }
             }
             Brain::Learned(l) => {
-                let ids = (episode, step, state.seq);
+                let id = StateId::of(state);
                 let repeat = held.map(|h| h.action);
                 let published;
-                (action, published) = l.act(&obs, ids, self.acted, &mut command, repeat)?;
+                (action, published) = l.act(&obs, id, self.acted, &mut command, repeat)?;
                 message = [action[0], action[1], action[2], contact(obs.foot_contact)];
                 out.weights = published;
             }
@@ -362,13 +362,8 @@ impl LegTask {
         if let Some(senses) = &mut self.senses {
             senses.measure(&mut seen);
         }
-        observe(
-            self.leg,
-            &seen,
-            (state.episode, state.stamp.step),
-            (self.group, self.phase),
-            inbox,
-        )
+        let now = (state.episode, state.stamp.step);
+        observe(self.leg, &seen, now, self.group, self.phase, inbox)
     }
 
     /// The decision to repeat at `step`: under a rate divider n the leg decides at steps 0, n,
