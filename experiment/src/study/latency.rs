@@ -230,7 +230,7 @@ fn trained(dir: &Path, manifest: &Manifest) -> Vec<Trained> {
 /// Every evaluation of the study: a row each, with its error where it failed or has not run.
 pub fn rows(dir: &Path, manifest: &Manifest, study: &LatencyStudy) -> Vec<LatencyRow> {
     let trained = trained(dir, manifest);
-    super::rows(&Layout::latency(dir), &trained, &study.conditions)
+    super::rows(&Layout::latency(dir), &trained, &study.conditions, WORLD)
 }
 
 /// The study's table: a row per condition, a column per training.

@@ -366,17 +366,31 @@ pub fn evaluation<M: Measures>(
     M::measure(&run).map_err(|e| format!("{}: {e}", run.display()))
 }
 
-/// Every evaluation of `trained` under `conditions` in `layout`: a row each, trained controller
-/// by trained controller, with its error where it failed or has not run.
+/// Why `condition` in `world` cannot run on `trained`'s configuration (a fault that starts
+/// after its episodes end, say), or None when it can, or when that configuration is not there
+/// to say.
+pub fn inapplicable(trained: &Trained, condition: &Condition, world: World) -> Option<String> {
+    let config = RunConfig::load(&trained.run.join(shared::run_dir::CONFIG)).ok()?;
+    let refused = condition.apply(&config, world).err()?;
+    Some(format!("does not apply to this training: {refused}"))
+}
+
+/// Every evaluation of `trained` under `conditions` (in `world`) in `layout`: a row each,
+/// trained controller by trained controller, with its error where it does not apply, failed or
+/// has not run.
 pub fn rows<M: Measures>(
     layout: &Layout,
     trained: &[Trained],
     conditions: &[Condition],
+    world: World,
 ) -> Vec<Row<M>> {
     let mut rows = Vec::new();
     for t in trained {
         for c in conditions {
-            let measured = evaluation::<M>(layout, &t.name, &c.name);
+            let measured = match inapplicable(t, c, world) {
+                Some(why) => Err(why),
+                None => evaluation::<M>(layout, &t.name, &c.name),
+            };
             let (measures, error) = match measured {
                 Ok(m) => (m, None),
                 Err(e) => (M::unmeasured(), Some(e)),
@@ -615,6 +629,7 @@ mod tests {
             &layout,
             &[trained("tripod-1", 1), trained("tripod-2", 2)],
             &conditions,
+            World::AsTrained,
         );
         assert_eq!(rows.len(), 6);
         assert_eq!(rows[0].measures.reward, 0.5);
@@ -664,7 +679,12 @@ mod tests {
         {
             evaluated(&layout, "tripod-1", &c.name, reward);
         }
-        let rows: Vec<Row<Reward>> = rows(&layout, &[trained("tripod-1", 1)], &conditions);
+        let rows: Vec<Row<Reward>> = rows(
+            &layout,
+            &[trained("tripod-1", 1)],
+            &conditions,
+            World::Nominal,
+        );
         let points = delay_points(&rows, "tripod-1", "all", |m| m.reward);
         assert_eq!(points, [(0.0, 1.0), (1.0, 0.6), (2.0, 0.7)]);
         assert_eq!(delay_scopes(&conditions), (vec!["L1", "all"], 2));
@@ -717,5 +737,46 @@ mod tests {
         };
         let err = check_conditions(&[bad], World::Nominal).unwrap_err().0;
         assert!(err.contains("letters, digits"), "{err}");
+    }
+
+    /// A condition its trained run's configuration refuses (a fault starting after the
+    /// episode's end) is a row that says so, not an evaluation that fails.
+    #[test]
+    fn a_condition_that_cannot_run_on_a_training_says_why() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("trained");
+        std::fs::create_dir_all(&run).unwrap();
+        let config = RunConfig {
+            episode_steps: 500,
+            ..RunConfig::default()
+        };
+        std::fs::write(run.join("config.toml"), toml::to_string(&config).unwrap()).unwrap();
+        let fault = |at_step| Condition {
+            name: format!("limp-at-{at_step}"),
+            faults: Some(BTreeMap::from([(
+                "L1".to_string(),
+                toml::from_str::<FaultConfig>(&format!("mode = \"limp\"\nat_step = {at_step}"))
+                    .unwrap(),
+            )])),
+            ..Condition::none()
+        };
+        let t = Trained {
+            run,
+            ..trained("tripod-1", 1)
+        };
+        assert_eq!(inapplicable(&t, &fault(250), World::Nominal), None);
+        let why = inapplicable(&t, &fault(500), World::Nominal).unwrap();
+        assert!(
+            why.contains("does not apply") && why.contains("at_step"),
+            "{why}"
+        );
+        let layout = Layout::walking(dir.path());
+        let rows: Vec<Row<Reward>> = rows(&layout, &[t], &[fault(500)], World::Nominal);
+        assert_eq!(rows[0].error.as_deref(), Some(why.as_str()));
+        // Without its configuration there is nothing to say.
+        assert_eq!(
+            inapplicable(&trained("x", 1), &fault(500), World::Nominal),
+            None
+        );
     }
 }

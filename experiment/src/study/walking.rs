@@ -304,8 +304,8 @@ pub type WalkRow = Row<Walk>;
 /// Every evaluation of the study in `dir`: a row each, with its error where it failed or has
 /// not run; the speed kept is of the same controller's speed under `none`.
 pub fn rows(dir: &Path, plan: &Plan) -> Vec<WalkRow> {
-    let mut rows: Vec<WalkRow> =
-        super::rows(&Layout::walking(dir), &plan.trained, &plan.study.conditions);
+    let layout = Layout::walking(dir);
+    let mut rows: Vec<WalkRow> = super::rows(&layout, &plan.trained, &plan.study.conditions, WORLD);
     let reference: Vec<(String, f64)> = (rows.iter())
         .filter(|r| r.key.condition == NONE && r.measured())
         .map(|r| (r.key.training.clone(), r.measures.speed_m_s))

@@ -6,7 +6,7 @@
 use crate::{Cli, clock, eval_command, launch_and_follow};
 use anyhow::{Context, Result, bail};
 use experiment::study::walking::{self, PLAN, Plan, Sources, WalkingStudy};
-use experiment::study::{Evaluation, Layout, instance_name};
+use experiment::study::{Evaluation, Layout, inapplicable, instance_name};
 use shared::run_dir::{self, Outcome};
 use std::collections::VecDeque;
 use std::io::Write;
@@ -90,7 +90,8 @@ fn finished(eval_dir: &Path) -> bool {
         .is_some_and(|s| s.outcome == Outcome::Finished)
 }
 
-/// The evaluations of `plan` in `dir` without a finished run.
+/// The evaluations of `plan` in `dir` without a finished run (those a training's configuration
+/// refuses aside: their rows say why).
 fn unfinished(dir: &Path, plan: &Plan) -> Vec<Job> {
     let all = (0..plan.trained.len()).flat_map(|t| {
         (0..plan.study.conditions.len()).map(move |c| Job {
@@ -103,9 +104,30 @@ fn unfinished(dir: &Path, plan: &Plan) -> Vec<Job> {
             &plan.trained[j.trained],
             &plan.study.conditions[j.condition],
         );
-        !finished(&Layout::walking(dir).eval_dir(&t.name, &c.name))
+        let runnable = inapplicable(t, c, walking::WORLD).is_none();
+        runnable && !finished(&Layout::walking(dir).eval_dir(&t.name, &c.name))
     })
     .collect()
+}
+
+/// Names the evaluations a training's configuration refuses (they do not run; their rows say
+/// why).
+fn say_refused(plan: &Plan) {
+    let refused: Vec<String> = (plan.trained.iter())
+        .flat_map(|t| (plan.study.conditions.iter()).map(move |c| (t, c)))
+        .filter_map(|(t, c)| {
+            let why = inapplicable(t, c, walking::WORLD)?;
+            Some(format!("{}/{}: {why}", t.name, c.name))
+        })
+        .collect();
+    if !refused.is_empty() {
+        println!(
+            "{} evaluations not run, their training's configuration refuses them (study.md \
+             lists them):\n  {}",
+            refused.len(),
+            refused.join("\n  ")
+        );
+    }
 }
 
 /// Runs every evaluation of `plan` not finished yet, then the report; false when interrupted.
@@ -123,6 +145,7 @@ pub fn run(cli: &Cli, launch: &Path, dir: &Path, plan: &Plan) -> Result<bool> {
         jobs.len(),
         dir.display()
     );
+    say_refused(plan);
     let interrupted = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
