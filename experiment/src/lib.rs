@@ -5,6 +5,7 @@
 pub mod analysis;
 pub mod animation;
 pub mod controllers;
+pub mod error;
 pub mod latency_report;
 pub mod manifest;
 pub mod plots;

@@ -4,9 +4,10 @@
 use crate::analysis::LogError;
 use crate::plots::PlotError;
 use crate::spec::PaperRow;
+use crate::study::Trained;
 use serde::{Deserialize, Serialize};
 use shared::run_config::PolicyKind;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use thiserror::Error;
 
 #[derive(Debug, Error)]
@@ -43,6 +44,28 @@ pub struct Manifest {
     pub study: Option<crate::study::latency::LatencyStudy>,
 }
 
+impl Manifest {
+    /// The controllers the experiment in `dir` trained (those whose training left no run have
+    /// an empty `run`).
+    pub fn trained(&self, dir: &Path) -> Vec<Trained> {
+        (self.trainings.iter())
+            .map(|t| Trained {
+                name: t.name.clone(),
+                policy: t.policy,
+                seed: t.seed,
+                run: find_run(&dir.join(&t.name)).unwrap_or_default(),
+            })
+            .collect()
+    }
+
+    /// The manifest of the experiment directory `dir`, if it has one.
+    pub fn read(dir: &Path) -> Option<Result<Manifest, ReportError>> {
+        let path = dir.join("manifest.json");
+        let text = std::fs::read_to_string(&path).ok()?;
+        Some(serde_json::from_str(&text).map_err(|e| io(&path, e)))
+    }
+}
+
 fn one() -> u64 {
     1
 }
@@ -64,14 +87,4 @@ impl ManifestTraining {
     }
 }
 
-/// The run directory under `dir` (the one subdirectory with an `episodes.csv`), if any.
-pub fn find_run(dir: &Path) -> Option<PathBuf> {
-    let mut runs: Vec<PathBuf> = std::fs::read_dir(dir)
-        .ok()?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.join("episodes.csv").is_file())
-        .collect();
-    runs.sort();
-    runs.pop()
-}
+pub use shared::run_dir::find_run;

@@ -211,6 +211,19 @@ pub fn training_finished(dir: &Path) -> bool {
     done(find_run(dir)) && done(find_run(&dir.join("eval")))
 }
 
+/// The latency study of the experiment in `dir` (its `[study]`) reported into `dir`, if it has
+/// one; returns its table.
+pub fn latency_study(dir: &Path) -> anyhow::Result<Option<String>> {
+    let Some(manifest) = Manifest::read(dir) else {
+        return Ok(None);
+    };
+    let manifest = manifest?;
+    let Some(study) = &manifest.study else {
+        return Ok(None);
+    };
+    crate::study::latency::report(dir, &manifest.trained(dir), study).map(Some)
+}
+
 /// Everything of an experiment directory: each training's measures and figures, the learning
 /// curves per policy and of all policies, `table.md` and `results.json`. Returns the table.
 pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {

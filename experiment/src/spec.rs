@@ -6,37 +6,8 @@ use shared::RunConfig;
 use shared::run_config::PolicyKind;
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
-use thiserror::Error;
 
-#[derive(Debug, Error)]
-pub enum SpecError {
-    #[error("{path}: {message}")]
-    Read { path: String, message: String },
-    #[error("{path}: {entry}: {message}")]
-    Invalid {
-        path: String,
-        entry: String,
-        message: String,
-    },
-}
-
-/// What is wrong with one entry of an experiment file; [`Experiment::load`] names the entry and
-/// the file ([`SpecError::Invalid`]).
-#[derive(Debug, Error)]
-#[error("{0}")]
-pub struct Invalid(pub String);
-
-impl From<String> for Invalid {
-    fn from(message: String) -> Invalid {
-        Invalid(message)
-    }
-}
-
-impl From<&str> for Invalid {
-    fn from(message: &str) -> Invalid {
-        Invalid(message.to_string())
-    }
-}
+pub use crate::error::{Invalid, SpecError};
 
 /// The paper's row for a training: mean and SD of the per-step reward over the training.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]

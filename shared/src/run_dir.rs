@@ -672,6 +672,19 @@ pub fn read_json<T: for<'de> Deserialize<'de>>(run: &Path, name: &str) -> Result
     serde_json::from_str(&text).map_err(|e| error(&path, e))
 }
 
+/// The run directory under `dir` (the newest subdirectory with an `episodes.csv`), if any: where
+/// a launch with `--runs-dir dir` wrote its run.
+pub fn find_run(dir: &Path) -> Option<PathBuf> {
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join(EPISODES).is_file())
+        .collect();
+    runs.sort();
+    runs.pop()
+}
+
 /// The run's `summary.json`.
 pub fn read_summary(run: &Path) -> Result<Summary, RunDirError> {
     read_json(run, SUMMARY)

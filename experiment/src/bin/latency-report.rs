@@ -69,7 +69,7 @@ fn run(cli: &Cli) -> Result<()> {
             cli.dir.display()
         );
     }
-    let study = experiment::study::latency::report_if_any(&cli.dir)?;
+    let study = experiment::report::latency_study(&cli.dir)?;
     if cli.json {
         let text = match reports.as_slice() {
             [one] => serde_json::to_string_pretty(one)?,

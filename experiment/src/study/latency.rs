@@ -10,11 +10,10 @@ use super::{
     Condition, DelayAxes, Layout, Measures, Row, Series, Trained, World, check_conditions,
     command_delays, delay_points, delay_scopes, plot_delays, unmeasured_section, write_csv,
 };
+use crate::error::Invalid;
 use crate::latency_report::RunLatency;
 use crate::plots::{Drawn, FONT, draw_legend, plot_error, register_font};
-use crate::report::{Manifest, find_run};
-use crate::spec::Invalid;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use shared::latency_knobs::{BusProfile, Knobs, LatencyConfig, RandomDelay};
@@ -215,22 +214,10 @@ impl Measures for StandUp {
 /// A row of the latency study.
 pub type LatencyRow = Row<StandUp>;
 
-/// The trained controllers of the experiment in `dir`, as its manifest lists them.
-fn trained(dir: &Path, manifest: &Manifest) -> Vec<Trained> {
-    (manifest.trainings.iter())
-        .map(|t| Trained {
-            name: t.name.clone(),
-            policy: t.policy,
-            seed: t.seed,
-            run: find_run(&dir.join(&t.name)).unwrap_or_default(),
-        })
-        .collect()
-}
-
-/// Every evaluation of the study: a row each, with its error where it failed or has not run.
-pub fn rows(dir: &Path, manifest: &Manifest, study: &LatencyStudy) -> Vec<LatencyRow> {
-    let trained = trained(dir, manifest);
-    super::rows(&Layout::latency(dir), &trained, &study.conditions, WORLD)
+/// Every evaluation of the study of the experiment in `dir`, which trained `trained`: a row
+/// each, with its error where it failed or has not run.
+pub fn rows(dir: &Path, trained: &[Trained], study: &LatencyStudy) -> Vec<LatencyRow> {
+    super::rows(&Layout::latency(dir), trained, &study.conditions, WORLD)
 }
 
 /// The study's table: a row per condition, a column per training.
@@ -259,18 +246,10 @@ pub fn table(rows: &[LatencyRow], study: &LatencyStudy) -> String {
     t
 }
 
-/// Writes the study's files into `dir` if its manifest has a study; returns its table.
-pub fn report_if_any(dir: &Path) -> Result<Option<String>> {
-    let path = dir.join("manifest.json");
-    let Ok(text) = std::fs::read_to_string(&path) else {
-        return Ok(None);
-    };
-    let manifest: Manifest =
-        serde_json::from_str(&text).with_context(|| path.display().to_string())?;
-    let Some(study) = &manifest.study else {
-        return Ok(None);
-    };
-    let rows = rows(dir, &manifest, study);
+/// Writes the files of `study` into the experiment directory `dir`, which trained `trained`;
+/// returns its table.
+pub fn report(dir: &Path, trained: &[Trained], study: &LatencyStudy) -> Result<String> {
+    let rows = rows(dir, trained, study);
     write_csv(&dir.join("study.csv"), &rows)?;
     std::fs::write(dir.join("study.json"), serde_json::to_string_pretty(&rows)?)?;
     let table = table(&rows, study) + &unmeasured_section(&rows);
@@ -285,7 +264,7 @@ pub fn report_if_any(dir: &Path) -> Result<Option<String>> {
             &dir.join("study-conditions.png"),
         )?;
     }
-    Ok(Some(table))
+    Ok(table)
 }
 
 /// Task performance against the command delay: a panel per scope, a line per training.
@@ -396,7 +375,7 @@ fn plot_conditions(rows: &[LatencyRow], conditions: &[Condition], png: &Path) ->
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::manifest::ManifestTraining;
+    use crate::manifest::{Manifest, ManifestTraining};
     use shared::run_config::PolicyKind;
 
     fn study(text: &str) -> Result<LatencyStudy, Invalid> {
@@ -426,7 +405,7 @@ mod tests {
         };
         // `all-d2` began (its directory exists) and left no run; `none` never began.
         std::fs::create_dir_all(dir.path().join("tripod-1/study/all-d2")).unwrap();
-        let rows = rows(dir.path(), &manifest, &study);
+        let rows = rows(dir.path(), &manifest.trained(dir.path()), &study);
         assert_eq!(rows.len(), 2);
         assert!(rows.iter().all(|r| r.measures.reward_per_step.is_nan()));
         assert!(rows[0].error.as_deref().unwrap().starts_with("not run"));

@@ -17,14 +17,14 @@ pub mod latency;
 pub mod walking;
 
 use crate::controllers::controller_of;
+use crate::error::Invalid;
 use crate::plots::{Drawn, FONT, PlotError, draw_legend, plot_error, register_font};
-use crate::report::find_run;
-use crate::spec::Invalid;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use shared::RunConfig;
 use shared::latency_knobs::{Knobs, LatencyConfig};
 use shared::run_config::{Overrides, PolicyKind};
+use shared::run_dir::find_run;
 use shared::scenario::{FaultConfig, PerturbationConfig, TerrainConfig};
 use std::collections::BTreeMap;
 use std::ops::Range;

@@ -17,9 +17,9 @@ use super::{
     delay_points, delay_scopes, plot_delays, unmeasured_section, write_csv,
 };
 use crate::controllers::{best_against_centralized, controller_of};
+use crate::error::SpecError;
 use crate::plots::{Drawn, FONT, PlotError, plot_error, register_font};
 use crate::report::{Manifest, find_run, training_finished};
-use crate::spec::SpecError;
 use crate::stats::mean_ci95;
 use crate::walk::{EvalSteps, footfall, read_eval_steps, read_walk};
 use plotters::prelude::*;

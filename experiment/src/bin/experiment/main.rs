@@ -553,9 +553,7 @@ impl<'a> Board<'a> {
 fn finish(plan: &TrainingPlan, jobs: usize, board: &Board, interrupted: bool) -> Result<bool> {
     let wall = board.start.elapsed();
     let mut table = report::report_experiment(&plan.dir).context("writing the report")?;
-    if let Some(study) =
-        experiment::study::latency::report_if_any(&plan.dir).context("the study")?
-    {
+    if let Some(study) = experiment::report::latency_study(&plan.dir).context("the study")? {
         table = format!("{table}\n\nLatency study (mean reward per step):\n\n{study}");
     }
     let mut clock_file = std::fs::OpenOptions::new()
