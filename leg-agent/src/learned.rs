@@ -99,6 +99,9 @@ pub struct Learned {
     weights: Box<PolicyWeights>,
     /// The version the explorer acts with.
     applied: Option<u64>,
+    /// The leader's snapshot of its learner's actor taken for this step (acted count), by the
+    /// loop before the step that publishes it ([`Learned::take_snapshot`]).
+    snapshot_at: Option<u64>,
     previous: Option<Acted>,
     /// The last episode ended here: a second end of it (the info of a late state of an
     /// episode the coordinator has already ended) ends nothing more.
@@ -246,6 +249,7 @@ impl Learned {
                 values: [0.0; MAX_PARAMS],
             }),
             applied: None,
+            snapshot_at: None,
             previous: None,
             ended: None,
             current: None,
@@ -285,6 +289,29 @@ impl Learned {
             .then_some((self.group, acted))
     }
 
+    /// A leader at a sync step: its learner's actor, once caught up, must be taken
+    /// ([`Learned::take_snapshot`]) before it can publish it and act with it.
+    pub fn awaits_snapshot(&self, acted: u64) -> bool {
+        self.learner.is_some() && self.sync_due(acted) && self.snapshot_at != Some(acted)
+    }
+
+    /// The leader's snapshot for step `acted`: its learner caught up on every job queued so far
+    /// (which may run updates and write the learning log: the loop's work, not a step's), its
+    /// actor's parameters into the weights to publish.
+    pub fn take_snapshot(&mut self, acted: u64) -> Result<()> {
+        let Some(learner) = &mut self.learner else {
+            return Ok(());
+        };
+        let w = &mut *self.weights;
+        w.len = learner.actor(&mut w.values)? as u32;
+        w.valid_from = acted;
+        w.group = self.group;
+        // Stamped with the clock when it is sent (`ports.rs`): the step reads no clock.
+        w.stamp = Stamp::unsent(acted);
+        self.snapshot_at = Some(acted);
+        Ok(())
+    }
+
     /// A member keeps the newest weights of its group valid by step `acted`.
     pub fn offer_weights(&mut self, w: &PolicyWeights, acted: u64) {
         if !self.is_leader()
@@ -309,21 +336,21 @@ impl Learned {
         }
     }
 
-    /// At a sync step the leader publishes its actor (returns true: send [`Learned::weights`])
-    /// and acts with it; a member acts with the newest version it holds.
+    /// At a sync step the leader publishes the snapshot of its actor taken before the step
+    /// (returns true: send [`Learned::weights`]) and acts with it; a member acts with the
+    /// newest version it holds.
     fn sync(&mut self, acted: u64) -> Result<bool> {
         let mut publish = false;
         let due = self.sync_due(acted);
-        if let Some(learner) = &mut self.learner {
+        if self.learner.is_some() {
             if !due {
                 return Ok(false);
             }
-            let w = &mut *self.weights;
-            w.len = learner.actor(&mut w.values)? as u32;
-            w.valid_from = acted;
-            w.group = self.group;
-            // Stamped with the clock when it is sent (`ports.rs`): the step reads no clock.
-            w.stamp = Stamp::unsent(acted);
+            if self.snapshot_at != Some(acted) {
+                return Err(LegError::Weights(format!(
+                    "the leader's snapshot for step {acted} was not taken before its step"
+                )));
+            }
             publish = true;
             self.applied = None;
         }

@@ -83,6 +83,7 @@ fn act(
                 let brain = task.prepare(&switch)?;
                 task.offer_switch(&switch, brain);
             }
+            Some(Await::Snapshot) => task.take_snapshot()?,
             Some(Await::Weights {
                 group,
                 leader,

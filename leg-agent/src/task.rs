@@ -76,6 +76,10 @@ pub enum Await {
         leader: Leg,
         version: u64,
     },
+    /// A leader at a weight-sync step must first take its learner's actor, caught up
+    /// ([`LegTask::take_snapshot`]: updates may run, the learning log may be written), then
+    /// step the same state again.
+    Snapshot,
     /// This state begins an episode under another policy: the leg needs that policy's
     /// controller, which the loop prepares ([`LegTask::prepare`], reading what the old
     /// policy's leaders handed on) and offers ([`LegTask::offer_switch`]) before stepping the
@@ -289,27 +293,37 @@ impl LegTask {
         self.episode = Some(episode);
     }
 
+    /// What the step on `state` must wait for, if anything (the episode begun where nothing
+    /// is).
+    fn awaited(&mut self, state: &BodyState) -> Option<Await> {
+        if self.episode != Some(state.episode) {
+            if let Some(switch) = self.switch_at(state.episode) {
+                return Some(Await::Switch(switch));
+            }
+            self.begin_episode(state.episode);
+        }
+        let Brain::Learned(l) = &self.brain else {
+            return None;
+        };
+        if l.awaits_snapshot(self.acted) {
+            return Some(Await::Snapshot);
+        }
+        let (group, version) = l.awaits_weights(self.acted, self.lockstep)?;
+        Some(Await::Weights {
+            group,
+            leader: l.leader(),
+            version,
+        })
+    }
+
     fn on_state(
         &mut self,
         state: &BodyState,
         inbox: &NeighbourInbox,
         out: &mut LegOutput,
     ) -> Result<()> {
-        if self.episode != Some(state.episode) {
-            if let Some(switch) = self.switch_at(state.episode) {
-                out.awaits = Some(Await::Switch(switch));
-                return Ok(());
-            }
-            self.begin_episode(state.episode);
-        }
-        if let Brain::Learned(l) = &self.brain
-            && let Some((group, version)) = l.awaits_weights(self.acted, self.lockstep)
-        {
-            out.awaits = Some(Await::Weights {
-                group,
-                leader: l.leader(),
-                version,
-            });
+        if let Some(awaited) = self.awaited(state) {
+            out.awaits = Some(awaited);
             return Ok(());
         }
         let (episode, step) = (state.episode, state.stamp.step);
@@ -460,6 +474,14 @@ impl LegTask {
         Ok(())
     }
 
+    /// A leader's snapshot for its weight-sync step ([`Await::Snapshot`]).
+    pub fn take_snapshot(&mut self) -> Result<()> {
+        match &mut self.brain {
+            Brain::Learned(l) => l.take_snapshot(self.acted),
+            _ => Ok(()),
+        }
+    }
+
     /// A member in lockstep keeps what its leader published (in real time it takes the newest).
     pub fn offer_weights(&mut self, w: &PolicyWeights) {
         if let Brain::Learned(l) = &mut self.brain {
@@ -589,6 +611,10 @@ mod tests {
         if let Some(Await::Switch(switch)) = out.awaits {
             let brain = task.prepare(&switch).unwrap();
             task.offer_switch(&switch, brain);
+            task.step(at, &input, &mut out).unwrap();
+        }
+        if out.awaits == Some(Await::Snapshot) {
+            task.take_snapshot().unwrap();
             task.step(at, &input, &mut out).unwrap();
         }
         match (out.awaits, weights) {

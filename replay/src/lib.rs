@@ -280,6 +280,10 @@ impl Replayer {
                     self.task.offer_switch(&switch, brain);
                     continue;
                 }
+                Some(Await::Snapshot) => {
+                    (self.task.take_snapshot()).map_err(|e| Self::task_error(key, e))?;
+                    continue;
+                }
                 Some(Await::Weights { group, version, .. }) => (group, version),
             };
             let what = format!("weights of group {group} from step {version}");
