@@ -11,13 +11,18 @@
 //! | `replay.bin`, `counters.json` | ✓ | ✓ | ✓ |
 //!
 //! So a DDPG agent reads a TD3 checkpoint's actor and first critic.
+//!
+//! A checkpoint folder is written whole beside the old one with a `manifest.json` of every
+//! file's size and CRC-32 ([`write_manifest`]), then put in its place by renames
+//! ([`replace_dir`]); loading checks the manifest ([`verified`]).
 
 use crate::agent::{Agent, Critics};
 use crate::params::adam;
 use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
-use std::path::Path;
+use shared::run_dir;
+use std::path::{Path, PathBuf};
 
 /// A checkpoint that cannot be written or read, naming the file.
 #[derive(Debug, thiserror::Error)]
@@ -26,6 +31,8 @@ pub enum CheckpointError {
     Io { path: String, message: String },
     #[error("checkpoint {path} does not fit this agent: {message}")]
     Mismatch { path: String, message: String },
+    #[error("checkpoint {path}: {message}")]
+    Corrupt { path: String, message: String },
 }
 
 fn io(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
@@ -33,6 +40,14 @@ fn io(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
         path: path.display().to_string(),
         message: e.to_string(),
     }
+}
+
+/// `action` on `path` failed.
+fn doing<'p>(
+    action: &'static str,
+    path: &'p Path,
+) -> impl FnOnce(std::io::Error) -> CheckpointError + 'p {
+    move |e| io(path, format!("{action}: {e}"))
 }
 
 const ACTOR: &str = "actor.safetensors";
@@ -219,4 +234,120 @@ fn load_optimizer(
         .init()
         .load(path)
         .map_err(|e| io(path, format!("{e:?}")))
+}
+
+/// The manifest of a checkpoint folder: every file's name, size and CRC-32.
+pub const MANIFEST: &str = "manifest.json";
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ManifestEntry {
+    file: String,
+    bytes: u64,
+    crc32: u32,
+}
+
+/// Puts the networks in `networks` (what [`Learner::snapshot`] wrote for a greedy evaluation)
+/// into the complete checkpoint `dir` in place of its own, keeping the rest of it (replay
+/// buffer, optimizers, counters): a training that stopped at the walking bar saves the actors
+/// that met it. Written whole beside `dir`, which it replaces only when complete.
+pub fn adopt_networks(dir: &Path, networks: &Path) -> Result<(), CheckpointError> {
+    let partial = run_dir::checkpoint_sibling(dir, ".partial");
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial).map_err(doing("removing", &partial))?;
+    }
+    std::fs::create_dir_all(&partial).map_err(doing("creating", &partial))?;
+    let copy = |from: &Path, keep: &dyn Fn(&str) -> bool| -> Result<(), CheckpointError> {
+        for entry in std::fs::read_dir(from).map_err(doing("listing", from))? {
+            let path = entry.map_err(doing("listing", from))?.path();
+            let name = path.file_name().unwrap_or_default().to_string_lossy();
+            if path.is_file() && keep(&name) {
+                let to = partial.join(&*name);
+                std::fs::copy(&path, &to).map_err(doing("copying", &path))?;
+            }
+        }
+        Ok(())
+    };
+    copy(dir, &|name| name != MANIFEST)?;
+    copy(networks, &|name| name.ends_with(".safetensors"))?;
+    write_manifest(&partial)?;
+    replace_dir(&partial, dir)
+}
+
+/// Lists every file of `dir` with its size and checksum in `manifest.json`, after making the
+/// files durable; the manifest is written (and synced) last.
+pub(crate) fn write_manifest(dir: &Path) -> Result<(), CheckpointError> {
+    let mut entries = Vec::new();
+    let listing = std::fs::read_dir(dir).map_err(doing("listing", dir))?;
+    for entry in listing {
+        let path = entry.map_err(doing("listing", dir))?.path();
+        let bytes = std::fs::read(&path).map_err(doing("reading", &path))?;
+        std::fs::File::open(&path)
+            .and_then(|f| f.sync_all())
+            .map_err(doing("syncing", &path))?;
+        let file = path
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .to_string();
+        let crc32 = crc32fast::hash(&bytes);
+        entries.push(ManifestEntry {
+            file,
+            bytes: bytes.len() as u64,
+            crc32,
+        });
+    }
+    entries.sort_by(|a, b| a.file.cmp(&b.file));
+    let path = dir.join(MANIFEST);
+    let json = serde_json::to_string_pretty(&entries).expect("a manifest serializes");
+    std::fs::write(&path, json).map_err(doing("writing", &path))?;
+    std::fs::File::open(&path)
+        .and_then(|f| f.sync_all())
+        .map_err(doing("syncing", &path))
+}
+
+/// Puts the complete `partial` folder in the place of `dir`: `dir` moves to `<dir>.previous`,
+/// `partial` to `dir`, then the previous one goes. A crash between the renames leaves
+/// `<dir>.previous` complete, and loading falls back to it.
+pub(crate) fn replace_dir(partial: &Path, dir: &Path) -> Result<(), CheckpointError> {
+    let previous = run_dir::checkpoint_sibling(dir, ".previous");
+    if previous.exists() && dir.exists() {
+        std::fs::remove_dir_all(&previous).map_err(doing("removing", &previous))?;
+    }
+    if dir.exists() {
+        std::fs::rename(dir, &previous).map_err(doing("moving aside", dir))?;
+    }
+    std::fs::rename(partial, dir).map_err(doing("renaming", partial))?;
+    if previous.exists() {
+        std::fs::remove_dir_all(&previous).map_err(doing("removing", &previous))?;
+    }
+    if let Some(parent) = dir.parent() {
+        std::fs::File::open(parent)
+            .and_then(|f| f.sync_all())
+            .map_err(doing("syncing", parent))?;
+    }
+    Ok(())
+}
+
+/// `dir`, once every file its manifest lists is there with its size and checksum. A checkpoint
+/// of an earlier version, without a manifest, is taken as it is.
+pub(crate) fn verified(dir: &Path) -> Result<PathBuf, CheckpointError> {
+    let corrupt = |path: &Path, message: String| CheckpointError::Corrupt {
+        path: path.display().to_string(),
+        message,
+    };
+    let manifest = dir.join(MANIFEST);
+    let Ok(text) = std::fs::read_to_string(&manifest) else {
+        return Ok(dir.to_path_buf());
+    };
+    let entries: Vec<ManifestEntry> =
+        serde_json::from_str(&text).map_err(|e| corrupt(&manifest, e.to_string()))?;
+    for e in entries {
+        let path = dir.join(&e.file);
+        let bytes = std::fs::read(&path).map_err(|err| corrupt(&path, err.to_string()))?;
+        if bytes.len() as u64 != e.bytes || crc32fast::hash(&bytes) != e.crc32 {
+            let message = "does not match the checkpoint's manifest (incomplete or corrupt)";
+            return Err(corrupt(&path, message.into()));
+        }
+    }
+    Ok(dir.to_path_buf())
 }

@@ -5,7 +5,7 @@
 //! training diagnostics in `learning-<group>.csv`.
 
 use crate::agent::Agent;
-use crate::checkpoint::CheckpointError;
+use crate::checkpoint::{CheckpointError, replace_dir, verified, write_manifest};
 use crate::networks::PlainActor;
 use crate::replay::TransitionRef;
 use shared::run_config::PolicyKind;
@@ -27,8 +27,6 @@ pub enum LearnerError {
     },
     #[error("{0} did not appear within 10 s")]
     HandOffMissing(String),
-    #[error("checkpoint {path}: {message}")]
-    Corrupt { path: String, message: String },
 }
 
 fn io<'p>(
@@ -247,122 +245,6 @@ impl Learner {
     }
 }
 
-/// The manifest of a checkpoint folder: every file's name, size and CRC-32.
-const MANIFEST: &str = "manifest.json";
-
-#[derive(serde::Serialize, serde::Deserialize)]
-struct ManifestEntry {
-    file: String,
-    bytes: u64,
-    crc32: u32,
-}
-
-/// Puts the networks in `networks` (what [`Learner::snapshot`] wrote for a greedy evaluation)
-/// into the complete checkpoint `dir` in place of its own, keeping the rest of it (replay
-/// buffer, optimizers, counters): a training that stopped at the walking bar saves the actors
-/// that met it. Written whole beside `dir`, which it replaces only when complete.
-pub fn adopt_networks(dir: &Path, networks: &Path) -> Result<(), LearnerError> {
-    let partial = run_dir::checkpoint_sibling(dir, ".partial");
-    if partial.exists() {
-        std::fs::remove_dir_all(&partial).map_err(io("removing", &partial))?;
-    }
-    std::fs::create_dir_all(&partial).map_err(io("creating", &partial))?;
-    let copy = |from: &Path, keep: &dyn Fn(&str) -> bool| -> Result<(), LearnerError> {
-        for entry in std::fs::read_dir(from).map_err(io("listing", from))? {
-            let path = entry.map_err(io("listing", from))?.path();
-            let name = path.file_name().unwrap_or_default().to_string_lossy();
-            if path.is_file() && keep(&name) {
-                let to = partial.join(&*name);
-                std::fs::copy(&path, &to).map_err(io("copying", &path))?;
-            }
-        }
-        Ok(())
-    };
-    copy(dir, &|name| name != MANIFEST)?;
-    copy(networks, &|name| name.ends_with(".safetensors"))?;
-    write_manifest(&partial)?;
-    replace_dir(&partial, dir)
-}
-
-/// Lists every file of `dir` with its size and checksum in `manifest.json`, after making the
-/// files durable; the manifest is written (and synced) last.
-fn write_manifest(dir: &Path) -> Result<(), LearnerError> {
-    let mut entries = Vec::new();
-    let listing = std::fs::read_dir(dir).map_err(io("listing", dir))?;
-    for entry in listing {
-        let path = entry.map_err(io("listing", dir))?.path();
-        let bytes = std::fs::read(&path).map_err(io("reading", &path))?;
-        std::fs::File::open(&path)
-            .and_then(|f| f.sync_all())
-            .map_err(io("syncing", &path))?;
-        let file = path
-            .file_name()
-            .unwrap_or_default()
-            .to_string_lossy()
-            .to_string();
-        let crc32 = crc32fast::hash(&bytes);
-        entries.push(ManifestEntry {
-            file,
-            bytes: bytes.len() as u64,
-            crc32,
-        });
-    }
-    entries.sort_by(|a, b| a.file.cmp(&b.file));
-    let path = dir.join(MANIFEST);
-    let json = serde_json::to_string_pretty(&entries).expect("a manifest serializes");
-    std::fs::write(&path, json).map_err(io("writing", &path))?;
-    std::fs::File::open(&path)
-        .and_then(|f| f.sync_all())
-        .map_err(io("syncing", &path))
-}
-
-/// Puts the complete `partial` folder in the place of `dir`: `dir` moves to `<dir>.previous`,
-/// `partial` to `dir`, then the previous one goes. A crash between the renames leaves
-/// `<dir>.previous` complete, and loading falls back to it.
-fn replace_dir(partial: &Path, dir: &Path) -> Result<(), LearnerError> {
-    let previous = run_dir::checkpoint_sibling(dir, ".previous");
-    if previous.exists() && dir.exists() {
-        std::fs::remove_dir_all(&previous).map_err(io("removing", &previous))?;
-    }
-    if dir.exists() {
-        std::fs::rename(dir, &previous).map_err(io("moving aside", dir))?;
-    }
-    std::fs::rename(partial, dir).map_err(io("renaming", partial))?;
-    if previous.exists() {
-        std::fs::remove_dir_all(&previous).map_err(io("removing", &previous))?;
-    }
-    if let Some(parent) = dir.parent() {
-        std::fs::File::open(parent)
-            .and_then(|f| f.sync_all())
-            .map_err(io("syncing", parent))?;
-    }
-    Ok(())
-}
-
-/// `dir`, once every file its manifest lists is there with its size and checksum. A checkpoint
-/// of an earlier version, without a manifest, is taken as it is.
-fn verified(dir: &Path) -> Result<PathBuf, LearnerError> {
-    let corrupt = |path: &Path, message: String| LearnerError::Corrupt {
-        path: path.display().to_string(),
-        message,
-    };
-    let manifest = dir.join(MANIFEST);
-    let Ok(text) = std::fs::read_to_string(&manifest) else {
-        return Ok(dir.to_path_buf());
-    };
-    let entries: Vec<ManifestEntry> =
-        serde_json::from_str(&text).map_err(|e| corrupt(&manifest, e.to_string()))?;
-    for e in entries {
-        let path = dir.join(&e.file);
-        let bytes = std::fs::read(&path).map_err(|err| corrupt(&path, err.to_string()))?;
-        if bytes.len() as u64 != e.bytes || crc32fast::hash(&bytes) != e.crc32 {
-            let message = "does not match the checkpoint's manifest (incomplete or corrupt)";
-            return Err(corrupt(&path, message.into()));
-        }
-    }
-    Ok(dir.to_path_buf())
-}
-
 fn await_file(path: &Path) -> Result<(), LearnerError> {
     let start = Instant::now();
     while !path.exists() {
@@ -450,6 +332,7 @@ impl LearningLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::checkpoint::{MANIFEST, adopt_networks};
 
     #[test]
     fn the_learning_log_header_names_the_row_s_fields_in_order() {

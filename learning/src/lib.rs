@@ -11,7 +11,7 @@
 //! | `networks.rs` | the actor and critics in burn, CrossQ's batch renormalisation, the plain-array actor of the control loop |
 //! | `explorer.rs`, `noise.rs` | acting: warm-up, exploration noise |
 //! | `replay.rs` | the replay buffer and [`TransitionRef`], the one shape of a transition from a leg to it |
-//! | `checkpoint.rs` | the networks and the training state on disk |
+//! | `checkpoint.rs` | the networks and the training state on disk; a checkpoint folder written whole, checksummed, verified |
 //! | `params.rs` | a module's parameters flat: targets, gradients, transplants |
 //! | `learner.rs`, `worker.rs` | the learner around an agent, and the same on a thread of its own |
 #![cfg_attr(test, allow(clippy::too_many_lines))]

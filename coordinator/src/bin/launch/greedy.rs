@@ -311,7 +311,7 @@ impl GreedyEvaluations {
             let name = entry.file_name();
             let saved = self.run.join("checkpoints").join(&name);
             if saved.is_dir() {
-                learning::learner::adopt_networks(&saved, &entry.path()).with_context(|| {
+                learning::checkpoint::adopt_networks(&saved, &entry.path()).with_context(|| {
                     format!("putting the walk at the bar into {}", saved.display())
                 })?;
             }
