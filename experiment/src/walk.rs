@@ -266,12 +266,15 @@ pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
     let mut curves = Vec::new();
     let mut missing = Vec::new();
     for t in &manifest.trainings {
-        match measure(&t.name, t.policy, t.seed, &dir.join(&t.name))? {
-            Some((row, curve)) => {
+        // A training that did not finish, or whose logs cannot be read, is a line of the table
+        // and of `walk-welch.json`'s `missing` with why, not the end of the report.
+        match measure(&t.name, t.policy, t.seed, &dir.join(&t.name)) {
+            Ok(Some((row, curve))) => {
                 rows.push(row);
                 curves.push(curve);
             }
-            None => missing.push((t.name.clone(), "not finished".to_string())),
+            Ok(None) => missing.push((t.name.clone(), "not finished".to_string())),
+            Err(e) => missing.push((t.name.clone(), format!("not measured: {e}"))),
         }
     }
     // The best decentralized controller (highest mean evaluation speed) against the centralized

@@ -142,8 +142,16 @@ macro_rules! topics {
 
         /// The table: a row per topic, in the order of [`Topic::ALL`].
         const TABLE: [TopicSpec; TOPICS] = [$(
-            row($name, stringify!($payload), $publishers, ($buffer, $deep), $waited,
-                (Roles::$producers, Roles::$readers)),
+            TopicSpec {
+                name: $name,
+                payload: stringify!($payload),
+                max_publishers: $publishers,
+                buffer: $buffer,
+                deep_buffer: $deep,
+                waited_on: $waited,
+                producers: Roles::$producers,
+                consumers: Roles::$readers,
+            },
         )*];
 
         $(
@@ -214,26 +222,6 @@ topics! { $
     /// step and group.
     Weights(PolicyWeights) weights "weights", publishers LEG_COUNT,
         buffers (2 * LEG_COUNT, 4 * LEG_COUNT), waited true, LEGS => LEGS_RECORDER;
-}
-
-const fn row(
-    name: &'static str,
-    payload: &'static str,
-    max_publishers: usize,
-    (buffer, deep_buffer): (usize, usize),
-    waited_on: bool,
-    (producers, consumers): (Roles, Roles),
-) -> TopicSpec {
-    TopicSpec {
-        name,
-        payload,
-        max_publishers,
-        buffer,
-        deep_buffer,
-        waited_on,
-        producers,
-        consumers,
-    }
 }
 
 impl Topic {

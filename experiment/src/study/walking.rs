@@ -223,13 +223,30 @@ impl Plan {
         plan
     }
 
+    /// The experiment directories of its sources whose `manifest.json` is there but cannot be
+    /// read (their trainings cannot join the study), each with why.
+    pub fn unreadable_sources(&self) -> Vec<String> {
+        (self.source_dirs().iter())
+            .filter_map(|dir| {
+                let path = dir.join("manifest.json");
+                let text = std::fs::read_to_string(&path).ok()?;
+                let e = serde_json::from_str::<Manifest>(&text).err()?;
+                Some(format!("{}: {e}", path.display()))
+            })
+            .collect()
+    }
+
+    fn source_dirs(&self) -> Vec<PathBuf> {
+        match &self.sources {
+            Sources::Newest(out) => experiment_dirs(out, &self.study.from, self.study.quick),
+            Sources::Dirs(dirs) => dirs.clone(),
+        }
+    }
+
     /// Adds the trainings of its sources that finished since (those it has stay as they are);
     /// returns their names.
     pub fn refresh(&mut self) -> Vec<String> {
-        let dirs = match &self.sources {
-            Sources::Newest(out) => experiment_dirs(out, &self.study.from, self.study.quick),
-            Sources::Dirs(dirs) => dirs.clone(),
-        };
+        let dirs = self.source_dirs();
         let mut added = Vec::new();
         for t in find_trained(&dirs, &self.study.policies) {
             if !self.trained.iter().any(|have| have.name == t.name) {

@@ -130,6 +130,14 @@ fn say_refused(plan: &Plan) {
     }
 }
 
+/// Warns of the experiment directories whose manifest cannot be read (their trainings do not
+/// join the study).
+fn say_unreadable(plan: &Plan) {
+    for why in plan.unreadable_sources() {
+        eprintln!("warning: not joining the study, its manifest cannot be read: {why}");
+    }
+}
+
 /// Runs every evaluation of `plan` not finished yet, then the report; false when interrupted.
 pub fn run(cli: &Cli, launch: &Path, dir: &Path, plan: &Plan) -> Result<bool> {
     let jobs = unfinished(dir, plan);
@@ -145,6 +153,7 @@ pub fn run(cli: &Cli, launch: &Path, dir: &Path, plan: &Plan) -> Result<bool> {
         jobs.len(),
         dir.display()
     );
+    say_unreadable(plan);
     say_refused(plan);
     let interrupted = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
