@@ -572,3 +572,52 @@ fn draw_height_and_speed<DB: DrawingBackend>(
     root.present().map_err(e)?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::manifest::ManifestTraining;
+
+    /// A training that did not finish, and one whose logs cannot be read, are lines of the
+    /// table with why; the report is written all the same.
+    #[test]
+    fn a_training_without_measures_is_a_line_of_the_report_not_its_end() {
+        let dir = tempfile::tempdir().unwrap();
+        let training = |name: &str, seed| ManifestTraining {
+            name: name.into(),
+            policy: PolicyKind::Tripod,
+            seed,
+            paper: None,
+            from: None,
+        };
+        let manifest = Manifest {
+            name: "walk".into(),
+            quick: true,
+            trainings: vec![training("tripod-1", 1), training("tripod-2", 2)],
+            eval_episodes: 1,
+            eval_nominal: false,
+            study: None,
+        };
+        // tripod-1 left runs whose summaries cannot be read; tripod-2 never began.
+        for run in ["tripod-1/run-1", "tripod-1/eval/run-1"] {
+            let run = dir.path().join(run);
+            std::fs::create_dir_all(&run).unwrap();
+            std::fs::write(run.join(run_dir::EPISODES), "").unwrap();
+            std::fs::write(run.join("summary.json"), "{ not json").unwrap();
+        }
+        let table = report(dir.path(), &manifest).unwrap();
+        assert!(
+            table.contains("| tripod-1 |") && table.contains("not measured"),
+            "{table}"
+        );
+        assert!(
+            table.contains("| tripod-2 |") && table.contains("not finished"),
+            "{table}"
+        );
+        let welch = std::fs::read_to_string(dir.path().join("walk-welch.json")).unwrap();
+        assert!(
+            welch.contains("tripod-1") && welch.contains("tripod-2"),
+            "{welch}"
+        );
+    }
+}
