@@ -111,13 +111,20 @@ pub struct Curve {
     pub points: Vec<[f64; 4]>,
 }
 
+/// A training's row and curve, and why its evaluation's figures could not be drawn.
+struct Measured {
+    row: WalkRow,
+    curve: Curve,
+    figure_error: Option<String>,
+}
+
 /// The training's row and curve, when both its training and its evaluation finished.
 fn measure(
     training: &str,
     policy: PolicyKind,
     seed: u64,
     dir: &Path,
-) -> Result<Option<(WalkRow, Curve)>, ReportError> {
+) -> Result<Option<Measured>, ReportError> {
     let (Some(run), Some(eval)) = (find_run(dir), find_run(&dir.join("eval"))) else {
         return Ok(None);
     };
@@ -161,20 +168,18 @@ fn measure(
         greedy_time_to_bar_s: summary.time_to_bar_s,
         eval_episode_speeds: eval_episodes.iter().map(|m| m.speed_m_s).collect(),
     };
-    let curve = Curve {
-        label: training.into(),
-        policy,
-        points,
-    };
-    let figures = dir.parent().unwrap_or(dir);
-    eval_figures(
-        training,
-        &eval,
-        config.control_dt(),
-        walked.speed_m_s,
-        figures,
-    )?;
-    Ok(Some((row, curve)))
+    // The row stands on its measures: a figure that cannot be drawn is reported apart.
+    let (dt, figures) = (config.control_dt(), dir.parent().unwrap_or(dir));
+    let drawn = eval_figures(training, &eval, dt, walked.speed_m_s, figures);
+    Ok(Some(Measured {
+        row,
+        curve: Curve {
+            label: training.into(),
+            policy,
+            points,
+        },
+        figure_error: drawn.err().map(|e| e.to_string()),
+    }))
 }
 
 /// Per training episode: steps so far, wall clock, speed and return; and the steps and wall
@@ -260,23 +265,54 @@ pub fn table(rows: &[WalkRow], missing: &[(String, String)]) -> String {
     t
 }
 
-/// The walking report of an experiment directory; returns its table.
-pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
-    let mut rows = Vec::new();
-    let mut curves = Vec::new();
-    let mut missing = Vec::new();
+/// Every training of the experiment in `dir`: the rows and curves of those measured, the
+/// others with why, and the figures that could not be drawn.
+#[derive(Default)]
+struct Measures {
+    rows: Vec<WalkRow>,
+    curves: Vec<Curve>,
+    missing: Vec<(String, String)>,
+    figure_errors: Vec<String>,
+}
+
+fn measure_all(dir: &Path, manifest: &Manifest) -> Measures {
+    let mut all = Measures::default();
+    let Measures {
+        rows,
+        curves,
+        missing,
+        figure_errors,
+    } = &mut all;
     for t in &manifest.trainings {
         // A training that did not finish, or whose logs cannot be read, is a line of the table
         // and of `walk-welch.json`'s `missing` with why, not the end of the report.
         match measure(&t.name, t.policy, t.seed, &dir.join(&t.name)) {
-            Ok(Some((row, curve))) => {
+            Ok(Some(Measured {
+                row,
+                curve,
+                figure_error,
+            })) => {
                 rows.push(row);
                 curves.push(curve);
+                if let Some(e) = figure_error {
+                    figure_errors.push(format!("{}: {e}", t.name));
+                }
             }
             Ok(None) => missing.push((t.name.clone(), "not finished".to_string())),
             Err(e) => missing.push((t.name.clone(), format!("not measured: {e}"))),
         }
     }
+    all
+}
+
+/// The walking report of an experiment directory; returns its table.
+pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
+    let Measures {
+        rows,
+        curves,
+        missing,
+        figure_errors,
+    } = measure_all(dir, manifest);
     // The best decentralized controller (highest mean evaluation speed) against the centralized
     // one of its recipe, seeds of a controller grouped by its name (`tripod-2`: `tripod`).
     let controllers: Vec<String> = (rows.iter())
@@ -303,6 +339,9 @@ pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
             &dir.join("walk-curves.png"),
         )?;
     }
+    if !figure_errors.is_empty() {
+        table += &format!("\nFigures not drawn:\n\n- {}\n", figure_errors.join("\n- "));
+    }
     let path = dir.join("walk-table.md");
     std::fs::write(&path, &table).map_err(|e| io(&path, e))?;
     let write = |name: &str, json: serde_json::Value| -> Result<(), ReportError> {
@@ -311,10 +350,11 @@ pub fn report(dir: &Path, manifest: &Manifest) -> Result<String, ReportError> {
         std::fs::write(&path, text).map_err(|e| io(&path, e))
     };
     write("walk-results.json", serde_json::json!(rows))?;
-    write(
-        "walk-welch.json",
-        serde_json::json!({ "test": test, "missing": missing }),
-    )?;
+    let mut welch = serde_json::json!({ "test": test, "missing": missing });
+    if !figure_errors.is_empty() {
+        welch["figures_not_drawn"] = serde_json::json!(figure_errors);
+    }
+    write("walk-welch.json", welch)?;
     Ok(table)
 }
 

@@ -64,9 +64,9 @@ fn main() -> Result<()> {
     result.with_context(|| format!("leg-agent {leg}"))
 }
 
-/// The leg's step on a state received at `at`, first preparing a switch's new controller, or
-/// waiting for its group's weights where a sync step needs them; false when the run stopped
-/// during that wait.
+/// The leg's step on a state received at `at`, first preparing a switch's new controller,
+/// taking a leader's snapshot of its learner, or waiting for its group's weights where a sync
+/// step needs them; false when the run stopped during that wait.
 fn act(
     task: &mut LegTask,
     ports: &Ports,

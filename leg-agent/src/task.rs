@@ -1,8 +1,10 @@
 //! A leg's control step (its [`Step`]), free of I/O and of clocks, so that it can be driven
 //! from recorded messages in a test. The process (`main.rs`) is an event loop around it that
-//! receives, waits, sends, and does what the step asks of the disk: before a policy switch it
-//! prepares the new controller from the old one's hand-on ([`Await::Switch`],
-//! [`LegTask::prepare`]), and after an episode's end a leader writes what is due
+//! receives, waits, sends, and does what the step asks of the disk and of the learner: before a
+//! policy switch it prepares the new controller from the old one's hand-on ([`Await::Switch`],
+//! [`LegTask::prepare`]); at a weight-sync step a leader takes its learner's actor, caught up
+//! ([`Await::Snapshot`], [`LegTask::take_snapshot`]) and a member waits for it
+//! ([`Await::Weights`]); after an episode's end a leader writes what is due
 //! ([`LegOutput::persist`], [`LegTask::persist`]).
 //!
 //! Per step k a leg sees two inputs, in this order: the body state `BodyState{k}`, on which it

@@ -218,6 +218,8 @@ pub struct Trained {
 pub struct Layout {
     root: PathBuf,
     within: &'static str,
+    /// How a user gets the evaluations that have not run.
+    rerun: &'static str,
 }
 
 impl Layout {
@@ -226,6 +228,7 @@ impl Layout {
         Layout {
             root: dir.to_path_buf(),
             within: "study",
+            rerun: "the study runs after its training: the training did not get there",
         }
     }
 
@@ -234,6 +237,7 @@ impl Layout {
         Layout {
             root: dir.to_path_buf(),
             within: "",
+            rerun: "`experiment <study dir>` runs what is left",
         }
     }
 
@@ -353,7 +357,7 @@ pub fn evaluation<M: Measures>(
 ) -> Result<M, String> {
     let eval = layout.eval_dir(training, condition);
     if !eval.is_dir() {
-        return Err("not run (`experiment DIR` on the study's directory runs what is left)".into());
+        return Err(format!("not run ({})", layout.rerun));
     }
     let log = layout.of(training).join(format!("{condition}.log"));
     let run = find_run(&eval).ok_or_else(|| {
@@ -370,6 +374,9 @@ pub fn evaluation<M: Measures>(
 /// after its episodes end, say), or None when it can, or when that configuration is not there
 /// to say.
 pub fn inapplicable(trained: &Trained, condition: &Condition, world: World) -> Option<String> {
+    if trained.run.as_os_str().is_empty() {
+        return None;
+    }
     let config = RunConfig::load(&trained.run.join(shared::run_dir::CONFIG)).ok()?;
     let refused = condition.apply(&config, world).err()?;
     Some(format!("does not apply to this training: {refused}"))
@@ -773,10 +780,16 @@ mod tests {
         let layout = Layout::walking(dir.path());
         let rows: Vec<Row<Reward>> = rows(&layout, &[t], &[fault(500)], World::Nominal);
         assert_eq!(rows[0].error.as_deref(), Some(why.as_str()));
-        // Without its configuration there is nothing to say.
+        // Without its configuration, or without a run at all, there is nothing to say (not
+        // even from a `config.toml` in the working directory).
         assert_eq!(
             inapplicable(&trained("x", 1), &fault(500), World::Nominal),
             None
         );
+        let no_run = Trained {
+            run: PathBuf::new(),
+            ..trained("x", 1)
+        };
+        assert_eq!(inapplicable(&no_run, &fault(500), World::Nominal), None);
     }
 }

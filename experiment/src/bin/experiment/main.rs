@@ -11,7 +11,7 @@ use clap::Parser;
 use experiment::report::{self, Manifest, ManifestTraining};
 use experiment::spec::{Experiment, Training};
 use experiment::study::latency::{self, LatencyStudy};
-use experiment::study::{Layout, Trained};
+use experiment::study::{Layout, Trained, inapplicable};
 use shared::run_dir;
 use std::collections::{HashSet, VecDeque};
 use std::io::Write;
@@ -755,6 +755,10 @@ fn run_study(
     for c in &study.conditions {
         if interrupted.load(Ordering::Relaxed) {
             bail!("interrupted");
+        }
+        if let Some(why) = inapplicable(trained, c, latency::WORLD) {
+            println!("{} under {}: not run, {why}", trained.name, c.name);
+            continue;
         }
         let eval = layout.prepare(trained, c, latency::WORLD)?;
         let instance = instance(&format!("s-{}", c.name));

@@ -33,6 +33,7 @@ pub fn new_study(cli: &Cli) -> Result<(PathBuf, Plan)> {
         plan.trained.retain(|t| cli.only.contains(&t.name));
         plan.sources = Sources::Dirs(Vec::new()); // no others join later
     }
+    say_unreadable(&plan);
     let study = &plan.study;
     if plan.trained.is_empty() {
         let quick = if cli.quick { " --quick" } else { "" };
@@ -69,6 +70,7 @@ pub fn continue_study(dir: &Path) -> Result<(PathBuf, Plan)> {
     let path = dir.join(PLAN);
     let text = std::fs::read_to_string(&path).with_context(|| path.display().to_string())?;
     let mut plan: Plan = serde_json::from_str(&text).with_context(|| path.display().to_string())?;
+    say_unreadable(&plan);
     let added = plan.refresh();
     if !added.is_empty() {
         println!("joining the study, trained since: {}", added.join(", "));
@@ -153,7 +155,6 @@ pub fn run(cli: &Cli, launch: &Path, dir: &Path, plan: &Plan) -> Result<bool> {
         jobs.len(),
         dir.display()
     );
-    say_unreadable(plan);
     say_refused(plan);
     let interrupted = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
