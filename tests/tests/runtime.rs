@@ -911,30 +911,14 @@ impl Drop for Runner {
     }
 }
 
-#[test]
-fn the_experiment_runner_reports_the_paper_measures_from_the_logs_with_figures() {
-    let tmp = tempfile::tempdir().unwrap();
-    let base = workspace().join("configs/stand-up.toml");
-    let file = tmp.path().join("tiny.toml");
-    let trainings = "[[training]]\nname = \"one\"\npolicy = \"single-leg\"\nseed = 1\n\
-                     paper = { mean = 0.323, sd = 0.271 }\n\
-                     [[training]]\nname = \"two\"\npolicy = \"tripod\"\nseed = 2\n\
-                     [[training]]\nname = \"three\"\npolicy = \"tripod\"\nseed = 2\nfrom = \"two\"\n";
-    std::fs::write(
-        &file,
-        format!(
-            "name = \"tiny\"\nbase = \"{}\"\nepisodes = 3\nepisode_steps = 20\n{trainings}",
-            base.display()
-        ),
-    )
-    .unwrap();
-    build_binaries();
-    let out = tmp.path().join("out");
+/// Runs `experiment ARG` (a file or a directory) into `out`, `jobs` trainings at once, to its
+/// end; its stdout.
+fn run_experiment(arg: &Path, out: &Path, jobs: u32) -> String {
     let mut runner = Runner(
         Command::new(bin_dir().join("experiment"))
-            .arg(&file)
-            .args(["--jobs", "2", "--out"])
-            .arg(&out)
+            .arg(arg)
+            .args(["--jobs", &jobs.to_string(), "--out"])
+            .arg(out)
             .current_dir(workspace())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -955,6 +939,68 @@ fn the_experiment_runner_reports_the_paper_measures_from_the_logs_with_figures()
     let mut stdout = String::new();
     std::io::Read::read_to_string(runner.0.stdout.as_mut().unwrap(), &mut stdout).unwrap();
     assert!(status.success(), "{stdout}");
+    stdout
+}
+
+/// An experiment continued (`experiment DIR`) runs the latency-study evaluations a finished
+/// training lacks, and trains nothing again.
+#[test]
+fn a_continued_experiment_runs_the_study_evaluations_it_lacks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("tiny-study.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"tiny-study\"\nbase = \"{}\"\nepisodes = 2\nepisode_steps = 20\n\
+             [[training]]\nname = \"one\"\npolicy = \"single-leg\"\nseed = 1\n\
+             [study]\ndelays = [0, 2]\nscopes = [\"all\"]\n",
+            workspace().join("configs/stand-up.toml").display()
+        ),
+    )
+    .unwrap();
+    build_binaries();
+    let out = tmp.path().join("out");
+    run_experiment(&file, &out, 1);
+    let dir = only_run_dir(&out);
+    let rows = || std::fs::read_to_string(dir.join("study.csv")).unwrap();
+    let before = rows();
+    assert_eq!(before.lines().count(), 3, "{before}");
+    assert!(!before.contains("not run"), "{before}");
+    let trained = |d: &Path| std::fs::read_dir(d).unwrap().count();
+    let entries = trained(&dir.join("one"));
+    // The study's evaluation under `all-d2` is lost (an interrupted sitting, say).
+    std::fs::remove_dir_all(dir.join("one/study/all-d2")).unwrap();
+    run_experiment(&dir, &out, 1);
+    assert!(dir.join("one/study/all-d2").is_dir());
+    let after = rows();
+    assert_eq!(
+        after, before,
+        "the lost evaluation ran again, as it ran first"
+    );
+    assert_eq!(trained(&dir.join("one")), entries, "nothing trained again");
+    assert!(!dir.join("one.unfinished-1").exists());
+}
+
+#[test]
+fn the_experiment_runner_reports_the_paper_measures_from_the_logs_with_figures() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = workspace().join("configs/stand-up.toml");
+    let file = tmp.path().join("tiny.toml");
+    let trainings = "[[training]]\nname = \"one\"\npolicy = \"single-leg\"\nseed = 1\n\
+                     paper = { mean = 0.323, sd = 0.271 }\n\
+                     [[training]]\nname = \"two\"\npolicy = \"tripod\"\nseed = 2\n\
+                     [[training]]\nname = \"three\"\npolicy = \"tripod\"\nseed = 2\nfrom = \"two\"\n";
+    std::fs::write(
+        &file,
+        format!(
+            "name = \"tiny\"\nbase = \"{}\"\nepisodes = 3\nepisode_steps = 20\n{trainings}",
+            base.display()
+        ),
+    )
+    .unwrap();
+    build_binaries();
+    let out = tmp.path().join("out");
+    let stdout = run_experiment(&file, &out, 2);
     assert!(stdout.contains("| one | single-leg | 1 |"), "{stdout}");
     let dir = only_run_dir(&out);
     let table = std::fs::read_to_string(dir.join("table.md")).unwrap();

@@ -228,7 +228,7 @@ impl Layout {
         Layout {
             root: dir.to_path_buf(),
             within: "study",
-            rerun: "the study runs after its training: the training did not get there",
+            rerun: "`experiment <experiment dir>` runs what is left",
         }
     }
 

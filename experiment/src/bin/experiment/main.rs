@@ -33,7 +33,8 @@ use std::time::{Duration, Instant};
 pub struct Cli {
     /// Experiment file (TOML), e.g. experiments/table1.toml; or an experiment directory to
     /// continue: its trainings that did not finish (interrupted, failed) run again from the
-    /// start, the finished ones are kept, and the report is redone. A walking study file
+    /// start, the finished ones are kept (with the `[study]` evaluations they lack run), and the
+    /// report is redone. A walking study file
     /// (experiments/walking-study.toml) or directory: its evaluations, likewise.
     file: PathBuf,
     /// Use the file's [quick] preset (fewer, shorter episodes) to try the experiment in minutes.
@@ -244,8 +245,28 @@ fn new_plan(cli: &Cli, experiment: Experiment) -> Result<TrainingPlan> {
     })
 }
 
+/// Whether the finished training `t` of the experiment in `dir` has latency-study
+/// evaluations left to run (interrupted, failed, or never begun).
+fn study_left(dir: &Path, t: &ManifestTraining, study: Option<&LatencyStudy>) -> bool {
+    let Some(study) = study else {
+        return false;
+    };
+    let trained = Trained {
+        name: t.name.clone(),
+        policy: t.policy,
+        seed: t.seed,
+        run: report::find_run(&dir.join(&t.name)).unwrap_or_default(),
+    };
+    let layout = Layout::latency(dir);
+    (study.conditions.iter()).any(|c| {
+        inapplicable(&trained, c, latency::WORLD).is_none()
+            && !study::finished(&layout.eval_dir(&t.name, &c.name))
+    })
+}
+
 /// An existing experiment directory: the trainings without a finished run (and evaluation)
-/// run again; what an unfinished one left is moved to `<training>.unfinished-<n>/`.
+/// run again, what an unfinished one left moved to `<training>.unfinished-<n>/`; a finished
+/// one whose latency study is not complete runs the evaluations it lacks.
 fn continue_plan(dir: &Path) -> Result<TrainingPlan> {
     let path = dir.join("manifest.json");
     let manifest: Manifest = serde_json::from_str(
@@ -273,6 +294,8 @@ fn continue_plan(dir: &Path) -> Result<TrainingPlan> {
                 std::fs::copy(aside.join("config.toml"), &config_path)?;
             }
             todo.push(i);
+        } else if study_left(dir, t, manifest.study.as_ref()) {
+            todo.push(i); // finished, and its study's evaluations run now
         }
         trainings.push(Training {
             name: t.name.clone(),
@@ -642,15 +665,10 @@ fn train_and_evaluate(
     let tdir = dir.join(&training.name);
     let exp = dir
         .file_name()
-        .map(|n| n.to_string_lossy().to_string())
+        .map(|n| n.to_string_lossy().len())
         .unwrap_or_default();
     let instance = |what: &str| {
-        let raw = format!(
-            "x{}-{}-{what}-{}",
-            std::process::id(),
-            training.name,
-            exp.len()
-        );
+        let raw = format!("x{}-{}-{what}-{exp}", std::process::id(), training.name);
         raw.chars()
             .map(|c| {
                 if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
@@ -662,6 +680,35 @@ fn train_and_evaluate(
             .collect::<String>()
     };
     let _ = tx.send(Event::Started(i));
+    // A training that finished before (an experiment continued for its study's evaluations)
+    // is not run again.
+    let run = match report::training_finished(&tdir) {
+        true => report::find_run(&tdir).context("the training left no run directory")?,
+        false => train(i, launch, &tdir, evaluations, tx, &instance, interrupted)?,
+    };
+    let Some(study) = &evaluations.study else {
+        return Ok(());
+    };
+    let trained = Trained {
+        name: training.name.clone(),
+        policy: training.policy,
+        seed: training.seed,
+        run,
+    };
+    run_study(study, &trained, launch, dir, &instance, interrupted)
+}
+
+/// The training `i` in `tdir` and its greedy evaluation; its run directory.
+fn train(
+    i: usize,
+    launch: &Path,
+    tdir: &Path,
+    evaluations: &Evaluations,
+    tx: &Sender<Event>,
+    instance: &dyn Fn(&str) -> String,
+    interrupted: &AtomicBool,
+) -> Result<PathBuf> {
+    let tdir = tdir.to_path_buf();
     let mut train = Command::new(launch);
     train
         .arg(tdir.join("config.toml"))
@@ -686,16 +733,7 @@ fn train_and_evaluate(
     let _ = tx.send(Event::Evaluating(i));
     let eval = evaluation(launch, &run, &tdir, evaluations, &instance("eval"))?;
     launch_and_follow(eval, &tdir.join("eval.log"), || {}, interrupted)?;
-    let Some(study) = &evaluations.study else {
-        return Ok(());
-    };
-    let trained = Trained {
-        name: training.name.clone(),
-        policy: training.policy,
-        seed: training.seed,
-        run,
-    };
-    run_study(study, &trained, launch, dir, &instance, interrupted)
+    Ok(run)
 }
 
 /// `launch --eval RUN`: the greedy evaluation, `episodes` long, of the training in `run` into
@@ -759,6 +797,9 @@ fn run_study(
         if let Some(why) = inapplicable(trained, c, latency::WORLD) {
             println!("{} under {}: not run, {why}", trained.name, c.name);
             continue;
+        }
+        if study::finished(&layout.eval_dir(&trained.name, &c.name)) {
+            continue; // an experiment continued: this one ran before
         }
         let eval = layout.prepare(trained, c, latency::WORLD)?;
         let instance = instance(&format!("s-{}", c.name));

@@ -86,7 +86,8 @@ struct Job {
     condition: usize,
 }
 
-fn finished(eval_dir: &Path) -> bool {
+/// Whether the evaluation in `eval_dir` finished.
+pub fn finished(eval_dir: &Path) -> bool {
     experiment::report::find_run(eval_dir)
         .and_then(|r| run_dir::read_summary(&r).ok())
         .is_some_and(|s| s.outcome == Outcome::Finished)
