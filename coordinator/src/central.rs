@@ -8,6 +8,7 @@ use learning::{Learner, TransitionRef};
 use shared::messages::{BodyState, StepEnd};
 use shared::policy_io::{LowPass, MAX_CENTRAL_OBS, Posing};
 use shared::run_config::PolicyKind;
+use shared::velocity::Velocity;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, NUM_JOINTS, RunConfig};
 use std::path::Path;
 
@@ -45,11 +46,13 @@ impl Central {
         }))
     }
 
-    /// One step: stores the transition that ended here (reward `reward`) and, unless the
-    /// episode ends here, the commands of every leg for this step into `out`.
+    /// One step on `state`, commanded `velocity`: stores the transition that ended here
+    /// (reward `reward`) and, unless the episode ends here, the commands of every leg for this
+    /// step into `out`.
     pub fn step(
         &mut self,
         state: &BodyState,
+        velocity: &Velocity,
         reward: f32,
         end: StepEnd,
         out: &mut [[f32; JOINTS_PER_LEG]; LEG_COUNT],
@@ -60,7 +63,7 @@ impl Central {
         }
         let state = &seen;
         let mut x = [0.0f32; MAX_CENTRAL_OBS];
-        let n = self.posing.central_features(state, &mut x);
+        let n = self.posing.central_features(state, velocity, &mut x);
         if let Some((obs, action)) = &self.previous {
             self.learner.store(TransitionRef {
                 obs: &obs[..n],

@@ -14,6 +14,8 @@ pub enum Request {
     Status,
     Stop,
     Switch(PolicyKind),
+    /// A body velocity `[vx, vy, wz]` from the next step on.
+    Command(shared::velocity::Velocity),
 }
 
 pub fn request(instance: &str, request: Request) -> Result<CtlReply> {
@@ -25,14 +27,16 @@ pub fn request(instance: &str, request: Request) -> Result<CtlReply> {
         format!("no running instance `{instance}` (its coordinator serves hexapod/{instance}/ctl)")
     })?;
     let client = service.client_builder().create()?;
-    let (kind, policy) = match request {
-        Request::Status => (CtlKind::Status, 0),
-        Request::Stop => (CtlKind::Stop, 0),
-        Request::Switch(p) => (CtlKind::Switch, p.code()),
+    let (kind, policy, velocity) = match request {
+        Request::Status => (CtlKind::Status, 0, [0.0; 3]),
+        Request::Stop => (CtlKind::Stop, 0, [0.0; 3]),
+        Request::Switch(p) => (CtlKind::Switch, p.code(), [0.0; 3]),
+        Request::Command(v) => (CtlKind::Command, 0, v),
     };
     let pending = client.send_copy(CtlRequest {
         kind: kind.code(),
         policy,
+        velocity,
     })?;
     let start = Instant::now();
     loop {

@@ -70,6 +70,19 @@ enum CtlAction {
         /// single-leg, tripod, independent or centralized.
         policy: shared::run_config::PolicyKind,
     },
+    /// Command a body velocity from the next step on, in the torso's heading frame, in place
+    /// of the `[commands]` schedule (every controller sees it in its step info).
+    Command {
+        /// Forward speed, m/s.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        vx: f32,
+        /// Sideways speed, m/s (left positive).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        vy: f32,
+        /// Yaw rate, rad/s (counter-clockwise positive).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        wz: f32,
+    },
 }
 
 fn main() -> Result<()> {
@@ -97,12 +110,13 @@ fn main() -> Result<()> {
     }
 }
 
-/// `ctl status|stop|switch`: one request, its answer printed.
+/// `ctl status|stop|switch|command`: one request, its answer printed.
 fn ask(instance: &str, action: CtlAction) -> Result<()> {
     let request = match action {
         CtlAction::Status { .. } | CtlAction::Top { .. } => ctl::Request::Status,
         CtlAction::Stop => ctl::Request::Stop,
         CtlAction::Switch { policy } => ctl::Request::Switch(policy),
+        CtlAction::Command { vx, vy, wz } => ctl::Request::Command([vx, vy, wz]),
     };
     let reply = ctl::request(instance, request)?;
     if let ctl::Request::Switch(policy) = request {
@@ -111,6 +125,13 @@ fn ask(instance: &str, action: CtlAction) -> Result<()> {
             "instance `{instance}` refused the switch to {policy} (not a DDPG run)"
         );
         println!("switching to {policy} at the next episode boundary");
+    }
+    if let ctl::Request::Command([vx, vy, wz]) = request {
+        anyhow::ensure!(
+            reply.refused == 0,
+            "instance `{instance}` refused the command (not finite numbers)"
+        );
+        println!("commanding vx {vx} m/s, vy {vy} m/s, wz {wz} rad/s from the next step");
     }
     match action {
         CtlAction::Status { raw: true } => println!("{reply:?}"),

@@ -128,6 +128,12 @@ impl Ports {
                     }
                     _ => reply.refused = 1,
                 },
+                Ok(CtlKind::Command) if request.velocity.iter().all(|v| v.is_finite()) => {
+                    coordinator.command_velocity(request.velocity);
+                    let [vx, vy, wz] = request.velocity;
+                    tracing::info!(vx, vy, wz, "velocity commanded by the control client");
+                }
+                Ok(CtlKind::Command) => reply.refused = 1,
                 Ok(CtlKind::Status) => {}
                 Err(e) => {
                     tracing::warn!("control client: {e}");

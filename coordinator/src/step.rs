@@ -14,6 +14,7 @@ use shared::controller_config::assignment;
 use shared::messages::{BodyState, Stamp, StepEnd, StepInfo};
 use shared::run_config::{ControllerKind, PolicyKind};
 use shared::run_dir::StepRow;
+use shared::velocity::Velocity;
 use shared::{JOINTS_PER_LEG, LEG_COUNT, RunConfig, Step};
 use std::path::{Path, PathBuf};
 
@@ -95,6 +96,11 @@ pub struct Coordinator {
     next_snapshot: Option<u64>,
     /// A greedy evaluation met the walking bar and the run stops there (`stop_at`).
     bar_met: bool,
+    /// A velocity commanded while running (`coordinator ctl command`), in place of the
+    /// `[commands]` schedule from the next step on.
+    velocity_override: Option<Velocity>,
+    /// The velocity commanded at the state under way (said with the step info before it).
+    velocity: Velocity,
 }
 
 impl Coordinator {
@@ -130,7 +136,31 @@ impl Coordinator {
                 .evaluates_while_training()
                 .then_some(config.training.evaluate_every_steps),
             bar_met: false,
+            velocity_override: None,
+            velocity: [0.0; 3],
         })
+    }
+
+    /// Commands `velocity` from the next step on, in place of the `[commands]` schedule.
+    pub fn command_velocity(&mut self, velocity: Velocity) {
+        self.velocity_override = Some(velocity);
+    }
+
+    /// The velocity commanded at the step that follows `state` (the next episode's first
+    /// when `end` ends this one): the override, else the `[commands]` schedule, else zero.
+    fn next_velocity(&self, state: &BodyState, end: StepEnd) -> Velocity {
+        if let Some(v) = self.velocity_override {
+            return v;
+        }
+        let Some(commands) = &self.config.commands else {
+            return [0.0; 3];
+        };
+        let (episode, step) = match end.ends_episode() {
+            true => (state.episode + 1, 0),
+            false => (state.episode, state.stamp.step + 1),
+        };
+        let dt = f64::from(self.control_dt);
+        commands.at(self.config.seed, episode, step, dt)
     }
 
     pub fn policy(&self) -> Option<PolicyKind> {
@@ -207,6 +237,15 @@ impl Coordinator {
     }
 
     /// The step of one state.
+    /// `state` is the first of its episode.
+    fn begin_episode(&mut self, state: &BodyState) {
+        self.episode = Some(state.episode);
+        self.falling = 0;
+        self.returns = [0.0; LEG_COUNT];
+        self.previous = *state;
+        self.meter = self.task.meter();
+    }
+
     fn on_state(&mut self, state: &BodyState) -> CoordinatorStepped {
         if let Some((episode, end)) = self.ended
             && episode == state.episode
@@ -214,11 +253,7 @@ impl Coordinator {
             return self.after_end(state, end);
         }
         if self.episode != Some(state.episode) {
-            self.episode = Some(state.episode);
-            self.falling = 0;
-            self.returns = [0.0; LEG_COUNT];
-            self.previous = *state;
-            self.meter = self.task.meter();
+            self.begin_episode(state);
         }
         if let Some(meter) = &mut self.meter {
             meter.observe(state, self.config.task.goal_height, self.control_dt);
@@ -243,6 +278,7 @@ impl Coordinator {
         let policy = self.policy.unwrap_or_default();
         let snapshot = self.snapshot_at(end);
         let run_over = end.ends_episode() && self.last_episode();
+        let velocity = self.next_velocity(state, end);
         let info = StepInfo {
             stamp: Stamp::unsent(step),
             episode: state.episode,
@@ -255,7 +291,9 @@ impl Coordinator {
             run_over: u8::from(run_over),
             command,
             snapshot,
+            velocity,
         };
+        self.velocity = velocity;
         self.previous = *state;
         let ended = if end.ends_episode() {
             self.ended = Some((state.episode, end));
@@ -285,7 +323,7 @@ impl Coordinator {
             } else {
                 reward.iter().sum::<f32>() / LEG_COUNT as f32
             };
-            c.step(state, mean, end, &mut command);
+            c.step(state, &self.velocity, mean, end, &mut command);
         }
         command
     }
@@ -321,6 +359,7 @@ impl Coordinator {
                 run_over: 0,
                 command: [[0.0; JOINTS_PER_LEG]; LEG_COUNT],
                 snapshot: 0,
+                velocity: [0.0; 3],
             },
             record: None,
             ended: None,
@@ -428,6 +467,47 @@ mod tests {
             episode_steps: steps,
             ..RunConfig::default()
         }
+    }
+
+    /// The step info carries the velocity of the next step: the `[commands]` schedule's (the
+    /// next episode's first at an episode's end), a commanded one once `ctl command` gave it,
+    /// zero without either.
+    #[test]
+    fn the_step_info_carries_the_next_steps_commanded_velocity() {
+        let mut plain = Coordinator::new(&config(2, 10), None).unwrap();
+        assert_eq!(plain.on_state(&state(0, 0, 0.1)).info.velocity, [0.0; 3]);
+        let commands = shared::velocity::CommandsConfig {
+            resample_s: 0.1, // five steps of 20 ms
+            zero_share: 0.0,
+            ..shared::velocity::CommandsConfig::default()
+        };
+        let run = RunConfig {
+            commands: Some(commands.clone()),
+            ..config(2, 10)
+        };
+        let dt = run.control_dt();
+        let mut c = Coordinator::new(&run, None).unwrap();
+        for step in 0..4 {
+            let info = c.on_state(&state(0, step, 0.1)).info;
+            assert_eq!(
+                info.velocity,
+                commands.at(run.seed, 0, step + 1, dt),
+                "step {step}"
+            );
+        }
+        assert_ne!(
+            commands.at(run.seed, 0, 4, dt),
+            commands.at(run.seed, 0, 5, dt)
+        );
+        let last = c.on_state(&state(0, 10, 0.1)).info;
+        assert!(StepEnd::try_from(last.end).unwrap().ends_episode());
+        assert_eq!(
+            last.velocity,
+            commands.at(run.seed, 1, 0, dt),
+            "the next episode's"
+        );
+        c.command_velocity([0.3, 0.0, 0.5]);
+        assert_eq!(c.on_state(&state(1, 0, 0.1)).info.velocity, [0.3, 0.0, 0.5]);
     }
 
     /// The centralized controller's greedy-evaluation snapshot is due at an episode's end:

@@ -5,6 +5,7 @@ use shared::delay_line::DelayLine;
 use shared::latency_knobs::{Delay, LegKnobs, Stream, draw};
 use shared::messages::{BodyState, NEIGHBOUR_MESSAGE_LEN, NeighbourMessage};
 pub use shared::policy_io::{MAX_NEIGHBOURS, Observation};
+use shared::velocity::Velocity;
 use shared::{JOINTS_PER_LEG, Leg};
 
 /// Neighbour messages on their way to this leg. A neighbour's message of step j is seen from
@@ -92,14 +93,15 @@ impl NeighbourInbox {
 }
 
 /// Builds the observation of `leg` at step `now` (`(episode, step)`) from the body state it
-/// sees (that of step `now`, or an older one under an observation delay) and its (group,
-/// phase).
+/// sees (that of step `now`, or an older one under an observation delay), its group and phase,
+/// and the velocity commanded at this step.
 pub fn observe(
     leg: Leg,
     state: &BodyState,
     now: (u64, u64),
     group: u8,
     phase: f32,
+    commanded: Velocity,
     inbox: &NeighbourInbox,
 ) -> Observation {
     let j = leg.index() * JOINTS_PER_LEG;
@@ -122,6 +124,7 @@ pub fn observe(
         neighbours: inbox.values(now.0, now.1),
         group,
         phase,
+        velocity: commanded,
     }
 }
 
@@ -150,7 +153,7 @@ mod tests {
         inbox.offer(&msg(Leg::R2, 5, 9.0)); // …and its message of this step, arrived early
         inbox.offer(&msg(Leg::L1, 5, 2.0)); // opposite, but only of this step: not yet
         inbox.offer(&msg(Leg::L3, 4, 3.0)); // not a neighbour
-        let o = observe(Leg::R1, &state, (2, 5), 1, 0.5, &inbox);
+        let o = observe(Leg::R1, &state, (2, 5), 1, 0.5, [0.1, 0.0, 0.2], &inbox);
         assert_eq!(o.joint_angle, [9.0, 10.0, 11.0]);
         assert_eq!(o.torso_height, 0.1);
         assert_eq!(
@@ -161,7 +164,7 @@ mod tests {
             o.neighbours[1], [0.0; 4],
             "L1's message of this step is not visible yet"
         );
-        assert_eq!((o.group, o.phase), (1, 0.5));
+        assert_eq!((o.group, o.phase, o.velocity), (1, 0.5, [0.1, 0.0, 0.2]));
     }
 
     fn message(leg: Leg, episode: u64, step: u64) -> NeighbourMessage {

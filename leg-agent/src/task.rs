@@ -30,6 +30,7 @@ use shared::messages::{
 };
 use shared::run_config::{ControllerKind, PolicyKind, SteppingMode};
 use shared::run_dir::Switch;
+use shared::velocity::Velocity;
 use shared::{JOINTS_PER_LEG, Leg, RunConfig, Step};
 use std::path::{Path, PathBuf};
 
@@ -125,6 +126,8 @@ pub struct LegTask {
     /// This leg's group and phase for the next step, as the coordinator last said.
     group: u8,
     phase: f32,
+    /// The body velocity commanded at the next step, as the coordinator last said.
+    velocity: Velocity,
     /// The policy of the next episode, as the coordinator last said (DDPG runs).
     next_policy: Option<PolicyKind>,
     /// States acted on in this run (the weight-sync schedule; it goes on across switches).
@@ -226,6 +229,7 @@ impl LegTask {
             episode: None,
             group: group[leg.index()],
             phase: phase[leg.index()],
+            velocity: [0.0; 3],
             next_policy: learned.then_some(config.controller.policy),
             acted: 0,
             relayed: None,
@@ -379,7 +383,15 @@ impl LegTask {
             senses.measure(&mut seen);
         }
         let now = (state.episode, state.stamp.step);
-        observe(self.leg, &seen, now, self.group, self.phase, inbox)
+        observe(
+            self.leg,
+            &seen,
+            now,
+            self.group,
+            self.phase,
+            self.velocity,
+            inbox,
+        )
     }
 
     /// The decision to repeat at `step`: under a rate divider n the leg decides at steps 0, n,
@@ -451,6 +463,7 @@ impl LegTask {
         }
         self.group = info.group[self.leg.index()];
         self.phase = info.phase[self.leg.index()];
+        self.velocity = info.velocity;
         match &mut self.brain {
             Brain::Scripted(_) => {}
             Brain::Learned(l) => {

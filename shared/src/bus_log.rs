@@ -17,7 +17,7 @@ use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: &[u8; 8] = b"HXBUSLOG";
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
 /// The largest record a reader accepts: a length beyond it is corruption, not a record.
 const MAX_RECORD: u32 = 1 << 20;
 

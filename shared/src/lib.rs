@@ -26,6 +26,7 @@ pub mod scenario;
 pub mod step;
 pub mod topics;
 pub mod topology;
+pub mod velocity;
 pub mod wait;
 
 pub use config::{Actuation, ConfigError, Contact, InitialPose, ServoConfig, SimConfig};

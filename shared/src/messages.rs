@@ -249,8 +249,11 @@ pub struct StepInfo {
     pub command: [[f32; JOINTS_PER_LEG]; LEG_COUNT],
     /// On an episode's last step, when a greedy evaluation is due (`[training]`): the run's
     /// control steps so far, and the leaders write their actors to `<run>/evals/steps-<S>/`
-    /// (0: none). In the struct's tail padding: the layout, and the bus log's, are unchanged.
+    /// (0: none).
     pub snapshot: u32,
+    /// The body velocity commanded at the next step, `[vx, vy, wz]` (m/s, m/s, rad/s) in the
+    /// torso's heading frame (`[commands]`, `coordinator ctl command`; zero without them).
+    pub velocity: crate::velocity::Velocity,
 }
 
 /// The processes of one instance, as they announce themselves at start-up (`Ready::process`)
@@ -371,6 +374,8 @@ wire_code! {
         Stop,
         /// Switch to `CtlRequest::policy` at the next episode boundary.
         Switch,
+        /// Command the body velocity `CtlRequest::velocity` from the next step on.
+        Command,
     }
 }
 
@@ -387,6 +392,8 @@ pub struct CtlRequest {
     pub kind: u8,
     /// `CTL_SWITCH`: the policy to switch to (`PolicyKind::code`).
     pub policy: u8,
+    /// `Command`: the body velocity `[vx, vy, wz]` (m/s, m/s, rad/s), see [`crate::velocity`].
+    pub velocity: crate::velocity::Velocity,
 }
 
 /// The coordinator's answer to the control client.
@@ -505,11 +512,12 @@ pub struct PolicyWeights {
 mod tests {
     use super::*;
 
-    /// `StepInfo::snapshot` went into the struct's tail padding: its size, and so the bus
-    /// log's records, are what they were.
+    /// The step info's size is a wire and bus log fact: it changed with the velocity command
+    /// (bus log format 4), and changes only with a format of its own.
     #[test]
     fn the_step_info_keeps_its_size() {
-        assert_eq!(std::mem::size_of::<StepInfo>(), 160);
+        assert_eq!(std::mem::size_of::<StepInfo>(), 176);
+        assert_eq!(crate::bus_log::VERSION, 4);
     }
 
     #[test]

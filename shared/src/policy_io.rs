@@ -42,11 +42,13 @@ pub struct Observation {
     /// announced them.
     pub group: u8,
     pub phase: f32,
+    /// The body velocity commanded at this step (`[commands]`), as the coordinator announced it.
+    pub velocity: crate::velocity::Velocity,
 }
 
 /// Size of the centralized observation with the robot's senses (18 loads, 6 contacts), the
-/// yaw and a phase clock.
-pub const MAX_CENTRAL_OBS: usize = CENTRAL_OBS + NUM_JOINTS + LEG_COUNT + 3;
+/// yaw, a phase clock and a velocity command.
+pub const MAX_CENTRAL_OBS: usize = CENTRAL_OBS + NUM_JOINTS + LEG_COUNT + 3 + 3;
 
 /// How a policy's controller is posed: the features it sees, in order and by name, and what
 /// its actions in [-1, 1] mean. Built from the run config ([`Posing::new`]); the paper's
@@ -61,6 +63,9 @@ pub struct Posing {
     pub mirror: bool,
     /// The controllers see the torso's yaw (feature `yaw`).
     pub heading: bool,
+    /// The controllers see the commanded body velocity (`[commands]`: features `command.vx`,
+    /// `command.vy`, `command.wz`).
+    pub commands: bool,
     /// The controllers act on the robot's senses (`controller.observe = "robot"`): they also
     /// see their joints' loads and their feet's contact, and the state they are given is the
     /// one the robot measures (`robot::estimate::Senses`).
@@ -88,6 +93,7 @@ impl Posing {
             clock: c.phase_clock.then_some(c.gait_period),
             mirror: c.mirror && policy.decider() == Decider::Legs,
             heading: c.heading,
+            commands: config.commands.is_some(),
             robot: c.observe == crate::controller_config::Observe::Robot,
             range: c.action_range,
             actuation: config.sim.actuation,
@@ -102,7 +108,9 @@ impl Posing {
 
     /// Size of the observation and of the action.
     pub fn dims(&self) -> (usize, usize) {
-        let clock = if self.clock.is_some() { 2 } else { 0 } + usize::from(self.heading);
+        let clock = if self.clock.is_some() { 2 } else { 0 }
+            + usize::from(self.heading)
+            + if self.commands { 3 } else { 0 };
         let (obs, act) = self.policy.dims(self.robot);
         (obs + clock, act)
     }
@@ -166,6 +174,9 @@ impl Posing {
         if self.clock.is_some() {
             names.extend(["phase.sin", "phase.cos"].map(String::from));
         }
+        if self.commands {
+            names.extend(["command.vx", "command.vy", "command.wz"].map(String::from));
+        }
         if policy.hears_neighbours() {
             for n in 0..MAX_NEIGHBOURS {
                 names.extend((0..NEIGHBOUR_MESSAGE_LEN).map(|i| format!("n{n}.{i}")));
@@ -223,6 +234,12 @@ impl Posing {
         if let Some(clock) = self.clock_features(obs.time, obs.phase) {
             clock.into_iter().for_each(&mut put);
         }
+        if self.commands {
+            // Mirrored like the roll: a right leg sees a left turn and step as the left sees
+            // a right one.
+            let [vx, vy, wz] = obs.velocity;
+            [vx, side * vy, side * wz].into_iter().for_each(&mut put);
+        }
         if self.policy.hears_neighbours() {
             obs.neighbours.iter().flatten().for_each(|&v| put(v));
         }
@@ -230,8 +247,13 @@ impl Posing {
     }
 
     /// The centralized policy's features: the whole body state (and the first tripod's
-    /// clock), into `out` (`dims().0` values).
-    pub fn central_features(&self, state: &BodyState, out: &mut [f32]) -> usize {
+    /// clock, and `velocity`, the command of this state), into `out` (`dims().0` values).
+    pub fn central_features(
+        &self,
+        state: &BodyState,
+        velocity: &crate::velocity::Velocity,
+        out: &mut [f32],
+    ) -> usize {
         out[..NUM_JOINTS].copy_from_slice(&state.joint_angle);
         for (o, v) in out[NUM_JOINTS..2 * NUM_JOINTS]
             .iter_mut()
@@ -263,6 +285,10 @@ impl Posing {
         if let Some(clock) = self.clock_features(state.sim_time.secs() as f32, 0.0) {
             out[n..n + 2].copy_from_slice(&clock);
             n += 2;
+        }
+        if self.commands {
+            out[n..n + 3].copy_from_slice(velocity);
+            n += 3;
         }
         n
     }
@@ -384,6 +410,39 @@ mod tests {
         Posing::new(&c, policy)
     }
 
+    /// With `[commands]`, every controller sees the commanded velocity by name, a right leg
+    /// mirrored (its sideways speed and yaw rate the other way round).
+    #[test]
+    fn commanded_velocity_features_are_named_and_mirrored() {
+        let mut c = RunConfig::default();
+        c.controller.mirror = true;
+        c.commands = Some(crate::velocity::CommandsConfig::default());
+        for p in PolicyKind::ALL {
+            let with = Posing::new(&c, p);
+            let without = plain(p);
+            assert_eq!(with.dims().0, without.dims().0 + 3, "{p}");
+            let names = with.feature_names();
+            assert_eq!(names.len(), with.dims().0, "{p}");
+            let at = names.iter().position(|n| n == "command.vx").unwrap();
+            assert_eq!(names[at + 1..at + 3], ["command.vy", "command.wz"], "{p}");
+            if p == PolicyKind::Centralized {
+                let mut x = [0.0; MAX_CENTRAL_OBS];
+                let n = with.central_features(&BodyState::default(), &[0.2, 0.1, -0.5], &mut x);
+                assert_eq!((n, &x[at..at + 3]), (with.dims().0, &[0.2, 0.1, -0.5][..]));
+                continue;
+            }
+            let obs = Observation {
+                velocity: [0.2, 0.1, -0.5],
+                ..Observation::default()
+            };
+            let mut x = [0.0; crate::messages::MAX_OBS];
+            assert_eq!(with.features(Leg::L1, &obs, &mut x), with.dims().0);
+            assert_eq!(x[at..at + 3], [0.2, 0.1, -0.5], "{p}");
+            with.features(Leg::R1, &obs, &mut x);
+            assert_eq!(x[at..at + 3], [0.2, -0.1, 0.5], "{p}: mirrored");
+        }
+    }
+
     #[test]
     fn names_match_dims_and_features() {
         for p in PolicyKind::ALL {
@@ -415,11 +474,14 @@ mod tests {
         let mut state = BodyState::default();
         state.joint_velocity[1] = 3.1;
         let mut c = [0.0; MAX_CENTRAL_OBS];
-        assert_eq!(central.central_features(&state, &mut c), CENTRAL_OBS);
+        assert_eq!(
+            central.central_features(&state, &[0.0; 3], &mut c),
+            CENTRAL_OBS
+        );
         assert_eq!(c[19], 0.5);
         state.torso_rpy[2] = 0.3;
         assert_eq!(
-            walking(PolicyKind::Centralized).central_features(&state, &mut c),
+            walking(PolicyKind::Centralized).central_features(&state, &[0.0; 3], &mut c),
             CENTRAL_OBS + 3
         );
         assert_eq!(
@@ -488,7 +550,10 @@ mod tests {
         state.joint_torque[17] = 0.75;
         state.foot_contact[5] = 1;
         let mut c = [0.0; MAX_CENTRAL_OBS];
-        assert_eq!(central.central_features(&state, &mut c), central.dims().0);
+        assert_eq!(
+            central.central_features(&state, &[0.0; 3], &mut c),
+            central.dims().0
+        );
         let names = central.feature_names();
         let at = |name: &str| names.iter().position(|n| n == name).unwrap();
         assert_eq!(c[at("R3.tibia.load")], 0.5);

@@ -433,6 +433,10 @@ pub struct RunConfig {
     pub random_faults: Option<crate::scenario::RandomFaults>,
     /// Sideways pushes on the torso.
     pub perturbation: crate::scenario::PerturbationConfig,
+    /// Velocity commands (`[commands]`, see [`crate::velocity`]): without the table, none
+    /// (every `StepInfo::velocity` is zero).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub commands: Option<crate::velocity::CommandsConfig>,
     /// The real robot (see [`crate::hardware`]): with it, `servo-bus` drives the servos in
     /// `sim-server`'s place.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -464,6 +468,7 @@ impl Default for RunConfig {
             faults: std::collections::BTreeMap::new(),
             random_faults: None,
             perturbation: crate::scenario::PerturbationConfig::default(),
+            commands: None,
             hardware: None,
         }
     }
@@ -565,6 +570,9 @@ impl RunConfig {
 
     /// The run's name, episodes and budgets.
     fn validate_run(&self) -> Result<(), ConfigError> {
+        if let Some(c) = &self.commands {
+            c.validate()?;
+        }
         let name_ok = |c: char| c.is_ascii_alphanumeric() || c == '-' || c == '_';
         ensure(
             !self.name.is_empty() && self.name.chars().all(name_ok),
