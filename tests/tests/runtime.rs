@@ -359,6 +359,55 @@ fn control_client_reports_status_and_stops_the_run() {
     assert!(String::from_utf8_lossy(&none.stderr).contains("no running instance"));
 }
 
+/// `ctl command` reaches every process: from the next step on, each step info the coordinator
+/// sends carries the commanded velocity (and the bus log has it).
+#[test]
+fn a_commanded_velocity_goes_out_in_every_step_info_from_the_next_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "commanded.toml",
+        "stand-up-scripted.toml",
+        &[
+            ("", "episodes = 10000"),
+            ("", "episode_steps = 30"),
+            ("", "record = \"all\""),
+        ],
+    );
+    let name = instance("command");
+    let runs = tmp.path().join("runs");
+    let mut run = Launch::start(&cfg, &name, &runs);
+    run.wait_for_line("episode 1/", Duration::from_secs(30));
+    let bad = ctl(&name, &["command", "--vx", "nan"]);
+    assert!(
+        !bad.status.success(),
+        "a velocity that is not a number is refused"
+    );
+    let command = ctl(&name, &["command", "--vx", "0.2", "--wz", "-0.5"]);
+    let text = String::from_utf8_lossy(&command.stdout);
+    assert!(command.status.success(), "{text}");
+    assert!(
+        text.contains("vx 0.2 m/s") && text.contains("wz -0.5 rad/s"),
+        "{text}"
+    );
+    run.wait_for_line("episode 2/", Duration::from_secs(30));
+    assert!(ctl(&name, &["stop"]).status.success());
+    let (status, out, err) = run.wait(Duration::from_secs(10));
+    assert!(status.success(), "{out}\n{err}");
+    let log = shared::bus_log::read(&only_run_dir(&runs).join("bus.log")).unwrap();
+    let velocities: Vec<[f32; 3]> = (log.records.iter())
+        .filter_map(|r| match &r.message {
+            shared::bus_log::Message::Info(i) => Some(i.velocity),
+            _ => None,
+        })
+        .collect();
+    let first = (velocities.iter())
+        .position(|v| *v == [0.2, 0.0, -0.5])
+        .expect("the commanded velocity in a step info");
+    assert!(first > 0 && velocities[..first].iter().all(|v| *v == [0.0; 3]));
+    assert!(velocities[first..].iter().all(|v| *v == [0.2, 0.0, -0.5]));
+}
+
 #[test]
 fn real_time_stepping_runs_on_the_wall_clock() {
     let tmp = tempfile::tempdir().unwrap();
