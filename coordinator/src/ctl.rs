@@ -70,6 +70,8 @@ pub fn print(reply: &CtlReply) -> Result<()> {
         };
         println!("policy {p}{pending}");
     }
+    let [vx, vy, wz] = reply.velocity;
+    println!("velocity commanded  vx {vx:+.3} m/s  vy {vy:+.3} m/s  wz {wz:+.3} rad/s");
     println!("leg   return   last reward   command latency p50/p99 (µs)");
     for leg in Leg::ALL {
         let i = leg.index();

@@ -453,6 +453,7 @@ impl Status {
         (reply.episode, reply.step) = (info.episode, info.stamp.step);
         reply.last_reward = info.reward;
         reply.episode_return = coordinator.returns();
+        reply.velocity = info.velocity;
     }
 }
 

@@ -437,6 +437,8 @@ pub struct CtlReply {
     pub pending_policy: u8,
     /// `CTL_SWITCH` refused (not a DDPG run, unknown policy): 1.
     pub refused: u8,
+    /// The body velocity commanded at the next step, `[vx, vy, wz]` (m/s, m/s, rad/s).
+    pub velocity: crate::velocity::Velocity,
 }
 
 /// Largest observation a learning leg sends in a transition.

@@ -391,6 +391,11 @@ fn a_commanded_velocity_goes_out_in_every_step_info_from_the_next_step() {
         "{text}"
     );
     run.wait_for_line("episode 2/", Duration::from_secs(30));
+    let status = String::from_utf8_lossy(&ctl(&name, &["status"]).stdout).to_string();
+    assert!(
+        status.contains("vx +0.200 m/s  vy +0.000 m/s  wz -0.500 rad/s"),
+        "{status}"
+    );
     assert!(ctl(&name, &["stop"]).status.success());
     let (status, out, err) = run.wait(Duration::from_secs(10));
     assert!(status.success(), "{out}\n{err}");
