@@ -99,8 +99,10 @@ pub struct Coordinator {
     /// A velocity commanded while running (`coordinator ctl command`), in place of the
     /// `[commands]` schedule from the next step on.
     velocity_override: Option<Velocity>,
-    /// The velocity commanded at the state under way (said with the step info before it).
+    /// The velocity commanded at the state under way (said with the step info before it), and
+    /// at the one before (the command of the transition into this state, for its reward).
     velocity: Velocity,
+    previous_velocity: Velocity,
 }
 
 impl Coordinator {
@@ -138,6 +140,7 @@ impl Coordinator {
             bar_met: false,
             velocity_override: None,
             velocity: [0.0; 3],
+            previous_velocity: [0.0; 3],
         })
     }
 
@@ -246,6 +249,23 @@ impl Coordinator {
         self.meter = self.task.meter();
     }
 
+    /// Every leg's reward for the transition into `state` (none into an episode's first), added
+    /// to the returns, and the step's log row.
+    fn rewarded(&mut self, state: &BodyState) -> ([f32; LEG_COUNT], Option<StepRow>) {
+        if state.stamp.step == 0 {
+            return ([0.0; LEG_COUNT], None);
+        }
+        let commanded = &self.previous_velocity;
+        let reward = self
+            .task
+            .reward(&self.previous, state, &self.phase, commanded);
+        for (r, x) in self.returns.iter_mut().zip(reward) {
+            *r += x;
+        }
+        self.steps += 1;
+        (reward, Some(StepRow::new(state.stamp.step, reward, state)))
+    }
+
     fn on_state(&mut self, state: &BodyState) -> CoordinatorStepped {
         if let Some((episode, end)) = self.ended
             && episode == state.episode
@@ -259,16 +279,7 @@ impl Coordinator {
             meter.observe(state, self.config.task.goal_height, self.control_dt);
         }
         let step = state.stamp.step;
-        let mut reward = [0.0; LEG_COUNT];
-        let mut record = None;
-        if step > 0 {
-            reward = self.task.reward(&self.previous, state, &self.phase);
-            for (r, x) in self.returns.iter_mut().zip(reward) {
-                *r += x;
-            }
-            record = Some(StepRow::new(step, reward, state));
-            self.steps += 1;
-        }
+        let (reward, record) = self.rewarded(state);
         let end = self.end_of(state);
         let next_policy = match self.pending {
             Some(p) if end.ends_episode() && !self.stop_requested => p,
@@ -293,6 +304,7 @@ impl Coordinator {
             snapshot,
             velocity,
         };
+        self.previous_velocity = self.velocity;
         self.velocity = velocity;
         self.previous = *state;
         let ended = if end.ends_episode() {

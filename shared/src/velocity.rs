@@ -25,6 +25,11 @@ pub struct CommandsConfig {
     pub resample_s: f64,
     /// Share of the draws that are a zero command (stand still), in [0, 1].
     pub zero_share: f64,
+    /// The walk reward's tracking terms: `exp(−‖v − c‖² / tracking_sigma²)` for the speed
+    /// (m/s) and `yaw_weight · exp(−(ω − c_ω)² / yaw_sigma²)` for the yaw rate (rad/s).
+    pub tracking_sigma: f32,
+    pub yaw_sigma: f32,
+    pub yaw_weight: f32,
 }
 
 impl Default for CommandsConfig {
@@ -35,6 +40,9 @@ impl Default for CommandsConfig {
             wz: [-1.0, 1.0],
             resample_s: 5.0,
             zero_share: 0.1,
+            tracking_sigma: 0.1,
+            yaw_sigma: 0.5,
+            yaw_weight: 0.5,
         }
     }
 }
@@ -67,6 +75,21 @@ impl CommandsConfig {
             (0.0..=1.0).contains(&self.zero_share),
             "commands.zero_share",
             format!("a share in [0, 1]; got {}", self.zero_share),
+        )?;
+        for (field, v) in [
+            ("commands.tracking_sigma", self.tracking_sigma),
+            ("commands.yaw_sigma", self.yaw_sigma),
+        ] {
+            ensure(
+                v.is_finite() && v > 0.0,
+                field,
+                format!("must be above 0; got {v}"),
+            )?;
+        }
+        ensure(
+            self.yaw_weight.is_finite() && self.yaw_weight >= 0.0,
+            "commands.yaw_weight",
+            format!("must be 0 or more; got {}", self.yaw_weight),
         )
     }
 

@@ -11,18 +11,20 @@ pub use walk::Walk;
 use crate::gait::WalkMeter;
 use shared::messages::BodyState;
 use shared::run_config::TaskKind;
+use shared::velocity::Velocity;
 use shared::{LEG_COUNT, RunConfig};
 
 /// A task: the reward of each transition, when an episode ends early, and what an episode
 /// is measured by.
 pub trait Task: Send {
     /// Every leg's reward for the transition `previous` → `state`; `phase` is every leg's
-    /// gait phase offset (cycles).
+    /// gait phase offset (cycles), `velocity` the body velocity commanded at `previous`.
     fn reward(
         &self,
         previous: &BodyState,
         state: &BodyState,
         phase: &[f32; LEG_COUNT],
+        velocity: &Velocity,
     ) -> [f32; LEG_COUNT];
     /// Whether the episode ends in `state`, a terminal state (no bootstrap from it).
     fn terminated(&self, state: &BodyState) -> bool;

@@ -4,6 +4,7 @@ use super::{Task, tipped};
 use shared::LEG_COUNT;
 use shared::messages::BodyState;
 use shared::run_config::TaskConfig;
+use shared::velocity::Velocity;
 
 /// Bring the torso from the ground to the goal height and hold it there; the episode ends
 /// early only if the torso tilts past `max_tilt_deg`.
@@ -23,7 +24,13 @@ impl StandUp {
 }
 
 impl Task for StandUp {
-    fn reward(&self, _: &BodyState, state: &BodyState, _: &[f32; LEG_COUNT]) -> [f32; LEG_COUNT] {
+    fn reward(
+        &self,
+        _: &BodyState,
+        state: &BodyState,
+        _: &[f32; LEG_COUNT],
+        _: &Velocity,
+    ) -> [f32; LEG_COUNT] {
         [stand_up_reward(state.torso_position[2], self.goal_height); LEG_COUNT]
     }
 
@@ -60,7 +67,7 @@ mod tests {
             torso_quaternion: [0.0, 0.0, 0.0, 1.0],
             ..BodyState::default()
         };
-        let r = task.reward(&lying, &lying, &[0.0; LEG_COUNT]);
+        let r = task.reward(&lying, &lying, &[0.0; LEG_COUNT], &[0.0; 3]);
         assert_eq!(r, [stand_up_reward(0.04, 0.11); LEG_COUNT]);
         assert!(!task.terminated(&lying), "no fall in stand-up");
         assert!(task.meter().is_none());

@@ -1,10 +1,11 @@
-//! `walk`: walk along +X, the initial heading.
+//! `walk`: walk along +X, the initial heading; with `[commands]`, at the commanded velocity.
 
 use super::{Task, tilt_degrees, tipped};
 use crate::gait::WalkMeter;
 use crate::gait::mechanical_power;
 use shared::messages::BodyState;
 use shared::run_config::TaskConfig;
+use shared::velocity::{CommandsConfig, Velocity};
 use shared::{LEG_COUNT, RunConfig};
 
 /// Walk along +X: the reward of [`walk_reward`] for the body, plus each leg's gait term
@@ -18,6 +19,8 @@ pub struct Walk {
     servo_power: f32,
     /// The gait period of the gait terms, s.
     period: f32,
+    /// `[commands]`: the body tracks the commanded velocity ([`tracking_reward`]).
+    commands: Option<CommandsConfig>,
 }
 
 impl Walk {
@@ -28,6 +31,7 @@ impl Walk {
             control_dt: config.control_dt() as f32,
             servo_power: servo.stall_torque * servo.no_load_speed,
             period: config.controller.gait_period,
+            commands: config.commands.clone(),
         }
     }
 }
@@ -38,9 +42,13 @@ impl Task for Walk {
         previous: &BodyState,
         state: &BodyState,
         phase: &[f32; LEG_COUNT],
+        velocity: &Velocity,
     ) -> [f32; LEG_COUNT] {
         let terms = WalkTerms::of(previous, state, self.control_dt, self.servo_power);
-        let body = walk_reward(&terms, &self.config);
+        let body = match &self.commands {
+            Some(commands) => tracking_reward(&terms, &self.config, velocity, commands),
+            None => walk_reward(&terms, &self.config),
+        };
         gait_terms(&self.config, self.period, phase, state).map(|g| body + g)
     }
 
@@ -119,12 +127,34 @@ pub fn speed_term(v: f32, v_ref: f32, band: bool) -> f32 {
 /// clipped at 0 (`clip_reward`); a fall (below `fall_height` of the goal) costs
 /// `fall_penalty` more.
 pub fn walk_reward(t: &WalkTerms, c: &TaskConfig) -> f32 {
-    let fallen = fell(c, t.height);
-    let r = speed_term(t.forward, c.reference_speed, c.speed_band)
+    let going = speed_term(t.forward, c.reference_speed, c.speed_band)
         - c.lateral_weight * t.lateral.abs() / c.reference_speed
         - c.yaw_weight * t.yaw_rate.abs()
-        - c.heading_weight * t.yaw.abs()
-        - c.tilt_weight * (t.roll * t.roll + t.pitch * t.pitch)
+        - c.heading_weight * t.yaw.abs();
+    with_body_terms(going, t, c)
+}
+
+/// The walk reward under velocity commands (`[commands]`): the torso's velocity in its heading
+/// frame against the commanded one, `exp(−‖(vx, vy) − (cx, cy)‖² / tracking_sigma²)` plus
+/// `yaw_weight · exp(−(ω − cω)² / yaw_sigma²)`, in place of [`walk_reward`]'s speed, sideways,
+/// yaw and heading terms; its body terms and fall as there.
+pub fn tracking_reward(t: &WalkTerms, c: &TaskConfig, cmd: &Velocity, k: &CommandsConfig) -> f32 {
+    let (sin, cos) = t.yaw.sin_cos();
+    let vx = cos * t.forward + sin * t.lateral;
+    let vy = -sin * t.forward + cos * t.lateral;
+    let speed_error = (vx - cmd[0]).powi(2) + (vy - cmd[1]).powi(2);
+    let yaw_error = (t.yaw_rate - cmd[2]).powi(2);
+    let tracking = (-speed_error / k.tracking_sigma.powi(2)).exp()
+        + k.yaw_weight * (-yaw_error / k.yaw_sigma.powi(2)).exp();
+    with_body_terms(tracking, t, c)
+}
+
+/// `r` less `tilt_weight` times roll² + pitch² and `energy_weight` times the power fraction,
+/// plus `height_weight` times the height over the goal (at most 1) and `upright_weight` times
+/// the uprightness; clipped at 0 (`clip_reward`); a fall costs `fall_penalty` more.
+fn with_body_terms(r: f32, t: &WalkTerms, c: &TaskConfig) -> f32 {
+    let fallen = fell(c, t.height);
+    let r = r - c.tilt_weight * (t.roll * t.roll + t.pitch * t.pitch)
         + c.height_weight * (t.height / c.goal_height).clamp(0.0, 1.0)
         + c.upright_weight * t.upright
         - c.energy_weight * t.power;
@@ -169,12 +199,74 @@ mod tests {
             control_dt: 0.02,
             servo_power: 1.5 * 6.2,
             period: 1.0,
+            commands: None,
         }
+    }
+
+    /// Under `[commands]` the reward is how closely the torso's velocity in its heading frame
+    /// tracks the command: full marks for the commanded velocity, whatever the heading, and
+    /// less the farther off.
+    #[test]
+    fn the_tracking_reward_of_known_motions() {
+        let c = TaskConfig {
+            // Only the tracking terms: no body terms, no clipping.
+            height_weight: 0.0,
+            upright_weight: 0.0,
+            tilt_weight: 0.0,
+            energy_weight: 0.0,
+            fall_height: 0.0,
+            clip_reward: false,
+            ..TaskConfig::default()
+        };
+        let k = CommandsConfig::default();
+        let moving = |forward, lateral, yaw, yaw_rate| WalkTerms {
+            forward,
+            lateral,
+            yaw,
+            yaw_rate,
+            height: 0.1,
+            ..WalkTerms::default()
+        };
+        let r = |t: &WalkTerms, cmd: &Velocity| tracking_reward(t, &c, cmd, &k);
+        // Forward at 0.2 m/s as commanded: 1 + yaw_weight.
+        assert!((r(&moving(0.2, 0.0, 0.0, 0.0), &[0.2, 0.0, 0.0]) - 1.5).abs() < 1e-6);
+        // Heading +90°, moving along +Y of the world: forward in its own frame.
+        let turned = moving(0.0, 0.2, std::f32::consts::FRAC_PI_2, 0.0);
+        assert!((r(&turned, &[0.2, 0.0, 0.0]) - 1.5).abs() < 1e-5);
+        // Standing still under a 0.2 m/s command: exp(−(0.2 / 0.1)²) for the speed.
+        let still = r(&moving(0.0, 0.0, 0.0, 0.0), &[0.2, 0.0, 0.0]);
+        assert!((still - ((-4.0f32).exp() + 0.5)).abs() < 1e-6, "{still}");
+        // A turn at 0.5 rad/s against a command of 0: exp(−1) of the yaw term.
+        let spun = r(&moving(0.0, 0.0, 0.0, 0.5), &[0.0; 3]);
+        assert!(
+            (spun - (1.0 + 0.5 * (-1.0f32).exp())).abs() < 1e-6,
+            "{spun}"
+        );
+        // And a task without `[commands]` keeps the walk along +X.
+        let t = moving(0.2, 0.0, 0.0, 0.0);
+        assert_eq!(
+            task(&c).reward(
+                &BodyState::default(),
+                &BodyState::default(),
+                &[0.0; 6],
+                &[0.2, 0.0, 0.0]
+            ),
+            task(&c).reward(
+                &BodyState::default(),
+                &BodyState::default(),
+                &[0.0; 6],
+                &[0.0; 3]
+            )
+        );
+        assert_eq!(
+            walk_reward(&t, &c),
+            speed_term(0.2, c.reference_speed, c.speed_band)
+        );
     }
 
     /// The body reward (every leg's, without a gait term) of `previous` → `state`.
     fn reward(config: &TaskConfig, previous: &BodyState, state: &BodyState) -> f32 {
-        let r = task(config).reward(previous, state, &[0.0; LEG_COUNT]);
+        let r = task(config).reward(previous, state, &[0.0; LEG_COUNT], &[0.0; 3]);
         assert!(r.iter().all(|&x| x == r[0]));
         r[0]
     }
