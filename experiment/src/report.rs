@@ -201,14 +201,17 @@ pub fn table(rows: &[Row]) -> String {
     out
 }
 
+/// Whether the run under `dir` (a launch's `--runs-dir`) finished.
+pub fn run_finished(dir: &Path) -> bool {
+    find_run(dir)
+        .and_then(|r| run_dir::read_summary(&r).ok())
+        .is_some_and(|s| s.outcome == Outcome::Finished)
+}
+
 /// Whether the training in `dir` (an experiment's `<training>/`) has a finished run and a
 /// finished evaluation.
 pub fn training_finished(dir: &Path) -> bool {
-    let done = |run: Option<PathBuf>| {
-        run.and_then(|r| run_dir::read_summary(&r).ok())
-            .is_some_and(|s| s.outcome == Outcome::Finished)
-    };
-    done(find_run(dir)) && done(find_run(&dir.join("eval")))
+    run_finished(dir) && run_finished(&dir.join("eval"))
 }
 
 /// The latency study of the experiment in `dir` (its `[study]`) reported into `dir`, if it has

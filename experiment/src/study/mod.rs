@@ -291,16 +291,12 @@ pub struct Evaluation {
     pub real_time: bool,
 }
 
-/// A bus instance name for an evaluation: letters, digits and `-` of `raw`, the rest as `-`.
+/// A bus instance name for a training or an evaluation: letters, digits, `-` and `_` of `raw`,
+/// the rest as `-`.
 pub fn instance_name(raw: &str) -> String {
+    let kept = |ch: char| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_';
     (raw.chars())
-        .map(|ch| {
-            if ch.is_ascii_alphanumeric() || ch == '-' {
-                ch
-            } else {
-                '-'
-            }
-        })
+        .map(|ch| if kept(ch) { ch } else { '-' })
         .collect()
 }
 

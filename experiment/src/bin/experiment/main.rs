@@ -11,7 +11,7 @@ use clap::Parser;
 use experiment::report::{self, Manifest, ManifestTraining};
 use experiment::spec::{Experiment, Training};
 use experiment::study::latency::{self, LatencyStudy};
-use experiment::study::{Layout, Trained, inapplicable};
+use experiment::study::{Layout, Trained, inapplicable, instance_name};
 use shared::run_dir;
 use std::collections::{HashSet, VecDeque};
 use std::io::Write;
@@ -260,7 +260,7 @@ fn study_left(dir: &Path, t: &ManifestTraining, study: Option<&LatencyStudy>) ->
     let layout = Layout::latency(dir);
     (study.conditions.iter()).any(|c| {
         inapplicable(&trained, c, latency::WORLD).is_none()
-            && !study::finished(&layout.eval_dir(&t.name, &c.name))
+            && !report::run_finished(&layout.eval_dir(&t.name, &c.name))
     })
 }
 
@@ -668,16 +668,11 @@ fn train_and_evaluate(
         .map(|n| n.to_string_lossy().len())
         .unwrap_or_default();
     let instance = |what: &str| {
-        let raw = format!("x{}-{}-{what}-{exp}", std::process::id(), training.name);
-        raw.chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
-                    c
-                } else {
-                    '-'
-                }
-            })
-            .collect::<String>()
+        instance_name(&format!(
+            "x{}-{}-{what}-{exp}",
+            std::process::id(),
+            training.name
+        ))
     };
     let _ = tx.send(Event::Started(i));
     // A training that finished before (an experiment continued for its study's evaluations)
@@ -798,7 +793,7 @@ fn run_study(
             println!("{} under {}: not run, {why}", trained.name, c.name);
             continue;
         }
-        if study::finished(&layout.eval_dir(&trained.name, &c.name)) {
+        if report::run_finished(&layout.eval_dir(&trained.name, &c.name)) {
             continue; // an experiment continued: this one ran before
         }
         let eval = layout.prepare(trained, c, latency::WORLD)?;

@@ -7,7 +7,6 @@ use crate::{Cli, clock, eval_command, launch_and_follow};
 use anyhow::{Context, Result, bail};
 use experiment::study::walking::{self, PLAN, Plan, Sources, WalkingStudy};
 use experiment::study::{Evaluation, Layout, inapplicable, instance_name};
-use shared::run_dir::{self, Outcome};
 use std::collections::VecDeque;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -86,13 +85,6 @@ struct Job {
     condition: usize,
 }
 
-/// Whether the evaluation in `eval_dir` finished.
-pub fn finished(eval_dir: &Path) -> bool {
-    experiment::report::find_run(eval_dir)
-        .and_then(|r| run_dir::read_summary(&r).ok())
-        .is_some_and(|s| s.outcome == Outcome::Finished)
-}
-
 /// The evaluations of `plan` in `dir` without a finished run (those a training's configuration
 /// refuses aside: their rows say why).
 fn unfinished(dir: &Path, plan: &Plan) -> Vec<Job> {
@@ -108,7 +100,8 @@ fn unfinished(dir: &Path, plan: &Plan) -> Vec<Job> {
             &plan.study.conditions[j.condition],
         );
         let runnable = inapplicable(t, c, walking::WORLD).is_none();
-        runnable && !finished(&Layout::walking(dir).eval_dir(&t.name, &c.name))
+        runnable
+            && !experiment::report::run_finished(&Layout::walking(dir).eval_dir(&t.name, &c.name))
     })
     .collect()
 }
