@@ -18,35 +18,68 @@ pub enum Request {
     Command(shared::velocity::Velocity),
 }
 
+/// One request to a running instance, its answer.
 pub fn request(instance: &str, request: Request) -> Result<CtlReply> {
-    if !bus::instance::is_running(instance)? {
-        bail!("no running instance `{instance}`");
+    Client::connect(instance)?.ask(request)
+}
+
+/// A control client of a running instance, for many requests (`ctl drive`, `ctl top`).
+pub struct Client {
+    instance: String,
+    client: iceoryx2::port::client::Client<
+        iceoryx2::service::ipc::Service,
+        CtlRequest,
+        (),
+        CtlReply,
+        (),
+    >,
+    // The node the client lives on: dropped after it.
+    _bus: Bus,
+}
+
+impl Client {
+    pub fn connect(instance: &str) -> Result<Client> {
+        if !bus::instance::is_running(instance)? {
+            bail!("no running instance `{instance}`");
+        }
+        let bus = Bus::new(instance, &format!("ctl-{}", std::process::id()))?;
+        let service = bus.ctl(false).with_context(|| {
+            format!(
+                "no running instance `{instance}` (its coordinator serves hexapod/{instance}/ctl)"
+            )
+        })?;
+        let client = service.client_builder().create()?;
+        Ok(Client {
+            instance: instance.to_string(),
+            client,
+            _bus: bus,
+        })
     }
-    let bus = Bus::new(instance, &format!("ctl-{}", std::process::id()))?;
-    let service = bus.ctl(false).with_context(|| {
-        format!("no running instance `{instance}` (its coordinator serves hexapod/{instance}/ctl)")
-    })?;
-    let client = service.client_builder().create()?;
-    let (kind, policy, velocity) = match request {
-        Request::Status => (CtlKind::Status, 0, [0.0; 3]),
-        Request::Stop => (CtlKind::Stop, 0, [0.0; 3]),
-        Request::Switch(p) => (CtlKind::Switch, p.code(), [0.0; 3]),
-        Request::Command(v) => (CtlKind::Command, 0, v),
-    };
-    let pending = client.send_copy(CtlRequest {
-        kind: kind.code(),
-        policy,
-        velocity,
-    })?;
-    let start = Instant::now();
-    loop {
-        if let Some(reply) = pending.receive()? {
-            return Ok(*reply);
+
+    /// Sends `request` and waits (at most 2 s) for the answer.
+    pub fn ask(&self, request: Request) -> Result<CtlReply> {
+        let instance = &self.instance;
+        let (kind, policy, velocity) = match request {
+            Request::Status => (CtlKind::Status, 0, [0.0; 3]),
+            Request::Stop => (CtlKind::Stop, 0, [0.0; 3]),
+            Request::Switch(p) => (CtlKind::Switch, p.code(), [0.0; 3]),
+            Request::Command(v) => (CtlKind::Command, 0, v),
+        };
+        let pending = self.client.send_copy(CtlRequest {
+            kind: kind.code(),
+            policy,
+            velocity,
+        })?;
+        let start = Instant::now();
+        loop {
+            if let Some(reply) = pending.receive()? {
+                return Ok(*reply);
+            }
+            if start.elapsed() > Duration::from_secs(2) {
+                bail!("instance `{instance}` did not answer within 2 s");
+            }
+            std::thread::sleep(Duration::from_millis(2));
         }
-        if start.elapsed() > Duration::from_secs(2) {
-            bail!("instance `{instance}` did not answer within 2 s");
-        }
-        std::thread::sleep(Duration::from_millis(2));
     }
 }
 
@@ -72,6 +105,8 @@ pub fn print(reply: &CtlReply) -> Result<()> {
     }
     let [vx, vy, wz] = reply.velocity;
     println!("velocity commanded  vx {vx:+.3} m/s  vy {vy:+.3} m/s  wz {wz:+.3} rad/s");
+    let [vx, vy, wz] = reply.measured;
+    println!("velocity measured   vx {vx:+.3} m/s  vy {vy:+.3} m/s  wz {wz:+.3} rad/s");
     println!("leg   return   last reward   command latency p50/p99 (µs)");
     for leg in Leg::ALL {
         let i = leg.index();

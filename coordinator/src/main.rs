@@ -9,6 +9,7 @@ mod run_log;
 mod step;
 mod task;
 mod top;
+mod tracking;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};

@@ -61,6 +61,8 @@ struct Status {
     started: Instant,
     late_after: u64,
     rate_divider: [u32; LEG_COUNT],
+    /// The torso's velocity for `ctl status` and `ctl drive`.
+    measured: shared::velocity::MeasuredVelocity,
 }
 
 /// The figures of the last second or so (`ctl status`, `ctl top`); the reply holds the last
@@ -267,6 +269,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         started: Instant::now(),
         late_after: config.stepping.late_after_steps,
         rate_divider: config.latency.legs().map(|k| k.rate_divider),
+        measured: shared::velocity::MeasuredVelocity::default(),
     };
     if !ports.await_ready(&waitset, &mut status, &mut coordinator)? {
         return ports.control(ControlCommand::Stop);
@@ -284,6 +287,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         last_final_height: 0.0,
         switches: Vec::new(),
         walks: Vec::new(),
+        trackings: Vec::new(),
     };
     let shell = Shell {
         ports: &ports,
@@ -384,6 +388,9 @@ impl Shell<'_> {
             if let Some(record) = stepped.record {
                 log.record_step(record);
             }
+            if let Some(row) = stepped.tracking {
+                log.record_tracking(row);
+            }
             let Some(ended) = &stepped.ended else {
                 continue;
             };
@@ -410,7 +417,11 @@ impl Status {
         }
         w.state.record(received.since(state.stamp.sent));
         w.steps += 1;
+        let (yaw, yaw_rate) = (state.torso_rpy[2], state.torso_angular_velocity[2]);
+        self.measured
+            .observe(state.torso_linear_velocity, yaw, yaw_rate);
         let r = &mut self.reply;
+        r.measured = self.measured.velocity;
         for leg in 0..LEG_COUNT {
             r.command_drops[leg] = u64::from(state.command_drops[leg]);
             r.deadline_misses[leg] = u64::from(state.deadline_misses[leg]);
@@ -465,13 +476,15 @@ struct Episodes {
     switches: Vec<Switch>,
     /// A walk: every episode's measures.
     walks: Vec<WalkMeasures>,
+    /// A steered walk's evaluation: every episode's tracking.
+    trackings: Vec<shared::run_dir::Tracking>,
 }
 
 impl Episodes {
     fn end(
         &mut self,
         ended: &EpisodeEnded,
-        coordinator: &Coordinator,
+        coordinator: &mut Coordinator,
         config: &RunConfig,
         log: &mut RunLog,
         run_dir: &Path,
@@ -492,6 +505,17 @@ impl Episodes {
         }
         let mean = ended.returns.iter().sum::<f32>() / LEG_COUNT as f32;
         self.return_sum += f64::from(mean);
+        let tracked = match coordinator.take_tracking() {
+            Some(t) => {
+                let line = format!(
+                    "  error_vel_xy {:.3} m/s, error_vel_yaw {:.3} rad/s",
+                    t.error_vel_xy, t.error_vel_yaw
+                );
+                self.trackings.push(t);
+                line
+            }
+            None => String::new(),
+        };
         let walked = match ended.walk {
             Some(mut w) => {
                 w.wall_s = self.started.elapsed().as_secs_f64();
@@ -513,7 +537,7 @@ impl Episodes {
         run_dir::write_json(run_dir, run_dir::PROGRESS, &progress)?;
         if done.is_multiple_of(config.progress_every.max(1)) || done == config.episodes {
             let episode = format!(
-                "return {mean:.2}  final torso height {:.3} m{walked}",
+                "return {mean:.2}  final torso height {:.3} m{walked}{tracked}",
                 ended.final_height
             );
             let greedy = if config.evaluates_while_training() {
@@ -592,6 +616,7 @@ impl Episodes {
             steps_to_bar: None,
             time_to_bar_s: None,
             greedy: None,
+            tracking: crate::tracking::combine(&self.trackings),
         };
         Ok(run_dir::write_json(run_dir, run_dir::SUMMARY, &summary)?)
     }

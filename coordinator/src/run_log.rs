@@ -6,7 +6,7 @@
 
 use anyhow::{Context, Result};
 use shared::LEG_COUNT;
-use shared::run_dir::{self, EpisodeRow, RewardsRow, StepRow, WalkMeasures};
+use shared::run_dir::{self, EpisodeRow, RewardsRow, StepRow, TrackingRow, WalkMeasures};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -20,6 +20,9 @@ pub struct RunLog {
     steps: Vec<StepRow>,
     /// `walk.csv`, in a walk.
     walk: Option<csv::Writer<File>>,
+    /// A steered walk's evaluation: the episode's rows of `tracking.csv` (capacity
+    /// preallocated), appended to it at the episode's end.
+    tracking: Vec<TrackingRow>,
 }
 
 impl RunLog {
@@ -79,11 +82,20 @@ impl RunLog {
             rewards,
             steps: Vec::with_capacity(episode_steps + 1),
             walk,
+            tracking: Vec::new(),
         })
     }
 
     pub fn record_step(&mut self, record: StepRow) {
         self.steps.push(record);
+    }
+
+    /// A steered walk's evaluation: the step's row of `tracking.csv`.
+    pub fn record_tracking(&mut self, row: TrackingRow) {
+        if self.tracking.capacity() == 0 {
+            self.tracking.reserve(self.steps.capacity());
+        }
+        self.tracking.push(row);
     }
 
     /// Writes the finished episode's row and its steps, and starts a new episode.
@@ -104,6 +116,29 @@ impl RunLog {
         self.rewards.flush()?;
         self.write_steps()?;
         self.steps.clear();
+        self.write_tracking()
+    }
+
+    /// Appends the episode's tracking rows to `tracking.csv` (its header first when new).
+    fn write_tracking(&mut self) -> Result<()> {
+        if self.tracking.is_empty() {
+            return Ok(());
+        }
+        let path = self.dir.join(run_dir::TRACKING);
+        let header = !path.is_file();
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        let mut w = csv::WriterBuilder::new()
+            .has_headers(header)
+            .from_writer(file);
+        for row in &self.tracking {
+            w.serialize(row)?;
+        }
+        w.flush()?;
+        self.tracking.clear();
         Ok(())
     }
 

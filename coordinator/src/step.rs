@@ -8,13 +8,14 @@
 use crate::central::Central;
 use crate::gait::{WalkMeasures, WalkMeter};
 use crate::task::{self, Task};
+use crate::tracking::TrackingMeter;
 use anyhow::Result;
 use shared::clock::Monotonic;
 use shared::controller_config::assignment;
 use shared::messages::{BodyState, Stamp, StepEnd, StepInfo};
 use shared::run_config::{ControllerKind, PolicyKind};
-use shared::run_dir::StepRow;
-use shared::velocity::Velocity;
+use shared::run_dir::{StepRow, Tracking, TrackingRow};
+use shared::velocity::{Scheduled, Velocity};
 use shared::{JOINTS_PER_LEG, LEG_COUNT, RunConfig, Step};
 use std::path::{Path, PathBuf};
 
@@ -44,6 +45,8 @@ pub struct CoordinatorStepped {
     pub info: StepInfo,
     /// The step's record for the logs (none at step 0, which ends no transition).
     pub record: Option<StepRow>,
+    /// A steered walk's evaluation: the step's row of `tracking.csv`.
+    pub tracking: Option<TrackingRow>,
     pub ended: Option<EpisodeEnded>,
 }
 
@@ -87,6 +90,11 @@ pub struct Coordinator {
     returns: [f32; LEG_COUNT],
     /// The measures of the episode under way, for a task measured as a walk.
     meter: Option<WalkMeter>,
+    /// A steered walk's evaluation (`[commands]`, `launch --eval`): the commands follow the
+    /// evaluation schedule, and this measures how the walk tracks them.
+    tracking: Option<TrackingMeter>,
+    /// The last finished episode's tracking, for the run to take.
+    tracked: Option<Tracking>,
     /// Episodes done, counting those of a resumed run.
     pub episodes_done: u64,
     /// Control steps of this launch.
@@ -132,6 +140,8 @@ impl Coordinator {
             previous: BodyState::default(),
             returns: [0.0; LEG_COUNT],
             meter: None,
+            tracking: None,
+            tracked: None,
             episodes_done: config.first_episode,
             steps: 0,
             next_snapshot: config
@@ -163,7 +173,20 @@ impl Coordinator {
             false => (state.episode, state.stamp.step + 1),
         };
         let dt = f64::from(self.control_dt);
-        commands.at(self.config.seed, episode, step, dt)
+        match self.follows_schedule() {
+            true => Scheduled::at(step, dt).velocity(),
+            false => commands.at(self.config.seed, episode, step, dt),
+        }
+    }
+
+    /// Whether the commands are the evaluation schedule's: an evaluation of a steered walk.
+    fn follows_schedule(&self) -> bool {
+        self.config.commands.is_some() && self.config.evaluating()
+    }
+
+    /// The tracking of the last finished episode of a steered walk's evaluation, once.
+    pub fn take_tracking(&mut self) -> Option<Tracking> {
+        self.tracked.take()
     }
 
     pub fn policy(&self) -> Option<PolicyKind> {
@@ -247,6 +270,13 @@ impl Coordinator {
         self.returns = [0.0; LEG_COUNT];
         self.previous = *state;
         self.meter = self.task.meter();
+        self.tracking = (self.follows_schedule() && self.meter.is_some()).then(|| {
+            TrackingMeter::new(
+                f64::from(self.control_dt),
+                f64::from(self.config.controller.gait_period),
+                self.config.task.goal_height,
+            )
+        });
     }
 
     /// Every leg's reward for the transition into `state` (none into an episode's first), added
@@ -278,6 +308,7 @@ impl Coordinator {
         if let Some(meter) = &mut self.meter {
             meter.observe(state, self.config.task.goal_height, self.control_dt);
         }
+        let tracking = self.tracking.as_mut().map(|t| t.observe(state));
         let step = state.stamp.step;
         let (reward, record) = self.rewarded(state);
         let end = self.end_of(state);
@@ -316,6 +347,7 @@ impl Coordinator {
         CoordinatorStepped {
             info,
             record,
+            tracking,
             ended,
         }
     }
@@ -374,6 +406,7 @@ impl Coordinator {
                 velocity: [0.0; 3],
             },
             record: None,
+            tracking: None,
             ended: None,
         }
     }
@@ -407,6 +440,7 @@ impl Coordinator {
         }
         let run_over = self.last_episode();
         self.episodes_done += 1;
+        self.tracked = self.tracking.take().map(|t| t.finish(episode, terminal));
         EpisodeEnded {
             episode,
             returns: self.returns,

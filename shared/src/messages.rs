@@ -439,6 +439,9 @@ pub struct CtlReply {
     pub refused: u8,
     /// The body velocity commanded at the next step, `[vx, vy, wz]` (m/s, m/s, rad/s).
     pub velocity: crate::velocity::Velocity,
+    /// The torso's velocity in its heading frame, smoothed over about half a second of
+    /// states (`crate::velocity::MeasuredVelocity`).
+    pub measured: crate::velocity::Velocity,
 }
 
 /// Largest observation a learning leg sends in a transition.

@@ -34,6 +34,8 @@ pub const PROGRESS: &str = "progress.json";
 pub const SUMMARY: &str = "summary.json";
 /// The walk's measures per episode (walk task).
 pub const WALK: &str = "walk.csv";
+/// A steered walk's evaluation: the command and the measured velocity per step.
+pub const TRACKING: &str = "tracking.csv";
 pub const LATENCY: &str = "latency.json";
 /// The recorder's log of the bus (`record`), and its summary.
 pub const BUS_LOG: &str = "bus.log";
@@ -123,6 +125,118 @@ pub struct Summary {
     /// The last greedy evaluation of the training.
     #[serde(default)]
     pub greedy: Option<Greedy>,
+    /// A steered walk's evaluation (`[commands]`, `launch --eval`): how the walk tracked the
+    /// evaluation schedule (`shared::velocity::SCHEDULE`).
+    #[serde(default)]
+    pub tracking: Option<Tracking>,
+}
+
+/// How a steered walk tracked the evaluation schedule: per segment and as means over the
+/// segments it reached. The measured velocity is the torso's over the last gait period (a
+/// whole cycle, so that the sway within it does not count as error), in its heading frame.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Tracking {
+    /// Mean over the segments of their mean ‖(c_x, c_y) − (v_x, v_y)‖, m/s.
+    pub error_vel_xy: f64,
+    /// Mean over the segments of their mean |c_ω − ω|, rad/s.
+    pub error_vel_yaw: f64,
+    /// How far the torso moved in the measured 4 s of the `stand` segment, m.
+    pub still_m: f64,
+    /// The walk fell before the schedule's end (the segments after it have 0 steps).
+    pub fell: bool,
+    /// Segments reached, of all.
+    pub segments_reached: usize,
+    pub segments: Vec<SegmentTracking>,
+    /// The walk of the `forward-0.3` segment, for the walking bar.
+    pub walk: Option<WalkMeasures>,
+}
+
+/// One segment of the evaluation schedule: the command and what the torso did.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SegmentTracking {
+    pub name: String,
+    /// The command (m/s, m/s, rad/s).
+    pub command_vx: f32,
+    pub command_vy: f32,
+    pub command_wz: f32,
+    /// Control steps measured (0: not reached).
+    pub steps: u64,
+    /// The measured velocity's means.
+    pub vx: f64,
+    pub vy: f64,
+    pub wz: f64,
+    pub error_vel_xy: f64,
+    pub error_vel_yaw: f64,
+    /// The torso's horizontal displacement over the measured part, m.
+    pub displacement_m: f64,
+}
+
+/// Where a steered walk's evaluation falls short of the steering bar (empty: met): mean
+/// `error_vel_xy` ≤ 0.05 m/s, mean `error_vel_yaw` ≤ 0.15 rad/s, ≤ 2 cm in the 4 s of
+/// standing still, no fall over the whole schedule, and the walking bar at 0.3 m/s.
+impl Tracking {
+    pub fn shortfalls(&self) -> Vec<String> {
+        let mut miss = Vec::new();
+        if self.error_vel_xy > 0.05 {
+            miss.push(format!("error_vel_xy {:.3} m/s > 0.05", self.error_vel_xy));
+        }
+        if self.error_vel_yaw > 0.15 {
+            miss.push(format!(
+                "error_vel_yaw {:.3} rad/s > 0.15",
+                self.error_vel_yaw
+            ));
+        }
+        if self.still_m > 0.02 {
+            miss.push(format!(
+                "moved {:.1} cm standing still > 2",
+                100.0 * self.still_m
+            ));
+        }
+        if self.fell {
+            miss.push(format!(
+                "fell ({} of {} segments reached)",
+                self.segments_reached,
+                self.segments.len()
+            ));
+        } else if self.segments_reached < self.segments.len() {
+            miss.push(format!(
+                "{} of {} segments reached",
+                self.segments_reached,
+                self.segments.len()
+            ));
+        }
+        match &self.walk {
+            Some(w) => miss.extend(
+                w.shortfalls()
+                    .into_iter()
+                    .map(|m| format!("at 0.3 m/s: {m}")),
+            ),
+            None => miss.push("no walk at 0.3 m/s".into()),
+        }
+        miss
+    }
+}
+
+/// A row of `tracking.csv` (a steered walk's evaluation): the command and the measured
+/// velocity at every control step, for the plot of commanded against measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrackingRow {
+    pub episode: u64,
+    pub step: u64,
+    pub t_s: f64,
+    /// The segment's index in the schedule (−1: the walk-in or after the end).
+    pub segment: i32,
+    pub measured: bool,
+    pub command_vx: f32,
+    pub command_vy: f32,
+    pub command_wz: f32,
+    /// The velocity over the last gait period (0 before one has passed).
+    pub vx: f32,
+    pub vy: f32,
+    pub wz: f32,
+    pub x_m: f32,
+    pub y_m: f32,
+    pub yaw_rad: f32,
 }
 
 /// A snapshot of a training's actors for a greedy evaluation (`<run>/evals/steps-<S>/`).
@@ -873,6 +987,16 @@ mod tests {
                 meets_bar: true,
                 shortfalls: String::new(),
                 run: "evals/steps-400/x-eval".into(),
+            }),
+            tracking: Some(Tracking {
+                error_vel_xy: 0.04,
+                segments_reached: 1,
+                segments: vec![SegmentTracking {
+                    name: "stand".into(),
+                    steps: 200,
+                    ..SegmentTracking::default()
+                }],
+                ..Tracking::default()
             }),
         };
         write_json(dir.path(), SUMMARY, &s).unwrap();

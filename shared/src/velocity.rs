@@ -110,6 +110,148 @@ impl CommandsConfig {
     }
 }
 
+/// The torso's velocity in its heading frame `[vx, vy, wz]`, smoothed over the states: an
+/// exponential mean over about `span` states (for a live view: `ctl status`, `ctl drive`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MeasuredVelocity {
+    pub velocity: Velocity,
+    seen: bool,
+}
+
+impl MeasuredVelocity {
+    /// States the mean spans (half a second at 50 Hz).
+    pub const SPAN: f32 = 25.0;
+
+    /// A state's world-frame linear velocity, yaw and yaw rate.
+    pub fn observe(&mut self, linear: [f32; 3], yaw: f32, yaw_rate: f32) {
+        let (sin, cos) = yaw.sin_cos();
+        let now = [
+            cos * linear[0] + sin * linear[1],
+            -sin * linear[0] + cos * linear[1],
+            yaw_rate,
+        ];
+        let a = if self.seen { 1.0 / Self::SPAN } else { 1.0 };
+        self.seen = true;
+        for (v, x) in self.velocity.iter_mut().zip(now) {
+            *v += a * (x - *v);
+        }
+    }
+}
+
+/// A part of the evaluation schedule: a command held for `SEGMENT_S` seconds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Segment {
+    pub name: &'static str,
+    pub velocity: Velocity,
+}
+
+/// The evaluation schedule of a steered walk (`launch --eval` of a run with `[commands]`), the
+/// same for every controller: a walk-in at 0.2 m/s for [`WALK_IN_S`], then each segment of
+/// [`SCHEDULE`] for [`SEGMENT_S`], the first [`SETTLE_S`] of which is the change of command and
+/// is not measured; the last 4 s are.
+pub const SCHEDULE: [Segment; 12] = [
+    Segment {
+        name: "stand",
+        velocity: [0.0, 0.0, 0.0],
+    },
+    Segment {
+        name: "forward-0.1",
+        velocity: [0.1, 0.0, 0.0],
+    },
+    Segment {
+        name: "forward-0.2",
+        velocity: [0.2, 0.0, 0.0],
+    },
+    Segment {
+        name: WALKING_BAR_SEGMENT,
+        velocity: [0.3, 0.0, 0.0],
+    },
+    Segment {
+        name: "forward-0.4",
+        velocity: [0.4, 0.0, 0.0],
+    },
+    Segment {
+        name: "backward-0.1",
+        velocity: [-0.1, 0.0, 0.0],
+    },
+    Segment {
+        name: "left-0.1",
+        velocity: [0.0, 0.1, 0.0],
+    },
+    Segment {
+        name: "right-0.1",
+        velocity: [0.0, -0.1, 0.0],
+    },
+    Segment {
+        name: "turn-left-0.5",
+        velocity: [0.0, 0.0, 0.5],
+    },
+    Segment {
+        name: "turn-right-0.5",
+        velocity: [0.0, 0.0, -0.5],
+    },
+    Segment {
+        name: "turn-left-1.0",
+        velocity: [0.0, 0.0, 1.0],
+    },
+    Segment {
+        name: "turn-right-1.0",
+        velocity: [0.0, 0.0, -1.0],
+    },
+];
+
+/// The segment whose walk is held to the walking bar: forward at 0.3 m/s.
+pub const WALKING_BAR_SEGMENT: &str = "forward-0.3";
+/// The walk-in before the schedule (s) and its command.
+pub const WALK_IN_S: f64 = 2.0;
+pub const WALK_IN: Velocity = [0.2, 0.0, 0.0];
+/// Seconds each segment holds its command, and the first of them that are not measured.
+pub const SEGMENT_S: f64 = 5.0;
+pub const SETTLE_S: f64 = 1.0;
+
+/// Where control step `step` (period `dt` s) of an evaluation falls in the schedule.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Scheduled {
+    /// The walk-in.
+    WalkIn,
+    /// Segment `index` of [`SCHEDULE`]; `measured`: past its settling time.
+    Segment { index: usize, measured: bool },
+    /// After the schedule's end (the walk-in's command is held, as in the last segment).
+    Done,
+}
+
+impl Scheduled {
+    pub fn at(step: u64, dt: f64) -> Scheduled {
+        // Rounded to the step, so that a segment is a whole number of steps whatever dt.
+        let steps = |s: f64| (s / dt).round() as u64;
+        let Some(into) = step.checked_sub(steps(WALK_IN_S)) else {
+            return Scheduled::WalkIn;
+        };
+        let (index, within) = (into / steps(SEGMENT_S), into % steps(SEGMENT_S));
+        match index < SCHEDULE.len() as u64 {
+            true => Scheduled::Segment {
+                index: index as usize,
+                measured: within >= steps(SETTLE_S),
+            },
+            false => Scheduled::Done,
+        }
+    }
+
+    /// The command in force.
+    pub fn velocity(self) -> Velocity {
+        match self {
+            Scheduled::WalkIn => WALK_IN,
+            Scheduled::Segment { index, .. } => SCHEDULE[index].velocity,
+            Scheduled::Done => SCHEDULE[SCHEDULE.len() - 1].velocity,
+        }
+    }
+
+    /// Control steps of the whole schedule, the walk-in included.
+    pub fn steps(dt: f64) -> u64 {
+        ((WALK_IN_S + SEGMENT_S * SCHEDULE.len() as f64) / dt).round() as u64
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -185,5 +327,48 @@ mod tests {
             .contains("zero_share")
         );
         c.validate().unwrap();
+    }
+
+    #[test]
+    fn the_measured_velocity_is_in_the_heading_frame_and_smoothed() {
+        let mut m = MeasuredVelocity::default();
+        // Heading +Y, moving along +Y at 0.2 m/s: forward in the heading frame.
+        let up = std::f32::consts::FRAC_PI_2;
+        m.observe([0.0, 0.2, 0.0], up, 0.5);
+        assert!((m.velocity[0] - 0.2).abs() < 1e-6 && m.velocity[1].abs() < 1e-6);
+        assert_eq!(m.velocity[2], 0.5);
+        for _ in 0..200 {
+            m.observe([0.2, 0.0, 0.0], up, 0.0);
+        }
+        // Along +X under a heading of +Y is to the right.
+        assert!((m.velocity[1] + 0.2).abs() < 1e-3, "{m:?}");
+        let mut once = m;
+        once.observe([0.0, 0.0, 0.0], up, 0.0);
+        assert!(
+            once.velocity[1] < -0.19,
+            "one state moves the mean a little: {once:?}"
+        );
+    }
+
+    #[test]
+    fn the_evaluation_schedule_walks_in_then_holds_each_segment_measuring_after_it_settles() {
+        let dt = 0.02;
+        assert_eq!(Scheduled::at(0, dt), Scheduled::WalkIn);
+        assert_eq!(Scheduled::at(99, dt).velocity(), WALK_IN);
+        let stand = |measured| Scheduled::Segment { index: 0, measured };
+        assert_eq!(Scheduled::at(100, dt), stand(false));
+        assert_eq!(Scheduled::at(149, dt), stand(false));
+        assert_eq!(Scheduled::at(150, dt), stand(true));
+        assert_eq!(Scheduled::at(349, dt), stand(true));
+        assert_eq!(Scheduled::at(350, dt).velocity(), [0.1, 0.0, 0.0]);
+        let bar = SCHEDULE.iter().position(|s| s.name == WALKING_BAR_SEGMENT);
+        assert_eq!(SCHEDULE[bar.unwrap()].velocity, [0.3, 0.0, 0.0]);
+        assert_eq!(Scheduled::steps(dt), 3100);
+        assert_eq!(
+            Scheduled::at(3099, dt).velocity(),
+            [0.0, 0.0, -1.0],
+            "the last segment"
+        );
+        assert_eq!(Scheduled::at(3100, dt), Scheduled::Done);
     }
 }

@@ -227,3 +227,84 @@ fn greedy_evaluations_during_a_training_leave_it_unchanged_and_report_its_greedy
     );
     assert!(!eval_dir.join("evals").exists(), "{out}");
 }
+
+/// A steered walk (`configs/walk-steer.toml`, `[commands]`): its evaluation walks the
+/// evaluation schedule, the same for every controller, and reports how it tracked it:
+/// `tracking.csv` per step and `tracking` (per segment and as means) in `summary.json`.
+#[test]
+fn a_steered_walks_evaluation_follows_the_schedule_and_reports_its_tracking() {
+    let tmp = tempfile::tempdir().unwrap();
+    let short = [
+        ("", "total_steps = 1500"),
+        ("", "episode_steps = 500"),
+        ("training", "evaluate_every_steps = 0"),
+        ("controller.ddpg", "warmup_steps = 1000"),
+    ];
+    let cfg = config(tmp.path(), "steer.toml", "walk-steer.toml", &short);
+    let trained = run_to_end(
+        &cfg,
+        &instance("steer-train"),
+        &tmp.path().join("runs"),
+        Duration::from_secs(300),
+    );
+    build_binaries();
+    let eval_runs = tmp.path().join("eval");
+    let out = Command::new(bin_dir().join("launch"))
+        .arg("--eval")
+        .arg(&trained)
+        .args(["--instance", &instance("steer-eval"), "--runs-dir"])
+        .arg(&eval_runs)
+        .current_dir(workspace())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("tracking: error_vel_xy"), "{stdout}");
+    let eval = only_run_dir(&eval_runs);
+    let dt = 0.02;
+    let config = shared::RunConfig::load(&eval.join("config.toml")).unwrap();
+    assert!(
+        config.episode_steps >= shared::velocity::Scheduled::steps(dt),
+        "the whole schedule fits the evaluation's episode"
+    );
+    // Every step's command is the schedule's, up to the end (or a fall).
+    let (header, rows) = csv(&eval.join("tracking.csv"));
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    assert!(rows.len() > 100, "{} rows", rows.len());
+    for r in &rows {
+        let at = shared::velocity::Scheduled::at(r[col("step")] as u64, dt);
+        let c = at.velocity();
+        assert_eq!(
+            [
+                r[col("command_vx")],
+                r[col("command_vy")],
+                r[col("command_wz")]
+            ]
+            .map(|v| v as f32),
+            c,
+            "step {}",
+            r[col("step")]
+        );
+    }
+    let summary: shared::run_dir::Summary =
+        serde_json::from_str(&std::fs::read_to_string(eval.join("summary.json")).unwrap()).unwrap();
+    let t = summary.tracking.expect("tracking in summary.json");
+    assert_eq!(t.segments.len(), shared::velocity::SCHEDULE.len());
+    assert_eq!(t.segments[0].name, "stand");
+    let reached: Vec<_> = t.segments.iter().filter(|s| s.steps > 0).collect();
+    assert_eq!(reached.len(), t.segments_reached);
+    assert!(t.fell || t.segments_reached == t.segments.len(), "{t:?}");
+    if let Some(first) = reached.first() {
+        // A segment's error is the distance of its mean... at least that of its mean velocity.
+        let mean_miss =
+            (f64::from(first.command_vx) - first.vx).hypot(f64::from(first.command_vy) - first.vy);
+        assert!(first.error_vel_xy + 1e-9 >= mean_miss, "{first:?}");
+    }
+    let n = reached.len().max(1) as f64;
+    let mean = reached.iter().map(|s| s.error_vel_xy).sum::<f64>() / n;
+    assert!((t.error_vel_xy - mean).abs() < 1e-9, "{t:?}");
+}

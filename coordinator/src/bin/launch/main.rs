@@ -435,5 +435,47 @@ fn print_summary(
             }
         );
     }
+    if let Some(t) = &s.tracking {
+        print_tracking(t);
+    }
     Ok(())
+}
+
+/// A steered walk's evaluation: each segment of the schedule, the means and the steering bar.
+fn print_tracking(t: &run_dir::Tracking) {
+    shared::say!(
+        "segment          command (vx, vy, wz)   measured (vx, vy, wz)   error xy  error yaw"
+    );
+    for s in &t.segments {
+        match s.steps {
+            0 => shared::say!("{:<16} not reached", s.name),
+            _ => shared::say!(
+                "{:<16} {:>5.2} {:>5.2} {:>5.2}      {:>6.3} {:>6.3} {:>6.3}    {:>6.3}    {:>6.3}",
+                s.name,
+                s.command_vx,
+                s.command_vy,
+                s.command_wz,
+                s.vx,
+                s.vy,
+                s.wz,
+                s.error_vel_xy,
+                s.error_vel_yaw
+            ),
+        }
+    }
+    let miss = t.shortfalls();
+    shared::say!(
+        "tracking: error_vel_xy {:.3} m/s, error_vel_yaw {:.3} rad/s, {:.1} cm standing still, {} of {} segments, {}; {}",
+        t.error_vel_xy,
+        t.error_vel_yaw,
+        100.0 * t.still_m,
+        t.segments_reached,
+        t.segments.len(),
+        if t.fell { "fell" } else { "no fall" },
+        if miss.is_empty() {
+            "meets the steering bar".to_string()
+        } else {
+            format!("below the steering bar: {}", miss.join(", "))
+        }
+    );
 }

@@ -65,6 +65,11 @@ pub fn evaluation_config(run: &Path, episodes: u64) -> Result<RunConfig, String>
     config.total_steps = 0;
     config.wall_budget_s = 0.0;
     config.progress_every = 1;
+    if config.commands.is_some() {
+        // A steered walk walks the evaluation schedule, the whole of it in every episode.
+        let schedule = shared::velocity::Scheduled::steps(config.control_dt());
+        config.episode_steps = config.episode_steps.max(schedule);
+    }
     config.controller.evaluate = Some(
         run.canonicalize()
             .map_err(|e| format!("{}: {e}", run.display()))?,
