@@ -14,8 +14,10 @@ pub enum Request {
     Status,
     Stop,
     Switch(PolicyKind),
-    /// A body velocity `[vx, vy, wz]` from the next step on.
-    Command(shared::velocity::Velocity),
+    /// A body velocity `[vx, vy, wz]` from the next step on, held for a lease (ms: the
+    /// coordinator stops the walk if the command is not sent again within it) or, with 0,
+    /// until replaced.
+    Command(shared::velocity::Velocity, u32),
 }
 
 /// One request to a running instance, its answer.
@@ -59,16 +61,17 @@ impl Client {
     /// Sends `request` and waits (at most 2 s) for the answer.
     pub fn ask(&self, request: Request) -> Result<CtlReply> {
         let instance = &self.instance;
-        let (kind, policy, velocity) = match request {
-            Request::Status => (CtlKind::Status, 0, [0.0; 3]),
-            Request::Stop => (CtlKind::Stop, 0, [0.0; 3]),
-            Request::Switch(p) => (CtlKind::Switch, p.code(), [0.0; 3]),
-            Request::Command(v) => (CtlKind::Command, 0, v),
+        let (kind, policy, velocity, lease_ms) = match request {
+            Request::Status => (CtlKind::Status, 0, [0.0; 3], 0),
+            Request::Stop => (CtlKind::Stop, 0, [0.0; 3], 0),
+            Request::Switch(p) => (CtlKind::Switch, p.code(), [0.0; 3], 0),
+            Request::Command(v, lease) => (CtlKind::Command, 0, v, lease),
         };
         let pending = self.client.send_copy(CtlRequest {
             kind: kind.code(),
             policy,
             velocity,
+            lease_ms,
         })?;
         let start = Instant::now();
         loop {

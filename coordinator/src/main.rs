@@ -3,6 +3,7 @@
 
 mod central;
 mod ctl;
+mod drive;
 mod gait;
 mod run;
 mod run_log;
@@ -84,6 +85,12 @@ enum CtlAction {
         #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         wz: f32,
     },
+    /// Drive the walk from the keyboard: W/S or up/down change the forward speed, A/D or
+    /// left/right the yaw rate, Q/E the sideways speed, space stops, X or Esc quits (stopping
+    /// the walk). Shows the commanded and the measured velocity live. The command is sent
+    /// again every refresh with a lease: if this client dies, the walk stops when it runs out.
+    /// Without a terminal the keys are read from standard input, one character each.
+    Drive(drive::DriveOptions),
 }
 
 fn main() -> Result<()> {
@@ -107,6 +114,10 @@ fn main() -> Result<()> {
             once,
             json,
         ),
+        Command::Ctl {
+            instance,
+            action: CtlAction::Drive(options),
+        } => drive::drive(&instance, &options),
         Command::Ctl { instance, action } => ask(&instance, action),
     }
 }
@@ -117,7 +128,8 @@ fn ask(instance: &str, action: CtlAction) -> Result<()> {
         CtlAction::Status { .. } | CtlAction::Top { .. } => ctl::Request::Status,
         CtlAction::Stop => ctl::Request::Stop,
         CtlAction::Switch { policy } => ctl::Request::Switch(policy),
-        CtlAction::Command { vx, vy, wz } => ctl::Request::Command([vx, vy, wz]),
+        CtlAction::Command { vx, vy, wz } => ctl::Request::Command([vx, vy, wz], 0),
+        CtlAction::Drive(_) => unreachable!("ctl drive is not one request"),
     };
     let reply = ctl::request(instance, request)?;
     if let ctl::Request::Switch(policy) = request {
@@ -127,7 +139,7 @@ fn ask(instance: &str, action: CtlAction) -> Result<()> {
         );
         println!("switching to {policy} at the next episode boundary");
     }
-    if let ctl::Request::Command([vx, vy, wz]) = request {
+    if let ctl::Request::Command([vx, vy, wz], _) = request {
         anyhow::ensure!(
             reply.refused == 0,
             "instance `{instance}` refused the command (not finite numbers)"

@@ -63,6 +63,8 @@ struct Status {
     rate_divider: [u32; LEG_COUNT],
     /// The torso's velocity for `ctl status` and `ctl drive`.
     measured: shared::velocity::MeasuredVelocity,
+    /// A command with a lease (`ctl drive`): when it runs out unless sent again.
+    lease: Option<Instant>,
 }
 
 /// The figures of the last second or so (`ctl status`, `ctl top`); the reply holds the last
@@ -117,6 +119,16 @@ impl Ports {
 
     /// Answers the control client's requests.
     fn serve_ctl(&self, status: &mut Status, coordinator: &mut Coordinator) -> Result<()> {
+        if let Some(until) = status.lease
+            && Instant::now() >= until
+        {
+            // The teleop's dead-man: no command again within its lease.
+            status.lease = None;
+            coordinator.command_velocity([0.0; 3]);
+            shared::say!(
+                "the control client's command was not renewed within its lease: stopping the walk"
+            );
+        }
         while let Some(request) = self.ctl.receive()? {
             let mut reply = status.reply;
             match CtlKind::try_from(request.kind) {
@@ -132,8 +144,13 @@ impl Ports {
                 },
                 Ok(CtlKind::Command) if request.velocity.iter().all(|v| v.is_finite()) => {
                     coordinator.command_velocity(request.velocity);
+                    let lease = u64::from(request.lease_ms);
+                    status.lease =
+                        (lease > 0).then(|| Instant::now() + Duration::from_millis(lease));
                     let [vx, vy, wz] = request.velocity;
-                    tracing::info!(vx, vy, wz, "velocity commanded by the control client");
+                    if status.reply.velocity != request.velocity {
+                        tracing::info!(vx, vy, wz, "velocity commanded by the control client");
+                    }
                 }
                 Ok(CtlKind::Command) => reply.refused = 1,
                 Ok(CtlKind::Status) => {}
@@ -270,6 +287,7 @@ pub fn run(instance: &str, config: &RunConfig, run_dir: &Path) -> Result<()> {
         late_after: config.stepping.late_after_steps,
         rate_divider: config.latency.legs().map(|k| k.rate_divider),
         measured: shared::velocity::MeasuredVelocity::default(),
+        lease: None,
     };
     if !ports.await_ready(&waitset, &mut status, &mut coordinator)? {
         return ports.control(ControlCommand::Stop);

@@ -394,6 +394,9 @@ pub struct CtlRequest {
     pub policy: u8,
     /// `Command`: the body velocity `[vx, vy, wz]` (m/s, m/s, rad/s), see [`crate::velocity`].
     pub velocity: crate::velocity::Velocity,
+    /// `Command`: how long the command holds without being sent again, ms, after which the
+    /// coordinator commands a stop (a dead-man for teleop: `ctl drive`); 0: until replaced.
+    pub lease_ms: u32,
 }
 
 /// The coordinator's answer to the control client.

@@ -413,6 +413,58 @@ fn a_commanded_velocity_goes_out_in_every_step_info_from_the_next_step() {
     assert!(velocities[first..].iter().all(|v| *v == [0.2, 0.0, -0.5]));
 }
 
+/// `ctl drive`, the keyboard teleop, driven from a pipe: each key changes the command by a
+/// step, and the command holds on a lease: when the client is killed, the coordinator stops
+/// the walk once the lease runs out (the teleop's dead-man).
+#[test]
+fn ctl_drive_steps_the_command_and_a_killed_drive_stops_the_walk_within_its_lease() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "drive.toml",
+        "stand-up-scripted.toml",
+        &[("", "episodes = 100000"), ("", "episode_steps = 30")],
+    );
+    let name = instance("drive");
+    let runs = tmp.path().join("runs");
+    let mut run = Launch::start(&cfg, &name, &runs);
+    run.wait_for_line("episode 1/", Duration::from_secs(30));
+    let drive = Command::new(bin_dir().join("coordinator"))
+        .args(["ctl", "--instance", &name, "drive", "--lease-ms", "400"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut drive = KillOnDrop(drive);
+    let out = lines(drive.0.stdout.take().unwrap());
+    let mut keys = drive.0.stdin.take().unwrap();
+    std::io::Write::write_all(&mut keys, b"wwwa").unwrap();
+    let commanded = |v: &str| {
+        let status = String::from_utf8_lossy(&ctl(&name, &["status"]).stdout).to_string();
+        status.contains(v)
+    };
+    let driven = "velocity commanded  vx +0.150 m/s  vy +0.000 m/s  wz +0.250 rad/s";
+    poll_until("the driven command", Duration::from_secs(10), || {
+        commanded(driven)
+    });
+    let shown = out.recv_timeout(Duration::from_secs(5)).unwrap();
+    assert!(shown.starts_with("driving"), "{shown}");
+    // Held while the client refreshes it: past several leases.
+    std::thread::sleep(Duration::from_millis(1200));
+    assert!(commanded(driven), "renewed within its lease");
+    // Killed, it cannot stop the walk itself: the lease does.
+    drive.0.kill().unwrap();
+    drive.0.wait().unwrap();
+    poll_until("the walk stopped", Duration::from_secs(5), || {
+        commanded("velocity commanded  vx +0.000 m/s  vy +0.000 m/s  wz +0.000 rad/s")
+    });
+    run.wait_for_line("not renewed within its lease", Duration::from_secs(5));
+    assert!(ctl(&name, &["stop"]).status.success());
+    let (status, out, err) = run.wait(Duration::from_secs(10));
+    assert!(status.success(), "{out}\n{err}");
+}
+
 #[test]
 fn real_time_stepping_runs_on_the_wall_clock() {
     let tmp = tempfile::tempdir().unwrap();
@@ -939,6 +991,16 @@ fn the_centralized_controller_runs_in_the_coordinator_and_the_legs_relay_it() {
         )
         .unwrap();
         assert_eq!(p["leader"], false);
+    }
+}
+
+/// Kills a client process (`ctl drive`) when dropped, also when the test fails.
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
     }
 }
 
