@@ -12,5 +12,6 @@ pub mod plots;
 pub mod report;
 pub mod spec;
 pub mod stats;
+pub mod steer;
 pub mod study;
 pub mod walk;

@@ -236,11 +236,16 @@ pub fn report_experiment(dir: &Path) -> Result<String, ReportError> {
     let (rows, curves) = report_trainings(dir, &manifest)?;
     draw_curves(&manifest.name, &curves, dir)?;
     let mut table = table(&rows);
-    let walking = manifest.trainings.iter().any(|t| {
-        shared::RunConfig::load(&dir.join(&t.name).join(run_dir::CONFIG))
-            .is_ok_and(|c| c.task.kind == TaskKind::Walk)
-    });
-    if walking {
+    let configs: Vec<_> = (manifest.trainings.iter())
+        .filter_map(|t| shared::RunConfig::load(&dir.join(&t.name).join(run_dir::CONFIG)).ok())
+        .collect();
+    let walking = configs.iter().any(|c| c.task.kind == TaskKind::Walk);
+    // A steered walk is held to the steering bar over the evaluation schedule: its walk over
+    // the schedule (turns, sideways, standing) is not one the walking bar speaks of.
+    let steered = configs.iter().any(|c| c.commands.is_some());
+    if steered {
+        table = crate::steer::report(dir, &manifest)?;
+    } else if walking {
         table = crate::walk::report(dir, &manifest)?;
     }
     let path = dir.join("table.md");
