@@ -32,6 +32,10 @@ struct TrainingFile {
     terrain: Option<shared::scenario::TerrainConfig>,
     /// Pushes on the torso during this training (replacing the base's).
     perturbation: Option<shared::scenario::PerturbationConfig>,
+    /// `[commands]` keys of this training, replacing the base's one by one (a base without the
+    /// table gets it), e.g. a curriculum's first stage that walks forward only:
+    /// `commands = { vx = [0.1, 0.4], vy = [0.0, 0.0], wz = [0.0, 0.0] }`.
+    commands: Option<toml::Table>,
     /// Faults at random during this training (replacing the base's), e.g. a leg limp in a
     /// quarter of the episodes from a step in the first half:
     /// `random_faults = { share = 0.25, modes = ["limp"], from_step = [0, 500] }`.
@@ -209,6 +213,12 @@ impl TrainingFile {
         .apply(&mut config);
         if let Some(random) = &self.random_faults {
             config.random_faults = Some(random.clone());
+        }
+        if let Some(keys) = &self.commands {
+            let base = config.commands.clone().unwrap_or_default();
+            let mut table = toml::Table::try_from(&base).map_err(|e| format!("commands: {e}"))?;
+            table.extend(keys.clone());
+            config.commands = Some(table.try_into().map_err(|e| format!("commands: {e}"))?);
         }
         if let Some(stop_at) = self.stop_at {
             config.training.stop_at = stop_at;
