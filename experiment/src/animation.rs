@@ -40,8 +40,10 @@ pub struct Options {
     pub elevation: f32,
     /// Pixels per metre in a 480-pixel-wide image (it scales with the width).
     pub scale: f32,
-    /// Draw only the first this many control steps of the episode (None: all of it).
+    /// Draw only the first this many control steps of the episode (None: all of it)...
     pub steps: Option<usize>,
+    /// ...from this control step on (0: the first), e.g. a turn of a steered walk.
+    pub from: usize,
 }
 
 impl Default for Options {
@@ -54,6 +56,7 @@ impl Default for Options {
             elevation: 22.0,
             scale: 620.0,
             steps: None,
+            from: 0,
         }
     }
 }
@@ -402,6 +405,16 @@ pub fn animate(
         path: out.to_path_buf(),
         message: e.to_string(),
     };
+    if o.from >= episode.states.len() {
+        return Err(AnimationError::Draw {
+            path: out.to_path_buf(),
+            message: format!(
+                "--from {}: the episode has {} states",
+                o.from,
+                episode.states.len()
+            ),
+        });
+    }
     let every = o.every.max(1);
     let delay_ms = (config.control_dt() * 1e3 * every as f64).round() as u32;
     let root = BitMapBackend::gif(out, (o.width, o.height), delay_ms)
@@ -416,7 +429,13 @@ pub fn animate(
     };
     let mut frames = 0;
     let shown = o.steps.unwrap_or(usize::MAX).saturating_add(1);
-    for s in episode.states.iter().take(shown).step_by(every) {
+    for s in episode
+        .states
+        .iter()
+        .skip(o.from)
+        .take(shown)
+        .step_by(every)
+    {
         frame(&root, &model, &scene, s, o, &caption).map_err(|e| draw_error(&e))?;
         root.present().map_err(|e| draw_error(&e))?;
         frames += 1;

@@ -417,6 +417,40 @@ mod tests {
         assert!(err.contains("hidden_units"), "{err}");
     }
 
+    /// A training's `commands` keys replace the base's one by one: the steering curriculum's
+    /// first stage walks forward only, with the base's reward; its second has the full ranges.
+    #[test]
+    fn a_trainings_commands_replace_the_bases_key_by_key() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/walk-steer.toml");
+        let e = Experiment::load(&file, false).unwrap();
+        let of = |name: &str| {
+            let t = e.trainings.iter().find(|t| t.name == name).unwrap();
+            t.config.commands.clone().unwrap()
+        };
+        let (forward, steer) = (of("tripod-1"), of("tripod-1-steer"));
+        assert_eq!(
+            (forward.vx, forward.vy, forward.wz),
+            ([0.1, 0.4], [0.0; 2], [0.0; 2])
+        );
+        assert_eq!(forward.tracking_sigma, 0.2, "the base's, kept");
+        assert_eq!(
+            (steer.vx, steer.vy, steer.wz),
+            ([-0.1, 0.4], [-0.15, 0.15], [-1.0, 1.0])
+        );
+        let total: u64 = ["tripod-1", "tripod-1-steer"]
+            .iter()
+            .map(|n| {
+                e.trainings
+                    .iter()
+                    .find(|t| t.name == *n)
+                    .unwrap()
+                    .config
+                    .total_steps
+            })
+            .sum();
+        assert_eq!(total, 1_000_000, "the bar's budget");
+    }
+
     /// A curriculum: a stage names the earlier training it starts from, of its own policy,
     /// and may have a budget of its own and faults at random.
     #[test]

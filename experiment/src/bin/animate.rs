@@ -34,9 +34,13 @@ struct Cli {
     azimuth: f32,
     #[arg(long, default_value_t = 22.0)]
     elevation: f32,
-    /// Draw only the first N control steps of the episode (default: all of it).
+    /// Draw only the first N control steps of the episode (default: all of it), from --from.
     #[arg(long, value_name = "N")]
     steps: Option<usize>,
+    /// Start at this control step of the episode (default: its first), e.g. a steered walk's
+    /// turn: its evaluation schedule's segment i begins at step 100 + 250 i.
+    #[arg(long, value_name = "STEP", default_value_t = 0)]
+    from: usize,
 }
 
 fn main() -> Result<()> {
@@ -48,6 +52,7 @@ fn main() -> Result<()> {
         azimuth: cli.azimuth,
         elevation: cli.elevation,
         steps: cli.steps,
+        from: cli.from,
         ..Options::default()
     };
     let done = animate(&cli.run_dir, cli.episode, cli.out.as_deref(), &options)
