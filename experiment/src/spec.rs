@@ -432,7 +432,7 @@ mod tests {
             (forward.vx, forward.vy, forward.wz),
             ([0.1, 0.4], [0.0; 2], [0.0; 2])
         );
-        assert_eq!(forward.tracking_sigma, 0.2, "the base's, kept");
+        assert_eq!(forward.tracking_sigma, 0.3, "the base's, kept");
         assert_eq!(
             (steer.vx, steer.vy, steer.wz),
             ([-0.1, 0.4], [-0.15, 0.15], [-1.0, 1.0])

@@ -25,11 +25,36 @@ pub struct CommandsConfig {
     pub resample_s: f64,
     /// Share of the draws that are a zero command (stand still), in [0, 1].
     pub zero_share: f64,
-    /// The walk reward's tracking terms: `exp(−‖v − c‖² / tracking_sigma²)` for the speed
-    /// (m/s) and `yaw_weight · exp(−(ω − c_ω)² / yaw_sigma²)` for the yaw rate (rad/s).
+    /// The walk reward's tracking terms, of the speed error ‖v − c‖ (m/s) over
+    /// `tracking_sigma` and of the yaw-rate error |ω − c_ω| (rad/s) over `yaw_sigma`, the
+    /// latter weighted by `yaw_weight`: under `tracking_kernel = "linear"` each is
+    /// max(0, 1 − error / sigma), under `"exp"` exp(−error² / sigma²).
+    pub tracking_kernel: TrackingKernel,
     pub tracking_sigma: f32,
     pub yaw_sigma: f32,
     pub yaw_weight: f32,
+}
+
+/// The shape of a tracking term (`commands.tracking_kernel`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrackingKernel {
+    /// max(0, 1 − error / sigma): the same pull at every error up to sigma, as the walk's
+    /// speed band has; a walk is found from standing.
+    #[default]
+    Linear,
+    /// exp(−error² / sigma²), legged_gym's: flat near the command and near nothing far from it.
+    Exp,
+}
+
+impl TrackingKernel {
+    /// The term of `error` (≥ 0) at scale `sigma`, in [0, 1].
+    pub fn of(self, error: f32, sigma: f32) -> f32 {
+        match self {
+            TrackingKernel::Linear => (1.0 - error / sigma).max(0.0),
+            TrackingKernel::Exp => (-(error / sigma).powi(2)).exp(),
+        }
+    }
 }
 
 impl Default for CommandsConfig {
@@ -40,8 +65,9 @@ impl Default for CommandsConfig {
             wz: [-1.0, 1.0],
             resample_s: 5.0,
             zero_share: 0.1,
-            tracking_sigma: 0.1,
-            yaw_sigma: 0.5,
+            tracking_kernel: TrackingKernel::Linear,
+            tracking_sigma: 0.3,
+            yaw_sigma: 1.0,
             yaw_weight: 0.5,
         }
     }

@@ -135,17 +135,19 @@ pub fn walk_reward(t: &WalkTerms, c: &TaskConfig) -> f32 {
 }
 
 /// The walk reward under velocity commands (`[commands]`): the torso's velocity in its heading
-/// frame against the commanded one, `exp(−‖(vx, vy) − (cx, cy)‖² / tracking_sigma²)` plus
-/// `yaw_weight · exp(−(ω − cω)² / yaw_sigma²)`, in place of [`walk_reward`]'s speed, sideways,
+/// frame against the commanded one, `kernel(‖(vx, vy) − (cx, cy)‖, tracking_sigma)` plus
+/// `yaw_weight · kernel(|ω − cω|, yaw_sigma)` (`commands.tracking_kernel`: linear or exp), in
+/// place of [`walk_reward`]'s speed, sideways,
 /// yaw and heading terms; its body terms and fall as there.
 pub fn tracking_reward(t: &WalkTerms, c: &TaskConfig, cmd: &Velocity, k: &CommandsConfig) -> f32 {
     let (sin, cos) = t.yaw.sin_cos();
     let vx = cos * t.forward + sin * t.lateral;
     let vy = -sin * t.forward + cos * t.lateral;
-    let speed_error = (vx - cmd[0]).powi(2) + (vy - cmd[1]).powi(2);
-    let yaw_error = (t.yaw_rate - cmd[2]).powi(2);
-    let tracking = (-speed_error / k.tracking_sigma.powi(2)).exp()
-        + k.yaw_weight * (-yaw_error / k.yaw_sigma.powi(2)).exp();
+    let speed_error = (vx - cmd[0]).hypot(vy - cmd[1]);
+    let yaw_error = (t.yaw_rate - cmd[2]).abs();
+    let kernel = k.tracking_kernel;
+    let tracking = kernel.of(speed_error, k.tracking_sigma)
+        + k.yaw_weight * kernel.of(yaw_error, k.yaw_sigma);
     with_body_terms(tracking, t, c)
 }
 
@@ -218,7 +220,12 @@ mod tests {
             clip_reward: false,
             ..TaskConfig::default()
         };
-        let k = CommandsConfig::default();
+        let k = CommandsConfig {
+            tracking_kernel: shared::velocity::TrackingKernel::Exp,
+            tracking_sigma: 0.1,
+            yaw_sigma: 0.5,
+            ..CommandsConfig::default()
+        };
         let moving = |forward, lateral, yaw, yaw_rate| WalkTerms {
             forward,
             lateral,
@@ -242,6 +249,15 @@ mod tests {
             (spun - (1.0 + 0.5 * (-1.0f32).exp())).abs() < 1e-6,
             "{spun}"
         );
+        // The linear kernel (the default): 1 − error / sigma, 0 beyond sigma.
+        let linear = CommandsConfig::default();
+        let r = |t: &WalkTerms, cmd: &Velocity| tracking_reward(t, &c, cmd, &linear);
+        let slow = r(&moving(0.1, 0.0, 0.0, 0.0), &[0.25, 0.0, 0.0]);
+        assert!((slow - (0.5 + 0.5)).abs() < 1e-6, "0.15 m/s short of 0.25: {slow}");
+        let sideways = r(&moving(0.0, 0.4, 0.0, 0.0), &[0.0; 3]);
+        assert!((sideways - 0.5).abs() < 1e-6, "beyond sigma: {sideways}");
+        let spinning = r(&moving(0.0, 0.0, 0.0, 0.5), &[0.0, 0.0, 1.0]);
+        assert!((spinning - (1.0 + 0.25)).abs() < 1e-6, "{spinning}");
         // And a task without `[commands]` keeps the walk along +X.
         let t = moving(0.2, 0.0, 0.0, 0.0);
         assert_eq!(
