@@ -3,7 +3,7 @@
 //!
 //! - The measured velocity at a step is the torso's over the last gait period (its
 //!   displacement over a whole cycle, so that the sway within a cycle is not an error), in the
-//!   heading frame of the middle of that period; the yaw rate is the (unwrapped) turn over the
+//!   frame of the mean heading over that period; the yaw rate is the (unwrapped) turn over the
 //!   period.
 //! - Per segment, over its measured part (after `SETTLE_S`): the mean velocity, the mean
 //!   ‖(c_x, c_y) − (v_x, v_y)‖ (`error_vel_xy`) and |c_ω − ω| (`error_vel_yaw`), and the
@@ -18,6 +18,78 @@ use std::collections::VecDeque;
 
 /// A torso pose: x, y (m) and the unwrapped yaw (rad).
 type Pose = [f64; 3];
+
+/// The torso's last poses over a gait period, for its velocity over that period: the
+/// displacement over a whole cycle, so that the sway within a cycle does not count (the
+/// steering evaluation's measure, and the reward of `commands` it is trained on).
+#[derive(Clone, Debug)]
+pub struct PeriodWindow {
+    dt: f64,
+    /// Steps of a gait period.
+    window: usize,
+    /// The last `window + 1` poses, oldest first (allocated once).
+    poses: VecDeque<Pose>,
+    /// The unwrapped yaw, and the last wrapped one it was unwrapped from.
+    yaw: f64,
+    last_wrapped: Option<f32>,
+}
+
+impl PeriodWindow {
+    /// A window of gait period `period` s at control period `dt` s.
+    pub fn new(dt: f64, period: f64) -> PeriodWindow {
+        let window = ((period / dt).round() as usize).max(1);
+        PeriodWindow {
+            dt,
+            window,
+            poses: VecDeque::with_capacity(window + 1),
+            yaw: 0.0,
+            last_wrapped: None,
+        }
+    }
+
+    /// Starts again (a new episode).
+    pub fn clear(&mut self) {
+        self.poses.clear();
+        self.last_wrapped = None;
+    }
+
+    /// The next state's pose: x, y and the unwrapped yaw.
+    pub fn push(&mut self, state: &BodyState) -> Pose {
+        let wrapped = state.torso_rpy[2];
+        self.yaw = match self.last_wrapped {
+            Some(last) => {
+                let turn = f64::from(wrapped - last);
+                self.yaw + (turn + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI
+            }
+            None => f64::from(wrapped),
+        };
+        self.last_wrapped = Some(wrapped);
+        let [x, y, _] = state.torso_position.map(f64::from);
+        if self.poses.len() > self.window {
+            self.poses.pop_front();
+        }
+        self.poses.push_back([x, y, self.yaw]);
+        [x, y, self.yaw]
+    }
+
+    /// The velocity `[vx, vy, wz]` over the window, in the mean heading over it; with
+    /// `full`, None before a whole period has passed, else over the poses there are (None
+    /// before two).
+    pub fn velocity(&self, full: bool) -> Option<[f64; 3]> {
+        let span = self.poses.len().checked_sub(1)?;
+        if span == 0 || (full && span < self.window) {
+            return None;
+        }
+        let (a, b) = (self.poses.front()?, self.poses.back()?);
+        let t = span as f64 * self.dt;
+        let (vx, vy) = ((b[0] - a[0]) / t, (b[1] - a[1]) / t);
+        // The heading: the mean over the window, which a sway within the cycle leaves be.
+        let heading = self.poses.iter().map(|p| p[2]).sum::<f64>() / self.poses.len() as f64;
+        let (sin, cos) = heading.sin_cos();
+        Some([cos * vx + sin * vy, -sin * vx + cos * vy, (b[2] - a[2]) / t])
+    }
+}
 
 /// Sums over one segment's measured steps.
 #[derive(Clone, Copy, Debug, Default)]
@@ -34,12 +106,7 @@ struct Sums {
 #[derive(Clone, Debug)]
 pub struct TrackingMeter {
     dt: f64,
-    /// Steps of a gait period: the window of the measured velocity.
-    window: usize,
-    /// The last `window + 1` poses, oldest first (allocated once).
-    poses: VecDeque<Pose>,
-    yaw: f64,
-    last_wrapped: Option<f32>,
+    window: PeriodWindow,
     segments: [Sums; SCHEDULE.len()],
     walk: WalkMeter,
     bar_segment: usize,
@@ -49,13 +116,9 @@ pub struct TrackingMeter {
 impl TrackingMeter {
     /// A meter for control period `dt` (s) and gait period `period` (s).
     pub fn new(dt: f64, period: f64, goal_height: f32) -> TrackingMeter {
-        let window = ((period / dt).round() as usize).max(1);
         TrackingMeter {
             dt,
-            window,
-            poses: VecDeque::with_capacity(window + 1),
-            yaw: 0.0,
-            last_wrapped: None,
+            window: PeriodWindow::new(dt, period),
             segments: [Sums::default(); SCHEDULE.len()],
             walk: WalkMeter::default(),
             bar_segment: SCHEDULE
@@ -69,24 +132,11 @@ impl TrackingMeter {
     /// The state of every step of the episode, the first (step 0) included: where it falls in
     /// the schedule, what was commanded and the velocity measured (the row of `tracking.csv`).
     pub fn observe(&mut self, state: &BodyState) -> TrackingRow {
-        let wrapped = state.torso_rpy[2];
-        if let Some(last) = self.last_wrapped {
-            let turn = f64::from(wrapped - last);
-            self.yaw += (turn + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-                - std::f64::consts::PI;
-        } else {
-            self.yaw = f64::from(wrapped);
-        }
-        self.last_wrapped = Some(wrapped);
-        let [x, y, _] = state.torso_position.map(f64::from);
-        if self.poses.len() > self.window {
-            self.poses.pop_front();
-        }
-        self.poses.push_back([x, y, self.yaw]);
+        let [x, y, yaw] = self.window.push(state);
         let step = state.stamp.step;
         let at = Scheduled::at(step, self.dt);
         let command = at.velocity();
-        let velocity = self.velocity();
+        let velocity = self.window.velocity(true);
         let (segment, measured) = match at {
             Scheduled::Segment { index, measured } => (index as i32, measured),
             _ => (-1, false),
@@ -100,8 +150,8 @@ impl TrackingMeter {
             let c = command.map(f64::from);
             s.error_xy += (c[0] - v[0]).hypot(c[1] - v[1]);
             s.error_yaw += (c[2] - v[2]).abs();
-            s.first.get_or_insert([x, y, self.yaw]);
-            s.last = [x, y, self.yaw];
+            s.first.get_or_insert([x, y, yaw]);
+            s.last = [x, y, yaw];
             if segment as usize == self.bar_segment {
                 self.walk.observe(state, self.goal_height, self.dt as f32);
             }
@@ -121,21 +171,8 @@ impl TrackingMeter {
             wz: v[2],
             x_m: x as f32,
             y_m: y as f32,
-            yaw_rad: self.yaw as f32,
+            yaw_rad: yaw as f32,
         }
-    }
-
-    /// The velocity over the last gait period, in the heading frame of its middle (None before
-    /// a period has passed).
-    fn velocity(&self) -> Option<[f64; 3]> {
-        if self.poses.len() <= self.window {
-            return None;
-        }
-        let (a, b) = (self.poses.front()?, self.poses.back()?);
-        let t = self.window as f64 * self.dt;
-        let (vx, vy) = ((b[0] - a[0]) / t, (b[1] - a[1]) / t);
-        let (sin, cos) = (0.5 * (a[2] + b[2])).sin_cos();
-        Some([cos * vx + sin * vy, -sin * vx + cos * vy, (b[2] - a[2]) / t])
     }
 
     /// The episode's tracking; `fell`: it ended in a fall.

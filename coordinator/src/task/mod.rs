@@ -20,7 +20,7 @@ pub trait Task: Send {
     /// Every leg's reward for the transition `previous` → `state`; `phase` is every leg's
     /// gait phase offset (cycles), `velocity` the body velocity commanded at `previous`.
     fn reward(
-        &self,
+        &mut self,
         previous: &BodyState,
         state: &BodyState,
         phase: &[f32; LEG_COUNT],

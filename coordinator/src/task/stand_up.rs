@@ -25,7 +25,7 @@ impl StandUp {
 
 impl Task for StandUp {
     fn reward(
-        &self,
+        &mut self,
         _: &BodyState,
         state: &BodyState,
         _: &[f32; LEG_COUNT],
@@ -61,7 +61,7 @@ mod tests {
 
     #[test]
     fn every_leg_gets_the_body_reward_and_a_fall_does_not_end_it() {
-        let task = StandUp::new(&TaskConfig::default());
+        let mut task = StandUp::new(&TaskConfig::default());
         let lying = BodyState {
             torso_position: [0.0, 0.0, 0.04],
             torso_quaternion: [0.0, 0.0, 0.0, 1.0],

@@ -3,6 +3,7 @@
 use super::{Task, tilt_degrees, tipped};
 use crate::gait::WalkMeter;
 use crate::gait::mechanical_power;
+use crate::tracking::PeriodWindow;
 use shared::messages::BodyState;
 use shared::run_config::TaskConfig;
 use shared::velocity::{CommandsConfig, Velocity};
@@ -19,8 +20,9 @@ pub struct Walk {
     servo_power: f32,
     /// The gait period of the gait terms, s.
     period: f32,
-    /// `[commands]`: the body tracks the commanded velocity ([`tracking_reward`]).
-    commands: Option<CommandsConfig>,
+    /// `[commands]`: the body tracks the commanded velocity ([`tracking_reward`]), measured
+    /// over the last gait period.
+    commands: Option<(CommandsConfig, PeriodWindow)>,
 }
 
 impl Walk {
@@ -31,22 +33,33 @@ impl Walk {
             control_dt: config.control_dt() as f32,
             servo_power: servo.stall_torque * servo.no_load_speed,
             period: config.controller.gait_period,
-            commands: config.commands.clone(),
+            commands: config.commands.clone().map(|c| {
+                let period = f64::from(config.controller.gait_period);
+                (c, PeriodWindow::new(config.control_dt(), period))
+            }),
         }
     }
 }
 
 impl Task for Walk {
     fn reward(
-        &self,
+        &mut self,
         previous: &BodyState,
         state: &BodyState,
         phase: &[f32; LEG_COUNT],
         velocity: &Velocity,
     ) -> [f32; LEG_COUNT] {
         let terms = WalkTerms::of(previous, state, self.control_dt, self.servo_power);
-        let body = match &self.commands {
-            Some(commands) => tracking_reward(&terms, &self.config, velocity, commands),
+        let body = match &mut self.commands {
+            Some((commands, window)) => {
+                if previous.stamp.step == 0 {
+                    window.clear();
+                    window.push(previous);
+                }
+                window.push(state);
+                let v = window.velocity(false).unwrap_or_default().map(|v| v as f32);
+                tracking_reward(v, &terms, &self.config, velocity, commands)
+            }
             None => walk_reward(&terms, &self.config),
         };
         gait_terms(&self.config, self.period, phase, state).map(|g| body + g)
@@ -134,20 +147,23 @@ pub fn walk_reward(t: &WalkTerms, c: &TaskConfig) -> f32 {
     with_body_terms(going, t, c)
 }
 
-/// The walk reward under velocity commands (`[commands]`): the torso's velocity in its heading
-/// frame against the commanded one, `kernel(‖(vx, vy) − (cx, cy)‖, tracking_sigma)` plus
+/// The walk reward under velocity commands (`[commands]`): the torso's velocity `v` in its
+/// heading frame (over the last gait period: `PeriodWindow`) against the commanded one, `kernel(‖(vx, vy) − (cx, cy)‖, tracking_sigma)` plus
 /// `yaw_weight · kernel(|ω − cω|, yaw_sigma)` (`commands.tracking_kernel`: linear or exp), in
 /// place of [`walk_reward`]'s speed, sideways,
 /// yaw and heading terms; its body terms and fall as there.
-pub fn tracking_reward(t: &WalkTerms, c: &TaskConfig, cmd: &Velocity, k: &CommandsConfig) -> f32 {
-    let (sin, cos) = t.yaw.sin_cos();
-    let vx = cos * t.forward + sin * t.lateral;
-    let vy = -sin * t.forward + cos * t.lateral;
+pub fn tracking_reward(
+    [vx, vy, wz]: [f32; 3],
+    t: &WalkTerms,
+    c: &TaskConfig,
+    cmd: &Velocity,
+    k: &CommandsConfig,
+) -> f32 {
     let speed_error = (vx - cmd[0]).hypot(vy - cmd[1]);
-    let yaw_error = (t.yaw_rate - cmd[2]).abs();
+    let yaw_error = (wz - cmd[2]).abs();
     let kernel = k.tracking_kernel;
-    let tracking = kernel.of(speed_error, k.tracking_sigma)
-        + k.yaw_weight * kernel.of(yaw_error, k.yaw_sigma);
+    let tracking =
+        kernel.of(speed_error, k.tracking_sigma) + k.yaw_weight * kernel.of(yaw_error, k.yaw_sigma);
     with_body_terms(tracking, t, c)
 }
 
@@ -205,6 +221,52 @@ mod tests {
         }
     }
 
+    /// The commanded walk is rewarded on the torso's velocity over a gait period: a walk at
+    /// the commanded mean speed that sways within its cycle gets full marks once a period has
+    /// passed, where its instantaneous velocity misses by the sway.
+    #[test]
+    fn the_tracking_reward_looks_past_the_sway_within_a_gait_cycle() {
+        let c = TaskConfig {
+            height_weight: 0.0,
+            upright_weight: 0.0,
+            tilt_weight: 0.0,
+            energy_weight: 0.0,
+            fall_height: 0.0,
+            clip_reward: false,
+            gait_weight: 0.0,
+            ..TaskConfig::default()
+        };
+        let k = CommandsConfig::default();
+        let mut walk = Walk {
+            commands: Some((k.clone(), PeriodWindow::new(0.02, 0.5))),
+            ..task(&c)
+        };
+        let at = |step: u64| {
+            let t = step as f32 * 0.02;
+            let mut s = BodyState::default();
+            s.stamp.step = step;
+            // 0.2 m/s forward, swaying ±2 cm sideways and ±0.1 rad in yaw with the 0.5 s cycle.
+            let phase = std::f32::consts::TAU * t / 0.5;
+            s.torso_position = [0.2 * t, 0.02 * phase.sin(), 0.1];
+            s.torso_rpy = [0.0, 0.0, 0.1 * phase.sin()];
+            s
+        };
+        let mut rewards = Vec::new();
+        for step in 1..=100 {
+            rewards.push(walk.reward(&at(step - 1), &at(step), &[0.0; 6], &[0.2, 0.0, 0.0])[0]);
+        }
+        let settled = &rewards[25..];
+        assert!(
+            settled.iter().all(|r| (r - 1.5).abs() < 0.02),
+            "full marks over whole cycles: {settled:?}"
+        );
+        assert!(
+            rewards[5] < 1.4,
+            "less within the first cycle: {}",
+            rewards[5]
+        );
+    }
+
     /// Under `[commands]` the reward is how closely the torso's velocity in its heading frame
     /// tracks the command: full marks for the commanded velocity, whatever the heading, and
     /// less the farther off.
@@ -234,7 +296,16 @@ mod tests {
             height: 0.1,
             ..WalkTerms::default()
         };
-        let r = |t: &WalkTerms, cmd: &Velocity| tracking_reward(t, &c, cmd, &k);
+        // The terms' velocity in the torso's heading frame.
+        let heading = |t: &WalkTerms| {
+            let (sin, cos) = t.yaw.sin_cos();
+            [
+                cos * t.forward + sin * t.lateral,
+                -sin * t.forward + cos * t.lateral,
+                t.yaw_rate,
+            ]
+        };
+        let r = |t: &WalkTerms, cmd: &Velocity| tracking_reward(heading(t), t, &c, cmd, &k);
         // Forward at 0.2 m/s as commanded: 1 + yaw_weight.
         assert!((r(&moving(0.2, 0.0, 0.0, 0.0), &[0.2, 0.0, 0.0]) - 1.5).abs() < 1e-6);
         // Heading +90°, moving along +Y of the world: forward in its own frame.
@@ -251,9 +322,12 @@ mod tests {
         );
         // The linear kernel (the default): 1 − error / sigma, 0 beyond sigma.
         let linear = CommandsConfig::default();
-        let r = |t: &WalkTerms, cmd: &Velocity| tracking_reward(t, &c, cmd, &linear);
+        let r = |t: &WalkTerms, cmd: &Velocity| tracking_reward(heading(t), t, &c, cmd, &linear);
         let slow = r(&moving(0.1, 0.0, 0.0, 0.0), &[0.25, 0.0, 0.0]);
-        assert!((slow - (0.5 + 0.5)).abs() < 1e-6, "0.15 m/s short of 0.25: {slow}");
+        assert!(
+            (slow - (0.5 + 0.5)).abs() < 1e-6,
+            "0.15 m/s short of 0.25: {slow}"
+        );
         let sideways = r(&moving(0.0, 0.4, 0.0, 0.0), &[0.0; 3]);
         assert!((sideways - 0.5).abs() < 1e-6, "beyond sigma: {sideways}");
         let spinning = r(&moving(0.0, 0.0, 0.0, 0.5), &[0.0, 0.0, 1.0]);
