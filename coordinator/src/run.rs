@@ -523,17 +523,7 @@ impl Episodes {
         }
         let mean = ended.returns.iter().sum::<f32>() / LEG_COUNT as f32;
         self.return_sum += f64::from(mean);
-        let tracked = match coordinator.take_tracking() {
-            Some(t) => {
-                let line = format!(
-                    "  error_vel_xy {:.3} m/s, error_vel_yaw {:.3} rad/s",
-                    t.error_vel_xy, t.error_vel_yaw
-                );
-                self.trackings.push(t);
-                line
-            }
-            None => String::new(),
-        };
+        let tracked = self.take_tracking(coordinator);
         let walked = match ended.walk {
             Some(mut w) => {
                 w.wall_s = self.started.elapsed().as_secs_f64();
@@ -577,6 +567,20 @@ impl Episodes {
             }
         }
         Ok(())
+    }
+
+    /// A steered walk's evaluation: the episode's tracking, kept for the summary, and its
+    /// progress line's part.
+    fn take_tracking(&mut self, coordinator: &mut Coordinator) -> String {
+        let Some(t) = coordinator.take_tracking() else {
+            return String::new();
+        };
+        let line = format!(
+            "  error_vel_xy {:.3} m/s, error_vel_yaw {:.3} rad/s",
+            t.error_vel_xy, t.error_vel_yaw
+        );
+        self.trackings.push(t);
+        line
     }
 
     /// A greedy evaluation's snapshot at this episode's end: the networks are the leaders' to

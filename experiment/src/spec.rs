@@ -194,32 +194,7 @@ impl TrainingFile {
         if let Some(seconds) = counts.wall_budget_s {
             config.wall_budget_s = seconds;
         }
-        if let Some(algorithm) = self.algorithm {
-            config.controller.ddpg.algorithm = algorithm;
-        }
-        if let Some(keys) = &self.ddpg {
-            let mut table =
-                toml::Table::try_from(&config.controller.ddpg).map_err(|e| format!("ddpg: {e}"))?;
-            table.extend(keys.clone());
-            config.controller.ddpg = table.try_into().map_err(|e| format!("ddpg: {e}"))?;
-        }
-        // The tables this training replaces, by the rule an evaluation's do.
-        shared::run_config::Overrides {
-            latency: self.latency.clone(),
-            terrain: self.terrain.clone(),
-            perturbation: self.perturbation.clone(),
-            ..Default::default()
-        }
-        .apply(&mut config);
-        if let Some(random) = &self.random_faults {
-            config.random_faults = Some(random.clone());
-        }
-        if let Some(keys) = &self.commands {
-            let base = config.commands.clone().unwrap_or_default();
-            let mut table = toml::Table::try_from(&base).map_err(|e| format!("commands: {e}"))?;
-            table.extend(keys.clone());
-            config.commands = Some(table.try_into().map_err(|e| format!("commands: {e}"))?);
-        }
+        self.replace_tables(&mut config)?;
         if let Some(stop_at) = self.stop_at {
             config.training.stop_at = stop_at;
         }
@@ -242,6 +217,38 @@ impl TrainingFile {
             config,
             from: self.from.clone(),
         })
+    }
+
+    /// The learner, `[controller.ddpg]` keys, tables and `[commands]` keys this training
+    /// replaces in the base's configuration.
+    fn replace_tables(&self, config: &mut RunConfig) -> Result<(), Invalid> {
+        if let Some(algorithm) = self.algorithm {
+            config.controller.ddpg.algorithm = algorithm;
+        }
+        if let Some(keys) = &self.ddpg {
+            let mut table =
+                toml::Table::try_from(&config.controller.ddpg).map_err(|e| format!("ddpg: {e}"))?;
+            table.extend(keys.clone());
+            config.controller.ddpg = table.try_into().map_err(|e| format!("ddpg: {e}"))?;
+        }
+        // The tables this training replaces, by the rule an evaluation's do.
+        shared::run_config::Overrides {
+            latency: self.latency.clone(),
+            terrain: self.terrain.clone(),
+            perturbation: self.perturbation.clone(),
+            ..Default::default()
+        }
+        .apply(config);
+        if let Some(random) = &self.random_faults {
+            config.random_faults = Some(random.clone());
+        }
+        if let Some(keys) = &self.commands {
+            let base = config.commands.clone().unwrap_or_default();
+            let mut table = toml::Table::try_from(&base).map_err(|e| format!("commands: {e}"))?;
+            table.extend(keys.clone());
+            config.commands = Some(table.try_into().map_err(|e| format!("commands: {e}"))?);
+        }
+        Ok(())
     }
 }
 

@@ -77,6 +77,15 @@ fn measure(
 
 /// The Markdown tables: a row per training, then each segment's errors per training.
 pub fn table(rows: &[SteerRow], missing: &[(String, String)]) -> String {
+    let mut t = summary_table(rows, missing);
+    if !rows.is_empty() {
+        t += &segment_table(rows);
+    }
+    t
+}
+
+/// A row per training against the steering bar, and a line per training not measured.
+fn summary_table(rows: &[SteerRow], missing: &[(String, String)]) -> String {
     let mut t = String::from(
         "| training | policy | seed | steps | wall clock | error_vel_xy (m/s) | error_vel_yaw (rad/s) | standing still | segments | walking bar at 0.3 m/s | steering bar |\n\
          |---|---|---|---|---|---|---|---|---|---|---|\n",
@@ -112,10 +121,14 @@ pub fn table(rows: &[SteerRow], missing: &[(String, String)]) -> String {
     for (name, why) in missing {
         t += &format!("| {name} | | | | | | | | | | {why} |\n");
     }
-    if rows.is_empty() {
-        return t;
-    }
-    t += "\nPer segment, the measured velocity (vx, vy m/s; wz rad/s) and the error (xy / yaw):\n\n| segment | command |";
+    t
+}
+
+/// Each segment's measured velocity and errors, a column per training.
+fn segment_table(rows: &[SteerRow]) -> String {
+    let mut t = String::from(
+        "\nPer segment, the measured velocity (vx, vy m/s; wz rad/s) and the error (xy / yaw):\n\n| segment | command |",
+    );
     for r in rows {
         t += &format!(" {} |", r.training);
     }
@@ -210,6 +223,9 @@ pub fn commanded_and_measured(
     draw(&root, rows, title).map_err(|e: DrawError| PlotError::new(png, e.0))
 }
 
+/// A panel of the plot: its axis and the commanded and measured value of a row.
+type Panel = (&'static str, fn(&TrackingRow) -> (f32, f32));
+
 fn draw<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     rows: &[TrackingRow],
@@ -221,7 +237,7 @@ fn draw<DB: DrawingBackend>(
     root.fill(&WHITE).map_err(e)?;
     let root = root.titled(title, (FONT, 18)).map_err(e)?;
     let t_max = rows.last().map_or(1.0, |r| r.t_s).max(0.1);
-    let panels: [(&str, fn(&TrackingRow) -> (f32, f32)); 3] = [
+    let panels: [Panel; 3] = [
         ("forward vx (m/s)", |r| (r.command_vx, r.vx)),
         ("sideways vy (m/s)", |r| (r.command_vy, r.vy)),
         ("yaw rate wz (rad/s)", |r| (r.command_wz, r.wz)),
@@ -275,12 +291,8 @@ mod tests {
         run_dir::write_json(dir, run_dir::SUMMARY, summary).unwrap();
     }
 
-    /// A measured training is a row against the steering bar with its segments and a plot; a
-    /// training not finished is a line with why.
-    #[test]
-    fn the_steering_report_holds_each_training_against_the_bar_and_plots_its_tracking() {
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path();
+    /// tripod-1, trained and evaluated: its summaries and the evaluation's `tracking.csv`.
+    fn write_measured_training(dir: &Path) {
         let tracking = Tracking {
             error_vel_xy: 0.04,
             error_vel_yaw: 0.2,
@@ -323,6 +335,15 @@ mod tests {
             .unwrap();
         }
         w.flush().unwrap();
+    }
+
+    /// A measured training is a row against the steering bar with its segments and a plot; a
+    /// training not finished is a line with why.
+    #[test]
+    fn the_steering_report_holds_each_training_against_the_bar_and_plots_its_tracking() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
+        write_measured_training(dir);
         let training = |name: &str, seed| ManifestTraining {
             name: name.into(),
             policy: PolicyKind::Tripod,

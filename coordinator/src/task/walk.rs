@@ -221,6 +221,42 @@ mod tests {
         }
     }
 
+    /// The terms' velocity in the torso's heading frame.
+    fn heading(t: &WalkTerms) -> [f32; 3] {
+        let (sin, cos) = t.yaw.sin_cos();
+        [
+            cos * t.forward + sin * t.lateral,
+            -sin * t.forward + cos * t.lateral,
+            t.yaw_rate,
+        ]
+    }
+
+    /// The linear kernel (the default): 1 − error / sigma, 0 beyond sigma.
+    #[test]
+    fn the_linear_tracking_reward_falls_evenly_to_zero_at_sigma() {
+        let c = TaskConfig {
+            height_weight: 0.0,
+            upright_weight: 0.0,
+            tilt_weight: 0.0,
+            energy_weight: 0.0,
+            fall_height: 0.0,
+            clip_reward: false,
+            ..TaskConfig::default()
+        };
+        let t = WalkTerms::default();
+        let linear = CommandsConfig::default();
+        let r = |v: [f32; 3], cmd: &Velocity| tracking_reward(v, &t, &c, cmd, &linear);
+        let slow = r([0.1, 0.0, 0.0], &[0.25, 0.0, 0.0]);
+        assert!(
+            (slow - (0.5 + 0.5)).abs() < 1e-6,
+            "0.15 m/s short of 0.25: {slow}"
+        );
+        let sideways = r([0.0, 0.4, 0.0], &[0.0; 3]);
+        assert!((sideways - 0.5).abs() < 1e-6, "beyond sigma: {sideways}");
+        let spinning = r([0.0, 0.0, 0.5], &[0.0, 0.0, 1.0]);
+        assert!((spinning - (1.0 + 0.25)).abs() < 1e-6, "{spinning}");
+    }
+
     /// The commanded walk is rewarded on the torso's velocity over a gait period: a walk at
     /// the commanded mean speed that sways within its cycle gets full marks once a period has
     /// passed, where its instantaneous velocity misses by the sway.
@@ -296,15 +332,6 @@ mod tests {
             height: 0.1,
             ..WalkTerms::default()
         };
-        // The terms' velocity in the torso's heading frame.
-        let heading = |t: &WalkTerms| {
-            let (sin, cos) = t.yaw.sin_cos();
-            [
-                cos * t.forward + sin * t.lateral,
-                -sin * t.forward + cos * t.lateral,
-                t.yaw_rate,
-            ]
-        };
         let r = |t: &WalkTerms, cmd: &Velocity| tracking_reward(heading(t), t, &c, cmd, &k);
         // Forward at 0.2 m/s as commanded: 1 + yaw_weight.
         assert!((r(&moving(0.2, 0.0, 0.0, 0.0), &[0.2, 0.0, 0.0]) - 1.5).abs() < 1e-6);
@@ -320,18 +347,6 @@ mod tests {
             (spun - (1.0 + 0.5 * (-1.0f32).exp())).abs() < 1e-6,
             "{spun}"
         );
-        // The linear kernel (the default): 1 − error / sigma, 0 beyond sigma.
-        let linear = CommandsConfig::default();
-        let r = |t: &WalkTerms, cmd: &Velocity| tracking_reward(heading(t), t, &c, cmd, &linear);
-        let slow = r(&moving(0.1, 0.0, 0.0, 0.0), &[0.25, 0.0, 0.0]);
-        assert!(
-            (slow - (0.5 + 0.5)).abs() < 1e-6,
-            "0.15 m/s short of 0.25: {slow}"
-        );
-        let sideways = r(&moving(0.0, 0.4, 0.0, 0.0), &[0.0; 3]);
-        assert!((sideways - 0.5).abs() < 1e-6, "beyond sigma: {sideways}");
-        let spinning = r(&moving(0.0, 0.0, 0.0, 0.5), &[0.0, 0.0, 1.0]);
-        assert!((spinning - (1.0 + 0.25)).abs() < 1e-6, "{spinning}");
         // And a task without `[commands]` keeps the walk along +X.
         let t = moving(0.2, 0.0, 0.0, 0.0);
         assert_eq!(

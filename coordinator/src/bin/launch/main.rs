@@ -414,31 +414,36 @@ fn print_summary(
         ),
     };
     if let Some(w) = &walk {
-        let miss = w.shortfalls();
-        shared::say!(
-            "{what}: {:.3} m/s over {:.2} m, lateral drift {:.1} %, torso up {:.1} % of steps, \
-             max roll {:.1}° pitch {:.1}°, {}, swing {:.0}–{:.0} %, cost of transport {:.2}; {}",
-            w.speed_m_s,
-            w.distance_m,
-            100.0 * w.lateral_drift_fraction,
-            100.0 * w.height_ok_fraction,
-            w.max_roll_deg,
-            w.max_pitch_deg,
-            if w.fell { "fell" } else { "no fall" },
-            100.0 * w.swing_fraction_min,
-            100.0 * w.swing_fraction_max,
-            w.cost_of_transport,
-            if miss.is_empty() {
-                "meets the walking bar".to_string()
-            } else {
-                format!("below the walking bar: {}", miss.join(", "))
-            }
-        );
+        print_walk(w, &what);
     }
     if let Some(t) = &s.tracking {
         print_tracking(t);
     }
     Ok(())
+}
+
+/// A walk's measures against the walking bar, as `what` walked.
+fn print_walk(w: &run_dir::WalkMeasures, what: &str) {
+    let miss = w.shortfalls();
+    shared::say!(
+        "{what}: {:.3} m/s over {:.2} m, lateral drift {:.1} %, torso up {:.1} % of steps, \
+         max roll {:.1}° pitch {:.1}°, {}, swing {:.0}–{:.0} %, cost of transport {:.2}; {}",
+        w.speed_m_s,
+        w.distance_m,
+        100.0 * w.lateral_drift_fraction,
+        100.0 * w.height_ok_fraction,
+        w.max_roll_deg,
+        w.max_pitch_deg,
+        if w.fell { "fell" } else { "no fall" },
+        100.0 * w.swing_fraction_min,
+        100.0 * w.swing_fraction_max,
+        w.cost_of_transport,
+        if miss.is_empty() {
+            "meets the walking bar".to_string()
+        } else {
+            format!("below the walking bar: {}", miss.join(", "))
+        }
+    );
 }
 
 /// A steered walk's evaluation: each segment of the schedule, the means and the steering bar.
