@@ -4,12 +4,13 @@
 //! this client dies or hangs (the coordinator's dead-man, beside servo-bus's on the robot).
 //! The line shows the commanded velocity and the torso's measured one (`CtlReply::measured`).
 //!
-//! In a terminal the keys are read raw (crossterm); without one (a pipe, a test) from standard
-//! input, one character per key, and every change is a line of its own.
+//! The keys are the bytes of standard input: in a terminal it is put in raw mode (termios: no
+//! line buffering, no echo, Ctrl-C a key) and restored on the way out, and the arrows are their
+//! escape sequences; without a terminal (a pipe, a test) each character is a key, and every
+//! change is a line of its own.
 
 use crate::ctl::{Client, Request};
-use anyhow::{Context, Result};
-use crossterm::event::{self, Event, KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use anyhow::Result;
 use shared::velocity::Velocity;
 use std::io::{IsTerminal, Read, Write};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
@@ -69,20 +70,48 @@ impl Key {
             _ => Key::Ignored,
         }
     }
+}
 
-    fn of_event(k: KeyEvent) -> Key {
-        if k.kind == KeyEventKind::Release {
-            return Key::Ignored;
+/// Turns the bytes of standard input into keys: characters, Ctrl-C, Esc, and the arrows'
+/// escape sequences (`ESC [ A` … `ESC [ D`, or `ESC O A` … in application mode), which may
+/// come split over reads.
+#[derive(Default)]
+pub struct KeyReader {
+    /// The bytes of an escape sequence begun.
+    pending: Vec<u8>,
+}
+
+impl KeyReader {
+    /// The keys of `bytes` so far; `idle`: no more came within a refresh, so an escape
+    /// sequence left begun was the Esc key alone.
+    pub fn keys(&mut self, bytes: &[u8], idle: bool, keys: &mut Vec<Key>) {
+        for &b in bytes {
+            match (self.pending.as_slice(), b) {
+                ([], 0x1b) => self.pending.push(b),
+                ([], 0x03) => keys.push(Key::Quit),
+                ([], _) => keys.push(Key::of_char(char::from(b))),
+                ([0x1b], b'[' | b'O') => self.pending.push(b),
+                ([0x1b], _) => {
+                    // Esc, then another key.
+                    self.pending.clear();
+                    keys.push(Key::Quit);
+                    keys.push(Key::of_char(char::from(b)));
+                }
+                (_, _) => {
+                    self.pending.clear();
+                    keys.push(match b {
+                        b'A' => Key::Change([1, 0, 0]),
+                        b'B' => Key::Change([-1, 0, 0]),
+                        b'D' => Key::Change([0, 0, 1]),
+                        b'C' => Key::Change([0, 0, -1]),
+                        _ => Key::Ignored,
+                    });
+                }
+            }
         }
-        match k.code {
-            KeyCode::Char('c') if k.modifiers.contains(KeyModifiers::CONTROL) => Key::Quit,
-            KeyCode::Up => Key::Change([1, 0, 0]),
-            KeyCode::Down => Key::Change([-1, 0, 0]),
-            KeyCode::Left => Key::Change([0, 0, 1]),
-            KeyCode::Right => Key::Change([0, 0, -1]),
-            KeyCode::Esc => Key::Quit,
-            KeyCode::Char(c) => Key::of_char(c),
-            _ => Key::Ignored,
+        if idle && self.pending == [0x1b] {
+            self.pending.clear();
+            keys.push(Key::Quit);
         }
     }
 }
@@ -133,76 +162,71 @@ impl DriveOptions {
     }
 }
 
-/// Where the keys come from.
-enum Keys {
-    /// A terminal in raw mode (restored on drop).
-    Terminal,
-    /// Standard input, a character per key, read on a thread of its own (`None`: its end).
-    Piped(Receiver<Option<char>>),
-}
+/// The terminal's settings before raw mode, put back when dropped.
+struct RawMode(libc::termios);
 
-impl Keys {
-    fn open() -> Result<Keys> {
-        if std::io::stdin().is_terminal() && std::io::stdout().is_terminal() {
-            crossterm::terminal::enable_raw_mode().context("the terminal's raw mode")?;
-            return Ok(Keys::Terminal);
+impl RawMode {
+    /// Raw mode on standard input: bytes as they are typed, no echo, Ctrl-C a byte.
+    fn enter() -> std::io::Result<RawMode> {
+        // SAFETY: tcgetattr fills the termios it is given; fd 0 is standard input.
+        let mut saved: libc::termios = unsafe { std::mem::zeroed() };
+        if unsafe { libc::tcgetattr(libc::STDIN_FILENO, &raw mut saved) } != 0 {
+            return Err(std::io::Error::last_os_error());
         }
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            let mut stdin = std::io::stdin().lock();
-            let mut byte = [0u8; 1];
-            while let Ok(1) = stdin.read(&mut byte) {
-                if tx.send(Some(char::from(byte[0]))).is_err() {
-                    return;
-                }
-            }
-            let _ = tx.send(None);
-        });
-        Ok(Keys::Piped(rx))
-    }
-
-    /// The next key within `wait` (Ignored: none came).
-    fn next(&self, wait: Duration) -> Result<Key> {
-        match self {
-            Keys::Terminal => {
-                if !event::poll(wait)? {
-                    return Ok(Key::Ignored);
-                }
-                Ok(match event::read()? {
-                    Event::Key(k) => Key::of_event(k),
-                    _ => Key::Ignored,
-                })
-            }
-            Keys::Piped(rx) => match rx.recv_timeout(wait) {
-                Ok(Some(c)) => Ok(Key::of_char(c)),
-                Ok(None) | Err(RecvTimeoutError::Disconnected) => Ok(Key::Quit),
-                Err(RecvTimeoutError::Timeout) => Ok(Key::Ignored),
-            },
+        let mut raw = saved;
+        raw.c_lflag &= !(libc::ICANON | libc::ECHO | libc::ISIG | libc::IEXTEN);
+        raw.c_iflag &= !(libc::IXON | libc::ICRNL);
+        raw.c_cc[libc::VMIN] = 1;
+        raw.c_cc[libc::VTIME] = 0;
+        // SAFETY: a termios read above and changed in its flags only.
+        if unsafe { libc::tcsetattr(libc::STDIN_FILENO, libc::TCSANOW, &raw const raw) } != 0 {
+            return Err(std::io::Error::last_os_error());
         }
-    }
-
-    fn terminal(&self) -> bool {
-        matches!(self, Keys::Terminal)
+        Ok(RawMode(saved))
     }
 }
 
-impl Drop for Keys {
+impl Drop for RawMode {
     fn drop(&mut self) {
-        if self.terminal() {
-            let _ = crossterm::terminal::disable_raw_mode();
-        }
+        // SAFETY: the settings tcgetattr gave, put back.
+        unsafe { libc::tcsetattr(libc::STDIN_FILENO, libc::TCSANOW, &raw const self.0) };
     }
+}
+
+/// Standard input's bytes, read on a thread of their own (an empty read: its end).
+fn input() -> Receiver<Vec<u8>> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let mut stdin = std::io::stdin().lock();
+        let mut buf = [0u8; 64];
+        loop {
+            let n = stdin.read(&mut buf).unwrap_or(0);
+            if tx.send(buf[..n].to_vec()).is_err() || n == 0 {
+                return;
+            }
+        }
+    });
+    rx
 }
 
 pub fn drive(instance: &str, options: &DriveOptions) -> Result<()> {
     options.validate()?;
     let client = Client::connect(instance)?;
-    let keys = Keys::open()?;
+    let terminal = std::io::stdin().is_terminal() && std::io::stdout().is_terminal();
+    let _raw = match terminal {
+        true => {
+            Some(RawMode::enter().map_err(|e| anyhow::anyhow!("the terminal's raw mode: {e}"))?)
+        }
+        false => None,
+    };
+    let bytes = input();
+    let mut reader = KeyReader::default();
+    let mut keys = Vec::with_capacity(16);
     let refresh = Duration::from_millis(options.refresh_ms);
     let lease = options.lease_ms;
     let mut command: Velocity = [0.0; 3];
     let mut out = std::io::stdout();
-    let newline = if keys.terminal() { "\r\n" } else { "\n" };
+    let newline = if terminal { "\r\n" } else { "\n" };
     write!(
         out,
         "driving `{instance}`: W/S or up/down forward, A/D or left/right turn, Q/E sideways, \
@@ -213,12 +237,21 @@ pub fn drive(instance: &str, options: &DriveOptions) -> Result<()> {
         let mut next_refresh = Instant::now();
         loop {
             let wait = next_refresh.saturating_duration_since(Instant::now());
-            let key = keys.next(wait)?;
-            let Some(next) = options.apply(command, key) else {
-                return Ok(());
-            };
-            let changed = next != command;
-            command = next;
+            keys.clear();
+            match bytes.recv_timeout(wait) {
+                Ok(b) if b.is_empty() => keys.push(Key::Quit),
+                Ok(b) => reader.keys(&b, false, &mut keys),
+                Err(RecvTimeoutError::Timeout) => reader.keys(&[], true, &mut keys),
+                Err(RecvTimeoutError::Disconnected) => keys.push(Key::Quit),
+            }
+            let before = command;
+            for &key in &keys {
+                match options.apply(command, key) {
+                    Some(next) => command = next,
+                    None => return Ok(()),
+                }
+            }
+            let changed = command != before;
             if !changed && Instant::now() < next_refresh {
                 continue;
             }
@@ -236,7 +269,7 @@ pub fn drive(instance: &str, options: &DriveOptions) -> Result<()> {
                 reply.episode + 1,
                 reply.step
             );
-            if keys.terminal() {
+            if terminal {
                 write!(out, "\r{line}\x1b[K")?;
             } else if changed {
                 writeln!(out, "{line}")?;
@@ -286,11 +319,35 @@ mod tests {
         assert_eq!(o.apply(c, Key::of_char(' ')), Some([0.0; 3]));
         assert_eq!(o.apply(c, Key::of_char('?')), Some(c));
         assert_eq!(o.apply(c, Key::of_char('x')), None);
-        let arrow = |code| Key::of_event(KeyEvent::new(code, KeyModifiers::NONE));
-        assert_eq!(arrow(KeyCode::Left), Key::of_char('a'));
-        assert_eq!(arrow(KeyCode::Esc), Key::Quit);
-        let ctrl_c = KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL);
-        assert_eq!(Key::of_event(ctrl_c), Key::Quit);
+    }
+
+    #[test]
+    fn the_arrows_escape_and_ctrl_c_are_read_from_the_bytes_even_split_over_reads() {
+        let mut r = KeyReader::default();
+        let mut keys = Vec::new();
+        r.keys(b"w\x1b[A\x1b[", false, &mut keys);
+        r.keys(b"Dx", false, &mut keys);
+        assert_eq!(
+            keys,
+            [
+                Key::of_char('w'),
+                Key::of_char('w'),
+                Key::of_char('a'),
+                Key::Quit
+            ]
+        );
+        keys.clear();
+        r.keys(b"\x1bOB\x03", false, &mut keys);
+        assert_eq!(
+            keys,
+            [Key::of_char('s'), Key::Quit],
+            "application mode, Ctrl-C"
+        );
+        keys.clear();
+        r.keys(b"\x1b", false, &mut keys);
+        assert!(keys.is_empty(), "an escape sequence may follow");
+        r.keys(&[], true, &mut keys);
+        assert_eq!(keys, [Key::Quit], "Esc alone");
     }
 
     #[test]
