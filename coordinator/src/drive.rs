@@ -209,6 +209,35 @@ fn input() -> Receiver<Vec<u8>> {
     rx
 }
 
+/// The keys of what standard input sent within `wait` (a timeout ends an Esc begun; the end of
+/// the input is Quit), into `keys`.
+fn next_keys(
+    bytes: &Receiver<Vec<u8>>,
+    reader: &mut KeyReader,
+    wait: Duration,
+    keys: &mut Vec<Key>,
+) {
+    keys.clear();
+    match bytes.recv_timeout(wait) {
+        Ok(b) if b.is_empty() => keys.push(Key::Quit),
+        Ok(b) => reader.keys(&b, false, keys),
+        Err(RecvTimeoutError::Timeout) => reader.keys(&[], true, keys),
+        Err(RecvTimeoutError::Disconnected) => keys.push(Key::Quit),
+    }
+}
+
+/// The live line: the command, the torso's measured velocity, the episode and step.
+fn status_line(command: Velocity, reply: &shared::messages::CtlReply) -> String {
+    let [cx, cy, cw] = command;
+    let [mx, my, mw] = reply.measured;
+    format!(
+        "commanded vx {cx:+.2} vy {cy:+.2} m/s wz {cw:+.2} rad/s   measured vx {mx:+.2} \
+         vy {my:+.2} m/s wz {mw:+.2} rad/s   episode {} step {}",
+        reply.episode + 1,
+        reply.step
+    )
+}
+
 pub fn drive(instance: &str, options: &DriveOptions) -> Result<()> {
     options.validate()?;
     let client = Client::connect(instance)?;
@@ -237,13 +266,7 @@ pub fn drive(instance: &str, options: &DriveOptions) -> Result<()> {
         let mut next_refresh = Instant::now();
         loop {
             let wait = next_refresh.saturating_duration_since(Instant::now());
-            keys.clear();
-            match bytes.recv_timeout(wait) {
-                Ok(b) if b.is_empty() => keys.push(Key::Quit),
-                Ok(b) => reader.keys(&b, false, &mut keys),
-                Err(RecvTimeoutError::Timeout) => reader.keys(&[], true, &mut keys),
-                Err(RecvTimeoutError::Disconnected) => keys.push(Key::Quit),
-            }
+            next_keys(&bytes, &mut reader, wait, &mut keys);
             let before = command;
             for &key in &keys {
                 match options.apply(command, key) {
@@ -261,14 +284,7 @@ pub fn drive(instance: &str, options: &DriveOptions) -> Result<()> {
                 reply.refused == 0,
                 "instance `{instance}` refused the command"
             );
-            let [cx, cy, cw] = command;
-            let [mx, my, mw] = reply.measured;
-            let line = format!(
-                "commanded vx {cx:+.2} vy {cy:+.2} m/s wz {cw:+.2} rad/s   measured vx {mx:+.2} \
-                 vy {my:+.2} m/s wz {mw:+.2} rad/s   episode {} step {}",
-                reply.episode + 1,
-                reply.step
-            );
+            let line = status_line(command, &reply);
             if terminal {
                 write!(out, "\r{line}\x1b[K")?;
             } else if changed {
