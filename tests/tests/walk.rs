@@ -21,6 +21,26 @@ fn mean_of_last(run: &Path, column: &str, n: usize) -> f64 {
     tail.iter().map(|r| r[c]).sum::<f64>() / tail.len() as f64
 }
 
+/// `launch --eval RUN` on an instance named for `test`, into `runs`: its stdout, once it has
+/// succeeded.
+fn evaluate(run: &Path, test: &str, runs: &Path) -> String {
+    let out = Command::new(bin_dir().join("launch"))
+        .arg("--eval")
+        .arg(run)
+        .args(["--instance", &instance(test), "--runs-dir"])
+        .arg(runs)
+        .current_dir(workspace())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
 #[test]
 fn a_short_seeded_walking_training_beats_a_random_policy_on_forward_progress() {
     let tmp = tempfile::tempdir().unwrap();
@@ -66,20 +86,7 @@ fn a_short_seeded_walking_training_beats_a_random_policy_on_forward_progress() {
     // The greedy evaluation walks forward too, and says how well against the bar.
     build_binaries();
     let eval_runs = tmp.path().join("eval");
-    let out = Command::new(bin_dir().join("launch"))
-        .arg("--eval")
-        .arg(&dirs[0])
-        .args(["--instance", &instance("walk-eval"), "--runs-dir"])
-        .arg(&eval_runs)
-        .current_dir(workspace())
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = evaluate(&dirs[0], "walk-eval", &eval_runs);
     assert!(stdout.contains("walk: "), "{stdout}");
     assert!(stdout.contains("walking bar"), "{stdout}");
     let eval = only_run_dir(&eval_runs);
@@ -249,20 +256,7 @@ fn a_steered_walks_evaluation_follows_the_schedule_and_reports_its_tracking() {
     );
     build_binaries();
     let eval_runs = tmp.path().join("eval");
-    let out = Command::new(bin_dir().join("launch"))
-        .arg("--eval")
-        .arg(&trained)
-        .args(["--instance", &instance("steer-eval"), "--runs-dir"])
-        .arg(&eval_runs)
-        .current_dir(workspace())
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = evaluate(&trained, "steer-eval", &eval_runs);
     assert!(stdout.contains("tracking: error_vel_xy"), "{stdout}");
     let eval = only_run_dir(&eval_runs);
     let dt = 0.02;

@@ -221,6 +221,19 @@ mod tests {
         }
     }
 
+    /// A walk task rewarding the tracking terms only: no body terms, no fall, no clipping.
+    fn tracking_only() -> TaskConfig {
+        TaskConfig {
+            height_weight: 0.0,
+            upright_weight: 0.0,
+            tilt_weight: 0.0,
+            energy_weight: 0.0,
+            fall_height: 0.0,
+            clip_reward: false,
+            ..TaskConfig::default()
+        }
+    }
+
     /// The terms' velocity in the torso's heading frame.
     fn heading(t: &WalkTerms) -> [f32; 3] {
         let (sin, cos) = t.yaw.sin_cos();
@@ -234,15 +247,7 @@ mod tests {
     /// The linear kernel (the default): 1 − error / sigma, 0 beyond sigma.
     #[test]
     fn the_linear_tracking_reward_falls_evenly_to_zero_at_sigma() {
-        let c = TaskConfig {
-            height_weight: 0.0,
-            upright_weight: 0.0,
-            tilt_weight: 0.0,
-            energy_weight: 0.0,
-            fall_height: 0.0,
-            clip_reward: false,
-            ..TaskConfig::default()
-        };
+        let c = tracking_only();
         let t = WalkTerms::default();
         let linear = CommandsConfig::default();
         let r = |v: [f32; 3], cmd: &Velocity| tracking_reward(v, &t, &c, cmd, &linear);
@@ -263,14 +268,8 @@ mod tests {
     #[test]
     fn the_tracking_reward_looks_past_the_sway_within_a_gait_cycle() {
         let c = TaskConfig {
-            height_weight: 0.0,
-            upright_weight: 0.0,
-            tilt_weight: 0.0,
-            energy_weight: 0.0,
-            fall_height: 0.0,
-            clip_reward: false,
             gait_weight: 0.0,
-            ..TaskConfig::default()
+            ..tracking_only()
         };
         let k = CommandsConfig::default();
         let mut walk = Walk {
@@ -308,16 +307,7 @@ mod tests {
     /// less the farther off.
     #[test]
     fn the_tracking_reward_of_known_motions() {
-        let c = TaskConfig {
-            // Only the tracking terms: no body terms, no clipping.
-            height_weight: 0.0,
-            upright_weight: 0.0,
-            tilt_weight: 0.0,
-            energy_weight: 0.0,
-            fall_height: 0.0,
-            clip_reward: false,
-            ..TaskConfig::default()
-        };
+        let c = tracking_only();
         let k = CommandsConfig {
             tracking_kernel: shared::velocity::TrackingKernel::Exp,
             tracking_sigma: 0.1,
